@@ -1,0 +1,271 @@
+"""Actuator models: ideal force source, first-order lag, electro-hydraulic servo.
+
+Each actuator acts across one suspension (secondary: coach-frame, primary:
+frame-wheel) and is described to the integrator as a small linear system with
+optional nonlinear part:
+
+    z_act' = A_act z_act + A_mech x + B_cmd u + g(z_act)      (rates)
+    F      = C z_act + D u                                    (force, N)
+
+where ``x = [u1, u2, u3, u1', u2', u3']`` and ``u`` in [-1, 1] is the normalised command.
+``A_mech`` couples the actuator to the mechanics (the hydraulic cylinder sees the
+suspension's stroke rate). Only the hydraulic orifice flow is nonlinear.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.model import N_STATE, check_placement
+
+ACTUATORS: tuple[str, ...] = ("ideal", "lag", "hydraulic")
+
+# Index pairs (upper mass, lower mass) of the suspension each placement acts across.
+_ACROSS = {"secondary": (0, 1), "primary": (1, 2)}
+
+
+def check_actuator(kind: str) -> str:
+    """Return ``kind`` if it is one of :data:`ACTUATORS`, else raise ValueError."""
+    if kind not in ACTUATORS:
+        raise ValueError(f"unknown actuator {kind!r}; valid actuators: {list(ACTUATORS)}")
+    return kind
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass
+class Actuator:
+    """Common part: where the actuator acts and how much force it may give.
+
+    Parameters
+    ----------
+    across : {"secondary", "primary"}
+        The suspension it acts across (+F on the upper mass, -F on the lower one).
+    force_max : float
+        Largest force magnitude, N. The command ``u = 1`` asks for it.
+    """
+
+    across: str
+    force_max: float
+    state_names: tuple[str, ...] = field(default=(), init=False)
+
+    def __post_init__(self) -> None:
+        if check_placement(self.across) == "both":
+            raise ValueError("an actuator acts across one suspension: 'secondary' or 'primary'")
+        _positive("force_max", self.force_max)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    def stroke_rate_row(self) -> NDArray[np.float64]:
+        """Row r with r @ x = upper-mass velocity minus lower-mass velocity, m/s."""
+        upper, lower = _ACROSS[self.across]
+        row = np.zeros(N_STATE)
+        row[3 + upper], row[3 + lower] = 1.0, -1.0
+        return row
+
+    # Linear description, overridden by each actuator.
+    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        """``(A_act, A_mech, B_cmd, C, D)``; shapes (k,k), (k,6), (k,), (k,), scalar array."""
+        raise NotImplementedError
+
+    def force(self, z_act: NDArray[np.float64], cmd: NDArray | float) -> NDArray[np.float64]:
+        """Force, N, for actuator state ``z_act`` (..., k) and command ``cmd`` (clipped)."""
+        _, _, _, c, d = self.matrices()
+        return np.asarray(z_act) @ c + d * np.clip(cmd, -1.0, 1.0)
+
+    def nonlinear_rate(self, z_act: NDArray[np.float64], cmd: NDArray[np.float64]) -> NDArray:
+        """Nonlinear part g of the actuator state rates, shape like ``z_act``."""
+        return np.zeros_like(z_act)
+
+    @property
+    def is_linear(self) -> bool:
+        return True
+
+    def clip_state(self, z_act: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Project the actuator state back into its physical range (in place)."""
+        return z_act
+
+
+@dataclass
+class IdealActuator(Actuator):
+    """Ideal force source: ``F = force_max * clip(u, -1, 1)``, no dynamics.
+
+    Examples
+    --------
+    >>> from rail_env.actuators import IdealActuator
+    >>> act = IdealActuator("secondary", force_max=12e3)
+    >>> float(act.force(np.zeros(0), 2.0))  # saturates
+    12000.0
+    """
+
+    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        return (
+            np.zeros((0, 0)),
+            np.zeros((0, N_STATE)),
+            np.zeros(0),
+            np.zeros(0),
+            np.array(self.force_max),
+        )
+
+
+
+@dataclass
+class LagActuator(Actuator):
+    """First-order lag: ``F' = (force_max u - F) / time_constant``.
+
+    Parameters
+    ----------
+    time_constant : float
+        s. Default 1/60 s (bandwidth 60 rad/s = 9.5 Hz), the value of MATLAB's
+        "Robust control of an active suspension" example; fast enough for the coach
+        bounce (3.1 Hz), too slow to act on the wheel hop (42 Hz).
+    """
+
+    time_constant: float = 1.0 / 60.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _positive("time_constant", self.time_constant)
+        self.state_names = ("force",)
+
+    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        tau = self.time_constant
+        return (
+            np.array([[-1.0 / tau]]),
+            np.zeros((1, N_STATE)),
+            np.array([self.force_max / tau]),
+            np.array([1.0]),
+            np.array(0.0),
+        )
+
+
+@dataclass
+class HydraulicActuator(Actuator):
+    """Electro-hydraulic servo actuator (Lin & Kanellakopoulos, 1997), rail-scaled.
+
+    States: spool position ``x_v`` (m) and load pressure ``P_L`` (Pa)::
+
+        x_v' = (u x_v,max - x_v) / tau
+        P_L' = -beta P_L - alpha A (x_upper' - x_lower') + gamma x_v sqrt(P_s - sgn(x_v) P_L)
+        F    = A P_L
+
+    ``alpha = 4 beta_e / V_t`` (oil bulk modulus over volume), ``beta = alpha C_tp``
+    (leakage), ``gamma = alpha C_d w / sqrt(rho)`` (valve flow gain).
+
+    **Scaling from the car actuator.** Lin & Kanellakopoulos's car-scale values are
+    alpha = 4.515e13 N/m^5, beta = 1 1/s, gamma = 1.545e9, tau = 1/30 s,
+    P_s = 10.3425 MPa and A = 3.35e-4 m² (F_max = P_s A = 3.5 kN). For a rail
+    actuator of force ``force_max`` at the same supply pressure the piston area grows by
+    ``s = force_max / (P_s A_car)`` (3.46 for 12 kN). A geometrically similar cylinder
+    of the same stroke has ``s`` times the oil volume, and a valve sized for ``s`` times
+    the flow has ``s`` times the orifice width: so alpha becomes alpha/s while beta and
+    gamma stay. The hydraulic stiffness alpha A² grows by ``s``; the spool lag and
+    the leakage time constant are unchanged.
+
+    Parameters
+    ----------
+    supply_pressure : float
+        P_s, Pa.
+    spool_time_constant : float
+        tau, s.
+    no_load_velocity : float
+        Piston velocity, m/s, at full spool opening and zero load pressure; sets the
+        spool travel ``x_v,max = alpha A v / (gamma sqrt(P_s))``. 0.3 m/s: several
+        times the suspension stroke rates on a rough track.
+    """
+
+    supply_pressure: float = 10.3425e6
+    spool_time_constant: float = 1.0 / 30.0
+    no_load_velocity: float = 0.3
+    car_alpha: float = 4.515e13
+    leakage_beta: float = 1.0
+    flow_gain_gamma: float = 1.545e9
+    car_area: float = 3.35e-4
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in (
+            "supply_pressure",
+            "spool_time_constant",
+            "no_load_velocity",
+            "car_alpha",
+            "leakage_beta",
+            "flow_gain_gamma",
+            "car_area",
+        ):
+            _positive(name, getattr(self, name))
+        self.state_names = ("spool_position", "load_pressure")
+
+    @property
+    def scale(self) -> float:
+        """Area ratio s of this actuator to the car-scale one."""
+        return self.force_max / (self.supply_pressure * self.car_area)
+
+    @property
+    def area(self) -> float:
+        """Piston area A, m²."""
+        return self.car_area * self.scale
+
+    @property
+    def alpha(self) -> float:
+        """4 beta_e / V_t of the scaled cylinder, N/m^5."""
+        return self.car_alpha / self.scale
+
+    @property
+    def spool_max(self) -> float:
+        """Spool travel at full command, m."""
+        return (
+            self.alpha
+            * self.area
+            * self.no_load_velocity
+            / (self.flow_gain_gamma * math.sqrt(self.supply_pressure))
+        )
+
+    def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+        tau = self.spool_time_constant
+        a_act = np.array([[-1.0 / tau, 0.0], [0.0, -self.leakage_beta]])
+        a_mech = np.zeros((2, N_STATE))
+        a_mech[1] = -self.alpha * self.area * self.stroke_rate_row()
+        b_cmd = np.array([self.spool_max / tau, 0.0])
+        return a_act, a_mech, b_cmd, np.array([0.0, self.area]), np.array(0.0)
+
+    @property
+    def is_linear(self) -> bool:
+        return False
+
+    def nonlinear_rate(self, z_act: NDArray[np.float64], cmd: NDArray[np.float64]) -> NDArray:
+        spool, pressure = z_act[..., 0], z_act[..., 1]
+        head = self.supply_pressure - np.sign(spool) * pressure
+        flow = self.flow_gain_gamma * spool * np.sqrt(np.maximum(head, 0.0))
+        out = np.zeros_like(z_act)
+        out[..., 1] = flow
+        return out
+
+    def clip_state(self, z_act: NDArray[np.float64]) -> NDArray[np.float64]:
+        # The load pressure cannot exceed the supply pressure either way.
+        np.clip(z_act[..., 1], -self.supply_pressure, self.supply_pressure, out=z_act[..., 1])
+        return z_act
+
+
+def make_actuator(kind: str, across: str, force_max: float, **options: float) -> Actuator:
+    """Build an actuator by name (``ideal``, ``lag`` or ``hydraulic``).
+
+    Examples
+    --------
+    >>> from rail_env.actuators import make_actuator
+    >>> make_actuator("lag", "secondary", 12e3).time_constant
+    0.016666666666666666
+    """
+    cls = {"ideal": IdealActuator, "lag": LagActuator, "hydraulic": HydraulicActuator}[
+        check_actuator(kind)
+    ]
+    return cls(across, force_max, **options)

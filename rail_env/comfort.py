@@ -1,0 +1,342 @@
+"""Ride-comfort metrics: ISO 2631-1 Wk and EN 12299 Wb weighting, weighted RMS, VDV, Sperling Wz.
+
+Two forms of the frequency weighting share one analog definition
+(:func:`weighting_sections`):
+
+* offline, on a recorded 1-D signal: :func:`weighted_signal` applies the analog
+  response ``W(j 2 pi f)`` exactly in the frequency domain, so the gain is exact at
+  every frequency below Nyquist whatever the sampling rate;
+* streaming, one sample (or one batch of samples) at a time: :class:`WeightingFilter`,
+  the bilinear transform of each second-order section prewarped at its own corner
+  frequency. It refuses sampling rates at which its gain would deviate from the analog
+  gain by more than 1 % between 0.5 and 31.5 Hz (the bilinear transform squeezes the
+  frequency axis near Nyquist; at 200 Hz the 100 Hz band edge sits on Nyquist). The env
+  runs it at the integrator's sub-step rate, several kHz, where it is accurate.
+
+The Wb implemented is EN 12299's (Q1 = 1/sqrt(2), Q2 = 0.63, Q3 = Q4 = 0.8, K = 0.4),
+not BS 6841's, whose Q values differ.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb")
+
+# ISO 2631-1 Table 3: Wk factors x 1000 at the one-third-octave centre frequencies.
+ISO2631_WK_TABLE: dict[float, float] = {
+    0.5: 418,
+    1.0: 482,
+    2.0: 531,
+    4.0: 967,
+    5.0: 1039,
+    6.3: 1054,
+    8.0: 1036,
+    10.0: 988,
+    16.0: 768,
+    31.5: 405,
+    80.0: 132,
+}
+
+# Band over which the streaming filter must match the analog gain, Hz.
+ACCURACY_BAND = (0.5, 31.5)
+ACCURACY_TOLERANCE = 0.01
+
+Section = tuple[NDArray[np.float64], NDArray[np.float64], float]  # (num, den, corner Hz)
+
+
+def check_weighting(weighting: str) -> str:
+    """Return ``weighting`` if known, else raise ValueError listing the valid names."""
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"unknown weighting {weighting!r}; valid weightings: {list(WEIGHTINGS)}")
+    return weighting
+
+
+def _w(f: float) -> float:
+    return 2.0 * math.pi * f
+
+
+@cache
+def weighting_sections(weighting: str = "Wk") -> tuple[Section, ...]:
+    """Analog second-order sections of a weighting, in s (rad/s), highest power first.
+
+    Returns a tuple of ``(num, den, corner_hz)``: band-limiting high-pass and
+    low-pass, acceleration-velocity transition, upward step.
+    """
+    check_weighting(weighting)
+    if weighting == "Wk":
+        f1, f2, f3, f4, q4, f5, q5, f6, q6 = 0.4, 100.0, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91
+        q1 = q2 = 1.0 / math.sqrt(2.0)
+        w1, w2, w3, w4, w5, w6 = map(_w, (f1, f2, f3, f4, f5, f6))
+        # step: (w5/w6)^2 (1 + s/(Q5 w5) + s²/w5²)/(1 + s/(Q6 w6) + s²/w6²)
+        step_num = np.array([1.0, w5 / q5, w5**2])
+        step_den = np.array([1.0, w6 / q6, w6**2])
+        transition_q = q4
+    else:
+        f1, f2, f3, f4, f5, f6 = 0.4, 100.0, 16.0, 16.0, 2.5, 4.0
+        q1 = q2 = 1.0 / math.sqrt(2.0)
+        transition_q, q3s, q4s, gain = 0.63, 0.8, 0.8, 0.4
+        w1, w2, w3, w4, w5, w6 = map(_w, (f1, f2, f3, f4, f5, f6))
+        # step: K (s²/w5² + s/(Q3 w5) + 1)/(s²/w6² + s/(Q4 w6) + 1)
+        step_num = gain * (w6**2 / w5**2) * np.array([1.0, w5 / q3s, w5**2])
+        step_den = np.array([1.0, w6 / q4s, w6**2])
+    high_pass = (np.array([1.0, 0.0, 0.0]), np.array([1.0, w1 / q1, w1**2]), f1)
+    low_pass = (np.array([0.0, 0.0, w2**2]), np.array([1.0, w2 / q2, w2**2]), f2)
+    # transition: (1 + s/w3)/(1 + s/(Q w4) + s²/w4²)
+    transition = (
+        np.array([0.0, w4**2 / w3, w4**2]),
+        np.array([1.0, w4 / transition_q, w4**2]),
+        f4,
+    )
+    step = (step_num, step_den, math.sqrt(f5 * f6))
+    return (high_pass, low_pass, transition, step)
+
+
+def weighting_response(f: ArrayLike, weighting: str = "Wk") -> NDArray[np.complex128]:
+    """Complex analog frequency response ``W(j 2 pi f)`` of a weighting at ``f`` Hz.
+
+    Examples
+    --------
+    >>> from rail_env.comfort import weighting_response
+    >>> round(float(abs(weighting_response(6.3, "Wk"))), 3)
+    1.054
+    """
+    s = 2j * np.pi * np.asarray(f, dtype=float)
+    out = np.ones_like(s)
+    for num, den, _ in weighting_sections(weighting):
+        out = out * np.polyval(num, s) / np.polyval(den, s)
+    return out
+
+
+def weighted_signal(accel: ArrayLike, fs: float, weighting: str = "Wk") -> NDArray[np.float64]:
+    """Frequency-weighted acceleration, by the analog weighting applied exactly in frequency.
+
+    The signal is zero-padded to twice its length (so the response does not wrap
+    around), transformed, multiplied by ``W(j 2 pi f)`` and transformed back. The gain is
+    exact at every frequency below Nyquist; the phase is the analog filter's, so the
+    result equals the causal analog filter's output up to the end effects of a finite
+    record.
+
+    Parameters
+    ----------
+    accel : array_like, shape (n,)
+        Acceleration, m/s², sampled at ``fs``.
+    fs : float
+        Sampling rate, Hz.
+    weighting : {"Wk", "Wb"}
+    """
+    a = _check_signal(accel, fs)
+    n_fft = 2 * a.size
+    spectrum = np.fft.rfft(a, n_fft)
+    f = np.fft.rfftfreq(n_fft, 1.0 / fs)
+    return np.fft.irfft(spectrum * weighting_response(f, weighting), n_fft)[: a.size]
+
+
+def weighted_rms(accel: ArrayLike, fs: float, weighting: str = "Wk") -> float:
+    """Frequency-weighted RMS acceleration a_w (ISO 2631-1 / EN 12299), m/s².
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.comfort import weighted_rms, weighting_response
+    >>> fs = 200.0
+    >>> t = np.arange(0, 20, 1 / fs)
+    >>> a = np.sin(2 * np.pi * 4.0 * t)  # 1 m/s² amplitude at 4 Hz
+    >>> bool(abs(weighted_rms(a, fs) - abs(weighting_response(4.0)) / np.sqrt(2)) < 5e-3)
+    True
+    """
+    a_w = weighted_signal(accel, fs, weighting)
+    return float(np.sqrt(np.mean(a_w**2)))
+
+
+def vdv(accel: ArrayLike, fs: float, weighting: str = "Wk") -> float:
+    """Vibration dose value ``(integral a_w(t)^4 dt)^(1/4)`` (ISO 2631-1), m/s^1.75."""
+    a_w = weighted_signal(accel, fs, weighting)
+    return float((np.sum(a_w**4) / fs) ** 0.25)
+
+
+def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:
+    """Sperling's vertical weighting B(f) (f in Hz), as in EN 12299 Annex / UIC 513."""
+    f = np.asarray(f, dtype=float)
+    return 0.588 * np.sqrt(
+        (1.911 * f**2 + (0.25 * f**2) ** 2)
+        / ((1.0 - 0.277 * f**2) ** 2 + (1.563 * f - 0.0368 * f**3) ** 2)
+    )
+
+
+SPERLING_BAND = (0.5, 30.0)
+
+
+def sperling_wz(accel: ArrayLike, fs: float) -> float:
+    """Sperling ride index Wz (vertical) of an acceleration record.
+
+    ``Wz = (integral G_a(f) B(f)^2 df)^(1/6.67)`` with ``G_a`` the one-sided
+    power spectral density of the acceleration in (cm/s²)²/Hz, integrated over
+    0.5-30 Hz (the band of the Sperling method). 1 is just noticeable, 2.5 is more
+    pronounced but not unpleasant, 3.5 extremely irregular, 4 extremely unpleasant.
+
+    Parameters
+    ----------
+    accel : array_like, shape (n,)
+        Acceleration, m/s².
+    fs : float
+        Sampling rate, Hz.
+    """
+    a = _check_signal(accel, fs) * 100.0  # cm/s²
+    # Periodogram of the whole record (rectangular window): a sine of amplitude A lands
+    # A²/2 in its bins, whatever its phase, so the integral is the mean square in band.
+    f, psd = signal.periodogram(a, fs=fs, window="boxcar", detrend="constant")
+    band = (f >= SPERLING_BAND[0]) & (f <= SPERLING_BAND[1])
+    df = f[1] - f[0]
+    weighted_ms = float(np.sum(psd[band] * sperling_weighting(f[band]) ** 2) * df)
+    return weighted_ms ** (1.0 / 6.67)
+
+
+def _check_signal(accel: ArrayLike, fs: float) -> NDArray[np.float64]:
+    a = np.asarray(accel, dtype=float)
+    if a.ndim != 1 or a.size < 2:
+        raise ValueError(f"accel must be a 1-D array of at least 2 samples, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("accel contains NaN or infinite values")
+    if not (math.isfinite(fs) and fs > 0):
+        raise ValueError(f"fs must be a positive sampling rate in Hz, got {fs!r}")
+    return a
+
+
+def _discrete_sos(weighting: str, fs: float) -> NDArray[np.float64]:
+    """Bilinear transform of each section, prewarped at its corner (kept below Nyquist)."""
+    rows = []
+    for num, den, corner in weighting_sections(weighting):
+        prewarp = min(corner, 0.25 * fs)
+        # s = k (z - 1)/(z + 1) with k = w0 / tan(w0 / (2 fs)) maps w0 exactly.
+        w0 = 2.0 * math.pi * prewarp
+        k = w0 / math.tan(w0 / (2.0 * fs))
+        rows.append(_bilinear_biquad(num, den, k))
+    return np.array(rows)
+
+
+def _bilinear_biquad(num: NDArray[np.float64], den: NDArray[np.float64], k: float) -> list[float]:
+    """Substitute s = k (z-1)/(z+1) into a 2nd-order section; return an SOS row."""
+    # (b2 s² + b1 s + b0) with s = k(z-1)/(z+1), times (z+1)², in powers of z^-1.
+    def sub(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        c2, c1, c0 = p
+        return np.array(
+            [
+                c2 * k**2 + c1 * k + c0,
+                -2.0 * c2 * k**2 + 2.0 * c0,
+                c2 * k**2 - c1 * k + c0,
+            ]
+        )
+
+    b, a = sub(num), sub(den)
+    return [*(b / a[0]), *(a / a[0])]
+
+
+def sos_state_space(sos: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, float]:
+    """State-space of a cascade of biquads, each in transposed direct form II.
+
+    Built section by section (not through one high-order polynomial, whose
+    coefficients span twenty decades for these weightings).
+    """
+    n = 2 * len(sos)
+    a_ss, b_ss, c_ss = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+    d_ss = 1.0
+    # Running output y = c_ss x + d_ss u of the cascade so far.
+    for i, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+        j = 2 * i
+        # Section input is the previous output: u_i = c_ss x + d_ss u.
+        a_ss[j, :] += (b1 - a1 * b0) * c_ss
+        a_ss[j + 1, :] += (b2 - a2 * b0) * c_ss
+        a_ss[j, j], a_ss[j, j + 1] = -a1, 1.0
+        a_ss[j + 1, j] = -a2
+        b_ss[j] += (b1 - a1 * b0) * d_ss
+        b_ss[j + 1] += (b2 - a2 * b0) * d_ss
+        c_new = b0 * c_ss
+        c_new[j] += 1.0
+        c_ss, d_ss = c_new, b0 * d_ss
+    return a_ss, b_ss, c_ss, d_ss
+
+
+def streaming_gain_error(weighting: str, fs: float) -> float:
+    """Largest relative gain error of :class:`WeightingFilter` at ``fs`` over 0.5-31.5 Hz."""
+    sos = _discrete_sos(weighting, fs)
+    f = np.geomspace(*ACCURACY_BAND, 200)
+    f = f[f < 0.45 * fs]
+    _, h = signal.sosfreqz(sos, worN=f, fs=fs)
+    analog = np.abs(weighting_response(f, weighting))
+    return float(np.max(np.abs(np.abs(h) / analog - 1.0)))
+
+
+class WeightingFilter:
+    """Streaming (causal, stateful) Wk or Wb weighting filter, batched.
+
+    Parameters
+    ----------
+    weighting : {"Wk", "Wb"}
+    fs : float
+        Sampling rate, Hz. It must be high enough for the digital gain to stay within
+        1 % of the analog gain over 0.5-31.5 Hz (about 1 kHz or more); a lower rate
+        raises ValueError. For recorded data at a low rate use :func:`weighted_signal`.
+    batch_shape : tuple of int
+        Shape of the batch filtered in parallel (``()`` for a single signal).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.comfort import WeightingFilter
+    >>> filt = WeightingFilter("Wk", fs=4000.0, batch_shape=(2,))
+    >>> out = filt.step(np.array([1.0, -1.0]))
+    >>> out.shape
+    (2,)
+    >>> filt.reset()
+    """
+
+    def __init__(self, weighting: str, fs: float, batch_shape: tuple[int, ...] = ()) -> None:
+        check_weighting(weighting)
+        if not (math.isfinite(fs) and fs > 0):
+            raise ValueError(f"fs must be a positive sampling rate in Hz, got {fs!r}")
+        error = streaming_gain_error(weighting, fs)
+        if error > ACCURACY_TOLERANCE:
+            raise ValueError(
+                f"fs = {fs:g} Hz is too low for a streaming {weighting} filter: its gain would "
+                f"deviate from the analog weighting by {100 * error:.1f} % within "
+                f"{ACCURACY_BAND[0]}-{ACCURACY_BAND[1]} Hz (limit 1 %); filter at the "
+                "integrator's sub-step rate, or use weighted_signal() on recorded data"
+            )
+        self.weighting = weighting
+        self.fs = float(fs)
+        self.batch_shape = tuple(batch_shape)
+        self.a, self.b, self.c, self.d = self.state_space()
+        self.state = np.zeros((*self.batch_shape, self.a.shape[0]))
+
+    def state_space(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Discrete state-space ``x+ = A x + B a, y = C x + D a`` of the filter."""
+        return sos_state_space(_discrete_sos(self.weighting, self.fs))
+
+    @property
+    def n_states(self) -> int:
+        """Number of internal states (8 for both weightings)."""
+        return self.a.shape[0]
+
+    def reset(self, mask: ArrayLike | None = None) -> None:
+        """Zero the internal state (of the batch entries where ``mask`` is true)."""
+        if mask is None:
+            self.state[...] = 0.0
+        else:
+            self.state[np.asarray(mask, dtype=bool)] = 0.0
+
+    def step(self, accel: ArrayLike) -> NDArray[np.float64]:
+        """Filter one sample per batch entry; returns the weighted acceleration."""
+        u = np.asarray(accel, dtype=float)
+        y = self.state @ self.c + self.d * u
+        self.state = self.state @ self.a.T + u[..., None] * self.b
+        return y
+
+    def filter(self, accel: ArrayLike) -> NDArray[np.float64]:
+        """Filter a whole record ``(n, *batch_shape)`` sample by sample, keeping the state."""
+        return np.stack([self.step(sample) for sample in np.asarray(accel, dtype=float)])

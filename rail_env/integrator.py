@@ -1,0 +1,271 @@
+"""Fixed-step classical RK4 over the whole suspension, batched over N systems.
+
+One *control step* of length ``dt`` holds the commands and is split into ``substeps``
+RK4 sub-steps of length ``h = dt / substeps``. The track level is evaluated at every
+RK4 stage time: at ``t0 + j h / 2`` for ``j = 0 .. 2 substeps``.
+
+Speed. For a linear system (ideal or lag actuators) one control step of RK4 is a
+linear map of (state, filter state, the ``2 substeps + 1`` track levels, commands).
+:class:`RK4Integrator` builds that map once, by running the very same sub-step code on
+unit vectors, and then advances N systems with one matrix product: the result is
+RK4's to rounding, whatever the number of sub-steps. The hydraulic actuator is
+nonlinear and is stepped stage by stage, batched.
+
+Sub-step. By default ``substeps`` is derived from the fastest eigenvalue so that
+``|lambda| h <= 0.07`` (error about 1e-6 of a unit step for the bogie); a user value
+with ``|lambda| h > 0.3`` is rejected (RK4 is stable up to 2.78 but no longer accurate).
+
+Track discontinuities (a step) inside a control step are integrated by splitting the
+sub-step at the discontinuity, with the level's left limit at the end of the piece.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.comfort import WeightingFilter
+from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
+
+ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
+MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
+
+
+class TrackLike(Protocol):
+    """What the integrator needs of a track."""
+
+    breakpoints: tuple[float, ...]
+
+    def level(self, t: NDArray[np.float64], left: bool = False) -> NDArray[np.float64]: ...
+
+
+@dataclass
+class StepResult:
+    """Outcome of one control step for a batch."""
+
+    state: NDArray[np.float64]  # (N, n)
+    filter_state: NDArray[np.float64]  # (N, n_filter)
+    weighted_accel: NDArray[np.float64]  # (N,) weighted coach accel at the end, m/s²
+
+
+def default_substeps(dt: float, fastest_rate: float) -> int:
+    """Sub-steps per control step so that ``|lambda| h <= 0.07``."""
+    return max(1, math.ceil(dt * fastest_rate / ACCURATE_RATE_STEP - 1e-9))
+
+
+class RK4Integrator:
+    """Advance a :class:`SuspensionSystem` by control steps of ``dt`` seconds.
+
+    Parameters
+    ----------
+    system : SuspensionSystem
+    dt : float
+        Control period, s (commands are held over it).
+    substeps : int, optional
+        RK4 sub-steps per control period. Default: derived from the fastest eigenvalue.
+    weighting : {"Wk", "Wb"} or None
+        If given, the coach acceleration is sampled at every sub-step end and passed
+        through a streaming :class:`~rail_env.comfort.WeightingFilter` at ``1/h`` Hz.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.system import SuspensionSystem
+    >>> from rail_env.integrator import RK4Integrator
+    >>> integ = RK4Integrator(SuspensionSystem(), dt=0.005)
+    >>> integ.substeps
+    19
+    >>> z = np.zeros((1, 6))
+    >>> levels = np.full((1, integ.n_levels), 0.01)  # 10 mm of track from t = 0
+    >>> res = integ.step(z, np.zeros((1, 1)), levels)
+    >>> bool(res.state[0, 2] > 0)  # the wheel rises
+    True
+    """
+
+    def __init__(
+        self,
+        system: SuspensionSystem,
+        dt: float,
+        substeps: int | None = None,
+        weighting: str | None = "Wk",
+    ) -> None:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a finite control period > 0 s, got {dt!r}")
+        rate = system.fastest_rate
+        if substeps is None:
+            substeps = default_substeps(dt, rate)
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        h = dt / substeps
+        if rate * h > MAX_RATE_STEP:
+            raise ValueError(
+                f"sub-step h = {h * 1e3:.3g} ms is too long for the fastest eigenvalue "
+                f"|lambda| = {rate:.1f} 1/s: |lambda| h = {rate * h:.2f} > {MAX_RATE_STEP} "
+                f"(RK4 inaccurate; unstable above 2.78). Use substeps >= "
+                f"{math.ceil(dt * rate / MAX_RATE_STEP)} (default {default_substeps(dt, rate)})"
+            )
+        self.system = system
+        self.dt = float(dt)
+        self.substeps = substeps
+        self.h = h
+        self.n_levels = 2 * substeps + 1
+        self.stage_offsets = np.arange(self.n_levels) * (h / 2.0)
+        if weighting is not None:
+            filt = WeightingFilter(weighting, fs=1.0 / h)
+            self.filter_matrices = filt.state_space()
+        else:
+            self.filter_matrices = (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
+        self.weighting = weighting
+        self.n_filter = self.filter_matrices[0].shape[0]
+        self._map = None if not system.is_linear else self._build_map()
+
+    # -- the one sub-step routine -------------------------------------------------
+    def _substep(
+        self,
+        z: NDArray,
+        h: float,
+        l0: NDArray,
+        lm: NDArray,
+        l1: NDArray,
+        cmd: NDArray,
+        drive: NDArray,
+        nonlinear: bool,
+    ) -> NDArray:
+        """One classical RK4 step of length ``h``; ``drive = cmd @ B_u.T`` precomputed."""
+        a_t = self.system.state_matrix.T
+        b_t = self.system.track_vector
+
+        def f(x: NDArray, level: NDArray) -> NDArray:
+            dx = x @ a_t + level[:, None] * b_t + drive
+            return self.system.add_nonlinear(dx, x, cmd) if nonlinear else dx
+
+        k1 = f(z, l0)
+        k2 = f(z + (0.5 * h) * k1, lm)
+        k3 = f(z + (0.5 * h) * k2, lm)
+        k4 = f(z + h * k3, l1)
+        z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return self.system.clip_state(z) if nonlinear else z
+
+    def _sample_filter(
+        self, w: NDArray, z: NDArray, level: NDArray, drive: NDArray
+    ) -> tuple[NDArray, NDArray]:
+        """Feed the coach acceleration at this instant to the weighting filter."""
+        fa, fb, fc, fd = self.filter_matrices
+        s = self.system
+        accel = z @ s.state_matrix[COACH_ACCEL_ROW] + level * s.track_vector[COACH_ACCEL_ROW]
+        accel = accel + drive[:, COACH_ACCEL_ROW]
+        y = w @ fc + fd * accel
+        return w @ fa.T + accel[:, None] * fb, y
+
+    def _run(
+        self,
+        z: NDArray,
+        w: NDArray,
+        cmd: NDArray,
+        pieces: list[list[tuple[float, NDArray, NDArray, NDArray]]],
+        nonlinear: bool,
+    ) -> StepResult:
+        """Integrate sub-step by sub-step; each sub-step is a list of (h, l0, lm, l1) pieces."""
+        drive = cmd @ self.system.command_matrix.T
+        y = np.zeros(z.shape[0])
+        for sub in pieces:
+            for h, l0, lm, l1 in sub:
+                z = self._substep(z, h, l0, lm, l1, cmd, drive, nonlinear)
+            if self.n_filter:
+                w, y = self._sample_filter(w, z, sub[-1][3], drive)
+        return StepResult(z, w, y)
+
+    def _regular_pieces(self, levels: NDArray) -> list[list[tuple[float, NDArray, ...]]]:
+        return [
+            [(self.h, levels[:, 2 * j], levels[:, 2 * j + 1], levels[:, 2 * j + 2])]
+            for j in range(self.substeps)
+        ]
+
+    def _build_map(self) -> NDArray[np.float64]:
+        """The control-step map of a linear system, from unit vectors through ``_run``."""
+        n, nf, nl, m = self.system.n_states, self.n_filter, self.n_levels, self.system.n_commands
+        basis = np.eye(n + nf + nl + m)
+        z, w = basis[:, :n], basis[:, n : n + nf]
+        levels, cmd = basis[:, n + nf : n + nf + nl], basis[:, n + nf + nl :]
+        res = self._run(z, w, cmd, self._regular_pieces(levels), nonlinear=False)
+        # Columns: inputs; rows: [z_next, w_next, y].
+        return np.hstack([res.state, res.filter_state, res.weighted_accel[:, None]]).T.copy()
+
+    # -- public API ----------------------------------------------------------------
+    def initial_filter_state(self, batch: int = 1) -> NDArray[np.float64]:
+        return np.zeros((batch, self.n_filter))
+
+    def step(
+        self,
+        z: NDArray,
+        cmd: NDArray,
+        levels: NDArray,
+        w: NDArray | None = None,
+    ) -> StepResult:
+        """Advance N systems by one control step.
+
+        Parameters
+        ----------
+        z : ndarray, shape (N, n)
+            States.
+        cmd : ndarray, shape (N, m)
+            Normalised commands (clipped to [-1, 1] here).
+        levels : ndarray, shape (N, 2 substeps + 1)
+            Track level at ``t0 + stage_offsets``, m. A discontinuity strictly inside
+            the step is *not* resolved here: use :meth:`step_track` for that.
+        w : ndarray, shape (N, n_filter), optional
+            Weighting filter states (zeros if omitted).
+        """
+        cmd = np.clip(cmd, -1.0, 1.0)
+        if w is None:
+            w = self.initial_filter_state(z.shape[0])
+        if self._map is not None:
+            out = np.hstack([z, w, levels, cmd]) @ self._map.T
+            n, nf = self.system.n_states, self.n_filter
+            return StepResult(out[:, :n], out[:, n : n + nf], out[:, n + nf])
+        return self._run(z, w, cmd, self._regular_pieces(levels), nonlinear=True)
+
+    def has_breakpoint(self, track: TrackLike, t0: float) -> bool:
+        """Whether a discontinuity of ``track`` falls in ``(t0, t0 + dt]``."""
+        return any(t0 < b <= t0 + self.dt + 1e-12 for b in track.breakpoints)
+
+    def step_track(
+        self,
+        z: NDArray,
+        cmd: NDArray,
+        t0: float,
+        track: TrackLike,
+        w: NDArray | None = None,
+    ) -> StepResult:
+        """Advance N systems that share one track by the control step starting at ``t0``.
+
+        Sub-steps that contain a discontinuity of the track are split there, and each
+        piece ends on the level's left limit, so a step input is integrated to RK4
+        accuracy wherever it falls.
+        """
+        cmd = np.clip(cmd, -1.0, 1.0)
+        if w is None:
+            w = self.initial_filter_state(z.shape[0])
+        if not self.has_breakpoint(track, t0):
+            levels = np.broadcast_to(track.level(t0 + self.stage_offsets), (z.shape[0], self.n_levels))
+            return self.step(z, cmd, np.ascontiguousarray(levels), w)
+        batch = z.shape[0]
+
+        def lv(t: float, left: bool = False) -> NDArray:
+            return np.full(batch, float(track.level(np.array([t]), left=left)[0]))
+
+        pieces = []
+        for j in range(self.substeps):
+            a, b = t0 + j * self.h, t0 + (j + 1) * self.h
+            cuts = [a, *sorted(x for x in track.breakpoints if a < x < b), b]
+            pieces.append(
+                [
+                    (hi - lo, lv(lo), lv(0.5 * (lo + hi)), lv(hi, left=True))
+                    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)
+                ]
+            )
+        return self._run(z, w, cmd, pieces, nonlinear=not self.system.is_linear)

@@ -1,0 +1,161 @@
+"""Physical parameters of the quarter ICF bogie and the limits of its suspension.
+
+All values are SI. The defaults of :class:`BogieParams` are Table I of the paper
+(quarter ICF bogie, Indian broad gauge); the defaults of :class:`SuspensionLimits`
+are engineering choices, documented field by field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+GRAVITY = 9.81  # m/s²
+
+
+def _check_fields(obj: object, positive: tuple[str, ...], non_negative: tuple[str, ...]) -> None:
+    for field in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, field.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(
+                f"{type(obj).__name__}.{field.name} must be a real number, got {value!r}"
+            )
+        if not math.isfinite(value):
+            raise ValueError(f"{type(obj).__name__}.{field.name} must be finite, got {value!r}")
+        if field.name in positive and value <= 0:
+            raise ValueError(
+                f"{type(obj).__name__}.{field.name} must be > 0 ({field.metadata['unit']}), "
+                f"got {value!r}"
+            )
+        if field.name in non_negative and value < 0:
+            raise ValueError(
+                f"{type(obj).__name__}.{field.name} must be >= 0 ({field.metadata['unit']}), "
+                f"got {value!r}"
+            )
+
+
+def _field(default: float, unit: str) -> float:
+    return dataclasses.field(default=default, metadata={"unit": unit})  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class BogieParams:
+    """Masses, springs and dampers of the quarter bogie (paper, Table I).
+
+    Parameters
+    ----------
+    coach_mass : float
+        m1, the quarter share of the coach body, kg.
+    frame_mass : float
+        m2, the quarter share of the bogie frame, kg.
+    wheelset_mass : float
+        m3, the wheel-axle share, kg.
+    secondary_stiffness : float
+        k1, coach-to-frame spring, N/m.
+    secondary_damping : float
+        c1, coach-to-frame damper, N s/m.
+    primary_stiffness : float
+        k2, frame-to-wheel spring (effective), N/m.
+    primary_damping : float
+        c2, frame-to-wheel damper (effective), N s/m.
+    contact_stiffness : float
+        k3, wheel-rail contact stiffness (no damper), N/m.
+
+    Raises
+    ------
+    ValueError
+        If a mass or stiffness is not positive, a damping is negative, or any value
+        is not finite. The message names the field and the value.
+
+    Examples
+    --------
+    >>> from rail_env.params import BogieParams
+    >>> p = BogieParams()
+    >>> p.coach_mass, p.secondary_stiffness
+    (8000.0, 5800000.0)
+    >>> BogieParams(coach_mass=-1.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: BogieParams.coach_mass must be > 0 (kg), got -1.0
+    """
+
+    coach_mass: float = _field(8000.0, "kg")
+    frame_mass: float = _field(653.75, "kg")
+    wheelset_mass: float = _field(1500.0, "kg")
+    secondary_stiffness: float = _field(5.8e6, "N/m")
+    secondary_damping: float = _field(120e3, "N s/m")
+    primary_stiffness: float = _field(7e6, "N/m")
+    primary_damping: float = _field(40e3, "N s/m")
+    contact_stiffness: float = _field(100e6, "N/m")
+
+    def __post_init__(self) -> None:
+        _check_fields(
+            self,
+            positive=(
+                "coach_mass",
+                "frame_mass",
+                "wheelset_mass",
+                "secondary_stiffness",
+                "primary_stiffness",
+                "contact_stiffness",
+            ),
+            non_negative=("secondary_damping", "primary_damping"),
+        )
+
+    def replace(self, **changes: float) -> BogieParams:
+        """Return a copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def static_wheel_load(self) -> float:
+        """Static wheel-rail load of the quarter vehicle, N."""
+        return (self.coach_mass + self.frame_mass + self.wheelset_mass) * GRAVITY
+
+
+@dataclass(frozen=True)
+class SuspensionLimits:
+    """Clearances to the bump stops and actuator force limits.
+
+    Parameters
+    ----------
+    secondary_clearance : float
+        Secondary stroke (coach minus frame) to the bump stop, either way, m.
+        40 mm: about three times the secondary static deflection (8000 kg g / 5.8 MN/m
+        = 13.5 mm), typical of coil-sprung passenger bogies.
+    primary_clearance : float
+        Primary stroke (frame minus wheel) to the bump stop, either way, m. 25 mm:
+        about twice the primary static deflection (12 mm).
+    secondary_force_max : float
+        Largest secondary actuator force, N. 12 kN is about 15 % of the quarter
+        coach's weight (78 kN), the order of published active secondary actuators.
+    primary_force_max : float
+        Largest primary actuator force, N (12 kN, the same hardware).
+    bump_stop_stiffness : float
+        Stiffness of a bump stop once its clearance is used up, N/m (10x the
+        secondary spring). The env models contact as this spring and penalises it.
+    """
+
+    secondary_clearance: float = _field(0.040, "m")
+    primary_clearance: float = _field(0.025, "m")
+    secondary_force_max: float = _field(12e3, "N")
+    primary_force_max: float = _field(12e3, "N")
+    bump_stop_stiffness: float = _field(58e6, "N/m")
+
+    def __post_init__(self) -> None:
+        _check_fields(
+            self,
+            positive=tuple(f.name for f in dataclasses.fields(self)),
+            non_negative=(),
+        )
+
+    def force_max(self, placement: str) -> tuple[float, ...]:
+        """Force limit of each actuator of a placement, N."""
+        from rail_env.model import check_placement
+
+        placement = check_placement(placement)
+        return {
+            "secondary": (self.secondary_force_max,),
+            "primary": (self.primary_force_max,),
+            "both": (self.secondary_force_max, self.primary_force_max),
+        }[placement]

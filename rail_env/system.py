@@ -1,0 +1,149 @@
+"""The whole suspension as one ODE: bogie masses plus actuator states.
+
+:class:`SuspensionSystem` wires a :class:`~rail_env.model.QuarterBogieModel` and one
+actuator per suspension that a placement equips into::
+
+    z  = [u1, u2, u3, u1', u2', u3', actuator states ...]
+    z' = A z + b_t t + B_u u + g(z)
+
+with ``t`` the track level (m), ``u`` the normalised commands in [-1, 1] and ``g`` the
+nonlinear part (the hydraulic orifice flow; zero otherwise). Forces and accelerations
+are linear outputs of ``(z, u, t)``.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rail_env.actuators import Actuator, make_actuator
+from rail_env.model import N_STATE, STATE_NAMES, QuarterBogieModel, check_placement
+from rail_env.params import BogieParams, SuspensionLimits
+
+COACH_ACCEL_ROW = 3  # index of u1'' among the state rates
+
+
+class SuspensionSystem:
+    """Bogie plus actuators as one (mostly) linear ODE.
+
+    Parameters
+    ----------
+    params : BogieParams
+    placement : {"secondary", "primary", "both"}
+    actuator : {"ideal", "lag", "hydraulic"}
+        Kind of every actuator of the placement.
+    limits : SuspensionLimits
+        Gives each actuator's force limit.
+    actuator_options : dict, optional
+        Extra keyword arguments of the actuator class (e.g. ``time_constant``).
+
+    Examples
+    --------
+    >>> from rail_env.system import SuspensionSystem
+    >>> sys = SuspensionSystem(placement="both", actuator="lag")
+    >>> sys.n_states, sys.n_commands
+    (8, 2)
+    """
+
+    def __init__(
+        self,
+        params: BogieParams | None = None,
+        placement: str = "secondary",
+        actuator: str = "ideal",
+        limits: SuspensionLimits | None = None,
+        actuator_options: dict[str, float] | None = None,
+    ) -> None:
+        self.params = params if params is not None else BogieParams()
+        self.limits = limits if limits is not None else SuspensionLimits()
+        self.placement = check_placement(placement)
+        self.actuator_kind = actuator
+        self.model = QuarterBogieModel(self.params)
+        across = ("secondary", "primary") if placement == "both" else (placement,)
+        self.actuators: tuple[Actuator, ...] = tuple(
+            make_actuator(actuator, a, f, **(actuator_options or {}))
+            for a, f in zip(across, self.limits.force_max(placement), strict=True)
+        )
+        # Where each actuator's states sit in z.
+        self.actuator_slices: list[slice] = []
+        start = N_STATE
+        for act in self.actuators:
+            self.actuator_slices.append(slice(start, start + act.n_states))
+            start += act.n_states
+        self.n_states = start
+        self.n_commands = len(self.actuators)
+        self._build()
+
+    def _build(self) -> None:
+        n, m = self.n_states, self.n_commands
+        b_force = self.model.force_matrix(self.placement)  # (6, m)
+        a = np.zeros((n, n))
+        b_u = np.zeros((n, m))
+        a[:N_STATE, :N_STATE] = self.model.state_matrix
+        self.force_state = np.zeros((m, n))  # F = force_state @ z + force_cmd * u
+        self.force_cmd = np.zeros(m)
+        for i, (act, sl) in enumerate(zip(self.actuators, self.actuator_slices, strict=True)):
+            a_act, a_mech, b_cmd, c, d = act.matrices()
+            a[sl, sl] = a_act
+            a[sl, :N_STATE] = a_mech
+            b_u[sl, i] = b_cmd
+            self.force_state[i, sl] = c
+            self.force_cmd[i] = d
+        # The forces act on the masses.
+        a[:N_STATE] += b_force @ self.force_state
+        b_u[:N_STATE] += b_force * self.force_cmd
+        b_t = np.zeros(n)
+        b_t[:N_STATE] = self.model.track_matrix
+        self.state_matrix, self.command_matrix, self.track_vector = a, b_u, b_t
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        names = list(STATE_NAMES)
+        for act in self.actuators:
+            names += [f"{act.across}_{s}" for s in act.state_names]
+        return tuple(names)
+
+    @cached_property
+    def is_linear(self) -> bool:
+        return all(act.is_linear for act in self.actuators)
+
+    @cached_property
+    def fastest_rate(self) -> float:
+        """Largest eigenvalue magnitude of the linear part, 1/s."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.state_matrix))))
+
+    def rates(self, z: NDArray, track_level: NDArray, cmd: NDArray) -> NDArray[np.float64]:
+        """z' for states ``(N, n)``, track levels ``(N,)`` and clipped commands ``(N, m)``."""
+        dz = z @ self.state_matrix.T + track_level[:, None] * self.track_vector
+        dz += cmd @ self.command_matrix.T
+        return self.add_nonlinear(dz, z, cmd)
+
+    def add_nonlinear(self, dz: NDArray, z: NDArray, cmd: NDArray) -> NDArray:
+        """Add g(z) to the linear rates ``dz`` (in place)."""
+        for i, (act, sl) in enumerate(zip(self.actuators, self.actuator_slices, strict=True)):
+            if not act.is_linear:
+                dz[:, sl] += act.nonlinear_rate(z[:, sl], cmd[:, i])
+        return dz
+
+    def clip_state(self, z: NDArray) -> NDArray:
+        """Project actuator states into their physical range (in place)."""
+        for act, sl in zip(self.actuators, self.actuator_slices, strict=True):
+            if not act.is_linear:
+                z[:, sl] = act.clip_state(z[:, sl])
+        return z
+
+    def forces(self, z: ArrayLike, cmd: ArrayLike) -> NDArray[np.float64]:
+        """Actuator forces, N, shape ``(..., m)``, for states and commands (clipped)."""
+        return np.asarray(z) @ self.force_state.T + self.force_cmd * np.clip(cmd, -1.0, 1.0)
+
+    def accelerations(self, z: ArrayLike, cmd: ArrayLike, track_level: ArrayLike) -> NDArray:
+        """``[u1'', u2'', u3'']``, m/s², shape ``(..., 3)``."""
+        z = np.asarray(z, dtype=float)
+        return self.model.accelerations(
+            z[..., :N_STATE], self.forces(z, cmd), track_level, self.placement
+        )
+
+    def initial_state(self, batch: int = 1) -> NDArray[np.float64]:
+        """Static equilibrium on a level track (all zeros), shape ``(batch, n)``."""
+        return np.zeros((batch, self.n_states))

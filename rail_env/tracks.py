@@ -1,0 +1,371 @@
+"""Track inputs: the paper's step, an isolated bump or dip, random irregularity, measured profiles.
+
+Every track is a function of time ``level(t)`` in metres (vectorised over ``t``), with
+the times of its discontinuities in ``breakpoints`` so the integrator can split a
+sub-step there. Spatial tracks (bump, random, profile) run at a vehicle ``speed`` in
+m/s: ``level(t) = z(x = speed * t)``.
+
+Random irregularity follows one-sided spatial PSDs ``G(n)`` in m³ (m² per cycle/m) at
+spatial frequency ``n`` in cycles/m, so the variance is the integral of G over the band:
+
+* ``fra1`` ... ``fra6``: US FRA vertical profile classes (Fryba's form), wavelengths
+  1.524-304.8 m; class 6 is the best track;
+* ``german-low``, ``german-high``: ORE B176 low/high interference spectra, given in
+  rad/m and converted as ``G(n) = 2 pi S(2 pi n)``; wavelengths 3-150 m.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+SPECTRA: tuple[str, ...] = (
+    "fra1",
+    "fra2",
+    "fra3",
+    "fra4",
+    "fra5",
+    "fra6",
+    "german-low",
+    "german-high",
+)
+
+_FRA_A = {1: 15.53e-8, 2: 8.85e-8, 3: 4.92e-8, 4: 2.75e-8, 5: 1.57e-8, 6: 0.98e-8}  # m³
+_FRA_OMEGA1, _FRA_OMEGA2 = 0.0233, 0.131  # 1/m
+_GERMAN_AV = {"german-low": 4.032e-7, "german-high": 1.080e-6}  # m² rad/m
+_GERMAN_OMEGA_C, _GERMAN_OMEGA_R = 0.8246, 0.0206  # rad/m
+
+FRA_WAVELENGTHS = (1.524, 304.8)  # m
+GERMAN_WAVELENGTHS = (3.0, 150.0)  # m
+
+
+def check_spectrum(spectrum: str) -> str:
+    """Return ``spectrum`` if known, else raise ValueError listing the valid names."""
+    if spectrum not in SPECTRA:
+        raise ValueError(f"unknown spectrum {spectrum!r}; valid spectra: {list(SPECTRA)}")
+    return spectrum
+
+
+def wavelength_band(spectrum: str) -> tuple[float, float]:
+    """Wavelength band (shortest, longest) of a spectrum, m."""
+    return GERMAN_WAVELENGTHS if check_spectrum(spectrum).startswith("german") else FRA_WAVELENGTHS
+
+
+def psd(spectrum: str, n: ArrayLike) -> NDArray[np.float64]:
+    """Target one-sided spatial PSD ``G(n)``, m³, at spatial frequency ``n`` (cycles/m).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scipy.integrate import quad
+    >>> from rail_env.tracks import psd
+    >>> var, _ = quad(lambda n: float(psd("german-low", n)), 1 / 150, 1 / 3, limit=200)
+    >>> round(1e3 * np.sqrt(var), 1)  # RMS over 3-150 m, mm
+    2.9
+    """
+    check_spectrum(spectrum)
+    n = np.asarray(n, dtype=float)
+    if np.any(n <= 0):
+        raise ValueError("spatial frequencies n must be > 0 cycles/m")
+    if spectrum.startswith("fra"):
+        a = _FRA_A[int(spectrum[3:])]
+        w1, w2 = _FRA_OMEGA1, _FRA_OMEGA2
+        return a * w2**2 * (n**2 + w1**2) / (n**4 * (n**2 + w2**2))
+    av = _GERMAN_AV[spectrum]
+    omega = 2.0 * np.pi * n
+    wc, wr = _GERMAN_OMEGA_C, _GERMAN_OMEGA_R
+    s_rad = av * wc**2 / ((omega**2 + wr**2) * (omega**2 + wc**2))
+    return 2.0 * np.pi * s_rad
+
+
+def random_profile(
+    spectrum: str,
+    length: float,
+    dx: float,
+    rng: np.random.Generator,
+    wavelengths: tuple[float, float] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Synthesise a random vertical profile with one-sided PSD ``psd(spectrum, n)``.
+
+    Sum of cosines with uniform random phases, one per frequency line
+    ``n_k = k / L`` of the band, amplitude ``sqrt(2 G(n_k) dn)``, evaluated by an
+    inverse real FFT. The profile is periodic over ``L = len(x) * dx``.
+
+    Parameters
+    ----------
+    spectrum : str
+        One of :data:`SPECTRA`.
+    length : float
+        Profile length, m. It is raised to the spectrum's longest wavelength if shorter.
+    dx : float
+        Spacing, m; at most a quarter of the shortest wavelength.
+    rng : numpy.random.Generator
+        Source of the random phases (the same generator state gives the same profile).
+    wavelengths : (float, float), optional
+        Band (shortest, longest), m; default the spectrum's own.
+
+    Returns
+    -------
+    x, z : ndarray
+        Distance and level, m; ``z`` has zero mean.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import random_profile
+    >>> x, z = random_profile("fra4", 1000.0, 0.25, np.random.default_rng(0))
+    >>> x[1] - x[0], len(x)
+    (0.25, 4000)
+    """
+    check_spectrum(spectrum)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    lo, hi = wavelengths if wavelengths is not None else wavelength_band(spectrum)
+    if not (0 < lo < hi):
+        raise ValueError(f"wavelength band must satisfy 0 < shortest < longest, got {(lo, hi)}")
+    if not (math.isfinite(dx) and 0 < dx <= lo / 4):
+        raise ValueError(f"dx must be in (0, {lo / 4:g}] m for wavelengths >= {lo:g} m, got {dx!r}")
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"length must be > 0 m, got {length!r}")
+    n_points = int(math.ceil(max(length, hi) / dx))
+    n_points += n_points % 2
+    total = n_points * dx
+    k = np.arange(n_points // 2 + 1)
+    n = k / total
+    band = (n >= 1.0 / hi) & (n <= 1.0 / lo)
+    amplitude = np.zeros(n.size)
+    amplitude[band] = np.sqrt(2.0 * psd(spectrum, n[band]) / total)
+    phase = rng.uniform(0.0, 2.0 * np.pi, n.size)
+    # irfft of X gives (1/N) sum_k X_k e^{...} with conjugate symmetry: X_k = N a_k/2 e^{i phi}.
+    coeffs = 0.5 * n_points * amplitude * np.exp(1j * phase)
+    z = np.fft.irfft(coeffs, n_points)
+    x = np.arange(n_points) * dx
+    return x, z
+
+
+@dataclass(frozen=True)
+class StepTrack:
+    """The paper's step: the level is ``amplitude`` for ``t >= step_time``, else 0.
+
+    Parameters
+    ----------
+    amplitude : float
+        m. ``1.0`` is the paper's unit step; 10 mm is a realistic rail joint.
+    step_time : float
+        s, >= 0.
+    """
+
+    amplitude: float = 0.01
+    step_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite("amplitude", self.amplitude)
+        _finite("step_time", self.step_time)
+        if self.step_time < 0:
+            raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return (self.step_time,)
+
+    def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
+        """Level at ``t`` (the left limit if ``left``), m."""
+        t = np.asarray(t, dtype=float)
+        on = t > self.step_time if left else t >= self.step_time
+        return np.where(on, self.amplitude, 0.0)
+
+
+@dataclass(frozen=True)
+class BumpTrack:
+    """An isolated raised-cosine bump (``height > 0``) or dip (``height < 0``).
+
+    ``z(x) = height (1 - cos(2 pi (x - start) / length)) / 2`` for ``start <= x <=
+    start + length``, else 0; at ``speed`` m/s.
+
+    Parameters
+    ----------
+    height : float
+        Peak level, m (negative for a dip).
+    length : float
+        Length along the track, m.
+    speed : float
+        Vehicle speed, m/s.
+    start : float
+        Distance to the start of the bump, m.
+    """
+
+    height: float = 0.01
+    length: float = 2.0
+    speed: float = 20.0
+    start: float = 2.0
+    breakpoints: tuple[float, ...] = field(default=(), init=False)
+
+    def __post_init__(self) -> None:
+        _finite("height", self.height)
+        _positive("length", self.length)
+        _positive("speed", self.speed)
+        _finite("start", self.start)
+
+    def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
+        x = self.speed * np.asarray(t, dtype=float) - self.start
+        inside = (x >= 0.0) & (x <= self.length)
+        return np.where(
+            inside, 0.5 * self.height * (1.0 - np.cos(2.0 * np.pi * x / self.length)), 0.0
+        )
+
+
+class ProfileTrack:
+    """A profile ``z(x)`` sampled on increasing ``x``, run at ``speed``; linear in between.
+
+    Beyond the last sample the level holds the last value.
+
+    Parameters
+    ----------
+    distance : array_like
+        Strictly increasing distances, m.
+    level : array_like
+        Levels, m.
+    speed : float
+        m/s.
+    """
+
+    breakpoints: tuple[float, ...] = ()
+
+    def __init__(self, distance: ArrayLike, level: ArrayLike, speed: float, name: str = "") -> None:
+        self.distance = np.asarray(distance, dtype=float)
+        self.levels = np.asarray(level, dtype=float)
+        _positive("speed", speed)
+        self.speed = float(speed)
+        self.name = name
+        if self.distance.ndim != 1 or self.distance.shape != self.levels.shape:
+            raise ValueError("distance and level must be 1-D arrays of the same length")
+        if self.distance.size < 2:
+            raise ValueError("a profile needs at least 2 points")
+        if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.levels))):
+            raise ValueError("profile distance and level must be finite")
+        if np.any(np.diff(self.distance) <= 0):
+            raise ValueError("profile distance must be strictly increasing")
+        # Uniform grid: index arithmetic instead of a search.
+        steps = np.diff(self.distance)
+        self._uniform = bool(np.allclose(steps, steps[0], rtol=1e-9, atol=0.0))
+
+    @classmethod
+    def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
+        """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
+
+        Raises
+        ------
+        ValueError
+            Naming the file and line of a missing column, a non-numeric or non-finite
+            value, or a distance that does not increase.
+        """
+        path = Path(path)
+        try:
+            handle = path.open(newline="")
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
+        with handle:
+            reader = csv.reader(handle)
+            header = next(reader, None)
+            if header is None:
+                raise ValueError(f"{path}:1: empty file; expected a header 'distance,level'")
+            names = [h.strip().lower() for h in header]
+            missing = [c for c in ("distance", "level") if c not in names]
+            if missing:
+                raise ValueError(
+                    f"{path}:1: missing column(s) {missing}; the header must name "
+                    f"'distance' (m) and 'level' (m), got {header}"
+                )
+            i_x, i_z = names.index("distance"), names.index("level")
+            xs: list[float] = []
+            zs: list[float] = []
+            for row in reader:
+                line = reader.line_num
+                if not row or all(not c.strip() for c in row):
+                    continue
+                try:
+                    x, z = float(row[i_x]), float(row[i_z])
+                except (ValueError, IndexError):
+                    raise ValueError(
+                        f"{path}:{line}: expected numbers in columns 'distance' and 'level', "
+                        f"got {row}"
+                    ) from None
+                if not (math.isfinite(x) and math.isfinite(z)):
+                    raise ValueError(f"{path}:{line}: non-finite value in {row}")
+                if xs and x <= xs[-1]:
+                    raise ValueError(
+                        f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})"
+                    )
+                xs.append(x)
+                zs.append(z)
+        if len(xs) < 2:
+            raise ValueError(f"{path}: a profile needs at least 2 data rows, got {len(xs)}")
+        return cls(xs, zs, speed, name=str(path))
+
+    def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
+        x = self.speed * np.asarray(t, dtype=float)
+        if not self._uniform:
+            return np.interp(x, self.distance, self.levels)
+        x0, dx = self.distance[0], self.distance[1] - self.distance[0]
+        pos = np.clip((x - x0) / dx, 0.0, self.distance.size - 1.0)
+        i = np.minimum(pos.astype(np.intp), self.distance.size - 2)
+        frac = pos - i
+        return self.levels[i] * (1.0 - frac) + self.levels[i + 1] * frac
+
+
+class RandomTrack(ProfileTrack):
+    """Random irregularity of a spectrum, synthesised for ``duration`` s at ``speed``.
+
+    Parameters
+    ----------
+    spectrum : str
+        One of :data:`SPECTRA`.
+    speed : float
+        m/s.
+    duration : float
+        s of track to synthesise (the level holds beyond).
+    rng : numpy.random.Generator
+    dx : float, optional
+        Spacing, m. Default: a twentieth of the shortest wavelength (linear
+        interpolation then keeps the shortest wave's amplitude within 1 %).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import RandomTrack
+    >>> track = RandomTrack("fra4", speed=30.0, duration=10.0, rng=np.random.default_rng(1))
+    >>> track.level(np.array([0.0, 5.0])).shape
+    (2,)
+    """
+
+    def __init__(
+        self,
+        spectrum: str,
+        speed: float,
+        duration: float,
+        rng: np.random.Generator,
+        dx: float | None = None,
+    ) -> None:
+        _positive("speed", speed)
+        _positive("duration", duration)
+        shortest = wavelength_band(spectrum)[0]
+        x, z = random_profile(spectrum, speed * duration, dx or shortest / 20.0, rng)
+        # Start from the level track: the profile is shifted to start at zero.
+        super().__init__(x, z - z[0], speed, name=spectrum)
+        self.spectrum = spectrum
+
+
+def _finite(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
