@@ -82,9 +82,8 @@ class Actuator:
         _, _, _, c, d = self.matrices()
         return np.asarray(z_act) @ c + d * np.clip(cmd, -1.0, 1.0)
 
-    def nonlinear_rate(self, z_act: NDArray[np.float64], cmd: NDArray[np.float64]) -> NDArray:
-        """Nonlinear part g of the actuator state rates, shape like ``z_act``."""
-        return np.zeros_like(z_act)
+    def add_nonlinear_rate(self, rate: NDArray[np.float64], z_act: NDArray[np.float64]) -> None:
+        """Add the nonlinear part g(z_act) to ``rate`` in place; both ``(N, k)``."""
 
     @property
     def is_linear(self) -> bool:
@@ -115,7 +114,6 @@ class IdealActuator(Actuator):
             np.zeros(0),
             np.array(self.force_max),
         )
-
 
 
 @dataclass
@@ -242,13 +240,17 @@ class HydraulicActuator(Actuator):
     def is_linear(self) -> bool:
         return False
 
-    def nonlinear_rate(self, z_act: NDArray[np.float64], cmd: NDArray[np.float64]) -> NDArray:
-        spool, pressure = z_act[..., 0], z_act[..., 1]
-        head = self.supply_pressure - np.sign(spool) * pressure
-        flow = self.flow_gain_gamma * spool * np.sqrt(np.maximum(head, 0.0))
-        out = np.zeros_like(z_act)
-        out[..., 1] = flow
-        return out
+    def add_nonlinear_rate(self, rate: NDArray[np.float64], z_act: NDArray[np.float64]) -> None:
+        # Orifice flow gamma x_v sqrt(P_s - sgn(x_v) P_L); in place, it runs at every stage.
+        spool = z_act[:, 0]
+        head = np.sign(spool)
+        head *= z_act[:, 1]
+        np.subtract(self.supply_pressure, head, out=head)
+        np.maximum(head, 0.0, out=head)
+        np.sqrt(head, out=head)
+        head *= spool
+        head *= self.flow_gain_gamma
+        rate[:, 1] += head
 
     def clip_state(self, z_act: NDArray[np.float64]) -> NDArray[np.float64]:
         # The load pressure cannot exceed the supply pressure either way.

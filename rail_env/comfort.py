@@ -222,6 +222,7 @@ def _discrete_sos(weighting: str, fs: float) -> NDArray[np.float64]:
 
 def _bilinear_biquad(num: NDArray[np.float64], den: NDArray[np.float64], k: float) -> list[float]:
     """Substitute s = k (z-1)/(z+1) into a 2nd-order section; return an SOS row."""
+
     # (b2 s² + b1 s + b0) with s = k(z-1)/(z+1), times (z+1)², in powers of z^-1.
     def sub(p: NDArray[np.float64]) -> NDArray[np.float64]:
         c2, c1, c0 = p

@@ -21,6 +21,7 @@ sub-step at the discontinuity, with the level's left limit at the end of the pie
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -141,7 +142,7 @@ class RK4Integrator:
 
         def f(x: NDArray, level: NDArray) -> NDArray:
             dx = x @ a_t + level[:, None] * b_t + drive
-            return self.system.add_nonlinear(dx, x, cmd) if nonlinear else dx
+            return self.system.add_nonlinear(dx, x) if nonlinear else dx
 
         k1 = f(z, l0)
         k2 = f(z + (0.5 * h) * k1, lm)
@@ -251,7 +252,9 @@ class RK4Integrator:
         if w is None:
             w = self.initial_filter_state(z.shape[0])
         if not self.has_breakpoint(track, t0):
-            levels = np.broadcast_to(track.level(t0 + self.stage_offsets), (z.shape[0], self.n_levels))
+            levels = np.broadcast_to(
+                track.level(t0 + self.stage_offsets), (z.shape[0], self.n_levels)
+            )
             return self.step(z, cmd, np.ascontiguousarray(levels), w)
         batch = z.shape[0]
 
@@ -265,7 +268,7 @@ class RK4Integrator:
             pieces.append(
                 [
                     (hi - lo, lv(lo), lv(0.5 * (lo + hi)), lv(hi, left=True))
-                    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True)
+                    for lo, hi in itertools.pairwise(cuts)
                 ]
             )
         return self._run(z, w, cmd, pieces, nonlinear=not self.system.is_linear)

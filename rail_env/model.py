@@ -12,7 +12,7 @@ and K; the paper's printed A matrix is wrong (REFERENCE §1) and is kept here on
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -107,7 +107,7 @@ class QuarterBogieModel:
     66.667
     """
 
-    params: BogieParams = BogieParams()
+    params: BogieParams = field(default_factory=BogieParams)
 
     @cached_property
     def mass_matrix(self) -> NDArray[np.float64]:

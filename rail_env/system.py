@@ -73,6 +73,11 @@ class SuspensionSystem:
             start += act.n_states
         self.n_states = start
         self.n_commands = len(self.actuators)
+        self._nonlinear = [
+            (act, sl)
+            for act, sl in zip(self.actuators, self.actuator_slices, strict=True)
+            if not act.is_linear
+        ]
         self._build()
 
     def _build(self) -> None:
@@ -117,20 +122,18 @@ class SuspensionSystem:
         """z' for states ``(N, n)``, track levels ``(N,)`` and clipped commands ``(N, m)``."""
         dz = z @ self.state_matrix.T + track_level[:, None] * self.track_vector
         dz += cmd @ self.command_matrix.T
-        return self.add_nonlinear(dz, z, cmd)
+        return self.add_nonlinear(dz, z)
 
-    def add_nonlinear(self, dz: NDArray, z: NDArray, cmd: NDArray) -> NDArray:
+    def add_nonlinear(self, dz: NDArray, z: NDArray) -> NDArray:
         """Add g(z) to the linear rates ``dz`` (in place)."""
-        for i, (act, sl) in enumerate(zip(self.actuators, self.actuator_slices, strict=True)):
-            if not act.is_linear:
-                dz[:, sl] += act.nonlinear_rate(z[:, sl], cmd[:, i])
+        for act, sl in self._nonlinear:
+            act.add_nonlinear_rate(dz[:, sl], z[:, sl])
         return dz
 
     def clip_state(self, z: NDArray) -> NDArray:
         """Project actuator states into their physical range (in place)."""
-        for act, sl in zip(self.actuators, self.actuator_slices, strict=True):
-            if not act.is_linear:
-                z[:, sl] = act.clip_state(z[:, sl])
+        for act, sl in self._nonlinear:
+            act.clip_state(z[:, sl])
         return z
 
     def forces(self, z: ArrayLike, cmd: ArrayLike) -> NDArray[np.float64]:

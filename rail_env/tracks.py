@@ -65,7 +65,7 @@ def psd(spectrum: str, n: ArrayLike) -> NDArray[np.float64]:
     >>> from scipy.integrate import quad
     >>> from rail_env.tracks import psd
     >>> var, _ = quad(lambda n: float(psd("german-low", n)), 1 / 150, 1 / 3, limit=200)
-    >>> round(1e3 * np.sqrt(var), 1)  # RMS over 3-150 m, mm
+    >>> round(1e3 * float(np.sqrt(var)), 1)  # RMS over 3-150 m, mm
     2.9
     """
     check_spectrum(spectrum)
@@ -119,7 +119,7 @@ def random_profile(
     >>> import numpy as np
     >>> from rail_env.tracks import random_profile
     >>> x, z = random_profile("fra4", 1000.0, 0.25, np.random.default_rng(0))
-    >>> x[1] - x[0], len(x)
+    >>> float(x[1] - x[0]), len(x)
     (0.25, 4000)
     """
     check_spectrum(spectrum)
@@ -132,7 +132,7 @@ def random_profile(
         raise ValueError(f"dx must be in (0, {lo / 4:g}] m for wavelengths >= {lo:g} m, got {dx!r}")
     if not (math.isfinite(length) and length > 0):
         raise ValueError(f"length must be > 0 m, got {length!r}")
-    n_points = int(math.ceil(max(length, hi) / dx))
+    n_points = math.ceil(max(length, hi) / dx)
     n_points += n_points % 2
     total = n_points * dx
     k = np.arange(n_points // 2 + 1)

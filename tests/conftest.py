@@ -1,0 +1,51 @@
+"""Shared test helpers: independent references computed with SciPy, not with rail_env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+# Paper Table I, typed again here so the tests do not read the code's defaults.
+M1, M2, M3 = 8000.0, 653.75, 1500.0
+K1, C1, K2, C2, K3 = 5.8e6, 120e3, 7e6, 40e3, 100e6
+
+
+def reference_matrices() -> tuple[np.ndarray, np.ndarray]:
+    """A and b of equations (1)-(3), written out term by term from the paper."""
+    a = np.zeros((6, 6))
+    a[0, 3] = a[1, 4] = a[2, 5] = 1.0
+    # (1) m1 u1'' = -c1 (u1' - u2') - k1 (u1 - u2)
+    a[3, [0, 1, 3, 4]] = [-K1 / M1, K1 / M1, -C1 / M1, C1 / M1]
+    # (2) m2 u2'' = -c1 (u2' - u1') - c2 (u2' - u3') - k1 (u2 - u1) - k2 (u2 - u3)
+    a[4, [0, 1, 2, 3, 4, 5]] = [
+        K1 / M2,
+        -(K1 + K2) / M2,
+        K2 / M2,
+        C1 / M2,
+        -(C1 + C2) / M2,
+        C2 / M2,
+    ]
+    # (3) m3 u3'' = -c2 (u3' - u2') - k2 (u3 - u2) - k3 (u3 - t)
+    a[5, [1, 2, 4, 5]] = [K2 / M3, -(K2 + K3) / M3, C2 / M3, -C2 / M3]
+    b = np.zeros(6)
+    b[5] = K3 / M3
+    return a, b
+
+
+def exact_step_response(
+    times: np.ndarray, amplitude: float = 1.0, delay: float = 0.0
+) -> np.ndarray:
+    """Exact passive response x(t) to a track step, by the matrix exponential."""
+    a, b = reference_matrices()
+    out = np.zeros((len(times), 6))
+    for i, t in enumerate(times):
+        tau = t - delay
+        if tau > 0:
+            out[i] = amplitude * np.linalg.solve(a, (expm(a * tau) - np.eye(6)) @ b)
+    return out
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,111 @@
+import math
+
+import numpy as np
+import pytest
+
+from rail_env.actuators import HydraulicActuator, IdealActuator, LagActuator, make_actuator
+from rail_env.integrator import RK4Integrator
+from rail_env.system import SuspensionSystem
+
+
+def run(system, cmd, seconds, dt=0.001, track=None, rng=None):
+    integ = RK4Integrator(system, dt=dt)
+    z = system.initial_state()
+    forces, states = [], []
+    for k in range(round(seconds / dt)):
+        u = cmd(k) if callable(cmd) else np.full((1, system.n_commands), cmd)
+        levels = (
+            np.zeros((1, integ.n_levels))
+            if track is None
+            else track(k * dt + integ.stage_offsets)[None]
+        )
+        z = integ.step(z, u, levels).state
+        forces.append(system.forces(z, u)[0])
+        states.append(z[0].copy())
+    return np.array(forces), np.array(states)
+
+
+def test_ideal_saturates():
+    act = IdealActuator("secondary", force_max=12e3)
+    np.testing.assert_allclose(
+        act.force(np.zeros((5, 0)), np.array([-3.0, -1.0, 0.25, 1.0, 7.0])),
+        [-12e3, -12e3, 3e3, 12e3, 12e3],
+    )
+
+
+def test_ideal_zero_command_is_passive():
+    system = SuspensionSystem(actuator="ideal")
+    np.testing.assert_array_equal(system.state_matrix, system.model.state_matrix)
+
+
+def test_lag_reaches_63_percent_in_one_time_constant():
+    tau = 1.0 / 60.0
+    system = SuspensionSystem(actuator="lag", actuator_options={"time_constant": tau})
+    dt = tau / 20
+    forces, _ = run(system, 1.0, seconds=tau, dt=dt)
+    assert forces[-1, 0] / 12e3 == pytest.approx(1.0 - math.exp(-1.0), rel=1e-6)
+
+
+def test_hydraulic_force_bounded_by_supply(rng):
+    system = SuspensionSystem(placement="both", actuator="hydraulic")
+    act = system.actuators[0]
+    bound = act.supply_pressure * act.area
+    assert bound == pytest.approx(12e3)
+    cmds = rng.choice([-1.0, 1.0], size=(400, 1, 2))
+    forces, _ = run(
+        system, lambda k: cmds[k], seconds=0.4, track=lambda t: 0.02 * np.sign(np.sin(40 * t))
+    )
+    assert np.all(np.abs(forces) <= bound * (1 + 1e-12))
+    assert np.max(np.abs(forces)) > 0.9 * bound  # it does reach the supply limit
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_hydraulic_valve_step_sign_and_initial_pressure_rise(sign):
+    system = SuspensionSystem(actuator="hydraulic")
+    act = system.actuators[0]
+    dt = 1e-4
+    forces, states = run(system, sign, seconds=0.003, dt=dt)
+    assert np.all(sign * forces[5:, 0] > 0)
+    # Before the masses move, P_L' = gamma x_v sqrt(P_s) with x_v = x_max (1 - e^{-t/tau}):
+    # P_L(t) = gamma sqrt(P_s) x_max (t - tau (1 - e^{-t/tau})).
+    t = 0.001
+    tau = act.spool_time_constant
+    expected = (
+        act.flow_gain_gamma
+        * math.sqrt(act.supply_pressure)
+        * act.spool_max
+        * (t - tau * (1 - math.exp(-t / tau)))
+    )
+    assert sign * states[round(t / dt) - 1, 7] == pytest.approx(expected, rel=0.02)
+    # The force lifts the coach (positive command pushes coach and frame apart).
+    _, long_states = run(system, sign, seconds=0.2, dt=0.001)
+    assert sign * long_states[-1, 0] > 0
+
+
+def test_hydraulic_scaling_documented_values():
+    act = HydraulicActuator("secondary", force_max=12e3)
+    assert act.scale == pytest.approx(12e3 / (10.3425e6 * 3.35e-4))
+    assert act.alpha * act.scale == pytest.approx(4.515e13)
+    # no-load velocity at full spool opening and zero load pressure
+    v = (
+        act.flow_gain_gamma
+        * act.spool_max
+        * math.sqrt(act.supply_pressure)
+        / (act.alpha * act.area)
+    )
+    assert v == pytest.approx(act.no_load_velocity)
+
+
+def test_bad_actuator_inputs():
+    with pytest.raises(
+        ValueError, match=r"unknown actuator 'pneumatic'.*'ideal', 'lag', 'hydraulic'"
+    ):
+        make_actuator("pneumatic", "secondary", 1e3)
+    with pytest.raises(ValueError, match="force_max must be"):
+        IdealActuator("secondary", force_max=-1.0)
+    with pytest.raises(ValueError, match="time_constant must be"):
+        LagActuator("secondary", 1e3, time_constant=0.0)
+    with pytest.raises(ValueError, match="acts across one suspension"):
+        IdealActuator("both", 1e3)
+    with pytest.raises(ValueError, match="unknown placement"):
+        SuspensionSystem(placement="roof")

@@ -1,0 +1,158 @@
+import numpy as np
+import pytest
+
+from rail_env.comfort import (
+    WeightingFilter,
+    sperling_wz,
+    vdv,
+    weighted_rms,
+    weighting_response,
+)
+from rail_env.integrator import RK4Integrator
+from rail_env.system import SuspensionSystem
+
+# ISO 2631-1 Table 3, Wk x 1000 (REFERENCE §2).
+WK_TABLE = {
+    0.5: 418,
+    1.0: 482,
+    2.0: 531,
+    4.0: 967,
+    5.0: 1039,
+    6.3: 1054,
+    8.0: 1036,
+    10.0: 988,
+    16.0: 768,
+    31.5: 405,
+    80.0: 132,
+}
+
+
+def wb_formula(f):
+    """EN 12299 Wb, written out from its definition (REFERENCE §2)."""
+    s = 2j * np.pi * np.asarray(f, float)
+    w = lambda fr: 2 * np.pi * fr  # noqa: E731
+    q1, q2, q3, q4, k = 1 / np.sqrt(2), 0.63, 0.8, 0.8, 0.4
+    hp = s**2 / (s**2 + w(0.4) / q1 * s + w(0.4) ** 2)
+    lp = 1 / (1 + s / (q1 * w(100)) + s**2 / w(100) ** 2)
+    tr = (w(16) ** 2 / w(16) * s + w(16) ** 2) / (s**2 + w(16) / q2 * s + w(16) ** 2)
+    st = k * (s**2 / w(2.5) ** 2 + s / (q3 * w(2.5)) + 1) / (s**2 / w(4) ** 2 + s / (q4 * w(4)) + 1)
+    return np.abs(hp * lp * tr * st)
+
+
+def test_analog_wk_reproduces_iso_table():
+    for f, factor in WK_TABLE.items():
+        # the table is printed to three figures
+        assert abs(weighting_response(f, "Wk")) * 1000 == pytest.approx(factor, rel=0.004)
+
+
+def test_analog_wb_matches_definition():
+    f = np.geomspace(0.1, 100, 50)
+    np.testing.assert_allclose(np.abs(weighting_response(f, "Wb")), wb_formula(f), rtol=1e-10)
+
+
+def env_sampling_rates():
+    """The streaming filter runs at the integrator's sub-step rate for the env's periods."""
+    system = SuspensionSystem()
+    return sorted({1.0 / RK4Integrator(system, dt=dt).h for dt in (0.002, 0.005, 0.01)})
+
+
+def steady_gain(filt, f):
+    """Exact steady-state gain of the filter's own recursion: |C (zI - A)^-1 B + D|."""
+    a, b, c, d = filt.state_space()
+    z = np.exp(2j * np.pi * f / filt.fs)
+    return abs(c @ np.linalg.solve(z * np.eye(len(b)) - a, b) + d)
+
+
+def test_streaming_recursion_has_that_gain():
+    filt = WeightingFilter("Wk", 1000.0)
+    f = 5.0
+    t = np.arange(0, 25.0, 1 / filt.fs)  # 20 s settles the 0.4 Hz high-pass
+    y = filt.filter(np.sin(2 * np.pi * f * t))
+    tail = y[t > 24.0]
+    assert np.sqrt(2 * np.mean(tail**2)) == pytest.approx(steady_gain(filt, f), rel=1e-3)
+    assert steady_gain(filt, f) == pytest.approx(WK_TABLE[5.0] / 1000, rel=0.01)
+
+
+@pytest.mark.parametrize("fs", env_sampling_rates())
+def test_streaming_wk_reproduces_table_at_env_rates(fs):
+    for f, factor in WK_TABLE.items():
+        if f > 31.5:
+            continue
+        gain = steady_gain(WeightingFilter("Wk", fs), f)
+        assert gain == pytest.approx(factor / 1000, rel=0.01), f
+
+
+@pytest.mark.parametrize("fs", env_sampling_rates())
+def test_streaming_wb_matches_definition_at_env_rates(fs):
+    for f in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 31.5):
+        gain = steady_gain(WeightingFilter("Wb", fs), f)
+        assert gain == pytest.approx(wb_formula(f), rel=0.01), f
+
+
+def test_streaming_filter_refuses_low_rates():
+    with pytest.raises(ValueError, match=r"fs = 200 Hz is too low.*limit 1 %"):
+        WeightingFilter("Wk", 200.0)
+
+
+def test_streaming_batch_equals_single(rng):
+    x = rng.normal(size=(500, 3))
+    batch = WeightingFilter("Wk", 2000.0, batch_shape=(3,)).filter(x)
+    for i in range(3):
+        single = WeightingFilter("Wk", 2000.0).filter(x[:, i])
+        np.testing.assert_allclose(batch[:, i], single, rtol=1e-9, atol=1e-13)
+    filt = WeightingFilter("Wk", 2000.0, batch_shape=(3,))
+    filt.filter(x)
+    filt.reset(np.array([True, False, True]))
+    assert np.all(filt.state[[0, 2]] == 0) and np.any(filt.state[1] != 0)
+
+
+@pytest.mark.parametrize("fs", [100.0, 200.0, 1000.0])
+@pytest.mark.parametrize("f", [0.5, 1.0, 4.0, 10.0, 31.5])
+def test_weighted_rms_of_unit_sine(fs, f):
+    if f > 0.4 * fs:
+        pytest.skip("above the record's useful band")
+    t = np.arange(0, 120.0, 1 / fs)
+    a = np.sin(2 * np.pi * f * t)
+    expected = WK_TABLE.get(f, None)
+    expected = expected / 1000 if expected else abs(weighting_response(f))
+    assert weighted_rms(a, fs) == pytest.approx(expected / np.sqrt(2), rel=0.01)
+
+
+def test_vdv_of_a_sine():
+    fs, f, seconds = 500.0, 4.0, 60.0
+    t = np.arange(0, seconds, 1 / fs)
+    # integral of sin^4 over whole periods is 3T/8
+    expected = (WK_TABLE[4.0] / 1000) * (3 * seconds / 8) ** 0.25
+    assert vdv(np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=0.01)
+
+
+def test_vdv_of_a_constant_is_nearly_zero():
+    # Wk has no DC gain: a constant acceleration (e.g. gravity) carries no dose beyond
+    # the high-pass filter's start-up transient.
+    fs = 200.0
+    const = vdv(np.ones(int(60 * fs)), fs)
+    sine = vdv(np.sin(2 * np.pi * 4.0 * np.arange(0, 60, 1 / fs)), fs)
+    assert const < 0.5 * sine
+
+
+@pytest.mark.parametrize("f", [1.0, 3.0, 8.0])
+def test_sperling_of_a_sine(f):
+    fs, amp = 200.0, 0.3  # m/s²
+    t = np.arange(0, 60.0, 1 / fs)
+    b = 0.588 * np.sqrt(
+        (1.911 * f**2 + (0.25 * f**2) ** 2)
+        / ((1 - 0.277 * f**2) ** 2 + (1.563 * f - 0.0368 * f**3) ** 2)
+    )
+    expected = ((100 * amp) ** 2 / 2 * b**2) ** (1 / 6.67)
+    assert sperling_wz(amp * np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=0.01)
+
+
+def test_comfort_bad_inputs():
+    with pytest.raises(ValueError, match=r"unknown weighting 'Wz'.*'Wk', 'Wb'"):
+        weighted_rms(np.ones(10), 100.0, "Wz")
+    with pytest.raises(ValueError, match="NaN"):
+        weighted_rms(np.array([0.0, np.nan, 1.0]), 100.0)
+    with pytest.raises(ValueError, match="fs must be"):
+        vdv(np.ones(10), 0.0)
+    with pytest.raises(ValueError, match="1-D"):
+        sperling_wz(np.ones((3, 3)), 100.0)

@@ -1,0 +1,178 @@
+import numpy as np
+import pytest
+from conftest import exact_step_response, reference_matrices
+
+from rail_env.integrator import RK4Integrator
+from rail_env.params import BogieParams
+from rail_env.system import SuspensionSystem
+from rail_env.tracks import StepTrack
+
+
+def simulate_step(integ, amplitude=1.0, step_time=0.0, seconds=3.0, cmd=0.0):
+    track = StepTrack(amplitude, step_time)
+    n = round(seconds / integ.dt)
+    z = integ.system.initial_state()
+    w = integ.initial_filter_state()
+    u = np.full((1, integ.system.n_commands), cmd)
+    out = np.zeros((n + 1, z.shape[1]))
+    out[0] = z[0]
+    for k in range(n):
+        res = integ.step_track(z, u, k * integ.dt, track, w)
+        z, w = res.state, res.filter_state
+        out[k + 1] = z[0]
+    return np.arange(n + 1) * integ.dt, out
+
+
+def passive():
+    return SuspensionSystem(placement="secondary", actuator="ideal")
+
+
+def step_error(substeps, dt=0.005):
+    t, x = simulate_step(RK4Integrator(passive(), dt, substeps))
+    return np.max(np.abs(x[:, :3] - exact_step_response(t)[:, :3]))
+
+
+def test_default_substep_matches_matrix_exponential():
+    assert step_error(None) <= 1e-5
+
+
+def test_plain_rk4_at_1ms_errs_as_reference_says():
+    # REFERENCE: plain RK4 at a 1 ms sub-step errs by about 2.6e-4 on the unit step.
+    assert step_error(5) == pytest.approx(2.6e-4, rel=0.1)
+
+
+def test_fourth_order():
+    ratio = step_error(5) / step_error(10)
+    assert 13.0 < ratio < 19.0
+
+
+def test_control_step_map_equals_textbook_rk4():
+    """The precomputed control-step map against RK4 written out here, step by step."""
+    a, b = reference_matrices()
+    dt, substeps = 0.005, 7
+    h = dt / substeps
+    integ = RK4Integrator(passive(), dt, substeps)
+
+    def level(t):  # a smooth track, evaluated at the stage times
+        return 0.01 * np.sin(2 * np.pi * 3.0 * t) + 0.004 * np.cos(2 * np.pi * 17.0 * t)
+
+    x_ref = np.zeros(6)
+    z = np.zeros((1, 6))
+    for k in range(40):
+        t0 = k * dt
+        for j in range(substeps):
+            t = t0 + j * h
+            f = lambda x, tt: a @ x + b * level(tt)  # noqa: E731
+            k1 = f(x_ref, t)
+            k2 = f(x_ref + h / 2 * k1, t + h / 2)
+            k3 = f(x_ref + h / 2 * k2, t + h / 2)
+            k4 = f(x_ref + h * k3, t + h)
+            x_ref = x_ref + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        z = integ.step(z, np.zeros((1, 1)), level(t0 + integ.stage_offsets)[None]).state
+        np.testing.assert_allclose(z[0], x_ref, rtol=1e-9, atol=1e-15)
+
+
+def test_reference_peaks_and_settling_times():
+    # REFERENCE §1, exact figures for a unit step.
+    integ = RK4Integrator(passive(), dt=0.0005)
+    t, x = simulate_step(integ, seconds=3.0)
+    expected = {  # mass: (peak, time of peak, 2 % settling, 5 % settling)
+        0: (1.726, 0.147, 1.481, 1.152),
+        1: (1.397, 0.137, 1.291, 0.829),
+        2: (1.783, 0.012, 0.334, 0.205),
+    }
+    for mass, (peak, t_peak, ts2, ts5) in expected.items():
+        u = x[:, mass]
+        assert u.max() == pytest.approx(peak, abs=1.5e-3)
+        assert t[np.argmax(u)] == pytest.approx(t_peak, abs=1.5e-3)
+        for band, ts in ((0.02, ts2), (0.05, ts5)):
+            outside = np.nonzero(np.abs(u - 1.0) > band)[0]
+            assert t[outside[-1] + 1] == pytest.approx(ts, abs=2e-3)
+
+
+@pytest.mark.parametrize("step_time", [0.01234, 0.0125, 0.015])
+def test_step_inside_or_on_a_substep_is_integrated_accurately(step_time):
+    integ = RK4Integrator(passive(), dt=0.005)
+    t, x = simulate_step(integ, step_time=step_time, seconds=1.0)
+    exact = exact_step_response(t, delay=step_time)
+    assert np.max(np.abs(x[:, :3] - exact[:, :3])) <= 1e-5
+
+
+def test_linearity(rng):
+    system = SuspensionSystem(placement="both", actuator="lag")
+    integ = RK4Integrator(system, dt=0.005)
+    levels = rng.normal(size=(50, integ.n_levels)) * 1e-3
+    cmds = rng.uniform(-0.4, 0.4, size=(50, 2))
+
+    def run(scale):
+        z = system.initial_state()
+        for lv, u in zip(levels, cmds, strict=True):
+            z = integ.step(z, scale * u[None], scale * lv[None]).state
+        return z
+
+    np.testing.assert_allclose(run(2.0), 2.0 * run(1.0), rtol=1e-10, atol=1e-18)
+
+
+def test_undamped_unforced_system_conserves_energy():
+    params = BogieParams(secondary_damping=0.0, primary_damping=0.0)
+    system = SuspensionSystem(params=params)
+    integ = RK4Integrator(system, dt=0.005)
+    m = np.diag([params.coach_mass, params.frame_mass, params.wheelset_mass])
+    k = system.model.stiffness_matrix
+
+    def energy(z):
+        u, v = z[0, :3], z[0, 3:6]
+        return 0.5 * v @ m @ v + 0.5 * u @ k @ u
+
+    z = np.array([[0.01, -0.005, 0.002, 0.0, 0.1, -0.2]])
+    e0 = energy(z)
+    levels = np.zeros((1, integ.n_levels))
+    for _ in range(round(10.0 / integ.dt)):
+        z = integ.step(z, np.zeros((1, 1)), levels).state
+    # RK4 dissipates O((omega h)^6) per step: tiny at the default sub-step.
+    assert abs(energy(z) - e0) / e0 < 1e-4
+
+
+def test_batch_equals_single(rng):
+    system = SuspensionSystem(placement="secondary", actuator="hydraulic")
+    integ = RK4Integrator(system, dt=0.005)
+    n = 4
+    levels = rng.normal(size=(20, n, integ.n_levels)) * 1e-3
+    cmds = rng.uniform(-1, 1, size=(20, n, 1))
+    z_batch = system.initial_state(n)
+    w_batch = integ.initial_filter_state(n)
+    for lv, u in zip(levels, cmds, strict=True):
+        res = integ.step(z_batch, u, lv, w_batch)
+        z_batch, w_batch = res.state, res.filter_state
+    for i in range(n):
+        z, w = system.initial_state(), integ.initial_filter_state()
+        for lv, u in zip(levels, cmds, strict=True):
+            res = integ.step(z, u[i : i + 1], lv[i : i + 1], w)
+            z, w = res.state, res.filter_state
+        np.testing.assert_allclose(z, z_batch[i : i + 1], rtol=1e-12, atol=1e-12)
+
+
+def test_default_substep_is_derived_from_fastest_eigenvalue():
+    system = passive()
+    integ = RK4Integrator(system, dt=0.01)
+    lam = np.max(np.abs(np.linalg.eigvals(reference_matrices()[0])))
+    assert lam * integ.h <= 0.07
+    assert lam * (integ.dt / (integ.substeps - 1)) > 0.07  # and not needlessly small
+
+
+@pytest.mark.parametrize("substeps", [1, 2])
+def test_inaccurate_substep_rejected(substeps):
+    with pytest.raises(ValueError, match=r"too long for the fastest eigenvalue.*substeps >= \d+"):
+        RK4Integrator(passive(), dt=0.01, substeps=substeps)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf")])
+def test_bad_dt(dt):
+    with pytest.raises(ValueError, match="dt must be"):
+        RK4Integrator(passive(), dt=dt)
+
+
+@pytest.mark.parametrize("substeps", [0, -3, 2.5, True])
+def test_bad_substeps(substeps):
+    with pytest.raises(ValueError, match="substeps must be an integer"):
+        RK4Integrator(passive(), dt=0.005, substeps=substeps)

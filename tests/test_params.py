@@ -1,0 +1,72 @@
+import dataclasses
+import math
+
+import pytest
+
+from rail_env.params import BogieParams, SuspensionLimits
+
+
+def test_defaults_are_table_one():
+    p = BogieParams()
+    assert (p.coach_mass, p.frame_mass, p.wheelset_mass) == (8000.0, 653.75, 1500.0)
+    assert (p.secondary_stiffness, p.secondary_damping) == (5.8e6, 120e3)
+    assert (p.primary_stiffness, p.primary_damping, p.contact_stiffness) == (7e6, 40e3, 100e6)
+
+
+def test_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        BogieParams().coach_mass = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    "field",
+    [
+        "coach_mass",
+        "frame_mass",
+        "wheelset_mass",
+        "secondary_stiffness",
+        "primary_stiffness",
+        "contact_stiffness",
+    ],
+)
+@pytest.mark.parametrize("value", [0.0, -1.0])
+def test_non_positive_mass_or_stiffness_names_field(field, value):
+    with pytest.raises(ValueError, match=rf"{field} must be > 0 .*got {value}"):
+        BogieParams(**{field: value})
+
+
+@pytest.mark.parametrize("field", ["secondary_damping", "primary_damping"])
+def test_negative_damping_rejected_zero_allowed(field):
+    with pytest.raises(ValueError, match=rf"{field} must be >= 0"):
+        BogieParams(**{field: -5.0})
+    assert getattr(BogieParams(**{field: 0.0}), field) == 0.0
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_rejected(value):
+    with pytest.raises(ValueError, match="coach_mass must be finite"):
+        BogieParams(coach_mass=value)
+
+
+def test_non_number_rejected():
+    with pytest.raises(TypeError, match="frame_mass must be a real number"):
+        BogieParams(frame_mass="653")  # type: ignore[arg-type]
+
+
+def test_replace_validates():
+    assert BogieParams().replace(coach_mass=10000.0).coach_mass == 10000.0
+    with pytest.raises(ValueError, match="coach_mass"):
+        BogieParams().replace(coach_mass=-1.0)
+
+
+def test_limits_defaults_plausible_and_validated():
+    lim = SuspensionLimits()
+    p = BogieParams()
+    # clearance exceeds the static deflection of each suspension
+    assert lim.secondary_clearance > p.coach_mass * 9.81 / p.secondary_stiffness
+    assert lim.primary_clearance > (p.coach_mass + p.frame_mass) * 9.81 / p.primary_stiffness
+    assert lim.force_max("both") == (lim.secondary_force_max, lim.primary_force_max)
+    with pytest.raises(ValueError, match="secondary_clearance must be > 0"):
+        SuspensionLimits(secondary_clearance=0.0)
+    with pytest.raises(ValueError, match="unknown placement 'roof'"):
+        lim.force_max("roof")

@@ -1,0 +1,22 @@
+"""The README's library example must run as printed."""
+
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def test_readme_library_example_runs(capsys):
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert blocks, "README has no python example"
+    for code in blocks:
+        exec(compile(code, str(README), "exec"), {})
+    assert "weighted RMS coach acceleration" in capsys.readouterr().out
+
+
+def test_demo_reproduces_paper_step(capsys):
+    from rail_env.demo import main
+
+    main([])
+    out = capsys.readouterr().out
+    assert "coach" in out and "1.726" in out

@@ -1,0 +1,145 @@
+import itertools
+
+import numpy as np
+import pytest
+from scipy import signal
+from scipy.integrate import quad
+
+from rail_env.tracks import (
+    SPECTRA,
+    BumpTrack,
+    ProfileTrack,
+    RandomTrack,
+    StepTrack,
+    psd,
+    random_profile,
+)
+
+# REFERENCE §3 (computed independently): RMS over the band, mm.
+FRA_RMS_MM = {"fra1": 29.0, "fra2": 21.9, "fra3": 16.3, "fra4": 12.2, "fra5": 9.2, "fra6": 7.3}
+GERMAN_RMS_MM = {"german-low": 2.9, "german-high": 4.7}
+
+
+@pytest.mark.parametrize(("spectrum", "rms_mm"), [*FRA_RMS_MM.items(), *GERMAN_RMS_MM.items()])
+def test_psd_band_rms_matches_reference(spectrum, rms_mm):
+    lo, hi = (1.5, 305.0) if spectrum.startswith("fra") else (3.0, 150.0)
+    var, _ = quad(lambda n: float(psd(spectrum, n)), 1 / hi, 1 / lo, limit=500)
+    assert 1e3 * np.sqrt(var) == pytest.approx(rms_mm, abs=0.06)
+
+
+def test_german_spectrum_converted_from_rad_per_m():
+    n = 0.1
+    omega = 2 * np.pi * n
+    s = 1.080e-6 * 0.8246**2 / ((omega**2 + 0.0206**2) * (omega**2 + 0.8246**2))
+    assert psd("german-high", n) == pytest.approx(2 * np.pi * s, rel=1e-12)
+
+
+@pytest.mark.parametrize("spectrum", ["fra4", "german-high"])
+def test_random_profile_welch_matches_psd(spectrum):
+    lo, hi = (1.524, 304.8) if spectrum.startswith("fra") else (3.0, 150.0)
+    dx = 0.1
+    _x, z = random_profile(spectrum, 200_000.0, dx, np.random.default_rng(7))
+    nperseg = int(2 * hi / dx) * 4
+    n, g = signal.welch(z, fs=1 / dx, nperseg=nperseg, window="hann")
+    # Interior of the band (avoid the edges where Welch's window smears the cut).
+    sel = (n > 3 / hi) & (n < 0.7 / lo)
+    ratio = g[sel] / psd(spectrum, n[sel])
+    assert np.median(ratio) == pytest.approx(1.0, abs=0.05)
+    # Averaged over octave-wide groups, each within 20 %.
+    edges = np.geomspace(n[sel][0], n[sel][-1], 8)
+    for a, b in itertools.pairwise(edges):
+        group = (n[sel] >= a) & (n[sel] < b)
+        assert np.mean(ratio[group]) == pytest.approx(1.0, rel=0.2)
+    # and the variance matches the integral of the target over the band
+    var, _ = quad(lambda k: float(psd(spectrum, k)), 1 / hi, 1 / lo, limit=500)
+    assert np.var(z) == pytest.approx(var, rel=0.05)
+
+
+def test_random_profile_seeded():
+    a = random_profile("fra5", 500.0, 0.25, np.random.default_rng(3))[1]
+    b = random_profile("fra5", 500.0, 0.25, np.random.default_rng(3))[1]
+    c = random_profile("fra5", 500.0, 0.25, np.random.default_rng(4))[1]
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_random_track_resampled_at_speed():
+    rng = np.random.default_rng(0)
+    track = RandomTrack("german-low", speed=25.0, duration=4.0, rng=rng)
+    t = np.linspace(0, 4.0, 333)
+    np.testing.assert_allclose(
+        track.level(t), np.interp(25.0 * t, track.distance, track.levels), atol=1e-15
+    )
+    assert track.level(np.array([0.0]))[0] == 0.0  # starts level
+    assert track.distance[-1] >= 100.0
+
+
+def test_step_semantics():
+    track = StepTrack(0.01, 0.5)
+    np.testing.assert_array_equal(
+        track.level(np.array([0.0, 0.4999, 0.5, 1.0])), [0, 0, 0.01, 0.01]
+    )
+    assert track.level(np.array([0.5]), left=True)[0] == 0.0
+    assert track.breakpoints == (0.5,)
+    assert StepTrack(1.0).level(np.array([0.0]))[0] == 1.0  # the paper's unit step at t = 0
+
+
+def test_bump_shape_and_timing():
+    track = BumpTrack(height=-0.02, length=4.0, speed=20.0, start=10.0)
+    t_start, t_mid, t_end = 10.0 / 20.0, 12.0 / 20.0, 14.0 / 20.0
+    lv = track.level(np.array([0.0, t_start, t_mid, t_end, 1.0]))
+    np.testing.assert_allclose(lv, [0.0, 0.0, -0.02, 0.0, 0.0], atol=1e-15)
+    # raised cosine: a quarter of the way along it is at half depth
+    assert track.level(np.array([(10.0 + 1.0) / 20.0]))[0] == pytest.approx(-0.01)
+
+
+def write(tmp_path, text):
+    path = tmp_path / "profile.csv"
+    path.write_text(text)
+    return path
+
+
+def test_profile_csv_round_trip(tmp_path):
+    path = write(tmp_path, "distance,level\n0,0\n1,0.002\n3,-0.001\n")
+    track = ProfileTrack.from_csv(path, speed=2.0)
+    np.testing.assert_allclose(
+        track.level(np.array([0.0, 0.25, 1.0, 2.0])), [0, 0.001, 0.0005, -0.001]
+    )
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("distance,height\n0,0\n1,0\n", r"profile.csv:1: missing column\(s\) \['level'\]"),
+        ("distance,level\n0,0\n1,abc\n", r"profile.csv:3: expected numbers"),
+        ("distance,level\n0,0\n2,0\n1,0\n", r"profile.csv:4: distance 1.0 does not increase"),
+        ("distance,level\n0,0\n1,nan\n", r"profile.csv:3: non-finite"),
+        ("distance,level\n0,0\n1\n", r"profile.csv:3: expected numbers"),
+        ("", r"profile.csv:1: empty file"),
+        ("distance,level\n0,0\n", r"at least 2 data rows"),
+    ],
+)
+def test_malformed_profile_names_file_and_line(tmp_path, text, match):
+    with pytest.raises(ValueError, match=match):
+        ProfileTrack.from_csv(write(tmp_path, text), speed=10.0)
+
+
+def test_missing_profile_file(tmp_path):
+    with pytest.raises(ValueError, match="cannot open profile file"):
+        ProfileTrack.from_csv(tmp_path / "nope.csv", speed=10.0)
+
+
+def test_bad_track_inputs():
+    with pytest.raises(ValueError, match=r"unknown spectrum 'fra7'.*fra1"):
+        psd("fra7", 0.1)
+    assert len(SPECTRA) == 8
+    with pytest.raises(ValueError, match="dx must be"):
+        random_profile("fra4", 100.0, 1.0, np.random.default_rng())
+    with pytest.raises(TypeError, match="Generator"):
+        random_profile("fra4", 100.0, 0.1, 42)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="speed must be > 0"):
+        BumpTrack(speed=-1.0)
+    with pytest.raises(ValueError, match="step_time must be >= 0"):
+        StepTrack(0.01, -1.0)
+    with pytest.raises(ValueError, match="amplitude must be a finite"):
+        StepTrack(float("nan"))
