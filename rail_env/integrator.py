@@ -34,6 +34,9 @@ from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
 MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
+# Bump-stop contact is checked on the strokes at sub-step ends this far apart at most:
+# a contact lasts at least half a period of the stop mode (~10 ms), so none is missed.
+STROKE_CHECK_SPACING = 1e-3  # s
 
 
 class TrackLike(Protocol):
@@ -51,6 +54,7 @@ class StepResult:
     state: NDArray[np.float64]  # (N, n)
     filter_state: NDArray[np.float64]  # (N, n_filter)
     weighted_accel: NDArray[np.float64]  # (N,) weighted coach accel at the end, m/s²
+    strokes: NDArray[np.float64] | None = None  # (N, 2 x checks) when recorded
 
 
 def default_substeps(dt: float, fastest_rate: float) -> int:
@@ -122,6 +126,12 @@ class RK4Integrator:
             self.filter_matrices = (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
         self.weighting = weighting
         self.n_filter = self.filter_matrices[0].shape[0]
+        self._clearance = np.array([g[2] for g in system.stop_geometry])
+        self.stroke_check_every = max(1, min(substeps, int(STROKE_CHECK_SPACING / h)))
+        while substeps % self.stroke_check_every:
+            self.stroke_check_every -= 1
+        n_checks = 1 + substeps // self.stroke_check_every  # the start, then every few
+        self._inverse_clearance = np.tile(1.0 / self._clearance, n_checks)
         self._map = None if not system.is_linear else self._build_map()
 
     # -- the one sub-step routine -------------------------------------------------
@@ -134,31 +144,38 @@ class RK4Integrator:
         l1: NDArray,
         cmd: NDArray,
         drive: NDArray,
-        nonlinear: bool,
+        stops: bool,
     ) -> NDArray:
-        """One classical RK4 step of length ``h``; ``drive = cmd @ B_u.T`` precomputed."""
-        a_t = self.system.state_matrix.T
-        b_t = self.system.track_vector
+        """One classical RK4 step of length ``h``; ``drive = cmd @ B_u.T`` precomputed.
+
+        The actuators' nonlinearity is always applied; the bump stops only if ``stops``.
+        """
+        system = self.system
+        a_t = system.state_matrix.T
+        b_t = system.track_vector
+        nonlinear = not system.is_linear or stops
 
         def f(x: NDArray, level: NDArray) -> NDArray:
             dx = x @ a_t + level[:, None] * b_t + drive
-            return self.system.add_nonlinear(dx, x) if nonlinear else dx
+            return system.add_nonlinear(dx, x, stops) if nonlinear else dx
 
         k1 = f(z, l0)
         k2 = f(z + (0.5 * h) * k1, lm)
         k3 = f(z + (0.5 * h) * k2, lm)
         k4 = f(z + h * k3, l1)
         z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return self.system.clip_state(z) if nonlinear else z
+        return system.clip_state(z) if nonlinear else z
 
     def _sample_filter(
-        self, w: NDArray, z: NDArray, level: NDArray, drive: NDArray
+        self, w: NDArray, z: NDArray, level: NDArray, drive: NDArray, stops: bool
     ) -> tuple[NDArray, NDArray]:
         """Feed the coach acceleration at this instant to the weighting filter."""
         fa, fb, fc, fd = self.filter_matrices
         s = self.system
         accel = z @ s.state_matrix[COACH_ACCEL_ROW] + level * s.track_vector[COACH_ACCEL_ROW]
         accel = accel + drive[:, COACH_ACCEL_ROW]
+        if stops:
+            accel = accel + s.stop_forces(z)[:, 0] / s.params.coach_mass
         y = w @ fc + fd * accel
         return w @ fa.T + accel[:, None] * fb, y
 
@@ -168,17 +185,28 @@ class RK4Integrator:
         w: NDArray,
         cmd: NDArray,
         pieces: list[list[tuple[float, NDArray, NDArray, NDArray]]],
-        nonlinear: bool,
+        stops: bool,
+        record_strokes: bool = False,
     ) -> StepResult:
-        """Integrate sub-step by sub-step; each sub-step is a list of (h, l0, lm, l1) pieces."""
+        """Integrate sub-step by sub-step; each sub-step is a list of (h, l0, lm, l1) pieces.
+
+        ``stops``: apply the bump-stop forces. ``record_strokes``: keep the strokes at
+        the start and every ``stroke_check_every`` sub-steps, for contact detection.
+        """
         drive = cmd @ self.system.command_matrix.T
         y = np.zeros(z.shape[0])
-        for sub in pieces:
+        strokes = [self.system.strokes(z)] if record_strokes else []
+        for j, sub in enumerate(pieces):
             for h, l0, lm, l1 in sub:
-                z = self._substep(z, h, l0, lm, l1, cmd, drive, nonlinear)
+                z = self._substep(z, h, l0, lm, l1, cmd, drive, stops)
             if self.n_filter:
-                w, y = self._sample_filter(w, z, sub[-1][3], drive)
-        return StepResult(z, w, y)
+                w, y = self._sample_filter(w, z, sub[-1][3], drive, stops)
+            if record_strokes and (j + 1) % self.stroke_check_every == 0:
+                strokes.append(self.system.strokes(z))
+        result = StepResult(z, w, y)
+        if record_strokes:
+            result.strokes = np.concatenate(strokes, axis=1)
+        return result
 
     def _regular_pieces(self, levels: NDArray) -> list[list[tuple[float, NDArray, ...]]]:
         return [
@@ -192,9 +220,13 @@ class RK4Integrator:
         basis = np.eye(n + nf + nl + m)
         z, w = basis[:, :n], basis[:, n : n + nf]
         levels, cmd = basis[:, n + nf : n + nf + nl], basis[:, n + nf + nl :]
-        res = self._run(z, w, cmd, self._regular_pieces(levels), nonlinear=False)
-        # Columns: inputs; rows: [z_next, w_next, y].
-        return np.hstack([res.state, res.filter_state, res.weighted_accel[:, None]]).T.copy()
+        stops = self.system.bump_stops
+        res = self._run(z, w, cmd, self._regular_pieces(levels), False, record_strokes=stops)
+        # Columns: inputs; rows: [z_next, w_next, y, strokes (start and checks) if stops].
+        outputs = [res.state, res.filter_state, res.weighted_accel[:, None]]
+        if stops:
+            outputs.append(res.strokes)
+        return np.hstack(outputs).T.copy()
 
     # -- public API ----------------------------------------------------------------
     def initial_filter_state(self, batch: int = 1) -> NDArray[np.float64]:
@@ -224,11 +256,59 @@ class RK4Integrator:
         cmd = np.clip(cmd, -1.0, 1.0)
         if w is None:
             w = self.initial_filter_state(z.shape[0])
-        if self._map is not None:
-            out = np.hstack([z, w, levels, cmd]) @ self._map.T
-            n, nf = self.system.n_states, self.n_filter
-            return StepResult(out[:, :n], out[:, n : n + nf], out[:, n + nf])
-        return self._run(z, w, cmd, self._regular_pieces(levels), nonlinear=True)
+        stops = self.system.bump_stops
+        if self._map is None:
+            # Hydraulics: stage by stage, without the stops unless a stroke reaches one.
+            result = self._run(z, w, cmd, self._regular_pieces(levels), False, stops)
+            if stops:
+                rows = self.touched_rows(result.strokes)
+                if rows.size:
+                    redo = self.step_nonlinear(z[rows], cmd[rows], levels[rows], w[rows])
+                    result.state[rows] = redo.state
+                    result.filter_state[rows] = redo.filter_state
+                    result.weighted_accel[rows] = redo.weighted_accel
+            return result
+        out = np.hstack([z, w, levels, cmd]) @ self._map.T
+        n, nf = self.system.n_states, self.n_filter
+        result = StepResult(out[:, :n], out[:, n : n + nf], out[:, n + nf])
+        if stops:
+            rows = self.touched_rows(out[:, n + nf + 1 :])
+            if rows.size:
+                redo = self.step_nonlinear(z[rows], cmd[rows], levels[rows], w[rows])
+                result.state[rows] = redo.state
+                result.filter_state[rows] = redo.filter_state
+                result.weighted_accel[rows] = redo.weighted_accel
+        return result
+
+    @property
+    def map(self) -> NDArray[np.float64] | None:
+        """Control-step map of a linear system: ``[z, w, levels, cmd] -> [z', w', y, strokes]``.
+
+        ``y`` is the weighted coach acceleration at the end of the step; ``strokes`` are
+        the two strokes at every ``stroke_check_every``-th sub-step end (bump stops only).
+        None for a nonlinear system.
+        """
+        return self._map
+
+    @property
+    def n_stroke_checks(self) -> int:
+        """Number of stroke values recorded per step for contact detection."""
+        return self._inverse_clearance.size
+
+    @property
+    def inverse_clearance(self) -> NDArray[np.float64]:
+        """1 / clearance for each recorded stroke value (contact when the product > 1)."""
+        return self._inverse_clearance
+
+    def touched_rows(self, strokes: NDArray) -> NDArray[np.intp]:
+        """Rows whose recorded strokes (start and checks) pass a clearance."""
+        ratio = np.abs(strokes[:, : self._inverse_clearance.size]) * self._inverse_clearance
+        return np.nonzero(ratio.max(axis=1) > 1.0)[0]
+
+    def step_nonlinear(self, z: NDArray, cmd: NDArray, levels: NDArray, w: NDArray) -> StepResult:
+        """Stage-by-stage RK4 with every nonlinearity (hydraulics, bump stops)."""
+        stops = self.system.bump_stops
+        return self._run(z, w, np.clip(cmd, -1.0, 1.0), self._regular_pieces(levels), stops)
 
     def has_breakpoint(self, track: TrackLike, t0: float) -> bool:
         """Whether a discontinuity of ``track`` falls in ``(t0, t0 + dt]``."""
@@ -271,4 +351,4 @@ class RK4Integrator:
                     for lo, hi in itertools.pairwise(cuts)
                 ]
             )
-        return self._run(z, w, cmd, pieces, nonlinear=not self.system.is_linear)
+        return self._run(z, w, cmd, pieces, stops=self.system.bump_stops)

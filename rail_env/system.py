@@ -38,6 +38,11 @@ class SuspensionSystem:
         Gives each actuator's force limit.
     actuator_options : dict, optional
         Extra keyword arguments of the actuator class (e.g. ``time_constant``).
+    bump_stops : bool
+        Model the bump stops: once a suspension's stroke exceeds its clearance
+        (``limits``), a spring of ``limits.bump_stop_stiffness`` pushes back. This is
+        the only nonlinearity of the mechanics; the integrator's fast linear path is
+        exact while no stop is touched and falls back to stage-by-stage RK4 when one is.
 
     Examples
     --------
@@ -54,6 +59,7 @@ class SuspensionSystem:
         actuator: str = "ideal",
         limits: SuspensionLimits | None = None,
         actuator_options: dict[str, float] | None = None,
+        bump_stops: bool = False,
     ) -> None:
         self.params = params if params is not None else BogieParams()
         self.limits = limits if limits is not None else SuspensionLimits()
@@ -73,11 +79,21 @@ class SuspensionSystem:
             start += act.n_states
         self.n_states = start
         self.n_commands = len(self.actuators)
+        self.bump_stops = bool(bump_stops)
+        # (upper mass, lower mass, clearance) of the secondary and the primary suspension.
+        self.stop_geometry = (
+            (0, 1, self.limits.secondary_clearance),
+            (1, 2, self.limits.primary_clearance),
+        )
+        masses = (self.params.coach_mass, self.params.frame_mass, self.params.wheelset_mass)
+        self._inv_mass = tuple(1.0 / m for m in masses)
         self._nonlinear = [
             (act, sl)
             for act, sl in zip(self.actuators, self.actuator_slices, strict=True)
             if not act.is_linear
         ]
+        self._masses = np.array(masses)
+        self._stop_distribution = np.array([[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]])
         self._build()
 
     def _build(self) -> None:
@@ -122,13 +138,35 @@ class SuspensionSystem:
         """z' for states ``(N, n)``, track levels ``(N,)`` and clipped commands ``(N, m)``."""
         dz = z @ self.state_matrix.T + track_level[:, None] * self.track_vector
         dz += cmd @ self.command_matrix.T
-        return self.add_nonlinear(dz, z)
+        return self.add_nonlinear(dz, z, self.bump_stops)
 
-    def add_nonlinear(self, dz: NDArray, z: NDArray) -> NDArray:
-        """Add g(z) to the linear rates ``dz`` (in place)."""
+    def add_nonlinear(self, dz: NDArray, z: NDArray, stops: bool = True) -> NDArray:
+        """Add g(z) to the linear rates ``dz`` (in place); the bump stops only if ``stops``."""
         for act, sl in self._nonlinear:
             act.add_nonlinear_rate(dz[:, sl], z[:, sl])
+        if stops and self.bump_stops:
+            forces = self.stop_forces(z)
+            for k, (upper, lower, _) in enumerate(self.stop_geometry):
+                dz[:, 3 + upper] += forces[:, k] * self._inv_mass[upper]
+                dz[:, 3 + lower] -= forces[:, k] * self._inv_mass[lower]
         return dz
+
+    def strokes(self, z: ArrayLike) -> NDArray[np.float64]:
+        """Secondary (coach - frame) and primary (frame - wheel) strokes, m, ``(..., 2)``."""
+        z = np.asarray(z)
+        return np.stack([z[..., 0] - z[..., 1], z[..., 1] - z[..., 2]], axis=-1)
+
+    def stop_penetration(self, z: ArrayLike) -> NDArray[np.float64]:
+        """Signed depth beyond each suspension's clearance, m, ``(..., 2)`` (0 if clear)."""
+        s = self.strokes(z)
+        clearance = np.array([g[2] for g in self.stop_geometry])
+        return np.sign(s) * np.maximum(np.abs(s) - clearance, 0.0)
+
+    def stop_forces(self, z: ArrayLike) -> NDArray[np.float64]:
+        """Bump-stop force across each suspension, N (+ pushes the masses apart)."""
+        if not self.bump_stops:
+            return np.zeros((*np.shape(z)[:-1], 2))
+        return -self.limits.bump_stop_stiffness * self.stop_penetration(z)
 
     def clip_state(self, z: NDArray) -> NDArray:
         """Project actuator states into their physical range (in place)."""
@@ -143,9 +181,14 @@ class SuspensionSystem:
     def accelerations(self, z: ArrayLike, cmd: ArrayLike, track_level: ArrayLike) -> NDArray:
         """``[u1'', u2'', u3'']``, m/s², shape ``(..., 3)``."""
         z = np.asarray(z, dtype=float)
-        return self.model.accelerations(
+        acc = self.model.accelerations(
             z[..., :N_STATE], self.forces(z, cmd), track_level, self.placement
         )
+        return acc + self.stop_accelerations(z) if self.bump_stops else acc
+
+    def stop_accelerations(self, z: ArrayLike) -> NDArray[np.float64]:
+        """Part of ``[u1'', u2'', u3'']`` due to the bump stops, m/s², ``(..., 3)``."""
+        return self.stop_forces(z) @ (self._stop_distribution / self._masses[:, None]).T
 
     def initial_state(self, batch: int = 1) -> NDArray[np.float64]:
         """Static equilibrium on a level track (all zeros), shape ``(batch, n)``."""

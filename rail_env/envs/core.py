@@ -1,0 +1,503 @@
+"""The batched simulation behind both envs: N bogies, their tracks, observations and rewards.
+
+:class:`QuarterBogieEnv` is this with N = 1 and :class:`QuarterBogieVectorEnv` with N
+bogies, so a batched run and N single runs with the same seeds follow the same
+arithmetic. Randomness enters only through the per-env generators the caller passes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.actuators import check_actuator
+from rail_env.comfort import check_weighting
+from rail_env.integrator import RK4Integrator
+from rail_env.model import check_placement
+from rail_env.params import BogieParams, SuspensionLimits
+from rail_env.reward import PENETRATION_REF, TERMS, RewardWeights, normalisers, term_matrix
+from rail_env.scenarios import TrackOptions, check_track_kind, make_track
+from rail_env.system import SuspensionSystem
+
+OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
+
+# Observation scales (typical magnitudes on a typical track; see the env docstring).
+VELOCITY_SCALE = 0.05  # m/s
+COACH_ACCEL_SCALE = 0.5  # m/s²
+FRAME_ACCEL_SCALE = 2.0  # m/s²
+STROKE_SCALE_FRACTION = 0.1  # of the clearance
+RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
+
+# randomize_params ranges.
+COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
+SPRING_DAMPER_SPREAD = 0.10  # +-10 % on every stiffness and damping
+_SPREAD_FIELDS = (
+    "secondary_stiffness",
+    "secondary_damping",
+    "primary_stiffness",
+    "primary_damping",
+    "contact_stiffness",
+)
+
+LEVEL_CHUNK_STEPS = 64  # control steps of track levels computed at once per env
+OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Validated settings shared by the single and the vector env (see the env docstring)."""
+
+    placement: str = "secondary"
+    actuator: str = "ideal"
+    track: str = "mixed"
+    track_options: TrackOptions = field(default_factory=TrackOptions)
+    dt: float = 0.01
+    episode_seconds: float = 10.0
+    observation: str = "sensors"
+    weighting: str = "Wk"
+    reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    params: BogieParams = field(default_factory=BogieParams)
+    limits: SuspensionLimits = field(default_factory=SuspensionLimits)
+    randomize_params: bool = False
+    bump_stops: bool = True
+    substeps: int | None = None
+    actuator_options: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_placement(self.placement)
+        check_actuator(self.actuator)
+        check_track_kind(self.track)
+        check_weighting(self.weighting)
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(
+                f"unknown observation {self.observation!r}; "
+                f"valid observations: {list(OBSERVATIONS)}"
+            )
+        for name in ("dt", "episode_seconds"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
+        if self.episode_seconds < self.dt:
+            raise ValueError(
+                f"episode_seconds ({self.episode_seconds}) must be at least one dt ({self.dt})"
+            )
+        if not isinstance(self.params, BogieParams):
+            raise TypeError(f"params must be a BogieParams, got {type(self.params).__name__}")
+        if not isinstance(self.limits, SuspensionLimits):
+            raise TypeError(f"limits must be a SuspensionLimits, got {type(self.limits).__name__}")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
+        """Build from the env's keyword arguments (track options given flat)."""
+        track_keys = {f.name for f in dataclasses.fields(TrackOptions)}
+        track_kw = {k: kwargs.pop(k) for k in list(kwargs) if k in track_keys}
+        valid = sorted({f.name for f in dataclasses.fields(cls)} - {"track_options"} | track_keys)
+        unknown = sorted(set(kwargs) - set(valid))
+        if unknown:
+            raise TypeError(f"unknown argument(s) {unknown}; valid arguments: {valid}")
+        if "reward_weights" in kwargs:
+            kwargs["reward_weights"] = RewardWeights.from_dict(kwargs["reward_weights"])
+        for key in ("params", "limits"):
+            if kwargs.get(key) is None:
+                kwargs.pop(key, None)
+        if kwargs.get("actuator_options") is None:
+            kwargs.pop("actuator_options", None)
+        return cls(track_options=TrackOptions().updated(**track_kw), **kwargs)
+
+    @property
+    def max_steps(self) -> int:
+        return round(self.episode_seconds / self.dt)
+
+
+def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:
+    """RMS of each weighting-filter state for a 1 m/s² RMS input flat over 0.5-20 Hz."""
+    a, b, _, _ = integ.filter_matrices
+    if a.shape[0] == 0:
+        return np.ones(0)
+    f = np.linspace(0.5, 20.0, 400)
+    zs = np.exp(2j * np.pi * f * integ.h)
+    resp = np.array([np.linalg.solve(z * np.eye(a.shape[0]) - a, b) for z in zs])
+    # flat PSD of unit variance over the band: mean of |H|² over it
+    return np.sqrt(np.mean(np.abs(resp) ** 2, axis=0))
+
+
+def _output_matrix(
+    system: SuspensionSystem, integ: RK4Integrator, config: EnvConfig, filter_scale: NDArray
+) -> tuple[NDArray[np.float64], int]:
+    """Linear outputs of the post-step vector ``p = [z, w, y, t, u]``.
+
+    Rows: the observation (``obs_dim``), the normalised reward quantities ``q``, the
+    accelerations (3) and the forces (m). Returns the matrix and ``obs_dim``.
+    """
+    n, nf, m = system.n_states, integ.n_filter, system.n_commands
+    i_w, i_y, i_t, i_u = n, n + nf, n + nf + 1, n + nf + 2
+    width = n + nf + 2 + m
+
+    def row() -> NDArray[np.float64]:
+        return np.zeros(width)
+
+    accel = np.zeros((3, width))
+    accel[:, :n] = system.state_matrix[3:6]
+    accel[:, i_t] = system.track_vector[3:6]
+    accel[:, i_u:] = system.command_matrix[3:6]
+    force = np.zeros((m, width))
+    force[:, :n] = system.force_state
+    force[:, i_u:] = np.diag(system.force_cmd)
+    lim = config.limits
+    force_max = np.array(lim.force_max(config.placement))
+
+    obs: list[NDArray[np.float64]] = []
+    if config.observation == "sensors":
+        for upper, lower, clearance in system.stop_geometry:
+            r = row()
+            r[upper], r[lower] = 1.0, -1.0
+            obs.append(r / (STROKE_SCALE_FRACTION * clearance))
+        for upper, lower, _ in system.stop_geometry:
+            r = row()
+            r[3 + upper], r[3 + lower] = 1.0, -1.0
+            obs.append(r / VELOCITY_SCALE)
+        for j in (0, 1):
+            r = row()
+            r[3 + j] = 1.0
+            obs.append(r / VELOCITY_SCALE)
+        obs += [accel[0] / COACH_ACCEL_SCALE, accel[1] / FRAME_ACCEL_SCALE]
+    else:
+        for j in range(3):
+            r = row()
+            r[j], r[i_t] = 1.0, -1.0
+            obs.append(r / RELATIVE_DISPLACEMENT_SCALE)
+        for j in range(3):
+            r = row()
+            r[3 + j] = 1.0
+            obs.append(r / VELOCITY_SCALE)
+    obs += list(force / force_max[:, None])
+    for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
+        if act.state_names[:1] == ("spool_position",):
+            r = row()
+            r[sl.start] = 1.0 / act.spool_max
+            obs.append(r)
+    for k in range(nf):
+        r = row()
+        r[i_w + k] = 1.0 / filter_scale[k]
+        obs.append(r)
+
+    scales = normalisers(lim, force_max, config.params.static_wheel_load)
+    q = np.zeros((4 + m, width))
+    q[0, i_y] = 1.0
+    for k, (upper, lower, _) in enumerate(system.stop_geometry):
+        q[1 + k, upper], q[1 + k, lower] = 1.0, -1.0
+    q[3 : 3 + m] = force
+    k3 = system.params.contact_stiffness
+    q[3 + m, i_t], q[3 + m, 2] = k3, -k3
+    q /= scales[:, None]
+    return np.vstack([np.array(obs), q, accel, force]), len(obs)
+
+
+class BogieBatch:
+    """N quarter bogies stepped together.
+
+    Per control step, for ideal and lag actuators with shared parameters and no
+    bump-stop contact, *everything* — the RK4 sub-steps, the weighting filter, the
+    observation and the reward's linear quantities — is one product of the batch's
+    ``[state, filter state, track levels, command]`` with a precomputed matrix. Rows
+    that touch a bump stop or cross a track step, hydraulic actuators and randomised
+    parameters take the stage-by-stage path and the same output matrix.
+
+    Parameters
+    ----------
+    config : EnvConfig
+    num_envs : int
+    """
+
+    def __init__(self, config: EnvConfig, num_envs: int) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.config = config
+        self.num_envs = num_envs
+        self.system = self._make_system(config.params)
+        self.integrator = RK4Integrator(
+            self.system, config.dt, config.substeps, weighting=config.weighting
+        )
+        self._filter_scale = _filter_state_scales(self.integrator)
+        # With randomised parameters every env has its own system, integrator, outputs.
+        self.systems: list[SuspensionSystem] = [self.system] * num_envs
+        self.integrators: list[RK4Integrator] = [self.integrator] * num_envs
+        self.env_params: list[BogieParams] = [config.params] * num_envs
+        out, self.obs_dim = _output_matrix(self.system, self.integrator, config, self._filter_scale)
+        self.outputs: list[NDArray[np.float64]] = [out] * num_envs
+        n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
+        nl = self.integrator.n_levels
+        self.n_commands = m
+        self._n_q = 4 + m
+        # Layout of the pre-step buffer [z, w, levels, u] and of the post-step vector.
+        self._n, self._nf, self._nl = n, nf, nl
+        # The pre-step buffer [z, w, levels, u] holds the state between steps too.
+        self._buffer = np.zeros((num_envs, n + nf + nl + m))
+        self._fast = self._fast_map(out) if self.integrator.map is not None else None
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.tracks: list[Any] = [None] * num_envs
+        self.scenarios: list[dict[str, object]] = [{} for _ in range(num_envs)]
+        self.next_break = np.full(num_envs, np.inf)
+        self._levels = np.zeros((num_envs, LEVEL_CHUNK_STEPS, nl))
+        self._chunk_pos = np.full(num_envs, LEVEL_CHUNK_STEPS)
+        self._rows = np.arange(num_envs)
+        self._out = np.zeros((num_envs, out.shape[0]))
+        self.terms = np.zeros((num_envs, len(TERMS)))
+        self.weights = config.reward_weights.as_array()
+        self._profile_cache: dict[str, Any] = {}
+        self._term_matrix = term_matrix(m)
+        self._next_refill = 0  # steps until some env needs new track levels
+        self._next_break_time = np.inf  # earliest track step of any env
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """States ``(N, n)``: ``[u1, u2, u3, u1', u2', u3', actuator states]`` (a view)."""
+        return self._buffer[:, : self._n]
+
+    @property
+    def filter_state(self) -> NDArray[np.float64]:
+        return self._buffer[:, self._n : self._n + self._nf]
+
+    @property
+    def level(self) -> NDArray[np.float64]:
+        """Track level at the current instant, m (a view)."""
+        return self._buffer[:, self._n + self._nf + self._nl - 1]
+
+    @property
+    def command(self) -> NDArray[np.float64]:
+        """The last (clipped) command (a view)."""
+        return self._buffer[:, self._n + self._nf + self._nl :]
+
+    @property
+    def time(self) -> NDArray[np.float64]:
+        return self.steps * self.config.dt
+
+    # -- construction -----------------------------------------------------------
+    def _make_system(self, params: BogieParams) -> SuspensionSystem:
+        c = self.config
+        return SuspensionSystem(
+            params, c.placement, c.actuator, c.limits, c.actuator_options, c.bump_stops
+        )
+
+    def _fast_map(self, out: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One matrix (transposed): ``[z, w, levels, u] -> [z', w', y, checks, outputs]``."""
+        step_map = self.integrator.map
+        n, nf, nl = self._n, self._nf, self._nl
+        width = step_map.shape[1]
+        post = np.zeros((n + nf + 2 + self.n_commands, width))
+        post[: n + nf + 1] = step_map[: n + nf + 1]
+        post[n + nf + 1, n + nf + nl - 1] = 1.0  # track level at the end of the step
+        post[n + nf + 2 :, n + nf + nl :] = np.eye(self.n_commands)
+        return np.vstack([step_map, out @ post]).T.copy()
+
+    def _draw_params(self, rng: np.random.Generator) -> BogieParams:
+        base = self.config.params
+        changes = {"coach_mass": float(rng.uniform(*COACH_MASS_RANGE))}
+        for name in _SPREAD_FIELDS:
+            factor = rng.uniform(1.0 - SPRING_DAMPER_SPREAD, 1.0 + SPRING_DAMPER_SPREAD)
+            changes[name] = float(getattr(base, name) * factor)
+        return base.replace(**changes)
+
+    # -- reset ------------------------------------------------------------------
+    def reset_env(
+        self, i: int, rng: np.random.Generator, options: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        """Start a new episode in env ``i``; returns the reset info."""
+        options = dict(options or {})
+        kind = check_track_kind(options.pop("track", self.config.track))
+        track_options = self.config.track_options.updated(**options)
+        if self.config.randomize_params:
+            params = self._draw_params(rng)
+            self.env_params[i] = params
+            self.systems[i] = self._make_system(params)
+            self.integrators[i] = RK4Integrator(
+                self.systems[i], self.config.dt, self.integrator.substeps, self.config.weighting
+            )
+            self.outputs[i] = _output_matrix(
+                self.systems[i], self.integrators[i], self.config, self._filter_scale
+            )[0]
+        duration = self.config.episode_seconds + self.config.dt
+        if kind.endswith(".csv"):
+            key = f"{kind}@{track_options.speed}"
+            if key not in self._profile_cache:
+                self._profile_cache[key] = make_track(kind, track_options, rng, duration)
+            track, scenario = self._profile_cache[key]
+        else:
+            track, scenario = make_track(kind, track_options, rng, duration)
+        self.tracks[i], self.scenarios[i] = track, scenario
+        self.next_break[i] = min(track.breakpoints, default=np.inf)
+        self._next_break_time = float(self.next_break.min())
+        self._buffer[i] = 0.0
+        self.steps[i] = 0
+        self._chunk_pos[i] = LEVEL_CHUNK_STEPS
+        self._next_refill = 0
+        level = float(track.level(np.array([0.0]))[0])
+        self._buffer[i, self._n + self._nf + self._nl - 1] = level
+        post = np.zeros(self._n + self._nf + 2 + self.n_commands)
+        post[self._n + self._nf + 1] = level
+        self._out[i] = self.outputs[i] @ post
+        self.terms[i] = 0.0
+        return {
+            "params": dataclasses.asdict(self.env_params[i]),
+            "scenario": dict(scenario),
+            **self.step_info(i),
+        }
+
+    # -- stepping ---------------------------------------------------------------
+    def _refill_levels(self, i: int) -> None:
+        starts = self.time[i] + np.arange(LEVEL_CHUNK_STEPS)[:, None] * self.config.dt
+        self._levels[i] = self.tracks[i].level(starts + self.integrator.stage_offsets[None, :])
+        self._chunk_pos[i] = 0
+
+    def step(self, command: NDArray[np.float64]) -> None:
+        """Advance every env by one control step with ``command`` (N, m), already valid."""
+        n, nf, nl = self._n, self._nf, self._nl
+        buf = self._buffer
+        np.clip(command, -1.0, 1.0, out=buf[:, n + nf + nl :])
+        if self._next_refill <= 0:
+            for i in np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]:
+                self._refill_levels(int(i))
+            self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
+        if self.num_envs == 1:
+            buf[0, n + nf : n + nf + nl] = self._levels[0, self._chunk_pos[0]]
+        else:
+            buf[:, n + nf : n + nf + nl] = self._levels[self._rows, self._chunk_pos]
+        # A step of the track inside this control step: that env takes split sub-steps.
+        crossing = None
+        if self._next_break_time <= (int(self.steps.max()) + 1) * self.config.dt + 1e-12:
+            t0 = self.time
+            crossing = (self.next_break > t0) & (self.next_break <= t0 + self.config.dt + 1e-12)
+            if not crossing.any():
+                crossing = None
+        redone: list[Any] = []
+        if self._fast is not None:
+            res = buf @ self._fast
+            self._out = res[:, -self._out.shape[1] :]
+            slow = np.zeros(0, dtype=np.intp)
+            if self.config.bump_stops:
+                checks = res[:, n + nf + 1 : n + nf + 1 + self.integrator.n_stroke_checks]
+                ratio = np.abs(checks)
+                ratio *= self.integrator.inverse_clearance
+                if not ratio.max() <= 1.0:  # contact (or NaN: the slow path will raise)
+                    slow = np.nonzero(~(ratio.max(axis=1) <= 1.0))[0]
+            if crossing is not None:
+                slow = np.union1d(slow, np.nonzero(crossing)[0])
+            if slow.size:
+                redone = self._step_slow(slow, crossing)
+            buf[:, : n + nf] = res[:, : n + nf]
+        else:
+            self._out = np.empty_like(self._out)
+            redone = self._step_slow(self._rows, crossing)
+        penetration = None
+        for rows, new_state, new_filter, depth in redone:
+            buf[rows, :n], buf[rows, n : n + nf] = new_state, new_filter
+            if depth is not None:
+                if penetration is None:
+                    penetration = np.zeros((self.num_envs, 2))
+                penetration[rows] = depth
+        if not np.isfinite(buf[:, :n].sum()):
+            bad = np.nonzero(~np.isfinite(buf[:, :n]).all(axis=1))[0]
+            raise FloatingPointError(
+                f"non-finite bogie state in env(s) {bad.tolist()} at t = {self.time[bad[0]]:.3f} s "
+                f"(scenario {self.scenarios[bad[0]]}); a simulator error, not an episode end"
+            )
+        self.steps += 1
+        self._chunk_pos += 1
+        self._next_refill -= 1
+        q = self._out[:, self.obs_dim : self.obs_dim + self._n_q]
+        self.terms = (q * q) @ self._term_matrix
+        if penetration is not None:
+            self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
+
+    def _step_slow(
+        self, rows: NDArray[np.intp], crossing: NDArray[np.bool_] | None
+    ) -> list[tuple[NDArray, NDArray, NDArray, NDArray | None]]:
+        """Stage-by-stage RK4 for ``rows`` from the pre-step buffer; outputs into ``_out``.
+
+        Returns ``(rows, state, filter state, bump-stop depth or None)`` per group.
+        """
+        n, nf, nl = self._n, self._nf, self._nl
+        buf = self._buffer
+        if crossing is None:
+            crossing = np.zeros(self.num_envs, dtype=bool)
+        cross, rest = rows[crossing[rows]], rows[~crossing[rows]]
+        if self.config.randomize_params:
+            groups = [np.array([i]) for i in rows]
+        else:  # rows without a track step share one batched call
+            groups = ([rest] if rest.size else []) + [np.array([i]) for i in cross]
+        done = []
+        for g in groups:
+            i = int(g[0])
+            integ = self.integrators[i]
+            z, w, cmd = buf[g, :n], buf[g, n : n + nf], buf[g, n + nf + nl :]
+            if crossing[i]:
+                res = integ.step_track(z, cmd, float(self.time[i]), self.tracks[i], w)
+            elif integ.map is None:  # hydraulics: stops only where a stroke reaches one
+                res = integ.step(z, cmd, buf[g, n + nf : n + nf + nl], w)
+            else:
+                res = integ.step_nonlinear(z, cmd, buf[g, n + nf : n + nf + nl], w)
+            post = np.hstack(
+                [
+                    res.state,
+                    res.filter_state,
+                    res.weighted_accel[:, None],
+                    buf[g, n + nf + nl - 1 : n + nf + nl],
+                    cmd,
+                ]
+            )
+            out = post @ self.outputs[i].T
+            system = self.systems[i]
+            depth = system.stop_penetration(res.state)
+            touching = np.any(depth != 0.0, axis=1)
+            if touching.any():
+                # The bump-stop forces are not in the linear outputs: add them.
+                extra = system.stop_accelerations(res.state)
+                m = self.n_commands
+                out[:, -3 - m : -m] += extra
+                if self.config.observation == "sensors":
+                    out[:, 6] += extra[:, 0] / COACH_ACCEL_SCALE
+                    out[:, 7] += extra[:, 1] / FRAME_ACCEL_SCALE
+            self._out[g] = out
+            done.append((g, res.state, res.filter_state, depth if touching.any() else None))
+        return done
+
+    @property
+    def reward(self) -> NDArray[np.float64]:
+        return -(self.terms @ self.weights)
+
+    @property
+    def truncated(self) -> NDArray[np.bool_]:
+        return self.steps >= self.config.max_steps
+
+    # -- observation and info ---------------------------------------------------
+    def observe(self) -> NDArray[np.float32]:
+        """Observations of all envs, ``(N, obs_dim)`` float32, clipped to the space."""
+        obs = self._out[:, : self.obs_dim].astype(np.float32)
+        return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+
+    @property
+    def accel(self) -> NDArray[np.float64]:
+        m = self.n_commands
+        return self._out[:, -3 - m : -m]
+
+    @property
+    def force(self) -> NDArray[np.float64]:
+        return self._out[:, -self.n_commands :]
+
+    def step_info(self, i: int) -> dict[str, Any]:
+        """The per-step info of env ``i`` (copies, SI units)."""
+        m = self.n_commands
+        row = self._out[i]
+        return {
+            "time": float(self.time[i]),
+            "state": self.state[i, :6].copy(),
+            "accel": row[-3 - m : -m].copy(),
+            "track": float(self.level[i]),
+            "force": row[-m:].copy(),
+            "reward_terms": dict(zip(TERMS, self.terms[i].tolist(), strict=True)),
+        }

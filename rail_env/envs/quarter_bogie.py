@@ -1,0 +1,190 @@
+"""QuarterBogie-v0: active suspension of a quarter railway bogie."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig
+
+
+def check_action(action: Any, n: int) -> NDArray[np.float64]:
+    """Validate one action: shape ``(n,)`` (a scalar is accepted for n = 1), all finite."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be {n} number(s), got {action!r}") from None
+    if a.shape != (n,):
+        if a.ndim == 0 and n == 1:
+            a = a.reshape(1)
+        else:
+            raise ValueError(f"action must have shape ({n},), got shape {a.shape}: {action!r}")
+    if not math.isfinite(a.sum()):  # NaN or inf anywhere makes the sum non-finite
+        raise ValueError(f"action must be finite, got {action!r}")
+    return a
+
+
+class QuarterBogieEnv(gym.Env):
+    """Active suspension of a quarter railway bogie running over a track.
+
+    ## Description
+
+    The quarter ICF bogie of the paper *Analytical Modeling of Railway Suspension System
+    using MATLAB Simulink*: coach (m1 = 8000 kg), bogie frame (m2 = 653.75 kg) and
+    wheel-axle (m3 = 1500 kg), on the secondary suspension (k1, c1), the primary
+    suspension (k2, c2) and the wheel-rail contact spring (k3), in vertical motion over
+    a track. Actuators act across the secondary suspension, the primary suspension or
+    both; the agent commands their force to make the ride smoother than the passive
+    bogie. The equations of motion (paper, eqs. 1-3) are built from M, C, K and integrated
+    with classical RK4 (sub-steps derived from the fastest mode, track evaluated at every
+    stage). Bump stops are stiff springs beyond the stroke clearances.
+
+    ## Action Space
+
+    ``Box(-1, 1, (n,), float32)``, n = 1 for ``secondary`` or ``primary``, 2 for ``both``
+    (secondary first). The command is a fraction of each actuator's force limit
+    (``SuspensionLimits``, 12 kN by default): the force itself (``ideal``), the set-point
+    of a first-order lag (``lag``, 1/60 s), or the servo-valve spool opening
+    (``hydraulic``). Actions are clipped to [-1, 1]; a non-finite action or one of the
+    wrong shape raises ``ValueError``. Zero action with the ideal actuator is the
+    passive bogie.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (d,), float32)``. With ``observation="sensors"`` (default), only what
+    an active suspension measures, each divided by a typical magnitude:
+
+    | index | observation | scale |
+    |---|---|---|
+    | 0 | secondary stroke u1 - u2 | 4 mm (clearance / 10) |
+    | 1 | primary stroke u2 - u3 | 2.5 mm (clearance / 10) |
+    | 2, 3 | secondary, primary stroke rates | 0.05 m/s |
+    | 4, 5 | coach, frame absolute velocities (inertial sensors) | 0.05 m/s |
+    | 6, 7 | coach, frame absolute accelerations | 0.5, 2 m/s² |
+    | 8.. | actuator force(s) / force limit; spool position / travel (hydraulic) | |
+    | last 8 | states of the comfort weighting filter | RMS for 1 m/s² input |
+
+    Absolute levels are never observed (a random track wanders by metres). The filter
+    states make the reward a function of the observation (Markov). With
+    ``observation="full"`` the first 8 entries are replaced by the privileged true state
+    relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1', u2', u3') /
+    0.05 m/s``.
+
+    ## Rewards
+
+    ``reward = -sum_k w_k * term_k`` per step, terms of :mod:`rail_env.reward`, each
+    a squared ratio to a reference scale so the passive bogie on FRA class 4 at 30 m/s
+    scores about 1 on it:
+
+    * ``comfort``: (a_w / 0.3 m/s²)², a_w the ISO 2631-1 Wk (or EN 12299 Wb) weighted
+      coach acceleration, filtered at the integrator's sub-step rate;
+    * ``secondary_stroke``, ``primary_stroke``: (stroke / (clearance / 50))²;
+    * ``effort``: mean of (F / (F_max / 4))²;
+    * ``wheel_load``: (k3 (t - u3) / (0.05 static wheel load))²;
+    * ``bump_stop``: (depth beyond the clearance / 1 mm)², summed over both suspensions.
+
+    Default weights: comfort 1, strokes 0.01 each, effort 0.02, wheel load 0.05, bump
+    stop 10. ``info["reward_terms"]`` has every term every step.
+
+    ## Starting State
+
+    Static equilibrium on a level track (all displacements and velocities zero, actuator
+    and filter states zero) at t = 0. The scenario's track starts level at t = 0.
+
+    ## Episode End
+
+    No termination: a bump-stop contact is a stiff spring and a penalty, never an early
+    end (with a cost-only reward an early end would be a gift). Truncation at
+    ``episode_seconds``. A non-finite state raises ``FloatingPointError``.
+
+    ## Arguments
+
+    * ``placement``: ``"secondary"`` (default) | ``"primary"`` | ``"both"``.
+    * ``actuator``: ``"ideal"`` (default) | ``"lag"`` | ``"hydraulic"``.
+    * ``track``: ``"mixed"`` (default; per episode a step, bump or random track with
+      randomised amplitude, spectrum and speed) | ``"step"`` | ``"bump"`` | ``"random"`` |
+      a path to a profile CSV (columns ``distance,level`` in m).
+    * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
+      ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
+      ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s).
+    * ``dt``: control period, 0.01 s (100 Hz: well above the coach bounce at 3 Hz).
+    * ``episode_seconds``: 10 s (several hundred metres of track).
+    * ``observation``: ``"sensors"`` (default) | ``"full"``.
+    * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299).
+    * ``reward_weights``: dict of some of the weights above.
+    * ``params``: a ``BogieParams`` (paper Table I by default); ``limits``: a
+      ``SuspensionLimits``.
+    * ``randomize_params``: False; if True each episode draws the coach mass between
+      6.8 t (tare) and 9.2 t (laden) and +-10 % on every stiffness and damping, from
+      ``self.np_random``; the values are in the reset info under ``"params"``.
+    * ``bump_stops``: True (default) models the stops as stiff springs beyond the
+      clearances; False gives the purely linear model of the paper (e.g. to reproduce
+      its unit step, whose strokes exceed any real clearance).
+    * ``substeps``: RK4 sub-steps per control period (default derived; too few is refused).
+    * ``actuator_options``: keyword arguments of the actuator class.
+    * ``render_mode``: None | ``"rgb_array"``.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env  # registers QuarterBogie-v0
+    >>> env = gym.make("QuarterBogie-v0", placement="both", track="random")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, env.action_space.shape
+    ((18,), (2,))
+    >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    >>> sorted(info["reward_terms"])[:2]
+    ['bump_stop', 'comfort']
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
+            )
+        self.render_mode = render_mode
+        self.config = EnvConfig.from_kwargs(**kwargs)
+        self.sim = BogieBatch(self.config, 1)
+        n = self.sim.n_commands
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
+        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.sim.obs_dim,), np.float32)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
+
+    @property
+    def system(self):
+        return self.sim.systems[0]
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Start an episode. ``options`` may pick the scenario: ``{"track": "step",
+        "step_amplitude": 1.0, ...}`` (any track argument of the constructor)."""
+        super().reset(seed=seed)
+        info = self.sim.reset_env(0, self.np_random, options)
+        return self.sim.observe()[0], info
+
+    def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        a = check_action(action, self.sim.n_commands)
+        self.sim.step(a[None])
+        obs = self.sim.observe()[0]
+        return (
+            obs,
+            float(self.sim.reward[0]),
+            False,
+            bool(self.sim.truncated[0]),
+            (self.sim.step_info(0)),
+        )
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from rail_env.envs.render import draw_bogie
+
+        return draw_bogie(self.sim.state[0], self.sim.level[0], self.sim.time[0], self.config)

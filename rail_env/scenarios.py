@@ -1,0 +1,149 @@
+"""Scenarios: which track an episode runs on, drawn from the env's own random generator.
+
+A scenario is named by ``kind``: ``step``, ``bump``, ``random``, ``mixed`` (a draw of one of
+the first three with randomised amplitude, spectrum and speed; the training default) or
+the path of a profile CSV. :class:`TrackOptions` holds the fixed settings; ``mixed``
+ignores the amplitude and speed settings and draws its own within documented ranges.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+from rail_env.tracks import SPECTRA, BumpTrack, ProfileTrack, RandomTrack, StepTrack, check_spectrum
+
+TRACK_KINDS: tuple[str, ...] = ("step", "bump", "random", "mixed")
+
+# mixed: probabilities of step, bump, random and the ranges drawn from.
+MIXED_PROBABILITIES = (0.2, 0.2, 0.6)
+MIXED_STEP_AMPLITUDE = (0.002, 0.015)  # m, either sign
+MIXED_BUMP_HEIGHT = (0.005, 0.02)  # m, bump or dip
+MIXED_BUMP_LENGTH = (1.0, 10.0)  # m
+MIXED_SPEED = (15.0, 45.0)  # m/s
+MIXED_SPECTRA = ("fra3", "fra4", "fra5", "fra6", "german-low", "german-high")
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """Settings of the fixed scenarios.
+
+    Parameters
+    ----------
+    step_amplitude : float
+        Height of the ``step``, m. Default 10 mm, a severe rail joint; 1.0 is the paper's
+        unit step (the model is linear, so every response scales with it).
+    step_time : float
+        When the step happens, s. Default 0.5 s, so an episode starts on a level track.
+    bump_height : float
+        Peak of the raised-cosine ``bump``, m (negative: a dip). Default 10 mm.
+    bump_length : float
+        Length of the bump, m. Default 2 m.
+    spectrum : str
+        Spectrum of the ``random`` track (see :data:`rail_env.tracks.SPECTRA`).
+        Default ``fra4``, an average main line.
+    speed : float
+        Vehicle speed, m/s, of the spatial tracks. Default 30 m/s (108 km/h), a typical
+        speed for ICF coaches.
+    """
+
+    step_amplitude: float = 0.01
+    step_time: float = 0.5
+    bump_height: float = 0.01
+    bump_length: float = 2.0
+    spectrum: str = "fra4"
+    speed: float = 30.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "spectrum":
+                check_spectrum(value)
+            elif not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+        if self.speed <= 0:
+            raise ValueError(f"speed must be > 0 m/s, got {self.speed!r}")
+        if self.step_time < 0:
+            raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")
+        if self.bump_length <= 0:
+            raise ValueError(f"bump_length must be > 0 m, got {self.bump_length!r}")
+
+    def updated(self, **changes: object) -> TrackOptions:
+        """A copy with some settings changed; unknown names raise ValueError."""
+        valid = [f.name for f in fields(self)]
+        unknown = sorted(set(changes) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown track option(s) {unknown}; valid options: {valid}")
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def check_track_kind(kind: str | Path) -> str:
+    """Return a valid track kind or an existing CSV path; raise ValueError otherwise."""
+    kind = str(kind)
+    if kind in TRACK_KINDS:
+        return kind
+    if kind.lower().endswith(".csv"):
+        if not Path(kind).is_file():
+            raise ValueError(f"track profile file {kind!r} does not exist")
+        return kind
+    raise ValueError(
+        f"unknown track {kind!r}; valid tracks: {list(TRACK_KINDS)} or the path of a "
+        "profile CSV (columns distance,level in m)"
+    )
+
+
+def make_track(
+    kind: str,
+    options: TrackOptions,
+    rng: np.random.Generator,
+    duration: float,
+) -> tuple[StepTrack | BumpTrack | ProfileTrack, dict[str, object]]:
+    """Build the track of one episode; returns the track and a description of it."""
+    kind = check_track_kind(kind)
+    if kind == "mixed":
+        kind = ("step", "bump", "random")[rng.choice(3, p=MIXED_PROBABILITIES)]
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        speed = float(rng.uniform(*MIXED_SPEED))
+        if kind == "step":
+            options = replace(
+                options,
+                step_amplitude=sign * float(rng.uniform(*MIXED_STEP_AMPLITUDE)),
+                step_time=float(rng.uniform(0.2, 0.4 * duration)),
+            )
+        elif kind == "bump":
+            options = replace(
+                options,
+                bump_height=sign * float(rng.uniform(*MIXED_BUMP_HEIGHT)),
+                bump_length=float(rng.uniform(*MIXED_BUMP_LENGTH)),
+                speed=speed,
+            )
+        else:
+            spectrum = MIXED_SPECTRA[rng.integers(len(MIXED_SPECTRA))]
+            options = replace(options, spectrum=spectrum, speed=speed)
+    if kind == "step":
+        track = StepTrack(options.step_amplitude, options.step_time)
+        info = {"kind": "step", "amplitude": options.step_amplitude, "step_time": options.step_time}
+    elif kind == "bump":
+        # Start the bump after 0.5 s of level track.
+        track = BumpTrack(
+            options.bump_height, options.bump_length, options.speed, 0.5 * options.speed
+        )
+        info = {
+            "kind": "bump",
+            "height": options.bump_height,
+            "length": options.bump_length,
+            "speed": options.speed,
+        }
+    elif kind == "random":
+        track = RandomTrack(options.spectrum, options.speed, duration, rng)
+        info = {"kind": "random", "spectrum": options.spectrum, "speed": options.speed}
+    else:
+        track = ProfileTrack.from_csv(kind, options.speed)
+        info = {"kind": "profile", "path": kind, "speed": options.speed}
+    return track, info
+
+
+__all__ = ["SPECTRA", "TRACK_KINDS", "TrackOptions", "check_track_kind", "make_track"]

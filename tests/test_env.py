@@ -1,0 +1,300 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import exact_step_response
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import rail_env
+from rail_env.envs.core import COACH_MASS_RANGE
+from rail_env.reward import TERMS
+
+
+def make(**kwargs):
+    return gym.make("QuarterBogie-v0", **kwargs)
+
+
+def test_registration():
+    assert rail_env.ENV_ID in gym.registry
+    env = gym.make("rail_env:QuarterBogie-v0")
+    assert env.unwrapped.config.placement == "secondary"
+
+
+@pytest.mark.parametrize("observation", ["sensors", "full"])
+@pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
+@pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
+def test_checkers_pass_without_warnings(placement, actuator, observation):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = make(placement=placement, actuator=actuator, observation=observation)
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+    n = 2 if placement == "both" else 1
+    assert env.action_space == gym.spaces.Box(-1, 1, (n,), np.float32)
+    assert env.observation_space.dtype == np.float32
+
+
+def run_step(amplitude, step_time, bump_stops, seconds=3.0):
+    env = make(
+        track="step",
+        step_amplitude=amplitude,
+        step_time=step_time,
+        episode_seconds=seconds,
+        bump_stops=bump_stops,
+    )
+    env.reset(seed=0)
+    times, states = [], []
+    truncated = False
+    while not truncated:
+        _, _, terminated, truncated, info = env.step(np.zeros(1))
+        assert not terminated
+        times.append(info["time"])
+        states.append(info["state"])
+    return np.array(times), np.array(states)
+
+
+def test_passive_unit_step_matches_matrix_exponential():
+    # The paper's unit step (strokes far beyond any clearance: the linear model).
+    t, x = run_step(1.0, 0.0, bump_stops=False)
+    assert t[-1] == pytest.approx(3.0)
+    assert np.max(np.abs(x[:, :3] - exact_step_response(t)[:, :3])) <= 1e-5
+
+
+@pytest.mark.parametrize("step_time", [0.0, 0.01234])
+def test_small_step_with_bump_stops_is_still_linear(step_time):
+    amplitude = 0.01  # strokes stay within the clearances
+    t, x = run_step(amplitude, step_time, bump_stops=True, seconds=1.5)
+    exact = exact_step_response(t, amplitude, delay=step_time)
+    assert np.max(np.abs(x[:, :3] - exact[:, :3])) <= 1e-5 * amplitude
+
+
+def rollout(env, seed, steps, actions=None, options=None):
+    obs, info = env.reset(seed=seed, options=options)
+    out = [obs]
+    tracks = []
+    for k in range(steps):
+        a = np.zeros(env.action_space.shape) if actions is None else actions[k]
+        obs, _, _, _, info = env.step(a)
+        out.append(obs)
+        tracks.append(info["track"])
+    return np.array(out), np.array(tracks)
+
+
+def test_same_seed_same_trajectory_different_seed_different_track():
+    env = make(track="random")
+    actions = np.random.default_rng(0).uniform(-1, 1, (100, 1))
+    a1, t1 = rollout(env, 3, 100, actions)
+    a2, t2 = rollout(make(track="random"), 3, 100, actions)
+    _, t3 = rollout(env, 4, 100, actions)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(t1, t2)
+    assert not np.allclose(t1, t3)
+
+
+def test_mixed_draws_every_kind():
+    env = make()
+    kinds = {env.reset(seed=s)[1]["scenario"]["kind"] for s in range(30)}
+    assert kinds == {"step", "bump", "random"}
+
+
+def test_reset_options_pick_the_scenario():
+    env = make()
+    _, info = env.reset(seed=0, options={"track": "step", "step_amplitude": 0.005})
+    assert info["scenario"] == {"kind": "step", "amplitude": 0.005, "step_time": 0.5}
+    _, info = env.reset(options={"track": "random", "spectrum": "german-high", "speed": 20.0})
+    assert info["scenario"] == {"kind": "random", "spectrum": "german-high", "speed": 20.0}
+    with pytest.raises(ValueError, match="unknown track option"):
+        env.reset(options={"stepamp": 1.0})
+
+
+def test_profile_track_from_csv(tmp_path):
+    path = tmp_path / "joint.csv"
+    x = np.arange(0, 400.0, 0.5)
+    path.write_text("distance,level\n" + "\n".join(f"{a},{0.003 * np.sin(a / 7)}" for a in x))
+    env = make(track=str(path), speed=20.0)
+    _, info = env.reset(seed=0)
+    assert info["scenario"]["kind"] == "profile"
+    for _ in range(10):
+        _, _, _, _, info = env.step(np.zeros(1))
+    assert info["track"] == pytest.approx(0.003 * np.sin(20.0 * 0.1 / 7), rel=1e-3)
+
+
+def test_info_and_reward():
+    env = make(placement="both", actuator="lag", track="random")
+    _, info = env.reset(seed=1)
+    assert set(info["params"]) >= {"coach_mass", "contact_stiffness"}
+    _, reward, _, _, info = env.step(np.array([0.3, -0.2]))
+    assert isinstance(reward, float)
+    assert info["state"].shape == (6,) and info["accel"].shape == (3,)
+    assert info["force"].shape == (2,) and isinstance(info["track"], float)
+    assert info["time"] == pytest.approx(0.01)
+    assert list(info["reward_terms"]) == list(TERMS)
+    w = env.unwrapped.config.reward_weights
+    expected = -sum(getattr(w, k) * v for k, v in info["reward_terms"].items())
+    assert reward == pytest.approx(expected)
+
+
+def test_reward_terms_have_their_physical_meaning():
+    env = make(track="random", speed=30.0, spectrum="fra4", episode_seconds=10.0)
+    env.reset(seed=5)
+    coach_accel, comfort, wheel = [], [], []
+    truncated = False
+    while not truncated:
+        _, _, _, truncated, info = env.step(np.zeros(1))
+        coach_accel.append(info["accel"][0])
+        comfort.append(info["reward_terms"]["comfort"])
+        k3 = env.unwrapped.system.params.contact_stiffness
+        wheel.append(k3 * (info["track"] - info["state"][2]))
+        static = env.unwrapped.system.params.static_wheel_load
+        assert info["reward_terms"]["wheel_load"] == pytest.approx(
+            (wheel[-1] / (0.05 * static)) ** 2, rel=1e-9
+        )
+    from rail_env.comfort import weighted_rms
+
+    # the streaming comfort term's mean equals (weighted RMS / 0.3)^2 of the recorded accel
+    a_w = weighted_rms(np.array(coach_accel), 100.0)
+    assert np.sqrt(np.mean(comfort)) * 0.3 == pytest.approx(a_w, rel=0.03)
+    # passive on a typical track: order 1
+    assert 0.3 < np.mean(comfort) < 3.0
+
+
+def test_zero_action_ideal_is_passive_and_actions_are_clipped():
+    env = make(track="random")
+    a, _ = rollout(env, 0, 30, np.full((30, 1), 7.0))
+    b, _ = rollout(env, 0, 30, np.full((30, 1), 1.0))
+    np.testing.assert_array_equal(a, b)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([-3.0]))
+    assert info["force"][0] == pytest.approx(-env.unwrapped.config.limits.secondary_force_max)
+
+
+@pytest.mark.parametrize(
+    ("action", "match"),
+    [
+        (np.array([np.nan]), "finite"),
+        (np.array([np.inf]), "finite"),
+        (np.zeros(2), r"shape \(1,\)"),
+        ("up", "number"),
+    ],
+)
+def test_bad_actions(action, match):
+    env = make().unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"placement": "roof"}, r"unknown placement 'roof'.*'secondary', 'primary', 'both'"),
+        ({"actuator": "magnet"}, r"unknown actuator 'magnet'.*'ideal', 'lag', 'hydraulic'"),
+        ({"track": "cobbles"}, r"unknown track 'cobbles'.*'step', 'bump', 'random', 'mixed'"),
+        ({"spectrum": "fra9"}, r"unknown spectrum 'fra9'.*'fra1'"),
+        ({"observation": "camera"}, r"unknown observation 'camera'.*'sensors', 'full'"),
+        ({"dt": 0.0}, "dt must be"),
+        ({"dt": -0.01}, "dt must be"),
+        ({"speed": -5.0}, "speed must be > 0"),
+        ({"episode_seconds": 0.0}, "episode_seconds must be"),
+        ({"track": "missing.csv"}, "does not exist"),
+        ({"reward_weights": {"comfrt": 1.0}}, r"unknown reward term.*'comfort'"),
+        ({"reward_weights": {"comfort": -1.0}}, "must be a finite number >= 0"),
+        ({"substeps": 2}, "too long for the fastest eigenvalue"),
+    ],
+)
+def test_bad_kwargs(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make(**kwargs)
+
+
+def test_bad_render_mode():
+    from rail_env.envs import QuarterBogieEnv
+
+    with pytest.raises(ValueError, match="unknown render_mode 'ansi'"):
+        QuarterBogieEnv(render_mode="ansi")
+
+
+def test_unknown_kwarg():
+    with pytest.raises(TypeError, match=r"unknown argument\(s\) \['colour'\]"):
+        make(colour="red")
+
+
+def test_non_finite_state_is_an_error():
+    env = make().unwrapped
+    env.reset(seed=0)
+    env.sim.state[0, 1] = np.nan
+    with pytest.raises(FloatingPointError, match="non-finite bogie state"):
+        env.step(np.zeros(1))
+
+
+def test_randomize_params():
+    env = make(randomize_params=True, track="random")
+    masses = []
+    for seed in range(5):
+        _, info = env.reset(seed=seed)
+        masses.append(info["params"]["coach_mass"])
+        k = info["params"]["secondary_stiffness"]
+        assert 0.9 * 5.8e6 <= k <= 1.1 * 5.8e6
+        env.step(np.zeros(1))
+    assert all(COACH_MASS_RANGE[0] <= m <= COACH_MASS_RANGE[1] for m in masses)
+    assert len(set(masses)) == 5
+    _, again = env.reset(seed=2)
+    assert again["params"]["coach_mass"] == masses[2]
+    assert env.unwrapped.system.params.coach_mass == masses[2]
+
+
+def test_bump_stop_contact_is_penalised_not_terminated():
+    env = make(track="step", step_amplitude=0.05, step_time=0.1, episode_seconds=1.0)
+    env.reset(seed=0)
+    worst, contact = 0.0, 0.0
+    truncated = False
+    while not truncated:
+        _, _, terminated, truncated, info = env.step(np.zeros(1))
+        assert not terminated
+        worst = max(worst, abs(info["state"][1] - info["state"][2]))
+        contact = max(contact, info["reward_terms"]["bump_stop"])
+    assert contact > 0.0
+    free = make(
+        track="step", step_amplitude=0.05, step_time=0.1, episode_seconds=1.0, bump_stops=False
+    )
+    free.reset(seed=0)
+    free_worst = 0.0
+    for _ in range(100):
+        _, _, _, _, info = free.step(np.zeros(1))
+        free_worst = max(free_worst, abs(info["state"][1] - info["state"][2]))
+    assert worst < free_worst  # the stop limits the primary stroke
+
+
+def test_render_rgb_array():
+    env = make(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape[2] == 3 and frame.std() > 0
+    assert "rgb_array" in env.metadata["render_modes"]
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_any_actions_keep_the_state_finite(actuator, data):
+    env = make(placement="both", actuator=actuator, track="mixed", episode_seconds=0.5)
+    seed = data.draw(st.integers(0, 2**31 - 1))
+    env.reset(seed=seed)
+    steps = env.unwrapped.config.max_steps
+    actions = data.draw(
+        st.lists(
+            st.lists(st.floats(-1, 1, allow_nan=False), min_size=2, max_size=2),
+            min_size=steps,
+            max_size=steps,
+        )
+    )
+    truncated = False
+    for a in actions:
+        obs, reward, _, truncated, info = env.step(np.array(a))
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert np.all(np.isfinite(info["state"]))
+    assert truncated
