@@ -111,7 +111,7 @@ def make_track(
             options = replace(
                 options,
                 step_amplitude=sign * float(rng.uniform(*MIXED_STEP_AMPLITUDE)),
-                step_time=float(rng.uniform(0.2, 0.4 * duration)),
+                step_time=float(rng.uniform(0.05, 0.4) * duration),
             )
         elif kind == "bump":
             options = replace(

@@ -1,0 +1,117 @@
+"""Throughput of QuarterBogie-v0, single and batched, against references run alongside.
+
+Prints, in one run (medians over repeats; these machines are noisy):
+
+* single-env steps/s through ``gym.make`` next to Gymnasium's Pendulum-v1 through
+  ``gym.make`` (ratio);
+* a naive implementation of the same bogie env, the way a user might write it without
+  this project: SciPy ``solve_ivp`` over each control step;
+* the batched ``QuarterBogieVectorEnv`` in env-steps/s at N = 1, 64, 1024, 4096, and the
+  ratio to the single env;
+* the same for the hydraulic actuator (nonlinear: stage-by-stage RK4).
+
+Run: ``python benchmarks/bench_env.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+from scipy.integrate import solve_ivp
+
+import rail_env  # noqa: F401  (registers QuarterBogie-v0)
+from rail_env.envs import QuarterBogieVectorEnv
+from rail_env.system import SuspensionSystem
+from rail_env.tracks import RandomTrack
+
+
+def seconds_per_call(fn: Callable[[], object], calls: int, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        times.append((time.perf_counter() - start) / calls)
+    return statistics.median(times)
+
+
+def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: object) -> float:
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+
+    def step() -> None:
+        _, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            env.reset()
+
+    return 1.0 / seconds_per_call(step, calls, repeats)
+
+
+def naive_scipy_rate(calls: int, repeats: int) -> float:
+    """One control step of the passive bogie on a random track with solve_ivp."""
+    system = SuspensionSystem()
+    a, b = system.state_matrix, system.track_vector
+    track = RandomTrack("fra4", 30.0, 100.0, np.random.default_rng(0))
+    state = {"x": np.zeros(6), "t": 0.0}
+
+    def step() -> None:
+        t0 = state["t"]
+        sol = solve_ivp(
+            lambda t, x: a @ x + b * track.level(np.array([t]))[0],
+            (t0, t0 + 0.01),
+            state["x"],
+            rtol=1e-6,
+            atol=1e-9,
+        )
+        state["x"], state["t"] = sol.y[:, -1], t0 + 0.01
+
+    return 1.0 / seconds_per_call(step, calls, repeats)
+
+
+def batched_rate(n: int, repeats: int, **kwargs: object) -> float:
+    envs = QuarterBogieVectorEnv(num_envs=n, track="mixed", **kwargs)
+    envs.reset(seed=0)
+    actions = np.zeros((n, envs.single_action_space.shape[0]))
+    calls = max(3, min(300, 200_000 // n))
+    for _ in range(3):
+        envs.step(actions)
+    return n / seconds_per_call(lambda: envs.step(actions), calls, repeats)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    args = parser.parse_args()
+    repeats = 3 if args.quick else 7
+    pendulum = single_env_rate("Pendulum-v1", 5000, repeats)
+    single = single_env_rate("QuarterBogie-v0", 5000, repeats, track="mixed")
+    single_hyd = single_env_rate(
+        "QuarterBogie-v0", 100, repeats, track="mixed", actuator="hydraulic"
+    )
+    naive = naive_scipy_rate(30, 3)
+    rows = [
+        ("Pendulum-v1", pendulum),
+        ("QuarterBogie-v0, ideal actuator", single),
+        ("QuarterBogie-v0, hydraulic actuator", single_hyd),
+        ("naive SciPy solve_ivp bogie step", naive),
+    ]
+    print("single env through gym.make (steps/s, median)")
+    for label, rate in rows:
+        print(f"  {label:<38}{rate:>12,.0f}   {rate / pendulum:.3f}x Pendulum")
+    print("\nbatched QuarterBogieVectorEnv (env-steps/s, median)")
+    print(f"  {'N':>6} {'ideal':>14} {'vs single':>10} {'hydraulic':>14} {'vs single':>10}")
+    for n in (1, 64, 1024, 4096):
+        ideal = batched_rate(n, repeats)
+        hyd = batched_rate(n, max(1, repeats // 2), actuator="hydraulic")
+        ratio, ratio_hyd = ideal / single, hyd / single_hyd
+        print(f"  {n:>6} {ideal:>14,.0f} {ratio:>9.1f}x {hyd:>14,.0f} {ratio_hyd:>9.1f}x")
+
+
+if __name__ == "__main__":
+    main()

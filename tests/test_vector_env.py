@@ -1,0 +1,150 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import rail_env  # noqa: F401
+from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv
+
+KW = {"track": "mixed", "episode_seconds": 0.3, "placement": "both", "actuator": "lag"}
+N = 4
+
+
+def actions_for(steps, seed=0):
+    return np.random.default_rng(seed).uniform(-1, 1, (steps, N, 2))
+
+
+def single_rollouts(steps, actions, seed, autoreset):
+    """N single envs, seeds seed + i, reset after truncation (next step or same step)."""
+    out = []
+    for i in range(N):
+        env = gym.make("QuarterBogie-v0", **KW)
+        obs, _ = env.reset(seed=seed + i)
+        traj, rewards, pending = [], [], False
+        for k in range(steps):
+            if pending and autoreset == "next":
+                obs, _ = env.reset()
+                r, pending = 0.0, False
+            else:
+                obs, r, _, trunc, _ = env.step(actions[k, i])
+                if trunc:
+                    if autoreset == "same":
+                        obs, _ = env.reset()
+                    else:
+                        pending = True
+            traj.append(obs)
+            rewards.append(r)
+        out.append((np.array(traj), np.array(rewards)))
+    return out
+
+
+def test_make_vec_uses_the_batched_env():
+    envs = gym.make_vec("QuarterBogie-v0", num_envs=3, **KW)
+    assert isinstance(envs.unwrapped, QuarterBogieVectorEnv)
+    assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    obs, infos = envs.reset(seed=0)
+    assert obs.shape == (3, envs.single_observation_space.shape[0])
+    assert envs.single_action_space.shape == (2,)
+
+
+def test_gymnasium_vector_env_equals_single_envs_across_autoreset():
+    steps = 70  # two episodes of 30 steps and their resets
+    actions = actions_for(steps)
+    envs = QuarterBogieVectorEnv(num_envs=N, **KW)
+    obs0, _ = envs.reset(seed=10)
+    batch_obs, batch_rewards, truncs = [], [], []
+    for k in range(steps):
+        obs, rewards, terminated, truncated, infos = envs.step(actions[k])
+        assert not terminated.any()
+        batch_obs.append(obs)
+        batch_rewards.append(rewards)
+        truncs.append(truncated)
+    batch_obs, batch_rewards = np.array(batch_obs), np.array(batch_rewards)
+    assert np.array(truncs)[29].all() and not np.array(truncs)[30].any()
+    for i, (traj, rewards) in enumerate(single_rollouts(steps, actions, 10, "next")):
+        np.testing.assert_allclose(batch_obs[:, i], traj, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(batch_rewards[:, i], rewards, rtol=1e-9, atol=1e-12)
+    assert set(infos) >= {"time", "state", "accel", "track", "force", "reward_terms"}
+    assert infos["state"].shape == (N, 6)
+
+
+def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
+    steps = 65
+    actions = actions_for(steps, seed=1)
+    venv = QuarterBogieSB3VecEnv(num_envs=N, seed=20, **KW)
+    venv.reset()
+    batch_obs, batch_rewards = [], []
+    for k in range(steps):
+        obs, rewards, dones, infos = venv.step(actions[k])
+        batch_obs.append(obs)
+        batch_rewards.append(rewards)
+        for i in range(N):
+            if dones[i]:
+                assert infos[i]["TimeLimit.truncated"] is True
+                assert infos[i]["terminal_observation"].shape == obs[i].shape
+                assert not np.allclose(infos[i]["terminal_observation"], obs[i])
+            else:
+                assert "terminal_observation" not in infos[i]
+    batch_obs, batch_rewards = np.array(batch_obs), np.array(batch_rewards)
+    for i, (traj, rewards) in enumerate(single_rollouts(steps, actions, 20, "same")):
+        np.testing.assert_allclose(batch_obs[:, i], traj, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(batch_rewards[:, i], rewards, rtol=1e-6, atol=1e-7)
+
+
+def test_sb3_vec_env_attributes_and_methods():
+    venv = QuarterBogieSB3VecEnv(num_envs=3, seed=0, track="random")
+    venv.reset()
+    assert venv.get_attr("render_mode") == [None] * 3
+    scenarios = venv.get_attr("scenario")
+    assert all(s["kind"] == "random" for s in scenarios)
+    assert venv.get_attr("time", indices=[1]) == [0.0]
+    obs, info = venv.env_method("reset", seed=5, options={"track": "step"}, indices=1)[0]
+    assert info["scenario"]["kind"] == "step"
+    assert venv.get_attr("scenario")[1]["kind"] == "step"
+    assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
+    with pytest.raises(AttributeError):
+        venv.set_attr("time", 3.0)
+
+
+def test_sb3_vec_env_seeding():
+    a = QuarterBogieSB3VecEnv(num_envs=2, seed=3, track="random")
+    b = QuarterBogieSB3VecEnv(num_envs=2, track="random")
+    b.seed(3)
+    np.testing.assert_array_equal(a.reset(), b.reset())
+    for _ in range(5):
+        oa = a.step(np.zeros((2, 1)))[0]
+        ob = b.step(np.zeros((2, 1)))[0]
+    np.testing.assert_array_equal(oa, ob)
+    assert not np.allclose(oa[0], oa[1])  # env i gets seed + i
+
+
+def test_vector_bad_actions():
+    envs = QuarterBogieVectorEnv(num_envs=2)
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(2, 1\)"):
+        envs.step(np.zeros((3, 1)))
+    with pytest.raises(ValueError, match=r"env\(s\) \[1\]"):
+        envs.step(np.array([[0.0], [np.nan]]))
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        QuarterBogieVectorEnv(num_envs=0)
+
+
+def test_vector_render():
+    envs = QuarterBogieVectorEnv(num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    frames = envs.render()
+    assert len(frames) == 2 and frames[0].ndim == 3
+
+
+def test_randomized_batch_equals_single():
+    kw = {"randomize_params": True, "track": "random", "episode_seconds": 0.2}
+    envs = QuarterBogieVectorEnv(num_envs=2, **kw)
+    obs, infos = envs.reset(seed=7)
+    for _ in range(10):
+        obs, *_ = envs.step(np.full((2, 1), 0.5))
+    for i in range(2):
+        env = gym.make("QuarterBogie-v0", **kw)
+        env.reset(seed=7 + i)
+        for _ in range(10):
+            single, *_ = env.step(np.array([0.5]))
+        np.testing.assert_allclose(obs[i], single, rtol=1e-6, atol=1e-6)
