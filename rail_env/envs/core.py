@@ -126,13 +126,42 @@ def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:
     return np.sqrt(np.mean(np.abs(resp) ** 2, axis=0))
 
 
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Names of the observation entries and the scales they are divided by (SI units).
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> layout = gym.make("QuarterBogie-v0").unwrapped.observation_layout
+    >>> layout.names[:2], float(layout.scales[0])
+    (('secondary_stroke', 'primary_stroke'), 0.004)
+    >>> layout.index("coach_velocity")
+    4
+    """
+
+    names: tuple[str, ...]
+    scales: NDArray[np.float64]
+
+    def index(self, name: str) -> int:
+        """Position of ``name``; ValueError listing the names if absent."""
+        if name not in self.names:
+            raise ValueError(f"observation has no {name!r}; it has {list(self.names)}")
+        return self.names.index(name)
+
+    def physical(self, observation: NDArray) -> NDArray[np.float64]:
+        """Observation(s) back in SI units."""
+        return np.asarray(observation, dtype=np.float64) * self.scales
+
+
 def _output_matrix(
     system: SuspensionSystem, integ: RK4Integrator, config: EnvConfig, filter_scale: NDArray
-) -> tuple[NDArray[np.float64], int]:
+) -> tuple[NDArray[np.float64], ObservationLayout]:
     """Linear outputs of the post-step vector ``p = [z, w, y, t, u]``.
 
     Rows: the observation (``obs_dim``), the normalised reward quantities ``q``, the
-    accelerations (3) and the forces (m). Returns the matrix and ``obs_dim``.
+    accelerations (3) and the forces (m). Returns the matrix and the observation layout.
     """
     n, nf, m = system.n_states, integ.n_filter, system.n_commands
     i_w, i_y, i_t, i_u = n, n + nf, n + nf + 1, n + nf + 2
@@ -151,40 +180,46 @@ def _output_matrix(
     lim = config.limits
     force_max = np.array(lim.force_max(config.placement))
 
-    obs: list[NDArray[np.float64]] = []
+    # (name, physical row, scale): the observation is the physical value / scale.
+    obs: list[tuple[str, NDArray[np.float64], float]] = []
+    names = ("secondary", "primary")
     if config.observation == "sensors":
-        for upper, lower, clearance in system.stop_geometry:
+        for name, (upper, lower, clearance) in zip(names, system.stop_geometry, strict=True):
             r = row()
             r[upper], r[lower] = 1.0, -1.0
-            obs.append(r / (STROKE_SCALE_FRACTION * clearance))
-        for upper, lower, _ in system.stop_geometry:
+            obs.append((f"{name}_stroke", r, STROKE_SCALE_FRACTION * clearance))
+        for name, (upper, lower, _) in zip(names, system.stop_geometry, strict=True):
             r = row()
             r[3 + upper], r[3 + lower] = 1.0, -1.0
-            obs.append(r / VELOCITY_SCALE)
-        for j in (0, 1):
+            obs.append((f"{name}_stroke_rate", r, VELOCITY_SCALE))
+        for j, mass in enumerate(("coach", "frame")):
             r = row()
             r[3 + j] = 1.0
-            obs.append(r / VELOCITY_SCALE)
-        obs += [accel[0] / COACH_ACCEL_SCALE, accel[1] / FRAME_ACCEL_SCALE]
+            obs.append((f"{mass}_velocity", r, VELOCITY_SCALE))
+        obs.append(("coach_accel", accel[0], COACH_ACCEL_SCALE))
+        obs.append(("frame_accel", accel[1], FRAME_ACCEL_SCALE))
     else:
-        for j in range(3):
+        for j, mass in enumerate(("coach", "frame", "wheel")):
             r = row()
             r[j], r[i_t] = 1.0, -1.0
-            obs.append(r / RELATIVE_DISPLACEMENT_SCALE)
-        for j in range(3):
+            obs.append((f"{mass}_relative_displacement", r, RELATIVE_DISPLACEMENT_SCALE))
+        for j, mass in enumerate(("coach", "frame", "wheel")):
             r = row()
             r[3 + j] = 1.0
-            obs.append(r / VELOCITY_SCALE)
-    obs += list(force / force_max[:, None])
+            obs.append((f"{mass}_velocity", r, VELOCITY_SCALE))
+    for act, f_row, f_max in zip(system.actuators, force, force_max, strict=True):
+        obs.append((f"{act.across}_force", f_row, f_max))
     for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
         if act.state_names[:1] == ("spool_position",):
             r = row()
-            r[sl.start] = 1.0 / act.spool_max
-            obs.append(r)
+            r[sl.start] = 1.0
+            obs.append((f"{act.across}_spool", r, act.spool_max))
     for k in range(nf):
         r = row()
-        r[i_w + k] = 1.0 / filter_scale[k]
-        obs.append(r)
+        r[i_w + k] = 1.0
+        obs.append((f"comfort_filter_{k}", r, float(filter_scale[k])))
+    layout = ObservationLayout(tuple(o[0] for o in obs), np.array([o[2] for o in obs]))
+    obs_rows = np.array([o[1] / o[2] for o in obs])
 
     scales = normalisers(lim, force_max, config.params.static_wheel_load)
     q = np.zeros((4 + m, width))
@@ -195,7 +230,7 @@ def _output_matrix(
     k3 = system.params.contact_stiffness
     q[3 + m, i_t], q[3 + m, 2] = k3, -k3
     q /= scales[:, None]
-    return np.vstack([np.array(obs), q, accel, force]), len(obs)
+    return np.vstack([obs_rows, q, accel, force]), layout
 
 
 class BogieBatch:
@@ -228,7 +263,10 @@ class BogieBatch:
         self.systems: list[SuspensionSystem] = [self.system] * num_envs
         self.integrators: list[RK4Integrator] = [self.integrator] * num_envs
         self.env_params: list[BogieParams] = [config.params] * num_envs
-        out, self.obs_dim = _output_matrix(self.system, self.integrator, config, self._filter_scale)
+        out, self.observation_layout = _output_matrix(
+            self.system, self.integrator, config, self._filter_scale
+        )
+        self.obs_dim = len(self.observation_layout.names)
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
         nl = self.integrator.n_levels

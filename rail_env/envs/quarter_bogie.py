@@ -10,7 +10,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig
+from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig, ObservationLayout
+from rail_env.system import SuspensionSystem
 
 
 def check_action(action: Any, n: int) -> NDArray[np.float64]:
@@ -158,8 +159,14 @@ class QuarterBogieEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
 
     @property
-    def system(self):
+    def system(self) -> SuspensionSystem:
+        """The SuspensionSystem of the current episode."""
         return self.sim.systems[0]
+
+    @property
+    def observation_layout(self) -> ObservationLayout:
+        """Names and scales of the observation entries."""
+        return self.sim.observation_layout
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

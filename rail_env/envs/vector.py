@@ -70,6 +70,7 @@ class _Batched:
         self.single_observation_space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, (self.sim.obs_dim,), np.float32
         )
+        self.observation_layout = self.sim.observation_layout
 
     def _reset_env(
         self, i: int, seed: int | None, options: dict[str, Any] | None
@@ -200,6 +201,10 @@ class _EnvView:
     @property
     def time(self) -> float:
         return float(self._owner.sim.time[self._i])
+
+    @property
+    def observation_layout(self) -> Any:
+        return self._owner.observation_layout
 
     @property
     def spec(self) -> None:
