@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test train lint bench clean
+.PHONY: test train lint bench tune clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,15 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrator.py
+	$(BIN)/python benchmarks/bench_env.py
+
+# Re-tune every classical baseline and ship the gains (agents/gains/*.json).
+TUNE_TRIALS ?= 40
+tune: $(STAMP)
+	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
+	  $(BIN)/python -m agents.tune --controller $$c --placement $$p --actuator $$a \
+	    --trials $(TUNE_TRIALS) --write-gains > /dev/null || exit 1; \
+	done; done; done
 
 clean:
 	rm -rf $(VENV)

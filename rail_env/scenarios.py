@@ -146,4 +146,30 @@ def make_track(
     return track, info
 
 
-__all__ = ["SPECTRA", "TRACK_KINDS", "TrackOptions", "check_track_kind", "make_track"]
+__all__ = [
+    "EVAL_SEED_BASE",
+    "SPECTRA",
+    "TRACK_KINDS",
+    "TrackOptions",
+    "check_track_kind",
+    "eval_seeds",
+    "make_track",
+    "train_seeds",
+]
+
+
+# Track seeds: training (and tuning) draws from [0, EVAL_SEED_BASE); evaluation uses seeds
+# from EVAL_SEED_BASE up, so no evaluation track was ever seen in training.
+EVAL_SEED_BASE = 1_000_000
+
+
+def eval_seeds(n: int, offset: int = 0) -> list[int]:
+    """``n`` held-out evaluation seeds (never used for training or tuning)."""
+    return [EVAL_SEED_BASE + offset + i for i in range(n)]
+
+
+def train_seeds(n: int, offset: int = 0) -> list[int]:
+    """``n`` training seeds starting at ``offset``; raises if they would reach the held-out ones."""
+    if offset < 0 or offset + n > EVAL_SEED_BASE:
+        raise ValueError(f"training seeds must lie in [0, {EVAL_SEED_BASE}), got offset {offset}")
+    return [offset + i for i in range(n)]

@@ -1,0 +1,166 @@
+"""The controller interface: Stable-Baselines3's ``predict``, single or batched."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from importlib import resources
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.envs.core import EnvConfig, ObservationLayout
+
+CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr")
+
+
+def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
+    """The config and observation layout of a QuarterBogie env, vector env or SB3 VecEnv.
+
+    Accepts ``gym.make(...)`` results (wrapped or not), :class:`QuarterBogieVectorEnv`,
+    :class:`QuarterBogieSB3VecEnv` and SB3 wrappers around it (``VecNormalize``, ...).
+    """
+    for candidate in (env, getattr(env, "unwrapped", None)):
+        if hasattr(candidate, "config") and hasattr(candidate, "observation_layout"):
+            return candidate.config, candidate.observation_layout
+    if hasattr(env, "get_attr"):
+        try:
+            return env.get_attr("config")[0], env.get_attr("observation_layout")[0]
+        except AttributeError:
+            pass
+    raise TypeError(f"not a QuarterBogie env: {type(env).__name__}")
+
+
+class Controller:
+    """Base class: ``predict(observation, state, episode_start, deterministic)``.
+
+    Subclasses implement :meth:`_act` on a batch of observations ``(N, d)`` and, if
+    they have memory, :meth:`_reset_rows`. The memory is per batch row; rows reset where
+    ``episode_start`` is true (and all rows when the batch size changes).
+
+    Parameters
+    ----------
+    config : EnvConfig
+        The env the controller is for.
+    layout : ObservationLayout
+        Its observation entries.
+    """
+
+    name = "controller"
+
+    def __init__(self, config: EnvConfig, layout: ObservationLayout) -> None:
+        self.config = config
+        self.layout = layout
+        self.n_actions = 2 if config.placement == "both" else 1
+        self._batch = 0
+
+    @classmethod
+    def from_env(cls, env: Any, **kwargs: Any) -> Controller:
+        """Build for ``env`` (any form accepted by :func:`env_description`)."""
+        config, layout = env_description(env)
+        return cls(config, layout, **kwargs)
+
+    def predict(
+        self,
+        observation: NDArray,
+        state: Any = None,
+        episode_start: NDArray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Action(s) in [-1, 1] for one observation ``(d,)`` or a batch ``(N, d)``."""
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if batch.ndim != 2 or batch.shape[1] != len(self.layout.names):
+            raise ValueError(
+                f"{self.name} controller expects observations of {len(self.layout.names)} "
+                f"entries ({self.config.placement}/{self.config.actuator}/"
+                f"{self.config.observation}), got shape {obs.shape}"
+            )
+        if batch.shape[0] != self._batch:
+            self._batch = batch.shape[0]
+            self._reset_rows(np.ones(self._batch, dtype=bool), new_batch=True)
+        elif episode_start is not None:
+            mask = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if mask.any():
+                self._reset_rows(mask, new_batch=False)
+        action = np.clip(self._act(batch), -1.0, 1.0).astype(np.float32)
+        return (action[0] if single else action), state
+
+    def reset(self) -> None:
+        """Forget all memory (the next call starts fresh episodes)."""
+        self._batch = 0
+
+    def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
+        """Reset the memory of the rows in ``mask`` (allocate it if ``new_batch``)."""
+
+    def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def signal(self, obs: NDArray[np.float64], name: str) -> NDArray[np.float64]:
+        """Observation entry ``name`` in SI units, shape (N,)."""
+        i = self.layout.index(name)
+        return obs[:, i] * self.layout.scales[i]
+
+    @property
+    def force_max(self) -> NDArray[np.float64]:
+        return np.array(self.config.limits.force_max(self.config.placement))
+
+
+def gains_file(controller: str, placement: str, actuator: str) -> str:
+    return f"{controller}-{placement}-{actuator}.json"
+
+
+def load_gains(controller: str, placement: str, actuator: str) -> dict[str, Any] | None:
+    """The tuned gains shipped for this case, or None if there are none."""
+    path = resources.files("agents") / "gains" / gains_file(controller, placement, actuator)
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text())
+
+
+def default_gains(
+    controller: str, placement: str, actuator: str, fallback: dict[str, Any]
+) -> dict[str, Any]:
+    """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune."""
+    record = load_gains(controller, placement, actuator)
+    if record is not None:
+        return record["gains"]
+    warnings.warn(
+        f"no tuned {controller} gains for {placement}/{actuator}; using untuned defaults. "
+        f"Tune: python -m agents.tune --controller {controller} --placement {placement} "
+        f"--actuator {actuator} --write-gains",
+        stacklevel=3,
+    )
+    return fallback
+
+
+def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
+    """Build controller ``name`` (one of :data:`CONTROLLERS`) for ``env``.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import make_controller
+    >>> env = gym.make("QuarterBogie-v0")
+    >>> obs, _ = env.reset(seed=0)
+    >>> action, _ = make_controller("skyhook", env).predict(obs)
+    >>> action.shape
+    (1,)
+    """
+    from agents.lqr import LQRController
+    from agents.passive import PassiveController
+    from agents.pid import PIDController
+    from agents.skyhook import SkyhookController
+
+    classes = {
+        "passive": PassiveController,
+        "pid": PIDController,
+        "skyhook": SkyhookController,
+        "lqr": LQRController,
+    }
+    if name not in classes:
+        raise ValueError(f"unknown controller {name!r}; valid controllers: {list(CONTROLLERS)}")
+    return classes[name].from_env(env, **kwargs)

@@ -1,0 +1,208 @@
+"""Discrete LQR on the linear(ised) bogie, with the reward's own quadratic cost."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.base import Controller, load_gains
+from rail_env.envs.core import BogieBatch, EnvConfig, ObservationLayout
+
+
+def discrete_lqr(
+    a: NDArray,
+    b: NDArray,
+    q: NDArray,
+    r: NDArray,
+    n: NDArray | None = None,
+    scale: NDArray | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Gain K (u = -K x) and Riccati solution P of ``sum x'Qx + u'Ru + 2x'Nu`` (python-control).
+
+    ``scale``: typical magnitude of each state; the Riccati equation is solved for
+    ``x / scale`` (states here span metres, m/s, pascals and filter units: unscaled,
+    the symplectic pencil is too ill-conditioned for the solver), then mapped back.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.lqr import discrete_lqr
+    >>> k, p = discrete_lqr(np.array([[1.0]]), np.array([[1.0]]), np.eye(1), np.eye(1))
+    >>> round(float(p[0, 0]), 6)  # P = 1 + P - P²/(1 + P)  ->  P = golden ratio
+    1.618034
+    """
+    n = n if n is not None else np.zeros((a.shape[0], b.shape[1]))
+    d = np.ones(a.shape[0]) if scale is None else np.asarray(scale, dtype=float)
+    a_s, b_s = a * d[None, :] / d[:, None], b / d[:, None]
+    q_s, n_s = q * np.outer(d, d), n * d[:, None]
+    try:
+        k_s, p_s, _ = control.dlqr(a_s, b_s, q_s, r, n_s)
+    except (np.linalg.LinAlgError, control.ControlArgument, ValueError) as exc:
+        raise ValueError(f"no stabilising LQR solution for these weights: {exc}") from None
+    k_s, p_s = np.asarray(k_s), np.asarray(p_s)
+    return k_s / d[None, :], p_s / np.outer(d, d)
+
+
+@dataclass(frozen=True)
+class LinearDesignModel:
+    """The control-step model ``s' = A s + B u`` and the reward's quadratic cost on it.
+
+    ``s = [u1 - t, u2 - t, u3 - t, u1', u2', u3', actuator states, filter states]``: the
+    state relative to a level track, so the track's slow wander drops out and its
+    changes are the disturbance. Per-step cost ``s'Qs + u'Ru + 2 s'Nu`` equals the
+    reward's quadratic terms (comfort, strokes, effort, wheel load) exactly for a
+    level track; the bump-stop term and the saturation are not in it.
+    """
+
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    q: NDArray[np.float64]
+    r: NDArray[np.float64]
+    n: NDArray[np.float64]
+    state_from_obs: NDArray[np.float64]  # s = state_from_obs @ observation
+
+    @property
+    def state_scale(self) -> NDArray[np.float64]:
+        """Typical magnitude of each state: what one unit of its observation means."""
+        return np.abs(self.state_from_obs).max(axis=1)
+
+
+def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
+    """Rows ``[z', w', y]`` of the control-step map; linearised at rest if nonlinear."""
+    integ = sim.integrator
+    n, nf, nl, m = sim._n, sim._nf, sim._nl, sim.n_commands
+    if integ.map is not None:
+        return integ.map[: n + nf + 1]
+    # Hydraulics: central differences of the RK4 step about the origin.
+    system = sim.system
+    typical = np.concatenate(
+        [
+            np.full(3, 0.01),
+            np.full(3, 0.1),
+            np.ones(n - 6),
+            sim._filter_scale,
+            np.full(nl, 0.01),
+            np.ones(m),
+        ]
+    )
+    for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
+        if act.state_names == ("spool_position", "load_pressure"):
+            typical[sl] = (act.spool_max, act.supply_pressure)
+    eps = 1e-6 * typical
+    size = n + nf + nl + m
+    inputs = np.vstack([np.diag(eps), -np.diag(eps)])
+    z, w = inputs[:, :n], inputs[:, n : n + nf]
+    levels, u = inputs[:, n + nf : n + nf + nl], inputs[:, n + nf + nl :]
+    res = integ._run(z, w, u, integ._regular_pieces(levels), stops=False)
+    out = np.hstack([res.state, res.filter_state, res.weighted_accel[:, None]])
+    return ((out[:size] - out[size:]) / (2.0 * eps[:, None])).T
+
+
+def design_model(config: EnvConfig) -> LinearDesignModel:
+    """Build the LQR design model of an env configuration (``observation="full"``)."""
+    sim = BogieBatch(config, 1)
+    n, nf, nl, m = sim._n, sim._nf, sim._nl, sim.n_commands
+    step = _control_step_map(sim)
+    # Inputs of the step map: [z, w, levels, u]; a level track t shifts z by t * e.
+    e = np.zeros(n)
+    e[:3] = 1.0
+    cols_s = np.r_[0 : n + nf]
+    cols_u = np.r_[n + nf + nl : n + nf + nl + m]
+    a = step[: n + nf][:, cols_s]
+    b = step[: n + nf][:, cols_u]
+    c_y, d_y = step[n + nf][cols_s], step[n + nf][cols_u]
+    # Outputs of the post-step vector [z', w', y, t, u]: the normalised reward quantities.
+    out = sim.outputs[0]
+    rows_q = slice(sim.obs_dim, sim.obs_dim + sim._n_q)
+    o_z, o_w = out[rows_q, :n], out[rows_q, n : n + nf]
+    o_y, o_u = out[rows_q, n + nf], out[rows_q, n + nf + 2 :]
+    c_q = o_z @ a[:n] + o_w @ a[n:] + np.outer(o_y, c_y)
+    d_q = o_z @ b[:n] + o_w @ b[n:] + np.outer(o_y, d_y) + o_u
+    weights = sim._term_matrix @ sim.weights
+    q = c_q.T @ (weights[:, None] * c_q)
+    r = d_q.T @ (weights[:, None] * d_q)
+    nn = c_q.T @ (weights[:, None] * d_q)
+    q, r = 0.5 * (q + q.T), 0.5 * (r + r.T)  # symmetric up to rounding
+    return LinearDesignModel(a, b, q, r, nn, _state_from_obs(sim))
+
+
+def _state_from_obs(sim: BogieBatch) -> NDArray[np.float64]:
+    layout = sim.observation_layout
+    n, nf = sim._n, sim._nf
+    needed = [f"{mass}_relative_displacement" for mass in ("coach", "frame", "wheel")]
+    if any(name not in layout.names for name in needed):
+        raise ValueError(
+            "the LQR controller needs the privileged state: make the env with "
+            f"observation='full' (it has {list(layout.names)})"
+        )
+    s_obs = np.zeros((n + nf, len(layout.names)))
+    for j, mass in enumerate(("coach", "frame", "wheel")):
+        s_obs[j, layout.index(f"{mass}_relative_displacement")] = 1.0
+        s_obs[3 + j, layout.index(f"{mass}_velocity")] = 1.0
+    system = sim.system
+    for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
+        if act.state_names == ("force",):
+            s_obs[sl.start, layout.index(f"{act.across}_force")] = 1.0
+        elif act.state_names == ("spool_position", "load_pressure"):
+            s_obs[sl.start, layout.index(f"{act.across}_spool")] = 1.0
+            s_obs[sl.start + 1, layout.index(f"{act.across}_force")] = 1.0 / act.area
+    for k in range(nf):
+        s_obs[n + k, layout.index(f"comfort_filter_{k}")] = 1.0
+    return s_obs * layout.scales[None, :]
+
+
+class LQRController(Controller):
+    """Discrete LQR, ``u = -K s``, on the env's ``full`` observation.
+
+    **Model.** One control step of the bogie, actuator and weighting filter, exactly as
+    the env integrates it (the RK4 control-step map), in coordinates relative to the
+    track. For the hydraulic actuator the map is linearised about rest (orifice flow
+    ``gamma x_v sqrt(P_s)``). **Cost.** The reward's comfort, stroke, effort and
+    wheel-load terms with the env's weights, expressed on ``(s, u)``.
+
+    **Where it is not optimal.** It is optimal for the quadratic part of the reward
+    when the track *velocity* is white noise (a random-walk profile), and there it has
+    the lowest cost of the baselines (tested). It ignores the saturation of the command
+    (clipped to [-1, 1]), the bump stops and their penalty, the hydraulic nonlinearity
+    away from rest (pressure near supply, the orifice's square root), and above all the
+    colour of real track spectra: FRA and German profiles have most of their power at
+    long wavelengths, their velocity is far from white, and a controller with memory
+    can exploit that. Measured on held-out FRA-4 tracks at 30 m/s (ideal secondary
+    actuator), the tuned PID's episode cost is about 200 against LQR's 310 (LQR also
+    saturates the actuator 21 % of the time); on a random-walk track LQR wins (439
+    against 472). A learned policy should therefore be compared with both.
+
+    Parameters
+    ----------
+    config, layout
+        The env (use :meth:`from_env`); it must have ``observation="full"``.
+    weight_scale : float, optional
+        Multiplies R (>1: gentler, <1: more aggressive); 1 is exactly the reward's
+        weights. Default: the tuned value shipped for the case (tuning can only help
+        with what the quadratic cost leaves out: saturation, actuator nonlinearity).
+    """
+
+    name = "lqr"
+
+    def __init__(
+        self, config: EnvConfig, layout: ObservationLayout, weight_scale: float | None = None
+    ) -> None:
+        super().__init__(config, layout)
+        if weight_scale is None:
+            record = load_gains("lqr", config.placement, config.actuator)
+            weight_scale = 1.0 if record is None else float(record["gains"]["weight_scale"])
+        self.weight_scale = weight_scale
+        if not (isinstance(weight_scale, (int, float)) and weight_scale > 0):
+            raise ValueError(f"weight_scale must be > 0, got {weight_scale!r}")
+        self.model = design_model(config)
+        m = self.model
+        self.gain, self.riccati = discrete_lqr(
+            m.a, m.b, m.q, weight_scale * m.r, m.n, scale=m.state_scale
+        )
+        self.gain_obs = self.gain @ m.state_from_obs
+
+    def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        return -(obs @ self.gain_obs.T)

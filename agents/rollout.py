@@ -1,0 +1,123 @@
+"""Run controllers on batches of episodes and summarise what happened.
+
+One implementation for tuning, tests and ``evaluate.py``: every controller sees the
+same tracks for the same seeds, and the metrics come from :mod:`rail_env.comfort` on the
+recorded infos.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.comfort import sperling_wz, vdv, weighted_rms
+from rail_env.envs import QuarterBogieVectorEnv
+from rail_env.reward import TERMS
+
+
+class Policy(Protocol):
+    def predict(
+        self,
+        observation: NDArray,
+        state: Any = None,
+        episode_start: NDArray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray, Any]: ...
+
+
+@dataclass
+class Episodes:
+    """Recorded episodes, arrays shaped ``(steps, episodes, ...)``; SI units."""
+
+    dt: float
+    time: NDArray[np.float64]
+    state: NDArray[np.float64]
+    accel: NDArray[np.float64]
+    track: NDArray[np.float64]
+    force: NDArray[np.float64]
+    reward: NDArray[np.float64]
+    terms: dict[str, NDArray[np.float64]]
+    scenarios: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def returns(self) -> NDArray[np.float64]:
+        return self.reward.sum(axis=0)
+
+    @property
+    def n(self) -> int:
+        return self.reward.shape[1]
+
+    def weighted_rms_accel(self, weighting: str = "Wk") -> NDArray[np.float64]:
+        """ISO 2631-1 weighted RMS coach acceleration of each episode, m/s²."""
+        fs = 1.0 / self.dt
+        return np.array([weighted_rms(self.accel[:, i, 0], fs, weighting) for i in range(self.n)])
+
+    def vdv(self) -> NDArray[np.float64]:
+        fs = 1.0 / self.dt
+        return np.array([vdv(self.accel[:, i, 0], fs) for i in range(self.n)])
+
+    def sperling(self) -> NDArray[np.float64]:
+        fs = 1.0 / self.dt
+        return np.array([sperling_wz(self.accel[:, i, 0], fs) for i in range(self.n)])
+
+    def strokes(self) -> NDArray[np.float64]:
+        """Secondary and primary strokes, ``(steps, episodes, 2)``, m."""
+        s = self.state
+        return np.stack([s[..., 0] - s[..., 1], s[..., 1] - s[..., 2]], axis=-1)
+
+    def max_strokes(self) -> NDArray[np.float64]:
+        return np.abs(self.strokes()).max(axis=0)
+
+    def bump_stop_steps(self) -> NDArray[np.int64]:
+        """Steps in contact with a bump stop, per episode."""
+        return (self.terms["bump_stop"] > 0).sum(axis=0)
+
+
+def run_episodes(
+    policy: Policy,
+    env_kwargs: dict[str, Any],
+    seeds: list[int],
+    options: dict[str, Any] | None = None,
+) -> Episodes:
+    """One episode per seed, all in one batched env; ``policy.predict`` drives it.
+
+    Parameters
+    ----------
+    policy
+        Anything with SB3's ``predict`` (controllers, PPO agents).
+    env_kwargs
+        Keyword arguments of QuarterBogie-v0.
+    seeds
+        Track seeds, one episode each.
+    options
+        Reset options (e.g. ``{"track": "step"}``), the same for every episode.
+    """
+    envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
+    obs, _ = envs.reset(seed=list(seeds), options=options)
+    steps = envs.config.max_steps
+    n = len(seeds)
+    m = envs.sim.n_commands
+    rec = {
+        "time": np.zeros((steps, n)),
+        "state": np.zeros((steps, n, 6)),
+        "accel": np.zeros((steps, n, 3)),
+        "track": np.zeros((steps, n)),
+        "force": np.zeros((steps, n, m)),
+        "reward": np.zeros((steps, n)),
+    }
+    terms = {t: np.zeros((steps, n)) for t in TERMS}
+    scenarios = [dict(s) for s in envs.sim.scenarios]
+    start = np.ones(n, dtype=bool)
+    for k in range(steps):
+        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        start[:] = False
+        obs, reward, _, _, info = envs.step(action)
+        rec["reward"][k] = reward
+        for key in ("time", "state", "accel", "track", "force"):
+            rec[key][k] = info[key]
+        for t in TERMS:
+            terms[t][k] = info["reward_terms"][t]
+    return Episodes(dt=envs.config.dt, terms=terms, scenarios=scenarios, **rec)

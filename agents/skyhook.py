@@ -1,0 +1,82 @@
+"""Skyhook damping: a force against the absolute velocity of the sprung side."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from agents.base import Controller, default_gains
+from agents.pid import loops
+from rail_env.envs.core import EnvConfig, ObservationLayout
+
+# The velocity each actuator's skyhook damper acts against.
+SKYHOOK_SIGNALS = {"secondary": "coach_velocity", "primary": "frame_velocity"}
+FALLBACK = {"secondary": 30e3, "primary": 5e3}  # N s/m
+
+
+class SkyhookController(Controller):
+    """``F = -c_sky v``: secondary against the coach's, primary against the frame's velocity.
+
+    The ideal skyhook damper (Karnopp) connects the body to the inertial "sky"; an
+    actuator across the suspension realises it with an inertial velocity sensor.
+
+    Parameters
+    ----------
+    config, layout
+        The env (use :meth:`from_env`).
+    gains : dict or array_like, optional
+        ``{"secondary": c_sky, "primary": c_sky}`` in N s/m, or one value per actuator.
+        Default: the tuned values shipped for the placement and actuator.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import SkyhookController
+    >>> sky = SkyhookController.from_env(gym.make("QuarterBogie-v0"), gains={"secondary": 4e4})
+    >>> sky.gains.tolist()
+    [40000.0]
+    """
+
+    name = "skyhook"
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        layout: ObservationLayout,
+        gains: dict[str, float] | ArrayLike | None = None,
+    ) -> None:
+        super().__init__(config, layout)
+        self.loops = loops(config.placement)
+        self.signals = tuple(SKYHOOK_SIGNALS[loop] for loop in self.loops)
+        for name in self.signals:
+            layout.index(name)
+        if gains is None:
+            gains = default_gains("skyhook", config.placement, config.actuator, FALLBACK)
+        self.gains = self._check_gains(gains)
+
+    def _check_gains(self, gains: Any) -> NDArray[np.float64]:
+        if isinstance(gains, dict):
+            missing = [loop for loop in self.loops if loop not in gains]
+            if missing:
+                raise ValueError(f"skyhook gains need {list(self.loops)}; missing {missing}")
+            arr = np.array([float(gains[loop]) for loop in self.loops])
+        else:
+            arr = np.atleast_1d(np.asarray(gains, dtype=float))
+            if arr.shape != (len(self.loops),):
+                raise ValueError(
+                    f"skyhook needs {len(self.loops)} gain(s) for {list(self.loops)}, "
+                    f"got shape {arr.shape}"
+                )
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"skyhook gains must be finite and >= 0 N s/m, got {arr.tolist()}")
+        return arr
+
+    def gains_dict(self) -> dict[str, float]:
+        return {loop: float(c) for loop, c in zip(self.loops, self.gains, strict=True)}
+
+    def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        velocity = np.column_stack([self.signal(obs, s) for s in self.signals])
+        return -self.gains * velocity / self.force_max

@@ -1,0 +1,192 @@
+"""Tune the gains of a classical controller on the env's own return, with Optuna.
+
+    python -m agents.tune --controller pid --placement secondary [--actuator ideal]
+        [--trials 40] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
+
+The objective is the mean episode return over *training* track seeds (the training
+default ``mixed`` tracks), the same for every trial, so trials compare fairly; held-out
+evaluation seeds are never used. The default storage is a SQLite file under
+``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
+the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
+finished trials in total. ``--write-gains`` stores the best gains, the objective and the
+command that made them in ``agents/gains/``, where the controllers load them by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+
+from agents.base import gains_file
+from agents.pid import GAIN_NAMES, loops
+from agents.rollout import run_episodes
+from rail_env.actuators import ACTUATORS
+from rail_env.model import PLACEMENTS
+from rail_env.scenarios import train_seeds
+
+TUNABLE = ("pid", "skyhook", "lqr")
+GAINS_DIR = Path(__file__).resolve().parent / "gains"
+# Tuning seeds: a fixed block of training seeds, away from those PPO starts with.
+TUNING_SEED_OFFSET = 500_000
+
+# Search ranges (log-uniform), SI units.
+PID_RANGES = {"kp": (1.0, 3e4), "ki": (1e2, 3e5), "kd": (0.1, 3e3)}
+SKYHOOK_RANGE = (1e3, 3e5)  # N s/m
+LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
+
+
+def env_kwargs(controller: str, placement: str, actuator: str, seconds: float) -> dict[str, Any]:
+    return {
+        "placement": placement,
+        "actuator": actuator,
+        "track": "mixed",
+        "episode_seconds": seconds,
+        "observation": "full" if controller == "lqr" else "sensors",
+    }
+
+
+def suggest(trial: optuna.Trial, controller: str, placement: str) -> dict[str, Any]:
+    """The controller's keyword arguments for one trial."""
+    if controller == "pid":
+        gains = {}
+        for loop in loops(placement):
+            gains[loop] = {
+                g: trial.suggest_float(f"{loop}_{g}", *PID_RANGES[g], log=True) for g in GAIN_NAMES
+            }
+        return {"gains": gains}
+    if controller == "skyhook":
+        return {
+            "gains": {
+                loop: trial.suggest_float(f"{loop}_c_sky", *SKYHOOK_RANGE, log=True)
+                for loop in loops(placement)
+            }
+        }
+    return {"weight_scale": trial.suggest_float("weight_scale", *LQR_RANGE, log=True)}
+
+
+def kwargs_from_params(controller: str, placement: str, params: dict[str, float]) -> dict[str, Any]:
+    """Invert :func:`suggest` for a finished trial's ``params``."""
+    if controller == "pid":
+        return {
+            "gains": {
+                loop: {g: params[f"{loop}_{g}"] for g in GAIN_NAMES} for loop in loops(placement)
+            }
+        }
+    if controller == "skyhook":
+        return {"gains": {loop: params[f"{loop}_c_sky"] for loop in loops(placement)}}
+    return {"weight_scale": params["weight_scale"]}
+
+
+def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
+    from agents.lqr import LQRController
+    from agents.pid import PIDController
+    from agents.skyhook import SkyhookController
+    from rail_env.envs.core import BogieBatch, EnvConfig
+
+    config = EnvConfig.from_kwargs(**env_kw)
+    layout = BogieBatch(config, 1).observation_layout
+    cls = {"pid": PIDController, "skyhook": SkyhookController, "lqr": LQRController}[controller]
+    return cls(config, layout, **kw)
+
+
+def open_study(storage: str, study: str) -> optuna.Study:
+    try:
+        return optuna.create_study(
+            storage=storage,
+            study_name=study,
+            direction="maximize",
+            load_if_exists=True,
+            sampler=optuna.samplers.TPESampler(seed=None),
+        )
+    except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
+        raise SystemExit(f"cannot open Optuna storage {storage!r}: {exc}") from None
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        json.dump(data, handle, indent=2)
+        handle.write("\n")
+    os.replace(tmp, path)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m agents.tune", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("--controller", required=True, choices=TUNABLE)
+    parser.add_argument("--placement", required=True, choices=PLACEMENTS)
+    parser.add_argument("--actuator", default="ideal", choices=ACTUATORS)
+    parser.add_argument("--trials", type=int, default=40, help="finished trials in the study")
+    parser.add_argument("--episodes", type=int, default=8, help="training tracks per trial")
+    parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
+    parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
+    parser.add_argument("--study", default=None, help="study name (default from the case)")
+    parser.add_argument("--write-gains", action="store_true", help="ship the best gains")
+    parser.add_argument("--gains-dir", type=Path, default=GAINS_DIR, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.trials < 1 or args.episodes < 1:
+        parser.error("--trials and --episodes must be >= 1")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    case = f"{args.controller}-{args.placement}-{args.actuator}"
+    study_name = args.study or case
+    storage = args.storage
+    if storage is None:
+        Path("runs/tune").mkdir(parents=True, exist_ok=True)
+        storage = f"sqlite:///runs/tune/{study_name}.db"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = open_study(storage, study_name)
+    env_kw = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
+    seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
+
+    def objective(trial: optuna.Trial) -> float:
+        if trial.number >= args.trials:  # another worker already filled the study
+            study.stop()
+            raise optuna.TrialPruned("study complete")
+        kw = suggest(trial, args.controller, args.placement)
+        try:
+            controller = build(args.controller, kw, env_kw)
+        except ValueError as exc:  # e.g. LQR weights without a stabilising solution
+            raise optuna.TrialPruned(str(exc)) from None
+        episodes = run_episodes(controller, env_kw, seeds)
+        return float(np.mean(episodes.returns))
+
+    done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
+    study.optimize(objective, n_trials=args.trials, callbacks=[done])
+    best = study.best_trial
+    kw = kwargs_from_params(args.controller, args.placement, best.params)
+    result = {
+        "controller": args.controller,
+        "placement": args.placement,
+        "actuator": args.actuator,
+        "gains": kw.get("gains", {"weight_scale": kw.get("weight_scale")}),
+        "objective": {"mean_return": best.value, "episodes": args.episodes, "track": "mixed"},
+        "trials": len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
+        "command": "python -m agents.tune " + shlex.join(sys.argv[1:] if argv is None else argv),
+        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
+    }
+    print(json.dumps(result, indent=2))
+    if args.write_gains:
+        path = args.gains_dir / gains_file(args.controller, args.placement, args.actuator)
+        write_json_atomic(path, result)
+        print(f"wrote {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

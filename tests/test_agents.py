@@ -1,0 +1,275 @@
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import optuna
+import pytest
+import scipy.linalg
+
+import rail_env  # noqa: F401
+from agents import (
+    LQRController,
+    PassiveController,
+    PIDController,
+    SkyhookController,
+    make_controller,
+)
+from agents.lqr import design_model, discrete_lqr
+from agents.rollout import run_episodes
+from rail_env.envs.core import EnvConfig
+from rail_env.scenarios import eval_seeds
+
+SECONDARY = {"placement": "secondary", "actuator": "ideal", "track": "random"}
+
+
+def env_for(**kwargs):
+    return gym.make("QuarterBogie-v0", **kwargs)
+
+
+@pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
+@pytest.mark.parametrize("name", ["passive", "pid", "skyhook", "lqr"])
+def test_interface_single_and_batched(name, placement):
+    kw = {"placement": placement, "observation": "full" if name == "lqr" else "sensors"}
+    env = env_for(**kw)
+    ctrl = make_controller(name, env)
+    obs, _ = env.reset(seed=0)
+    action, state = ctrl.predict(obs)
+    assert action.shape == env.action_space.shape and action.dtype == np.float32
+    assert state is None
+    batch = np.stack([obs, obs * 0.5, obs * 2.0])
+    actions, _ = ctrl.predict(batch, episode_start=np.ones(3, dtype=bool))
+    assert actions.shape == (3, *env.action_space.shape)
+    assert np.all(np.abs(actions) <= 1.0)
+    with pytest.raises(ValueError, match="expects observations of"):
+        ctrl.predict(np.zeros(3))
+
+
+def test_pid_memory_resets_on_episode_start():
+    env = env_for(track="random")
+    pid = PIDController.from_env(env, gains={"secondary": {"kp": 1e3, "ki": 3e4, "kd": 50.0}})
+    rng = np.random.default_rng(0)
+    obs_seq = rng.normal(size=(20, 2, env.observation_space.shape[0]))
+    for obs in obs_seq[:10]:
+        pid.predict(obs)
+    fresh = PIDController.from_env(env, gains=pid.gains_dict())
+    out, _ = pid.predict(obs_seq[10], episode_start=np.array([True, False]))
+    ref, _ = fresh.predict(obs_seq[10][:1])
+    assert out[0] == pytest.approx(ref[0])  # row 0 forgot its past
+    cont = PIDController.from_env(env, gains=pid.gains_dict())
+    for obs in obs_seq[:10]:
+        cont.predict(obs)
+    assert out[1] == pytest.approx(cont.predict(obs_seq[10])[0][1])  # row 1 did not
+
+
+def test_pid_is_skyhook_when_only_integral():
+    """ki on the coach acceleration integrates to the coach velocity (skyhook)."""
+    kw = {**SECONDARY, "episode_seconds": 2.0}
+    pid = PIDController.from_env(
+        env_for(**kw), gains={"secondary": {"kp": 0, "ki": 2e4, "kd": 0}}, integral_leak=1e9
+    )
+    sky = SkyhookController.from_env(env_for(**kw), gains={"secondary": 2e4})
+    a = run_episodes(pid, kw, [3])
+    b = run_episodes(sky, kw, [3])
+    # The integral of sampled accelerations tracks the velocity to O(dt).
+    assert a.weighted_rms_accel()[0] == pytest.approx(b.weighted_rms_accel()[0], rel=0.05)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    seeds = eval_seeds(6)
+    results = {}
+    for name in ("passive", "pid", "skyhook"):
+        results[name] = run_episodes(make_controller(name, env_for(**SECONDARY)), SECONDARY, seeds)
+    full = {**SECONDARY, "observation": "full"}
+    for name in ("passive", "pid", "skyhook", "lqr"):
+        kw = full if name == "lqr" else SECONDARY
+        results[f"{name}-full"] = results.get(name) if name != "lqr" else None
+        if name == "lqr":
+            results["lqr"] = run_episodes(make_controller("lqr", env_for(**full)), full, seeds)
+    return results
+
+
+def test_tuned_baselines_beat_passive_within_the_stroke_limits(held_out):
+    limits = EnvConfig().limits
+    passive = held_out["passive"].weighted_rms_accel().mean()
+    for name in ("pid", "skyhook", "lqr"):
+        ep = held_out[name]
+        assert ep.weighted_rms_accel().mean() < 0.9 * passive, name
+        assert np.all(ep.max_strokes()[:, 0] < limits.secondary_clearance), name
+        assert np.all(ep.max_strokes()[:, 1] < limits.primary_clearance), name
+        assert ep.bump_stop_steps().sum() == 0, name
+
+
+@pytest.fixture(scope="module")
+def white_velocity_track(tmp_path_factory):
+    """A random-walk profile: white track velocity, the disturbance LQR is optimal for."""
+    rng = np.random.default_rng(0)
+    x = np.arange(0.0, 400.0, 0.05)
+    z = np.cumsum(rng.normal(size=x.size)) * 5e-5
+    path = tmp_path_factory.mktemp("tracks") / "random_walk.csv"
+    path.write_text(
+        "distance,level\n" + "\n".join(f"{a},{b}" for a, b in zip(x, z - z[0], strict=True))
+    )
+    return str(path)
+
+
+def test_lqr_has_the_lowest_cost_where_it_is_optimal(white_velocity_track):
+    # Returns are comparable across observation modes: the reward does not depend on them.
+    costs = {}
+    for name in ("pid", "skyhook", "lqr"):
+        kw = {"track": white_velocity_track, "speed": 30.0}
+        kw["observation"] = "full" if name == "lqr" else "sensors"
+        costs[name] = -run_episodes(make_controller(name, env_for(**kw)), kw, [0]).returns[0]
+    assert costs["lqr"] < min(costs["pid"], costs["skyhook"]), costs
+
+
+def test_lqr_beats_skyhook_on_real_spectra(held_out):
+    # On FRA / German spectra (track velocity far from white) the tuned PID can beat LQR:
+    # see LQRController's docstring. LQR still beats passive and skyhook.
+    costs = {name: -held_out[name].returns.mean() for name in ("passive", "skyhook", "lqr")}
+    assert costs["lqr"] < min(costs["passive"], costs["skyhook"]), costs
+
+
+def test_lqr_gain_matches_scipy_riccati():
+    m = design_model(EnvConfig(observation="full"))
+    k, p = discrete_lqr(m.a, m.b, m.q, m.r, m.n)
+    x = scipy.linalg.solve_discrete_are(m.a, m.b, m.q, m.r, s=m.n)
+    k_ref = np.linalg.solve(m.r + m.b.T @ x @ m.b, m.b.T @ x @ m.a + m.n.T)
+    np.testing.assert_allclose(k, k_ref, rtol=1e-6, atol=1e-9 * np.abs(k_ref).max())
+
+
+def test_scalar_lqr_known_answer():
+    # x+ = a x + b u, cost q x² + r u²: P solves b² P² + (r - a² r - q b²) P - q r = 0.
+    a, b, q, r = 1.2, 0.5, 2.0, 0.3
+    k, p = discrete_lqr(np.array([[a]]), np.array([[b]]), np.array([[q]]), np.array([[r]]))
+    coeffs = [b**2, r - a**2 * r - q * b**2, -q * r]
+    p_ref = max(np.roots(coeffs).real)
+    assert p[0, 0] == pytest.approx(p_ref)
+    assert k[0, 0] == pytest.approx(a * b * p_ref / (r + b**2 * p_ref))
+
+
+def test_lqr_cost_model_equals_the_env_reward():
+    """On a level track, -reward = s'Qs + u'Ru + 2 s'Nu for the observed s and action u."""
+    kw = {"observation": "full", "track": "step", "step_amplitude": 0.0, "bump_stops": False}
+    env = env_for(**kw)
+    model = design_model(env.unwrapped.config)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        u = rng.uniform(-0.3, 0.3, size=1)
+        s = model.state_from_obs @ obs.astype(np.float64)
+        predicted = s @ model.q @ s + u @ model.r @ u + 2 * s @ model.n @ u
+        obs, reward, *_ = env.step(u)
+        # the observation is float32: compare to its precision
+        assert -reward == pytest.approx(predicted, rel=1e-4, abs=1e-9)
+
+
+def test_lqr_needs_full_observation():
+    with pytest.raises(ValueError, match="observation='full'"):
+        LQRController.from_env(env_for())
+
+
+def test_bad_controller_inputs():
+    with pytest.raises(ValueError, match=r"unknown controller 'fuzzy'.*'passive', 'pid'"):
+        make_controller("fuzzy", env_for())
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        PIDController.from_env(env_for(placement="both"), gains=np.ones((1, 3)))
+    with pytest.raises(ValueError, match="missing"):
+        PIDController.from_env(
+            env_for(placement="both"), gains={"secondary": {"kp": 1, "ki": 1, "kd": 1}}
+        )
+    with pytest.raises(ValueError, match="needs 2 gain"):
+        SkyhookController.from_env(env_for(placement="both"), gains=[1.0])
+    with pytest.raises(ValueError, match=">= 0"):
+        SkyhookController.from_env(env_for(), gains=[-1.0])
+    with pytest.raises(TypeError, match="not a QuarterBogie env"):
+        PassiveController.from_env(object())
+
+
+def tune(*args, check=True):
+    return subprocess.run(
+        [sys.executable, "-m", "agents.tune", *args],
+        capture_output=True,
+        text=True,
+        check=check,
+        timeout=300,
+    )
+
+
+def test_two_tuning_workers_share_one_study(tmp_path):
+    storage = f"sqlite:///{tmp_path}/study.db"
+    common = [
+        "--controller",
+        "skyhook",
+        "--placement",
+        "secondary",
+        "--trials",
+        "6",
+        "--episodes",
+        "2",
+        "--seconds",
+        "0.5",
+        "--storage",
+        storage,
+        "--study",
+        "shared",
+    ]
+    workers = [
+        subprocess.Popen(
+            [sys.executable, "-m", "agents.tune", *common],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        for _ in range(2)
+    ]
+    for w in workers:
+        _, err = w.communicate(timeout=300)
+        assert w.returncode == 0, err.decode()
+    study = optuna.load_study(study_name="shared", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) == 6
+
+
+def test_tune_writes_gains_the_controller_loads(tmp_path):
+    out = tune(
+        "--controller",
+        "pid",
+        "--placement",
+        "primary",
+        "--trials",
+        "2",
+        "--episodes",
+        "1",
+        "--seconds",
+        "0.3",
+        "--storage",
+        f"sqlite:///{tmp_path}/s.db",
+        "--write-gains",
+        "--gains-dir",
+        str(tmp_path),
+    )
+    assert "wrote" in out.stdout
+    import json
+
+    record = json.loads((tmp_path / "pid-primary-ideal.json").read_text())
+    assert record["command"].startswith("python -m agents.tune --controller pid")
+    PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
+
+
+def test_tune_bad_inputs(tmp_path):
+    bad = tune("--controller", "pid", "--placement", "roof", check=False)
+    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
+    bad = tune("--controller", "fuzzy", "--placement", "secondary", check=False)
+    assert bad.returncode == 2 and "invalid choice: 'fuzzy'" in bad.stderr
+    bad = tune(
+        "--controller",
+        "pid",
+        "--placement",
+        "secondary",
+        "--storage",
+        "nosuchdb://x/y",
+        check=False,
+    )
+    assert bad.returncode != 0 and "cannot open Optuna storage 'nosuchdb://x/y'" in bad.stderr
+    assert "Traceback" not in bad.stderr
