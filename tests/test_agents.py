@@ -82,11 +82,7 @@ def held_out():
     for name in ("passive", "pid", "skyhook"):
         results[name] = run_episodes(make_controller(name, env_for(**SECONDARY)), SECONDARY, seeds)
     full = {**SECONDARY, "observation": "full"}
-    for name in ("passive", "pid", "skyhook", "lqr"):
-        kw = full if name == "lqr" else SECONDARY
-        results[f"{name}-full"] = results.get(name) if name != "lqr" else None
-        if name == "lqr":
-            results["lqr"] = run_episodes(make_controller("lqr", env_for(**full)), full, seeds)
+    results["lqr"] = run_episodes(make_controller("lqr", env_for(**full)), full, seeds)
     return results
 
 
