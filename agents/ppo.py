@@ -1,0 +1,255 @@
+"""PPO agents: training runs in Zoo-style folders, and loading them back for inference.
+
+A run folder holds ``model.zip``, ``best_model.zip`` (best on validation tracks),
+``vecnormalize.pkl`` (observation/reward statistics), ``config.yaml`` (everything needed
+to rebuild the env and continue), ``command.txt``, ``monitor.csv``, ``evaluations.npz``,
+``learning_curve.png``, ``checkpoints/`` and ``tb/`` (TensorBoard). Files are written
+to a temporary name and renamed, so an interrupted run never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import os
+import pickle
+import tempfile
+from collections.abc import Iterator
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from rail_env.envs import QuarterBogieSB3VecEnv
+from rail_env.envs.core import BogieBatch, EnvConfig
+
+# Validation tracks for model selection during training: training seeds, but a block no
+# training env starts from; final evaluation uses rail_env.scenarios.eval_seeds.
+VALIDATION_SEED = 900_000
+PPO_KEYS = {
+    "policy",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "learning_rate",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "use_sde",
+    "sde_sample_freq",
+    "target_kl",
+    "policy_kwargs",
+}
+RUN_KEYS = {"n_timesteps", "n_envs", "normalize", "env"}
+
+
+def load_hyperparams(placement: str, actuator: str, path: str | Path | None = None) -> dict:
+    """The resolved hyperparameters of a case: default, then placement, then both keys."""
+    if path is None:
+        text = (resources.files("agents") / "hyperparams" / "ppo.yml").read_text()
+    else:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
+    try:
+        table = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(
+            f"hyperparameter file {path or 'ppo.yml'} is not valid YAML: {exc}"
+        ) from None
+    if not isinstance(table, dict):
+        raise ValueError(f"hyperparameter file {path} must hold a mapping")
+    resolved: dict[str, Any] = {}
+    for key in ("default", placement, f"{placement}-{actuator}"):
+        section = table.get(key) or {}
+        for name, value in section.items():
+            if name == "env" and isinstance(value, dict):
+                resolved["env"] = {**resolved.get("env", {}), **value}
+            else:
+                resolved[name] = value
+    unknown = sorted(set(resolved) - PPO_KEYS - RUN_KEYS)
+    if unknown:
+        raise ValueError(
+            f"unknown hyperparameter(s) {unknown}; valid: {sorted(PPO_KEYS | RUN_KEYS)}"
+        )
+    return resolved
+
+
+def make_vec_env(env_kwargs: dict[str, Any], n_envs: int, seed: int) -> QuarterBogieSB3VecEnv:
+    """The batched SB3 env (one NumPy batch; no subprocesses: this env is cheap)."""
+    return QuarterBogieSB3VecEnv(num_envs=n_envs, seed=seed, **env_kwargs)
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` on success."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=path.suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o644)  # mkstemp makes it private
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def save_model_and_stats(model: Any, venv: Any, run_dir: Path, name: str = "model") -> None:
+    """``<name>.zip`` and ``vecnormalize.pkl``, each written atomically."""
+    with atomic_path(run_dir / f"{name}.zip") as tmp:
+        model.save(tmp)
+    normalizer = _find_vecnormalize(venv)
+    if normalizer is not None:
+        with atomic_path(run_dir / "vecnormalize.pkl") as tmp:
+            normalizer.save(tmp)
+
+
+def _find_vecnormalize(venv: Any) -> Any:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    while venv is not None:
+        if isinstance(venv, VecNormalize):
+            return venv
+        venv = getattr(venv, "venv", None)
+    return None
+
+
+def read_config(run_dir: str | Path) -> dict[str, Any]:
+    run_dir = Path(run_dir)
+    path = run_dir / "config.yaml"
+    if not run_dir.is_dir():
+        raise ValueError(f"run folder {run_dir} does not exist")
+    if not path.is_file():
+        raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
+    return yaml.safe_load(path.read_text())
+
+
+class PPOAgent:
+    """A trained PPO policy with its normalisation, behind the controllers' ``predict``.
+
+    Load with :meth:`load`; the env it was trained on is in :attr:`env_kwargs`.
+
+    Parameters
+    ----------
+    model
+        The SB3 PPO model.
+    obs_rms_mean, obs_rms_var : ndarray or None
+        VecNormalize observation statistics (None if the run did not normalise).
+    clip_obs, epsilon : float
+        VecNormalize's clipping and epsilon.
+    env_kwargs : dict
+        QuarterBogie-v0 arguments of the run.
+    """
+
+    name = "ppo"
+
+    def __init__(
+        self,
+        model: Any,
+        obs_rms_mean: NDArray | None,
+        obs_rms_var: NDArray | None,
+        clip_obs: float,
+        epsilon: float,
+        env_kwargs: dict[str, Any],
+    ) -> None:
+        self.model = model
+        self.mean, self.var = obs_rms_mean, obs_rms_var
+        self.clip_obs, self.epsilon = clip_obs, epsilon
+        self.env_kwargs = dict(env_kwargs)
+        self.config = EnvConfig.from_kwargs(**copy.deepcopy(self.env_kwargs))
+
+    @classmethod
+    def load(
+        cls, path: str | Path, env: Any = None, best: bool = True, device: str = "cpu"
+    ) -> PPOAgent:
+        """Load a run folder (or a ``.zip`` inside one) for inference.
+
+        ``best``: prefer ``best_model.zip`` over the final ``model.zip``. If ``env`` is
+        given, it must be the env the policy was trained for: a different placement,
+        actuator or observation raises ValueError saying which.
+        """
+        from stable_baselines3 import PPO
+
+        path = Path(path)
+        if path.suffix == ".zip":
+            if not path.is_file():
+                raise ValueError(f"model file {path} does not exist")
+            run_dir, model_path = path.parent, path
+        else:
+            run_dir = path
+            config = read_config(run_dir)  # validates the folder
+            del config
+            model_path = run_dir / ("best_model.zip" if best else "model.zip")
+            if not model_path.is_file():
+                model_path = run_dir / "model.zip"
+            if not model_path.is_file():
+                raise ValueError(f"{run_dir} has no model.zip: train it first")
+        config = read_config(run_dir)
+        model = PPO.load(model_path, device=device)
+        mean = var = None
+        clip_obs, epsilon = 10.0, 1e-8
+        stats = run_dir / "vecnormalize.pkl"
+        if stats.is_file() and config.get("hyperparams", {}).get("normalize"):
+            with stats.open("rb") as handle:
+                normalizer = pickle.load(handle)
+            mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
+            clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
+        agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
+        expected = model.observation_space.shape
+        layout = BogieBatch(agent.config, 1).observation_layout
+        if (len(layout.names),) != expected:
+            raise ValueError(
+                f"{model_path}: the policy takes observations of shape {expected}, but its "
+                f"config's env gives {len(layout.names)} entries"
+            )
+        if env is not None:
+            agent.check_env(env)
+        return agent
+
+    def check_env(self, env: Any) -> None:
+        """Raise ValueError if ``env`` is not the kind of env this policy was trained on."""
+        from agents.base import env_description
+
+        config, layout = env_description(env)
+        for key in ("placement", "actuator", "observation"):
+            mine, theirs = getattr(self.config, key), getattr(config, key)
+            if mine != theirs:
+                raise ValueError(
+                    f"this PPO policy was trained for {key}={mine!r}, the env has {key}={theirs!r}"
+                )
+        if len(layout.names) != self.model.observation_space.shape[0]:
+            raise ValueError(
+                f"observation size mismatch: policy {self.model.observation_space.shape[0]}, "
+                f"env {len(layout.names)}"
+            )
+
+    def normalize(self, obs: NDArray) -> NDArray[np.float32]:
+        if self.mean is None:
+            return np.asarray(obs, dtype=np.float32)
+        z = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def predict(
+        self,
+        observation: NDArray,
+        state: Any = None,
+        episode_start: NDArray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        action, state = self.model.predict(
+            self.normalize(observation), state, episode_start, deterministic
+        )
+        return np.clip(action, -1.0, 1.0).astype(np.float32), state

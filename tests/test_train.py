@@ -1,0 +1,258 @@
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import rail_env  # noqa: F401
+import train
+from agents.ppo import PPOAgent, load_hyperparams
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = [
+    "--timesteps",
+    "1024",
+    "--n-envs",
+    "4",
+    "--eval-episodes",
+    "2",
+    "--evaluations",
+    "1",
+    "--no-progress",
+]
+SHORT_ENV = "short.yml"
+
+
+@pytest.fixture
+def short_config(tmp_path):
+    """Tiny PPO and 1-s episodes, so a smoke run takes seconds (as SB3's own tests do)."""
+    path = tmp_path / SHORT_ENV
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "default": {
+                    "n_steps": 64,
+                    "batch_size": 64,
+                    "n_epochs": 2,
+                    "normalize": {"norm_obs": True, "norm_reward": True},
+                    "policy_kwargs": {"net_arch": [16, 16]},
+                    "env": {"episode_seconds": 1.0, "track": "mixed"},
+                },
+            }
+        )
+    )
+    return path
+
+
+@pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
+def test_smoke_train_save_reload_predict(tmp_path, short_config, placement):
+    run = train.main(
+        [
+            "--placement",
+            placement,
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            str(short_config),
+            *TINY,
+        ]
+    )
+    for name in (
+        "model.zip",
+        "best_model.zip",
+        "vecnormalize.pkl",
+        "config.yaml",
+        "command.txt",
+        "learning_curve.png",
+        "evaluations.npz",
+        "monitor.csv",
+    ):
+        assert (run / name).is_file(), name
+    assert list((run / "tb").iterdir())
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    assert config["env"]["placement"] == placement and config["timesteps"] == 1024
+    assert (run / "command.txt").read_text().startswith("python train.py --placement")
+    env = gym.make("QuarterBogie-v0", **config["env"])
+    agent = PPOAgent.load(run, env=env)
+    obs, _ = env.reset(seed=1)
+    action, _ = agent.predict(obs)
+    assert action.shape == env.action_space.shape
+    assert np.all(np.abs(action) <= 1)
+
+
+def first_actions(run):
+    agent = PPOAgent.load(run, best=False)
+    env = gym.make("QuarterBogie-v0", **agent.env_kwargs)
+    obs, _ = env.reset(seed=3)
+    out = []
+    for _ in range(5):
+        a, _ = agent.predict(obs)
+        out.append(a)
+        obs, *_ = env.step(a)
+    return np.array(out)
+
+
+def test_same_seed_same_policy(tmp_path, short_config):
+    runs = [
+        train.main(
+            [
+                "--placement",
+                "secondary",
+                "--seed",
+                "7",
+                "--out",
+                str(tmp_path / f"r{i}"),
+                "--config",
+                str(short_config),
+                *TINY,
+            ]
+        )
+        for i in range(2)
+    ]
+    np.testing.assert_array_equal(first_actions(runs[0]), first_actions(runs[1]))
+    other = train.main(
+        [
+            "--placement",
+            "secondary",
+            "--seed",
+            "8",
+            "--out",
+            str(tmp_path / "r3"),
+            "--config",
+            str(short_config),
+            *TINY,
+        ]
+    )
+    assert not np.array_equal(first_actions(runs[0]), first_actions(other))
+
+
+def test_resume_continues_the_step_count(tmp_path, short_config):
+    run = train.main(
+        [
+            "--placement",
+            "secondary",
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            str(short_config),
+            *TINY,
+        ]
+    )
+    from stable_baselines3 import PPO
+
+    assert PPO.load(run / "model.zip").num_timesteps == 1024
+    train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
+    assert PPO.load(run / "model.zip").num_timesteps == 2048
+    assert "--resume" in (run / "command.txt").read_text()
+
+
+def test_interrupt_leaves_a_loadable_model(tmp_path, short_config):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "train.py",
+            "--placement",
+            "secondary",
+            "--out",
+            str(out),
+            "--config",
+            str(short_config),
+            "--timesteps",
+            "10000000",
+            "--n-envs",
+            "4",
+            "--no-progress",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while not (out / "checkpoints").exists() or not (out / "tb").exists():
+        assert time.time() < deadline and proc.poll() is None, (
+            proc.stderr.read() if proc.poll() else ""
+        )
+        time.sleep(0.5)
+    time.sleep(3.0)  # let it learn a little
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Resume with:" in err and "--resume" in err
+    agent = PPOAgent.load(out, best=False)
+    assert agent.model.num_timesteps > 0
+    assert (out / "vecnormalize.pkl").is_file()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_mismatched_env_is_refused(tmp_path, short_config):
+    run = train.main(
+        [
+            "--placement",
+            "secondary",
+            "--out",
+            str(tmp_path / "run"),
+            "--config",
+            str(short_config),
+            *TINY,
+        ]
+    )
+    with pytest.raises(ValueError, match="trained for placement='secondary'.*'both'"):
+        PPOAgent.load(run, env=gym.make("QuarterBogie-v0", placement="both"))
+    with pytest.raises(ValueError, match="trained for actuator='ideal'.*'lag'"):
+        PPOAgent.load(run, env=gym.make("QuarterBogie-v0", actuator="lag"))
+    with pytest.raises(ValueError, match="trained for observation='sensors'.*'full'"):
+        PPOAgent.load(run, env=gym.make("QuarterBogie-v0", observation="full"))
+    with pytest.raises(ValueError, match="does not exist"):
+        PPOAgent.load(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="no config.yaml"):
+        PPOAgent.load(tmp_path)
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "train.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_cli_help_and_bad_arguments():
+    help_text = run_cli("--help")
+    assert help_text.returncode == 0
+    for flag in (
+        "--placement",
+        "--actuator",
+        "--track",
+        "--observation",
+        "--timesteps",
+        "--n-envs",
+        "--seed",
+        "--out",
+        "--config",
+        "--resume",
+        "--device",
+    ):
+        assert flag in help_text.stdout
+    bad = run_cli("--placement", "roof")
+    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    missing = run_cli()
+    assert missing.returncode == 2 and "--placement is required" in missing.stderr
+    bad_track = run_cli("--placement", "secondary", "--track", "cobbles")
+    assert bad_track.returncode == 2 and "unknown track 'cobbles'" in bad_track.stderr
+    assert "Traceback" not in bad_track.stderr
+
+
+def test_hyperparams_resolve_per_case(tmp_path):
+    hp = load_hyperparams("both", "hydraulic")
+    assert hp["n_envs"] == 32 and hp["n_timesteps"] == 500000
+    assert hp["env"]["track"] == "mixed"
+    bad = tmp_path / "bad.yml"
+    bad.write_text("default: {learning_rat: 0.1}\n")
+    with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['learning_rat'\]"):
+        load_hyperparams("secondary", "ideal", bad)

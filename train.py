@@ -1,0 +1,303 @@
+"""Train a PPO agent for the quarter-bogie active suspension.
+
+    python train.py --placement secondary [--actuator ideal] [--timesteps N] [--seed S]
+
+Hyperparameters and env arguments per placement and actuator come from
+``agents/hyperparams/ppo.yml`` (override with ``--config FILE``, same layout). The run
+folder (default ``runs/ppo-<placement>-<actuator>-s<seed>/``) receives the model, the
+best model on validation tracks, the VecNormalize statistics, the resolved
+``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``.
+Ctrl-C saves the current model and statistics and prints how to resume;
+``--resume RUN_DIR`` continues a run with its step counter and statistics intact.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from agents.ppo import (
+    VALIDATION_SEED,
+    atomic_path,
+    load_hyperparams,
+    make_vec_env,
+    read_config,
+    save_model_and_stats,
+    write_text_atomic,
+)
+from rail_env.actuators import ACTUATORS
+from rail_env.envs.core import OBSERVATIONS, EnvConfig
+from rail_env.model import PLACEMENTS
+from rail_env.scenarios import TRACK_KINDS
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="train.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--placement", choices=PLACEMENTS, help="where the actuators act (required unless --resume)"
+    )
+    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal", help="actuator model")
+    parser.add_argument(
+        "--track",
+        default=None,
+        help=f"training tracks: one of {list(TRACK_KINDS)} or a profile CSV "
+        "(default from the hyperparameter file: mixed)",
+    )
+    parser.add_argument(
+        "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
+    )
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="total env steps (default from the hyperparameter file)",
+    )
+    parser.add_argument(
+        "--n-envs",
+        type=int,
+        default=None,
+        help="envs in the batch (default from the hyperparameter file)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of PPO and of the training tracks"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default runs/ppo-<placement>-<actuator>-s<seed>)",
+    )
+    parser.add_argument(
+        "--config", type=Path, default=None, help="YAML hyperparameter file, Zoo-style"
+    )
+    parser.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
+    parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=8, help="validation episodes per evaluation"
+    )
+    parser.add_argument("--evaluations", type=int, default=10, help="evaluations over the run")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.resume is None and args.placement is None:
+        parser.error("--placement is required (or --resume RUN_DIR)")
+    for name in ("timesteps", "n_envs", "eval_episodes", "evaluations"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    return args
+
+
+def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
+    """The full run configuration from the CLI and the hyperparameter file."""
+    hp = load_hyperparams(args.placement, args.actuator, args.config)
+    env = dict(hp.pop("env", {}))
+    env.update(placement=args.placement, actuator=args.actuator)
+    if args.track is not None:
+        env["track"] = args.track
+    if args.observation is not None:
+        env["observation"] = args.observation
+    EnvConfig.from_kwargs(**copy.deepcopy(env))  # validate now, with the env's own messages
+    timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
+    hp.pop("n_timesteps", None)
+    n_envs = args.n_envs or int(hp.pop("n_envs", 16))
+    hp.pop("n_envs", None)
+    return {
+        "algo": "ppo",
+        "env": env,
+        "n_envs": n_envs,
+        "timesteps": timesteps,
+        "seed": args.seed,
+        "device": args.device,
+        "hyperparams": hp,
+        "validation": {
+            "seed": VALIDATION_SEED,
+            "episodes": args.eval_episodes,
+            "evaluations": args.evaluations,
+        },
+        "command": command,
+    }
+
+
+def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
+    """Model, training env and validation env for a run configuration."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    hp = copy.deepcopy(config["hyperparams"])
+    normalize = hp.pop("normalize", None)
+    venv = VecMonitor(
+        make_vec_env(config["env"], config["n_envs"], config["seed"]),
+        filename=str(run_dir / "monitor.csv"),
+    )
+    val = config["validation"]
+    eval_venv = VecMonitor(make_vec_env(config["env"], val["episodes"], val["seed"]))
+    if normalize:
+        norm = normalize if isinstance(normalize, dict) else {}
+        stats = run_dir / "vecnormalize.pkl"
+        if resume and stats.is_file():
+            venv = VecNormalize.load(str(stats), venv)
+            venv.training = True
+        else:
+            venv = VecNormalize(venv, **norm)
+        eval_venv = VecNormalize(
+            eval_venv,
+            training=False,
+            norm_reward=False,
+            **{k: v for k, v in norm.items() if k not in ("norm_reward",)},
+        )
+    if resume:
+        model = PPO.load(
+            run_dir / "model.zip",
+            env=venv,
+            device=config["device"],
+            tensorboard_log=str(run_dir / "tb"),
+        )
+    else:
+        policy = hp.pop("policy", "MlpPolicy")
+        model = PPO(
+            policy,
+            venv,
+            seed=config["seed"],
+            device=config["device"],
+            tensorboard_log=str(run_dir / "tb"),
+            verbose=0,
+            **hp,
+        )
+    return model, venv, eval_venv
+
+
+def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any) -> list[Any]:
+    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+
+    class SeededEvalCallback(EvalCallback):
+        """Evaluate on the same validation tracks every time (fair model selection)."""
+
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                self.eval_env.seed(config["validation"]["seed"])
+            return super()._on_step()
+
+    per_env = max(1, config["timesteps"] // config["n_envs"])
+    val = config["validation"]
+    evaluation = SeededEvalCallback(
+        eval_venv,
+        n_eval_episodes=val["episodes"],
+        eval_freq=max(1, per_env // val["evaluations"]),
+        best_model_save_path=str(run_dir),
+        log_path=str(run_dir),
+        deterministic=True,
+        verbose=0,
+    )
+    checkpoint = CheckpointCallback(
+        save_freq=max(1, per_env // 5),
+        save_path=str(run_dir / "checkpoints"),
+        name_prefix="ppo",
+        save_vecnormalize=True,
+    )
+    return [evaluation, checkpoint]
+
+
+def plot_learning_curve(run_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    monitor = run_dir / "monitor.csv"
+    if monitor.is_file():
+        data = np.genfromtxt(monitor, delimiter=",", skip_header=2)
+        if data.ndim == 2 and data.shape[0] > 0:
+            steps = np.cumsum(data[:, 1])
+            ax.plot(steps, data[:, 0], ".", ms=2, alpha=0.4, label="training episodes")
+    evaluations = run_dir / "evaluations.npz"
+    if evaluations.is_file():
+        ev = np.load(evaluations)
+        mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
+        ax.errorbar(ev["timesteps"], mean, yerr=std, marker="o", label="validation tracks")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(run_dir.name)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    with atomic_path(run_dir / "learning_curve.png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    if args.resume is not None:
+        run_dir = args.resume
+        config = read_config(run_dir)
+        if not (run_dir / "model.zip").is_file():
+            raise SystemExit(f"{run_dir} has no model.zip to resume from")
+        if args.timesteps is not None:
+            config["timesteps"] = args.timesteps
+        config.setdefault("resumed", []).append(command)
+    else:
+        try:
+            config = resolve(args, command)
+        except (ValueError, TypeError) as exc:  # bad track, config file, env argument
+            print(f"train.py: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
+        env = config["env"]
+        run_dir = (
+            args.out or Path("runs") / f"ppo-{env['placement']}-{env['actuator']}-s{args.seed}"
+        )
+        run_dir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
+    write_text_atomic(
+        run_dir / "command.txt", "\n".join([config["command"], *config.get("resumed", [])]) + "\n"
+    )
+    model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+    remaining = config["timesteps"] - model.num_timesteps
+    start = time.perf_counter()
+    try:
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks(config, run_dir, eval_venv),
+                reset_num_timesteps=args.resume is None,
+                progress_bar=not args.no_progress,
+                tb_log_name="ppo",
+            )
+    except KeyboardInterrupt:
+        save_model_and_stats(model, venv, run_dir)
+        plot_learning_curve(run_dir)
+        print(
+            f"\ninterrupted at {model.num_timesteps} steps; saved {run_dir / 'model.zip'} and "
+            f"its statistics. Resume with:\n  python train.py --resume {shlex.quote(str(run_dir))}",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
+    save_model_and_stats(model, venv, run_dir)
+    plot_learning_curve(run_dir)
+    seconds = time.perf_counter() - start
+    print(
+        f"trained {model.num_timesteps} steps in {seconds:.0f} s "
+        f"({max(remaining, 0) / max(seconds, 1e-9):.0f} steps/s); run folder: {run_dir}"
+    )
+    return run_dir
+
+
+if __name__ == "__main__":
+    main()
