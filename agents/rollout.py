@@ -80,7 +80,7 @@ def run_episodes(
     policy: Policy,
     env_kwargs: dict[str, Any],
     seeds: list[int],
-    options: dict[str, Any] | None = None,
+    options: dict[str, Any] | list[dict[str, Any]] | None = None,
 ) -> Episodes:
     """One episode per seed, all in one batched env; ``policy.predict`` drives it.
 
@@ -93,7 +93,8 @@ def run_episodes(
     seeds
         Track seeds, one episode each.
     options
-        Reset options (e.g. ``{"track": "step"}``), the same for every episode.
+        Reset options (e.g. ``{"track": "step"}``): one dict for every episode, or one
+        per episode.
     """
     envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
     obs, _ = envs.reset(seed=list(seeds), options=options)

@@ -113,7 +113,9 @@ def weighting_response(f: ArrayLike, weighting: str = "Wk") -> NDArray[np.comple
     return out
 
 
-def weighted_signal(accel: ArrayLike, fs: float, weighting: str = "Wk") -> NDArray[np.float64]:
+def weighted_signal(
+    accel: ArrayLike, fs: float, weighting: str | None = "Wk"
+) -> NDArray[np.float64]:
     """Frequency-weighted acceleration, by the analog weighting applied exactly in frequency.
 
     The signal is zero-padded to twice its length (so the response does not wrap
@@ -128,16 +130,19 @@ def weighted_signal(accel: ArrayLike, fs: float, weighting: str = "Wk") -> NDArr
         Acceleration, m/s², sampled at ``fs``.
     fs : float
         Sampling rate, Hz.
-    weighting : {"Wk", "Wb"}
+    weighting : {"Wk", "Wb"} or None
+        None returns the signal unweighted.
     """
     a = _check_signal(accel, fs)
+    if weighting is None:
+        return a.copy()
     n_fft = 2 * a.size
     spectrum = np.fft.rfft(a, n_fft)
     f = np.fft.rfftfreq(n_fft, 1.0 / fs)
     return np.fft.irfft(spectrum * weighting_response(f, weighting), n_fft)[: a.size]
 
 
-def weighted_rms(accel: ArrayLike, fs: float, weighting: str = "Wk") -> float:
+def weighted_rms(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
     """Frequency-weighted RMS acceleration a_w (ISO 2631-1 / EN 12299), m/s².
 
     Examples
@@ -154,8 +159,11 @@ def weighted_rms(accel: ArrayLike, fs: float, weighting: str = "Wk") -> float:
     return float(np.sqrt(np.mean(a_w**2)))
 
 
-def vdv(accel: ArrayLike, fs: float, weighting: str = "Wk") -> float:
-    """Vibration dose value ``(integral a_w(t)^4 dt)^(1/4)`` (ISO 2631-1), m/s^1.75."""
+def vdv(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
+    """Vibration dose value ``(integral a_w(t)^4 dt)^(1/4)`` (ISO 2631-1), m/s^1.75.
+
+    ``weighting=None`` gives the unweighted dose.
+    """
     a_w = weighted_signal(accel, fs, weighting)
     return float((np.sum(a_w**4) / fs) ** 0.25)
 

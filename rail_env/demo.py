@@ -13,16 +13,11 @@ import numpy as np
 from scipy.linalg import expm
 
 from rail_env.integrator import RK4Integrator
+from rail_env.metrics import settling_time
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
 
 MASSES = ("coach", "frame", "wheel")
-
-
-def settling_time(t: np.ndarray, u: np.ndarray, final: float, band: float) -> float:
-    """Time after which ``u`` stays within ``band`` (relative) of ``final``."""
-    outside = np.nonzero(np.abs(u - final) > band * abs(final))[0]
-    return 0.0 if outside.size == 0 else float(t[min(outside[-1] + 1, t.size - 1)])
 
 
 def passive_step(amplitude: float = 1.0, seconds: float = 3.0, dt: float = 0.0005):

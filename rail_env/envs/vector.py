@@ -125,10 +125,18 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         self,
         *,
         seed: int | Sequence[int | None] | None = None,
-        options: dict[str, Any] | None = None,
+        options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None,
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset every env: ``seed`` (int: env i gets seed + i; or one per env) and
+        ``options`` (one dict for all, or one per env, e.g. a scenario per env)."""
+        if isinstance(options, (list, tuple)):
+            per_env = list(options)
+        else:
+            per_env = [options] * self.num_envs
+        if len(per_env) != self.num_envs:
+            raise ValueError(f"expected {self.num_envs} option dicts, got {len(per_env)}")
         for i, s in enumerate(_seeds(seed, self.num_envs)):
-            self._reset_env(i, s, options)
+            self._reset_env(i, s, per_env[i])
         self._prev_done[:] = False
         return self.sim.observe(), self._infos()
 

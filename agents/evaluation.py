@@ -1,0 +1,402 @@
+"""Compare controllers on the same held-out tracks: metrics, tables, figures, report.
+
+Used by ``evaluate.py``. Every controller runs the same scenarios with the same seeds,
+so it sees the same track realisations (checked by :func:`evaluate`), and every metric
+is computed by :mod:`rail_env.comfort` / :mod:`rail_env.metrics` from the recorded infos.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.ppo import atomic_path, write_text_atomic
+from agents.rollout import Episodes, run_episodes
+from rail_env.comfort import weighting_response
+from rail_env.metrics import mean_ci95, settling_time
+from rail_env.scenarios import eval_seeds
+
+# Random tracks of the evaluation: (spectrum, speed m/s), cycled over the episodes.
+RANDOM_CASES: tuple[tuple[str, float], ...] = (
+    ("fra4", 30.0),
+    ("fra5", 40.0),
+    ("german-low", 25.0),
+    ("fra3", 20.0),
+)
+# Bumps: (height m, length m, speed m/s), cycled over the episodes.
+BUMP_CASES: tuple[tuple[float, float, float], ...] = (
+    (0.01, 2.0, 20.0),
+    (-0.01, 5.0, 30.0),
+    (0.02, 10.0, 40.0),
+    (-0.015, 3.0, 25.0),
+)
+SCENARIOS = ("step", "bump", "random")
+METRICS = (
+    "weighted_rms_accel",
+    "sperling_wz",
+    "vdv",
+    "peak_accel",
+    "settling_time",
+    "max_secondary_stroke",
+    "max_primary_stroke",
+    "rms_force",
+    "max_force",
+    "return",
+)
+UNITS = {
+    "weighted_rms_accel": "m/s²",
+    "sperling_wz": "",
+    "vdv": "m/s^1.75",
+    "peak_accel": "m/s²",
+    "settling_time": "s",
+    "max_secondary_stroke": "mm",
+    "max_primary_stroke": "mm",
+    "rms_force": "kN",
+    "max_force": "kN",
+    "return": "",
+}
+SCALE = {
+    "max_secondary_stroke": 1e3,
+    "max_primary_stroke": 1e3,
+    "rms_force": 1e-3,
+    "max_force": 1e-3,
+}
+
+
+@dataclass
+class Scenario:
+    name: str
+    seeds: list[int]
+    options: list[dict[str, Any]]
+    description: str
+
+
+def scenarios(episodes: int, seed_offset: int, step_amplitude: float) -> list[Scenario]:
+    """The evaluation scenarios, on held-out seeds."""
+    step_options = {"track": "step", "step_amplitude": step_amplitude, "step_time": 0.5}
+    bumps = [BUMP_CASES[i % len(BUMP_CASES)] for i in range(episodes)]
+    randoms = [RANDOM_CASES[i % len(RANDOM_CASES)] for i in range(episodes)]
+    return [
+        Scenario(
+            "step",
+            eval_seeds(1, seed_offset),
+            [step_options],
+            f"track step of {1e3 * step_amplitude:g} mm at t = 0.5 s (deterministic: 1 episode)",
+        ),
+        Scenario(
+            "bump",
+            eval_seeds(episodes, seed_offset + 1000),
+            [
+                {"track": "bump", "bump_height": h, "bump_length": length, "speed": v}
+                for h, length, v in bumps
+            ],
+            "raised-cosine bumps/dips (height mm, length m, speed m/s): "
+            + ", ".join(
+                f"({1e3 * h:+g}, {length:g}, {v:g})" for h, length, v in BUMP_CASES[:episodes]
+            ),
+        ),
+        Scenario(
+            "random",
+            eval_seeds(episodes, seed_offset + 2000),
+            [{"track": "random", "spectrum": s, "speed": v} for s, v in randoms],
+            "random irregularity (spectrum @ speed): "
+            + ", ".join(f"{s} @ {v:g} m/s" for s, v in RANDOM_CASES[:episodes])
+            + "; held-out seeds",
+        ),
+    ]
+
+
+def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[str, NDArray]:
+    """Each metric for each episode of a batch."""
+    force = ep.force
+    out: dict[str, NDArray] = {
+        "weighted_rms_accel": ep.weighted_rms_accel(),
+        "sperling_wz": ep.sperling(),
+        "vdv": ep.vdv(),
+        "peak_accel": np.abs(ep.accel[..., 0]).max(axis=0),
+        "max_secondary_stroke": ep.max_strokes()[:, 0],
+        "max_primary_stroke": ep.max_strokes()[:, 1],
+        "rms_force": np.sqrt(np.mean(force**2, axis=(0, 2))),
+        "max_force": np.abs(force).max(axis=(0, 2)),
+        "return": ep.returns,
+    }
+    if scenario == "step":
+        out["settling_time"] = np.array(
+            [
+                settling_time(ep.time[:, i], ep.state[:, i, 0], step_amplitude, 0.02, start=0.5)
+                for i in range(ep.n)
+            ]
+        )
+    else:
+        out["settling_time"] = np.full(ep.n, math.nan)
+    return out
+
+
+@dataclass
+class Evaluation:
+    """Results: ``episodes[controller][scenario]`` and ``metrics[controller][scenario][metric]``."""
+
+    placement: str
+    scenarios: list[Scenario]
+    episodes: dict[str, dict[str, Episodes]] = field(default_factory=dict)
+    metrics: dict[str, dict[str, dict[str, NDArray]]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Long form: one row per controller, scenario and metric."""
+        rows = []
+        for controller, by_scenario in self.metrics.items():
+            for scenario, metrics in by_scenario.items():
+                for metric in METRICS:
+                    mean, ci, n = mean_ci95(metrics[metric])
+                    rows.append(
+                        {
+                            "controller": controller,
+                            "scenario": scenario,
+                            "metric": metric,
+                            "mean": mean,
+                            "ci95": ci,
+                            "n": n,
+                        }
+                    )
+        return rows
+
+
+def evaluate(
+    policies: dict[str, tuple[Any, dict[str, Any]]],
+    placement: str,
+    episodes: int = 8,
+    seed_offset: int = 0,
+    step_amplitude: float = 0.01,
+    progress: bool = True,
+) -> Evaluation:
+    """Run every ``(policy, env_kwargs)`` on every scenario; same seeds for all."""
+    from tqdm import tqdm
+
+    result = Evaluation(placement, scenarios(episodes, seed_offset, step_amplitude))
+    total = len(policies) * sum(len(s.seeds) for s in result.scenarios)
+    bar = tqdm(total=total, unit="episode", disable=not progress, desc="evaluating")
+    for name, (policy, env_kwargs) in policies.items():
+        result.episodes[name], result.metrics[name] = {}, {}
+        for sc in result.scenarios:
+            options = sc.options if len(sc.options) == len(sc.seeds) else sc.options * len(sc.seeds)
+            ep = run_episodes(policy, env_kwargs, sc.seeds, options)
+            result.episodes[name][sc.name] = ep
+            result.metrics[name][sc.name] = episode_metrics(ep, sc.name, step_amplitude)
+            bar.update(len(sc.seeds))
+    bar.close()
+    first = next(iter(result.episodes.values()))
+    for name, by_scenario in result.episodes.items():
+        for sc in result.scenarios:
+            if not np.array_equal(by_scenario[sc.name].track, first[sc.name].track):
+                raise RuntimeError(f"{name} saw other {sc.name} tracks than the first controller")
+    return result
+
+
+# -- output -----------------------------------------------------------------------
+def write_outputs(result: Evaluation, out: Path) -> list[Path]:
+    """metrics.json, metrics.csv, the figures and report.md in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = result.rows()
+    clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
+    meta = {
+        "placement": result.placement,
+        "scenarios": {s.name: s.description for s in result.scenarios},
+        "units": UNITS
+        | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
+        | {"rms_force": "N", "max_force": "N"},
+        "notes": result.notes,
+    }
+    write_text_atomic(
+        out / "metrics.json", json.dumps({"meta": meta, "rows": clean}, indent=1) + "\n"
+    )
+    buffer = io.StringIO()
+    writer = csv.DictWriter(
+        buffer, fieldnames=["controller", "scenario", "metric", "mean", "ci95", "n"]
+    )
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text_atomic(out / "metrics.csv", buffer.getvalue())
+    figures = [
+        *plot_step_responses(result, out),
+        plot_psd(result, out),
+        plot_bars(result, out),
+        plot_forces(result, out),
+    ]
+    write_text_atomic(out / "report.md", report(result, rows, figures))
+    return [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
+
+
+def _finite(x: float) -> float | None:
+    return None if not math.isfinite(x) else x
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    _pyplot().close(fig)
+    return path
+
+
+def plot_step_responses(result: Evaluation, out: Path) -> list[Path]:
+    """The paper's Figs. 6-8: displacement, velocity, acceleration of the three masses."""
+    plt = _pyplot()
+    paths = []
+    quantities = (
+        ("displacement", "mm", lambda ep: 1e3 * ep.state[:, 0, :3]),
+        ("velocity", "mm/s", lambda ep: 1e3 * ep.state[:, 0, 3:6]),
+        ("acceleration", "m/s²", lambda ep: ep.accel[:, 0, :]),
+    )
+    for quantity, unit, get in quantities:
+        fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+        for name, by_scenario in result.episodes.items():
+            ep = by_scenario["step"]
+            values = get(ep)
+            for j, mass in enumerate(("coach", "frame", "wheel")):
+                axes[j].plot(ep.time[:, 0], values[:, j], label=name, lw=1)
+                axes[j].set_ylabel(f"{mass} {quantity}\n({unit})")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+            ax.set_xlim(0.3, 3.0)
+        axes[0].legend(ncol=3, fontsize=8)
+        axes[-1].set_xlabel("time (s)")
+        axes[0].set_title(f"{result.placement}: step response, {quantity}")
+        fig.tight_layout()
+        paths.append(_save(fig, out / f"step_{quantity}.png"))
+    return paths
+
+
+def plot_psd(result: Evaluation, out: Path) -> Path:
+    from scipy import signal
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for name, by_scenario in result.episodes.items():
+        ep = by_scenario["random"]
+        fs = 1.0 / ep.dt
+        nperseg = min(256, ep.accel.shape[0])
+        f, p = signal.welch(ep.accel[:, :, 0].T, fs=fs, nperseg=nperseg, axis=-1)
+        p = p.mean(axis=0)
+        w2 = np.abs(weighting_response(f)) ** 2
+        axes[0].loglog(f[1:], p[1:], label=name, lw=1)
+        axes[1].loglog(f[1:], (w2 * p)[1:], label=name, lw=1)
+    axes[0].set_title("coach acceleration PSD")
+    axes[1].set_title("Wk-weighted (ISO 2631-1)")
+    for ax in axes:
+        ax.set_xlabel("frequency (Hz)")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].set_ylabel("(m/s²)²/Hz")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{result.placement}: random tracks")
+    fig.tight_layout()
+    return _save(fig, out / "accel_psd.png")
+
+
+def plot_bars(result: Evaluation, out: Path) -> Path:
+    plt = _pyplot()
+    names = list(result.metrics)
+    metrics = ("weighted_rms_accel", "sperling_wz", "vdv")
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4))
+    width = 0.8 / max(1, len(names))
+    for ax, metric in zip(axes, metrics, strict=True):
+        for k, name in enumerate(names):
+            stats = [mean_ci95(result.metrics[name][s.name][metric]) for s in result.scenarios]
+            x = np.arange(len(result.scenarios)) + k * width
+            ax.bar(
+                x, [s[0] for s in stats], width, yerr=[s[1] for s in stats], label=name, capsize=3
+            )
+        ax.set_xticks(np.arange(len(result.scenarios)) + 0.4 - width / 2)
+        ax.set_xticklabels([s.name for s in result.scenarios])
+        ax.set_title(f"{metric} ({UNITS[metric]})" if UNITS[metric] else metric)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"{result.placement}: comfort, mean and 95 % interval")
+    fig.tight_layout()
+    return _save(fig, out / "comfort_bars.png")
+
+
+def plot_forces(result: Evaluation, out: Path) -> Path:
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6))
+    for name, by_scenario in result.episodes.items():
+        for ax, scenario in zip(axes, ("step", "random"), strict=True):
+            ep = by_scenario[scenario]
+            for j in range(ep.force.shape[2]):
+                style = "-" if j == 0 else "--"
+                ax.plot(
+                    ep.time[:, 0],
+                    1e-3 * ep.force[:, 0, j],
+                    style,
+                    lw=1,
+                    label=name if j == 0 else None,
+                )
+    axes[0].set_title("actuator force, step (dashed: primary actuator)")
+    axes[1].set_title("actuator force, first random track")
+    for ax in axes:
+        ax.set_ylabel("kN")
+        ax.grid(alpha=0.3)
+    axes[1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    return _save(fig, out / "force_history.png")
+
+
+def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) -> str:
+    table = {(r["controller"], r["scenario"], r["metric"]): r for r in rows}
+    lines = [f"# Evaluation: {result.placement} placement", ""]
+    lines += [f"- **{s.name}**: {s.description}" for s in result.scenarios]
+    lines += ["", *[f"> {note}" for note in result.notes], ""]
+    names = list(result.metrics)
+    for sc in result.scenarios:
+        lines += [f"## {sc.name}", ""]
+        header = [
+            "controller",
+            *[f"{m} ({UNITS[m]})" if UNITS[m] else m for m in METRICS],
+            "a_w vs passive",
+        ]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        base = table.get(("passive", sc.name, "weighted_rms_accel"))
+        for name in names:
+            cells = [name]
+            for metric in METRICS:
+                r = table[(name, sc.name, metric)]
+                k = SCALE.get(metric, 1.0)
+                if not math.isfinite(r["mean"]):
+                    cells.append("–")
+                elif r["n"] > 1:
+                    cells.append(f"{k * r['mean']:.4g} ± {k * r['ci95']:.2g}")
+                else:
+                    cells.append(f"{k * r['mean']:.4g}")
+            if base is not None and base["mean"] > 0:
+                gain = 100.0 * (
+                    1.0 - table[(name, sc.name, "weighted_rms_accel")]["mean"] / base["mean"]
+                )
+                cells.append(f"{gain:+.1f} %")
+            else:
+                cells.append("–")
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [
+        'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" is the',
+        "reduction of the ISO 2631-1 weighted RMS coach acceleration.",
+        "",
+    ]
+    lines += [f"![{p.stem}]({p.name})" for p in figures]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,151 @@
+"""Evaluate a learned policy against the passive bogie, PID, skyhook and LQR.
+
+    python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
+        [--controllers passive,pid,skyhook,lqr,ppo] [--episodes 8] [--seed 0] [--out DIR]
+
+Every controller runs the same held-out tracks: the paper's step, bumps and random
+irregularity over several spectra and speeds. Writes ``metrics.json`` and
+``metrics.csv`` (long form: controller, scenario, metric, mean, ci95, n), ``report.md``
+and figures (step responses as in the paper's Figs. 6-8, acceleration PSDs, comfort
+bars, actuator forces) to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>``
+when no PPO model is evaluated).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+from agents.base import CONTROLLERS, make_controller
+from agents.evaluation import evaluate, write_outputs
+from agents.ppo import PPOAgent
+from rail_env.actuators import ACTUATORS
+from rail_env.model import PLACEMENTS
+
+ALL = (*CONTROLLERS, "ppo")
+
+
+def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
+    """The most recently modified ``runs/ppo-<placement>-*`` folder with a model."""
+    runs = [p for p in root.glob(f"ppo-{placement}-*") if (p / "model.zip").is_file()]
+    return max(runs, key=lambda p: (p / "model.zip").stat().st_mtime) if runs else None
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="evaluate.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--placement", required=True, choices=PLACEMENTS)
+    parser.add_argument(
+        "--actuator",
+        choices=ACTUATORS,
+        default=None,
+        help="actuator (default: the model's, or ideal)",
+    )
+    parser.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="PPO run folder or .zip (default: newest runs/ppo-<placement>-*)",
+    )
+    parser.add_argument(
+        "--controllers", default=",".join(ALL), help=f"comma-separated, from {list(ALL)}"
+    )
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per random/bump scenario")
+    parser.add_argument("--seed", type=int, default=0, help="offset into the held-out seeds")
+    parser.add_argument(
+        "--step-amplitude",
+        type=float,
+        default=0.01,
+        help="step height, m (1.0: the paper's unit step)",
+    )
+    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    unknown = [c for c in names if c not in ALL]
+    if unknown or not names:
+        parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    args.names = names
+    return args
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = parse_args(argv)
+    notes: list[str] = []
+    agent = None
+    if "ppo" in args.names:
+        model = args.model or newest_run(args.placement)
+        if model is None:
+            notes.append(
+                f"PPO skipped: no trained model for placement {args.placement!r} under runs/. "
+                f"Train one with: python train.py --placement {args.placement}"
+            )
+            print(notes[-1], file=sys.stderr)
+        else:
+            try:
+                agent = PPOAgent.load(model)
+            except ValueError as exc:
+                print(f"evaluate.py: error: {exc}", file=sys.stderr)
+                raise SystemExit(2) from None
+            if agent.config.placement != args.placement:
+                print(
+                    f"evaluate.py: error: {model} was trained for placement "
+                    f"{agent.config.placement!r}, not {args.placement!r}",
+                    file=sys.stderr,
+                )
+                raise SystemExit(2)
+            notes.append(f"PPO model: {model}")
+    actuator = args.actuator or (agent.config.actuator if agent else "ideal")
+    if agent is not None and agent.config.actuator != actuator:
+        print(
+            f"evaluate.py: error: the model was trained for actuator "
+            f"{agent.config.actuator!r}, not {actuator!r}",
+            file=sys.stderr,
+        )
+        raise SystemExit(2)
+    base = {"placement": args.placement, "actuator": actuator}
+    if agent is not None:
+        base = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
+    policies: dict[str, tuple[Any, dict[str, Any]]] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for name in args.names:
+            if name == "ppo":
+                if agent is not None:
+                    policies["ppo"] = (agent, base)
+                continue
+            kw = {**base, "observation": "full" if name == "lqr" else "sensors"}
+            import gymnasium as gym
+
+            policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+    notes += [str(w.message) for w in caught]
+    result = evaluate(
+        policies,
+        args.placement,
+        args.episodes,
+        args.seed,
+        args.step_amplitude,
+        progress=not args.no_progress,
+    )
+    result.notes = notes
+    out = args.out or (Path(args.model or newest_run(args.placement)) if agent else None)
+    if out is None:
+        out = Path("runs") / f"eval-{args.placement}"
+    elif agent is not None and args.out is None:
+        out = (out.parent if out.suffix == ".zip" else out) / "eval"
+    write_outputs(result, out)
+    print((out / "report.md").read_text())
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()

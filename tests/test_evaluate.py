@@ -1,0 +1,209 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import evaluate
+import train
+from agents.base import make_controller
+from agents.evaluation import METRICS
+from agents.evaluation import evaluate as run_evaluation
+from rail_env.comfort import vdv, weighted_rms
+from rail_env.metrics import mean_ci95, settling_time
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_metric_of_a_sine():
+    fs = 100.0
+    t = np.arange(0, 100.0, 1 / fs)
+    a = 0.5 * np.sin(2 * np.pi * 2.0 * t)
+    assert weighted_rms(a, fs) == pytest.approx(0.5 * 0.531 / np.sqrt(2), rel=0.01)
+
+
+def test_settling_time_of_a_decaying_oscillation():
+    t = np.linspace(0, 10, 100001)
+    zeta, wn = 0.1, 2 * np.pi
+    x = 1 - np.exp(-zeta * wn * t) * np.cos(wn * np.sqrt(1 - zeta**2) * t)
+    ts = settling_time(t, x, 1.0, 0.02)
+    # envelope exp(-zeta wn t) = 0.02 bounds the settling time from above
+    bound = np.log(50) / (zeta * wn)
+    assert bound - 1.0 / np.sqrt(1 - zeta**2) < ts <= bound
+    assert np.all(np.abs(x[t >= ts] - 1) <= 0.02)
+    assert np.isnan(settling_time(t, np.sin(t), 1.0))
+
+
+def test_vdv_of_a_constant():
+    fs, seconds, c = 50.0, 16.0, 0.3
+    assert vdv(np.full(int(seconds * fs), c), fs, weighting=None) == pytest.approx(
+        c * seconds**0.25
+    )
+
+
+def test_mean_ci95():
+    mean, half, n = mean_ci95([1.0, 2.0, 3.0, 4.0])
+    assert (mean, n) == (2.5, 4)
+    assert half == pytest.approx(3.182446 * np.std([1, 2, 3, 4], ddof=1) / 2)
+    assert mean_ci95([5.0]) == (5.0, 0.0, 1)
+
+
+@pytest.fixture(scope="module")
+def baselines():
+    import gymnasium as gym
+
+    import rail_env  # noqa: F401
+
+    policies = {}
+    for name in ("passive", "pid", "lqr"):
+        kw = {"placement": "secondary", "observation": "full" if name == "lqr" else "sensors"}
+        policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+    return run_evaluation(policies, "secondary", episodes=2, progress=False)
+
+
+def test_every_controller_sees_the_same_tracks(baselines):
+    for scenario in ("step", "bump", "random"):
+        tracks = [baselines.episodes[c][scenario].track for c in baselines.episodes]
+        for other in tracks[1:]:
+            np.testing.assert_array_equal(tracks[0], other)
+        assert np.ptp(tracks[0]) > 0
+
+
+def test_passive_step_agrees_with_reference(baselines):
+    # REFERENCE §1, scaled by the 10 mm amplitude; the step is at t = 0.5 s.
+    ep = baselines.episodes["passive"]["step"]
+    t, u = ep.time[:, 0], ep.state[:, 0, :3]
+    for j, (peak, t_peak) in enumerate([(1.726, 0.147), (1.397, 0.137)]):
+        assert u[:, j].max() == pytest.approx(0.01 * peak, rel=0.01)
+        assert t[np.argmax(u[:, j])] - 0.5 == pytest.approx(t_peak, abs=0.01)
+    # the wheel peaks 12 ms after the step: between two 10 ms samples
+    assert 0.9 * 0.01783 < u[:, 2].max() <= 0.01783
+    for j, ts in ((0, 1.481), (1, 1.291)):
+        assert settling_time(t, u[:, j], 0.01, 0.02, start=0.5) == pytest.approx(ts, abs=0.011)
+    settle = baselines.metrics["passive"]["step"]["settling_time"][0]
+    assert settle == pytest.approx(1.481, abs=0.011)
+
+
+def test_improvement_is_measured_against_passive(baselines):
+    rows = {(r["controller"], r["scenario"], r["metric"]): r for r in baselines.rows()}
+    assert (
+        rows[("pid", "random", "weighted_rms_accel")]["mean"]
+        < rows[("passive", "random", "weighted_rms_accel")]["mean"]
+    )
+    assert rows[("passive", "random", "rms_force")]["mean"] == 0.0
+    assert rows[("pid", "random", "weighted_rms_accel")]["n"] == 2
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    config = root / "tiny.yml"
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "default": {
+                    "n_steps": 64,
+                    "batch_size": 64,
+                    "n_epochs": 1,
+                    "policy_kwargs": {"net_arch": [8]},
+                    "normalize": {"norm_obs": True, "norm_reward": True},
+                    "env": {"episode_seconds": 1.0},
+                }
+            }
+        )
+    )
+    return train.main(
+        [
+            "--placement",
+            "secondary",
+            "--out",
+            str(root / "ppo-secondary-ideal-s0"),
+            "--config",
+            str(config),
+            "--timesteps",
+            "512",
+            "--n-envs",
+            "4",
+            "--eval-episodes",
+            "1",
+            "--evaluations",
+            "1",
+            "--no-progress",
+        ]
+    )
+
+
+def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
+    out = evaluate.main(
+        [
+            "--placement",
+            "secondary",
+            "--model",
+            str(tiny_run),
+            "--episodes",
+            "2",
+            "--out",
+            str(tmp_path / "eval"),
+            "--no-progress",
+        ]
+    )
+    for name in (
+        "metrics.json",
+        "metrics.csv",
+        "report.md",
+        "step_displacement.png",
+        "step_velocity.png",
+        "step_acceleration.png",
+        "accel_psd.png",
+        "comfort_bars.png",
+        "force_history.png",
+    ):
+        assert (out / name).is_file(), name
+    data = json.loads((out / "metrics.json").read_text())
+    assert {"controller", "scenario", "metric", "mean", "ci95", "n"} <= set(data["rows"][0])
+    controllers = {r["controller"] for r in data["rows"]}
+    assert controllers == {"passive", "pid", "skyhook", "lqr", "ppo"}
+    assert {r["metric"] for r in data["rows"]} == set(METRICS)
+    assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
+    report = (out / "report.md").read_text()
+    assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
+
+
+def run_cli(*args, cwd=ROOT):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_without_a_model_ppo_is_skipped_and_explained(tmp_path):
+    res = run_cli(
+        "--placement",
+        "primary",
+        "--controllers",
+        "passive,ppo",
+        "--episodes",
+        "1",
+        "--no-progress",
+        cwd=tmp_path,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "PPO skipped" in res.stderr and "python train.py --placement primary" in res.stderr
+    assert (tmp_path / "runs" / "eval-primary" / "metrics.json").is_file()
+
+
+def test_bad_inputs(tiny_run, tmp_path):
+    res = run_cli("--placement", "both", "--model", str(tiny_run), "--no-progress")
+    assert res.returncode == 2 and "trained for placement 'secondary', not 'both'" in res.stderr
+    res = run_cli("--placement", "secondary", "--model", str(tmp_path / "nowhere"))
+    assert res.returncode == 2 and "does not exist" in res.stderr
+    res = run_cli("--placement", "secondary", "--controllers", "pid,fuzzy")
+    assert res.returncode == 2 and "unknown controller(s) ['fuzzy']" in res.stderr
+    for r in (res,):
+        assert "Traceback" not in r.stderr
