@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test train lint bench tune clean
+.PHONY: test train paper lint bench tune clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,7 +16,15 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 -q
 
+# The default agent: PPO on the secondary suspension, then its evaluation against the
+# passive bogie, PID, skyhook and LQR on held-out tracks (report in the run folder).
+RUN := runs/ppo-secondary-ideal-s0
 train: $(STAMP)
+	$(BIN)/python train.py --placement secondary --out $(RUN)
+	$(BIN)/python evaluate.py --placement secondary --model $(RUN)
+
+# The paper's experiment: the passive bogie under a unit step, against the exact solution.
+paper: $(STAMP)
 	$(BIN)/python -m rail_env.demo
 
 lint: $(STAMP)

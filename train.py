@@ -131,6 +131,29 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     }
 
 
+def step_timer(venv: Any) -> Any:
+    """Wrap ``venv`` so the seconds spent in its ``step_wait`` are counted (``.seconds``)."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class StepTimer(VecEnvWrapper):
+        def __init__(self, inner: Any) -> None:
+            super().__init__(inner)
+            self.seconds = 0.0
+            self.steps = 0
+
+        def reset(self) -> Any:
+            return self.venv.reset()
+
+        def step_wait(self) -> Any:
+            start = time.perf_counter()
+            out = self.venv.step_wait()
+            self.seconds += time.perf_counter() - start
+            self.steps += self.num_envs
+            return out
+
+    return StepTimer(venv)
+
+
 def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
     """Model, training env and validation env for a run configuration."""
     from stable_baselines3 import PPO
@@ -139,11 +162,12 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     hp = copy.deepcopy(config["hyperparams"])
     normalize = hp.pop("normalize", None)
     venv = VecMonitor(
-        make_vec_env(config["env"], config["n_envs"], config["seed"]),
+        step_timer(make_vec_env(config["env"], config["n_envs"], config["seed"])),
         filename=str(run_dir / "monitor.csv"),
     )
     val = config["validation"]
-    eval_venv = VecMonitor(make_vec_env(config["env"], val["episodes"], val["seed"]))
+    # wrapped like the training env: EvalCallback syncs VecNormalize through the same chain
+    eval_venv = VecMonitor(step_timer(make_vec_env(config["env"], val["episodes"], val["seed"])))
     if normalize:
         norm = normalize if isinstance(normalize, dict) else {}
         stats = run_dir / "vecnormalize.pkl"
@@ -218,9 +242,9 @@ def plot_learning_curve(run_dir: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     monitor = run_dir / "monitor.csv"
-    if monitor.is_file():
-        data = np.genfromtxt(monitor, delimiter=",", skip_header=2)
-        if data.ndim == 2 and data.shape[0] > 0:
+    if monitor.is_file() and len(monitor.read_text().splitlines()) > 2:  # header + episodes
+        data = np.atleast_2d(np.genfromtxt(monitor, delimiter=",", skip_header=2))
+        if data.shape[1] >= 2:
             steps = np.cumsum(data[:, 1])
             ax.plot(steps, data[:, 0], ".", ms=2, alpha=0.4, label="training episodes")
     evaluations = run_dir / "evaluations.npz"
@@ -292,11 +316,28 @@ def main(argv: list[str] | None = None) -> Path:
     save_model_and_stats(model, venv, run_dir)
     plot_learning_curve(run_dir)
     seconds = time.perf_counter() - start
+    timer = _timer(venv)
+    timing = {
+        "seconds": round(seconds, 2),
+        "steps": max(remaining, 0),
+        "steps_per_second": round(max(remaining, 0) / max(seconds, 1e-9), 1),
+        "env_step_seconds": round(timer.seconds, 2),
+        "env_steps_per_second": round(timer.steps / max(timer.seconds, 1e-9), 1),
+    }
+    write_text_atomic(run_dir / "timing.yaml", yaml.safe_dump(timing, sort_keys=False))
     print(
         f"trained {model.num_timesteps} steps in {seconds:.0f} s "
-        f"({max(remaining, 0) / max(seconds, 1e-9):.0f} steps/s); run folder: {run_dir}"
+        f"({timing['steps_per_second']:.0f} steps/s; {timer.seconds:.1f} s = "
+        f"{100 * timer.seconds / max(seconds, 1e-9):.0f} % in the env's step); "
+        f"run folder: {run_dir}"
     )
     return run_dir
+
+
+def _timer(venv: Any) -> Any:
+    while type(venv).__name__ != "StepTimer":
+        venv = venv.venv
+    return venv
 
 
 if __name__ == "__main__":
