@@ -207,3 +207,14 @@ def test_bad_inputs(tiny_run, tmp_path):
     assert res.returncode == 2 and "unknown controller(s) ['fuzzy']" in res.stderr
     for r in (res,):
         assert "Traceback" not in r.stderr
+
+
+def test_same_seed_same_table():
+    import gymnasium as gym
+
+    def table():
+        kw = {"placement": "both"}
+        policy = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
+        return run_evaluation({"pid": (policy, kw)}, "both", episodes=2, progress=False).rows()
+
+    assert table() == table()

@@ -1,0 +1,139 @@
+"""Train PPO with the default budget for several seeds and compare it with the baselines.
+
+    python benchmarks/ppo_vs_baselines.py --placements secondary primary both --seeds 0 1 2
+        [--actuator ideal] [--episodes 16] [--skip-training]
+
+For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
+run folder ``runs/ppo-P-A-sS``), then every policy on the same held-out random tracks
+(FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints, per placement,
+the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean and 95 %
+interval over the training seeds), the tuned PID, skyhook and LQR, PPO's improvement over
+PID, the bump-stop contacts, the training time and the share of it spent in the env.
+Writes the numbers to ``runs/ppo_vs_baselines-<actuator>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # train.py lives at the root
+
+import gymnasium as gym
+import numpy as np
+import yaml
+
+import rail_env  # noqa: F401
+import train
+from agents import make_controller
+from agents.evaluation import RANDOM_CASES
+from agents.ppo import PPOAgent
+from agents.rollout import run_episodes
+from rail_env.metrics import mean_ci95
+from rail_env.scenarios import eval_seeds
+
+
+def random_tracks(episodes: int) -> tuple[list[int], list[dict[str, Any]]]:
+    cases = [RANDOM_CASES[i % len(RANDOM_CASES)] for i in range(episodes)]
+    options = [{"track": "random", "spectrum": s, "speed": v} for s, v in cases]
+    return eval_seeds(episodes, 5000), options
+
+
+def summarise(policy: Any, env_kwargs: dict[str, Any], episodes: int) -> dict[str, float]:
+    seeds, options = random_tracks(episodes)
+    ep = run_episodes(policy, env_kwargs, seeds, options)
+    return {
+        "weighted_rms_accel": float(ep.weighted_rms_accel().mean()),
+        "cost": float(-ep.returns.mean()),
+        "bump_stop_steps": int(ep.bump_stop_steps().sum()),
+        "max_secondary_stroke": float(ep.max_strokes()[:, 0].max()),
+        "max_primary_stroke": float(ep.max_strokes()[:, 1].max()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--placements", nargs="+", default=["secondary", "primary", "both"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--actuator", default="ideal")
+    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
+    args = parser.parse_args()
+    warnings.simplefilter("ignore", UserWarning)
+    report: dict[str, Any] = {}
+    for placement in args.placements:
+        base = {"placement": placement, "actuator": args.actuator}
+        rows: dict[str, Any] = {"ppo": []}
+        for seed in args.seeds:
+            run = Path("runs") / f"ppo-{placement}-{args.actuator}-s{seed}"
+            if not args.skip_training:
+                train.main(
+                    [
+                        "--placement",
+                        placement,
+                        "--actuator",
+                        args.actuator,
+                        "--seed",
+                        str(seed),
+                        "--out",
+                        str(run),
+                        "--no-progress",
+                    ]
+                )
+            agent = PPOAgent.load(run)
+            kw = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
+            result = summarise(agent, kw, args.episodes)
+            timing_file = run / "timing.yaml"
+            if timing_file.is_file():
+                result.update(yaml.safe_load(timing_file.read_text()))
+            rows["ppo"].append(result)
+        for name in ("passive", "pid", "skyhook", "lqr"):
+            kw = {**base, "observation": "full" if name == "lqr" else "sensors"}
+            rows[name] = summarise(
+                make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw, args.episodes
+            )
+        report[placement] = rows
+        ppo_aw = [r["weighted_rms_accel"] for r in rows["ppo"]]
+        ppo_cost = [r["cost"] for r in rows["ppo"]]
+        m, ci, n = mean_ci95(ppo_aw)
+        mc, cic, _ = mean_ci95(ppo_cost)
+        gains = [100 * (1 - a / rows["pid"]["weighted_rms_accel"]) for a in ppo_aw]
+        g, gci, _ = mean_ci95(gains)
+        print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks)")
+        print(f"  {'policy':<10}{'a_w (m/s²)':>18}{'episode cost':>20}{'stop contacts':>15}")
+        print(
+            f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
+            f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} seeds)"
+        )
+        for name in ("passive", "pid", "skyhook", "lqr"):
+            r = rows[name]
+            print(
+                f"  {name:<10}{r['weighted_rms_accel']:>11.4f}{'':9}{r['cost']:>13.1f}"
+                f"{'':9}{r['bump_stop_steps']:>4d}"
+            )
+        print(
+            f"  PPO vs PID a_w: {g:+.1f} % ± {gci:.1f} (positive = PPO better); "
+            f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}"
+        )
+        times = [r.get("seconds", float("nan")) for r in rows["ppo"]]
+        env_share = [
+            r.get("env_step_seconds", float("nan")) / r.get("seconds", float("nan"))
+            for r in rows["ppo"]
+        ]
+        print(
+            f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
+            "of it in the env's step"
+        )
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")
+
+
+if __name__ == "__main__":
+    main()
