@@ -16,28 +16,16 @@ Run: ``python benchmarks/bench_env.py [--quick]``.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
-from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
 from scipy.integrate import solve_ivp
+from timing import seconds_per_call
 
 import rail_env  # noqa: F401  (registers QuarterBogie-v0)
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
-
-
-def seconds_per_call(fn: Callable[[], object], calls: int, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        times.append((time.perf_counter() - start) / calls)
-    return statistics.median(times)
 
 
 def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: object) -> float:

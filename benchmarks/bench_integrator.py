@@ -13,28 +13,14 @@ Run: ``python benchmarks/bench_integrator.py`` (or ``make bench``).
 
 from __future__ import annotations
 
-import statistics
-import time
-from collections.abc import Callable
-
 import gymnasium as gym
 import numpy as np
 from scipy.integrate import solve_ivp
+from timing import seconds_per_call
 
 from rail_env.integrator import RK4Integrator
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
-
-
-def per_call(fn: Callable[[], object], calls: int, repeats: int = 7) -> float:
-    """Median seconds per call over ``repeats`` runs of ``calls`` calls."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        times.append((time.perf_counter() - start) / calls)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -53,7 +39,9 @@ def main() -> None:
             state["z"], state["w"] = res.state, res.filter_state
             state["t"] += integ.dt
 
-        results[f"bogie_{actuator}"] = per_call(bogie_step, 2000 if actuator == "ideal" else 100)
+        results[f"bogie_{actuator}"] = seconds_per_call(
+            bogie_step, 2000 if actuator == "ideal" else 100
+        )
     print(f"integrator: {integ.substeps} RK4 sub-steps per {dt * 1e3:g} ms control step")
 
     raw = gym.make("Pendulum-v1").unwrapped
@@ -61,14 +49,14 @@ def main() -> None:
     wrapped = gym.make("Pendulum-v1")
     wrapped.reset(seed=0)
     action = np.zeros(1, dtype=np.float32)
-    results["pendulum_raw"] = per_call(lambda: raw.step(action), 5000)
+    results["pendulum_raw"] = seconds_per_call(lambda: raw.step(action), 5000)
 
     def pendulum_wrapped() -> None:
         _, _, term, trunc, _ = wrapped.step(action)
         if term or trunc:
             wrapped.reset()
 
-    results["pendulum_make"] = per_call(pendulum_wrapped, 5000)
+    results["pendulum_make"] = seconds_per_call(pendulum_wrapped, 5000)
 
     system = SuspensionSystem()
     a, b_t = system.state_matrix, system.track_vector
@@ -81,7 +69,7 @@ def main() -> None:
         )
         naive["x"], naive["t"] = sol.y[:, -1], t0 + dt
 
-    results["scipy_solve_ivp"] = per_call(scipy_step, 50, repeats=5)
+    results["scipy_solve_ivp"] = seconds_per_call(scipy_step, 50, repeats=5)
 
     print(f"{'what':<42}{'us/step':>10}{'ratio to bogie':>16}")
     base = results["bogie_ideal"]
@@ -102,7 +90,7 @@ def main() -> None:
         z, w = system.initial_state(n), integ.initial_filter_state(n)
         cmd = np.zeros((n, 1))
         levels = np.full((n, integ.n_levels), 0.01)
-        sec = per_call(
+        sec = seconds_per_call(
             lambda integ=integ, z=z, w=w, cmd=cmd, lv=levels: integ.step(z, cmd, lv, w),
             200 if n < 1024 else 30,
         )

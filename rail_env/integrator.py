@@ -256,23 +256,18 @@ class RK4Integrator:
         cmd = np.clip(cmd, -1.0, 1.0)
         if w is None:
             w = self.initial_filter_state(z.shape[0])
-        stops = self.system.bump_stops
         if self._map is None:
             # Hydraulics: stage by stage, without the stops unless a stroke reaches one.
-            result = self._run(z, w, cmd, self._regular_pieces(levels), False, stops)
-            if stops:
-                rows = self.touched_rows(result.strokes)
-                if rows.size:
-                    redo = self.step_nonlinear(z[rows], cmd[rows], levels[rows], w[rows])
-                    result.state[rows] = redo.state
-                    result.filter_state[rows] = redo.filter_state
-                    result.weighted_accel[rows] = redo.weighted_accel
-            return result
-        out = np.hstack([z, w, levels, cmd]) @ self._map.T
-        n, nf = self.system.n_states, self.n_filter
-        result = StepResult(out[:, :n], out[:, n : n + nf], out[:, n + nf])
-        if stops:
-            rows = self.touched_rows(out[:, n + nf + 1 :])
+            result = self._run(z, w, cmd, self._regular_pieces(levels), False, True)
+            checks = result.strokes
+        else:
+            out = np.hstack([z, w, levels, cmd]) @ self._map.T
+            n, nf = self.system.n_states, self.n_filter
+            result = StepResult(out[:, :n], out[:, n : n + nf], out[:, n + nf])
+            checks = out[:, n + nf + 1 :]
+        if self.system.bump_stops:
+            # Exact while no stop is touched; rows that touch one are redone with the stops.
+            rows = self.touched_rows(checks)
             if rows.size:
                 redo = self.step_nonlinear(z[rows], cmd[rows], levels[rows], w[rows])
                 result.state[rows] = redo.state
