@@ -13,6 +13,9 @@ from numpy.typing import NDArray
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr")
+# Hydraulic actuator: spool command per unit of force error (relative to the force
+# limit) of the inner force loop that force-demanding controllers close around it.
+FORCE_LOOP_GAIN = 3.0
 
 
 def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
@@ -106,6 +109,27 @@ class Controller:
     @property
     def force_max(self) -> NDArray[np.float64]:
         return np.array(self.config.limits.force_max(self.config.placement))
+
+    def command_for(
+        self, force: NDArray[np.float64], obs: NDArray[np.float64], loop_gain: float
+    ) -> NDArray[np.float64]:
+        """The actuator command that realises a force demand ``force`` (N, m), N.
+
+        Ideal and lag actuators take the force (set-point) itself. The hydraulic servo
+        takes a spool opening, which sets a flow and so a rate of force: an inner
+        proportional force loop on the measured actuator force (a load-pressure
+        transducer) turns the demand into a spool command, as on real servo-hydraulics.
+        """
+        demand = force / self.force_max
+        if self.config.actuator != "hydraulic":
+            return demand
+        across = (
+            ("secondary", "primary")
+            if self.config.placement == "both"
+            else (self.config.placement,)
+        )
+        measured = np.column_stack([self.signal(obs, f"{a}_force") for a in across])
+        return loop_gain * (demand - measured / self.force_max)
 
 
 def gains_file(controller: str, placement: str, actuator: str) -> str:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import Controller, default_gains
+from agents.base import FORCE_LOOP_GAIN, Controller, default_gains
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 # Signal each loop regulates to zero, by the suspension its actuator acts across.
@@ -59,6 +59,9 @@ class PIDController(Controller):
         Time constant of the derivative's low-pass, s (default 2 control periods).
     integral_leak : float
         Time constant of the integral's leak, s.
+    force_loop_gain : float, optional
+        Hydraulic actuator only: gain of the inner force loop (see
+        :meth:`Controller.command_for`); default the tuned value, else 3.
 
     Examples
     --------
@@ -81,6 +84,7 @@ class PIDController(Controller):
         gains: dict[str, dict[str, float]] | ArrayLike | None = None,
         derivative_filter: float | None = None,
         integral_leak: float = 2.0,
+        force_loop_gain: float | None = None,
     ) -> None:
         super().__init__(config, layout)
         self.loops = loops(config.placement)
@@ -89,6 +93,11 @@ class PIDController(Controller):
             layout.index(name)  # raises, naming what the observation has, if absent
         if gains is None:
             gains = default_gains("pid", config.placement, config.actuator, FALLBACK)
+        if isinstance(gains, dict) and force_loop_gain is None:
+            force_loop_gain = gains.get("force_loop_gain")
+        self.force_loop_gain = (
+            FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
+        )
         self.gains = self._check_gains(gains)
         self.dt = config.dt
         self.derivative_filter = 2.0 * config.dt if derivative_filter is None else derivative_filter
@@ -120,11 +129,14 @@ class PIDController(Controller):
             raise ValueError(f"PID gains must be finite, got {arr.tolist()}")
         return arr
 
-    def gains_dict(self) -> dict[str, dict[str, float]]:
-        return {
+    def gains_dict(self) -> dict[str, Any]:
+        gains: dict[str, Any] = {
             loop: dict(zip(GAIN_NAMES, map(float, row), strict=True))
             for loop, row in zip(self.loops, self.gains, strict=True)
         }
+        if self.config.actuator == "hydraulic":
+            gains["force_loop_gain"] = self.force_loop_gain
+        return gains
 
     def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
         if new_batch:
@@ -147,8 +159,10 @@ class PIDController(Controller):
         kp, ki, kd = self.gains.T
         integral = self.leak * self._integral + error * self.dt
         force = kp * error + ki * integral + kd * self._derivative
-        command = force / self.force_max
-        # Anti-windup: freeze the integral where the output saturates in its direction.
-        winding = (np.abs(command) > 1.0) & (np.sign(command) == np.sign(ki * error))
+        demand = force / self.force_max
+        # Anti-windup: freeze the integral where the demand saturates in its direction.
+        winding = (np.abs(demand) > 1.0) & (np.sign(demand) == np.sign(ki * error))
         self._integral = np.where(winding, self._integral, integral)
-        return command
+        return self.command_for(
+            np.clip(demand, -1.0, 1.0) * self.force_max, obs, self.force_loop_gain
+        )

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import Controller, default_gains
+from agents.base import FORCE_LOOP_GAIN, Controller, default_gains
 from agents.pid import loops
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
@@ -29,6 +29,8 @@ class SkyhookController(Controller):
     gains : dict or array_like, optional
         ``{"secondary": c_sky, "primary": c_sky}`` in N s/m, or one value per actuator.
         Default: the tuned values shipped for the placement and actuator.
+    force_loop_gain : float, optional
+        Hydraulic actuator only: gain of the inner force loop; default tuned, else 3.
 
     Examples
     --------
@@ -47,6 +49,7 @@ class SkyhookController(Controller):
         config: EnvConfig,
         layout: ObservationLayout,
         gains: dict[str, float] | ArrayLike | None = None,
+        force_loop_gain: float | None = None,
     ) -> None:
         super().__init__(config, layout)
         self.loops = loops(config.placement)
@@ -55,6 +58,11 @@ class SkyhookController(Controller):
             layout.index(name)
         if gains is None:
             gains = default_gains("skyhook", config.placement, config.actuator, FALLBACK)
+        if isinstance(gains, dict) and force_loop_gain is None:
+            force_loop_gain = gains.get("force_loop_gain")
+        self.force_loop_gain = (
+            FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
+        )
         self.gains = self._check_gains(gains)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:
@@ -79,4 +87,5 @@ class SkyhookController(Controller):
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
         velocity = np.column_stack([self.signal(obs, s) for s in self.signals])
-        return -self.gains * velocity / self.force_max
+        force = np.clip(-self.gains * velocity, -self.force_max, self.force_max)
+        return self.command_for(force, obs, self.force_loop_gain)

@@ -40,8 +40,9 @@ GAINS_DIR = Path(__file__).resolve().parent / "gains"
 TUNING_SEED_OFFSET = 500_000
 
 # Search ranges (log-uniform), SI units.
-PID_RANGES = {"kp": (1.0, 3e4), "ki": (1e2, 3e5), "kd": (0.1, 3e3)}
-SKYHOOK_RANGE = (1e3, 3e5)  # N s/m
+PID_RANGES = {"kp": (1.0, 1e5), "ki": (1e2, 2e6), "kd": (0.1, 1e4)}
+SKYHOOK_RANGE = (1e3, 2e6)  # N s/m
+FORCE_LOOP_RANGE = (0.3, 30.0)  # hydraulic inner force loop
 LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
 
 
@@ -55,8 +56,14 @@ def env_kwargs(controller: str, placement: str, actuator: str, seconds: float) -
     }
 
 
-def suggest(trial: optuna.Trial, controller: str, placement: str) -> dict[str, Any]:
+def suggest(
+    trial: optuna.Trial, controller: str, placement: str, actuator: str = "ideal"
+) -> dict[str, Any]:
     """The controller's keyword arguments for one trial."""
+    if actuator == "hydraulic" and controller in ("pid", "skyhook"):
+        kw = suggest(trial, controller, placement)
+        kw["force_loop_gain"] = trial.suggest_float("force_loop_gain", *FORCE_LOOP_RANGE, log=True)
+        return kw
     if controller == "pid":
         gains = {}
         for loop in loops(placement):
@@ -77,14 +84,16 @@ def suggest(trial: optuna.Trial, controller: str, placement: str) -> dict[str, A
 def kwargs_from_params(controller: str, placement: str, params: dict[str, float]) -> dict[str, Any]:
     """Invert :func:`suggest` for a finished trial's ``params``."""
     if controller == "pid":
-        return {
-            "gains": {
-                loop: {g: params[f"{loop}_{g}"] for g in GAIN_NAMES} for loop in loops(placement)
-            }
+        gains: dict[str, Any] = {
+            loop: {g: params[f"{loop}_{g}"] for g in GAIN_NAMES} for loop in loops(placement)
         }
-    if controller == "skyhook":
-        return {"gains": {loop: params[f"{loop}_c_sky"] for loop in loops(placement)}}
-    return {"weight_scale": params["weight_scale"]}
+    elif controller == "skyhook":
+        gains = {loop: params[f"{loop}_c_sky"] for loop in loops(placement)}
+    else:
+        return {"weight_scale": params["weight_scale"]}
+    if "force_loop_gain" in params:
+        gains["force_loop_gain"] = params["force_loop_gain"]
+    return {"gains": gains}
 
 
 def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
@@ -159,7 +168,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if trial.number >= args.trials:  # another worker already filled the study
             study.stop()
             raise optuna.TrialPruned("study complete")
-        kw = suggest(trial, args.controller, args.placement)
+        kw = suggest(trial, args.controller, args.placement, args.actuator)
         try:
             controller = build(args.controller, kw, env_kw)
         except ValueError as exc:  # e.g. LQR weights without a stabilising solution

@@ -269,3 +269,19 @@ def test_tune_bad_inputs(tmp_path):
     )
     assert bad.returncode != 0 and "cannot open Optuna storage 'nosuchdb://x/y'" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_hydraulic_inner_force_loop_tracks_the_demand():
+    from agents.base import Controller
+
+    class ConstantForce(Controller):
+        name = "constant"
+
+        def _act(self, obs):
+            return self.command_for(np.full((obs.shape[0], 1), 6e3), obs, loop_gain=3.0)
+
+    kw = {"actuator": "hydraulic", "track": "step", "step_amplitude": 0.0, "episode_seconds": 2.0}
+    ep = run_episodes(ConstantForce.from_env(env_for(**kw)), kw, [0])
+    # the servo is an integrator (spool -> flow -> force rate): no steady-state error
+    assert ep.force[-1, 0, 0] == pytest.approx(6e3, rel=0.02)
+    assert np.all(np.abs(ep.force) <= 12e3 * (1 + 1e-9))
