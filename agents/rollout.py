@@ -38,6 +38,7 @@ class Episodes:
     accel: NDArray[np.float64]
     track: NDArray[np.float64]
     force: NDArray[np.float64]
+    weighted_accel: NDArray[np.float64]
     reward: NDArray[np.float64]
     terms: dict[str, NDArray[np.float64]]
     scenarios: list[dict[str, Any]] = field(default_factory=list)
@@ -50,14 +51,19 @@ class Episodes:
     def n(self) -> int:
         return self.reward.shape[1]
 
-    def weighted_rms_accel(self, weighting: str = "Wk") -> NDArray[np.float64]:
-        """ISO 2631-1 weighted RMS coach acceleration of each episode, m/s²."""
+    # The weighted metrics use the env's streaming weighting filter, run at the RK4
+    # sub-step rate: the 100 Hz record of the raw acceleration would alias the content
+    # an actuator's stepwise force puts above 50 Hz, where Wk still weighs 0.1-0.4.
+    def weighted_rms_accel(self) -> NDArray[np.float64]:
+        """Weighted (Wk, or the env's weighting) RMS coach acceleration per episode, m/s²."""
         fs = 1.0 / self.dt
-        return np.array([weighted_rms(self.accel[:, i, 0], fs, weighting) for i in range(self.n)])
+        a_w = self.weighted_accel
+        return np.array([weighted_rms(a_w[:, i], fs, weighting=None) for i in range(self.n)])
 
     def vdv(self) -> NDArray[np.float64]:
+        """Vibration dose value of the weighted coach acceleration per episode, m/s^1.75."""
         fs = 1.0 / self.dt
-        return np.array([vdv(self.accel[:, i, 0], fs) for i in range(self.n)])
+        return np.array([vdv(self.weighted_accel[:, i], fs, weighting=None) for i in range(self.n)])
 
     def sperling(self) -> NDArray[np.float64]:
         fs = 1.0 / self.dt
@@ -107,6 +113,7 @@ def run_episodes(
         "accel": np.zeros((steps, n, 3)),
         "track": np.zeros((steps, n)),
         "force": np.zeros((steps, n, m)),
+        "weighted_accel": np.zeros((steps, n)),
         "reward": np.zeros((steps, n)),
     }
     terms = {t: np.zeros((steps, n)) for t in TERMS}
@@ -117,7 +124,7 @@ def run_episodes(
         start[:] = False
         obs, reward, _, _, info = envs.step(action)
         rec["reward"][k] = reward
-        for key in ("time", "state", "accel", "track", "force"):
+        for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
             rec[key][k] = info[key]
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]

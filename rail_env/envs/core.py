@@ -20,7 +20,14 @@ from rail_env.comfort import check_weighting
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
 from rail_env.params import BogieParams, SuspensionLimits
-from rail_env.reward import PENETRATION_REF, TERMS, RewardWeights, normalisers, term_matrix
+from rail_env.reward import (
+    COMFORT_REF,
+    PENETRATION_REF,
+    TERMS,
+    RewardWeights,
+    normalisers,
+    term_matrix,
+)
 from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
 
@@ -527,6 +534,11 @@ class BogieBatch:
     def force(self) -> NDArray[np.float64]:
         return self._out[:, -self.n_commands :]
 
+    @property
+    def weighted_accel(self) -> NDArray[np.float64]:
+        """Wk- (or Wb-) weighted coach acceleration now, m/s² (the streaming filter's output)."""
+        return self._out[:, self.obs_dim] * COMFORT_REF
+
     def step_info(self, i: int) -> dict[str, Any]:
         """The per-step info of env ``i`` (copies, SI units)."""
         m = self.n_commands
@@ -537,5 +549,6 @@ class BogieBatch:
             "accel": row[-3 - m : -m].copy(),
             "track": float(self.level[i]),
             "force": row[-m:].copy(),
+            "weighted_accel": float(row[self.obs_dim] * COMFORT_REF),
             "reward_terms": dict(zip(TERMS, self.terms[i].tolist(), strict=True)),
         }

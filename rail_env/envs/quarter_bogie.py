@@ -103,6 +103,14 @@ class QuarterBogieEnv(gym.Env):
     end (with a cost-only reward an early end would be a gift). Truncation at
     ``episode_seconds``. A non-finite state raises ``FloatingPointError``.
 
+    ## Info
+
+    Every step (and at reset): ``time`` (s), ``state`` (``[u1, u2, u3, u1', u2', u3']``,
+    absolute, m and m/s), ``accel`` (``[u1'', u2'', u3'']``, m/s²), ``track`` (level at
+    the end of the step, m), ``force`` (actuator forces, N), ``weighted_accel`` (the
+    weighted coach acceleration behind the comfort term, m/s²), ``reward_terms``. At
+    reset also ``params`` (the BogieParams used, as a dict) and ``scenario`` (the track).
+
     ## Arguments
 
     * ``placement``: ``"secondary"`` (default) | ``"primary"`` | ``"both"``.

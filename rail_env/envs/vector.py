@@ -169,6 +169,7 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
             "accel": s.accel.copy(),
             "track": s.level.copy(),
             "force": s.force.copy(),
+            "weighted_accel": s.weighted_accel.copy(),
             "reward_terms": {t: s.terms[:, k].copy() for k, t in enumerate(TERMS)},
         }
 
