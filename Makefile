@@ -34,12 +34,12 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrator.py
 	$(BIN)/python benchmarks/bench_env.py
 
-# Re-tune every classical baseline and ship the gains (agents/gains/*.json).
-TUNE_TRIALS ?= 40
+# Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json).
 tune: $(STAMP)
 	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
+	  rm -f runs/tune/$$c-$$p-$$a.db; \
 	  $(BIN)/python -m agents.tune --controller $$c --placement $$p --actuator $$a \
-	    --trials $(TUNE_TRIALS) --write-gains > /dev/null || exit 1; \
+	    --write-gains > /dev/null || exit 1; \
 	done; done; done
 
 clean:

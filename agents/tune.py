@@ -1,7 +1,7 @@
 """Tune the gains of a classical controller on the env's own return, with Optuna.
 
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
-        [--trials 40] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
+        [--trials N] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
 
 The objective is the mean episode return over *training* track seeds (the training
 default ``mixed`` tracks), the same for every trial, so trials compare fairly; held-out
@@ -10,6 +10,8 @@ evaluation seeds are never used. The default storage is a SQLite file under
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
 finished trials in total. ``--write-gains`` stores the best gains, the objective and the
 command that made them in ``agents/gains/``, where the controllers load them by default.
+A study of the same name continues where it stopped: delete its database (or name
+another ``--study``) to start afresh.
 """
 
 from __future__ import annotations
@@ -138,7 +140,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--controller", required=True, choices=TUNABLE)
     parser.add_argument("--placement", required=True, choices=PLACEMENTS)
     parser.add_argument("--actuator", default="ideal", choices=ACTUATORS)
-    parser.add_argument("--trials", type=int, default=40, help="finished trials in the study")
+    parser.add_argument(
+        "--trials",
+        type=int,
+        default=None,
+        help="finished trials in the study (default 40; 150 for placement both, whose PID "
+        "has six gains)",
+    )
     parser.add_argument("--episodes", type=int, default=8, help="training tracks per trial")
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
@@ -146,6 +154,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--write-gains", action="store_true", help="ship the best gains")
     parser.add_argument("--gains-dir", type=Path, default=GAINS_DIR, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.trials is None:
+        args.trials = 150 if args.placement == "both" and args.controller == "pid" else 40
     if args.trials < 1 or args.episodes < 1:
         parser.error("--trials and --episodes must be >= 1")
     return args
