@@ -298,6 +298,7 @@ class BogieBatch:
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
         self._next_break_time = np.inf  # earliest track step of any env
+        self._max_step = 0  # the largest step count of any env
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -379,6 +380,7 @@ class BogieBatch:
         self._next_break_time = float(self.next_break.min())
         self._buffer[i] = 0.0
         self.steps[i] = 0
+        self._max_step = int(self.steps.max())
         self._chunk_pos[i] = LEVEL_CHUNK_STEPS
         self._next_refill = 0
         level = float(track.level(np.array([0.0]))[0])
@@ -414,7 +416,7 @@ class BogieBatch:
             buf[:, n + nf : n + nf + nl] = self._levels[self._rows, self._chunk_pos]
         # A step of the track inside this control step: that env takes split sub-steps.
         crossing = None
-        if self._next_break_time <= (int(self.steps.max()) + 1) * self.config.dt + 1e-12:
+        if self._next_break_time <= (self._max_step + 1) * self.config.dt + 1e-12:
             t0 = self.time
             crossing = (self.next_break > t0) & (self.next_break <= t0 + self.config.dt + 1e-12)
             if not crossing.any():
@@ -445,13 +447,15 @@ class BogieBatch:
                 if penetration is None:
                     penetration = np.zeros((self.num_envs, 2))
                 penetration[rows] = depth
-        if not np.isfinite(buf[:, :n].sum()):
+        # NaN strokes already took the slow path (NaN > clearance is never "clear").
+        if (redone or not self.config.bump_stops) and not np.isfinite(buf[:, :n].sum()):
             bad = np.nonzero(~np.isfinite(buf[:, :n]).all(axis=1))[0]
             raise FloatingPointError(
                 f"non-finite bogie state in env(s) {bad.tolist()} at t = {self.time[bad[0]]:.3f} s "
                 f"(scenario {self.scenarios[bad[0]]}); a simulator error, not an episode end"
             )
         self.steps += 1
+        self._max_step += 1
         self._chunk_pos += 1
         self._next_refill -= 1
         q = self._out[:, self.obs_dim : self.obs_dim + self._n_q]
