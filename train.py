@@ -206,25 +206,42 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
 def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any) -> list[Any]:
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
+    val = config["validation"]
+    every = max(1, config["timesteps"] // val["evaluations"])  # env steps between evaluations
+
     class SeededEvalCallback(EvalCallback):
-        """Evaluate on the same validation tracks every time (fair model selection)."""
+        """Evaluate every ``every`` steps of the whole run (a resumed run keeps the
+        schedule), always on the same validation tracks (fair model selection)."""
+
+        next_at: int | None = None
 
         def _on_step(self) -> bool:
-            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-                self.eval_env.seed(config["validation"]["seed"])
-            return super()._on_step()
+            if self.next_at is None:
+                self.next_at = (self.num_timesteps // every + 1) * every
+            if self.num_timesteps < self.next_at:
+                return True
+            self.next_at += every
+            self.eval_env.seed(val["seed"])
+            return super()._on_step()  # eval_freq = 1: evaluates now
 
-    per_env = max(1, config["timesteps"] // config["n_envs"])
-    val = config["validation"]
     evaluation = SeededEvalCallback(
         eval_venv,
         n_eval_episodes=val["episodes"],
-        eval_freq=max(1, per_env // val["evaluations"]),
+        eval_freq=1,
         best_model_save_path=str(run_dir),
         log_path=str(run_dir),
         deterministic=True,
         verbose=0,
     )
+    per_env = max(1, config["timesteps"] // config["n_envs"])
+    previous = run_dir / "evaluations.npz"
+    if previous.is_file():  # a resumed run keeps its history and its best model's score
+        ev = np.load(previous)
+        evaluation.evaluations_timesteps = list(ev["timesteps"])
+        evaluation.evaluations_results = [list(r) for r in ev["results"]]
+        evaluation.evaluations_length = [list(r) for r in ev["ep_lengths"]]
+        if len(ev["results"]):
+            evaluation.best_mean_reward = float(np.max(np.mean(ev["results"], axis=1)))
     checkpoint = CheckpointCallback(
         save_freq=max(1, per_env // 5),
         save_path=str(run_dir / "checkpoints"),

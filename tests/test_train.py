@@ -146,8 +146,11 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     from stable_baselines3 import PPO
 
     assert PPO.load(run / "model.zip").num_timesteps == 1024
-    train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
-    assert PPO.load(run / "model.zip").num_timesteps == 2048
+    before = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    train.main(["--resume", str(run), "--timesteps", "4096", "--no-progress"])
+    assert PPO.load(run / "model.zip").num_timesteps == 4096
+    after = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    assert after[: len(before)] == before and len(after) > len(before)  # history kept
     assert "--resume" in (run / "command.txt").read_text()
 
 
