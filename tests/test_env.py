@@ -298,3 +298,24 @@ def test_any_actions_keep_the_state_finite(actuator, data):
         assert np.all(np.isfinite(obs)) and np.isfinite(reward)
         assert np.all(np.isfinite(info["state"]))
     assert truncated
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_randomized_params_are_the_dynamics(actuator):
+    """An episode with drawn parameters equals a plain env built with those parameters."""
+    from rail_env.params import BogieParams
+
+    # a deterministic track: the drawn parameters consume the generator first
+    kw = {"track": "step", "step_time": 0.1, "episode_seconds": 0.5, "actuator": actuator}
+    env = make(randomize_params=True, **kw)
+    _, info = env.reset(seed=11)
+    # the same sub-step: a batch keeps the one derived for the nominal parameters
+    substeps = env.unwrapped.sim.integrator.substeps
+    plain = make(params=BogieParams(**info["params"]), substeps=substeps, **kw)
+    plain.reset(seed=11)
+    actions = np.random.default_rng(2).uniform(-1, 1, (50, 1))
+    for a in actions:
+        _, _, _, _, i1 = env.step(a)
+        _, _, _, _, i2 = plain.step(a)
+        np.testing.assert_allclose(i1["state"], i2["state"], rtol=1e-9, atol=1e-14)
+    assert info["params"]["coach_mass"] != 8000.0

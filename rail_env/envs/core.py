@@ -283,7 +283,11 @@ class BogieBatch:
         self._n, self._nf, self._nl = n, nf, nl
         # The pre-step buffer [z, w, levels, u] holds the state between steps too.
         self._buffer = np.zeros((num_envs, n + nf + nl + m))
-        self._fast = self._fast_map(out) if self.integrator.map is not None else None
+        # The fast path's matrix; with randomised parameters one per env, (N, in, out).
+        self._fast = None
+        if self.integrator.map is not None:
+            fast = self._fast_map(self.integrator.map, out)
+            self._fast = np.repeat(fast[None], num_envs, 0) if config.randomize_params else fast
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self.tracks: list[Any] = [None] * num_envs
         self.scenarios: list[dict[str, object]] = [{} for _ in range(num_envs)]
@@ -330,9 +334,8 @@ class BogieBatch:
             params, c.placement, c.actuator, c.limits, c.actuator_options, c.bump_stops
         )
 
-    def _fast_map(self, out: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _fast_map(self, step_map: NDArray, out: NDArray[np.float64]) -> NDArray[np.float64]:
         """One matrix (transposed): ``[z, w, levels, u] -> [z', w', y, checks, outputs]``."""
-        step_map = self.integrator.map
         n, nf, nl = self._n, self._nf, self._nl
         width = step_map.shape[1]
         post = np.zeros((n + nf + 2 + self.n_commands, width))
@@ -367,6 +370,8 @@ class BogieBatch:
             self.outputs[i] = _output_matrix(
                 self.systems[i], self.integrators[i], self.config, self._filter_scale
             )[0]
+            if self._fast is not None:
+                self._fast[i] = self._fast_map(self.integrators[i].map, self.outputs[i])
         duration = self.config.episode_seconds + self.config.dt
         if kind.endswith(".csv"):
             key = f"{kind}@{track_options.speed}"
@@ -423,7 +428,10 @@ class BogieBatch:
                 crossing = None
         redone: list[Any] = []
         if self._fast is not None:
-            res = buf @ self._fast
+            if self._fast.ndim == 3:  # randomised parameters: each env its own matrix
+                res = np.matmul(buf[:, None, :], self._fast)[:, 0, :]
+            else:
+                res = buf @ self._fast
             self._out = res[:, -self._out.shape[1] :]
             slow = np.zeros(0, dtype=np.intp)
             if self.config.bump_stops:
