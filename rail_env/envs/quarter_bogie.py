@@ -130,7 +130,8 @@ class QuarterBogieEnv(gym.Env):
       ``SuspensionLimits``.
     * ``randomize_params``: False; if True each episode draws the coach mass between
       6.8 t (tare) and 9.2 t (laden) and +-10 % on every stiffness and damping, from
-      ``self.np_random``; the values are in the reset info under ``"params"``.
+      ``self.np_random``; the values are in the reset info under ``"params"``. The RK4
+      sub-step stays the one derived for the nominal parameters.
     * ``bump_stops``: True (default) models the stops as stiff springs beyond the
       clearances; False gives the purely linear model of the paper (e.g. to reproduce
       its unit step, whose strokes exceed any real clearance).
