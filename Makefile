@@ -16,12 +16,12 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -n 2 -q
 
-# The default agent: PPO on the secondary suspension, then its evaluation against the
-# passive bogie, PID, skyhook and LQR on held-out tracks (report in the run folder).
-RUN := runs/ppo-secondary-ideal-s0
+# The default agent: PPO on the secondary suspension (runs/ppo-secondary-ideal-s0, or
+# -2, -3... if that holds a model already), then its evaluation against the passive
+# bogie, PID, skyhook and LQR on held-out tracks (report in <run>/eval).
 train: $(STAMP)
-	$(BIN)/python train.py --placement secondary --out $(RUN)
-	$(BIN)/python evaluate.py --placement secondary --model $(RUN)
+	$(BIN)/python train.py --placement secondary
+	$(BIN)/python evaluate.py --placement secondary
 
 # The paper's experiment: the passive bogie under a unit step, against the exact solution.
 paper: $(STAMP)

@@ -203,7 +203,7 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     return model, venv, eval_venv
 
 
-def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any) -> list[Any]:
+def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: bool) -> list[Any]:
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 
     val = config["validation"]
@@ -235,7 +235,7 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any) -> list[Any
     )
     per_env = max(1, config["timesteps"] // config["n_envs"])
     previous = run_dir / "evaluations.npz"
-    if previous.is_file():  # a resumed run keeps its history and its best model's score
+    if resume and previous.is_file():  # a resumed run keeps its history and best score
         ev = np.load(previous)
         evaluation.evaluations_timesteps = list(ev["timesteps"])
         evaluation.evaluations_results = [list(r) for r in ev["results"]]
@@ -280,6 +280,25 @@ def plot_learning_curve(run_dir: Path) -> None:
     plt.close(fig)
 
 
+def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
+    """The folder of a new run; never one that already holds a trained model."""
+    if args.out is not None:
+        if (args.out / "model.zip").exists():
+            print(
+                f"train.py: error: {args.out} already holds a trained model; continue it with "
+                f"--resume {args.out} or choose another --out",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
+        return args.out
+    base = Path("runs") / f"ppo-{env['placement']}-{env['actuator']}-s{args.seed}"
+    run_dir, k = base, 1
+    while (run_dir / "model.zip").exists():  # keep earlier runs: base-2, base-3, ...
+        k += 1
+        run_dir = base.with_name(f"{base.name}-{k}")
+    return run_dir
+
+
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     import torch
@@ -300,10 +319,7 @@ def main(argv: list[str] | None = None) -> Path:
         except (ValueError, TypeError) as exc:  # bad track, config file, env argument
             print(f"train.py: error: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
-        env = config["env"]
-        run_dir = (
-            args.out or Path("runs") / f"ppo-{env['placement']}-{env['actuator']}-s{args.seed}"
-        )
+        run_dir = new_run_dir(args, config["env"])
         run_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
     write_text_atomic(
@@ -316,7 +332,7 @@ def main(argv: list[str] | None = None) -> Path:
         if remaining > 0:
             model.learn(
                 total_timesteps=remaining,
-                callback=callbacks(config, run_dir, eval_venv),
+                callback=callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
                 reset_num_timesteps=args.resume is None,
                 progress_bar=not args.no_progress,
                 tb_log_name="ppo",

@@ -259,3 +259,15 @@ def test_hyperparams_resolve_per_case(tmp_path):
     bad.write_text("default: {learning_rat: 0.1}\n")
     with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['learning_rat'\]"):
         load_hyperparams("secondary", "ideal", bad)
+
+
+def test_a_trained_run_is_never_overwritten(tmp_path, short_config, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    args = ["--placement", "secondary", "--config", str(short_config), *TINY]
+    first = train.main(args)
+    second = train.main(args)
+    assert first == Path("runs/ppo-secondary-ideal-s0")
+    assert second == Path("runs/ppo-secondary-ideal-s0-2")
+    with pytest.raises(SystemExit) as exc:
+        train.main([*args, "--out", str(first)])
+    assert exc.value.code == 2
