@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import warnings
 from importlib import resources
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -130,6 +130,51 @@ class Controller:
         )
         measured = np.column_stack([self.signal(obs, f"{a}_force") for a in across])
         return loop_gain * (demand - measured / self.force_max)
+
+
+def loops(placement: str) -> tuple[str, ...]:
+    """The suspensions a placement has actuators in, secondary first."""
+    return ("secondary", "primary") if placement == "both" else (placement,)
+
+
+class LoopController(Controller):
+    """One force-demanding loop per actuator on a measured signal (PID, skyhook).
+
+    Subclasses set :attr:`loop_signals` (the observation entry each loop reads, by the
+    suspension its actuator acts across), :attr:`fallback` (untuned gains) and
+    :meth:`_check_gains`. Gains default to the tuned ones shipped for the case.
+    """
+
+    loop_signals: ClassVar[dict[str, str]] = {}
+    fallback: ClassVar[dict[str, Any]] = {}
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        layout: ObservationLayout,
+        gains: Any = None,
+        force_loop_gain: float | None = None,
+    ) -> None:
+        super().__init__(config, layout)
+        self.loops = loops(config.placement)
+        self.signals = tuple(self.loop_signals[loop] for loop in self.loops)
+        for name in self.signals:
+            layout.index(name)  # raises, naming what the observation has, if absent
+        if gains is None:
+            gains = default_gains(self.name, config.placement, config.actuator, self.fallback)
+        if isinstance(gains, dict) and force_loop_gain is None:
+            force_loop_gain = gains.get("force_loop_gain")
+        self.force_loop_gain = (
+            FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
+        )
+        self.gains = self._check_gains(gains)
+
+    def _check_gains(self, gains: Any) -> NDArray[np.float64]:
+        raise NotImplementedError
+
+    def measured(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Each loop's signal in SI units, ``(N, n_loops)``."""
+        return np.column_stack([self.signal(obs, s) for s in self.signals])
 
 
 def gains_file(controller: str, placement: str, actuator: str) -> str:

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import FORCE_LOOP_GAIN, Controller, default_gains
+from agents.base import LoopController
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 # Signal each loop regulates to zero, by the suspension its actuator acts across.
@@ -21,11 +21,7 @@ FALLBACK = {
 }
 
 
-def loops(placement: str) -> tuple[str, ...]:
-    return ("secondary", "primary") if placement == "both" else (placement,)
-
-
-class PIDController(Controller):
+class PIDController(LoopController):
     """Discrete PID per actuator, with filtered derivative, anti-windup and saturation.
 
     **What each loop regulates.** The secondary actuator's loop drives the *coach
@@ -76,6 +72,8 @@ class PIDController(Controller):
     """
 
     name = "pid"
+    loop_signals = LOOP_SIGNALS
+    fallback = FALLBACK
 
     def __init__(
         self,
@@ -86,19 +84,7 @@ class PIDController(Controller):
         integral_leak: float = 2.0,
         force_loop_gain: float | None = None,
     ) -> None:
-        super().__init__(config, layout)
-        self.loops = loops(config.placement)
-        self.signals = tuple(LOOP_SIGNALS[loop] for loop in self.loops)
-        for name in self.signals:
-            layout.index(name)  # raises, naming what the observation has, if absent
-        if gains is None:
-            gains = default_gains("pid", config.placement, config.actuator, FALLBACK)
-        if isinstance(gains, dict) and force_loop_gain is None:
-            force_loop_gain = gains.get("force_loop_gain")
-        self.force_loop_gain = (
-            FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
-        )
-        self.gains = self._check_gains(gains)
+        super().__init__(config, layout, gains, force_loop_gain)
         self.dt = config.dt
         self.derivative_filter = 2.0 * config.dt if derivative_filter is None else derivative_filter
         if not (self.derivative_filter > 0 and integral_leak > 0):
@@ -149,7 +135,7 @@ class PIDController(Controller):
             self._fresh[mask] = True
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
-        error = -np.column_stack([self.signal(obs, s) for s in self.signals])
+        error = -self.measured(obs)
         # Derivative of the error through a first-order low-pass (backward Euler).
         change = np.where(self._fresh[:, None], 0.0, error - self._previous)
         tau = self.derivative_filter

@@ -7,8 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import FORCE_LOOP_GAIN, Controller, default_gains
-from agents.pid import loops
+from agents.base import LoopController
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 # The velocity each actuator's skyhook damper acts against.
@@ -16,7 +15,7 @@ SKYHOOK_SIGNALS = {"secondary": "coach_velocity", "primary": "frame_velocity"}
 FALLBACK = {"secondary": 30e3, "primary": 5e3}  # N s/m
 
 
-class SkyhookController(Controller):
+class SkyhookController(LoopController):
     """``F = -c_sky v``: secondary against the coach's, primary against the frame's velocity.
 
     The ideal skyhook damper (Karnopp) connects the body to the inertial "sky"; an
@@ -43,6 +42,8 @@ class SkyhookController(Controller):
     """
 
     name = "skyhook"
+    loop_signals = SKYHOOK_SIGNALS
+    fallback = FALLBACK
 
     def __init__(
         self,
@@ -51,19 +52,7 @@ class SkyhookController(Controller):
         gains: dict[str, float] | ArrayLike | None = None,
         force_loop_gain: float | None = None,
     ) -> None:
-        super().__init__(config, layout)
-        self.loops = loops(config.placement)
-        self.signals = tuple(SKYHOOK_SIGNALS[loop] for loop in self.loops)
-        for name in self.signals:
-            layout.index(name)
-        if gains is None:
-            gains = default_gains("skyhook", config.placement, config.actuator, FALLBACK)
-        if isinstance(gains, dict) and force_loop_gain is None:
-            force_loop_gain = gains.get("force_loop_gain")
-        self.force_loop_gain = (
-            FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
-        )
-        self.gains = self._check_gains(gains)
+        super().__init__(config, layout, gains, force_loop_gain)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:
         if isinstance(gains, dict):
@@ -86,6 +75,6 @@ class SkyhookController(Controller):
         return {loop: float(c) for loop, c in zip(self.loops, self.gains, strict=True)}
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
-        velocity = np.column_stack([self.signal(obs, s) for s in self.signals])
+        velocity = self.measured(obs)
         force = np.clip(-self.gains * velocity, -self.force_max, self.force_max)
         return self.command_for(force, obs, self.force_loop_gain)

@@ -22,6 +22,7 @@ import os
 import shlex
 import sys
 import tempfile
+import time
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -29,8 +30,8 @@ from typing import Any
 import numpy as np
 import optuna
 
-from agents.base import gains_file
-from agents.pid import GAIN_NAMES, loops
+from agents.base import gains_file, loops
+from agents.pid import GAIN_NAMES
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
@@ -110,17 +111,23 @@ def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
     return cls(config, layout, **kw)
 
 
-def open_study(storage: str, study: str) -> optuna.Study:
-    try:
-        return optuna.create_study(
-            storage=storage,
-            study_name=study,
-            direction="maximize",
-            load_if_exists=True,
-            sampler=optuna.samplers.TPESampler(seed=None),
-        )
-    except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
-        raise SystemExit(f"cannot open Optuna storage {storage!r}: {exc}") from None
+def open_study(storage: str, study: str, attempts: int = 5) -> optuna.Study:
+    """Create or join the study; workers starting together may race to create the
+    schema of a fresh database, so a failed attempt is retried before giving up."""
+    for attempt in range(attempts):
+        try:
+            return optuna.create_study(
+                storage=storage,
+                study_name=study,
+                direction="maximize",
+                load_if_exists=True,
+                sampler=optuna.samplers.TPESampler(seed=None),
+            )
+        except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
+            if attempt == attempts - 1:
+                raise SystemExit(f"cannot open Optuna storage {storage!r}: {exc}") from None
+            time.sleep(0.2 * (attempt + 1))
+    raise AssertionError("unreachable")
 
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
