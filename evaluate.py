@@ -80,7 +80,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     notes: list[str] = []
-    agent = None
+    agent, model = None, None
     if "ppo" in args.names:
         model = args.model or newest_run(args.placement)
         if model is None:
@@ -136,11 +136,12 @@ def main(argv: list[str] | None = None) -> Path:
         progress=not args.no_progress,
     )
     result.notes = notes
-    out = args.out or (Path(args.model or newest_run(args.placement)) if agent else None)
-    if out is None:
+    if args.out is not None:
+        out = args.out
+    elif model is not None:  # beside the model: <run>/eval
+        out = (model.parent if model.suffix == ".zip" else model) / "eval"
+    else:
         out = Path("runs") / f"eval-{args.placement}"
-    elif agent is not None and args.out is None:
-        out = (out.parent if out.suffix == ".zip" else out) / "eval"
     write_outputs(result, out)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
