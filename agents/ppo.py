@@ -184,20 +184,18 @@ class PPOAgent:
         from stable_baselines3 import PPO
 
         path = Path(path)
+        if path.suffix == ".zip" and not path.is_file():
+            raise ValueError(f"model file {path} does not exist")
+        run_dir = path.parent if path.suffix == ".zip" else path
+        config = read_config(run_dir)  # also checks that it is a run folder
         if path.suffix == ".zip":
-            if not path.is_file():
-                raise ValueError(f"model file {path} does not exist")
-            run_dir, model_path = path.parent, path
+            model_path = path
         else:
-            run_dir = path
-            config = read_config(run_dir)  # validates the folder
-            del config
             model_path = run_dir / ("best_model.zip" if best else "model.zip")
             if not model_path.is_file():
                 model_path = run_dir / "model.zip"
             if not model_path.is_file():
                 raise ValueError(f"{run_dir} has no model.zip: train it first")
-        config = read_config(run_dir)
         model = PPO.load(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8

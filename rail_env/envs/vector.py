@@ -16,7 +16,7 @@ Env ``i`` seeded with ``seed + i`` follows the same trajectory as a
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -305,8 +305,7 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         return [self._views[i] for i in self._get_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        views = self._views_at(indices) if hasattr(self, "_views") else []
-        return [getattr(v, attr_name) for v in views]
+        return [getattr(v, attr_name) for v in self._views_at(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         if attr_name == "render_mode":
@@ -335,6 +334,3 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         if self.render_mode != "rgb_array":
             return [None] * self.num_envs
         return self._render_frames()
-
-    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
-        return super()._get_indices(indices)
