@@ -42,6 +42,13 @@ def main() -> None:
         results[f"bogie_{actuator}"] = seconds_per_call(
             bogie_step, 2000 if actuator == "ideal" else 100
         )
+        if actuator == "ideal":
+            # The env evaluates the track for 64 steps at once; the step alone:
+            levels = track.level(0.1 + integ.stage_offsets)[None]
+            z, w = system.initial_state(), integ.initial_filter_state()
+            results["bogie_step_only"] = seconds_per_call(
+                lambda integ=integ, z=z, w=w, lv=levels, c=cmd: integ.step(z, c, lv, w), 2000
+            )
     print(f"integrator: {integ.substeps} RK4 sub-steps per {dt * 1e3:g} ms control step")
 
     raw = gym.make("Pendulum-v1").unwrapped
@@ -75,6 +82,7 @@ def main() -> None:
     base = results["bogie_ideal"]
     labels = {
         "bogie_ideal": "rail_env step, ideal actuator",
+        "bogie_step_only": "  the same, track levels precomputed",
         "bogie_hydraulic": "rail_env step, hydraulic actuator",
         "pendulum_raw": "Pendulum-v1 step (raw env)",
         "pendulum_make": "Pendulum-v1 step (gym.make)",
