@@ -2,15 +2,18 @@
 # `default` applies to every case; a placement key, then "<placement>-<actuator>",
 # override it. Keys are PPO's keyword arguments, plus n_envs, n_timesteps, normalize
 # and env (QuarterBogie-v0 keyword arguments).
+# Chosen on the secondary placement (3 seeds, held-out random tracks): 2 M steps with
+# 16 k-step rollouts and lr 1e-4 gave a_w 18 % ± 9 below the tuned PID; 400 k steps with
+# 4 k-step rollouts and lr 3e-4 gave 4 % ± 18. A default run takes ~2.5 min on 2 cores.
 default:
-  n_timesteps: 400000
+  n_timesteps: 2000000
   n_envs: 16
   normalize: {norm_obs: true, norm_reward: true, gamma: 0.99}
   policy: MlpPolicy
-  n_steps: 256            # 16 x 256 = 4096 steps (4 episodes' worth) per update
-  batch_size: 512
+  n_steps: 1024           # 16 x 1024 = 16 k steps (16 episodes' worth) per update
+  batch_size: 1024
   n_epochs: 10
-  learning_rate: 3.0e-4
+  learning_rate: 1.0e-4
   gamma: 0.99             # horizon ~1 s at dt = 10 ms: three coach periods
   gae_lambda: 0.95
   clip_range: 0.2
@@ -21,8 +24,7 @@ default:
 
 secondary: {}
 primary: {}
-both:
-  n_timesteps: 500000
+both: {}
 
 secondary-hydraulic:
   n_envs: 32
