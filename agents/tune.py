@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -32,6 +30,7 @@ import optuna
 
 from agents.base import gains_file, loops
 from agents.pid import GAIN_NAMES
+from agents.ppo import write_text_atomic
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
@@ -130,16 +129,6 @@ def open_study(storage: str, study: str, attempts: int = 5) -> optuna.Study:
     raise AssertionError("unreachable")
 
 
-def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(data, handle, indent=2)
-        handle.write("\n")
-    os.chmod(tmp, 0o644)  # mkstemp makes it private; this is package data
-    os.replace(tmp, path)
-
-
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m agents.tune", description=__doc__.split("\n\n")[0]
@@ -210,7 +199,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(json.dumps(result, indent=2))
     if args.write_gains:
         path = args.gains_dir / gains_file(args.controller, args.placement, args.actuator)
-        write_json_atomic(path, result)
+        write_text_atomic(path, json.dumps(result, indent=2) + "\n")
         print(f"wrote {path}")
     return result
 

@@ -285,20 +285,13 @@ class RK4Integrator:
         """
         return self._map
 
-    @property
-    def n_stroke_checks(self) -> int:
-        """Number of stroke values recorded per step for contact detection."""
-        return self._inverse_clearance.size
-
-    @property
-    def inverse_clearance(self) -> NDArray[np.float64]:
-        """1 / clearance for each recorded stroke value (contact when the product > 1)."""
-        return self._inverse_clearance
-
     def touched_rows(self, strokes: NDArray) -> NDArray[np.intp]:
-        """Rows whose recorded strokes (start and checks) pass a clearance."""
-        ratio = np.abs(strokes[:, : self._inverse_clearance.size]) * self._inverse_clearance
-        return np.nonzero(ratio.max(axis=1) > 1.0)[0]
+        """Rows whose recorded strokes (start and checks) pass a clearance, or are NaN."""
+        ratio = np.abs(strokes[:, : self._inverse_clearance.size])
+        ratio *= self._inverse_clearance
+        if ratio.max() <= 1.0:  # the common case: no contact anywhere, one reduction
+            return np.zeros(0, dtype=np.intp)
+        return np.nonzero(~(ratio.max(axis=1) <= 1.0))[0]
 
     def step_nonlinear(self, z: NDArray, cmd: NDArray, levels: NDArray, w: NDArray) -> StepResult:
         """Stage-by-stage RK4 with every nonlinearity (hydraulics, bump stops)."""

@@ -100,7 +100,7 @@ def normalisers(
 
     Order: weighted coach acceleration (m/s²), secondary stroke (m), primary stroke (m),
     each actuator force (N), dynamic wheel load (N). Dividing each quantity by its scale
-    gives the normalised vector ``q`` that :func:`terms_from_normalised` squares.
+    gives the normalised vector ``q``; ``(q * q) @ term_matrix(m)`` gives the terms.
     """
     return np.array(
         [
@@ -120,22 +120,3 @@ def term_matrix(n_actuators: int) -> NDArray[np.float64]:
     t[3 : 3 + n_actuators, 3] = 1.0 / n_actuators
     t[3 + n_actuators, 4] = 1.0
     return t
-
-
-def terms_from_normalised(q: NDArray[np.float64], penetration: NDArray[np.float64]) -> NDArray:
-    """The cost terms ``(N, len(TERMS))`` from normalised quantities ``q`` and bump-stop depth.
-
-    Parameters
-    ----------
-    q : (N, 4 + m)
-        Quantities divided by :func:`normalisers` (m actuators).
-    penetration : (N, 2)
-        Depth beyond each bump-stop clearance, m.
-    """
-    out = np.empty((q.shape[0], len(TERMS)))
-    sq = q * q
-    out[:, :3] = sq[:, :3]
-    out[:, 3] = np.mean(sq[:, 3:-1], axis=1)
-    out[:, 4] = sq[:, -1]
-    out[:, 5] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
-    return out

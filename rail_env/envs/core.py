@@ -434,12 +434,8 @@ class BogieBatch:
                 res = buf @ self._fast
             self._out = res[:, -self._out.shape[1] :]
             slow = np.zeros(0, dtype=np.intp)
-            if self.config.bump_stops:
-                checks = res[:, n + nf + 1 : n + nf + 1 + self.integrator.n_stroke_checks]
-                ratio = np.abs(checks)
-                ratio *= self.integrator.inverse_clearance
-                if not ratio.max() <= 1.0:  # contact (or NaN: the slow path will raise)
-                    slow = np.nonzero(~(ratio.max(axis=1) <= 1.0))[0]
+            if self.config.bump_stops:  # contact (or NaN: the slow path will raise)
+                slow = self.integrator.touched_rows(res[:, n + nf + 1 :])
             if crossing is not None:
                 slow = np.union1d(slow, np.nonzero(crossing)[0])
             if slow.size:
