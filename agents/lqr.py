@@ -74,8 +74,8 @@ def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
     """Rows ``[z', w', y]`` of the control-step map; linearised at rest if nonlinear."""
     integ = sim.integrator
     n, nf, nl, m = sim._n, sim._nf, sim._nl, sim.n_commands
-    if integ.map is not None:
-        return integ.map[: n + nf + 1]
+    if integ.sample_map is not None:
+        return integ.sample_map[: n + nf + 1]
     # Hydraulics: central differences of the RK4 step about the origin.
     system = sim.system
     typical = np.concatenate(
@@ -96,7 +96,7 @@ def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
     inputs = np.vstack([np.diag(eps), -np.diag(eps)])
     z, w = inputs[:, :n], inputs[:, n : n + nf]
     levels, u = inputs[:, n + nf : n + nf + nl], inputs[:, n + nf + nl :]
-    res = integ._run(z, w, u, integ._regular_pieces(levels), stops=False)
+    res = integ._run(z, w, u, integ._regular_pieces(integ.stage_levels(levels)), stops=False)
     out = np.hstack([res.state, res.filter_state, res.weighted_accel[:, None]])
     return ((out[:size] - out[size:]) / (2.0 * eps[:, None])).T
 

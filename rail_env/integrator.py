@@ -15,14 +15,21 @@ Sub-step. By default ``substeps`` is derived from the fastest eigenvalue so that
 ``|lambda| h <= 0.07`` (error about 1e-6 of a unit step for the bogie); a user value
 with ``|lambda| h > 0.3`` is rejected (RK4 is stable up to 2.78 but no longer accurate).
 
+Track samples. The envs feed the track as its level at ``track_samples + 1`` instants
+per control step (every ``dt / track_samples``, 1 ms or less), linear in between:
+:attr:`RK4Integrator.sample_map` is the control-step map in those inputs, 2.5 to 7 times
+fewer than the stage levels. A random profile is itself linear between points 1-4 ms
+apart at rail speeds; its shortest wave (1.5 m) at 40 m/s loses 0.2 % to the 1 ms
+interpolation.
+
 Track discontinuities (a step) inside a control step are integrated by splitting the
 sub-step at the discontinuity, with the level's left limit at the end of the piece.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -37,6 +44,7 @@ MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
 # Bump-stop contact is checked on the strokes at sub-step ends this far apart at most:
 # a contact lasts at least half a period of the stop mode (~10 ms), so none is missed.
 STROKE_CHECK_SPACING = 1e-3  # s
+TRACK_SAMPLE_SPACING = 1e-3  # s, longest spacing of the track samples the envs feed
 
 
 class TrackLike(Protocol):
@@ -55,6 +63,12 @@ class StepResult:
     filter_state: NDArray[np.float64]  # (N, n_filter)
     weighted_accel: NDArray[np.float64]  # (N,) weighted coach accel at the end, m/s²
     strokes: NDArray[np.float64] | None = None  # (N, 2 x checks) when recorded
+
+
+def _interpolation_matrix(knots: NDArray, at: NDArray) -> NDArray[np.float64]:
+    """``P`` with ``P @ f(knots)`` the piecewise-linear interpolant of ``f`` at ``at``."""
+    eye = np.eye(knots.size)
+    return np.stack([np.interp(at, knots, eye[k]) for k in range(knots.size)], axis=1)
 
 
 def default_substeps(dt: float, fastest_rate: float) -> int:
@@ -133,6 +147,19 @@ class RK4Integrator:
         n_checks = 1 + substeps // self.stroke_check_every  # the start, then every few
         self._inverse_clearance = np.tile(1.0 / self._clearance, n_checks)
         self._map = None if not system.is_linear else self._build_map()
+        self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
+        self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
+        self.sample_to_stage = _interpolation_matrix(self.sample_offsets, self.stage_offsets)
+        self._sample_map = None
+        if self._map is not None:
+            lv = slice(self.system.n_states + self.n_filter, -self.system.n_commands)
+            self._sample_map = np.hstack(
+                [
+                    self._map[:, : lv.start],
+                    self._map[:, lv] @ self.sample_to_stage,
+                    self._map[:, lv.stop :],
+                ]
+            )
 
     # -- the one sub-step routine -------------------------------------------------
     def _substep(
@@ -285,6 +312,15 @@ class RK4Integrator:
         """
         return self._map
 
+    @property
+    def sample_map(self) -> NDArray[np.float64] | None:
+        """:attr:`map` with the track given at ``t0 + sample_offsets`` instead of the stages."""
+        return self._sample_map
+
+    def stage_levels(self, samples: NDArray) -> NDArray[np.float64]:
+        """Levels at the stage times, ``(N, n_levels)``, from the track samples, linear between."""
+        return samples @ self.sample_to_stage.T
+
     def touched_rows(self, strokes: NDArray) -> NDArray[np.intp]:
         """Rows whose recorded strokes (start and checks) pass a clearance, or are NaN."""
         ratio = np.abs(strokes[:, : self._inverse_clearance.size])
@@ -298,45 +334,78 @@ class RK4Integrator:
         stops = self.system.bump_stops
         return self._run(z, w, np.clip(cmd, -1.0, 1.0), self._regular_pieces(levels), stops)
 
-    def has_breakpoint(self, track: TrackLike, t0: float) -> bool:
-        """Whether a discontinuity of ``track`` falls in ``(t0, t0 + dt]``."""
-        return any(t0 < b <= t0 + self.dt + 1e-12 for b in track.breakpoints)
-
     def step_track(
         self,
         z: NDArray,
         cmd: NDArray,
-        t0: float,
-        track: TrackLike,
+        t0: float | NDArray,
+        track: TrackLike | Sequence[TrackLike],
         w: NDArray | None = None,
     ) -> StepResult:
-        """Advance N systems that share one track by the control step starting at ``t0``.
+        """Advance N systems by the control step starting at ``t0`` on their track(s).
 
-        Sub-steps that contain a discontinuity of the track are split there, and each
-        piece ends on the level's left limit, so a step input is integrated to RK4
-        accuracy wherever it falls.
+        ``t0`` is one time or one per system, ``track`` one track for all or one per
+        system. Sub-steps that contain a discontinuity of a track are split there, and
+        each piece ends on the level's left limit, so a step input is integrated to RK4
+        accuracy wherever it falls. All systems go through one batched pass: the pieces
+        of each sub-step have per-system lengths, padded with zero-length pieces (which
+        leave the state exactly as it is).
         """
+        batch = z.shape[0]
         cmd = np.clip(cmd, -1.0, 1.0)
         if w is None:
-            w = self.initial_filter_state(z.shape[0])
-        if not self.has_breakpoint(track, t0):
-            levels = np.broadcast_to(
-                track.level(t0 + self.stage_offsets), (z.shape[0], self.n_levels)
+            w = self.initial_filter_state(batch)
+        start = np.broadcast_to(np.asarray(t0, dtype=float), (batch,))
+        shared = not isinstance(track, Sequence)
+        tracks = [track] * batch if shared else list(track)
+        if len(tracks) != batch:
+            raise ValueError(f"got {len(tracks)} tracks for {batch} systems")
+
+        def levels_at(times: NDArray, left: bool = False) -> NDArray:
+            """Level of each system's track at its row of ``times``, m."""
+            if shared:
+                return np.asarray(tracks[0].level(times, left=left), dtype=float)
+            return np.stack(
+                [np.asarray(tr.level(t, left=left)) for tr, t in zip(tracks, times, strict=True)]
             )
+
+        inside = [
+            sorted(b for b in tr.breakpoints if t < b <= t + self.dt + 1e-12)
+            for tr, t in zip(tracks, start, strict=True)
+        ]
+        n_cuts = max(len(b) for b in inside)
+        if n_cuts == 0:
+            levels = levels_at(start[:, None] + self.stage_offsets[None, :])
             return self.step(z, cmd, np.ascontiguousarray(levels), w)
-        batch = z.shape[0]
-
-        def lv(t: float, left: bool = False) -> NDArray:
-            return np.full(batch, float(track.level(np.array([t]), left=left)[0]))
-
-        pieces = []
-        for j in range(self.substeps):
-            a, b = t0 + j * self.h, t0 + (j + 1) * self.h
-            cuts = [a, *sorted(x for x in track.breakpoints if a < x < b), b]
-            pieces.append(
-                [
-                    (hi - lo, lv(lo), lv(0.5 * (lo + hi)), lv(hi, left=True))
-                    for lo, hi in itertools.pairwise(cuts)
+        # cuts[i, j] = [a_j, breakpoints clipped to the sub-step, b_j] for system i.
+        edges = start[:, None] + self.h * np.arange(self.substeps + 1)[None, :]
+        a, b = edges[:, :-1, None], edges[:, 1:, None]
+        padded = np.array(
+            [bp + [start[i] + self.dt] * (n_cuts - len(bp)) for i, bp in enumerate(inside)]
+        )
+        cuts = np.concatenate([a, np.clip(padded[:, None, :], a, b), b], axis=2)
+        lo, hi = cuts[..., :-1], cuts[..., 1:]
+        l0, lm, l1 = levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True)
+        length = hi - lo
+        pieces = [
+            [
+                (length[:, j, p, None], l0[:, j, p], lm[:, j, p], l1[:, j, p])
+                for p in range(n_cuts + 1)
+            ]
+            for j in range(self.substeps)
+        ]
+        stops = self.system.bump_stops
+        # Without the stops first (cheap); rows that reach a stop are redone with them.
+        result = self._run(z, w, cmd, pieces, False, record_strokes=stops)
+        if stops:
+            rows = self.touched_rows(result.strokes)
+            if rows.size:
+                sub = [
+                    [(h[rows], p0[rows], pm[rows], p1[rows]) for h, p0, pm, p1 in s] for s in pieces
                 ]
-            )
-        return self._run(z, w, cmd, pieces, stops=self.system.bump_stops)
+                redo = self._run(z[rows], w[rows], cmd[rows], sub, True)
+                result.state[rows] = redo.state
+                result.filter_state[rows] = redo.filter_state
+                result.weighted_accel[rows] = redo.weighted_accel
+        result.strokes = None
+        return result

@@ -319,3 +319,38 @@ def test_randomized_params_are_the_dynamics(actuator):
         _, _, _, _, i2 = plain.step(a)
         np.testing.assert_allclose(i1["state"], i2["state"], rtol=1e-9, atol=1e-14)
     assert info["params"]["coach_mass"] != 8000.0
+
+
+@pytest.mark.parametrize("frequency", [2.0, 8.0, 25.0])
+def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency):
+    """Steady state on a sinusoidal profile against (j w I - A)^-1 b of equations (1)-(3):
+    checks the track sampling (1 ms, linear in between) at the frequencies that matter;
+    with 5 ms samples the 25 Hz case errs by 5 %."""
+    from conftest import reference_matrices
+
+    speed, amplitude = 20.0, 1e-3
+    wavelength = speed / frequency
+    x = np.arange(0.0, speed * 10.5, wavelength / 400)
+    path = tmp_path / "sine.csv"
+    np.savetxt(
+        path,
+        np.c_[x, amplitude * np.sin(2 * np.pi * x / wavelength)],
+        delimiter=",",
+        header="distance,level",
+        comments="",
+    )
+    env = make(track=str(path), speed=speed, observation="full")
+    env.reset(seed=0)
+    times, states = [], []
+    for _ in range(1000):
+        _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+        times.append(info["time"])
+        states.append(info["state"][:3])
+    times, states = np.array(times), np.array(states)
+    a, b = reference_matrices()
+    omega = 2 * np.pi * frequency
+    gain = np.linalg.solve(1j * omega * np.eye(6) - a, b)[:3]
+    late = times >= 7.0  # the slowest mode (coach, zeta 0.13 at 1 Hz) has decayed
+    exact = amplitude * np.imag(gain[None, :] * np.exp(1j * omega * times[late, None]))
+    error = np.abs(states[late] - exact).max(axis=0)
+    assert np.all(error <= 0.005 * amplitude * np.abs(gain))  # 1e-4 at 8 Hz, 2e-3 at 25

@@ -176,3 +176,34 @@ def test_bad_dt(dt):
 def test_bad_substeps(substeps):
     with pytest.raises(ValueError, match="substeps must be an integer"):
         RK4Integrator(passive(), dt=0.005, substeps=substeps)
+
+
+def test_one_batched_call_splits_each_systems_own_track_step():
+    """Systems with different step times (and one without a step) in one call, each
+    against its own matrix-exponential solution."""
+    integ = RK4Integrator(passive(), dt=0.005)
+    step_times = np.array([0.01234, 0.0125, 0.015, 0.0171, 10.0])
+    amplitudes = np.array([1.0, -0.5, 2.0, 1.0, 1.0])
+    tracks = [StepTrack(a, s) for a, s in zip(amplitudes, step_times, strict=True)]
+    n = 200
+    z = np.zeros((len(tracks), 6))
+    w = integ.initial_filter_state(len(tracks))
+    u = np.zeros((len(tracks), 1))
+    # Each system runs on its own clock: system i starts i control steps later.
+    offsets = np.arange(len(tracks)) * integ.dt
+    worst = 0.0
+    for k in range(n):
+        res = integ.step_track(z, u, k * integ.dt + offsets, tracks, w)
+        z, w = res.state, res.filter_state
+        t_end = (k + 1) * integ.dt + offsets
+        for i, track in enumerate(tracks):
+            exact = exact_step_response(t_end[i : i + 1], track.amplitude, track.step_time)
+            worst = max(worst, np.max(np.abs(z[i, :3] - exact[0, :3])) / abs(track.amplitude))
+    assert worst <= 1e-5
+    assert np.all(z[-1] == 0.0)  # the step at 10 s is never reached
+
+
+def test_track_count_must_match_systems():
+    integ = RK4Integrator(passive(), dt=0.005)
+    with pytest.raises(ValueError, match="2 tracks for 3 systems"):
+        integ.step_track(np.zeros((3, 6)), np.zeros((3, 1)), 0.0, [StepTrack()] * 2)

@@ -51,7 +51,7 @@ _SPREAD_FIELDS = (
     "contact_stiffness",
 )
 
-LEVEL_CHUNK_STEPS = 64  # control steps of track levels computed at once per env
+LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
 
 
@@ -246,7 +246,7 @@ class BogieBatch:
     Per control step, for ideal and lag actuators with shared parameters and no
     bump-stop contact, *everything* — the RK4 sub-steps, the weighting filter, the
     observation and the reward's linear quantities — is one product of the batch's
-    ``[state, filter state, track levels, command]`` with a precomputed matrix. Rows
+    ``[state, filter state, track samples, command]`` with a precomputed matrix. Rows
     that touch a bump stop or cross a track step, hydraulic actuators and randomised
     parameters take the stage-by-stage path and the same output matrix.
 
@@ -276,17 +276,17 @@ class BogieBatch:
         self.obs_dim = len(self.observation_layout.names)
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
-        nl = self.integrator.n_levels
+        nl = self.integrator.track_samples + 1
         self.n_commands = m
         self._n_q = 4 + m
-        # Layout of the pre-step buffer [z, w, levels, u] and of the post-step vector.
+        # Layout of the pre-step buffer [z, w, track samples, u] and of the post-step vector.
         self._n, self._nf, self._nl = n, nf, nl
-        # The pre-step buffer [z, w, levels, u] holds the state between steps too.
+        # The pre-step buffer holds the state between steps too.
         self._buffer = np.zeros((num_envs, n + nf + nl + m))
         # The fast path's matrix; with randomised parameters one per env, (N, in, out).
         self._fast = None
-        if self.integrator.map is not None:
-            fast = self._fast_map(self.integrator.map, out)
+        if self.integrator.sample_map is not None:
+            fast = self._fast_map(self.integrator.sample_map, out)
             self._fast = np.repeat(fast[None], num_envs, 0) if config.randomize_params else fast
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self.tracks: list[Any] = [None] * num_envs
@@ -371,7 +371,7 @@ class BogieBatch:
                 self.systems[i], self.integrators[i], self.config, self._filter_scale
             )[0]
             if self._fast is not None:
-                self._fast[i] = self._fast_map(self.integrators[i].map, self.outputs[i])
+                self._fast[i] = self._fast_map(self.integrators[i].sample_map, self.outputs[i])
         duration = self.config.episode_seconds + self.config.dt
         if kind.endswith(".csv"):
             key = f"{kind}@{track_options.speed}"
@@ -403,7 +403,7 @@ class BogieBatch:
     # -- stepping ---------------------------------------------------------------
     def _refill_levels(self, i: int) -> None:
         starts = self.time[i] + np.arange(LEVEL_CHUNK_STEPS)[:, None] * self.config.dt
-        self._levels[i] = self.tracks[i].level(starts + self.integrator.stage_offsets[None, :])
+        self._levels[i] = self.tracks[i].level(starts + self.integrator.sample_offsets[None, :])
         self._chunk_pos[i] = 0
 
     def step(self, command: NDArray[np.float64]) -> None:
@@ -481,19 +481,22 @@ class BogieBatch:
         cross, rest = rows[crossing[rows]], rows[~crossing[rows]]
         if self.config.randomize_params:
             groups = [np.array([i]) for i in rows]
-        else:  # rows without a track step share one batched call
-            groups = ([rest] if rest.size else []) + [np.array([i]) for i in cross]
+        else:  # rows with and rows without a track step: one batched call each
+            groups = [g for g in (rest, cross) if g.size]
         done = []
         for g in groups:
             i = int(g[0])
             integ = self.integrators[i]
             z, w, cmd = buf[g, :n], buf[g, n : n + nf], buf[g, n + nf + nl :]
             if crossing[i]:
-                res = integ.step_track(z, cmd, float(self.time[i]), self.tracks[i], w)
-            elif integ.map is None:  # hydraulics: stops only where a stroke reaches one
-                res = integ.step(z, cmd, buf[g, n + nf : n + nf + nl], w)
+                tracks = [self.tracks[k] for k in g]
+                res = integ.step_track(z, cmd, self.time[g], tracks, w)
             else:
-                res = integ.step_nonlinear(z, cmd, buf[g, n + nf : n + nf + nl], w)
+                levels = integ.stage_levels(buf[g, n + nf : n + nf + nl])
+                if integ.map is None:  # hydraulics: stops only where a stroke reaches one
+                    res = integ.step(z, cmd, levels, w)
+                else:
+                    res = integ.step_nonlinear(z, cmd, levels, w)
             post = np.hstack(
                 [
                     res.state,
