@@ -62,7 +62,8 @@ class StepResult:
     state: NDArray[np.float64]  # (N, n)
     filter_state: NDArray[np.float64]  # (N, n_filter)
     weighted_accel: NDArray[np.float64]  # (N,) weighted coach accel at the end, m/s²
-    strokes: NDArray[np.float64] | None = None  # (N, 2 x checks) when recorded
+    # (N, 2 x checks) when recorded: secondary and primary stroke over their clearance
+    stroke_ratios: NDArray[np.float64] | None = None
 
 
 def _interpolation_matrix(knots: NDArray, at: NDArray) -> NDArray[np.float64]:
@@ -145,7 +146,7 @@ class RK4Integrator:
         while substeps % self.stroke_check_every:
             self.stroke_check_every -= 1
         n_checks = 1 + substeps // self.stroke_check_every  # the start, then every few
-        self._inverse_clearance = np.tile(1.0 / self._clearance, n_checks)
+        self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
         self._map = None if not system.is_linear else self._build_map()
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
         self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
@@ -217,22 +218,24 @@ class RK4Integrator:
     ) -> StepResult:
         """Integrate sub-step by sub-step; each sub-step is a list of (h, l0, lm, l1) pieces.
 
-        ``stops``: apply the bump-stop forces. ``record_strokes``: keep the strokes at
-        the start and every ``stroke_check_every`` sub-steps, for contact detection.
+        ``stops``: apply the bump-stop forces. ``record_strokes``: keep the strokes over
+        their clearances at the start and every ``stroke_check_every`` sub-steps, for
+        contact detection.
         """
         drive = cmd @ self.system.command_matrix.T
         y = np.zeros(z.shape[0])
-        strokes = [self.system.strokes(z)] if record_strokes else []
+        inverse = 1.0 / self._clearance
+        strokes = [self.system.strokes(z) * inverse] if record_strokes else []
         for j, sub in enumerate(pieces):
             for h, l0, lm, l1 in sub:
                 z = self._substep(z, h, l0, lm, l1, cmd, drive, stops)
             if self.n_filter:
                 w, y = self._sample_filter(w, z, sub[-1][3], drive, stops)
             if record_strokes and (j + 1) % self.stroke_check_every == 0:
-                strokes.append(self.system.strokes(z))
+                strokes.append(self.system.strokes(z) * inverse)
         result = StepResult(z, w, y)
         if record_strokes:
-            result.strokes = np.concatenate(strokes, axis=1)
+            result.stroke_ratios = np.concatenate(strokes, axis=1)
         return result
 
     def _regular_pieces(self, levels: NDArray) -> list[list[tuple[float, NDArray, ...]]]:
@@ -249,10 +252,10 @@ class RK4Integrator:
         levels, cmd = basis[:, n + nf : n + nf + nl], basis[:, n + nf + nl :]
         stops = self.system.bump_stops
         res = self._run(z, w, cmd, self._regular_pieces(levels), False, record_strokes=stops)
-        # Columns: inputs; rows: [z_next, w_next, y, strokes (start and checks) if stops].
+        # Columns: inputs; rows: [z_next, w_next, y, stroke ratios (start, checks) if stops].
         outputs = [res.state, res.filter_state, res.weighted_accel[:, None]]
         if stops:
-            outputs.append(res.strokes)
+            outputs.append(res.stroke_ratios)
         return np.hstack(outputs).T.copy()
 
     # -- public API ----------------------------------------------------------------
@@ -286,7 +289,7 @@ class RK4Integrator:
         if self._map is None:
             # Hydraulics: stage by stage, without the stops unless a stroke reaches one.
             result = self._run(z, w, cmd, self._regular_pieces(levels), False, True)
-            checks = result.strokes
+            checks = result.stroke_ratios
         else:
             out = np.hstack([z, w, levels, cmd]) @ self._map.T
             n, nf = self.system.n_states, self.n_filter
@@ -304,10 +307,11 @@ class RK4Integrator:
 
     @property
     def map(self) -> NDArray[np.float64] | None:
-        """Control-step map of a linear system: ``[z, w, levels, cmd] -> [z', w', y, strokes]``.
+        """Control-step map of a linear system: ``[z, w, levels, cmd] -> [z', w', y, ratios]``.
 
-        ``y`` is the weighted coach acceleration at the end of the step; ``strokes`` are
-        the two strokes at every ``stroke_check_every``-th sub-step end (bump stops only).
+        ``y`` is the weighted coach acceleration at the end of the step; ``ratios`` are
+        the two strokes over their clearances at the start and every
+        ``stroke_check_every``-th sub-step end (bump stops only).
         None for a nonlinear system.
         """
         return self._map
@@ -321,10 +325,10 @@ class RK4Integrator:
         """Levels at the stage times, ``(N, n_levels)``, from the track samples, linear between."""
         return samples @ self.sample_to_stage.T
 
-    def touched_rows(self, strokes: NDArray) -> NDArray[np.intp]:
-        """Rows whose recorded strokes (start and checks) pass a clearance, or are NaN."""
-        ratio = np.abs(strokes[:, : self._inverse_clearance.size])
-        ratio *= self._inverse_clearance
+    def touched_rows(self, stroke_ratios: NDArray) -> NDArray[np.intp]:
+        """Rows whose stroke ratios (the first :attr:`n_stroke_ratios` columns) pass 1 in
+        size, or are NaN."""
+        ratio = np.abs(stroke_ratios[:, : self.n_stroke_ratios])
         if ratio.max() <= 1.0:  # the common case: no contact anywhere, one reduction
             return np.zeros(0, dtype=np.intp)
         return np.nonzero(~(ratio.max(axis=1) <= 1.0))[0]
@@ -398,7 +402,7 @@ class RK4Integrator:
         # Without the stops first (cheap); rows that reach a stop are redone with them.
         result = self._run(z, w, cmd, pieces, False, record_strokes=stops)
         if stops:
-            rows = self.touched_rows(result.strokes)
+            rows = self.touched_rows(result.stroke_ratios)
             if rows.size:
                 sub = [
                     [(h[rows], p0[rows], pm[rows], p1[rows]) for h, p0, pm, p1 in s] for s in pieces
@@ -407,5 +411,5 @@ class RK4Integrator:
                 result.state[rows] = redo.state
                 result.filter_state[rows] = redo.filter_state
                 result.weighted_accel[rows] = redo.weighted_accel
-        result.strokes = None
+        result.stroke_ratios = None
         return result

@@ -148,3 +148,35 @@ def test_randomized_batch_equals_single():
         for _ in range(10):
             single, *_ = env.step(np.array([0.5]))
         np.testing.assert_allclose(obs[i], single, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"track": "step", "step_amplitude": 0.06, "step_time": 2.345},  # crossing, contact
+        {"track": "random", "spectrum": "fra4", "speed": 40.0},
+        {"track": "bump"},
+    ],
+)
+def test_single_env_step_equals_the_batched_step(options):
+    """The single env's own step path against the batch's general one (N = 1), over a
+    whole episode: track-sample refills, a track step and bump-stop contact included."""
+    kw = {"placement": "both", "actuator": "ideal", **options}
+    env = gym.make("QuarterBogie-v0", **kw).unwrapped
+    envs = QuarterBogieVectorEnv(num_envs=1, **kw)
+    env.reset(seed=3)
+    envs.reset(seed=3)
+    actions = np.random.default_rng(0).uniform(-1, 1, (env.config.max_steps, 2))
+    contact = 0
+    for k, a in enumerate(actions):
+        obs, reward, _, trunc, info = env.step(a.astype(np.float32))
+        b_obs, b_reward, _, b_trunc, b_info = envs.step(a[None].astype(np.float32))
+        assert np.array_equal(obs, b_obs[0]), k
+        assert reward == b_reward[0] and trunc == b_trunc[0]
+        for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
+            assert np.array_equal(info[key], b_info[key][0]), (k, key)
+        assert info["reward_terms"] == {t: v[0] for t, v in b_info["reward_terms"].items()}
+        contact += info["reward_terms"]["bump_stop"] > 0
+    assert trunc
+    if options["track"] == "step":
+        assert contact > 0

@@ -301,6 +301,11 @@ class BogieBatch:
         self._profile_cache: dict[str, Any] = {}
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
+        # Slices of the fast map's result row, for the single-env path.
+        n_ratios = self.integrator.n_stroke_ratios if config.bump_stops else 0
+        self._ratio_cols = slice(n + nf + 1, n + nf + 1 + n_ratios)
+        self._obs_cols = slice(-out.shape[0], -out.shape[0] + self.obs_dim)
+        self._q_cols = slice(self._obs_cols.stop, self._obs_cols.stop + self._n_q)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
 
@@ -435,7 +440,7 @@ class BogieBatch:
             self._out = res[:, -self._out.shape[1] :]
             slow = np.zeros(0, dtype=np.intp)
             if self.config.bump_stops:  # contact (or NaN: the slow path will raise)
-                slow = self.integrator.touched_rows(res[:, n + nf + 1 :])
+                slow = self.integrator.touched_rows(res[:, self._ratio_cols])
             if crossing is not None:
                 slow = np.union1d(slow, np.nonzero(crossing)[0])
             if slow.size:
@@ -466,6 +471,68 @@ class BogieBatch:
         self.terms = (q * q) @ self._term_matrix
         if penetration is not None:
             self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
+
+    def step_single(
+        self, command: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float32], float, bool, dict[str, Any]]:
+        """:meth:`step` for one env, with its observation, reward, truncation and info.
+
+        The same arithmetic as :meth:`step` (tested equal), with the array calls cut to
+        the few a one-row product needs; any step off the fast path goes through
+        :meth:`step`.
+        """
+        n, nf, nl = self._n, self._nf, self._nl
+        fast = self._fast if self._fast is None or self._fast.ndim == 2 else self._fast[0]
+        t0 = self._max_step * self.config.dt
+        if (
+            fast is None
+            or self._chunk_pos[0] >= LEVEL_CHUNK_STEPS
+            or t0 < self._next_break_time <= t0 + self.config.dt + 1e-12  # a track step
+        ):
+            self.step(command[None])
+            return (
+                self.observe()[0],
+                float(self.reward[0]),
+                bool(self.truncated[0]),
+                self.step_info(0),
+            )
+        buf = self._buffer[0]
+        buf[n + nf + nl :] = [min(1.0, max(-1.0, c)) for c in command.tolist()]
+        buf[n + nf : n + nf + nl] = self._levels[0, self._chunk_pos[0]]
+        res = buf @ fast
+        ratios = res[self._ratio_cols]
+        if ratios.size and not (np.abs(ratios).max() <= 1.0):  # contact or NaN
+            self.step(command[None])
+            return (
+                self.observe()[0],
+                float(self.reward[0]),
+                bool(self.truncated[0]),
+                self.step_info(0),
+            )
+        buf[: n + nf] = res[: n + nf]
+        self._out = res[None, -self._out.shape[1] :]
+        self.steps += 1
+        self._max_step += 1
+        self._chunk_pos += 1
+        self._next_refill -= 1
+        q = res[self._q_cols]
+        terms = (q * q) @ self._term_matrix
+        self.terms = terms[None]
+        obs = res[self._obs_cols].astype(np.float32)
+        np.minimum(obs, OBS_BOUND, out=obs)
+        np.maximum(obs, -OBS_BOUND, out=obs)
+        m = self.n_commands
+        info = {
+            "time": self._max_step * self.config.dt,
+            "state": buf[:6].copy(),
+            "accel": res[-3 - m : -m].copy(),
+            "track": float(buf[n + nf + nl - 1]),
+            "force": res[-m:].copy(),
+            "weighted_accel": float(res[self._obs_cols.stop] * COMFORT_REF),
+            "reward_terms": dict(zip(TERMS, terms.tolist(), strict=True)),
+        }
+        reward = -float(terms @ self.weights)
+        return obs, reward, self._max_step >= self.config.max_steps, info
 
     def _step_slow(
         self, rows: NDArray[np.intp], crossing: NDArray[np.bool_] | None

@@ -25,7 +25,7 @@ def check_action(action: Any, n: int) -> NDArray[np.float64]:
             a = a.reshape(1)
         else:
             raise ValueError(f"action must have shape ({n},), got shape {a.shape}: {action!r}")
-    if not math.isfinite(a.sum()):  # NaN or inf anywhere makes the sum non-finite
+    if not all(map(math.isfinite, a.tolist())):
         raise ValueError(f"action must be finite, got {action!r}")
     return a
 
@@ -187,16 +187,10 @@ class QuarterBogieEnv(gym.Env):
         return self.sim.observe()[0], info
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        a = check_action(action, self.sim.n_commands)
-        self.sim.step(a[None])
-        obs = self.sim.observe()[0]
-        return (
-            obs,
-            float(self.sim.reward[0]),
-            False,
-            bool(self.sim.truncated[0]),
-            (self.sim.step_info(0)),
+        obs, reward, truncated, info = self.sim.step_single(
+            check_action(action, self.sim.n_commands)
         )
+        return obs, reward, False, truncated, info
 
     def render(self) -> NDArray[np.uint8] | None:
         if self.render_mode != "rgb_array":
