@@ -8,12 +8,14 @@ arithmetic. Randomness enters only through the per-env generators the caller pas
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController
 
 from rail_env.actuators import check_actuator
 from rail_env.comfort import check_weighting
@@ -53,6 +55,15 @@ _SPREAD_FIELDS = (
 
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
+# From this many envs on, a batch step runs on one BLAS thread: OpenBLAS's threads cost
+# more in wake-ups than they save on (N, 26) x (26, 81) products, and they compete with
+# the learner's (measured in benchmarks/bench_env.py).
+SINGLE_THREAD_BLAS_FROM = 256
+
+
+@functools.cache
+def _blas() -> ThreadpoolController:
+    return ThreadpoolController().select(user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -297,6 +308,7 @@ class BogieBatch:
         self._rows = np.arange(num_envs)
         self._out = np.zeros((num_envs, out.shape[0]))
         self.terms = np.zeros((num_envs, len(TERMS)))
+        self._reward = np.zeros(num_envs)
         self.weights = config.reward_weights.as_array()
         self._profile_cache: dict[str, Any] = {}
         self._term_matrix = term_matrix(m)
@@ -399,6 +411,7 @@ class BogieBatch:
         post[self._n + self._nf + 1] = level
         self._out[i] = self.outputs[i] @ post
         self.terms[i] = 0.0
+        self._reward[i] = 0.0
         return {
             "params": dataclasses.asdict(self.env_params[i]),
             "scenario": dict(scenario),
@@ -413,6 +426,13 @@ class BogieBatch:
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
+        if self.num_envs < SINGLE_THREAD_BLAS_FROM:
+            self._step(command)
+        else:
+            with _blas().limit(limits=1):
+                self._step(command)
+
+    def _step(self, command: NDArray[np.float64]) -> None:
         n, nf, nl = self._n, self._nf, self._nl
         buf = self._buffer
         np.clip(command, -1.0, 1.0, out=buf[:, n + nf + nl :])
@@ -471,6 +491,7 @@ class BogieBatch:
         self.terms = (q * q) @ self._term_matrix
         if penetration is not None:
             self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
+        self._reward = -(self.terms @ self.weights)
 
     def step_single(
         self, command: NDArray[np.float64]
@@ -532,6 +553,7 @@ class BogieBatch:
             "reward_terms": dict(zip(TERMS, terms.tolist(), strict=True)),
         }
         reward = -float(terms @ self.weights)
+        self._reward[0] = reward
         return obs, reward, self._max_step >= self.config.max_steps, info
 
     def _step_slow(
@@ -591,7 +613,8 @@ class BogieBatch:
 
     @property
     def reward(self) -> NDArray[np.float64]:
-        return -(self.terms @ self.weights)
+        """Rewards of the last step (a copy)."""
+        return self._reward.copy()
 
     @property
     def truncated(self) -> NDArray[np.bool_]:
