@@ -381,20 +381,23 @@ class RK4Integrator:
         if n_cuts == 0:
             levels = levels_at(start[:, None] + self.stage_offsets[None, :])
             return self.step(z, cmd, np.ascontiguousarray(levels), w)
-        # cuts[i, j] = [a_j, breakpoints clipped to the sub-step, b_j] for system i.
+        # cuts[i, j] = [a_j, the breakpoints strictly inside sub-step j, then b_j repeated]
+        # for system i; sub-step j takes as many pieces as its most-cut system needs.
         edges = start[:, None] + self.h * np.arange(self.substeps + 1)[None, :]
         a, b = edges[:, :-1, None], edges[:, 1:, None]
         padded = np.array(
             [bp + [start[i] + self.dt] * (n_cuts - len(bp)) for i, bp in enumerate(inside)]
-        )
-        cuts = np.concatenate([a, np.clip(padded[:, None, :], a, b), b], axis=2)
+        )[:, None, :]
+        inner = np.sort(np.where((padded > a) & (padded < b), padded, b), axis=2)
+        n_pieces = 1 + (inner < b).sum(axis=2).max(axis=0)  # per sub-step
+        cuts = np.concatenate([a, inner[:, :, : n_pieces.max() - 1], b], axis=2)
         lo, hi = cuts[..., :-1], cuts[..., 1:]
         l0, lm, l1 = levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True)
         length = hi - lo
         pieces = [
             [
                 (length[:, j, p, None], l0[:, j, p], lm[:, j, p], l1[:, j, p])
-                for p in range(n_cuts + 1)
+                for p in range(n_pieces[j])
             ]
             for j in range(self.substeps)
         ]

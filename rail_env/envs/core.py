@@ -304,6 +304,11 @@ class BogieBatch:
         self.scenarios: list[dict[str, object]] = [{} for _ in range(num_envs)]
         self.next_break = np.full(num_envs, np.inf)
         self._levels = np.zeros((num_envs, LEVEL_CHUNK_STEPS, nl))
+        # Sample times of a chunk of steps, from the chunk's start (s).
+        self._chunk_offsets = (
+            np.arange(LEVEL_CHUNK_STEPS)[:, None] * config.dt
+            + self.integrator.sample_offsets[None, :]
+        )
         self._chunk_pos = np.full(num_envs, LEVEL_CHUNK_STEPS)
         self._rows = np.arange(num_envs)
         self._out = np.zeros((num_envs, out.shape[0]))
@@ -420,8 +425,8 @@ class BogieBatch:
 
     # -- stepping ---------------------------------------------------------------
     def _refill_levels(self, i: int) -> None:
-        starts = self.time[i] + np.arange(LEVEL_CHUNK_STEPS)[:, None] * self.config.dt
-        self._levels[i] = self.tracks[i].level(starts + self.integrator.sample_offsets[None, :])
+        t0 = float(self.steps[i]) * self.config.dt
+        self._levels[i] = self.tracks[i].level(t0 + self._chunk_offsets)
         self._chunk_pos[i] = 0
 
     def step(self, command: NDArray[np.float64]) -> None:
