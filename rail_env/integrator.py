@@ -142,10 +142,12 @@ class RK4Integrator:
         self.weighting = weighting
         self.n_filter = self.filter_matrices[0].shape[0]
         self._clearance = np.array([g[2] for g in system.stop_geometry])
-        self.stroke_check_every = max(1, min(substeps, int(STROKE_CHECK_SPACING / h)))
-        while substeps % self.stroke_check_every:
-            self.stroke_check_every -= 1
-        n_checks = 1 + substeps // self.stroke_check_every  # the start, then every few
+        # Checked after these sub-steps (and at the start): evenly spread, <= 1 ms apart.
+        n_gaps = math.ceil(self.dt / STROKE_CHECK_SPACING - 1e-9)
+        self.stroke_checks = frozenset(
+            int(j) for j in np.unique(np.round(np.linspace(0, substeps, n_gaps + 1)))[1:]
+        )
+        n_checks = 1 + len(self.stroke_checks)
         self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
         self._map = None if not system.is_linear else self._build_map()
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
@@ -219,7 +221,7 @@ class RK4Integrator:
         """Integrate sub-step by sub-step; each sub-step is a list of (h, l0, lm, l1) pieces.
 
         ``stops``: apply the bump-stop forces. ``record_strokes``: keep the strokes over
-        their clearances at the start and every ``stroke_check_every`` sub-steps, for
+        their clearances at the start and after the :attr:`stroke_checks` sub-steps, for
         contact detection.
         """
         drive = cmd @ self.system.command_matrix.T
@@ -231,7 +233,7 @@ class RK4Integrator:
                 z = self._substep(z, h, l0, lm, l1, cmd, drive, stops)
             if self.n_filter:
                 w, y = self._sample_filter(w, z, sub[-1][3], drive, stops)
-            if record_strokes and (j + 1) % self.stroke_check_every == 0:
+            if record_strokes and (j + 1) in self.stroke_checks:
                 strokes.append(self.system.strokes(z) * inverse)
         result = StepResult(z, w, y)
         if record_strokes:
@@ -310,8 +312,8 @@ class RK4Integrator:
         """Control-step map of a linear system: ``[z, w, levels, cmd] -> [z', w', y, ratios]``.
 
         ``y`` is the weighted coach acceleration at the end of the step; ``ratios`` are
-        the two strokes over their clearances at the start and every
-        ``stroke_check_every``-th sub-step end (bump stops only).
+        the two strokes over their clearances at the start and after each of the
+        :attr:`stroke_checks` sub-steps (bump stops only).
         None for a nonlinear system.
         """
         return self._map
