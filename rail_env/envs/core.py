@@ -526,8 +526,10 @@ class BogieBatch:
         buf[n + nf + nl :] = [min(1.0, max(-1.0, c)) for c in command.tolist()]
         buf[n + nf : n + nf + nl] = self._levels[0, self._chunk_pos[0]]
         res = buf @ fast
-        ratios = res[self._ratio_cols]
-        if ratios.size and not (np.abs(ratios).max() <= 1.0):  # contact or NaN
+        # The stroke ratios and the observation are adjacent: one abs for both checks.
+        size = np.abs(res[self._ratio_cols.start : self._obs_cols.stop])
+        n_ratios = self._ratio_cols.stop - self._ratio_cols.start
+        if n_ratios and not (size[:n_ratios].max() <= 1.0):  # contact or NaN
             self.step(command[None])
             return (
                 self.observe()[0],
@@ -537,23 +539,24 @@ class BogieBatch:
             )
         buf[: n + nf] = res[: n + nf]
         self._out = res[None, -self._out.shape[1] :]
-        self.steps += 1
+        self.steps[0] += 1
         self._max_step += 1
-        self._chunk_pos += 1
+        self._chunk_pos[0] += 1
         self._next_refill -= 1
         q = res[self._q_cols]
         terms = (q * q) @ self._term_matrix
         self.terms = terms[None]
         obs = res[self._obs_cols].astype(np.float32)
-        np.minimum(obs, OBS_BOUND, out=obs)
-        np.maximum(obs, -OBS_BOUND, out=obs)
+        if size[n_ratios:].max() > OBS_BOUND:
+            np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
         m = self.n_commands
+        accel_force = res[-3 - m :].copy()
         info = {
             "time": self._max_step * self.config.dt,
             "state": buf[:6].copy(),
-            "accel": res[-3 - m : -m].copy(),
+            "accel": accel_force[:3],
             "track": float(buf[n + nf + nl - 1]),
-            "force": res[-m:].copy(),
+            "force": accel_force[3:],
             "weighted_accel": float(res[self._obs_cols.stop] * COMFORT_REF),
             "reward_terms": dict(zip(TERMS, terms.tolist(), strict=True)),
         }
