@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.comfort import WeightingFilter
+from rail_env.compiled_rk4 import NonlinearTerms, run_regular
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
@@ -150,6 +151,10 @@ class RK4Integrator:
         n_checks = 1 + len(self.stroke_checks)
         self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
         self._map = None if not system.is_linear else self._build_map()
+        self._terms = NonlinearTerms.of(system)
+        self._check_flags = np.array(
+            [int(j + 1 in self.stroke_checks) for j in range(substeps)], dtype=np.int64
+        )
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
         self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
         self.sample_to_stage = _interpolation_matrix(self.sample_offsets, self.stage_offsets)
@@ -290,7 +295,7 @@ class RK4Integrator:
             w = self.initial_filter_state(z.shape[0])
         if self._map is None:
             # Hydraulics: stage by stage, without the stops unless a stroke reaches one.
-            result = self._run(z, w, cmd, self._regular_pieces(levels), False, True)
+            result = self._run_compiled(z, w, cmd, levels, False)
             checks = result.stroke_ratios
         else:
             out = np.hstack([z, w, levels, cmd]) @ self._map.T
@@ -337,8 +342,24 @@ class RK4Integrator:
 
     def step_nonlinear(self, z: NDArray, cmd: NDArray, levels: NDArray, w: NDArray) -> StepResult:
         """Stage-by-stage RK4 with every nonlinearity (hydraulics, bump stops)."""
-        stops = self.system.bump_stops
-        return self._run(z, w, np.clip(cmd, -1.0, 1.0), self._regular_pieces(levels), stops)
+        return self._run_compiled(z, w, np.clip(cmd, -1.0, 1.0), levels, self.system.bump_stops)
+
+    def _run_compiled(
+        self, z: NDArray, w: NDArray, cmd: NDArray, levels: NDArray, stops: bool
+    ) -> StepResult:
+        """:meth:`_run` over regular sub-steps, compiled (rail_env.compiled_rk4)."""
+        z, w, y, ratios = run_regular(
+            self._terms,
+            self.filter_matrices,
+            self._check_flags,
+            self.h,
+            z,
+            w,
+            cmd,
+            levels,
+            stops and self.system.bump_stops,
+        )
+        return StepResult(z, w, y, ratios)
 
     def step_track(
         self,

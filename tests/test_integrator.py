@@ -207,3 +207,34 @@ def test_track_count_must_match_systems():
     integ = RK4Integrator(passive(), dt=0.005)
     with pytest.raises(ValueError, match="2 tracks for 3 systems"):
         integ.step_track(np.zeros((3, 6)), np.zeros((3, 1)), 0.0, [StepTrack()] * 2)
+
+
+@pytest.mark.parametrize("actuator", ["hydraulic", "lag", "ideal"])
+@pytest.mark.parametrize("placement", ["secondary", "both"])
+def test_compiled_nonlinear_step_equals_the_numpy_scheme(rng, actuator, placement):
+    """The compiled RK4 step against the NumPy reference, with hydraulics, stops in
+    contact, saturated pressures and the weighting filter."""
+    system = SuspensionSystem(placement=placement, actuator=actuator, bump_stops=True)
+    integ = RK4Integrator(system, dt=0.01)
+    rows = 12
+    z = np.zeros((rows, system.n_states))
+    z[:, :3] = rng.normal(scale=0.02, size=(rows, 3))  # strokes up to ~2 clearances
+    z[:, 3:6] = rng.normal(scale=0.2, size=(rows, 3))
+    for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
+        if act.state_names == ("spool_position", "load_pressure"):
+            z[:, sl.start] = rng.uniform(-1, 1, rows) * act.spool_max
+            z[:, sl.start + 1] = rng.uniform(-1.2, 1.2, rows) * act.supply_pressure
+    w = rng.normal(size=(rows, integ.n_filter))
+    cmd = rng.uniform(-1.5, 1.5, (rows, system.n_commands))
+    levels = rng.normal(scale=0.01, size=(rows, integ.n_levels))
+    for stops in (False, True):
+        ref = integ._run(
+            z, w, np.clip(cmd, -1, 1), integ._regular_pieces(levels), stops, record_strokes=True
+        )
+        got = integ._run_compiled(z, w, np.clip(cmd, -1, 1), levels, stops)
+        scale = np.abs(ref.state).max(axis=0) + 1e-12
+        assert np.allclose(got.state / scale, ref.state / scale, rtol=0, atol=1e-12)
+        assert np.allclose(got.filter_state, ref.filter_state, rtol=1e-12, atol=1e-12)
+        assert np.allclose(got.weighted_accel, ref.weighted_accel, rtol=1e-12, atol=1e-12)
+        assert np.allclose(got.stroke_ratios, ref.stroke_ratios, rtol=1e-12, atol=1e-12)
+    assert (np.abs(ref.stroke_ratios) > 1).any()  # the stops were in play

@@ -1,0 +1,220 @@
+"""The nonlinear RK4 control step, compiled with Numba.
+
+The hydraulic actuator (orifice flow ``gamma x_v sqrt(P_s - sgn(x_v) P_L)``) and the bump
+stops make the bogie nonlinear, so those control steps cannot be one matrix product. This
+module runs the very scheme of :meth:`RK4Integrator._run` — classical RK4 sub-steps, the
+actuators' nonlinearity at every stage, the pressure projected into ``[-P_s, P_s]``
+after every sub-step, the weighting filter sampled at every sub-step end — as one
+compiled loop over the systems, with the track given at the stage times. The NumPy
+``_run`` stays the reference (and builds the linear maps); a test holds the two equal
+to rounding.
+
+Numba compiles on first use and caches the machine code beside this file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
+
+
+@dataclass(frozen=True)
+class NonlinearTerms:
+    """What the compiled step needs of a :class:`SuspensionSystem`, as arrays.
+
+    ``orifices`` rows are ``(spool index, pressure index, gamma, supply pressure)`` of
+    each hydraulic actuator; ``stops`` rows ``(upper mass, lower mass, clearance)``.
+    """
+
+    state_matrix: NDArray[np.float64]
+    track_vector: NDArray[np.float64]
+    command_matrix: NDArray[np.float64]
+    orifices: NDArray[np.float64]
+    stops: NDArray[np.float64]
+    stop_stiffness: float
+    inverse_masses: NDArray[np.float64]
+    inverse_clearances: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, system: SuspensionSystem) -> NonlinearTerms:
+        orifices = [
+            (sl.start, sl.start + 1, act.flow_gain_gamma, act.supply_pressure)
+            for act, sl in zip(system.actuators, system.actuator_slices, strict=True)
+            if not act.is_linear
+        ]
+        p = system.params
+        return cls(
+            state_matrix=np.ascontiguousarray(system.state_matrix),
+            track_vector=np.ascontiguousarray(system.track_vector),
+            command_matrix=np.ascontiguousarray(system.command_matrix),
+            orifices=np.array(orifices, dtype=float).reshape(-1, 4),
+            stops=np.array(system.stop_geometry, dtype=float),
+            stop_stiffness=float(system.limits.bump_stop_stiffness),
+            inverse_masses=1.0 / np.array([p.coach_mass, p.frame_mass, p.wheelset_mass]),
+            inverse_clearances=1.0 / np.array([g[2] for g in system.stop_geometry]),
+        )
+
+
+@numba.njit(cache=True)
+def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, out):
+    n = x.size
+    for r in range(n):
+        acc = 0.0
+        for c in range(n):
+            acc += a[r, c] * x[c]
+        out[r] = acc + level * b[r] + drive[r]
+    for k in range(orifices.shape[0]):
+        i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
+        gamma, supply = orifices[k, 2], orifices[k, 3]
+        spool = x[i_spool]
+        head = supply - np.sign(spool) * x[i_pressure]
+        out[i_pressure] += np.sqrt(max(head, 0.0)) * spool * gamma
+    if use_stops:
+        for k in range(stops.shape[0]):
+            upper, lower, clearance = int(stops[k, 0]), int(stops[k, 1]), stops[k, 2]
+            stroke = x[upper] - x[lower]
+            force = -k_stop * np.sign(stroke) * max(abs(stroke) - clearance, 0.0)
+            out[3 + upper] += force * inv_mass[upper]
+            out[3 + lower] -= force * inv_mass[lower]
+
+
+@numba.njit(cache=True)
+def rk4_control_step(
+    z,
+    w,
+    cmd,
+    levels,
+    h,
+    a,
+    b,
+    b_u,
+    orifices,
+    stops,
+    use_stops,
+    k_stop,
+    inv_mass,
+    inv_clearance,
+    fa,
+    fb,
+    fc,
+    fd,
+    checks,
+    coach_row,
+):
+    """Advance ``z`` (N, n) and ``w`` (N, nf) by one control step in place.
+
+    ``levels`` (N, 2 S + 1) are the track levels at the stage times; ``checks`` (S,)
+    flags the sub-steps after which the stroke ratios are recorded. Returns the
+    weighted coach acceleration (N,) and the stroke ratios (N, 2 x checks).
+    """
+    n_rows, n = z.shape
+    nf = w.shape[1]
+    substeps = (levels.shape[1] - 1) // 2
+    n_checks = 1
+    for j in range(substeps):
+        n_checks += checks[j]
+    y = np.zeros(n_rows)
+    ratios = np.zeros((n_rows, 2 * n_checks))
+    drive = np.zeros(n)
+    k1, k2, k3, k4 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    tmp = np.zeros(n)
+    w_new = np.zeros(nf)
+    nonlinear = orifices.shape[0] > 0 or use_stops
+    for i in range(n_rows):
+        x = z[i]
+        for r in range(n):
+            acc = 0.0
+            for c in range(cmd.shape[1]):
+                acc += b_u[r, c] * cmd[i, c]
+            drive[r] = acc
+        for k in range(stops.shape[0]):
+            ratios[i, k] = (x[int(stops[k, 0])] - x[int(stops[k, 1])]) * inv_clearance[k]
+        col = 2
+        for j in range(substeps):
+            l0, lm, l1 = levels[i, 2 * j], levels[i, 2 * j + 1], levels[i, 2 * j + 2]
+            _rates(x, l0, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k1)
+            for r in range(n):
+                tmp[r] = x[r] + (0.5 * h) * k1[r]
+            _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k2)
+            for r in range(n):
+                tmp[r] = x[r] + (0.5 * h) * k2[r]
+            _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k3)
+            for r in range(n):
+                tmp[r] = x[r] + h * k3[r]
+            _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
+            for r in range(n):
+                x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
+            if nonlinear:
+                for k in range(orifices.shape[0]):
+                    p, supply = int(orifices[k, 1]), orifices[k, 3]
+                    x[p] = min(max(x[p], -supply), supply)
+            if nf:
+                accel = 0.0
+                for c in range(n):
+                    accel += a[coach_row, c] * x[c]
+                accel = accel + l1 * b[coach_row] + drive[coach_row]
+                if use_stops:
+                    stroke = x[int(stops[0, 0])] - x[int(stops[0, 1])]
+                    depth = np.sign(stroke) * max(abs(stroke) - stops[0, 2], 0.0)
+                    accel = accel + (-k_stop * depth) * inv_mass[0]
+                out = 0.0
+                for c in range(nf):
+                    out += w[i, c] * fc[c]
+                y[i] = out + fd * accel
+                for r in range(nf):
+                    acc = 0.0
+                    for c in range(nf):
+                        acc += w[i, c] * fa[r, c]
+                    w_new[r] = acc + accel * fb[r]
+                w[i] = w_new
+            if checks[j]:
+                for k in range(stops.shape[0]):
+                    upper, lower = int(stops[k, 0]), int(stops[k, 1])
+                    ratios[i, col + k] = (x[upper] - x[lower]) * inv_clearance[k]
+                col += 2
+    return y, ratios
+
+
+def run_regular(
+    terms: NonlinearTerms,
+    filter_matrices: tuple[NDArray, NDArray, NDArray, float],
+    checks: NDArray[np.int64],
+    h: float,
+    z: NDArray,
+    w: NDArray,
+    cmd: NDArray,
+    levels: NDArray,
+    stops: bool,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """One control step of N systems; returns new ``(z, w, y, stroke ratios)``."""
+    fa, fb, fc, fd = filter_matrices
+    z = np.array(z, dtype=np.float64, order="C")
+    w = np.array(w, dtype=np.float64, order="C")
+    y, ratios = rk4_control_step(
+        z,
+        w,
+        np.ascontiguousarray(cmd, dtype=np.float64),
+        np.ascontiguousarray(levels, dtype=np.float64),
+        float(h),
+        terms.state_matrix,
+        terms.track_vector,
+        terms.command_matrix,
+        terms.orifices,
+        terms.stops,
+        bool(stops),
+        terms.stop_stiffness,
+        terms.inverse_masses,
+        terms.inverse_clearances,
+        np.ascontiguousarray(fa, dtype=np.float64),
+        np.ascontiguousarray(fb, dtype=np.float64),
+        np.ascontiguousarray(fc, dtype=np.float64),
+        float(fd),
+        checks,
+        COACH_ACCEL_ROW,
+    )
+    return z, w, y, ratios
