@@ -218,3 +218,48 @@ def run_regular(
         COACH_ACCEL_ROW,
     )
     return z, w, y, ratios
+
+
+@numba.njit(cache=True)
+def linear_step_one(buf, fast, levels, command, layout, term_matrix, weights, obs_bound):
+    """The single env's fast-path control step (see ``BogieBatch.step_single``).
+
+    ``buf`` is the env's ``[z, w, track samples, u]`` row, updated in place when the
+    step stays on the fast path; ``layout`` holds ``(n_z, samples start, commands start,
+    ratios start, ratio count, observation start, observation size, q start, q size)``.
+    Returns ``(ok, reward, result row, observation, terms)``; ``ok`` is False (and
+    ``buf`` untouched but for the command and samples) on stop contact or a NaN.
+    """
+    n_z, lv, u0, r0, nr, o0, no, q0, nq = layout
+    for k in range(levels.size):
+        buf[lv + k] = levels[k]
+    for k in range(command.size):
+        buf[u0 + k] = min(1.0, max(-1.0, command[k]))
+    n_in, n_out = fast.shape
+    res = np.zeros(n_out)
+    for r in range(n_in):
+        v = buf[r]
+        if v != 0.0:
+            for c in range(n_out):
+                res[c] += v * fast[r, c]
+    obs = np.empty(no, dtype=np.float32)
+    terms = np.zeros(term_matrix.shape[1])
+    for k in range(nr):
+        if not abs(res[r0 + k]) <= 1.0:  # contact, or NaN
+            return False, 0.0, res, obs, terms
+    if nr == 0:
+        for k in range(n_z):
+            if not np.isfinite(res[k]):
+                return False, 0.0, res, obs, terms
+    for k in range(n_z):
+        buf[k] = res[k]
+    for k in range(no):
+        obs[k] = min(obs_bound, max(-obs_bound, res[o0 + k]))
+    for j in range(nq):
+        q2 = res[q0 + j] * res[q0 + j]
+        for t in range(terms.size):
+            terms[t] += q2 * term_matrix[j, t]
+    reward = 0.0
+    for t in range(terms.size):
+        reward -= terms[t] * weights[t]
+    return True, reward, res, obs, terms

@@ -159,8 +159,9 @@ def test_randomized_batch_equals_single():
     ],
 )
 def test_single_env_step_equals_the_batched_step(options):
-    """The single env's own step path against the batch's general one (N = 1), over a
-    whole episode: track-sample refills, a track step and bump-stop contact included."""
+    """The single env's compiled step path against the batch's general one (N = 1), over
+    a whole episode: track-sample refills, a track step and bump-stop contact included.
+    Rounding differs (loops vs BLAS) and stop contact amplifies it: 3e-9 relative."""
     kw = {"placement": "both", "actuator": "ideal", **options}
     env = gym.make("QuarterBogie-v0", **kw).unwrapped
     envs = QuarterBogieVectorEnv(num_envs=1, **kw)
@@ -171,11 +172,13 @@ def test_single_env_step_equals_the_batched_step(options):
     for k, a in enumerate(actions):
         obs, reward, _, trunc, info = env.step(a.astype(np.float32))
         b_obs, b_reward, _, b_trunc, b_info = envs.step(a[None].astype(np.float32))
-        assert np.array_equal(obs, b_obs[0]), k
-        assert reward == b_reward[0] and trunc == b_trunc[0]
+        assert np.allclose(obs, b_obs[0], rtol=1e-6, atol=1e-6), k  # float32
+        assert reward == pytest.approx(b_reward[0], rel=1e-6, abs=1e-9)
+        assert trunc == b_trunc[0]
         for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
-            assert np.array_equal(info[key], b_info[key][0]), (k, key)
-        assert info["reward_terms"] == {t: v[0] for t, v in b_info["reward_terms"].items()}
+            assert np.allclose(info[key], b_info[key][0], rtol=1e-6, atol=1e-9), (k, key)
+        for t, v in b_info["reward_terms"].items():
+            assert info["reward_terms"][t] == pytest.approx(v[0], rel=1e-6, abs=1e-9)
         contact += info["reward_terms"]["bump_stop"] > 0
     assert trunc
     if options["track"] == "step":

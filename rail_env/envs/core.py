@@ -19,6 +19,7 @@ from threadpoolctl import ThreadpoolController
 
 from rail_env.actuators import check_actuator
 from rail_env.comfort import check_weighting
+from rail_env.compiled_rk4 import linear_step_one
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
 from rail_env.params import BogieParams, SuspensionLimits
@@ -323,6 +324,21 @@ class BogieBatch:
         self._ratio_cols = slice(n + nf + 1, n + nf + 1 + n_ratios)
         self._obs_cols = slice(-out.shape[0], -out.shape[0] + self.obs_dim)
         self._q_cols = slice(self._obs_cols.stop, self._obs_cols.stop + self._n_q)
+        rows = self._fast.shape[-1] if self._fast is not None else out.shape[0]
+        self._single_layout = np.array(
+            [
+                n + nf,
+                n + nf,
+                n + nf + nl,
+                self._ratio_cols.start,
+                n_ratios,
+                rows - out.shape[0],
+                self.obs_dim,
+                rows - out.shape[0] + self.obs_dim,
+                self._n_q,
+            ],
+            dtype=np.int64,
+        )
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
 
@@ -503,8 +519,9 @@ class BogieBatch:
     ) -> tuple[NDArray[np.float32], float, bool, dict[str, Any]]:
         """:meth:`step` for one env, with its observation, reward, truncation and info.
 
-        The same arithmetic as :meth:`step` (tested equal), with the array calls cut to
-        the few a one-row product needs; any step off the fast path goes through
+        The fast path is :meth:`step`'s, as one compiled call
+        (:func:`rail_env.compiled_rk4.linear_step_one`; tested equal to rounding); any
+        step off it (a track step, stop contact, hydraulics, a refill) goes through
         :meth:`step`.
         """
         n, nf, nl = self._n, self._nf, self._nl
@@ -523,13 +540,17 @@ class BogieBatch:
                 self.step_info(0),
             )
         buf = self._buffer[0]
-        buf[n + nf + nl :] = [min(1.0, max(-1.0, c)) for c in command.tolist()]
-        buf[n + nf : n + nf + nl] = self._levels[0, self._chunk_pos[0]]
-        res = buf @ fast
-        # The stroke ratios and the observation are adjacent: one abs for both checks.
-        size = np.abs(res[self._ratio_cols.start : self._obs_cols.stop])
-        n_ratios = self._ratio_cols.stop - self._ratio_cols.start
-        if n_ratios and not (size[:n_ratios].max() <= 1.0):  # contact or NaN
+        ok, reward, res, obs, terms = linear_step_one(
+            buf,
+            fast,
+            self._levels[0, self._chunk_pos[0]],
+            command,
+            self._single_layout,
+            self._term_matrix,
+            self.weights,
+            OBS_BOUND,
+        )
+        if not ok:  # stop contact (or a non-finite state: the general path raises)
             self.step(command[None])
             return (
                 self.observe()[0],
@@ -537,18 +558,13 @@ class BogieBatch:
                 bool(self.truncated[0]),
                 self.step_info(0),
             )
-        buf[: n + nf] = res[: n + nf]
         self._out = res[None, -self._out.shape[1] :]
         self.steps[0] += 1
         self._max_step += 1
         self._chunk_pos[0] += 1
         self._next_refill -= 1
-        q = res[self._q_cols]
-        terms = (q * q) @ self._term_matrix
         self.terms = terms[None]
-        obs = res[self._obs_cols].astype(np.float32)
-        if size[n_ratios:].max() > OBS_BOUND:
-            np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+        self._reward[0] = reward
         m = self.n_commands
         accel_force = res[-3 - m :].copy()
         info = {
@@ -560,8 +576,6 @@ class BogieBatch:
             "weighted_accel": float(res[self._obs_cols.stop] * COMFORT_REF),
             "reward_terms": dict(zip(TERMS, terms.tolist(), strict=True)),
         }
-        reward = -float(terms @ self.weights)
-        self._reward[0] = reward
         return obs, reward, self._max_step >= self.config.max_steps, info
 
     def _step_slow(
