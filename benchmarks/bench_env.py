@@ -8,7 +8,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
   this project: SciPy ``solve_ivp`` over each control step;
 * the batched ``QuarterBogieVectorEnv`` in env-steps/s at N = 1, 64, 1024, 4096, and the
   ratio to the single env;
-* the same for the hydraulic actuator (nonlinear: stage-by-stage RK4).
+* the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
+* N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
+  from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``).
 
 Run: ``python benchmarks/bench_env.py [--quick]``.
 """
@@ -23,7 +25,7 @@ from scipy.integrate import solve_ivp
 from timing import seconds_per_call
 
 import rail_env  # noqa: F401  (registers QuarterBogie-v0)
-from rail_env.envs import QuarterBogieVectorEnv
+from rail_env.envs import QuarterBogieVectorEnv, core
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
@@ -99,6 +101,13 @@ def main() -> None:
         hyd = batched_rate(n, max(1, repeats // 2), actuator="hydraulic")
         ratio, ratio_hyd = ideal / single, hyd / single_hyd
         print(f"  {n:>6} {ideal:>14,.0f} {ratio:>9.1f}x {hyd:>14,.0f} {ratio_hyd:>9.1f}x")
+    limit = core.SINGLE_THREAD_BLAS_FROM
+    core.SINGLE_THREAD_BLAS_FROM = 1 << 62
+    try:
+        free = batched_rate(4096, repeats)
+    finally:
+        core.SINGLE_THREAD_BLAS_FROM = limit
+    print(f"  {4096:>6} {free:>14,.0f} {free / single:>9.1f}x   (BLAS threads not limited)")
 
 
 if __name__ == "__main__":
