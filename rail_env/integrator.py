@@ -8,8 +8,9 @@ Speed. For a linear system (ideal or lag actuators) one control step of RK4 is a
 linear map of (state, filter state, the ``2 substeps + 1`` track levels, commands).
 :class:`RK4Integrator` builds that map once, by running the very same sub-step code on
 unit vectors, and then advances N systems with one matrix product: the result is
-RK4's to rounding, whatever the number of sub-steps. The hydraulic actuator is
-nonlinear and is stepped stage by stage, batched.
+RK4's to rounding, whatever the number of sub-steps. The hydraulic actuator and
+bump-stop contact are nonlinear: those steps run the same scheme stage by stage, as a
+compiled loop (:mod:`rail_env.compiled_rk4`).
 
 Sub-step. By default ``substeps`` is derived from the fastest eigenvalue so that
 ``|lambda| h <= 0.07`` (error about 1e-6 of a unit step for the bogie); a user value
@@ -294,7 +295,7 @@ class RK4Integrator:
         if w is None:
             w = self.initial_filter_state(z.shape[0])
         if self._map is None:
-            # Hydraulics: stage by stage, without the stops unless a stroke reaches one.
+            # Hydraulics: stage by stage (compiled), without the stops unless a stroke reaches one.
             result = self._run_compiled(z, w, cmd, levels, False)
             checks = result.stroke_ratios
         else:

@@ -259,8 +259,9 @@ class BogieBatch:
     bump-stop contact, *everything* — the RK4 sub-steps, the weighting filter, the
     observation and the reward's linear quantities — is one product of the batch's
     ``[state, filter state, track samples, command]`` with a precomputed matrix. Rows
-    that touch a bump stop or cross a track step, hydraulic actuators and randomised
-    parameters take the stage-by-stage path and the same output matrix.
+    that touch a bump stop or cross a track step and hydraulic actuators take the
+    stage-by-stage path (compiled, or split at the track step) and the same output
+    matrix; randomised parameters give each env its own matrices.
 
     Parameters
     ----------
