@@ -18,8 +18,8 @@ with ``|lambda| h > 0.3`` is rejected (RK4 is stable up to 2.78 but no longer ac
 
 Track samples. The envs feed the track as its level at ``track_samples + 1`` instants
 per control step (every ``dt / track_samples``, 1 ms or less), linear in between:
-:attr:`RK4Integrator.sample_map` is the control-step map in those inputs, 2.5 to 7 times
-fewer than the stage levels. A random profile is itself linear between points 1-4 ms
+:attr:`RK4Integrator.sample_map` is the control-step map in those inputs (11 instead of
+the 77 stage levels at the default 10 ms control step). A random profile is itself linear between points 1-4 ms
 apart at rail speeds; its shortest wave (1.5 m) at 40 m/s loses 0.2 % to the 1 ms
 interpolation.
 

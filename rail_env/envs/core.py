@@ -57,7 +57,7 @@ _SPREAD_FIELDS = (
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
 # From this many envs on, a batch step runs on one BLAS thread: OpenBLAS's threads cost
-# more in wake-ups than they save on (N, 26) x (26, 81) products, and they compete with
+# more in wake-ups than they save on (N, 26) x (26, 63) products, and they compete with
 # the learner's (measured in benchmarks/bench_env.py).
 SINGLE_THREAD_BLAS_FROM = 256
 
@@ -320,26 +320,26 @@ class BogieBatch:
         self._profile_cache: dict[str, Any] = {}
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
-        # Slices of the fast map's result row, for the single-env path.
+        # Where things sit in a fast-map result row [z', w', y, stroke ratios, outputs].
         n_ratios = self.integrator.n_stroke_ratios if config.bump_stops else 0
         self._ratio_cols = slice(n + nf + 1, n + nf + 1 + n_ratios)
-        self._obs_cols = slice(-out.shape[0], -out.shape[0] + self.obs_dim)
-        self._q_cols = slice(self._obs_cols.stop, self._obs_cols.stop + self._n_q)
-        rows = self._fast.shape[-1] if self._fast is not None else out.shape[0]
+        width = self._fast.shape[-1] if self._fast is not None else out.shape[0]
+        obs_start = width - out.shape[0]
         self._single_layout = np.array(
             [
-                n + nf,
-                n + nf,
-                n + nf + nl,
+                n + nf,  # state and filter entries
+                n + nf,  # first track sample in the buffer
+                n + nf + nl,  # first command in the buffer
                 self._ratio_cols.start,
                 n_ratios,
-                rows - out.shape[0],
+                obs_start,
                 self.obs_dim,
-                rows - out.shape[0] + self.obs_dim,
+                obs_start + self.obs_dim,  # reward quantities q
                 self._n_q,
             ],
             dtype=np.int64,
         )
+        self._comfort_col = obs_start + self.obs_dim  # q[0] = a_w / COMFORT_REF
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
 
@@ -533,13 +533,7 @@ class BogieBatch:
             or self._chunk_pos[0] >= LEVEL_CHUNK_STEPS
             or t0 < self._next_break_time <= t0 + self.config.dt + 1e-12  # a track step
         ):
-            self.step(command[None])
-            return (
-                self.observe()[0],
-                float(self.reward[0]),
-                bool(self.truncated[0]),
-                self.step_info(0),
-            )
+            return self._step_general_one(command)
         buf = self._buffer[0]
         ok, reward, res, obs, terms = linear_step_one(
             buf,
@@ -552,13 +546,7 @@ class BogieBatch:
             OBS_BOUND,
         )
         if not ok:  # stop contact (or a non-finite state: the general path raises)
-            self.step(command[None])
-            return (
-                self.observe()[0],
-                float(self.reward[0]),
-                bool(self.truncated[0]),
-                self.step_info(0),
-            )
+            return self._step_general_one(command)
         self._out = res[None, -self._out.shape[1] :]
         self.steps[0] += 1
         self._max_step += 1
@@ -574,10 +562,16 @@ class BogieBatch:
             "accel": accel_force[:3],
             "track": float(buf[n + nf + nl - 1]),
             "force": accel_force[3:],
-            "weighted_accel": float(res[self._obs_cols.stop] * COMFORT_REF),
+            "weighted_accel": float(res[self._comfort_col] * COMFORT_REF),
             "reward_terms": dict(zip(TERMS, terms.tolist(), strict=True)),
         }
         return obs, reward, self._max_step >= self.config.max_steps, info
+
+    def _step_general_one(
+        self, command: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float32], float, bool, dict[str, Any]]:
+        self.step(command[None])
+        return self.observe()[0], float(self.reward[0]), bool(self.truncated[0]), self.step_info(0)
 
     def _step_slow(
         self, rows: NDArray[np.intp], crossing: NDArray[np.bool_] | None
