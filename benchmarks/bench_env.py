@@ -10,7 +10,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
   ratio to the single env;
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
-  from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``).
+  from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
+* what the machine's BLAS does: GFLOP/s of a 2000 x 2000 matrix product, against the
+  GFLOP/s that 100x the single env's rate would take in the batch's product alone.
 
 Run: ``python benchmarks/bench_env.py [--quick]``.
 """
@@ -108,6 +110,15 @@ def main() -> None:
     finally:
         core.SINGLE_THREAD_BLAS_FROM = limit
     print(f"  {4096:>6} {free:>14,.0f} {free / single:>9.1f}x   (BLAS threads not limited)")
+    big = np.random.default_rng(0).normal(size=(2000, 2000))
+    gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9
+    sim = QuarterBogieVectorEnv(num_envs=1).sim
+    rows, cols = sim._fast.shape
+    needed = 100 * single * 2 * rows * cols / 1e9
+    print(
+        f"\nBLAS: {gflops:.0f} GFLOP/s on a 2000 x 2000 product (all threads); 100x the single"
+        f" env would take {needed:.0f} GFLOP/s in the batch's ({rows} x {cols}) product alone"
+    )
 
 
 if __name__ == "__main__":
