@@ -54,7 +54,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--track",
         default=None,
         help=f"training tracks: one of {list(TRACK_KINDS)} or a profile CSV "
-        "(default from the hyperparameter file: mixed)",
+        "(default from the hyperparameter file: random)",
     )
     parser.add_argument(
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"

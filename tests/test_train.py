@@ -254,7 +254,7 @@ def test_cli_help_and_bad_arguments():
 def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
     assert hp["n_envs"] == 32 and hp["n_timesteps"] == 2000000
-    assert hp["env"]["track"] == "mixed"
+    assert hp["env"]["track"] == "random"
     bad = tmp_path / "bad.yml"
     bad.write_text("default: {learning_rat: 0.1}\n")
     with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['learning_rat'\]"):

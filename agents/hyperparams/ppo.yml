@@ -4,7 +4,11 @@
 # and env (QuarterBogie-v0 keyword arguments).
 # Chosen on the secondary placement (3 seeds, held-out random tracks): 2 M steps with
 # 16 k-step rollouts and lr 1e-4 gave a_w 18 % ± 9 below the tuned PID; 400 k steps with
-# 4 k-step rollouts and lr 3e-4 gave 4 % ± 18. A default run takes ~2.5 min on 2 cores.
+# 4 k-step rollouts and lr 3e-4 gave 4 % ± 18. Training on random tracks (FRA 4 at
+# 30 m/s) instead of `mixed` gave 21.5 % ± 1 and an episode cost below the PID's
+# (171 vs 193; mixed: 209 ± 42), with no worse steps and bumps (seed 0). Tried on
+# seed 0 and not kept: gSDE, log_std_init -2 and -0.5, gamma 0.98 (a_w 0.168, 0.142,
+# 0.124, 0.086 against 0.086). A default run takes ~2.5 min on 2 cores.
 default:
   n_timesteps: 2000000
   n_envs: 16
@@ -20,7 +24,7 @@ default:
   ent_coef: 0.0
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0, ortho_init: true}
-  env: {track: mixed, observation: sensors}
+  env: {track: random, observation: sensors}
 
 secondary: {}
 primary: {}
