@@ -124,7 +124,6 @@ def rk4_control_step(
     k1, k2, k3, k4 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     tmp = np.zeros(n)
     w_new = np.zeros(nf)
-    nonlinear = orifices.shape[0] > 0 or use_stops
     for i in range(n_rows):
         x = z[i]
         for r in range(n):
@@ -149,10 +148,9 @@ def rk4_control_step(
             _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
             for r in range(n):
                 x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
-            if nonlinear:
-                for k in range(orifices.shape[0]):
-                    p, supply = int(orifices[k, 1]), orifices[k, 3]
-                    x[p] = min(max(x[p], -supply), supply)
+            for k in range(orifices.shape[0]):  # |P_L| <= P_s (clip_state)
+                p, supply = int(orifices[k, 1]), orifices[k, 3]
+                x[p] = min(max(x[p], -supply), supply)
             if nf:
                 accel = 0.0
                 for c in range(n):

@@ -18,10 +18,10 @@ with ``|lambda| h > 0.3`` is rejected (RK4 is stable up to 2.78 but no longer ac
 
 Track samples. The envs feed the track as its level at ``track_samples + 1`` instants
 per control step (every ``dt / track_samples``, 1 ms or less), linear in between:
-:attr:`RK4Integrator.sample_map` is the control-step map in those inputs (11 instead of
-the 77 stage levels at the default 10 ms control step). A random profile is itself linear between points 1-4 ms
-apart at rail speeds; its shortest wave (1.5 m) at 40 m/s loses 0.2 % to the 1 ms
-interpolation.
+:attr:`RK4Integrator.sample_map` is the control-step map in those inputs (11 instead
+of the 77 stage levels at the default 10 ms control step). A random profile is itself
+linear between points 1-4 ms apart at rail speeds; its shortest wave (1.5 m) at
+40 m/s loses 0.2 % to the 1 ms interpolation.
 
 Track discontinuities (a step) inside a control step are integrated by splitting the
 sub-step at the discontinuity, with the level's left limit at the end of the piece.
