@@ -56,9 +56,9 @@ _SPREAD_FIELDS = (
 
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
-# From this many envs on, a batch step runs on one BLAS thread: OpenBLAS's threads cost
-# more in wake-ups than they save on (N, 26) x (26, 63) products, and they compete with
-# the learner's (measured in benchmarks/bench_env.py).
+# From this many envs on, a batch step runs on one BLAS thread: on an idle machine that
+# is as fast, and with other threads busy (a learner's) OpenBLAS's threads made a
+# 4096-env step 3-5x slower (benchmarks/bench_env.py prints both).
 SINGLE_THREAD_BLAS_FROM = 256
 
 
