@@ -3,7 +3,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import exact_step_response
+from conftest import exact_step_response, reference_matrices
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -326,8 +326,6 @@ def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency)
     """Steady state on a sinusoidal profile against (j w I - A)^-1 b of equations (1)-(3):
     checks the track sampling (1 ms, linear in between) at the frequencies that matter;
     with 5 ms samples the 25 Hz case errs by 5 %."""
-    from conftest import reference_matrices
-
     speed, amplitude = 20.0, 1e-3
     wavelength = speed / frequency
     x = np.arange(0.0, speed * 10.5, wavelength / 400)
@@ -353,4 +351,4 @@ def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency)
     late = times >= 7.0  # the slowest mode (coach, zeta 0.13 at 1 Hz) has decayed
     exact = amplitude * np.imag(gain[None, :] * np.exp(1j * omega * times[late, None]))
     error = np.abs(states[late] - exact).max(axis=0)
-    assert np.all(error <= 0.005 * amplitude * np.abs(gain))  # 1e-4 at 8 Hz, 2e-3 at 25
+    assert np.all(error <= 0.005 * amplitude * np.abs(gain))  # 2e-4 at 8 Hz, 2e-3 at 25
