@@ -159,6 +159,8 @@ def test_interrupt_leaves_a_loadable_model(tmp_path, short_config):
     proc = subprocess.Popen(
         [
             sys.executable,
+            "-X",
+            "faulthandler",  # a hang below dumps every thread's stack on SIGABRT
             "train.py",
             "--placement",
             "secondary",
@@ -185,7 +187,12 @@ def test_interrupt_leaves_a_loadable_model(tmp_path, short_config):
         time.sleep(0.5)
     time.sleep(3.0)  # let it learn a little
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate()
+        pytest.fail(f"train.py did not stop within 120 s of SIGINT; its stacks:\n{err[-6000:]}")
     assert proc.returncode == 130, err
     assert "Resume with:" in err and "--resume" in err
     agent = PPOAgent.load(out, best=False)
