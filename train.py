@@ -14,11 +14,15 @@ Ctrl-C saves the current model and statistics and prints how to resume;
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import os
 import shlex
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -251,6 +255,42 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
     return [evaluation, checkpoint]
 
 
+class _Interrupt:
+    """Ctrl-C that cannot be lost: the handler records the request before raising
+    KeyboardInterrupt, and :meth:`callback` stops ``learn`` at the next step if the
+    exception was swallowed on the way (e.g. raised inside a C callback)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.requested = True
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """Our SIGINT handler while training (main thread only), then the previous one."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = signal.signal(signal.SIGINT, self._handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    def callback(self) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        owner = self
+
+        class StopOnInterrupt(BaseCallback):
+            def _on_step(self) -> bool:
+                return not owner.requested
+
+        return StopOnInterrupt()
+
+
 def plot_learning_curve(run_dir: Path) -> None:
     import matplotlib
 
@@ -328,15 +368,22 @@ def main(argv: list[str] | None = None) -> Path:
     model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
     remaining = config["timesteps"] - model.num_timesteps
     start = time.perf_counter()
+    interrupt = _Interrupt()
     try:
-        if remaining > 0:
-            model.learn(
-                total_timesteps=remaining,
-                callback=callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
-                reset_num_timesteps=args.resume is None,
-                progress_bar=not args.no_progress,
-                tb_log_name="ppo",
-            )
+        with interrupt.installed():
+            if remaining > 0:
+                model.learn(
+                    total_timesteps=remaining,
+                    callback=[
+                        *callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
+                        interrupt.callback(),
+                    ],
+                    reset_num_timesteps=args.resume is None,
+                    progress_bar=not args.no_progress,
+                    tb_log_name="ppo",
+                )
+        if interrupt.requested:
+            raise KeyboardInterrupt
     except KeyboardInterrupt:
         save_model_and_stats(model, venv, run_dir)
         plot_learning_curve(run_dir)

@@ -154,8 +154,15 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert "--resume" in (run / "command.txt").read_text()
 
 
-def test_interrupt_leaves_a_loadable_model(tmp_path, short_config):
+@pytest.mark.parametrize("started_ignoring_sigint", [False, True])
+def test_interrupt_leaves_a_loadable_model(tmp_path, short_config, started_ignoring_sigint):
+    """Ctrl-C saves and exits 130, also when the process started with SIGINT ignored
+    (Python then installs no KeyboardInterrupt handler of its own)."""
     out = tmp_path / "run"
+
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -178,6 +185,7 @@ def test_interrupt_leaves_a_loadable_model(tmp_path, short_config):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=ignore_sigint if started_ignoring_sigint else None,
     )
     deadline = time.time() + 120
     while not (out / "checkpoints").exists() or not (out / "tb").exists():
