@@ -249,6 +249,7 @@ def _pyplot():
 
 
 def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     _pyplot().close(fig)
@@ -278,7 +279,6 @@ def plot_step_responses(result: Evaluation, out: Path) -> list[Path]:
         axes[0].legend(ncol=3, fontsize=8)
         axes[-1].set_xlabel("time (s)")
         axes[0].set_title(f"{result.placement}: step response, {quantity}")
-        fig.tight_layout()
         paths.append(_save(fig, out / f"step_{quantity}.png"))
     return paths
 
@@ -305,7 +305,6 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
     axes[0].set_ylabel("(m/s²)²/Hz")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{result.placement}: random tracks")
-    fig.tight_layout()
     return _save(fig, out / "accel_psd.png")
 
 
@@ -328,7 +327,6 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{result.placement}: comfort, mean and 95 % interval")
-    fig.tight_layout()
     return _save(fig, out / "comfort_bars.png")
 
 
@@ -354,7 +352,6 @@ def plot_forces(result: Evaluation, out: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[1].set_xlabel("time (s)")
     axes[0].legend(fontsize=8, ncol=3)
-    fig.tight_layout()
     return _save(fig, out / "force_history.png")
 
 
