@@ -34,7 +34,7 @@ from agents.ppo import write_text_atomic
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import train_seeds
+from rail_env.scenarios import TRACK_KINDS, train_seeds
 
 TUNABLE = ("pid", "skyhook", "lqr")
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
@@ -48,11 +48,13 @@ FORCE_LOOP_RANGE = (0.3, 30.0)  # hydraulic inner force loop
 LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
 
 
-def env_kwargs(controller: str, placement: str, actuator: str, seconds: float) -> dict[str, Any]:
+def env_kwargs(
+    controller: str, placement: str, actuator: str, seconds: float, track: str = "mixed"
+) -> dict[str, Any]:
     return {
         "placement": placement,
         "actuator": actuator,
-        "track": "mixed",
+        "track": track,
         "episode_seconds": seconds,
         "observation": "full" if controller == "lqr" else "sensors",
     }
@@ -144,6 +146,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "has six gains)",
     )
     parser.add_argument("--episodes", type=int, default=8, help="training tracks per trial")
+    parser.add_argument(
+        "--track",
+        default="mixed",
+        choices=TRACK_KINDS,
+        help="training tracks the objective runs on (default mixed)",
+    )
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
     parser.add_argument("--study", default=None, help="study name (default from the case)")
@@ -160,14 +168,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
-    study_name = args.study or case
+    # Another objective is another study: never mix trials of different tracks.
+    study_name = args.study or (case if args.track == "mixed" else f"{case}-{args.track}")
     storage = args.storage
     if storage is None:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)
         storage = f"sqlite:///runs/tune/{study_name}.db"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(storage, study_name)
-    env_kw = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
+    env_kw = env_kwargs(args.controller, args.placement, args.actuator, args.seconds, args.track)
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
     def objective(trial: optuna.Trial) -> float:
@@ -191,7 +200,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "placement": args.placement,
         "actuator": args.actuator,
         "gains": kw.get("gains", {"weight_scale": kw.get("weight_scale")}),
-        "objective": {"mean_return": best.value, "episodes": args.episodes, "track": "mixed"},
+        "objective": {"mean_return": best.value, "episodes": args.episodes, "track": args.track},
         "trials": len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
         "command": "python -m agents.tune " + shlex.join(sys.argv[1:] if argv is None else argv),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),

@@ -88,8 +88,10 @@ def rk4_control_step(
     z,
     w,
     cmd,
-    levels,
-    h,
+    lengths,
+    l0s,
+    lms,
+    l1s,
     a,
     b,
     b_u,
@@ -108,13 +110,15 @@ def rk4_control_step(
 ):
     """Advance ``z`` (N, n) and ``w`` (N, nf) by one control step in place.
 
-    ``levels`` (N, 2 S + 1) are the track levels at the stage times; ``checks`` (S,)
-    flags the sub-steps after which the stroke ratios are recorded. Returns the
-    weighted coach acceleration (N,) and the stroke ratios (N, 2 x checks).
+    Sub-step ``j`` of system ``i`` is the RK4 pieces ``p`` of length ``lengths[i, j, p]``
+    with the track at ``l0s``, ``lms``, ``l1s[i, j, p]`` (start, middle, end: left limit);
+    zero-length pieces leave the state as it is. ``checks`` (S,) flags the sub-steps
+    after which the stroke ratios are recorded. Returns the weighted coach acceleration
+    (N,) and the stroke ratios (N, 2 x checks).
     """
     n_rows, n = z.shape
     nf = w.shape[1]
-    substeps = (levels.shape[1] - 1) // 2
+    substeps, n_pieces = lengths.shape[1], lengths.shape[2]
     n_checks = 1
     for j in range(substeps):
         n_checks += checks[j]
@@ -135,22 +139,27 @@ def rk4_control_step(
             ratios[i, k] = (x[int(stops[k, 0])] - x[int(stops[k, 1])]) * inv_clearance[k]
         col = 2
         for j in range(substeps):
-            l0, lm, l1 = levels[i, 2 * j], levels[i, 2 * j + 1], levels[i, 2 * j + 2]
-            _rates(x, l0, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k1)
-            for r in range(n):
-                tmp[r] = x[r] + (0.5 * h) * k1[r]
-            _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k2)
-            for r in range(n):
-                tmp[r] = x[r] + (0.5 * h) * k2[r]
-            _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k3)
-            for r in range(n):
-                tmp[r] = x[r] + h * k3[r]
-            _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
-            for r in range(n):
-                x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
-            for k in range(orifices.shape[0]):  # |P_L| <= P_s (clip_state)
-                p, supply = int(orifices[k, 1]), orifices[k, 3]
-                x[p] = min(max(x[p], -supply), supply)
+            l1 = 0.0
+            for p in range(n_pieces):
+                h = lengths[i, j, p]
+                l0, lm, l1 = l0s[i, j, p], lms[i, j, p], l1s[i, j, p]
+                if h == 0.0:
+                    continue
+                _rates(x, l0, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k1)
+                for r in range(n):
+                    tmp[r] = x[r] + (0.5 * h) * k1[r]
+                _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k2)
+                for r in range(n):
+                    tmp[r] = x[r] + (0.5 * h) * k2[r]
+                _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k3)
+                for r in range(n):
+                    tmp[r] = x[r] + h * k3[r]
+                _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
+                for r in range(n):
+                    x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
+                for k in range(orifices.shape[0]):  # |P_L| <= P_s (clip_state)
+                    q, supply = int(orifices[k, 1]), orifices[k, 3]
+                    x[q] = min(max(x[q], -supply), supply)
             if nf:
                 accel = 0.0
                 for c in range(n):
@@ -178,27 +187,30 @@ def rk4_control_step(
     return y, ratios
 
 
-def run_regular(
+def run_pieces(
     terms: NonlinearTerms,
     filter_matrices: tuple[NDArray, NDArray, NDArray, float],
     checks: NDArray[np.int64],
-    h: float,
     z: NDArray,
     w: NDArray,
     cmd: NDArray,
-    levels: NDArray,
+    pieces: tuple[NDArray, NDArray, NDArray, NDArray],
     stops: bool,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """One control step of N systems; returns new ``(z, w, y, stroke ratios)``."""
+    """One control step of N systems over ``pieces = (lengths, l0, lm, l1)``, each
+    ``(N, substeps, pieces per sub-step)``; returns new ``(z, w, y, stroke ratios)``."""
     fa, fb, fc, fd = filter_matrices
     z = np.array(z, dtype=np.float64, order="C")
     w = np.array(w, dtype=np.float64, order="C")
+    lengths, l0, lm, l1 = (np.ascontiguousarray(p, dtype=np.float64) for p in pieces)
     y, ratios = rk4_control_step(
         z,
         w,
         np.ascontiguousarray(cmd, dtype=np.float64),
-        np.ascontiguousarray(levels, dtype=np.float64),
-        float(h),
+        lengths,
+        l0,
+        lm,
+        l1,
         terms.state_matrix,
         terms.track_vector,
         terms.command_matrix,
@@ -216,6 +228,12 @@ def run_regular(
         COACH_ACCEL_ROW,
     )
     return z, w, y, ratios
+
+
+def regular_pieces(levels: NDArray, h: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """The pieces of regular sub-steps of length ``h`` from the stage levels (N, 2 S + 1)."""
+    l0, lm, l1 = levels[:, 0:-1:2, None], levels[:, 1::2, None], levels[:, 2::2, None]
+    return np.full(l0.shape, float(h)), l0, lm, l1
 
 
 @numba.njit(cache=True)

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.comfort import WeightingFilter
-from rail_env.compiled_rk4 import NonlinearTerms, run_regular
+from rail_env.compiled_rk4 import NonlinearTerms, regular_pieces, run_pieces
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
@@ -349,15 +349,26 @@ class RK4Integrator:
         self, z: NDArray, w: NDArray, cmd: NDArray, levels: NDArray, stops: bool
     ) -> StepResult:
         """:meth:`_run` over regular sub-steps, compiled (rail_env.compiled_rk4)."""
-        z, w, y, ratios = run_regular(
+        return self._run_compiled_pieces(z, w, cmd, regular_pieces(levels, self.h), stops)
+
+    def _run_compiled_pieces(
+        self,
+        z: NDArray,
+        w: NDArray,
+        cmd: NDArray,
+        pieces: tuple[NDArray, NDArray, NDArray, NDArray],
+        stops: bool,
+    ) -> StepResult:
+        """:meth:`_run`, compiled, over ``pieces = (lengths, l0, lm, l1)``, each
+        ``(N, substeps, pieces)`` (see :func:`rail_env.compiled_rk4.rk4_control_step`)."""
+        z, w, y, ratios = run_pieces(
             self._terms,
             self.filter_matrices,
             self._check_flags,
-            self.h,
             z,
             w,
             cmd,
-            levels,
+            pieces,
             stops and self.system.bump_stops,
         )
         return StepResult(z, w, y, ratios)
@@ -406,35 +417,26 @@ class RK4Integrator:
             levels = levels_at(start[:, None] + self.stage_offsets[None, :])
             return self.step(z, cmd, np.ascontiguousarray(levels), w)
         # cuts[i, j] = [a_j, the breakpoints strictly inside sub-step j, then b_j repeated]
-        # for system i; sub-step j takes as many pieces as its most-cut system needs.
+        # for system i; every sub-step takes as many pieces as the most-cut one needs.
         edges = start[:, None] + self.h * np.arange(self.substeps + 1)[None, :]
         a, b = edges[:, :-1, None], edges[:, 1:, None]
         padded = np.array(
             [bp + [start[i] + self.dt] * (n_cuts - len(bp)) for i, bp in enumerate(inside)]
         )[:, None, :]
         inner = np.sort(np.where((padded > a) & (padded < b), padded, b), axis=2)
-        n_pieces = 1 + (inner < b).sum(axis=2).max(axis=0)  # per sub-step
-        cuts = np.concatenate([a, inner[:, :, : n_pieces.max() - 1], b], axis=2)
+        n_pieces = 1 + int((inner < b).sum(axis=2).max())  # of the most-cut sub-step
+        cuts = np.concatenate([a, inner[:, :, : n_pieces - 1], b], axis=2)
         lo, hi = cuts[..., :-1], cuts[..., 1:]
-        l0, lm, l1 = levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True)
-        length = hi - lo
-        pieces = [
-            [
-                (length[:, j, p, None], l0[:, j, p], lm[:, j, p], l1[:, j, p])
-                for p in range(n_pieces[j])
-            ]
-            for j in range(self.substeps)
-        ]
+        # (N, substeps, pieces); a sub-step's pieces past its own cuts have length 0.
+        pieces = (hi - lo, levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True))
         stops = self.system.bump_stops
         # Without the stops first (cheap); rows that reach a stop are redone with them.
-        result = self._run(z, w, cmd, pieces, False, record_strokes=stops)
+        result = self._run_compiled_pieces(z, w, cmd, pieces, False)
         if stops:
             rows = self.touched_rows(result.stroke_ratios)
             if rows.size:
-                sub = [
-                    [(h[rows], p0[rows], pm[rows], p1[rows]) for h, p0, pm, p1 in s] for s in pieces
-                ]
-                redo = self._run(z[rows], w[rows], cmd[rows], sub, True)
+                sub = tuple(p[rows] for p in pieces)
+                redo = self._run_compiled_pieces(z[rows], w[rows], cmd[rows], sub, True)
                 result.state[rows] = redo.state
                 result.filter_state[rows] = redo.filter_state
                 result.weighted_accel[rows] = redo.weighted_accel

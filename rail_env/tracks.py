@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -308,14 +309,26 @@ class ProfileTrack:
         return cls(xs, zs, speed, name=str(path))
 
     def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
-        x = self.speed * np.asarray(t, dtype=float)
+        t = np.asarray(t, dtype=float)
         if not self._uniform:
-            return np.interp(x, self.distance, self.levels)
-        x0, dx = self.distance[0], self.distance[1] - self.distance[0]
-        pos = np.clip((x - x0) / dx, 0.0, self.distance.size - 1.0)
-        i = np.minimum(pos.astype(np.intp), self.distance.size - 2)
+            return np.interp(self.speed * t, self.distance, self.levels)
+        dx = self.distance[1] - self.distance[0]
+        flat = _uniform_interp(self.levels, self.distance[0], dx, self.speed, t.ravel())
+        return flat.reshape(t.shape)
+
+
+@numba.njit(cache=True)
+def _uniform_interp(levels, x0, dx, speed, t):  # the envs refill their samples with this
+    """Linear interpolation of ``levels`` on the grid ``x0 + k dx`` at ``x = speed t``,
+    holding the end values beyond the grid."""
+    last = levels.size - 1.0
+    out = np.empty(t.size)
+    for k in range(t.size):
+        pos = min(max((speed * t[k] - x0) / dx, 0.0), last)
+        i = min(int(pos), levels.size - 2)
         frac = pos - i
-        return self.levels[i] * (1.0 - frac) + self.levels[i + 1] * frac
+        out[k] = levels[i] * (1.0 - frac) + levels[i + 1] * frac
+    return out
 
 
 class RandomTrack(ProfileTrack):

@@ -209,32 +209,64 @@ def test_track_count_must_match_systems():
         integ.step_track(np.zeros((3, 6)), np.zeros((3, 1)), 0.0, [StepTrack()] * 2)
 
 
-@pytest.mark.parametrize("actuator", ["hydraulic", "lag", "ideal"])
-@pytest.mark.parametrize("placement", ["secondary", "both"])
-def test_compiled_nonlinear_step_equals_the_numpy_scheme(rng, actuator, placement):
-    """The compiled RK4 step against the NumPy reference, with hydraulics, stops in
-    contact, saturated pressures and the weighting filter."""
+def nonlinear_case(rng, actuator, placement, rows=12):
+    """States with strokes up to ~2 clearances and saturated pressures, filter states,
+    commands past the range."""
     system = SuspensionSystem(placement=placement, actuator=actuator, bump_stops=True)
     integ = RK4Integrator(system, dt=0.01)
-    rows = 12
     z = np.zeros((rows, system.n_states))
-    z[:, :3] = rng.normal(scale=0.02, size=(rows, 3))  # strokes up to ~2 clearances
+    z[:, :3] = rng.normal(scale=0.02, size=(rows, 3))
     z[:, 3:6] = rng.normal(scale=0.2, size=(rows, 3))
     for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
         if act.state_names == ("spool_position", "load_pressure"):
             z[:, sl.start] = rng.uniform(-1, 1, rows) * act.spool_max
             z[:, sl.start + 1] = rng.uniform(-1.2, 1.2, rows) * act.supply_pressure
     w = rng.normal(size=(rows, integ.n_filter))
-    cmd = rng.uniform(-1.5, 1.5, (rows, system.n_commands))
-    levels = rng.normal(scale=0.01, size=(rows, integ.n_levels))
+    cmd = np.clip(rng.uniform(-1.5, 1.5, (rows, system.n_commands)), -1, 1)
+    return integ, z, w, cmd
+
+
+def assert_same_step(got, ref):
+    scale = np.abs(ref.state).max(axis=0) + 1e-12
+    assert np.allclose(got.state / scale, ref.state / scale, rtol=0, atol=1e-12)
+    assert np.allclose(got.filter_state, ref.filter_state, rtol=1e-12, atol=1e-12)
+    assert np.allclose(got.weighted_accel, ref.weighted_accel, rtol=1e-12, atol=1e-12)
+    assert np.allclose(got.stroke_ratios, ref.stroke_ratios, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("actuator", ["hydraulic", "lag", "ideal"])
+@pytest.mark.parametrize("placement", ["secondary", "both"])
+def test_compiled_nonlinear_step_equals_the_numpy_scheme(rng, actuator, placement):
+    """The compiled RK4 step against the NumPy reference, with hydraulics, stops in
+    contact, saturated pressures and the weighting filter."""
+    integ, z, w, cmd = nonlinear_case(rng, actuator, placement)
+    levels = rng.normal(scale=0.01, size=(z.shape[0], integ.n_levels))
     for stops in (False, True):
-        ref = integ._run(
-            z, w, np.clip(cmd, -1, 1), integ._regular_pieces(levels), stops, record_strokes=True
-        )
-        got = integ._run_compiled(z, w, np.clip(cmd, -1, 1), levels, stops)
-        scale = np.abs(ref.state).max(axis=0) + 1e-12
-        assert np.allclose(got.state / scale, ref.state / scale, rtol=0, atol=1e-12)
-        assert np.allclose(got.filter_state, ref.filter_state, rtol=1e-12, atol=1e-12)
-        assert np.allclose(got.weighted_accel, ref.weighted_accel, rtol=1e-12, atol=1e-12)
-        assert np.allclose(got.stroke_ratios, ref.stroke_ratios, rtol=1e-12, atol=1e-12)
+        ref = integ._run(z, w, cmd, integ._regular_pieces(levels), stops, record_strokes=True)
+        assert_same_step(integ._run_compiled(z, w, cmd, levels, stops), ref)
     assert (np.abs(ref.stroke_ratios) > 1).any()  # the stops were in play
+
+
+@pytest.mark.parametrize("actuator", ["hydraulic", "ideal"])
+def test_compiled_split_substeps_equal_the_numpy_scheme(rng, actuator):
+    """Sub-steps split into pieces of per-system lengths (some zero), as a track step
+    makes them: the compiled step against the NumPy reference."""
+    integ, z, w, cmd = nonlinear_case(rng, actuator, "both")
+    rows, substeps, n_pieces = z.shape[0], integ.substeps, 3
+    cuts = np.sort(rng.uniform(0, integ.h, (rows, substeps, n_pieces - 1)), axis=2)
+    cuts[rng.random(cuts.shape) < 0.3] = integ.h  # zero-length pieces at the end
+    cuts = np.sort(cuts, axis=2)
+    edges = np.concatenate(
+        [np.zeros((rows, substeps, 1)), cuts, np.full((rows, substeps, 1), integ.h)], axis=2
+    )
+    lengths = np.diff(edges, axis=2)
+    l0, lm, l1 = (rng.normal(scale=0.01, size=lengths.shape) for _ in range(3))
+    listed = [
+        [(lengths[:, j, p, None], l0[:, j, p], lm[:, j, p], l1[:, j, p]) for p in range(n_pieces)]
+        for j in range(substeps)
+    ]
+    assert np.allclose(lengths.sum(axis=2), integ.h) and (lengths == 0).any()
+    for stops in (False, True):
+        ref = integ._run(z, w, cmd, listed, stops, record_strokes=True)
+        got = integ._run_compiled_pieces(z, w, cmd, (lengths, l0, lm, l1), stops)
+        assert_same_step(got, ref)
