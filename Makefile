@@ -37,7 +37,7 @@ bench: $(STAMP)
 # Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json).
 tune: $(STAMP)
 	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
-	  rm -f runs/tune/$$c-$$p-$$a.db; \
+	  rm -f runs/tune/$$c-$$p-$$a-*.db; \
 	  $(BIN)/python -m agents.tune --controller $$c --placement $$p --actuator $$a \
 	    --write-gains > /dev/null || exit 1; \
 	done; done; done

@@ -3,9 +3,11 @@
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
         [--trials N] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
 
-The objective is the mean episode return over *training* track seeds (the training
-default ``mixed`` tracks), the same for every trial, so trials compare fairly; held-out
-evaluation seeds are never used. The default storage is a SQLite file under
+The objective is the mean episode return over *training* track seeds, the same for
+every trial, so trials compare fairly; held-out evaluation seeds are never used. The
+tracks are those PPO trains on for the case (``env.track`` in
+``agents/hyperparams/ppo.yml``, ``random`` by default), so a baseline and PPO are fitted
+to the same tracks. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
 finished trials in total. ``--write-gains`` stores the best gains, the objective and the
@@ -30,7 +32,7 @@ import optuna
 
 from agents.base import gains_file, loops
 from agents.pid import GAIN_NAMES
-from agents.ppo import write_text_atomic
+from agents.ppo import load_hyperparams, write_text_atomic
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
@@ -142,15 +144,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--trials",
         type=int,
         default=None,
-        help="finished trials in the study (default 40; 150 for placement both, whose PID "
+        help="finished trials in the study (default 200; 400 for placement both, whose PID "
         "has six gains)",
     )
     parser.add_argument("--episodes", type=int, default=8, help="training tracks per trial")
     parser.add_argument(
         "--track",
-        default="mixed",
+        default=None,
         choices=TRACK_KINDS,
-        help="training tracks the objective runs on (default mixed)",
+        help="training tracks of the objective (default: those PPO trains on, ppo.yml)",
     )
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
@@ -159,7 +161,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--gains-dir", type=Path, default=GAINS_DIR, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.trials is None:
-        args.trials = 150 if args.placement == "both" and args.controller == "pid" else 40
+        # 40 trials left the secondary PID's return 7 % short of 200 trials' (random tracks)
+        args.trials = 400 if args.placement == "both" and args.controller == "pid" else 200
+    if args.track is None:
+        env = load_hyperparams(args.placement, args.actuator).get("env", {})
+        args.track = env.get("track", "mixed")
     if args.trials < 1 or args.episodes < 1:
         parser.error("--trials and --episodes must be >= 1")
     return args
@@ -168,8 +174,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
-    # Another objective is another study: never mix trials of different tracks.
-    study_name = args.study or (case if args.track == "mixed" else f"{case}-{args.track}")
+    study_name = args.study or f"{case}-{args.track}"  # another track: another objective
     storage = args.storage
     if storage is None:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)

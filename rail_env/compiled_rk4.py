@@ -1,4 +1,4 @@
-"""The nonlinear RK4 control step, compiled with Numba.
+"""The compiled kernels: the nonlinear RK4 control step and the envs' fast paths (Numba).
 
 The hydraulic actuator (orifice flow ``gamma x_v sqrt(P_s - sgn(x_v) P_L)``) and the bump
 stops make the bogie nonlinear, so those control steps cannot be one matrix product. This
@@ -7,7 +7,9 @@ actuators' nonlinearity at every stage, the pressure projected into ``[-P_s, P_s
 after every sub-step, the weighting filter sampled at every sub-step end — as one
 compiled loop over the systems, with the track given at the stage times. The NumPy
 ``_run`` stays the reference (and builds the linear maps); a test holds the two equal
-to rounding.
+to rounding. The envs' linear steps (one matrix product per batch) do their
+bookkeeping here too: loading track samples and commands, spotting stop contact,
+storing the state, the reward terms.
 
 Numba compiles on first use and caches the machine code beside this file.
 """
@@ -236,6 +238,36 @@ def regular_pieces(levels: NDArray, h: float) -> tuple[NDArray, NDArray, NDArray
     return np.full(l0.shape, float(h)), l0, lm, l1
 
 
+@numba.njit(cache=True, inline="always")  # called per row: a call would cost more
+def _off_fast_path(res, i, r0, nr, n_z):
+    """True if fast-path result row ``i`` has a stroke past its stop (contact) or a NaN."""
+    for k in range(nr):
+        if not abs(res[i, r0 + k]) <= 1.0:
+            return True
+    if nr == 0:
+        for k in range(n_z):
+            if not np.isfinite(res[i, k]):
+                return True
+    return False
+
+
+@numba.njit(cache=True, inline="always")
+def _terms_and_reward(res, i, q0, nq, term_matrix, weights, terms):
+    """Row ``i``'s reward terms (into ``terms[i]``) from its quantities
+    ``q = res[i, q0:q0+nq]``; returns the reward, minus the weighted sum of the terms."""
+    n_terms = terms.shape[1]
+    for t in range(n_terms):
+        terms[i, t] = 0.0
+    for j in range(nq):
+        q2 = res[i, q0 + j] * res[i, q0 + j]
+        for t in range(n_terms):
+            terms[i, t] += q2 * term_matrix[j, t]
+    reward = 0.0
+    for t in range(n_terms):
+        reward -= terms[i, t] * weights[t]
+    return reward
+
+
 @numba.njit(cache=True)
 def linear_step_one(buf, fast, levels, command, layout, term_matrix, weights, obs_bound):
     """The single env's fast-path control step (see ``BogieBatch.step_single``).
@@ -252,30 +284,53 @@ def linear_step_one(buf, fast, levels, command, layout, term_matrix, weights, ob
     for k in range(command.size):
         buf[u0 + k] = min(1.0, max(-1.0, command[k]))
     n_in, n_out = fast.shape
-    res = np.zeros(n_out)
+    res = np.zeros((1, n_out))
     for r in range(n_in):
         v = buf[r]
         if v != 0.0:
             for c in range(n_out):
-                res[c] += v * fast[r, c]
+                res[0, c] += v * fast[r, c]
     obs = np.empty(no, dtype=np.float32)
-    terms = np.zeros(term_matrix.shape[1])
-    for k in range(nr):
-        if not abs(res[r0 + k]) <= 1.0:  # contact, or NaN
-            return False, 0.0, res, obs, terms
-    if nr == 0:
-        for k in range(n_z):
-            if not np.isfinite(res[k]):
-                return False, 0.0, res, obs, terms
+    terms = np.zeros((1, term_matrix.shape[1]))
+    if _off_fast_path(res, 0, r0, nr, n_z):
+        return False, 0.0, res[0], obs, terms[0]
     for k in range(n_z):
-        buf[k] = res[k]
+        buf[k] = res[0, k]
     for k in range(no):
-        obs[k] = min(obs_bound, max(-obs_bound, res[o0 + k]))
-    for j in range(nq):
-        q2 = res[q0 + j] * res[q0 + j]
-        for t in range(terms.size):
-            terms[t] += q2 * term_matrix[j, t]
-    reward = 0.0
-    for t in range(terms.size):
-        reward -= terms[t] * weights[t]
-    return True, reward, res, obs, terms
+        obs[k] = min(obs_bound, max(-obs_bound, res[0, o0 + k]))
+    reward = _terms_and_reward(res, 0, q0, nq, term_matrix, weights, terms)
+    return True, reward, res[0], obs, terms[0]
+
+
+@numba.njit(cache=True)
+def load_inputs(buf, levels, chunk_pos, command, lv, u0):
+    """Batch step, before the product: env ``i``'s track samples (``levels[chunk_pos[i],
+    i]``, levels shaped (chunk steps, N, samples)) and clipped commands into its buffer row."""
+    for i in range(buf.shape[0]):
+        p = chunk_pos[i]
+        for k in range(levels.shape[2]):
+            buf[i, lv + k] = levels[p, i, k]
+        for k in range(command.shape[1]):
+            buf[i, u0 + k] = min(1.0, max(-1.0, command[i, k]))
+
+
+@numba.njit(cache=True)
+def rows_off_fast_path(res, r0, nr, n_z):
+    """Batch step, after the product: the rows in stop contact or with a NaN."""
+    rows = np.empty(res.shape[0], dtype=np.intp)
+    count = 0
+    for i in range(res.shape[0]):
+        if _off_fast_path(res, i, r0, nr, n_z):
+            rows[count] = i
+            count += 1
+    return rows[:count]
+
+
+@numba.njit(cache=True)
+def finish_step(res, buf, n_z, q0, nq, term_matrix, weights, terms, reward):
+    """Batch step, last: the new state and filter state into the buffer, and every
+    env's reward terms and reward (from ``res``, whose slow rows are already redone)."""
+    for i in range(res.shape[0]):
+        for k in range(n_z):
+            buf[i, k] = res[i, k]
+        reward[i] = _terms_and_reward(res, i, q0, nq, term_matrix, weights, terms)

@@ -19,7 +19,7 @@ from threadpoolctl import ThreadpoolController
 
 from rail_env.actuators import check_actuator
 from rail_env.comfort import check_weighting
-from rail_env.compiled_rk4 import linear_step_one
+from rail_env.compiled_rk4 import finish_step, linear_step_one, load_inputs, rows_off_fast_path
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
 from rail_env.params import BogieParams, SuspensionLimits
@@ -305,7 +305,8 @@ class BogieBatch:
         self.tracks: list[Any] = [None] * num_envs
         self.scenarios: list[dict[str, object]] = [{} for _ in range(num_envs)]
         self.next_break = np.full(num_envs, np.inf)
-        self._levels = np.zeros((num_envs, LEVEL_CHUNK_STEPS, nl))
+        # (chunk step, env, sample): in step, the envs' rows lie side by side in memory
+        self._levels = np.zeros((LEVEL_CHUNK_STEPS, num_envs, nl))
         # Sample times of a chunk of steps, from the chunk's start (s).
         self._chunk_offsets = (
             np.arange(LEVEL_CHUNK_STEPS)[:, None] * config.dt
@@ -314,6 +315,8 @@ class BogieBatch:
         self._chunk_pos = np.full(num_envs, LEVEL_CHUNK_STEPS)
         self._rows = np.arange(num_envs)
         self._out = np.zeros((num_envs, out.shape[0]))
+        if self._fast is not None:  # the product's result, reused; _out is a view of it
+            self._res = np.zeros((num_envs, self._fast.shape[-1]))
         self.terms = np.zeros((num_envs, len(TERMS)))
         self._reward = np.zeros(num_envs)
         self.weights = config.reward_weights.as_array()
@@ -443,7 +446,7 @@ class BogieBatch:
     # -- stepping ---------------------------------------------------------------
     def _refill_levels(self, i: int) -> None:
         t0 = float(self.steps[i]) * self.config.dt
-        self._levels[i] = self.tracks[i].level(t0 + self._chunk_offsets)
+        self._levels[:, i] = self.tracks[i].level(t0 + self._chunk_offsets)
         self._chunk_pos[i] = 0
 
     def step(self, command: NDArray[np.float64]) -> None:
@@ -457,15 +460,11 @@ class BogieBatch:
     def _step(self, command: NDArray[np.float64]) -> None:
         n, nf, nl = self._n, self._nf, self._nl
         buf = self._buffer
-        np.clip(command, -1.0, 1.0, out=buf[:, n + nf + nl :])
         if self._next_refill <= 0:
             for i in np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]:
                 self._refill_levels(int(i))
             self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
-        if self.num_envs == 1:
-            buf[0, n + nf : n + nf + nl] = self._levels[0, self._chunk_pos[0]]
-        else:
-            buf[:, n + nf : n + nf + nl] = self._levels[self._rows, self._chunk_pos]
+        load_inputs(buf, self._levels, self._chunk_pos, command, n + nf, n + nf + nl)
         # A step of the track inside this control step: that env takes split sub-steps.
         crossing = None
         if self._next_break_time <= (self._max_step + 1) * self.config.dt + 1e-12:
@@ -475,22 +474,34 @@ class BogieBatch:
                 crossing = None
         redone: list[Any] = []
         if self._fast is not None:
+            res = self._res
             if self._fast.ndim == 3:  # randomised parameters: each env its own matrix
-                res = np.matmul(buf[:, None, :], self._fast)[:, 0, :]
+                np.matmul(buf[:, None, :], self._fast, out=res[:, None, :])
             else:
-                res = buf @ self._fast
+                np.matmul(buf, self._fast, out=res)
             self._out = res[:, -self._out.shape[1] :]
-            slow = np.zeros(0, dtype=np.intp)
-            if self.config.bump_stops:  # contact (or NaN: the slow path will raise)
-                slow = self.integrator.touched_rows(res[:, self._ratio_cols])
+            layout = self._single_layout
+            slow = rows_off_fast_path(res, layout[3], layout[4], n + nf)
             if crossing is not None:
                 slow = np.union1d(slow, np.nonzero(crossing)[0])
             if slow.size:
                 redone = self._step_slow(slow, crossing)
-            buf[:, : n + nf] = res[:, : n + nf]
         else:
-            self._out = np.empty_like(self._out)
+            res = self._out = np.empty_like(self._out)
             redone = self._step_slow(self._rows, crossing)
+        # the new states (of the slow rows too: overwritten below), terms and rewards
+        q0 = res.shape[1] - self._out.shape[1] + self.obs_dim
+        finish_step(
+            res,
+            buf,
+            n + nf if self._fast is not None else 0,
+            q0,
+            self._n_q,
+            self._term_matrix,
+            self.weights,
+            self.terms,
+            self._reward,
+        )
         penetration = None
         for rows, new_state, new_filter, depth in redone:
             buf[rows, :n], buf[rows, n : n + nf] = new_state, new_filter
@@ -509,11 +520,9 @@ class BogieBatch:
         self._max_step += 1
         self._chunk_pos += 1
         self._next_refill -= 1
-        q = self._out[:, self.obs_dim : self.obs_dim + self._n_q]
-        self.terms = (q * q) @ self._term_matrix
         if penetration is not None:
             self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
-        self._reward = -(self.terms @ self.weights)
+            self._reward = -(self.terms @ self.weights)
 
     def step_single(
         self, command: NDArray[np.float64]
@@ -538,7 +547,7 @@ class BogieBatch:
         ok, reward, res, obs, terms = linear_step_one(
             buf,
             fast,
-            self._levels[0, self._chunk_pos[0]],
+            self._levels[self._chunk_pos[0], 0],
             command,
             self._single_layout,
             self._term_matrix,
