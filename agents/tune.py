@@ -4,10 +4,10 @@
         [--trials N] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
 
 The objective is the mean episode return over *training* track seeds, the same for
-every trial, so trials compare fairly; held-out evaluation seeds are never used. The
-tracks are those PPO trains on for the case (``env.track`` in
-``agents/hyperparams/ppo.yml``, ``random`` by default), so a baseline and PPO are fitted
-to the same tracks. The default storage is a SQLite file under
+every trial, so trials compare fairly; held-out evaluation seeds are never used. The env
+is the one PPO trains on for the case (``env`` in ``agents/hyperparams/ppo.yml``: its
+tracks, ``random`` by default, and reward weights), so a baseline and PPO are fitted to
+the same tracks and the same cost. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
 finished trials in total. ``--write-gains`` stores the best gains, the objective and the
@@ -19,6 +19,7 @@ another ``--study``) to start afresh.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shlex
 import sys
@@ -51,15 +52,27 @@ LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-po
 
 
 def env_kwargs(
-    controller: str, placement: str, actuator: str, seconds: float, track: str = "mixed"
+    controller: str,
+    placement: str,
+    actuator: str,
+    seconds: float,
+    track: str | None = None,
+    config: Path | None = None,
 ) -> dict[str, Any]:
-    return {
-        "placement": placement,
-        "actuator": actuator,
-        "track": track,
-        "episode_seconds": seconds,
-        "observation": "full" if controller == "lqr" else "sensors",
-    }
+    """The env a baseline is tuned on: the one PPO trains on for the case (``env`` in
+    ``agents/hyperparams/ppo.yml`` or ``config``: tracks, reward weights), with the
+    controller's own observation and ``track`` if given."""
+    env = dict(load_hyperparams(placement, actuator, config).get("env", {}))
+    env.update(
+        placement=placement,
+        actuator=actuator,
+        episode_seconds=seconds,
+        observation="full" if controller == "lqr" else "sensors",
+    )
+    if track is not None:
+        env["track"] = track
+    env.setdefault("track", "mixed")
+    return env
 
 
 def suggest(
@@ -154,6 +167,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         choices=TRACK_KINDS,
         help="training tracks of the objective (default: those PPO trains on, ppo.yml)",
     )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="PPO hyperparameter file whose env to tune on (default agents/hyperparams/ppo.yml)",
+    )
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
     parser.add_argument("--study", default=None, help="study name (default from the case)")
@@ -163,9 +182,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.trials is None:
         # 40 trials left the secondary PID's return 7 % short of 200 trials' (random tracks)
         args.trials = 400 if args.placement == "both" and args.controller == "pid" else 200
-    if args.track is None:
-        env = load_hyperparams(args.placement, args.actuator).get("env", {})
-        args.track = env.get("track", "mixed")
     if args.trials < 1 or args.episodes < 1:
         parser.error("--trials and --episodes must be >= 1")
     return args
@@ -174,14 +190,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
-    study_name = args.study or f"{case}-{args.track}"  # another track: another objective
+    env_kw = env_kwargs(
+        args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
+    )
+    args.track = env_kw["track"]
+    # Another env (tracks, reward weights) is another objective: another study.
+    digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]
+    study_name = args.study or f"{case}-{args.track}-{digest}"
     storage = args.storage
     if storage is None:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)
         storage = f"sqlite:///runs/tune/{study_name}.db"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(storage, study_name)
-    env_kw = env_kwargs(args.controller, args.placement, args.actuator, args.seconds, args.track)
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
     def objective(trial: optuna.Trial) -> float:
@@ -206,6 +227,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "actuator": args.actuator,
         "gains": kw.get("gains", {"weight_scale": kw.get("weight_scale")}),
         "objective": {"mean_return": best.value, "episodes": args.episodes, "track": args.track},
+        "env": env_kw,
         "trials": len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
         "command": "python -m agents.tune " + shlex.join(sys.argv[1:] if argv is None else argv),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),

@@ -253,6 +253,22 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
     PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
 
 
+def test_baselines_are_tuned_on_the_env_ppo_trains_on(tmp_path):
+    from agents.ppo import load_hyperparams
+    from agents.tune import env_kwargs
+
+    ppo_env = load_hyperparams("secondary", "ideal")["env"]
+    env = env_kwargs("pid", "secondary", "ideal", 10.0)
+    assert env["track"] == ppo_env["track"] and env["observation"] == "sensors"
+    assert env_kwargs("lqr", "secondary", "ideal", 10.0)["observation"] == "full"
+    assert env_kwargs("pid", "secondary", "ideal", 10.0, track="step")["track"] == "step"
+    config = tmp_path / "hp.yml"
+    config.write_text("default:\n  env: {track: bump, reward_weights: {effort: 0.002}}\n")
+    env = env_kwargs("skyhook", "both", "lag", 5.0, config=config)
+    assert env["track"] == "bump" and env["reward_weights"] == {"effort": 0.002}
+    assert (env["placement"], env["actuator"], env["episode_seconds"]) == ("both", "lag", 5.0)
+
+
 def test_tune_bad_inputs(tmp_path):
     bad = tune("--controller", "pid", "--placement", "roof", check=False)
     assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
