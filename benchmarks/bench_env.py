@@ -12,7 +12,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * what the machine's BLAS does: GFLOP/s of a 2000 x 2000 matrix product, against the
-  GFLOP/s that 100x the single env's rate would take in the batch's product alone.
+  GFLOP/s that 100x the single env's rate would take in the batch's product alone, and
+  the batch's own (4096, 26) x (26, 63) product on one and on all BLAS threads: the
+  env-steps/s it alone allows.
 
 Run: ``python benchmarks/bench_env.py [--quick]``.
 """
@@ -112,14 +114,23 @@ def main() -> None:
     print(f"  {4096:>6} {free:>14,.0f} {free / single:>9.1f}x   (BLAS threads not limited)")
     big = np.random.default_rng(0).normal(size=(2000, 2000))
     gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9
-    sim = QuarterBogieVectorEnv(num_envs=1).sim
+    sim = QuarterBogieVectorEnv(num_envs=4096).sim
     rows, cols = sim._fast.shape
     needed = 100 * single * 2 * rows * cols / 1e9
     print(
         f"\nBLAS: {gflops:.0f} GFLOP/s on a 2000 x 2000 product (all threads); 100x the single"
         f" env would take {needed:.0f} GFLOP/s in the batch's ({rows} x {cols}) product alone"
     )
-
+    # The batch's own product, (4096, rows) x (rows, cols), as the step runs it.
+    buf, out = np.ones((4096, rows)), np.empty((4096, cols))
+    for label, threads in (("1 BLAS thread", 1), ("all BLAS threads", None)):
+        with core._blas().limit(limits=threads):
+            t = seconds_per_call(lambda: np.matmul(buf, sim._fast, out=out), 200, repeats)
+        print(
+            f"  the batch's product at N = 4096, {label}: {t * 1e6:.0f} us"
+            f" ({2 * rows * cols * 4096 / t / 1e9:.0f} GFLOP/s): alone it caps the batch at"
+            f" {4096 / t:,.0f} env-steps/s = {4096 / t / single:.0f}x the single env"
+        )
 
 if __name__ == "__main__":
     main()

@@ -315,22 +315,27 @@ def load_inputs(buf, levels, chunk_pos, command, lv, u0):
 
 
 @numba.njit(cache=True)
-def rows_off_fast_path(res, r0, nr, n_z):
-    """Batch step, after the product: the rows in stop contact or with a NaN."""
+def finish_fast_rows(res, buf, skip, n_z, r0, nr, q0, nq, term_matrix, weights, terms, reward):
+    """Batch step, after the product, in one pass over ``res``: for each row on the fast
+    path, its new state and filter state into ``buf`` and its reward terms and reward.
+    Returns the other rows, to redo on the slow path: in stop contact, with a NaN, or
+    flagged in ``skip`` (a track step inside this control step); ``buf`` keeps their
+    pre-step state."""
     rows = np.empty(res.shape[0], dtype=np.intp)
     count = 0
     for i in range(res.shape[0]):
-        if _off_fast_path(res, i, r0, nr, n_z):
+        if skip[i] or _off_fast_path(res, i, r0, nr, n_z):
             rows[count] = i
             count += 1
+            continue
+        for k in range(n_z):
+            buf[i, k] = res[i, k]
+        reward[i] = _terms_and_reward(res, i, q0, nq, term_matrix, weights, terms)
     return rows[:count]
 
 
 @numba.njit(cache=True)
-def finish_step(res, buf, n_z, q0, nq, term_matrix, weights, terms, reward):
-    """Batch step, last: the new state and filter state into the buffer, and every
-    env's reward terms and reward (from ``res``, whose slow rows are already redone)."""
-    for i in range(res.shape[0]):
-        for k in range(n_z):
-            buf[i, k] = res[i, k]
+def rewards_of_rows(res, rows, q0, nq, term_matrix, weights, terms, reward):
+    """The reward terms and rewards of ``rows`` (those the slow path redid)."""
+    for i in rows:
         reward[i] = _terms_and_reward(res, i, q0, nq, term_matrix, weights, terms)

@@ -19,7 +19,12 @@ from threadpoolctl import ThreadpoolController
 
 from rail_env.actuators import check_actuator
 from rail_env.comfort import check_weighting
-from rail_env.compiled_rk4 import finish_step, linear_step_one, load_inputs, rows_off_fast_path
+from rail_env.compiled_rk4 import (
+    finish_fast_rows,
+    linear_step_one,
+    load_inputs,
+    rewards_of_rows,
+)
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
 from rail_env.params import BogieParams, SuspensionLimits
@@ -343,6 +348,8 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._comfort_col = obs_start + self.obs_dim  # q[0] = a_w / COMFORT_REF
+        self._q_col = self._comfort_col  # first reward quantity in a result row
+        self._no_crossing = np.zeros(num_envs, dtype=bool)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
 
@@ -473,6 +480,7 @@ class BogieBatch:
             if not crossing.any():
                 crossing = None
         redone: list[Any] = []
+        q0 = self._q_col
         if self._fast is not None:
             res = self._res
             if self._fast.ndim == 3:  # randomised parameters: each env its own matrix
@@ -481,27 +489,28 @@ class BogieBatch:
                 np.matmul(buf, self._fast, out=res)
             self._out = res[:, -self._out.shape[1] :]
             layout = self._single_layout
-            slow = rows_off_fast_path(res, layout[3], layout[4], n + nf)
-            if crossing is not None:
-                slow = np.union1d(slow, np.nonzero(crossing)[0])
-            if slow.size:
-                redone = self._step_slow(slow, crossing)
+            slow = finish_fast_rows(
+                res,
+                buf,
+                self._no_crossing if crossing is None else crossing,
+                n + nf,
+                layout[3],
+                layout[4],
+                q0,
+                self._n_q,
+                self._term_matrix,
+                self.weights,
+                self.terms,
+                self._reward,
+            )
         else:
             res = self._out = np.empty_like(self._out)
-            redone = self._step_slow(self._rows, crossing)
-        # the new states (of the slow rows too: overwritten below), terms and rewards
-        q0 = res.shape[1] - self._out.shape[1] + self.obs_dim
-        finish_step(
-            res,
-            buf,
-            n + nf if self._fast is not None else 0,
-            q0,
-            self._n_q,
-            self._term_matrix,
-            self.weights,
-            self.terms,
-            self._reward,
-        )
+            slow = self._rows
+        if slow.size:
+            redone = self._step_slow(slow, crossing)
+            rewards_of_rows(
+                res, slow, q0, self._n_q, self._term_matrix, self.weights, self.terms, self._reward
+            )
         penetration = None
         for rows, new_state, new_filter, depth in redone:
             buf[rows, :n], buf[rows, n : n + nf] = new_state, new_filter
