@@ -7,7 +7,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
 * a naive implementation of the same bogie env, the way a user might write it without
   this project: SciPy ``solve_ivp`` over each control step;
 * the batched ``QuarterBogieVectorEnv`` in env-steps/s at N = 1, 64, 1024, 4096, and the
-  ratio to the single env;
+  ratio to the single env, on ``mixed`` tracks (the env's default; a third of them
+  steps, whose crossing control step takes the split-sub-step path) and on ``random``
+  ones (what PPO trains on);
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
@@ -68,8 +70,8 @@ def naive_scipy_rate(calls: int, repeats: int) -> float:
     return 1.0 / seconds_per_call(step, calls, repeats)
 
 
-def batched_rate(n: int, repeats: int, **kwargs: object) -> float:
-    envs = QuarterBogieVectorEnv(num_envs=n, track="mixed", **kwargs)
+def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: object) -> float:
+    envs = QuarterBogieVectorEnv(num_envs=n, track=track, **kwargs)
     envs.reset(seed=0)
     actions = np.zeros((n, envs.single_action_space.shape[0]))
     calls = max(3, min(300, 200_000 // n))
@@ -85,6 +87,7 @@ def main() -> None:
     repeats = 3 if args.quick else 7
     pendulum = single_env_rate("Pendulum-v1", 5000, repeats)
     single = single_env_rate("QuarterBogie-v0", 5000, repeats, track="mixed")
+    single_random = single_env_rate("QuarterBogie-v0", 5000, repeats, track="random")
     single_hyd = single_env_rate(
         "QuarterBogie-v0", 100, repeats, track="mixed", actuator="hydraulic"
     )
@@ -92,19 +95,27 @@ def main() -> None:
     rows = [
         ("Pendulum-v1", pendulum),
         ("QuarterBogie-v0, ideal actuator", single),
+        ("QuarterBogie-v0, ideal, random tracks", single_random),
         ("QuarterBogie-v0, hydraulic actuator", single_hyd),
         ("naive SciPy solve_ivp bogie step", naive),
     ]
     print("single env through gym.make (steps/s, median)")
     for label, rate in rows:
         print(f"  {label:<38}{rate:>12,.0f}   {rate / pendulum:.3f}x Pendulum")
-    print("\nbatched QuarterBogieVectorEnv (env-steps/s, median)")
-    print(f"  {'N':>6} {'ideal':>14} {'vs single':>10} {'hydraulic':>14} {'vs single':>10}")
+    print("\nbatched QuarterBogieVectorEnv (env-steps/s, median; ratios to the single env")
+    print("on the same tracks and actuator)")
+    print(
+        f"  {'N':>6} {'ideal, mixed':>14} {'vs single':>10} {'ideal, random':>14} {'vs single':>10}"
+        f" {'hydraulic':>12} {'vs single':>10}"
+    )
     for n in (1, 64, 1024, 4096):
         ideal = batched_rate(n, repeats)
+        rand = batched_rate(n, repeats, track="random")
         hyd = batched_rate(n, max(1, repeats // 2), actuator="hydraulic")
-        ratio, ratio_hyd = ideal / single, hyd / single_hyd
-        print(f"  {n:>6} {ideal:>14,.0f} {ratio:>9.1f}x {hyd:>14,.0f} {ratio_hyd:>9.1f}x")
+        print(
+            f"  {n:>6} {ideal:>14,.0f} {ideal / single:>9.1f}x {rand:>14,.0f}"
+            f" {rand / single_random:>9.1f}x {hyd:>12,.0f} {hyd / single_hyd:>9.1f}x"
+        )
     limit = core.SINGLE_THREAD_BLAS_FROM
     core.SINGLE_THREAD_BLAS_FROM = 1 << 62
     try:
@@ -131,6 +142,7 @@ def main() -> None:
             f" ({2 * rows * cols * 4096 / t / 1e9:.0f} GFLOP/s): alone it caps the batch at"
             f" {4096 / t:,.0f} env-steps/s = {4096 / t / single:.0f}x the single env"
         )
+
 
 if __name__ == "__main__":
     main()

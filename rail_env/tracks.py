@@ -317,17 +317,21 @@ class ProfileTrack:
         return flat.reshape(t.shape)
 
 
+@numba.njit(cache=True, inline="always")
+def _profile_level(levels, x0, dx, speed, t):
+    """Level of a profile on the grid ``x0 + k dx`` at ``x = speed t``, linear in
+    between, holding the end values beyond the grid."""
+    pos = min(max((speed * t - x0) / dx, 0.0), levels.size - 1.0)
+    i = min(int(pos), levels.size - 2)
+    frac = pos - i
+    return levels[i] * (1.0 - frac) + levels[i + 1] * frac
+
+
 @numba.njit(cache=True)
-def _uniform_interp(levels, x0, dx, speed, t):  # the envs refill their samples with this
-    """Linear interpolation of ``levels`` on the grid ``x0 + k dx`` at ``x = speed t``,
-    holding the end values beyond the grid."""
-    last = levels.size - 1.0
+def _uniform_interp(levels, x0, dx, speed, t):
     out = np.empty(t.size)
     for k in range(t.size):
-        pos = min(max((speed * t[k] - x0) / dx, 0.0), last)
-        i = min(int(pos), levels.size - 2)
-        frac = pos - i
-        out[k] = levels[i] * (1.0 - frac) + levels[i + 1] * frac
+        out[k] = _profile_level(levels, x0, dx, speed, t[k])
     return out
 
 
@@ -371,6 +375,62 @@ class RandomTrack(ProfileTrack):
         # Start from the level track: the profile is shifted to start at zero.
         super().__init__(x, z - z[0], speed, name=spectrum)
         self.spectrum = spectrum
+
+
+# -- many tracks sampled in one compiled call (the envs' refill of track samples) ------
+GENERIC, STEP, BUMP, UNIFORM_PROFILE = 0, 1, 2, 3  # sampling kinds
+_NO_PROFILE = np.zeros(2)
+
+
+def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
+    """How :func:`sample_tracks` samples ``track``: ``(kind, parameters (4,), profile)``.
+
+    Steps, bumps and profiles on a uniform grid (random tracks) have a compiled kind;
+    any other track (a non-uniform measured profile, a user's class) is ``GENERIC``
+    and is sampled through its own ``level``.
+    """
+    params = np.zeros(4)
+    if type(track) is StepTrack:
+        params[:2] = track.step_time, track.amplitude
+        return STEP, params, _NO_PROFILE
+    if type(track) is BumpTrack:
+        params[:] = track.height, track.length, track.speed, track.start
+        return BUMP, params, _NO_PROFILE
+    uniform = getattr(track, "_uniform", False)
+    if isinstance(track, ProfileTrack) and type(track).level is ProfileTrack.level and uniform:
+        params[:3] = track.distance[0], track.distance[1] - track.distance[0], track.speed
+        return UNIFORM_PROFILE, params, np.ascontiguousarray(track.levels)
+    return GENERIC, params, _NO_PROFILE
+
+
+@numba.njit(cache=True)
+def sample_tracks(out, rows, t0, offsets, kinds, params, profiles):
+    """``out[s, i, k]`` = level of track ``i = rows[r]`` at ``t0[r] + offsets[s, k]``, m.
+
+    Track ``i`` is described by ``kinds[i]``, ``params[i]`` and ``profiles[i]`` (from
+    :func:`sampling_code`; GENERIC rows are left as they are). The same arithmetic as the
+    classes' ``level``.
+    """
+    n_s, n_k = offsets.shape
+    for r in range(rows.size):
+        i = rows[r]
+        kind, p = kinds[i], params[i]
+        profile = profiles[i]
+        if kind == GENERIC:
+            continue
+        for s in range(n_s):
+            for k in range(n_k):
+                t = t0[r] + offsets[s, k]
+                if kind == STEP:
+                    value = p[1] if t >= p[0] else 0.0
+                elif kind == BUMP:
+                    x = p[2] * t - p[3]
+                    value = 0.0
+                    if x >= 0.0 and x <= p[1]:
+                        value = 0.5 * p[0] * (1.0 - np.cos(2.0 * np.pi * x / p[1]))
+                else:
+                    value = _profile_level(profile, p[0], p[1], p[2], t)
+                out[s, i, k] = value
 
 
 def _finite(name: str, value: float) -> None:

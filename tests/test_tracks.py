@@ -1,5 +1,6 @@
 import itertools
 
+import numba
 import numpy as np
 import pytest
 from scipy import signal
@@ -143,3 +144,31 @@ def test_bad_track_inputs():
         StepTrack(0.01, -1.0)
     with pytest.raises(ValueError, match="amplitude must be a finite"):
         StepTrack(float("nan"))
+
+
+def test_compiled_sampling_of_many_tracks_equals_their_level():
+    """The envs' refill (one compiled call for steps, bumps, uniform profiles) against
+    each track's own ``level``; a non-uniform profile is left to its ``level``."""
+    from rail_env.tracks import GENERIC, sample_tracks, sampling_code
+
+    rng = np.random.default_rng(3)
+    tracks = [
+        StepTrack(0.01, 0.02),  # sampled exactly at the step too
+        StepTrack(-0.03, 0.5),
+        BumpTrack(0.02, 3.0, 25.0, 1.0),
+        RandomTrack("fra4", 30.0, 2.0, rng),
+        ProfileTrack([0.0, 1.0, 2.0, 10.0], [0.0, 0.01, -0.01, 0.02], 20.0),  # not uniform
+    ]
+    codes = [sampling_code(t) for t in tracks]
+    assert [c[0] for c in codes][-1] == GENERIC
+    offsets = np.arange(6)[:, None] * 0.01 + np.linspace(0, 0.01, 11)[None, :]
+    t0 = np.array([0.0, 0.45, 0.02, 0.37, 0.1])
+    out = np.full((6, len(tracks), 11), np.nan)
+    rows = np.arange(len(tracks))
+    kinds = np.array([c[0] for c in codes])
+    params = np.array([c[1] for c in codes])
+    sample_tracks(out, rows, t0, offsets, kinds, params, numba.typed.List([c[2] for c in codes]))
+    for i, track in enumerate(tracks[:-1]):
+        np.testing.assert_allclose(out[:, i], track.level(t0[i] + offsets), rtol=0, atol=1e-15)
+    assert np.isnan(out[:, -1]).all()
+    assert out[1, 0, 9] == 0.0 and out[2, 0, 0] == 0.01  # t = 0.019 before, 0.02 on the step

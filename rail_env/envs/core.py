@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
@@ -38,6 +39,7 @@ from rail_env.reward import (
 )
 from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
+from rail_env.tracks import GENERIC, sample_tracks, sampling_code
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 
@@ -318,6 +320,10 @@ class BogieBatch:
             + self.integrator.sample_offsets[None, :]
         )
         self._chunk_pos = np.full(num_envs, LEVEL_CHUNK_STEPS)
+        # How each env's track is sampled in the compiled refill (rail_env.tracks).
+        self._track_kinds = np.zeros(num_envs, dtype=np.int64)
+        self._track_params = np.zeros((num_envs, 4))
+        self._profiles = numba.typed.List([np.zeros(2) for _ in range(num_envs)])
         self._rows = np.arange(num_envs)
         self._out = np.zeros((num_envs, out.shape[0]))
         if self._fast is not None:  # the product's result, reused; _out is a view of it
@@ -430,6 +436,8 @@ class BogieBatch:
         else:
             track, scenario = make_track(kind, track_options, rng, duration)
         self.tracks[i], self.scenarios[i] = track, scenario
+        kind, self._track_params[i], self._profiles[i] = sampling_code(track)
+        self._track_kinds[i] = kind
         self.next_break[i] = min(track.breakpoints, default=np.inf)
         self._next_break_time = float(self.next_break.min())
         self._buffer[i] = 0.0
@@ -451,10 +459,23 @@ class BogieBatch:
         }
 
     # -- stepping ---------------------------------------------------------------
-    def _refill_levels(self, i: int) -> None:
-        t0 = float(self.steps[i]) * self.config.dt
-        self._levels[:, i] = self.tracks[i].level(t0 + self._chunk_offsets)
-        self._chunk_pos[i] = 0
+    def _refill_levels(self) -> None:
+        """New track samples for the envs that used up their chunk: compiled for the
+        tracks :func:`~rail_env.tracks.sample_tracks` knows, ``level`` for others."""
+        rows = np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]
+        t0 = self.steps[rows] * self.config.dt
+        sample_tracks(
+            self._levels,
+            rows,
+            t0,
+            self._chunk_offsets,
+            self._track_kinds,
+            self._track_params,
+            self._profiles,
+        )
+        for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
+            self._levels[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + self._chunk_offsets)
+        self._chunk_pos[rows] = 0
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
@@ -468,8 +489,7 @@ class BogieBatch:
         n, nf, nl = self._n, self._nf, self._nl
         buf = self._buffer
         if self._next_refill <= 0:
-            for i in np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]:
-                self._refill_levels(int(i))
+            self._refill_levels()
             self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
         load_inputs(buf, self._levels, self._chunk_pos, command, n + nf, n + nf + nl)
         # A step of the track inside this control step: that env takes split sub-steps.
