@@ -232,10 +232,23 @@ def run_pieces(
     return z, w, y, ratios
 
 
+@numba.njit(cache=True)
+def _regular_pieces(levels, h):
+    """One piece per sub-step of length ``h`` from the stage levels (N, 2 S + 1)."""
+    rows, substeps = levels.shape[0], (levels.shape[1] - 1) // 2
+    lengths = np.full((rows, substeps, 1), h)
+    l0, lm, l1 = np.empty_like(lengths), np.empty_like(lengths), np.empty_like(lengths)
+    for i in range(rows):
+        for j in range(substeps):
+            l0[i, j, 0] = levels[i, 2 * j]
+            lm[i, j, 0] = levels[i, 2 * j + 1]
+            l1[i, j, 0] = levels[i, 2 * j + 2]
+    return lengths, l0, lm, l1
+
+
 def regular_pieces(levels: NDArray, h: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """The pieces of regular sub-steps of length ``h`` from the stage levels (N, 2 S + 1)."""
-    l0, lm, l1 = levels[:, 0:-1:2, None], levels[:, 1::2, None], levels[:, 2::2, None]
-    return np.full(l0.shape, float(h)), l0, lm, l1
+    return _regular_pieces(np.ascontiguousarray(levels, dtype=np.float64), float(h))
 
 
 @numba.njit(cache=True, inline="always")  # called per row: a call would cost more
