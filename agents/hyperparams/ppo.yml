@@ -2,13 +2,15 @@
 # `default` applies to every case; a placement key, then "<placement>-<actuator>",
 # override it. Keys are PPO's keyword arguments, plus n_envs, n_timesteps, normalize
 # and env (QuarterBogie-v0 keyword arguments).
-# Chosen on the secondary placement (3 seeds, held-out random tracks): 2 M steps with
-# 16 k-step rollouts and lr 1e-4 gave a_w 18 % ± 9 below the tuned PID; 400 k steps with
-# 4 k-step rollouts and lr 3e-4 gave 4 % ± 18. Training on random tracks (FRA 4 at
-# 30 m/s) instead of `mixed` gave 21.5 % ± 1 and an episode cost below the PID's
-# (171 vs 193; mixed: 209 ± 42), with no worse steps and bumps (seed 0). Tried on
-# seed 0 and not kept: gSDE, log_std_init -2 and -0.5, gamma 0.98 (a_w 0.168, 0.142,
-# 0.124, 0.086 against 0.086). A default run takes ~2.5 min on 2 cores.
+# Chosen on the secondary placement (3 seeds, held-out random tracks), against the PID
+# as it was then tuned (mixed tracks, 40 trials): 2 M steps with 16 k-step rollouts and
+# lr 1e-4 gave a_w 18 % ± 9 below it; 400 k steps with 4 k-step rollouts and lr 3e-4
+# gave 4 % ± 18. Training on random tracks (FRA 4 at 30 m/s) instead of `mixed` gave
+# 21.5 % ± 1 and an episode cost below the PID's (171 vs 193; mixed: 209 ± 42), with
+# no worse steps and bumps (seed 0). Against the PID tuned on these same random tracks
+# (as now): 18.9 % ± 1. Tried on seed 0 and not kept: gSDE, log_std_init -2 and -0.5,
+# gamma 0.98 (a_w 0.168, 0.142, 0.124, 0.086 against 0.086); effort weight 0.002
+# (0.078, but +12.8 % on the PID tuned for it). A default run takes ~2.5 min on 2 cores.
 default:
   n_timesteps: 2000000
   n_envs: 16
