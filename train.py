@@ -35,6 +35,7 @@ from agents.ppo import (
     load_hyperparams,
     make_vec_env,
     read_config,
+    resolve_schedules,
     save_model_and_stats,
     write_text_atomic,
 )
@@ -163,7 +164,7 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    hp = copy.deepcopy(config["hyperparams"])
+    hp = resolve_schedules(copy.deepcopy(config["hyperparams"]))
     normalize = hp.pop("normalize", None)
     venv = VecMonitor(
         step_timer(make_vec_env(config["env"], config["n_envs"], config["seed"])),

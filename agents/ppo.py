@@ -47,6 +47,43 @@ PPO_KEYS = {
     "policy_kwargs",
 }
 RUN_KEYS = {"n_timesteps", "n_envs", "normalize", "env"}
+SCHEDULED_KEYS = ("learning_rate", "clip_range")  # may be "lin_<start>", as in the Zoo
+
+
+def linear_schedule(start: float) -> Any:
+    """SB3 schedule falling linearly from ``start`` to 0 over the training run.
+
+    Examples
+    --------
+    >>> from agents.ppo import linear_schedule
+    >>> schedule = linear_schedule(3e-4)
+    >>> schedule(1.0), schedule(0.5)
+    (0.0003, 0.00015)
+    """
+
+    def schedule(progress_remaining: float) -> float:
+        return progress_remaining * start
+
+    return schedule
+
+
+def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """``hyperparams`` with ``"lin_<start>"`` values of :data:`SCHEDULED_KEYS` made
+    schedules; ValueError naming a malformed one."""
+    out = dict(hyperparams)
+    for key in SCHEDULED_KEYS:
+        value = out.get(key)
+        if isinstance(value, str):
+            try:
+                if not value.startswith("lin_"):
+                    raise ValueError
+                start = float(value[4:])
+            except ValueError:
+                raise ValueError(
+                    f"{key} must be a number or 'lin_<start>' (linear decay to 0), got {value!r}"
+                ) from None
+            out[key] = linear_schedule(start)
+    return out
 
 
 def load_hyperparams(placement: str, actuator: str, path: str | Path | None = None) -> dict:
@@ -74,6 +111,7 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
                 resolved["env"] = {**resolved.get("env", {}), **value}
             else:
                 resolved[name] = value
+    resolve_schedules(resolved)  # a malformed schedule fails here, before any training
     unknown = sorted(set(resolved) - PPO_KEYS - RUN_KEYS)
     if unknown:
         raise ValueError(

@@ -276,6 +276,27 @@ def test_hyperparams_resolve_per_case(tmp_path):
         load_hyperparams("secondary", "ideal", bad)
 
 
+def test_linear_schedule_decays_the_learning_rate(tmp_path, short_config):
+    config = yaml.safe_load(short_config.read_text())
+    config["default"]["learning_rate"] = "lin_1e-3"
+    path = tmp_path / "lin.yml"
+    path.write_text(yaml.safe_dump(config))
+    run = train.main(
+        ["--placement", "secondary", "--out", str(tmp_path / "run"), "--config", str(path), *TINY]
+    )
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / "model.zip")
+    assert model.lr_schedule(1.0) == pytest.approx(1e-3)
+    assert model.lr_schedule(0.25) == pytest.approx(2.5e-4)
+    # SB3 sets the rate after each rollout: the last update ran at the schedule's end
+    assert model.policy.optimizer.param_groups[0]["lr"] == 0.0
+    config["default"]["learning_rate"] = "fast"
+    path.write_text(yaml.safe_dump(config))
+    with pytest.raises(ValueError, match=r"learning_rate must be a number or 'lin_<start>'"):
+        load_hyperparams("secondary", "ideal", path)
+
+
 def test_a_trained_run_is_never_overwritten(tmp_path, short_config, monkeypatch):
     monkeypatch.chdir(tmp_path)
     args = ["--placement", "secondary", "--config", str(short_config), *TINY]
