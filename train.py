@@ -91,6 +91,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: every core). Give each of several trainings run at "
+        "once its share (e.g. 1 on 2 cores): oversubscribed, they run many times slower",
+    )
+    parser.add_argument(
         "--eval-episodes", type=int, default=8, help="validation episodes per evaluation"
     )
     parser.add_argument("--evaluations", type=int, default=10, help="evaluations over the run")
@@ -98,7 +105,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.resume is None and args.placement is None:
         parser.error("--placement is required (or --resume RUN_DIR)")
-    for name in ("timesteps", "n_envs", "eval_episodes", "evaluations"):
+    for name in ("timesteps", "n_envs", "eval_episodes", "evaluations", "threads"):
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -344,7 +351,7 @@ def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     import torch
 
-    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     if args.resume is not None:
         run_dir = args.resume

@@ -264,6 +264,8 @@ def test_cli_help_and_bad_arguments():
     bad_track = run_cli("--placement", "secondary", "--track", "cobbles")
     assert bad_track.returncode == 2 and "unknown track 'cobbles'" in bad_track.stderr
     assert "Traceback" not in bad_track.stderr
+    no_threads = run_cli("--placement", "secondary", "--threads", "0")
+    assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
 
 
 def test_hyperparams_resolve_per_case(tmp_path):
