@@ -9,8 +9,9 @@ linear map of (state, filter state, the ``2 substeps + 1`` track levels, command
 :class:`RK4Integrator` builds that map once, by running the very same sub-step code on
 unit vectors, and then advances N systems with one matrix product: the result is
 RK4's to rounding, whatever the number of sub-steps. The hydraulic actuator and
-bump-stop contact are nonlinear: those steps run the same scheme stage by stage, as a
-compiled loop (:mod:`rail_env.compiled_rk4`).
+bump-stop contact are nonlinear: those steps, and the split sub-steps of a track step
+(below), run the same scheme stage by stage, as a compiled loop
+(:mod:`rail_env.compiled_rk4`).
 
 Sub-step. By default ``substeps`` is derived from the fastest eigenvalue so that
 ``|lambda| h <= 0.07`` (error about 1e-6 of a unit step for the bogie); a user value

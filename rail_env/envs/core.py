@@ -354,7 +354,6 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._comfort_col = obs_start + self.obs_dim  # q[0] = a_w / COMFORT_REF
-        self._q_col = self._comfort_col  # first reward quantity in a result row
         self._no_crossing = np.zeros(num_envs, dtype=bool)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
@@ -500,7 +499,7 @@ class BogieBatch:
             if not crossing.any():
                 crossing = None
         redone: list[Any] = []
-        q0 = self._q_col
+        q0 = self._comfort_col  # the reward quantities q start with q[0] = a_w / a_ref
         if self._fast is not None:
             res = self._res
             if self._fast.ndim == 3:  # randomised parameters: each env its own matrix
