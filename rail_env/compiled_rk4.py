@@ -17,6 +17,7 @@ Numba compiles on first use and caches the machine code beside this file.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -189,30 +190,15 @@ def rk4_control_step(
     return y, ratios
 
 
-def run_pieces(
+def _system_args(
     terms: NonlinearTerms,
     filter_matrices: tuple[NDArray, NDArray, NDArray, float],
     checks: NDArray[np.int64],
-    z: NDArray,
-    w: NDArray,
-    cmd: NDArray,
-    pieces: tuple[NDArray, NDArray, NDArray, NDArray],
     stops: bool,
-) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """One control step of N systems over ``pieces = (lengths, l0, lm, l1)``, each
-    ``(N, substeps, pieces per sub-step)``; returns new ``(z, w, y, stroke ratios)``."""
+) -> tuple[Any, ...]:
+    """The arguments of :func:`rk4_control_step` after the pieces."""
     fa, fb, fc, fd = filter_matrices
-    z = np.array(z, dtype=np.float64, order="C")
-    w = np.array(w, dtype=np.float64, order="C")
-    lengths, l0, lm, l1 = (np.ascontiguousarray(p, dtype=np.float64) for p in pieces)
-    y, ratios = rk4_control_step(
-        z,
-        w,
-        np.ascontiguousarray(cmd, dtype=np.float64),
-        lengths,
-        l0,
-        lm,
-        l1,
+    return (
         terms.state_matrix,
         terms.track_vector,
         terms.command_matrix,
@@ -229,6 +215,48 @@ def run_pieces(
         checks,
         COACH_ACCEL_ROW,
     )
+
+
+def run_pieces(
+    terms: NonlinearTerms,
+    filter_matrices: tuple[NDArray, NDArray, NDArray, float],
+    checks: NDArray[np.int64],
+    z: NDArray,
+    w: NDArray,
+    cmd: NDArray,
+    pieces: tuple[NDArray, NDArray, NDArray, NDArray],
+    stops: bool,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """One control step of N systems over ``pieces = (lengths, l0, lm, l1)``, each
+    ``(N, substeps, pieces per sub-step)``; returns new ``(z, w, y, stroke ratios)``."""
+    z = np.array(z, dtype=np.float64, order="C")
+    w = np.array(w, dtype=np.float64, order="C")
+    pieces = tuple(np.ascontiguousarray(p, dtype=np.float64) for p in pieces)
+    cmd = np.ascontiguousarray(cmd, dtype=np.float64)
+    args = _system_args(terms, filter_matrices, checks, stops)
+    y, ratios = rk4_control_step(z, w, cmd, *pieces, *args)
+    return z, w, y, ratios
+
+
+def run_regular(
+    terms: NonlinearTerms,
+    filter_matrices: tuple[NDArray, NDArray, NDArray, float],
+    checks: NDArray[np.int64],
+    h: float,
+    z: NDArray,
+    w: NDArray,
+    cmd: NDArray,
+    levels: NDArray,
+    stops: bool,
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """:func:`run_pieces` over regular sub-steps of length ``h``, the track at the stage
+    times ``levels`` (N, 2 S + 1): the pieces are made in the compiled call."""
+    z = np.array(z, dtype=np.float64, order="C")
+    w = np.array(w, dtype=np.float64, order="C")
+    levels = np.ascontiguousarray(levels, dtype=np.float64)
+    cmd = np.ascontiguousarray(cmd, dtype=np.float64)
+    args = _system_args(terms, filter_matrices, checks, stops)
+    y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), *args)
     return z, w, y, ratios
 
 
@@ -246,9 +274,10 @@ def _regular_pieces(levels, h):
     return lengths, l0, lm, l1
 
 
-def regular_pieces(levels: NDArray, h: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """The pieces of regular sub-steps of length ``h`` from the stage levels (N, 2 S + 1)."""
-    return _regular_pieces(np.ascontiguousarray(levels, dtype=np.float64), float(h))
+@numba.njit(cache=True)
+def _rk4_regular_step(z, w, cmd, levels, h, *args):
+    lengths, l0, lm, l1 = _regular_pieces(levels, h)
+    return rk4_control_step(z, w, cmd, lengths, l0, lm, l1, *args)
 
 
 @numba.njit(cache=True, inline="always")  # called per row: a call would cost more

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.comfort import WeightingFilter
-from rail_env.compiled_rk4 import NonlinearTerms, regular_pieces, run_pieces
+from rail_env.compiled_rk4 import NonlinearTerms, run_pieces, run_regular
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
@@ -350,7 +350,18 @@ class RK4Integrator:
         self, z: NDArray, w: NDArray, cmd: NDArray, levels: NDArray, stops: bool
     ) -> StepResult:
         """:meth:`_run` over regular sub-steps, compiled (rail_env.compiled_rk4)."""
-        return self._run_compiled_pieces(z, w, cmd, regular_pieces(levels, self.h), stops)
+        z, w, y, ratios = run_regular(
+            self._terms,
+            self.filter_matrices,
+            self._check_flags,
+            self.h,
+            z,
+            w,
+            cmd,
+            levels,
+            stops and self.system.bump_stops,
+        )
+        return StepResult(z, w, y, ratios)
 
     def _run_compiled_pieces(
         self,
