@@ -1,10 +1,11 @@
 """Train PPO with the default budget for several seeds and compare it with the baselines.
 
     python benchmarks/ppo_vs_baselines.py --placements secondary primary both --seeds 0 1 2
-        [--actuator ideal] [--episodes 16] [--skip-training]
+        [--actuator ideal] [--episodes 16] [--jobs 2] [--skip-training]
 
 For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
-run folder ``runs/ppo-P-A-sS``), then every policy on the same held-out random tracks
+run folder ``runs/ppo-P-A-sS``; ``--jobs`` trainings at a time, each on its share of
+the cores), then every policy on the same held-out random tracks
 (FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints, per placement,
 the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean and 95 %
 interval over the training seeds), the tuned PID, skyhook and LQR, PPO's improvement over
@@ -16,26 +17,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # train.py lives at the root
-
 import gymnasium as gym
 import numpy as np
 import yaml
 
 import rail_env  # noqa: F401
-import train
 from agents import make_controller
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent
 from agents.rollout import run_episodes
 from rail_env.metrics import mean_ci95
 from rail_env.scenarios import eval_seeds
+
+ROOT = Path(__file__).resolve().parent.parent  # where train.py lives
 
 
 def random_tracks(episodes: int) -> tuple[list[int], list[dict[str, Any]]]:
@@ -56,35 +58,64 @@ def summarise(policy: Any, env_kwargs: dict[str, Any], episodes: int) -> dict[st
     }
 
 
+def train_runs(
+    cases: list[tuple[str, int, Path]], actuator: str, jobs: int, timesteps: int | None = None
+) -> None:
+    """``python train.py`` for each ``(placement, seed, run folder)``, ``jobs`` at a time,
+    each with ``--threads`` its share of the cores (oversubscribed torch threads made two
+    side-by-side runs ~25x slower here)."""
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    pending, running = list(cases), []
+    while pending or running:
+        while pending and len(running) < jobs:
+            placement, seed, run = pending.pop(0)
+            command = [
+                sys.executable,
+                str(ROOT / "train.py"),
+                *("--placement", placement, "--actuator", actuator, "--seed", str(seed)),
+                *("--out", str(run), "--threads", str(threads), "--no-progress"),
+                *(("--timesteps", str(timesteps)) if timesteps else ()),
+            ]
+            running.append((subprocess.Popen(command), run))
+        time.sleep(0.5)
+        for proc, run in list(running):
+            if proc.poll() is not None:
+                running.remove((proc, run))
+                if proc.returncode != 0:
+                    for other, _ in running:
+                        other.terminate()
+                    raise SystemExit(f"training {run} failed (exit code {proc.returncode})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--placements", nargs="+", default=["secondary", "primary", "both"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--actuator", default="ideal")
     parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="trainings at a time (2 on 2 cores: ~2x faster)"
+    )
+    parser.add_argument(
+        "--timesteps", type=int, default=None, help="training budget (default: the file's)"
+    )
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
     warnings.simplefilter("ignore", UserWarning)
     report: dict[str, Any] = {}
+
+    def run_dir(placement: str, seed: int) -> Path:
+        return Path("runs") / f"ppo-{placement}-{args.actuator}-s{seed}"
+
+    if not args.skip_training:
+        cases = [(p, s, run_dir(p, s)) for p in args.placements for s in args.seeds]
+        train_runs(cases, args.actuator, args.jobs, args.timesteps)
     for placement in args.placements:
-        base = {"placement": placement, "actuator": args.actuator}
         rows: dict[str, Any] = {"ppo": []}
         for seed in args.seeds:
-            run = Path("runs") / f"ppo-{placement}-{args.actuator}-s{seed}"
-            if not args.skip_training:
-                train.main(
-                    [
-                        "--placement",
-                        placement,
-                        "--actuator",
-                        args.actuator,
-                        "--seed",
-                        str(seed),
-                        "--out",
-                        str(run),
-                        "--no-progress",
-                    ]
-                )
+            run = run_dir(placement, seed)
             agent = PPOAgent.load(run)
             kw = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
             result = summarise(agent, kw, args.episodes)
@@ -92,6 +123,8 @@ def main() -> None:
             if timing_file.is_file():
                 result.update(yaml.safe_load(timing_file.read_text()))
             rows["ppo"].append(result)
+        # the baselines on the runs' env (reward weights too), with their own observation
+        base = {k: v for k, v in kw.items() if k != "observation"}
         for name in ("passive", "pid", "skyhook", "lqr"):
             kw = {**base, "observation": "full" if name == "lqr" else "sensors"}
             rows[name] = summarise(
