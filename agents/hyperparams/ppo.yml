@@ -11,8 +11,9 @@
 # (as now): 18.9 % ± 1. Tried on seed 0 and not kept: gSDE, log_std_init -2 and -0.5,
 # gamma 0.98 (a_w 0.168, 0.142, 0.124, 0.086 against 0.086); effort weight 0.002
 # (0.078, but +12.8 % on the PID tuned for it); learning_rate lin_3e-4 (0.083; primary
-# 0.095 against 0.089); n_steps 2048 (primary 0.0895). A default run takes ~2.5 min on
-# 2 cores.
+# 0.095 against 0.089); n_steps 2048 (primary 0.0895); random tracks of mixed's spectra
+# and speeds (0.086, cost 242 against 176; the PID tuned on them: 0.109, cost 254).
+# A default run takes ~2.5 min on 2 cores.
 default:
   n_timesteps: 2000000
   n_envs: 16
