@@ -4,8 +4,8 @@
         [--actuator ideal] [--episodes 16] [--jobs 2] [--skip-training]
 
 For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
-run folder ``runs/ppo-P-A-sS``; ``--jobs`` trainings at a time, each on its share of
-the cores), then every policy on the same held-out random tracks
+run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` trainings
+at a time, each on its share of the cores), then every policy on the same held-out random tracks
 (FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints, per placement,
 the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean and 95 %
 interval over the training seeds), the tuned PID, skyhook and LQR, PPO's improvement over
@@ -111,6 +111,10 @@ def main() -> None:
 
     if not args.skip_training:
         cases = [(p, s, run_dir(p, s)) for p in args.placements for s in args.seeds]
+        for _, _, run in cases:
+            if (run / "model.zip").exists():
+                print(f"reusing the finished run {run} (delete it to train it again)")
+        cases = [c for c in cases if not (c[2] / "model.zip").exists()]
         train_runs(cases, args.actuator, args.jobs, args.timesteps)
     for placement in args.placements:
         rows: dict[str, Any] = {"ppo": []}
