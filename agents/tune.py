@@ -1,7 +1,8 @@
 """Tune the gains of a classical controller on the env's own return, with Optuna.
 
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
-        [--trials N] [--episodes 8] [--storage URL] [--study NAME] [--write-gains]
+        [--trials N] [--episodes 8] [--track KIND] [--config FILE] [--storage URL]
+        [--study NAME] [--write-gains]
 
 The objective is the mean episode return over *training* track seeds, the same for
 every trial, so trials compare fairly; held-out evaluation seeds are never used. The env
