@@ -128,9 +128,16 @@ def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
     return cls(config, layout, **kw)
 
 
-def open_study(storage: str, study: str, attempts: int = 5) -> optuna.Study:
+def open_study(
+    storage: str, study: str, startup_trials: int = 10, attempts: int = 5
+) -> optuna.Study:
     """Create or join the study; workers starting together may race to create the
-    schema of a fresh database, so a failed attempt is retried before giving up."""
+    schema of a fresh database, so a failed attempt is retried before giving up.
+
+    The sampler is multivariate TPE after ``startup_trials`` random ones: the PID's
+    gains interact (two separate optima on the secondary placement, a return of -193
+    and -262 on random tracks), and independent TPE with 10 random trials locked onto
+    the worse one in one of three 200-trial studies."""
     for attempt in range(attempts):
         try:
             return optuna.create_study(
@@ -138,7 +145,9 @@ def open_study(storage: str, study: str, attempts: int = 5) -> optuna.Study:
                 study_name=study,
                 direction="maximize",
                 load_if_exists=True,
-                sampler=optuna.samplers.TPESampler(seed=None),
+                sampler=optuna.samplers.TPESampler(
+                    n_startup_trials=startup_trials, multivariate=True, seed=None
+                ),
             )
         except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
             if attempt == attempts - 1:
@@ -203,7 +212,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)
         storage = f"sqlite:///runs/tune/{study_name}.db"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = open_study(storage, study_name)
+    study = open_study(storage, study_name, startup_trials=max(10, args.trials // 4))
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
     def objective(trial: optuna.Trial) -> float:
