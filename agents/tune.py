@@ -11,7 +11,8 @@ tracks, ``random`` by default, and reward weights), so a baseline and PPO are fi
 the same tracks and the same cost. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
-finished trials in total. ``--write-gains`` stores the best gains, the objective and the
+finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE)
+and keeps the best. ``--write-gains`` stores the best gains, the objective and the
 command that made them in ``agents/gains/``, where the controllers load them by default.
 A study of the same name continues where it stopped: delete its database (or name
 another ``--study``) to start afresh.
@@ -50,6 +51,10 @@ PID_RANGES = {"kp": (1.0, 1e5), "ki": (1e2, 2e6), "kd": (0.1, 1e4)}
 SKYHOOK_RANGE = (1e3, 2e6)  # N s/m
 FORCE_LOOP_RANGE = (0.3, 30.0)  # hydraulic inner force loop
 LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
+# One study per sampler, the best of them kept: the objective has separate optima (the
+# secondary PID: returns -193 and -262 on random tracks; the primary hydraulic one: -248
+# and -574), and each sampler alone locked onto a worse one in some of the 27 cases.
+SAMPLERS = ("tpe", "mvtpe")
 
 
 def env_kwargs(
@@ -128,16 +133,21 @@ def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
     return cls(config, layout, **kw)
 
 
+def make_sampler(name: str, trials: int) -> optuna.samplers.BaseSampler:
+    """One of :data:`SAMPLERS`: TPE over each gain on its own after 10 random trials, or
+    multivariate TPE (the gains interact) after a quarter of the trials at random."""
+    if name == "tpe":
+        return optuna.samplers.TPESampler(n_startup_trials=10, seed=None)
+    return optuna.samplers.TPESampler(
+        n_startup_trials=max(10, trials // 4), multivariate=True, seed=None
+    )
+
+
 def open_study(
-    storage: str, study: str, startup_trials: int = 10, attempts: int = 5
+    storage: str, study: str, sampler: optuna.samplers.BaseSampler, attempts: int = 5
 ) -> optuna.Study:
     """Create or join the study; workers starting together may race to create the
-    schema of a fresh database, so a failed attempt is retried before giving up.
-
-    The sampler is multivariate TPE after ``startup_trials`` random ones: the PID's
-    gains interact (two separate optima on the secondary placement, a return of -193
-    and -262 on random tracks), and independent TPE with 10 random trials locked onto
-    the worse one in one of three 200-trial studies."""
+    schema of a fresh database, so a failed attempt is retried before giving up."""
     for attempt in range(attempts):
         try:
             return optuna.create_study(
@@ -145,9 +155,7 @@ def open_study(
                 study_name=study,
                 direction="maximize",
                 load_if_exists=True,
-                sampler=optuna.samplers.TPESampler(
-                    n_startup_trials=startup_trials, multivariate=True, seed=None
-                ),
+                sampler=sampler,
             )
         except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
             if attempt == attempts - 1:
@@ -167,8 +175,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--trials",
         type=int,
         default=None,
-        help="finished trials in the study (default 200; 400 for placement both, whose PID "
-        "has six gains)",
+        help="finished trials in each sampler's study (default 200; 400 for placement both, "
+        "whose PID has six gains)",
     )
     parser.add_argument("--episodes", type=int, default=8, help="training tracks per trial")
     parser.add_argument(
@@ -212,12 +220,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)
         storage = f"sqlite:///runs/tune/{study_name}.db"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = open_study(storage, study_name, startup_trials=max(10, args.trials // 4))
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
     def objective(trial: optuna.Trial) -> float:
         if trial.number >= args.trials:  # another worker already filled the study
-            study.stop()
+            trial.study.stop()
             raise optuna.TrialPruned("study complete")
         kw = suggest(trial, args.controller, args.placement, args.actuator)
         try:
@@ -228,8 +235,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return float(np.mean(episodes.returns))
 
     done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
-    study.optimize(objective, n_trials=args.trials, callbacks=[done])
-    best = study.best_trial
+    studies = {}
+    for name in SAMPLERS:
+        study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
+        study.optimize(objective, n_trials=args.trials, callbacks=[done])
+        studies[name] = study
+    best_sampler = max(studies, key=lambda name: studies[name].best_value)
+    best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
     result = {
         "controller": args.controller,
@@ -238,7 +250,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "gains": kw.get("gains", {"weight_scale": kw.get("weight_scale")}),
         "objective": {"mean_return": best.value, "episodes": args.episodes, "track": args.track},
         "env": env_kw,
-        "trials": len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
+        "trials": {
+            name: len([t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE])
+            for name, st in studies.items()
+        },
+        "studies": {name: st.best_value for name, st in studies.items()},
+        "sampler": best_sampler,
         "command": "python -m agents.tune " + shlex.join(sys.argv[1:] if argv is None else argv),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
     }

@@ -222,9 +222,12 @@ def test_two_tuning_workers_share_one_study(tmp_path):
     for w in workers:
         _, err = w.communicate(timeout=300)
         assert w.returncode == 0, err.decode()
-    study = optuna.load_study(study_name="shared", storage=storage)
-    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    assert len(complete) == 6
+    from agents.tune import SAMPLERS
+
+    for sampler in SAMPLERS:  # one study per sampler, each filled once by the two workers
+        study = optuna.load_study(study_name=f"shared-{sampler}", storage=storage)
+        complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        assert len(complete) == 6
 
 
 def test_tune_writes_gains_the_controller_loads(tmp_path):
@@ -250,6 +253,9 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
 
     record = json.loads((tmp_path / "pid-primary-ideal.json").read_text())
     assert record["command"].startswith("python -m agents.tune --controller pid")
+    # the best of the samplers' studies is kept
+    assert record["objective"]["mean_return"] == max(record["studies"].values())
+    assert record["studies"][record["sampler"]] == record["objective"]["mean_return"]
     PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
 
 
