@@ -34,13 +34,14 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrator.py
 	$(BIN)/python benchmarks/bench_env.py
 
-# Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json).
+# Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json),
+# two cases at a time (about 25 min on 2 cores).
 tune: $(STAMP)
+	rm -f runs/tune/*.db
 	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
-	  rm -f runs/tune/$$c-$$p-$$a-*.db; \
-	  $(BIN)/python -m agents.tune --controller $$c --placement $$p --actuator $$a \
-	    --write-gains > /dev/null || exit 1; \
-	done; done; done
+	  echo "$$c $$p $$a"; \
+	done; done; done | xargs -P 2 -L 1 sh -c \
+	  '$(BIN)/python -m agents.tune --controller $$0 --placement $$1 --actuator $$2 --write-gains > /dev/null'
 
 clean:
 	rm -rf $(VENV)
