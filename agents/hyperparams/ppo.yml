@@ -8,7 +8,7 @@
 # gave 4 % ± 18. Training on random tracks (FRA 4 at 30 m/s) instead of `mixed` gave
 # 21.5 % ± 1 and an episode cost below the PID's (171 vs 193; mixed: 209 ± 42), with
 # no worse steps and bumps (seed 0). Against the PID tuned on these same random tracks
-# (as now): 18.9 % ± 1. Tried on seed 0 and not kept: gSDE, log_std_init -2 and -0.5,
+# (as now): 18.0 % ± 1. Tried on seed 0 and not kept: gSDE, log_std_init -2 and -0.5,
 # gamma 0.98 (a_w 0.168, 0.142, 0.124, 0.086 against 0.086); effort weight 0.002
 # (0.078, but +12.8 % on the PID tuned for it); learning_rate lin_3e-4 (0.083; primary
 # 0.095 against 0.089); n_steps 2048 (primary 0.0895); random tracks of mixed's spectra
