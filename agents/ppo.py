@@ -51,20 +51,18 @@ SCHEDULED_KEYS = ("learning_rate", "clip_range")  # may be "lin_<start>", as in 
 
 
 def linear_schedule(start: float) -> Any:
-    """SB3 schedule falling linearly from ``start`` to 0 over the training run.
+    """SB3's schedule falling linearly from ``start`` to 0 over the training run.
 
     Examples
     --------
     >>> from agents.ppo import linear_schedule
     >>> schedule = linear_schedule(3e-4)
-    >>> schedule(1.0), schedule(0.5)
-    (0.0003, 0.00015)
+    >>> schedule(1.0), schedule(0.0)
+    (0.0003, 0.0)
     """
+    from stable_baselines3.common.utils import LinearSchedule
 
-    def schedule(progress_remaining: float) -> float:
-        return progress_remaining * start
-
-    return schedule
+    return LinearSchedule(start, 0.0, 1.0)
 
 
 def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:

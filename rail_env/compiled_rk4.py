@@ -95,12 +95,12 @@ def rk4_control_step(
     l0s,
     lms,
     l1s,
+    use_stops,
     a,
     b,
     b_u,
     orifices,
     stops,
-    use_stops,
     k_stop,
     inv_mass,
     inv_clearance,
@@ -190,13 +190,13 @@ def rk4_control_step(
     return y, ratios
 
 
-def _system_args(
+def system_args(
     terms: NonlinearTerms,
     filter_matrices: tuple[NDArray, NDArray, NDArray, float],
     checks: NDArray[np.int64],
-    stops: bool,
 ) -> tuple[Any, ...]:
-    """The arguments of :func:`rk4_control_step` after the pieces."""
+    """The arguments of :func:`rk4_control_step` after ``use_stops``: built once per
+    integrator, not per step."""
     fa, fb, fc, fd = filter_matrices
     return (
         terms.state_matrix,
@@ -204,7 +204,6 @@ def _system_args(
         terms.command_matrix,
         terms.orifices,
         terms.stops,
-        bool(stops),
         terms.stop_stiffness,
         terms.inverse_masses,
         terms.inverse_clearances,
@@ -212,15 +211,18 @@ def _system_args(
         np.ascontiguousarray(fb, dtype=np.float64),
         np.ascontiguousarray(fc, dtype=np.float64),
         float(fd),
-        checks,
+        np.ascontiguousarray(checks, dtype=np.int64),
         COACH_ACCEL_ROW,
     )
 
 
+def _inputs(*arrays: NDArray) -> tuple[NDArray, ...]:
+    """C-contiguous float64 copies (the kernel advances ``z`` and ``w`` in place)."""
+    return tuple(np.array(x, dtype=np.float64, order="C") for x in arrays)
+
+
 def run_pieces(
-    terms: NonlinearTerms,
-    filter_matrices: tuple[NDArray, NDArray, NDArray, float],
-    checks: NDArray[np.int64],
+    args: tuple[Any, ...],
     z: NDArray,
     w: NDArray,
     cmd: NDArray,
@@ -228,20 +230,15 @@ def run_pieces(
     stops: bool,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """One control step of N systems over ``pieces = (lengths, l0, lm, l1)``, each
-    ``(N, substeps, pieces per sub-step)``; returns new ``(z, w, y, stroke ratios)``."""
-    z = np.array(z, dtype=np.float64, order="C")
-    w = np.array(w, dtype=np.float64, order="C")
-    pieces = tuple(np.ascontiguousarray(p, dtype=np.float64) for p in pieces)
-    cmd = np.ascontiguousarray(cmd, dtype=np.float64)
-    args = _system_args(terms, filter_matrices, checks, stops)
-    y, ratios = rk4_control_step(z, w, cmd, *pieces, *args)
+    ``(N, substeps, pieces per sub-step)``; ``args`` from :func:`system_args`. Returns
+    new ``(z, w, y, stroke ratios)``."""
+    z, w, cmd, *pieces = _inputs(z, w, cmd, *pieces)
+    y, ratios = rk4_control_step(z, w, cmd, *pieces, bool(stops), *args)
     return z, w, y, ratios
 
 
 def run_regular(
-    terms: NonlinearTerms,
-    filter_matrices: tuple[NDArray, NDArray, NDArray, float],
-    checks: NDArray[np.int64],
+    args: tuple[Any, ...],
     h: float,
     z: NDArray,
     w: NDArray,
@@ -251,12 +248,8 @@ def run_regular(
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """:func:`run_pieces` over regular sub-steps of length ``h``, the track at the stage
     times ``levels`` (N, 2 S + 1): the pieces are made in the compiled call."""
-    z = np.array(z, dtype=np.float64, order="C")
-    w = np.array(w, dtype=np.float64, order="C")
-    levels = np.ascontiguousarray(levels, dtype=np.float64)
-    cmd = np.ascontiguousarray(cmd, dtype=np.float64)
-    args = _system_args(terms, filter_matrices, checks, stops)
-    y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), *args)
+    z, w, cmd, levels = _inputs(z, w, cmd, levels)
+    y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), bool(stops), *args)
     return z, w, y, ratios
 
 
@@ -275,9 +268,9 @@ def _regular_pieces(levels, h):
 
 
 @numba.njit(cache=True)
-def _rk4_regular_step(z, w, cmd, levels, h, *args):
+def _rk4_regular_step(z, w, cmd, levels, h, use_stops, *args):
     lengths, l0, lm, l1 = _regular_pieces(levels, h)
-    return rk4_control_step(z, w, cmd, lengths, l0, lm, l1, *args)
+    return rk4_control_step(z, w, cmd, lengths, l0, lm, l1, use_stops, *args)
 
 
 @numba.njit(cache=True, inline="always")  # called per row: a call would cost more

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.comfort import WeightingFilter
-from rail_env.compiled_rk4 import NonlinearTerms, run_pieces, run_regular
+from rail_env.compiled_rk4 import NonlinearTerms, run_pieces, run_regular, system_args
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
@@ -153,9 +153,10 @@ class RK4Integrator:
         n_checks = 1 + len(self.stroke_checks)
         self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
         self._map = None if not system.is_linear else self._build_map()
-        self._terms = NonlinearTerms.of(system)
-        self._check_flags = np.array(
-            [int(j + 1 in self.stroke_checks) for j in range(substeps)], dtype=np.int64
+        # what the compiled step needs of the system, the filter and the stroke checks
+        check_flags = [int(j + 1 in self.stroke_checks) for j in range(substeps)]
+        self._kernel_args = system_args(
+            NonlinearTerms.of(system), self.filter_matrices, np.array(check_flags)
         )
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
         self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
@@ -350,18 +351,8 @@ class RK4Integrator:
         self, z: NDArray, w: NDArray, cmd: NDArray, levels: NDArray, stops: bool
     ) -> StepResult:
         """:meth:`_run` over regular sub-steps, compiled (rail_env.compiled_rk4)."""
-        z, w, y, ratios = run_regular(
-            self._terms,
-            self.filter_matrices,
-            self._check_flags,
-            self.h,
-            z,
-            w,
-            cmd,
-            levels,
-            stops and self.system.bump_stops,
-        )
-        return StepResult(z, w, y, ratios)
+        stops = stops and self.system.bump_stops
+        return StepResult(*run_regular(self._kernel_args, self.h, z, w, cmd, levels, stops))
 
     def _run_compiled_pieces(
         self,
@@ -373,17 +364,8 @@ class RK4Integrator:
     ) -> StepResult:
         """:meth:`_run`, compiled, over ``pieces = (lengths, l0, lm, l1)``, each
         ``(N, substeps, pieces)`` (see :func:`rail_env.compiled_rk4.rk4_control_step`)."""
-        z, w, y, ratios = run_pieces(
-            self._terms,
-            self.filter_matrices,
-            self._check_flags,
-            z,
-            w,
-            cmd,
-            pieces,
-            stops and self.system.bump_stops,
-        )
-        return StepResult(z, w, y, ratios)
+        stops = stops and self.system.bump_stops
+        return StepResult(*run_pieces(self._kernel_args, z, w, cmd, pieces, stops))
 
     def step_track(
         self,
