@@ -101,32 +101,83 @@ def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
     return ((out[:size] - out[size:]) / (2.0 * eps[:, None])).T
 
 
-def design_model(config: EnvConfig) -> LinearDesignModel:
-    """Build the LQR design model of an env configuration (``observation="full"``)."""
+@dataclass(frozen=True)
+class ControlStepModel:
+    """One control step of the bogie in coordinates relative to the track level at its start.
+
+    ``s' = a s + b u + levels_s @ dlevel - position_mask * dlevel[-1]`` and the weighted
+    coach acceleration ``y = c_y s + d_y u + levels_y @ dlevel``, where ``dlevel`` holds
+    the track level at ``t_k + sample_offsets`` minus the level at ``t_k``. ``outputs``
+    and ``weights`` give the reward's quadratic terms (see :func:`reward_cost`).
+    """
+
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    c_y: NDArray[np.float64]
+    d_y: NDArray[np.float64]
+    levels_s: NDArray[np.float64]
+    levels_y: NDArray[np.float64]
+    position_mask: NDArray[np.float64]
+    sample_offsets: NDArray[np.float64]
+    outputs: tuple[NDArray[np.float64], ...]  # o_z, o_w, o_y, o_u: post-step -> q
+    weights: NDArray[np.float64]  # of the rows of q
+    state_from_obs: NDArray[np.float64]
+
+    @property
+    def design(self) -> LinearDesignModel:
+        """The level-track design model (the LQR's)."""
+        q, r, nn = reward_cost(self, self.a, self.b, self.c_y)
+        return LinearDesignModel(self.a, self.b, q, r, nn, self.state_from_obs)
+
+
+def control_step_model(config: EnvConfig) -> ControlStepModel:
+    """The control-step map of an env configuration (``observation="full"``), track-relative."""
     sim = BogieBatch(config, 1)
     n, nf, nl, m = sim._n, sim._nf, sim._nl, sim.n_commands
     step = _control_step_map(sim)
     # Inputs of the step map: [z, w, levels, u]; a level track t shifts z by t * e.
-    e = np.zeros(n)
+    e = np.zeros(n + nf)
     e[:3] = 1.0
     cols_s = np.r_[0 : n + nf]
+    cols_l = np.r_[n + nf : n + nf + nl]
     cols_u = np.r_[n + nf + nl : n + nf + nl + m]
-    a = step[: n + nf][:, cols_s]
-    b = step[: n + nf][:, cols_u]
-    c_y, d_y = step[n + nf][cols_s], step[n + nf][cols_u]
-    # Outputs of the post-step vector [z', w', y, t, u]: the normalised reward quantities.
     out = sim.outputs[0]
     rows_q = slice(sim.obs_dim, sim.obs_dim + sim._n_q)
     o_z, o_w = out[rows_q, :n], out[rows_q, n : n + nf]
     o_y, o_u = out[rows_q, n + nf], out[rows_q, n + nf + 2 :]
-    c_q = o_z @ a[:n] + o_w @ a[n:] + np.outer(o_y, c_y)
-    d_q = o_z @ b[:n] + o_w @ b[n:] + np.outer(o_y, d_y) + o_u
-    weights = sim._term_matrix @ sim.weights
-    q = c_q.T @ (weights[:, None] * c_q)
-    r = d_q.T @ (weights[:, None] * d_q)
-    nn = c_q.T @ (weights[:, None] * d_q)
-    q, r = 0.5 * (q + q.T), 0.5 * (r + r.T)  # symmetric up to rounding
-    return LinearDesignModel(a, b, q, r, nn, _state_from_obs(sim))
+    return ControlStepModel(
+        a=step[: n + nf][:, cols_s],
+        b=step[: n + nf][:, cols_u],
+        c_y=step[n + nf][cols_s],
+        d_y=step[n + nf][cols_u],
+        levels_s=step[: n + nf][:, cols_l],
+        levels_y=step[n + nf][cols_l],
+        position_mask=e,
+        sample_offsets=sim.integrator.sample_offsets.copy(),
+        outputs=(o_z, o_w, o_y, o_u),
+        weights=sim._term_matrix @ sim.weights,
+        state_from_obs=_state_from_obs(sim),
+    )
+
+
+def reward_cost(
+    step: ControlStepModel, a: NDArray, b: NDArray, c_y: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Q, R, N of the reward's quadratic terms for a model ``x' = a x + b u`` whose first
+    rows are the bogie's relative state ``s`` (and ``y = c_y x + d_y u``)."""
+    o_z, o_w, o_y, o_u = step.outputs
+    n = o_z.shape[1]
+    ns = n + o_w.shape[1]
+    c_q = o_z @ a[:n] + o_w @ a[n:ns] + np.outer(o_y, c_y)
+    d_q = o_z @ b[:n] + o_w @ b[n:ns] + np.outer(o_y, step.d_y) + o_u
+    w = step.weights[:, None]
+    q, r, nn = c_q.T @ (w * c_q), d_q.T @ (w * d_q), c_q.T @ (w * d_q)
+    return 0.5 * (q + q.T), 0.5 * (r + r.T), nn  # symmetric up to rounding
+
+
+def design_model(config: EnvConfig) -> LinearDesignModel:
+    """Build the LQR design model of an env configuration (``observation="full"``)."""
+    return control_step_model(config).design
 
 
 def _state_from_obs(sim: BogieBatch) -> NDArray[np.float64]:

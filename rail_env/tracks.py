@@ -84,6 +84,61 @@ def psd(spectrum: str, n: ArrayLike) -> NDArray[np.float64]:
     return 2.0 * np.pi * s_rad
 
 
+def velocity_model(
+    spectrum: str, speed: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Rational model of the track *velocity* ``d level / dt`` of a spectrum at ``speed``.
+
+    ``xi' = F xi + g w``, ``velocity = h xi``, with ``w`` unit-intensity white noise, so
+    the velocity's one-sided PSD is ``2 |H(j 2 pi f)|^2`` with ``H(s) = h (sI - F)^-1 g``.
+    ``H`` is the spectrum's own rational shape in time (``f = speed n``; the FRA form's
+    track-velocity pole at zero is moved to the band's longest wavelength, so the model
+    is stationary) times first-order cuts at the band's edges. Within the band, away
+    from its edges, it follows ``(2 pi f)^2 psd(spectrum, f / speed) / speed``. A
+    controller that knows the track's statistics (LQG) uses it as its disturbance model.
+
+    Returns
+    -------
+    F, g, h : ndarray
+        ``(k, k)`` in 1/s, ``(k,)`` and ``(k,)`` (velocity in m/s).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import psd, velocity_model
+    >>> f_mat, g, h = velocity_model("fra4", speed=30.0)
+    >>> f = 2.0  # Hz, inside the band (0.1-20 Hz at 30 m/s)
+    >>> resp = h @ np.linalg.solve(2j * np.pi * f * np.eye(len(g)) - f_mat, g)
+    >>> target = (2 * np.pi * f) ** 2 * psd("fra4", f / 30.0) / 30.0
+    >>> round(float(2 * abs(resp) ** 2 / target), 2)
+    0.99
+    """
+    from scipy import signal
+
+    check_spectrum(spectrum)
+    _positive("speed", speed)
+    longest, shortest = wavelength_band(spectrum)[::-1]
+    w_lo, w_hi = 2 * np.pi * speed / longest, 2 * np.pi * speed / shortest  # rad/s
+    if spectrum.startswith("fra"):
+        # G_v(f) = 16 pi^4 A W2^2 v^3 (w^2 + w1^2) / (w^2 (w^2 + w2^2)), w = 2 pi f
+        a = _FRA_A[int(spectrum[3:])]
+        w1, w2 = 2 * np.pi * speed * _FRA_OMEGA1, 2 * np.pi * speed * _FRA_OMEGA2
+        gain = math.sqrt(8.0 * np.pi**4 * a * _FRA_OMEGA2**2 * speed**3)
+        num, den = [gain, gain * w1], np.polymul([1.0, w_lo], [1.0, w2])
+    else:
+        # G_v(f) = 2 pi Av Wc^2 v^3 w^2 / ((w^2 + wr^2) (w^2 + wc^2)), times a high-pass at w_lo
+        av = _GERMAN_AV[spectrum]
+        wr, wc = speed * _GERMAN_OMEGA_R, speed * _GERMAN_OMEGA_C
+        gain = math.sqrt(np.pi * av * _GERMAN_OMEGA_C**2 * speed**3)
+        num = [gain, 0.0, 0.0]
+        den = np.polymul(np.polymul([1.0, wr], [1.0, wc]), [1.0, w_lo])
+    num, den = np.polymul(num, [w_hi]), np.polymul(den, [1.0, w_hi])
+    f_mat, g, h, d = signal.tf2ss(num, den)
+    if abs(float(d.squeeze())) > 0:
+        raise AssertionError("the track velocity model must be strictly proper")
+    return f_mat, g[:, 0], h[0]
+
+
 def random_profile(
     spectrum: str,
     length: float,

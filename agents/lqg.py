@@ -1,0 +1,278 @@
+"""LQG: LQR on the bogie plus a model of the track's spectrum, with a Kalman filter.
+
+The LQR of :mod:`agents.lqr` treats the track as a random walk (white track velocity).
+Real spectra are far from that: FRA and German tracks have most of their power at long
+wavelengths, so the track velocity now says much about the next steps. Here the track
+velocity is the output of its spectrum's rational model
+(:func:`rail_env.tracks.velocity_model`), the model's state joins the bogie's, a
+steady-state Kalman filter estimates it from the observed motion, and LQR on the joint
+state minimises the reward's quadratic part. For a Gaussian track of that spectrum and
+the linear model (no saturation, no bump stops) this is the optimal causal controller
+of the full observation: no policy that sees the same signals can have a lower expected
+cost. It is the yardstick for the learned policies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import expm, solve_continuous_lyapunov
+
+from agents.base import Controller
+from agents.lqr import LinearDesignModel, control_step_model, discrete_lqr, reward_cost
+from rail_env.envs.core import EnvConfig, ObservationLayout
+from rail_env.reward import RewardWeights
+from rail_env.tracks import velocity_model
+
+# Measurement noise of the observation, relative to each state's typical size: the
+# observation is float32 (relative resolution 6e-8), so the filter may trust it almost
+# fully; a finite value keeps the filter's Riccati equation well posed.
+MEASUREMENT_NOISE = 1e-6
+# Model error of the hydraulic servo's linearisation about rest, relative to each
+# state's typical size: the filter must not read the orifice's nonlinearity as track
+# (at 1e-6 it does, and the loop diverges; 1e-2 gave the lowest cost, 170 against
+# 201 at 1e-3, on 16 held-out tracks).
+SERVO_MODEL_ERROR = 1e-2
+
+
+@dataclass(frozen=True)
+class TrackStepModel:
+    """The track over one control step, from the state ``xi`` of its velocity model.
+
+    ``level(t_k + offsets[j]) - level(t_k) = level_change[j] @ xi_k + noise`` and
+    ``xi_{k+1} = transition @ xi_k + noise``; ``noise_cov`` is the covariance of the
+    stacked noises ``[level changes (len(offsets)), xi_{k+1} (k)]`` (the white noise
+    driving the model within the step).
+    """
+
+    transition: NDArray[np.float64]
+    level_change: NDArray[np.float64]
+    noise_cov: NDArray[np.float64]
+    stationary_cov: NDArray[np.float64]  # of xi
+
+
+def track_step_model(
+    f_mat: NDArray[np.float64],
+    g: NDArray[np.float64],
+    h: NDArray[np.float64],
+    offsets: NDArray[np.float64],
+) -> TrackStepModel:
+    """Exact discretisation of ``xi' = F xi + g w``, ``level' = h xi`` at ``offsets``.
+
+    ``offsets`` (s) start at 0 and are evenly spaced (the env's track samples). The
+    level change and ``xi`` evolve together as ``x = [xi, level change]``,
+    ``x' = M x + [g, 0] w``; the noise covariance of each interval is Van Loan's.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.lqg import track_step_model
+    >>> # a random walk in velocity: level change over 1 s from velocity 1 m/s is 1 m
+    >>> m = track_step_model(np.zeros((1, 1)), np.ones(1), np.ones(1), np.array([0.0, 1.0]))
+    >>> m.level_change.ravel().tolist(), round(float(m.noise_cov[1, 1]), 6)  # var 1/3 s³
+    ([0.0, 1.0], 0.333333)
+    """
+    offsets = np.asarray(offsets, dtype=float)
+    k, j = f_mat.shape[0], offsets.size - 1
+    gaps = np.diff(offsets)
+    if offsets[0] != 0.0 or j < 1 or not np.allclose(gaps, gaps[0]):
+        raise ValueError("offsets must start at 0 and be evenly spaced")
+    gap = float(gaps[0])
+    m = np.zeros((k + 1, k + 1))
+    m[:k, :k], m[k, :k] = f_mat, h
+    gg = np.zeros((k + 1, k + 1))
+    gg[:k, :k] = np.outer(g, g)
+    # Van Loan: expm([[-M, GG'], [0, M']] dt) = [[., Phi^-1 Q], [0, Phi']]
+    big = np.zeros((2 * (k + 1), 2 * (k + 1)))
+    big[: k + 1, : k + 1], big[: k + 1, k + 1 :], big[k + 1 :, k + 1 :] = -m, gg, m.T
+    vl = expm(big * gap)
+    phi = vl[k + 1 :, k + 1 :].T
+    q_gap = phi @ vl[: k + 1, k + 1 :]
+    # deterministic part and the stacked noises at the offsets after the first
+    powers = [np.eye(k + 1)]
+    for _ in range(j):
+        powers.append(phi @ powers[-1])
+    level_change = np.array([p[k, :k] for p in powers])
+    cov = np.zeros((j, j, k + 1, k + 1))  # cov[a, b] = Cov(x_{a+1}, x_{b+1})
+    diag = np.zeros((k + 1, k + 1))
+    for a in range(j):
+        diag = phi @ diag @ phi.T + q_gap
+        for b in range(a + 1):
+            cov[a, b] = powers[a - b] @ diag if a == b else powers[a - b] @ cov[b, b]
+            cov[b, a] = cov[a, b].T
+    # noises: level change at each offset (0 at the first), then xi at the last
+    pick = np.zeros((j + 1 + k, j * (k + 1)))
+    for a in range(j):
+        pick[a + 1, a * (k + 1) + k] = 1.0
+    pick[j + 1 :, (j - 1) * (k + 1) : (j - 1) * (k + 1) + k] = np.eye(k)
+    stacked = cov.transpose(0, 2, 1, 3).reshape(j * (k + 1), j * (k + 1))
+    noise_cov = pick @ stacked @ pick.T
+    stationary = solve_continuous_lyapunov(f_mat, -np.outer(g, g))
+    return TrackStepModel(
+        powers[j][:k, :k], level_change, 0.5 * (noise_cov + noise_cov.T), stationary
+    )
+
+
+@dataclass(frozen=True)
+class TrackAwareDesignModel:
+    """The bogie's control-step model joined with its track's: ``x = [s, xi]``.
+
+    ``x' = A x + B u + noise`` (covariance ``process_noise``); per-step cost
+    ``x'Qx + u'Ru + 2 x'Nu`` is the reward's quadratic part (see
+    :class:`agents.lqr.LinearDesignModel`); ``s`` is what the full observation measures.
+    """
+
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    q: NDArray[np.float64]
+    r: NDArray[np.float64]
+    n: NDArray[np.float64]
+    process_noise: NDArray[np.float64]
+    plant: LinearDesignModel
+    track: TrackStepModel
+
+    @property
+    def state_scale(self) -> NDArray[np.float64]:
+        return np.concatenate([self.plant.state_scale, np.sqrt(np.diag(self.track.stationary_cov))])
+
+
+def track_aware_design_model(config: EnvConfig) -> TrackAwareDesignModel:
+    """The design model of an env with its track's spectrum and speed (``track_options``).
+
+    Whatever the env's track kind (steps, bumps too), the disturbance model is the
+    random track of ``config.track_options``: its spectrum at its speed.
+    """
+    step = control_step_model(config)
+    opts = config.track_options
+    track = track_step_model(*velocity_model(opts.spectrum, opts.speed), step.sample_offsets)
+    ns, k, m = step.a.shape[0], track.transition.shape[0], step.b.shape[1]
+    # Relative to the level at the step's start, the track enters as level changes;
+    # the relative state then drops the change over the whole step.
+    to_rel = step.levels_s.copy()
+    to_rel[:, -1] -= step.position_mask
+    a = np.zeros((ns + k, ns + k))
+    a[:ns, :ns], a[:ns, ns:], a[ns:, ns:] = step.a, to_rel @ track.level_change, track.transition
+    b = np.vstack([step.b, np.zeros((k, m))])
+    c_y = np.concatenate([step.c_y, step.levels_y @ track.level_change])
+    noise_map = np.zeros((ns + k, track.noise_cov.shape[0]))
+    nl = track.level_change.shape[0]
+    noise_map[:ns, :nl], noise_map[ns:, nl:] = to_rel, np.eye(k)
+    q, r, nn = reward_cost(step, a, b, c_y)
+    noise = noise_map @ track.noise_cov @ noise_map.T
+    return TrackAwareDesignModel(a, b, q, r, nn, noise, step.design, track)
+
+
+class LQGController(Controller):
+    """LQG on the env's ``full`` observation: Kalman filter of the track, then LQR.
+
+    **Model.** The LQR's (one control step of bogie, actuator and weighting filter,
+    relative to the track; linearised about rest for the hydraulic actuator) joined
+    with the rational model of the track velocity of the env's spectrum and speed
+    (``track_options``). **Filter.** The observation gives the bogie's state; the
+    track's is inferred from how the bogie moved over the last step (the part of
+    ``s_k - A s_{k-1} - B u_{k-1}`` the bogie's own dynamics do not explain), by a
+    steady-state Kalman filter whose process and measurement noises are correlated
+    (both come from the track within the step). It is fed the clipped commands the
+    env applies. **Control.** ``u = -K [s, xi_hat]``, K the LQR gain of the joint
+    model with the reward's quadratic cost.
+
+    It is optimal for the linear model and a Gaussian track of that spectrum. It
+    ignores the saturation, the bump stops and the hydraulic nonlinearity (for the
+    servo, the filter allows for a model error of 1 % in every state), and the
+    rational model is close to the spectrum inside its wavelength band (within 7 %,
+    tested) but not outside.
+
+    Parameters
+    ----------
+    config, layout
+        The env (use :meth:`from_env`); it must have ``observation="full"``.
+    design_weights : dict, optional
+        Reward weights to design for instead of the env's (some or all of
+        :class:`rail_env.reward.RewardWeights`), e.g. ``{"effort": 0.005}`` for a
+        stiffer trade-off; default the env's own, which makes it the optimum of the
+        env's reward.
+    """
+
+    name = "lqg"
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        layout: ObservationLayout,
+        design_weights: dict[str, float] | None = None,
+    ) -> None:
+        super().__init__(config, layout)
+        weights = {**dataclasses.asdict(config.reward_weights), **(design_weights or {})}
+        self.design_weights = RewardWeights.from_dict(weights)
+        design = dataclasses.replace(config, reward_weights=self.design_weights)
+        self.model = mdl = track_aware_design_model(design)
+        self.gain, self.riccati = discrete_lqr(
+            mdl.a, mdl.b, mdl.q, mdl.r, mdl.n, scale=mdl.state_scale
+        )
+        self.n_plant = ns = mdl.plant.a.shape[0]
+        self.observe = mdl.plant.state_from_obs  # s = observe @ obs
+        # the linearised servo's error shows in every state the force moves
+        error = SERVO_MODEL_ERROR if config.actuator == "hydraulic" else MEASUREMENT_NOISE
+        noise = np.full(ns, error)
+        self.filter_gain = track_filter_gain(mdl, noise)
+        self._last = np.zeros((0, ns))  # s and u of the previous step, xi_hat of this one
+        self._last_u = np.zeros((0, mdl.b.shape[1]))
+        self._track = np.zeros((0, mdl.a.shape[0] - ns))
+        self._fresh = np.zeros(0, dtype=bool)
+
+    def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
+        if new_batch:
+            self._last = np.zeros((mask.size, self.n_plant))
+            self._last_u = np.zeros((mask.size, self.model.b.shape[1]))
+            self._track = np.zeros((mask.size, self._track.shape[1]))
+            self._fresh = np.ones(mask.size, dtype=bool)
+        else:
+            self._fresh |= mask
+
+    def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        s = obs @ self.observe.T
+        ns, a, b = self.n_plant, self.model.a, self.model.b
+        # what the bogie's own dynamics do not explain of the last step
+        surprise = s - self._last @ a[:ns, :ns].T - self._last_u @ b[:ns].T
+        surprise -= self._track @ a[:ns, ns:].T
+        track = self._track @ a[ns:, ns:].T + surprise @ self.filter_gain.T
+        if self._fresh.any():  # a new episode: the track's state unknown
+            track[self._fresh] = 0.0
+            self._fresh[:] = False
+        u = np.clip(-(s @ self.gain[:, :ns].T + track @ self.gain[:, ns:].T), -1.0, 1.0)
+        self._last, self._last_u, self._track = s, u, track
+        return u
+
+
+def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[np.float64]:
+    """Steady-state Kalman gain of the track's state from the bogie's unexplained motion.
+
+    ``xi_k = Phi xi_{k-1} + L (s_k - A_ss s_{k-1} - B u_{k-1} - A_sx xi_hat_{k-1})``,
+    with ``xi_k = Phi xi_{k-1} + nu_x`` and the "measurement" ``A_sx xi_{k-1} + nu_s``;
+    ``nu_s``, ``nu_x`` are the correlated noises of one step
+    (``model.process_noise``), plus ``noise`` (relative to each state's typical size)
+    for the observation and model errors. Solved with python-control's ``dare`` on the
+    dual problem, in scaled states like :func:`agents.lqr.discrete_lqr`.
+    """
+    ns = model.plant.a.shape[0]
+    h, phi = model.a[:ns, ns:], model.a[ns:, ns:]
+    w = model.process_noise
+    d_z = model.plant.state_scale
+    d_x = np.sqrt(np.diag(model.track.stationary_cov))
+    w_zz = w[:ns, :ns] + np.diag((noise * d_z) ** 2)
+    h_s = h * d_x[None, :] / d_z[:, None]
+    phi_s = phi * d_x[None, :] / d_x[:, None]
+    w_xx = w[ns:, ns:] / np.outer(d_x, d_x)
+    w_zz = w_zz / np.outer(d_z, d_z)
+    w_xz = w[ns:, :ns] / np.outer(d_x, d_z)
+    try:
+        _, _, gain_t = control.dare(
+            phi_s.T, h_s.T, 0.5 * (w_xx + w_xx.T), 0.5 * (w_zz + w_zz.T), w_xz
+        )
+    except (np.linalg.LinAlgError, control.ControlArgument, ValueError) as exc:
+        raise ValueError(f"no steady-state Kalman filter of the track: {exc}") from None
+    return np.asarray(gain_t).T * d_x[:, None] / d_z[None, :]
