@@ -1,7 +1,7 @@
 """Evaluate a learned policy against the passive bogie, PID, skyhook and LQR.
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
-        [--controllers passive,pid,skyhook,lqr,ppo] [--episodes 8] [--seed 0] [--out DIR]
+        [--controllers passive,pid,skyhook,lqr,lqg,ppo] [--episodes 8] [--seed 0] [--out DIR]
 
 Every controller runs the same held-out tracks: the paper's step, bumps and random
 irregularity over several spectra and speeds. Writes ``metrics.json`` and
@@ -19,7 +19,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from agents.base import CONTROLLERS, make_controller
+from agents.base import CONTROLLERS, make_controller, observation_for
 from agents.evaluation import evaluate, write_outputs
 from agents.ppo import PPOAgent
 from rail_env.actuators import ACTUATORS
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> Path:
                 if agent is not None:
                     policies["ppo"] = (agent, base)
                 continue
-            kw = {**base, "observation": "full" if name == "lqr" else "sensors"}
+            kw = {**base, "observation": observation_for(name)}
             import gymnasium as gym
 
             policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)

@@ -3,13 +3,16 @@
 * :class:`PassiveController` – zero command (the passive bogie);
 * :class:`PIDController` – the paper's proposal: PID on measured accelerations;
 * :class:`SkyhookController` – force against the absolute velocity of coach / frame;
-* :class:`LQRController` – discrete LQR on the linear model, cost = the reward's quadratic part.
+* :class:`LQRController` – discrete LQR on the linear model, cost = the reward's quadratic part;
+* :class:`LQGController` – LQR on the model joined with the track's spectrum, Kalman filter of
+  the track: the optimum of the reward's quadratic part for the linear model.
 
 ``make_controller(name, env)`` builds one by name with its tuned gains
 (``agents/gains/*.json``, written by ``python -m agents.tune``).
 """
 
-from agents.base import CONTROLLERS, Controller, make_controller
+from agents.base import CONTROLLERS, Controller, make_controller, observation_for
+from agents.lqg import LQGController
 from agents.lqr import LQRController
 from agents.passive import PassiveController
 from agents.pid import PIDController
@@ -18,9 +21,11 @@ from agents.skyhook import SkyhookController
 __all__ = [
     "CONTROLLERS",
     "Controller",
+    "LQGController",
     "LQRController",
     "PIDController",
     "PassiveController",
     "SkyhookController",
     "make_controller",
+    "observation_for",
 ]

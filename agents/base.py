@@ -12,7 +12,9 @@ from numpy.typing import NDArray
 
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
-CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr")
+CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg")
+# The model-based controllers read the privileged state (observation="full").
+NEEDS_FULL_STATE = frozenset({"lqr", "lqg"})
 # Hydraulic actuator: spool command per unit of force error (relative to the force
 # limit) of the inner force loop that force-demanding controllers close around it.
 FORCE_LOOP_GAIN = 3.0
@@ -205,6 +207,11 @@ def default_gains(
     return fallback
 
 
+def observation_for(name: str) -> str:
+    """The env observation controller ``name`` reads: ``full`` for LQR / LQG, else ``sensors``."""
+    return "full" if name in NEEDS_FULL_STATE else "sensors"
+
+
 def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
     """Build controller ``name`` (one of :data:`CONTROLLERS`) for ``env``.
 
@@ -219,6 +226,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
     >>> action.shape
     (1,)
     """
+    from agents.lqg import LQGController
     from agents.lqr import LQRController
     from agents.passive import PassiveController
     from agents.pid import PIDController
@@ -229,6 +237,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
         "pid": PIDController,
         "skyhook": SkyhookController,
         "lqr": LQRController,
+        "lqg": LQGController,
     }
     if name not in classes:
         raise ValueError(f"unknown controller {name!r}; valid controllers: {list(CONTROLLERS)}")

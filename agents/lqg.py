@@ -53,6 +53,7 @@ class TrackStepModel:
     level_change: NDArray[np.float64]
     noise_cov: NDArray[np.float64]
     stationary_cov: NDArray[np.float64]  # of xi
+    velocity: NDArray[np.float64]  # h: track velocity = h @ xi, m/s
 
 
 def track_step_model(
@@ -71,16 +72,20 @@ def track_step_model(
     --------
     >>> import numpy as np
     >>> from agents.lqg import track_step_model
-    >>> # a random walk in velocity: level change over 1 s from velocity 1 m/s is 1 m
-    >>> m = track_step_model(np.zeros((1, 1)), np.ones(1), np.ones(1), np.array([0.0, 1.0]))
-    >>> m.level_change.ravel().tolist(), round(float(m.noise_cov[1, 1]), 6)  # var 1/3 s³
-    ([0.0, 1.0], 0.333333)
+    >>> # track velocity an Ornstein-Uhlenbeck process, xi' = -xi + w
+    >>> m = track_step_model(-np.eye(1), np.ones(1), np.ones(1), np.array([0.0, 1.0]))
+    >>> round(float(m.level_change[1, 0]), 6)  # from 1 m/s: 1 - exp(-1) m in 1 s
+    0.632121
+    >>> round(float(m.noise_cov[2, 2]), 6)  # Var xi after 1 s: (1 - exp(-2)) / 2
+    0.432332
     """
     offsets = np.asarray(offsets, dtype=float)
     k, j = f_mat.shape[0], offsets.size - 1
     gaps = np.diff(offsets)
     if offsets[0] != 0.0 or j < 1 or not np.allclose(gaps, gaps[0]):
         raise ValueError("offsets must start at 0 and be evenly spaced")
+    if np.any(np.linalg.eigvals(f_mat).real >= 0):
+        raise ValueError("the track velocity model must be stable (stationary velocity)")
     gap = float(gaps[0])
     m = np.zeros((k + 1, k + 1))
     m[:k, :k], m[k, :k] = f_mat, h
@@ -113,7 +118,11 @@ def track_step_model(
     noise_cov = pick @ stacked @ pick.T
     stationary = solve_continuous_lyapunov(f_mat, -np.outer(g, g))
     return TrackStepModel(
-        powers[j][:k, :k], level_change, 0.5 * (noise_cov + noise_cov.T), stationary
+        powers[j][:k, :k],
+        level_change,
+        0.5 * (noise_cov + noise_cov.T),
+        stationary,
+        np.asarray(h, dtype=float),
     )
 
 

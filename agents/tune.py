@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from agents.base import gains_file, loops
+from agents.base import gains_file, loops, observation_for
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams, write_text_atomic
 from agents.rollout import run_episodes
@@ -73,7 +73,7 @@ def env_kwargs(
         placement=placement,
         actuator=actuator,
         episode_seconds=seconds,
-        observation="full" if controller == "lqr" else "sensors",
+        observation=observation_for(controller),
     )
     if track is not None:
         env["track"] = track

@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 
 import rail_env  # noqa: F401
-from agents import make_controller
+from agents import CONTROLLERS, make_controller, observation_for
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent
 from agents.rollout import run_episodes
@@ -129,8 +129,8 @@ def main() -> None:
             rows["ppo"].append(result)
         # the baselines on the runs' env (reward weights too), with their own observation
         base = {k: v for k, v in kw.items() if k != "observation"}
-        for name in ("passive", "pid", "skyhook", "lqr"):
-            kw = {**base, "observation": "full" if name == "lqr" else "sensors"}
+        for name in CONTROLLERS:
+            kw = {**base, "observation": observation_for(name)}
             rows[name] = summarise(
                 make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw, args.episodes
             )
@@ -147,7 +147,7 @@ def main() -> None:
             f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
             f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} seeds)"
         )
-        for name in ("passive", "pid", "skyhook", "lqr"):
+        for name in CONTROLLERS:
             r = rows[name]
             print(
                 f"  {name:<10}{r['weighted_rms_accel']:>11.4f}{'':9}{r['cost']:>13.1f}"
@@ -155,7 +155,8 @@ def main() -> None:
             )
         print(
             f"  PPO vs PID a_w: {g:+.1f} % ± {gci:.1f} (positive = PPO better); "
-            f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}"
+            f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}; "
+            f"PPO / LQG cost: {mc / rows['lqg']['cost']:.2f}"
         )
         times = [r.get("seconds", float("nan")) for r in rows["ppo"]]
         env_share = [

@@ -9,11 +9,13 @@ import scipy.linalg
 
 import rail_env  # noqa: F401
 from agents import (
+    CONTROLLERS,
     LQRController,
     PassiveController,
     PIDController,
     SkyhookController,
     make_controller,
+    observation_for,
 )
 from agents.lqr import design_model, discrete_lqr
 from agents.rollout import run_episodes
@@ -28,9 +30,9 @@ def env_for(**kwargs):
 
 
 @pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
-@pytest.mark.parametrize("name", ["passive", "pid", "skyhook", "lqr"])
+@pytest.mark.parametrize("name", CONTROLLERS)
 def test_interface_single_and_batched(name, placement):
-    kw = {"placement": placement, "observation": "full" if name == "lqr" else "sensors"}
+    kw = {"placement": placement, "observation": observation_for(name)}
     env = env_for(**kw)
     ctrl = make_controller(name, env)
     obs, _ = env.reset(seed=0)
@@ -115,7 +117,7 @@ def test_lqr_has_the_lowest_cost_where_it_is_optimal(white_velocity_track):
     costs = {}
     for name in ("pid", "skyhook", "lqr"):
         kw = {"track": white_velocity_track, "speed": 30.0}
-        kw["observation"] = "full" if name == "lqr" else "sensors"
+        kw["observation"] = observation_for(name)
         costs[name] = -run_episodes(make_controller(name, env_for(**kw)), kw, [0]).returns[0]
     assert costs["lqr"] < min(costs["pid"], costs["skyhook"]), costs
 

@@ -9,7 +9,7 @@ import yaml
 
 import evaluate
 import train
-from agents.base import make_controller
+from agents.base import make_controller, observation_for
 from agents.evaluation import METRICS
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
@@ -59,7 +59,7 @@ def baselines():
 
     policies = {}
     for name in ("passive", "pid", "lqr"):
-        kw = {"placement": "secondary", "observation": "full" if name == "lqr" else "sensors"}
+        kw = {"placement": "secondary", "observation": observation_for(name)}
         policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
     return run_evaluation(policies, "secondary", episodes=2, progress=False)
 
@@ -165,7 +165,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
     data = json.loads((out / "metrics.json").read_text())
     assert {"controller", "scenario", "metric", "mean", "ci95", "n"} <= set(data["rows"][0])
     controllers = {r["controller"] for r in data["rows"]}
-    assert controllers == {"passive", "pid", "skyhook", "lqr", "ppo"}
+    assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "ppo"}
     assert {r["metric"] for r in data["rows"]} == set(METRICS)
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
     report = (out / "report.md").read_text()

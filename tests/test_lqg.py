@@ -1,0 +1,138 @@
+"""LQG with the track's spectrum: the track model, its discretisation, the filter, the cost."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rail_env  # noqa: F401
+from agents import LQGController, LQRController, make_controller
+from agents.lqg import track_step_model
+from agents.rollout import run_episodes
+from rail_env.scenarios import eval_seeds
+from rail_env.tracks import SPECTRA, psd, velocity_model, wavelength_band
+
+FULL = {"placement": "secondary", "actuator": "ideal", "track": "random", "observation": "full"}
+
+
+@pytest.mark.parametrize("spectrum", SPECTRA)
+@pytest.mark.parametrize("speed", [10.0, 30.0, 60.0])
+def test_velocity_model_follows_the_spectrum_inside_its_band(spectrum, speed):
+    f_mat, g, h = velocity_model(spectrum, speed)
+    assert np.all(np.linalg.eigvals(f_mat).real < 0)  # stationary
+    longest, shortest = wavelength_band(spectrum)[::-1]
+    freqs = np.geomspace(4 * speed / longest, speed / shortest / 4, 25)  # Hz
+    eye = np.eye(len(g))
+    model = [2 * abs(h @ np.linalg.solve(2j * np.pi * f * eye - f_mat, g)) ** 2 for f in freqs]
+    # the reference: the spatial PSD (REFERENCE.md section 3) in time, differentiated
+    target = (2 * np.pi * freqs) ** 2 * psd(spectrum, freqs / speed) / speed
+    np.testing.assert_allclose(np.array(model) / target, 1.0, atol=0.07)
+
+
+def test_track_step_model_matches_the_integrated_ou_process():
+    """Velocity an Ornstein-Uhlenbeck process: closed-form moments of it and its integral."""
+    lam, sigma = 3.0, 0.7
+    offsets = np.linspace(0.0, 0.01, 11)
+    m = track_step_model(np.array([[-lam]]), np.array([sigma]), np.ones(1), offsets)
+    dt = offsets[-1]
+    np.testing.assert_allclose(m.transition, [[np.exp(-lam * dt)]], rtol=1e-12)
+    np.testing.assert_allclose(m.level_change[:, 0], (1 - np.exp(-lam * offsets)) / lam, rtol=1e-9)
+
+    def cov_levels(s, t):  # Cov(rho(s), rho(t)), s <= t, from xi(0) = 0
+        e = np.exp(-lam * (t - s))
+        integral = (
+            s
+            - (1 - np.exp(-lam * s)) / lam
+            - e * (1 - np.exp(-lam * s)) / lam
+            + e * (1 - np.exp(-2 * lam * s)) / (2 * lam)
+        )
+        return sigma**2 / lam**2 * integral
+
+    nl = offsets.size
+    for a in range(nl):
+        for b in range(a, nl):
+            assert m.noise_cov[a, b] == pytest.approx(
+                cov_levels(offsets[a], offsets[b]), rel=1e-6, abs=1e-22
+            )
+    var_xi = sigma**2 * (1 - np.exp(-2 * lam * dt)) / (2 * lam)
+    cross = (
+        sigma**2 / lam * ((1 - np.exp(-lam * dt)) / lam - (1 - np.exp(-2 * lam * dt)) / (2 * lam))
+    )
+    assert m.noise_cov[nl, nl] == pytest.approx(var_xi, rel=1e-9)
+    assert m.noise_cov[nl - 1, nl] == pytest.approx(cross, rel=1e-6)
+    assert m.stationary_cov[0, 0] == pytest.approx(sigma**2 / (2 * lam), rel=1e-12)
+    with pytest.raises(ValueError, match="evenly spaced"):
+        track_step_model(np.array([[-lam]]), np.ones(1), np.ones(1), np.array([0.0, 1.0, 3.0]))
+    with pytest.raises(ValueError, match="stable"):  # a random-walk velocity has no variance
+        track_step_model(np.zeros((1, 1)), np.ones(1), np.ones(1), offsets)
+
+
+def test_joint_lqr_keeps_the_plant_gain():
+    """The track is not controllable: the joint LQR's feedback on the bogie is the LQR's
+    (Riccati block structure), the track only adds a feedforward."""
+    env = gym.make("QuarterBogie-v0", **FULL)
+    lqg = LQGController.from_env(env)
+    lqr = LQRController.from_env(env, weight_scale=1.0)
+    np.testing.assert_allclose(lqg.gain[:, : lqg.n_plant], lqr.gain, rtol=1e-6, atol=1e-9)
+    assert np.abs(lqg.gain[:, lqg.n_plant :]).max() > 0
+
+
+def test_filter_recovers_the_track_velocity():
+    env = gym.make("QuarterBogie-v0", **FULL)
+    lqg = LQGController.from_env(env)
+    obs, _ = env.reset(seed=eval_seeds(1)[0])
+    track = env.unwrapped.sim.tracks[0]
+    estimate, true = [], []
+    for k in range(600):
+        action, _ = lqg.predict(obs, episode_start=np.array([k == 0]))
+        t = k * env.unwrapped.config.dt
+        estimate.append(float(lqg._track[0] @ lqg.model.track.velocity))
+        # the reference: the track's own level, differentiated
+        true.append(float(np.diff(track.level(np.array([t - 1e-4, t + 1e-4])))[0] / 2e-4))
+        obs, *_ = env.step(action)
+    estimate, true = np.array(estimate[50:]), np.array(true[50:])
+    assert np.corrcoef(estimate, true)[0, 1] > 0.999
+    assert np.sqrt(np.mean((estimate - true) ** 2)) < 0.05 * true.std()
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_lqg_has_the_lowest_cost_of_the_baselines_on_real_spectra(actuator):
+    seeds = eval_seeds(4, 2000)
+    costs = {}
+    for name in ("pid", "lqr", "lqg"):
+        kw = {**FULL, "actuator": actuator, "observation": "full" if name != "pid" else "sensors"}
+        ctrl = make_controller(name, gym.make("QuarterBogie-v0", **kw))
+        costs[name] = -run_episodes(ctrl, kw, seeds).returns.mean()
+    assert costs["lqg"] < min(costs["pid"], costs["lqr"]), costs
+
+
+def test_lqg_resets_its_track_estimate_per_row():
+    env = gym.make("QuarterBogie-v0", **FULL)
+    lqg = LQGController.from_env(env)
+    rng = np.random.default_rng(0)
+    obs = rng.normal(scale=0.1, size=(5, 2, env.observation_space.shape[0]))
+    for o in obs[:4]:
+        lqg.predict(o)
+    out, _ = lqg.predict(obs[4], episode_start=np.array([True, False]))
+    fresh = LQGController.from_env(env)
+    assert out[0] == pytest.approx(fresh.predict(obs[4][:1])[0][0])  # row 0 forgot the track
+    assert np.all(lqg._track[0] == 0) and np.any(lqg._track[1] != 0)
+
+
+def test_lqg_bad_input():
+    with pytest.raises(ValueError, match="observation='full'"):
+        LQGController.from_env(gym.make("QuarterBogie-v0", placement="secondary"))
+    env = gym.make("QuarterBogie-v0", **FULL)
+    with pytest.raises(ValueError, match="unknown reward term"):
+        LQGController.from_env(env, design_weights={"comfrot": 1.0})
+    stiff = LQGController.from_env(env, design_weights={"effort": 0.005})
+    assert stiff.design_weights.effort == 0.005
+    assert stiff.design_weights.comfort == env.unwrapped.config.reward_weights.comfort
+
+
+def test_design_for_a_cheaper_force_trades_effort_for_comfort():
+    seeds = eval_seeds(2, 3000)
+    env = gym.make("QuarterBogie-v0", **FULL)
+    base = run_episodes(LQGController.from_env(env), FULL, seeds)
+    cheap = run_episodes(LQGController.from_env(env, design_weights={"effort": 0.005}), FULL, seeds)
+    assert cheap.weighted_rms_accel().mean() < base.weighted_rms_accel().mean()
+    assert -cheap.returns.mean() > -base.returns.mean()  # worse on the env's own cost
