@@ -28,15 +28,13 @@ from rail_env.envs.core import EnvConfig, ObservationLayout
 from rail_env.reward import RewardWeights
 from rail_env.tracks import velocity_model
 
-# Measurement noise of the observation, relative to each state's typical size: the
-# observation is float32 (relative resolution 6e-8), so the filter may trust it almost
-# fully; a finite value keeps the filter's Riccati equation well posed.
-MEASUREMENT_NOISE = 1e-6
-# Model error of the hydraulic servo's linearisation about rest, relative to each
-# state's typical size: the filter must not read the orifice's nonlinearity as track
-# (at 1e-6 it does, and the loop diverges; 1e-2 gave the lowest cost, 170 against
-# 201 at 1e-3, on 16 held-out tracks).
-SERVO_MODEL_ERROR = 1e-2
+# What the filter allows for the model's error, relative to each state's typical size,
+# in every state. The observation is exact to float32, but the model is not: with
+# 1e-6 the nominal bogie costs 3 % less (156.8 against 161.8 on 16 held-out tracks),
+# yet the filter then reads any model error as track, and the loop diverges under the
+# env's parameter variation (randomize_params: 3672 against 158.7) and with the
+# hydraulic servo's nonlinearity (1693 against 169.9).
+MODEL_ERROR = 1e-2
 
 
 @dataclass(frozen=True)
@@ -189,11 +187,13 @@ class LQGController(Controller):
     env applies. **Control.** ``u = -K [s, xi_hat]``, K the LQR gain of the joint
     model with the reward's quadratic cost.
 
-    It is optimal for the linear model and a Gaussian track of that spectrum. It
-    ignores the saturation, the bump stops and the hydraulic nonlinearity (for the
-    servo, the filter allows for a model error of 1 % in every state), and the
-    rational model is close to the spectrum inside its wavelength band (within 7 %,
-    tested) but not outside.
+    It is optimal for the linear model and a Gaussian track of that spectrum, up to
+    the filter's allowance for model error (1 % of each state's typical size, see
+    :data:`MODEL_ERROR`: it costs 3 % on the nominal bogie and keeps the loop stable
+    under parameter variation and the servo's nonlinearity). It ignores the
+    saturation, the bump stops and the hydraulic nonlinearity, and the rational model
+    is close to the spectrum inside its wavelength band (within 7 %, tested) but not
+    outside.
 
     Parameters
     ----------
@@ -224,10 +224,7 @@ class LQGController(Controller):
         )
         self.n_plant = ns = mdl.plant.a.shape[0]
         self.observe = mdl.plant.state_from_obs  # s = observe @ obs
-        # the linearised servo's error shows in every state the force moves
-        error = SERVO_MODEL_ERROR if config.actuator == "hydraulic" else MEASUREMENT_NOISE
-        noise = np.full(ns, error)
-        self.filter_gain = track_filter_gain(mdl, noise)
+        self.filter_gain = track_filter_gain(mdl, np.full(ns, MODEL_ERROR))
         self._last = np.zeros((0, ns))  # s and u of the previous step, xi_hat of this one
         self._last_u = np.zeros((0, mdl.b.shape[1]))
         self._track = np.zeros((0, mdl.a.shape[0] - ns))
@@ -264,7 +261,7 @@ def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     with ``xi_k = Phi xi_{k-1} + nu_x`` and the "measurement" ``A_sx xi_{k-1} + nu_s``;
     ``nu_s``, ``nu_x`` are the correlated noises of one step
     (``model.process_noise``), plus ``noise`` (relative to each state's typical size)
-    for the observation and model errors. Solved with python-control's ``dare`` on the
+    for the model's error. Solved with python-control's ``dare`` on the
     dual problem, in scaled states like :func:`agents.lqr.discrete_lqr`.
     """
     ns = model.plant.a.shape[0]
