@@ -204,6 +204,20 @@ class LQGController(Controller):
         :class:`rail_env.reward.RewardWeights`), e.g. ``{"effort": 0.005}`` for a
         stiffer trade-off; default the env's own, which makes it the optimum of the
         env's reward.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import LQGController
+    >>> env = gym.make("QuarterBogie-v0", track="random", observation="full")
+    >>> lqg = LQGController.from_env(env)
+    >>> obs, _ = env.reset(seed=0)
+    >>> for _ in range(100):  # 1 s: the filter has locked on to the track
+    ...     action, _ = lqg.predict(obs)
+    ...     obs, *_ = env.step(action)
+    >>> lqg.track_velocity().shape  # its estimate of the track's vertical velocity, m/s
+    (1,)
     """
 
     name = "lqg"
@@ -229,6 +243,10 @@ class LQGController(Controller):
         self._last_u = np.zeros((0, mdl.b.shape[1]))
         self._track = np.zeros((0, mdl.a.shape[0] - ns))
         self._fresh = np.zeros(0, dtype=bool)
+
+    def track_velocity(self) -> NDArray[np.float64]:
+        """The filter's estimate of the track's vertical velocity per batch row, m/s."""
+        return self._track @ self.model.track.velocity
 
     def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
         if new_batch:

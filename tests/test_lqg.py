@@ -85,7 +85,7 @@ def test_filter_recovers_the_track_velocity():
     for k in range(600):
         action, _ = lqg.predict(obs, episode_start=np.array([k == 0]))
         t = k * env.unwrapped.config.dt
-        estimate.append(float(lqg._track[0] @ lqg.model.track.velocity))
+        estimate.append(float(lqg.track_velocity()[0]))
         # the reference: the track's own level, differentiated
         true.append(float(np.diff(track.level(np.array([t - 1e-4, t + 1e-4])))[0] / 2e-4))
         obs, *_ = env.step(action)
