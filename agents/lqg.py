@@ -6,10 +6,13 @@ wavelengths, so the track velocity now says much about the next steps. Here the 
 velocity is the output of its spectrum's rational model
 (:func:`rail_env.tracks.velocity_model`), the model's state joins the bogie's, a
 steady-state Kalman filter estimates it from the observed motion, and LQR on the joint
-state minimises the reward's quadratic part. For a Gaussian track of that spectrum and
-the linear model (no saturation, no bump stops) this is the optimal causal controller
-of the full observation: no policy that sees the same signals can have a lower expected
-cost. It is the yardstick for the learned policies.
+state minimises the reward's quadratic part. For a Gaussian track of that spectrum, the
+linear model (no saturation, no bump stops) and a filter that trusts the model, this is
+the optimal causal controller of the full observation: no policy that sees the same
+signals could have a lower expected cost. Here it is near that, not a bound: the
+actuator saturates, the evaluation's tracks have other spectra and speeds, and the
+filter allows for model error (:data:`MODEL_ERROR`). It is the yardstick for the
+learned policies.
 """
 
 from __future__ import annotations
