@@ -205,8 +205,8 @@ class LQGController(Controller):
     design_weights : dict, optional
         Reward weights to design for instead of the env's (some or all of
         :class:`rail_env.reward.RewardWeights`), e.g. ``{"effort": 0.005}`` for a
-        stiffer trade-off; default the env's own, which makes it the optimum of the
-        env's reward.
+        cheaper force (more comfort, more force); default the env's own, which
+        makes it the optimum of the env's reward.
 
     Examples
     --------

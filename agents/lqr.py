@@ -231,9 +231,13 @@ class LQRController(Controller):
     config, layout
         The env (use :meth:`from_env`); it must have ``observation="full"``.
     weight_scale : float, optional
-        Multiplies R (>1: gentler, <1: more aggressive); 1 is exactly the reward's
-        weights. Default: the tuned value shipped for the case (tuning can only help
-        with what the quadratic cost leaves out: saturation, actuator nonlinearity).
+        Multiplies R (>1: gentler); 1 is exactly the reward's weights. Below 1 the
+        joint cost of state and command is no longer positive semi-definite (R and the
+        cross term N come from the same outputs) and the Riccati equation may have no
+        solution; for a cheaper force design for other reward weights
+        (:class:`agents.lqg.LQGController` takes ``design_weights``). Default: the
+        tuned value shipped for the case (tuning can only help with what the
+        quadratic cost leaves out: saturation, actuator nonlinearity).
     """
 
     name = "lqr"
