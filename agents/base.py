@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg")
-# The model-based controllers read the privileged state (observation="full").
-NEEDS_FULL_STATE = frozenset({"lqr", "lqg"})
+# LQR reads the privileged state (observation="full"); LQG estimates it from the
+# sensors, as PPO sees them (it takes "full" too).
+NEEDS_FULL_STATE = frozenset({"lqr"})
 # Hydraulic actuator: spool command per unit of force error (relative to the force
 # limit) of the inner force loop that force-demanding controllers close around it.
 FORCE_LOOP_GAIN = 3.0
@@ -208,7 +209,7 @@ def default_gains(
 
 
 def observation_for(name: str) -> str:
-    """The env observation controller ``name`` reads: ``full`` for LQR / LQG, else ``sensors``."""
+    """The env observation controller ``name`` reads: ``full`` for LQR, else ``sensors``."""
     return "full" if name in NEEDS_FULL_STATE else "sensors"
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import expm, solve_continuous_lyapunov
+from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_are
 
 from agents.base import Controller
 from agents.lqr import LinearDesignModel, control_step_model, discrete_lqr, reward_cost
@@ -38,6 +38,10 @@ from rail_env.tracks import velocity_model
 # env's parameter variation (randomize_params: 3672 against 158.7) and with the
 # hydraulic servo's nonlinearity (1693 against 169.9).
 MODEL_ERROR = 1e-2
+# Measurement noise of the sensors observation, in its units (each entry is scaled to
+# order 1; float32 resolves 1e-7). On 16 held-out tracks 1e-2 cost the nominal bogie
+# 162.3 against 162.1 at 1e-4, and was better with the servo (168.8 against 175.3).
+OBSERVATION_NOISE = 1e-2
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,8 @@ class TrackAwareDesignModel:
     process_noise: NDArray[np.float64]
     plant: LinearDesignModel
     track: TrackStepModel
+    obs_state: NDArray[np.float64]  # observation after a step = obs_state @ s' + obs_command @ u
+    obs_command: NDArray[np.float64]
 
     @property
     def state_scale(self) -> NDArray[np.float64]:
@@ -173,22 +179,27 @@ def track_aware_design_model(config: EnvConfig) -> TrackAwareDesignModel:
     noise_map[:ns, :nl], noise_map[ns:, nl:] = to_rel, np.eye(k)
     q, r, nn = reward_cost(step, a, b, c_y)
     noise = noise_map @ track.noise_cov @ noise_map.T
-    return TrackAwareDesignModel(a, b, q, r, nn, noise, step.design, track)
+    return TrackAwareDesignModel(
+        a, b, q, r, nn, noise, step.design, track, step.obs_state, step.obs_command
+    )
 
 
 class LQGController(Controller):
-    """LQG on the env's ``full`` observation: Kalman filter of the track, then LQR.
+    """LQG: Kalman filter of the bogie and the track, then LQR on the estimate.
 
     **Model.** The LQR's (one control step of bogie, actuator and weighting filter,
     relative to the track; linearised about rest for the hydraulic actuator) joined
     with the rational model of the track velocity of the env's spectrum and speed
-    (``track_options``). **Filter.** The observation gives the bogie's state; the
-    track's is inferred from how the bogie moved over the last step (the part of
-    ``s_k - A s_{k-1} - B u_{k-1}`` the bogie's own dynamics do not explain), by a
-    steady-state Kalman filter whose process and measurement noises are correlated
-    (both come from the track within the step). It is fed the clipped commands the
-    env applies. **Control.** ``u = -K [s, xi_hat]``, K the LQR gain of the joint
-    model with the reward's quadratic cost.
+    (``track_options``). **Filter.** With the ``full`` observation the bogie's state
+    ``s`` is read off it, and the track's is inferred from how the bogie moved over
+    the last step (the part of ``s_k - A s_{k-1} - B u_{k-1}`` the bogie's own
+    dynamics do not explain), by a steady-state Kalman filter whose process and
+    measurement noises are correlated (both come from the track within the step).
+    With the ``sensors`` observation (what PPO sees by default: strokes, rates,
+    velocities, accelerations, forces) a steady-state Kalman filter estimates both
+    from it. The filter is fed the clipped commands the env applies. **Control.**
+    ``u = -K [s, xi_hat]``, K the LQR gain of the joint model with the reward's
+    quadratic cost.
 
     It is optimal for the linear model and a Gaussian track of that spectrum, up to
     the filter's allowance for model error (1 % of each state's typical size, see
@@ -201,7 +212,7 @@ class LQGController(Controller):
     Parameters
     ----------
     config, layout
-        The env (use :meth:`from_env`); it must have ``observation="full"``.
+        The env (use :meth:`from_env`), either observation.
     design_weights : dict, optional
         Reward weights to design for instead of the env's (some or all of
         :class:`rail_env.reward.RewardWeights`), e.g. ``{"effort": 0.005}`` for a
@@ -213,10 +224,10 @@ class LQGController(Controller):
     >>> import gymnasium as gym
     >>> import rail_env
     >>> from agents import LQGController
-    >>> env = gym.make("QuarterBogie-v0", track="random", observation="full")
+    >>> env = gym.make("QuarterBogie-v0", track="random")  # the sensors observation
     >>> lqg = LQGController.from_env(env)
     >>> obs, _ = env.reset(seed=0)
-    >>> for _ in range(100):  # 1 s: the filter has locked on to the track
+    >>> for _ in range(100):  # 1 s: the filter has locked on to bogie and track
     ...     action, _ = lqg.predict(obs)
     ...     obs, *_ = env.step(action)
     >>> lqg.track_velocity().shape  # its estimate of the track's vertical velocity, m/s
@@ -240,12 +251,21 @@ class LQGController(Controller):
             mdl.a, mdl.b, mdl.q, mdl.r, mdl.n, scale=mdl.state_scale
         )
         self.n_plant = ns = mdl.plant.a.shape[0]
-        self.observe = mdl.plant.state_from_obs  # s = observe @ obs
-        self.filter_gain = track_filter_gain(mdl, np.full(ns, MODEL_ERROR))
+        self.observe = mdl.plant.state_from_obs  # s = observe @ obs (full observation)
+        if self.observe is not None:
+            self.filter_gain = track_filter_gain(mdl, np.full(ns, MODEL_ERROR))
+        else:
+            self.filter_gain = state_filter_gain(mdl, np.full(ns, MODEL_ERROR))
         self._last = np.zeros((0, ns))  # s and u of the previous step, xi_hat of this one
         self._last_u = np.zeros((0, mdl.b.shape[1]))
         self._track = np.zeros((0, mdl.a.shape[0] - ns))
         self._fresh = np.zeros(0, dtype=bool)
+
+    def state_estimate(self) -> NDArray[np.float64]:
+        """The bogie state ``s`` the controller acted on per batch row (see
+        :class:`agents.lqr.LinearDesignModel`): read off the ``full`` observation,
+        estimated from the ``sensors`` one."""
+        return self._last
 
     def track_velocity(self) -> NDArray[np.float64]:
         """The filter's estimate of the track's vertical velocity per batch row, m/s."""
@@ -261,6 +281,8 @@ class LQGController(Controller):
             self._fresh |= mask
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        if self.observe is None:
+            return self._act_on_sensors(obs)
         s = obs @ self.observe.T
         ns, a, b = self.n_plant, self.model.a, self.model.b
         # what the bogie's own dynamics do not explain of the last step
@@ -272,6 +294,20 @@ class LQGController(Controller):
             self._fresh[:] = False
         u = np.clip(-(s @ self.gain[:, :ns].T + track @ self.gain[:, ns:].T), -1.0, 1.0)
         self._last, self._last_u, self._track = s, u, track
+        return u
+
+    def _act_on_sensors(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        ns, mdl = self.n_plant, self.model
+        joint = np.hstack([self._last, self._track])  # estimate at the previous step
+        pred = joint @ mdl.a.T + self._last_u @ mdl.b.T
+        if self._fresh.any():  # a new episode: nothing known but this observation
+            pred[self._fresh] = 0.0
+            self._last_u[self._fresh] = 0.0
+            self._fresh[:] = False
+        expected = pred[:, :ns] @ mdl.obs_state.T + self._last_u @ mdl.obs_command.T
+        est = pred + (obs - expected) @ self.filter_gain.T
+        u = np.clip(-(est @ self.gain.T), -1.0, 1.0)
+        self._last, self._last_u, self._track = est[:, :ns], u, est[:, ns:]
         return u
 
 
@@ -296,10 +332,48 @@ def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     w_xx = w[ns:, ns:] / np.outer(d_x, d_x)
     w_zz = w_zz / np.outer(d_z, d_z)
     w_xz = w[ns:, :ns] / np.outer(d_x, d_z)
+    w_zz = 0.5 * (w_zz + w_zz.T)
+    p = _solve_dare(phi_s.T, h_s.T, 0.5 * (w_xx + w_xx.T), w_zz, w_xz, "the track")
+    gain_s = (phi_s @ p @ h_s.T + w_xz) @ np.linalg.inv(h_s @ p @ h_s.T + w_zz)
+    return gain_s * d_x[:, None] / d_z[None, :]
+
+
+def state_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[np.float64]:
+    """Steady-state Kalman gain of the joint state ``[s, xi]`` from the observation.
+
+    ``x_hat = x_pred + K (obs - obs_state @ s_pred - obs_command @ u)``, with the step's
+    track noise (``model.process_noise``) plus ``noise`` (relative to each bogie
+    state's typical size) for the model's error as process noise, and the float32
+    resolution of the observation as measurement noise. Solved with python-control's
+    ``dare`` on the dual problem, in scaled states like :func:`agents.lqr.discrete_lqr`.
+    """
+    ns = model.plant.a.shape[0]
+    c = np.hstack([model.obs_state, np.zeros((model.obs_state.shape[0], model.a.shape[0] - ns))])
+    d = np.concatenate([model.plant.state_scale, np.sqrt(np.diag(model.track.stationary_cov))])
+    w = model.process_noise.copy()
+    w[:ns, :ns] += np.diag((noise * model.plant.state_scale) ** 2)
+    a_s, c_s = model.a * d[None, :] / d[:, None], c * d[None, :]
+    w_s = w / np.outer(d, d)
+    v = np.eye(c.shape[0]) * OBSERVATION_NOISE**2
+    p_s = _solve_dare(a_s.T, c_s.T, 0.5 * (w_s + w_s.T), v, None, "the bogie")
+    gain_s = p_s @ c_s.T @ np.linalg.inv(c_s @ p_s @ c_s.T + v)
+    return gain_s * d[:, None]
+
+
+def _solve_dare(
+    a: NDArray, b: NDArray, q: NDArray, r: NDArray, s: NDArray | None, what: str
+) -> NDArray[np.float64]:
+    """X of ``X = A'XA - (A'XB + S)(R + B'XB)^-1 (B'XA + S') + Q`` (python-control).
+
+    The filters' equations are stiff (the track's slowest mode is within 0.6 % of the
+    unit circle per step): where python-control's (SciPy's balanced) solver gives up,
+    SciPy's unbalanced one is tried before the error.
+    """
+    errors = (np.linalg.LinAlgError, control.ControlArgument, ValueError)
     try:
-        _, _, gain_t = control.dare(
-            phi_s.T, h_s.T, 0.5 * (w_xx + w_xx.T), 0.5 * (w_zz + w_zz.T), w_xz
-        )
-    except (np.linalg.LinAlgError, control.ControlArgument, ValueError) as exc:
-        raise ValueError(f"no steady-state Kalman filter of the track: {exc}") from None
-    return np.asarray(gain_t).T * d_x[:, None] / d_z[None, :]
+        return np.asarray(control.dare(a, b, q, r, s)[0])
+    except errors:
+        try:
+            return solve_discrete_are(a, b, q, r, s=s, balanced=False)
+        except errors as exc:
+            raise ValueError(f"no steady-state Kalman filter of {what}: {exc}") from None

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import control
 import numpy as np
@@ -62,12 +62,8 @@ class LinearDesignModel:
     q: NDArray[np.float64]
     r: NDArray[np.float64]
     n: NDArray[np.float64]
-    state_from_obs: NDArray[np.float64]  # s = state_from_obs @ observation
-
-    @property
-    def state_scale(self) -> NDArray[np.float64]:
-        """Typical magnitude of each state: what one unit of its observation means."""
-        return np.abs(self.state_from_obs).max(axis=1)
+    state_from_obs: NDArray[np.float64] | None  # s = state_from_obs @ full observation
+    state_scale: NDArray[np.float64]  # typical magnitude of each state
 
 
 def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
@@ -108,7 +104,10 @@ class ControlStepModel:
     ``s' = a s + b u + levels_s @ dlevel - position_mask * dlevel[-1]`` and the weighted
     coach acceleration ``y = c_y s + d_y u + levels_y @ dlevel``, where ``dlevel`` holds
     the track level at ``t_k + sample_offsets`` minus the level at ``t_k``. ``outputs``
-    and ``weights`` give the reward's quadratic terms (see :func:`reward_cost`).
+    and ``weights`` give the reward's quadratic terms (see :func:`reward_cost`). The
+    env's observation after a step is ``obs_state @ s' + obs_command @ u``.
+    ``state_from_obs`` reads ``s`` off the ``full`` observation (None for another);
+    ``state_scale`` is what one unit of each state's ``full`` observation means.
     """
 
     a: NDArray[np.float64]
@@ -121,18 +120,25 @@ class ControlStepModel:
     sample_offsets: NDArray[np.float64]
     outputs: tuple[NDArray[np.float64], ...]  # o_z, o_w, o_y, o_u: post-step -> q
     weights: NDArray[np.float64]  # of the rows of q
-    state_from_obs: NDArray[np.float64]
+    obs_state: NDArray[np.float64]
+    obs_command: NDArray[np.float64]
+    state_from_obs: NDArray[np.float64] | None
+    state_scale: NDArray[np.float64]
 
     @property
     def design(self) -> LinearDesignModel:
         """The level-track design model (the LQR's)."""
         q, r, nn = reward_cost(self, self.a, self.b, self.c_y)
-        return LinearDesignModel(self.a, self.b, q, r, nn, self.state_from_obs)
+        return LinearDesignModel(self.a, self.b, q, r, nn, self.state_from_obs, self.state_scale)
 
 
 def control_step_model(config: EnvConfig) -> ControlStepModel:
-    """The control-step map of an env configuration (``observation="full"``), track-relative."""
+    """The control-step map of an env configuration, relative to the track."""
     sim = BogieBatch(config, 1)
+    full = (
+        sim if config.observation == "full" else BogieBatch(replace(config, observation="full"), 1)
+    )
+    from_full = _state_from_obs(full)
     n, nf, nl, m = sim._n, sim._nf, sim._nl, sim.n_commands
     step = _control_step_map(sim)
     # Inputs of the step map: [z, w, levels, u]; a level track t shifts z by t * e.
@@ -156,7 +162,10 @@ def control_step_model(config: EnvConfig) -> ControlStepModel:
         sample_offsets=sim.integrator.sample_offsets.copy(),
         outputs=(o_z, o_w, o_y, o_u),
         weights=sim._term_matrix @ sim.weights,
-        state_from_obs=_state_from_obs(sim),
+        obs_state=out[: sim.obs_dim, : n + nf],
+        obs_command=out[: sim.obs_dim, n + nf + 2 :],
+        state_from_obs=from_full if sim is full else None,
+        state_scale=np.abs(from_full).max(axis=1),
     )
 
 
@@ -177,6 +186,8 @@ def reward_cost(
 
 def design_model(config: EnvConfig) -> LinearDesignModel:
     """Build the LQR design model of an env configuration (``observation="full"``)."""
+    if config.observation != "full":
+        _state_from_obs(BogieBatch(config, 1))  # raises, saying what to do
     return control_step_model(config).design
 
 

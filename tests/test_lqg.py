@@ -95,16 +95,19 @@ def test_filter_recovers_the_track_velocity():
     assert np.sqrt(np.mean((estimate - true) ** 2)) < 0.1 * true.std()
 
 
+@pytest.mark.parametrize("observation", ["full", "sensors"])
 @pytest.mark.parametrize(
     ("actuator", "randomize_params"), [("ideal", False), ("hydraulic", False), ("ideal", True)]
 )
-def test_lqg_has_the_lowest_cost_of_the_baselines_on_real_spectra(actuator, randomize_params):
+def test_lqg_has_the_lowest_cost_of_the_baselines_on_real_spectra(
+    actuator, randomize_params, observation
+):
     # the servo's nonlinearity and +-10 % parameters: model errors the filter must survive
     seeds = eval_seeds(4, 2000)
     costs = {}
     for name in ("pid", "lqr", "lqg"):
         kw = {**FULL, "actuator": actuator, "randomize_params": randomize_params}
-        kw["observation"] = observation_for(name)
+        kw["observation"] = observation if name == "lqg" else observation_for(name)
         ctrl = make_controller(name, gym.make("QuarterBogie-v0", **kw))
         costs[name] = -run_episodes(ctrl, kw, seeds).returns.mean()
     assert costs["lqg"] < min(costs["pid"], costs["lqr"]), costs
@@ -124,8 +127,6 @@ def test_lqg_resets_its_track_estimate_per_row():
 
 
 def test_lqg_bad_input():
-    with pytest.raises(ValueError, match="observation='full'"):
-        LQGController.from_env(gym.make("QuarterBogie-v0", placement="secondary"))
     env = gym.make("QuarterBogie-v0", **FULL)
     with pytest.raises(ValueError, match="unknown reward term"):
         LQGController.from_env(env, design_weights={"comfrot": 1.0})
@@ -141,3 +142,40 @@ def test_design_for_a_cheaper_force_trades_effort_for_comfort():
     cheap = run_episodes(LQGController.from_env(env, design_weights={"effort": 0.005}), FULL, seeds)
     assert cheap.weighted_rms_accel().mean() < base.weighted_rms_accel().mean()
     assert -cheap.returns.mean() > -base.returns.mean()  # worse on the env's own cost
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_sensors_filter_recovers_the_state_and_the_track(actuator):
+    env = gym.make("QuarterBogie-v0", placement="secondary", actuator=actuator, track="random")
+    lqg = LQGController.from_env(env)
+    obs, _ = env.reset(seed=eval_seeds(1, 10)[0])
+    track = env.unwrapped.sim.tracks[0]
+    estimate, true, velocity, true_velocity = [], [], [], []
+    for k in range(600):
+        action, _ = lqg.predict(obs, episode_start=np.array([k == 0]))
+        t = k * env.unwrapped.config.dt
+        estimate.append(lqg.state_estimate()[0, :6].copy())
+        velocity.append(float(lqg.track_velocity()[0]))
+        true_velocity.append(float(np.diff(track.level(np.array([t - 1e-4, t + 1e-4])))[0] / 2e-4))
+        obs, _, _, _, info = env.step(action)
+        # the reference: the env's true state, relative to the track (s of the next step)
+        true.append(np.r_[info["state"][:3] - info["track"], info["state"][3:6]])
+    estimate, true = np.array(estimate[51:]), np.array(true[50:-1])
+    for j in range(6):  # relative displacements, velocities; measured >= 0.99 with the servo
+        assert np.corrcoef(estimate[:, j], true[:, j])[0, 1] > 0.98, j
+    assert np.corrcoef(velocity[50:], true_velocity[50:])[0, 1] > 0.99
+
+
+@pytest.mark.parametrize("observation", ["full", "sensors"])
+def test_the_observation_is_relative_to_the_track(observation):
+    """What the LQG filter relies on: a level shift of track and bogie together leaves
+    the observation as it is, and it does not read the step's weighted acceleration."""
+    from rail_env.envs.core import BogieBatch, EnvConfig
+
+    sim = BogieBatch(EnvConfig(observation=observation), 1)
+    rows = sim.outputs[0][: sim.obs_dim]
+    n, nf = sim._n, sim._nf
+    shift = np.zeros(rows.shape[1])
+    shift[:3], shift[n + nf + 1] = 1.0, 1.0  # the three masses and the track level
+    np.testing.assert_allclose(rows @ shift, 0.0, atol=1e-12)
+    np.testing.assert_array_equal(rows[:, n + nf], 0.0)
