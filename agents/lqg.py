@@ -5,14 +5,14 @@ Real spectra are far from that: FRA and German tracks have most of their power a
 wavelengths, so the track velocity now says much about the next steps. Here the track
 velocity is the output of its spectrum's rational model
 (:func:`rail_env.tracks.velocity_model`), the model's state joins the bogie's, a
-steady-state Kalman filter estimates it from the observed motion, and LQR on the joint
-state minimises the reward's quadratic part. For a Gaussian track of that spectrum, the
-linear model (no saturation, no bump stops) and a filter that trusts the model, this is
-the optimal causal controller of the full observation: no policy that sees the same
-signals could have a lower expected cost. Here it is near that, not a bound: the
-actuator saturates, the evaluation's tracks have other spectra and speeds, and the
-filter allows for model error (:data:`MODEL_ERROR`). It is the yardstick for the
-learned policies.
+steady-state Kalman filter estimates it (and, from the sensors, the bogie's state) from
+the observed motion, and LQR on the joint state minimises the reward's quadratic part.
+For a Gaussian track of that spectrum, the linear model (no saturation, no bump stops)
+and a filter that trusts the model, this is the optimal causal controller of its
+observation: no policy that sees the same signals could have a lower expected cost.
+Here it is near that, not a bound: the actuator saturates, the evaluation's tracks have
+other spectra and speeds, and the filter allows for model error (:data:`MODEL_ERROR`).
+It is the yardstick for the learned policies.
 """
 
 from __future__ import annotations
