@@ -1,4 +1,4 @@
-"""Evaluate a learned policy against the passive bogie, PID, skyhook and LQR.
+"""Evaluate a learned policy against the passive bogie, PID, skyhook, LQR and LQG.
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
         [--controllers passive,pid,skyhook,lqr,lqg,ppo] [--episodes 8] [--seed 0] [--out DIR]

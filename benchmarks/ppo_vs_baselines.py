@@ -8,8 +8,9 @@ run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` tr
 at a time, each on its share of the cores), then every policy on the same held-out random tracks
 (FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints, per placement,
 the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean and 95 %
-interval over the training seeds), the tuned PID, skyhook and LQR, PPO's improvement over
-PID, the bump-stop contacts, the training time and the share of it spent in the env.
+interval over the training seeds), the tuned PID, skyhook, LQR and LQG, PPO's improvement
+over PID, its cost over LQR's and LQG's, the bump-stop contacts, the training time and
+the share of it spent in the env.
 Writes the numbers to ``runs/ppo_vs_baselines-<actuator>.json``.
 """
 
