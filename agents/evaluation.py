@@ -367,9 +367,13 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
             "controller",
             *[f"{m} ({UNITS[m]})" if UNITS[m] else m for m in METRICS],
             "a_w vs passive",
+            "a_w vs PID",
+            "cost / LQG",
         ]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         base = table.get(("passive", sc.name, "weighted_rms_accel"))
+        pid = table.get(("pid", sc.name, "weighted_rms_accel"))
+        lqg = table.get(("lqg", sc.name, "return"))
         for name in names:
             cells = [name]
             for metric in METRICS:
@@ -388,11 +392,17 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
                 cells.append(f"{gain:+.1f} %")
             else:
                 cells.append("–")
+            aw = table[(name, sc.name, "weighted_rms_accel")]["mean"]
+            cells.append(f"{100.0 * (1.0 - aw / pid['mean']):+.1f} %" if pid else "–")
+            cost = -table[(name, sc.name, "return")]["mean"]
+            cells.append(f"{cost / -lqg['mean']:.2f}" if lqg and lqg["mean"] < 0 else "–")
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     lines += [
-        'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" is the',
-        "reduction of the ISO 2631-1 weighted RMS coach acceleration.",
+        'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',
+        'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration;',
+        '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
+        "near-optimal linear controller for the reward (`agents.lqg`).",
         "",
     ]
     lines += [f"![{p.stem}]({p.name})" for p in figures]

@@ -170,6 +170,21 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
     report = (out / "report.md").read_text()
     assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
+    # the relative columns say what metrics.json says (random tracks)
+    mean = {
+        (r["controller"], r["metric"]): r["mean"] for r in data["rows"] if r["scenario"] == "random"
+    }
+    section = report.split("## random")[1].split("##")[0]
+    cells = {
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[-4:-1]]
+        for line in section.splitlines()
+        if line.startswith("| ") and "controller" not in line
+    }
+    assert cells["pid"][1] == "+0.0 %" and cells["lqg"][2] == "1.00"
+    ratio = mean[("ppo", "return")] / mean[("lqg", "return")]
+    assert cells["ppo"][2] == f"{ratio:.2f}"
+    gain = 100 * (1 - mean[("ppo", "weighted_rms_accel")] / mean[("pid", "weighted_rms_accel")])
+    assert cells["ppo"][1] == f"{gain:+.1f} %"
 
 
 def run_cli(*args, cwd=ROOT):
