@@ -63,7 +63,7 @@ class NonlinearTerms:
         )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
 def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, out):
     n = x.size
     for r in range(n):
@@ -86,7 +86,7 @@ def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, 
             out[3 + lower] -= force * inv_mass[lower]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
 def rk4_control_step(
     z,
     w,

@@ -223,10 +223,13 @@ def test_unknown_kwarg():
         make(colour="red")
 
 
-def test_non_finite_state_is_an_error():
-    env = make().unwrapped
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])  # fast path, compiled RK4
+@pytest.mark.parametrize("entry", [1, -1])  # frame position; last actuator state
+def test_non_finite_state_is_an_error(actuator, entry):
+    env = make(actuator=actuator).unwrapped
     env.reset(seed=0)
-    env.sim.state[0, 1] = np.nan
+    n = env.sim.system.n_states
+    env.sim.state[0, entry % n] = np.nan
     with pytest.raises(FloatingPointError, match="non-finite bogie state"):
         env.step(np.zeros(1))
 
