@@ -268,6 +268,7 @@ class LQRController(Controller):
         self.gain, self.riccati = discrete_lqr(
             m.a, m.b, m.q, weight_scale * m.r, m.n, scale=m.state_scale
         )
+        assert m.state_from_obs is not None  # design_model insists on the full observation
         self.gain_obs = self.gain @ m.state_from_obs
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
