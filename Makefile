@@ -18,7 +18,7 @@ test: $(STAMP)
 
 # The default agent: PPO on the secondary suspension (runs/ppo-secondary-ideal-s0, or
 # -2, -3... if that holds a model already), then its evaluation against the passive
-# bogie, PID, skyhook and LQR on held-out tracks (report in <run>/eval).
+# bogie, PID, skyhook, LQR and LQG on held-out tracks (report in <run>/eval).
 train: $(STAMP)
 	$(BIN)/python train.py --placement secondary
 	$(BIN)/python evaluate.py --placement secondary
