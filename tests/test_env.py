@@ -224,7 +224,7 @@ def test_unknown_kwarg():
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])  # fast path, compiled RK4
-@pytest.mark.parametrize("entry", [1, -1])  # frame position; last actuator state
+@pytest.mark.parametrize("entry", [1, -1])  # frame position; last state (servo pressure)
 def test_non_finite_state_is_an_error(actuator, entry):
     env = make(actuator=actuator).unwrapped
     env.reset(seed=0)
