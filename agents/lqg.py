@@ -153,6 +153,7 @@ class TrackAwareDesignModel:
 
     @property
     def state_scale(self) -> NDArray[np.float64]:
+        """Typical size of each joint state: the bogie's, then the track model's std."""
         return np.concatenate([self.plant.state_scale, np.sqrt(np.diag(self.track.stationary_cov))])
 
 
@@ -324,8 +325,7 @@ def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     ns = model.plant.a.shape[0]
     h, phi = model.a[:ns, ns:], model.a[ns:, ns:]
     w = model.process_noise
-    d_z = model.plant.state_scale
-    d_x = np.sqrt(np.diag(model.track.stationary_cov))
+    d_z, d_x = model.state_scale[:ns], model.state_scale[ns:]
     w_zz = w[:ns, :ns] + np.diag((noise * d_z) ** 2)
     h_s = h * d_x[None, :] / d_z[:, None]
     phi_s = phi * d_x[None, :] / d_x[:, None]
@@ -349,9 +349,9 @@ def state_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     """
     ns = model.plant.a.shape[0]
     c = np.hstack([model.obs_state, np.zeros((model.obs_state.shape[0], model.a.shape[0] - ns))])
-    d = np.concatenate([model.plant.state_scale, np.sqrt(np.diag(model.track.stationary_cov))])
+    d = model.state_scale
     w = model.process_noise.copy()
-    w[:ns, :ns] += np.diag((noise * model.plant.state_scale) ** 2)
+    w[:ns, :ns] += np.diag((noise * d[:ns]) ** 2)
     a_s, c_s = model.a * d[None, :] / d[:, None], c * d[None, :]
     w_s = w / np.outer(d, d)
     v = np.eye(c.shape[0]) * OBSERVATION_NOISE**2
