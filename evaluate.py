@@ -1,7 +1,7 @@
 """Evaluate a learned policy against the passive bogie, PID, skyhook, LQR and LQG.
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
-        [--controllers passive,pid,skyhook,lqr,lqg,ppo] [--episodes 8] [--seed 0] [--out DIR]
+        [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
 
 Every controller runs the same held-out tracks: the paper's step, bumps and random
 irregularity over several spectra and speeds. Writes ``metrics.json`` and

@@ -5,7 +5,8 @@
 * :class:`SkyhookController` – force against the absolute velocity of coach / frame;
 * :class:`LQRController` – discrete LQR on the linear model, cost = the reward's quadratic part;
 * :class:`LQGController` – LQR on the model joined with the track's spectrum, Kalman filter of
-  the track: the optimum of the reward's quadratic part for the linear model.
+  the track: the optimum of the reward's quadratic part for the linear model;
+* :class:`MPCController` – LQG's filter and cost with the force limit as a constraint.
 
 ``make_controller(name, env)`` builds one by name with its tuned gains
 (``agents/gains/*.json``, written by ``python -m agents.tune``).
@@ -14,6 +15,7 @@
 from agents.base import CONTROLLERS, Controller, make_controller, observation_for
 from agents.lqg import LQGController
 from agents.lqr import LQRController
+from agents.mpc import MPCController
 from agents.passive import PassiveController
 from agents.pid import PIDController
 from agents.skyhook import SkyhookController
@@ -23,6 +25,7 @@ __all__ = [
     "Controller",
     "LQGController",
     "LQRController",
+    "MPCController",
     "PIDController",
     "PassiveController",
     "SkyhookController",

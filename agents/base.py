@@ -12,9 +12,9 @@ from numpy.typing import NDArray
 
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
-CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg")
-# LQR reads the privileged state (observation="full"); LQG estimates it from the
-# sensors, as PPO sees them (it takes "full" too).
+CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg", "mpc")
+# LQR reads the privileged state (observation="full"); LQG and MPC estimate it from
+# the sensors, as PPO sees them (they take "full" too).
 NEEDS_FULL_STATE = frozenset({"lqr"})
 # Hydraulic actuator: spool command per unit of force error (relative to the force
 # limit) of the inner force loop that force-demanding controllers close around it.
@@ -229,6 +229,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
     """
     from agents.lqg import LQGController
     from agents.lqr import LQRController
+    from agents.mpc import MPCController
     from agents.passive import PassiveController
     from agents.pid import PIDController
     from agents.skyhook import SkyhookController
@@ -239,6 +240,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
         "skyhook": SkyhookController,
         "lqr": LQRController,
         "lqg": LQGController,
+        "mpc": MPCController,
     }
     if name not in classes:
         raise ValueError(f"unknown controller {name!r}; valid controllers: {list(CONTROLLERS)}")

@@ -402,7 +402,8 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
         'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',
         'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration;',
         '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
-        "near-optimal linear controller for the reward (`agents.lqg`).",
+        "near-optimal linear controller for the reward (`agents.lqg`); MPC is LQG with",
+        "the force limit in its optimisation (`agents.mpc`).",
         "",
     ]
     lines += [f"![{p.stem}]({p.name})" for p in figures]

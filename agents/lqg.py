@@ -293,7 +293,7 @@ class LQGController(Controller):
         if self._fresh.any():  # a new episode: the track's state unknown
             track[self._fresh] = 0.0
             self._fresh[:] = False
-        u = np.clip(-(s @ self.gain[:, :ns].T + track @ self.gain[:, ns:].T), -1.0, 1.0)
+        u = self._control(np.hstack([s, track]))
         self._last, self._last_u, self._track = s, u, track
         return u
 
@@ -307,9 +307,13 @@ class LQGController(Controller):
             self._fresh[:] = False
         expected = pred[:, :ns] @ mdl.obs_state.T + self._last_u @ mdl.obs_command.T
         est = pred + (obs - expected) @ self.filter_gain.T
-        u = np.clip(-(est @ self.gain.T), -1.0, 1.0)
+        u = self._control(est)
         self._last, self._last_u, self._track = est[:, :ns], u, est[:, ns:]
         return u
+
+    def _control(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The command for the joint state estimate ``[s, xi_hat]`` (N, n): ``-K x``, clipped."""
+        return np.clip(-(estimate @ self.gain.T), -1.0, 1.0)
 
 
 def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[np.float64]:

@@ -165,7 +165,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
     data = json.loads((out / "metrics.json").read_text())
     assert {"controller", "scenario", "metric", "mean", "ci95", "n"} <= set(data["rows"][0])
     controllers = {r["controller"] for r in data["rows"]}
-    assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "ppo"}
+    assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "mpc", "ppo"}
     assert {r["metric"] for r in data["rows"]} == set(METRICS)
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
     report = (out / "report.md").read_text()

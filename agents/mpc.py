@@ -1,0 +1,177 @@
+"""MPC: the LQG's estimate and cost, with the actuator's force limit in the optimisation.
+
+LQG (:mod:`agents.lqg`) is optimal for the linear model, but its command is clipped to
+the force limit after the fact. Here, at every control step, the forces of the next
+``horizon`` steps are chosen to minimise the same quadratic cost over that horizon plus
+the LQR's infinite-horizon cost-to-go (the Riccati solution) from its end, subject to
+``|F| <= F_max``, on the model's prediction from the Kalman filter's estimate (the
+track's future is its expected value given the estimate: certainty equivalence). The
+first of those forces is applied. Where the limit is not reached in the horizon, the
+answer is the LQR's: the controller is then exactly LQG.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.lqg import LQGController
+from rail_env.envs.core import EnvConfig, ObservationLayout
+
+HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
+ITERATIONS = 100  # of the projected-gradient solver, warm-started from the last step's plan
+
+
+def condensed_qp(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    q: NDArray[np.float64],
+    r: NDArray[np.float64],
+    n: NDArray[np.float64],
+    terminal: NDArray[np.float64],
+    horizon: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Hessian ``H`` and linear map ``F`` of the horizon's cost in the commands.
+
+    With ``x_{k+1} = A x_k + B u_k`` from ``x_0``, the cost
+    ``sum_{k<horizon} (x_k'Qx_k + u_k'Ru_k + 2 x_k'N u_k) + x_h' P x_h`` is
+    ``U'HU + 2 x_0'F'U`` plus a term in ``x_0`` alone, ``U = [u_0, ..., u_{h-1}]``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.mpc import condensed_qp
+    >>> # x' = x + u, cost x² + u², P = golden ratio (the LQR's): u_0 = -K x_0 for any horizon
+    >>> p = np.array([[(1 + 5**0.5) / 2]])
+    >>> h, f = condensed_qp(np.eye(1), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)), p, 3)
+    >>> u0 = -np.linalg.solve(h, f)[0, 0]  # per unit x_0
+    >>> round(float(u0), 6), round(float(p[0, 0] / (1 + p[0, 0])), 6)
+    (-0.618034, 0.618034)
+    """
+    nx, m = b.shape
+    hess = np.zeros((horizon * m, horizon * m))
+    lin = np.zeros((horizon * m, nx))
+    free = np.eye(nx)  # d x_k / d x_0
+    forced = np.zeros((nx, horizon * m))  # d x_k / d U
+    for k in range(horizon + 1):
+        weight = terminal if k == horizon else q
+        hess += forced.T @ weight @ forced
+        lin += forced.T @ weight @ free
+        if k == horizon:
+            break
+        cols = slice(k * m, (k + 1) * m)
+        hess[cols, cols] += r
+        cross = forced.T @ n  # 2 x_k' N u_k, x_k = free x_0 + forced U
+        hess[:, cols] += cross
+        hess[cols, :] += cross.T
+        lin[cols] += n.T @ free
+        forced = a @ forced
+        forced[:, cols] += b
+        free = a @ free
+    return 0.5 * (hess + hess.T), lin
+
+
+def box_qp(
+    hess: NDArray[np.float64],
+    lin: NDArray[np.float64],
+    start: NDArray[np.float64],
+    iterations: int,
+) -> NDArray[np.float64]:
+    """Minimise ``U'HU + 2 f'U`` over ``|U| <= 1`` for a batch of ``f`` (rows of ``lin``).
+
+    Accelerated projected gradient (FISTA, with restarts) from ``start``, all rows at
+    once: the Hessian is the same for every row and step, so a per-row solver call
+    would only add Python overhead. Tested against SciPy's ``lsq_linear``.
+    """
+    step = 1.0 / np.linalg.eigvalsh(hess)[-1]
+    u = np.clip(start, -1.0, 1.0)
+    y = u
+    t = np.ones((u.shape[0], 1))
+    for _ in range(iterations):
+        u_next = np.clip(y - step * (y @ hess + lin), -1.0, 1.0)
+        # Momentum restarts where it points uphill (O'Donoghue and Candes 2015): on
+        # this strongly convex problem that keeps the convergence linear.
+        uphill = np.sum((y - u_next) * (u_next - u), axis=1, keepdims=True) > 0.0
+        t = np.where(uphill, 1.0, t)
+        t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        y = u_next + ((t - 1.0) / t_next) * (u_next - u)
+        u, t = u_next, t_next
+    return u
+
+
+class MPCController(LQGController):
+    """Model-predictive control: LQG's filter and cost, the force limit as a constraint.
+
+    Each step it solves, for each batch row, the box-constrained quadratic programme of
+    the next ``horizon`` commands (:func:`condensed_qp`, :func:`box_qp`) on the joint
+    bogie and track model of :class:`~agents.lqg.LQGController`, from its Kalman
+    estimate, with the LQR's Riccati solution as the cost beyond the horizon, and
+    applies the first command. Without saturation in the horizon it is LQG (tested).
+    It still ignores the bump stops and the hydraulic servo's nonlinearity.
+
+    Parameters
+    ----------
+    config, layout
+        The env (use :meth:`from_env`), either observation.
+    design_weights : dict, optional
+        Reward weights to design for instead of the env's (see LQGController).
+    horizon : int
+        Control steps planned ahead.
+    iterations : int
+        Solver iterations per step.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import MPCController
+    >>> env = gym.make("QuarterBogie-v0", track="random")
+    >>> mpc = MPCController.from_env(env, design_weights={"effort": 0.005})
+    >>> obs, _ = env.reset(seed=0)
+    >>> action, _ = mpc.predict(obs)
+    >>> bool(abs(action[0]) <= 1.0)
+    True
+    """
+
+    name = "mpc"
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        layout: ObservationLayout,
+        design_weights: dict[str, float] | None = None,
+        horizon: int = HORIZON,
+        iterations: int = ITERATIONS,
+    ) -> None:
+        for label, value in (("horizon", horizon), ("iterations", iterations)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+        super().__init__(config, layout, design_weights)
+        self.horizon, self.iterations = horizon, iterations
+        mdl, d = self.model, self.model.state_scale
+        # In scaled states, as the Riccati solution: the raw Hessian spans 20 decades.
+        hess, lin = condensed_qp(
+            mdl.a * d[None, :] / d[:, None],
+            mdl.b / d[:, None],
+            mdl.q * np.outer(d, d),
+            mdl.r,
+            mdl.n * d[:, None],
+            self.riccati * np.outer(d, d),
+            horizon,
+        )
+        self.hessian, self._lin = hess, (lin / d[None, :]).T  # f = x @ _lin
+        self._plan = np.zeros((0, hess.shape[0]))
+
+    def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
+        super()._reset_rows(mask, new_batch)
+        if new_batch:
+            self._plan = np.zeros((mask.size, self.hessian.shape[0]))
+        else:
+            self._plan[mask] = 0.0
+
+    def _control(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
+        m = self.model.b.shape[1]
+        # Warm start: the last plan, one step on, its last command held.
+        start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
+        self._plan = box_qp(self.hessian, estimate @ self._lin, start, self.iterations)
+        return self._plan[:, :m].copy()
