@@ -1,0 +1,100 @@
+"""How low can a_w go? Model-based controllers over their effort weight, and the preview bound.
+
+    python benchmarks/comfort_floor.py [--placements secondary primary both] [--episodes 16]
+
+On the held-out random tracks of ``ppo_vs_baselines.py``, per placement (ideal
+actuator, sensors observation), prints the ISO 2631-1 weighted RMS coach acceleration
+a_w of
+
+* the tuned PID (the reference of issue 5's targets);
+* LQG (its command clipped to the force limit), MPC (the force limit inside its
+  optimisation, :mod:`agents.mpc`) and LQG with no force limit, each designed for a
+  range of effort weights (the reward's is 0.02); the force limit, not the sensors,
+  sets the floor where the unlimited LQG goes on down;
+* the preview bound (:mod:`agents.bounds`): the least a_w of any policy, causal or not,
+  that keeps within the force limit and knows the whole track ahead;
+
+and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import gymnasium as gym
+from ppo_vs_baselines import ROOT, random_tracks
+
+import rail_env  # noqa: F401
+from agents import LQGController, MPCController, make_controller
+from agents.bounds import preview_bound
+from agents.ppo import write_text_atomic
+from agents.rollout import run_episodes
+
+EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
+UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
+
+
+def a_w(policy: object, kw: dict, seeds: list[int], options: list[dict]) -> float:
+    return float(run_episodes(policy, kw, seeds, options).weighted_rms_accel().mean())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--placements", nargs="+", default=["secondary", "primary", "both"])
+    parser.add_argument("--episodes", type=int, default=16)
+    args = parser.parse_args()
+    seeds, options = random_tracks(args.episodes)
+    results = {}
+    for placement in args.placements:
+        kw = {"placement": placement}
+        env = gym.make("QuarterBogie-v0", **kw)
+        pid = a_w(make_controller("pid", env), kw, seeds, options)
+        limits = env.unwrapped.config.limits
+        wide = dataclasses.replace(
+            limits,
+            secondary_force_max=UNLIMITED * limits.secondary_force_max,
+            primary_force_max=UNLIMITED * limits.primary_force_max,
+        )
+        kw_wide = {**kw, "limits": wide}
+        env_wide = gym.make("QuarterBogie-v0", **kw_wide)
+        rows = []
+        print(f"\n{placement}: PID a_w {pid:.4f} m/s²; 30 % below it: {0.7 * pid:.4f}")
+        print(f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}")
+        for weight in EFFORT_WEIGHTS:
+            design = {"effort": weight}
+            lqg = a_w(LQGController.from_env(env, design_weights=design), kw, seeds, options)
+            mpc = a_w(MPCController.from_env(env, design_weights=design), kw, seeds, options)
+            # the same physical weight on force: the term is relative to the force limit
+            design_wide = {"effort": weight * UNLIMITED**2}
+            free = a_w(
+                LQGController.from_env(env_wide, design_weights=design_wide),
+                kw_wide,
+                seeds,
+                options,
+            )
+            rows.append({"effort": weight, "lqg": lqg, "mpc": mpc, "lqg_no_force_limit": free})
+            print(f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f}", flush=True)
+        start = time.perf_counter()
+        bound = float(preview_bound(kw, seeds, options).weighted_rms_accel.mean())
+        seconds = time.perf_counter() - start
+        best = {k: min(r[k] for r in rows) for k in ("lqg", "mpc", "lqg_no_force_limit")}
+        for label, value in (
+            ("best LQG", best["lqg"]),
+            ("best MPC", best["mpc"]),
+            ("best LQG, no force limit", best["lqg_no_force_limit"]),
+            ("preview bound", bound),
+        ):
+            print(f"  {label:<26} {value:.4f}  ({100 * (1 - value / pid):+.1f} % vs PID)")
+        print(f"  (the preview bound took {seconds:.0f} s)")
+        results[placement] = {"pid": pid, "sweep": rows, "best": best, "preview_bound": bound}
+    out = ROOT / "runs" / "comfort_floor.json"
+    out.parent.mkdir(exist_ok=True)
+    write_text_atomic(out, json.dumps({"episodes": args.episodes, "results": results}, indent=2))
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
