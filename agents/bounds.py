@@ -3,10 +3,11 @@
 With an ideal or lag actuator and the bump stops untouched, the bogie is linear and
 time-invariant, so an episode's weighted coach acceleration is the passive one plus a
 lower-triangular Toeplitz map (the response to a unit command) of the commands. The
-commands in ``[-1, 1]`` that minimise its RMS, knowing the track, are a bounded least
-squares problem (SciPy's ``lsq_linear``). Its optimum bounds from below the a_w of every
-policy on that track, causal or not, that stays off the bump stops (all the baselines
-and PPO do on the evaluation tracks).
+commands in ``[-1, 1]`` that minimise its RMS, knowing the track, solve a bounded least
+squares problem. Its optimum bounds from below the a_w of every policy on that track,
+causal or not, that stays off the bump stops (all the baselines and PPO do on the
+evaluation tracks). The bound reported is certified by weak duality from the solver's
+answer, so an unconverged solver can only make it lower, never wrong.
 """
 
 from __future__ import annotations
@@ -17,16 +18,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import toeplitz
-from scipy.optimize import lsq_linear
 
+from agents.mpc import box_qp
 from rail_env.envs import QuarterBogieVectorEnv
+
+ITERATIONS = 3000
 
 
 @dataclass(frozen=True)
 class PreviewBound:
-    """Per episode: the least RMS weighted coach acceleration (m/s²) and its commands."""
+    """Per episode, m/s²: a certified lower bound on the RMS weighted coach acceleration,
+    what the solver's commands ``actions`` reach (the bound's gap is the difference),
+    and the passive bogie's."""
 
     weighted_rms_accel: NDArray[np.float64]  # (episodes,)
+    achieved: NDArray[np.float64]  # (episodes,)
     actions: NDArray[np.float64]  # (steps, episodes, n_commands), in [-1, 1]
     passive_weighted_rms_accel: NDArray[np.float64]  # (episodes,)
 
@@ -46,7 +52,10 @@ def _weighted_accel(
 
 
 def preview_bound(
-    env_kwargs: dict[str, Any], seeds: list[int], options: Any = None
+    env_kwargs: dict[str, Any],
+    seeds: list[int],
+    options: Any = None,
+    iterations: int = ITERATIONS,
 ) -> PreviewBound:
     """The least a_w of any policy on these tracks, knowing each track in advance.
 
@@ -57,6 +66,9 @@ def preview_bound(
         not randomised.
     seeds, options
         The episodes, as for :func:`agents.rollout.run_episodes`.
+    iterations : int
+        Of the bounded least-squares solver (:func:`agents.mpc.box_qp`). The bound is
+        certified by weak duality whatever it reaches; more iterations tighten it.
 
     Examples
     --------
@@ -87,9 +99,16 @@ def preview_bound(
             raise ValueError(f"the response to a command differs between tracks ({spread:.3g})")
         columns.append(toeplitz(response[:, 0], np.zeros(steps)))
     design = np.hstack(columns)  # a_w = passive + design @ [u_1 (steps), ..., u_m (steps)]
-    rms, actions = np.zeros(n), np.zeros((steps, n, m))
-    for i in range(n):
-        fit = lsq_linear(design, -passive[:, i], bounds=(-1.0, 1.0), method="trf", tol=1e-10)
-        actions[:, i] = fit.x.reshape(m, steps).T
-        rms[i] = np.sqrt(np.mean((passive[:, i] + design @ fit.x) ** 2))
-    return PreviewBound(rms, actions, np.sqrt(np.mean(passive**2, axis=0)))
+    # min |passive + design u|² over |u| <= 1, every episode at once (one Hessian)
+    u = box_qp(design.T @ design, passive.T @ design, np.zeros((n, m * steps)), iterations)
+    residual = passive.T + u @ design.T  # (episodes, steps): the a_w these commands give
+    # Weak duality: for any y, |h + G u|² >= 2 (y'h - |G'y|_1) - |y|² over the box; the
+    # best multiple of the residual as y certifies a bound whatever the solver reached.
+    slope = np.sum(residual * passive.T, axis=1) - np.abs(residual @ design).sum(axis=1)
+    certified = np.maximum(slope, 0.0) ** 2 / np.maximum(np.sum(residual**2, axis=1), 1e-300)
+    return PreviewBound(
+        weighted_rms_accel=np.sqrt(certified / steps),
+        achieved=np.sqrt(np.mean(residual**2, axis=1)),
+        actions=u.reshape(n, m, steps).transpose(2, 0, 1),
+        passive_weighted_rms_accel=np.sqrt(np.mean(passive**2, axis=0)),
+    )

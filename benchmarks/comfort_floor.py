@@ -12,7 +12,8 @@ a_w of
   range of effort weights (the reward's is 0.02); the force limit, not the sensors,
   sets the floor where the unlimited LQG goes on down;
 * the preview bound (:mod:`agents.bounds`): the least a_w of any policy, causal or not,
-  that keeps within the force limit and knows the whole track ahead;
+  that keeps within the force limit and knows the whole track ahead (certified; and
+  what its commands reach);
 
 and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``.
 """
@@ -35,6 +36,7 @@ from agents.rollout import run_episodes
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
+PREVIEW_ITERATIONS = 10_000  # `both` converges slowest: its bound 0.0022 at 3000, 0.0029 here
 
 
 def a_w(policy: object, kw: dict, seeds: list[int], options: list[dict]) -> float:
@@ -78,8 +80,9 @@ def main() -> None:
             rows.append({"effort": weight, "lqg": lqg, "mpc": mpc, "lqg_no_force_limit": free})
             print(f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f}", flush=True)
         start = time.perf_counter()
-        bound = float(preview_bound(kw, seeds, options).weighted_rms_accel.mean())
+        preview = preview_bound(kw, seeds, options, iterations=PREVIEW_ITERATIONS)
         seconds = time.perf_counter() - start
+        bound, reached = float(preview.weighted_rms_accel.mean()), float(preview.achieved.mean())
         best = {k: min(r[k] for r in rows) for k in ("lqg", "mpc", "lqg_no_force_limit")}
         for label, value in (
             ("best LQG", best["lqg"]),
@@ -88,8 +91,14 @@ def main() -> None:
             ("preview bound", bound),
         ):
             print(f"  {label:<26} {value:.4f}  ({100 * (1 - value / pid):+.1f} % vs PID)")
-        print(f"  (the preview bound took {seconds:.0f} s)")
-        results[placement] = {"pid": pid, "sweep": rows, "best": best, "preview_bound": bound}
+        print(f"  (the preview bound took {seconds:.0f} s; its commands reach {reached:.4f})")
+        results[placement] = {
+            "pid": pid,
+            "sweep": rows,
+            "best": best,
+            "preview_bound": bound,
+            "preview_reached": reached,
+        }
     out = ROOT / "runs" / "comfort_floor.json"
     out.parent.mkdir(exist_ok=True)
     write_text_atomic(out, json.dumps({"episodes": args.episodes, "results": results}, indent=2))
