@@ -1,4 +1,4 @@
-"""Evaluate a learned policy against the passive bogie, PID, skyhook, LQR and LQG.
+"""Evaluate a learned policy against the passive bogie, PID, skyhook, LQR, LQG and MPC.
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]

@@ -4,9 +4,10 @@ LQG (:mod:`agents.lqg`) is optimal for the linear model, but its command is clip
 the force limit after the fact. Here, at every control step, the forces of the next
 ``horizon`` steps are chosen to minimise the same quadratic cost over that horizon plus
 the LQR's infinite-horizon cost-to-go (the Riccati solution) from its end, subject to
-``|F| <= F_max``, on the model's prediction from the Kalman filter's estimate (the
-track's future is its expected value given the estimate: certainty equivalence). The
-first of those forces is applied. Where the limit is not reached in the horizon, the
+the command's limits (``|F| <= F_max``; for the hydraulic servo, the spool's travel), on
+the model's prediction from the Kalman filter's estimate (the track's future is its
+expected value given the estimate: certainty equivalence). The first of those commands
+is applied. Where the limit is not reached in the horizon, the
 answer is the LQR's: the controller is then exactly LQG.
 """
 
