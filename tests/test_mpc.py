@@ -72,8 +72,10 @@ def test_box_qp_matches_scipy_lsq_linear():
         np.testing.assert_allclose(u[row], exact, atol=1e-6)
 
 
-def test_mpc_is_lqg_where_the_force_limit_is_not_reached():
-    kw = {**SENSORS, "spectrum": "fra6", "speed": 10.0}  # a smooth track: no saturation
+@pytest.mark.parametrize("observation", ["sensors", "full"])
+def test_mpc_is_lqg_where_the_force_limit_is_not_reached(observation):
+    # a smooth track: no saturation
+    kw = {**SENSORS, "spectrum": "fra6", "speed": 10.0, "observation": observation}
     env = gym.make("QuarterBogie-v0", **kw)
     lqg, mpc = LQGController.from_env(env), MPCController.from_env(env)
     obs, _ = env.reset(seed=0)
