@@ -150,7 +150,8 @@ class MPCController(LQGController):
         super().__init__(config, layout, design_weights)
         self.horizon, self.iterations = horizon, iterations
         mdl, d = self.model, self.model.state_scale
-        # In scaled states, as the Riccati solution: the raw Hessian spans 20 decades.
+        # Built in the LQR's scaled states (agents.lqr.discrete_lqr); the programme in
+        # the commands is the same in any state units.
         hess, lin = condensed_qp(
             mdl.a * d[None, :] / d[:, None],
             mdl.b / d[:, None],
