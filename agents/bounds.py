@@ -22,7 +22,7 @@ from scipy.linalg import toeplitz
 from agents.mpc import box_qp
 from rail_env.envs import QuarterBogieVectorEnv
 
-ITERATIONS = 3000
+ITERATIONS = 3000  # secondary, 16 tracks of 10 s: bound and reached agree to 4 digits
 
 
 @dataclass(frozen=True)
