@@ -9,6 +9,7 @@ import rail_env  # noqa: F401
 from agents import make_controller, observation_for
 from agents.bounds import preview_bound
 from agents.rollout import run_episodes
+from rail_env.params import SuspensionLimits
 from rail_env.scenarios import eval_seeds
 
 SHORT = {"track": "random", "episode_seconds": 0.5}
@@ -71,8 +72,6 @@ def _exact_optimum(kw, seed):
 
 
 def test_a_smaller_force_limit_raises_the_bound():
-    from rail_env.params import SuspensionLimits
-
     seeds = eval_seeds(2, 4100)
     full = preview_bound(SHORT, seeds).weighted_rms_accel
     weak = SuspensionLimits(secondary_force_max=1e3)
