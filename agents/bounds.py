@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from scipy.linalg import toeplitz
 
 from agents.mpc import box_qp
+from agents.rollout import ActionReplay, run_episodes
 from rail_env.envs import QuarterBogieVectorEnv
 
 ITERATIONS = 3000  # secondary, 16 tracks of 10 s: bound and reached agree to 4 digits
@@ -40,15 +41,10 @@ class PreviewBound:
 def _weighted_accel(
     env_kwargs: dict[str, Any], seeds: list[int], options: Any, actions: NDArray
 ) -> NDArray[np.float64]:
-    envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
-    envs.reset(seed=list(seeds), options=options)
-    out = np.zeros(actions.shape[:2])
-    for k in range(actions.shape[0]):
-        *_, info = envs.step(actions[k])
-        if np.any(info["reward_terms"]["bump_stop"] > 0):
-            raise ValueError("a bump stop was hit: the bogie is not linear there")
-        out[k] = info["weighted_accel"]
-    return out
+    episodes = run_episodes(ActionReplay(actions), env_kwargs, seeds, options)
+    if episodes.bump_stop_steps().any():
+        raise ValueError("a bump stop was hit: the bogie is not linear there")
+    return episodes.weighted_accel
 
 
 def preview_bound(

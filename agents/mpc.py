@@ -77,14 +77,17 @@ def box_qp(
     lin: NDArray[np.float64],
     start: NDArray[np.float64],
     iterations: int,
+    step: float | None = None,
 ) -> NDArray[np.float64]:
     """Minimise ``U'HU + 2 f'U`` over ``|U| <= 1`` for a batch of ``f`` (rows of ``lin``).
 
     Accelerated projected gradient (FISTA, with restarts) from ``start``, all rows at
     once: the Hessian is the same for every row and step, so a per-row solver call
-    would only add Python overhead. Tested against SciPy's ``lsq_linear``.
+    would only add Python overhead. ``step``: the gradient step, ``1 / max eig(H)``
+    (computed if not given). Tested against SciPy's ``lsq_linear``.
     """
-    step = 1.0 / np.linalg.eigvalsh(hess)[-1]
+    if step is None:
+        step = 1.0 / np.linalg.eigvalsh(hess)[-1]
     u = np.clip(start, -1.0, 1.0)
     y = u
     t = np.ones((u.shape[0], 1))
@@ -162,6 +165,7 @@ class MPCController(LQGController):
             horizon,
         )
         self.hessian, self._lin = hess, (lin / d[None, :]).T  # f = x @ _lin
+        self._step = 1.0 / np.linalg.eigvalsh(hess)[-1]
         self._plan = np.zeros((0, hess.shape[0]))
 
     def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
@@ -175,5 +179,5 @@ class MPCController(LQGController):
         m = self.model.b.shape[1]
         # Warm start: the last plan, one step on, its last command held.
         start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
-        self._plan = box_qp(self.hessian, estimate @ self._lin, start, self.iterations)
+        self._plan = box_qp(self.hessian, estimate @ self._lin, start, self.iterations, self._step)
         return self._plan[:, :m].copy()

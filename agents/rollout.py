@@ -28,6 +28,27 @@ class Policy(Protocol):
     ) -> tuple[NDArray, Any]: ...
 
 
+class ActionReplay:
+    """A policy that plays recorded actions ``(steps, episodes, n_commands)``, one step
+    per call, from the start again when every episode starts."""
+
+    def __init__(self, actions: NDArray) -> None:
+        self.actions, self._k = np.asarray(actions), 0
+
+    def predict(
+        self,
+        observation: NDArray,
+        state: Any = None,
+        episode_start: NDArray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray, Any]:
+        if episode_start is not None and np.all(episode_start):
+            self._k = 0
+        action = self.actions[self._k]
+        self._k += 1
+        return action, state
+
+
 @dataclass
 class Episodes:
     """Recorded episodes, arrays shaped ``(steps, episodes, ...)``; SI units."""

@@ -26,21 +26,20 @@ import json
 import time
 
 import gymnasium as gym
-from ppo_vs_baselines import ROOT, random_tracks
+from ppo_vs_baselines import ROOT, random_tracks, summarise
 
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
 from agents.ppo import write_text_atomic
-from agents.rollout import run_episodes
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
 PREVIEW_ITERATIONS = 10_000  # `both` converges slowest: its bound 0.0022 at 3000, 0.0029 here
 
 
-def a_w(policy: object, kw: dict, seeds: list[int], options: list[dict]) -> float:
-    return float(run_episodes(policy, kw, seeds, options).weighted_rms_accel().mean())
+def a_w(policy: object, kw: dict, episodes: int) -> float:
+    return summarise(policy, kw, episodes)["weighted_rms_accel"]
 
 
 def main() -> None:
@@ -53,7 +52,7 @@ def main() -> None:
     for placement in args.placements:
         kw = {"placement": placement}
         env = gym.make("QuarterBogie-v0", **kw)
-        pid = a_w(make_controller("pid", env), kw, seeds, options)
+        pid = a_w(make_controller("pid", env), kw, args.episodes)
         limits = env.unwrapped.config.limits
         wide = dataclasses.replace(
             limits,
@@ -67,15 +66,14 @@ def main() -> None:
         print(f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}")
         for weight in EFFORT_WEIGHTS:
             design = {"effort": weight}
-            lqg = a_w(LQGController.from_env(env, design_weights=design), kw, seeds, options)
-            mpc = a_w(MPCController.from_env(env, design_weights=design), kw, seeds, options)
+            lqg = a_w(LQGController.from_env(env, design_weights=design), kw, args.episodes)
+            mpc = a_w(MPCController.from_env(env, design_weights=design), kw, args.episodes)
             # the same physical weight on force: the term is relative to the force limit
             design_wide = {"effort": weight * UNLIMITED**2}
             free = a_w(
                 LQGController.from_env(env_wide, design_weights=design_wide),
                 kw_wide,
-                seeds,
-                options,
+                args.episodes,
             )
             rows.append({"effort": weight, "lqg": lqg, "mpc": mpc, "lqg_no_force_limit": free})
             print(f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f}", flush=True)

@@ -8,7 +8,7 @@ from scipy.optimize import lsq_linear
 import rail_env  # noqa: F401
 from agents import make_controller, observation_for
 from agents.bounds import preview_bound
-from agents.rollout import run_episodes
+from agents.rollout import ActionReplay, run_episodes
 from rail_env.params import SuspensionLimits
 from rail_env.scenarios import eval_seeds
 
@@ -22,7 +22,7 @@ def test_bound_is_certified_reached_by_its_commands_and_below_every_controller(p
     bound = preview_bound(kw, seeds)
     assert np.all(np.abs(bound.actions) <= 1.0)
     # the reference: the env itself, driven by the bound's commands
-    replay = run_episodes(_Replay(bound.actions), kw, seeds)
+    replay = run_episodes(ActionReplay(bound.actions.astype(np.float32)), kw, seeds)
     # (float32 actions: both actuators together cancel a_w to ~1e-14 on 0.5 s)
     np.testing.assert_allclose(replay.weighted_rms_accel(), bound.achieved, rtol=1e-6, atol=1e-7)
     passive = run_episodes(make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, seeds)
@@ -84,16 +84,3 @@ def test_bound_needs_a_linear_bogie():
         preview_bound({**SHORT, "actuator": "hydraulic"}, [0])
     with pytest.raises(ValueError, match="randomize_params"):
         preview_bound({**SHORT, "randomize_params": True}, [0])
-
-
-class _Replay:
-    """Plays recorded actions ``(steps, episodes, m)``, one step per call."""
-
-    def __init__(self, actions):
-        self.actions, self.k = actions, 0
-
-    def predict(self, obs, episode_start=None, deterministic=True):
-        self.k = 0 if episode_start is not None and np.all(episode_start) else self.k
-        action = self.actions[self.k]
-        self.k += 1
-        return action.astype(np.float32), None
