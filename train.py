@@ -4,7 +4,7 @@
 
 Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml`` (override with ``--config FILE``, same layout). The run
-folder (default ``runs/ppo-<placement>-<actuator>-s<seed>/``) receives the model, the
+folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model, the
 best model on validation tracks, the VecNormalize statistics, the resolved
 ``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``.
 Ctrl-C saves the current model and statistics and prints how to resume;
@@ -65,6 +65,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
     )
     parser.add_argument(
+        "--preview",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="observe the track this far ahead (env preview_seconds; default 0: no preview)",
+    )
+    parser.add_argument(
         "--timesteps",
         type=int,
         default=None,
@@ -121,6 +128,8 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["track"] = args.track
     if args.observation is not None:
         env["observation"] = args.observation
+    if args.preview is not None:
+        env["preview_seconds"] = args.preview
     EnvConfig.from_kwargs(**copy.deepcopy(env))  # validate now, with the env's own messages
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
     hp.pop("n_timesteps", None)
@@ -339,7 +348,9 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
             )
             raise SystemExit(2)
         return args.out
-    base = Path("runs") / f"ppo-{env['placement']}-{env['actuator']}-s{args.seed}"
+    preview = env.get("preview_seconds") or 0
+    name = f"ppo-{env['placement']}-{env['actuator']}" + (f"-preview{preview:g}" if preview else "")
+    base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
     while (run_dir / "model.zip").exists():  # keep earlier runs: base-2, base-3, ...
         k += 1

@@ -57,7 +57,10 @@ class Controller:
 
     def __init__(self, config: EnvConfig, layout: ObservationLayout) -> None:
         self.config = config
-        self.layout = layout
+        # The classical controllers do not use a preview of the track: they read the
+        # entries before it.
+        self.layout = layout.without_preview()
+        self._obs_width = len(layout.names)
         self.n_actions = 2 if config.placement == "both" else 1
         self._batch = 0
 
@@ -78,9 +81,9 @@ class Controller:
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         batch = obs[None] if single else obs
-        if batch.ndim != 2 or batch.shape[1] != len(self.layout.names):
+        if batch.ndim != 2 or batch.shape[1] != self._obs_width:
             raise ValueError(
-                f"{self.name} controller expects observations of {len(self.layout.names)} "
+                f"{self.name} controller expects observations of {self._obs_width} "
                 f"entries ({self.config.placement}/{self.config.actuator}/"
                 f"{self.config.observation}), got shape {obs.shape}"
             )
@@ -91,7 +94,8 @@ class Controller:
             mask = np.asarray(episode_start, dtype=bool).reshape(-1)
             if mask.any():
                 self._reset_rows(mask, new_batch=False)
-        action = np.clip(self._act(batch), -1.0, 1.0).astype(np.float32)
+        action = np.clip(self._act(batch[:, : len(self.layout.names)]), -1.0, 1.0)
+        action = action.astype(np.float32)
         return (action[0] if single else action), state
 
     def reset(self) -> None:

@@ -258,7 +258,7 @@ class PPOAgent:
         from agents.base import env_description
 
         config, layout = env_description(env)
-        for key in ("placement", "actuator", "observation"):
+        for key in ("placement", "actuator", "observation", "preview_seconds", "preview_points"):
             mine, theirs = getattr(self.config, key), getattr(config, key)
             if mine != theirs:
                 raise ValueError(

@@ -1,7 +1,7 @@
 """Train PPO with the default budget for several seeds and compare it with the baselines.
 
     python benchmarks/ppo_vs_baselines.py --placements secondary primary both --seeds 0 1 2
-        [--actuator ideal] [--episodes 16] [--jobs 2] [--skip-training]
+        [--actuator ideal] [--preview SECONDS] [--episodes 16] [--jobs 2] [--skip-training]
 
 For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
 run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` trainings
@@ -11,7 +11,9 @@ the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean
 interval over the training seeds), the tuned PID, skyhook, LQR and LQG, PPO's improvement
 over PID, its cost over LQR's and LQG's, the bump-stop contacts, the training time and
 the share of it spent in the env.
-Writes the numbers to ``runs/ppo_vs_baselines-<actuator>.json``.
+With ``--preview`` PPO observes the track ahead (``preview_seconds``; run folders
+``runs/ppo-P-A-previewX-sS``); the baselines run in the same env and ignore it.
+Writes the numbers to ``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``.
 """
 
 from __future__ import annotations
@@ -60,7 +62,11 @@ def summarise(policy: Any, env_kwargs: dict[str, Any], episodes: int) -> dict[st
 
 
 def train_runs(
-    cases: list[tuple[str, int, Path]], actuator: str, jobs: int, timesteps: int | None = None
+    cases: list[tuple[str, int, Path]],
+    actuator: str,
+    jobs: int,
+    timesteps: int | None = None,
+    preview: float = 0.0,
 ) -> None:
     """``python train.py`` for each ``(placement, seed, run folder)``, ``jobs`` at a time,
     each with ``--threads`` its share of the cores (oversubscribed torch threads made two
@@ -76,6 +82,7 @@ def train_runs(
                 *("--placement", placement, "--actuator", actuator, "--seed", str(seed)),
                 *("--out", str(run), "--threads", str(threads), "--no-progress"),
                 *(("--timesteps", str(timesteps)) if timesteps else ()),
+                *(("--preview", str(preview)) if preview else ()),
             ]
             running.append((subprocess.Popen(command), run))
         time.sleep(0.5)
@@ -100,6 +107,13 @@ def main() -> None:
     parser.add_argument(
         "--timesteps", type=int, default=None, help="training budget (default: the file's)"
     )
+    parser.add_argument(
+        "--preview",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="train PPO with a preview of the track this far ahead (the baselines ignore it)",
+    )
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
     args = parser.parse_args()
     if args.jobs < 1:
@@ -108,7 +122,8 @@ def main() -> None:
     report: dict[str, Any] = {}
 
     def run_dir(placement: str, seed: int) -> Path:
-        return Path("runs") / f"ppo-{placement}-{args.actuator}-s{seed}"
+        preview = f"-preview{args.preview:g}" if args.preview else ""
+        return Path("runs") / f"ppo-{placement}-{args.actuator}{preview}-s{seed}"
 
     if not args.skip_training:
         cases = [(p, s, run_dir(p, s)) for p in args.placements for s in args.seeds]
@@ -116,7 +131,7 @@ def main() -> None:
             if (run / "model.zip").exists():
                 print(f"reusing the finished run {run} (delete it to train it again)")
         cases = [c for c in cases if not (c[2] / "model.zip").exists()]
-        train_runs(cases, args.actuator, args.jobs, args.timesteps)
+        train_runs(cases, args.actuator, args.jobs, args.timesteps, args.preview)
     for placement in args.placements:
         rows: dict[str, Any] = {"ppo": []}
         for seed in args.seeds:
@@ -168,7 +183,8 @@ def main() -> None:
             f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
             "of it in the env's step"
         )
-    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}.json"
+    preview = f"-preview{args.preview:g}" if args.preview else ""
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")

@@ -49,6 +49,7 @@ COACH_ACCEL_SCALE = 0.5  # m/s²
 FRAME_ACCEL_SCALE = 2.0  # m/s²
 STROKE_SCALE_FRACTION = 0.1  # of the clearance
 RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
+TRACK_AHEAD_SCALE = 0.005  # m, the preview's level differences
 
 # randomize_params ranges.
 COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
@@ -93,6 +94,8 @@ class EnvConfig:
     bump_stops: bool = True
     substeps: int | None = None
     actuator_options: dict[str, float] = field(default_factory=dict)
+    preview_seconds: float = 0.0
+    preview_points: int = 10
 
     def __post_init__(self) -> None:
         check_placement(self.placement)
@@ -108,6 +111,13 @@ class EnvConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
+        p = self.preview_seconds
+        number = isinstance(p, (int, float)) and not isinstance(p, bool)
+        if not (number and math.isfinite(p) and p >= 0):
+            raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
+        k = self.preview_points
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"preview_points must be an integer >= 1, got {k!r}")
         if self.episode_seconds < self.dt:
             raise ValueError(
                 f"episode_seconds ({self.episode_seconds}) must be at least one dt ({self.dt})"
@@ -139,6 +149,15 @@ class EnvConfig:
     def max_steps(self) -> int:
         return round(self.episode_seconds / self.dt)
 
+    @property
+    def preview_offsets(self) -> NDArray[np.float64]:
+        """How far ahead the preview looks, s: ``preview_points`` times evenly spaced up to
+        ``preview_seconds`` (none without preview)."""
+        if self.preview_seconds == 0:
+            return np.zeros(0)
+        k = np.arange(1, self.preview_points + 1)
+        return k * (self.preview_seconds / self.preview_points)
+
 
 def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:
     """RMS of each weighting-filter state for a 1 m/s² RMS input flat over 0.5-20 Hz."""
@@ -169,6 +188,14 @@ class ObservationLayout:
 
     names: tuple[str, ...]
     scales: NDArray[np.float64]
+    preview: int = 0  # the last entries: the track ahead (``preview_seconds``)
+
+    def without_preview(self) -> ObservationLayout:
+        """The layout of the entries before the preview (what the model-based
+        controllers read)."""
+        if not self.preview:
+            return self
+        return ObservationLayout(self.names[: -self.preview], self.scales[: -self.preview])
 
     def index(self, name: str) -> int:
         """Position of ``name``; ValueError listing the names if absent."""
@@ -293,7 +320,23 @@ class BogieBatch:
         out, self.observation_layout = _output_matrix(
             self.system, self.integrator, config, self._filter_scale
         )
-        self.obs_dim = len(self.observation_layout.names)
+        self.obs_dim = len(self.observation_layout.names)  # the entries the outputs give
+        # Preview: the track ahead, sampled with the track samples, chunk by chunk.
+        self._ahead_offsets = config.preview_offsets
+        self.n_preview = self._ahead_offsets.size
+        if self.n_preview:
+            base = self.observation_layout
+            self.observation_layout = ObservationLayout(
+                base.names + tuple(f"track_ahead_{k + 1}" for k in range(self.n_preview)),
+                np.r_[base.scales, np.full(self.n_preview, TRACK_AHEAD_SCALE)],
+                self.n_preview,
+            )
+        self.observation_size = self.obs_dim + self.n_preview
+        self._ahead = np.zeros((LEVEL_CHUNK_STEPS, num_envs, self.n_preview))
+        self._ahead_chunk_offsets = (
+            np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1
+        ) * config.dt + self._ahead_offsets[None, :]
+        self._preview = np.zeros((num_envs, self.n_preview))  # scaled, as observed
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
         nl = self.integrator.track_samples + 1
@@ -449,6 +492,9 @@ class BogieBatch:
         post = np.zeros(self._n + self._nf + 2 + self.n_commands)
         post[self._n + self._nf + 1] = level
         self._out[i] = self.outputs[i] @ post
+        if self.n_preview:
+            ahead = track.level(self._ahead_offsets)
+            self._preview[i] = (ahead - level) / TRACK_AHEAD_SCALE
         self.terms[i] = 0.0
         self._reward[i] = 0.0
         return {
@@ -474,7 +520,19 @@ class BogieBatch:
         )
         for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
             self._levels[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + self._chunk_offsets)
+        if self.n_preview:
+            args = (self._track_kinds, self._track_params, self._profiles)
+            sample_tracks(self._ahead, rows, t0, self._ahead_chunk_offsets, *args)
+            for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
+                track = self.tracks[rows[r]]
+                self._ahead[:, rows[r]] = track.level(t0[r] + self._ahead_chunk_offsets)
         self._chunk_pos[rows] = 0
+
+    def _update_preview(self) -> None:
+        """The track ahead of the end of the step just taken, relative to its level."""
+        ahead = self._ahead[self._chunk_pos - 1, self._rows]
+        np.subtract(ahead, self.level[:, None], out=self._preview)
+        self._preview /= TRACK_AHEAD_SCALE
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
@@ -551,6 +609,8 @@ class BogieBatch:
         if penetration is not None:
             self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
             self._reward = -(self.terms @ self.weights)
+        if self.n_preview:
+            self._update_preview()
 
     def step_single(
         self, command: NDArray[np.float64]
@@ -591,6 +651,10 @@ class BogieBatch:
         self._next_refill -= 1
         self.terms = terms[None]
         self._reward[0] = reward
+        if self.n_preview:
+            self._update_preview()
+            preview = np.clip(self._preview[0], -OBS_BOUND, OBS_BOUND).astype(np.float32)
+            obs = np.concatenate([obs, preview])
         m = self.n_commands
         accel_force = res[-3 - m :].copy()
         info = {
@@ -678,6 +742,8 @@ class BogieBatch:
     def observe(self) -> NDArray[np.float32]:
         """Observations of all envs, ``(N, obs_dim)`` float32, clipped to the space."""
         obs = self._out[:, : self.obs_dim].astype(np.float32)
+        if self.n_preview:
+            obs = np.hstack([obs, self._preview.astype(np.float32)])
         return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
 
     @property

@@ -76,6 +76,13 @@ class QuarterBogieEnv(gym.Env):
     relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1', u2', u3') /
     0.05 m/s``.
 
+    With ``preview_seconds`` > 0 the observation ends with ``preview_points`` more
+    entries, ``track_ahead_1`` .. ``track_ahead_K``: the track level at ``t + k
+    preview_seconds / K`` minus the level at ``t`` (the end of the step), over 5 mm. This
+    is what a track-geometry map with the vehicle's position, or sensors on a leading
+    axle (a wheelbase ahead: 2.5 m is 0.08 s at 30 m/s), would tell the controller. The
+    classical controllers of ``agents`` ignore these entries.
+
     ## Rewards
 
     ``reward = -sum_k w_k * term_k`` per step, terms of :mod:`rail_env.reward`, each
@@ -135,6 +142,8 @@ class QuarterBogieEnv(gym.Env):
     * ``bump_stops``: True (default) models the stops as stiff springs beyond the
       clearances; False gives the purely linear model of the paper (e.g. to reproduce
       its unit step, whose strokes exceed any real clearance).
+    * ``preview_seconds``: 0 (default: no preview); how far ahead the observation sees
+      the track, s. ``preview_points``: 10, how many evenly spaced levels it holds.
     * ``substeps``: RK4 sub-steps per control period (default derived; too few is refused).
     * ``actuator_options``: keyword arguments of the actuator class.
     * ``render_mode``: None | ``"rgb_array"``.
@@ -164,7 +173,9 @@ class QuarterBogieEnv(gym.Env):
         self.sim = BogieBatch(self.config, 1)
         n = self.sim.n_commands
         self.action_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
-        self.observation_space = spaces.Box(-OBS_BOUND, OBS_BOUND, (self.sim.obs_dim,), np.float32)
+        self.observation_space = spaces.Box(
+            -OBS_BOUND, OBS_BOUND, (self.sim.observation_size,), np.float32
+        )
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
 
     @property

@@ -68,7 +68,7 @@ class _Batched:
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
         self.single_action_space = spaces.Box(-1.0, 1.0, (self.sim.n_commands,), np.float32)
         self.single_observation_space = spaces.Box(
-            -OBS_BOUND, OBS_BOUND, (self.sim.obs_dim,), np.float32
+            -OBS_BOUND, OBS_BOUND, (self.sim.observation_size,), np.float32
         )
         self.observation_layout = self.sim.observation_layout
 

@@ -1,0 +1,163 @@
+"""The preview observation: the track ahead, relative to the level now."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import rail_env  # noqa: F401
+import train
+from agents import make_controller, observation_for
+from agents.ppo import PPOAgent
+from rail_env.envs import QuarterBogieSB3VecEnv
+
+SCALE = 0.005  # m: the preview entries are level differences over 5 mm
+
+
+def make(**kwargs):
+    return gym.make("QuarterBogie-v0", **kwargs)
+
+
+def expected_preview(track, t, seconds, points):
+    """What the entries must be, from the track's own ``level``: the level at
+    ``t + k seconds / points`` minus the level at ``t``, k = 1..points."""
+    ahead = t + seconds * np.arange(1, points + 1) / points
+    return (track.level(ahead) - track.level(np.array([t]))[0]) / SCALE
+
+
+@pytest.mark.parametrize("track", ["random", "step", "bump", "profile"])
+def test_preview_is_the_track_ahead(tmp_path, track):
+    if track == "profile":  # a non-uniform grid: sampled through the track's own level
+        path = tmp_path / "dip.csv"
+        x = np.r_[0.0, np.sort(np.random.default_rng(0).uniform(1, 299, 200)), 300.0]
+        rows = "\n".join(f"{a},{0.004 * np.sin(a / 7.0)}" for a in x)
+        path.write_text("distance,level\n" + rows + "\n")
+        track = str(path)
+    env = make(track=track, preview_seconds=0.4, preview_points=8, episode_seconds=2.0)
+    obs, _ = env.reset(seed=5)
+    sim = env.unwrapped.sim
+    layout = env.unwrapped.observation_layout
+    assert obs.shape == (sim.obs_dim + 8,) == env.observation_space.shape
+    assert layout.names[-8:] == tuple(f"track_ahead_{k}" for k in range(1, 9))
+    road = sim.tracks[0]
+    np.testing.assert_allclose(obs[-8:], expected_preview(road, 0.0, 0.4, 8), atol=1e-5)
+    rng = np.random.default_rng(1)
+    seen = []
+    truncated = False
+    while not truncated:  # 200 steps: three refills of the track samples
+        obs, _, _, truncated, info = env.step(rng.uniform(-1, 1, 1))
+        want = expected_preview(road, info["time"], 0.4, 8)
+        np.testing.assert_allclose(obs[-8:], want, atol=1e-5, rtol=1e-6)
+        seen.append(np.abs(want).max())
+    assert max(seen) > 0.1  # the track ahead did change: the test compared something
+
+
+def test_preview_changes_neither_the_dynamics_nor_the_tracks():
+    plain = make(track="mixed", episode_seconds=1.0)
+    ahead = make(track="mixed", episode_seconds=1.0, preview_seconds=0.3)
+    rng = np.random.default_rng(2)
+    for seed in range(4):  # steps, bumps and random tracks
+        o1, i1 = plain.reset(seed=seed)
+        o2, i2 = ahead.reset(seed=seed)
+        assert i1["scenario"] == i2["scenario"]
+        d = o1.size
+        np.testing.assert_array_equal(o1, o2[:d])
+        for _ in range(100):
+            a = rng.uniform(-1, 1, 1)
+            o1, r1, *_ = plain.step(a)
+            o2, r2, *_ = ahead.step(a)
+            np.testing.assert_array_equal(o1, o2[:d])
+            assert r1 == r2
+
+
+@pytest.mark.parametrize("placement", ["secondary", "both"])
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_checkers_pass_with_preview(placement, actuator):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = make(placement=placement, actuator=actuator, preview_seconds=0.2)
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+
+
+def test_batch_equals_single_envs_with_preview_across_resets():
+    kw = {"track": "mixed", "episode_seconds": 0.3, "preview_seconds": 0.25, "preview_points": 5}
+    n, steps = 4, 65
+    actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1))
+    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=30, **kw)
+    venv.reset()
+    batch, terminal = [], []
+    for k in range(steps):
+        obs, _, dones, infos = venv.step(actions[k])
+        batch.append(obs)
+        terminal += [
+            (k, i, info["terminal_observation"]) for i, info in enumerate(infos) if dones[i]
+        ]
+    assert len(terminal) == 2 * n  # two episodes ended in every env
+    for i in range(n):
+        env = make(**kw)
+        env.reset(seed=30 + i)
+        for k in range(steps):
+            obs, _, _, truncated, _ = env.step(actions[k, i])
+            if truncated:
+                want = next(t for kk, ii, t in terminal if (kk, ii) == (k, i))
+                np.testing.assert_allclose(want, obs, atol=1e-6)
+                obs, _ = env.reset()
+            np.testing.assert_allclose(batch[k][i], obs, atol=1e-6)
+
+
+def test_classical_controllers_ignore_the_preview():
+    kw = {"track": "random", "episode_seconds": 0.5}
+    for name in ("pid", "lqg", "mpc", "lqr"):
+        obs_kw = {**kw, "observation": observation_for(name)}
+        plain, ahead = make(**obs_kw), make(**obs_kw, preview_seconds=0.5)
+        c1, c2 = make_controller(name, plain), make_controller(name, ahead)
+        o1, _ = plain.reset(seed=4)
+        o2, _ = ahead.reset(seed=4)
+        for _ in range(30):
+            a1, _ = c1.predict(o1)
+            a2, _ = c2.predict(o2)
+            np.testing.assert_array_equal(a1, a2)
+            o1, *_ = plain.step(a1)
+            o2, *_ = ahead.step(a2)
+        with pytest.raises(ValueError, match=f"expects observations of {o2.size}"):
+            c2.predict(o1)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"preview_seconds": -0.1}, "preview_seconds must be a finite number of seconds >= 0"),
+        ({"preview_seconds": float("nan")}, "preview_seconds must be"),
+        ({"preview_seconds": "0.5"}, "preview_seconds must be"),
+        ({"preview_seconds": 0.5, "preview_points": 0}, "preview_points must be an integer >= 1"),
+        ({"preview_seconds": 0.5, "preview_points": 2.5}, "preview_points must be an integer"),
+    ],
+)
+def test_bad_preview_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make(**kwargs)
+
+
+def test_ppo_with_preview_trains_reloads_and_refuses_an_env_without(tmp_path):
+    config = tmp_path / "tiny.yml"
+    tiny = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}}
+    config.write_text(yaml.safe_dump({"default": {**tiny, "env": {"episode_seconds": 0.5}}}))
+    run = train.main(
+        [
+            *("--placement", "secondary", "--preview", "0.3", "--out", str(tmp_path / "run")),
+            *("--config", str(config), "--timesteps", "128", "--n-envs", "2"),
+            *("--eval-episodes", "1", "--evaluations", "1", "--no-progress"),
+        ]
+    )
+    env = make(preview_seconds=0.3)
+    agent = PPOAgent.load(run, env=env)
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (1,)
+    with pytest.raises(ValueError, match="trained for preview_seconds=0.3.*0.0"):
+        PPOAgent.load(run, env=make())
