@@ -13,6 +13,8 @@ from numpy.typing import NDArray
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg", "mpc")
+# Controllers that need an env with a preview of the track (preview_seconds > 0).
+PREVIEW_CONTROLLERS: tuple[str, ...] = ("preview_mpc",)
 # LQR reads the privileged state (observation="full"); LQG and MPC estimate it from
 # the sensors, as PPO sees them (they take "full" too).
 NEEDS_FULL_STATE = frozenset({"lqr"})
@@ -54,6 +56,7 @@ class Controller:
     """
 
     name = "controller"
+    uses_preview: ClassVar[bool] = False  # True: _act gets the preview entries too
 
     def __init__(self, config: EnvConfig, layout: ObservationLayout) -> None:
         self.config = config
@@ -94,7 +97,8 @@ class Controller:
             mask = np.asarray(episode_start, dtype=bool).reshape(-1)
             if mask.any():
                 self._reset_rows(mask, new_batch=False)
-        action = np.clip(self._act(batch[:, : len(self.layout.names)]), -1.0, 1.0)
+        width = self._obs_width if self.uses_preview else len(self.layout.names)
+        action = np.clip(self._act(batch[:, :width]), -1.0, 1.0)
         action = action.astype(np.float32)
         return (action[0] if single else action), state
 
@@ -218,7 +222,8 @@ def observation_for(name: str) -> str:
 
 
 def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
-    """Build controller ``name`` (one of :data:`CONTROLLERS`) for ``env``.
+    """Build controller ``name`` (one of :data:`CONTROLLERS`, or of
+    :data:`PREVIEW_CONTROLLERS` for an env with a preview) for ``env``.
 
     Examples
     --------
@@ -233,7 +238,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
     """
     from agents.lqg import LQGController
     from agents.lqr import LQRController
-    from agents.mpc import MPCController
+    from agents.mpc import MPCController, PreviewMPCController
     from agents.passive import PassiveController
     from agents.pid import PIDController
     from agents.skyhook import SkyhookController
@@ -245,7 +250,9 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
         "lqr": LQRController,
         "lqg": LQGController,
         "mpc": MPCController,
+        "preview_mpc": PreviewMPCController,
     }
     if name not in classes:
-        raise ValueError(f"unknown controller {name!r}; valid controllers: {list(CONTROLLERS)}")
+        valid = [*CONTROLLERS, *PREVIEW_CONTROLLERS]
+        raise ValueError(f"unknown controller {name!r}; valid controllers: {valid}")
     return classes[name].from_env(env, **kwargs)

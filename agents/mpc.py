@@ -13,10 +13,13 @@ answer is the LQR's: the controller is then exactly LQG.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
 from agents.lqg import LQGController
+from agents.lqr import ControlStepModel, control_step_model, discrete_lqr
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
@@ -181,3 +184,133 @@ class MPCController(LQGController):
         start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
         self._plan = box_qp(self.hessian, estimate @ self._lin, start, self.iterations, self._step)
         return self._plan[:, :m].copy()
+
+
+def disturbance_cost_model(
+    step: ControlStepModel,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The control step with the track's change over it as a second, known input.
+
+    ``s' = A s + B u + E d`` with ``d`` the track level at the step's sample offsets
+    minus the level at its start (:class:`agents.lqr.ControlStepModel`), and the reward's
+    quadratic terms ``q = C s + D [u, d]``. Returns ``E`` and the per-step cost's
+    ``Q = C'WC``, ``R = D'WD``, ``N = C'WD`` of the joint input ``[u, d]``.
+    """
+    o_z, o_w, o_y, o_u = step.outputs
+    n = o_z.shape[1]
+    a, b = step.a, step.b
+    e = step.levels_s.copy()
+    e[:, -1] -= step.position_mask  # the state is relative to the level at the step's end
+    c_q = o_z @ a[:n] + o_w @ a[n:] + np.outer(o_y, step.c_y)
+    d_u = o_z @ b[:n] + o_w @ b[n:] + np.outer(o_y, step.d_y) + o_u
+    d_d = o_z @ e[:n] + o_w @ e[n:] + np.outer(o_y, step.levels_y)
+    d_q = np.hstack([d_u, d_d])
+    w = step.weights[:, None]
+    q, r = c_q.T @ (w * c_q), d_q.T @ (w * d_q)
+    return e, 0.5 * (q + q.T), 0.5 * (r + r.T), c_q.T @ (w * d_q)
+
+
+class PreviewMPCController(MPCController):
+    """MPC that knows the track ahead: the env's preview observation in the prediction.
+
+    The classical counterpart of a policy trained with ``preview_seconds``. Over the
+    ``preview_seconds / dt`` control steps the preview covers, the bogie's prediction is
+    driven by the previewed track (linearly interpolated between the preview's points
+    to the env's 1 ms track samples), not by the track model's expectation; beyond, the
+    cost-to-go is the bogie's LQR Riccati solution (the track's changes unknown, zero
+    mean). The force limit is a constraint, as in :class:`MPCController`; the bogie's
+    state comes from LQG's Kalman filter (which does not use the preview).
+
+    Parameters
+    ----------
+    config, layout
+        An env with ``preview_seconds`` > 0, either observation.
+    design_weights : dict, optional
+        As for :class:`LQGController`.
+    iterations : int
+        Solver iterations per step.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents.mpc import PreviewMPCController
+    >>> env = gym.make("QuarterBogie-v0", track="random", preview_seconds=0.2)
+    >>> mpc = PreviewMPCController.from_env(env)
+    >>> mpc.horizon  # control steps: the preview's 0.2 s
+    20
+    >>> obs, _ = env.reset(seed=0)
+    >>> action, _ = mpc.predict(obs)
+    >>> action.shape
+    (1,)
+    """
+
+    name = "preview_mpc"
+    uses_preview = True
+
+    def __init__(
+        self,
+        config: EnvConfig,
+        layout: ObservationLayout,
+        design_weights: dict[str, float] | None = None,
+        iterations: int = ITERATIONS,
+    ) -> None:
+        horizon = int(np.floor(config.preview_seconds / config.dt + 1e-9))
+        if horizon < 1:
+            raise ValueError(
+                "the preview MPC needs an env with a preview of at least one control step "
+                f"(preview_seconds >= dt = {config.dt}), got preview_seconds="
+                f"{config.preview_seconds}"
+            )
+        super().__init__(config, layout, design_weights, horizon, iterations)
+        design = dataclasses.replace(config, reward_weights=self.design_weights)
+        step = control_step_model(design)
+        plant = step.design
+        d = plant.state_scale
+        _, riccati = discrete_lqr(plant.a, plant.b, plant.q, plant.r, plant.n, scale=d)
+        e, q, r, nn = disturbance_cost_model(step)
+        m, nl = plant.b.shape[1], e.shape[1]
+        hess, lin = condensed_qp(
+            plant.a * d[None, :] / d[:, None],
+            np.hstack([plant.b, e]) / d[:, None],
+            q * np.outer(d, d),
+            r,
+            nn * d[:, None],
+            riccati * np.outer(d, d),
+            horizon,
+        )
+        per = m + nl
+        u_idx = (np.arange(horizon)[:, None] * per + np.arange(m)[None, :]).ravel()
+        d_idx = (np.arange(horizon)[:, None] * per + m + np.arange(nl)[None, :]).ravel()
+        self.hessian = hess[np.ix_(u_idx, u_idx)]
+        self._step = 1.0 / np.linalg.eigvalsh(self.hessian)[-1]
+        self._plan = np.zeros((0, self.hessian.shape[0]))
+        self._lin = (lin[u_idx] / d[None, :]).T  # f = s @ _lin + ahead @ _lin_ahead
+        # The track samples of the horizon's steps from the preview's points, linearly
+        # interpolated (with the level now, 0, at 0 s): d = ahead @ interp.T.
+        times = np.r_[0.0, config.preview_offsets]
+        sample_times = (np.arange(horizon)[:, None] * config.dt + step.sample_offsets).ravel()
+        starts = np.repeat(np.arange(horizon) * config.dt, nl)
+        interp = _interpolation_matrix(times, sample_times) - _interpolation_matrix(times, starts)
+        self._lin_ahead = (hess[np.ix_(u_idx, d_idx)] @ interp[:, 1:]).T
+        self._ahead = np.zeros((0, times.size - 1))
+        self._n_base = len(self.layout.names)
+        self._ahead_scale = layout.scales[self._n_base :]
+
+    def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
+        self._ahead = obs[:, self._n_base :] * self._ahead_scale  # m, relative to now
+        return super()._act(obs[:, : self._n_base])
+
+    def _control(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
+        m = self.model.b.shape[1]
+        start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
+        s = estimate[:, : self.n_plant]
+        lin = s @ self._lin + self._ahead @ self._lin_ahead
+        self._plan = box_qp(self.hessian, lin, start, self.iterations, self._step)
+        return self._plan[:, :m].copy()
+
+
+def _interpolation_matrix(knots: NDArray[np.float64], at: NDArray[np.float64]) -> NDArray:
+    """``W`` with ``W @ y = np.interp(at, knots, y)`` for any values ``y`` at ``knots``."""
+    eye = np.eye(knots.size)
+    return np.column_stack([np.interp(at, knots, eye[:, j]) for j in range(knots.size)])

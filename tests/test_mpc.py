@@ -7,10 +7,11 @@ from scipy.linalg import cholesky, solve_triangular
 from scipy.optimize import lsq_linear
 
 import rail_env  # noqa: F401
-from agents import LQGController, MPCController
-from agents.lqr import discrete_lqr
-from agents.mpc import box_qp, condensed_qp
+from agents import LQGController, MPCController, make_controller
+from agents.lqr import control_step_model, discrete_lqr
+from agents.mpc import PreviewMPCController, box_qp, condensed_qp, disturbance_cost_model
 from agents.rollout import run_episodes
+from rail_env.envs.core import EnvConfig
 from rail_env.scenarios import eval_seeds
 
 SENSORS = {"placement": "secondary", "actuator": "ideal", "track": "random"}
@@ -129,3 +130,105 @@ def test_mpc_bad_input():
     for kwargs in ({"horizon": 0}, {"iterations": 2.5}, {"horizon": True}):
         with pytest.raises(ValueError, match="must be an integer >= 1"):
             MPCController.from_env(env, **kwargs)
+
+
+# -- MPC with a preview of the track ---------------------------------------------------
+PREVIEW = {**SENSORS, "preview_seconds": 0.2, "preview_points": 20}
+
+
+def test_disturbance_model_is_the_env_step_and_its_reward():
+    """``s' = A s + B u + E d`` and the per-step cost of ``[u, d]`` against the env: its
+    full observation (the state), its track (``d``) and its reward (the cost)."""
+    kw = {**SENSORS, "observation": "full", "spectrum": "fra5", "speed": 20.0}
+    step = control_step_model(EnvConfig.from_kwargs(**kw))
+    e, q, r, nn = disturbance_cost_model(step)
+    env = gym.make("QuarterBogie-v0", **kw)
+    obs, _ = env.reset(seed=3)
+    road = env.unwrapped.sim.tracks[0]
+    rng = np.random.default_rng(0)
+    s, t = step.state_from_obs @ obs, 0.0
+    for _ in range(150):
+        u = rng.uniform(-0.5, 0.5, 1)
+        d = road.level(t + step.sample_offsets) - road.level(np.array([t]))[0]
+        obs, reward, *_ = env.step(u)
+        v = np.r_[u, d]
+        assert s @ q @ s + v @ r @ v + 2 * s @ nn @ v == pytest.approx(-reward, rel=1e-4)
+        predicted = step.a @ s + step.b @ u + e @ d
+        s, t = step.state_from_obs @ obs, t + env.unwrapped.config.dt
+        # within float32 rounding of the observation, in each state's typical size
+        assert np.abs((predicted - s) / step.state_scale).max() < 1e-5
+
+
+def dynamic_programming_first_move(a, b, e, q, r, nn, terminal, x0, disturbances):
+    """The unconstrained optimum's first command by the backward Riccati recursion with
+    a known disturbance ``d_k`` (value ``x'P x + 2 p'x``): the reference for the
+    condensed programme."""
+    m = b.shape[1]
+    r_uu, r_ud = r[:m, :m], r[:m, m:]
+    n_u, n_d = nn[:, :m], nn[:, m:]
+    p_mat, p_vec = terminal, np.zeros(a.shape[0])
+    for d in disturbances[::-1]:
+        h_uu = r_uu + b.T @ p_mat @ b
+        h_ux = n_u.T + b.T @ p_mat @ a
+        h_u = r_ud @ d + b.T @ p_mat @ e @ d + b.T @ p_vec
+        gain = np.linalg.solve(h_uu, np.column_stack([h_ux, h_u]))
+        p_vec = n_d @ d + a.T @ p_mat @ e @ d + a.T @ p_vec - h_ux.T @ gain[:, -1]
+        p_mat = q + a.T @ p_mat @ a - h_ux.T @ gain[:, :-1]
+        first = -(gain[:, :-1] @ x0 + gain[:, -1])
+    return first
+
+
+def test_preview_mpc_programme_is_the_dynamic_programming_optimum():
+    env = gym.make("QuarterBogie-v0", **PREVIEW)
+    mpc = PreviewMPCController.from_env(env)
+    step = control_step_model(env.unwrapped.config)
+    e, q, r, nn = disturbance_cost_model(step)
+    plant = step.design
+    _, terminal = discrete_lqr(plant.a, plant.b, plant.q, plant.r, plant.n, plant.state_scale)
+    rng = np.random.default_rng(4)
+    x0 = 0.3 * rng.normal(size=plant.a.shape[0]) * plant.state_scale
+    ahead = np.cumsum(rng.normal(scale=4e-4, size=20))  # m, at 0.01 .. 0.2 s
+    knots = np.r_[0.0, env.unwrapped.config.preview_offsets]
+    starts = np.arange(20) * env.unwrapped.config.dt
+    disturbances = [
+        np.interp(t0 + step.sample_offsets, knots, np.r_[0.0, ahead])
+        - np.interp(t0, knots, np.r_[0.0, ahead])
+        for t0 in starts
+    ]
+    want = dynamic_programming_first_move(plant.a, plant.b, e, q, r, nn, terminal, x0, disturbances)
+    f = x0 @ mpc._lin + ahead @ mpc._lin_ahead
+    got = -np.linalg.solve(mpc.hessian, f)[:1]
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+    assert abs(want[0]) > 0.05  # the track ahead mattered
+
+
+def test_preview_mpc_acts_before_a_step_and_lowers_the_cost():
+    kw = {**PREVIEW, "track": "step", "step_amplitude": 0.01, "step_time": 0.5}
+    actions = {}
+    for cls in (PreviewMPCController, MPCController):
+        env = gym.make("QuarterBogie-v0", **kw)
+        ctrl = cls.from_env(env)
+        obs, _ = env.reset(seed=0)
+        actions[cls.name] = []
+        for _ in range(49):  # up to 0.49 s: the step is 0.01-0.2 s ahead from 0.3 s on
+            action, _ = ctrl.predict(obs)
+            actions[cls.name].append(abs(float(action[0])))
+            obs, *_ = env.step(action)
+    assert max(actions["mpc"]) == 0.0  # at rest on a level track, MPC without preview waits
+    early = actions["preview_mpc"]
+    assert max(early[:29]) < 1e-9 < min(early[31:])  # it starts when the step is in view
+    seeds = eval_seeds(3, 3000)
+    costs = {
+        ctrl.name: -run_episodes(ctrl, PREVIEW, seeds).returns.mean()
+        for ctrl in (PreviewMPCController.from_env(env), MPCController.from_env(env))
+    }
+    assert costs["preview_mpc"] < 0.8 * costs["mpc"], costs  # measured 46.6 against 161.4
+
+
+def test_preview_mpc_needs_a_preview():
+    with pytest.raises(ValueError, match="needs an env with a preview of at least one"):
+        PreviewMPCController.from_env(gym.make("QuarterBogie-v0", **SENSORS))
+    with pytest.raises(ValueError, match="preview_seconds=0.005"):
+        PreviewMPCController.from_env(gym.make("QuarterBogie-v0", preview_seconds=0.005))
+    with pytest.raises(ValueError, match="'preview_mpc'"):
+        make_controller("nothing", gym.make("QuarterBogie-v0"))
