@@ -5,15 +5,17 @@
 
 For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
 run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` trainings
-at a time, each on its share of the cores), then every policy on the same held-out random tracks
-(FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints, per placement,
-the ISO 2631-1 weighted RMS coach acceleration and the episode cost of PPO (mean and 95 %
-interval over the training seeds), the tuned PID, skyhook, LQR and LQG, PPO's improvement
-over PID, its cost over LQR's and LQG's, the bump-stop contacts, the training time and
-the share of it spent in the env.
+at a time, each on its share of the cores), then every policy on the same held-out
+random tracks (FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints,
+per placement, the ISO 2631-1 weighted RMS coach acceleration and the episode cost of
+PPO (mean and 95 % interval over the training seeds), the tuned PID, skyhook, LQR, LQG
+and MPC, PPO's improvement over PID, its cost over LQR's and LQG's, the bump-stop
+contacts, the training time and the share of it spent in the env.
+
 With ``--preview`` PPO observes the track ahead (``preview_seconds``; run folders
-``runs/ppo-P-A-previewX-sS``); the baselines run in the same env and ignore it.
-Writes the numbers to ``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``.
+``runs/ppo-P-A-previewX-sS``); the baselines above run in the same env and ignore it,
+and the preview MPC (which uses it) joins them. Writes the numbers to
+``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import yaml
 
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
+from agents.base import PREVIEW_CONTROLLERS
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent
 from agents.rollout import run_episodes
@@ -132,6 +135,7 @@ def main() -> None:
                 print(f"reusing the finished run {run} (delete it to train it again)")
         cases = [c for c in cases if not (c[2] / "model.zip").exists()]
         train_runs(cases, args.actuator, args.jobs, args.timesteps, args.preview)
+    baselines = [*CONTROLLERS, *(PREVIEW_CONTROLLERS if args.preview else ())]
     for placement in args.placements:
         rows: dict[str, Any] = {"ppo": []}
         for seed in args.seeds:
@@ -145,7 +149,7 @@ def main() -> None:
             rows["ppo"].append(result)
         # the baselines on the runs' env (reward weights too), with their own observation
         base = {k: v for k, v in kw.items() if k != "observation"}
-        for name in CONTROLLERS:
+        for name in baselines:
             kw = {**base, "observation": observation_for(name)}
             rows[name] = summarise(
                 make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw, args.episodes
@@ -163,7 +167,7 @@ def main() -> None:
             f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
             f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} seeds)"
         )
-        for name in CONTROLLERS:
+        for name in baselines:
             r = rows[name]
             print(
                 f"  {name:<10}{r['weighted_rms_accel']:>11.4f}{'':9}{r['cost']:>13.1f}"
@@ -173,6 +177,11 @@ def main() -> None:
             f"  PPO vs PID a_w: {g:+.1f} % ± {gci:.1f} (positive = PPO better); "
             f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}; "
             f"PPO / LQG cost: {mc / rows['lqg']['cost']:.2f}"
+            + (
+                f"; PPO / preview MPC cost: {mc / rows['preview_mpc']['cost']:.2f}"
+                if args.preview
+                else ""
+            )
         )
         times = [r.get("seconds", float("nan")) for r in rows["ppo"]]
         env_share = [
