@@ -3,6 +3,10 @@
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
 
+A model trained with a preview of the track (``train.py --preview``) is evaluated in its
+env, preview included; the classical controllers ignore the preview, and the preview
+MPC (``preview_mpc``), which uses it, joins them.
+
 Every controller runs the same held-out tracks: the paper's step, bumps and random
 irregularity over several spectra and speeds. Writes ``metrics.json`` and
 ``metrics.csv`` (long form: controller, scenario, metric, mean, ci95, n), ``report.md``
@@ -19,13 +23,13 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from agents.base import CONTROLLERS, make_controller, observation_for
+from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.evaluation import evaluate, write_outputs
 from agents.ppo import PPOAgent
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
 
-ALL = (*CONTROLLERS, "ppo")
+ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 
 
 def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
@@ -54,7 +58,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="PPO run folder or .zip (default: newest runs/ppo-<placement>-*)",
     )
     parser.add_argument(
-        "--controllers", default=",".join(ALL), help=f"comma-separated, from {list(ALL)}"
+        "--controllers",
+        default=None,
+        help=f"comma-separated, from {list(ALL)} (default: all; the preview MPC only if the "
+        "PPO model was trained with a preview)",
     )
     parser.add_argument("--episodes", type=int, default=8, help="episodes per random/bump scenario")
     parser.add_argument("--seed", type=int, default=0, help="offset into the held-out seeds")
@@ -67,7 +74,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    listed = args.controllers or ",".join(ALL)
+    names = [c.strip() for c in listed.split(",") if c.strip()]
     unknown = [c for c in names if c not in ALL]
     if unknown or not names:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
@@ -114,6 +122,16 @@ def main(argv: list[str] | None = None) -> Path:
     base = {"placement": args.placement, "actuator": actuator}
     if agent is not None:
         base = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
+    if not base.get("preview_seconds"):
+        asked = [n for n in args.names if n in PREVIEW_CONTROLLERS]
+        if asked and args.controllers is not None:
+            print(
+                f"evaluate.py: error: {asked} need(s) an env with a preview of the track; "
+                "give --model a run trained with --preview",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
+        args.names = [n for n in args.names if n not in PREVIEW_CONTROLLERS]
     policies: dict[str, tuple[Any, dict[str, Any]]] = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -393,7 +393,9 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
             else:
                 cells.append("–")
             aw = table[(name, sc.name, "weighted_rms_accel")]["mean"]
-            cells.append(f"{100.0 * (1.0 - aw / pid['mean']):+.1f} %" if pid else "–")
+            # (a step after the episode's end leaves the PID's a_w at 0: no ratio)
+            with_pid = pid and pid["mean"] > 0
+            cells.append(f"{100.0 * (1.0 - aw / pid['mean']):+.1f} %" if with_pid else "–")
             cost = -table[(name, sc.name, "return")]["mean"]
             cells.append(f"{cost / -lqg['mean']:.2f}" if lqg and lqg["mean"] < 0 else "–")
             lines.append("| " + " | ".join(cells) + " |")

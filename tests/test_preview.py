@@ -1,5 +1,6 @@
 """The preview observation: the track ahead, relative to the level now."""
 
+import json
 import warnings
 
 import gymnasium as gym
@@ -9,6 +10,7 @@ import yaml
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+import evaluate
 import rail_env  # noqa: F401
 import train
 from agents import make_controller, observation_for
@@ -161,3 +163,25 @@ def test_ppo_with_preview_trains_reloads_and_refuses_an_env_without(tmp_path):
     assert action.shape == (1,)
     with pytest.raises(ValueError, match="trained for preview_seconds=0.3.*0.0"):
         PPOAgent.load(run, env=make())
+    # evaluate.py: the preview MPC joins the baselines, on the same (preview) env
+    out = evaluate.main(
+        [
+            *("--placement", "secondary", "--model", str(run), "--episodes", "1"),
+            *("--controllers", "pid,mpc,preview_mpc,ppo", "--out", str(tmp_path / "eval")),
+            "--no-progress",
+        ]
+    )
+    rows = json.loads((out / "metrics.json").read_text())["rows"]
+    cost = {
+        r["controller"]: -r["mean"]
+        for r in rows
+        if r["scenario"] == "random" and r["metric"] == "return"
+    }
+    assert set(cost) == {"pid", "mpc", "preview_mpc", "ppo"}
+    assert cost["preview_mpc"] < 0.8 * cost["mpc"], cost
+
+
+def test_evaluate_refuses_the_preview_mpc_without_a_preview(tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(["--placement", "secondary", "--controllers", "preview_mpc"])
+    assert exc.value.code == 2
