@@ -6,28 +6,38 @@
 * :class:`LQRController` – discrete LQR on the linear model, cost = the reward's quadratic part;
 * :class:`LQGController` – LQR on the model joined with the track's spectrum, Kalman filter of
   the track: the optimum of the reward's quadratic part for the linear model;
-* :class:`MPCController` – LQG's filter and cost with the force limit as a constraint.
+* :class:`MPCController` – LQG's filter and cost with the force limit as a constraint;
+* :class:`PreviewMPCController` – MPC whose prediction follows the env's preview of the
+  track ahead (envs with ``preview_seconds`` > 0).
 
 ``make_controller(name, env)`` builds one by name with its tuned gains
 (``agents/gains/*.json``, written by ``python -m agents.tune``).
 """
 
-from agents.base import CONTROLLERS, Controller, make_controller, observation_for
+from agents.base import (
+    CONTROLLERS,
+    PREVIEW_CONTROLLERS,
+    Controller,
+    make_controller,
+    observation_for,
+)
 from agents.lqg import LQGController
 from agents.lqr import LQRController
-from agents.mpc import MPCController
+from agents.mpc import MPCController, PreviewMPCController
 from agents.passive import PassiveController
 from agents.pid import PIDController
 from agents.skyhook import SkyhookController
 
 __all__ = [
     "CONTROLLERS",
+    "PREVIEW_CONTROLLERS",
     "Controller",
     "LQGController",
     "LQRController",
     "MPCController",
     "PIDController",
     "PassiveController",
+    "PreviewMPCController",
     "SkyhookController",
     "make_controller",
     "observation_for",

@@ -14,6 +14,10 @@ a_w of
 * the preview bound (:mod:`agents.bounds`): the least a_w of any policy, causal or not,
   that keeps within the force limit and knows the whole track ahead (certified; and
   what its commands reach);
+* the preview MPC (:class:`agents.mpc.PreviewMPCController`) in envs that observe the
+  track 0.02 to 1 s ahead (one preview point per control step), at the reward's effort
+  weight and at a tenth of it: how much of that bound a causal controller with a finite
+  preview gets;
 
 and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``.
 """
@@ -31,10 +35,13 @@ from ppo_vs_baselines import ROOT, random_tracks, summarise
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
+from agents.mpc import PreviewMPCController
 from agents.ppo import write_text_atomic
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
+PREVIEW_SECONDS = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+PREVIEW_EFFORT_WEIGHTS = (0.02, 0.002)
 PREVIEW_ITERATIONS = 10_000  # `both` converges slowest: its bound 0.0022 at 3000, 0.0029 here
 
 
@@ -90,12 +97,29 @@ def main() -> None:
         ):
             print(f"  {label:<26} {value:.4f}  ({100 * (1 - value / pid):+.1f} % vs PID)")
         print(f"  (the preview bound took {seconds:.0f} s; its commands reach {reached:.4f})")
+        print(
+            f"  preview MPC: {'preview (s)':>11}"
+            + "".join(f"{f'effort {w:g}':>14}" for w in PREVIEW_EFFORT_WEIGHTS)
+        )
+        previews = []
+        for ahead in PREVIEW_SECONDS:
+            points = round(ahead / env.unwrapped.config.dt)  # one per control step
+            kw_ahead = {**kw, "preview_seconds": ahead, "preview_points": points}
+            env_ahead = gym.make("QuarterBogie-v0", **kw_ahead)
+            row = {"preview_seconds": ahead}
+            for weight in PREVIEW_EFFORT_WEIGHTS:
+                ctrl = PreviewMPCController.from_env(env_ahead, design_weights={"effort": weight})
+                row[f"effort_{weight:g}"] = a_w(ctrl, kw_ahead, args.episodes)
+            previews.append(row)
+            cells = "".join(f"{row[f'effort_{w:g}']:>14.4f}" for w in PREVIEW_EFFORT_WEIGHTS)
+            print(f"  {'':13}{ahead:>11g}{cells}", flush=True)
         results[placement] = {
             "pid": pid,
             "sweep": rows,
             "best": best,
             "preview_bound": bound,
             "preview_reached": reached,
+            "preview_mpc": previews,
         }
     out = ROOT / "runs" / "comfort_floor.json"
     out.parent.mkdir(exist_ok=True)
