@@ -103,8 +103,7 @@ def main() -> None:
         )
         previews = []
         for ahead in PREVIEW_SECONDS:
-            points = round(ahead / env.unwrapped.config.dt)  # one per control step
-            kw_ahead = {**kw, "preview_seconds": ahead, "preview_points": points}
+            kw_ahead = {**kw, "preview_seconds": ahead}  # a point per control step
             env_ahead = gym.make("QuarterBogie-v0", **kw_ahead)
             row = {"preview_seconds": ahead}
             for weight in PREVIEW_EFFORT_WEIGHTS:

@@ -137,6 +137,7 @@ def test_classical_controllers_ignore_the_preview():
         ({"preview_seconds": float("nan")}, "preview_seconds must be"),
         ({"preview_seconds": "0.5"}, "preview_seconds must be"),
         ({"preview_seconds": 0.5, "preview_points": 0}, "preview_points must be an integer >= 1"),
+        ({"preview_seconds": 0.5, "preview_points": True}, "preview_points must be an integer"),
         ({"preview_seconds": 0.5, "preview_points": 2.5}, "preview_points must be an integer"),
     ],
 )
@@ -185,3 +186,10 @@ def test_evaluate_refuses_the_preview_mpc_without_a_preview(tmp_path):
     with pytest.raises(SystemExit) as exc:
         evaluate.main(["--placement", "secondary", "--controllers", "preview_mpc"])
     assert exc.value.code == 2
+
+
+def test_default_preview_has_a_point_per_control_step():
+    env = make(preview_seconds=0.5, dt=0.02)
+    np.testing.assert_allclose(env.unwrapped.config.preview_offsets, 0.02 * np.arange(1, 26))
+    assert env.observation_space.shape == (env.unwrapped.sim.obs_dim + 25,)
+    assert make(preview_seconds=0.004).unwrapped.config.preview_offsets.tolist() == [0.004]

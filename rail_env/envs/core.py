@@ -95,7 +95,7 @@ class EnvConfig:
     substeps: int | None = None
     actuator_options: dict[str, float] = field(default_factory=dict)
     preview_seconds: float = 0.0
-    preview_points: int = 10
+    preview_points: int | None = None  # None: one per control step
 
     def __post_init__(self) -> None:
         check_placement(self.placement)
@@ -116,8 +116,8 @@ class EnvConfig:
         if not (number and math.isfinite(p) and p >= 0):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
         k = self.preview_points
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise ValueError(f"preview_points must be an integer >= 1, got {k!r}")
+        if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
+            raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
         if self.episode_seconds < self.dt:
             raise ValueError(
                 f"episode_seconds ({self.episode_seconds}) must be at least one dt ({self.dt})"
@@ -152,11 +152,11 @@ class EnvConfig:
     @property
     def preview_offsets(self) -> NDArray[np.float64]:
         """How far ahead the preview looks, s: ``preview_points`` times evenly spaced up to
-        ``preview_seconds`` (none without preview)."""
+        ``preview_seconds``, by default one per control step (none without preview)."""
         if self.preview_seconds == 0:
             return np.zeros(0)
-        k = np.arange(1, self.preview_points + 1)
-        return k * (self.preview_seconds / self.preview_points)
+        points = self.preview_points or max(1, round(self.preview_seconds / self.dt))
+        return np.arange(1, points + 1) * (self.preview_seconds / points)
 
 
 def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:

@@ -76,7 +76,7 @@ class QuarterBogieEnv(gym.Env):
     relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1', u2', u3') /
     0.05 m/s``.
 
-    With ``preview_seconds`` > 0 the observation ends with ``preview_points`` more
+    With ``preview_seconds`` > 0 the observation ends with K (``preview_points``) more
     entries, ``track_ahead_1`` .. ``track_ahead_K``: the track level at ``t + k
     preview_seconds / K`` minus the level at ``t`` (the end of the step), over 5 mm. This
     is what a track-geometry map with the vehicle's position, or sensors on a leading
@@ -143,7 +143,9 @@ class QuarterBogieEnv(gym.Env):
       clearances; False gives the purely linear model of the paper (e.g. to reproduce
       its unit step, whose strokes exceed any real clearance).
     * ``preview_seconds``: 0 (default: no preview); how far ahead the observation sees
-      the track, s. ``preview_points``: 10, how many evenly spaced levels it holds.
+      the track, s. ``preview_points``: how many evenly spaced levels it holds (default
+      one per control step: 50 for 0.5 s at 10 ms; coarser points cost the preview MPC
+      much of its gain on the primary placement).
     * ``substeps``: RK4 sub-steps per control period (default derived; too few is refused).
     * ``actuator_options``: keyword arguments of the actuator class.
     * ``render_mode``: None | ``"rgb_array"``.
