@@ -333,6 +333,7 @@ class BogieBatch:
             )
         self.observation_size = self.obs_dim + self.n_preview
         self._ahead = np.zeros((LEVEL_CHUNK_STEPS, num_envs, self.n_preview))
+        # row s of a chunk: the levels ahead of the end of its step s, from its start
         self._ahead_chunk_offsets = (
             np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1
         ) * config.dt + self._ahead_offsets[None, :]
@@ -740,7 +741,7 @@ class BogieBatch:
 
     # -- observation and info ---------------------------------------------------
     def observe(self) -> NDArray[np.float32]:
-        """Observations of all envs, ``(N, obs_dim)`` float32, clipped to the space."""
+        """Observations of all envs, ``(N, observation_size)`` float32, clipped to the space."""
         obs = self._out[:, : self.obs_dim].astype(np.float32)
         if self.n_preview:
             obs = np.hstack([obs, self._preview.astype(np.float32)])
