@@ -18,8 +18,8 @@ import dataclasses
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.lqg import LQGController
-from agents.lqr import ControlStepModel, control_step_model, discrete_lqr
+from agents.lqg import LQGController, TrackStepModel
+from agents.lqr import ControlStepModel, control_step_model
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
@@ -217,9 +217,11 @@ class PreviewMPCController(MPCController):
     ``preview_seconds / dt`` control steps the preview covers, the bogie's prediction is
     driven by the previewed track (linearly interpolated between the preview's points
     to the env's 1 ms track samples), not by the track model's expectation; beyond, the
-    cost-to-go is the bogie's LQR Riccati solution (the track's changes unknown, zero
-    mean). The force limit is a constraint, as in :class:`MPCController`; the bogie's
-    state comes from LQG's Kalman filter (which does not use the preview).
+    cost-to-go is LQG's (the Riccati solution of the bogie joined with the track model),
+    with the track model's state at the horizon predicted from the filter's estimate
+    now (the preview does not update it). The force limit is a constraint, as in
+    :class:`MPCController`; the bogie's state comes from LQG's Kalman filter (which does
+    not use the preview either).
 
     Parameters
     ----------
@@ -266,8 +268,10 @@ class PreviewMPCController(MPCController):
         design = dataclasses.replace(config, reward_weights=self.design_weights)
         step = control_step_model(design)
         plant = step.design
-        d = plant.state_scale
-        _, riccati = discrete_lqr(plant.a, plant.b, plant.q, plant.r, plant.n, scale=d)
+        d, ns = plant.state_scale, self.n_plant
+        # Cost-to-go: the LQG's Riccati solution of bogie and track model at the horizon,
+        # the track model's state there its expectation given the estimate and preview.
+        p_ss, p_sx = self.riccati[:ns, :ns], self.riccati[:ns, ns:]
         e, q, r, nn = disturbance_cost_model(step)
         m, nl = plant.b.shape[1], e.shape[1]
         hess, lin = condensed_qp(
@@ -276,7 +280,7 @@ class PreviewMPCController(MPCController):
             q * np.outer(d, d),
             r,
             nn * d[:, None],
-            riccati * np.outer(d, d),
+            p_ss * np.outer(d, d),
             horizon,
         )
         per = m + nl
@@ -285,14 +289,29 @@ class PreviewMPCController(MPCController):
         self.hessian = hess[np.ix_(u_idx, u_idx)]
         self._step = 1.0 / np.linalg.eigvalsh(self.hessian)[-1]
         self._plan = np.zeros((0, self.hessian.shape[0]))
-        self._lin = (lin[u_idx] / d[None, :]).T  # f = s @ _lin + ahead @ _lin_ahead
+        self._lin = (
+            lin[u_idx] / d[None, :]
+        ).T  # f = s @ _lin + ahead @ _lin_ahead + xi @ _lin_track
         # The track samples of the horizon's steps from the preview's points, linearly
-        # interpolated (with the level now, 0, at 0 s): d = ahead @ interp.T.
+        # interpolated (with the level now, 0, at 0 s): d = interp @ ahead.
         times = np.r_[0.0, config.preview_offsets]
         sample_times = (np.arange(horizon)[:, None] * config.dt + step.sample_offsets).ravel()
         starts = np.repeat(np.arange(horizon) * config.dt, nl)
         interp = _interpolation_matrix(times, sample_times) - _interpolation_matrix(times, starts)
-        self._lin_ahead = (hess[np.ix_(u_idx, d_idx)] @ interp[:, 1:]).T
+        interp = interp[:, 1:]
+        # The track model's state at the horizon given the preview (its level change over
+        # each step): xi_H = from_estimate @ xi + from_changes @ changes.
+        from_estimate, from_changes = track_state_given_changes(self.model.track, horizon)
+        changes = interp[nl - 1 :: nl]
+        # d s_H / d u_k = A^(H-1-k) B: the terminal cost's term in U and xi_H
+        forced = np.hstack(
+            [np.linalg.matrix_power(plant.a, horizon - 1 - k) @ plant.b for k in range(horizon)]
+        )
+        to_terminal = forced.T @ p_sx
+        self._lin_track = (to_terminal @ from_estimate).T
+        self._lin_ahead = (
+            hess[np.ix_(u_idx, d_idx)] @ interp + to_terminal @ from_changes @ changes
+        ).T
         self._ahead = np.zeros((0, times.size - 1))
         self._n_base = len(self.layout.names)
         self._ahead_scale = layout.scales[self._n_base :]
@@ -304,10 +323,41 @@ class PreviewMPCController(MPCController):
     def _control(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
         m = self.model.b.shape[1]
         start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
-        s = estimate[:, : self.n_plant]
-        lin = s @ self._lin + self._ahead @ self._lin_ahead
+        s, xi = estimate[:, : self.n_plant], estimate[:, self.n_plant :]
+        lin = s @ self._lin + self._ahead @ self._lin_ahead + xi @ self._lin_track
         self._plan = box_qp(self.hessian, lin, start, self.iterations, self._step)
         return self._plan[:, :m].copy()
+
+
+def track_state_given_changes(
+    track: TrackStepModel, steps: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The mean of the track model's state ``steps`` control steps on, given its state
+    now and the track's level change over each of those steps (known from a preview).
+
+    A Kalman filter along the horizon, the level change over each step its measurement
+    (with the noises of :class:`agents.lqg.TrackStepModel`, correlated), from the
+    stationary covariance (the preview, exact, outweighs the estimate now). The mean is
+    linear in both: returns ``(M, G)`` with ``xi_steps = M @ xi_now + G @ changes``.
+    """
+    phi, c = track.transition, track.level_change[-1]
+    j = track.level_change.shape[0] - 1  # the change over the whole step
+    r, cross, q = (
+        track.noise_cov[j, j],
+        track.noise_cov[j + 1 :, j],
+        track.noise_cov[j + 1 :, j + 1 :],
+    )
+    cov = track.stationary_cov.copy()
+    k = phi.shape[0]
+    m_map, g_map = np.eye(k), np.zeros((k, steps))
+    for step in range(steps):
+        innovation = c @ cov @ c + r
+        gain = (phi @ cov @ c + cross) / innovation
+        keep = phi - np.outer(gain, c)
+        m_map, g_map = keep @ m_map, keep @ g_map
+        g_map[:, step] += gain
+        cov = phi @ cov @ phi.T + q - np.outer(gain, gain) * innovation
+    return m_map, g_map
 
 
 def _interpolation_matrix(knots: NDArray[np.float64], at: NDArray[np.float64]) -> NDArray:

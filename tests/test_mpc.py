@@ -9,7 +9,13 @@ from scipy.optimize import lsq_linear
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.lqr import control_step_model, discrete_lqr
-from agents.mpc import PreviewMPCController, box_qp, condensed_qp, disturbance_cost_model
+from agents.mpc import (
+    PreviewMPCController,
+    box_qp,
+    condensed_qp,
+    disturbance_cost_model,
+    track_state_given_changes,
+)
 from agents.rollout import run_episodes
 from rail_env.envs.core import EnvConfig
 from rail_env.scenarios import eval_seeds
@@ -159,14 +165,14 @@ def test_disturbance_model_is_the_env_step_and_its_reward():
         assert np.abs((predicted - s) / step.state_scale).max() < 1e-5
 
 
-def dynamic_programming_first_move(a, b, e, q, r, nn, terminal, x0, disturbances):
+def dynamic_programming_first_move(a, b, e, q, r, nn, terminal, terminal_vec, x0, disturbances):
     """The unconstrained optimum's first command by the backward Riccati recursion with
-    a known disturbance ``d_k`` (value ``x'P x + 2 p'x``): the reference for the
-    condensed programme."""
+    a known disturbance ``d_k`` (value ``x'P x + 2 p'x``; at the end ``terminal`` and
+    ``terminal_vec``): the reference for the condensed programme."""
     m = b.shape[1]
     r_uu, r_ud = r[:m, :m], r[:m, m:]
     n_u, n_d = nn[:, :m], nn[:, m:]
-    p_mat, p_vec = terminal, np.zeros(a.shape[0])
+    p_mat, p_vec = terminal, terminal_vec
     for d in disturbances[::-1]:
         h_uu = r_uu + b.T @ p_mat @ b
         h_ux = n_u.T + b.T @ p_mat @ a
@@ -178,15 +184,53 @@ def dynamic_programming_first_move(a, b, e, q, r, nn, terminal, x0, disturbances
     return first
 
 
+def test_track_state_given_changes_is_the_gaussian_conditional_mean():
+    """Against conditioning the joint Gaussian of the track model's state and the level
+    changes directly (its covariance built from the model's noises, no recursion)."""
+    env = gym.make("QuarterBogie-v0", **PREVIEW)
+    track = LQGController.from_env(env).model.track
+    steps, k = 6, track.transition.shape[0]
+    phi, c = track.transition, track.level_change[-1]
+    j = track.level_change.shape[0] - 1
+    noise = track.noise_cov[np.ix_([j, *range(j + 1, j + 1 + k)], [j, *range(j + 1, j + 1 + k)])]
+    # every quantity as a linear map of w = [xi_0 - mean, (nu_level, nu_xi) per step]
+    width = k + steps * (1 + k)
+    xi = np.hstack([np.eye(k), np.zeros((k, width - k))])
+    rows = []
+    for step in range(steps):
+        nu = np.zeros((1 + k, width))
+        nu[:, k + step * (1 + k) : k + (step + 1) * (1 + k)] = np.eye(1 + k)
+        rows.append(c @ xi + nu[0])
+        xi = phi @ xi + nu[1:]
+    z = np.array(rows)
+    cov_w = np.zeros((width, width))
+    cov_w[:k, :k] = track.stationary_cov
+    for step in range(steps):
+        sl = slice(k + step * (1 + k), k + (step + 1) * (1 + k))
+        cov_w[sl, sl] = noise
+    s_zz, s_xz = z @ cov_w @ z.T, xi @ cov_w @ z.T
+    rng = np.random.default_rng(5)
+    mean0 = rng.normal(size=k) * np.sqrt(np.diag(track.stationary_cov))
+    changes = rng.normal(scale=1e-4, size=steps)
+    mean_z = np.array([c @ np.linalg.matrix_power(phi, i) @ mean0 for i in range(steps)])
+    want = np.linalg.matrix_power(phi, steps) @ mean0 + s_xz @ np.linalg.solve(
+        s_zz, changes - mean_z
+    )
+    m_map, g_map = track_state_given_changes(track, steps)
+    got = m_map @ mean0 + g_map @ changes
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+
+
 def test_preview_mpc_programme_is_the_dynamic_programming_optimum():
     env = gym.make("QuarterBogie-v0", **PREVIEW)
     mpc = PreviewMPCController.from_env(env)
     step = control_step_model(env.unwrapped.config)
     e, q, r, nn = disturbance_cost_model(step)
-    plant = step.design
-    _, terminal = discrete_lqr(plant.a, plant.b, plant.q, plant.r, plant.n, plant.state_scale)
+    plant, ns = step.design, mpc.n_plant
+    p_ss, p_sx = mpc.riccati[:ns, :ns], mpc.riccati[:ns, ns:]
     rng = np.random.default_rng(4)
-    x0 = 0.3 * rng.normal(size=plant.a.shape[0]) * plant.state_scale
+    x0 = 0.3 * rng.normal(size=ns) * plant.state_scale
+    xi0 = rng.normal(size=p_sx.shape[1]) * np.sqrt(np.diag(mpc.model.track.stationary_cov))
     ahead = np.cumsum(rng.normal(scale=4e-4, size=20))  # m, at 0.01 .. 0.2 s
     knots = np.r_[0.0, env.unwrapped.config.preview_offsets]
     starts = np.arange(20) * env.unwrapped.config.dt
@@ -195,8 +239,12 @@ def test_preview_mpc_programme_is_the_dynamic_programming_optimum():
         - np.interp(t0, knots, np.r_[0.0, ahead])
         for t0 in starts
     ]
-    want = dynamic_programming_first_move(plant.a, plant.b, e, q, r, nn, terminal, x0, disturbances)
-    f = x0 @ mpc._lin + ahead @ mpc._lin_ahead
+    m_map, g_map = track_state_given_changes(mpc.model.track, 20)
+    xi_end = m_map @ xi0 + g_map @ np.diff(np.r_[0.0, ahead])
+    want = dynamic_programming_first_move(
+        plant.a, plant.b, e, q, r, nn, p_ss, p_sx @ xi_end, x0, disturbances
+    )
+    f = x0 @ mpc._lin + ahead @ mpc._lin_ahead + xi0 @ mpc._lin_track
     got = -np.linalg.solve(mpc.hessian, f)[:1]
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
     assert abs(want[0]) > 0.05  # the track ahead mattered
