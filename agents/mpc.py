@@ -219,9 +219,9 @@ class PreviewMPCController(MPCController):
     to the env's 1 ms track samples), not by the track model's expectation; beyond, the
     cost-to-go is LQG's (the Riccati solution of the bogie joined with the track model),
     with the track model's state at the horizon its mean given the filter's estimate now
-    and the previewed level changes (:func:`track_state_given_changes`; with the bogie's
-    LQR cost-to-go instead, a 0.02 s preview made it worse than the blind MPC: cost 176
-    against 162). The force limit is a constraint, as in :class:`MPCController`; the
+    and the previewed level changes (:func:`track_state_given_changes`; not conditioned
+    on the preview, a 0.02 s preview made it worse than the blind MPC: cost 176 against
+    162, and 137 conditioned). The force limit is a constraint, as in :class:`MPCController`; the
     bogie's state comes from LQG's Kalman filter, which does not use the preview.
 
     Parameters
