@@ -13,6 +13,8 @@ Prints, in one run (medians over repeats; these machines are noisy):
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
+* N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
+  observation, against the same without;
 * what the machine's BLAS does: GFLOP/s of a 2000 x 2000 matrix product, against the
   GFLOP/s that 100x the single env's rate would take in the batch's product alone, and
   the batch's own (4096, 26) x (26, 63) product on one and on all BLAS threads: the
@@ -123,6 +125,13 @@ def main() -> None:
     finally:
         core.SINGLE_THREAD_BLAS_FROM = limit
     print(f"  {4096:>6} {free:>14,.0f} {free / single:>9.1f}x   (BLAS threads not limited)")
+    for n in (64, 4096):  # what observing 0.5 s of track ahead (50 points) costs
+        ahead = batched_rate(n, repeats, track="random", preview_seconds=0.5)
+        plain = batched_rate(n, repeats, track="random")
+        print(
+            f"  {n:>6} {ahead:>14,.0f} {ahead / single_random:>9.1f}x   (random tracks, "
+            f"preview_seconds=0.5: {ahead / plain:.2f}x the rate without)"
+        )
     big = np.random.default_rng(0).normal(size=(2000, 2000))
     gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9
     sim = QuarterBogieVectorEnv(num_envs=4096).sim
