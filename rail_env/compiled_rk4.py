@@ -374,3 +374,13 @@ def rewards_of_rows(res, rows, q0, nq, term_matrix, weights, terms, reward):
     """The reward terms and rewards of ``rows`` (those the slow path redid)."""
     for i in rows:
         reward[i] = _terms_and_reward(res, i, q0, nq, term_matrix, weights, terms)
+
+
+@numba.njit(cache=True)
+def track_ahead(out, samples, chunk_pos, stride, level, scale):
+    """The preview: ``out[i, j] = (samples[i, (chunk_pos[i] - 1) * stride + j] - level[i])
+    / scale``, the levels ahead of the step env ``i`` just took, relative to its level."""
+    for i in range(out.shape[0]):
+        start = (chunk_pos[i] - 1) * stride
+        for j in range(out.shape[1]):
+            out[i, j] = (samples[i, start + j] - level[i]) / scale

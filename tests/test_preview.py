@@ -31,29 +31,31 @@ def expected_preview(track, t, seconds, points):
     return (track.level(ahead) - track.level(np.array([t]))[0]) / SCALE
 
 
+@pytest.mark.parametrize("points", [8, 40, 80])  # 50, 10 (one per step: a grid), 5 ms apart
 @pytest.mark.parametrize("track", ["random", "step", "bump", "profile"])
-def test_preview_is_the_track_ahead(tmp_path, track):
+def test_preview_is_the_track_ahead(tmp_path, track, points):
     if track == "profile":  # a non-uniform grid: sampled through the track's own level
         path = tmp_path / "dip.csv"
         x = np.r_[0.0, np.sort(np.random.default_rng(0).uniform(1, 299, 200)), 300.0]
         rows = "\n".join(f"{a},{0.004 * np.sin(a / 7.0)}" for a in x)
         path.write_text("distance,level\n" + rows + "\n")
         track = str(path)
-    env = make(track=track, preview_seconds=0.4, preview_points=8, episode_seconds=2.0)
+    env = make(track=track, preview_seconds=0.4, preview_points=points, episode_seconds=2.0)
     obs, _ = env.reset(seed=5)
     sim = env.unwrapped.sim
     layout = env.unwrapped.observation_layout
-    assert obs.shape == (sim.obs_dim + 8,) == env.observation_space.shape
-    assert layout.names[-8:] == tuple(f"track_ahead_{k}" for k in range(1, 9))
+    assert obs.shape == (sim.obs_dim + points,) == env.observation_space.shape
+    assert layout.names[-points:] == tuple(f"track_ahead_{k}" for k in range(1, points + 1))
     road = sim.tracks[0]
-    np.testing.assert_allclose(obs[-8:], expected_preview(road, 0.0, 0.4, 8), atol=1e-5)
+    want = expected_preview(road, 0.0, 0.4, points)
+    np.testing.assert_allclose(obs[-points:], want, atol=1e-5)
     rng = np.random.default_rng(1)
     seen = []
     truncated = False
     while not truncated:  # 200 steps: three refills of the track samples
         obs, _, _, truncated, info = env.step(rng.uniform(-1, 1, 1))
-        want = expected_preview(road, info["time"], 0.4, 8)
-        np.testing.assert_allclose(obs[-8:], want, atol=1e-5, rtol=1e-6)
+        want = expected_preview(road, info["time"], 0.4, points)
+        np.testing.assert_allclose(obs[-points:], want, atol=1e-5, rtol=1e-6)
         seen.append(np.abs(want).max())
     assert max(seen) > 0.1  # the track ahead did change: the test compared something
 
@@ -86,8 +88,14 @@ def test_checkers_pass_with_preview(placement, actuator):
         sb3_check_env(env.unwrapped, warn=True)
 
 
-def test_batch_equals_single_envs_with_preview_across_resets():
-    kw = {"track": "mixed", "episode_seconds": 0.3, "preview_seconds": 0.25, "preview_points": 5}
+@pytest.mark.parametrize("points", [5, None])
+def test_batch_equals_single_envs_with_preview_across_resets(points):
+    kw = {
+        "track": "mixed",
+        "episode_seconds": 0.3,
+        "preview_seconds": 0.25,
+        "preview_points": points,
+    }
     n, steps = 4, 65
     actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1))
     venv = QuarterBogieSB3VecEnv(num_envs=n, seed=30, **kw)

@@ -25,6 +25,7 @@ from rail_env.compiled_rk4 import (
     linear_step_one,
     load_inputs,
     rewards_of_rows,
+    track_ahead,
 )
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
@@ -332,12 +333,25 @@ class BogieBatch:
                 self.n_preview,
             )
         self.observation_size = self.obs_dim + self.n_preview
-        self._ahead = np.zeros((LEVEL_CHUNK_STEPS, num_envs, self.n_preview))
-        # row s of a chunk: the levels ahead of the end of its step s, from its start
-        self._ahead_chunk_offsets = (
-            np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1
-        ) * config.dt + self._ahead_offsets[None, :]
-        self._preview = np.zeros((num_envs, self.n_preview))  # scaled, as observed
+        # The levels ahead of the end of a chunk's step s are its samples
+        # [s * stride, s * stride + K). With the preview's points dt / stride apart (the
+        # default: one per step) the steps' windows overlap, so one grid serves them all;
+        # else each step has its own K samples (stride K).
+        k_ahead = self.n_preview
+        spacing = config.preview_seconds / max(k_ahead, 1)
+        ratio = config.dt / spacing if k_ahead else 0.0
+        self._ahead_stride = (
+            round(ratio) if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 else k_ahead
+        )
+        if k_ahead and self._ahead_stride != k_ahead:
+            size = (LEVEL_CHUNK_STEPS - 1) * self._ahead_stride + k_ahead
+            offsets = config.dt + spacing * (np.arange(size) + 1.0)
+        else:
+            steps_end = (np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1) * config.dt
+            offsets = (steps_end + self._ahead_offsets[None, :]).ravel()
+        self._ahead_chunk_offsets = offsets[None, :]  # from the chunk's start, s
+        self._ahead = np.zeros((1, num_envs, offsets.size))
+        self._preview = np.zeros((num_envs, k_ahead))  # scaled, as observed
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
         nl = self.integrator.track_samples + 1
@@ -531,9 +545,14 @@ class BogieBatch:
 
     def _update_preview(self) -> None:
         """The track ahead of the end of the step just taken, relative to its level."""
-        ahead = self._ahead[self._chunk_pos - 1, self._rows]
-        np.subtract(ahead, self.level[:, None], out=self._preview)
-        self._preview /= TRACK_AHEAD_SCALE
+        track_ahead(
+            self._preview,
+            self._ahead[0],
+            self._chunk_pos,
+            self._ahead_stride,
+            np.ascontiguousarray(self.level),
+            TRACK_AHEAD_SCALE,
+        )
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
@@ -742,9 +761,9 @@ class BogieBatch:
     # -- observation and info ---------------------------------------------------
     def observe(self) -> NDArray[np.float32]:
         """Observations of all envs, ``(N, observation_size)`` float32, clipped to the space."""
-        obs = self._out[:, : self.obs_dim].astype(np.float32)
-        if self.n_preview:
-            obs = np.hstack([obs, self._preview.astype(np.float32)])
+        obs = np.empty((self.num_envs, self.observation_size), dtype=np.float32)
+        obs[:, : self.obs_dim] = self._out[:, : self.obs_dim]
+        obs[:, self.obs_dim :] = self._preview
         return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
 
     @property
