@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test train paper lint bench tune clean
+.PHONY: test train train-preview paper lint bench tune clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,9 +18,15 @@ test: $(STAMP)
 
 # The default agent: PPO on the secondary suspension (runs/ppo-secondary-ideal-s0, or
 # -2, -3... if that holds a model already), then its evaluation against the passive
-# bogie, PID, skyhook, LQR and LQG on held-out tracks (report in <run>/eval).
+# bogie, PID, skyhook, LQR, LQG and MPC on held-out tracks (report in <run>/eval).
 train: $(STAMP)
 	$(BIN)/python train.py --placement secondary
+	$(BIN)/python evaluate.py --placement secondary
+
+# The same with 0.5 s of the track ahead in the observation
+# (runs/ppo-secondary-ideal-preview0.5-s0); the evaluation adds the preview MPC.
+train-preview: $(STAMP)
+	$(BIN)/python train.py --placement secondary --preview 0.5
 	$(BIN)/python evaluate.py --placement secondary
 
 # The paper's experiment: the passive bogie under a unit step, against the exact solution.
