@@ -221,8 +221,9 @@ class PreviewMPCController(MPCController):
     with the track model's state at the horizon its mean given the filter's estimate now
     and the previewed level changes (:func:`track_state_given_changes`; not conditioned
     on the preview, a 0.02 s preview made it worse than the blind MPC: cost 176 against
-    162, and 137 conditioned). The force limit is a constraint, as in :class:`MPCController`; the
-    bogie's state comes from LQG's Kalman filter, which does not use the preview.
+    162, and 137 conditioned). The force limit is a constraint, as in
+    :class:`MPCController`; the bogie's state comes from LQG's Kalman filter, which does
+    not use the preview.
 
     Parameters
     ----------
@@ -290,9 +291,8 @@ class PreviewMPCController(MPCController):
         self.hessian = hess[np.ix_(u_idx, u_idx)]
         self._step = 1.0 / np.linalg.eigvalsh(self.hessian)[-1]
         self._plan = np.zeros((0, self.hessian.shape[0]))
-        self._lin = (
-            lin[u_idx] / d[None, :]
-        ).T  # f = s @ _lin + ahead @ _lin_ahead + xi @ _lin_track
+        # The programme's linear term: f = s @ _lin + ahead @ _lin_ahead + xi @ _lin_track
+        self._lin = (lin[u_idx] / d[None, :]).T
         # The track samples of the horizon's steps from the preview's points, linearly
         # interpolated (with the level now, 0, at 0 s): d = interp @ ahead.
         times = np.r_[0.0, config.preview_offsets]
