@@ -258,12 +258,18 @@ class PPOAgent:
         from agents.base import env_description
 
         config, layout = env_description(env)
-        for key in ("placement", "actuator", "observation", "preview_seconds", "preview_points"):
+        for key in ("placement", "actuator", "observation", "preview_seconds"):
             mine, theirs = getattr(self.config, key), getattr(config, key)
             if mine != theirs:
                 raise ValueError(
                     f"this PPO policy was trained for {key}={mine!r}, the env has {key}={theirs!r}"
                 )
+        mine, theirs = self.config.preview_offsets, config.preview_offsets
+        if mine.shape != theirs.shape or not np.allclose(mine, theirs):
+            raise ValueError(
+                f"this PPO policy was trained with {mine.size} preview points, the env has "
+                f"{theirs.size}"
+            )
         if len(layout.names) != self.model.observation_space.shape[0]:
             raise ValueError(
                 f"observation size mismatch: policy {self.model.observation_space.shape[0]}, "

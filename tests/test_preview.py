@@ -172,6 +172,9 @@ def test_ppo_with_preview_trains_reloads_and_refuses_an_env_without(tmp_path):
     assert action.shape == (1,)
     with pytest.raises(ValueError, match="trained for preview_seconds=0.3.*0.0"):
         PPOAgent.load(run, env=make())
+    PPOAgent.load(run, env=make(preview_seconds=0.3, preview_points=30))  # the default's
+    with pytest.raises(ValueError, match="trained with 30 preview points, the env has 10"):
+        PPOAgent.load(run, env=make(preview_seconds=0.3, preview_points=10))
     # evaluate.py: the preview MPC joins the baselines, on the same (preview) env
     out = evaluate.main(
         [
