@@ -172,6 +172,29 @@ def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:
     return np.sqrt(np.mean(np.abs(resp) ** 2, axis=0))
 
 
+def _preview_samples(config: EnvConfig) -> tuple[int, NDArray[np.float64]]:
+    """Where a chunk of control steps samples the track for the preview.
+
+    Returns ``(stride, offsets)``: the preview after the chunk's step ``s`` is samples
+    ``[s * stride, s * stride + K)``, taken at ``offsets`` (s from the chunk's start).
+    With the preview's points ``dt / stride`` apart (the default: one per step) the
+    steps' windows overlap and one grid serves them all; else each step has its own K
+    samples (stride K).
+    """
+    ahead = config.preview_offsets
+    k = ahead.size
+    if k == 0:
+        return 0, np.zeros(0)
+    spacing = config.preview_seconds / k
+    ratio = config.dt / spacing
+    if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) != k:
+        stride = round(ratio)
+        size = (LEVEL_CHUNK_STEPS - 1) * stride + k
+        return stride, config.dt + spacing * (np.arange(size) + 1.0)
+    steps_end = (np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1) * config.dt
+    return k, (steps_end + ahead[None, :]).ravel()
+
+
 @dataclass(frozen=True)
 class ObservationLayout:
     """Names of the observation entries and the scales they are divided by (SI units).
@@ -333,25 +356,10 @@ class BogieBatch:
                 self.n_preview,
             )
         self.observation_size = self.obs_dim + self.n_preview
-        # The levels ahead of the end of a chunk's step s are its samples
-        # [s * stride, s * stride + K). With the preview's points dt / stride apart (the
-        # default: one per step) the steps' windows overlap, so one grid serves them all;
-        # else each step has its own K samples (stride K).
-        k_ahead = self.n_preview
-        spacing = config.preview_seconds / max(k_ahead, 1)
-        ratio = config.dt / spacing if k_ahead else 0.0
-        self._ahead_stride = (
-            round(ratio) if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 else k_ahead
-        )
-        if k_ahead and self._ahead_stride != k_ahead:
-            size = (LEVEL_CHUNK_STEPS - 1) * self._ahead_stride + k_ahead
-            offsets = config.dt + spacing * (np.arange(size) + 1.0)
-        else:
-            steps_end = (np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1) * config.dt
-            offsets = (steps_end + self._ahead_offsets[None, :]).ravel()
+        self._ahead_stride, offsets = _preview_samples(config)
         self._ahead_chunk_offsets = offsets[None, :]  # from the chunk's start, s
         self._ahead = np.zeros((1, num_envs, offsets.size))
-        self._preview = np.zeros((num_envs, k_ahead))  # scaled, as observed
+        self._preview = np.zeros((num_envs, self.n_preview))  # scaled, as observed
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
         nl = self.integrator.track_samples + 1
