@@ -155,6 +155,12 @@ class MPCController(LQGController):
                 raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
         super().__init__(config, layout, design_weights)
         self.horizon, self.iterations = horizon, iterations
+        self.hessian = self._programme()
+        self._step = 1.0 / np.linalg.eigvalsh(self.hessian)[-1]
+        self._plan = np.zeros((0, self.hessian.shape[0]))
+
+    def _programme(self) -> NDArray[np.float64]:
+        """The horizon's Hessian; sets the maps of :meth:`_linear_term`."""
         mdl, d = self.model, self.model.state_scale
         # Built in the LQR's scaled states (agents.lqr.discrete_lqr); the programme in
         # the commands is the same in any state units.
@@ -165,11 +171,14 @@ class MPCController(LQGController):
             mdl.r,
             mdl.n * d[:, None],
             self.riccati * np.outer(d, d),
-            horizon,
+            self.horizon,
         )
-        self.hessian, self._lin = hess, (lin / d[None, :]).T  # f = x @ _lin
-        self._step = 1.0 / np.linalg.eigvalsh(hess)[-1]
-        self._plan = np.zeros((0, hess.shape[0]))
+        self._lin = (lin / d[None, :]).T
+        return hess
+
+    def _linear_term(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The programme's linear term ``f`` per batch row, from the joint estimate."""
+        return estimate @ self._lin
 
     def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
         super()._reset_rows(mask, new_batch)
@@ -182,7 +191,8 @@ class MPCController(LQGController):
         m = self.model.b.shape[1]
         # Warm start: the last plan, one step on, its last command held.
         start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
-        self._plan = box_qp(self.hessian, estimate @ self._lin, start, self.iterations, self._step)
+        lin = self._linear_term(estimate)
+        self._plan = box_qp(self.hessian, lin, start, self.iterations, self._step)
         return self._plan[:, :m].copy()
 
 
@@ -267,6 +277,12 @@ class PreviewMPCController(MPCController):
                 f"{config.preview_seconds}"
             )
         super().__init__(config, layout, design_weights, horizon, iterations)
+        self._ahead = np.zeros((0, config.preview_offsets.size))
+        self._n_base = len(self.layout.names)
+        self._ahead_scale = layout.scales[self._n_base :]
+
+    def _programme(self) -> NDArray[np.float64]:
+        config, horizon = self.config, self.horizon
         design = dataclasses.replace(config, reward_weights=self.design_weights)
         step = control_step_model(design)
         plant = step.design
@@ -288,9 +304,6 @@ class PreviewMPCController(MPCController):
         per = m + nl
         u_idx = (np.arange(horizon)[:, None] * per + np.arange(m)[None, :]).ravel()
         d_idx = (np.arange(horizon)[:, None] * per + m + np.arange(nl)[None, :]).ravel()
-        self.hessian = hess[np.ix_(u_idx, u_idx)]
-        self._step = 1.0 / np.linalg.eigvalsh(self.hessian)[-1]
-        self._plan = np.zeros((0, self.hessian.shape[0]))
         # The programme's linear term: f = s @ _lin + ahead @ _lin_ahead + xi @ _lin_track
         self._lin = (lin[u_idx] / d[None, :]).T
         # The track samples of the horizon's steps from the preview's points, linearly
@@ -313,21 +326,15 @@ class PreviewMPCController(MPCController):
         self._lin_ahead = (
             hess[np.ix_(u_idx, d_idx)] @ interp + to_terminal @ from_changes @ changes
         ).T
-        self._ahead = np.zeros((0, times.size - 1))
-        self._n_base = len(self.layout.names)
-        self._ahead_scale = layout.scales[self._n_base :]
+        return hess[np.ix_(u_idx, u_idx)]
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
         self._ahead = obs[:, self._n_base :] * self._ahead_scale  # m, relative to now
         return super()._act(obs[:, : self._n_base])
 
-    def _control(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
-        m = self.model.b.shape[1]
-        start = np.concatenate([self._plan[:, m:], self._plan[:, -m:]], axis=1)
+    def _linear_term(self, estimate: NDArray[np.float64]) -> NDArray[np.float64]:
         s, xi = estimate[:, : self.n_plant], estimate[:, self.n_plant :]
-        lin = s @ self._lin + self._ahead @ self._lin_ahead + xi @ self._lin_track
-        self._plan = box_qp(self.hessian, lin, start, self.iterations, self._step)
-        return self._plan[:, :m].copy()
+        return s @ self._lin + self._ahead @ self._lin_ahead + xi @ self._lin_track
 
 
 def track_state_given_changes(
