@@ -91,6 +91,37 @@ def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
         np.testing.assert_allclose(batch_rewards[:, i], rewards, rtol=1e-6, atol=1e-7)
 
 
+def test_sb3_vec_env_infos_equal_single_envs_and_share_no_memory():
+    steps = 12
+    actions = actions_for(steps, seed=2)
+    venv = QuarterBogieSB3VecEnv(num_envs=N, seed=30, **KW)
+    venv.reset()
+    singles = [gym.make("QuarterBogie-v0", **KW) for _ in range(N)]
+    for i, env in enumerate(singles):
+        env.reset(seed=30 + i)
+    arrays = ("state", "accel", "force")
+    previous, copies = None, None
+    for k in range(steps):
+        infos = venv.step(actions[k])[3]
+        for i, env in enumerate(singles):
+            expected = env.step(actions[k, i])[4]
+            assert set(infos[i]) == set(expected)
+            assert infos[i]["reward_terms"] == pytest.approx(expected["reward_terms"], abs=1e-9)
+            for key in ("time", "track", "weighted_accel", *arrays):
+                np.testing.assert_allclose(infos[i][key], expected[key], rtol=1e-9, atol=1e-12)
+            for key in arrays:
+                assert not np.shares_memory(infos[i][key], venv.sim.state)
+                assert not np.shares_memory(infos[i][key], infos[(i + 1) % N][key])
+        if previous is not None:  # the last step's infos were not overwritten by this one
+            for info, copy in zip(previous, copies, strict=True):
+                for key in arrays:
+                    np.testing.assert_array_equal(info[key], copy[key])
+        infos[0]["state"][:] = np.nan  # a user's change reaches neither env 1 nor the sim
+        assert np.isfinite(infos[1]["state"]).all()
+        previous = infos
+        copies = [{key: info[key].copy() for key in arrays} for info in infos]
+
+
 def test_sb3_vec_env_attributes_and_methods():
     venv = QuarterBogieSB3VecEnv(num_envs=3, seed=0, track="random")
     venv.reset()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -790,14 +791,36 @@ class BogieBatch:
 
     def step_info(self, i: int) -> dict[str, Any]:
         """The per-step info of env ``i`` (copies, SI units)."""
+        return self.step_infos([i])[0]
+
+    def step_infos(self, rows: Sequence[int] | None = None) -> list[dict[str, Any]]:
+        """The per-step infos of envs ``rows`` (default: all), as :meth:`step_info`.
+
+        Built together: each array entry is a view into a copy made for this call, so
+        no two steps (and no env and the batch) share memory.
+        """
+        index = np.arange(self.num_envs) if rows is None else np.asarray(rows, dtype=np.intp)
         m = self.n_commands
-        row = self._out[i]
-        return {
-            "time": float(self.time[i]),
-            "state": self.state[i, :6].copy(),
-            "accel": row[-3 - m : -m].copy(),
-            "track": float(self.level[i]),
-            "force": row[-m:].copy(),
-            "weighted_accel": float(row[self.obs_dim] * COMFORT_REF),
-            "reward_terms": dict(zip(TERMS, self.terms[i].tolist(), strict=True)),
-        }
+        out = self._out[index]  # fancy indexing copies
+        columns = zip(
+            (self.steps[index] * self.config.dt).tolist(),
+            self._buffer[index, :6],
+            out[:, -3 - m : -m],
+            self._buffer[index, self._n + self._nf + self._nl - 1].tolist(),
+            out[:, -m:],
+            (out[:, self.obs_dim] * COMFORT_REF).tolist(),
+            self.terms[index].tolist(),
+            strict=True,
+        )
+        return [
+            {
+                "time": time,
+                "state": state,
+                "accel": accel,
+                "track": track,
+                "force": force,
+                "weighted_accel": weighted,
+                "reward_terms": dict(zip(TERMS, terms)),  # noqa: B905  (rows of len(TERMS))
+            }
+            for time, state, accel, track, force, weighted, terms in columns
+        ]

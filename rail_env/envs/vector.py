@@ -285,7 +285,7 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         self._actions = None
         rewards = self.sim.reward.astype(np.float32)
         dones = self.sim.truncated.copy()
-        infos = [self.sim.step_info(i) for i in range(self.num_envs)]
+        infos = self.sim.step_infos()
         obs = self.sim.observe()
         for i in np.nonzero(dones)[0]:
             i = int(i)
