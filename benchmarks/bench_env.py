@@ -11,6 +11,8 @@ Prints, in one run (medians over repeats; these machines are noisy):
   steps, whose crossing control step takes the split-sub-step path) and on ``random``
   ones (what PPO trains on);
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
+* the SB3 ``VecEnv`` face (what ``train.py`` steps: per-env info dicts) at N = 16,
+  ``train.py``'s default, and 4096, on random tracks;
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
@@ -33,7 +35,7 @@ from scipy.integrate import solve_ivp
 from timing import seconds_per_call
 
 import rail_env  # noqa: F401  (registers QuarterBogie-v0)
-from rail_env.envs import QuarterBogieVectorEnv, core
+from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
@@ -82,6 +84,17 @@ def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: object) -
     return n / seconds_per_call(lambda: envs.step(actions), calls, repeats)
 
 
+def sb3_rate(n: int, repeats: int) -> float:
+    """The SB3 face (what train.py steps, through SB3's ``VecEnv.step``), random tracks."""
+    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=0, track="random")
+    venv.reset()
+    actions = np.zeros((n, venv.action_space.shape[0]), dtype=np.float32)
+    calls = max(3, min(2000, 200_000 // n))
+    for _ in range(3):
+        venv.step(actions)
+    return n / seconds_per_call(lambda: venv.step(actions), calls, repeats)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
@@ -117,6 +130,12 @@ def main() -> None:
         print(
             f"  {n:>6} {ideal:>14,.0f} {ideal / single:>9.1f}x {rand:>14,.0f}"
             f" {rand / single_random:>9.1f}x {hyd:>12,.0f} {hyd / single_hyd:>9.1f}x"
+        )
+    for n in (16, 4096):  # 16: train.py's default n_envs
+        rate = sb3_rate(n, repeats)
+        print(
+            f"  {n:>6} {rate:>14,.0f} {rate / single_random:>9.1f}x   (random tracks, the SB3"
+            " VecEnv face train.py steps: a list of per-env info dicts each step)"
         )
     limit = core.SINGLE_THREAD_BLAS_FROM
     core.SINGLE_THREAD_BLAS_FROM = 1 << 62
