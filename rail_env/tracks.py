@@ -278,7 +278,10 @@ class BumpTrack:
 class ProfileTrack:
     """A profile ``z(x)`` sampled on increasing ``x``, run at ``speed``; linear in between.
 
-    Beyond the last sample the level holds the last value.
+    The run starts at the first sample: at time ``t`` the wheel is at ``x = distance[0]
+    + speed t`` (a measured section's chainage may start anywhere). Beyond the last
+    sample the level holds the last value; :attr:`duration` is the time the run takes
+    to cover the profile.
 
     Parameters
     ----------
@@ -288,6 +291,13 @@ class ProfileTrack:
         Levels, m.
     speed : float
         m/s.
+
+    Examples
+    --------
+    >>> from rail_env.tracks import ProfileTrack
+    >>> track = ProfileTrack([1200.0, 1201.0, 1202.0], [0.004, 0.006, 0.004], speed=2.0)
+    >>> track.level([0.0, 0.25, 0.5]).tolist(), track.duration
+    ([0.004, 0.005, 0.006], 1.0)
     """
 
     breakpoints: tuple[float, ...] = ()
@@ -309,6 +319,16 @@ class ProfileTrack:
         # Uniform grid: index arithmetic instead of a search.
         steps = np.diff(self.distance)
         self._uniform = bool(np.allclose(steps, steps[0], rtol=1e-9, atol=0.0))
+
+    @property
+    def length(self) -> float:
+        """Length of the profile, m."""
+        return float(self.distance[-1] - self.distance[0])
+
+    @property
+    def duration(self) -> float:
+        """Time to run the profile from its first sample to its last, s."""
+        return self.length / self.speed
 
     @classmethod
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
@@ -366,27 +386,27 @@ class ProfileTrack:
     def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
         t = np.asarray(t, dtype=float)
         if not self._uniform:
-            return np.interp(self.speed * t, self.distance, self.levels)
+            return np.interp(self.distance[0] + self.speed * t, self.distance, self.levels)
         dx = self.distance[1] - self.distance[0]
-        flat = _uniform_interp(self.levels, self.distance[0], dx, self.speed, t.ravel())
+        flat = _uniform_interp(self.levels, dx, self.speed, t.ravel())
         return flat.reshape(t.shape)
 
 
 @numba.njit(cache=True, inline="always")
-def _profile_level(levels, x0, dx, speed, t):
-    """Level of a profile on the grid ``x0 + k dx`` at ``x = speed t``, linear in
-    between, holding the end values beyond the grid."""
-    pos = min(max((speed * t - x0) / dx, 0.0), levels.size - 1.0)
+def _profile_level(levels, dx, speed, t):
+    """Level of a profile sampled every ``dx`` at ``speed t`` past its first sample,
+    linear in between, holding the end values beyond the grid."""
+    pos = min(max(speed * t / dx, 0.0), levels.size - 1.0)
     i = min(int(pos), levels.size - 2)
     frac = pos - i
     return levels[i] * (1.0 - frac) + levels[i + 1] * frac
 
 
 @numba.njit(cache=True)
-def _uniform_interp(levels, x0, dx, speed, t):
+def _uniform_interp(levels, dx, speed, t):
     out = np.empty(t.size)
     for k in range(t.size):
-        out[k] = _profile_level(levels, x0, dx, speed, t[k])
+        out[k] = _profile_level(levels, dx, speed, t[k])
     return out
 
 
@@ -453,7 +473,7 @@ def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.f
         return BUMP, params, _NO_PROFILE
     uniform = getattr(track, "_uniform", False)
     if isinstance(track, ProfileTrack) and type(track).level is ProfileTrack.level and uniform:
-        params[:3] = track.distance[0], track.distance[1] - track.distance[0], track.speed
+        params[:2] = track.distance[1] - track.distance[0], track.speed
         return UNIFORM_PROFILE, params, np.ascontiguousarray(track.levels)
     return GENERIC, params, _NO_PROFILE
 
@@ -484,7 +504,7 @@ def sample_tracks(out, rows, t0, offsets, kinds, params, profiles):
                     if x >= 0.0 and x <= p[1]:
                         value = 0.5 * p[0] * (1.0 - np.cos(2.0 * np.pi * x / p[1]))
                 else:
-                    value = _profile_level(profile, p[0], p[1], p[2], t)
+                    value = _profile_level(profile, p[0], p[1], t)
                 out[s, i, k] = value
 
 

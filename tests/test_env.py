@@ -324,6 +324,52 @@ def test_randomized_params_are_the_dynamics(actuator):
     assert info["params"]["coach_mass"] != 8000.0
 
 
+def write_profile(path, x, z):
+    np.savetxt(path, np.c_[x, z], delimiter=",", header="distance,level", comments="")
+    return str(path)
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_starts_at_rest_on_a_raised_profile(tmp_path, actuator):
+    """A track 6 mm up from chainage 2000 m is no excitation: the bogie stands on it."""
+    x = 2000.0 + np.arange(0.0, 400.0, 0.5)
+    path = write_profile(tmp_path / "raised.csv", x, np.full(x.size, 0.006))
+    env = make(track=path, speed=30.0, actuator=actuator, observation="full")
+    obs, info = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, 0.0)
+    np.testing.assert_allclose(info["state"], [0.006] * 3 + [0.0] * 3, rtol=0, atol=1e-15)
+    for _ in range(200):
+        obs, reward, _, _, info = env.step(np.zeros(1))
+        assert info["track"] == 0.006
+        np.testing.assert_allclose(info["state"][:3], 0.006, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["accel"], 0.0, atol=1e-9)
+        assert reward == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(obs, 0.0, atol=1e-6)
+
+
+def test_a_profile_s_chainage_and_datum_change_nothing(tmp_path):
+    """Translation invariance: the same section measured from chainage 777 m and 4 mm
+    up gives the same motion, 4 mm up, as from 0 m and level 0."""
+    rng = np.random.default_rng(4)
+    x = np.arange(0.0, 320.0, 0.25)
+    z = np.convolve(rng.normal(0, 1e-3, x.size), np.ones(40) / 40, mode="same")
+    z -= z[0]
+    here = write_profile(tmp_path / "here.csv", x, z)
+    there = write_profile(tmp_path / "there.csv", x + 777.0, z + 0.004)
+    actions = rng.uniform(-1, 1, (300, 1))
+    runs = []
+    for path in (here, there):
+        env = make(track=path, speed=30.0)
+        env.reset(seed=0)
+        runs.append([env.step(a)[4] for a in actions])
+    assert np.ptp([i["accel"][0] for i in runs[0]]) > 0.1  # a real excitation
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_allclose(b["state"][:3] - 0.004, a["state"][:3], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b["state"][3:], a["state"][3:], rtol=0, atol=1e-10)
+        assert b["track"] - 0.004 == pytest.approx(a["track"], abs=1e-12)
+        assert b["reward_terms"] == pytest.approx(a["reward_terms"], rel=1e-7, abs=1e-12)
+
+
 @pytest.mark.parametrize("frequency", [2.0, 8.0, 25.0])
 def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency):
     """Steady state on a sinusoidal profile against (j w I - A)^-1 b of equations (1)-(3):

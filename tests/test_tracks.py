@@ -8,12 +8,15 @@ from scipy.integrate import quad
 
 from rail_env.tracks import (
     SPECTRA,
+    UNIFORM_PROFILE,
     BumpTrack,
     ProfileTrack,
     RandomTrack,
     StepTrack,
     psd,
     random_profile,
+    sample_tracks,
+    sampling_code,
 )
 
 # REFERENCE §3 (computed independently): RMS over the band, mm.
@@ -106,6 +109,30 @@ def test_profile_csv_round_trip(tmp_path):
     np.testing.assert_allclose(
         track.level(np.array([0.0, 0.25, 1.0, 2.0])), [0, 0.001, 0.0005, -0.001]
     )
+
+
+@pytest.mark.parametrize("uniform", [True, False])
+def test_profile_runs_from_its_first_sample(uniform):
+    """A measured section's chainage starts anywhere: the run starts at its first sample.
+    A linear profile z = a + b x is interpolated exactly, so the level at t is
+    a + b (x0 + v t) whatever the grid (the compiled refill included)."""
+    x0, a, b, speed = 1234.5, 0.004, -2e-5, 25.0
+    rng = np.random.default_rng(3)
+    x = x0 + (np.arange(0, 400.0, 0.25) if uniform else np.r_[0, np.sort(rng.uniform(0, 400, 900))])
+    x = np.unique(x)
+    track = ProfileTrack(x, a + b * x, speed)
+    t = np.linspace(0.0, 0.99 * track.duration, 257)
+    np.testing.assert_allclose(track.level(t), a + b * (x0 + speed * t), rtol=0, atol=1e-15)
+    assert track.length == pytest.approx(x[-1] - x0)
+    assert track.duration == pytest.approx((x[-1] - x0) / speed)
+    assert track.level(np.array([2 * track.duration]))[0] == pytest.approx(a + b * x[-1])
+    kind, params, profile = sampling_code(track)
+    assert (kind == UNIFORM_PROFILE) == uniform
+    if uniform:
+        out = np.zeros((1, 1, t.size))
+        codes = (np.array([kind]), params[None], numba.typed.List([profile]))
+        sample_tracks(out, np.array([0]), np.array([0.0]), t[None], *codes)
+        np.testing.assert_allclose(out[0, 0], a + b * (x0 + speed * t), rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize(

@@ -506,7 +506,11 @@ class BogieBatch:
         self._track_kinds[i] = kind
         self.next_break[i] = min(track.breakpoints, default=np.inf)
         self._next_break_time = float(self.next_break.min())
+        # At rest on the track's level just before t = 0 (a step at t = 0 is still a
+        # step): the gravity-free linear model is in equilibrium at any common height.
+        rest = float(track.level(np.array([0.0]), left=True)[0])
         self._buffer[i] = 0.0
+        self._buffer[i, :3] = rest
         self.steps[i] = 0
         self._max_step = int(self.steps.max())
         self._chunk_pos[i] = LEVEL_CHUNK_STEPS
@@ -514,6 +518,7 @@ class BogieBatch:
         level = float(track.level(np.array([0.0]))[0])
         self._buffer[i, self._n + self._nf + self._nl - 1] = level
         post = np.zeros(self._n + self._nf + 2 + self.n_commands)
+        post[:3] = rest
         post[self._n + self._nf + 1] = level
         self._out[i] = self.outputs[i] @ post
         if self.n_preview:

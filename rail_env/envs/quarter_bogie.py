@@ -101,8 +101,10 @@ class QuarterBogieEnv(gym.Env):
 
     ## Starting State
 
-    Static equilibrium on a level track (all displacements and velocities zero, actuator
-    and filter states zero) at t = 0. The scenario's track starts level at t = 0.
+    At rest in static equilibrium on the track at t = 0: the three displacements equal
+    the track's level just before t = 0 (zero for the step, bump and random tracks,
+    whose level starts at zero; a measured profile's first level), velocities,
+    actuator and filter states zero. A step at t = 0 is therefore still a step.
 
     ## Episode End
 
