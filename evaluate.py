@@ -2,17 +2,20 @@
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
+        [--profile MEASURED.csv [--profile-speed 30 ...]]
 
 A model trained with a preview of the track (``train.py --preview``) is evaluated in its
 env, preview included; the classical controllers ignore the preview, and the preview
 MPC (``preview_mpc``), which uses it, joins them.
 
 Every controller runs the same held-out tracks: the paper's step, bumps and random
-irregularity over several spectra and speeds. Writes ``metrics.json`` and
-``metrics.csv`` (long form: controller, scenario, metric, mean, ci95, n), ``report.md``
-and figures (step responses as in the paper's Figs. 6-8, acceleration PSDs, comfort
-bars, actuator forces) to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>``
-when no PPO model is evaluated).
+irregularity over several spectra and speeds, and any measured profiles given
+(``--profile``: one episode over each, per ``--profile-speed``). Writes
+``metrics.json`` and ``metrics.csv`` (long form: controller, scenario, metric, mean,
+ci95, n), ``report.md`` and figures (step responses as in the paper's Figs. 6-8,
+acceleration PSDs, comfort bars, actuator forces, and each profile's level and coach
+acceleration) to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>`` when
+no PPO model is evaluated).
 """
 
 from __future__ import annotations
@@ -24,12 +27,14 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
-from agents.evaluation import evaluate, write_outputs
+from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent
 from rail_env.actuators import ACTUATORS
 from rail_env.model import PLACEMENTS
+from rail_env.scenarios import TrackOptions
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
+DEFAULT_SPEED = TrackOptions().speed  # m/s
 
 
 def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
@@ -71,6 +76,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=0.01,
         help="step height, m (1.0: the paper's unit step)",
     )
+    parser.add_argument(
+        "--profile",
+        action="append",
+        default=[],
+        metavar="CSV",
+        help="also run a measured track profile (columns distance,level in m; the run "
+        "covers it from its first sample to its last); repeat for several",
+    )
+    parser.add_argument(
+        "--profile-speed",
+        action="append",
+        type=float,
+        default=None,
+        metavar="M_PER_S",
+        help=f"speed of the --profile runs; repeat for several (default: {DEFAULT_SPEED:g})",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -82,6 +103,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     args.names = names
+    speeds = args.profile_speed or [DEFAULT_SPEED]
+    if args.profile_speed and not args.profile:
+        parser.error("--profile-speed needs a --profile")
+    args.profiles = [(path, v) for path in args.profile for v in speeds]
+    try:
+        profile_scenarios(args.profiles)  # a bad file or speed: a usage error, before any run
+    except ValueError as exc:
+        parser.error(str(exc))
     return args
 
 
@@ -152,6 +181,7 @@ def main(argv: list[str] | None = None) -> Path:
         args.seed,
         args.step_amplitude,
         progress=not args.no_progress,
+        profiles=args.profiles,
     )
     result.notes = notes
     if args.out is not None:

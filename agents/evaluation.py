@@ -11,6 +11,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
 from rail_env.metrics import mean_ci95, settling_time
 from rail_env.scenarios import eval_seeds
+from rail_env.tracks import ProfileTrack
 
 # Random tracks of the evaluation: (spectrum, speed m/s), cycled over the episodes.
 RANDOM_CASES: tuple[tuple[str, float], ...] = (
@@ -77,10 +79,53 @@ class Scenario:
     seeds: list[int]
     options: list[dict[str, Any]]
     description: str
+    env_overrides: dict[str, Any] = field(default_factory=dict)  # env kwargs it changes
 
 
-def scenarios(episodes: int, seed_offset: int, step_amplitude: float) -> list[Scenario]:
-    """The evaluation scenarios, on held-out seeds."""
+def profile_scenarios(
+    profiles: Sequence[tuple[str | Path, float]], seed_offset: int = 0
+) -> list[Scenario]:
+    """One scenario per measured profile and speed: one episode over the whole profile.
+
+    Parameters
+    ----------
+    profiles
+        ``(CSV path, speed m/s)`` pairs; the CSV as :meth:`ProfileTrack.from_csv` reads it.
+    seed_offset
+        Offset into the held-out seeds (a profile is deterministic; the seed only fixes
+        the env's other draws).
+
+    Raises
+    ------
+    ValueError
+        For a malformed file (naming its line) or a speed that is not > 0.
+    """
+    out = []
+    for k, (path, speed) in enumerate(profiles):
+        track = ProfileTrack.from_csv(path, speed)
+        name = f"profile:{Path(path).stem}@{speed:g}"
+        if any(sc.name == name for sc in out):
+            raise ValueError(f"profile {path} at {speed:g} m/s is given twice")
+        out.append(
+            Scenario(
+                name,
+                eval_seeds(1, seed_offset + 3000 + k),
+                [{"track": str(path), "speed": float(speed)}],
+                f"measured profile {path}: {track.length:.0f} m from chainage "
+                f"{track.distance[0]:g} m at {speed:g} m/s, {track.duration:.1f} s (1 episode)",
+                {"episode_seconds": track.duration},
+            )
+        )
+    return out
+
+
+def scenarios(
+    episodes: int,
+    seed_offset: int,
+    step_amplitude: float,
+    profiles: Sequence[tuple[str | Path, float]] = (),
+) -> list[Scenario]:
+    """The evaluation scenarios, on held-out seeds; then any measured ``profiles``."""
     step_options = {"track": "step", "step_amplitude": step_amplitude, "step_time": 0.5}
     bumps = [BUMP_CASES[i % len(BUMP_CASES)] for i in range(episodes)]
     randoms = [RANDOM_CASES[i % len(RANDOM_CASES)] for i in range(episodes)]
@@ -111,6 +156,7 @@ def scenarios(episodes: int, seed_offset: int, step_amplitude: float) -> list[Sc
             + ", ".join(f"{s} @ {v:g} m/s" for s, v in RANDOM_CASES[:episodes])
             + "; held-out seeds",
         ),
+        *profile_scenarios(profiles, seed_offset),
     ]
 
 
@@ -177,18 +223,23 @@ def evaluate(
     seed_offset: int = 0,
     step_amplitude: float = 0.01,
     progress: bool = True,
+    profiles: Sequence[tuple[str | Path, float]] = (),
 ) -> Evaluation:
-    """Run every ``(policy, env_kwargs)`` on every scenario; same seeds for all."""
+    """Run every ``(policy, env_kwargs)`` on every scenario; same seeds for all.
+
+    ``profiles`` adds measured tracks, ``(CSV path, speed m/s)``: see
+    :func:`profile_scenarios`.
+    """
     from tqdm import tqdm
 
-    result = Evaluation(placement, scenarios(episodes, seed_offset, step_amplitude))
+    result = Evaluation(placement, scenarios(episodes, seed_offset, step_amplitude, profiles))
     total = len(policies) * sum(len(s.seeds) for s in result.scenarios)
     bar = tqdm(total=total, unit="episode", disable=not progress, desc="evaluating")
     for name, (policy, env_kwargs) in policies.items():
         result.episodes[name], result.metrics[name] = {}, {}
         for sc in result.scenarios:
             options = sc.options if len(sc.options) == len(sc.seeds) else sc.options * len(sc.seeds)
-            ep = run_episodes(policy, env_kwargs, sc.seeds, options)
+            ep = run_episodes(policy, {**env_kwargs, **sc.env_overrides}, sc.seeds, options)
             result.episodes[name][sc.name] = ep
             result.metrics[name][sc.name] = episode_metrics(ep, sc.name, step_amplitude)
             bar.update(len(sc.seeds))
@@ -230,6 +281,7 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
         plot_psd(result, out),
         plot_bars(result, out),
         plot_forces(result, out),
+        *plot_profiles(result, out),
     ]
     write_text_atomic(out / "report.md", report(result, rows, figures))
     return [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
@@ -322,7 +374,9 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
                 x, [s[0] for s in stats], width, yerr=[s[1] for s in stats], label=name, capsize=3
             )
         ax.set_xticks(np.arange(len(result.scenarios)) + 0.4 - width / 2)
-        ax.set_xticklabels([s.name for s in result.scenarios])
+        labels = [s.name.removeprefix("profile:") for s in result.scenarios]
+        tilt = len(labels) > 3  # the profiles' names would overlap
+        ax.set_xticklabels(labels, rotation=25 if tilt else 0, ha="right" if tilt else "center")
         ax.set_title(f"{metric} ({UNITS[metric]})" if UNITS[metric] else metric)
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=8)
@@ -353,6 +407,36 @@ def plot_forces(result: Evaluation, out: Path) -> Path:
     axes[1].set_xlabel("time (s)")
     axes[0].legend(fontsize=8, ncol=3)
     return _save(fig, out / "force_history.png")
+
+
+def plot_profiles(result: Evaluation, out: Path) -> list[Path]:
+    """Per measured profile: its level and each controller's coach acceleration, over
+    the profile's chainage."""
+    plt = _pyplot()
+    paths = []
+    for sc in result.scenarios:
+        if not sc.name.startswith("profile:"):
+            continue
+        speed = sc.options[0]["speed"]
+        start = ProfileTrack.from_csv(sc.options[0]["track"], speed).distance[0]
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        for k, (name, by_scenario) in enumerate(result.episodes.items()):
+            ep = by_scenario[sc.name]
+            x = start + speed * ep.time[:, 0]  # where the wheel is at the end of each step
+            if k == 0:
+                axes[0].plot(x, 1e3 * ep.track[:, 0], color="k", lw=1)
+            a_w = ep.weighted_rms_accel()[0]
+            axes[1].plot(x, ep.accel[:, 0, 0], lw=0.8, label=f"{name} (a_w {a_w:.3f})")
+        axes[0].set_ylabel("track level (mm)")
+        axes[1].set_ylabel("coach acceleration (m/s²)")
+        axes[1].set_xlabel("chainage (m)")
+        axes[1].legend(fontsize=8, ncol=2)
+        for ax in axes:
+            ax.grid(alpha=0.3)
+        axes[0].set_title(f"{result.placement}: {sc.name.removeprefix('profile:')} m/s")
+        stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in sc.name)
+        paths.append(_save(fig, out / f"{stem}.png"))
+    return paths
 
 
 def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) -> str:

@@ -137,6 +137,10 @@ def tiny_run(tmp_path_factory):
 
 
 def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
+    profile = tmp_path / "joint.csv"
+    x = np.arange(0.0, 90.0, 0.1)
+    dip = -0.004 * np.exp(-(((x - 45.0) / 1.0) ** 2))
+    np.savetxt(profile, np.c_[x, dip], delimiter=",", header="distance,level", comments="")
     out = evaluate.main(
         [
             "--placement",
@@ -148,6 +152,8 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
             "--out",
             str(tmp_path / "eval"),
             "--no-progress",
+            "--profile",
+            str(profile),
         ]
     )
     for name in (
@@ -160,6 +166,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
         "accel_psd.png",
         "comfort_bars.png",
         "force_history.png",
+        "profile_joint_30.png",
     ):
         assert (out / name).is_file(), name
     data = json.loads((out / "metrics.json").read_text())
@@ -168,6 +175,10 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
     assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "mpc", "ppo"}
     assert {r["metric"] for r in data["rows"]} == set(METRICS)
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
+    assert "3.0 s (1 episode)" in data["meta"]["scenarios"]["profile:joint@30"]
+    profile_rows = [r for r in data["rows"] if r["scenario"] == "profile:joint@30"]
+    assert {r["n"] for r in profile_rows if r["metric"] == "weighted_rms_accel"} == {1}
+    assert {r["controller"] for r in profile_rows} == controllers
     report = (out / "report.md").read_text()
     assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
     # the relative columns say what metrics.json says (random tracks)
@@ -233,3 +244,54 @@ def test_same_seed_same_table():
         return run_evaluation({"pid": (policy, kw)}, "both", episodes=2, progress=False).rows()
 
     assert table() == table()
+
+
+def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path):
+    """A 1 mm sine at 4 Hz (5 m waves at 20 m/s), 1200 m from chainage 8000 m and 3 mm up:
+    the run covers it all, and the passive a_w is the steady state's, from the reference
+    A matrix's frequency response and ISO 2631-1's table (Wk(4 Hz) = 0.967)."""
+    import gymnasium as gym
+    from conftest import reference_matrices
+
+    speed, frequency, amplitude = 20.0, 4.0, 1e-3
+    x = np.arange(0.0, 1200.0 + 1e-9, 0.05)
+    path = tmp_path / "sine_section.csv"
+    z = 0.003 + amplitude * np.sin(2 * np.pi * frequency * x / speed)
+    np.savetxt(path, np.c_[8000.0 + x, z], delimiter=",", header="distance,level", comments="")
+    kw = {"placement": "secondary"}
+    policy = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
+    result = run_evaluation(
+        {"passive": (policy, kw)},
+        "secondary",
+        episodes=1,
+        progress=False,
+        profiles=[(path, speed), (path, 40.0)],
+    )
+    names = [s.name for s in result.scenarios]
+    assert names[-2:] == ["profile:sine_section@20", "profile:sine_section@40"]
+    for name, v in (("profile:sine_section@20", 20.0), ("profile:sine_section@40", 40.0)):
+        ep = result.episodes["passive"][name]
+        assert ep.n == 1 and ep.time[-1, 0] == pytest.approx(1200.0 / v)
+        expected = 0.003 + amplitude * np.sin(2 * np.pi * frequency * ep.time[:, 0] * v / speed)
+        np.testing.assert_allclose(ep.track[:, 0], expected, rtol=0, atol=2e-9)
+    a, b = reference_matrices()
+    omega = 2 * np.pi * frequency
+    coach = omega**2 * abs(np.linalg.solve(1j * omega * np.eye(6) - a, b)[0]) * amplitude
+    a_w = result.metrics["passive"]["profile:sine_section@20"]["weighted_rms_accel"][0]
+    assert a_w == pytest.approx(0.967 * coach / np.sqrt(2), rel=0.01)
+
+
+def test_bad_profile_arguments(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("distance,level\n0,0\n1,oops\n")
+    good = tmp_path / "good.csv"
+    good.write_text("distance,level\n0,0\n100,0.001\n")
+    for args, message in (
+        (["--profile", str(bad)], "bad.csv:3: expected numbers"),
+        (["--profile", str(tmp_path / "none.csv")], "cannot open profile file"),
+        (["--profile", str(good), "--profile-speed", "-5"], "speed must be > 0"),
+        (["--profile-speed", "20"], "--profile-speed needs a --profile"),
+    ):
+        res = run_cli("--placement", "secondary", "--controllers", "passive", *args)
+        assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
+        assert "usage:" in res.stderr and "Traceback" not in res.stderr
