@@ -233,7 +233,9 @@ class PreviewMPCController(MPCController):
     on the preview, a 0.02 s preview made it worse than the blind MPC: cost 176 against
     162, and 137 conditioned). The force limit is a constraint, as in
     :class:`MPCController`; the bogie's state comes from LQG's Kalman filter, which does
-    not use the preview.
+    not use the preview. It need not: reading the true state off the ``full``
+    observation instead cost the same (secondary, 16 held-out tracks: 58.64 with 0.1 s
+    of preview, 43.13 against 43.12 with 0.5 s).
 
     Parameters
     ----------
