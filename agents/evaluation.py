@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from agents.ppo import atomic_path, write_text_atomic
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
+from rail_env.envs.core import EnvConfig
 from rail_env.metrics import mean_ci95, settling_time
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import ProfileTrack
@@ -105,7 +106,10 @@ def profile_scenarios(
         track = ProfileTrack.from_csv(path, speed)
         name = f"profile:{Path(path).stem}@{speed:g}"
         if any(sc.name == name for sc in out):
-            raise ValueError(f"profile {path} at {speed:g} m/s is given twice")
+            raise ValueError(
+                f"two profile runs would be named {name!r} ({path} at {speed:g} m/s): give "
+                "each speed once and the files different names"
+            )
         out.append(
             Scenario(
                 name,
@@ -233,6 +237,9 @@ def evaluate(
     from tqdm import tqdm
 
     result = Evaluation(placement, scenarios(episodes, seed_offset, step_amplitude, profiles))
+    for _, env_kwargs in policies.values():  # a bad setting fails now, not after hours of runs
+        for sc in result.scenarios:
+            EnvConfig.from_kwargs(**{**env_kwargs, **sc.env_overrides})
     total = len(policies) * sum(len(s.seeds) for s in result.scenarios)
     bar = tqdm(total=total, unit="episode", disable=not progress, desc="evaluating")
     for name, (policy, env_kwargs) in policies.items():

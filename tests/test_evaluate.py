@@ -295,3 +295,22 @@ def test_bad_profile_arguments(tmp_path):
         res = run_cli("--placement", "secondary", "--controllers", "passive", *args)
         assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
         assert "usage:" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
+    class MustNotRun:
+        def predict(self, *args, **kwargs):
+            raise AssertionError("an episode ran before the settings were checked")
+
+    short = tmp_path / "short.csv"
+    short.write_text("distance,level\n0,0\n0.1,0.001\n")  # 3 ms at 30 m/s
+    policies = {"passive": (MustNotRun(), {"placement": "secondary"})}
+    with pytest.raises(ValueError, match=r"episode_seconds \(0.00333.*at least one dt"):
+        run_evaluation(policies, "secondary", 1, progress=False, profiles=[(short, 30.0)])
+    same = tmp_path / "other" / "short.csv"
+    same.parent.mkdir()
+    same.write_text(short.read_text())
+    with pytest.raises(ValueError, match="different names"):
+        run_evaluation(
+            policies, "secondary", 1, progress=False, profiles=[(short, 30.0), (same, 30.0)]
+        )
