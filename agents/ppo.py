@@ -119,8 +119,9 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
 
 
 def make_vec_env(env_kwargs: dict[str, Any], n_envs: int, seed: int) -> QuarterBogieSB3VecEnv:
-    """The batched SB3 env (one NumPy batch; no subprocesses: this env is cheap)."""
-    return QuarterBogieSB3VecEnv(num_envs=n_envs, seed=seed, **env_kwargs)
+    """The batched SB3 env (one NumPy batch; no subprocesses: this env is cheap), without
+    the per-step physical infos, which training does not read."""
+    return QuarterBogieSB3VecEnv(num_envs=n_envs, seed=seed, step_infos=False, **env_kwargs)
 
 
 @contextlib.contextmanager

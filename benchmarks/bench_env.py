@@ -11,8 +11,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
   steps, whose crossing control step takes the split-sub-step path) and on ``random``
   ones (what PPO trains on);
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
-* the SB3 ``VecEnv`` face (what ``train.py`` steps: per-env info dicts) at N = 16,
-  ``train.py``'s default, and 4096, on random tracks;
+* the SB3 ``VecEnv`` face at N = 16, ``train.py``'s default, and 4096, on random
+  tracks, with its full per-env info dicts and with ``step_infos=False`` (what
+  ``train.py`` steps);
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
@@ -84,9 +85,10 @@ def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: object) -
     return n / seconds_per_call(lambda: envs.step(actions), calls, repeats)
 
 
-def sb3_rate(n: int, repeats: int) -> float:
-    """The SB3 face (what train.py steps, through SB3's ``VecEnv.step``), random tracks."""
-    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=0, track="random")
+def sb3_rate(n: int, repeats: int, step_infos: bool = True) -> float:
+    """The SB3 face (through SB3's ``VecEnv.step``), random tracks; ``step_infos=False``
+    is what train.py steps."""
+    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=0, track="random", step_infos=step_infos)
     venv.reset()
     actions = np.zeros((n, venv.action_space.shape[0]), dtype=np.float32)
     calls = max(3, min(2000, 200_000 // n))
@@ -132,11 +134,12 @@ def main() -> None:
             f" {rand / single_random:>9.1f}x {hyd:>12,.0f} {hyd / single_hyd:>9.1f}x"
         )
     for n in (16, 4096):  # 16: train.py's default n_envs
-        rate = sb3_rate(n, repeats)
-        print(
-            f"  {n:>6} {rate:>14,.0f} {rate / single_random:>9.1f}x   (random tracks, the SB3"
-            " VecEnv face train.py steps: a list of per-env info dicts each step)"
-        )
+        for step_infos, what in ((True, "full per-env infos"), (False, "step_infos=False")):
+            rate = sb3_rate(n, repeats, step_infos)
+            print(
+                f"  {n:>6} {rate:>14,.0f} {rate / single_random:>9.1f}x   (random tracks, the"
+                f" SB3 VecEnv face, {what})"
+            )
     limit = core.SINGLE_THREAD_BLAS_FROM
     core.SINGLE_THREAD_BLAS_FROM = 1 << 62
     try:

@@ -122,6 +122,35 @@ def test_sb3_vec_env_infos_equal_single_envs_and_share_no_memory():
         copies = [{key: info[key].copy() for key in arrays} for info in infos]
 
 
+def test_sb3_vec_env_without_step_infos_is_the_same_env():
+    steps = 65  # two episodes' ends
+    actions = actions_for(steps, seed=3)
+    full = QuarterBogieSB3VecEnv(num_envs=N, seed=40, **KW)
+    lean = QuarterBogieSB3VecEnv(num_envs=N, seed=40, step_infos=False, **KW)
+    np.testing.assert_array_equal(full.reset(), lean.reset())
+    ends = 0
+    for k in range(steps):
+        f_obs, f_rew, f_done, f_infos = full.step(actions[k])
+        l_obs, l_rew, l_done, l_infos = lean.step(actions[k])
+        np.testing.assert_array_equal(f_obs, l_obs)
+        np.testing.assert_array_equal(f_rew, l_rew)
+        np.testing.assert_array_equal(f_done, l_done)
+        for i in range(N):
+            if f_done[i]:
+                ends += 1
+                assert set(l_infos[i]) == {
+                    "terminal_observation",
+                    "TimeLimit.truncated",
+                    "episode_scenario",
+                }
+                np.testing.assert_array_equal(
+                    l_infos[i]["terminal_observation"], f_infos[i]["terminal_observation"]
+                )
+            else:
+                assert l_infos[i] == {} and "reward_terms" in f_infos[i]
+    assert ends == 2 * N
+
+
 def test_sb3_vec_env_attributes_and_methods():
     venv = QuarterBogieSB3VecEnv(num_envs=3, seed=0, track="random")
     venv.reset()

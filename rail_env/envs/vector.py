@@ -239,7 +239,12 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
     """``num_envs`` QuarterBogie-v0 envs in one batch (Stable-Baselines3 VecEnv API).
 
     Takes the keyword arguments of :class:`~rail_env.envs.quarter_bogie.QuarterBogieEnv`
-    plus ``num_envs`` and ``seed`` (env i gets ``seed + i`` at the first reset).
+    plus ``num_envs`` and ``seed`` (env i gets ``seed + i`` at the first reset), and
+    ``step_infos``: with ``False`` each step's info dicts are empty but for the keys of
+    an episode's end (``terminal_observation``, ``TimeLimit.truncated``,
+    ``episode_scenario``), which is all SB3's training reads. SB3's API wants a dict per
+    env and step, and building the full ones costs more than the simulation from a few
+    dozen envs on; the trajectories are the same either way.
 
     Examples
     --------
@@ -258,9 +263,11 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         num_envs: int = 1,
         seed: int | None = None,
         render_mode: str | None = None,
+        step_infos: bool = True,
         **kwargs: Any,
     ) -> None:
         self._setup(num_envs, render_mode, kwargs)
+        self.step_infos = bool(step_infos)
         self._views = [_EnvView(self, i) for i in range(num_envs)]
         super().__init__(num_envs, self.single_observation_space, self.single_action_space)
         if seed is not None:
@@ -285,7 +292,7 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         self._actions = None
         rewards = self.sim.reward.astype(np.float32)
         dones = self.sim.truncated.copy()
-        infos = self.sim.step_infos()
+        infos = self.sim.step_infos() if self.step_infos else [{} for _ in range(self.num_envs)]
         obs = self.sim.observe()
         for i in np.nonzero(dones)[0]:
             i = int(i)
