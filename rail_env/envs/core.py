@@ -802,7 +802,8 @@ class BogieBatch:
         """The per-step infos of envs ``rows`` (default: all), as :meth:`step_info`.
 
         Built together: each array entry is a view into a copy made for this call, so
-        no two steps (and no env and the batch) share memory.
+        no entry overlaps another env's or the batch's state, and later steps leave it
+        as it is.
         """
         index = np.arange(self.num_envs) if rows is None else np.asarray(rows, dtype=np.intp)
         m = self.n_commands
