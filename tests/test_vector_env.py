@@ -5,6 +5,7 @@ from gymnasium.vector import AutoresetMode
 
 import rail_env  # noqa: F401
 from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv
+from rail_env.reward import TERMS, RewardWeights
 
 KW = {"track": "mixed", "episode_seconds": 0.3, "placement": "both", "actuator": "lag"}
 N = 4
@@ -142,6 +143,8 @@ def test_sb3_vec_env_without_step_infos_is_the_same_env():
                     "terminal_observation",
                     "TimeLimit.truncated",
                     "episode_scenario",
+                    "episode_weighted_rms_accel",
+                    "episode_reward_terms",
                 }
                 np.testing.assert_array_equal(
                     l_infos[i]["terminal_observation"], f_infos[i]["terminal_observation"]
@@ -243,3 +246,37 @@ def test_single_env_step_equals_the_batched_step(options):
     assert trunc
     if options["track"] == "step":
         assert contact > 0
+
+
+def test_episode_summary_at_the_end_of_each_episode():
+    """a_w over the episode, from the summed comfort terms, equals the RMS of the
+    per-step weighted accelerations, and the summed terms give the episode's return."""
+    weights = RewardWeights().as_array()
+    single = gym.make("QuarterBogie-v0", **KW)
+    single.reset(seed=50)
+    venv = QuarterBogieSB3VecEnv(num_envs=N, seed=50, step_infos=False, **KW)
+    venv.reset()
+    actions = actions_for(30, seed=5)
+    a_w, terms, total = [], [], 0.0
+    for k in range(30):
+        _, reward, _, truncated, info = single.step(actions[k, 0])
+        a_w.append(info["weighted_accel"])
+        terms.append([info["reward_terms"][t] for t in TERMS])
+        total += reward
+        done_infos = venv.step(actions[k])[3]
+        assert truncated == (k == 29)
+        assert ("episode_weighted_rms_accel" in info) == truncated
+        assert ("episode_weighted_rms_accel" in done_infos[0]) == truncated
+    expected = np.sqrt(np.mean(np.square(a_w)))
+    assert info["episode_weighted_rms_accel"] == pytest.approx(expected, rel=1e-9)
+    summed = np.sum(terms, axis=0)
+    assert list(info["episode_reward_terms"].values()) == pytest.approx(summed, rel=1e-9)
+    assert -summed @ weights == pytest.approx(total, rel=1e-9)
+    batch = done_infos[0]
+    assert batch["episode_weighted_rms_accel"] == pytest.approx(expected, rel=1e-6)
+    assert list(batch["episode_reward_terms"].values()) == pytest.approx(summed, rel=1e-6)
+    # the next episode starts from nothing
+    venv.step(actions[0])
+    assert venv.sim.episode_summary(0)["episode_reward_terms"]["comfort"] == pytest.approx(
+        venv.sim.terms[0, 0]
+    )

@@ -396,6 +396,7 @@ class BogieBatch:
         if self._fast is not None:  # the product's result, reused; _out is a view of it
             self._res = np.zeros((num_envs, self._fast.shape[-1]))
         self.terms = np.zeros((num_envs, len(TERMS)))
+        self._episode_terms = np.zeros((num_envs, len(TERMS)))  # sums since the reset
         self._reward = np.zeros(num_envs)
         self.weights = config.reward_weights.as_array()
         self._profile_cache: dict[str, Any] = {}
@@ -525,6 +526,7 @@ class BogieBatch:
             ahead = track.level(self._ahead_offsets)
             self._preview[i] = (ahead - level) / TRACK_AHEAD_SCALE
         self.terms[i] = 0.0
+        self._episode_terms[i] = 0.0
         self._reward[i] = 0.0
         return {
             "params": dataclasses.asdict(self.env_params[i]),
@@ -643,6 +645,7 @@ class BogieBatch:
         if penetration is not None:
             self.terms[:, -1] = np.sum((penetration / PENETRATION_REF) ** 2, axis=1)
             self._reward = -(self.terms @ self.weights)
+        self._episode_terms += self.terms
         if self.n_preview:
             self._update_preview()
 
@@ -684,6 +687,7 @@ class BogieBatch:
         self._chunk_pos[0] += 1
         self._next_refill -= 1
         self.terms = terms[None]
+        self._episode_terms[0] += terms
         self._reward[0] = reward
         if self.n_preview:
             self._update_preview()
@@ -793,6 +797,17 @@ class BogieBatch:
     def weighted_accel(self) -> NDArray[np.float64]:
         """Wk- (or Wb-) weighted coach acceleration now, m/s² (the streaming filter's output)."""
         return self._out[:, self.obs_dim] * COMFORT_REF
+
+    def episode_summary(self, i: int) -> dict[str, Any]:
+        """What env ``i``'s episode did since its reset: ``episode_weighted_rms_accel``
+        (m/s², the RMS of the comfort term's weighted coach acceleration, as ISO 2631-1's
+        a_w over the episode) and ``episode_reward_terms`` (each term summed)."""
+        steps = max(int(self.steps[i]), 1)
+        comfort = self._episode_terms[i, TERMS.index("comfort")]
+        return {
+            "episode_weighted_rms_accel": COMFORT_REF * math.sqrt(comfort / steps),
+            "episode_reward_terms": dict(zip(TERMS, self._episode_terms[i].tolist())),  # noqa: B905
+        }
 
     def step_info(self, i: int) -> dict[str, Any]:
         """The per-step info of env ``i`` (copies, SI units)."""

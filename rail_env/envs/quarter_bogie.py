@@ -118,7 +118,9 @@ class QuarterBogieEnv(gym.Env):
     absolute, m and m/s), ``accel`` (``[u1'', u2'', u3'']``, m/s²), ``track`` (level at
     the end of the step, m), ``force`` (actuator forces, N), ``weighted_accel`` (the
     weighted coach acceleration behind the comfort term, m/s²), ``reward_terms``. At
-    reset also ``params`` (the BogieParams used, as a dict) and ``scenario`` (the track).
+    reset also ``params`` (the BogieParams used, as a dict) and ``scenario`` (the
+    track). At the episode's last step also ``episode_weighted_rms_accel`` (a_w over
+    the episode, m/s²) and ``episode_reward_terms`` (each term summed over it).
 
     ## Arguments
 
@@ -205,6 +207,8 @@ class QuarterBogieEnv(gym.Env):
         obs, reward, truncated, info = self.sim.step_single(
             check_action(action, self.sim.n_commands)
         )
+        if truncated:
+            info.update(self.sim.episode_summary(0))
         return obs, reward, False, truncated, info
 
     def render(self) -> NDArray[np.uint8] | None:

@@ -242,7 +242,8 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
     plus ``num_envs`` and ``seed`` (env i gets ``seed + i`` at the first reset), and
     ``step_infos``: with ``False`` each step's info dicts are empty but for the keys of
     an episode's end (``terminal_observation``, ``TimeLimit.truncated``,
-    ``episode_scenario``), which is all SB3's training reads. SB3's API wants a dict per
+    ``episode_scenario``, ``episode_weighted_rms_accel``, ``episode_reward_terms``),
+    which is all SB3's training reads. SB3's API wants a dict per
     env and step, and building the full ones costs more than the simulation from a few
     dozen envs on; the trajectories are the same either way.
 
@@ -299,6 +300,7 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = True  # never terminated: always a time limit
             infos[i]["episode_scenario"] = dict(self.sim.scenarios[i])
+            infos[i].update(self.sim.episode_summary(i))
             self.reset_infos[i] = self._reset_env(i, None, None)
         if np.any(dones):
             obs = self.sim.observe()
