@@ -6,7 +6,10 @@ Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml`` (override with ``--config FILE``, same layout). The run
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model, the
 best model on validation tracks, the VecNormalize statistics, the resolved
-``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``.
+``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``:
+the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
+tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
+``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
 Ctrl-C saves the current model and statistics and prints how to resume;
 ``--resume RUN_DIR`` continues a run with its step counter and statistics intact.
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import math
 import os
 import shlex
 import signal
@@ -43,6 +47,8 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import TRACK_KINDS
+
+COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -152,6 +158,26 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     }
 
 
+def monitor_writer(path: Path, resume: bool) -> Any:
+    """SB3's writer of monitor.csv; a resumed run appends to its file (SB3's VecMonitor
+    would start it anew). A file of another layout is kept beside, not overwritten."""
+    from stable_baselines3.common.monitor import ResultsWriter
+
+    columns = ["r", "l", "t", COMFORT_KEY]
+    append = False
+    if resume and path.is_file():
+        lines = path.read_text().splitlines()
+        append = len(lines) >= 2 and lines[1].split(",") == columns
+        if not append:
+            path.replace(path.with_name("monitor.before-resume.csv"))
+    return ResultsWriter(
+        str(path),
+        header={"t_start": time.time(), "env_id": "None"},
+        extra_keys=tuple(columns[3:]),
+        override_existing=not append,
+    )
+
+
 def step_timer(venv: Any) -> Any:
     """Wrap ``venv`` so the seconds spent in its ``step_wait`` are counted (``.seconds``)."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
@@ -184,11 +210,15 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     normalize = hp.pop("normalize", None)
     venv = VecMonitor(
         step_timer(make_vec_env(config["env"], config["n_envs"], config["seed"])),
-        filename=str(run_dir / "monitor.csv"),
+        info_keywords=(COMFORT_KEY,),
     )
+    venv.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
     val = config["validation"]
     # wrapped like the training env: EvalCallback syncs VecNormalize through the same chain
-    eval_venv = VecMonitor(step_timer(make_vec_env(config["env"], val["episodes"], val["seed"])))
+    eval_venv = VecMonitor(
+        step_timer(make_vec_env(config["env"], val["episodes"], val["seed"])),
+        info_keywords=(COMFORT_KEY,),
+    )
     if normalize:
         norm = normalize if isinstance(normalize, dict) else {}
         stats = run_dir / "vecnormalize.pkl"
@@ -225,16 +255,27 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
 
 
 def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: bool) -> list[Any]:
-    from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
     val = config["validation"]
     every = max(1, config["timesteps"] // val["evaluations"])  # env steps between evaluations
 
     class SeededEvalCallback(EvalCallback):
         """Evaluate every ``every`` steps of the whole run (a resumed run keeps the
-        schedule), always on the same validation tracks (fair model selection)."""
+        schedule), always on the same validation tracks (fair model selection). Also
+        keeps each validation episode's a_w (``weighted_rms_accel`` in evaluations.npz,
+        ``eval/weighted_rms_accel`` in TensorBoard)."""
 
         next_at: int | None = None
+        comfort: list[list[float]]
+        _episode_comfort: list[float]
+
+        def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+            super()._log_success_callback(locals_, globals_)
+            if locals_["done"] and COMFORT_KEY in locals_["info"]:
+                self._episode_comfort.append(float(locals_["info"][COMFORT_KEY]))
+                if len(self._episode_comfort) == self.n_eval_episodes:  # before SB3's dump
+                    self.logger.record("eval/weighted_rms_accel", np.mean(self._episode_comfort))
 
         def _on_step(self) -> bool:
             if self.next_at is None:
@@ -243,7 +284,29 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
                 return True
             self.next_at += every
             self.eval_env.seed(val["seed"])
-            return super()._on_step()  # eval_freq = 1: evaluates now
+            self._episode_comfort = []
+            going_on = super()._on_step()  # eval_freq = 1: evaluates now
+            self.comfort.append(self._episode_comfort)
+            save_evaluations(
+                run_dir / "evaluations.npz",
+                timesteps=self.evaluations_timesteps,
+                results=self.evaluations_results,
+                ep_lengths=self.evaluations_length,
+                weighted_rms_accel=self.comfort,
+            )
+            return going_on
+
+    class TrainingComfort(BaseCallback):
+        """The training episodes' a_w in TensorBoard (``rollout/ep_weighted_rms_accel_mean``,
+        over the last 100 episodes, as SB3's ``ep_rew_mean``)."""
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            values = [ep[COMFORT_KEY] for ep in self.model.ep_info_buffer if COMFORT_KEY in ep]
+            if values:
+                self.logger.record("rollout/ep_weighted_rms_accel_mean", float(np.mean(values)))
 
     evaluation = SeededEvalCallback(
         eval_venv,
@@ -254,6 +317,7 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         deterministic=True,
         verbose=0,
     )
+    evaluation.comfort = []
     per_env = max(1, config["timesteps"] // config["n_envs"])
     previous = run_dir / "evaluations.npz"
     if resume and previous.is_file():  # a resumed run keeps its history and best score
@@ -261,6 +325,10 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         evaluation.evaluations_timesteps = list(ev["timesteps"])
         evaluation.evaluations_results = [list(r) for r in ev["results"]]
         evaluation.evaluations_length = [list(r) for r in ev["ep_lengths"]]
+        if "weighted_rms_accel" in ev:
+            evaluation.comfort = [list(r) for r in ev["weighted_rms_accel"]]
+        else:  # a run from before a_w was kept
+            evaluation.comfort = [[math.nan] * val["episodes"] for _ in ev["timesteps"]]
         if len(ev["results"]):
             evaluation.best_mean_reward = float(np.max(np.mean(ev["results"], axis=1)))
     checkpoint = CheckpointCallback(
@@ -269,7 +337,14 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         name_prefix="ppo",
         save_vecnormalize=True,
     )
-    return [evaluation, checkpoint]
+    return [evaluation, checkpoint, TrainingComfort()]
+
+
+def save_evaluations(path: Path, **arrays: Any) -> None:
+    """evaluations.npz with our keys beside SB3's, written atomically."""
+    with atomic_path(path) as tmp:
+        with tmp.open("wb") as handle:
+            np.savez(handle, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
 class _Interrupt:
@@ -308,29 +383,88 @@ class _Interrupt:
         return StopOnInterrupt()
 
 
+def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
+    """The tuned PID (the paper's proposal) on the validation tracks: its mean a_w and
+    return, the learning curve's reference lines. Kept in the run folder
+    (``validation_reference.json``); None if no PID can be made for the env."""
+    import json
+    import warnings
+
+    import gymnasium as gym
+
+    from agents.base import make_controller, observation_for
+    from agents.rollout import run_episodes
+
+    path = run_dir / "validation_reference.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    val = config["validation"]
+    kw = {**config["env"], "observation": observation_for("pid")}
+    with warnings.catch_warnings(record=True) as caught:  # e.g. gains tuned for other weights
+        warnings.simplefilter("always")
+        try:
+            pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
+        except ValueError:
+            return None
+    # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
+    ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])])
+    reference = {
+        "pid": {
+            "weighted_rms_accel": float(ep.weighted_rms_accel().mean()),
+            "return": float(ep.returns.mean()),
+            "notes": [str(w.message) for w in caught],
+        }
+    }
+    write_text_atomic(path, json.dumps(reference, indent=1) + "\n")
+    return reference
+
+
 def plot_learning_curve(run_dir: Path) -> None:
+    """Episode return and a_w over training: training episodes, validation tracks and
+    the tuned PID on those tracks."""
+    import json
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, ax_aw) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
     monitor = run_dir / "monitor.csv"
     if monitor.is_file() and len(monitor.read_text().splitlines()) > 2:  # header + episodes
-        data = np.atleast_2d(np.genfromtxt(monitor, delimiter=",", skip_header=2))
-        if data.shape[1] >= 2:
-            steps = np.cumsum(data[:, 1])
-            ax.plot(steps, data[:, 0], ".", ms=2, alpha=0.4, label="training episodes")
+        data = np.genfromtxt(monitor, delimiter=",", skip_header=1, names=True)
+        data = np.atleast_1d(data)
+        steps = np.cumsum(data["l"])
+        ax.plot(steps, data["r"], ".", ms=2, alpha=0.4, label="training episodes")
+        if COMFORT_KEY in data.dtype.names:
+            ax_aw.plot(steps, data[COMFORT_KEY], ".", ms=2, alpha=0.4, label="training episodes")
     evaluations = run_dir / "evaluations.npz"
     if evaluations.is_file():
         ev = np.load(evaluations)
         mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
         ax.errorbar(ev["timesteps"], mean, yerr=std, marker="o", label="validation tracks")
-    ax.set_xlabel("env steps")
+        if "weighted_rms_accel" in ev and np.isfinite(ev["weighted_rms_accel"]).any():
+            a_w = ev["weighted_rms_accel"]
+            ax_aw.errorbar(
+                ev["timesteps"],
+                a_w.mean(axis=1),
+                yerr=a_w.std(axis=1),
+                marker="o",
+                label="validation tracks",
+            )
+    reference = run_dir / "validation_reference.json"
+    if reference.is_file():
+        pid = json.loads(reference.read_text())["pid"]
+        ax.axhline(pid["return"], color="k", ls="--", lw=1, label="tuned PID, validation")
+        ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label="tuned PID")
     ax.set_ylabel("episode return")
+    ax_aw.set_ylabel("a_w, ISO 2631-1 (m/s²)")
+    ax_aw.set_xlabel("env steps")
     ax.set_title(run_dir.name)
-    ax.grid(alpha=0.3)
-    ax.legend()
+    for a in (ax, ax_aw):
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(run_dir / "learning_curve.png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -385,6 +519,7 @@ def main(argv: list[str] | None = None) -> Path:
         run_dir / "command.txt", "\n".join([config["command"], *config.get("resumed", [])]) + "\n"
     )
     model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+    validation_reference(config, run_dir)
     remaining = config["timesteps"] - model.num_timesteps
     start = time.perf_counter()
     interrupt = _Interrupt()

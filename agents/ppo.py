@@ -2,9 +2,12 @@
 
 A run folder holds ``model.zip``, ``best_model.zip`` (best on validation tracks),
 ``vecnormalize.pkl`` (observation/reward statistics), ``config.yaml`` (everything needed
-to rebuild the env and continue), ``command.txt``, ``monitor.csv``, ``evaluations.npz``,
+to rebuild the env and continue), ``command.txt``, ``monitor.csv`` (each training
+episode's return, length and a_w), ``evaluations.npz`` (each validation episode's return
+and a_w), ``validation_reference.json`` (the tuned PID on the validation tracks),
 ``learning_curve.png``, ``checkpoints/`` and ``tb/`` (TensorBoard). Files are written
-to a temporary name and renamed, so an interrupted run never leaves half a file.
+to a temporary name and renamed, so an interrupted run never leaves half a file
+(``monitor.csv``, which SB3 appends to, excepted).
 """
 
 from __future__ import annotations

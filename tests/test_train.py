@@ -147,11 +147,62 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
 
     assert PPO.load(run / "model.zip").num_timesteps == 1024
     before = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    episodes_before = (run / "monitor.csv").read_text().splitlines()
     train.main(["--resume", str(run), "--timesteps", "4096", "--no-progress"])
+    episodes_after = (run / "monitor.csv").read_text().splitlines()
+    assert episodes_after[: len(episodes_before)] == episodes_before  # appended, not restarted
+    assert len(episodes_after) > len(episodes_before)
     assert PPO.load(run / "model.zip").num_timesteps == 4096
-    after = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    ev = np.load(run / "evaluations.npz")
+    after = ev["timesteps"].tolist()
     assert after[: len(before)] == before and len(after) > len(before)  # history kept
+    assert ev["weighted_rms_accel"].shape == (len(after), 2)
     assert "--resume" in (run / "command.txt").read_text()
+
+
+def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_config):
+    """The run keeps each validation episode's a_w and, as the learning curve's
+    reference, the tuned PID's a_w and return on exactly the validation tracks."""
+    import json
+
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecMonitor
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from agents.base import make_controller, observation_for
+    from agents.ppo import make_vec_env
+
+    args = ["--out", str(tmp_path / "run"), "--config", str(short_config), *TINY]
+    args[args.index("--evaluations") + 1] = "2"
+    run = train.main(["--placement", "secondary", *args])
+    ev = np.load(run / "evaluations.npz")
+    assert ev["weighted_rms_accel"].shape == ev["results"].shape == (2, 2)
+    assert np.all((ev["weighted_rms_accel"] > 0.01) & (ev["weighted_rms_accel"] < 3.0))
+    tags = set()
+    for events in (run / "tb").rglob("events.out.tfevents.*"):
+        tags |= set(EventAccumulator(str(events)).Reload().Tags()["scalars"])
+    assert {"eval/weighted_rms_accel", "rollout/ep_weighted_rms_accel_mean"} <= tags
+    # the PID through an env built and seeded as EvalCallback's
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    val = config["validation"]
+    kw = {**config["env"], "observation": observation_for("pid")}
+    pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
+    venv = VecMonitor(
+        make_vec_env(kw, val["episodes"], val["seed"]), info_keywords=(train.COMFORT_KEY,)
+    )
+    venv.seed(val["seed"])
+    a_w = []
+
+    def keep(locals_, globals_):
+        if locals_["done"]:
+            a_w.append(locals_["info"][train.COMFORT_KEY])
+
+    returns, _ = evaluate_policy(
+        pid, venv, n_eval_episodes=val["episodes"], return_episode_rewards=True, callback=keep
+    )
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    assert reference["return"] == pytest.approx(np.mean(returns), rel=1e-6)
+    assert reference["weighted_rms_accel"] == pytest.approx(np.mean(a_w), rel=1e-9)
 
 
 @pytest.mark.parametrize("started_ignoring_sigint", [False, True])
