@@ -565,7 +565,28 @@ def main(argv: list[str] | None = None) -> Path:
         f"{100 * timer.seconds / max(seconds, 1e-9):.0f} % in the env's step); "
         f"run folder: {run_dir}"
     )
+    comfort = validation_summary(run_dir)
+    if comfort:
+        print(comfort)
     return run_dir
+
+
+def validation_summary(run_dir: Path) -> str:
+    """The last validation a_w against the tuned PID's on the same tracks, or ''."""
+    import json
+
+    evaluations, reference = run_dir / "evaluations.npz", run_dir / "validation_reference.json"
+    if not (evaluations.is_file() and reference.is_file()):
+        return ""
+    ev = np.load(evaluations)
+    if "weighted_rms_accel" not in ev or not len(ev["weighted_rms_accel"]):
+        return ""
+    last = float(np.mean(ev["weighted_rms_accel"][-1]))
+    pid = json.loads(reference.read_text())["pid"]["weighted_rms_accel"]
+    return (
+        f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, the tuned PID "
+        f"{pid:.4f} ({100 * (1 - last / pid):+.1f} %); evaluate.py compares on held-out tracks"
+    )
 
 
 def _timer(venv: Any) -> Any:

@@ -203,6 +203,9 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     reference = json.loads((run / "validation_reference.json").read_text())["pid"]
     assert reference["return"] == pytest.approx(np.mean(returns), rel=1e-6)
     assert reference["weighted_rms_accel"] == pytest.approx(np.mean(a_w), rel=1e-9)
+    line = train.validation_summary(run)  # what train.py prints at the end
+    last, pid_a_w = ev["weighted_rms_accel"][-1].mean(), reference["weighted_rms_accel"]
+    assert f"a_w {last:.4f}" in line and f"PID {pid_a_w:.4f}" in line
 
 
 @pytest.mark.parametrize("started_ignoring_sigint", [False, True])
