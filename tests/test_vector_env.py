@@ -256,6 +256,8 @@ def test_episode_summary_at_the_end_of_each_episode():
     single.reset(seed=50)
     venv = QuarterBogieSB3VecEnv(num_envs=N, seed=50, step_infos=False, **KW)
     venv.reset()
+    gym_envs = QuarterBogieVectorEnv(num_envs=N, **KW)
+    gym_envs.reset(seed=50)
     actions = actions_for(30, seed=5)
     a_w, terms, total = [], [], 0.0
     for k in range(30):
@@ -264,6 +266,8 @@ def test_episode_summary_at_the_end_of_each_episode():
         terms.append([info["reward_terms"][t] for t in TERMS])
         total += reward
         done_infos = venv.step(actions[k])[3]
+        gym_infos = gym_envs.step(actions[k])[4]
+        assert ("_episode_weighted_rms_accel" in gym_infos) == truncated
         assert truncated == (k == 29)
         assert ("episode_weighted_rms_accel" in info) == truncated
         assert ("episode_weighted_rms_accel" in done_infos[0]) == truncated
@@ -275,6 +279,15 @@ def test_episode_summary_at_the_end_of_each_episode():
     batch = done_infos[0]
     assert batch["episode_weighted_rms_accel"] == pytest.approx(expected, rel=1e-6)
     assert list(batch["episode_reward_terms"].values()) == pytest.approx(summed, rel=1e-6)
+    assert gym_infos["_episode_weighted_rms_accel"].all()
+    assert gym_infos["episode_weighted_rms_accel"][0] == pytest.approx(expected, rel=1e-6)
+    np.testing.assert_allclose(
+        gym_infos["episode_weighted_rms_accel"],
+        [i["episode_weighted_rms_accel"] for i in done_infos],
+        rtol=1e-12,
+    )
+    gym_terms = [gym_infos["episode_reward_terms"][t][0] for t in TERMS]
+    assert gym_terms == pytest.approx(summed, rel=1e-6)
     # the next episode starts from nothing
     venv.step(actions[0])
     assert venv.sim.episode_summary(0)["episode_reward_terms"]["comfort"] == pytest.approx(

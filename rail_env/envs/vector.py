@@ -93,7 +93,10 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
 
     Takes the keyword arguments of :class:`~rail_env.envs.quarter_bogie.QuarterBogieEnv`
     plus ``num_envs``. Infos are a dict of arrays (``time``, ``state``, ``accel``,
-    ``track``, ``force``) plus ``reward_terms``, a dict of arrays.
+    ``track``, ``force``) plus ``reward_terms``, a dict of arrays. At the last step of
+    an episode they also hold ``episode_weighted_rms_accel`` and
+    ``episode_reward_terms``, each with Gymnasium's ``_``-prefixed mask of the envs it
+    is for.
 
     Examples
     --------
@@ -153,12 +156,27 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         rewards[done] = 0.0
         truncated[done] = False
         self._prev_done = truncated.copy()
+        infos = self._infos()
+        if truncated.any():  # Gymnasium's convention: an array and its "_" mask
+            a_w = np.zeros(self.num_envs)
+            terms = {t: np.zeros(self.num_envs) for t in TERMS}
+            for i in np.nonzero(truncated)[0]:
+                summary = self.sim.episode_summary(int(i))
+                a_w[i] = summary["episode_weighted_rms_accel"]
+                for t, value in summary["episode_reward_terms"].items():
+                    terms[t][i] = value
+            infos["episode_weighted_rms_accel"], infos["_episode_weighted_rms_accel"] = (
+                a_w,
+                truncated,
+            )
+            infos["episode_reward_terms"] = terms
+            infos["_episode_reward_terms"] = truncated.copy()
         return (
             self.sim.observe(),
             rewards,
             np.zeros(self.num_envs, dtype=bool),
             truncated,
-            self._infos(),
+            infos,
         )
 
     def _infos(self) -> dict[str, Any]:
