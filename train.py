@@ -286,7 +286,8 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
             self.eval_env.seed(val["seed"])
             self._episode_comfort = []
             going_on = super()._on_step()  # eval_freq = 1: evaluates now
-            self.comfort.append(self._episode_comfort)
+            missing = self.n_eval_episodes - len(self._episode_comfort)  # rows stay rectangular
+            self.comfort.append(self._episode_comfort + [math.nan] * max(missing, 0))
             save_evaluations(
                 run_dir / "evaluations.npz",
                 timesteps=self.evaluations_timesteps,
