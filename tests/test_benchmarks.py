@@ -19,3 +19,9 @@ def test_bench_env_measures_single_batched_and_naive():
     assert bench_env.single_env_rate("QuarterBogie-v0", 5, 1, track="random") > 0
     assert bench_env.batched_rate(4, 1, track="random", preview_seconds=0.1) > 0
     assert bench_env.naive_scipy_rate(2, 1) > 0
+
+
+@pytest.mark.parametrize("name", ["bench_integrator", "comfort_floor", "ppo_vs_baselines"])
+def test_the_other_benchmarks_import(name):
+    module = __import__(name)
+    assert callable(module.main)
