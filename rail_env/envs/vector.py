@@ -165,10 +165,8 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
                 a_w[i] = summary["episode_weighted_rms_accel"]
                 for t, value in summary["episode_reward_terms"].items():
                     terms[t][i] = value
-            infos["episode_weighted_rms_accel"], infos["_episode_weighted_rms_accel"] = (
-                a_w,
-                truncated,
-            )
+            infos["episode_weighted_rms_accel"] = a_w
+            infos["_episode_weighted_rms_accel"] = truncated.copy()
             infos["episode_reward_terms"] = terms
             infos["_episode_reward_terms"] = truncated.copy()
         return (
@@ -261,9 +259,9 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
     ``step_infos``: with ``False`` each step's info dicts are empty but for the keys of
     an episode's end (``terminal_observation``, ``TimeLimit.truncated``,
     ``episode_scenario``, ``episode_weighted_rms_accel``, ``episode_reward_terms``),
-    which is all SB3's training reads. SB3's API wants a dict per
-    env and step, and building the full ones costs more than the simulation from a few
-    dozen envs on; the trajectories are the same either way.
+    which is all SB3's training reads. SB3's API wants a dict per env and step, and
+    building the full ones costs more than the simulation from a few dozen envs on; the
+    trajectories are the same either way.
 
     Examples
     --------
