@@ -798,14 +798,22 @@ class BogieBatch:
         """Wk- (or Wb-) weighted coach acceleration now, m/s² (the streaming filter's output)."""
         return self._out[:, self.obs_dim] * COMFORT_REF
 
+    @property
+    def episode_terms(self) -> NDArray[np.float64]:
+        """Each reward term summed since each env's reset, ``(N, len(TERMS))`` (a view)."""
+        return self._episode_terms
+
+    def episode_weighted_rms_accel(self, rows: NDArray[np.intp] | list[int]) -> NDArray[np.float64]:
+        """a_w of envs ``rows`` over their episodes so far, m/s²: the RMS of the comfort
+        term's weighted coach acceleration, as ISO 2631-1's a_w over the episode."""
+        steps = np.maximum(self.steps[rows], 1)
+        return COMFORT_REF * np.sqrt(self._episode_terms[rows, TERMS.index("comfort")] / steps)
+
     def episode_summary(self, i: int) -> dict[str, Any]:
         """What env ``i``'s episode did since its reset: ``episode_weighted_rms_accel``
-        (m/s², the RMS of the comfort term's weighted coach acceleration, as ISO 2631-1's
-        a_w over the episode) and ``episode_reward_terms`` (each term summed)."""
-        steps = max(int(self.steps[i]), 1)
-        comfort = self._episode_terms[i, TERMS.index("comfort")]
+        (m/s²) and ``episode_reward_terms`` (each term summed)."""
         return {
-            "episode_weighted_rms_accel": COMFORT_REF * math.sqrt(comfort / steps),
+            "episode_weighted_rms_accel": float(self.episode_weighted_rms_accel([i])[0]),
             "episode_reward_terms": dict(zip(TERMS, self._episode_terms[i].tolist())),  # noqa: B905
         }
 

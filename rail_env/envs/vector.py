@@ -158,16 +158,13 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         self._prev_done = truncated.copy()
         infos = self._infos()
         if truncated.any():  # Gymnasium's convention: an array and its "_" mask
-            a_w = np.zeros(self.num_envs)
-            terms = {t: np.zeros(self.num_envs) for t in TERMS}
-            for i in np.nonzero(truncated)[0]:
-                summary = self.sim.episode_summary(int(i))
-                a_w[i] = summary["episode_weighted_rms_accel"]
-                for t, value in summary["episode_reward_terms"].items():
-                    terms[t][i] = value
+            rows = np.nonzero(truncated)[0]
+            a_w, sums = np.zeros(self.num_envs), np.zeros((self.num_envs, len(TERMS)))
+            a_w[rows] = self.sim.episode_weighted_rms_accel(rows)
+            sums[rows] = self.sim.episode_terms[rows]
             infos["episode_weighted_rms_accel"] = a_w
             infos["_episode_weighted_rms_accel"] = truncated.copy()
-            infos["episode_reward_terms"] = terms
+            infos["episode_reward_terms"] = {t: sums[:, k] for k, t in enumerate(TERMS)}
             infos["_episode_reward_terms"] = truncated.copy()
         return (
             self.sim.observe(),
