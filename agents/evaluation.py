@@ -81,6 +81,7 @@ class Scenario:
     options: list[dict[str, Any]]
     description: str
     env_overrides: dict[str, Any] = field(default_factory=dict)  # env kwargs it changes
+    profile: ProfileTrack | None = None  # the measured track of a profile run
 
 
 def profile_scenarios(
@@ -118,6 +119,7 @@ def profile_scenarios(
                 f"measured profile {path}: {track.length:.0f} m from chainage "
                 f"{track.distance[0]:g} m at {speed:g} m/s, {track.duration:.1f} s (1 episode)",
                 {"episode_seconds": track.duration},
+                track,
             )
         )
     return out
@@ -422,10 +424,9 @@ def plot_profiles(result: Evaluation, out: Path) -> list[Path]:
     plt = _pyplot()
     paths = []
     for sc in result.scenarios:
-        if not sc.name.startswith("profile:"):
+        if sc.profile is None:
             continue
-        speed = sc.options[0]["speed"]
-        start = ProfileTrack.from_csv(sc.options[0]["track"], speed).distance[0]
+        speed, start = sc.profile.speed, sc.profile.distance[0]
         fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
         for k, (name, by_scenario) in enumerate(result.episodes.items()):
             ep = by_scenario[sc.name]
