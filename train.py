@@ -258,7 +258,11 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
     val = config["validation"]
-    every = max(1, config["timesteps"] // val["evaluations"])  # env steps between evaluations
+    # The policy changes only at PPO's updates: no point evaluating or checkpointing
+    # more often than once a rollout (a tiny --timesteps would otherwise evaluate at
+    # every step of the first rollout, for minutes).
+    rollout = rollout_steps(config)
+    every = max(rollout, config["timesteps"] // val["evaluations"])  # env steps apart
 
     class SeededEvalCallback(EvalCallback):
         """Evaluate every ``every`` steps of the whole run (a resumed run keeps the
@@ -319,7 +323,7 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         verbose=0,
     )
     evaluation.comfort = []
-    per_env = max(1, config["timesteps"] // config["n_envs"])
+    per_env = max(rollout, config["timesteps"]) // config["n_envs"]
     previous = run_dir / "evaluations.npz"
     if resume and previous.is_file():  # a resumed run keeps its history and best score
         ev = np.load(previous)
@@ -333,12 +337,22 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         if len(ev["results"]):
             evaluation.best_mean_reward = float(np.max(np.mean(ev["results"], axis=1)))
     checkpoint = CheckpointCallback(
-        save_freq=max(1, per_env // 5),
+        save_freq=max(rollout // config["n_envs"], per_env // 5),
         save_path=str(run_dir / "checkpoints"),
         name_prefix="ppo",
         save_vecnormalize=True,
     )
     return [evaluation, checkpoint, TrainingComfort()]
+
+
+def rollout_steps(config: dict[str, Any]) -> int:
+    """Env steps in one PPO rollout (``n_steps`` per env, SB3's default if unset)."""
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    default = inspect.signature(PPO).parameters["n_steps"].default
+    return int(config["hyperparams"].get("n_steps", default)) * config["n_envs"]
 
 
 def save_evaluations(path: Path, **arrays: Any) -> None:
@@ -522,6 +536,13 @@ def main(argv: list[str] | None = None) -> Path:
     model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
     validation_reference(config, run_dir)
     remaining = config["timesteps"] - model.num_timesteps
+    rollout = rollout_steps(config)
+    if 0 < remaining < rollout:
+        print(
+            f"note: {remaining} steps are less than one PPO rollout ({config['n_envs']} envs x "
+            f"{rollout // config['n_envs']} steps); PPO runs the whole rollout, {rollout} steps",
+            file=sys.stderr,
+        )
     start = time.perf_counter()
     interrupt = _Interrupt()
     try:

@@ -363,3 +363,15 @@ def test_a_trained_run_is_never_overwritten(tmp_path, short_config, monkeypatch)
     with pytest.raises(SystemExit) as exc:
         train.main([*args, "--out", str(first)])
     assert exc.value.code == 2
+
+
+def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, short_config, capsys):
+    # 8 steps with 4 envs x 64 steps a rollout: PPO runs the whole rollout (256 steps).
+    # The policy is the same all through it, so one evaluation and one checkpoint.
+    args = ["--placement", "secondary", "--out", str(tmp_path / "run"), "--config"]
+    tiny = [*TINY[2:6], "--evaluations", "10", "--no-progress"]  # --n-envs 4, 2 episodes
+    run = train.main([*args, str(short_config), "--timesteps", "8", *tiny])
+    assert "less than one PPO rollout (4 envs x 64 steps)" in capsys.readouterr().err
+    ev = np.load(run / "evaluations.npz")
+    assert ev["timesteps"].tolist() == [256]
+    assert len(list((run / "checkpoints").glob("ppo_*_steps.zip"))) == 1
