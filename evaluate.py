@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
+from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent
 from rail_env.actuators import ACTUATORS
@@ -47,7 +48,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="evaluate.py",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--placement", required=True, choices=PLACEMENTS)
     parser.add_argument(

@@ -3,7 +3,8 @@
     python train.py --placement secondary [--actuator ideal] [--timesteps N] [--seed S]
 
 Hyperparameters and env arguments per placement and actuator come from
-``agents/hyperparams/ppo.yml`` (override with ``--config FILE``, same layout). The run
+``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
+so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model, the
 best model on validation tracks, the VecNormalize statistics, the resolved
 ``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``:
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agents.cli import HelpFormatter
 from agents.ppo import (
     VALIDATION_SEED,
     atomic_path,
@@ -55,7 +57,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="train.py",
         description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     parser.add_argument(
         "--placement", choices=PLACEMENTS, help="where the actuators act (required unless --resume)"
@@ -99,7 +101,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="run folder (default runs/ppo-<placement>-<actuator>-s<seed>)",
     )
     parser.add_argument(
-        "--config", type=Path, default=None, help="YAML hyperparameter file, Zoo-style"
+        "--config",
+        type=Path,
+        default=None,
+        help="YAML hyperparameter file, Zoo-style, overriding agents/hyperparams/ppo.yml key "
+        "by key (same sections: default, <placement>, <placement>-<actuator>)",
     )
     parser.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
     parser.add_argument("--device", default="cpu", help="torch device")

@@ -26,8 +26,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from rail_env.actuators import ACTUATORS
 from rail_env.envs import QuarterBogieSB3VecEnv
 from rail_env.envs.core import BogieBatch, EnvConfig
+from rail_env.model import PLACEMENTS
 
 # Validation tracks for model selection during training: training seeds, but a block no
 # training env starts from; final evaluation uses rail_env.scenarios.eval_seeds.
@@ -87,8 +89,9 @@ def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_hyperparams(placement: str, actuator: str, path: str | Path | None = None) -> dict:
-    """The resolved hyperparameters of a case: default, then placement, then both keys."""
+def _read_table(path: str | Path | None) -> dict[str, Any]:
+    """The sections of a hyperparameter file (the shipped ``ppo.yml`` if ``path`` is None)."""
+    name = str(path) if path is not None else "agents/hyperparams/ppo.yml"
     if path is None:
         text = (resources.files("agents") / "hyperparams" / "ppo.yml").read_text()
     else:
@@ -99,19 +102,50 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     try:
         table = yaml.safe_load(text) or {}
     except yaml.YAMLError as exc:
-        raise ValueError(
-            f"hyperparameter file {path or 'ppo.yml'} is not valid YAML: {exc}"
-        ) from None
+        raise ValueError(f"hyperparameter file {name} is not valid YAML: {exc}") from None
     if not isinstance(table, dict):
-        raise ValueError(f"hyperparameter file {path} must hold a mapping")
+        raise ValueError(f"hyperparameter file {name} must hold a mapping of sections")
+    sections = ["default", *PLACEMENTS, *(f"{p}-{a}" for p in PLACEMENTS for a in ACTUATORS)]
+    unknown = sorted(str(key) for key in set(table) - set(sections))
+    if unknown:
+        raise ValueError(
+            f"hyperparameter file {name}: unknown section(s) {unknown}; valid sections: "
+            f"{sections} (each a mapping of PPO's arguments, n_envs, n_timesteps, "
+            "normalize and env)"
+        )
+    for key, section in table.items():
+        if section is not None and not isinstance(section, dict):
+            raise ValueError(
+                f"hyperparameter file {name}: section {key!r} must be a mapping, got {section!r}"
+            )
+    return table
+
+
+def load_hyperparams(placement: str, actuator: str, path: str | Path | None = None) -> dict:
+    """The resolved hyperparameters of a case.
+
+    Sections apply in the order ``default``, ``<placement>``, ``<placement>-<actuator>``,
+    the later winning; ``env`` (QuarterBogie-v0's arguments) merges key by key. A file
+    at ``path`` overrides the shipped ``agents/hyperparams/ppo.yml``: its keys, from
+    any of its sections, win over the shipped file's, and what it leaves out stays as
+    shipped. Unknown sections or keys raise ValueError naming the valid ones.
+
+    Examples
+    --------
+    >>> from agents.ppo import load_hyperparams
+    >>> hp = load_hyperparams("both", "hydraulic")
+    >>> hp["n_envs"], hp["env"]["track"]
+    (32, 'random')
+    """
+    layers = [_read_table(None)] + ([_read_table(path)] if path is not None else [])
     resolved: dict[str, Any] = {}
-    for key in ("default", placement, f"{placement}-{actuator}"):
-        section = table.get(key) or {}
-        for name, value in section.items():
-            if name == "env" and isinstance(value, dict):
-                resolved["env"] = {**resolved.get("env", {}), **value}
-            else:
-                resolved[name] = value
+    for table in layers:
+        for key in ("default", placement, f"{placement}-{actuator}"):
+            for name, value in (table.get(key) or {}).items():
+                if name == "env" and isinstance(value, dict):
+                    resolved["env"] = {**resolved.get("env", {}), **value}
+                else:
+                    resolved[name] = value
     resolve_schedules(resolved)  # a malformed schedule fails here, before any training
     unknown = sorted(set(resolved) - PPO_KEYS - RUN_KEYS)
     if unknown:

@@ -34,6 +34,7 @@ import numpy as np
 import optuna
 
 from agents.base import gains_file, loops, observation_for
+from agents.cli import HelpFormatter
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams, write_text_atomic
 from agents.rollout import run_episodes
@@ -166,7 +167,9 @@ def open_study(
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        prog="python -m agents.tune", description=__doc__.split("\n\n")[0]
+        prog="python -m agents.tune",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=HelpFormatter,
     )
     parser.add_argument("--controller", required=True, choices=TUNABLE)
     parser.add_argument("--placement", required=True, choices=PLACEMENTS)
@@ -189,7 +192,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--config",
         type=Path,
         default=None,
-        help="PPO hyperparameter file whose env to tune on (default agents/hyperparams/ppo.yml)",
+        help="PPO hyperparameter file whose env to tune on (overrides "
+        "agents/hyperparams/ppo.yml key by key, as in train.py)",
     )
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")

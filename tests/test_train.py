@@ -375,3 +375,33 @@ def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, sho
     ev = np.load(run / "evaluations.npz")
     assert ev["timesteps"].tolist() == [256]
     assert len(list((run / "checkpoints").glob("ppo_*_steps.zip"))) == 1
+
+
+def test_a_config_file_overrides_the_shipped_one_key_by_key(tmp_path):
+    shipped = load_hyperparams("secondary", "hydraulic")
+    path = tmp_path / "mine.yml"
+    path.write_text("default:\n  learning_rate: 3.0e-4\n  env: {speed: 20.0}\n")
+    mine = load_hyperparams("secondary", "hydraulic", path)
+    assert mine["learning_rate"] == 3.0e-4 and shipped["learning_rate"] == 1.0e-4
+    assert mine["env"] == {**shipped["env"], "speed": 20.0}
+    # what the file leaves out stays as shipped: ppo.yml's 32 envs for the servo, not 16
+    assert {k: v for k, v in mine.items() if k not in ("learning_rate", "env")} == {
+        k: v for k, v in shipped.items() if k not in ("learning_rate", "env")
+    }
+    assert mine["n_envs"] == 32 and mine["n_steps"] == 1024
+    # the file's keys win over the shipped ones, whatever the section
+    path.write_text("default: {n_envs: 8}\n")
+    assert load_hyperparams("secondary", "hydraulic", path)["n_envs"] == 8
+    path.write_text("env_kwargs: {speed: -3}\n")  # not a section: it would be ignored
+    with pytest.raises(ValueError, match=r"unknown section\(s\) \['env_kwargs'\]; valid sect"):
+        load_hyperparams("secondary", "ideal", path)
+    path.write_text("secondary: 3\n")
+    with pytest.raises(ValueError, match=r"section 'secondary' must be a mapping, got 3"):
+        load_hyperparams("secondary", "ideal", path)
+    bad = subprocess.run(
+        [sys.executable, "train.py", "--placement", "primary", "--config", str(path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "must be a mapping" in bad.stderr

@@ -1,0 +1,31 @@
+"""What the command lines (train.py, evaluate.py, ``python -m agents.tune``) share."""
+
+from __future__ import annotations
+
+import argparse
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's defaults formatter, without "(default: None)", "(default: False)" or a
+    second default where the help already states one.
+
+    Examples
+    --------
+    >>> import argparse
+    >>> from agents.cli import HelpFormatter
+    >>> parser = argparse.ArgumentParser(prog="x", formatter_class=HelpFormatter)
+    >>> _ = parser.add_argument("--seed", type=int, default=0, help="seed")
+    >>> _ = parser.add_argument("--out", default=None, help="folder (default: runs/)")
+    >>> _ = parser.add_argument("--quiet", action="store_true", help="no output")
+    >>> text = parser.format_help()
+    >>> "seed (default: 0)" in text, text.count("default"), "False" in text
+    (True, 2, False)
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        unset = default is None or default is False or default is argparse.SUPPRESS
+        if "default" in text or unset or (isinstance(default, list) and not default):
+            return text
+        return super()._get_help_string(action)
