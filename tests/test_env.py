@@ -107,7 +107,9 @@ def test_reset_options_pick_the_scenario():
     assert info["scenario"] == {"kind": "step", "amplitude": 0.005, "step_time": 0.5}
     _, info = env.reset(options={"track": "random", "spectrum": "german-high", "speed": 20.0})
     assert info["scenario"] == {"kind": "random", "spectrum": "german-high", "speed": 20.0}
-    with pytest.raises(ValueError, match="unknown track option"):
+    with pytest.raises(
+        ValueError, match=r"reset option\(s\) \['stepamp'\]; valid options: \['track', 'st"
+    ):
         env.reset(options={"stepamp": 1.0})
 
 
@@ -121,6 +123,23 @@ def test_profile_track_from_csv(tmp_path):
     for _ in range(10):
         _, _, _, _, info = env.step(np.zeros(1))
     assert info["track"] == pytest.approx(0.003 * np.sin(20.0 * 0.1 / 7), rel=1e-3)
+
+
+def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
+    path = tmp_path / "short.csv"
+    x = np.arange(0, 100.5, 0.5)  # 100 m: 5 s at 20 m/s, half the default 10-s episode
+    path.write_text("distance,level\n" + "\n".join(f"{a},{0.003 * np.sin(a / 7)}" for a in x))
+    env = make(track=str(path), speed=20.0)
+    with pytest.warns(UserWarning, match=r"covers 5.00 s at 20 m/s, less than episode_seconds=10"):
+        env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=1)  # once per env and profile, not at every episode
+        make(track=str(path), speed=20.0, episode_seconds=5.0).reset(seed=0)
+    envs = gym.make_vec("QuarterBogie-v0", num_envs=3, track=str(path), speed=20.0)
+    with pytest.warns(UserWarning, match="holds its last value") as caught:
+        envs.reset(seed=0)
+    assert len(caught) == 1
 
 
 def test_info_and_reward():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -480,6 +481,10 @@ class BogieBatch:
     ) -> dict[str, Any]:
         """Start a new episode in env ``i``; returns the reset info."""
         options = dict(options or {})
+        valid = ["track", *(f.name for f in dataclasses.fields(TrackOptions))]
+        unknown = sorted(str(key) for key in set(options) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; valid options: {valid}")
         kind = check_track_kind(options.pop("track", self.config.track))
         track_options = self.config.track_options.updated(**options)
         if self.config.randomize_params:
@@ -499,6 +504,7 @@ class BogieBatch:
             key = f"{kind}@{track_options.speed}"
             if key not in self._profile_cache:
                 self._profile_cache[key] = make_track(kind, track_options, rng, duration)
+                self._warn_if_short(self._profile_cache[key][0], kind, track_options.speed)
             track, scenario = self._profile_cache[key]
         else:
             track, scenario = make_track(kind, track_options, rng, duration)
@@ -533,6 +539,18 @@ class BogieBatch:
             "scenario": dict(scenario),
             **self.step_info(i),
         }
+
+    def _warn_if_short(self, track: Any, path: str, speed: float) -> None:
+        """A measured section shorter than an episode: the rest of it is level track."""
+        seconds = self.config.episode_seconds
+        if track.duration < seconds - self.config.dt:
+            warnings.warn(
+                f"track profile {path} covers {track.duration:.2f} s at "
+                f"{speed:g} m/s, less than episode_seconds={seconds:g}: the level holds its "
+                f"last value for the rest of each episode (episode_seconds="
+                f"{track.duration:.2f} runs the section alone)",
+                stacklevel=2,
+            )
 
     # -- stepping ---------------------------------------------------------------
     def _refill_levels(self) -> None:
