@@ -51,6 +51,22 @@ from rail_env.model import PLACEMENTS
 from rail_env.scenarios import TRACK_KINDS
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
+# Options that define a run (a resumed run takes them from its config.yaml), and the
+# defaults of those that have one.
+RUN_DEFINING = (
+    "placement",
+    "actuator",
+    "track",
+    "observation",
+    "preview",
+    "n_envs",
+    "seed",
+    "out",
+    "config",
+    "eval_episodes",
+    "evaluations",
+)
+NEW_RUN_DEFAULTS = {"actuator": "ideal", "seed": 0, "eval_episodes": 8, "evaluations": 10}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -62,7 +78,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--placement", choices=PLACEMENTS, help="where the actuators act (required unless --resume)"
     )
-    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal", help="actuator model")
+    parser.add_argument(
+        "--actuator", choices=ACTUATORS, default=None, help="actuator model (default: ideal)"
+    )
     parser.add_argument(
         "--track",
         default=None,
@@ -92,7 +110,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="envs in the batch (default from the hyperparameter file)",
     )
     parser.add_argument(
-        "--seed", type=int, default=0, help="seed of PPO and of the training tracks"
+        "--seed", type=int, default=None, help="seed of PPO and of the training tracks (default: 0)"
     )
     parser.add_argument(
         "--out",
@@ -107,8 +125,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="YAML hyperparameter file, Zoo-style, overriding agents/hyperparams/ppo.yml key "
         "by key (same sections: default, <placement>, <placement>-<actuator>)",
     )
-    parser.add_argument("--resume", type=Path, default=None, help="continue the run in this folder")
-    parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument(
+        "--resume",
+        type=Path,
+        default=None,
+        help="continue the run in this folder, with its configuration (--timesteps: the new "
+        "total; --device, --threads and --no-progress may change too)",
+    )
+    parser.add_argument("--device", default=None, help="torch device (default: cpu)")
     parser.add_argument(
         "--threads",
         type=int,
@@ -117,13 +141,34 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "once its share (e.g. 1 on 2 cores): oversubscribed, they run many times slower",
     )
     parser.add_argument(
-        "--eval-episodes", type=int, default=8, help="validation episodes per evaluation"
+        "--eval-episodes",
+        type=int,
+        default=None,
+        help="validation episodes per evaluation (default: 8)",
     )
-    parser.add_argument("--evaluations", type=int, default=10, help="evaluations over the run")
+    parser.add_argument(
+        "--evaluations", type=int, default=None, help="evaluations over the run (default: 10)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    if args.resume is None and args.placement is None:
+    if args.resume is not None:
+        # A resumed run is the same experiment: what defines it comes from its config.yaml.
+        fixed = [name for name in RUN_DEFINING if getattr(args, name) is not None]
+        if fixed:
+            flags = [f"--{name.replace('_', '-')}" for name in fixed]
+            parser.error(
+                f"--resume continues {args.resume} with its own configuration; {flags} "
+                "cannot change it (start a new run for that)"
+            )
+        if not (args.resume / "config.yaml").is_file() or not (args.resume / "model.zip").is_file():
+            parser.error(
+                f"--resume {args.resume}: not a run folder (it needs config.yaml and model.zip)"
+            )
+    elif args.placement is None:
         parser.error("--placement is required (or --resume RUN_DIR)")
+    for name, value in NEW_RUN_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     for name in ("timesteps", "n_envs", "eval_episodes", "evaluations", "threads"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -153,7 +198,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         "n_envs": n_envs,
         "timesteps": timesteps,
         "seed": args.seed,
-        "device": args.device,
+        "device": args.device or "cpu",
         "hyperparams": hp,
         "validation": {
             "seed": VALIDATION_SEED,
@@ -522,10 +567,10 @@ def main(argv: list[str] | None = None) -> Path:
     if args.resume is not None:
         run_dir = args.resume
         config = read_config(run_dir)
-        if not (run_dir / "model.zip").is_file():
-            raise SystemExit(f"{run_dir} has no model.zip to resume from")
         if args.timesteps is not None:
             config["timesteps"] = args.timesteps
+        if args.device is not None:
+            config["device"] = args.device
         config.setdefault("resumed", []).append(command)
     else:
         try:
@@ -535,35 +580,41 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(2) from None
         run_dir = new_run_dir(args, config["env"])
         run_dir.mkdir(parents=True, exist_ok=True)
+    model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+    remaining = config["timesteps"] - model.num_timesteps
+    if remaining <= 0:  # a resumed run at its total: leave the folder as it is
+        print(
+            f"{run_dir} is already at {model.num_timesteps} of {config['timesteps']} steps: "
+            "nothing to train (--timesteps sets a new total)",
+            file=sys.stderr,
+        )
+        return run_dir
     write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
     write_text_atomic(
         run_dir / "command.txt", "\n".join([config["command"], *config.get("resumed", [])]) + "\n"
     )
-    model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
     validation_reference(config, run_dir)
-    remaining = config["timesteps"] - model.num_timesteps
     rollout = rollout_steps(config)
-    if 0 < remaining < rollout:
+    if remaining < rollout:
         print(
             f"note: {remaining} steps are less than one PPO rollout ({config['n_envs']} envs x "
             f"{rollout // config['n_envs']} steps); PPO runs the whole rollout, {rollout} steps",
             file=sys.stderr,
         )
-    start = time.perf_counter()
+    start, start_steps = time.perf_counter(), model.num_timesteps
     interrupt = _Interrupt()
     try:
         with interrupt.installed():
-            if remaining > 0:
-                model.learn(
-                    total_timesteps=remaining,
-                    callback=[
-                        *callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
-                        interrupt.callback(),
-                    ],
-                    reset_num_timesteps=args.resume is None,
-                    progress_bar=not args.no_progress,
-                    tb_log_name="ppo",
-                )
+            model.learn(
+                total_timesteps=remaining,
+                callback=[
+                    *callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
+                    interrupt.callback(),
+                ],
+                reset_num_timesteps=args.resume is None,
+                progress_bar=not args.no_progress,
+                tb_log_name="ppo",
+            )
         if interrupt.requested:
             raise KeyboardInterrupt
     except KeyboardInterrupt:
@@ -578,20 +629,21 @@ def main(argv: list[str] | None = None) -> Path:
     save_model_and_stats(model, venv, run_dir)
     plot_learning_curve(run_dir)
     seconds = time.perf_counter() - start
+    trained = model.num_timesteps - start_steps
     timer = _timer(venv)
     timing = {
         "seconds": round(seconds, 2),
-        "steps": max(remaining, 0),
-        "steps_per_second": round(max(remaining, 0) / max(seconds, 1e-9), 1),
+        "steps": trained,
+        "steps_per_second": round(trained / max(seconds, 1e-9), 1),
         "env_step_seconds": round(timer.seconds, 2),
         "env_steps_per_second": round(timer.steps / max(timer.seconds, 1e-9), 1),
     }
     write_text_atomic(run_dir / "timing.yaml", yaml.safe_dump(timing, sort_keys=False))
     print(
-        f"trained {model.num_timesteps} steps in {seconds:.0f} s "
+        f"trained {trained} steps in {seconds:.0f} s "
         f"({timing['steps_per_second']:.0f} steps/s; {timer.seconds:.1f} s = "
         f"{100 * timer.seconds / max(seconds, 1e-9):.0f} % in the env's step); "
-        f"run folder: {run_dir}"
+        f"run folder: {run_dir}" + (f" ({model.num_timesteps} steps in all)" if start_steps else "")
     )
     comfort = validation_summary(run_dir)
     if comfort:

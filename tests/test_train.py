@@ -160,6 +160,30 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert "--resume" in (run / "command.txt").read_text()
 
 
+def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
+    out = ["--out", str(tmp_path / "run"), "--config", str(short_config)]
+    run = train.main(["--placement", "secondary", *out, *TINY])
+    config_before = (run / "config.yaml").read_text()
+    for extra, named in (
+        (["--placement", "both"], "['--placement']"),
+        (["--actuator", "lag", "--seed", "0"], "['--actuator', '--seed']"),
+        (["--n-envs", "8"], "['--n-envs']"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(run), "--timesteps", "2048", *extra])
+        assert stop.value.code == 2
+        assert f"its own configuration; {named} cannot change it" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(tmp_path / "nowhere")])
+    assert stop.value.code == 2 and "not a run folder" in capsys.readouterr().err
+    # already at its total: nothing trained, nothing rewritten
+    model_before = (run / "model.zip").read_bytes()
+    assert train.main(["--resume", str(run), "--no-progress"]) == run
+    assert "already at 1024 of 1024 steps: nothing to train" in capsys.readouterr().err
+    assert (run / "model.zip").read_bytes() == model_before
+    assert (run / "config.yaml").read_text() == config_before
+
+
 def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_config):
     """The run keeps each validation episode's a_w and, as the learning curve's
     reference, the tuned PID's a_w and return on exactly the validation tracks."""
