@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from rail_env.comfort import sperling_wz, vdv, weighted_rms
 from rail_env.envs import QuarterBogieVectorEnv
-from rail_env.reward import TERMS
+from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 
 
 class Policy(Protocol):
@@ -101,6 +101,17 @@ class Episodes:
     def bump_stop_steps(self) -> NDArray[np.int64]:
         """Steps in contact with a bump stop, per episode."""
         return (self.terms["bump_stop"] > 0).sum(axis=0)
+
+    def stop_contact_time(self) -> NDArray[np.float64]:
+        """Time in contact with a bump stop (at the control instants) per episode, s."""
+        return self.bump_stop_steps() * self.dt
+
+    def max_wheel_load_change(self) -> NDArray[np.float64]:
+        """Largest dynamic wheel-load change ``|dQ| / Q_static`` per episode (dQ = k3 (t -
+        u3), the nominal static load; 1 is a wheel that would lift off, which the linear
+        contact spring does not model)."""
+        # The reward's wheel-load term is (dQ / (0.05 Q_static))².
+        return WHEEL_LOAD_REF_FRACTION * np.sqrt(self.terms["wheel_load"].max(axis=0))
 
 
 def run_episodes(

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import K3, M1, M2, M3, exact_step_response
 
 import evaluate
 import train
@@ -14,6 +15,7 @@ from agents.evaluation import METRICS
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, settling_time
+from rail_env.params import SuspensionLimits
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -85,6 +87,39 @@ def test_passive_step_agrees_with_reference(baselines):
         assert settling_time(t, u[:, j], 0.01, 0.02, start=0.5) == pytest.approx(ts, abs=0.011)
     settle = baselines.metrics["passive"]["step"]["settling_time"][0]
     assert settle == pytest.approx(1.481, abs=0.011)
+
+
+def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
+    # dQ = k3 (t - u3) from the exact solution at the control instants; Q_static is the
+    # weight of the quarter vehicle (Table I masses typed in conftest).
+    ep = baselines.episodes["passive"]["step"]
+    t = ep.time[:, 0]
+    u3 = exact_step_response(t, 0.01, delay=0.5)[:, 2]
+    dq = K3 * (np.where(t >= 0.5, 0.01, 0.0) - u3) / ((M1 + M2 + M3) * 9.81)
+    measured = baselines.metrics["passive"]["step"]["max_wheel_load_change"][0]
+    assert measured == pytest.approx(np.abs(dq).max(), rel=1e-4)
+    # the largest is at the step itself, the wheel not yet moved: k3 A / Q_static, 10x;
+    # the linear contact spring takes it (a real wheel would be lifted off after)
+    assert measured == pytest.approx(K3 * 0.01 / ((M1 + M2 + M3) * 9.81), rel=1e-4)
+    random = baselines.metrics["passive"]["random"]["max_wheel_load_change"]
+    assert np.all((random > 0.01) & (random < 1.0))
+    # 10 mm strokes stay inside the 40 / 25 mm clearances: no stop contact anywhere
+    for controller in baselines.metrics:
+        for scenario in ("step", "bump", "random"):
+            assert not baselines.metrics[controller][scenario]["stop_contact_time"].any()
+
+
+def test_stop_contact_time_counts_the_steps_beyond_a_clearance():
+    import gymnasium as gym
+
+    from agents.rollout import run_episodes
+
+    kw = {"placement": "secondary", "track": "step", "step_amplitude": 0.12}
+    big = run_episodes(make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, [0])
+    limits = SuspensionLimits()
+    beyond = np.abs(big.strokes()[:, 0]) > [limits.secondary_clearance, limits.primary_clearance]
+    assert big.stop_contact_time()[0] == pytest.approx(beyond.any(axis=1).sum() * 0.01)
+    assert big.stop_contact_time()[0] > 0.05
 
 
 def test_improvement_is_measured_against_passive(baselines):
