@@ -141,6 +141,17 @@ def main(argv: list[str] | None = None) -> Path:
                 )
                 raise SystemExit(2)
             notes.append(f"PPO model: {model}")
+            trained_on = str(agent.env_kwargs.get("track", ""))
+            for path in dict.fromkeys(path for path, _ in args.profiles):
+                if (
+                    trained_on.endswith(".csv")
+                    and Path(path).resolve() == Path(trained_on).resolve()
+                ):
+                    notes.append(
+                        f"PPO trained on {path}: its rows on that profile are on its training "
+                        "track, not held-out"
+                    )
+                    print(f"note: {notes[-1]}", file=sys.stderr)
     actuator = args.actuator or (agent.config.actuator if agent else "ideal")
     if agent is not None and agent.config.actuator != actuator:
         print(

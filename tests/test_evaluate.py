@@ -349,3 +349,34 @@ def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
         run_evaluation(
             policies, "secondary", 1, progress=False, profiles=[(short, 30.0), (same, 30.0)]
         )
+
+
+def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
+    x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
+    section = tmp_path / "section.csv"
+    np.savetxt(section, np.c_[x, 0.002 * np.sin(x / 3)], delimiter=",", header="distance,level")
+    section.write_text(section.read_text().removeprefix("# "))
+    other = tmp_path / "other.csv"
+    other.write_text(section.read_text())
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
+        " env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
+    run = train.main(
+        [
+            *("--placement", "secondary", "--track", str(section), "--out", str(tmp_path / "run")),
+            *("--config", str(config), *tiny, "--no-progress"),
+        ]
+    )
+    profiles = ["--profile", str(section), "--profile", str(other)]
+    out = evaluate.main(
+        [
+            *("--placement", "secondary", "--model", str(run), "--controllers", "ppo,passive"),
+            *("--episodes", "1", *profiles, "--out", str(tmp_path / "eval"), "--no-progress"),
+        ]
+    )
+    report = (out / "report.md").read_text()
+    assert f"PPO trained on {section}: its rows on that profile are on its training" in report
+    assert "PPO trained on " + str(other) not in report
