@@ -291,12 +291,42 @@ def test_bump_stop_contact_is_penalised_not_terminated():
     assert worst < free_worst  # the stop limits the primary stroke
 
 
-def test_render_rgb_array():
+def test_render_rgb_array(tmp_path):
     env = make(render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape[2] == 3 and frame.std() > 0
     assert "rgb_array" in env.metadata["render_modes"]
+
+    def red(frame):  # the actuators and their force
+        r, g, b = (frame[..., k].astype(int) for k in range(3))
+        return int(np.sum((r > 150) & (g < 110) & (b < 110)))  # not the orange coach
+
+    def at_rest(**kw):
+        env = make(render_mode="rgb_array", **kw)
+        env.reset(seed=0)
+        return env.render()
+
+    assert red(at_rest(placement="both")) > 1.5 * red(at_rest(placement="secondary")) > 0
+    pushed = make(render_mode="rgb_array", track="step", step_time=5.0)
+    pushed.reset(seed=0)
+    pushed.step(np.ones(1))
+    assert red(pushed.render()) > red(at_rest(track="step", step_time=5.0))  # the arrow
+    # heights from the rail under the wheel: a section 6 mm up looks the same at rest
+    frames = []
+    for level in (0.0, 0.006):
+        path = tmp_path / f"flat{level}.csv"
+        path.write_text(f"distance,level\n0,{level}\n400,{level}\n")
+        frames.append(at_rest(track=str(path)))
+    np.testing.assert_array_equal(frames[0], frames[1])
+    # the rail ahead of the wheel (to the right) shows a bump before the wheel meets it
+    bumpy = make(render_mode="rgb_array", track="bump", bump_height=0.01, speed=30.0)
+    bumpy.reset(seed=0)
+    for _ in range(45):  # the bump starts at 0.5 s; 0.1 s of track either side is drawn
+        bumpy.step(np.zeros(1))
+    flat = at_rest(track="step", step_time=5.0)
+    changed = np.any(bumpy.render() != flat, axis=2)[300:344]  # above the rail, below the wheel
+    assert changed[:, 260:].any() and not changed[:, :140].any()
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])

@@ -218,4 +218,4 @@ class QuarterBogieEnv(gym.Env):
             return None
         from rail_env.envs.render import draw_bogie
 
-        return draw_bogie(self.sim.state[0], self.sim.level[0], self.sim.time[0], self.config)
+        return draw_bogie(self.sim, 0)

@@ -1,4 +1,6 @@
-"""A side view of the quarter bogie as an RGB array (track, wheel, frame, coach, springs)."""
+"""A side view of the quarter bogie as an RGB array: the rail around the wheel, the
+wheel, frame and coach, each suspension's spring and damper, and the actuators with
+their force."""
 
 from __future__ import annotations
 
@@ -9,9 +11,14 @@ from numpy.typing import NDArray
 
 WIDTH, HEIGHT = 400, 400
 EXAGGERATION = 10.0  # displacements are drawn ten times larger
+TRACK_SPAN = 3.0  # m of track drawn either side of the wheel (0.1 s either side if no speed)
+WHEEL_R, FRAME_H, COACH_H = 0.15, 0.12, 0.3  # drawing units
+FRAME_Y, COACH_Y = 0.75, 1.35  # rest heights of the frame and coach centres
+ACTUATOR_COLOR = "tab:red"
+COACH_COLOR = "tab:orange"
 
 
-def _spring(x: float, y0: float, y1: float, coils: int = 6, width: float = 0.06):
+def _spring(x: float, y0: float, y1: float, coils: int = 6, width: float = 0.05):
     ys = np.linspace(y0, y1, 2 * coils + 3)
     xs = np.full_like(ys, x)
     xs[1:-1:2] += width
@@ -19,8 +26,40 @@ def _spring(x: float, y0: float, y1: float, coils: int = 6, width: float = 0.06)
     return xs, ys
 
 
-def draw_bogie(state: NDArray[np.float64], level: float, time: float, config: Any) -> NDArray:
-    """Render one frame; returns ``(HEIGHT, WIDTH, 3)`` uint8."""
+def _damper(ax: Any, x: float, y0: float, y1: float) -> None:
+    """A cylinder on ``y0`` and a rod from ``y1`` to its piston, halfway."""
+    from matplotlib.patches import Rectangle
+
+    mid = 0.5 * (y0 + y1)
+    ax.add_patch(Rectangle((x - 0.04, y0), 0.08, mid - y0 + 0.04, fill=False, lw=1))
+    ax.plot([x, x], [mid, y1], color="k", lw=1)
+    ax.plot([x - 0.03, x + 0.03], [mid, mid], color="k", lw=2)
+
+
+def _actuator(ax: Any, y0: float, y1: float, force: float, force_max: float) -> None:
+    """A body between ``y0`` and ``y1`` and an arrow of the force on the upper body."""
+    from matplotlib.patches import Rectangle
+
+    ax.add_patch(Rectangle((-0.05, y0), 0.1, y1 - y0, color=ACTUATOR_COLOR, alpha=0.8))
+    length = 0.2 * force / force_max
+    if abs(length) > 1e-3:
+        ax.annotate(
+            "",
+            xy=(0.12, y1 + length),
+            xytext=(0.12, y1),
+            arrowprops={"arrowstyle": "->", "color": ACTUATOR_COLOR, "lw": 2},
+        )
+    ax.text(0.17, 0.5 * (y0 + y1), f"{force / 1e3:+.1f} kN", fontsize=7, color=ACTUATOR_COLOR)
+
+
+def draw_bogie(sim: Any, i: int) -> NDArray[np.uint8]:
+    """Render env ``i`` of a :class:`~rail_env.envs.core.BogieBatch`; ``(HEIGHT, WIDTH, 3)``.
+
+    Heights are relative to the rail under the wheel, so a track that wanders by metres
+    stays in the picture, and they are drawn ``EXAGGERATION`` times larger than the
+    millimetres they are (strokes far beyond the clearances, as the paper's 1 m step
+    gives, leave it).
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -28,22 +67,41 @@ def draw_bogie(state: NDArray[np.float64], level: float, time: float, config: An
     from matplotlib.figure import Figure
     from matplotlib.patches import Circle, Rectangle
 
+    config = sim.config
+    state, level, time = sim.state[i], float(sim.level[i]), float(sim.time[i])
     fig = Figure(figsize=(WIDTH / 100, HEIGHT / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0, 0, 1, 1))
     ax.set_xlim(-1, 1)
-    ax.set_ylim(-0.2, 1.8)
+    ax.set_ylim(-0.25, 1.75)
     ax.axis("off")
-    u1, u2, u3 = (EXAGGERATION * v for v in state[:3])
-    t = EXAGGERATION * level
-    ax.plot([-1, 1], [t, t], color="0.3", lw=3)
-    wheel_y, frame_y, coach_y = 0.2 + u3, 0.7 + u2, 1.3 + u1
-    ax.add_patch(Circle((0, wheel_y), 0.18, color="0.2"))
-    ax.add_patch(Rectangle((-0.5, frame_y - 0.06), 1.0, 0.12, color="tab:blue"))
-    ax.add_patch(Rectangle((-0.8, coach_y - 0.1), 1.6, 0.3, color="tab:orange"))
-    for x in (-0.3, 0.3):
-        ax.plot(*_spring(x, wheel_y, frame_y - 0.06), color="k", lw=1)
-        ax.plot(*_spring(x, frame_y + 0.06, coach_y - 0.1), color="k", lw=1)
-    ax.text(-0.95, 1.7, f"t = {time:5.2f} s   {config.placement}/{config.actuator}", fontsize=9)
+    # The rail either side of the wheel, which runs to the right.
+    speed = sim.scenarios[i].get("speed")
+    span = TRACK_SPAN / speed if speed else 0.1  # s
+    x = np.linspace(-1.0, 1.0, 201)
+    rail = sim.tracks[i].level(np.maximum(time + x * span, 0.0))
+    ax.plot(x, EXAGGERATION * (rail - level), color="0.3", lw=3)
+    u1, u2, u3 = (EXAGGERATION * (v - level) for v in state[:3])
+    wheel_y, frame_y, coach_y = WHEEL_R + u3, FRAME_Y + u2, COACH_Y + u1
+    ax.add_patch(Circle((0, wheel_y), WHEEL_R, color="0.2"))
+    ax.add_patch(Rectangle((-0.5, frame_y - FRAME_H / 2), 1.0, FRAME_H, color="tab:blue"))
+    ax.add_patch(Rectangle((-0.8, coach_y - COACH_H / 2), 1.6, COACH_H, color=COACH_COLOR))
+    primary = (wheel_y + WHEEL_R, frame_y - FRAME_H / 2)
+    secondary = (frame_y + FRAME_H / 2, coach_y - COACH_H / 2)
+    for (y0, y1), x_spring in ((primary, 0.3), (secondary, 0.45)):
+        ax.plot(*_spring(-x_spring, y0, y1), color="k", lw=1)
+        _damper(ax, x_spring, y0, y1)
+    placed = {"secondary": [secondary], "primary": [primary], "both": [secondary, primary]}
+    force_max = config.limits.force_max(config.placement)
+    for (y0, y1), f, f_max in zip(placed[config.placement], sim.force[i], force_max, strict=True):
+        _actuator(ax, y0, y1, float(f), f_max)
+    ax.text(-0.95, 1.65, f"t = {time:5.2f} s   {config.placement}/{config.actuator}", fontsize=9)
+    ax.text(
+        -0.95,
+        -0.2,
+        f"heights x{EXAGGERATION:g}, from the rail under the wheel",
+        fontsize=7,
+        color="0.4",
+    )
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()

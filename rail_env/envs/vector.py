@@ -82,10 +82,7 @@ class _Batched:
     def _render_frames(self) -> list[NDArray[np.uint8]]:
         from rail_env.envs.render import draw_bogie
 
-        s = self.sim
-        return [
-            draw_bogie(s.state[i], s.level[i], s.time[i], self.config) for i in range(s.num_envs)
-        ]
+        return [draw_bogie(self.sim, i) for i in range(self.sim.num_envs)]
 
 
 class QuarterBogieVectorEnv(_Batched, VectorEnv):
