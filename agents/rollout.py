@@ -106,12 +106,22 @@ class Episodes:
         """Time in contact with a bump stop (at the control instants) per episode, s."""
         return self.bump_stop_steps() * self.dt
 
+    def wheel_load_changes(self) -> NDArray[np.float64]:
+        """Dynamic wheel load ``dQ / Q_static`` at each step, ``(steps, episodes)``: dQ =
+        k3 (t - u3), positive when the wheel presses harder; Q_static is the nominal bogie's."""
+        # The reward's wheel-load term is (dQ / (0.05 Q_static))²; the sign is t - u3's.
+        size = WHEEL_LOAD_REF_FRACTION * np.sqrt(self.terms["wheel_load"])
+        return np.where(self.track >= self.state[..., 2], size, -size)
+
     def max_wheel_load_change(self) -> NDArray[np.float64]:
-        """Largest dynamic wheel-load change ``|dQ| / Q_static`` per episode (dQ = k3 (t -
-        u3), the nominal static load; 1 is a wheel that would lift off, which the linear
-        contact spring does not model)."""
-        # The reward's wheel-load term is (dQ / (0.05 Q_static))².
-        return WHEEL_LOAD_REF_FRACTION * np.sqrt(self.terms["wheel_load"].max(axis=0))
+        """Largest ``|dQ| / Q_static`` per episode."""
+        return np.abs(self.wheel_load_changes()).max(axis=0)
+
+    def max_wheel_unloading(self) -> NDArray[np.float64]:
+        """Largest ``-dQ / Q_static`` per episode (0 if the load never falls). At 1 the
+        wheel would lift off the rail: the linear contact spring does not model that, it
+        pulls the wheel down instead."""
+        return np.maximum(-self.wheel_load_changes(), 0.0).max(axis=0)
 
 
 def run_episodes(

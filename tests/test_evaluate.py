@@ -101,8 +101,15 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
     # the largest is at the step itself, the wheel not yet moved: k3 A / Q_static, 10x;
     # the linear contact spring takes it (a real wheel would be lifted off after)
     assert measured == pytest.approx(K3 * 0.01 / ((M1 + M2 + M3) * 9.81), rel=1e-4)
-    random = baselines.metrics["passive"]["random"]["max_wheel_load_change"]
-    assert np.all((random > 0.01) & (random < 1.0))
+    # after it the wheel overshoots the rail: its load falls by several times the static
+    # one (a real wheel would have lifted off: the linear spring pulls it down)
+    unloading = baselines.metrics["passive"]["step"]["max_wheel_unloading"][0]
+    assert unloading == pytest.approx(max(-dq.min(), 0.0), rel=1e-4)
+    assert unloading > 1.0 and dq.min() < -1.0
+    random = baselines.metrics["passive"]["random"]
+    assert np.all((random["max_wheel_load_change"] > 0.01) & (random["max_wheel_load_change"] < 1))
+    assert np.all(random["max_wheel_unloading"] <= random["max_wheel_load_change"])
+    assert np.all(random["max_wheel_unloading"] > 0.0)
     # 10 mm strokes stay inside the 40 / 25 mm clearances: no stop contact anywhere
     for controller in baselines.metrics:
         for scenario in ("step", "bump", "random"):
