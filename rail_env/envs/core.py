@@ -42,7 +42,7 @@ from rail_env.reward import (
 )
 from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
-from rail_env.tracks import GENERIC, sample_tracks, sampling_code
+from rail_env.tracks import GENERIC, ProfileTrack, sample_tracks, sampling_code
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 
@@ -540,7 +540,7 @@ class BogieBatch:
             **self.step_info(i),
         }
 
-    def _warn_if_short(self, track: Any, path: str, speed: float) -> None:
+    def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
         """A measured section shorter than an episode: the rest of it is level track."""
         seconds = self.config.episode_seconds
         if track.duration < seconds - self.config.dt:
