@@ -93,6 +93,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="M_PER_S",
         help=f"speed of the --profile runs; repeat for several (default: {DEFAULT_SPEED:g})",
     )
+    parser.add_argument(
+        "--randomize-params",
+        action="store_true",
+        help="draw the bogie of each episode (coach mass tare to laden, ±10 %% on every spring "
+        "and damper; the same draws for every controller) instead of the nominal one",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -163,6 +169,12 @@ def main(argv: list[str] | None = None) -> Path:
     base = {"placement": args.placement, "actuator": actuator}
     if agent is not None:
         base = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
+    if args.randomize_params:
+        base["randomize_params"] = True
+        notes.append(
+            "Bogie parameters drawn per episode (randomize_params: coach mass tare to laden, "
+            "±10 % on every spring and damper), the same for every controller"
+        )
     if not base.get("preview_seconds"):
         asked = [n for n in args.names if n in PREVIEW_CONTROLLERS]
         if asked and args.controllers is not None:

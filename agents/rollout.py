@@ -7,6 +7,7 @@ recorded infos.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -63,6 +64,7 @@ class Episodes:
     reward: NDArray[np.float64]
     terms: dict[str, NDArray[np.float64]]
     scenarios: list[dict[str, Any]] = field(default_factory=list)
+    params: list[dict[str, float]] = field(default_factory=list)  # each episode's bogie
 
     @property
     def returns(self) -> NDArray[np.float64]:
@@ -160,6 +162,7 @@ def run_episodes(
     }
     terms = {t: np.zeros((steps, n)) for t in TERMS}
     scenarios = [dict(s) for s in envs.sim.scenarios]
+    params = [dataclasses.asdict(p) for p in envs.sim.env_params]
     start = np.ones(n, dtype=bool)
     for k in range(steps):
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
@@ -170,4 +173,4 @@ def run_episodes(
             rec[key][k] = info[key]
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]
-    return Episodes(dt=envs.config.dt, terms=terms, scenarios=scenarios, **rec)
+    return Episodes(dt=envs.config.dt, terms=terms, scenarios=scenarios, params=params, **rec)

@@ -387,3 +387,37 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
     report = (out / "report.md").read_text()
     assert f"PPO trained on {section}: its rows on that profile are on its training" in report
     assert "PPO trained on " + str(other) not in report
+
+
+def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
+    from rail_env.envs.core import COACH_MASS_RANGE
+
+    out = evaluate.main(
+        [
+            *("--placement", "secondary", "--controllers", "passive,pid", "--episodes", "2"),
+            *("--randomize-params", "--out", str(tmp_path / "eval"), "--no-progress"),
+        ]
+    )
+    assert "Bogie parameters drawn per episode" in (out / "report.md").read_text()
+    import gymnasium as gym
+
+    kw = {"placement": "secondary", "randomize_params": True}
+    policies = {
+        name: (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+        for name in ("passive", "pid")
+    }
+    drawn = run_evaluation(policies, "secondary", episodes=2, progress=False)
+    nominal = run_evaluation(
+        {"passive": (policies["passive"][0], {"placement": "secondary"})},
+        "secondary",
+        episodes=2,
+        progress=False,
+    )
+    for scenario in ("step", "bump", "random"):
+        passive, pid = (drawn.episodes[c][scenario] for c in ("passive", "pid"))
+        assert passive.params == pid.params and len(passive.params) == passive.n
+        masses = [p["coach_mass"] for p in passive.params]
+        assert all(COACH_MASS_RANGE[0] <= m <= COACH_MASS_RANGE[1] for m in masses)
+        assert masses != [p["coach_mass"] for p in nominal.episodes["passive"][scenario].params]
+        a_w = drawn.metrics["passive"][scenario]["weighted_rms_accel"]
+        assert not np.allclose(a_w, nominal.metrics["passive"][scenario]["weighted_rms_accel"])
