@@ -213,6 +213,33 @@ def test_randomized_batch_equals_single():
         np.testing.assert_allclose(obs[i], single, rtol=1e-6, atol=1e-6)
 
 
+def test_gymnasium_vector_env_reports_each_episode_s_bogie_and_track_at_its_start():
+    kw = {**KW, "randomize_params": True}
+    envs = QuarterBogieVectorEnv(num_envs=N, **kw)
+    _, infos = envs.reset(seed=10)
+    starts = [infos]
+    for k in range(31):  # 30-step episodes: step 30 is the autoreset
+        _, _, _, _, infos = envs.step(np.zeros((N, 2)))
+        if k < 30:
+            assert "params" not in infos and "scenario" not in infos
+    starts.append(infos)
+    for i in range(N):
+        env = gym.make("QuarterBogie-v0", **kw)
+        singles = [env.reset(seed=10 + i)[1]]
+        for _ in range(30):
+            env.step(np.zeros(2))
+        singles.append(env.reset()[1])
+        for batch, single in zip(starts, singles, strict=True):
+            assert batch["_params"][i] and batch["_scenario"][i]
+            assert {k: batch["params"][k][i] for k in single["params"]} == single["params"]
+            scenario = batch["scenario"]
+            assert {k: scenario[k][i] for k in single["scenario"]} == single["scenario"]
+            assert all(
+                scenario[f"_{k}"][i] == (k in single["scenario"]) for k in scenario if k[0] != "_"
+            )
+    assert len(set(starts[1]["params"]["coach_mass"])) == N  # drawn anew per episode
+
+
 @pytest.mark.parametrize(
     "options",
     [

@@ -16,6 +16,7 @@ Env ``i`` seeded with ``seed + i`` follows the same trajectory as a
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -92,8 +93,10 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
     plus ``num_envs``. Infos are a dict of arrays (``time``, ``state``, ``accel``,
     ``track``, ``force``) plus ``reward_terms``, a dict of arrays. At the last step of
     an episode they also hold ``episode_weighted_rms_accel`` and
-    ``episode_reward_terms``, each with Gymnasium's ``_``-prefixed mask of the envs it
-    is for.
+    ``episode_reward_terms``; at an episode's start (the reset, and the autoreset step)
+    ``params`` (the bogie's parameters, a dict of arrays) and ``scenario`` (the track's
+    description, a dict of arrays), as the single env's reset info. Each comes with
+    Gymnasium's ``_``-prefixed mask of the envs it is for.
 
     Examples
     --------
@@ -138,7 +141,7 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         for i, s in enumerate(_seeds(seed, self.num_envs)):
             self._reset_env(i, s, per_env[i])
         self._prev_done[:] = False
-        return self.sim.observe(), self._infos()
+        return self.sim.observe(), self._start_infos(self._infos(), range(self.num_envs))
 
     def step(
         self, actions: Any
@@ -153,7 +156,7 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         rewards[done] = 0.0
         truncated[done] = False
         self._prev_done = truncated.copy()
-        infos = self._infos()
+        infos = self._start_infos(self._infos(), np.nonzero(done)[0])
         if truncated.any():  # Gymnasium's convention: an array and its "_" mask
             rows = np.nonzero(truncated)[0]
             a_w, sums = np.zeros(self.num_envs), np.zeros((self.num_envs, len(TERMS)))
@@ -170,6 +173,17 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
             truncated,
             infos,
         )
+
+    def _start_infos(self, infos: dict[str, Any], rows: Any) -> dict[str, Any]:
+        """``infos`` with the ``params`` and ``scenario`` of the envs in ``rows``, which
+        have just started an episode (Gymnasium's layout: arrays and ``_`` masks)."""
+        for i in rows:
+            start = {
+                "params": dataclasses.asdict(self.sim.env_params[i]),
+                "scenario": dict(self.sim.scenarios[i]),
+            }
+            infos = self._add_info(infos, start, int(i))
+        return infos
 
     def _infos(self) -> dict[str, Any]:
         s = self.sim
