@@ -13,6 +13,8 @@ Run: ``python benchmarks/bench_integrator.py`` (or ``make bench``).
 
 from __future__ import annotations
 
+import argparse
+
 import gymnasium as gym
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -108,4 +110,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     main()
