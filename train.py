@@ -48,7 +48,7 @@ from agents.ppo import (
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, EnvConfig
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import TRACK_KINDS
+from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 # Options that define a run (a resumed run takes them from its config.yaml), and the
@@ -192,6 +192,14 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     hp.pop("n_timesteps", None)
     n_envs = args.n_envs or int(hp.pop("n_envs", 16))
     hp.pop("n_envs", None)
+    # Env i's tracks come from seed + i: keep them off the validation and evaluation seeds.
+    if args.seed < 0 or args.seed + n_envs > VALIDATION_SEED:
+        raise ValueError(
+            f"--seed {args.seed} with {n_envs} envs would train on track seeds "
+            f"{args.seed} to {args.seed + n_envs - 1}; they must lie in [0, {VALIDATION_SEED}) "
+            f"(validation tracks use seeds from {VALIDATION_SEED}, evaluation from "
+            f"{EVAL_SEED_BASE})"
+        )
     return {
         "algo": "ppo",
         "env": env,

@@ -429,3 +429,11 @@ def test_a_config_file_overrides_the_shipped_one_key_by_key(tmp_path):
         text=True,
     )
     assert bad.returncode == 2 and "must be a mapping" in bad.stderr
+
+
+@pytest.mark.parametrize("seed", ["899990", "-1", "1000000"])
+def test_training_seeds_stay_off_the_validation_and_evaluation_tracks(seed, capsys):
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--placement", "secondary", "--seed", seed, "--n-envs", "16"])
+    assert stop.value.code == 2
+    assert "they must lie in [0, 900000)" in capsys.readouterr().err
