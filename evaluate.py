@@ -109,6 +109,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
     args.names = names
     speeds = args.profile_speed or [DEFAULT_SPEED]
     if args.profile_speed and not args.profile:

@@ -165,6 +165,8 @@ EVAL_SEED_BASE = 1_000_000
 
 def eval_seeds(n: int, offset: int = 0) -> list[int]:
     """``n`` held-out evaluation seeds (never used for training or tuning)."""
+    if offset < 0:
+        raise ValueError(f"evaluation seed offsets must be >= 0 (held-out seeds), got {offset}")
     return [EVAL_SEED_BASE + offset + i for i in range(n)]
 
 

@@ -16,6 +16,7 @@ from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, settling_time
 from rail_env.params import SuspensionLimits
+from rail_env.scenarios import eval_seeds
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -275,6 +276,11 @@ def test_bad_inputs(tiny_run, tmp_path):
     assert res.returncode == 2 and "unknown controller(s) ['fuzzy']" in res.stderr
     for r in (res,):
         assert "Traceback" not in r.stderr
+    with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
+        evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
+    assert stop.value.code == 2
+    with pytest.raises(ValueError, match="must be >= 0"):
+        eval_seeds(3, -1)
 
 
 def test_same_seed_same_table():
