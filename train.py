@@ -509,14 +509,23 @@ def plot_learning_curve(run_dir: Path) -> None:
         data = np.genfromtxt(monitor, delimiter=",", skip_header=1, names=True)
         data = np.atleast_1d(data)
         steps = np.cumsum(data["l"])
-        ax.plot(steps, data["r"], ".", ms=2, alpha=0.4, label="training episodes")
+        ax.plot(steps, data["r"], ".", ms=2, alpha=0.4, label="training episodes (exploring)")
         if COMFORT_KEY in data.dtype.names:
-            ax_aw.plot(steps, data[COMFORT_KEY], ".", ms=2, alpha=0.4, label="training episodes")
+            ax_aw.plot(
+                steps,
+                data[COMFORT_KEY],
+                ".",
+                ms=2,
+                alpha=0.4,
+                label="training episodes (exploring)",
+            )
     evaluations = run_dir / "evaluations.npz"
     if evaluations.is_file():
         ev = np.load(evaluations)
         mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
-        ax.errorbar(ev["timesteps"], mean, yerr=std, marker="o", label="validation tracks")
+        ax.errorbar(
+            ev["timesteps"], mean, yerr=std, marker="o", label="validation tracks (deterministic)"
+        )
         if "weighted_rms_accel" in ev and np.isfinite(ev["weighted_rms_accel"]).any():
             a_w = ev["weighted_rms_accel"]
             ax_aw.errorbar(
@@ -524,13 +533,19 @@ def plot_learning_curve(run_dir: Path) -> None:
                 a_w.mean(axis=1),
                 yerr=a_w.std(axis=1),
                 marker="o",
-                label="validation tracks",
+                label="validation tracks (deterministic)",
             )
     reference = run_dir / "validation_reference.json"
     if reference.is_file():
         pid = json.loads(reference.read_text())["pid"]
-        ax.axhline(pid["return"], color="k", ls="--", lw=1, label="tuned PID, validation")
-        ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label="tuned PID")
+        ax.axhline(pid["return"], color="k", ls="--", lw=1, label="tuned PID, validation tracks")
+        ax_aw.axhline(
+            pid["weighted_rms_accel"],
+            color="k",
+            ls="--",
+            lw=1,
+            label="tuned PID, validation tracks",
+        )
     ax.set_ylabel("episode return")
     ax_aw.set_ylabel("a_w, ISO 2631-1 (m/s²)")
     ax_aw.set_xlabel("env steps")
