@@ -2,6 +2,7 @@
 
     python benchmarks/ppo_vs_baselines.py --placements secondary primary both --seeds 0 1 2
         [--actuator ideal] [--preview SECONDS] [--episodes 16] [--jobs 2] [--skip-training]
+    python benchmarks/ppo_vs_baselines.py --runs RUN [RUN ...]  # finished runs (any --config)
 
 For each placement and seed: ``python train.py --placement P --seed S`` (default budget,
 run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` trainings
@@ -15,7 +16,9 @@ contacts, the training time and the share of it spent in the env.
 With ``--preview`` PPO observes the track ahead (``preview_seconds``; run folders
 ``runs/ppo-P-A-previewX-sS``); the baselines above run in the same env and ignore it,
 and the preview MPC (which uses it) joins them. Writes the numbers to
-``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``.
+``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``. ``--runs`` scores the given run
+folders instead (one placement, actuator and preview; nothing is trained) and writes
+``...-runs.json``.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS
 from agents.evaluation import RANDOM_CASES
-from agents.ppo import PPOAgent
+from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
 from rail_env.metrics import mean_ci95
 from rail_env.scenarios import eval_seeds
@@ -118,18 +121,44 @@ def main() -> None:
         help="train PPO with a preview of the track this far ahead (the baselines ignore it)",
     )
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
+    parser.add_argument(
+        "--runs",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="RUN",
+        help="evaluate these finished run folders (e.g. trained with a --config) instead: "
+        "one placement, actuator and preview for all; nothing is trained",
+    )
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.runs is not None:
+        try:
+            envs = [read_config(run)["env"] for run in args.runs]
+        except ValueError as exc:
+            parser.error(str(exc))
+        cases = {(e["placement"], e["actuator"], e.get("preview_seconds", 0.0)) for e in envs}
+        if len(cases) != 1:
+            parser.error(f"--runs must share one placement, actuator and preview, got {cases}")
+        ((placement, args.actuator, args.preview),) = cases
+        args.placements, args.skip_training = [placement], True
     warnings.simplefilter("ignore", UserWarning)
     report: dict[str, Any] = {}
 
-    def run_dir(placement: str, seed: int) -> Path:
+    def run_dirs(placement: str) -> list[Path]:
+        if args.runs is not None:
+            return list(args.runs)
         preview = f"-preview{args.preview:g}" if args.preview else ""
-        return Path("runs") / f"ppo-{placement}-{args.actuator}{preview}-s{seed}"
+        name = f"ppo-{placement}-{args.actuator}{preview}"
+        return [Path("runs") / f"{name}-s{seed}" for seed in args.seeds]
 
     if not args.skip_training:
-        cases = [(p, s, run_dir(p, s)) for p in args.placements for s in args.seeds]
+        cases = [
+            (p, s, run)
+            for p in args.placements
+            for s, run in zip(args.seeds, run_dirs(p), strict=True)
+        ]
         for _, _, run in cases:
             if (run / "model.zip").exists():
                 print(f"reusing the finished run {run} (delete it to train it again)")
@@ -138,11 +167,10 @@ def main() -> None:
     baselines = [*CONTROLLERS, *(PREVIEW_CONTROLLERS if args.preview else ())]
     for placement in args.placements:
         rows: dict[str, Any] = {"ppo": []}
-        for seed in args.seeds:
-            run = run_dir(placement, seed)
+        for run in run_dirs(placement):
             agent = PPOAgent.load(run)
             kw = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
-            result = summarise(agent, kw, args.episodes)
+            result = {"run": str(run), **summarise(agent, kw, args.episodes)}
             timing_file = run / "timing.yaml"
             if timing_file.is_file():
                 result.update(yaml.safe_load(timing_file.read_text()))
@@ -165,7 +193,7 @@ def main() -> None:
         print(f"  {'policy':<10}{'a_w (m/s²)':>18}{'episode cost':>20}{'stop contacts':>15}")
         print(
             f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
-            f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} seeds)"
+            f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} runs)"
         )
         for name in baselines:
             r = rows[name]
@@ -193,7 +221,8 @@ def main() -> None:
             "of it in the env's step"
         )
     preview = f"-preview{args.preview:g}" if args.preview else ""
-    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}.json"
+    chosen = "-runs" if args.runs is not None else ""  # not the default runs' file
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}{chosen}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")

@@ -25,3 +25,32 @@ def test_bench_env_measures_single_batched_and_naive():
 def test_the_other_benchmarks_import(name):
     module = __import__(name)
     assert callable(module.main)
+
+
+def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypatch):
+    import json
+
+    import ppo_vs_baselines
+
+    import train
+
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
+    runs = []
+    for placement, seed in (("secondary", 0), ("secondary", 1), ("primary", 0)):
+        out = tmp_path / f"{placement}-{seed}"
+        args = ["--placement", placement, "--seed", str(seed), "--out", str(out)]
+        runs.append(train.main([*args, "--config", str(config), *tiny, "--no-progress"]))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, runs[:2]), "--episodes", "1"])
+    ppo_vs_baselines.main()
+    report = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
+    assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
+    assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[0]), str(runs[2])])
+    with pytest.raises(SystemExit) as stop:
+        ppo_vs_baselines.main()
+    assert stop.value.code == 2
