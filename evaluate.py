@@ -31,6 +31,7 @@ from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent
 from rail_env.actuators import ACTUATORS
+from rail_env.envs.core import EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import TrackOptions
 
@@ -209,6 +210,14 @@ def main(argv: list[str] | None = None) -> Path:
         progress=not args.no_progress,
         profiles=args.profiles,
     )
+    if args.randomize_params and result.episodes:
+        drawn = [p for ep in next(iter(result.episodes.values())).values() for p in ep.params]
+        masses = [p["coach_mass"] for p in drawn]
+        nominal = EnvConfig.from_kwargs(**base).params.coach_mass
+        notes.append(
+            f"Coach masses drawn: {min(masses):,.0f} to {max(masses):,.0f} kg over "
+            f"{len(masses)} episodes (nominal {nominal:,.0f} kg)"
+        )
     result.notes = notes
     if args.out is not None:
         out = args.out

@@ -404,7 +404,9 @@ def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
             *("--randomize-params", "--out", str(tmp_path / "eval"), "--no-progress"),
         ]
     )
-    assert "Bogie parameters drawn per episode" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Bogie parameters drawn per episode" in report
+    assert "over 5 episodes (nominal 8,000 kg)" in report  # a step, 2 bumps, 2 random
     import gymnasium as gym
 
     kw = {"placement": "secondary", "randomize_params": True}
