@@ -189,7 +189,10 @@ def reward_cost(
 def design_model(config: EnvConfig) -> LinearDesignModel:
     """Build the LQR design model of an env configuration (``observation="full"``)."""
     if config.observation != "full":
-        _state_from_obs(BogieBatch(config, 1))  # raises, saying what to do
+        raise ValueError(
+            "the LQR controller needs the privileged state: make the env with "
+            f"observation='full' (it has observation={config.observation!r})"
+        )
     return control_step_model(config).design
 
 
