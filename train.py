@@ -137,8 +137,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--threads",
         type=int,
         default=None,
-        help="torch threads (default: every core). Give each of several trainings run at "
-        "once its share (e.g. 1 on 2 cores): oversubscribed, they run many times slower",
+        help="torch threads (default: every core; kept in config.yaml, since the count "
+        "changes the trained policy). Give each of several trainings run at once its share "
+        "(e.g. 1 on 2 cores): oversubscribed, they run many times slower",
     )
     parser.add_argument(
         "--eval-episodes",
@@ -207,6 +208,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         "timesteps": timesteps,
         "seed": args.seed,
         "device": args.device or "cpu",
+        "threads": args.threads or max(1, os.cpu_count() or 1),
         "hyperparams": hp,
         "validation": {
             "seed": VALIDATION_SEED,
@@ -585,7 +587,6 @@ def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     import torch
 
-    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     if args.resume is not None:
         run_dir = args.resume
@@ -594,6 +595,8 @@ def main(argv: list[str] | None = None) -> Path:
             config["timesteps"] = args.timesteps
         if args.device is not None:
             config["device"] = args.device
+        if args.threads is not None:
+            config["threads"] = args.threads
         config.setdefault("resumed", []).append(command)
     else:
         try:
@@ -603,6 +606,10 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(2) from None
         run_dir = new_run_dir(args, config["env"])
         run_dir.mkdir(parents=True, exist_ok=True)
+    # The thread count changes torch's floating-point order, hence the policy: it is kept
+    # with the run (a resume goes on with it; runs from before it was kept: every core).
+    config.setdefault("threads", max(1, os.cpu_count() or 1))
+    torch.set_num_threads(config["threads"])
     model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
     remaining = config["timesteps"] - model.num_timesteps
     if remaining <= 0:  # a resumed run at its total: leave the folder as it is

@@ -160,6 +160,22 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert "--resume" in (run / "command.txt").read_text()
 
 
+def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config):
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        out = ["--out", str(tmp_path / "run"), "--config", str(short_config)]
+        run = train.main(["--placement", "secondary", *out, *TINY, "--threads", "1"])
+        assert yaml.safe_load((run / "config.yaml").read_text())["threads"] == 1
+        torch.set_num_threads(2)
+        train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
+        assert torch.get_num_threads() == 1  # the run's, not the machine's
+        assert yaml.safe_load((run / "config.yaml").read_text())["threads"] == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     out = ["--out", str(tmp_path / "run"), "--config", str(short_config)]
     run = train.main(["--placement", "secondary", *out, *TINY])
