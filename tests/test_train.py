@@ -49,19 +49,16 @@ def short_config(tmp_path):
     return path
 
 
+def train_tiny(out, config, *extra, placement="secondary"):
+    """A tiny training run into ``out`` (the smoke tests' budget)."""
+    return train.main(
+        ["--placement", placement, "--out", str(out), "--config", str(config), *TINY, *extra]
+    )
+
+
 @pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
 def test_smoke_train_save_reload_predict(tmp_path, short_config, placement):
-    run = train.main(
-        [
-            "--placement",
-            placement,
-            "--out",
-            str(tmp_path / "run"),
-            "--config",
-            str(short_config),
-            *TINY,
-        ]
-    )
+    run = train_tiny(tmp_path / "run", short_config, placement=placement)
     for name in (
         "model.zip",
         "best_model.zip",
@@ -98,51 +95,14 @@ def first_actions(run):
 
 
 def test_same_seed_same_policy(tmp_path, short_config):
-    runs = [
-        train.main(
-            [
-                "--placement",
-                "secondary",
-                "--seed",
-                "7",
-                "--out",
-                str(tmp_path / f"r{i}"),
-                "--config",
-                str(short_config),
-                *TINY,
-            ]
-        )
-        for i in range(2)
-    ]
+    runs = [train_tiny(tmp_path / f"r{i}", short_config, "--seed", "7") for i in range(2)]
     np.testing.assert_array_equal(first_actions(runs[0]), first_actions(runs[1]))
-    other = train.main(
-        [
-            "--placement",
-            "secondary",
-            "--seed",
-            "8",
-            "--out",
-            str(tmp_path / "r3"),
-            "--config",
-            str(short_config),
-            *TINY,
-        ]
-    )
+    other = train_tiny(tmp_path / "r3", short_config, "--seed", "8")
     assert not np.array_equal(first_actions(runs[0]), first_actions(other))
 
 
 def test_resume_continues_the_step_count(tmp_path, short_config):
-    run = train.main(
-        [
-            "--placement",
-            "secondary",
-            "--out",
-            str(tmp_path / "run"),
-            "--config",
-            str(short_config),
-            *TINY,
-        ]
-    )
+    run = train_tiny(tmp_path / "run", short_config)
     from stable_baselines3 import PPO
 
     assert PPO.load(run / "model.zip").num_timesteps == 1024
@@ -165,8 +125,7 @@ def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config):
 
     before = torch.get_num_threads()
     try:
-        out = ["--out", str(tmp_path / "run"), "--config", str(short_config)]
-        run = train.main(["--placement", "secondary", *out, *TINY, "--threads", "1"])
+        run = train_tiny(tmp_path / "run", short_config, "--threads", "1")
         assert yaml.safe_load((run / "config.yaml").read_text())["threads"] == 1
         torch.set_num_threads(2)
         train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
@@ -177,8 +136,7 @@ def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config):
 
 
 def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
-    out = ["--out", str(tmp_path / "run"), "--config", str(short_config)]
-    run = train.main(["--placement", "secondary", *out, *TINY])
+    run = train_tiny(tmp_path / "run", short_config)
     config_before = (run / "config.yaml").read_text()
     for extra, named in (
         (["--placement", "both"], "['--placement']"),
@@ -304,17 +262,7 @@ def test_interrupt_leaves_a_loadable_model(tmp_path, short_config, started_ignor
 
 
 def test_mismatched_env_is_refused(tmp_path, short_config):
-    run = train.main(
-        [
-            "--placement",
-            "secondary",
-            "--out",
-            str(tmp_path / "run"),
-            "--config",
-            str(short_config),
-            *TINY,
-        ]
-    )
+    run = train_tiny(tmp_path / "run", short_config)
     with pytest.raises(ValueError, match="trained for placement='secondary'.*'both'"):
         PPOAgent.load(run, env=gym.make("QuarterBogie-v0", placement="both"))
     with pytest.raises(ValueError, match="trained for actuator='ideal'.*'lag'"):
@@ -377,9 +325,7 @@ def test_linear_schedule_decays_the_learning_rate(tmp_path, short_config):
     config["default"]["learning_rate"] = "lin_1e-3"
     path = tmp_path / "lin.yml"
     path.write_text(yaml.safe_dump(config))
-    run = train.main(
-        ["--placement", "secondary", "--out", str(tmp_path / "run"), "--config", str(path), *TINY]
-    )
+    run = train_tiny(tmp_path / "run", path)
     from stable_baselines3 import PPO
 
     model = PPO.load(run / "model.zip")
