@@ -26,6 +26,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
@@ -228,7 +230,28 @@ def main(argv: list[str] | None = None) -> Path:
     write_outputs(result, out)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
+    summary = headline(result)
+    if summary:
+        print(summary)
     return out
+
+
+def headline(result: Any) -> str:
+    """One line: the learned policy's a_w on the held-out random tracks against the
+    tuned PID's (and LQG's), or '' without both."""
+    a_w = {
+        name: float(np.mean(by_scenario["random"]["weighted_rms_accel"]))
+        for name, by_scenario in result.metrics.items()
+        if "random" in by_scenario
+    }
+    if "ppo" not in a_w or "pid" not in a_w:
+        return ""
+    change = 100 * (1 - a_w["ppo"] / a_w["pid"])
+    line = (
+        f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
+        f"{'below' if change >= 0 else 'above'} the tuned PID's {a_w['pid']:.4f}"
+    )
+    return line + (f" (LQG {a_w['lqg']:.4f})" if "lqg" in a_w else "")
 
 
 if __name__ == "__main__":

@@ -179,7 +179,7 @@ def tiny_run(tmp_path_factory):
     )
 
 
-def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
+def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     profile = tmp_path / "joint.csv"
     x = np.arange(0.0, 90.0, 0.1)
     dip = -0.004 * np.exp(-(((x - 45.0) / 1.0) ** 2))
@@ -239,6 +239,14 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path):
     assert cells["ppo"][2] == f"{ratio:.2f}"
     gain = 100 * (1 - mean[("ppo", "weighted_rms_accel")] / mean[("pid", "weighted_rms_accel")])
     assert cells["ppo"][1] == f"{gain:+.1f} %"
+    # the last line printed says the same in words
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    side = "below" if gain >= 0 else "above"
+    assert last == (
+        f"held-out random tracks: PPO a_w {mean[('ppo', 'weighted_rms_accel')]:.4f} m/s², "
+        f"{abs(gain):.1f} % {side} the tuned PID's {mean[('pid', 'weighted_rms_accel')]:.4f} "
+        f"(LQG {mean[('lqg', 'weighted_rms_accel')]:.4f})"
+    )
 
 
 def run_cli(*args, cwd=ROOT):
