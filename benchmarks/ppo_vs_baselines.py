@@ -17,8 +17,8 @@ With ``--preview`` PPO observes the track ahead (``preview_seconds``; run folder
 ``runs/ppo-P-A-previewX-sS``); the baselines above run in the same env and ignore it,
 and the preview MPC (which uses it) joins them. Writes the numbers to
 ``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``. ``--runs`` scores the given run
-folders instead (one placement, actuator and preview; nothing is trained) and writes
-``...-runs.json``.
+folders instead (one env for all, PPO's training tracks and observation aside; nothing is
+trained) and writes ``...-runs.json``.
 """
 
 from __future__ import annotations
@@ -128,7 +128,8 @@ def main() -> None:
         default=None,
         metavar="RUN",
         help="evaluate these finished run folders (e.g. trained with a --config) instead: "
-        "one placement, actuator and preview for all; nothing is trained",
+        "one env for all (placement, actuator, reward...; the tracks aside); nothing is "
+        "trained",
     )
     args = parser.parse_args()
     if args.jobs < 1:
@@ -138,11 +139,15 @@ def main() -> None:
             envs = [read_config(run)["env"] for run in args.runs]
         except ValueError as exc:
             parser.error(str(exc))
-        cases = {(e["placement"], e["actuator"], e.get("preview_seconds", 0.0)) for e in envs}
-        if len(cases) != 1:
-            parser.error(f"--runs must share one placement, actuator and preview, got {cases}")
-        ((placement, args.actuator, args.preview),) = cases
-        args.placements, args.skip_training = [placement], True
+        # The baselines run in the runs' env: it must be one env (PPO's track and
+        # observation aside, as for the default runs).
+        shared = [{k: v for k, v in e.items() if k not in ("track", "observation")} for e in envs]
+        differ = sorted({k for e in shared for k in e if e.get(k) != shared[0].get(k)})
+        if differ:
+            parser.error(f"--runs must share one env; they differ in {differ}")
+        args.placements, args.skip_training = [shared[0]["placement"]], True
+        args.actuator = shared[0]["actuator"]
+        args.preview = shared[0].get("preview_seconds", 0.0)
     warnings.simplefilter("ignore", UserWarning)
     report: dict[str, Any] = {}
 
