@@ -142,7 +142,8 @@ def main() -> None:
         # The baselines run in the runs' env: it must be one env (PPO's track and
         # observation aside, as for the default runs).
         shared = [{k: v for k, v in e.items() if k not in ("track", "observation")} for e in envs]
-        differ = sorted({k for e in shared for k in e if e.get(k) != shared[0].get(k)})
+        keys = set().union(*shared)
+        differ = sorted(k for k in keys if any(e.get(k) != shared[0].get(k) for e in shared))
         if differ:
             parser.error(f"--runs must share one env; they differ in {differ}")
         args.placements, args.skip_training = [shared[0]["placement"]], True

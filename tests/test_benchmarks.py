@@ -27,7 +27,7 @@ def test_the_other_benchmarks_import(name):
     assert callable(module.main)
 
 
-def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypatch):
+def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypatch, capsys):
     import json
 
     import ppo_vs_baselines
@@ -43,6 +43,10 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     for placement, seed in (("secondary", 0), ("secondary", 1), ("primary", 0)):
         out = tmp_path / f"{placement}-{seed}"
         args = ["--placement", placement, "--seed", str(seed), "--out", str(out)]
+        if placement == "primary":  # another env in two ways
+            config.write_text(
+                config.read_text().replace("env: {", "env: {reward_weights: {effort: 0.002}, ")
+            )
         runs.append(train.main([*args, "--config", str(config), *tiny, "--no-progress"]))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, runs[:2]), "--episodes", "1"])
@@ -50,7 +54,9 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     report = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
     assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
-    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[0]), str(runs[2])])
-    with pytest.raises(SystemExit) as stop:
-        ppo_vs_baselines.main()
-    assert stop.value.code == 2
+    for mixed in ([runs[0], runs[2]], [runs[2], runs[0]]):  # either order
+        monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, mixed)])
+        with pytest.raises(SystemExit) as stop:
+            ppo_vs_baselines.main()
+        assert stop.value.code == 2
+    assert "they differ in ['placement', 'reward_weights']" in capsys.readouterr().err
