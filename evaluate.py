@@ -39,6 +39,7 @@ from rail_env.scenarios import TrackOptions
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
+REFERENCES = {"lqg": "LQG", "preview_mpc": "preview MPC"}  # in evaluate.py's last line
 
 
 def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> Path:
 
 def headline(result: Any) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
-    tuned PID's (and LQG's), or '' without both."""
+    tuned PID's (and LQG's and the preview MPC's, if run), or '' without both."""
     a_w = {
         name: float(np.mean(by_scenario["random"]["weighted_rms_accel"]))
         for name, by_scenario in result.metrics.items()
@@ -251,7 +252,8 @@ def headline(result: Any) -> str:
         f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
         f"{'below' if change >= 0 else 'above'} the tuned PID's {a_w['pid']:.4f}"
     )
-    return line + (f" (LQG {a_w['lqg']:.4f})" if "lqg" in a_w else "")
+    others = [f"{label} {a_w[name]:.4f}" for name, label in REFERENCES.items() if name in a_w]
+    return line + (f" ({', '.join(others)})" if others else "")
 
 
 if __name__ == "__main__":
