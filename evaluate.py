@@ -26,8 +26,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
@@ -240,10 +238,10 @@ def main(argv: list[str] | None = None) -> Path:
 def headline(result: Any) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
     tuned PID's (and LQG's and the preview MPC's, if run), or '' without both."""
-    a_w = {
-        name: float(np.mean(by_scenario["random"]["weighted_rms_accel"]))
-        for name, by_scenario in result.metrics.items()
-        if "random" in by_scenario
+    a_w = {  # the means of the report's tables and metrics.json
+        r["controller"]: r["mean"]
+        for r in result.rows()
+        if r["scenario"] == "random" and r["metric"] == "weighted_rms_accel"
     }
     if "ppo" not in a_w or "pid" not in a_w:
         return ""

@@ -51,6 +51,7 @@ from rail_env.model import PLACEMENTS
 from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
+EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
 # Options that define a run (a resumed run takes them from its config.yaml), and the
 # defaults of those that have one.
 RUN_DEFINING = (
@@ -208,7 +209,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         "timesteps": timesteps,
         "seed": args.seed,
         "device": args.device or "cpu",
-        "threads": args.threads or max(1, os.cpu_count() or 1),
+        "threads": args.threads or EVERY_CORE,
         "hyperparams": hp,
         "validation": {
             "seed": VALIDATION_SEED,
@@ -608,7 +609,7 @@ def main(argv: list[str] | None = None) -> Path:
         run_dir.mkdir(parents=True, exist_ok=True)
     # The thread count changes torch's floating-point order, hence the policy: it is kept
     # with the run (a resume goes on with it; runs from before it was kept: every core).
-    config.setdefault("threads", max(1, os.cpu_count() or 1))
+    config.setdefault("threads", EVERY_CORE)
     torch.set_num_threads(config["threads"])
     model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
     remaining = config["timesteps"] - model.num_timesteps

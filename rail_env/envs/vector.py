@@ -151,12 +151,13 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         rewards = self.sim.reward
         truncated = self.sim.truncated.copy()
         done = self._prev_done
-        for i in np.nonzero(done)[0]:
+        started = np.nonzero(done)[0]
+        for i in started:
             self._reset_env(int(i), None, None)
         rewards[done] = 0.0
         truncated[done] = False
         self._prev_done = truncated.copy()
-        infos = self._start_infos(self._infos(), np.nonzero(done)[0])
+        infos = self._start_infos(self._infos(), started)
         if truncated.any():  # Gymnasium's convention: an array and its "_" mask
             rows = np.nonzero(truncated)[0]
             a_w, sums = np.zeros(self.num_envs), np.zeros((self.num_envs, len(TERMS)))
