@@ -1,6 +1,7 @@
 """Evaluate a learned policy against the passive bogie, PID, skyhook, LQR, LQG and MPC.
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
+    python evaluate.py --model RUN_DIR_OR_ZIP       # the placement is the run's
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
         [--profile MEASURED.csv [--profile-speed 30 ...]]
 
@@ -15,7 +16,8 @@ irregularity over several spectra and speeds, and any measured profiles given
 ci95, n), ``report.md`` and figures (step responses as in the paper's Figs. 6-8,
 acceleration PSDs, comfort bars, actuator forces, and each profile's level and coach
 acceleration) to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>`` when
-no PPO model is evaluated).
+no PPO model is evaluated). With ``--model`` the placement, actuator and every other
+env setting are the run's, whether or not ``ppo`` is among the controllers.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from typing import Any
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
-from agents.ppo import PPOAgent
+from agents.ppo import PPOAgent, read_config
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import EnvConfig
 from rail_env.model import PLACEMENTS
@@ -46,13 +48,30 @@ def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
     return max(runs, key=lambda p: (p / "model.zip").stat().st_mtime) if runs else None
 
 
+def run_placement(model: Path) -> str:
+    """The placement a run folder (or a ``.zip`` in one) was trained for; ValueError if
+    ``model`` is not in a run folder."""
+    if model.suffix == ".zip" and not model.is_file():
+        raise ValueError(f"model file {model} does not exist")
+    config = read_config(model.parent if model.suffix == ".zip" else model)
+    placement = (config.get("env") or {}).get("placement") if isinstance(config, dict) else None
+    if placement not in PLACEMENTS:
+        raise ValueError(f"{model}: its config.yaml names no valid placement (got {placement!r})")
+    return str(placement)
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="evaluate.py",
         description=__doc__.split("\n\n")[0],
         formatter_class=HelpFormatter,
     )
-    parser.add_argument("--placement", required=True, choices=PLACEMENTS)
+    parser.add_argument(
+        "--placement",
+        choices=PLACEMENTS,
+        default=None,
+        help="placement (default: the --model run's; required without --model)",
+    )
     parser.add_argument(
         "--actuator",
         choices=ACTUATORS,
@@ -114,6 +133,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.seed < 0:
         parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
     args.names = names
+    if args.model is not None:
+        try:  # the run's placement; a bad folder is a usage error, before any run
+            trained_for = run_placement(args.model)
+        except ValueError as exc:
+            parser.error(str(exc))
+        if args.placement is None:
+            args.placement = trained_for
+        elif args.placement != trained_for:
+            parser.error(
+                f"{args.model} was trained for placement {trained_for!r}, not "
+                f"{args.placement!r}; leave out --placement to use the run's"
+            )
+    elif args.placement is None:
+        parser.error(
+            "give --placement (its newest run under runs/ is evaluated) or --model RUN_DIR_OR_ZIP"
+        )
     speeds = args.profile_speed or [DEFAULT_SPEED]
     if args.profile_speed and not args.profile:
         parser.error("--profile-speed needs a --profile")
@@ -129,7 +164,7 @@ def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     notes: list[str] = []
     agent, model = None, None
-    if "ppo" in args.names:
+    if "ppo" in args.names or args.model is not None:  # a --model sets the env in any case
         model = args.model or newest_run(args.placement)
         if model is None:
             notes.append(
@@ -150,7 +185,11 @@ def main(argv: list[str] | None = None) -> Path:
                     file=sys.stderr,
                 )
                 raise SystemExit(2)
-            notes.append(f"PPO model: {model}")
+            notes.append(
+                f"PPO model: {model}"
+                if "ppo" in args.names
+                else f"Env of the PPO run {model} (PPO itself not evaluated)"
+            )
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
                 if (
@@ -222,7 +261,7 @@ def main(argv: list[str] | None = None) -> Path:
     result.notes = notes
     if args.out is not None:
         out = args.out
-    elif model is not None:  # beside the model: <run>/eval
+    elif "ppo" in policies and model is not None:  # beside the model: <run>/eval
         out = (model.parent if model.suffix == ".zip" else model) / "eval"
     else:
         out = Path("runs") / f"eval-{args.placement}"

@@ -8,6 +8,7 @@ is computed by :mod:`rail_env.comfort` / :mod:`rail_env.metrics` from the record
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -212,6 +213,9 @@ class Evaluation:
     episodes: dict[str, dict[str, Episodes]] = field(default_factory=dict)
     metrics: dict[str, dict[str, dict[str, NDArray]]] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)  # per controller
+    seed_offset: int = 0
+    episodes_per_scenario: int = 0
 
     def rows(self) -> list[dict[str, Any]]:
         """Long form: one row per controller, scenario and metric."""
@@ -249,7 +253,13 @@ def evaluate(
     """
     from tqdm import tqdm
 
-    result = Evaluation(placement, scenarios(episodes, seed_offset, step_amplitude, profiles))
+    result = Evaluation(
+        placement,
+        scenarios(episodes, seed_offset, step_amplitude, profiles),
+        env_kwargs={name: dict(kw) for name, (_, kw) in policies.items()},
+        seed_offset=seed_offset,
+        episodes_per_scenario=episodes,
+    )
     for _, env_kwargs in policies.values():  # a bad setting fails now, not after hours of runs
         for sc in result.scenarios:
             EnvConfig.from_kwargs(**{**env_kwargs, **sc.env_overrides})
@@ -281,14 +291,16 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
     meta = {
         "placement": result.placement,
         "scenarios": {s.name: s.description for s in result.scenarios},
+        "seed_offset": result.seed_offset,  # into the held-out seeds (eval_seeds)
+        "episodes_per_scenario": result.episodes_per_scenario,
+        "env": result.env_kwargs,  # each controller's QuarterBogie-v0 arguments
         "units": UNITS
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
         "notes": result.notes,
     }
-    write_text_atomic(
-        out / "metrics.json", json.dumps({"meta": meta, "rows": clean}, indent=1) + "\n"
-    )
+    text = json.dumps({"meta": meta, "rows": clean}, indent=1, default=_json_value)
+    write_text_atomic(out / "metrics.json", text + "\n")
     buffer = io.StringIO()
     writer = csv.DictWriter(
         buffer, fieldnames=["controller", "scenario", "metric", "mean", "ci95", "n"]
@@ -309,6 +321,16 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
 
 def _finite(x: float) -> float | None:
     return None if not math.isfinite(x) else x
+
+
+def _json_value(value: Any) -> Any:
+    """What json cannot write itself, from env arguments: dataclasses (``params``),
+    NumPy values, paths."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    return str(value)
 
 
 def _pyplot():

@@ -291,6 +291,31 @@ def test_bad_inputs(tiny_run, tmp_path):
         eval_seeds(3, -1)
 
 
+def test_a_model_alone_gives_placement_and_env(tiny_run, tmp_path, monkeypatch, capsys):
+    """`evaluate.py --model RUN` needs no --placement; the baselines then run in the run's
+    env (its 1-s episodes) even without ppo, and a partial evaluation is not written over
+    the run's own <run>/eval."""
+    monkeypatch.chdir(tmp_path)
+    out = evaluate.main(
+        ["--model", str(tiny_run), "--controllers", "passive", "--episodes", "1", "--no-progress"]
+    )
+    assert out.resolve() == (tmp_path / "runs" / "eval-secondary").resolve()
+    meta = json.loads((out / "metrics.json").read_text())["meta"]
+    assert meta["placement"] == "secondary" and set(meta["env"]) == {"passive"}
+    assert meta["env"]["passive"]["episode_seconds"] == 1.0
+    assert (meta["seed_offset"], meta["episodes_per_scenario"]) == (0, 1)
+    assert any("PPO itself not evaluated" in note for note in meta["notes"])
+    for argv, message in (
+        ([], "give --placement"),
+        (["--model", str(tmp_path / "nowhere")], "does not exist"),
+        (["--model", str(tmp_path / "nowhere.zip")], "does not exist"),
+        (["--model", str(tiny_run), "--placement", "primary"], "leave out --placement"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            evaluate.parse_args(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err, argv
+
+
 def test_same_seed_same_table():
     import gymnasium as gym
 
