@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TypeVar
+
+T = TypeVar("T")
 
 GRAVITY = 9.81  # m/s²
 
@@ -33,6 +37,23 @@ def _check_fields(obj: object, positive: tuple[str, ...], non_negative: tuple[st
                 f"{type(obj).__name__}.{field.name} must be >= 0 ({field.metadata['unit']}), "
                 f"got {value!r}"
             )
+
+
+def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
+    """``cls`` built from a mapping of some of its fields (as a YAML config gives them);
+    an instance passes through. Unknown names raise ValueError naming the valid ones."""
+    if isinstance(values, cls):
+        return values
+    if not isinstance(values, Mapping):
+        raise TypeError(
+            f"expected a {cls.__name__} or a mapping of its fields, got {type(values).__name__}"
+        )
+    fields = {f.name: f.metadata["unit"] for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(str(k) for k in set(values) - set(fields))
+    if unknown:
+        valid = ", ".join(f"{name} ({unit})" for name, unit in fields.items())
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields: {valid}")
+    return cls(**values)
 
 
 def _field(default: float, unit: str) -> float:
@@ -103,6 +124,18 @@ class BogieParams:
             non_negative=("secondary_damping", "primary_damping"),
         )
 
+    @classmethod
+    def from_dict(cls, values: Mapping[str, float] | BogieParams) -> BogieParams:
+        """Build from a mapping of some of the fields, the rest as in Table I.
+
+        Examples
+        --------
+        >>> from rail_env.params import BogieParams
+        >>> BogieParams.from_dict({"coach_mass": 10_000.0}).coach_mass
+        10000.0
+        """
+        return _from_dict(cls, values)
+
     def replace(self, **changes: float) -> BogieParams:
         """Return a copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -148,6 +181,11 @@ class SuspensionLimits:
             positive=tuple(f.name for f in dataclasses.fields(self)),
             non_negative=(),
         )
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, float] | SuspensionLimits) -> SuspensionLimits:
+        """Build from a mapping of some of the fields, the rest at their defaults."""
+        return _from_dict(cls, values)
 
     def force_max(self, placement: str) -> tuple[float, ...]:
         """Force limit of each actuator of a placement, N."""

@@ -11,12 +11,13 @@ M1, M2, M3 = 8000.0, 653.75, 1500.0
 K1, C1, K2, C2, K3 = 5.8e6, 120e3, 7e6, 40e3, 100e6
 
 
-def reference_matrices() -> tuple[np.ndarray, np.ndarray]:
-    """A and b of equations (1)-(3), written out term by term from the paper."""
+def reference_matrices(m1: float = M1) -> tuple[np.ndarray, np.ndarray]:
+    """A and b of equations (1)-(3), written out term by term from the paper (``m1``: the
+    coach mass, to check a changed bogie)."""
     a = np.zeros((6, 6))
     a[0, 3] = a[1, 4] = a[2, 5] = 1.0
     # (1) m1 u1'' = -c1 (u1' - u2') - k1 (u1 - u2)
-    a[3, [0, 1, 3, 4]] = [-K1 / M1, K1 / M1, -C1 / M1, C1 / M1]
+    a[3, [0, 1, 3, 4]] = [-K1 / m1, K1 / m1, -C1 / m1, C1 / m1]
     # (2) m2 u2'' = -c1 (u2' - u1') - c2 (u2' - u3') - k1 (u2 - u1) - k2 (u2 - u3)
     a[4, [0, 1, 2, 3, 4, 5]] = [
         K1 / M2,
@@ -34,10 +35,10 @@ def reference_matrices() -> tuple[np.ndarray, np.ndarray]:
 
 
 def exact_step_response(
-    times: np.ndarray, amplitude: float = 1.0, delay: float = 0.0
+    times: np.ndarray, amplitude: float = 1.0, delay: float = 0.0, m1: float = M1
 ) -> np.ndarray:
     """Exact passive response x(t) to a track step, by the matrix exponential."""
-    a, b = reference_matrices()
+    a, b = reference_matrices(m1)
     out = np.zeros((len(times), 6))
     for i, t in enumerate(times):
         tau = t - delay

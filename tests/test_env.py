@@ -38,13 +38,14 @@ def test_checkers_pass_without_warnings(placement, actuator, observation):
     assert env.observation_space.dtype == np.float32
 
 
-def run_step(amplitude, step_time, bump_stops, seconds=3.0):
+def run_step(amplitude, step_time, bump_stops, seconds=3.0, **kwargs):
     env = make(
         track="step",
         step_amplitude=amplitude,
         step_time=step_time,
         episode_seconds=seconds,
         bump_stops=bump_stops,
+        **kwargs,
     )
     env.reset(seed=0)
     times, states = [], []
@@ -62,6 +63,23 @@ def test_passive_unit_step_matches_matrix_exponential():
     t, x = run_step(1.0, 0.0, bump_stops=False)
     assert t[-1] == pytest.approx(3.0)
     assert np.max(np.abs(x[:, :3] - exact_step_response(t)[:, :3])) <= 1e-5
+
+
+def test_params_and_limits_as_mappings_as_a_yaml_config_gives_them():
+    """A laden coach given as {"coach_mass": 12000} moves as equations (1)-(3) with
+    m1 = 12000 say; the other fields stay Table I's. Unknown names are listed."""
+    t, x = run_step(1.0, 0.0, bump_stops=False, seconds=1.0, params={"coach_mass": 12000.0})
+    assert np.max(np.abs(x[:, :3] - exact_step_response(t, m1=12000.0)[:, :3])) <= 1e-5
+    assert np.max(np.abs(x[:, 0] - exact_step_response(t)[:, 0])) > 0.05  # not the nominal
+    env = make(limits={"secondary_force_max": 20e3}, actuator="ideal")
+    env.reset(seed=0)
+    assert env.step(np.ones(1))[4]["force"][0] == pytest.approx(20e3)
+    with pytest.raises(ValueError, match=r"unknown BogieParams field\(s\) \['coach_mas'\]"):
+        make(params={"coach_mas": 1.0})
+    with pytest.raises(ValueError, match="coach_mass must be > 0"):
+        make(params={"coach_mass": -1.0})
+    with pytest.raises(TypeError, match="a mapping of its fields, got int"):
+        make(params=3)
 
 
 @pytest.mark.parametrize("step_time", [0.0, 0.01234])

@@ -11,7 +11,7 @@ import dataclasses
 import functools
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,9 +126,15 @@ class EnvConfig:
                 f"episode_seconds ({self.episode_seconds}) must be at least one dt ({self.dt})"
             )
         if not isinstance(self.params, BogieParams):
-            raise TypeError(f"params must be a BogieParams, got {type(self.params).__name__}")
+            raise TypeError(
+                f"params must be a BogieParams or a mapping of its fields, "
+                f"got {type(self.params).__name__}"
+            )
         if not isinstance(self.limits, SuspensionLimits):
-            raise TypeError(f"limits must be a SuspensionLimits, got {type(self.limits).__name__}")
+            raise TypeError(
+                f"limits must be a SuspensionLimits or a mapping of its fields, "
+                f"got {type(self.limits).__name__}"
+            )
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
@@ -141,9 +147,11 @@ class EnvConfig:
             raise TypeError(f"unknown argument(s) {unknown}; valid arguments: {valid}")
         if "reward_weights" in kwargs:
             kwargs["reward_weights"] = RewardWeights.from_dict(kwargs["reward_weights"])
-        for key in ("params", "limits"):
+        for key, kind in (("params", BogieParams), ("limits", SuspensionLimits)):
             if kwargs.get(key) is None:
                 kwargs.pop(key, None)
+            elif isinstance(kwargs[key], Mapping):  # as a YAML config gives it
+                kwargs[key] = kind.from_dict(kwargs[key])
         if kwargs.get("actuator_options") is None:
             kwargs.pop("actuator_options", None)
         return cls(track_options=TrackOptions().updated(**track_kw), **kwargs)

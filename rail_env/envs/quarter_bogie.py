@@ -140,7 +140,8 @@ class QuarterBogieEnv(gym.Env):
     * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299).
     * ``reward_weights``: dict of some of the weights above.
     * ``params``: a ``BogieParams`` (paper Table I by default); ``limits``: a
-      ``SuspensionLimits``.
+      ``SuspensionLimits``. Either may be a dict of some of its fields (as a YAML
+      ``--config`` gives it, or the reset info's ``"params"``), the rest at defaults.
     * ``randomize_params``: False; if True each episode draws the coach mass between
       6.8 t (tare) and 9.2 t (laden) and +-10 % on every stiffness and damping, from
       ``self.np_random``; the values are in the reset info under ``"params"``. The RK4
