@@ -480,10 +480,29 @@ def plot_profiles(result: Evaluation, out: Path) -> list[Path]:
     return paths
 
 
+def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
+    """The QuarterBogie-v0 arguments of the controllers' envs: those all share, then
+    those that differ, with the controllers of each value."""
+    keys = list(dict.fromkeys(k for kw in env_kwargs.values() for k in kw))
+    shared, differing = [], []
+    for key in keys:
+        values: dict[str, list[str]] = {}
+        for name, kw in env_kwargs.items():
+            values.setdefault(repr(kw.get(key, "default")), []).append(name)
+        if len(values) == 1:
+            shared.append(f"{key}={next(iter(values))}")
+        else:
+            per = "; ".join(f"{v} for {', '.join(names)}" for v, names in values.items())
+            differing.append(f"{key}: {per}")
+    return ", ".join(shared + differing) + " (QuarterBogie-v0 arguments; the rest at defaults)"
+
+
 def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) -> str:
     table = {(r["controller"], r["scenario"], r["metric"]): r for r in rows}
     lines = [f"# Evaluation: {result.placement} placement", ""]
     lines += [f"- **{s.name}**: {s.description}" for s in result.scenarios]
+    if result.env_kwargs:
+        lines.append(f"- **env**: {_env_summary(result.env_kwargs)}")
     lines += ["", *[f"> {note}" for note in result.notes], ""]
     names = list(result.metrics)
     for sc in result.scenarios:

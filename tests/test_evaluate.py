@@ -224,6 +224,9 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     assert {r["controller"] for r in profile_rows} == controllers
     report = (out / "report.md").read_text()
     assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
+    assert "observation: 'sensors' for passive, pid, skyhook, lqg, mpc, ppo; 'full' for lqr" in (
+        report
+    )
     # the relative columns say what metrics.json says (random tracks)
     mean = {
         (r["controller"], r["metric"]): r["mean"] for r in data["rows"] if r["scenario"] == "random"
@@ -305,6 +308,8 @@ def test_a_model_alone_gives_placement_and_env(tiny_run, tmp_path, monkeypatch, 
     assert meta["env"]["passive"]["episode_seconds"] == 1.0
     assert (meta["seed_offset"], meta["episodes_per_scenario"]) == (0, 1)
     assert any("PPO itself not evaluated" in note for note in meta["notes"])
+    env_line = next(x for x in (out / "report.md").read_text().splitlines() if "**env**" in x)
+    assert "placement='secondary'" in env_line and "episode_seconds=1.0" in env_line
     for argv, message in (
         ([], "give --placement"),
         (["--model", str(tmp_path / "nowhere")], "does not exist"),
