@@ -24,7 +24,7 @@ from agents.ppo import atomic_path, write_text_atomic
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
 from rail_env.envs.core import EnvConfig
-from rail_env.metrics import mean_ci95, settling_time
+from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import ProfileTrack
 
@@ -204,6 +204,15 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
     return out
 
 
+# Paired comparisons of the report and metrics.json: (name, reference, metric, as a
+# reduction 1 - ratio?). The return's ratio is that of the costs (both negative).
+COMPARISONS = (
+    ("a_w_vs_passive", "passive", "weighted_rms_accel", True),
+    ("a_w_vs_pid", "pid", "weighted_rms_accel", True),
+    ("cost_over_lqg", "lqg", "return", False),
+)
+
+
 @dataclass
 class Evaluation:
     """Results: ``episodes[controller][scenario]`` and ``metrics[controller][scenario][metric]``."""
@@ -216,6 +225,34 @@ class Evaluation:
     env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)  # per controller
     seed_offset: int = 0
     episodes_per_scenario: int = 0
+
+    def paired_ratio(
+        self, controller: str, reference: str, scenario: str, metric: str
+    ) -> tuple[float, float, int]:
+        """``controller``'s mean ``metric`` over ``reference``'s on the same episodes of
+        ``scenario``, with its paired 95 % interval (:func:`rail_env.metrics.ratio_ci95`);
+        NaN if either did not run. For the return, the ratio of the costs (minus it)."""
+        runs = self.metrics.get(controller, {}).get(scenario)
+        refs = self.metrics.get(reference, {}).get(scenario)
+        if runs is None or refs is None:
+            return math.nan, math.nan, 0
+        return ratio_ci95(runs[metric], refs[metric])
+
+    def comparisons(self) -> dict[str, dict[str, dict[str, list[float] | None]]]:
+        """Per scenario and controller: a_w's reduction against the passive bogie and the
+        PID, and the episode cost over LQG's, each ``[value, ci95]`` (paired)."""
+        out: dict[str, dict[str, dict[str, list[float] | None]]] = {}
+        for sc in self.scenarios:
+            out[sc.name] = {}
+            for name in self.metrics:
+                entry: dict[str, list[float] | None] = {}
+                for key, ref, metric, reduction in COMPARISONS:
+                    ratio, half, _ = self.paired_ratio(name, ref, sc.name, metric)
+                    value = 1.0 - ratio if reduction else ratio
+                    ok = math.isfinite(value)
+                    entry[key] = [value, half] if ok else None
+                out[sc.name][name] = entry
+        return out
 
     def rows(self) -> list[dict[str, Any]]:
         """Long form: one row per controller, scenario and metric."""
@@ -294,6 +331,8 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
         "seed_offset": result.seed_offset,  # into the held-out seeds (eval_seeds)
         "episodes_per_scenario": result.episodes_per_scenario,
         "env": result.env_kwargs,  # each controller's QuarterBogie-v0 arguments
+        # [value, paired ci95] per scenario and controller, as the report's last columns
+        "comparisons": result.comparisons(),
         "units": UNITS
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
@@ -499,6 +538,7 @@ def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
 
 def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) -> str:
     table = {(r["controller"], r["scenario"], r["metric"]): r for r in rows}
+    comparisons = result.comparisons()
     lines = [f"# Evaluation: {result.placement} placement", ""]
     lines += [f"- **{s.name}**: {s.description}" for s in result.scenarios]
     if result.env_kwargs:
@@ -515,9 +555,7 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
             "cost / LQG",
         ]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        base = table.get(("passive", sc.name, "weighted_rms_accel"))
-        pid = table.get(("pid", sc.name, "weighted_rms_accel"))
-        lqg = table.get(("lqg", sc.name, "return"))
+        compared = comparisons[sc.name]
         for name in names:
             cells = [name]
             for metric in METRICS:
@@ -529,19 +567,17 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
                     cells.append(f"{k * r['mean']:.4g} ± {k * r['ci95']:.2g}")
                 else:
                     cells.append(f"{k * r['mean']:.4g}")
-            if base is not None and base["mean"] > 0:
-                gain = 100.0 * (
-                    1.0 - table[(name, sc.name, "weighted_rms_accel")]["mean"] / base["mean"]
-                )
-                cells.append(f"{gain:+.1f} %")
-            else:
-                cells.append("–")
-            aw = table[(name, sc.name, "weighted_rms_accel")]["mean"]
-            # (a step after the episode's end leaves the PID's a_w at 0: no ratio)
-            with_pid = pid and pid["mean"] > 0
-            cells.append(f"{100.0 * (1.0 - aw / pid['mean']):+.1f} %" if with_pid else "–")
-            cost = -table[(name, sc.name, "return")]["mean"]
-            cells.append(f"{cost / -lqg['mean']:.2f}" if lqg and lqg["mean"] < 0 else "–")
+            # (a step after the episode's end leaves a reference's a_w at 0: no ratio)
+            for key, reference, _, reduction in COMPARISONS:
+                value = compared[name][key]
+                if value is None:
+                    cells.append("–")
+                    continue
+                k, fmt, unit = (100.0, "+.1f", " %") if reduction else (1.0, ".2f", "")
+                cell = f"{k * value[0]:{fmt}}{unit}"
+                if name != reference and table[(name, sc.name, "return")]["n"] > 1:
+                    cell += f" ± {k * value[1]:.2g}"
+                cells.append(cell)
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     lines += [
@@ -549,7 +585,10 @@ def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) 
         'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration;',
         '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
         "near-optimal linear controller for the reward (`agents.lqg`); MPC is LQG with",
-        "the force limit in its optimisation (`agents.mpc`).",
+        "the force limit in its optimisation (`agents.mpc`). The intervals of these three",
+        "columns are paired: every controller runs the same tracks, so they are those of",
+        "the ratio of means over the same episodes (delta method), narrower than the two",
+        "means' own intervals would suggest.",
         "",
     ]
     lines += [f"![{p.stem}]({p.name})" for p in figures]

@@ -53,3 +53,36 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float, int]:
         return float(v[0]), 0.0, 1
     half = float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / math.sqrt(n))
     return float(v.mean()), half, n
+
+
+def ratio_ci95(values: ArrayLike, references: ArrayLike) -> tuple[float, float, int]:
+    """Ratio of the means of paired samples, the half-width of its 95 % interval, count.
+
+    ``values[i]`` and ``references[i]`` are measured on the same episode (the same
+    track), so the interval is paired: the delta method's linearisation of the ratio
+    estimator, ``R = mean(x) / mean(y)`` with standard error
+    ``std(x - R y) / (sqrt(n) mean(y))``, and Student's t with n - 1 degrees of freedom.
+    Pairs with a non-finite member are left out; the half-width is 0 for one pair.
+
+    Examples
+    --------
+    >>> from rail_env.metrics import ratio_ci95
+    >>> ratio, half, n = ratio_ci95([0.8, 1.7, 2.3], [1.0, 2.0, 3.0])
+    >>> round(ratio, 4), round(half, 4), n  # about 20 % less on every episode
+    (0.8, 0.1242, 3)
+    """
+    x = np.asarray(values, dtype=float)
+    y = np.asarray(references, dtype=float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"values and references must be 1-D and paired, got {x.shape}, {y.shape}")
+    keep = np.isfinite(x) & np.isfinite(y)
+    x, y = x[keep], y[keep]
+    n = int(x.size)
+    if n == 0 or y.mean() == 0:
+        return math.nan, math.nan, n
+    ratio = float(x.mean() / y.mean())
+    if n == 1:
+        return ratio, 0.0, 1
+    residual = x - ratio * y
+    se = residual.std(ddof=1) / (math.sqrt(n) * abs(y.mean()))
+    return ratio, float(stats.t.ppf(0.975, n - 1) * se), n

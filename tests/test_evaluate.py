@@ -14,7 +14,7 @@ from agents.base import make_controller, observation_for
 from agents.evaluation import METRICS
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
-from rail_env.metrics import mean_ci95, settling_time
+from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
 from rail_env.params import SuspensionLimits
 from rail_env.scenarios import eval_seeds
 
@@ -38,6 +38,27 @@ def test_settling_time_of_a_decaying_oscillation():
     assert bound - 1.0 / np.sqrt(1 - zeta**2) < ts <= bound
     assert np.all(np.abs(x[t >= ts] - 1) <= 0.02)
     assert np.isnan(settling_time(t, np.sin(t), 1.0))
+
+
+def test_paired_ratio_interval_covers_the_true_ratio_95_percent_of_the_time():
+    """The definition of a 95 % interval, by simulation: paired episodes where the policy
+    is 20 % better in expectation, with track-to-track spread as large as evaluate.py's
+    (8 episodes, 30 % in a_w) and 10 % policy noise on each."""
+    rng = np.random.default_rng(7)
+    hits = 0
+    for _ in range(2000):
+        reference = rng.lognormal(np.log(0.1), 0.3, 8)
+        value = 0.8 * reference * np.exp(0.1 * rng.standard_normal(8) - 0.005)  # E = 0.8 ref
+        ratio, half, n = ratio_ci95(value, reference)
+        hits += abs(ratio - 0.8) <= half
+    assert n == 8 and 0.93 <= hits / 2000 <= 0.965
+    # pairing: an offset shared by both members of a pair does not widen the interval
+    y = np.array([1.0, 5.0, 2.0, 9.0])
+    assert ratio_ci95(0.5 * y, y)[1] == pytest.approx(0.0, abs=1e-12)
+    assert mean_ci95(0.5 * y)[1] > 1.0
+    assert ratio_ci95([1.0, np.nan, 2.0], [2.0, 1.0, 4.0])[::2] == (0.5, 2)
+    with pytest.raises(ValueError, match="paired"):
+        ratio_ci95([1.0, 2.0], [1.0])
 
 
 def test_vdv_of_a_constant():
@@ -238,17 +259,23 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
         if line.startswith("| ") and "controller" not in line
     }
     assert cells["pid"][1] == "+0.0 %" and cells["lqg"][2] == "1.00"
+    # ratios of the means; their paired intervals as metrics.json gives them
+    compared = data["meta"]["comparisons"]["random"]["ppo"]
     ratio = mean[("ppo", "return")] / mean[("lqg", "return")]
-    assert cells["ppo"][2] == f"{ratio:.2f}"
+    assert compared["cost_over_lqg"][0] == pytest.approx(ratio, rel=1e-12)
+    assert cells["ppo"][2] == f"{ratio:.2f} ± {compared['cost_over_lqg'][1]:.2g}"
     gain = 100 * (1 - mean[("ppo", "weighted_rms_accel")] / mean[("pid", "weighted_rms_accel")])
-    assert cells["ppo"][1] == f"{gain:+.1f} %"
+    assert 100 * compared["a_w_vs_pid"][0] == pytest.approx(gain, rel=1e-12)
+    half = 100 * compared["a_w_vs_pid"][1]
+    assert half > 0 and cells["ppo"][1] == f"{gain:+.1f} % ± {half:.2g}"
+    assert data["meta"]["comparisons"]["step"]["ppo"]["a_w_vs_pid"][1] == 0.0  # one episode
     # the last line printed says the same in words
     last = capsys.readouterr().out.strip().splitlines()[-1]
     side = "below" if gain >= 0 else "above"
     assert last == (
         f"held-out random tracks: PPO a_w {mean[('ppo', 'weighted_rms_accel')]:.4f} m/s², "
-        f"{abs(gain):.1f} % {side} the tuned PID's {mean[('pid', 'weighted_rms_accel')]:.4f} "
-        f"(LQG {mean[('lqg', 'weighted_rms_accel')]:.4f})"
+        f"{abs(gain):.1f} % (± {half:.1f}, paired 95 %) {side} the tuned PID's "
+        f"{mean[('pid', 'weighted_rms_accel')]:.4f} (LQG {mean[('lqg', 'weighted_rms_accel')]:.4f})"
     )
 
 
