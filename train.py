@@ -49,6 +49,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
+from rail_env.tracks import ProfileTrack
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
@@ -189,7 +190,9 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
-    EnvConfig.from_kwargs(**copy.deepcopy(env))  # validate now, with the env's own messages
+    checked = EnvConfig.from_kwargs(**copy.deepcopy(env))  # now, with the env's own messages
+    if checked.track.endswith(".csv"):  # a malformed profile, before any run folder exists
+        ProfileTrack.from_csv(checked.track, checked.track_options.speed)
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
     hp.pop("n_timesteps", None)
     n_envs = args.n_envs or int(hp.pop("n_envs", 16))
@@ -587,6 +590,16 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     import torch
+
+    if args.device is not None:
+        try:
+            torch.device(args.device)
+        except RuntimeError:
+            print(
+                f"train.py: error: unknown --device {args.device!r}; e.g. cpu, cuda, cuda:1",
+                file=sys.stderr,
+            )
+            raise SystemExit(2) from None
 
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     if args.resume is not None:

@@ -147,17 +147,23 @@ def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
     path = tmp_path / "short.csv"
     x = np.arange(0, 100.5, 0.5)  # 100 m: 5 s at 20 m/s, half the default 10-s episode
     path.write_text("distance,level\n" + "\n".join(f"{a},{0.003 * np.sin(a / 7)}" for a in x))
-    env = make(track=str(path), speed=20.0)
     with pytest.warns(UserWarning, match=r"covers 5.00 s at 20 m/s, less than episode_seconds=10"):
-        env.reset(seed=0)
+        env = make(track=str(path), speed=20.0)  # read, and checked, when the env is made
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        env.reset(seed=0)
         env.reset(seed=1)  # once per env and profile, not at every episode
         make(track=str(path), speed=20.0, episode_seconds=5.0).reset(seed=0)
-    envs = gym.make_vec("QuarterBogie-v0", num_envs=3, track=str(path), speed=20.0)
     with pytest.warns(UserWarning, match="holds its last value") as caught:
+        envs = gym.make_vec("QuarterBogie-v0", num_envs=3, track=str(path), speed=20.0)
         envs.reset(seed=0)
     assert len(caught) == 1
+    with pytest.warns(UserWarning, match="covers 2.50 s at 40 m/s"):  # another speed, at reset
+        env.reset(seed=2, options={"speed": 40.0})
+    malformed = tmp_path / "malformed.csv"
+    malformed.write_text("distance,level\n0,0\n1,abc\n")
+    with pytest.raises(ValueError, match=r"malformed.csv:3: expected numbers"):
+        make(track=str(malformed))  # at make, not at the first reset
 
 
 def test_info_and_reward():

@@ -310,6 +310,19 @@ def test_cli_help_and_bad_arguments():
     assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
 
 
+def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path):
+    malformed = tmp_path / "section.csv"
+    malformed.write_text("distance,level\n0,0\n1,abc\n")
+    out = tmp_path / "run"
+    for args, message in (
+        (["--track", str(malformed)], "section.csv:3: expected numbers"),
+        (["--device", "gpu"], "unknown --device 'gpu'"),
+    ):
+        res = run_cli("--placement", "secondary", "--out", str(out), *args)
+        assert res.returncode == 2 and message in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr and not out.exists()
+
+
 def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
     assert hp["n_envs"] == 32 and hp["n_timesteps"] == 2000000

@@ -408,7 +408,9 @@ class BogieBatch:
         self._episode_terms = np.zeros((num_envs, len(TERMS)))  # sums since the reset
         self._reward = np.zeros(num_envs)
         self.weights = config.reward_weights.as_array()
-        self._profile_cache: dict[str, Any] = {}
+        self._profile_cache: dict[str, tuple[ProfileTrack, dict[str, object]]] = {}
+        if config.track.endswith(".csv"):  # a malformed file fails here, not at the reset
+            self._profile(config.track, config.track_options)
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
         # Where things sit in a fast-map result row [z', w', y, stroke ratios, outputs].
@@ -507,14 +509,10 @@ class BogieBatch:
             )[0]
             if self._fast is not None:
                 self._fast[i] = self._fast_map(self.integrators[i].sample_map, self.outputs[i])
-        duration = self.config.episode_seconds + self.config.dt
         if kind.endswith(".csv"):
-            key = f"{kind}@{track_options.speed}"
-            if key not in self._profile_cache:
-                self._profile_cache[key] = make_track(kind, track_options, rng, duration)
-                self._warn_if_short(self._profile_cache[key][0], kind, track_options.speed)
-            track, scenario = self._profile_cache[key]
+            track, scenario = self._profile(kind, track_options)
         else:
+            duration = self.config.episode_seconds + self.config.dt
             track, scenario = make_track(kind, track_options, rng, duration)
         self.tracks[i], self.scenarios[i] = track, scenario
         kind, self._track_params[i], self._profiles[i] = sampling_code(track)
@@ -547,6 +545,18 @@ class BogieBatch:
             "scenario": dict(scenario),
             **self.step_info(i),
         }
+
+    def _profile(self, path: str, options: TrackOptions) -> tuple[ProfileTrack, dict[str, object]]:
+        """A measured profile's track and description, read once per path and speed."""
+        key = f"{path}@{options.speed}"
+        if key not in self._profile_cache:
+            duration = self.config.episode_seconds + self.config.dt
+            rng = np.random.default_rng(0)  # unused: a profile draws nothing
+            track, scenario = make_track(path, options, rng, duration)
+            assert isinstance(track, ProfileTrack)
+            self._profile_cache[key] = track, scenario
+            self._warn_if_short(track, path, options.speed)
+        return self._profile_cache[key]
 
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
         """A measured section shorter than an episode: the rest of it is level track."""
