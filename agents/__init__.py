@@ -8,7 +8,9 @@
   the track: the optimum of the reward's quadratic part for the linear model;
 * :class:`MPCController` – LQG's filter and cost with the force limit as a constraint;
 * :class:`PreviewMPCController` – MPC whose prediction follows the env's preview of the
-  track ahead (envs with ``preview_seconds`` > 0).
+  track ahead (envs with ``preview_seconds`` > 0);
+* :class:`PPOAgent` – a trained PPO run (``PPOAgent.load(run_dir)``), its normalisation
+  and env included.
 
 ``make_controller(name, env)`` builds one by name with its tuned gains
 (``agents/gains/*.json``, written by ``python -m agents.tune``).
@@ -26,6 +28,7 @@ from agents.lqr import LQRController
 from agents.mpc import MPCController, PreviewMPCController
 from agents.passive import PassiveController
 from agents.pid import PIDController
+from agents.ppo import PPOAgent
 from agents.skyhook import SkyhookController
 
 __all__ = [
@@ -36,6 +39,7 @@ __all__ = [
     "LQRController",
     "MPCController",
     "PIDController",
+    "PPOAgent",
     "PassiveController",
     "PreviewMPCController",
     "SkyhookController",
