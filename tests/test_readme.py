@@ -11,7 +11,9 @@ def test_readme_library_example_runs(capsys):
     assert blocks, "README has no python example"
     for code in blocks:
         exec(compile(code, str(README), "exec"), {})
-    assert "weighted RMS coach acceleration" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "weighted RMS coach acceleration" in out
+    assert "pid: a_w" in out and "lqg: a_w" in out  # the controllers example
 
 
 def test_demo_reproduces_paper_step(capsys):
