@@ -11,6 +11,9 @@ Prints, in one run (medians over repeats; these machines are noisy):
   steps, whose crossing control step takes the split-sub-step path) and on ``random``
   ones (what PPO trains on);
 * the same for the hydraulic actuator (nonlinear: the compiled RK4 step);
+* the ideal batch at N = 64, 1024 and 4096 over whole 10-s episodes, the resets of
+  all the envs included (the single env's rate includes its resets too); the lines
+  above time steps within an episode;
 * the SB3 ``VecEnv`` face at N = 16, ``train.py``'s default, and 4096, on random
   tracks, with its full per-env info dicts and with ``step_infos=False`` (what
   ``train.py`` steps);
@@ -85,6 +88,23 @@ def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: object) -
     return n / seconds_per_call(lambda: envs.step(actions), calls, repeats)
 
 
+def episode_rate(n: int, repeats: int, track: str) -> float:
+    """Env-steps/s over whole episodes, the resets included: each of the ``n`` envs runs
+    a full episode, and the next step call (Gymnasium's next-step autoreset) starts the
+    next one. The single env's rate in :func:`single_env_rate` includes its resets too."""
+    envs = QuarterBogieVectorEnv(num_envs=n, track=track)
+    envs.reset(seed=0)
+    actions = np.zeros((n, envs.single_action_space.shape[0]))
+    steps = envs.sim.config.max_steps
+
+    def episode() -> None:
+        for _ in range(steps + 1):  # the last call only resets
+            envs.step(actions)
+
+    episode()
+    return n * steps / seconds_per_call(episode, 1, repeats)
+
+
 def sb3_rate(n: int, repeats: int, step_infos: bool = True) -> float:
     """The SB3 face (through SB3's ``VecEnv.step``), random tracks; ``step_infos=False``
     is what train.py steps."""
@@ -132,6 +152,13 @@ def main() -> None:
         print(
             f"  {n:>6} {ideal:>14,.0f} {ideal / single:>9.1f}x {rand:>14,.0f}"
             f" {rand / single_random:>9.1f}x {hyd:>12,.0f} {hyd / single_hyd:>9.1f}x"
+        )
+    for n in (64, 1024, 4096):
+        mixed = episode_rate(n, max(1, repeats // 2), "mixed")
+        rand = episode_rate(n, max(1, repeats // 2), "random")
+        print(
+            f"  {n:>6} {mixed:>14,.0f} {mixed / single:>9.1f}x {rand:>14,.0f}"
+            f" {rand / single_random:>9.1f}x   (whole 10-s episodes, resets included)"
         )
     for n in (16, 4096):  # 16: train.py's default n_envs
         for step_infos, what in ((True, "full per-env infos"), (False, "step_infos=False")):

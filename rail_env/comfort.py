@@ -271,6 +271,7 @@ def sos_state_space(sos: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray
     return a_ss, b_ss, c_ss, d_ss
 
 
+@cache  # a pure function of two scalars, 1 ms a call; each env with drawn parameters asks
 def streaming_gain_error(weighting: str, fs: float) -> float:
     """Largest relative gain error of :class:`WeightingFilter` at ``fs`` over 0.5-31.5 Hz."""
     sos = _discrete_sos(weighting, fs)

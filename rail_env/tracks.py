@@ -314,11 +314,11 @@ class ProfileTrack:
             raise ValueError("a profile needs at least 2 points")
         if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.levels))):
             raise ValueError("profile distance and level must be finite")
-        if np.any(np.diff(self.distance) <= 0):
-            raise ValueError("profile distance must be strictly increasing")
-        # Uniform grid: index arithmetic instead of a search.
         steps = np.diff(self.distance)
-        self._uniform = bool(np.allclose(steps, steps[0], rtol=1e-9, atol=0.0))
+        if steps.min() <= 0:
+            raise ValueError("profile distance must be strictly increasing")
+        # Uniform grid (to 1e-9 relative): index arithmetic instead of a search.
+        self._uniform = bool(steps.max() - steps.min() <= 1e-9 * steps[0])
 
     @property
     def length(self) -> float:

@@ -170,6 +170,14 @@ class EnvConfig:
         return np.arange(1, points + 1) * (self.preview_seconds / points)
 
 
+_PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
+
+
+def params_dict(params: BogieParams) -> dict[str, float]:
+    """``dataclasses.asdict(params)``, a tenth of its cost (a 4096-env reset needs 4096)."""
+    return {name: getattr(params, name) for name in _PARAM_NAMES}
+
+
 def _filter_state_scales(integ: RK4Integrator) -> NDArray[np.float64]:
     """RMS of each weighting-filter state for a 1 m/s² RMS input flat over 0.5-20 Hz."""
     a, b, _, _ = integ.filter_matrices
@@ -488,8 +496,8 @@ class BogieBatch:
     # -- reset ------------------------------------------------------------------
     def reset_env(
         self, i: int, rng: np.random.Generator, options: dict[str, Any] | None = None
-    ) -> dict[str, Any]:
-        """Start a new episode in env ``i``; returns the reset info."""
+    ) -> None:
+        """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
         options = dict(options or {})
         valid = ["track", *(f.name for f in dataclasses.fields(TrackOptions))]
         unknown = sorted(str(key) for key in set(options) - set(valid))
@@ -540,9 +548,13 @@ class BogieBatch:
         self.terms[i] = 0.0
         self._episode_terms[i] = 0.0
         self._reward[i] = 0.0
+
+    def reset_info(self, i: int) -> dict[str, Any]:
+        """The info of env ``i`` at its episode's start: ``params`` (its bogie, a dict),
+        ``scenario`` (its track) and the step info of the start."""
         return {
-            "params": dataclasses.asdict(self.env_params[i]),
-            "scenario": dict(scenario),
+            "params": params_dict(self.env_params[i]),
+            "scenario": dict(self.scenarios[i]),
             **self.step_info(i),
         }
 

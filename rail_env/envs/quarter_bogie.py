@@ -203,8 +203,8 @@ class QuarterBogieEnv(gym.Env):
         """Start an episode. ``options`` may pick the scenario: ``{"track": "step",
         "step_amplitude": 1.0, ...}`` (any track argument of the constructor)."""
         super().reset(seed=seed)
-        info = self.sim.reset_env(0, self.np_random, options)
-        return self.sim.observe()[0], info
+        self.sim.reset_env(0, self.np_random, options)
+        return self.sim.observe()[0], self.sim.reset_info(0)
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         obs, reward, truncated, info = self.sim.step_single(

@@ -16,7 +16,6 @@ Env ``i`` seeded with ``seed + i`` follows the same trajectory as a
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -29,7 +28,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig
+from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig, params_dict
 from rail_env.reward import TERMS
 
 
@@ -73,12 +72,10 @@ class _Batched:
         )
         self.observation_layout = self.sim.observation_layout
 
-    def _reset_env(
-        self, i: int, seed: int | None, options: dict[str, Any] | None
-    ) -> dict[str, Any]:
+    def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
         if seed is not None or self.rngs[i] is None:
             self.rngs[i], _ = seeding.np_random(seed)
-        return self.sim.reset_env(i, self.rngs[i], options)
+        self.sim.reset_env(i, self.rngs[i], options)
 
     def _render_frames(self) -> list[NDArray[np.uint8]]:
         from rail_env.envs.render import draw_bogie
@@ -180,7 +177,7 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
         have just started an episode (Gymnasium's layout: arrays and ``_`` masks)."""
         for i in rows:
             start = {
-                "params": dataclasses.asdict(self.sim.env_params[i]),
+                "params": params_dict(self.sim.env_params[i]),
                 "scenario": dict(self.sim.scenarios[i]),
             }
             infos = self._add_info(infos, start, int(i))
@@ -253,8 +250,8 @@ class _EnvView:
         return self._owner.action_space
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
-        info = self._owner._reset_env(self._i, seed, options)
-        return self._owner.sim.observe()[self._i], info
+        self._owner._reset_env(self._i, seed, options)
+        return self._owner.sim.observe()[self._i], self._owner.sim.reset_info(self._i)
 
     def render(self) -> NDArray[np.uint8] | None:
         return self._owner.get_images()[self._i]
@@ -303,7 +300,8 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
 
     def reset(self) -> NDArray[np.float32]:
         for i in range(self.num_envs):
-            self.reset_infos[i] = self._reset_env(i, self._seeds[i], self._options[i] or None)
+            self._reset_env(i, self._seeds[i], self._options[i] or None)
+            self.reset_infos[i] = self.sim.reset_info(i)
         self._reset_seeds()
         self._reset_options()
         return self.sim.observe()
@@ -326,7 +324,8 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
             infos[i]["TimeLimit.truncated"] = True  # never terminated: always a time limit
             infos[i]["episode_scenario"] = dict(self.sim.scenarios[i])
             infos[i].update(self.sim.episode_summary(i))
-            self.reset_infos[i] = self._reset_env(i, None, None)
+            self._reset_env(i, None, None)
+            self.reset_infos[i] = self.sim.reset_info(i)
         if np.any(dones):
             obs = self.sim.observe()
         return obs, rewards, dones, infos
