@@ -24,7 +24,7 @@ from agents.ppo import atomic_path, write_text_atomic
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
 from rail_env.envs.core import EnvConfig
-from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
+from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import ProfileTrack
 
@@ -350,6 +350,7 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
     figures = [
         *plot_step_responses(result, out),
         plot_psd(result, out),
+        plot_transmissibility(result, out),
         plot_bars(result, out),
         plot_forces(result, out),
         *plot_profiles(result, out),
@@ -439,6 +440,24 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{result.placement}: random tracks")
     return _save(fig, out / "accel_psd.png")
+
+
+def plot_transmissibility(result: Evaluation, out: Path) -> Path:
+    """|coach displacement / track level| on the random tracks, estimated from the
+    episodes (:func:`rail_env.metrics.transmissibility`), each controller's."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for name, by_scenario in result.episodes.items():
+        ep = by_scenario["random"]
+        f, h, _ = transmissibility(ep.track, ep.state[:, :, 0], 1.0 / ep.dt)
+        band = (f >= 0.3) & (f <= 20.0)
+        ax.loglog(f[band], np.abs(h[band]), label=name, lw=1)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("|coach displacement / track level|")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{result.placement}: transmissibility, random tracks (H1, 0.2 Hz bins)")
+    return _save(fig, out / "transmissibility.png")
 
 
 def plot_bars(result: Evaluation, out: Path) -> Path:

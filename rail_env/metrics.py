@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 
 
@@ -86,3 +86,52 @@ def ratio_ci95(values: ArrayLike, references: ArrayLike) -> tuple[float, float, 
     residual = x - ratio * y
     se = residual.std(ddof=1) / (math.sqrt(n) * abs(y.mean()))
     return ratio, float(stats.t.ppf(0.975, n - 1) * se), n
+
+
+def transmissibility(
+    inputs: ArrayLike, outputs: ArrayLike, fs: float, nperseg: int = 512
+) -> tuple[NDArray[np.float64], NDArray[np.complex128], NDArray[np.float64]]:
+    """H1 estimate of the frequency response from ``inputs`` to ``outputs``, over records.
+
+    ``inputs`` and ``outputs`` are ``(samples, records)`` (or 1-D, one record), sampled
+    at ``fs`` Hz: for the coach's displacement transmissibility, the track level and
+    the coach displacement of each episode. The cross- and auto-spectra (Welch, Hann
+    windows of ``nperseg`` samples, linear trends removed) are summed over the records
+    before dividing, ``H1 = sum Pxy / sum Pxx``, which is unbiased by noise on the
+    output; the coherence says where the estimate holds (1 for a noiseless linear
+    system).
+
+    Returns
+    -------
+    f, h, coherence : ndarray
+        Frequencies (Hz), the complex response, and the magnitude-squared coherence.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.metrics import transmissibility
+    >>> x = np.random.default_rng(0).normal(size=4096)
+    >>> f, h, coh = transmissibility(x, 0.5 * x, fs=100.0)
+    >>> bool(np.allclose(np.abs(h), 0.5)), bool(np.allclose(coh, 1.0))
+    (True, True)
+    """
+    from scipy import signal
+
+    x = np.asarray(inputs, dtype=float)
+    y = np.asarray(outputs, dtype=float)
+    if x.shape != y.shape or x.ndim not in (1, 2):
+        raise ValueError(
+            f"inputs and outputs must be paired 1-D or 2-D records, got {x.shape}, {y.shape}"
+        )
+    if x.ndim == 1:
+        x, y = x[:, None], y[:, None]
+    n = min(nperseg, x.shape[0])
+    kw = {"fs": fs, "nperseg": n, "detrend": "linear", "axis": 0}
+    f, pxy = signal.csd(x, y, **kw)
+    _, pxx = signal.welch(x, **kw)
+    _, pyy = signal.welch(y, **kw)
+    sxy, sxx, syy = pxy.sum(axis=1), pxx.sum(axis=1), pyy.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = sxy / sxx
+        coherence = np.abs(sxy) ** 2 / (sxx * syy)
+    return f, h, coherence

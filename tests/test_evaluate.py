@@ -61,6 +61,31 @@ def test_paired_ratio_interval_covers_the_true_ratio_95_percent_of_the_time():
         ratio_ci95([1.0, 2.0], [1.0])
 
 
+def test_passive_transmissibility_from_random_tracks_is_that_of_equations_1_to_3():
+    """The estimator of evaluate.py's transmissibility figure, on the passive bogie over
+    random tracks, against the exact frequency response of the reference A matrix: within
+    5 % and 0.05 rad over 0.5-10 Hz (the coach mode at 3.2 Hz included)."""
+    import gymnasium as gym
+    from conftest import reference_matrices
+
+    from agents.rollout import run_episodes
+    from rail_env.metrics import transmissibility
+    from rail_env.scenarios import train_seeds
+
+    kw = {"placement": "secondary", "track": "random", "episode_seconds": 40.0}
+    policy = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
+    ep = run_episodes(policy, kw, train_seeds(8, 5000))
+    f, h, coherence = transmissibility(ep.track, ep.state[:, :, 0], 1.0 / ep.dt, nperseg=1024)
+    a, b = reference_matrices()
+    band = (f >= 0.5) & (f <= 10.0)
+    exact = np.array([np.linalg.solve(2j * np.pi * fk * np.eye(6) - a, b)[0] for fk in f[band]])
+    assert np.max(np.abs(np.abs(h[band]) / np.abs(exact) - 1)) < 0.05
+    assert np.max(np.abs(np.angle(h[band] / exact))) < 0.05
+    assert np.abs(exact).max() > 3.5 and coherence[band].min() > 0.95  # the resonance is in
+    with pytest.raises(ValueError, match="paired"):
+        transmissibility(np.zeros(10), np.zeros(11), fs=100.0)
+
+
 def test_vdv_of_a_constant():
     fs, seconds, c = 50.0, 16.0, 0.3
     assert vdv(np.full(int(seconds * fs), c), fs, weighting=None) == pytest.approx(
@@ -228,6 +253,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
         "step_velocity.png",
         "step_acceleration.png",
         "accel_psd.png",
+        "transmissibility.png",
         "comfort_bars.png",
         "force_history.png",
         "profile_joint_30.png",
