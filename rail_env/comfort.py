@@ -324,7 +324,7 @@ class WeightingFilter:
         self.a, self.b, self.c, self.d = self.state_space()
         self.state = np.zeros((*self.batch_shape, self.a.shape[0]))
 
-    def state_space(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    def state_space(self) -> tuple[NDArray, NDArray, NDArray, float]:
         """Discrete state-space ``x+ = A x + B a, y = C x + D a`` of the filter."""
         return sos_state_space(_discrete_sos(self.weighting, self.fs))
 

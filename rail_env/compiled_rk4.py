@@ -23,6 +23,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from rail_env.actuators import HydraulicActuator
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 
@@ -48,7 +49,7 @@ class NonlinearTerms:
         orifices = [
             (sl.start, sl.start + 1, act.flow_gain_gamma, act.supply_pressure)
             for act, sl in zip(system.actuators, system.actuator_slices, strict=True)
-            if not act.is_linear
+            if isinstance(act, HydraulicActuator)  # the one nonlinear actuator
         ]
         p = system.params
         return cls(
@@ -232,8 +233,8 @@ def run_pieces(
     """One control step of N systems over ``pieces = (lengths, l0, lm, l1)``, each
     ``(N, substeps, pieces per sub-step)``; ``args`` from :func:`system_args`. Returns
     new ``(z, w, y, stroke ratios)``."""
-    z, w, cmd, *pieces = _inputs(z, w, cmd, *pieces)
-    y, ratios = rk4_control_step(z, w, cmd, *pieces, bool(stops), *args)
+    z, w, cmd, lengths, l0, lm, l1 = _inputs(z, w, cmd, *pieces)
+    y, ratios = rk4_control_step(z, w, cmd, lengths, l0, lm, l1, bool(stops), *args)
     return z, w, y, ratios
 
 

@@ -53,7 +53,8 @@ TRACK_SAMPLE_SPACING = 1e-3  # s, longest spacing of the track samples the envs 
 class TrackLike(Protocol):
     """What the integrator needs of a track."""
 
-    breakpoints: tuple[float, ...]
+    @property
+    def breakpoints(self) -> tuple[float, ...]: ...
 
     def level(self, t: NDArray[np.float64], left: bool = False) -> NDArray[np.float64]: ...
 
@@ -137,9 +138,9 @@ class RK4Integrator:
         self.h = h
         self.n_levels = 2 * substeps + 1
         self.stage_offsets = np.arange(self.n_levels) * (h / 2.0)
+        self.filter_matrices: tuple[NDArray, NDArray, NDArray, float]
         if weighting is not None:
-            filt = WeightingFilter(weighting, fs=1.0 / h)
-            self.filter_matrices = filt.state_space()
+            self.filter_matrices = WeightingFilter(weighting, fs=1.0 / h).state_space()
         else:
             self.filter_matrices = (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
         self.weighting = weighting
@@ -248,7 +249,9 @@ class RK4Integrator:
             result.stroke_ratios = np.concatenate(strokes, axis=1)
         return result
 
-    def _regular_pieces(self, levels: NDArray) -> list[list[tuple[float, NDArray, ...]]]:
+    def _regular_pieces(
+        self, levels: NDArray
+    ) -> list[list[tuple[float, NDArray, NDArray, NDArray]]]:
         return [
             [(self.h, levels[:, 2 * j], levels[:, 2 * j + 1], levels[:, 2 * j + 2])]
             for j in range(self.substeps)
@@ -265,6 +268,7 @@ class RK4Integrator:
         # Columns: inputs; rows: [z_next, w_next, y, stroke ratios (start, checks) if stops].
         outputs = [res.state, res.filter_state, res.weighted_accel[:, None]]
         if stops:
+            assert res.stroke_ratios is not None  # recorded: record_strokes=stops
             outputs.append(res.stroke_ratios)
         return np.hstack(outputs).T.copy()
 
@@ -299,6 +303,7 @@ class RK4Integrator:
         if self._map is None:
             # Hydraulics: stage by stage (compiled), without the stops unless a stroke reaches one.
             result = self._run_compiled(z, w, cmd, levels, False)
+            assert result.stroke_ratios is not None  # the compiled step always records them
             checks = result.stroke_ratios
         else:
             out = np.hstack([z, w, levels, cmd]) @ self._map.T
@@ -390,7 +395,7 @@ class RK4Integrator:
             w = self.initial_filter_state(batch)
         start = np.broadcast_to(np.asarray(t0, dtype=float), (batch,))
         shared = not isinstance(track, Sequence)
-        tracks = [track] * batch if shared else list(track)
+        tracks: list[TrackLike] = list(track) if isinstance(track, Sequence) else [track] * batch
         if len(tracks) != batch:
             raise ValueError(f"got {len(tracks)} tracks for {batch} systems")
 
@@ -427,9 +432,10 @@ class RK4Integrator:
         # Without the stops first (cheap); rows that reach a stop are redone with them.
         result = self._run_compiled_pieces(z, w, cmd, pieces, False)
         if stops:
+            assert result.stroke_ratios is not None  # the compiled step always records them
             rows = self.touched_rows(result.stroke_ratios)
             if rows.size:
-                sub = tuple(p[rows] for p in pieces)
+                sub = (pieces[0][rows], pieces[1][rows], pieces[2][rows], pieces[3][rows])
                 redo = self._run_compiled_pieces(z[rows], w[rows], cmd[rows], sub, True)
                 result.state[rows] = redo.state
                 result.filter_state[rows] = redo.filter_state

@@ -160,7 +160,7 @@ class QuarterBogieModel:
     @cached_property
     def eigenvalues(self) -> NDArray[np.complex128]:
         """Eigenvalues of the passive system, 1/s."""
-        return np.linalg.eigvals(self.state_matrix)
+        return np.linalg.eigvals(self.state_matrix).astype(np.complex128)
 
     def accelerations(
         self,

@@ -14,7 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_env.tracks import SPECTRA, BumpTrack, ProfileTrack, RandomTrack, StepTrack, check_spectrum
+from rail_env.tracks import (
+    SPECTRA,
+    BumpTrack,
+    ProfileTrack,
+    RandomTrack,
+    StepTrack,
+    Track,
+    check_spectrum,
+)
 
 TRACK_KINDS: tuple[str, ...] = ("step", "bump", "random", "mixed")
 
@@ -100,7 +108,7 @@ def make_track(
     options: TrackOptions,
     rng: np.random.Generator,
     duration: float,
-) -> tuple[StepTrack | BumpTrack | ProfileTrack, dict[str, object]]:
+) -> tuple[Track, dict[str, object]]:
     """Build the track of one episode; returns the track and a description of it."""
     kind = check_track_kind(kind)
     if kind == "mixed":
@@ -123,6 +131,7 @@ def make_track(
         else:
             spectrum = MIXED_SPECTRA[rng.integers(len(MIXED_SPECTRA))]
             options = replace(options, spectrum=spectrum, speed=speed)
+    track: Track
     if kind == "step":
         track = StepTrack(options.step_amplitude, options.step_time)
         info = {"kind": "step", "amplitude": options.step_amplitude, "step_time": options.step_time}

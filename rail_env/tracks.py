@@ -124,13 +124,13 @@ def velocity_model(
         a = _FRA_A[int(spectrum[3:])]
         w1, w2 = 2 * np.pi * speed * _FRA_OMEGA1, 2 * np.pi * speed * _FRA_OMEGA2
         gain = math.sqrt(8.0 * np.pi**4 * a * _FRA_OMEGA2**2 * speed**3)
-        num, den = [gain, gain * w1], np.polymul([1.0, w_lo], [1.0, w2])
+        num, den = np.array([gain, gain * w1]), np.polymul([1.0, w_lo], [1.0, w2])
     else:
         # G_v(f) = 2 pi Av Wc^2 v^3 w^2 / ((w^2 + wr^2) (w^2 + wc^2)), times a high-pass at w_lo
         av = _GERMAN_AV[spectrum]
         wr, wc = speed * _GERMAN_OMEGA_R, speed * _GERMAN_OMEGA_C
         gain = math.sqrt(np.pi * av * _GERMAN_OMEGA_C**2 * speed**3)
-        num = [gain, 0.0, 0.0]
+        num = np.array([gain, 0.0, 0.0])
         den = np.polymul(np.polymul([1.0, wr], [1.0, wc]), [1.0, w_lo])
     num, den = np.polymul(num, [w_hi]), np.polymul(den, [1.0, w_hi])
     f_mat, g, h, d = signal.tf2ss(num, den)
@@ -200,7 +200,7 @@ def random_profile(
     # irfft of X gives (1/N) sum_k X_k e^{...} with conjugate symmetry: X_k = N a_k/2 e^{i phi}.
     coeffs = 0.5 * n_points * amplitude * np.exp(1j * phase)
     z = np.fft.irfft(coeffs, n_points)
-    x = np.arange(n_points) * dx
+    x = np.arange(n_points, dtype=np.float64) * dx
     return x, z
 
 
@@ -450,6 +450,9 @@ class RandomTrack(ProfileTrack):
         # Start from the level track: the profile is shifted to start at zero.
         super().__init__(x, z - z[0], speed, name=spectrum)
         self.spectrum = spectrum
+
+
+Track = StepTrack | BumpTrack | ProfileTrack  # what an episode runs on (RandomTrack included)
 
 
 # -- many tracks sampled in one compiled call (the envs' refill of track samples) ------

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
 
-from rail_env.actuators import check_actuator
+from rail_env.actuators import HydraulicActuator, check_actuator
 from rail_env.comfort import check_weighting
 from rail_env.compiled_rk4 import (
     finish_fast_rows,
@@ -42,7 +42,7 @@ from rail_env.reward import (
 )
 from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
-from rail_env.tracks import GENERIC, ProfileTrack, sample_tracks, sampling_code
+from rail_env.tracks import GENERIC, ProfileTrack, Track, sample_tracks, sampling_code
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 
@@ -167,7 +167,7 @@ class EnvConfig:
         if self.preview_seconds == 0:
             return np.zeros(0)
         points = self.preview_points or max(1, round(self.preview_seconds / self.dt))
-        return np.arange(1, points + 1) * (self.preview_seconds / points)
+        return np.arange(1, points + 1, dtype=np.float64) * (self.preview_seconds / points)
 
 
 _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
@@ -208,7 +208,7 @@ def _preview_samples(config: EnvConfig) -> tuple[int, NDArray[np.float64]]:
     if ratio >= 1 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) != k:
         stride = round(ratio)
         size = (LEVEL_CHUNK_STEPS - 1) * stride + k
-        return stride, config.dt + spacing * (np.arange(size) + 1.0)
+        return stride, config.dt + spacing * np.arange(1, size + 1, dtype=np.float64)
     steps_end = (np.arange(LEVEL_CHUNK_STEPS)[:, None] + 1) * config.dt
     return k, (steps_end + ahead[None, :]).ravel()
 
@@ -305,7 +305,7 @@ def _output_matrix(
     for act, f_row, f_max in zip(system.actuators, force, force_max, strict=True):
         obs.append((f"{act.across}_force", f_row, f_max))
     for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
-        if act.state_names[:1] == ("spool_position",):
+        if isinstance(act, HydraulicActuator):
             r = row()
             r[sl.start] = 1.0
             obs.append((f"{act.across}_spool", r, act.spool_max))
@@ -466,7 +466,7 @@ class BogieBatch:
 
     @property
     def time(self) -> NDArray[np.float64]:
-        return self.steps * self.config.dt
+        return self.steps.astype(np.float64) * self.config.dt
 
     # -- construction -----------------------------------------------------------
     def _make_system(self, params: BogieParams) -> SuspensionSystem:
@@ -515,16 +515,18 @@ class BogieBatch:
             self.outputs[i] = _output_matrix(
                 self.systems[i], self.integrators[i], self.config, self._filter_scale
             )[0]
-            if self._fast is not None:
-                self._fast[i] = self._fast_map(self.integrators[i].sample_map, self.outputs[i])
+            sample_map = self.integrators[i].sample_map
+            if self._fast is not None and sample_map is not None:
+                self._fast[i] = self._fast_map(sample_map, self.outputs[i])
+        track: Track
         if kind.endswith(".csv"):
             track, scenario = self._profile(kind, track_options)
         else:
             duration = self.config.episode_seconds + self.config.dt
             track, scenario = make_track(kind, track_options, rng, duration)
         self.tracks[i], self.scenarios[i] = track, scenario
-        kind, self._track_params[i], self._profiles[i] = sampling_code(track)
-        self._track_kinds[i] = kind
+        code, self._track_params[i], self._profiles[i] = sampling_code(track)
+        self._track_kinds[i] = code
         self.next_break[i] = min(track.breakpoints, default=np.inf)
         self._next_break_time = float(self.next_break.min())
         # At rest on the track's level just before t = 0 (a step at t = 0 is still a

@@ -17,7 +17,7 @@ Env ``i`` seeded with ``seed + i`` follows the same trajectory as a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -66,16 +66,20 @@ class _Batched:
         self.config = EnvConfig.from_kwargs(**kwargs)
         self.sim = BogieBatch(self.config, num_envs)
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
-        self.single_action_space = spaces.Box(-1.0, 1.0, (self.sim.n_commands,), np.float32)
-        self.single_observation_space = spaces.Box(
+        self.single_action_space: gym.Space = spaces.Box(
+            -1.0, 1.0, (self.sim.n_commands,), np.float32
+        )
+        self.single_observation_space: gym.Space = spaces.Box(
             -OBS_BOUND, OBS_BOUND, (self.sim.observation_size,), np.float32
         )
         self.observation_layout = self.sim.observation_layout
 
     def _reset_env(self, i: int, seed: int | None, options: dict[str, Any] | None) -> None:
-        if seed is not None or self.rngs[i] is None:
-            self.rngs[i], _ = seeding.np_random(seed)
-        self.sim.reset_env(i, self.rngs[i], options)
+        rng = self.rngs[i]
+        if seed is not None or rng is None:
+            rng, _ = seeding.np_random(seed)
+            self.rngs[i] = rng
+        self.sim.reset_env(i, rng, options)
 
     def _render_frames(self) -> list[NDArray[np.uint8]]:
         from rail_env.envs.render import draw_bogie
@@ -109,7 +113,7 @@ class QuarterBogieVectorEnv(_Batched, VectorEnv):
     ((4,), (4, 6))
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    metadata: dict[str, Any] = {  # noqa: RUF012 (as VectorEnv declares it)
         "render_modes": ["rgb_array"],
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
@@ -242,11 +246,11 @@ class _EnvView:
         return None
 
     @property
-    def observation_space(self) -> spaces.Box:
+    def observation_space(self) -> gym.Space:
         return self._owner.observation_space
 
     @property
-    def action_space(self) -> spaces.Box:
+    def action_space(self) -> gym.Space:
         return self._owner.action_space
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
@@ -318,8 +322,8 @@ class QuarterBogieSB3VecEnv(_Batched, VecEnv):
         dones = self.sim.truncated.copy()
         infos = self.sim.step_infos() if self.step_infos else [{} for _ in range(self.num_envs)]
         obs = self.sim.observe()
-        for i in np.nonzero(dones)[0]:
-            i = int(i)
+        for row in np.nonzero(dones)[0]:
+            i = int(row)
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = True  # never terminated: always a time limit
             infos[i]["episode_scenario"] = dict(self.sim.scenarios[i])
