@@ -269,18 +269,19 @@ def step_timer(venv: Any) -> Any:
 def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
     """Model, training env and validation env for a run configuration."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     hp = resolve_schedules(copy.deepcopy(config["hyperparams"]))
     normalize = hp.pop("normalize", None)
-    venv = VecMonitor(
+    monitor = VecMonitor(
         step_timer(make_vec_env(config["env"], config["n_envs"], config["seed"])),
         info_keywords=(COMFORT_KEY,),
     )
-    venv.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
+    monitor.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
+    venv: VecEnv = monitor
     val = config["validation"]
     # wrapped like the training env: EvalCallback syncs VecNormalize through the same chain
-    eval_venv = VecMonitor(
+    eval_venv: VecEnv = VecMonitor(
         step_timer(make_vec_env(config["env"], val["episodes"], val["seed"])),
         info_keywords=(COMFORT_KEY,),
     )
@@ -288,10 +289,11 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
         norm = normalize if isinstance(normalize, dict) else {}
         stats = run_dir / "vecnormalize.pkl"
         if resume and stats.is_file():
-            venv = VecNormalize.load(str(stats), venv)
-            venv.training = True
+            normalized = VecNormalize.load(str(stats), venv)
+            normalized.training = True
         else:
-            venv = VecNormalize(venv, **norm)
+            normalized = VecNormalize(venv, **norm)
+        venv = normalized
         eval_venv = VecNormalize(
             eval_venv,
             training=False,
@@ -374,7 +376,8 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
             return True
 
         def _on_rollout_end(self) -> None:
-            values = [ep[COMFORT_KEY] for ep in self.model.ep_info_buffer if COMFORT_KEY in ep]
+            buffer = self.model.ep_info_buffer or ()
+            values = [ep[COMFORT_KEY] for ep in buffer if COMFORT_KEY in ep]
             if values:
                 self.logger.record("rollout/ep_weighted_rms_accel_mean", float(np.mean(values)))
 
@@ -424,7 +427,8 @@ def save_evaluations(path: Path, **arrays: Any) -> None:
     """evaluations.npz with our keys beside SB3's, written atomically."""
     with atomic_path(path) as tmp:
         with tmp.open("wb") as handle:
-            np.savez(handle, **{k: np.asarray(v) for k, v in arrays.items()})
+            stored: dict[str, Any] = {k: np.asarray(v) for k, v in arrays.items()}
+            np.savez(handle, **stored)
 
 
 class _Interrupt:
@@ -516,7 +520,7 @@ def plot_learning_curve(run_dir: Path) -> None:
         data = np.atleast_1d(data)
         steps = np.cumsum(data["l"])
         ax.plot(steps, data["r"], ".", ms=2, alpha=0.4, label="training episodes (exploring)")
-        if COMFORT_KEY in data.dtype.names:
+        if COMFORT_KEY in (data.dtype.names or ()):
             ax_aw.plot(
                 steps,
                 data[COMFORT_KEY],

@@ -30,8 +30,9 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
     :class:`QuarterBogieSB3VecEnv` and SB3 wrappers around it (``VecNormalize``, ...).
     """
     for candidate in (env, getattr(env, "unwrapped", None)):
-        if hasattr(candidate, "config") and hasattr(candidate, "observation_layout"):
-            return candidate.config, candidate.observation_layout
+        if candidate is not None and hasattr(candidate, "config"):
+            if hasattr(candidate, "observation_layout"):
+                return candidate.config, candidate.observation_layout
     if hasattr(env, "get_attr"):
         try:
             return env.get_attr("config")[0], env.get_attr("observation_layout")[0]
@@ -99,8 +100,8 @@ class Controller:
                 self._reset_rows(mask, new_batch=False)
         width = self._obs_width if self.uses_preview else len(self.layout.names)
         action = np.clip(self._act(batch[:, :width]), -1.0, 1.0)
-        action = action.astype(np.float32)
-        return (action[0] if single else action), state
+        action32: NDArray[np.float32] = action.astype(np.float32)
+        return (action32[0] if single else action32), state
 
     def reset(self) -> None:
         """Forget all memory (the next call starts fresh episodes)."""
@@ -243,7 +244,7 @@ def make_controller(name: str, env: Any, **kwargs: Any) -> Controller:
     from agents.pid import PIDController
     from agents.skyhook import SkyhookController
 
-    classes = {
+    classes: dict[str, type[Controller]] = {
         "passive": PassiveController,
         "pid": PIDController,
         "skyhook": SkyhookController,

@@ -111,7 +111,7 @@ def profile_scenarios(
     ValueError
         For a malformed file (naming its line) or a speed that is not > 0.
     """
-    out = []
+    out: list[Scenario] = []
     for k, (path, speed) in enumerate(profiles):
         track = ProfileTrack.from_csv(path, speed)
         name = f"profile:{Path(path).stem}@{speed:g}"

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Controller, load_gains
+from rail_env.actuators import HydraulicActuator
 from rail_env.envs.core import BogieBatch, EnvConfig, ObservationLayout
 
 
@@ -85,7 +86,7 @@ def _control_step_map(sim: BogieBatch) -> NDArray[np.float64]:
         ]
     )
     for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
-        if act.state_names == ("spool_position", "load_pressure"):
+        if isinstance(act, HydraulicActuator):
             typical[sl] = (act.spool_max, act.supply_pressure)
     eps = 1e-6 * typical
     size = n + nf + nl + m
@@ -213,7 +214,7 @@ def _state_from_obs(sim: BogieBatch) -> NDArray[np.float64]:
     for act, sl in zip(system.actuators, system.actuator_slices, strict=True):
         if act.state_names == ("force",):
             s_obs[sl.start, layout.index(f"{act.across}_force")] = 1.0
-        elif act.state_names == ("spool_position", "load_pressure"):
+        elif isinstance(act, HydraulicActuator):
             s_obs[sl.start, layout.index(f"{act.across}_spool")] = 1.0
             s_obs[sl.start + 1, layout.index(f"{act.across}_force")] = 1.0 / act.area
     for k in range(nf):

@@ -315,7 +315,7 @@ class PPOAgent:
             )
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
-        if self.mean is None:
+        if self.mean is None or self.var is None:
             return np.asarray(obs, dtype=np.float32)
         z = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
         return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)

@@ -106,7 +106,7 @@ class Episodes:
 
     def stop_contact_time(self) -> NDArray[np.float64]:
         """Time in contact with a bump stop (at the control instants) per episode, s."""
-        return self.bump_stop_steps() * self.dt
+        return self.bump_stop_steps().astype(np.float64) * self.dt
 
     def wheel_load_changes(self) -> NDArray[np.float64]:
         """Dynamic wheel load ``dQ / Q_static`` at each step, ``(steps, episodes)``: dQ =

@@ -32,6 +32,7 @@ Run: ``python benchmarks/bench_env.py [--quick]``.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -44,10 +45,10 @@ from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
 
-def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: object) -> float:
+def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> float:
     env = gym.make(env_id, **kwargs)
     env.reset(seed=0)
-    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    action = np.zeros(env.action_space.shape or (), dtype=np.float32)
 
     def step() -> None:
         _, _, term, trunc, _ = env.step(action)
@@ -62,7 +63,7 @@ def naive_scipy_rate(calls: int, repeats: int) -> float:
     system = SuspensionSystem()
     a, b = system.state_matrix, system.track_vector
     track = RandomTrack("fra4", 30.0, 100.0, np.random.default_rng(0))
-    state = {"x": np.zeros(6), "t": 0.0}
+    state: dict[str, Any] = {"x": np.zeros(6), "t": 0.0}
 
     def step() -> None:
         t0 = state["t"]
@@ -78,10 +79,10 @@ def naive_scipy_rate(calls: int, repeats: int) -> float:
     return 1.0 / seconds_per_call(step, calls, repeats)
 
 
-def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: object) -> float:
+def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: Any) -> float:
     envs = QuarterBogieVectorEnv(num_envs=n, track=track, **kwargs)
     envs.reset(seed=0)
-    actions = np.zeros((n, envs.single_action_space.shape[0]))
+    actions = np.zeros((n, envs.sim.n_commands))
     calls = max(3, min(300, 200_000 // n))
     for _ in range(3):
         envs.step(actions)
@@ -94,7 +95,7 @@ def episode_rate(n: int, repeats: int, track: str) -> float:
     next one. The single env's rate in :func:`single_env_rate` includes its resets too."""
     envs = QuarterBogieVectorEnv(num_envs=n, track=track)
     envs.reset(seed=0)
-    actions = np.zeros((n, envs.single_action_space.shape[0]))
+    actions = np.zeros((n, envs.sim.n_commands))
     steps = envs.sim.config.max_steps
 
     def episode() -> None:
@@ -110,7 +111,7 @@ def sb3_rate(n: int, repeats: int, step_infos: bool = True) -> float:
     is what train.py steps."""
     venv = QuarterBogieSB3VecEnv(num_envs=n, seed=0, track="random", step_infos=step_infos)
     venv.reset()
-    actions = np.zeros((n, venv.action_space.shape[0]), dtype=np.float32)
+    actions = np.zeros((n, venv.sim.n_commands), dtype=np.float32)
     calls = max(3, min(2000, 200_000 // n))
     for _ in range(3):
         venv.step(actions)
@@ -183,8 +184,9 @@ def main() -> None:
         )
     big = np.random.default_rng(0).normal(size=(2000, 2000))
     gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9
-    sim = QuarterBogieVectorEnv(num_envs=4096).sim
-    rows, cols = sim._fast.shape
+    fast = QuarterBogieVectorEnv(num_envs=4096).sim._fast
+    assert fast is not None  # the ideal actuator's linear step
+    rows, cols = fast.shape
     needed = 100 * single * 2 * rows * cols / 1e9
     print(
         f"\nBLAS: {gflops:.0f} GFLOP/s on a 2000 x 2000 product (all threads); 100x the single"
@@ -194,7 +196,7 @@ def main() -> None:
     buf, out = np.ones((4096, rows)), np.empty((4096, cols))
     for label, threads in (("1 BLAS thread", 1), ("all BLAS threads", None)):
         with core._blas().limit(limits=threads):
-            t = seconds_per_call(lambda: np.matmul(buf, sim._fast, out=out), 200, repeats)
+            t = seconds_per_call(lambda: np.matmul(buf, fast, out=out), 200, repeats)
         print(
             f"  the batch's product at N = 4096, {label}: {t * 1e6:.0f} us"
             f" ({2 * rows * cols * 4096 / t / 1e9:.0f} GFLOP/s): alone it caps the batch at"

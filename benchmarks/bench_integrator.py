@@ -14,6 +14,8 @@ Run: ``python benchmarks/bench_integrator.py`` (or ``make bench``).
 from __future__ import annotations
 
 import argparse
+import functools
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -49,7 +51,7 @@ def main() -> None:
             levels = track.level(0.1 + integ.stage_offsets)[None]
             z, w = system.initial_state(), integ.initial_filter_state()
             results["bogie_step_only"] = seconds_per_call(
-                lambda integ=integ, z=z, w=w, lv=levels, c=cmd: integ.step(z, c, lv, w), 2000
+                functools.partial(integ.step, z, cmd, levels, w), 2000
             )
     print(f"integrator: {integ.substeps} RK4 sub-steps per {dt * 1e3:g} ms control step")
 
@@ -69,7 +71,7 @@ def main() -> None:
 
     system = SuspensionSystem()
     a, b_t = system.state_matrix, system.track_vector
-    naive = {"x": np.zeros(6), "t": 0.0}
+    naive: dict[str, Any] = {"x": np.zeros(6), "t": 0.0}
 
     def scipy_step() -> None:
         t0 = naive["t"]
@@ -101,8 +103,7 @@ def main() -> None:
         cmd = np.zeros((n, 1))
         levels = np.full((n, integ.n_levels), 0.01)
         sec = seconds_per_call(
-            lambda integ=integ, z=z, w=w, cmd=cmd, lv=levels: integ.step(z, cmd, lv, w),
-            200 if n < 1024 else 30,
+            functools.partial(integ.step, z, cmd, levels, w), 200 if n < 1024 else 30
         )
         rate = n / sec
         single = single or rate

@@ -60,7 +60,7 @@ def main() -> None:
         kw = {"placement": placement}
         env = gym.make("QuarterBogie-v0", **kw)
         pid = a_w(make_controller("pid", env), kw, args.episodes)
-        limits = env.unwrapped.config.limits
+        limits = env.get_wrapper_attr("config").limits
         wide = dataclasses.replace(
             limits,
             secondary_force_max=UNLIMITED * limits.secondary_force_max,

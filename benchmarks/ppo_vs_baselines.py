@@ -78,7 +78,8 @@ def train_runs(
     each with ``--threads`` its share of the cores (oversubscribed torch threads made two
     side-by-side runs ~25x slower here)."""
     threads = max(1, (os.cpu_count() or 1) // jobs)
-    pending, running = list(cases), []
+    pending: list[Any] = list(cases)
+    running: list[Any] = []
     while pending or running:
         while pending and len(running) < jobs:
             placement, seed, run = pending.pop(0)
