@@ -1,4 +1,5 @@
-"""Response metrics of recorded signals: settling time, peaks, confidence intervals."""
+"""Metrics of recorded signals: settling time, confidence intervals (of means, paired of
+ratios) and frequency-response (transmissibility) estimates."""
 
 from __future__ import annotations
 
