@@ -94,6 +94,12 @@ class RK4Integrator:
     weighting : {"Wk", "Wb"} or None
         If given, the coach acceleration is sampled at every sub-step end and passed
         through a streaming :class:`~rail_env.comfort.WeightingFilter` at ``1/h`` Hz.
+    compiled_map : bool
+        Build the linear control-step :attr:`map` with the compiled RK4 step instead of
+        the NumPy one: equal to rounding (1e-12), about 1.3 ms faster (0.75 against
+        1.8-2.4 ms for the default bogie, here). The envs use it for each
+        episode's drawn bogie (``randomize_params``); the nominal bogie keeps the NumPy
+        map, so its runs repeat bit for bit.
 
     Examples
     --------
@@ -116,6 +122,7 @@ class RK4Integrator:
         dt: float,
         substeps: int | None = None,
         weighting: str | None = "Wk",
+        compiled_map: bool = False,
     ) -> None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite control period > 0 s, got {dt!r}")
@@ -153,12 +160,12 @@ class RK4Integrator:
         )
         n_checks = 1 + len(self.stroke_checks)
         self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
-        self._map = None if not system.is_linear else self._build_map()
         # what the compiled step needs of the system, the filter and the stroke checks
         check_flags = [int(j + 1 in self.stroke_checks) for j in range(substeps)]
         self._kernel_args = system_args(
             NonlinearTerms.of(system), self.filter_matrices, np.array(check_flags)
         )
+        self._map = None if not system.is_linear else self._build_map(compiled_map)
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
         self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
         self.sample_to_stage = _interpolation_matrix(self.sample_offsets, self.stage_offsets)
@@ -257,14 +264,18 @@ class RK4Integrator:
             for j in range(self.substeps)
         ]
 
-    def _build_map(self) -> NDArray[np.float64]:
-        """The control-step map of a linear system, from unit vectors through ``_run``."""
+    def _build_map(self, compiled: bool = False) -> NDArray[np.float64]:
+        """The control-step map of a linear system, from unit vectors through ``_run``
+        (or, if ``compiled``, its compiled twin: equal to rounding, 2-3 times as fast)."""
         n, nf, nl, m = self.system.n_states, self.n_filter, self.n_levels, self.system.n_commands
         basis = np.eye(n + nf + nl + m)
         z, w = basis[:, :n], basis[:, n : n + nf]
         levels, cmd = basis[:, n + nf : n + nf + nl], basis[:, n + nf + nl :]
         stops = self.system.bump_stops
-        res = self._run(z, w, cmd, self._regular_pieces(levels), False, record_strokes=stops)
+        if compiled:
+            res = StepResult(*run_regular(self._kernel_args, self.h, z, w, cmd, levels, False))
+        else:
+            res = self._run(z, w, cmd, self._regular_pieces(levels), False, record_strokes=stops)
         # Columns: inputs; rows: [z_next, w_next, y, stroke ratios (start, checks) if stops].
         outputs = [res.state, res.filter_state, res.weighted_accel[:, None]]
         if stops:

@@ -46,12 +46,14 @@ def test_fourth_order():
     assert 13.0 < ratio < 19.0
 
 
-def test_control_step_map_equals_textbook_rk4():
-    """The precomputed control-step map against RK4 written out here, step by step."""
+@pytest.mark.parametrize("compiled_map", [False, True])
+def test_control_step_map_equals_textbook_rk4(compiled_map):
+    """The precomputed control-step map (NumPy-built, or built by the compiled step as
+    for drawn bogies) against RK4 written out here, step by step."""
     a, b = reference_matrices()
     dt, substeps = 0.005, 7
     h = dt / substeps
-    integ = RK4Integrator(passive(), dt, substeps)
+    integ = RK4Integrator(passive(), dt, substeps, compiled_map=compiled_map)
 
     def level(t):  # a smooth track, evaluated at the stage times
         return 0.01 * np.sin(2 * np.pi * 3.0 * t) + 0.004 * np.cos(2 * np.pi * 17.0 * t)
@@ -70,6 +72,17 @@ def test_control_step_map_equals_textbook_rk4():
             x_ref = x_ref + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         z = integ.step(z, np.zeros((1, 1)), level(t0 + integ.stage_offsets)[None]).state
         np.testing.assert_allclose(z[0], x_ref, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
+@pytest.mark.parametrize("actuator", ["ideal", "lag"])
+def test_compiled_map_equals_the_numpy_map(placement, actuator):
+    """With the weighting filter and the stroke checks of the bump stops, every entry."""
+    system = SuspensionSystem(placement=placement, actuator=actuator, bump_stops=True)
+    numpy_map = RK4Integrator(system, 0.01).map
+    compiled = RK4Integrator(system, 0.01, compiled_map=True).map
+    assert numpy_map.shape == compiled.shape and numpy_map.shape[0] > 6 + 8 + 1  # ratios in
+    np.testing.assert_allclose(compiled, numpy_map, rtol=0, atol=1e-12 * np.abs(numpy_map).max())
 
 
 def test_reference_peaks_and_settling_times():

@@ -510,7 +510,11 @@ class BogieBatch:
             self.env_params[i] = params
             self.systems[i] = self._make_system(params)
             self.integrators[i] = RK4Integrator(
-                self.systems[i], self.config.dt, self.integrator.substeps, self.config.weighting
+                self.systems[i],
+                self.config.dt,
+                self.integrator.substeps,
+                self.config.weighting,
+                compiled_map=True,  # one per episode: the faster build (rounding-equal)
             )
             self.outputs[i] = _output_matrix(
                 self.systems[i], self.integrators[i], self.config, self._filter_scale
