@@ -11,15 +11,20 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 GRAVITY = 9.81  # m/s²
 
 
-def _check_fields(obj: object, positive: tuple[str, ...], non_negative: tuple[str, ...]) -> None:
-    for field in dataclasses.fields(obj):  # type: ignore[arg-type]
+def _check_fields(
+    obj: DataclassInstance, positive: tuple[str, ...], non_negative: tuple[str, ...]
+) -> None:
+    for field in dataclasses.fields(obj):
         value = getattr(obj, field.name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TypeError(
@@ -48,7 +53,7 @@ def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
         raise TypeError(
             f"expected a {cls.__name__} or a mapping of its fields, got {type(values).__name__}"
         )
-    fields = {f.name: f.metadata["unit"] for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    fields = {f.name: f.metadata["unit"] for f in dataclasses.fields(cls)}
     unknown = sorted(str(k) for k in set(values) - set(fields))
     if unknown:
         valid = ", ".join(f"{name} ({unit})" for name, unit in fields.items())
@@ -56,8 +61,8 @@ def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
     return cls(**values)
 
 
-def _field(default: float, unit: str) -> float:
-    return dataclasses.field(default=default, metadata={"unit": unit})  # type: ignore[return-value]
+def _field(default: float, unit: str) -> Any:  # a dataclass field; its annotation says float
+    return dataclasses.field(default=default, metadata={"unit": unit})
 
 
 @dataclass(frozen=True)

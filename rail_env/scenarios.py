@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,13 +80,13 @@ class TrackOptions:
         if self.bump_length <= 0:
             raise ValueError(f"bump_length must be > 0 m, got {self.bump_length!r}")
 
-    def updated(self, **changes: object) -> TrackOptions:
+    def updated(self, **changes: Any) -> TrackOptions:
         """A copy with some settings changed; unknown names raise ValueError."""
         valid = [f.name for f in fields(self)]
         unknown = sorted(set(changes) - set(valid))
         if unknown:
             raise ValueError(f"unknown track option(s) {unknown}; valid options: {valid}")
-        return replace(self, **changes)  # type: ignore[arg-type]
+        return replace(self, **changes)
 
 
 def check_track_kind(kind: str | Path) -> str:
