@@ -17,6 +17,7 @@ spatial frequency ``n`` in cycles/m, so the variance is the integral of G over t
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -334,6 +335,9 @@ class ProfileTrack:
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
 
+        A file is parsed once while it stays unchanged (same size and modification
+        time): an evaluation runs each profile in one env per controller.
+
         Raises
         ------
         ValueError
@@ -342,45 +346,10 @@ class ProfileTrack:
         """
         path = Path(path)
         try:
-            handle = path.open(newline="")
+            stat = path.stat()
         except OSError as exc:
             raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
-        with handle:
-            reader = csv.reader(handle)
-            header = next(reader, None)
-            if header is None:
-                raise ValueError(f"{path}:1: empty file; expected a header 'distance,level'")
-            names = [h.strip().lower() for h in header]
-            missing = [c for c in ("distance", "level") if c not in names]
-            if missing:
-                raise ValueError(
-                    f"{path}:1: missing column(s) {missing}; the header must name "
-                    f"'distance' (m) and 'level' (m), got {header}"
-                )
-            i_x, i_z = names.index("distance"), names.index("level")
-            xs: list[float] = []
-            zs: list[float] = []
-            for row in reader:
-                line = reader.line_num
-                if not row or all(not c.strip() for c in row):
-                    continue
-                try:
-                    x, z = float(row[i_x]), float(row[i_z])
-                except (ValueError, IndexError):
-                    raise ValueError(
-                        f"{path}:{line}: expected numbers in columns 'distance' and 'level', "
-                        f"got {row}"
-                    ) from None
-                if not (math.isfinite(x) and math.isfinite(z)):
-                    raise ValueError(f"{path}:{line}: non-finite value in {row}")
-                if xs and x <= xs[-1]:
-                    raise ValueError(
-                        f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})"
-                    )
-                xs.append(x)
-                zs.append(z)
-        if len(xs) < 2:
-            raise ValueError(f"{path}: a profile needs at least 2 data rows, got {len(xs)}")
+        xs, zs = _read_profile(str(path), str(path.resolve()), stat.st_mtime_ns, stat.st_size)
         return cls(xs, zs, speed, name=str(path))
 
     def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
@@ -390,6 +359,61 @@ class ProfileTrack:
         dx = self.distance[1] - self.distance[0]
         flat = _uniform_interp(self.levels, dx, self.speed, t.ravel())
         return flat.reshape(t.shape)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_profile(
+    shown: str, resolved: str, mtime_ns: int, size: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_parse_profile` of a file, kept while its size and modification time stay
+    (``resolved``, ``mtime_ns`` and ``size`` are the key). The tracks made from it share
+    the arrays, as the envs' tracks of one profile already do: nothing writes to them
+    (left writable: the compiled sampler's typed list takes no read-only arrays)."""
+    return _parse_profile(Path(shown))
+
+
+def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Distance and level columns of a profile CSV; ValueError naming file and line."""
+    try:
+        handle = path.open(newline="")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
+    with handle:
+        reader = csv.reader(handle)
+        header = next(reader, None)
+        if header is None:
+            raise ValueError(f"{path}:1: empty file; expected a header 'distance,level'")
+        names = [h.strip().lower() for h in header]
+        missing = [c for c in ("distance", "level") if c not in names]
+        if missing:
+            raise ValueError(
+                f"{path}:1: missing column(s) {missing}; the header must name "
+                f"'distance' (m) and 'level' (m), got {header}"
+            )
+        i_x, i_z = names.index("distance"), names.index("level")
+        xs: list[float] = []
+        zs: list[float] = []
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not c.strip() for c in row):
+                continue
+            try:
+                x, z = float(row[i_x]), float(row[i_z])
+            except (ValueError, IndexError):
+                raise ValueError(
+                    f"{path}:{line}: expected numbers in columns 'distance' and 'level', got {row}"
+                ) from None
+            if not (math.isfinite(x) and math.isfinite(z)):
+                raise ValueError(f"{path}:{line}: non-finite value in {row}")
+            if xs and x <= xs[-1]:
+                raise ValueError(
+                    f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})"
+                )
+            xs.append(x)
+            zs.append(z)
+    if len(xs) < 2:
+        raise ValueError(f"{path}: a profile needs at least 2 data rows, got {len(xs)}")
+    return np.array(xs), np.array(zs)
 
 
 @numba.njit(cache=True, inline="always")

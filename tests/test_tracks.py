@@ -111,6 +111,27 @@ def test_profile_csv_round_trip(tmp_path):
     )
 
 
+def test_profile_csv_is_parsed_once_while_unchanged(tmp_path, monkeypatch):
+    """One parse for the many envs of an evaluation; a changed file is read again."""
+    import os
+
+    from rail_env import tracks
+
+    parsed = []
+    parse = tracks._parse_profile
+    monkeypatch.setattr(tracks, "_parse_profile", lambda path: parsed.append(path) or parse(path))
+    tracks._read_profile.cache_clear()
+    path = write(tmp_path, "distance,level\n0,0\n1,0.002\n")
+    first = ProfileTrack.from_csv(path, speed=2.0)
+    second = ProfileTrack.from_csv(path, speed=4.0)
+    assert len(parsed) == 1 and second.duration == pytest.approx(0.25)
+    np.testing.assert_array_equal(first.levels, second.levels)
+    path.write_text("distance,level\n0,0\n1,0.005\n")
+    os.utime(path, ns=(1, 1))  # a changed file, whatever the clock's resolution
+    assert ProfileTrack.from_csv(path, speed=2.0).levels[-1] == 0.005 and len(parsed) == 2
+    tracks._read_profile.cache_clear()
+
+
 @pytest.mark.parametrize("uniform", [True, False])
 def test_profile_runs_from_its_first_sample(uniform):
     """A measured section's chainage starts anywhere: the run starts at its first sample.
