@@ -66,8 +66,9 @@ def test_passive_unit_step_matches_matrix_exponential():
 
 
 def test_params_and_limits_as_mappings_as_a_yaml_config_gives_them():
-    """A laden coach given as {"coach_mass": 12000} moves as equations (1)-(3) with
-    m1 = 12000 say; the other fields stay Table I's. Unknown names are listed."""
+    """A laden coach given as {"coach_mass": 12000} moves as equations (1)-(3) say a
+    bogie with m1 = 12 000 kg does; the other fields stay Table I's. Unknown names are
+    listed."""
     t, x = run_step(1.0, 0.0, bump_stops=False, seconds=1.0, params={"coach_mass": 12000.0})
     assert np.max(np.abs(x[:, :3] - exact_step_response(t, m1=12000.0)[:, :3])) <= 1e-5
     assert np.max(np.abs(x[:, 0] - exact_step_response(t)[:, 0])) > 0.05  # not the nominal
