@@ -29,10 +29,9 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
     Accepts ``gym.make(...)`` results (wrapped or not), :class:`QuarterBogieVectorEnv`,
     :class:`QuarterBogieSB3VecEnv` and SB3 wrappers around it (``VecNormalize``, ...).
     """
-    for candidate in (env, getattr(env, "unwrapped", None)):
-        if candidate is not None and hasattr(candidate, "config"):
-            if hasattr(candidate, "observation_layout"):
-                return candidate.config, candidate.observation_layout
+    for candidate in (env, getattr(env, "unwrapped", env)):
+        if hasattr(candidate, "config") and hasattr(candidate, "observation_layout"):
+            return candidate.config, candidate.observation_layout
     if hasattr(env, "get_attr"):
         try:
             return env.get_attr("config")[0], env.get_attr("observation_layout")[0]

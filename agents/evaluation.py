@@ -324,6 +324,7 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
     """metrics.json, metrics.csv, the figures and report.md in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     rows = result.rows()
+    comparisons = result.comparisons()
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
     meta = {
         "placement": result.placement,
@@ -332,7 +333,7 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
         "episodes_per_scenario": result.episodes_per_scenario,
         "env": result.env_kwargs,  # each controller's QuarterBogie-v0 arguments
         # [value, paired ci95] per scenario and controller, as the report's last columns
-        "comparisons": result.comparisons(),
+        "comparisons": comparisons,
         "units": UNITS
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
@@ -355,7 +356,7 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
         plot_forces(result, out),
         *plot_profiles(result, out),
     ]
-    write_text_atomic(out / "report.md", report(result, rows, figures))
+    write_text_atomic(out / "report.md", report(result, rows, comparisons, figures))
     return [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
 
 
@@ -555,9 +556,13 @@ def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
     return ", ".join(shared + differing) + " (QuarterBogie-v0 arguments; the rest at defaults)"
 
 
-def report(result: Evaluation, rows: list[dict[str, Any]], figures: list[Path]) -> str:
+def report(
+    result: Evaluation,
+    rows: list[dict[str, Any]],
+    comparisons: dict[str, dict[str, dict[str, list[float] | None]]],
+    figures: list[Path],
+) -> str:
     table = {(r["controller"], r["scenario"], r["metric"]): r for r in rows}
-    comparisons = result.comparisons()
     lines = [f"# Evaluation: {result.placement} placement", ""]
     lines += [f"- **{s.name}**: {s.description}" for s in result.scenarios]
     if result.env_kwargs:
