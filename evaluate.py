@@ -32,7 +32,7 @@ from typing import Any
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
-from agents.ppo import PPOAgent, read_config
+from agents.ppo import PPOAgent, read_config, run_files
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import EnvConfig
 from rail_env.model import PLACEMENTS
@@ -50,15 +50,21 @@ def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
 
 
 def run_placement(model: Path) -> str:
-    """The placement a run folder (or a ``.zip`` in one) was trained for; ValueError if
-    ``model`` is not in a run folder."""
-    if model.suffix == ".zip" and not model.is_file():
-        raise ValueError(f"model file {model} does not exist")
-    config = read_config(model.parent if model.suffix == ".zip" else model)
+    """The placement a run folder (or a ``.zip`` in one or in its checkpoints) was
+    trained for; ValueError if ``model`` is not in a run folder."""
+    config = read_config(run_files(model)[0])
     placement = (config.get("env") or {}).get("placement") if isinstance(config, dict) else None
     if placement not in PLACEMENTS:
         raise ValueError(f"{model}: its config.yaml names no valid placement (got {placement!r})")
     return str(placement)
+
+
+def eval_folder(model: Path) -> Path:
+    """Where an evaluation of ``model`` goes: ``<run>/eval`` for a run folder, and
+    ``<run>/eval-<name>`` for a given ``.zip`` (``eval-model``, ``eval-ppo_400000_steps``),
+    so evaluating another model of the run does not overwrite it."""
+    run_dir, model_path = run_files(model)
+    return run_dir / ("eval" if model.suffix != ".zip" else f"eval-{model_path.stem}")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -83,7 +89,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--model",
         type=Path,
         default=None,
-        help="PPO run folder or .zip (default: newest runs/ppo-<placement>-*)",
+        help=(
+            "PPO run folder (its best model) or a .zip in it or in its checkpoints/ "
+            "(default: newest runs/ppo-<placement>-*)"
+        ),
     )
     parser.add_argument(
         "--controllers",
@@ -262,8 +271,8 @@ def main(argv: list[str] | None = None) -> Path:
     result.notes = notes
     if args.out is not None:
         out = args.out
-    elif "ppo" in policies and model is not None:  # beside the model: <run>/eval
-        out = (model.parent if model.suffix == ".zip" else model) / "eval"
+    elif "ppo" in policies and model is not None:  # beside the model
+        out = eval_folder(model)
     else:
         out = Path("runs") / f"eval-{args.placement}"
     write_outputs(result, out)

@@ -5,9 +5,10 @@
 Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
 so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
-folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model, the
-best model on validation tracks, the VecNormalize statistics, the resolved
-``config.yaml``, the command, checkpoints, TensorBoard logs and ``learning_curve.png``:
+folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model and
+its VecNormalize statistics, the best model on validation tracks with the statistics it
+was validated with, the resolved ``config.yaml``, the command, checkpoints (each with its
+statistics), TensorBoard logs and ``learning_curve.png``:
 the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
@@ -381,11 +382,29 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
             if values:
                 self.logger.record("rollout/ep_weighted_rms_accel_mean", float(np.mean(values)))
 
+    class SaveBest(BaseCallback):
+        """The new best model with the statistics it was just validated with (SB3's own
+        save keeps the model only, and not atomically)."""
+
+        def _on_step(self) -> bool:
+            save_model_and_stats(self.model, self.model.get_env(), run_dir / "best_model.zip")
+            return True
+
+    class PairedCheckpoints(CheckpointCallback):
+        """SB3's checkpoints (same names and schedule), each model renamed into place
+        together with its statistics."""
+
+        def _on_step(self) -> bool:
+            if self.n_calls % self.save_freq == 0:
+                path = Path(self._checkpoint_path(extension="zip"))
+                save_model_and_stats(self.model, self.model.get_env(), path)
+            return True
+
     evaluation = SeededEvalCallback(
         eval_venv,
+        callback_on_new_best=SaveBest(),
         n_eval_episodes=val["episodes"],
         eval_freq=1,
-        best_model_save_path=str(run_dir),
         log_path=str(run_dir),
         deterministic=True,
         verbose=0,
@@ -404,11 +423,10 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
             evaluation.comfort = [[math.nan] * val["episodes"] for _ in ev["timesteps"]]
         if len(ev["results"]):
             evaluation.best_mean_reward = float(np.max(np.mean(ev["results"], axis=1)))
-    checkpoint = CheckpointCallback(
+    checkpoint = PairedCheckpoints(
         save_freq=max(rollout // config["n_envs"], per_env // 5),
         save_path=str(run_dir / "checkpoints"),
         name_prefix="ppo",
-        save_vecnormalize=True,
     )
     return [evaluation, checkpoint, TrainingComfort()]
 
@@ -666,7 +684,7 @@ def main(argv: list[str] | None = None) -> Path:
         if interrupt.requested:
             raise KeyboardInterrupt
     except KeyboardInterrupt:
-        save_model_and_stats(model, venv, run_dir)
+        save_model_and_stats(model, venv, run_dir / "model.zip")
         plot_learning_curve(run_dir)
         print(
             f"\ninterrupted at {model.num_timesteps} steps; saved {run_dir / 'model.zip'} and "
@@ -674,7 +692,7 @@ def main(argv: list[str] | None = None) -> Path:
             file=sys.stderr,
         )
         raise SystemExit(130) from None
-    save_model_and_stats(model, venv, run_dir)
+    save_model_and_stats(model, venv, run_dir / "model.zip")
     plot_learning_curve(run_dir)
     seconds = time.perf_counter() - start
     trained = model.num_timesteps - start_steps

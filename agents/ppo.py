@@ -1,13 +1,16 @@
 """PPO agents: training runs in Zoo-style folders, and loading them back for inference.
 
-A run folder holds ``model.zip``, ``best_model.zip`` (best on validation tracks),
-``vecnormalize.pkl`` (observation/reward statistics), ``config.yaml`` (everything needed
-to rebuild the env and continue), ``command.txt``, ``monitor.csv`` (each training
-episode's return, length and a_w), ``evaluations.npz`` (each validation episode's return
-and a_w), ``validation_reference.json`` (the tuned PID on the validation tracks),
-``learning_curve.png``, ``checkpoints/`` and ``tb/`` (TensorBoard). Files are written
+A run folder holds ``model.zip`` and ``vecnormalize.pkl`` (its observation/reward
+statistics), ``best_model.zip`` (best on validation tracks) and
+``best_vecnormalize.pkl`` (the statistics it was validated with), ``config.yaml``
+(everything needed to rebuild the env and continue), ``command.txt``, ``monitor.csv``
+(each training episode's return, length and a_w), ``evaluations.npz`` (each validation
+episode's return and a_w), ``validation_reference.json`` (the tuned PID on the
+validation tracks), ``learning_curve.png``, ``checkpoints/`` (``ppo_<N>_steps.zip``
+with ``ppo_vecnormalize_<N>_steps.pkl``) and ``tb/`` (TensorBoard). Files are written
 to a temporary name and renamed, so an interrupted run never leaves half a file
-(``monitor.csv``, which SB3 appends to, excepted).
+(``monitor.csv``, which SB3 appends to, excepted), and a model and its statistics are
+renamed together, so it never leaves a model beside another model's statistics.
 """
 
 from __future__ import annotations
@@ -16,7 +19,11 @@ import contextlib
 import copy
 import os
 import pickle
+import re
+import signal
 import tempfile
+import threading
+import warnings
 from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
@@ -181,14 +188,62 @@ def write_text_atomic(path: Path, text: str) -> None:
         tmp.write_text(text)
 
 
-def save_model_and_stats(model: Any, venv: Any, run_dir: Path, name: str = "model") -> None:
-    """``<name>.zip`` and ``vecnormalize.pkl``, each written atomically."""
-    with atomic_path(run_dir / f"{name}.zip") as tmp:
-        model.save(tmp)
+def stats_path(model_path: Path) -> Path:
+    """Where the normalisation statistics saved with the model ``model_path`` go.
+
+    SB3's names: ``model.zip`` → ``vecnormalize.pkl``, ``best_model.zip`` →
+    ``best_vecnormalize.pkl``, the checkpoint ``ppo_<N>_steps.zip`` →
+    ``ppo_vecnormalize_<N>_steps.pkl``.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> from agents.ppo import stats_path
+    >>> stats_path(Path("run/best_model.zip")).name
+    'best_vecnormalize.pkl'
+    >>> stats_path(Path("run/checkpoints/ppo_400000_steps.zip")).name
+    'ppo_vecnormalize_400000_steps.pkl'
+    """
+    stem = model_path.stem
+    checkpoint = re.fullmatch(r"(.+)_(\d+)_steps", stem)
+    if checkpoint:
+        name = f"{checkpoint[1]}_vecnormalize_{checkpoint[2]}_steps.pkl"
+    elif stem == "model":
+        name = "vecnormalize.pkl"
+    else:
+        name = f"{stem.removesuffix('_model')}_vecnormalize.pkl"
+    return model_path.with_name(name)
+
+
+@contextlib.contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C off until the block is done, then deliver it as it would have been
+    (main thread only; elsewhere Python delivers no signals anyway)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            os.kill(os.getpid(), signal.SIGINT)
+
+
+def save_model_and_stats(model: Any, venv: Any, model_path: Path) -> None:
+    """``model_path`` and, if ``venv`` normalises, its statistics at :func:`stats_path`.
+
+    Both are written to temporary names and renamed one after the other with Ctrl-C
+    held off, so an interruption leaves the old pair or the new one, never a mix.
+    """
     normalizer = _find_vecnormalize(venv)
-    if normalizer is not None:
-        with atomic_path(run_dir / "vecnormalize.pkl") as tmp:
-            normalizer.save(tmp)
+    with sigint_deferred(), contextlib.ExitStack() as renames:
+        tmp = renames.enter_context(atomic_path(model_path))
+        model.save(tmp)
+        if normalizer is not None:
+            normalizer.save(renames.enter_context(atomic_path(stats_path(model_path))))
 
 
 def _find_vecnormalize(venv: Any) -> Any:
@@ -201,6 +256,31 @@ def _find_vecnormalize(venv: Any) -> Any:
     return None
 
 
+def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path]:
+    """The run folder and the model file that ``path`` names.
+
+    ``path`` is a run folder (its ``best_model.zip`` if ``best`` and there is one, else
+    its ``model.zip``) or a ``.zip`` in it or in its ``checkpoints/``. ValueError if
+    there is no such file or no run folder around it.
+    """
+    path = Path(path)
+    if path.suffix != ".zip":
+        read_config(path)  # a clear error if it is not a run folder
+        model_path = path / ("best_model.zip" if best else "model.zip")
+        if not model_path.is_file():
+            model_path = path / "model.zip"
+        if not model_path.is_file():
+            raise ValueError(f"{path} has no model.zip: train it first")
+        return path, model_path
+    if not path.is_file():
+        raise ValueError(f"model file {path} does not exist")
+    run_dir = path.parent
+    if run_dir.name == "checkpoints" and not (run_dir / "config.yaml").is_file():
+        run_dir = run_dir.parent
+    read_config(run_dir)
+    return run_dir, path
+
+
 def read_config(run_dir: str | Path) -> dict[str, Any]:
     run_dir = Path(run_dir)
     path = run_dir / "config.yaml"
@@ -209,6 +289,34 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
     return yaml.safe_load(path.read_text())
+
+
+def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tuple[Any, Path, Path]:
+    """The model and statistics to use for a ``best_model.zip`` whose statistics were not
+    kept (runs trained before they were). If no training step followed its save, the
+    final statistics are its own; otherwise the final model is used, with a warning,
+    unless the best model was asked for by name (ValueError)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    final = model_path.with_name("model.zip")
+    if model_path.name != "best_model.zip" or not final.is_file():
+        raise ValueError(
+            f"{model_path}: its normalisation statistics {stats_path(model_path)} are missing"
+        )
+    data, _, _ = load_from_zip_file(final, device=device, load_data=True)
+    final_steps = int((data or {}).get("num_timesteps", -1))
+    if final_steps == model.num_timesteps:
+        return model, model_path, final.with_name("vecnormalize.pkl")
+    message = (
+        f"{model_path} was saved without its normalisation statistics (trained before "
+        f"they were kept), at {model.num_timesteps} steps; the final ones are of "
+        f"{final_steps} steps"
+    )
+    if asked.suffix == ".zip":
+        raise ValueError(f"{message}; load the run's model.zip instead")
+    warnings.warn(f"{message}: using the final model.zip", stacklevel=3)
+    return PPO.load(final, device=device), final, final.with_name("vecnormalize.pkl")
 
 
 class PPOAgent:
@@ -257,24 +365,15 @@ class PPOAgent:
         """
         from stable_baselines3 import PPO
 
-        path = Path(path)
-        if path.suffix == ".zip" and not path.is_file():
-            raise ValueError(f"model file {path} does not exist")
-        run_dir = path.parent if path.suffix == ".zip" else path
-        config = read_config(run_dir)  # also checks that it is a run folder
-        if path.suffix == ".zip":
-            model_path = path
-        else:
-            model_path = run_dir / ("best_model.zip" if best else "model.zip")
-            if not model_path.is_file():
-                model_path = run_dir / "model.zip"
-            if not model_path.is_file():
-                raise ValueError(f"{run_dir} has no model.zip: train it first")
+        run_dir, model_path = run_files(path, best)
+        config = read_config(run_dir)
         model = PPO.load(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8
-        stats = run_dir / "vecnormalize.pkl"
-        if stats.is_file() and config.get("hyperparams", {}).get("normalize"):
+        if config.get("hyperparams", {}).get("normalize"):
+            stats = stats_path(model_path)
+            if not stats.is_file():
+                model, model_path, stats = _legacy_best(model, model_path, Path(path), device)
             with stats.open("rb") as handle:
                 normalizer = pickle.load(handle)
             mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var

@@ -374,6 +374,19 @@ def test_a_model_alone_gives_placement_and_env(tiny_run, tmp_path, monkeypatch, 
         assert stop.value.code == 2 and message in capsys.readouterr().err, argv
 
 
+def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):
+    """`--model <run>/checkpoints/ppo_<N>_steps.zip` takes the run's env and the
+    checkpoint's own statistics, and writes <run>/eval-ppo_<N>_steps, not <run>/eval."""
+    checkpoint = sorted((tiny_run / "checkpoints").glob("ppo_*_steps.zip"))[0]
+    out = evaluate.main(
+        ["--model", str(checkpoint), "--controllers", "ppo", "--episodes", "1", "--no-progress"]
+    )
+    assert out == tiny_run / f"eval-{checkpoint.stem}"
+    assert json.loads((out / "metrics.json").read_text())["meta"]["placement"] == "secondary"
+    assert evaluate.eval_folder(tiny_run) == tiny_run / "eval"
+    assert evaluate.eval_folder(tiny_run / "model.zip") == tiny_run / "eval-model"
+
+
 def test_same_seed_same_table():
     import gymnasium as gym
 

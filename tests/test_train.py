@@ -1,7 +1,9 @@
+import os
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -63,6 +65,7 @@ def test_smoke_train_save_reload_predict(tmp_path, short_config, placement):
         "model.zip",
         "best_model.zip",
         "vecnormalize.pkl",
+        "best_vecnormalize.pkl",
         "config.yaml",
         "command.txt",
         "learning_curve.png",
@@ -259,6 +262,76 @@ def test_interrupt_leaves_a_loadable_model(tmp_path, short_config, started_ignor
     assert agent.model.num_timesteps > 0
     assert (out / "vecnormalize.pkl").is_file()
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def validation_return(agent, config):
+    """Mean return of ``agent`` on the run's validation tracks, as EvalCallback seeds them."""
+    from agents.rollout import run_episodes
+
+    val = config["validation"]
+    seeds = [val["seed"] + i for i in range(val["episodes"])]
+    return run_episodes(agent, config["env"], seeds).returns.mean()
+
+
+def test_every_saved_model_comes_with_the_statistics_it_was_validated_with(tmp_path, short_config):
+    """The best model and each checkpoint, loaded from the run, score on the validation
+    tracks what EvalCallback recorded for them when they were saved (its float32 sums:
+    2e-6). Seed 5 is a run whose best evaluation is its first, so the final statistics
+    have moved on: with them the best model scores otherwise, by 1e-3."""
+    args = ["--seed", "5", "--timesteps", "1280", "--evaluations", "5"]  # 5 evaluations,
+    run = train_tiny(tmp_path / "run", short_config, *args)  # and 5 checkpoints beside them
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    ev = np.load(run / "evaluations.npz")
+    recorded = dict(zip(ev["timesteps"].tolist(), ev["results"].mean(axis=1), strict=True))
+    best = int(ev["timesteps"][np.argmax(ev["results"].mean(axis=1))])
+    assert best < ev["timesteps"][-1]  # the case this test is about
+    agent = PPOAgent.load(run)
+    assert agent.model.num_timesteps == best
+    assert validation_return(agent, config) == pytest.approx(recorded[best], rel=2e-6)
+    checkpoints = sorted(
+        (run / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])
+    )
+    assert len(checkpoints) == len(recorded)
+    for path in checkpoints:
+        checkpoint = PPOAgent.load(path)
+        steps = checkpoint.model.num_timesteps
+        assert validation_return(checkpoint, config) == pytest.approx(recorded[steps], rel=2e-6)
+    final = PPOAgent.load(run, best=False)
+    agent.mean, agent.var = final.mean, final.var  # the pairing this replaced
+    assert abs(validation_return(agent, config) / recorded[best] - 1) > 1e-4
+
+    # A run from before best_vecnormalize.pkl was kept: the final model, with a warning...
+    (run / "best_vecnormalize.pkl").unlink()
+    with pytest.warns(UserWarning, match="without its normalisation statistics.*final model"):
+        assert PPOAgent.load(run).model.num_timesteps == ev["timesteps"][-1]
+    with pytest.raises(ValueError, match="load the run's model.zip instead"):
+        PPOAgent.load(run / "best_model.zip")
+    # ...unless no training step followed the best model's save: then they are its own.
+    (run / "best_model.zip").write_bytes(checkpoints[-1].read_bytes())  # the last, 1280 steps
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        legacy = PPOAgent.load(run)
+    assert legacy.model.num_timesteps == 1280
+    np.testing.assert_array_equal(legacy.mean, final.mean)
+
+
+def test_a_ctrl_c_while_saving_leaves_the_model_and_its_statistics_together(tmp_path):
+    """A Ctrl-C in the middle of a save is held off until both files are in place."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.ppo import save_model_and_stats
+
+    class Interrupted:
+        def save(self, path):
+            Path(path).write_text("model")
+            os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C between writing and renaming
+
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("QuarterBogie-v0")]))
+    with pytest.raises(KeyboardInterrupt):
+        save_model_and_stats(Interrupted(), venv, tmp_path / "best_model.zip")
+    assert (tmp_path / "best_model.zip").read_text() == "model"
+    assert VecNormalize.load(str(tmp_path / "best_vecnormalize.pkl"), venv.venv).obs_rms.count
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["best_model.zip", "best_vecnormalize.pkl"]
 
 
 def test_mismatched_env_is_refused(tmp_path, short_config):
