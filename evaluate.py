@@ -32,7 +32,7 @@ from typing import Any
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
-from agents.ppo import PPOAgent, read_config, run_files
+from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import EnvConfig
 from rail_env.model import PLACEMENTS
@@ -52,7 +52,7 @@ def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
 def run_placement(model: Path) -> str:
     """The placement a run folder (or a ``.zip`` in one or in its checkpoints) was
     trained for; ValueError if ``model`` is not in a run folder."""
-    config = read_config(run_files(model)[0])
+    config = run_files(model)[2]
     placement = (config.get("env") or {}).get("placement") if isinstance(config, dict) else None
     if placement not in PLACEMENTS:
         raise ValueError(f"{model}: its config.yaml names no valid placement (got {placement!r})")
@@ -63,7 +63,7 @@ def eval_folder(model: Path) -> Path:
     """Where an evaluation of ``model`` goes: ``<run>/eval`` for a run folder, and
     ``<run>/eval-<name>`` for a given ``.zip`` (``eval-model``, ``eval-ppo_400000_steps``),
     so evaluating another model of the run does not overwrite it."""
-    run_dir, model_path = run_files(model)
+    run_dir, model_path, _ = run_files(model)
     return run_dir / ("eval" if model.suffix != ".zip" else f"eval-{model_path.stem}")
 
 

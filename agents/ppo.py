@@ -256,8 +256,8 @@ def _find_vecnormalize(venv: Any) -> Any:
     return None
 
 
-def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path]:
-    """The run folder and the model file that ``path`` names.
+def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str, Any]]:
+    """The run folder and the model file that ``path`` names, and the run's config.
 
     ``path`` is a run folder (its ``best_model.zip`` if ``best`` and there is one, else
     its ``model.zip``) or a ``.zip`` in it or in its ``checkpoints/``. ValueError if
@@ -265,20 +265,19 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path]:
     """
     path = Path(path)
     if path.suffix != ".zip":
-        read_config(path)  # a clear error if it is not a run folder
+        config = read_config(path)  # a clear error if it is not a run folder
         model_path = path / ("best_model.zip" if best else "model.zip")
         if not model_path.is_file():
             model_path = path / "model.zip"
         if not model_path.is_file():
             raise ValueError(f"{path} has no model.zip: train it first")
-        return path, model_path
+        return path, model_path, config
     if not path.is_file():
         raise ValueError(f"model file {path} does not exist")
     run_dir = path.parent
     if run_dir.name == "checkpoints" and not (run_dir / "config.yaml").is_file():
         run_dir = run_dir.parent
-    read_config(run_dir)
-    return run_dir, path
+    return run_dir, path, read_config(run_dir)
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:
@@ -365,8 +364,7 @@ class PPOAgent:
         """
         from stable_baselines3 import PPO
 
-        run_dir, model_path = run_files(path, best)
-        config = read_config(run_dir)
+        _, model_path, config = run_files(path, best)
         model = PPO.load(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8

@@ -151,6 +151,8 @@ def main() -> None:
         args.actuator = shared[0]["actuator"]
         args.preview = shared[0].get("preview_seconds", 0.0)
     warnings.simplefilter("ignore", UserWarning)
+    # but say so when an old run's best model cannot be paired with its statistics
+    warnings.filterwarnings("default", message=".*without its normalisation statistics")
     report: dict[str, Any] = {}
 
     def run_dirs(placement: str) -> list[Path]:
