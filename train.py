@@ -336,18 +336,22 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         """Evaluate every ``every`` steps of the whole run (a resumed run keeps the
         schedule), always on the same validation tracks (fair model selection). Also
         keeps each validation episode's a_w (``weighted_rms_accel`` in evaluations.npz,
-        ``eval/weighted_rms_accel`` in TensorBoard)."""
+        ``eval/weighted_rms_accel`` in TensorBoard). The episodes are recorded here and
+        evaluations.npz written atomically: SB3's own ``log_path`` writes it in place."""
 
         next_at: int | None = None
         comfort: list[list[float]]
-        _episode_comfort: list[float]
+        _episodes: list[tuple[float, int, float]]  # return, length, a_w
 
         def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
             super()._log_success_callback(locals_, globals_)
-            if locals_["done"] and COMFORT_KEY in locals_["info"]:
-                self._episode_comfort.append(float(locals_["info"][COMFORT_KEY]))
-                if len(self._episode_comfort) == self.n_eval_episodes:  # before SB3's dump
-                    self.logger.record("eval/weighted_rms_accel", np.mean(self._episode_comfort))
+            info = locals_["info"]
+            if locals_["done"] and "episode" in info:  # VecMonitor's record of the episode
+                a_w = float(info.get(COMFORT_KEY, math.nan))
+                self._episodes.append((info["episode"]["r"], info["episode"]["l"], a_w))
+                if len(self._episodes) == self.n_eval_episodes:  # before SB3's dump
+                    comfort = [e[2] for e in self._episodes]
+                    self.logger.record("eval/weighted_rms_accel", np.mean(comfort))
 
         def _on_step(self) -> bool:
             if self.next_at is None:
@@ -356,10 +360,12 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
                 return True
             self.next_at += every
             self.eval_env.seed(val["seed"])
-            self._episode_comfort = []
+            self._episodes = []
             going_on = super()._on_step()  # eval_freq = 1: evaluates now
-            missing = self.n_eval_episodes - len(self._episode_comfort)  # rows stay rectangular
-            self.comfort.append(self._episode_comfort + [math.nan] * max(missing, 0))
+            self.evaluations_timesteps.append(self.num_timesteps)
+            self.evaluations_results.append([e[0] for e in self._episodes])
+            self.evaluations_length.append([e[1] for e in self._episodes])
+            self.comfort.append([e[2] for e in self._episodes])
             save_evaluations(
                 run_dir / "evaluations.npz",
                 timesteps=self.evaluations_timesteps,
@@ -405,7 +411,6 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
         callback_on_new_best=SaveBest(),
         n_eval_episodes=val["episodes"],
         eval_freq=1,
-        log_path=str(run_dir),
         deterministic=True,
         verbose=0,
     )

@@ -315,6 +315,18 @@ def test_every_saved_model_comes_with_the_statistics_it_was_validated_with(tmp_p
     np.testing.assert_array_equal(legacy.mean, final.mean)
 
 
+def test_evaluations_are_written_only_atomically(tmp_path, short_config, monkeypatch):
+    """evaluations.npz is never written in place (SB3's EvalCallback log_path would)."""
+    writes = []
+    savez = np.savez
+    monkeypatch.setattr(
+        np, "savez", lambda file, *a, **k: writes.append(file) or savez(file, *a, **k)
+    )
+    run = train_tiny(tmp_path / "run", short_config, "--evaluations", "2", "--timesteps", "512")
+    assert len(writes) == 2 and not any(isinstance(f, (str, Path)) for f in writes)
+    assert np.load(run / "evaluations.npz")["results"].shape == (2, 2)
+
+
 def test_a_ctrl_c_while_saving_leaves_the_model_and_its_statistics_together(tmp_path):
     """A Ctrl-C in the middle of a save is held off until both files are in place."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
