@@ -191,18 +191,29 @@ def random_profile(
         raise ValueError(f"length must be > 0 m, got {length!r}")
     n_points = math.ceil(max(length, hi) / dx)
     n_points += n_points % 2
+    scale = _line_scales(spectrum, n_points, dx, lo, hi)
+    phase = rng.uniform(0.0, 2.0 * np.pi, scale.size)
+    z = np.fft.irfft(scale * np.exp(1j * phase), n_points)
+    x = np.arange(n_points, dtype=np.float64) * dx
+    return x, z
+
+
+@functools.lru_cache(maxsize=64)
+def _line_scales(spectrum: str, n_points: int, dx: float, lo: float, hi: float) -> NDArray:
+    """``N a_k / 2`` of :func:`random_profile`'s frequency lines (read-only; the same for
+    every profile of one spectrum, length and spacing, so kept).
+
+    irfft of X gives (1/N) sum_k X_k e^{...} with conjugate symmetry: a cosine of
+    amplitude a_k and phase phi is X_k = N a_k/2 e^{i phi}.
+    """
     total = n_points * dx
-    k = np.arange(n_points // 2 + 1)
-    n = k / total
+    n = np.arange(n_points // 2 + 1) / total
     band = (n >= 1.0 / hi) & (n <= 1.0 / lo)
     amplitude = np.zeros(n.size)
     amplitude[band] = np.sqrt(2.0 * psd(spectrum, n[band]) / total)
-    phase = rng.uniform(0.0, 2.0 * np.pi, n.size)
-    # irfft of X gives (1/N) sum_k X_k e^{...} with conjugate symmetry: X_k = N a_k/2 e^{i phi}.
-    coeffs = 0.5 * n_points * amplitude * np.exp(1j * phase)
-    z = np.fft.irfft(coeffs, n_points)
-    x = np.arange(n_points, dtype=np.float64) * dx
-    return x, z
+    scale = 0.5 * n_points * amplitude
+    scale.flags.writeable = False
+    return scale
 
 
 @dataclass(frozen=True)
