@@ -195,8 +195,10 @@ def main(argv: list[str] | None = None) -> Path:
                     file=sys.stderr,
                 )
                 raise SystemExit(2)
+            model_file, stats_file = agent.files
             notes.append(
-                f"PPO model: {model}"
+                f"PPO model: {model_file} ({agent.model.num_timesteps:,} steps"
+                + (f"; statistics {stats_file.name})" if stats_file else "; not normalised)")
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )

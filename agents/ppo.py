@@ -350,6 +350,8 @@ class PPOAgent:
         self.mean, self.var = obs_rms_mean, obs_rms_var
         self.clip_obs, self.epsilon = clip_obs, epsilon
         self.env_kwargs = dict(env_kwargs)
+        # What load() read: the model file and its normalisation statistics (None if none).
+        self.files: tuple[Path | None, Path | None] = (None, None)
         self.config = EnvConfig.from_kwargs(**copy.deepcopy(self.env_kwargs))
 
     @classmethod
@@ -368,6 +370,7 @@ class PPOAgent:
         model = PPO.load(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8
+        stats: Path | None = None
         if config.get("hyperparams", {}).get("normalize"):
             stats = stats_path(model_path)
             if not stats.is_file():
@@ -377,6 +380,7 @@ class PPOAgent:
             mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
             clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
         agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
+        agent.files = (model_path, stats)
         expected = model.observation_space.shape
         layout = BogieBatch(agent.config, 1).observation_layout
         if (len(layout.names),) != expected:

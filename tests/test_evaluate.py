@@ -382,7 +382,11 @@ def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):
         ["--model", str(checkpoint), "--controllers", "ppo", "--episodes", "1", "--no-progress"]
     )
     assert out == tiny_run / f"eval-{checkpoint.stem}"
-    assert json.loads((out / "metrics.json").read_text())["meta"]["placement"] == "secondary"
+    meta = json.loads((out / "metrics.json").read_text())["meta"]
+    assert meta["placement"] == "secondary"
+    steps = checkpoint.stem.split("_")[1]
+    assert f"PPO model: {checkpoint} ({int(steps):,} steps; statistics " in meta["notes"][0]
+    assert f"ppo_vecnormalize_{steps}_steps.pkl)" in meta["notes"][0]
     assert evaluate.eval_folder(tiny_run) == tiny_run / "eval"
     assert evaluate.eval_folder(tiny_run / "model.zip") == tiny_run / "eval-model"
 

@@ -287,6 +287,7 @@ def test_every_saved_model_comes_with_the_statistics_it_was_validated_with(tmp_p
     assert best < ev["timesteps"][-1]  # the case this test is about
     agent = PPOAgent.load(run)
     assert agent.model.num_timesteps == best
+    assert agent.files == (run / "best_model.zip", run / "best_vecnormalize.pkl")
     assert validation_return(agent, config) == pytest.approx(recorded[best], rel=2e-6)
     checkpoints = sorted(
         (run / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1])
