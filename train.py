@@ -723,7 +723,8 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 def validation_summary(run_dir: Path) -> str:
-    """The last validation a_w against the tuned PID's on the same tracks, or ''."""
+    """The validation a_w of the last evaluation and of the best model (best in return,
+    as EvalCallback keeps it) against the tuned PID's on the same tracks, or ''."""
     import json
 
     evaluations, reference = run_dir / "evaluations.npz", run_dir / "validation_reference.json"
@@ -733,10 +734,14 @@ def validation_summary(run_dir: Path) -> str:
     if "weighted_rms_accel" not in ev or not len(ev["weighted_rms_accel"]):
         return ""
     last = float(np.mean(ev["weighted_rms_accel"][-1]))
+    best = int(np.argmax(np.mean(ev["results"], axis=1)))  # the first of equals, as SB3
+    best_a_w = float(np.mean(ev["weighted_rms_accel"][best]))
     pid = json.loads(reference.read_text())["pid"]["weighted_rms_accel"]
     return (
-        f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, the tuned PID "
-        f"{pid:.4f} ({100 * (1 - last / pid):+.1f} %); evaluate.py compares on held-out tracks"
+        f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
+        f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
+        f"the tuned PID {pid:.4f} ({100 * (1 - best_a_w / pid):+.1f} % for the best); "
+        "evaluate.py compares on held-out tracks"
     )
 
 

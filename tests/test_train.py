@@ -207,6 +207,9 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     line = train.validation_summary(run)  # what train.py prints at the end
     last, pid_a_w = ev["weighted_rms_accel"][-1].mean(), reference["weighted_rms_accel"]
     assert f"a_w {last:.4f}" in line and f"PID {pid_a_w:.4f}" in line
+    best = PPOAgent.load(run).model.num_timesteps  # the best model is the one named
+    row = ev["timesteps"].tolist().index(best)
+    assert f"{ev['weighted_rms_accel'][row].mean():.4f} for the best model ({best:,} steps" in line
 
 
 @pytest.mark.parametrize("started_ignoring_sigint", [False, True])
