@@ -358,7 +358,9 @@ class PPOAgent:
     def load(
         cls, path: str | Path, env: Any = None, best: bool = True, device: str = "cpu"
     ) -> PPOAgent:
-        """Load a run folder (or a ``.zip`` inside one) for inference.
+        """Load a run folder, or a ``.zip`` in it or in its ``checkpoints/``, for inference,
+        with the normalisation statistics saved with that model (:func:`stats_path`;
+        which files were read: :attr:`files`).
 
         ``best``: prefer ``best_model.zip`` over the final ``model.zip``. If ``env`` is
         given, it must be the env the policy was trained for: a different placement,
