@@ -44,6 +44,7 @@ from agents.ppo import (
     read_config,
     resolve_schedules,
     save_model_and_stats,
+    stats_path,
     write_text_atomic,
 )
 from rail_env.actuators import ACTUATORS
@@ -288,7 +289,7 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     )
     if normalize:
         norm = normalize if isinstance(normalize, dict) else {}
-        stats = run_dir / "vecnormalize.pkl"
+        stats = stats_path(run_dir / "model.zip")  # the final model's, which a resume loads
         if resume and stats.is_file():
             normalized = VecNormalize.load(str(stats), venv)
             normalized.training = True

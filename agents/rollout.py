@@ -7,7 +7,6 @@ recorded infos.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -16,6 +15,7 @@ from numpy.typing import NDArray
 
 from rail_env.comfort import sperling_wz, vdv, weighted_rms
 from rail_env.envs import QuarterBogieVectorEnv
+from rail_env.envs.core import params_dict
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 
 
@@ -162,7 +162,7 @@ def run_episodes(
     }
     terms = {t: np.zeros((steps, n)) for t in TERMS}
     scenarios = [dict(s) for s in envs.sim.scenarios]
-    params = [dataclasses.asdict(p) for p in envs.sim.env_params]
+    params = [params_dict(p) for p in envs.sim.env_params]
     start = np.ones(n, dtype=bool)
     for k in range(steps):
         action, _ = policy.predict(obs, episode_start=start, deterministic=True)
