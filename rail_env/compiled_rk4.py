@@ -339,6 +339,72 @@ def linear_step_one(buf, fast, levels, command, layout, term_matrix, weights, ob
 
 
 @numba.njit(cache=True)
+def nonlinear_step_one(
+    buf,
+    samples,
+    command,
+    sample_to_stage,
+    h,
+    outputs,
+    layout,
+    term_matrix,
+    weights,
+    obs_bound,
+    *args,
+):
+    """The single env's step through the RK4 stages (hydraulics), as one compiled call.
+
+    The same steps as the batch's general path for one env without stop contact:
+    the stage levels from the track ``samples`` (``sample_to_stage``), the sub-steps of
+    :func:`rk4_control_step` (``args`` from :func:`system_args`), the outputs
+    (``outputs`` @ ``[z', w', y, level, u]``), the reward terms and the observation.
+    ``layout`` holds ``(n_z, samples start, commands start, stroke ratios to check,
+    observation size, q start, q size)``. Returns ``(ok, reward, outputs, observation,
+    terms)``; ``ok`` is False (``buf`` keeping its state) when a stroke reaches a stop
+    or the state is not finite: the general path redoes the step.
+    """
+    n_z, lv, u0, nr, no, q0, nq = layout
+    n = args[0].shape[0]  # the state matrix's size
+    m, nl = command.size, samples.size
+    for k in range(nl):
+        buf[lv + k] = samples[k]
+    cmd = np.empty((1, m))
+    for k in range(m):
+        cmd[0, k] = buf[u0 + k] = min(1.0, max(-1.0, command[k]))
+    stage = np.zeros((1, sample_to_stage.shape[0]))
+    for s in range(sample_to_stage.shape[0]):
+        for k in range(nl):
+            stage[0, s] += sample_to_stage[s, k] * samples[k]
+    z = buf[:n].copy().reshape((1, n))
+    w = buf[n:n_z].copy().reshape((1, n_z - n))
+    y, ratios = _rk4_regular_step(z, w, cmd, stage, h, False, *args)
+    post = np.empty(n_z + 2 + m)
+    post[:n] = z[0]
+    post[n:n_z] = w[0]
+    post[n_z], post[n_z + 1] = y[0], buf[lv + nl - 1]
+    post[n_z + 2 :] = cmd[0]
+    res = np.zeros((1, outputs.shape[0]))
+    for r in range(outputs.shape[0]):
+        for c in range(post.size):
+            res[0, r] += outputs[r, c] * post[c]
+    obs = np.empty(no, dtype=np.float32)
+    terms = np.zeros((1, term_matrix.shape[1]))
+    ok = True
+    for k in range(nr):
+        ok = ok and abs(ratios[0, k]) <= 1.0
+    for k in range(n):
+        ok = ok and np.isfinite(post[k])
+    if not ok:
+        return False, 0.0, res[0], obs, terms[0]
+    for k in range(n_z):
+        buf[k] = post[k]
+    for k in range(no):
+        obs[k] = min(obs_bound, max(-obs_bound, res[0, k]))
+    reward = _terms_and_reward(res, 0, q0, nq, term_matrix, weights, terms)
+    return True, reward, res[0], obs, terms[0]
+
+
+@numba.njit(cache=True)
 def load_inputs(buf, levels, chunk_pos, command, lv, u0):
     """Batch step, before the product: env ``i``'s track samples (``levels[chunk_pos[i],
     i]``, levels shaped (chunk steps, N, samples)) and clipped commands into its buffer row."""

@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -341,6 +341,12 @@ class RK4Integrator:
         None for a nonlinear system.
         """
         return self._map
+
+    @property
+    def kernel_args(self) -> tuple[Any, ...]:
+        """What :mod:`rail_env.compiled_rk4`'s RK4 kernels take after ``use_stops``
+        (:func:`~rail_env.compiled_rk4.system_args`)."""
+        return self._kernel_args
 
     @property
     def sample_map(self) -> NDArray[np.float64] | None:

@@ -4,7 +4,7 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import rail_env  # noqa: F401
-from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv
+from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
 from rail_env.reward import TERMS, RewardWeights
 
 KW = {"track": "mixed", "episode_seconds": 0.3, "placement": "both", "actuator": "lag"}
@@ -248,11 +248,22 @@ def test_gymnasium_vector_env_reports_each_episode_s_bogie_and_track_at_its_star
         {"track": "bump"},
     ],
 )
-def test_single_env_step_equals_the_batched_step(options):
-    """The single env's compiled step path against the batch's general one (N = 1), over
-    a whole episode: track-sample refills, a track step and bump-stop contact included.
-    Rounding differs (loops vs BLAS) and stop contact amplifies it: 3e-9 relative."""
-    kw = {"placement": "both", "actuator": "ideal", **options}
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_single_env_step_equals_the_batched_step(options, actuator, monkeypatch):
+    """The single env's compiled step paths (the linear map; with hydraulics the RK4
+    stages) against the batch's general one (N = 1), over a whole episode: track-sample
+    refills, a track step and bump-stop contact included. Rounding differs (loops vs
+    BLAS) and stop contact amplifies it: 3e-9 relative."""
+    kw = {"placement": "both", "actuator": actuator, **options}
+    name = "linear_step_one" if actuator == "ideal" else "nonlinear_step_one"
+    compiled, taken = getattr(core, name), []
+
+    def counted(*args):
+        result = compiled(*args)
+        taken.append(result[0])
+        return result
+
+    monkeypatch.setattr(core, name, counted)
     env = gym.make("QuarterBogie-v0", **kw).unwrapped
     envs = QuarterBogieVectorEnv(num_envs=1, **kw)
     env.reset(seed=3)
@@ -271,8 +282,10 @@ def test_single_env_step_equals_the_batched_step(options):
             assert info["reward_terms"][t] == pytest.approx(v[0], rel=1e-6, abs=1e-9)
         contact += info["reward_terms"]["bump_stop"] > 0
     assert trunc
+    # The compiled path ran the steps between refills; a step, a contact left it.
+    assert sum(taken) > 0.9 * len(actions)
     if options["track"] == "step":
-        assert contact > 0
+        assert contact > 0 and not all(taken)
 
 
 def test_episode_summary_at_the_end_of_each_episode():

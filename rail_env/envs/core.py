@@ -26,6 +26,7 @@ from rail_env.compiled_rk4 import (
     finish_fast_rows,
     linear_step_one,
     load_inputs,
+    nonlinear_step_one,
     rewards_of_rows,
     track_ahead,
 )
@@ -441,6 +442,13 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._comfort_col = obs_start + self.obs_dim  # q[0] = a_w / COMFORT_REF
+        # The single env's stage-by-stage step: outputs [obs, q, accel, force] of
+        # [z', w', y, level, u]; the stroke ratios it checks (all, with the bump stops).
+        n_checked = self.integrator.n_stroke_ratios if config.bump_stops else 0
+        self._nonlinear_layout = np.array(
+            [n + nf, n + nf, n + nf + nl, n_checked, self.obs_dim, self.obs_dim, self._n_q],
+            dtype=np.int64,
+        )
         self._no_crossing = np.zeros(num_envs, dtype=bool)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
@@ -709,30 +717,47 @@ class BogieBatch:
         """:meth:`step` for one env, with its observation, reward, truncation and info.
 
         The fast path is :meth:`step`'s, as one compiled call
-        (:func:`rail_env.compiled_rk4.linear_step_one`; tested equal to rounding); any
-        step off it (a track step, stop contact, hydraulics, a refill) goes through
-        :meth:`step`.
+        (:func:`rail_env.compiled_rk4.linear_step_one`; tested equal to rounding); with
+        hydraulics the RK4 stages, the outputs and the reward are one compiled call too
+        (:func:`rail_env.compiled_rk4.nonlinear_step_one`). Any step off those (a track
+        step, stop contact, a refill) goes through :meth:`step`.
         """
         n, nf, nl = self._n, self._nf, self._nl
         fast = self._fast if self._fast is None or self._fast.ndim == 2 else self._fast[0]
         t0 = self._max_step * self.config.dt
         if (
-            fast is None
-            or self._chunk_pos[0] >= LEVEL_CHUNK_STEPS
+            self._chunk_pos[0] >= LEVEL_CHUNK_STEPS
             or t0 < self._next_break_time <= t0 + self.config.dt + 1e-12  # a track step
         ):
             return self._step_general_one(command)
         buf = self._buffer[0]
-        ok, reward, res, obs, terms = linear_step_one(
-            buf,
-            fast,
-            self._levels[self._chunk_pos[0], 0],
-            command,
-            self._single_layout,
-            self._term_matrix,
-            self.weights,
-            OBS_BOUND,
-        )
+        samples = self._levels[self._chunk_pos[0], 0]
+        if fast is None:  # a nonlinear (hydraulic) bogie
+            integ = self.integrators[0]
+            ok, reward, res, obs, terms = nonlinear_step_one(
+                buf,
+                samples,
+                command,
+                integ.sample_to_stage,
+                integ.h,
+                self.outputs[0],
+                self._nonlinear_layout,
+                self._term_matrix,
+                self.weights,
+                OBS_BOUND,
+                *integ.kernel_args,
+            )
+        else:
+            ok, reward, res, obs, terms = linear_step_one(
+                buf,
+                fast,
+                samples,
+                command,
+                self._single_layout,
+                self._term_matrix,
+                self.weights,
+                OBS_BOUND,
+            )
         if not ok:  # stop contact (or a non-finite state: the general path raises)
             return self._step_general_one(command)
         self._out = res[None, -self._out.shape[1] :]
