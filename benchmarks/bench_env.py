@@ -3,7 +3,8 @@
 Prints, in one run (medians over repeats; these machines are noisy):
 
 * single-env steps/s through ``gym.make`` next to Gymnasium's Pendulum-v1 through
-  ``gym.make`` (ratio);
+  ``gym.make`` (ratio), each after the same warm-up (:data:`WARM_UP_STEPS`: the
+  steady state, without the compiled kernels' loading on first use);
 * a naive implementation of the same bogie env, the way a user might write it without
   this project: SciPy ``solve_ivp`` over each control step;
 * the batched ``QuarterBogieVectorEnv`` in env-steps/s at N = 1, 64, 1024, 4096, and the
@@ -44,6 +45,8 @@ from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
+WARM_UP_STEPS = 20_000  # steps before a single env is timed (steady state)
+
 
 def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> float:
     env = gym.make(env_id, **kwargs)
@@ -55,6 +58,10 @@ def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> flo
         if term or trunc:
             env.reset()
 
+    # Warm up, the same for every env: 20 episodes of ours, so that every kind of
+    # `mixed` track has run once and its compiled code is loaded (10-20 ms on first use).
+    for _ in range(WARM_UP_STEPS):
+        step()
     return 1.0 / seconds_per_call(step, calls, repeats)
 
 

@@ -719,17 +719,17 @@ class BogieBatch:
         The fast path is :meth:`step`'s, as one compiled call
         (:func:`rail_env.compiled_rk4.linear_step_one`; tested equal to rounding); with
         hydraulics the RK4 stages, the outputs and the reward are one compiled call too
-        (:func:`rail_env.compiled_rk4.nonlinear_step_one`). Any step off those (a track
-        step, stop contact, a refill) goes through :meth:`step`.
+        (:func:`rail_env.compiled_rk4.nonlinear_step_one`). A step off those (a track
+        step, stop contact) goes through :meth:`step`.
         """
         n, nf, nl = self._n, self._nf, self._nl
         fast = self._fast if self._fast is None or self._fast.ndim == 2 else self._fast[0]
         t0 = self._max_step * self.config.dt
-        if (
-            self._chunk_pos[0] >= LEVEL_CHUNK_STEPS
-            or t0 < self._next_break_time <= t0 + self.config.dt + 1e-12  # a track step
-        ):
+        if t0 < self._next_break_time <= t0 + self.config.dt + 1e-12:  # a track step
             return self._step_general_one(command)
+        if self._chunk_pos[0] >= LEVEL_CHUNK_STEPS:
+            self._refill_levels()
+            self._next_refill = LEVEL_CHUNK_STEPS
         buf = self._buffer[0]
         samples = self._levels[self._chunk_pos[0], 0]
         if fast is None:  # a nonlinear (hydraulic) bogie
