@@ -246,12 +246,179 @@ def run_regular(
     cmd: NDArray,
     levels: NDArray,
     stops: bool,
+    lanes: bool = False,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """:func:`run_pieces` over regular sub-steps of length ``h``, the track at the stage
-    times ``levels`` (N, 2 S + 1): the pieces are made in the compiled call."""
+    times ``levels`` (N, 2 S + 1): the pieces are made in the compiled call.
+
+    ``lanes`` (without the stops only): :func:`rk4_lanes_step`, the same scheme for
+    :data:`LANES` systems at a time, faster for many systems; equal to rounding.
+    """
     z, w, cmd, levels = _inputs(z, w, cmd, levels)
-    y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), bool(stops), *args)
+    if lanes and not stops:
+        y, ratios = rk4_lanes_step(z, w, cmd, levels, float(h), *args)
+    else:
+        y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), bool(stops), *args)
     return z, w, y, ratios
+
+
+LANES = 8  # systems advanced side by side in rk4_lanes_step (two AVX2 vectors)
+_FAST = {"reassoc", "contract", "nsz"}  # the kernels' fastmath flags (NaN, Inf kept)
+
+
+@numba.njit(cache=True, fastmath=_FAST, inline="always")
+def _lane_rates(x, levels, col, drive, nz_rows, nz_cols, nz_values, b, orifices, out):
+    """:func:`_rates` without the stops for :data:`LANES` systems, ``x`` (n, LANES); the
+    state matrix as its nonzero entries (it is sparse), the track at ``levels[col]``."""
+    n = x.shape[0]
+    for r in range(n):
+        for j in range(LANES):
+            out[r, j] = levels[col, j] * b[r] + drive[r, j]
+    for k in range(nz_rows.size):
+        r, c, v = nz_rows[k], nz_cols[k], nz_values[k]
+        for j in range(LANES):
+            out[r, j] += v * x[c, j]
+    for k in range(orifices.shape[0]):
+        i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
+        gamma, supply = orifices[k, 2], orifices[k, 3]
+        for j in range(LANES):
+            spool = x[i_spool, j]
+            head = supply - np.sign(spool) * x[i_pressure, j]
+            out[i_pressure, j] += np.sqrt(max(head, 0.0)) * spool * gamma
+
+
+@numba.njit(cache=True, fastmath=_FAST)
+def rk4_lanes_step(
+    z,
+    w,
+    cmd,
+    levels,
+    h,
+    a,
+    b,
+    b_u,
+    orifices,
+    stops,
+    k_stop,
+    inv_mass,
+    inv_clearance,
+    fa,
+    fb,
+    fc,
+    fd,
+    checks,
+    coach_row,
+):
+    """:func:`rk4_control_step` over regular sub-steps of length ``h``, without the
+    bump stops, :data:`LANES` systems at a time (a system's states side by side with
+    the others', so the arithmetic runs in vector lanes). The track at the stage times
+    is ``levels`` (N, 2 S + 1); the other arguments are :func:`system_args`'s.
+    Advances ``z`` and ``w`` in place; returns the weighted coach acceleration (N,)
+    and the stroke ratios (N, 2 x checks).
+    """
+    n_rows, n = z.shape
+    nf = w.shape[1]
+    substeps, n_levels = (levels.shape[1] - 1) // 2, levels.shape[1]
+    n_checks = 1
+    for s in range(substeps):
+        n_checks += checks[s]
+    count = 0
+    for r in range(n):
+        for c in range(n):
+            count += a[r, c] != 0.0
+    nz_rows, nz_cols = np.empty(count, np.int64), np.empty(count, np.int64)
+    nz_values = np.empty(count)
+    count = 0
+    for r in range(n):
+        for c in range(n):
+            if a[r, c] != 0.0:
+                nz_rows[count], nz_cols[count], nz_values[count] = r, c, a[r, c]
+                count += 1
+    y = np.zeros(n_rows)
+    ratios = np.zeros((n_rows, 2 * n_checks))
+    x, tmp, drive = np.zeros((n, LANES)), np.zeros((n, LANES)), np.zeros((n, LANES))
+    k1, k2 = np.zeros((n, LANES)), np.zeros((n, LANES))
+    k3, k4 = np.zeros((n, LANES)), np.zeros((n, LANES))
+    wl, w_new = np.zeros((nf, LANES)), np.zeros((nf, LANES))
+    lv = np.zeros((n_levels, LANES))
+    accel, out = np.zeros(LANES), np.zeros(LANES)
+    half, sixth = 0.5 * h, h / 6.0
+    for start in range(0, n_rows, LANES):
+        rows = min(LANES, n_rows - start)
+        for j in range(LANES):
+            i = start + min(j, rows - 1)  # a short last block repeats its last system
+            for r in range(n):
+                x[r, j] = z[i, r]
+                acc = 0.0
+                for c in range(cmd.shape[1]):
+                    acc += b_u[r, c] * cmd[i, c]
+                drive[r, j] = acc
+            for r in range(nf):
+                wl[r, j] = w[i, r]
+            for c in range(n_levels):
+                lv[c, j] = levels[i, c]
+        for j in range(rows):
+            for k in range(stops.shape[0]):
+                upper, lower = int(stops[k, 0]), int(stops[k, 1])
+                ratios[start + j, k] = (x[upper, j] - x[lower, j]) * inv_clearance[k]
+        col = 2
+        for s in range(substeps):
+            _lane_rates(x, lv, 2 * s, drive, nz_rows, nz_cols, nz_values, b, orifices, k1)
+            for r in range(n):
+                for j in range(LANES):
+                    tmp[r, j] = x[r, j] + half * k1[r, j]
+            _lane_rates(tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b, orifices, k2)
+            for r in range(n):
+                for j in range(LANES):
+                    tmp[r, j] = x[r, j] + half * k2[r, j]
+            _lane_rates(tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b, orifices, k3)
+            for r in range(n):
+                for j in range(LANES):
+                    tmp[r, j] = x[r, j] + h * k3[r, j]
+            _lane_rates(tmp, lv, 2 * s + 2, drive, nz_rows, nz_cols, nz_values, b, orifices, k4)
+            for r in range(n):
+                for j in range(LANES):
+                    x[r, j] += sixth * (k1[r, j] + 2.0 * k2[r, j] + 2.0 * k3[r, j] + k4[r, j])
+            for k in range(orifices.shape[0]):  # |P_L| <= P_s (clip_state)
+                q, supply = int(orifices[k, 1]), orifices[k, 3]
+                for j in range(LANES):
+                    x[q, j] = min(max(x[q, j], -supply), supply)
+            if nf:
+                for j in range(LANES):
+                    accel[j] = lv[2 * s + 2, j] * b[coach_row] + drive[coach_row, j]
+                for c in range(n):
+                    v = a[coach_row, c]
+                    for j in range(LANES):
+                        accel[j] += v * x[c, j]
+                for j in range(LANES):
+                    out[j] = fd * accel[j]
+                for c in range(nf):
+                    for j in range(LANES):
+                        out[j] += wl[c, j] * fc[c]
+                for r in range(nf):
+                    for j in range(LANES):
+                        w_new[r, j] = accel[j] * fb[r]
+                    for c in range(nf):
+                        v = fa[r, c]
+                        for j in range(LANES):
+                            w_new[r, j] += wl[c, j] * v
+                for r in range(nf):
+                    for j in range(LANES):
+                        wl[r, j] = w_new[r, j]
+            if checks[s]:
+                for j in range(rows):
+                    for k in range(stops.shape[0]):
+                        upper, lower = int(stops[k, 0]), int(stops[k, 1])
+                        ratios[start + j, col + k] = (x[upper, j] - x[lower, j]) * inv_clearance[k]
+                col += 2
+        for j in range(rows):
+            i = start + j
+            for r in range(n):
+                z[i, r] = x[r, j]
+            for r in range(nf):
+                w[i, r] = wl[r, j]
+            y[i] = out[j]
+    return y, ratios
 
 
 @numba.njit(cache=True)
@@ -339,6 +506,49 @@ def linear_step_one(buf, fast, levels, command, layout, term_matrix, weights, ob
 
 
 @numba.njit(cache=True)
+def finish_nonlinear_rows(
+    z, w, y, ratios, buf, skip, layout, outputs, out, term_matrix, weights, terms, reward
+):
+    """Batch step through the RK4 stages (hydraulics), after the kernel, in one pass:
+    for each row its outputs (``out[i] = outputs @ [z', w', y, level, u]``: observation,
+    reward quantities q, accelerations, forces), its new state into ``buf``, its reward
+    terms and reward. ``layout`` is ``(n_z, samples start, commands start, stroke ratios
+    to check, observation size, q start, q size)``. Returns the other rows, to redo on
+    the slow path: a stroke past its stop, a non-finite state, or flagged in ``skip``
+    (a track step inside this control step); ``buf`` keeps their pre-step state."""
+    n_z, lv, u0, nr, _, q0, nq = layout
+    n, nf, m = z.shape[1], w.shape[1], buf.shape[1] - u0
+    level = u0 - 1  # the last track sample: the level at the step's end
+    post = np.empty(n_z + 2 + m)
+    rows = np.empty(z.shape[0], dtype=np.intp)
+    count = 0
+    for i in range(z.shape[0]):
+        bad = skip[i]
+        for k in range(nr):
+            bad = bad or not abs(ratios[i, k]) <= 1.0
+        for k in range(n):
+            bad = bad or not np.isfinite(z[i, k])
+        if bad:
+            rows[count] = i
+            count += 1
+            continue
+        for k in range(n):
+            post[k] = buf[i, k] = z[i, k]
+        for k in range(nf):
+            post[n + k] = buf[i, n + k] = w[i, k]
+        post[n_z], post[n_z + 1] = y[i], buf[i, level]
+        for k in range(m):
+            post[n_z + 2 + k] = buf[i, u0 + k]
+        for r in range(outputs.shape[0]):
+            acc = 0.0
+            for c in range(post.size):
+                acc += outputs[r, c] * post[c]
+            out[i, r] = acc
+        reward[i] = _terms_and_reward(out, i, q0, nq, term_matrix, weights, terms)
+    return rows[:count]
+
+
+@numba.njit(cache=True)
 def nonlinear_step_one(
     buf,
     samples,
@@ -352,56 +562,38 @@ def nonlinear_step_one(
     obs_bound,
     *args,
 ):
-    """The single env's step through the RK4 stages (hydraulics), as one compiled call.
-
-    The same steps as the batch's general path for one env without stop contact:
+    """The single env's step through the RK4 stages (hydraulics), as one compiled call:
     the stage levels from the track ``samples`` (``sample_to_stage``), the sub-steps of
-    :func:`rk4_control_step` (``args`` from :func:`system_args`), the outputs
-    (``outputs`` @ ``[z', w', y, level, u]``), the reward terms and the observation.
-    ``layout`` holds ``(n_z, samples start, commands start, stroke ratios to check,
-    observation size, q start, q size)``. Returns ``(ok, reward, outputs, observation,
-    terms)``; ``ok`` is False (``buf`` keeping its state) when a stroke reaches a stop
-    or the state is not finite: the general path redoes the step.
+    :func:`rk4_control_step` (``args`` from :func:`system_args`) and
+    :func:`finish_nonlinear_rows` on ``buf``, the env's ``[z, w, track samples, u]``.
+    Returns ``(ok, reward, outputs, observation, terms)``; ``ok`` is False (``buf``
+    keeping its state) when a stroke reaches a stop or the state is not finite: the
+    general path redoes the step.
     """
-    n_z, lv, u0, nr, no, q0, nq = layout
+    n_z, lv, u0, _, no, _, _ = layout
     n = args[0].shape[0]  # the state matrix's size
-    m, nl = command.size, samples.size
-    for k in range(nl):
+    row = buf.reshape((1, buf.size))
+    for k in range(samples.size):
         buf[lv + k] = samples[k]
-    cmd = np.empty((1, m))
-    for k in range(m):
-        cmd[0, k] = buf[u0 + k] = min(1.0, max(-1.0, command[k]))
+    for k in range(command.size):
+        buf[u0 + k] = min(1.0, max(-1.0, command[k]))
     stage = np.zeros((1, sample_to_stage.shape[0]))
     for s in range(sample_to_stage.shape[0]):
-        for k in range(nl):
+        for k in range(samples.size):
             stage[0, s] += sample_to_stage[s, k] * samples[k]
-    z = buf[:n].copy().reshape((1, n))
-    w = buf[n:n_z].copy().reshape((1, n_z - n))
+    z, w, cmd = row[:, :n].copy(), row[:, n:n_z].copy(), row[:, u0:].copy()
     y, ratios = _rk4_regular_step(z, w, cmd, stage, h, False, *args)
-    post = np.empty(n_z + 2 + m)
-    post[:n] = z[0]
-    post[n:n_z] = w[0]
-    post[n_z], post[n_z + 1] = y[0], buf[lv + nl - 1]
-    post[n_z + 2 :] = cmd[0]
-    res = np.zeros((1, outputs.shape[0]))
-    for r in range(outputs.shape[0]):
-        for c in range(post.size):
-            res[0, r] += outputs[r, c] * post[c]
-    obs = np.empty(no, dtype=np.float32)
+    out = np.zeros((1, outputs.shape[0]))
     terms = np.zeros((1, term_matrix.shape[1]))
-    ok = True
-    for k in range(nr):
-        ok = ok and abs(ratios[0, k]) <= 1.0
-    for k in range(n):
-        ok = ok and np.isfinite(post[k])
-    if not ok:
-        return False, 0.0, res[0], obs, terms[0]
-    for k in range(n_z):
-        buf[k] = post[k]
+    reward = np.zeros(1)
+    skip = np.zeros(1, dtype=np.bool_)
+    redo = finish_nonlinear_rows(
+        z, w, y, ratios, row, skip, layout, outputs, out, term_matrix, weights, terms, reward
+    )
+    obs = np.empty(no, dtype=np.float32)
     for k in range(no):
-        obs[k] = min(obs_bound, max(-obs_bound, res[0, k]))
-    reward = _terms_and_reward(res, 0, q0, nq, term_matrix, weights, terms)
-    return True, reward, res[0], obs, terms[0]
+        obs[k] = min(obs_bound, max(-obs_bound, out[0, k]))
+    return redo.size == 0, reward[0], out[0], obs, terms[0]
 
 
 @numba.njit(cache=True)

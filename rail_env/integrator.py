@@ -374,7 +374,8 @@ class RK4Integrator:
     ) -> StepResult:
         """:meth:`_run` over regular sub-steps, compiled (rail_env.compiled_rk4)."""
         stops = stops and self.system.bump_stops
-        return StepResult(*run_regular(self._kernel_args, self.h, z, w, cmd, levels, stops))
+        args = (self._kernel_args, self.h, z, w, cmd, levels, stops)
+        return StepResult(*run_regular(*args, lanes=z.shape[0] > 1))
 
     def _run_compiled_pieces(
         self,

@@ -3,10 +3,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import exact_step_response, reference_matrices
+from conftest import M1, M2, exact_step_response, reference_matrices
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.linalg import expm
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rail_env
@@ -89,6 +90,45 @@ def test_small_step_with_bump_stops_is_still_linear(step_time):
     t, x = run_step(amplitude, step_time, bump_stops=True, seconds=1.5)
     exact = exact_step_response(t, amplitude, delay=step_time)
     assert np.max(np.abs(x[:, :3] - exact[:, :3])) <= 1e-5 * amplitude
+
+
+def closed_valve_step_response(times, amplitude, delay, actuator):
+    """Exact response of the secondary hydraulic bogie with its valve closed (spool at
+    rest: no orifice flow, so linear) to a track step: the cylinder is a leaky oil
+    spring, P_L' = -beta P_L - alpha A (u1' - u2'), pushing coach and frame apart with
+    A P_L (REFERENCE §4, Lin & Kanellakopoulos). Matrix exponential of the 7-state model."""
+    a6, b6 = reference_matrices()
+    a = np.zeros((7, 7))
+    a[:6, :6] = a6
+    area = actuator.area
+    a[3, 6], a[4, 6] = area / M1, -area / M2
+    a[6, 3], a[6, 4] = -actuator.alpha * area, actuator.alpha * area
+    a[6, 6] = -actuator.leakage_beta
+    b = np.r_[b6, 0.0]
+    out = np.zeros((len(times), 7))
+    for i, t in enumerate(times):
+        if t > delay:
+            out[i] = amplitude * np.linalg.solve(a, (expm(a * (t - delay)) - np.eye(7)) @ b)
+    return out
+
+
+def test_closed_valve_hydraulic_step_inside_a_control_step_matches_the_exact_solution():
+    """A track step inside a control step and a sub-step (split there), through the
+    hydraulic servo with the valve closed: the single env and a batch of 3 (the batch's
+    vector-lane kernel) against the matrix exponential of the locked-cylinder model.
+    0.5 mm keeps the load pressure below the supply pressure (its clip)."""
+    amplitude, step_time, seconds = 5e-4, 0.01234, 1.0
+    kw = {"actuator": "hydraulic", "track": "step", "step_amplitude": amplitude}
+    kw |= {"step_time": step_time, "episode_seconds": seconds, "bump_stops": False}
+    t, x = run_step(amplitude, step_time, False, seconds, actuator="hydraulic")
+    actuator = make(**kw).unwrapped.system.actuators[0]
+    exact = closed_valve_step_response(t, amplitude, step_time, actuator)
+    assert np.abs(exact[:, 6]).max() < 0.8 * actuator.supply_pressure  # no clip
+    assert np.max(np.abs(x[:, :3] - exact[:, :3])) <= 1e-5 * amplitude
+    envs = rail_env.envs.QuarterBogieVectorEnv(num_envs=3, **kw)
+    envs.reset(seed=0)
+    batch = np.array([envs.step(np.zeros((3, 1)))[4]["state"] for _ in t])
+    assert np.max(np.abs(batch[:, :, :3] - exact[:, None, :3])) <= 1e-5 * amplitude
 
 
 def rollout(env, seed, steps, actions=None, options=None):

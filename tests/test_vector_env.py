@@ -199,6 +199,33 @@ def test_vector_render():
     assert len(frames) == 2 and frames[0].ndim == 3
 
 
+def test_hydraulic_batch_equals_single_envs_through_contact_and_track_steps():
+    """The batch's hydraulic path (8 systems at a time in vector lanes: a full block
+    and a short one) against single envs, each stepped alone: track steps that drive
+    the strokes into the stops, bumps and random tracks."""
+    kw = {"actuator": "hydraulic", "placement": "both", "episode_seconds": 3.0}
+    step = {"track": "step", "step_amplitude": 0.06, "step_time": 0.505}
+    options = [step] * 4 + [{"track": "bump"}] * 3 + [{"track": "random"}] * 3
+    num_envs, steps = len(options), 300
+    envs = QuarterBogieVectorEnv(num_envs=num_envs, **kw)
+    envs.reset(seed=40, options=options)
+    actions = np.random.default_rng(4).uniform(-1, 1, (steps, num_envs, 2)).astype(np.float32)
+    batch = [envs.step(a) for a in actions]
+    contact, worst = 0, 0.0
+    for i in range(num_envs):
+        env = gym.make("QuarterBogie-v0", **kw)
+        env.reset(seed=40 + i, options=options[i])
+        for k in range(steps):
+            obs, reward, _, _, info = env.step(actions[k, i])
+            b_obs, b_rewards, _, _, b_infos = batch[k]
+            np.testing.assert_allclose(obs, b_obs[i], rtol=1e-6, atol=1e-6, err_msg=f"{i} {k}")
+            assert reward == pytest.approx(b_rewards[i], rel=1e-8), (i, k)
+            worst = max(worst, np.abs(info["state"] - b_infos["state"][i]).max())
+            contact += info["reward_terms"]["bump_stop"] > 0
+    assert contact > 0
+    assert worst < 1e-11  # m and m/s: rounding (1e-14 seen), amplified in contact
+
+
 def test_randomized_batch_equals_single():
     kw = {"randomize_params": True, "track": "random", "episode_seconds": 0.2}
     envs = QuarterBogieVectorEnv(num_envs=2, **kw)

@@ -24,10 +24,12 @@ from rail_env.actuators import HydraulicActuator, check_actuator
 from rail_env.comfort import check_weighting
 from rail_env.compiled_rk4 import (
     finish_fast_rows,
+    finish_nonlinear_rows,
     linear_step_one,
     load_inputs,
     nonlinear_step_one,
     rewards_of_rows,
+    run_regular,
     track_ahead,
 )
 from rail_env.integrator import RK4Integrator
@@ -678,6 +680,9 @@ class BogieBatch:
                 self.terms,
                 self._reward,
             )
+        elif not self.config.randomize_params:  # one nonlinear (hydraulic) bogie for all
+            slow = self._step_nonlinear(self._no_crossing if crossing is None else crossing)
+            res = self._out
         else:
             res = self._out = np.empty_like(self._out)
             slow = self._rows
@@ -710,6 +715,33 @@ class BogieBatch:
         self._episode_terms += self.terms
         if self.n_preview:
             self._update_preview()
+
+    def _step_nonlinear(self, skip: NDArray[np.bool_]) -> NDArray[np.intp]:
+        """Every env through the compiled RK4 stages without the stops (one nonlinear
+        bogie for all), then :func:`~rail_env.compiled_rk4.finish_nonlinear_rows`.
+        Returns the envs to redo on the slow path (stop contact, ``skip``)."""
+        n, nf, nl = self._n, self._nf, self._nl
+        buf, integ = self._buffer, self.integrator
+        levels = integ.stage_levels(buf[:, n + nf : n + nf + nl])
+        commands = buf[:, n + nf + nl :]  # clipped by load_inputs
+        args = (integ.kernel_args, integ.h, buf[:, :n], buf[:, n : n + nf], commands, levels)
+        z, w, y, ratios = run_regular(*args, False, lanes=self.num_envs > 1)
+        self._out = np.empty_like(self._out)  # a new array, as the slow path's
+        return finish_nonlinear_rows(
+            z,
+            w,
+            y,
+            ratios,
+            buf,
+            skip,
+            self._nonlinear_layout,
+            self.outputs[0],
+            self._out,
+            self._term_matrix,
+            self.weights,
+            self.terms,
+            self._reward,
+        )
 
     def step_single(
         self, command: NDArray[np.float64]
