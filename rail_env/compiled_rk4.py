@@ -5,11 +5,14 @@ stops make the bogie nonlinear, so those control steps cannot be one matrix prod
 module runs the very scheme of :meth:`RK4Integrator._run` — classical RK4 sub-steps, the
 actuators' nonlinearity at every stage, the pressure projected into ``[-P_s, P_s]``
 after every sub-step, the weighting filter sampled at every sub-step end — as one
-compiled loop over the systems, with the track given at the stage times. The NumPy
-``_run`` stays the reference (and builds the linear maps); a test holds the two equal
-to rounding. The envs' linear steps (one matrix product per batch) do their
-bookkeeping here too: loading track samples and commands, spotting stop contact,
-storing the state, the reward terms.
+compiled loop over the systems, with the track given at the stage times; without the
+stops, many systems go :data:`LANES` at a time (``rk4_lanes_step``: each system's
+states side by side with the others', so the arithmetic runs in vector lanes). The
+NumPy ``_run`` stays the reference (and builds the linear maps); tests hold the
+kernels equal to it to rounding. The envs' steps do their bookkeeping here too:
+loading track samples and commands, spotting stop contact, storing the state, the
+outputs and the reward terms (``finish_fast_rows`` after the linear steps' one matrix
+product, ``finish_nonlinear_rows`` after the hydraulic RK4).
 
 Numba compiles on first use and caches the machine code beside this file.
 """
