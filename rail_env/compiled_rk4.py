@@ -257,11 +257,30 @@ def run_regular(
     ``lanes`` (without the stops only): :func:`rk4_lanes_step`, the same scheme for
     :data:`LANES` systems at a time, faster for many systems; equal to rounding.
     """
-    z, w, cmd, levels = _inputs(z, w, cmd, levels)
     if lanes and not stops:
-        y, ratios = rk4_lanes_step(z, w, cmd, levels, float(h), *args)
-    else:
-        y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), bool(stops), *args)
+        a, b, b_u = args[:3]  # one system for all
+        return run_lanes(args, h, z, w, cmd, levels, (a[None], b[None], b_u[None]))
+    z, w, cmd, levels = _inputs(z, w, cmd, levels)
+    y, ratios = _rk4_regular_step(z, w, cmd, levels, float(h), bool(stops), *args)
+    return z, w, y, ratios
+
+
+def run_lanes(
+    args: tuple[Any, ...],
+    h: float,
+    z: NDArray,
+    w: NDArray,
+    cmd: NDArray,
+    levels: NDArray,
+    systems: tuple[NDArray, NDArray, NDArray],
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """:func:`rk4_lanes_step`, without the stops, for systems that differ only in
+    ``systems = (a, b, b_u)``: each system's state matrix, track vector and command
+    matrix, stacked (N, ...), or one for all (1, ...). ``args`` (from
+    :func:`system_args`) gives the rest. Returns new ``(z, w, y, stroke ratios)``."""
+    z, w, cmd, levels = _inputs(z, w, cmd, levels)
+    a, b, b_u = (np.ascontiguousarray(x, dtype=np.float64) for x in systems)
+    y, ratios = rk4_lanes_step(z, w, cmd, levels, float(h), a, b, b_u, *args[3:])
     return z, w, y, ratios
 
 
@@ -271,16 +290,17 @@ _FAST = {"reassoc", "contract", "nsz"}  # the kernels' fastmath flags (NaN, Inf 
 
 @numba.njit(cache=True, fastmath=_FAST, inline="always")
 def _lane_rates(x, levels, col, drive, nz_rows, nz_cols, nz_values, b, orifices, out):
-    """:func:`_rates` without the stops for :data:`LANES` systems, ``x`` (n, LANES); the
-    state matrix as its nonzero entries (it is sparse), the track at ``levels[col]``."""
+    """:func:`_rates` without the stops for :data:`LANES` systems, ``x`` (n, LANES): the
+    state matrices as their nonzero entries (they are sparse; ``nz_values`` (k, LANES),
+    one column per system), ``b`` (n, LANES), the track at ``levels[col]``."""
     n = x.shape[0]
     for r in range(n):
         for j in range(LANES):
-            out[r, j] = levels[col, j] * b[r] + drive[r, j]
+            out[r, j] = levels[col, j] * b[r, j] + drive[r, j]
     for k in range(nz_rows.size):
-        r, c, v = nz_rows[k], nz_cols[k], nz_values[k]
+        r, c = nz_rows[k], nz_cols[k]
         for j in range(LANES):
-            out[r, j] += v * x[c, j]
+            out[r, j] += nz_values[k, j] * x[c, j]
     for k in range(orifices.shape[0]):
         i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
         gamma, supply = orifices[k, 2], orifices[k, 3]
@@ -315,27 +335,30 @@ def rk4_lanes_step(
     """:func:`rk4_control_step` over regular sub-steps of length ``h``, without the
     bump stops, :data:`LANES` systems at a time (a system's states side by side with
     the others', so the arithmetic runs in vector lanes). The track at the stage times
-    is ``levels`` (N, 2 S + 1); the other arguments are :func:`system_args`'s.
-    Advances ``z`` and ``w`` in place; returns the weighted coach acceleration (N,)
-    and the stroke ratios (N, 2 x checks).
+    is ``levels`` (N, 2 S + 1); ``a``, ``b``, ``b_u`` are each system's (N, ...), or
+    one for all (1, ...); the other arguments are :func:`system_args`'s. Advances
+    ``z`` and ``w`` in place; returns the weighted coach acceleration (N,) and the
+    stroke ratios (N, 2 x checks).
     """
     n_rows, n = z.shape
-    nf = w.shape[1]
+    nf, m = w.shape[1], cmd.shape[1]
+    shared = a.shape[0] == 1
     substeps, n_levels = (levels.shape[1] - 1) // 2, levels.shape[1]
     n_checks = 1
     for s in range(substeps):
         n_checks += checks[s]
-    count = 0
-    for r in range(n):
-        for c in range(n):
-            count += a[r, c] != 0.0
+    nonzero = np.zeros((n, n), dtype=np.bool_)  # the union of the systems' patterns
+    for i in range(a.shape[0]):
+        for r in range(n):
+            for c in range(n):
+                nonzero[r, c] |= a[i, r, c] != 0.0
+    count = nonzero.sum()
     nz_rows, nz_cols = np.empty(count, np.int64), np.empty(count, np.int64)
-    nz_values = np.empty(count)
     count = 0
     for r in range(n):
         for c in range(n):
-            if a[r, c] != 0.0:
-                nz_rows[count], nz_cols[count], nz_values[count] = r, c, a[r, c]
+            if nonzero[r, c]:
+                nz_rows[count], nz_cols[count] = r, c
                 count += 1
     y = np.zeros(n_rows)
     ratios = np.zeros((n_rows, 2 * n_checks))
@@ -344,17 +367,23 @@ def rk4_lanes_step(
     k3, k4 = np.zeros((n, LANES)), np.zeros((n, LANES))
     wl, w_new = np.zeros((nf, LANES)), np.zeros((nf, LANES))
     lv = np.zeros((n_levels, LANES))
-    accel, out = np.zeros(LANES), np.zeros(LANES)
+    nz_values, b_lanes = np.zeros((count, LANES)), np.zeros((n, LANES))
+    coach, accel, out = np.zeros((n, LANES)), np.zeros(LANES), np.zeros(LANES)
     half, sixth = 0.5 * h, h / 6.0
     for start in range(0, n_rows, LANES):
         rows = min(LANES, n_rows - start)
         for j in range(LANES):
             i = start + min(j, rows - 1)  # a short last block repeats its last system
+            src = 0 if shared else i
+            for k in range(count):
+                nz_values[k, j] = a[src, nz_rows[k], nz_cols[k]]
             for r in range(n):
                 x[r, j] = z[i, r]
+                b_lanes[r, j] = b[src, r]
+                coach[r, j] = a[src, coach_row, r]
                 acc = 0.0
-                for c in range(cmd.shape[1]):
-                    acc += b_u[r, c] * cmd[i, c]
+                for c in range(m):
+                    acc += b_u[src, r, c] * cmd[i, c]
                 drive[r, j] = acc
             for r in range(nf):
                 wl[r, j] = w[i, r]
@@ -366,19 +395,25 @@ def rk4_lanes_step(
                 ratios[start + j, k] = (x[upper, j] - x[lower, j]) * inv_clearance[k]
         col = 2
         for s in range(substeps):
-            _lane_rates(x, lv, 2 * s, drive, nz_rows, nz_cols, nz_values, b, orifices, k1)
+            _lane_rates(x, lv, 2 * s, drive, nz_rows, nz_cols, nz_values, b_lanes, orifices, k1)
             for r in range(n):
                 for j in range(LANES):
                     tmp[r, j] = x[r, j] + half * k1[r, j]
-            _lane_rates(tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b, orifices, k2)
+            _lane_rates(
+                tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b_lanes, orifices, k2
+            )
             for r in range(n):
                 for j in range(LANES):
                     tmp[r, j] = x[r, j] + half * k2[r, j]
-            _lane_rates(tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b, orifices, k3)
+            _lane_rates(
+                tmp, lv, 2 * s + 1, drive, nz_rows, nz_cols, nz_values, b_lanes, orifices, k3
+            )
             for r in range(n):
                 for j in range(LANES):
                     tmp[r, j] = x[r, j] + h * k3[r, j]
-            _lane_rates(tmp, lv, 2 * s + 2, drive, nz_rows, nz_cols, nz_values, b, orifices, k4)
+            _lane_rates(
+                tmp, lv, 2 * s + 2, drive, nz_rows, nz_cols, nz_values, b_lanes, orifices, k4
+            )
             for r in range(n):
                 for j in range(LANES):
                     x[r, j] += sixth * (k1[r, j] + 2.0 * k2[r, j] + 2.0 * k3[r, j] + k4[r, j])
@@ -388,11 +423,10 @@ def rk4_lanes_step(
                     x[q, j] = min(max(x[q, j], -supply), supply)
             if nf:
                 for j in range(LANES):
-                    accel[j] = lv[2 * s + 2, j] * b[coach_row] + drive[coach_row, j]
+                    accel[j] = lv[2 * s + 2, j] * b_lanes[coach_row, j] + drive[coach_row, j]
                 for c in range(n):
-                    v = a[coach_row, c]
                     for j in range(LANES):
-                        accel[j] += v * x[c, j]
+                        accel[j] += coach[c, j] * x[c, j]
                 for j in range(LANES):
                     out[j] = fd * accel[j]
                 for c in range(nf):
@@ -513,12 +547,13 @@ def finish_nonlinear_rows(
     z, w, y, ratios, buf, skip, layout, outputs, out, term_matrix, weights, terms, reward
 ):
     """Batch step through the RK4 stages (hydraulics), after the kernel, in one pass:
-    for each row its outputs (``out[i] = outputs @ [z', w', y, level, u]``: observation,
-    reward quantities q, accelerations, forces), its new state into ``buf``, its reward
-    terms and reward. ``layout`` is ``(n_z, samples start, commands start, stroke ratios
-    to check, observation size, q start, q size)``. Returns the other rows, to redo on
-    the slow path: a stroke past its stop, a non-finite state, or flagged in ``skip``
-    (a track step inside this control step); ``buf`` keeps their pre-step state."""
+    for each row its outputs (``out[i] = outputs[i] @ [z', w', y, level, u]``:
+    observation, reward quantities q, accelerations, forces; ``outputs`` (N, ...) or
+    one for all (1, ...)), its new state into ``buf``, its reward terms and reward.
+    ``layout`` is ``(n_z, samples start, commands start, stroke ratios to check,
+    observation size, q start, q size)``. Returns the other rows, to redo on the slow
+    path: a stroke past its stop, a non-finite state, or flagged in ``skip`` (a track
+    step inside this control step); ``buf`` keeps their pre-step state."""
     n_z, lv, u0, nr, _, q0, nq = layout
     n, nf, m = z.shape[1], w.shape[1], buf.shape[1] - u0
     level = u0 - 1  # the last track sample: the level at the step's end
@@ -542,10 +577,11 @@ def finish_nonlinear_rows(
         post[n_z], post[n_z + 1] = y[i], buf[i, level]
         for k in range(m):
             post[n_z + 2 + k] = buf[i, u0 + k]
-        for r in range(outputs.shape[0]):
+        src = 0 if outputs.shape[0] == 1 else i
+        for r in range(outputs.shape[1]):
             acc = 0.0
             for c in range(post.size):
-                acc += outputs[r, c] * post[c]
+                acc += outputs[src, r, c] * post[c]
             out[i, r] = acc
         reward[i] = _terms_and_reward(out, i, q0, nq, term_matrix, weights, terms)
     return rows[:count]
@@ -590,8 +626,9 @@ def nonlinear_step_one(
     terms = np.zeros((1, term_matrix.shape[1]))
     reward = np.zeros(1)
     skip = np.zeros(1, dtype=np.bool_)
+    one = outputs.reshape((1, outputs.shape[0], outputs.shape[1]))
     redo = finish_nonlinear_rows(
-        z, w, y, ratios, row, skip, layout, outputs, out, term_matrix, weights, terms, reward
+        z, w, y, ratios, row, skip, layout, one, out, term_matrix, weights, terms, reward
     )
     obs = np.empty(no, dtype=np.float32)
     for k in range(no):

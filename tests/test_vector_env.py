@@ -226,18 +226,23 @@ def test_hydraulic_batch_equals_single_envs_through_contact_and_track_steps():
     assert worst < 1e-11  # m and m/s: rounding (1e-14 seen), amplified in contact
 
 
-def test_randomized_batch_equals_single():
-    kw = {"randomize_params": True, "track": "random", "episode_seconds": 0.2}
-    envs = QuarterBogieVectorEnv(num_envs=2, **kw)
-    obs, infos = envs.reset(seed=7)
-    for _ in range(10):
-        obs, *_ = envs.step(np.full((2, 1), 0.5))
-    for i in range(2):
+@pytest.mark.parametrize(("actuator", "num_envs"), [("ideal", 2), ("hydraulic", 10)])
+def test_randomized_batch_equals_single(actuator, num_envs):
+    """Each env its own drawn bogie (with hydraulics: each one's matrices in its lane of
+    the batch's kernel, a full block of 8 and a short one) against single envs."""
+    kw = {"randomize_params": True, "track": "random", "episode_seconds": 0.5}
+    kw["actuator"] = actuator
+    envs = QuarterBogieVectorEnv(num_envs=num_envs, **kw)
+    envs.reset(seed=7)
+    actions = np.random.default_rng(3).uniform(-1, 1, (40, num_envs, 1)).astype(np.float32)
+    batch = [envs.step(a)[:2] for a in actions]
+    for i in range(num_envs):
         env = gym.make("QuarterBogie-v0", **kw)
         env.reset(seed=7 + i)
-        for _ in range(10):
-            single, *_ = env.step(np.array([0.5]))
-        np.testing.assert_allclose(obs[i], single, rtol=1e-6, atol=1e-6)
+        for k, a in enumerate(actions[:, i]):
+            single, reward, *_ = env.step(a)
+            np.testing.assert_allclose(single, batch[k][0][i], rtol=1e-6, atol=1e-6)
+            assert reward == pytest.approx(batch[k][1][i], rel=1e-8)
 
 
 def test_gymnasium_vector_env_reports_each_episode_s_bogie_and_track_at_its_start():

@@ -29,6 +29,7 @@ from rail_env.compiled_rk4 import (
     load_inputs,
     nonlinear_step_one,
     rewards_of_rows,
+    run_lanes,
     run_regular,
     track_ahead,
 )
@@ -444,6 +445,12 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._comfort_col = obs_start + self.obs_dim  # q[0] = a_w / COMFORT_REF
+        # Hydraulics with drawn parameters: each env's state, track and command matrices
+        # and outputs, stacked for the batch's kernel (set at each env's reset).
+        self._drawn_systems: tuple[NDArray[np.float64], ...] | None = None
+        if config.randomize_params and self._fast is None:
+            a, b, b_u = self.integrator.kernel_args[:3]
+            self._drawn_systems = tuple(np.repeat(x[None], num_envs, 0) for x in (a, b, b_u, out))
         # The single env's stage-by-stage step: outputs [obs, q, accel, force] of
         # [z', w', y, level, u]; the stroke ratios it checks (all, with the bump stops).
         n_checked = self.integrator.n_stroke_ratios if config.bump_stops else 0
@@ -532,6 +539,10 @@ class BogieBatch:
             sample_map = self.integrators[i].sample_map
             if self._fast is not None and sample_map is not None:
                 self._fast[i] = self._fast_map(sample_map, self.outputs[i])
+            if self._drawn_systems is not None:
+                drawn = (*self.integrators[i].kernel_args[:3], self.outputs[i])
+                for stacked, mine in zip(self._drawn_systems, drawn, strict=True):
+                    stacked[i] = mine
         track: Track
         if kind.endswith(".csv"):
             track, scenario = self._profile(kind, track_options)
@@ -680,12 +691,9 @@ class BogieBatch:
                 self.terms,
                 self._reward,
             )
-        elif not self.config.randomize_params:  # one nonlinear (hydraulic) bogie for all
+        else:  # a nonlinear (hydraulic) bogie
             slow = self._step_nonlinear(self._no_crossing if crossing is None else crossing)
             res = self._out
-        else:
-            res = self._out = np.empty_like(self._out)
-            slow = self._rows
         if slow.size:
             redone = self._step_slow(slow, crossing)
             rewards_of_rows(
@@ -717,15 +725,20 @@ class BogieBatch:
             self._update_preview()
 
     def _step_nonlinear(self, skip: NDArray[np.bool_]) -> NDArray[np.intp]:
-        """Every env through the compiled RK4 stages without the stops (one nonlinear
-        bogie for all), then :func:`~rail_env.compiled_rk4.finish_nonlinear_rows`.
-        Returns the envs to redo on the slow path (stop contact, ``skip``)."""
+        """Every env through the compiled RK4 stages without the stops (hydraulics), then
+        :func:`~rail_env.compiled_rk4.finish_nonlinear_rows`. Returns the envs to redo
+        on the slow path (stop contact, ``skip``)."""
         n, nf, nl = self._n, self._nf, self._nl
-        buf, integ = self._buffer, self.integrator
+        buf, integ = self._buffer, self.integrators[0]
         levels = integ.stage_levels(buf[:, n + nf : n + nf + nl])
         commands = buf[:, n + nf + nl :]  # clipped by load_inputs
         args = (integ.kernel_args, integ.h, buf[:, :n], buf[:, n : n + nf], commands, levels)
-        z, w, y, ratios = run_regular(*args, False, lanes=self.num_envs > 1)
+        if self._drawn_systems is not None and self.num_envs > 1:  # one bogie each
+            *systems, outputs = self._drawn_systems
+            z, w, y, ratios = run_lanes(*args, (systems[0], systems[1], systems[2]))
+        else:
+            z, w, y, ratios = run_regular(*args, False, lanes=self.num_envs > 1)
+            outputs = self.outputs[0][None]
         self._out = np.empty_like(self._out)  # a new array, as the slow path's
         return finish_nonlinear_rows(
             z,
@@ -735,7 +748,7 @@ class BogieBatch:
             buf,
             skip,
             self._nonlinear_layout,
-            self.outputs[0],
+            outputs,
             self._out,
             self._term_matrix,
             self.weights,
