@@ -461,6 +461,7 @@ class BogieBatch:
         self._no_crossing = np.zeros(num_envs, dtype=bool)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
+        self._stale_bounds = False  # those two, after resets (kept once per step, not reset)
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -521,7 +522,9 @@ class BogieBatch:
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; valid options: {valid}")
         kind = check_track_kind(options.pop("track", self.config.track))
-        track_options = self.config.track_options.updated(**options)
+        track_options = self.config.track_options
+        if options:
+            track_options = track_options.updated(**options)
         if self.config.randomize_params:
             params = self._draw_params(rng)
             self.env_params[i] = params
@@ -553,14 +556,13 @@ class BogieBatch:
         code, self._track_params[i], self._profiles[i] = sampling_code(track)
         self._track_kinds[i] = code
         self.next_break[i] = min(track.breakpoints, default=np.inf)
-        self._next_break_time = float(self.next_break.min())
+        self._stale_bounds = True  # _next_break_time, _max_step: before the next step
         # At rest on the track's level just before t = 0 (a step at t = 0 is still a
         # step): the gravity-free linear model is in equilibrium at any common height.
         rest = float(track.level(np.array([0.0]), left=True)[0])
         self._buffer[i] = 0.0
         self._buffer[i, :3] = rest
         self.steps[i] = 0
-        self._max_step = int(self.steps.max())
         self._chunk_pos[i] = LEVEL_CHUNK_STEPS
         self._next_refill = 0
         level = float(track.level(np.array([0.0]))[0])
@@ -653,7 +655,15 @@ class BogieBatch:
             with _blas().limit(limits=1):
                 self._step(command)
 
+    def _refresh_bounds(self) -> None:
+        """The earliest track step and the largest step count of the envs, after resets."""
+        self._next_break_time = float(self.next_break.min())
+        self._max_step = int(self.steps.max())
+        self._stale_bounds = False
+
     def _step(self, command: NDArray[np.float64]) -> None:
+        if self._stale_bounds:
+            self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl
         buf = self._buffer
         if self._next_refill <= 0:
@@ -767,6 +777,8 @@ class BogieBatch:
         (:func:`rail_env.compiled_rk4.nonlinear_step_one`). A step off those (a track
         step, stop contact) goes through :meth:`step`.
         """
+        if self._stale_bounds:
+            self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl
         fast = self._fast if self._fast is None or self._fast.ndim == 2 else self._fast[0]
         t0 = self._max_step * self.config.dt
