@@ -338,10 +338,12 @@ class BogieBatch:
     Per control step, for ideal and lag actuators with shared parameters and no
     bump-stop contact, *everything* — the RK4 sub-steps, the weighting filter, the
     observation and the reward's linear quantities — is one product of the batch's
-    ``[state, filter state, track samples, command]`` with a precomputed matrix. Rows
-    that touch a bump stop or cross a track step and hydraulic actuators take the
-    stage-by-stage path (compiled, or split at the track step) and the same output
-    matrix; randomised parameters give each env its own matrices.
+    ``[state, filter state, track samples, command]`` with a precomputed matrix. With
+    hydraulic actuators the RK4 stages run compiled, many bogies at once in vector
+    lanes, and one compiled pass gives outputs and rewards. Rows that touch a bump stop
+    or cross a track step take the stage-by-stage path (compiled, or split at the
+    track step) and the same output matrix; randomised parameters give each env its
+    own matrices.
 
     Parameters
     ----------
@@ -451,8 +453,8 @@ class BogieBatch:
         if config.randomize_params and self._fast is None:
             a, b, b_u = self.integrator.kernel_args[:3]
             self._drawn_systems = tuple(np.repeat(x[None], num_envs, 0) for x in (a, b, b_u, out))
-        # The single env's stage-by-stage step: outputs [obs, q, accel, force] of
-        # [z', w', y, level, u]; the stroke ratios it checks (all, with the bump stops).
+        # The hydraulic steps (batch and single env): outputs [obs, q, accel, force] of
+        # [z', w', y, level, u]; the stroke ratios they check (all, with the bump stops).
         n_checked = self.integrator.n_stroke_ratios if config.bump_stops else 0
         self._nonlinear_layout = np.array(
             [n + nf, n + nf, n + nf + nl, n_checked, self.obs_dim, self.obs_dim, self._n_q],
@@ -461,7 +463,7 @@ class BogieBatch:
         self._no_crossing = np.zeros(num_envs, dtype=bool)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
-        self._stale_bounds = False  # those two, after resets (kept once per step, not reset)
+        self._stale_bounds = False  # set by a reset: those two are redone before a step
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -744,8 +746,8 @@ class BogieBatch:
         commands = buf[:, n + nf + nl :]  # clipped by load_inputs
         args = (integ.kernel_args, integ.h, buf[:, :n], buf[:, n : n + nf], commands, levels)
         if self._drawn_systems is not None and self.num_envs > 1:  # one bogie each
-            *systems, outputs = self._drawn_systems
-            z, w, y, ratios = run_lanes(*args, (systems[0], systems[1], systems[2]))
+            a, b, b_u, outputs = self._drawn_systems
+            z, w, y, ratios = run_lanes(*args, (a, b, b_u))
         else:
             z, w, y, ratios = run_regular(*args, False, lanes=self.num_envs > 1)
             outputs = self.outputs[0][None]
