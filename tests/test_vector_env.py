@@ -283,9 +283,10 @@ def test_gymnasium_vector_env_reports_each_episode_s_bogie_and_track_at_its_star
 @pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
 def test_single_env_step_equals_the_batched_step(options, actuator, monkeypatch):
     """The single env's compiled step paths (the linear map; with hydraulics the RK4
-    stages) against the batch's general one (N = 1), over a whole episode: track-sample
+    stages) against the batch's step (N = 1), over a whole episode: track-sample
     refills, a track step and bump-stop contact included. Rounding differs (loops vs
-    BLAS) and stop contact amplifies it: 3e-9 relative."""
+    BLAS: the stage levels, the linear map) and stop contact amplifies it: 3e-9
+    relative."""
     kw = {"placement": "both", "actuator": actuator, **options}
     name = "linear_step_one" if actuator == "ideal" else "nonlinear_step_one"
     compiled, taken = getattr(core, name), []
