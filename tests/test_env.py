@@ -316,6 +316,12 @@ def test_non_finite_state_is_an_error(actuator, entry):
     env.sim.state[0, entry % n] = np.nan
     with pytest.raises(FloatingPointError, match="non-finite bogie state"):
         env.step(np.zeros(1))
+    # The same in a batch (with hydraulics, its vector-lane kernel), naming the env.
+    envs = rail_env.envs.QuarterBogieVectorEnv(num_envs=10, actuator=actuator)
+    envs.reset(seed=0)
+    envs.sim.state[3, entry % n] = np.nan
+    with pytest.raises(FloatingPointError, match=r"non-finite bogie state in env\(s\) \[3\]"):
+        envs.step(np.zeros((10, 1)))
 
 
 def test_randomize_params():
