@@ -39,5 +39,14 @@ secondary-hydraulic:
   n_envs: 32
 primary-hydraulic:
   n_envs: 32
+# Both servos: rewards not normalised. VecNormalize scales rewards by the running std
+# of the discounted return, which the first episodes (both cylinders near locked, a
+# cost of thousands) set for the whole run. With it (seeds 0-2) PPO learned a_w
+# 0.0636, +70.9 % on the PID, but moved the frame with large slow forces, at 3.6x
+# LQG's cost (1.63x LQR's). Without it (seeds 0-2): a_w 0.0781, +64.2 %, at 1.83x
+# LQG's cost and 0.83x LQR's. Also tried on seed 0, with it: 4 M steps (cost 2.55x
+# LQG's), log_std_init -2 (3.83x), learning rate 3e-4 (3.47x), 16 envs (3.91x), gamma
+# 0.995 (3.60x).
 both-hydraulic:
   n_envs: 32
+  normalize: {norm_obs: true, norm_reward: false, gamma: 0.99}
