@@ -67,6 +67,14 @@ class NonlinearTerms:
         )
 
 
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, inline="always")
+def _orifice_flow(spool, pressure, gamma, supply):
+    """The servo's orifice flow term of the load pressure's rate, gamma x_v sqrt(P_s -
+    sgn(x_v) P_L), 1/s x Pa (zero once the head is used up)."""
+    head = supply - np.sign(spool) * pressure
+    return np.sqrt(max(head, 0.0)) * spool * gamma
+
+
 @numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
 def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, out):
     n = x.size
@@ -78,9 +86,7 @@ def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, 
     for k in range(orifices.shape[0]):
         i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
         gamma, supply = orifices[k, 2], orifices[k, 3]
-        spool = x[i_spool]
-        head = supply - np.sign(spool) * x[i_pressure]
-        out[i_pressure] += np.sqrt(max(head, 0.0)) * spool * gamma
+        out[i_pressure] += _orifice_flow(x[i_spool], x[i_pressure], gamma, supply)
     if use_stops:
         for k in range(stops.shape[0]):
             upper, lower, clearance = int(stops[k, 0]), int(stops[k, 1]), stops[k, 2]
@@ -305,9 +311,7 @@ def _lane_rates(x, levels, col, drive, nz_rows, nz_cols, nz_values, b, orifices,
         i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
         gamma, supply = orifices[k, 2], orifices[k, 3]
         for j in range(LANES):
-            spool = x[i_spool, j]
-            head = supply - np.sign(spool) * x[i_pressure, j]
-            out[i_pressure, j] += np.sqrt(max(head, 0.0)) * spool * gamma
+            out[i_pressure, j] += _orifice_flow(x[i_spool, j], x[i_pressure, j], gamma, supply)
 
 
 @numba.njit(cache=True, fastmath=_FAST)

@@ -616,7 +616,8 @@ class BogieBatch:
     # -- stepping ---------------------------------------------------------------
     def _refill_levels(self) -> None:
         """New track samples for the envs that used up their chunk: compiled for the
-        tracks :func:`~rail_env.tracks.sample_tracks` knows, ``level`` for others."""
+        tracks :func:`~rail_env.tracks.sample_tracks` knows, ``level`` for others; and
+        the steps until the next refill."""
         rows = np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]
         t0 = self.steps[rows] * self.config.dt
         sample_tracks(
@@ -637,6 +638,7 @@ class BogieBatch:
                 track = self.tracks[rows[r]]
                 self._ahead[:, rows[r]] = track.level(t0[r] + self._ahead_chunk_offsets)
         self._chunk_pos[rows] = 0
+        self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
 
     def _update_preview(self) -> None:
         """The track ahead of the end of the step just taken, relative to its level."""
@@ -670,7 +672,6 @@ class BogieBatch:
         buf = self._buffer
         if self._next_refill <= 0:
             self._refill_levels()
-            self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
         load_inputs(buf, self._levels, self._chunk_pos, command, n + nf, n + nf + nl)
         # A step of the track inside this control step: that env takes split sub-steps.
         crossing = None
@@ -788,7 +789,6 @@ class BogieBatch:
             return self._step_general_one(command)
         if self._chunk_pos[0] >= LEVEL_CHUNK_STEPS:
             self._refill_levels()
-            self._next_refill = LEVEL_CHUNK_STEPS
         buf = self._buffer[0]
         samples = self._levels[self._chunk_pos[0], 0]
         if fast is None:  # a nonlinear (hydraulic) bogie
