@@ -28,7 +28,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -323,7 +323,16 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     return model, venv, eval_venv
 
 
-def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: bool) -> list[Any]:
+def callbacks(
+    config: dict[str, Any],
+    run_dir: Path,
+    eval_venv: Any,
+    resume: bool,
+    on_evaluation: Callable[[int, float], bool] | None = None,
+) -> list[Any]:
+    """Validation (best model kept), checkpoints and the training episodes' a_w.
+    ``on_evaluation(steps, mean_return)``, if given, is called after each validation;
+    training stops when it returns False (a hyperparameter search's pruner)."""
     from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 
     val = config["validation"]
@@ -374,6 +383,9 @@ def callbacks(config: dict[str, Any], run_dir: Path, eval_venv: Any, resume: boo
                 ep_lengths=self.evaluations_length,
                 weighted_rms_accel=self.comfort,
             )
+            if on_evaluation is not None:
+                mean_return = float(np.mean(self.evaluations_results[-1]))
+                going_on = on_evaluation(self.num_timesteps, mean_return) and going_on
             return going_on
 
     class TrainingComfort(BaseCallback):
@@ -615,7 +627,11 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     return run_dir
 
 
-def main(argv: list[str] | None = None) -> Path:
+def main(
+    argv: list[str] | None = None, on_evaluation: Callable[[int, float], bool] | None = None
+) -> Path:
+    """Train as the command line says and return the run folder; ``on_evaluation``, for
+    callers in Python, as in :func:`callbacks`."""
     args = parse_args(argv)
     import torch
 
@@ -680,7 +696,7 @@ def main(argv: list[str] | None = None) -> Path:
             model.learn(
                 total_timesteps=remaining,
                 callback=[
-                    *callbacks(config, run_dir, eval_venv, resume=args.resume is not None),
+                    *callbacks(config, run_dir, eval_venv, args.resume is not None, on_evaluation),
                     interrupt.callback(),
                 ],
                 reset_num_timesteps=args.resume is None,

@@ -1,0 +1,142 @@
+"""tune_ppo.py: the PPO hyperparameter search (tiny budgets, as the train.py smoke tests)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+import yaml
+
+import train
+import tune_ppo
+from agents.ppo import load_hyperparams
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY_SPACE = {
+    "n_envs": [2, 4],
+    "n_steps": [64],
+    "batch_size": [64, 128],
+    "n_epochs": [2],
+    "gamma": [0.98, 0.99],
+    "gae_lambda": [0.95],
+    "clip_range": [0.2],
+    "net_arch": ["8x8", "16x16"],
+}
+
+
+@pytest.fixture
+def short_config(tmp_path):
+    path = tmp_path / "short.yml"
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "default": {
+                    "n_steps": 64,
+                    "batch_size": 64,
+                    "n_epochs": 2,
+                    "policy_kwargs": {"net_arch": [16, 16]},
+                    "env": {"episode_seconds": 1.0, "track": "mixed"},
+                }
+            }
+        )
+    )
+    return path
+
+
+def test_every_sample_of_the_search_space_is_a_valid_ppo_configuration(tmp_path):
+    base = load_hyperparams("secondary", "ideal")
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(60):
+        trial = study.ask()
+        hp = tune_ppo.suggest(trial, base)
+        path = tmp_path / "trial.yml"
+        path.write_text(tune_ppo.config_file("secondary", "ideal", hp))
+        assert load_hyperparams("secondary", "ideal", path) == hp  # train.py takes it as is
+        rollout = hp["n_steps"] * hp["n_envs"]
+        assert hp["batch_size"] <= rollout and rollout % hp["batch_size"] == 0  # no SB3 warning
+        assert hp["normalize"]["gamma"] == hp["gamma"]
+        low, high = tune_ppo.LEARNING_RATE
+        assert low <= hp["learning_rate"] <= high
+        study.tell(trial, 0.0)
+    assert base == load_hyperparams("secondary", "ideal")  # the case's own stays untouched
+
+
+def test_a_pruned_trial_stops_training_at_that_validation(tmp_path, short_config):
+    seen = []
+
+    def stop_at_first(steps, mean_return):
+        seen.append((steps, mean_return))
+        return False
+
+    argv = [
+        "--placement", "secondary", "--out", str(tmp_path / "run"),
+        "--config", str(short_config), "--timesteps", "1024", "--n-envs", "4",
+        "--eval-episodes", "2", "--evaluations", "4", "--no-progress",
+    ]  # fmt: skip
+    run = train.main(argv, on_evaluation=stop_at_first)
+    ev = np.load(run / "evaluations.npz")
+    assert len(seen) == 1 and len(ev["timesteps"]) == 1
+    assert seen[0][0] == ev["timesteps"][0] == 256  # one rollout of 4 x 64, not 1024
+    assert seen[0][1] == pytest.approx(np.mean(ev["results"][0]))
+    assert (run / "model.zip").is_file() and (run / "best_model.zip").is_file()
+
+
+def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
+    tmp_path, short_config, monkeypatch, capsys
+):
+    monkeypatch.setattr(tune_ppo, "CHOICES", TINY_SPACE)
+    out = tmp_path / "search"
+    argv = [
+        "--placement", "secondary", "--trials", "4", "--timesteps", "512",
+        "--config", str(short_config), "--out", str(out), "--evaluations", "2", "--threads", "1",
+    ]  # fmt: skip
+    result = tune_ppo.main(argv)
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert len(rows) == 1 + 4
+    best_run = Path(rows[1].split(",")[4])
+    assert rows[1].split(",")[0] == str(result["best_trial"])
+    # The best trial's value is its run's best validation return (the model train.py keeps)
+    ev = np.load(best_run / "evaluations.npz")
+    assert result["best_validation_return"] == pytest.approx(np.max(np.mean(ev["results"], 1)))
+    # best.yml is a --config file: train.py resolves the best trial's settings from it
+    args = train.parse_args(
+        ["--placement", "secondary", "--config", str(out / "best.yml"), "--seed", "0"]
+    )
+    config = train.resolve(args, "test")
+    params = result["params"]
+    assert config["n_envs"] == params["n_envs"]
+    assert config["hyperparams"]["learning_rate"] == params["learning_rate"]
+    assert config["hyperparams"]["policy_kwargs"]["net_arch"] == [
+        int(w) for w in params["net_arch"].split("x")
+    ]
+    assert config["timesteps"] == load_hyperparams("secondary", "ideal", short_config).get(
+        "n_timesteps", 2_000_000
+    )  # the case's full budget, not the trial's
+    # The same command again: the study is complete, nothing more is trained
+    capsys.readouterr()
+    again = tune_ppo.main(argv)
+    assert again["trials"] == 4 and again["best_trial"] == result["best_trial"]
+    assert "trained" not in capsys.readouterr().out
+
+
+def test_bad_arguments_exit_with_a_usage_message(tmp_path):
+    bad = tmp_path / "bad.yml"
+    bad.write_text(yaml.safe_dump({"default": {"learning_rat": 1e-4}}))
+    for extra in (["--config", str(bad)], ["--trials", "0"], ["--placement", "roof"]):
+        argv = ["--placement", "secondary", *extra] if extra[0] != "--placement" else extra
+        proc = subprocess.run(
+            [sys.executable, "tune_ppo.py", *argv], cwd=ROOT, capture_output=True, text=True
+        )
+        assert proc.returncode == 2, proc.stderr
+        assert "usage:" in proc.stderr and "Traceback" not in proc.stderr
+    assert (
+        "learning_rat"
+        in subprocess.run(
+            [sys.executable, "tune_ppo.py", "--placement", "secondary", "--config", str(bad)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        ).stderr
+    )

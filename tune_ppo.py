@@ -1,0 +1,268 @@
+"""Search PPO's hyperparameters for one case with Optuna, as the RL Zoo's ``--optimize``.
+
+    python tune_ppo.py --placement secondary [--actuator ideal] [--trials 20]
+        [--timesteps 500000] [--config FILE] [--seed 0] [--threads N]
+        [--out DIR] [--storage URL] [--study NAME]
+
+Each trial is a train.py run (its own run folder under ``--out``) with sampled
+hyperparameters on top of the case's in ``agents/hyperparams/ppo.yml`` (and
+``--config``'s). Every trial trains with the same seed, so on the same training tracks,
+and is scored on train.py's validation tracks (seeds from ``VALIDATION_SEED``) by the
+best mean validation return of the run: the model train.py keeps. The held-out
+evaluation seeds are never used, so ``evaluate.py`` still compares on tracks the search
+has not seen. A median pruner stops a trial whose validation return falls below the
+median of the earlier trials' at the same evaluation.
+
+``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
+file, the budget left at the case's default:
+``python train.py --placement secondary --config <out>/best.yml``. ``<out>/trials.csv``
+lists every trial. A trial's budget is short of a full run's, so the search favours
+settings that learn fast; train the best with several seeds before believing it.
+
+The study is kept in ``<out>/study.db`` (SQLite; ``--storage`` takes any Optuna URL):
+the same command continues it after a Ctrl-C, and several processes given the same
+``--out`` (or ``--storage`` and ``--study``), each with ``--threads`` its share of the
+cores, share it and stop when it has ``--trials`` finished trials in all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import hashlib
+import io
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import yaml
+
+import train
+from agents.cli import HelpFormatter
+from agents.ppo import load_hyperparams, write_text_atomic
+from agents.tune import open_study
+from rail_env.actuators import ACTUATORS
+from rail_env.model import PLACEMENTS
+
+# The search space. Sizes are powers of two, so every batch divides every rollout.
+CHOICES: dict[str, list[Any]] = {
+    "n_envs": [8, 16, 32],
+    "n_steps": [256, 512, 1024, 2048],
+    "batch_size": [256, 512, 1024, 2048],
+    "n_epochs": [5, 10, 20],
+    "gamma": [0.98, 0.99, 0.995],
+    "gae_lambda": [0.9, 0.95, 0.98],
+    "clip_range": [0.1, 0.2, 0.3],
+    "net_arch": ["64x64", "128x128", "256x256"],
+}
+LEARNING_RATE = (3e-5, 1e-3)  # log-uniform
+LOG_STD_INIT = (-2.5, 0.0)  # initial log std of the Gaussian policy (actions in [-1, 1])
+
+
+def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
+    """The case's hyperparameters ``base`` with one trial's sample in place.
+
+    Examples
+    --------
+    >>> import optuna
+    >>> from agents.ppo import load_hyperparams
+    >>> from tune_ppo import suggest
+    >>> fixed = optuna.trial.FixedTrial({
+    ...     "n_envs": 8, "n_steps": 512, "batch_size": 256, "n_epochs": 5, "gamma": 0.99,
+    ...     "gae_lambda": 0.95, "clip_range": 0.2, "net_arch": "128x128",
+    ...     "learning_rate": 3e-4, "log_std_init": -1.5})
+    >>> hp = suggest(fixed, load_hyperparams("secondary", "ideal"))
+    >>> hp["n_envs"], hp["policy_kwargs"]["net_arch"], hp["n_timesteps"]
+    (8, [128, 128], 2000000)
+    """
+    hp = copy.deepcopy(base)
+    for name, options in CHOICES.items():
+        value = trial.suggest_categorical(name, options)
+        if name == "net_arch":
+            hp["policy_kwargs"] = {
+                **hp.get("policy_kwargs", {}),
+                "net_arch": [int(width) for width in str(value).split("x")],
+            }
+        else:
+            hp[name] = value
+    hp["learning_rate"] = trial.suggest_float("learning_rate", *LEARNING_RATE, log=True)
+    hp["policy_kwargs"]["log_std_init"] = trial.suggest_float("log_std_init", *LOG_STD_INIT)
+    hp["batch_size"] = min(hp["batch_size"], hp["n_steps"] * hp["n_envs"])
+    if isinstance(hp.get("normalize"), dict) and "gamma" in hp["normalize"]:
+        # VecNormalize's return, which scales the rewards, discounts as PPO does
+        hp["normalize"] = {**hp["normalize"], "gamma": hp["gamma"]}
+    return hp
+
+
+def config_file(placement: str, actuator: str, hp: dict[str, Any]) -> str:
+    """A train.py ``--config`` file that sets ``hp`` for this case, every key."""
+    return yaml.safe_dump({f"{placement}-{actuator}": hp}, sort_keys=False)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="tune_ppo.py",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=HelpFormatter,
+    )
+    parser.add_argument("--placement", choices=PLACEMENTS, required=True)
+    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
+    parser.add_argument("--trials", type=int, default=20, help="finished trials in the study")
+    parser.add_argument(
+        "--timesteps", type=int, default=500_000, help="training steps of each trial"
+    )
+    parser.add_argument(
+        "--config", type=Path, default=None, help="hyperparameter file the search starts from"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="PPO's and the sampler's seed")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch threads per trial (default: train.py's)"
+    )
+    parser.add_argument(
+        "--evaluations", type=int, default=10, help="validations per trial (the pruner's steps)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder of the study and its trials (default runs/tune-ppo-<placement>-<actuator>)",
+    )
+    parser.add_argument(
+        "--storage", default=None, help="Optuna storage URL (default: <out>/study.db, SQLite)"
+    )
+    parser.add_argument("--study", default=None, help="study name (default from the case)")
+    args = parser.parse_args(argv)
+    for name in ("trials", "timesteps", "evaluations", "threads"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name} must be >= 1, got {value}")
+    if args.config is not None:
+        try:
+            load_hyperparams(args.placement, args.actuator, args.config)
+        except (OSError, ValueError, TypeError) as exc:
+            parser.error(f"--config {args.config}: {exc}")
+    return args
+
+
+def write_trials(path: Path, study: optuna.Study) -> None:
+    """Every trial of the study, one row each, best first."""
+    trials = sorted(
+        study.trials, key=lambda t: (t.value is None, -(t.value if t.value is not None else 0.0))
+    )
+    names = sorted({name for t in trials for name in t.params})
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(["trial", "state", "best_validation_return", "steps", "run", *names])
+    for t in trials:
+        writer.writerow(
+            [
+                t.number,
+                t.state.name,
+                "" if t.value is None else f"{t.value:.6g}",
+                t.user_attrs.get("steps", ""),
+                t.user_attrs.get("run", ""),
+                *[t.params.get(name, "") for name in names],
+            ]
+        )
+    write_text_atomic(path, out.getvalue())
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    case = f"{args.placement}-{args.actuator}"
+    base = load_hyperparams(args.placement, args.actuator, args.config)
+    out = args.out or Path("runs") / f"tune-ppo-{case}"
+    out.mkdir(parents=True, exist_ok=True)
+    # Another starting point, budget or seed is another objective: another study.
+    key = json.dumps([base, args.timesteps, args.seed, args.evaluations], sort_keys=True)
+    study_name = args.study or f"ppo-{case}-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
+    storage = args.storage or f"sqlite:///{out / 'study.db'}"
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials), seed=args.seed)
+    study = open_study(storage, study_name, sampler)
+    study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)
+    command = "python tune_ppo.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+
+    def objective(trial: optuna.Trial) -> float:
+        hp = suggest(trial, base)
+        run_dir, k = out / f"trial-{trial.number:03d}", 1
+        while (run_dir / "model.zip").exists():  # a study started afresh in the same folder
+            k += 1
+            run_dir = out / f"trial-{trial.number:03d}-{k}"
+        trial.set_user_attr("run", str(run_dir))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(run_dir / "trial.yml", config_file(args.placement, args.actuator, hp))
+        pruned: list[bool] = []  # the pruner's verdict after each validation
+
+        def on_evaluation(steps: int, mean_return: float) -> bool:
+            trial.report(mean_return, step=len(pruned))
+            pruned.append(trial.should_prune())
+            return not pruned[-1]
+
+        cli = [
+            "--placement", args.placement, "--actuator", args.actuator,
+            "--config", str(run_dir / "trial.yml"), "--out", str(run_dir),
+            "--timesteps", str(args.timesteps), "--seed", str(args.seed),
+            "--evaluations", str(args.evaluations), "--no-progress",
+        ]  # fmt: skip
+        if args.threads is not None:
+            cli += ["--threads", str(args.threads)]
+        try:
+            train.main(cli, on_evaluation=on_evaluation)
+        except SystemExit as exc:
+            if exc.code == 130:  # train.py saved the trial's model; optuna marks it failed
+                raise KeyboardInterrupt from None
+            raise
+        ev = np.load(run_dir / "evaluations.npz")
+        steps = int(ev["timesteps"][-1])
+        trial.set_user_attr("steps", steps)
+        if pruned and pruned[-1]:
+            print(f"trial {trial.number}: pruned after {steps} steps (below the median)")
+            raise optuna.TrialPruned(f"validation return below the median at {steps} steps")
+        value = float(np.max(np.mean(ev["results"], axis=1)))
+        print(f"trial {trial.number}: best validation return {value:.4g} ({run_dir})")
+        return value
+
+    finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    left = args.trials - len(study.get_trials(deepcopy=False, states=finished))
+    try:
+        if left > 0:  # other workers on the same study stop it at --trials in all
+            done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
+            study.optimize(objective, n_trials=left, callbacks=[done])
+    except KeyboardInterrupt:
+        write_trials(out / "trials.csv", study)
+        print(f"\ninterrupted; the study is kept. Continue with:\n  {command}", file=sys.stderr)
+        raise SystemExit(130) from None
+    write_trials(out / "trials.csv", study)
+    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if not complete:
+        raise SystemExit(f"no trial of study {study_name!r} finished unpruned; see {out}")
+    best = study.best_trial
+    best_hp = yaml.safe_load((Path(best.user_attrs["run"]) / "trial.yml").read_text())
+    header = (
+        f"# PPO hyperparameters found by: {command}\n"
+        f"# study {study_name!r}: best of {len(study.trials)} trials, trial {best.number}, "
+        f"best validation return {best.value:.4g} after {args.timesteps} steps\n"
+        f"# train with: python train.py --placement {args.placement} --actuator "
+        f"{args.actuator} --config {out / 'best.yml'}\n"
+    )
+    write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))
+    result = {
+        "study": study_name,
+        "best_trial": best.number,
+        "best_validation_return": best.value,
+        "params": best.params,
+        "trials": len(study.trials),
+        "best_config": str(out / "best.yml"),
+    }
+    print(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
