@@ -13,7 +13,8 @@ evaluation seeds are never used, so ``evaluate.py`` still compares on tracks the
 has not seen. A median pruner stops a trial whose validation return falls below the
 median of the earlier trials' at the same evaluation.
 
-``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
+The case's own settings are the study's first trial, so the search shows whether
+it beat them. ``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
 file, the budget left at the case's default:
 ``python train.py --placement secondary --config <out>/best.yml``. ``<out>/trials.csv``
 lists every trial. A trial's budget is short of a full run's, so the search favours
@@ -99,6 +100,30 @@ def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
     return hp
 
 
+def base_params(base: dict[str, Any]) -> dict[str, Any] | None:
+    """The case's own settings as a trial's parameters, or None if the space lacks them.
+
+    Examples
+    --------
+    >>> from agents.ppo import load_hyperparams
+    >>> from tune_ppo import base_params
+    >>> p = base_params(load_hyperparams("secondary", "ideal"))
+    >>> p["n_envs"], p["net_arch"], p["learning_rate"]
+    (16, '64x64', 0.0001)
+    """
+    policy = base.get("policy_kwargs", {})
+    params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
+    params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
+    params["learning_rate"] = base.get("learning_rate")
+    params["log_std_init"] = policy.get("log_std_init", 0.0)  # SB3's default
+    inside = all(params[name] in options for name, options in CHOICES.items())
+    ranges = ((LEARNING_RATE, "learning_rate"), (LOG_STD_INIT, "log_std_init"))
+    for (low, high), name in ranges:
+        value = params[name]
+        inside = inside and isinstance(value, (int, float)) and low <= value <= high
+    return params if inside else None
+
+
 def config_file(placement: str, actuator: str, hp: dict[str, Any]) -> str:
     """A train.py ``--config`` file that sets ``hp`` for this case, every key."""
     return yaml.safe_dump({f"{placement}-{actuator}": hp}, sort_keys=False)
@@ -157,7 +182,8 @@ def write_trials(path: Path, study: optuna.Study) -> None:
     names = sorted({name for t in trials for name in t.params})
     out = io.StringIO()
     writer = csv.writer(out)
-    writer.writerow(["trial", "state", "best_validation_return", "steps", "run", *names])
+    header = ["trial", "state", "best_validation_return", "steps", "run", "own_settings"]
+    writer.writerow([*header, *names])
     for t in trials:
         writer.writerow(
             [
@@ -166,6 +192,7 @@ def write_trials(path: Path, study: optuna.Study) -> None:
                 "" if t.value is None else f"{t.value:.6g}",
                 t.user_attrs.get("steps", ""),
                 t.user_attrs.get("run", ""),
+                "yes" if t.user_attrs.get("own_settings") else "",
                 *[t.params.get(name, "") for name in names],
             ]
         )
@@ -186,6 +213,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials), seed=args.seed)
     study = open_study(storage, study_name, sampler)
     study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)
+    own = base_params(base)
+    if own is not None:  # the case's own settings first: did the search beat them?
+        study.enqueue_trial(own, user_attrs={"own_settings": True}, skip_if_exists=True)
     command = "python tune_ppo.py " + shlex.join(sys.argv[1:] if argv is None else argv)
 
     def objective(trial: optuna.Trial) -> float:
@@ -252,11 +282,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{args.actuator} --config {out / 'best.yml'}\n"
     )
     write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))
+    own_trials = [t for t in complete if t.user_attrs.get("own_settings")]
     result = {
         "study": study_name,
         "best_trial": best.number,
         "best_validation_return": best.value,
         "params": best.params,
+        "own_settings_validation_return": own_trials[0].value if own_trials else None,
         "trials": len(study.trials),
         "best_config": str(out / "best.yml"),
     }

@@ -33,10 +33,11 @@ def short_config(tmp_path):
         yaml.safe_dump(
             {
                 "default": {
+                    "n_envs": 2,
                     "n_steps": 64,
                     "batch_size": 64,
                     "n_epochs": 2,
-                    "policy_kwargs": {"net_arch": [16, 16]},
+                    "policy_kwargs": {"net_arch": [16, 16], "log_std_init": -1.0},
                     "env": {"episode_seconds": 1.0, "track": "mixed"},
                 }
             }
@@ -95,6 +96,12 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     result = tune_ppo.main(argv)
     rows = (out / "trials.csv").read_text().splitlines()
     assert len(rows) == 1 + 4
+    # Trial 0 ran the case's own settings, as they resolve for train.py
+    own = yaml.safe_load((out / "trial-000" / "trial.yml").read_text())["secondary-ideal"]
+    assert own == load_hyperparams("secondary", "ideal", short_config)
+    own_row = next(r.split(",") for r in rows[1:] if r.startswith("0,"))
+    assert own_row[5] == "yes"
+    assert result["own_settings_validation_return"] == pytest.approx(float(own_row[2]), 1e-5)
     best_run = Path(rows[1].split(",")[4])
     assert rows[1].split(",")[0] == str(result["best_trial"])
     # The best trial's value is its run's best validation return (the model train.py keeps)
