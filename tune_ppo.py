@@ -2,16 +2,18 @@
 
     python tune_ppo.py --placement secondary [--actuator ideal] [--trials 20]
         [--timesteps 500000] [--config FILE] [--seed 0] [--threads N]
-        [--out DIR] [--storage URL] [--study NAME]
+        [--objective return|a_w] [--out DIR] [--storage URL] [--study NAME]
 
 Each trial is a train.py run (its own run folder under ``--out``) with sampled
 hyperparameters on top of the case's in ``agents/hyperparams/ppo.yml`` (and
 ``--config``'s). Every trial trains with the same seed, so on the same training tracks,
 and is scored on train.py's validation tracks (seeds from ``VALIDATION_SEED``) by the
-best mean validation return of the run: the model train.py keeps. The held-out
-evaluation seeds are never used, so ``evaluate.py`` still compares on tracks the search
-has not seen. A median pruner stops a trial whose validation return falls below the
-median of the earlier trials' at the same evaluation.
+model train.py keeps (the best in mean validation return): by that return, or with
+``--objective a_w`` by that model's ISO 2631-1 weighted RMS coach acceleration. PPO
+still learns the env's reward either way; the two disagree, since a lower a_w costs
+force. The held-out evaluation seeds are never used, so ``evaluate.py`` still compares
+on tracks the search has not seen. A median pruner stops a trial whose score falls
+below the median of the earlier trials' at the same evaluation.
 
 The case's own settings are the study's first trial, so the search shows whether
 it beat them. ``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
@@ -63,6 +65,15 @@ CHOICES: dict[str, list[Any]] = {
 }
 LEARNING_RATE = (3e-5, 1e-3)  # log-uniform
 LOG_STD_INIT = (-2.5, 0.0)  # initial log std of the Gaussian policy (actions in [-1, 1])
+OBJECTIVES = ("return", "a_w")
+
+
+def kept_model_scores(evaluations: Any) -> tuple[float, float]:
+    """Validation return and a_w (m/s²) of the model train.py keeps: the best in mean
+    return so far, the first of equals (as SB3's EvalCallback), from evaluations.npz."""
+    returns = np.mean(evaluations["results"], axis=1)
+    best = int(np.argmax(returns))
+    return float(returns[best]), float(np.mean(evaluations["weighted_rms_accel"][best]))
 
 
 def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
@@ -152,6 +163,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--evaluations", type=int, default=10, help="validations per trial (the pruner's steps)"
     )
     parser.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default="return",
+        help="what the kept model is scored by on the validation tracks: its return, or its "
+        "weighted RMS coach acceleration a_w",
+    )
+    parser.add_argument(
         "--out",
         type=Path,
         default=None,
@@ -178,18 +196,19 @@ def write_trials(path: Path, study: optuna.Study) -> None:
     """Every trial of the study, one row each, best first."""
     trials = sorted(
         study.trials, key=lambda t: (t.value is None, -(t.value if t.value is not None else 0.0))
-    )
+    )  # the study's values are maximised: return, or minus a_w
     names = sorted({name for t in trials for name in t.params})
     out = io.StringIO()
     writer = csv.writer(out)
-    header = ["trial", "state", "best_validation_return", "steps", "run", "own_settings"]
-    writer.writerow([*header, *names])
+    header = ["trial", "state", "validation_return", "validation_a_w", "steps", "run"]
+    writer.writerow([*header, "own_settings", *names])
     for t in trials:
+        scores = [t.user_attrs.get(key) for key in ("validation_return", "validation_a_w")]
         writer.writerow(
             [
                 t.number,
                 t.state.name,
-                "" if t.value is None else f"{t.value:.6g}",
+                *["" if v is None else f"{v:.6g}" for v in scores],
                 t.user_attrs.get("steps", ""),
                 t.user_attrs.get("run", ""),
                 "yes" if t.user_attrs.get("own_settings") else "",
@@ -206,7 +225,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out = args.out or Path("runs") / f"tune-ppo-{case}"
     out.mkdir(parents=True, exist_ok=True)
     # Another starting point, budget or seed is another objective: another study.
-    key = json.dumps([base, args.timesteps, args.seed, args.evaluations], sort_keys=True)
+    key = json.dumps(
+        [base, args.timesteps, args.seed, args.evaluations, args.objective], sort_keys=True
+    )
     study_name = args.study or f"ppo-{case}-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
     storage = args.storage or f"sqlite:///{out / 'study.db'}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -229,8 +250,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         write_text_atomic(run_dir / "trial.yml", config_file(args.placement, args.actuator, hp))
         pruned: list[bool] = []  # the pruner's verdict after each validation
 
+        def score() -> float:  # maximised
+            validation_return, a_w = kept_model_scores(np.load(run_dir / "evaluations.npz"))
+            trial.set_user_attr("validation_return", validation_return)
+            trial.set_user_attr("validation_a_w", a_w)
+            return validation_return if args.objective == "return" else -a_w
+
         def on_evaluation(steps: int, mean_return: float) -> bool:
-            trial.report(mean_return, step=len(pruned))
+            trial.report(score(), step=len(pruned))
             pruned.append(trial.should_prune())
             return not pruned[-1]
 
@@ -248,14 +275,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             if exc.code == 130:  # train.py saved the trial's model; optuna marks it failed
                 raise KeyboardInterrupt from None
             raise
-        ev = np.load(run_dir / "evaluations.npz")
-        steps = int(ev["timesteps"][-1])
+        steps = int(np.load(run_dir / "evaluations.npz")["timesteps"][-1])
         trial.set_user_attr("steps", steps)
         if pruned and pruned[-1]:
             print(f"trial {trial.number}: pruned after {steps} steps (below the median)")
-            raise optuna.TrialPruned(f"validation return below the median at {steps} steps")
-        value = float(np.max(np.mean(ev["results"], axis=1)))
-        print(f"trial {trial.number}: best validation return {value:.4g} ({run_dir})")
+            raise optuna.TrialPruned(f"score below the median at {steps} steps")
+        value = score()
+        print(
+            f"trial {trial.number}: kept model's validation return "
+            f"{trial.user_attrs['validation_return']:.4g}, a_w "
+            f"{trial.user_attrs['validation_a_w']:.4f} m/s² ({run_dir})"
+        )
         return value
 
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
@@ -277,7 +307,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     header = (
         f"# PPO hyperparameters found by: {command}\n"
         f"# study {study_name!r}: best of {len(study.trials)} trials, trial {best.number}, "
-        f"best validation return {best.value:.4g} after {args.timesteps} steps\n"
+        f"validation return {best.user_attrs['validation_return']:.4g}, a_w "
+        f"{best.user_attrs['validation_a_w']:.4f} m/s² after {args.timesteps} steps "
+        f"(objective: {args.objective})\n"
         f"# train with: python train.py --placement {args.placement} --actuator "
         f"{args.actuator} --config {out / 'best.yml'}\n"
     )
@@ -286,9 +318,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result = {
         "study": study_name,
         "best_trial": best.number,
-        "best_validation_return": best.value,
+        "objective": args.objective,
+        "best_validation_return": best.user_attrs["validation_return"],
+        "best_validation_a_w": best.user_attrs["validation_a_w"],
         "params": best.params,
-        "own_settings_validation_return": own_trials[0].value if own_trials else None,
+        "own_settings": {
+            key: own_trials[0].user_attrs[key] for key in ("validation_return", "validation_a_w")
+        }
+        if own_trials
+        else None,
         "trials": len(study.trials),
         "best_config": str(out / "best.yml"),
     }

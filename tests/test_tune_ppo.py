@@ -100,9 +100,9 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     own = yaml.safe_load((out / "trial-000" / "trial.yml").read_text())["secondary-ideal"]
     assert own == load_hyperparams("secondary", "ideal", short_config)
     own_row = next(r.split(",") for r in rows[1:] if r.startswith("0,"))
-    assert own_row[5] == "yes"
-    assert result["own_settings_validation_return"] == pytest.approx(float(own_row[2]), 1e-5)
-    best_run = Path(rows[1].split(",")[4])
+    assert own_row[6] == "yes"
+    assert result["own_settings"]["validation_return"] == pytest.approx(float(own_row[2]), 1e-5)
+    best_run = Path(rows[1].split(",")[5])
     assert rows[1].split(",")[0] == str(result["best_trial"])
     # The best trial's value is its run's best validation return (the model train.py keeps)
     ev = np.load(best_run / "evaluations.npz")
@@ -126,6 +126,28 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     again = tune_ppo.main(argv)
     assert again["trials"] == 4 and again["best_trial"] == result["best_trial"]
     assert "trained" not in capsys.readouterr().out
+
+
+def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
+    tmp_path, short_config, monkeypatch
+):
+    monkeypatch.setattr(tune_ppo, "CHOICES", TINY_SPACE)
+    out = tmp_path / "search"
+    argv = [
+        "--placement", "secondary", "--trials", "3", "--timesteps", "512",
+        "--config", str(short_config), "--out", str(out), "--evaluations", "2",
+        "--threads", "1", "--objective", "a_w",
+    ]  # fmt: skip
+    result = tune_ppo.main(argv)
+    a_w = {}
+    for run in sorted(out.glob("trial-*")):
+        ev = np.load(run / "evaluations.npz")
+        kept = int(np.argmax(np.mean(ev["results"], axis=1)))  # the model train.py keeps
+        a_w[run.name] = float(np.mean(ev["weighted_rms_accel"][kept]))
+    best = min(a_w, key=a_w.__getitem__)
+    assert result["best_validation_a_w"] == pytest.approx(a_w[best])
+    assert f"trial-{result['best_trial']:03d}" == best
+    assert "objective: a_w" in (out / "best.yml").read_text()
 
 
 def test_bad_arguments_exit_with_a_usage_message(tmp_path):
