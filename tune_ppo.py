@@ -25,7 +25,10 @@ settings that learn fast; train the best with several seeds before believing it.
 The study is kept in ``<out>/study.db`` (SQLite; ``--storage`` takes any Optuna URL):
 the same command continues it after a Ctrl-C, and several processes given the same
 ``--out`` (or ``--storage`` and ``--study``), each with ``--threads`` its share of the
-cores, share it and stop when it has ``--trials`` finished trials in all.
+cores, share it and stop when it has ``--trials`` finished trials in all. The sampler
+is seeded with ``--seed`` in the process that starts the study; a process that joins
+one with trials in it samples from a seed of its own (with the same seed, two workers
+would sample the same settings). Start the second a few seconds after the first.
 """
 
 from __future__ import annotations
@@ -233,6 +236,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials), seed=args.seed)
     study = open_study(storage, study_name, sampler)
+    if study.trials:  # a second worker, or a study continued: a seed of its own
+        study.sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials))
     study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)
     own = base_params(base)
     if own is not None:  # the case's own settings first: did the search beat them?

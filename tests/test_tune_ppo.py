@@ -150,6 +150,21 @@ def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
     assert "objective: a_w" in (out / "best.yml").read_text()
 
 
+def test_a_worker_joining_a_study_does_not_repeat_the_first_ones_samples(
+    tmp_path, short_config, monkeypatch
+):
+    monkeypatch.setattr(tune_ppo, "CHOICES", TINY_SPACE)
+    argv = [
+        "--placement", "secondary", "--timesteps", "256", "--config", str(short_config),
+        "--out", str(tmp_path / "search"), "--evaluations", "1", "--threads", "1",
+    ]  # fmt: skip
+    tune_ppo.main([*argv, "--trials", "2"])  # trial 0: the own settings; trial 1: sampled
+    tune_ppo.main([*argv, "--trials", "3"])  # joins the study, as a second worker would
+    study = optuna.load_study(study_name=None, storage=f"sqlite:///{tmp_path / 'search/study.db'}")
+    rates = [t.params["learning_rate"] for t in sorted(study.trials, key=lambda t: t.number)]
+    assert len(rates) == 3 and rates[2] != rates[1]
+
+
 def test_bad_arguments_exit_with_a_usage_message(tmp_path):
     bad = tmp_path / "bad.yml"
     bad.write_text(yaml.safe_dump({"default": {"learning_rat": 1e-4}}))
