@@ -25,10 +25,11 @@ settings that learn fast; train the best with several seeds before believing it.
 The study is kept in ``<out>/study.db`` (SQLite; ``--storage`` takes any Optuna URL):
 the same command continues it after a Ctrl-C, and several processes given the same
 ``--out`` (or ``--storage`` and ``--study``), each with ``--threads`` its share of the
-cores, share it and stop when it has ``--trials`` finished trials in all. The sampler
-is seeded with ``--seed`` in the process that starts the study; a process that joins
-one with trials in it samples from a seed of its own (with the same seed, two workers
-would sample the same settings). Start the second a few seconds after the first.
+cores, share it and stop once it has ``--trials`` finished trials in all (each worker
+may finish one more). The sampler is seeded with ``--seed`` in the process that starts
+the study; a process that joins one with trials in it samples from a seed of its own
+(with the same seed, two workers would sample the same settings). Start the second a
+few seconds after the first.
 """
 
 from __future__ import annotations
