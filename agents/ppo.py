@@ -142,7 +142,7 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     >>> from agents.ppo import load_hyperparams
     >>> hp = load_hyperparams("both", "hydraulic")
     >>> hp["n_envs"], hp["env"]["track"]
-    (32, 'random')
+    (8, 'random')
     """
     layers = [_read_table(None)] + ([_read_table(path)] if path is not None else [])
     resolved: dict[str, Any] = {}

@@ -414,7 +414,7 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path):
 
 def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
-    assert hp["n_envs"] == 32 and hp["n_timesteps"] == 2000000
+    assert hp["n_envs"] == 8 and hp["n_timesteps"] == 2000000
     assert hp["env"]["track"] == "random"
     bad = tmp_path / "bad.yml"
     bad.write_text("default: {learning_rat: 0.1}\n")

@@ -46,7 +46,19 @@ primary-hydraulic:
 # LQG's cost (1.63x LQR's). Without it (seeds 0-2): a_w 0.0781, +64.2 %, at 1.83x
 # LQG's cost and 0.83x LQR's. Also tried on seed 0, with it: 4 M steps (cost 2.55x
 # LQG's), log_std_init -2 (3.83x), learning rate 3e-4 (3.47x), 16 envs (3.91x), gamma
-# 0.995 (3.60x).
-both-hydraulic:
-  n_envs: 32
-  normalize: {norm_obs: true, norm_reward: false, gamma: 0.99}
+# 0.995 (3.60x). Then `python tune_ppo.py --placement both --actuator hydraulic --trials
+# 20 --timesteps 1000000 --threads 1` (two workers, stopped after 13 trials) found the
+# settings below: at 2 M steps (seeds 0-2) a_w 0.0646, +70.4 % on the PID, at 1.09x
+# LQG's cost and 0.49x LQR's, against the settings before (32 envs, 1024-step rollouts,
+# lr 1e-4, gamma 0.99, [64, 64], log_std_init -1): a_w 0.0781 at 1.83x LQG's cost. The
+# rollouts are 8 times shorter, so a run takes several times as long.
+both-hydraulic:  # found by tune_ppo.py (trial 3 of 13, 1 M steps; see the notes above)
+  n_envs: 8
+  normalize: {norm_obs: true, norm_reward: false, gamma: 0.98}
+  n_steps: 256
+  batch_size: 256
+  learning_rate: 5.444261777281745e-05
+  gamma: 0.98
+  gae_lambda: 0.98
+  clip_range: 0.3
+  policy_kwargs: {net_arch: [128, 128], log_std_init: -2.4229710000880877, ortho_init: true}
