@@ -50,8 +50,9 @@ primary-hydraulic:
 # 20 --timesteps 1000000 --threads 1` (two workers, stopped after 13 trials) found the
 # settings below: at 2 M steps (seeds 0-2) a_w 0.0646, +70.4 % on the PID, at 1.09x
 # LQG's cost and 0.49x LQR's, against the settings before (32 envs, 1024-step rollouts,
-# lr 1e-4, gamma 0.99, [64, 64], log_std_init -1): a_w 0.0781 at 1.83x LQG's cost. The
-# rollouts are 8 times shorter, so a run takes several times as long.
+# lr 1e-4, gamma 0.99, [64, 64], log_std_init -1): a_w 0.0781 at 1.83x LQG's cost. A
+# rollout is 16 times shorter (8 x 256 steps against 32 x 1024): the 2 M steps make 16
+# times as many rollouts and 4 times as many gradient steps, so a run takes longer.
 both-hydraulic:  # found by tune_ppo.py (trial 3 of 13, 1 M steps; see the notes above)
   n_envs: 8
   normalize: {norm_obs: true, norm_reward: false, gamma: 0.98}
