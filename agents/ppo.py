@@ -34,8 +34,8 @@ import yaml
 from numpy.typing import NDArray
 
 from rail_env.actuators import ACTUATORS
-from rail_env.envs import QuarterBogieSB3VecEnv
 from rail_env.envs.core import BogieBatch, EnvConfig
+from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 from rail_env.model import PLACEMENTS
 
 # Validation tracks for model selection during training: training seeds, but a block no

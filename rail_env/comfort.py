@@ -23,8 +23,8 @@ import math
 from functools import cache
 
 import numpy as np
+from numpy.polynomial.polynomial import polyval
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 
 WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb")
 
@@ -195,6 +195,8 @@ def sperling_wz(accel: ArrayLike, fs: float) -> float:
     fs : float
         Sampling rate, Hz.
     """
+    from scipy import signal  # here, not at the top: its import takes 1.5 s, the envs' path
+
     a = _check_signal(accel, fs) * 100.0  # cm/s²
     # Periodogram of the whole record (rectangular window): a sine of amplitude A lands
     # A²/2 in its bins, whatever its phase, so the integral is the mean square in band.
@@ -277,7 +279,11 @@ def streaming_gain_error(weighting: str, fs: float) -> float:
     sos = _discrete_sos(weighting, fs)
     f = np.geomspace(*ACCURACY_BAND, 200)
     f = f[f < 0.45 * fs]
-    _, h = signal.sosfreqz(sos, worN=f, fs=fs)
+    # H(z) of the cascade at z = exp(2j pi f / fs) (scipy.signal.sosfreqz's value, without
+    # importing scipy.signal, 1.5 s, into every env's construction)
+    z_inv = np.exp(-2j * np.pi * f / fs)
+    sections = polyval(z_inv, sos[:, :3].T) / polyval(z_inv, sos[:, 3:].T)
+    h = np.prod(sections, axis=0)
     analog = np.abs(weighting_response(f, weighting))
     return float(np.max(np.abs(np.abs(h) / analog - 1.0)))
 

@@ -2,8 +2,11 @@ import numpy as np
 import pytest
 
 from rail_env.comfort import (
+    ACCURACY_BAND,
     WeightingFilter,
+    _discrete_sos,
     sperling_wz,
+    streaming_gain_error,
     vdv,
     weighted_rms,
     weighting_response,
@@ -87,6 +90,19 @@ def test_streaming_wb_matches_definition_at_env_rates(fs):
     for f in (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 31.5):
         gain = steady_gain(WeightingFilter("Wb", fs), f)
         assert gain == pytest.approx(wb_formula(f), rel=0.01), f
+
+
+@pytest.mark.parametrize("weighting", ["Wk", "Wb"])
+def test_streaming_gain_error_matches_scipy_sosfreqz(weighting):
+    from scipy.signal import sosfreqz
+
+    for fs in (200.0, 1000.0, 4000.0):
+        sos = _discrete_sos(weighting, fs)
+        f = np.geomspace(*ACCURACY_BAND, 200)
+        f = f[f < 0.45 * fs]
+        h = sosfreqz(sos, worN=f, fs=fs)[1]
+        expected = np.max(np.abs(np.abs(h) / np.abs(weighting_response(f, weighting)) - 1))
+        assert streaming_gain_error(weighting, fs) == pytest.approx(expected, rel=1e-9)
 
 
 def test_streaming_filter_refuses_low_rates():

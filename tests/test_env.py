@@ -1,3 +1,5 @@
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -521,3 +523,19 @@ def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency)
     exact = amplitude * np.imag(gain[None, :] * np.exp(1j * omega * times[late, None]))
     error = np.abs(states[late] - exact).max(axis=0)
     assert np.all(error <= 0.005 * amplitude * np.abs(gain))  # 2e-4 at 8 Hz, 2e-3 at 25
+
+
+def test_the_gymnasium_envs_do_not_import_torch_or_scipy_signal():
+    # Each costs 1.5-2.5 s of start-up in every process that makes an env.
+    code = (
+        "import sys, gymnasium as gym, numpy as np, rail_env\n"
+        "env = gym.make('QuarterBogie-v0', track='random')\n"
+        "env.reset(seed=0); env.step(np.zeros(1, np.float32))\n"
+        "gym.make_vec('QuarterBogie-v0', num_envs=2).reset(seed=0)\n"
+        "heavy = ('torch', 'stable_baselines3', 'scipy.signal', 'matplotlib')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+        "from rail_env.envs import QuarterBogieSB3VecEnv\n"
+        "print(QuarterBogieSB3VecEnv.__module__, 'stable_baselines3' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.splitlines() == ["[]", "rail_env.envs.sb3_vector True"], out.stderr

@@ -15,7 +15,7 @@ import rail_env  # noqa: F401
 import train
 from agents import make_controller, observation_for
 from agents.ppo import PPOAgent
-from rail_env.envs import QuarterBogieSB3VecEnv
+from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 
 SCALE = 0.005  # m: the preview entries are level differences over 5 mm
 
