@@ -1,6 +1,11 @@
-"""Shared test helpers: independent references computed with SciPy, not with rail_env."""
+"""Shared test helpers: independent references computed with SciPy, not with rail_env;
+and a command line's ``main`` run in this process."""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -50,3 +55,26 @@ def exact_step_response(
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@dataclass
+class CliResult:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def call_main(capsys: Any, main: Callable[[list[str]], Any], *argv: str) -> CliResult:
+    """Run a command line's ``main(argv)`` here, as ``python script.py *argv`` would run it:
+    its exit status (argparse's, or 0 when it returns) and what it printed. A traceback
+    (an exception the script does not turn into a message) fails the calling test. Each
+    new interpreter costs seconds of imports, so only one call per command line in the
+    suite runs in a process of its own."""
+    capsys.readouterr()
+    try:
+        main(list(argv))
+        code = 0
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else int(stop.code is not None)
+    out, err = capsys.readouterr()
+    return CliResult(code, out, err)

@@ -6,6 +6,7 @@ import numpy as np
 import optuna
 import pytest
 import scipy.linalg
+from conftest import call_main
 
 import rail_env  # noqa: F401
 from agents import (
@@ -277,12 +278,8 @@ def test_baselines_are_tuned_on_the_env_ppo_trains_on(tmp_path):
     assert (env["placement"], env["actuator"], env["episode_seconds"]) == ("both", "lag", 5.0)
 
 
-def test_tune_bad_inputs(tmp_path):
-    bad = tune("--controller", "pid", "--placement", "roof", check=False)
-    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
-    bad = tune("--controller", "fuzzy", "--placement", "secondary", check=False)
-    assert bad.returncode == 2 and "invalid choice: 'fuzzy'" in bad.stderr
-    bad = tune(
+def test_tune_bad_inputs(tmp_path, capsys):
+    bad = tune(  # a real process: a message, no traceback
         "--controller",
         "pid",
         "--placement",
@@ -293,6 +290,12 @@ def test_tune_bad_inputs(tmp_path):
     )
     assert bad.returncode != 0 and "cannot open Optuna storage 'nosuchdb://x/y'" in bad.stderr
     assert "Traceback" not in bad.stderr
+    from agents.tune import main
+
+    bad = call_main(capsys, main, "--controller", "pid", "--placement", "roof")
+    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
+    bad = call_main(capsys, main, "--controller", "fuzzy", "--placement", "secondary")
+    assert bad.returncode == 2 and "invalid choice: 'fuzzy'" in bad.stderr
 
 
 def test_hydraulic_inner_force_loop_tracks_the_demand():

@@ -1,3 +1,4 @@
+import functools
 import json
 import subprocess
 import sys
@@ -6,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import K3, M1, M2, M3, exact_step_response
+from conftest import K3, M1, M2, M3, call_main, exact_step_response
 
 import evaluate
 import train
@@ -315,8 +316,11 @@ def run_cli(*args, cwd=ROOT):
     )
 
 
-def test_without_a_model_ppo_is_skipped_and_explained(tmp_path):
-    res = run_cli(
+def test_without_a_model_ppo_is_skipped_and_explained(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    res = call_main(
+        capsys,
+        evaluate.main,
         "--placement",
         "primary",
         "--controllers",
@@ -324,22 +328,21 @@ def test_without_a_model_ppo_is_skipped_and_explained(tmp_path):
         "--episodes",
         "1",
         "--no-progress",
-        cwd=tmp_path,
     )
     assert res.returncode == 0, res.stderr
     assert "PPO skipped" in res.stderr and "python train.py --placement primary" in res.stderr
     assert (tmp_path / "runs" / "eval-primary" / "metrics.json").is_file()
 
 
-def test_bad_inputs(tiny_run, tmp_path):
-    res = run_cli("--placement", "both", "--model", str(tiny_run), "--no-progress")
-    assert res.returncode == 2 and "trained for placement 'secondary', not 'both'" in res.stderr
-    res = run_cli("--placement", "secondary", "--model", str(tmp_path / "nowhere"))
-    assert res.returncode == 2 and "does not exist" in res.stderr
-    res = run_cli("--placement", "secondary", "--controllers", "pid,fuzzy")
+def test_bad_inputs(tiny_run, tmp_path, capsys):
+    res = run_cli("--placement", "secondary", "--controllers", "pid,fuzzy")  # a real process
     assert res.returncode == 2 and "unknown controller(s) ['fuzzy']" in res.stderr
-    for r in (res,):
-        assert "Traceback" not in r.stderr
+    assert "usage:" in res.stderr and "Traceback" not in res.stderr
+    here = functools.partial(call_main, capsys, evaluate.main)
+    res = here("--placement", "both", "--model", str(tiny_run), "--no-progress")
+    assert res.returncode == 2 and "trained for placement 'secondary', not 'both'" in res.stderr
+    res = here("--placement", "secondary", "--model", str(tmp_path / "nowhere"))
+    assert res.returncode == 2 and "does not exist" in res.stderr
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2
@@ -437,7 +440,7 @@ def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path):
     assert a_w == pytest.approx(0.967 * coach / np.sqrt(2), rel=0.01)
 
 
-def test_bad_profile_arguments(tmp_path):
+def test_bad_profile_arguments(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("distance,level\n0,0\n1,oops\n")
     good = tmp_path / "good.csv"
@@ -448,9 +451,10 @@ def test_bad_profile_arguments(tmp_path):
         (["--profile", str(good), "--profile-speed", "-5"], "speed must be > 0"),
         (["--profile-speed", "20"], "--profile-speed needs a --profile"),
     ):
-        res = run_cli("--placement", "secondary", "--controllers", "passive", *args)
+        argv = ["--placement", "secondary", "--controllers", "passive", *args]
+        res = call_main(capsys, evaluate.main, *argv)
         assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
-        assert "usage:" in res.stderr and "Traceback" not in res.stderr
+        assert "usage:" in res.stderr
 
 
 def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):

@@ -1,3 +1,4 @@
+import functools
 import os
 import signal
 import subprocess
@@ -10,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import yaml
+from conftest import call_main
 
 import rail_env  # noqa: F401
 import train
@@ -370,8 +372,12 @@ def run_cli(*args):
     )
 
 
-def test_cli_help_and_bad_arguments():
-    help_text = run_cli("--help")
+def test_cli_help_and_bad_arguments(capsys):
+    bad = run_cli("--placement", "roof")  # a real process: a usage message, no traceback
+    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
+    assert "usage:" in bad.stderr and "Traceback" not in bad.stderr
+    run_here = functools.partial(call_main, capsys, train.main)
+    help_text = run_here("--help")
     assert help_text.returncode == 0
     for flag in (
         "--placement",
@@ -387,19 +393,17 @@ def test_cli_help_and_bad_arguments():
         "--device",
     ):
         assert flag in help_text.stdout
-    bad = run_cli("--placement", "roof")
-    assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
-    assert "Traceback" not in bad.stderr
-    missing = run_cli()
+    missing = run_here()
     assert missing.returncode == 2 and "--placement is required" in missing.stderr
-    bad_track = run_cli("--placement", "secondary", "--track", "cobbles")
+    bad_track = run_here("--placement", "secondary", "--track", "cobbles")
     assert bad_track.returncode == 2 and "unknown track 'cobbles'" in bad_track.stderr
     assert "Traceback" not in bad_track.stderr
-    no_threads = run_cli("--placement", "secondary", "--threads", "0")
+    no_threads = run_here("--placement", "secondary", "--threads", "0")
     assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
 
 
-def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path):
+def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
+    run_here = functools.partial(call_main, capsys, train.main)
     malformed = tmp_path / "section.csv"
     malformed.write_text("distance,level\n0,0\n1,abc\n")
     out = tmp_path / "run"
@@ -407,7 +411,7 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path):
         (["--track", str(malformed)], "section.csv:3: expected numbers"),
         (["--device", "gpu"], "unknown --device 'gpu'"),
     ):
-        res = run_cli("--placement", "secondary", "--out", str(out), *args)
+        res = run_here("--placement", "secondary", "--out", str(out), *args)
         assert res.returncode == 2 and message in res.stderr, res.stderr
         assert "Traceback" not in res.stderr and not out.exists()
 

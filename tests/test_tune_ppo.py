@@ -8,6 +8,7 @@ import numpy as np
 import optuna
 import pytest
 import yaml
+from conftest import call_main
 
 import train
 import tune_ppo
@@ -165,22 +166,17 @@ def test_a_worker_joining_a_study_does_not_repeat_the_first_ones_samples(
     assert len(rates) == 3 and rates[2] != rates[1]
 
 
-def test_bad_arguments_exit_with_a_usage_message(tmp_path):
+def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
     bad = tmp_path / "bad.yml"
     bad.write_text(yaml.safe_dump({"default": {"learning_rat": 1e-4}}))
-    for extra in (["--config", str(bad)], ["--trials", "0"], ["--placement", "roof"]):
-        argv = ["--placement", "secondary", *extra] if extra[0] != "--placement" else extra
-        proc = subprocess.run(
-            [sys.executable, "tune_ppo.py", *argv], cwd=ROOT, capture_output=True, text=True
-        )
-        assert proc.returncode == 2, proc.stderr
-        assert "usage:" in proc.stderr and "Traceback" not in proc.stderr
-    assert (
-        "learning_rat"
-        in subprocess.run(
-            [sys.executable, "tune_ppo.py", "--placement", "secondary", "--config", str(bad)],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-        ).stderr
+    proc = subprocess.run(  # a real process: a usage message, no traceback
+        [sys.executable, "tune_ppo.py", "--placement", "secondary", "--config", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
     )
+    assert proc.returncode == 2 and "learning_rat" in proc.stderr, proc.stderr
+    assert "usage:" in proc.stderr and "Traceback" not in proc.stderr
+    for argv in (["--placement", "secondary", "--trials", "0"], ["--placement", "roof"]):
+        res = call_main(capsys, tune_ppo.main, *argv)
+        assert res.returncode == 2 and "usage:" in res.stderr, res.stderr
