@@ -516,19 +516,90 @@ def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.f
     return GENERIC, params, _NO_PROFILE
 
 
+class ProfilePool:
+    """The profiles of ``num_tracks`` tracks in one array, as :func:`sample_tracks` takes
+    them (a list of arrays would need a numba typed List, which compiles for over a
+    second in every new process).
+
+    Track ``i``'s levels are ``data[start[i] : start[i] + size[i]]`` (size 0: no
+    profile). A profile that fits its slot is copied in; one that does not, or a slot
+    shared with other tracks, waits for :meth:`arrays` to lay out every slot anew. A
+    profile several tracks hold (a measured one, read once) is stored once; a slot keeps
+    its room, so a batch of random tracks of one length is packed once.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import ProfilePool
+    >>> pool = ProfilePool(2)
+    >>> pool.set(0, np.array([0.0, 1.0, 2.0]))
+    >>> data, start, size = pool.arrays()
+    >>> data[start[0] : start[0] + size[0]].tolist(), int(size[1])
+    ([0.0, 1.0, 2.0], 0)
+    """
+
+    def __init__(self, num_tracks: int) -> None:
+        self.data = np.zeros(0)
+        self.start = np.zeros(num_tracks, dtype=np.int64)
+        self.size = np.zeros(num_tracks, dtype=np.int64)
+        self._room = np.zeros(num_tracks, dtype=np.int64)  # of a slot of its own; 0 if shared
+        self._held: list[NDArray[np.float64] | None] = [None] * num_tracks
+        self._stale = False
+
+    def set(self, i: int, levels: NDArray[np.float64] | None) -> None:
+        """Track ``i``'s profile: uniformly spaced levels, m, or None."""
+        if levels is self._held[i]:
+            return
+        self._held[i] = levels
+        if levels is None:
+            self.size[i] = 0
+        elif not self._stale and levels.size <= self._room[i]:
+            self.data[self.start[i] : self.start[i] + levels.size] = levels
+            self.size[i] = levels.size
+        else:
+            self._stale = True
+
+    def arrays(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+        """``(data, start, size)``, laid out anew first if a profile is waiting."""
+        if self._stale:
+            self._pack()
+        return self.data, self.start, self.size
+
+    def _pack(self) -> None:
+        holders: dict[int, tuple[NDArray[np.float64], list[int]]] = {}
+        for i, levels in enumerate(self._held):
+            if levels is not None:
+                holders.setdefault(id(levels), (levels, []))[1].append(i)
+        size = np.array([0 if lv is None else lv.size for lv in self._held], dtype=np.int64)
+        room = np.maximum(self._room, size)
+        room[[i for _, slots in holders.values() if len(slots) > 1 for i in slots]] = 0
+        start = np.cumsum(room) - room
+        total = int(room.sum())
+        shared = [(levels, slots) for levels, slots in holders.values() if len(slots) > 1]
+        data = np.zeros(total + sum(levels.size for levels, _ in shared))
+        for levels, slots in holders.values():
+            if len(slots) > 1:
+                start[slots] = total
+                total += levels.size
+            data[start[slots[0]] : start[slots[0]] + levels.size] = levels
+        self.data, self.start, self.size, self._room = data, start, size, room
+        self._stale = False
+
+
 @numba.njit(cache=True)
-def sample_tracks(out, rows, t0, offsets, kinds, params, profiles):
+def sample_tracks(out, rows, t0, offsets, kinds, params, pool, pool_start, pool_size):
     """``out[s, i, k]`` = level of track ``i = rows[r]`` at ``t0[r] + offsets[s, k]``, m.
 
-    Track ``i`` is described by ``kinds[i]``, ``params[i]`` and ``profiles[i]`` (from
-    :func:`sampling_code`; GENERIC rows are left as they are). The same arithmetic as the
-    classes' ``level``.
+    Track ``i`` is described by ``kinds[i]`` and ``params[i]`` (from
+    :func:`sampling_code`) and its profile, ``pool[pool_start[i]:][:pool_size[i]]`` (a
+    :class:`ProfilePool`'s arrays); GENERIC rows are left as they are. The same
+    arithmetic as the classes' ``level``.
     """
     n_s, n_k = offsets.shape
     for r in range(rows.size):
         i = rows[r]
         kind, p = kinds[i], params[i]
-        profile = profiles[i]
+        profile = pool[pool_start[i] : pool_start[i] + pool_size[i]]
         if kind == GENERIC:
             continue
         for s in range(n_s):

@@ -1,6 +1,5 @@
 import itertools
 
-import numba
 import numpy as np
 import pytest
 from scipy import signal
@@ -10,6 +9,7 @@ from rail_env.tracks import (
     SPECTRA,
     UNIFORM_PROFILE,
     BumpTrack,
+    ProfilePool,
     ProfileTrack,
     RandomTrack,
     StepTrack,
@@ -151,7 +151,9 @@ def test_profile_runs_from_its_first_sample(uniform):
     assert (kind == UNIFORM_PROFILE) == uniform
     if uniform:
         out = np.zeros((1, 1, t.size))
-        codes = (np.array([kind]), params[None], numba.typed.List([profile]))
+        pool = ProfilePool(1)
+        pool.set(0, profile)
+        codes = (np.array([kind]), params[None], *pool.arrays())
         sample_tracks(out, np.array([0]), np.array([0.0]), t[None], *codes)
         np.testing.assert_allclose(out[0, 0], a + b * (x0 + speed * t), rtol=0, atol=1e-15)
 
@@ -215,8 +217,47 @@ def test_compiled_sampling_of_many_tracks_equals_their_level():
     rows = np.arange(len(tracks))
     kinds = np.array([c[0] for c in codes])
     params = np.array([c[1] for c in codes])
-    sample_tracks(out, rows, t0, offsets, kinds, params, numba.typed.List([c[2] for c in codes]))
+    pool = ProfilePool(len(tracks))
+    for i, (kind, _, profile) in enumerate(codes):
+        pool.set(i, profile if kind == UNIFORM_PROFILE else None)
+    sample_tracks(out, rows, t0, offsets, kinds, params, *pool.arrays())
     for i, track in enumerate(tracks[:-1]):
         np.testing.assert_allclose(out[:, i], track.level(t0[i] + offsets), rtol=0, atol=1e-15)
     assert np.isnan(out[:, -1]).all()
     assert out[1, 0, 9] == 0.0 and out[2, 0, 0] == 0.01  # t = 0.019 before, 0.02 on the step
+
+
+def test_profile_pool_holds_each_profile_whatever_the_order_of_changes():
+    """Each slot's segment equals the array it was last given, through in-place copies,
+    new layouts, profiles several slots share, and slots emptied; private segments do
+    not overlap."""
+    rng = np.random.default_rng(7)
+    n = 6
+    pool = ProfilePool(n)
+    measured = rng.normal(size=50)  # one array several slots hold, as a measured track
+    held: list = [None] * n
+    layouts = 0
+    for step in range(300):
+        i = int(rng.integers(n))
+        levels = [None, measured, rng.normal(size=rng.integers(2, 40))][min(rng.integers(4), 2)]
+        pool.set(i, levels)
+        held[i] = levels
+        if step % 7 == 0:
+            before = pool.data
+            data, start, size = pool.arrays()
+            layouts += data is not before
+            private = []
+            for j, lv in enumerate(held):
+                if lv is None:
+                    assert size[j] == 0
+                    continue
+                np.testing.assert_array_equal(data[start[j] : start[j] + size[j]], lv)
+                if lv is not measured:
+                    private.append((start[j], start[j] + size[j]))
+            private.sort()
+            assert all(a[1] <= b[0] for a, b in itertools.pairwise(private))
+    assert 0 < layouts < 300 // 7  # some changes were copied in place, some laid out anew
+    for j in range(3):
+        pool.set(j, measured)
+    start = pool.arrays()[1]
+    assert len({int(start[j]) for j in range(3)}) == 1  # stored once

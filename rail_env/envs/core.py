@@ -15,7 +15,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
@@ -46,7 +45,15 @@ from rail_env.reward import (
 )
 from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
-from rail_env.tracks import GENERIC, ProfileTrack, Track, sample_tracks, sampling_code
+from rail_env.tracks import (
+    GENERIC,
+    UNIFORM_PROFILE,
+    ProfilePool,
+    ProfileTrack,
+    Track,
+    sample_tracks,
+    sampling_code,
+)
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 
@@ -413,7 +420,7 @@ class BogieBatch:
         # How each env's track is sampled in the compiled refill (rail_env.tracks).
         self._track_kinds = np.zeros(num_envs, dtype=np.int64)
         self._track_params = np.zeros((num_envs, 4))
-        self._profiles = numba.typed.List([np.zeros(2) for _ in range(num_envs)])
+        self._profiles = ProfilePool(num_envs)
         self._rows = np.arange(num_envs)
         self._out = np.zeros((num_envs, out.shape[0]))
         if self._fast is not None:  # the product's result, reused; _out is a view of it
@@ -555,8 +562,9 @@ class BogieBatch:
             duration = self.config.episode_seconds + self.config.dt
             track, scenario = make_track(kind, track_options, rng, duration)
         self.tracks[i], self.scenarios[i] = track, scenario
-        code, self._track_params[i], self._profiles[i] = sampling_code(track)
+        code, self._track_params[i], profile = sampling_code(track)
         self._track_kinds[i] = code
+        self._profiles.set(i, profile if code == UNIFORM_PROFILE else None)
         self.next_break[i] = min(track.breakpoints, default=np.inf)
         self._stale_bounds = True  # _next_break_time, _max_step: before the next step
         # At rest on the track's level just before t = 0 (a step at t = 0 is still a
@@ -627,12 +635,12 @@ class BogieBatch:
             self._chunk_offsets,
             self._track_kinds,
             self._track_params,
-            self._profiles,
+            *self._profiles.arrays(),
         )
         for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
             self._levels[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + self._chunk_offsets)
         if self.n_preview:
-            args = (self._track_kinds, self._track_params, self._profiles)
+            args = (self._track_kinds, self._track_params, *self._profiles.arrays())
             sample_tracks(self._ahead, rows, t0, self._ahead_chunk_offsets, *args)
             for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
                 track = self.tracks[rows[r]]
