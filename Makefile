@@ -41,6 +41,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrator.py
 	$(BIN)/python benchmarks/bench_env.py
+	$(BIN)/python benchmarks/bench_startup.py
 
 # Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json),
 # two cases at a time (about 25 min on 2 cores).

@@ -21,6 +21,14 @@ def test_bench_env_measures_single_batched_and_naive():
     assert bench_env.naive_scipy_rate(2, 1) > 0
 
 
+def test_bench_startup_cases_run_against_todays_api():
+    import bench_startup
+
+    assert "Pendulum-v1, gym.make" in bench_startup.CASES  # the reference the ratios need
+    for code in bench_startup.CASES.values():  # here, not in new processes: only the API
+        exec(compile(code, "bench_startup case", "exec"), {})
+
+
 @pytest.mark.parametrize("name", ["bench_integrator", "comfort_floor", "ppo_vs_baselines"])
 def test_the_other_benchmarks_import(name):
     module = __import__(name)
