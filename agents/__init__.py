@@ -16,6 +16,11 @@
 (``agents/gains/*.json``, written by ``python -m agents.tune``).
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from agents.base import (
     CONTROLLERS,
     PREVIEW_CONTROLLERS,
@@ -23,13 +28,29 @@ from agents.base import (
     make_controller,
     observation_for,
 )
-from agents.lqg import LQGController
-from agents.lqr import LQRController
-from agents.mpc import MPCController, PreviewMPCController
-from agents.passive import PassiveController
-from agents.pid import PIDController
-from agents.ppo import PPOAgent
-from agents.skyhook import SkyhookController
+
+if TYPE_CHECKING:
+    from agents.lqg import LQGController
+    from agents.lqr import LQRController
+    from agents.mpc import MPCController, PreviewMPCController
+    from agents.passive import PassiveController
+    from agents.pid import PIDController
+    from agents.ppo import PPOAgent
+    from agents.skyhook import SkyhookController
+
+# Each class is imported on first use: LQG and MPC bring python-control (with SciPy's
+# signal module and matplotlib, 2.3 s), PPO runs torch, and a command line such as
+# train.py needs only some of them.
+_HOME = {
+    "LQGController": "agents.lqg",
+    "LQRController": "agents.lqr",
+    "MPCController": "agents.mpc",
+    "PreviewMPCController": "agents.mpc",
+    "PassiveController": "agents.passive",
+    "PIDController": "agents.pid",
+    "PPOAgent": "agents.ppo",
+    "SkyhookController": "agents.skyhook",
+}
 
 __all__ = [
     "CONTROLLERS",
@@ -46,3 +67,9 @@ __all__ = [
     "make_controller",
     "observation_for",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOME:
+        return getattr(importlib.import_module(_HOME[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

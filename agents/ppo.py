@@ -27,7 +27,7 @@ import warnings
 from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -35,8 +35,10 @@ from numpy.typing import NDArray
 
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
-from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 from rail_env.model import PLACEMENTS
+
+if TYPE_CHECKING:
+    from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 
 # Validation tracks for model selection during training: training seeds, but a block no
 # training env starts from; final evaluation uses rail_env.scenarios.eval_seeds.
@@ -165,6 +167,8 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
 def make_vec_env(env_kwargs: dict[str, Any], n_envs: int, seed: int) -> QuarterBogieSB3VecEnv:
     """The batched SB3 env (one NumPy batch; no subprocesses: this env is cheap), without
     the per-step physical infos, which training does not read."""
+    from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
+
     return QuarterBogieSB3VecEnv(num_envs=n_envs, seed=seed, step_infos=False, **env_kwargs)
 
 

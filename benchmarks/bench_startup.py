@@ -2,8 +2,9 @@
 
 What a script, a test worker or a subprocess env pays before its first step: each
 case runs in a fresh interpreter (``python -c``), timed from its start to the end of
-the first ``step``, and the median over repeats is printed (these machines are noisy),
-with the ratio to Pendulum-v1 timed the same way in the same run:
+the first ``step`` (or of the help text), and the median over repeats is printed
+(these machines are noisy), with the ratio to Pendulum-v1 timed the same way in the
+same run:
 
 * Pendulum-v1 through ``gym.make`` (the reference);
 * ``import rail_env``, then ``gym.make("QuarterBogie-v0")``, ``reset`` and ``step``, on
@@ -11,6 +12,8 @@ with the ratio to Pendulum-v1 timed the same way in the same run:
 * the same through ``gym.make_vec(..., num_envs=16)``;
 * the SB3 ``VecEnv`` face (``QuarterBogieSB3VecEnv``), which brings Stable-Baselines3
   and torch;
+* ``python train.py --help`` (its usage errors come as fast: torch is imported after
+  the arguments are checked);
 * the bare interpreter, to show what every case pays anyway.
 
 The first run in a new clone also compiles the kernels into numba's cache; the warm-up
@@ -26,7 +29,9 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+TRAIN = Path(__file__).resolve().parent.parent / "train.py"
 CASES = {
     "bare interpreter": "pass",
     "Pendulum-v1, gym.make": (
@@ -49,13 +54,20 @@ CASES = {
         "venv = QuarterBogieSB3VecEnv(num_envs=16, seed=0, track='random')\n"
         "venv.reset(); venv.step(np.zeros((16, 1)))"
     ),
+    "python train.py --help": (
+        f"import runpy, sys\nsys.argv = [{str(TRAIN)!r}, '--help']\n"
+        "try:\n"
+        f"    runpy.run_path({str(TRAIN)!r}, run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    pass"
+    ),
 }
 
 
 def seconds_to_first_step(code: str) -> float:
     """Wall time of ``python -c code`` in a new interpreter, s."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code], check=True)
+    subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start
 
 

@@ -505,3 +505,21 @@ def test_training_seeds_stay_off_the_validation_and_evaluation_tracks(seed, caps
         train.main(["--placement", "secondary", "--seed", seed, "--n-envs", "16"])
     assert stop.value.code == 2
     assert "they must lie in [0, 900000)" in capsys.readouterr().err
+
+
+def test_usage_errors_come_before_torch_is_imported():
+    # torch and python-control take 2-2.5 s each to import: --help and a bad argument
+    # answer without them.
+    code = (
+        "import sys, train\n"
+        "for argv in (['--help'], ['--placement', 'roof']):\n"
+        "    try:\n"
+        "        train.parse_args(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'control') if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.splitlines()[-1] == "[]", out.stderr
