@@ -22,6 +22,10 @@ Prints, in one run (medians over repeats; these machines are noisy):
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
   observation, against the same without;
+* the batch of 4096 against the single env timed in turns (ideal on `mixed` and random
+  tracks, hydraulic): the ratios above divide rates measured minutes apart, and this
+  machine's speed can drift by 2x in that time; here each pair's two timings are a
+  fraction of a second apart, and the median of the pairs' ratios is printed;
 * what the machine's BLAS does: GFLOP/s of a 2000 x 2000 matrix product, against the
   GFLOP/s that 100x the single env's rate would take in the batch's product alone, and
   the batch's own (4096, 26) x (26, 63) product on one and on all BLAS threads: the
@@ -33,6 +37,8 @@ Run: ``python benchmarks/bench_env.py [--quick]``.
 from __future__ import annotations
 
 import argparse
+import statistics
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -48,7 +54,8 @@ from rail_env.tracks import RandomTrack
 WARM_UP_STEPS = 20_000  # steps before a single env is timed (steady state)
 
 
-def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> float:
+def single_env_stepper(env_id: str, **kwargs: Any) -> Callable[[], None]:
+    """One step (a reset at an episode's end) of a warmed-up env made by ``gym.make``."""
     env = gym.make(env_id, **kwargs)
     env.reset(seed=0)
     action = np.zeros(env.action_space.shape or (), dtype=np.float32)
@@ -62,7 +69,11 @@ def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> flo
     # `mixed` track has run once and its compiled code is loaded (10-20 ms on first use).
     for _ in range(WARM_UP_STEPS):
         step()
-    return 1.0 / seconds_per_call(step, calls, repeats)
+    return step
+
+
+def single_env_rate(env_id: str, calls: int, repeats: int, **kwargs: Any) -> float:
+    return 1.0 / seconds_per_call(single_env_stepper(env_id, **kwargs), calls, repeats)
 
 
 def naive_scipy_rate(calls: int, repeats: int) -> float:
@@ -86,14 +97,37 @@ def naive_scipy_rate(calls: int, repeats: int) -> float:
     return 1.0 / seconds_per_call(step, calls, repeats)
 
 
-def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: Any) -> float:
+def batched_stepper(n: int, track: str = "mixed", **kwargs: Any) -> tuple[Callable[[], Any], int]:
+    """One step of a batch of ``n`` envs, and how many calls make a timing."""
     envs = QuarterBogieVectorEnv(num_envs=n, track=track, **kwargs)
     envs.reset(seed=0)
     actions = np.zeros((n, envs.sim.n_commands))
-    calls = max(3, min(300, 200_000 // n))
     for _ in range(3):
         envs.step(actions)
-    return n / seconds_per_call(lambda: envs.step(actions), calls, repeats)
+    return lambda: envs.step(actions), max(3, min(300, 200_000 // n))
+
+
+def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: Any) -> float:
+    step, calls = batched_stepper(n, track, **kwargs)
+    return n / seconds_per_call(step, calls, repeats)
+
+
+def interleaved_ratio(
+    n: int, pairs: int, single_calls: int, **kwargs: Any
+) -> tuple[float, float, float]:
+    """The batch of ``n`` against the single env, timed in turns: ``pairs`` times a
+    single-env timing then a batch timing, each a fraction of a second, so that the
+    machine's drift (its speed moved by 2x within minutes on 2026-12-17) falls on both.
+    Returns the medians of the single env's steps/s, the batch's env-steps/s and the
+    pairs' ratios."""
+    single = single_env_stepper("QuarterBogie-v0", **kwargs)
+    batch, batch_calls = batched_stepper(n, **kwargs)
+    singles, batches = [], []
+    for _ in range(pairs):
+        singles.append(1.0 / seconds_per_call(single, single_calls, 1))
+        batches.append(n / seconds_per_call(batch, batch_calls, 1))
+    ratios = [b / s for b, s in zip(batches, singles, strict=True)]
+    return statistics.median(singles), statistics.median(batches), statistics.median(ratios)
 
 
 def episode_rate(n: int, repeats: int, track: str) -> float:
@@ -189,6 +223,18 @@ def main() -> None:
             f"  {n:>6} {ahead:>14,.0f} {ahead / single_random:>9.1f}x   (random tracks, "
             f"preview_seconds=0.5: {ahead / plain:.2f}x the rate without)"
         )
+    pairs = 7 if args.quick else 15
+    print(
+        f"\nN = 4096 against the single env, timed in turns ({pairs} pairs; medians of the"
+        " single env's steps/s, the batch's env-steps/s and the pairs' ratios)"
+    )
+    for label, kwargs, single_calls in (
+        ("ideal, mixed", {"track": "mixed"}, 5000),
+        ("ideal, random", {"track": "random"}, 5000),
+        ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
+    ):
+        one, many, ratio = interleaved_ratio(4096, pairs, single_calls, **kwargs)
+        print(f"  {label:<18}{one:>10,.0f} {many:>12,.0f} {ratio:>8.1f}x")
     big = np.random.default_rng(0).normal(size=(2000, 2000))
     gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9
     fast = QuarterBogieVectorEnv(num_envs=4096).sim._fast

@@ -19,6 +19,8 @@ def test_bench_env_measures_single_batched_and_naive():
     assert bench_env.single_env_rate("QuarterBogie-v0", 5, 1, track="random") > 0
     assert bench_env.batched_rate(4, 1, track="random", preview_seconds=0.1) > 0
     assert bench_env.naive_scipy_rate(2, 1) > 0
+    one, many, ratio = bench_env.interleaved_ratio(4, 1, 5, track="random")  # one pair
+    assert min(one, many) > 0 and ratio == pytest.approx(many / one, rel=1e-12)
 
 
 def test_bench_startup_cases_run_against_todays_api():
