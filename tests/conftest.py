@@ -71,10 +71,13 @@ def call_main(capsys: Any, main: Callable[[list[str]], Any], *argv: str) -> CliR
     new interpreter costs seconds of imports, so only one call per command line in the
     suite runs in a process of its own."""
     capsys.readouterr()
+    message = ""
     try:
         main(list(argv))
         code = 0
     except SystemExit as stop:
         code = stop.code if isinstance(stop.code, int) else int(stop.code is not None)
+        if stop.code is not None and not isinstance(stop.code, int):
+            message = f"{stop.code}\n"  # what the interpreter prints for SystemExit("...")
     out, err = capsys.readouterr()
-    return CliResult(code, out, err)
+    return CliResult(code, out, err + message)
