@@ -22,10 +22,11 @@ Prints, in one run (medians over repeats; these machines are noisy):
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
   observation, against the same without;
-* the batch of 4096 against the single env timed in turns (ideal on `mixed` and random
-  tracks, hydraulic): the ratios above divide rates measured minutes apart, and this
-  machine's speed can drift by 2x in that time; here each pair's two timings are a
-  fraction of a second apart, and the median of the pairs' ratios is printed;
+* the single env against Pendulum-v1, and the batch of 4096 against the single env,
+  timed in turns (ideal on `mixed` and random tracks, hydraulic): the ratios above
+  divide rates measured minutes apart, and this machine's speed can drift by 2x in
+  that time; here each pair's two timings are a fraction of a second apart, and the
+  median of the pairs' ratios is printed;
 * what the machine's BLAS does: GFLOP/s of a 2000 x 2000 matrix product, against the
   GFLOP/s that 100x the single env's rate would take in the batch's product alone, and
   the batch's own (4096, 26) x (26, 63) product on one and on all BLAS threads: the
@@ -112,22 +113,33 @@ def batched_rate(n: int, repeats: int, track: str = "mixed", **kwargs: Any) -> f
     return n / seconds_per_call(step, calls, repeats)
 
 
+def rates_in_turns(
+    first: tuple[Callable[[], Any], int, int],
+    second: tuple[Callable[[], Any], int, int],
+    pairs: int,
+) -> tuple[float, float, float]:
+    """Two steppers, each ``(step, calls per timing, envs per call)``, timed in turns:
+    ``pairs`` times a timing of the first then one of the second, each a fraction of a
+    second, so that the machine's drift (its speed moved by 2x within minutes on
+    2026-12-17) falls on both. Returns the medians of the two rates (env-steps/s) and
+    of the pairs' ratios, second over first."""
+    rates: tuple[list[float], list[float]] = ([], [])
+    for _ in range(pairs):
+        for (step, calls, n), out in zip((first, second), rates, strict=True):
+            out.append(n / seconds_per_call(step, calls, 1))
+    ratios = [b / a for a, b in zip(*rates, strict=True)]
+    return statistics.median(rates[0]), statistics.median(rates[1]), statistics.median(ratios)
+
+
 def interleaved_ratio(
     n: int, pairs: int, single_calls: int, **kwargs: Any
 ) -> tuple[float, float, float]:
-    """The batch of ``n`` against the single env, timed in turns: ``pairs`` times a
-    single-env timing then a batch timing, each a fraction of a second, so that the
-    machine's drift (its speed moved by 2x within minutes on 2026-12-17) falls on both.
-    Returns the medians of the single env's steps/s, the batch's env-steps/s and the
-    pairs' ratios."""
+    """The batch of ``n`` against the single env, timed in turns
+    (:func:`rates_in_turns`): the medians of the single env's steps/s, the batch's
+    env-steps/s and the pairs' ratios."""
     single = single_env_stepper("QuarterBogie-v0", **kwargs)
     batch, batch_calls = batched_stepper(n, **kwargs)
-    singles, batches = [], []
-    for _ in range(pairs):
-        singles.append(1.0 / seconds_per_call(single, single_calls, 1))
-        batches.append(n / seconds_per_call(batch, batch_calls, 1))
-    ratios = [b / s for b, s in zip(batches, singles, strict=True)]
-    return statistics.median(singles), statistics.median(batches), statistics.median(ratios)
+    return rates_in_turns((single, single_calls, 1), (batch, batch_calls, n), pairs)
 
 
 def episode_rate(n: int, repeats: int, track: str) -> float:
@@ -224,6 +236,19 @@ def main() -> None:
             f"preview_seconds=0.5: {ahead / plain:.2f}x the rate without)"
         )
     pairs = 7 if args.quick else 15
+    print(
+        f"\nthe single env against Pendulum-v1, timed in turns ({pairs} pairs; medians of"
+        " Pendulum-v1's and the env's steps/s and of the pairs' ratios)"
+    )
+    pendulum_step = single_env_stepper("Pendulum-v1")
+    for label, kwargs, calls in (
+        ("ideal, mixed", {"track": "mixed"}, 5000),
+        ("ideal, random", {"track": "random"}, 5000),
+        ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
+    ):
+        ours = single_env_stepper("QuarterBogie-v0", **kwargs)
+        theirs, one, ratio = rates_in_turns((pendulum_step, 5000, 1), (ours, calls, 1), pairs)
+        print(f"  {label:<18}{theirs:>10,.0f} {one:>12,.0f} {ratio:>8.2f}x")
     print(
         f"\nN = 4096 against the single env, timed in turns ({pairs} pairs; medians of the"
         " single env's steps/s, the batch's env-steps/s and the pairs' ratios)"
