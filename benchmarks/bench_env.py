@@ -53,6 +53,12 @@ from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
 WARM_UP_STEPS = 20_000  # steps before a single env is timed (steady state)
+# The cases timed in turns: label, env kwargs, single-env steps per timing.
+TURN_CASES: tuple[tuple[str, dict[str, Any], int], ...] = (
+    ("ideal, mixed", {"track": "mixed"}, 5000),
+    ("ideal, random", {"track": "random"}, 5000),
+    ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
+)
 
 
 def single_env_stepper(env_id: str, **kwargs: Any) -> Callable[[], None]:
@@ -241,11 +247,7 @@ def main() -> None:
         " Pendulum-v1's and the env's steps/s and of the pairs' ratios)"
     )
     pendulum_step = single_env_stepper("Pendulum-v1")
-    for label, kwargs, calls in (
-        ("ideal, mixed", {"track": "mixed"}, 5000),
-        ("ideal, random", {"track": "random"}, 5000),
-        ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
-    ):
+    for label, kwargs, calls in TURN_CASES:
         ours = single_env_stepper("QuarterBogie-v0", **kwargs)
         theirs, one, ratio = rates_in_turns((pendulum_step, 5000, 1), (ours, calls, 1), pairs)
         print(f"  {label:<18}{theirs:>10,.0f} {one:>12,.0f} {ratio:>8.2f}x")
@@ -253,12 +255,8 @@ def main() -> None:
         f"\nN = 4096 against the single env, timed in turns ({pairs} pairs; medians of the"
         " single env's steps/s, the batch's env-steps/s and the pairs' ratios)"
     )
-    for label, kwargs, single_calls in (
-        ("ideal, mixed", {"track": "mixed"}, 5000),
-        ("ideal, random", {"track": "random"}, 5000),
-        ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
-    ):
-        one, many, ratio = interleaved_ratio(4096, pairs, single_calls, **kwargs)
+    for label, kwargs, calls in TURN_CASES:
+        one, many, ratio = interleaved_ratio(4096, pairs, calls, **kwargs)
         print(f"  {label:<18}{one:>10,.0f} {many:>12,.0f} {ratio:>8.1f}x")
     big = np.random.default_rng(0).normal(size=(2000, 2000))
     gflops = 2 * 2000**3 / seconds_per_call(lambda: big @ big, 3, repeats) / 1e9

@@ -492,11 +492,11 @@ Track = StepTrack | BumpTrack | ProfileTrack  # what an episode runs on (RandomT
 
 # -- many tracks sampled in one compiled call (the envs' refill of track samples) ------
 GENERIC, STEP, BUMP, UNIFORM_PROFILE = 0, 1, 2, 3  # sampling kinds
-_NO_PROFILE = np.zeros(2)
 
 
-def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.float64]]:
-    """How :func:`sample_tracks` samples ``track``: ``(kind, parameters (4,), profile)``.
+def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.float64] | None]:
+    """How :func:`sample_tracks` samples ``track``: ``(kind, parameters (4,), profile)``,
+    the profile (levels, m) for UNIFORM_PROFILE and None for the other kinds.
 
     Steps, bumps and profiles on a uniform grid (random tracks) have a compiled kind;
     any other track (a non-uniform measured profile, a user's class) is ``GENERIC``
@@ -505,15 +505,15 @@ def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.f
     params = np.zeros(4)
     if type(track) is StepTrack:
         params[:2] = track.step_time, track.amplitude
-        return STEP, params, _NO_PROFILE
+        return STEP, params, None
     if type(track) is BumpTrack:
         params[:] = track.height, track.length, track.speed, track.start
-        return BUMP, params, _NO_PROFILE
+        return BUMP, params, None
     uniform = getattr(track, "_uniform", False)
     if isinstance(track, ProfileTrack) and type(track).level is ProfileTrack.level and uniform:
         params[:2] = track.distance[1] - track.distance[0], track.speed
         return UNIFORM_PROFILE, params, np.ascontiguousarray(track.levels)
-    return GENERIC, params, _NO_PROFILE
+    return GENERIC, params, None
 
 
 class ProfilePool:
@@ -570,17 +570,18 @@ class ProfilePool:
         for i, levels in enumerate(self._held):
             if levels is not None:
                 holders.setdefault(id(levels), (levels, []))[1].append(i)
+        shared = [(levels, slots) for levels, slots in holders.values() if len(slots) > 1]
         size = np.array([0 if lv is None else lv.size for lv in self._held], dtype=np.int64)
         room = np.maximum(self._room, size)
-        room[[i for _, slots in holders.values() if len(slots) > 1 for i in slots]] = 0
+        for _, slots in shared:
+            room[slots] = 0
         start = np.cumsum(room) - room
-        total = int(room.sum())
-        shared = [(levels, slots) for levels, slots in holders.values() if len(slots) > 1]
-        data = np.zeros(total + sum(levels.size for levels, _ in shared))
+        end = int(room.sum())  # the shared profiles follow the slots' own room
+        for levels, slots in shared:
+            start[slots] = end
+            end += levels.size
+        data = np.zeros(end)
         for levels, slots in holders.values():
-            if len(slots) > 1:
-                start[slots] = total
-                total += levels.size
             data[start[slots[0]] : start[slots[0]] + levels.size] = levels
         self.data, self.start, self.size, self._room = data, start, size, room
         self._stale = False

@@ -218,8 +218,8 @@ def test_compiled_sampling_of_many_tracks_equals_their_level():
     kinds = np.array([c[0] for c in codes])
     params = np.array([c[1] for c in codes])
     pool = ProfilePool(len(tracks))
-    for i, (kind, _, profile) in enumerate(codes):
-        pool.set(i, profile if kind == UNIFORM_PROFILE else None)
+    for i, (_, _, profile) in enumerate(codes):
+        pool.set(i, profile)
     sample_tracks(out, rows, t0, offsets, kinds, params, *pool.arrays())
     for i, track in enumerate(tracks[:-1]):
         np.testing.assert_allclose(out[:, i], track.level(t0[i] + offsets), rtol=0, atol=1e-15)

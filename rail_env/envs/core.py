@@ -47,7 +47,6 @@ from rail_env.scenarios import TrackOptions, check_track_kind, make_track
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
     GENERIC,
-    UNIFORM_PROFILE,
     ProfilePool,
     ProfileTrack,
     Track,
@@ -564,7 +563,7 @@ class BogieBatch:
         self.tracks[i], self.scenarios[i] = track, scenario
         code, self._track_params[i], profile = sampling_code(track)
         self._track_kinds[i] = code
-        self._profiles.set(i, profile if code == UNIFORM_PROFILE else None)
+        self._profiles.set(i, profile)
         self.next_break[i] = min(track.breakpoints, default=np.inf)
         self._stale_bounds = True  # _next_break_time, _max_step: before the next step
         # At rest on the track's level just before t = 0 (a step at t = 0 is still a
