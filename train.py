@@ -105,7 +105,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--timesteps",
         type=int,
         default=None,
-        help="total env steps (default from the hyperparameter file)",
+        help="total env steps (default from the hyperparameter file); PPO trains whole "
+        "rollouts of n_envs x n_steps, so it rounds up to the next one",
     )
     parser.add_argument(
         "--n-envs",
@@ -683,10 +684,16 @@ def main(
     )
     validation_reference(config, run_dir)
     rollout = rollout_steps(config)
-    if remaining < rollout:
+    if remaining % rollout:  # SB3 stops only at the end of a rollout
+        whole = -(-remaining // rollout) * rollout
+        what = (
+            "less than one PPO rollout"
+            if remaining < rollout
+            else "not a whole number of PPO rollouts"
+        )
         print(
-            f"note: {remaining} steps are less than one PPO rollout ({config['n_envs']} envs x "
-            f"{rollout // config['n_envs']} steps); PPO runs the whole rollout, {rollout} steps",
+            f"note: {remaining} steps are {what} ({config['n_envs']} envs x "
+            f"{rollout // config['n_envs']} steps); PPO runs whole rollouts, {whole} steps",
             file=sys.stderr,
         )
     start, start_steps = time.perf_counter(), model.num_timesteps

@@ -469,6 +469,17 @@ def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, sho
     assert len(list((run / "checkpoints").glob("ppo_*_steps.zip"))) == 1
 
 
+def test_a_budget_between_rollouts_says_what_ppo_will_run(tmp_path, short_config, capsys):
+    # 300 steps with 4 envs x 64 steps a rollout: two whole rollouts, 512 steps.
+    args = ["--placement", "secondary", "--out", str(tmp_path / "run"), "--config"]
+    tiny = [*TINY[2:6], "--evaluations", "1", "--no-progress"]
+    run = train.main([*args, str(short_config), "--timesteps", "300", *tiny])
+    err = capsys.readouterr().err
+    assert "300 steps are not a whole number of PPO rollouts (4 envs x 64 steps)" in err
+    assert "PPO runs whole rollouts, 512 steps" in err
+    assert yaml.safe_load((run / "timing.yaml").read_text())["steps"] == 512
+
+
 def test_a_config_file_overrides_the_shipped_one_key_by_key(tmp_path):
     shipped = load_hyperparams("secondary", "hydraulic")
     path = tmp_path / "mine.yml"
