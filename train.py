@@ -38,17 +38,16 @@ import yaml
 from agents.cli import HelpFormatter
 from agents.ppo import (
     VALIDATION_SEED,
-    atomic_path,
     load_hyperparams,
     make_vec_env,
     read_config,
     resolve_schedules,
     save_model_and_stats,
     stats_path,
-    write_text_atomic,
 )
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, EnvConfig
+from rail_env.files import atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
 from rail_env.tracks import ProfileTrack

@@ -51,9 +51,10 @@ import yaml
 
 import train
 from agents.cli import HelpFormatter
-from agents.ppo import load_hyperparams, write_text_atomic
+from agents.ppo import load_hyperparams
 from agents.tune import open_study
 from rail_env.actuators import ACTUATORS
+from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 
 # The search space. Sizes are powers of two, so every batch divides every rollout.

@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.ppo import atomic_path, write_text_atomic
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
 from rail_env.envs.core import EnvConfig
+from rail_env.files import atomic_path, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import ProfileTrack

@@ -21,7 +21,6 @@ import os
 import pickle
 import re
 import signal
-import tempfile
 import threading
 import warnings
 from collections.abc import Iterator
@@ -35,6 +34,7 @@ from numpy.typing import NDArray
 
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
+from rail_env.files import atomic_path
 from rail_env.model import PLACEMENTS
 
 if TYPE_CHECKING:
@@ -170,26 +170,6 @@ def make_vec_env(env_kwargs: dict[str, Any], n_envs: int, seed: int) -> QuarterB
     from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 
     return QuarterBogieSB3VecEnv(num_envs=n_envs, seed=seed, step_infos=False, **env_kwargs)
-
-
-@contextlib.contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` on success."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=path.suffix)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
 
 
 def stats_path(model_path: Path) -> Path:

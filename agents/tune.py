@@ -36,9 +36,10 @@ import optuna
 from agents.base import gains_file, loops, observation_for
 from agents.cli import HelpFormatter
 from agents.pid import GAIN_NAMES
-from agents.ppo import load_hyperparams, write_text_atomic
+from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
+from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import TRACK_KINDS, train_seeds
 

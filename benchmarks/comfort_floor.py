@@ -36,7 +36,7 @@ import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
 from agents.mpc import PreviewMPCController
-from agents.ppo import write_text_atomic
+from rail_env.files import write_text_atomic
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"

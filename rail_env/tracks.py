@@ -26,6 +26,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rail_env.files import write_text_atomic
+
 SPECTRA: tuple[str, ...] = (
     "fra1",
     "fra2",
@@ -363,6 +365,36 @@ class ProfileTrack:
         xs, zs = _read_profile(str(path), str(path.resolve()), stat.st_mtime_ns, stat.st_size)
         return cls(xs, zs, speed, name=str(path))
 
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the profile as :meth:`from_csv` reads it: a header ``distance,level``, then
+        one row a sample, in metres. The numbers are written to the last digit, so reading
+        the file back gives the same arrays.
+
+        The file is written whole or not at all (a temporary file beside it, renamed).
+
+        Examples
+        --------
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from rail_env.tracks import ProfileTrack
+        >>> track = ProfileTrack([0.0, 0.25, 0.5], [0.0, 0.001, -0.0005], speed=30.0)
+        >>> path = track.to_csv(Path(tempfile.mkdtemp()) / "section.csv")
+        >>> print(path.read_text(), end="")
+        distance,level
+        0.0,0.0
+        0.25,0.001
+        0.5,-0.0005
+        >>> ProfileTrack.from_csv(path, speed=30.0).levels.tolist()
+        [0.0, 0.001, -0.0005]
+        """
+        path = Path(path)
+        rows = "".join(
+            f"{x!r},{z!r}\n"
+            for x, z in zip(self.distance.tolist(), self.levels.tolist(), strict=True)
+        )
+        write_text_atomic(path, "distance,level\n" + rows)
+        return path
+
     def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
         t = np.asarray(t, dtype=float)
         if not self._uniform:
@@ -379,7 +411,7 @@ def _read_profile(
     """:func:`_parse_profile` of a file, kept while its size and modification time stay
     (``resolved``, ``mtime_ns`` and ``size`` are the key). The tracks made from it share
     the arrays, as the envs' tracks of one profile already do: nothing writes to them
-    (left writable: the compiled sampler's typed list takes no read-only arrays)."""
+    (the envs' :class:`ProfilePool` copies them)."""
     return _parse_profile(Path(shown))
 
 

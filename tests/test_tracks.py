@@ -261,3 +261,39 @@ def test_profile_pool_holds_each_profile_whatever_the_order_of_changes():
         pool.set(j, measured)
     start = pool.arrays()[1]
     assert len({int(start[j]) for j in range(3)}) == 1  # stored once
+
+
+def test_profile_to_csv_reads_back_the_same_arrays(tmp_path):
+    """Every digit written: a random profile, and an uneven grid, read back bit for bit."""
+    random = RandomTrack("fra4", speed=30.0, duration=2.0, rng=np.random.default_rng(3))
+    uneven = ProfileTrack([-3.5, 0.1, 0.30000000000000004, 7.0], [1e-3, -2e-17, 0.0, 4.2], 10.0)
+    for track in (random, uneven):
+        back = ProfileTrack.from_csv(track.to_csv(tmp_path / "p.csv"), track.speed)
+        np.testing.assert_array_equal(back.distance, track.distance)
+        np.testing.assert_array_equal(back.levels, track.levels)
+    assert [p.name for p in tmp_path.iterdir()] == ["p.csv"]  # no temporary file left
+
+
+def test_the_shipped_example_section_is_its_scripts_output_and_fra4(tmp_path):
+    import sys
+    from pathlib import Path
+
+    from scipy.integrate import quad
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    sys.path.insert(0, str(examples))
+    import make_fra4_synthetic_section as script
+
+    shipped = examples / "fra4_synthetic_section.csv"
+    assert script.main(["--out", str(tmp_path / "again.csv")]).read_bytes() == shipped.read_bytes()
+    track = ProfileTrack.from_csv(shipped, speed=30.0)
+    assert track.distance[0] == 12_000.0 and track.length == pytest.approx(600.0 - 0.25)
+    np.testing.assert_allclose(np.diff(track.distance), 0.25)
+    # The synthesis is periodic over the section, so the variance of the waves 1.524-30 m
+    # long (tens of periods in 600 m) is the PSD's integral over that band.
+    z = track.levels - track.levels.mean()
+    n, spectrum = np.fft.rfftfreq(z.size, 0.25), np.fft.rfft(z)
+    band = (n >= 1 / 30) & (n <= 1 / 1.524)
+    variance = 2 * np.sum(np.abs(spectrum[band]) ** 2) / z.size**2
+    target, _ = quad(lambda k: float(psd("fra4", k)), 1 / 30, 1 / 1.524, limit=500)
+    assert variance == pytest.approx(target, rel=0.1)  # fra3: 1.8x, fra5: 0.57x
