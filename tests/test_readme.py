@@ -14,6 +14,7 @@ def test_readme_library_example_runs(capsys):
     out = capsys.readouterr().out
     assert "weighted RMS coach acceleration" in out
     assert "pid: a_w" in out and "lqg: a_w" in out  # the controllers example
+    assert "mine: a_w" in out  # your own agent beside the baselines
 
 
 def test_demo_reproduces_paper_step(capsys):
