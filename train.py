@@ -685,14 +685,11 @@ def main(
     rollout = rollout_steps(config)
     if remaining % rollout:  # SB3 stops only at the end of a rollout
         whole = -(-remaining // rollout) * rollout
-        what = (
-            "less than one PPO rollout"
-            if remaining < rollout
-            else "not a whole number of PPO rollouts"
-        )
+        short = " (less than one rollout)" if remaining < rollout else ""
         print(
-            f"note: {remaining} steps are {what} ({config['n_envs']} envs x "
-            f"{rollout // config['n_envs']} steps); PPO runs whole rollouts, {whole} steps",
+            f"PPO trains in whole rollouts ({config['n_envs']} envs x "
+            f"{rollout // config['n_envs']} steps): {whole:,} steps for the "
+            f"{remaining:,} asked{short}",
             file=sys.stderr,
         )
     start, start_steps = time.perf_counter(), model.num_timesteps

@@ -463,7 +463,8 @@ def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, sho
     args = ["--placement", "secondary", "--out", str(tmp_path / "run"), "--config"]
     tiny = [*TINY[2:6], "--evaluations", "10", "--no-progress"]  # --n-envs 4, 2 episodes
     run = train.main([*args, str(short_config), "--timesteps", "8", *tiny])
-    assert "less than one PPO rollout (4 envs x 64 steps)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "whole rollouts (4 envs x 64 steps): 256 steps for the 8 asked (less than" in err
     ev = np.load(run / "evaluations.npz")
     assert ev["timesteps"].tolist() == [256]
     assert len(list((run / "checkpoints").glob("ppo_*_steps.zip"))) == 1
@@ -475,8 +476,7 @@ def test_a_budget_between_rollouts_says_what_ppo_will_run(tmp_path, short_config
     tiny = [*TINY[2:6], "--evaluations", "1", "--no-progress"]
     run = train.main([*args, str(short_config), "--timesteps", "300", *tiny])
     err = capsys.readouterr().err
-    assert "300 steps are not a whole number of PPO rollouts (4 envs x 64 steps)" in err
-    assert "PPO runs whole rollouts, 512 steps" in err
+    assert "PPO trains in whole rollouts (4 envs x 64 steps): 512 steps for the 300 asked\n" in err
     assert yaml.safe_load((run / "timing.yaml").read_text())["steps"] == 512
 
 
