@@ -348,7 +348,7 @@ class ProfileTrack:
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
 
-        A file is parsed once while it stays unchanged (same size and modification
+        A file is parsed once while it stays unchanged (same file, size and modification
         time): an evaluation runs each profile in one env per controller.
 
         Raises
@@ -362,7 +362,8 @@ class ProfileTrack:
             stat = path.stat()
         except OSError as exc:
             raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
-        xs, zs = _read_profile(str(path), str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+        key = (stat.st_ino, stat.st_mtime_ns, stat.st_size)
+        xs, zs = _read_profile(str(path), str(path.resolve()), *key)
         return cls(xs, zs, speed, name=str(path))
 
     def to_csv(self, path: str | Path) -> Path:
@@ -406,10 +407,11 @@ class ProfileTrack:
 
 @functools.lru_cache(maxsize=16)
 def _read_profile(
-    shown: str, resolved: str, mtime_ns: int, size: int
+    shown: str, resolved: str, inode: int, mtime_ns: int, size: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`_parse_profile` of a file, kept while its size and modification time stay
-    (``resolved``, ``mtime_ns`` and ``size`` are the key). The tracks made from it share
+    """:func:`_parse_profile` of a file, kept while its inode, size and modification time
+    stay (a file replaced by a rename, as :meth:`ProfileTrack.to_csv` writes, is another
+    inode even within one tick of a coarse file clock). The tracks made from it share
     the arrays, as the envs' tracks of one profile already do: nothing writes to them
     (the envs' :class:`ProfilePool` copies them)."""
     return _parse_profile(Path(shown))

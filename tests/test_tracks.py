@@ -297,3 +297,18 @@ def test_the_shipped_example_section_is_its_scripts_output_and_fra4(tmp_path):
     variance = 2 * np.sum(np.abs(spectrum[band]) ** 2) / z.size**2
     target, _ = quad(lambda k: float(psd("fra4", k)), 1 / 30, 1 / 1.524, limit=500)
     assert variance == pytest.approx(target, rel=0.1)  # fra3: 1.8x, fra5: 0.57x
+
+
+def test_a_profile_rewritten_within_the_clocks_tick_is_read_again(tmp_path):
+    """Two same-size files written by to_csv in one tick of a coarse file clock: the
+    rename gives the new one another inode, so the parse cache does not serve the old."""
+    import os
+
+    path = tmp_path / "p.csv"
+    ProfileTrack([0.0, 1.0], [0.001, 0.002], 1.0).to_csv(path)
+    first = path.stat()
+    assert ProfileTrack.from_csv(path, 1.0).levels.tolist() == [0.001, 0.002]
+    ProfileTrack([0.0, 1.0], [0.002, 0.001], 1.0).to_csv(path)
+    os.utime(path, ns=(first.st_atime_ns, first.st_mtime_ns))  # the same tick
+    assert path.stat().st_size == first.st_size
+    assert ProfileTrack.from_csv(path, 1.0).levels.tolist() == [0.002, 0.001]
