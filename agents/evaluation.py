@@ -374,7 +374,7 @@ def _json_value(value: Any) -> Any:
     return str(value)
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -19,6 +19,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 from timing import seconds_per_call
 
@@ -37,7 +38,12 @@ def main() -> None:
         state = {"z": system.initial_state(), "w": integ.initial_filter_state(), "t": 0.0}
         cmd = np.zeros((1, 1))
 
-        def bogie_step(integ=integ, track=track, state=state, cmd=cmd) -> None:
+        def bogie_step(
+            integ: RK4Integrator = integ,
+            track: StepTrack = track,
+            state: dict[str, Any] = state,
+            cmd: NDArray[np.float64] = cmd,
+        ) -> None:
             levels = track.level(state["t"] + integ.stage_offsets)[None]
             res = integ.step(state["z"], cmd, levels, state["w"])
             state["z"], state["w"] = res.state, res.filter_state

@@ -8,8 +8,10 @@ solution. Run: ``python -m rail_env.demo [--amplitude 0.01]``.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from rail_env.integrator import RK4Integrator
@@ -20,7 +22,9 @@ from rail_env.tracks import StepTrack
 MASSES = ("coach", "frame", "wheel")
 
 
-def passive_step(amplitude: float = 1.0, seconds: float = 3.0, dt: float = 0.0005):
+def passive_step(
+    amplitude: float = 1.0, seconds: float = 3.0, dt: float = 0.0005
+) -> tuple[NDArray[np.floating[Any]], NDArray[np.float64]]:
     """Integrate the passive bogie under a step at t = 0; returns ``(t, states)``."""
     system = SuspensionSystem()
     integ = RK4Integrator(system, dt=dt)

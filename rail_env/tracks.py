@@ -21,6 +21,7 @@ import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numba
 import numpy as np
@@ -462,7 +463,7 @@ def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always")
-def _profile_level(levels, dx, speed, t):
+def _profile_level(levels: NDArray[np.float64], dx: float, speed: float, t: float) -> float:
     """Level of a profile sampled every ``dx`` at ``speed t`` past its first sample,
     linear in between, holding the end values beyond the grid."""
     pos = min(max(speed * t / dx, 0.0), levels.size - 1.0)
@@ -472,7 +473,9 @@ def _profile_level(levels, dx, speed, t):
 
 
 @numba.njit(cache=True)
-def _uniform_interp(levels, dx, speed, t):
+def _uniform_interp(
+    levels: NDArray[np.float64], dx: float, speed: float, t: NDArray[np.float64]
+) -> NDArray[np.float64]:
     out = np.empty(t.size)
     for k in range(t.size):
         out[k] = _profile_level(levels, dx, speed, t[k])
@@ -622,7 +625,17 @@ class ProfilePool:
 
 
 @numba.njit(cache=True)
-def sample_tracks(out, rows, t0, offsets, kinds, params, pool, pool_start, pool_size):
+def sample_tracks(
+    out: NDArray[np.float64],
+    rows: NDArray[np.intp],
+    t0: NDArray[np.floating[Any]],
+    offsets: NDArray[np.float64],
+    kinds: NDArray[np.int64],
+    params: NDArray[np.float64],
+    pool: NDArray[np.float64],
+    pool_start: NDArray[np.int64],
+    pool_size: NDArray[np.int64],
+) -> None:
     """``out[s, i, k]`` = level of track ``i = rows[r]`` at ``t0[r] + offsets[s, k]``, m.
 
     Track ``i`` is described by ``kinds[i]`` and ``params[i]`` (from

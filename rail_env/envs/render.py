@@ -18,7 +18,9 @@ ACTUATOR_COLOR = "tab:red"
 COACH_COLOR = "tab:orange"
 
 
-def _spring(x: float, y0: float, y1: float, coils: int = 6, width: float = 0.05):
+def _spring(
+    x: float, y0: float, y1: float, coils: int = 6, width: float = 0.05
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     ys = np.linspace(y0, y1, 2 * coils + 3)
     xs = np.full_like(ys, x)
     xs[1:-1:2] += width
