@@ -14,8 +14,11 @@ suspension's stroke rate). Only the hydraulic orifice flow is nonlinear.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -267,7 +270,46 @@ def make_actuator(kind: str, across: str, force_max: float, **options: float) ->
     >>> make_actuator("lag", "secondary", 12e3).time_constant
     0.016666666666666666
     """
-    cls = {"ideal": IdealActuator, "lag": LagActuator, "hydraulic": HydraulicActuator}[
-        check_actuator(kind)
-    ]
-    return cls(across, force_max, **options)
+    check_actuator_options(kind, options)
+    return _CLASSES[kind](across, force_max, **options)
+
+
+def actuator_option_names(kind: str) -> tuple[str, ...]:
+    """The options (keyword arguments beyond ``across`` and ``force_max``) of an actuator.
+
+    Examples
+    --------
+    >>> from rail_env.actuators import actuator_option_names
+    >>> actuator_option_names("lag")
+    ('time_constant',)
+    >>> actuator_option_names("ideal")
+    ()
+    """
+    cls = _CLASSES[check_actuator(kind)]
+    common = {f.name for f in dataclasses.fields(Actuator)}
+    return tuple(f.name for f in dataclasses.fields(cls) if f.init and f.name not in common)
+
+
+def check_actuator_options(kind: str, options: Any) -> Mapping[str, Any]:
+    """Return ``options`` if they are options of the ``kind`` actuator, else raise.
+
+    The values are checked by the actuator itself when it is built.
+    """
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"actuator_options must be a mapping of option names to values, "
+            f"got {type(options).__name__}"
+        )
+    valid = actuator_option_names(kind)
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        takes = f"valid options: {list(valid)}" if valid else "it takes none"
+        raise ValueError(f"unknown option(s) {unknown} for the {kind!r} actuator; {takes}")
+    return options
+
+
+_CLASSES: dict[str, type[Actuator]] = {
+    "ideal": IdealActuator,
+    "lag": LagActuator,
+    "hydraulic": HydraulicActuator,
+}

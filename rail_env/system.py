@@ -18,7 +18,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.actuators import Actuator, make_actuator
+from rail_env.actuators import Actuator, check_actuator_options, make_actuator
 from rail_env.model import N_STATE, STATE_NAMES, QuarterBogieModel, check_placement
 from rail_env.params import BogieParams, SuspensionLimits
 
@@ -66,9 +66,12 @@ class SuspensionSystem:
         self.placement = check_placement(placement)
         self.actuator_kind = actuator
         self.model = QuarterBogieModel(self.params)
+        options = check_actuator_options(
+            actuator, {} if actuator_options is None else actuator_options
+        )
         across = ("secondary", "primary") if placement == "both" else (placement,)
         self.actuators: tuple[Actuator, ...] = tuple(
-            make_actuator(actuator, a, f, **(actuator_options or {}))
+            make_actuator(actuator, a, f, **options)
             for a, f in zip(across, self.limits.force_max(placement), strict=True)
         )
         # Where each actuator's states sit in z.

@@ -107,5 +107,13 @@ def test_bad_actuator_inputs():
         LagActuator("secondary", 1e3, time_constant=0.0)
     with pytest.raises(ValueError, match="acts across one suspension"):
         IdealActuator("both", 1e3)
+    with pytest.raises(
+        ValueError,
+        match=r"\['spool_lag'\] for the 'hydraulic' actuator.*"
+        r"'supply_pressure', 'spool_time_constant'",
+    ):
+        make_actuator("hydraulic", "secondary", 1e3, spool_lag=0.01)
+    with pytest.raises(TypeError, match="actuator_options must be a mapping"):
+        SuspensionSystem(actuator="lag", actuator_options=[("time_constant", 0.01)])
     with pytest.raises(ValueError, match="unknown placement"):
         SuspensionSystem(placement="roof")

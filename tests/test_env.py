@@ -290,6 +290,13 @@ def test_bad_actions(action, match):
         ({"reward_weights": {"comfrt": 1.0}}, r"unknown reward term.*'comfort'"),
         ({"reward_weights": {"comfort": -1.0}}, "must be a finite number >= 0"),
         ({"substeps": 2}, "too long for the fastest eigenvalue"),
+        (
+            {"actuator": "lag", "actuator_options": {"tau": 0.01}},
+            r"unknown option\(s\) \['tau'\] for the 'lag' actuator; valid options: "
+            r"\['time_constant'\]",
+        ),
+        ({"actuator_options": {"time_constant": 0.01}}, r"'ideal' actuator; it takes none"),
+        ({"actuator": "lag", "actuator_options": {"time_constant": -1.0}}, "time_constant must"),
     ],
 )
 def test_bad_kwargs(kwargs, match):

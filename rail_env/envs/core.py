@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
 
-from rail_env.actuators import HydraulicActuator, check_actuator
+from rail_env.actuators import HydraulicActuator, check_actuator, check_actuator_options
 from rail_env.comfort import check_weighting
 from rail_env.compiled_rk4 import (
     finish_fast_rows,
@@ -113,6 +113,7 @@ class EnvConfig:
     def __post_init__(self) -> None:
         check_placement(self.placement)
         check_actuator(self.actuator)
+        check_actuator_options(self.actuator, self.actuator_options)
         check_track_kind(self.track)
         check_weighting(self.weighting)
         if self.observation not in OBSERVATIONS:

@@ -154,7 +154,8 @@ class QuarterBogieEnv(gym.Env):
       one per control step: 50 for 0.5 s at 10 ms; coarser points cost the preview MPC
       much of its gain on the primary placement).
     * ``substeps``: RK4 sub-steps per control period (default derived; too few is refused).
-    * ``actuator_options``: keyword arguments of the actuator class.
+    * ``actuator_options``: the actuator's own settings, e.g. ``{"time_constant": 0.01}``
+      for ``lag`` (s); :func:`rail_env.actuators.actuator_option_names` lists them.
     * ``render_mode``: None | ``"rgb_array"``.
 
     Examples
