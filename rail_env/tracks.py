@@ -349,6 +349,9 @@ class ProfileTrack:
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
 
+        Other columns are ignored, lines starting with ``#`` are comments, and blank lines
+        and a UTF-8 byte-order mark are skipped.
+
         A file is parsed once while it stays unchanged (same file, size and modification
         time): an evaluation runs each profile in one env per controller.
 
@@ -419,21 +422,29 @@ def _read_profile(
 
 
 def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Distance and level columns of a profile CSV; ValueError naming file and line."""
+    """Distance and level columns of a profile CSV; ValueError naming file and line.
+
+    Lines starting with ``#`` are comments (a survey's notes above the header, say), and a
+    UTF-8 byte-order mark, as spreadsheet programs write, is skipped.
+    """
     try:
-        handle = path.open(newline="")
+        handle = path.open(newline="", encoding="utf-8-sig")
     except OSError as exc:
         raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
     with handle:
-        reader = csv.reader(handle)
-        header = next(reader, None)
+        # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
+        reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
+        header = next((row for row in reader if row), None)
         if header is None:
-            raise ValueError(f"{path}:1: empty file; expected a header 'distance,level'")
+            raise ValueError(
+                f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
+                f"expected a header 'distance,level'"
+            )
         names = [h.strip().lower() for h in header]
         missing = [c for c in ("distance", "level") if c not in names]
         if missing:
             raise ValueError(
-                f"{path}:1: missing column(s) {missing}; the header must name "
+                f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
                 f"'distance' (m) and 'level' (m), got {header}"
             )
         i_x, i_z = names.index("distance"), names.index("level")

@@ -168,11 +168,33 @@ def test_profile_runs_from_its_first_sample(uniform):
         ("distance,level\n0,0\n1\n", r"profile.csv:3: expected numbers"),
         ("", r"profile.csv:1: empty file"),
         ("distance,level\n0,0\n", r"at least 2 data rows"),
+        ("# survey 12\n\ndistance;level\n0;0\n", r"profile.csv:3: missing column\(s\)"),
+        ("# survey 12\ndistance,level\n0,0\n# gap\n1,x\n", r"profile.csv:5: expected numbers"),
+        ("# only a comment\n", r"profile.csv:1: empty file \(or only comments\)"),
     ],
 )
 def test_malformed_profile_names_file_and_line(tmp_path, text, match):
     with pytest.raises(ValueError, match=match):
         ProfileTrack.from_csv(write(tmp_path, text), speed=10.0)
+
+
+def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
+    """A byte-order mark, CRLF line ends, comment lines, spaces and extra columns, as a
+    survey exported from a spreadsheet may have, give the plain file's arrays."""
+    plain = write(tmp_path, "distance,level\n0,0\n0.25,0.001\n0.5,-0.0005\n")
+    expected = ProfileTrack.from_csv(plain, speed=10.0)
+    exported = tmp_path / "exported.csv"
+    exported.write_bytes(
+        "\ufeff# line 3, up track, 2026-05-01\r\n"
+        "chainage , Distance , Level , quality\r\n"
+        "12000,0,0,ok\r\n"
+        "# a gap in the survey's notes, not in the data\r\n"
+        "12000.25 , 0.25 , 0.001 ,ok\r\n"
+        "12000.5,0.5,-0.0005,ok\r\n\r\n".encode()
+    )
+    track = ProfileTrack.from_csv(exported, speed=10.0)
+    assert track.distance.tolist() == expected.distance.tolist() == [0.0, 0.25, 0.5]
+    assert track.levels.tolist() == expected.levels.tolist() == [0.0, 0.001, -0.0005]
 
 
 def test_missing_profile_file(tmp_path):
