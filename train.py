@@ -268,8 +268,18 @@ def step_timer(venv: Any) -> Any:
     return StepTimer(venv)
 
 
+class HyperparameterError(ValueError):
+    """PPO could not be built from a run's hyperparameters."""
+
+
 def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
-    """Model, training env and validation env for a run configuration."""
+    """Model, training env and validation env for a run configuration.
+
+    Raises
+    ------
+    HyperparameterError
+        If PPO (or torch, building the policy) refuses a hyperparameter's value.
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
@@ -311,15 +321,22 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
         )
     else:
         policy = hp.pop("policy", "MlpPolicy")
-        model = PPO(
-            policy,
-            venv,
-            seed=config["seed"],
-            device=config["device"],
-            tensorboard_log=str(run_dir / "tb"),
-            verbose=0,
-            **hp,
-        )
+        try:
+            model = PPO(
+                policy,
+                venv,
+                seed=config["seed"],
+                device=config["device"],
+                tensorboard_log=str(run_dir / "tb"),
+                verbose=0,
+                **hp,
+            )
+        except (ValueError, TypeError, RuntimeError, KeyError) as exc:
+            given = {"policy": policy, **config["hyperparams"]}
+            raise HyperparameterError(
+                f"PPO could not be built from the hyperparameters {given}: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
     return model, venv, eval_venv
 
 
@@ -646,6 +663,7 @@ def main(
             raise SystemExit(2) from None
 
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    new_folder = False
     if args.resume is not None:
         run_dir = args.resume
         config = read_config(run_dir)
@@ -663,12 +681,21 @@ def main(
             print(f"train.py: error: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         run_dir = new_run_dir(args, config["env"])
+        new_folder = not run_dir.exists()
         run_dir.mkdir(parents=True, exist_ok=True)
     # The thread count changes torch's floating-point order, hence the policy: it is kept
     # with the run (a resume goes on with it; runs from before it was kept: every core).
     config.setdefault("threads", EVERY_CORE)
     torch.set_num_threads(config["threads"])
-    model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+    try:
+        model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+    except HyperparameterError as exc:  # only a new run builds PPO from its settings
+        if args.resume is None:
+            (run_dir / "monitor.csv").unlink(missing_ok=True)  # nothing else is written yet
+            if new_folder and not any(run_dir.iterdir()):
+                run_dir.rmdir()
+        print(f"train.py: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     remaining = config["timesteps"] - model.num_timesteps
     if remaining <= 0:  # a resumed run at its total: leave the folder as it is
         print(

@@ -416,6 +416,27 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
         assert "Traceback" not in res.stderr and not out.exists()
 
 
+def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(tmp_path, capsys):
+    run_here = functools.partial(call_main, capsys, train.main)
+    out = tmp_path / "run"
+    for setting, message in (
+        ("learning_rate: -1.0", "Invalid learning rate: -1.0"),  # SB3's own check
+        ("policy_kwargs: {net_arch: [64, x]}", "'net_arch': [64, 'x']"),  # torch's, named
+    ):
+        config = tmp_path / "bad.yml"
+        config.write_text(f"default: {{{setting}}}\n")
+        res = run_here("--placement", "secondary", "--out", str(out), "--config", str(config))
+        assert res.returncode == 2, res.stderr
+        assert "PPO could not be built from the hyperparameters" in res.stderr
+        assert message in res.stderr and "Traceback" not in res.stderr
+        assert not out.exists()
+    # A folder the user made is kept, with what it held.
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    res = run_here("--placement", "secondary", "--out", str(out), "--config", str(config))
+    assert res.returncode == 2 and sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
 def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
     assert hp["n_envs"] == 8 and hp["n_timesteps"] == 2000000
