@@ -666,7 +666,11 @@ def main(
     new_folder = False
     if args.resume is not None:
         run_dir = args.resume
-        config = read_config(run_dir)
+        try:
+            config = read_config(run_dir)
+        except ValueError as exc:
+            print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
         if args.timesteps is not None:
             config["timesteps"] = args.timesteps
         if args.device is not None:

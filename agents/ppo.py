@@ -271,7 +271,17 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         raise ValueError(f"run folder {run_dir} does not exist")
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
-    return yaml.safe_load(path.read_text())
+    try:
+        config = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path} is not valid YAML (train.py writes it): {exc}") from None
+    if not isinstance(config, dict) or not isinstance(config.get("env"), dict):
+        raise ValueError(
+            f"{path} is not a run's configuration: it needs the mapping 'env' (the env's "
+            f"arguments) that train.py writes, got {type(config).__name__}"
+            + (f" with keys {sorted(config)}" if isinstance(config, dict) else "")
+        )
+    return config
 
 
 def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tuple[Any, Path, Path]:

@@ -343,6 +343,17 @@ def test_bad_inputs(tiny_run, tmp_path, capsys):
     assert res.returncode == 2 and "trained for placement 'secondary', not 'both'" in res.stderr
     res = here("--placement", "secondary", "--model", str(tmp_path / "nowhere"))
     assert res.returncode == 2 and "does not exist" in res.stderr
+    broken = tmp_path / "broken"  # a run whose config.yaml was damaged
+    broken.mkdir()
+    for name in ("model.zip", "vecnormalize.pkl"):
+        (broken / name).write_bytes((tiny_run / name).read_bytes())
+    for text, message in (
+        ("env: [placement", "config.yaml is not valid YAML"),
+        ("- 1\n- 2\n", "config.yaml is not a run's configuration: it needs the mapping 'env'"),
+    ):
+        (broken / "config.yaml").write_text(text)
+        res = here("--model", str(broken), "--no-progress")
+        assert res.returncode == 2 and message in res.stderr, res.stderr
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2

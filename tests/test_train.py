@@ -155,6 +155,13 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(tmp_path / "nowhere")])
     assert stop.value.code == 2 and "not a run folder" in capsys.readouterr().err
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    (damaged / "model.zip").write_bytes((run / "model.zip").read_bytes())
+    (damaged / "config.yaml").write_text("env: [placement")
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(damaged)])
+    assert stop.value.code == 2 and "config.yaml is not valid YAML" in capsys.readouterr().err
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
