@@ -312,6 +312,31 @@ def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tupl
     return PPO.load(final, device=device), final, final.with_name("vecnormalize.pkl")
 
 
+def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | None) -> Any:
+    """The ``VecNormalize`` pickled in ``stats``, checked to be statistics of observations
+    of the policy's ``shape``; ValueError naming the file if it is not."""
+    try:
+        with stats.open("rb") as handle:
+            normalizer = pickle.load(handle)
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError) as exc:
+        raise ValueError(
+            f"{stats}: not readable normalisation statistics ({type(exc).__name__}: {exc}); "
+            "train.py writes them beside each model"
+        ) from None
+    rms = getattr(normalizer, "obs_rms", None)
+    mean = getattr(rms, "mean", None)
+    if not isinstance(mean, np.ndarray) or not hasattr(normalizer, "clip_obs"):
+        raise ValueError(
+            f"{stats}: not a VecNormalize's statistics (got a {type(normalizer).__name__})"
+        )
+    if mean.shape != shape:
+        raise ValueError(
+            f"{stats}: statistics of observations of shape {mean.shape}, but the policy "
+            f"{model_path.name} takes shape {shape}: they are another run's"
+        )
+    return normalizer
+
+
 class PPOAgent:
     """A trained PPO policy with its normalisation, behind the controllers' ``predict``.
 
@@ -371,8 +396,7 @@ class PPOAgent:
             stats = stats_path(model_path)
             if not stats.is_file():
                 model, model_path, stats = _legacy_best(model, model_path, Path(path), device)
-            with stats.open("rb") as handle:
-                normalizer = pickle.load(handle)
+            normalizer = _read_normalizer(stats, model_path, model.observation_space.shape)
             mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
             clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
         agent = cls(model, mean, var, clip_obs, epsilon, config["env"])

@@ -1,5 +1,6 @@
 import functools
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -85,6 +86,29 @@ def test_smoke_train_save_reload_predict(tmp_path, short_config, placement):
     action, _ = agent.predict(obs)
     assert action.shape == env.action_space.shape
     assert np.all(np.abs(action) <= 1)
+
+
+def test_statistics_that_are_not_the_models_are_refused(tmp_path, short_config):
+    """Damaged statistics, or another run's (another observation size), raise ValueError
+    naming the file, not an error from inside NumPy or pickle at the first prediction."""
+    run = train_tiny(tmp_path / "run", short_config)
+    stats = run / "best_vecnormalize.pkl"
+    good = stats.read_bytes()
+    size = pickle.loads(good).obs_rms.mean.shape[0]
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    both = VecNormalize(DummyVecEnv([lambda: gym.make("QuarterBogie-v0", placement="both")]))
+    both.save(tmp_path / "both.pkl")  # a `both` run's statistics: one more force observed
+    for content, message in (
+        ((tmp_path / "both.pkl").read_bytes(), rf"of shape \({size + 1},\), but .* \({size},\)"),
+        (good[: len(good) // 2], "not readable normalisation statistics"),
+        (pickle.dumps({"mean": 0.0}), "not a VecNormalize's statistics"),
+    ):
+        stats.write_bytes(content)
+        with pytest.raises(ValueError, match=f"best_vecnormalize.pkl: .*{message}"):
+            PPOAgent.load(run)
+    stats.write_bytes(good)
+    assert PPOAgent.load(run).mean.shape == (size,)
 
 
 def first_actions(run):
