@@ -104,6 +104,17 @@ def check_track_kind(kind: str | Path) -> str:
     )
 
 
+def check_track_size(kind: str, options: TrackOptions, duration: float) -> None:
+    """Raise ValueError if an episode of ``duration`` s on ``kind`` tracks could need a
+    random track too long to synthesise, so a run fails at its start, not at the first
+    reset that draws one (a `mixed` track does a third of the time)."""
+    if kind == "random":
+        RandomTrack.check_size(options.spectrum, options.speed, duration)
+    elif kind == "mixed":
+        for spectrum in MIXED_SPECTRA:
+            RandomTrack.check_size(spectrum, MIXED_SPEED[1], duration)
+
+
 def make_track(
     kind: str,
     options: TrackOptions,

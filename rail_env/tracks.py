@@ -143,6 +143,25 @@ def velocity_model(
     return f_mat, g[:, 0], h[0]
 
 
+# The largest random profile synthesised at once: an hour at 100 m/s, sampled as the env
+# does (a twentieth of the shortest wavelength), is 5 M points.
+MAX_PROFILE_POINTS = 50_000_000
+
+
+def _profile_points(length: float, dx: float, longest: float) -> int:
+    """How many points :func:`random_profile` synthesises (an even count); ValueError
+    if more than :data:`MAX_PROFILE_POINTS`."""
+    n_points = math.ceil(max(length, longest) / dx)
+    n_points += n_points % 2
+    if n_points > MAX_PROFILE_POINTS:
+        raise ValueError(
+            f"a random profile of {length:g} m sampled every {dx:g} m needs {n_points:,} "
+            f"points, more than the {MAX_PROFILE_POINTS:,} (about 0.4 GB an array) allowed; "
+            "shorten it (for an env: episode_seconds x speed)"
+        )
+    return n_points
+
+
 def random_profile(
     spectrum: str,
     length: float,
@@ -192,8 +211,7 @@ def random_profile(
         raise ValueError(f"dx must be in (0, {lo / 4:g}] m for wavelengths >= {lo:g} m, got {dx!r}")
     if not (math.isfinite(length) and length > 0):
         raise ValueError(f"length must be > 0 m, got {length!r}")
-    n_points = math.ceil(max(length, hi) / dx)
-    n_points += n_points % 2
+    n_points = _profile_points(length, dx, hi)
     scale = _line_scales(spectrum, n_points, dx, lo, hi)
     phase = rng.uniform(0.0, 2.0 * np.pi, scale.size)
     z = np.fft.irfft(scale * np.exp(1j * phase), n_points)
@@ -518,6 +536,18 @@ class RandomTrack(ProfileTrack):
     (2,)
     """
 
+    @staticmethod
+    def default_dx(spectrum: str) -> float:
+        """The profile's spacing, m, unless given: a twentieth of the shortest wavelength."""
+        return wavelength_band(spectrum)[0] / 20.0
+
+    @classmethod
+    def check_size(cls, spectrum: str, speed: float, duration: float) -> None:
+        """Raise ValueError now if a track of ``duration`` s at ``speed`` would have too many
+        points to synthesise (more than :data:`MAX_PROFILE_POINTS`)."""
+        dx = cls.default_dx(spectrum)
+        _profile_points(speed * duration, dx, wavelength_band(spectrum)[1])
+
     def __init__(
         self,
         spectrum: str,
@@ -528,8 +558,7 @@ class RandomTrack(ProfileTrack):
     ) -> None:
         _positive("speed", speed)
         _positive("duration", duration)
-        shortest = wavelength_band(spectrum)[0]
-        x, z = random_profile(spectrum, speed * duration, dx or shortest / 20.0, rng)
+        x, z = random_profile(spectrum, speed * duration, dx or self.default_dx(spectrum), rng)
         # Start from the level track: the profile is shifted to start at zero.
         super().__init__(x, z - z[0], speed, name=spectrum)
         self.spectrum = spectrum

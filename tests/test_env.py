@@ -1,3 +1,4 @@
+import math
 import subprocess
 import sys
 import warnings
@@ -297,11 +298,27 @@ def test_bad_actions(action, match):
         ),
         ({"actuator_options": {"time_constant": 0.01}}, r"'ideal' actuator; it takes none"),
         ({"actuator": "lag", "actuator_options": {"time_constant": -1.0}}, "time_constant must"),
+        ({"bump_stops": "no"}, "bump_stops must be True or False, got 'no'"),
+        ({"randomize_params": 1}, "randomize_params must be True or False, got 1"),
+        # A `mixed` track draws a random one at some resets: refused at once. At its top
+        # speed, 45 m/s, an FRA track (wavelengths from 1.524 m) is sampled every 1.524/20 m.
+        (
+            {"episode_seconds": 1e6},
+            f"needs {2 * math.ceil(45 * (1e6 + 0.01) / (1.524 / 20) / 2):,} points, "
+            "more than the 50,000,000",
+        ),
+        ({"track": "random", "speed": 1e6}, r"random profile of 1\.001e\+07 m"),
     ],
 )
 def test_bad_kwargs(kwargs, match):
     with pytest.raises(ValueError, match=match):
         make(**kwargs)
+
+
+def test_bad_reset_options():
+    env = make()
+    with pytest.raises(ValueError, match=r"reset options must be a dict such as .*got 'step'"):
+        env.reset(seed=0, options="step")
 
 
 def test_bad_render_mode():

@@ -43,7 +43,7 @@ from rail_env.reward import (
     normalisers,
     term_matrix,
 )
-from rail_env.scenarios import TrackOptions, check_track_kind, make_track
+from rail_env.scenarios import TrackOptions, check_track_kind, check_track_size, make_track
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
     GENERIC,
@@ -132,10 +132,14 @@ class EnvConfig:
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
             raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
+        for name in ("randomize_params", "bump_stops"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.episode_seconds < self.dt:
             raise ValueError(
                 f"episode_seconds ({self.episode_seconds}) must be at least one dt ({self.dt})"
             )
+        check_track_size(self.track, self.track_options, self.episode_seconds + self.dt)
         if not isinstance(self.params, BogieParams):
             raise TypeError(
                 f"params must be a BogieParams or a mapping of its fields, "
@@ -525,6 +529,10 @@ class BogieBatch:
         self, i: int, rng: np.random.Generator, options: dict[str, Any] | None = None
     ) -> None:
         """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(
+                f"reset options must be a dict such as {{'track': 'step'}}, got {options!r}"
+            )
         options = dict(options or {})
         valid = ["track", *(f.name for f in dataclasses.fields(TrackOptions))]
         unknown = sorted(str(key) for key in set(options) - set(valid))
