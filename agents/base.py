@@ -40,6 +40,26 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
     raise TypeError(f"not a QuarterBogie env: {type(env).__name__}")
 
 
+def observation_batch(observation: Any, width: int, who: str) -> tuple[NDArray[np.float64], bool]:
+    """``observation`` as a batch ``(N, width)`` of floats, and whether it was one ``(width,)``;
+    ValueError naming ``who`` if it is not numbers of that shape or not finite."""
+    try:
+        obs = np.asarray(observation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{who} expects numeric observations, got {observation!r}") from None
+    single = obs.ndim == 1
+    batch = obs[None] if single else obs
+    if batch.ndim != 2 or batch.shape[1] != width:
+        raise ValueError(
+            f"{who} expects observations of {width} entries, one (d,) or a batch (N, d), "
+            f"got shape {obs.shape}"
+        )
+    if not np.isfinite(batch).all():
+        rows = np.nonzero(~np.isfinite(batch).all(axis=1))[0]
+        raise ValueError(f"{who}: observation row(s) {rows.tolist()} are not finite")
+    return batch, single
+
+
 class Controller:
     """Base class: ``predict(observation, state, episode_start, deterministic)``.
 
@@ -81,15 +101,12 @@ class Controller:
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
         """Action(s) in [-1, 1] for one observation ``(d,)`` or a batch ``(N, d)``."""
-        obs = np.asarray(observation, dtype=np.float64)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        if batch.ndim != 2 or batch.shape[1] != self._obs_width:
-            raise ValueError(
-                f"{self.name} controller expects observations of {self._obs_width} "
-                f"entries ({self.config.placement}/{self.config.actuator}/"
-                f"{self.config.observation}), got shape {obs.shape}"
-            )
+        c = self.config
+        batch, single = observation_batch(
+            observation,
+            self._obs_width,
+            f"{self.name} controller ({c.placement}/{c.actuator}/{c.observation})",
+        )
         if batch.shape[0] != self._batch:
             self._batch = batch.shape[0]
             self._reset_rows(np.ones(self._batch, dtype=bool), new_batch=True)

@@ -448,7 +448,15 @@ class PPOAgent:
         episode_start: NDArray | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
+        from agents.base import observation_batch
+
+        c = self.config
+        batch, single = observation_batch(
+            observation,
+            self.model.observation_space.shape[0],
+            f"this PPO policy ({c.placement}/{c.actuator}/{c.observation})",
+        )
         action, state = self.model.predict(
-            self.normalize(observation), state, episode_start, deterministic
+            self.normalize(batch[0] if single else batch), state, episode_start, deterministic
         )
         return np.clip(action, -1.0, 1.0).astype(np.float32), state

@@ -46,6 +46,12 @@ def test_interface_single_and_batched(name, placement):
     assert np.all(np.abs(actions) <= 1.0)
     with pytest.raises(ValueError, match="expects observations of"):
         ctrl.predict(np.zeros(3))
+    bad = batch.copy()
+    bad[1, 0] = np.nan  # a failed sensor: refused, not turned into a NaN command
+    with pytest.raises(ValueError, match=r"observation row\(s\) \[1\] are not finite"):
+        ctrl.predict(bad)
+    with pytest.raises(ValueError, match="expects numeric observations"):
+        ctrl.predict("obs")
 
 
 def test_pid_memory_resets_on_episode_start():

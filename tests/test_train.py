@@ -86,6 +86,13 @@ def test_smoke_train_save_reload_predict(tmp_path, short_config, placement):
     action, _ = agent.predict(obs)
     assert action.shape == env.action_space.shape
     assert np.all(np.abs(action) <= 1)
+    width = env.observation_space.shape[0]
+    for bad, message in (
+        (obs[:5], f"expects observations of {width} entries"),  # was NumPy's broadcast error
+        (np.full(width, np.nan), r"observation row\(s\) \[0\] are not finite"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            agent.predict(bad)
 
 
 def test_statistics_that_are_not_the_models_are_refused(tmp_path, short_config):
