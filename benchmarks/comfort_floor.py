@@ -37,6 +37,7 @@ from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
 from agents.mpc import PreviewMPCController
 from rail_env.files import write_text_atomic
+from rail_env.model import PLACEMENTS
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
@@ -51,9 +52,13 @@ def a_w(policy: object, kw: dict, episodes: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--placements", nargs="+", default=["secondary", "primary", "both"])
+    parser.add_argument(
+        "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
+    )
     parser.add_argument("--episodes", type=int, default=16)
     args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
     seeds, options = random_tracks(args.episodes)
     results = {}
     for placement in args.placements:

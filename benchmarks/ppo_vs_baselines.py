@@ -43,7 +43,9 @@ from agents.base import PREVIEW_CONTROLLERS
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
+from rail_env.actuators import ACTUATORS
 from rail_env.metrics import mean_ci95
+from rail_env.model import PLACEMENTS
 from rail_env.scenarios import eval_seeds
 
 ROOT = Path(__file__).resolve().parent.parent  # where train.py lives
@@ -104,9 +106,11 @@ def train_runs(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--placements", nargs="+", default=["secondary", "primary", "both"])
+    parser.add_argument(
+        "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--actuator", default="ideal")
+    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
     parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument(
         "--jobs", type=int, default=1, help="trainings at a time (2 on 2 cores: ~2x faster)"
@@ -133,8 +137,11 @@ def main() -> None:
         "trained",
     )
     args = parser.parse_args()
-    if args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    for name in ("jobs", "episodes"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if min(args.seeds) < 0:
+        parser.error(f"--seeds must be >= 0, got {args.seeds}")
     if args.runs is not None:
         try:
             envs = [read_config(run)["env"] for run in args.runs]

@@ -37,6 +37,25 @@ def test_the_other_benchmarks_import(name):
     assert callable(module.main)
 
 
+@pytest.mark.parametrize(
+    ("name", "argv", "message"),
+    [
+        ("ppo_vs_baselines", ["--placements", "roof"], "invalid choice: 'roof'"),
+        ("ppo_vs_baselines", ["--actuator", "magnet"], "invalid choice: 'magnet'"),
+        ("ppo_vs_baselines", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        ("ppo_vs_baselines", ["--seeds", "0", "-1"], "--seeds must be >= 0"),
+        ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
+        ("comfort_floor", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
+    ],
+)
+def test_benchmarks_refuse_bad_arguments_before_any_work(name, argv, message, monkeypatch, capsys):
+    module = __import__(name)
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", *argv])
+    with pytest.raises(SystemExit) as stop:
+        module.main()
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
 def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypatch, capsys):
     import json
 
