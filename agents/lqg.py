@@ -256,7 +256,17 @@ class LQGController(Controller):
         if self.observe is not None:
             self.filter_gain = track_filter_gain(mdl, np.full(ns, MODEL_ERROR))
         else:
-            self.filter_gain = state_filter_gain(mdl, np.full(ns, MODEL_ERROR))
+            # The env's sensor noise, where it exceeds what the filter assumes anyway.
+            names = layout.names[: mdl.obs_state.shape[0]]
+            rms = np.array(
+                [
+                    OBSERVATION_NOISE
+                    if name.startswith("comfort_filter_")
+                    else max(OBSERVATION_NOISE, config.sensor_noise)
+                    for name in names
+                ]
+            )
+            self.filter_gain = state_filter_gain(mdl, np.full(ns, MODEL_ERROR), rms)
         self._last = np.zeros((0, ns))  # s and u of the previous step, xi_hat of this one
         self._last_u = np.zeros((0, mdl.b.shape[1]))
         self._track = np.zeros((0, mdl.a.shape[0] - ns))
@@ -342,14 +352,18 @@ def track_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     return gain_s * d_x[:, None] / d_z[None, :]
 
 
-def state_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[np.float64]:
+def state_filter_gain(
+    model: TrackAwareDesignModel, noise: NDArray, measurement_noise: NDArray | None = None
+) -> NDArray[np.float64]:
     """Steady-state Kalman gain of the joint state ``[s, xi]`` from the observation.
 
     ``x_hat = x_pred + K (obs - obs_state @ s_pred - obs_command @ u)``, with the step's
     track noise (``model.process_noise``) plus ``noise`` (relative to each bogie
-    state's typical size) for the model's error as process noise, and the float32
-    resolution of the observation as measurement noise. Solved with python-control's
-    ``dare`` on the dual problem, in scaled states like :func:`agents.lqr.discrete_lqr`.
+    state's typical size) for the model's error as process noise, and as measurement
+    noise ``measurement_noise`` (the RMS of each observation entry's, in its units;
+    default :data:`OBSERVATION_NOISE` for all, about the float32 resolution and the
+    model's error). Solved with python-control's ``dare`` on the dual problem, in
+    scaled states like :func:`agents.lqr.discrete_lqr`.
     """
     ns = model.plant.a.shape[0]
     c = np.hstack([model.obs_state, np.zeros((model.obs_state.shape[0], model.a.shape[0] - ns))])
@@ -358,7 +372,8 @@ def state_filter_gain(model: TrackAwareDesignModel, noise: NDArray) -> NDArray[n
     w[:ns, :ns] += np.diag((noise * d[:ns]) ** 2)
     a_s, c_s = model.a * d[None, :] / d[:, None], c * d[None, :]
     w_s = w / np.outer(d, d)
-    v = np.eye(c.shape[0]) * OBSERVATION_NOISE**2
+    rms = np.full(c.shape[0], OBSERVATION_NOISE) if measurement_noise is None else measurement_noise
+    v = np.diag(np.asarray(rms, dtype=np.float64) ** 2)
     p_s = _solve_dare(a_s.T, c_s.T, 0.5 * (w_s + w_s.T), v, None, "the bogie")
     gain_s = p_s @ c_s.T @ np.linalg.inv(c_s @ p_s @ c_s.T + v)
     return gain_s * d[:, None]

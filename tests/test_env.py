@@ -42,6 +42,16 @@ def test_checkers_pass_without_warnings(placement, actuator, observation):
     assert env.observation_space.dtype == np.float32
 
 
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_checkers_pass_with_sensor_noise(actuator):
+    """Gymnasium's checker resets twice with one seed and compares: the noise repeats."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = make(actuator=actuator, sensor_noise=0.02, preview_seconds=0.05)
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+
+
 def run_step(amplitude, step_time, bump_stops, seconds=3.0, **kwargs):
     env = make(
         track="step",

@@ -179,3 +179,22 @@ def test_the_observation_is_relative_to_the_track(observation):
     shift[:3], shift[n + nf + 1] = 1.0, 1.0  # the three masses and the track level
     np.testing.assert_allclose(rows @ shift, 0.0, atol=1e-12)
     np.testing.assert_array_equal(rows[:, n + nf], 0.0)
+
+
+def test_lqg_designs_its_filter_for_the_env_s_sensor_noise():
+    """The Kalman filter is optimal for the noise it is designed for: in an env with
+    noisy sensors the LQG that knows the noise (``from_env`` reads ``sensor_noise``)
+    costs less than the same LQG designed for ideal sensors, on held-out tracks. Without
+    noise the two are the same controller."""
+    seeds = eval_seeds(8, 0)
+    costs = {}
+    for noise in (0.0, 0.1):
+        kw = {"track": "random", "sensor_noise": noise}
+        aware = LQGController.from_env(gym.make("QuarterBogie-v0", **kw))
+        ideal = LQGController.from_env(gym.make("QuarterBogie-v0", track="random"))
+        costs[noise] = [-run_episodes(c, kw, seeds).returns.mean() for c in (aware, ideal)]
+        if noise == 0.0:
+            np.testing.assert_array_equal(aware.filter_gain, ideal.filter_gain)
+    assert costs[0.0][0] == costs[0.0][1]
+    assert costs[0.1][0] < 0.95 * costs[0.1][1], costs  # measured 168.7 against 182.7
+    assert costs[0.1][0] > costs[0.0][0]  # and noise still costs something

@@ -366,3 +366,79 @@ def test_episode_summary_at_the_end_of_each_episode():
     assert venv.sim.episode_summary(0)["episode_reward_terms"]["comfort"] == pytest.approx(
         venv.sim.terms[0, 0]
     )
+
+
+@pytest.mark.parametrize("actuator", ["lag", "hydraulic"])
+def test_noisy_batch_equals_single_envs_across_autoreset(actuator):
+    """Sensor noise: each env's own stream, the same in the batch as in a single env with
+    its seed, through the noise chunks' refills and an autoreset (SB3's same-step one);
+    the single env's compiled step and the batch's step add the same draws."""
+    kw = {**KW, "actuator": actuator, "sensor_noise": 0.05}
+    steps = 70  # past the 64-step noise chunk, and two resets of 30-step episodes
+    actions = actions_for(steps, seed=4)
+    venv = QuarterBogieSB3VecEnv(num_envs=N, seed=30, **kw)
+    first = venv.reset()
+    batch = np.array([venv.step(actions[k])[0] for k in range(steps)])
+    for i in range(N):
+        env = gym.make("QuarterBogie-v0", **kw)
+        obs, _ = env.reset(seed=30 + i)
+        np.testing.assert_allclose(first[i], obs, rtol=1e-6, atol=1e-6)
+        for k in range(steps):
+            obs, _, _, trunc, _ = env.step(actions[k, i].astype(np.float32))
+            if trunc:
+                obs, _ = env.reset()
+            np.testing.assert_allclose(batch[k, i], obs, rtol=1e-6, atol=1e-6, err_msg=f"{k}")
+
+
+def test_sensor_noise_is_white_of_the_asked_rms_on_the_measured_entries_only():
+    """Against the same episode without noise: the bogie, the tracks and the rewards are
+    unchanged (the noise has its own stream), and the difference in each measured entry
+    is zero-mean white noise of the asked RMS (here 4096 envs x 20 steps a sample), while
+    the comfort filter's states and the preview are untouched."""
+    sigma, steps = 0.03, 20
+    kw = {"track": "random", "preview_seconds": 0.05, "episode_seconds": 1.0}
+    clean = QuarterBogieVectorEnv(num_envs=4096, **kw)
+    noisy = QuarterBogieVectorEnv(num_envs=4096, sensor_noise=sigma, **kw)
+    o_clean, _ = clean.reset(seed=0)
+    o_noisy, _ = noisy.reset(seed=0)
+    diffs = [o_noisy - o_clean]
+    actions = np.random.default_rng(1).uniform(-1, 1, (steps, 4096, 1)).astype(np.float32)
+    for a in actions:
+        o_clean, r_clean, _, _, i_clean = clean.step(a)
+        o_noisy, r_noisy, _, _, i_noisy = noisy.step(a)
+        np.testing.assert_array_equal(i_noisy["state"], i_clean["state"])
+        np.testing.assert_array_equal(i_noisy["track"], i_clean["track"])
+        np.testing.assert_array_equal(r_noisy, r_clean)
+        diffs.append(o_noisy - o_clean)
+    d = np.array(diffs, dtype=np.float64)  # (steps + 1, envs, entries)
+    names = noisy.unwrapped.sim.observation_layout.names
+    measured = [k for k, n in enumerate(names) if not n.startswith(("comfort_", "track_ahead"))]
+    assert len(measured) == 9  # strokes, their rates, velocities, accelerations, force
+    samples = d[:, :, measured].reshape(-1, len(measured))
+    n = samples.shape[0]
+    # Each entry's RMS within 4 standard errors of sigma (the RMS's s.e. is sigma/sqrt(2n)).
+    rms = np.sqrt(np.mean(samples**2, axis=0))
+    assert np.all(np.abs(rms - sigma) < 4 * sigma / np.sqrt(2 * n)), rms
+    assert np.all(np.abs(samples.mean(axis=0)) < 4 * sigma / np.sqrt(n))
+    # White: consecutive steps and different entries uncorrelated.
+    lag1 = np.mean(d[1:, :, measured] * d[:-1, :, measured]) / sigma**2
+    cross = np.corrcoef(samples.T)[np.triu_indices(len(measured), 1)]
+    assert abs(lag1) < 4 / np.sqrt(d[1:, :, measured].size) and np.all(np.abs(cross) < 0.02)
+    others = [k for k in range(len(names)) if k not in measured]
+    assert np.all(d[:, :, others] == 0.0)
+    # Different envs (seeds) draw different noise; the same seed the same.
+    assert not np.allclose(d[:, 0, measured], d[:, 1, measured])
+    again = QuarterBogieVectorEnv(num_envs=4096, sensor_noise=sigma, **kw)
+    np.testing.assert_array_equal(again.reset(seed=0)[0], noisy.reset(seed=0)[0])
+
+
+def test_sensor_noise_zero_is_the_env_without_it_and_bad_values_are_refused():
+    envs = [QuarterBogieVectorEnv(num_envs=2, **KW, **x) for x in ({}, {"sensor_noise": 0.0})]
+    outs = [e.reset(seed=5)[0] for e in envs]
+    actions = actions_for(10, seed=2)[:, :2]
+    for a in actions:
+        outs += [e.step(a)[0] for e in envs]
+    np.testing.assert_array_equal(outs[0::2], outs[1::2])
+    for bad in (-0.1, float("nan"), "0.1", True):
+        with pytest.raises(ValueError, match="sensor_noise must be a finite number >= 0"):
+            QuarterBogieVectorEnv(num_envs=1, sensor_noise=bad)

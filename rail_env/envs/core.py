@@ -76,6 +76,7 @@ _SPREAD_FIELDS = (
 )
 
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
+NOISE_CHUNK_STEPS = 64  # observations' sensor noise drawn at once per env
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
 # From this many envs on, a batch step runs on one BLAS thread: on an idle machine that
 # is as fast, and with other threads busy (a learner's) OpenBLAS's threads made a
@@ -109,6 +110,7 @@ class EnvConfig:
     actuator_options: dict[str, float] = field(default_factory=dict)
     preview_seconds: float = 0.0
     preview_points: int | None = None  # None: one per control step
+    sensor_noise: float = 0.0  # RMS of the measured entries' noise, in their scales
 
     def __post_init__(self) -> None:
         check_placement(self.placement)
@@ -129,6 +131,14 @@ class EnvConfig:
         number = isinstance(p, (int, float)) and not isinstance(p, bool)
         if not (number and math.isfinite(p) and p >= 0):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
+        sn = self.sensor_noise
+        if isinstance(sn, bool) or not (
+            isinstance(sn, (int, float)) and math.isfinite(sn) and sn >= 0
+        ):
+            raise ValueError(
+                f"sensor_noise must be a finite number >= 0 (an RMS in each entry's "
+                f"observation scale, e.g. 0.02), got {sn!r}"
+            )
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
             raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
@@ -472,6 +482,19 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._no_crossing = np.zeros(num_envs, dtype=bool)
+        # Sensor noise: white, per measured entry (not the comfort filter's states, which
+        # are the reward's bookkeeping), from a generator each env spawns at its reset, so
+        # the tracks drawn are those without noise. Drawn NOISE_CHUNK_STEPS at a time.
+        self._noisy = np.array(
+            [not name.startswith("comfort_filter_") for name in self.observation_layout.names]
+        )[: self.obs_dim]
+        self._obs_noise: NDArray[np.float32] | None = None
+        if config.sensor_noise > 0:
+            self._noise_rngs: list[np.random.Generator | None] = [None] * num_envs
+            n_noisy = int(self._noisy.sum())
+            self._noise_chunk = np.zeros((num_envs, NOISE_CHUNK_STEPS, n_noisy), dtype=np.float32)
+            self._noise_pos = np.full(num_envs, NOISE_CHUNK_STEPS)
+            self._obs_noise = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
         self._stale_bounds = False  # set by a reset: those two are redone before a step
@@ -595,6 +618,10 @@ class BogieBatch:
         self.terms[i] = 0.0
         self._episode_terms[i] = 0.0
         self._reward[i] = 0.0
+        if self._obs_noise is not None:
+            self._noise_rngs[i] = rng.spawn(1)[0]  # leaves rng's own stream as it was
+            self._noise_pos[i] = NOISE_CHUNK_STEPS
+            self._advance_noise(np.array([i]))
 
     def reset_info(self, i: int) -> dict[str, Any]:
         """The info of env ``i`` at its episode's start: ``params`` (its bogie, a dict),
@@ -666,6 +693,22 @@ class BogieBatch:
             np.ascontiguousarray(self.level),
             TRACK_AHEAD_SCALE,
         )
+
+    def _advance_noise(self, rows: NDArray[np.intp] | None = None) -> None:
+        """The sensor noise of the observation after this step (or reset) in ``rows`` (all
+        if None): the next row of each env's chunk, a new chunk when one is used up."""
+        assert self._obs_noise is not None
+        rows = self._rows if rows is None else rows
+        pos = self._noise_pos[rows]
+        sigma = self.config.sensor_noise
+        for r in rows[pos >= NOISE_CHUNK_STEPS]:
+            rng = self._noise_rngs[r]
+            assert rng is not None, "an env steps before its first reset"
+            shape = self._noise_chunk.shape[1:]
+            self._noise_chunk[r] = sigma * rng.standard_normal(shape)
+            self._noise_pos[r] = 0
+        self._obs_noise[np.ix_(rows, self._noisy)] = self._noise_chunk[rows, self._noise_pos[rows]]
+        self._noise_pos[rows] += 1
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
@@ -752,6 +795,8 @@ class BogieBatch:
         self._episode_terms += self.terms
         if self.n_preview:
             self._update_preview()
+        if self._obs_noise is not None:
+            self._advance_noise()
 
     def _step_nonlinear(self, skip: NDArray[np.bool_]) -> NDArray[np.intp]:
         """Every env through the compiled RK4 stages without the stops (hydraulics), then
@@ -843,6 +888,9 @@ class BogieBatch:
         self.terms = terms[None]
         self._episode_terms[0] += terms
         self._reward[0] = reward
+        if self._obs_noise is not None:
+            self._advance_noise()
+            obs = np.clip(obs + self._obs_noise[0], -OBS_BOUND, OBS_BOUND)
         if self.n_preview:
             self._update_preview()
             preview = np.clip(self._preview[0], -OBS_BOUND, OBS_BOUND).astype(np.float32)
@@ -935,6 +983,9 @@ class BogieBatch:
         """Observations of all envs, ``(N, observation_size)`` float32, clipped to the space."""
         obs = np.empty((self.num_envs, self.observation_size), dtype=np.float32)
         obs[:, : self.obs_dim] = self._out[:, : self.obs_dim]
+        if self._obs_noise is not None:
+            np.clip(obs[:, : self.obs_dim], -OBS_BOUND, OBS_BOUND, out=obs[:, : self.obs_dim])
+            obs[:, : self.obs_dim] += self._obs_noise
         obs[:, self.obs_dim :] = self._preview
         return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
 
