@@ -130,9 +130,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="draw the bogie of each episode (coach mass tare to laden, ±10 %% on every spring "
         "and damper; the same draws for every controller) instead of the nominal one",
     )
+    parser.add_argument(
+        "--sensor-noise",
+        type=float,
+        default=None,
+        metavar="RMS",
+        help="white noise on every measured observation entry, its RMS in the entry's scale "
+        "(0.02: 0.01 m/s² on the coach accelerometer, 0.08 mm on the secondary stroke); the "
+        "same draws for every controller; LQG and MPC design their filter for it (default: "
+        "the run's, else none)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.sensor_noise is not None and not (0 <= args.sensor_noise < float("inf")):
+        parser.error(f"--sensor-noise must be a finite RMS >= 0, got {args.sensor_noise}")
     listed = args.controllers or ",".join(ALL)
     names = [c.strip() for c in listed.split(",") if c.strip()]
     unknown = [c for c in names if c not in ALL]
@@ -229,6 +241,16 @@ def main(argv: list[str] | None = None) -> Path:
         notes.append(
             "Bogie parameters drawn per episode (randomize_params: coach mass tare to laden, "
             "±10 % on every spring and damper), the same for every controller"
+        )
+    if args.sensor_noise is not None:
+        base["sensor_noise"] = args.sensor_noise
+    if base.get("sensor_noise"):
+        trained = agent.env_kwargs.get("sensor_noise", 0.0) if agent is not None else None
+        notes.append(
+            f"Sensor noise: RMS {base['sensor_noise']:g} of each measured entry's scale, the "
+            "same draws for every controller; LQG's and MPC's filters are designed for it, "
+            "the PID's and skyhook's gains were tuned without it"
+            + ("" if trained is None else f", and PPO trained with sensor_noise={trained:g}")
         )
     if not base.get("preview_seconds"):
         asked = [n for n in args.names if n in PREVIEW_CONTROLLERS]

@@ -552,3 +552,31 @@ def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
         assert masses != [p["coach_mass"] for p in nominal.episodes["passive"][scenario].params]
         a_w = drawn.metrics["passive"][scenario]["weighted_rms_accel"]
         assert not np.allclose(a_w, nominal.metrics["passive"][scenario]["weighted_rms_accel"])
+
+
+def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
+    """`--sensor-noise`: the passive bogie does not read its sensors, so its rows are those
+    without noise; the PID acts on noisy readings and so changes; the report says so."""
+    rows = {}
+    for noise in ("0", "0.1"):
+        out = evaluate.main(
+            [
+                *("--placement", "secondary", "--controllers", "passive,pid", "--episodes", "2"),
+                *("--sensor-noise", noise, "--out", str(tmp_path / noise), "--no-progress"),
+            ]
+        )
+        rows[noise] = json.loads((out / "metrics.json").read_text())
+        report = (out / "report.md").read_text()
+        assert ("Sensor noise: RMS 0.1 of each measured entry's scale" in report) == (noise != "0")
+
+    def a_w(noise, controller):
+        (row,) = [
+            r
+            for r in rows[noise]["rows"]
+            if (r["controller"], r["scenario"], r["metric"])
+            == (controller, "random", "weighted_rms_accel")
+        ]
+        return row["mean"]
+
+    assert a_w("0.1", "passive") == a_w("0", "passive")
+    assert a_w("0.1", "pid") != a_w("0", "pid")
