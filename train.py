@@ -62,6 +62,7 @@ RUN_DEFINING = (
     "track",
     "observation",
     "preview",
+    "sensor_noise",
     "n_envs",
     "seed",
     "out",
@@ -99,6 +100,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="SECONDS",
         help="observe the track this far ahead (env preview_seconds; default 0: no preview)",
+    )
+    parser.add_argument(
+        "--sensor-noise",
+        type=float,
+        default=None,
+        metavar="RMS",
+        help="train with white noise on the measured observation entries, its RMS in each "
+        "entry's scale (env sensor_noise; 0.02: 0.01 m/s² on the coach accelerometer; "
+        "default 0: ideal sensors)",
     )
     parser.add_argument(
         "--timesteps",
@@ -192,6 +202,8 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
+    if args.sensor_noise is not None:
+        env["sensor_noise"] = args.sensor_noise
     checked = EnvConfig.from_kwargs(**copy.deepcopy(env))  # now, with the env's own messages
     if checked.track.endswith(".csv"):  # a malformed profile, before any run folder exists
         ProfileTrack.from_csv(checked.track, checked.track_options.speed)
@@ -635,7 +647,9 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
             raise SystemExit(2)
         return args.out
     preview = env.get("preview_seconds") or 0
+    noise = env.get("sensor_noise") or 0
     name = f"ppo-{env['placement']}-{env['actuator']}" + (f"-preview{preview:g}" if preview else "")
+    name += f"-noise{noise:g}" if noise else ""
     base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
     while (run_dir / "model.zip").exists():  # keep earlier runs: base-2, base-3, ...

@@ -125,6 +125,14 @@ def main() -> None:
         metavar="SECONDS",
         help="train PPO with a preview of the track this far ahead (the baselines ignore it)",
     )
+    parser.add_argument(
+        "--sensor-noise",
+        type=float,
+        default=None,
+        metavar="RMS",
+        help="evaluate every policy with this sensor noise (env sensor_noise; PPO as trained, "
+        "LQG and MPC designed for it)",
+    )
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
     parser.add_argument(
         "--runs",
@@ -137,6 +145,8 @@ def main() -> None:
         "trained",
     )
     args = parser.parse_args()
+    if args.sensor_noise is not None and not (0 <= args.sensor_noise < float("inf")):
+        parser.error(f"--sensor-noise must be a finite RMS >= 0, got {args.sensor_noise}")
     for name in ("jobs", "episodes"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -186,6 +196,8 @@ def main() -> None:
         for run in run_dirs(placement):
             agent = PPOAgent.load(run)
             kw = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
+            if args.sensor_noise is not None:
+                kw["sensor_noise"] = args.sensor_noise
             result = {"run": str(run), **summarise(agent, kw, args.episodes)}
             timing_file = run / "timing.yaml"
             if timing_file.is_file():
@@ -238,7 +250,8 @@ def main() -> None:
         )
     preview = f"-preview{args.preview:g}" if args.preview else ""
     chosen = "-runs" if args.runs is not None else ""  # not the default runs' file
-    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}{chosen}.json"
+    noise = f"-noise{args.sensor_noise:g}" if args.sensor_noise is not None else ""
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}{chosen}{noise}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")

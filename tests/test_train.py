@@ -118,6 +118,21 @@ def test_statistics_that_are_not_the_models_are_refused(tmp_path, short_config):
     assert PPOAgent.load(run).mean.shape == (size,)
 
 
+def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
+    """`--sensor-noise` is the training env's, kept in config.yaml (so evaluate.py and
+    PPOAgent.load use it), named in the default run folder, and not changed on resume."""
+    monkeypatch.chdir(tmp_path)
+    run = train.main(
+        ["--placement", "secondary", "--config", str(short_config), *TINY, "--sensor-noise", "0.05"]
+    )
+    assert run == Path("runs") / "ppo-secondary-ideal-noise0.05-s0"
+    assert yaml.safe_load((run / "config.yaml").read_text())["env"]["sensor_noise"] == 0.05
+    assert PPOAgent.load(run).config.sensor_noise == 0.05
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(run), "--sensor-noise", "0.1"])
+    assert stop.value.code == 2
+
+
 def first_actions(run):
     agent = PPOAgent.load(run, best=False)
     env = gym.make("QuarterBogie-v0", **agent.env_kwargs)
