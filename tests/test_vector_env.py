@@ -390,6 +390,26 @@ def test_noisy_batch_equals_single_envs_across_autoreset(actuator):
             np.testing.assert_allclose(batch[k, i], obs, rtol=1e-6, atol=1e-6, err_msg=f"{k}")
 
 
+def test_noisy_gymnasium_vector_env_equals_single_envs_across_next_step_autoreset():
+    """The Gymnasium face steps an env that has finished once more before its reset: that
+    step's noise comes from the old episode's stream, the new episode's from its own."""
+    kw = {**KW, "sensor_noise": 0.05}
+    steps, actions = 70, actions_for(70, seed=5)
+    envs = QuarterBogieVectorEnv(num_envs=N, **kw)
+    envs.reset(seed=40)
+    batch = np.array([envs.step(actions[k])[0] for k in range(steps)])
+    for i in range(N):
+        env = gym.make("QuarterBogie-v0", **kw)
+        env.reset(seed=40 + i)
+        pending = False
+        for k in range(steps):
+            if pending:
+                (obs, _), pending = env.reset(), False
+            else:
+                obs, _, _, pending, _ = env.step(actions[k, i].astype(np.float32))
+            np.testing.assert_allclose(batch[k, i], obs, rtol=1e-6, atol=1e-6, err_msg=f"{k}")
+
+
 def test_sensor_noise_is_white_of_the_asked_rms_on_the_measured_entries_only():
     """Against the same episode without noise: the bogie, the tracks and the rewards are
     unchanged (the noise has its own stream), and the difference in each measured entry
