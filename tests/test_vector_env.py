@@ -373,8 +373,10 @@ def test_noisy_batch_equals_single_envs_across_autoreset(actuator):
     """Sensor noise: each env's own stream, the same in the batch as in a single env with
     its seed, through the noise chunks' refills and an autoreset (SB3's same-step one);
     the single env's compiled step and the batch's step add the same draws."""
-    kw = {**KW, "actuator": actuator, "sensor_noise": 0.05}
-    steps = 70  # past the 64-step noise chunk, and two resets of 30-step episodes
+    # An episode longer than a noise chunk (a refill inside it), then an autoreset.
+    episode = core.NOISE_CHUNK_STEPS + 20
+    kw = {**KW, "actuator": actuator, "sensor_noise": 0.05, "episode_seconds": episode * 0.01}
+    steps = episode + 30
     actions = actions_for(steps, seed=4)
     venv = QuarterBogieSB3VecEnv(num_envs=N, seed=30, **kw)
     first = venv.reset()

@@ -22,6 +22,7 @@ from threadpoolctl import ThreadpoolController
 from rail_env.actuators import HydraulicActuator, check_actuator, check_actuator_options
 from rail_env.comfort import check_weighting
 from rail_env.compiled_rk4 import (
+    add_sensor_noise,
     finish_fast_rows,
     finish_nonlinear_rows,
     linear_step_one,
@@ -76,7 +77,8 @@ _SPREAD_FIELDS = (
 )
 
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
-NOISE_CHUNK_STEPS = 64  # observations' sensor noise drawn at once per env
+NOISE_CHUNK_STEPS = 256  # control steps of sensor noise drawn at once per env: a refill is
+# one generator call per env, and with 64 those calls took a 4096-env batch to 0.55x its rate
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
 # From this many envs on, a batch step runs on one BLAS thread: on an idle machine that
 # is as fast, and with other threads busy (a learner's) OpenBLAS's threads made a
@@ -485,16 +487,16 @@ class BogieBatch:
         # Sensor noise: white, per measured entry (not the comfort filter's states, which
         # are the reward's bookkeeping), from a generator each env spawns at its reset, so
         # the tracks drawn are those without noise. Drawn NOISE_CHUNK_STEPS at a time.
-        self._noisy = np.array(
-            [not name.startswith("comfort_filter_") for name in self.observation_layout.names]
-        )[: self.obs_dim]
-        self._obs_noise: NDArray[np.float32] | None = None
+        # An env's current noise: row _noise_pos[i] of its chunk of standard normal draws
+        # (float32), one column per measured entry, times sensor_noise.
+        noisy = [not name.startswith("comfort_filter_") for name in self.observation_layout.names]
+        self._noisy = np.flatnonzero(noisy[: self.obs_dim])
+        self._noise_chunk: NDArray[np.float32] | None = None
         if config.sensor_noise > 0:
             self._noise_rngs: list[np.random.Generator | None] = [None] * num_envs
-            n_noisy = int(self._noisy.sum())
-            self._noise_chunk = np.zeros((num_envs, NOISE_CHUNK_STEPS, n_noisy), dtype=np.float32)
-            self._noise_pos = np.full(num_envs, NOISE_CHUNK_STEPS)
-            self._obs_noise = np.zeros((num_envs, self.obs_dim), dtype=np.float32)
+            shape = (num_envs, NOISE_CHUNK_STEPS, self._noisy.size)
+            self._noise_chunk = np.zeros(shape, dtype=np.float32)
+            self._noise_pos = np.zeros(num_envs, dtype=np.intp)
         self._next_break_time = np.inf  # earliest track step of any env
         self._max_step = 0  # the largest step count of any env
         self._stale_bounds = False  # set by a reset: those two are redone before a step
@@ -618,10 +620,9 @@ class BogieBatch:
         self.terms[i] = 0.0
         self._episode_terms[i] = 0.0
         self._reward[i] = 0.0
-        if self._obs_noise is not None:
+        if self._noise_chunk is not None:
             self._noise_rngs[i] = rng.spawn(1)[0]  # leaves rng's own stream as it was
-            self._noise_pos[i] = NOISE_CHUNK_STEPS
-            self._advance_noise(np.array([i]))
+            self._refill_noise(i)
 
     def reset_info(self, i: int) -> dict[str, Any]:
         """The info of env ``i`` at its episode's start: ``params`` (its bogie, a dict),
@@ -694,21 +695,20 @@ class BogieBatch:
             TRACK_AHEAD_SCALE,
         )
 
-    def _advance_noise(self, rows: NDArray[np.intp] | None = None) -> None:
-        """The sensor noise of the observation after this step (or reset) in ``rows`` (all
-        if None): the next row of each env's chunk, a new chunk when one is used up."""
-        assert self._obs_noise is not None
-        rows = self._rows if rows is None else rows
-        pos = self._noise_pos[rows]
-        sigma = self.config.sensor_noise
-        for r in rows[pos >= NOISE_CHUNK_STEPS]:
-            rng = self._noise_rngs[r]
-            assert rng is not None, "an env steps before its first reset"
-            shape = self._noise_chunk.shape[1:]
-            self._noise_chunk[r] = sigma * rng.standard_normal(shape)
-            self._noise_pos[r] = 0
-        self._obs_noise[np.ix_(rows, self._noisy)] = self._noise_chunk[rows, self._noise_pos[rows]]
-        self._noise_pos[rows] += 1
+    def _refill_noise(self, i: int) -> None:
+        """Env ``i``'s next NOISE_CHUNK_STEPS noise rows from its generator; the first
+        is current."""
+        assert self._noise_chunk is not None
+        rng = self._noise_rngs[i]
+        assert rng is not None, "an env steps before its first reset"
+        rng.standard_normal(dtype=np.float32, out=self._noise_chunk[i])
+        self._noise_pos[i] = 0
+
+    def _advance_noise(self) -> None:
+        """Every env's sensor noise for the observation after this step."""
+        self._noise_pos += 1
+        for i in np.flatnonzero(self._noise_pos >= NOISE_CHUNK_STEPS):
+            self._refill_noise(int(i))
 
     def step(self, command: NDArray[np.float64]) -> None:
         """Advance every env by one control step with ``command`` (N, m), already valid."""
@@ -795,7 +795,7 @@ class BogieBatch:
         self._episode_terms += self.terms
         if self.n_preview:
             self._update_preview()
-        if self._obs_noise is not None:
+        if self._noise_chunk is not None:
             self._advance_noise()
 
     def _step_nonlinear(self, skip: NDArray[np.bool_]) -> NDArray[np.intp]:
@@ -888,9 +888,13 @@ class BogieBatch:
         self.terms = terms[None]
         self._episode_terms[0] += terms
         self._reward[0] = reward
-        if self._obs_noise is not None:
-            self._advance_noise()
-            obs = np.clip(obs + self._obs_noise[0], -OBS_BOUND, OBS_BOUND)
+        if self._noise_chunk is not None:  # _advance_noise for one env
+            pos = self._noise_pos
+            pos[0] += 1
+            if pos[0] >= NOISE_CHUNK_STEPS:
+                self._refill_noise(0)
+            sigma = self.config.sensor_noise
+            add_sensor_noise(obs[None], self._noise_chunk, pos, self._noisy, sigma, OBS_BOUND)
         if self.n_preview:
             self._update_preview()
             preview = np.clip(self._preview[0], -OBS_BOUND, OBS_BOUND).astype(np.float32)
@@ -980,14 +984,16 @@ class BogieBatch:
 
     # -- observation and info ---------------------------------------------------
     def observe(self) -> NDArray[np.float32]:
-        """Observations of all envs, ``(N, observation_size)`` float32, clipped to the space."""
+        """Observations of all envs, ``(N, observation_size)`` float32: the readings
+        clipped to +-OBS_BOUND (the space), the sensor noise added, clipped again."""
         obs = np.empty((self.num_envs, self.observation_size), dtype=np.float32)
         obs[:, : self.obs_dim] = self._out[:, : self.obs_dim]
-        if self._obs_noise is not None:
-            np.clip(obs[:, : self.obs_dim], -OBS_BOUND, OBS_BOUND, out=obs[:, : self.obs_dim])
-            obs[:, : self.obs_dim] += self._obs_noise
         obs[:, self.obs_dim :] = self._preview
-        return np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+        np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
+        if self._noise_chunk is not None:  # the sensors' noise on the (clipped) readings
+            sigma = self.config.sensor_noise
+            add_sensor_noise(obs, self._noise_chunk, self._noise_pos, self._noisy, sigma, OBS_BOUND)
+        return obs
 
     @property
     def accel(self) -> NDArray[np.float64]:
