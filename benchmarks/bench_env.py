@@ -22,8 +22,11 @@ Prints, in one run (medians over repeats; these machines are noisy):
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
   observation, against the same without;
+* N = 64 and 4096 on random tracks with sensor noise (``sensor_noise=0.05``), against
+  the same without;
 * the single env against Pendulum-v1, and the batch of 4096 against the single env,
-  timed in turns (ideal on `mixed` and random tracks, hydraulic): the ratios above
+  timed in turns (ideal on `mixed` and random tracks, hydraulic, ideal with sensor
+  noise on random tracks): the ratios above
   divide rates measured minutes apart, and this machine's speed can drift by 2x in
   that time; here each pair's two timings are a fraction of a second apart, and the
   median of the pairs' ratios is printed;
@@ -58,6 +61,7 @@ TURN_CASES: tuple[tuple[str, dict[str, Any], int], ...] = (
     ("ideal, mixed", {"track": "mixed"}, 5000),
     ("ideal, random", {"track": "random"}, 5000),
     ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
+    ("ideal, random, noisy", {"track": "random", "sensor_noise": 0.05}, 5000),
 )
 
 
@@ -240,6 +244,13 @@ def main() -> None:
         print(
             f"  {n:>6} {ahead:>14,.0f} {ahead / single_random:>9.1f}x   (random tracks, "
             f"preview_seconds=0.5: {ahead / plain:.2f}x the rate without)"
+        )
+    for n in (64, 4096):  # what sensor noise on the observation costs
+        noisy = batched_rate(n, repeats, track="random", sensor_noise=0.05)
+        plain = batched_rate(n, repeats, track="random")
+        print(
+            f"  {n:>6} {noisy:>14,.0f} {noisy / single_random:>9.1f}x   (random tracks, "
+            f"sensor_noise=0.05: {noisy / plain:.2f}x the rate without)"
         )
     pairs = 7 if args.quick else 15
     print(
