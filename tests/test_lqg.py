@@ -196,5 +196,5 @@ def test_lqg_designs_its_filter_for_the_env_s_sensor_noise():
         if noise == 0.0:
             np.testing.assert_array_equal(aware.filter_gain, ideal.filter_gain)
     assert costs[0.0][0] == costs[0.0][1]
-    assert costs[0.1][0] < 0.95 * costs[0.1][1], costs  # measured 168.7 against 182.7
+    assert costs[0.1][0] < 0.95 * costs[0.1][1], costs  # measured 168.8 against 184.2
     assert costs[0.1][0] > costs[0.0][0]  # and noise still costs something
