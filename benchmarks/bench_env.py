@@ -61,7 +61,7 @@ TURN_CASES: tuple[tuple[str, dict[str, Any], int], ...] = (
     ("ideal, mixed", {"track": "mixed"}, 5000),
     ("ideal, random", {"track": "random"}, 5000),
     ("hydraulic, mixed", {"track": "mixed", "actuator": "hydraulic"}, 2000),
-    ("ideal, random, noisy", {"track": "random", "sensor_noise": 0.05}, 5000),
+    ("noisy, random", {"track": "random", "sensor_noise": 0.05}, 5000),
 )
 
 
