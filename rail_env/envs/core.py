@@ -484,11 +484,10 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._no_crossing = np.zeros(num_envs, dtype=bool)
-        # Sensor noise: white, per measured entry (not the comfort filter's states, which
-        # are the reward's bookkeeping), from a generator each env spawns at its reset, so
-        # the tracks drawn are those without noise. Drawn NOISE_CHUNK_STEPS at a time.
-        # An env's current noise: row _noise_pos[i] of its chunk of standard normal draws
-        # (float32), one column per measured entry, times sensor_noise.
+        # Sensor noise: white, on each measured entry (not the comfort filter's states,
+        # the reward's bookkeeping), from a generator each env spawns at its reset, so the
+        # tracks drawn are those without noise. An env's current noise is sensor_noise
+        # times row _noise_pos[i] of its chunk of float32 standard normal draws.
         noisy = [not name.startswith("comfort_filter_") for name in self.observation_layout.names]
         self._noisy = np.flatnonzero(noisy[: self.obs_dim])
         self._noise_chunk: NDArray[np.float32] | None = None
