@@ -246,11 +246,16 @@ def main(argv: list[str] | None = None) -> Path:
         base["sensor_noise"] = args.sensor_noise
     if base.get("sensor_noise"):
         trained = agent.env_kwargs.get("sensor_noise", 0.0) if agent is not None else None
+        noise = base["sensor_noise"]
+        rms = (
+            f"RMS {noise:g} of each measured entry's scale"
+            if not isinstance(noise, dict)
+            else ("RMS in each entry's scale " + ", ".join(f"{k} {v:g}" for k, v in noise.items()))
+        )
         notes.append(
-            f"Sensor noise: RMS {base['sensor_noise']:g} of each measured entry's scale, the "
-            "same draws for every controller; LQG's and MPC's filters are designed for it, "
-            "the PID's and skyhook's gains were tuned without it"
-            + ("" if trained is None else f", and PPO trained with sensor_noise={trained:g}")
+            f"Sensor noise: {rms}, the same draws for every controller; LQG's and MPC's "
+            "filters are designed for it, the PID's and skyhook's gains were tuned without it"
+            + ("" if trained is None else f", and PPO trained with sensor_noise={trained}")
         )
     if not base.get("preview_seconds"):
         asked = [n for n in args.names if n in PREVIEW_CONTROLLERS]

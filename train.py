@@ -649,7 +649,8 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     preview = env.get("preview_seconds") or 0
     noise = env.get("sensor_noise") or 0
     name = f"ppo-{env['placement']}-{env['actuator']}" + (f"-preview{preview:g}" if preview else "")
-    name += f"-noise{noise:g}" if noise else ""
+    if noise:  # a dict of RMS by entry (from a --config) is named by its largest
+        name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
     base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
     while (run_dir / "model.zip").exists():  # keep earlier runs: base-2, base-3, ...

@@ -27,7 +27,7 @@ from scipy.linalg import expm, solve_continuous_lyapunov, solve_discrete_are
 
 from agents.base import Controller
 from agents.lqr import LinearDesignModel, control_step_model, discrete_lqr, reward_cost
-from rail_env.envs.core import EnvConfig, ObservationLayout
+from rail_env.envs.core import EnvConfig, ObservationLayout, sensor_noise_rms
 from rail_env.reward import RewardWeights
 from rail_env.tracks import velocity_model
 
@@ -258,14 +258,8 @@ class LQGController(Controller):
         else:
             # The env's sensor noise, where it exceeds what the filter assumes anyway.
             names = layout.names[: mdl.obs_state.shape[0]]
-            rms = np.array(
-                [
-                    OBSERVATION_NOISE
-                    if name.startswith("comfort_filter_")
-                    else max(OBSERVATION_NOISE, config.sensor_noise)
-                    for name in names
-                ]
-            )
+            noise = sensor_noise_rms(config.sensor_noise, names)
+            rms = np.maximum(OBSERVATION_NOISE, noise)
             self.filter_gain = state_filter_gain(mdl, np.full(ns, MODEL_ERROR), rms)
         self._last = np.zeros((0, ns))  # s and u of the previous step, xi_hat of this one
         self._last_u = np.zeros((0, mdl.b.shape[1]))

@@ -691,10 +691,10 @@ def track_ahead(out, samples, chunk_pos, stride, level, scale):
 
 @numba.njit(cache=True)
 def add_sensor_noise(obs, chunk, pos, columns, sigma, bound):
-    """The sensors' noise on the observations, in place: ``obs[i, columns[j]] += sigma *
+    """The sensors' noise on the observations, in place: ``obs[i, columns[j]] += sigma[j] *
     chunk[i, pos[i], j]`` (standard normal draws), then clipped to ``[-bound, bound]``."""
     for i in range(obs.shape[0]):
         row = chunk[i, pos[i]]
         for j in range(columns.size):
             c = columns[j]
-            obs[i, c] = min(bound, max(-bound, obs[i, c] + sigma * row[j]))
+            obs[i, c] = min(bound, max(-bound, obs[i, c] + sigma[j] * row[j]))

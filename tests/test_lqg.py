@@ -198,3 +198,14 @@ def test_lqg_designs_its_filter_for_the_env_s_sensor_noise():
     assert costs[0.0][0] == costs[0.0][1]
     assert costs[0.1][0] < 0.95 * costs[0.1][1], costs  # measured 168.8 against 184.2
     assert costs[0.1][0] > costs[0.0][0]  # and noise still costs something
+
+
+def test_lqg_filter_takes_the_noise_of_each_entry():
+    """Noise given by entry: the filter trusts the noisy accelerometer less (a smaller
+    gain on it) and the other entries as before."""
+    names = gym.make("QuarterBogie-v0").unwrapped.sim.observation_layout.names
+    k = names.index("coach_accel")
+    ideal = LQGController.from_env(gym.make("QuarterBogie-v0"))
+    noisy = LQGController.from_env(gym.make("QuarterBogie-v0", sensor_noise={"coach_accel": 0.2}))
+    gain_on = np.abs(noisy.filter_gain[:, k]).sum() / np.abs(ideal.filter_gain[:, k]).sum()
+    assert gain_on < 0.5, gain_on

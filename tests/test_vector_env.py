@@ -464,3 +464,29 @@ def test_sensor_noise_zero_is_the_env_without_it_and_bad_values_are_refused():
     for bad in (-0.1, float("nan"), "0.1", True):
         with pytest.raises(ValueError, match="sensor_noise must be a finite number >= 0"):
             QuarterBogieVectorEnv(num_envs=1, sensor_noise=bad)
+
+
+def test_sensor_noise_by_entry():
+    """A dict gives each named entry its own RMS and leaves the others exact; it may only
+    name measured entries of this observation."""
+    asked = {"coach_accel": 0.1, "secondary_stroke": 0.02}
+    kw = {"track": "random", "episode_seconds": 1.0}
+    clean = QuarterBogieVectorEnv(num_envs=4096, **kw)
+    noisy = QuarterBogieVectorEnv(num_envs=4096, sensor_noise=asked, **kw)
+    diffs = [noisy.reset(seed=0)[0] - clean.reset(seed=0)[0]]
+    for a in np.zeros((5, 4096, 1), dtype=np.float32):
+        diffs.append(noisy.step(a)[0] - clean.step(a)[0])
+    d = np.array(diffs, dtype=np.float64).reshape(-1, len(noisy.observation_layout.names))
+    for k, name in enumerate(noisy.observation_layout.names):
+        sigma = asked.get(name, 0.0)
+        if sigma:  # within 4 standard errors of the RMS asked
+            assert abs(np.sqrt(np.mean(d[:, k] ** 2)) - sigma) < 4 * sigma / np.sqrt(2 * len(d))
+        else:
+            assert np.all(d[:, k] == 0.0), name
+    for bad, match in (
+        ({"coach_acceleration": 0.1}, r"unknown or unmeasured entries \['coach_acceleration'\]"),
+        ({"comfort_filter_0": 0.1}, r"the measured entries of this observation: \['secondary_"),
+        ({"coach_accel": -1.0}, r"sensor_noise\['coach_accel'\] must be a finite number >= 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            QuarterBogieVectorEnv(num_envs=1, sensor_noise=bad)

@@ -112,7 +112,8 @@ class EnvConfig:
     actuator_options: dict[str, float] = field(default_factory=dict)
     preview_seconds: float = 0.0
     preview_points: int | None = None  # None: one per control step
-    sensor_noise: float = 0.0  # RMS of the measured entries' noise, in their scales
+    # RMS of the measured entries' noise, in their scales: one for all, or by entry name
+    sensor_noise: float | dict[str, float] = 0.0
 
     def __post_init__(self) -> None:
         check_placement(self.placement)
@@ -133,14 +134,16 @@ class EnvConfig:
         number = isinstance(p, (int, float)) and not isinstance(p, bool)
         if not (number and math.isfinite(p) and p >= 0):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
-        sn = self.sensor_noise
-        if isinstance(sn, bool) or not (
-            isinstance(sn, (int, float)) and math.isfinite(sn) and sn >= 0
-        ):
-            raise ValueError(
-                f"sensor_noise must be a finite number >= 0 (an RMS in each entry's "
-                f"observation scale, e.g. 0.02), got {sn!r}"
-            )
+        noise = self.sensor_noise
+        for key, rms in noise.items() if isinstance(noise, Mapping) else [(None, noise)]:
+            if isinstance(rms, bool) or not (
+                isinstance(rms, (int, float)) and math.isfinite(rms) and rms >= 0
+            ):
+                what = "sensor_noise" if key is None else f"sensor_noise[{key!r}]"
+                raise ValueError(
+                    f"{what} must be a finite number >= 0 (an RMS in the entry's observation "
+                    f"scale, e.g. 0.02), or sensor_noise a dict of them by entry, got {rms!r}"
+                )
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
             raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
@@ -198,6 +201,34 @@ class EnvConfig:
 
 
 _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
+
+
+def sensor_noise_rms(
+    sensor_noise: float | Mapping[str, float], names: Sequence[str]
+) -> NDArray[np.float64]:
+    """The noise RMS of each observation entry in ``names`` (in its scale): ``sensor_noise``
+    on every measured entry, or a dict's value by entry name (0 for the others). The
+    comfort filter's states are the reward's bookkeeping, not a sensor: never noisy.
+
+    Examples
+    --------
+    >>> from rail_env.envs.core import sensor_noise_rms
+    >>> names = ("secondary_stroke", "coach_accel", "comfort_filter_0")
+    >>> sensor_noise_rms(0.05, names).tolist()
+    [0.05, 0.05, 0.0]
+    >>> sensor_noise_rms({"coach_accel": 0.1}, names).tolist()
+    [0.0, 0.1, 0.0]
+    """
+    measured = [name for name in names if not name.startswith("comfort_filter_")]
+    if not isinstance(sensor_noise, Mapping):
+        return np.array([float(sensor_noise) if n in measured else 0.0 for n in names])
+    unknown = sorted(set(sensor_noise) - set(measured))
+    if unknown:
+        raise ValueError(
+            f"sensor_noise names unknown or unmeasured entries {unknown}; the measured "
+            f"entries of this observation: {measured}"
+        )
+    return np.array([float(sensor_noise.get(n, 0.0)) for n in names])
 
 
 def params_dict(params: BogieParams) -> dict[str, float]:
@@ -484,14 +515,15 @@ class BogieBatch:
             dtype=np.int64,
         )
         self._no_crossing = np.zeros(num_envs, dtype=bool)
-        # Sensor noise: white, on each measured entry (not the comfort filter's states,
-        # the reward's bookkeeping), from a generator each env spawns at its reset, so the
-        # tracks drawn are those without noise. An env's current noise is sensor_noise
-        # times row _noise_pos[i] of its chunk of float32 standard normal draws.
-        noisy = [not name.startswith("comfort_filter_") for name in self.observation_layout.names]
-        self._noisy = np.flatnonzero(noisy[: self.obs_dim])
+        # Sensor noise: white, on the measured entries with an RMS > 0, from a generator
+        # each env spawns at its reset, so the tracks drawn are those without noise. An
+        # env's current noise is _noise_rms times row _noise_pos[i] of its chunk of
+        # float32 standard normal draws.
+        rms = sensor_noise_rms(config.sensor_noise, self.observation_layout.names[: self.obs_dim])
+        self._noisy = np.flatnonzero(rms > 0)
+        self._noise_rms = rms[self._noisy]
         self._noise_chunk: NDArray[np.float32] | None = None
-        if config.sensor_noise > 0:
+        if self._noisy.size:
             self._noise_rngs: list[np.random.Generator | None] = [None] * num_envs
             shape = (num_envs, NOISE_CHUNK_STEPS, self._noisy.size)
             self._noise_chunk = np.zeros(shape, dtype=np.float32)
@@ -892,7 +924,7 @@ class BogieBatch:
             pos[0] += 1
             if pos[0] >= NOISE_CHUNK_STEPS:
                 self._refill_noise(0)
-            sigma = self.config.sensor_noise
+            sigma = self._noise_rms
             add_sensor_noise(obs[None], self._noise_chunk, pos, self._noisy, sigma, OBS_BOUND)
         if self.n_preview:
             self._update_preview()
@@ -990,7 +1022,7 @@ class BogieBatch:
         obs[:, self.obs_dim :] = self._preview
         np.clip(obs, -OBS_BOUND, OBS_BOUND, out=obs)
         if self._noise_chunk is not None:  # the sensors' noise on the (clipped) readings
-            sigma = self.config.sensor_noise
+            sigma = self._noise_rms
             add_sensor_noise(obs, self._noise_chunk, self._noise_pos, self._noisy, sigma, OBS_BOUND)
         return obs
 

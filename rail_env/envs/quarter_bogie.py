@@ -156,10 +156,11 @@ class QuarterBogieEnv(gym.Env):
     * ``sensor_noise``: 0 (default: ideal sensors); the RMS of white noise added to each
       measured entry of the observation, in that entry's scale above: 0.02 is 0.01 m/s²
       on the coach accelerometer, 0.08 mm on the secondary stroke, 1 mm/s on a velocity
-      and 240 N on a 12 kN actuator's force. Not added to the comfort filter's states
-      (the reward's bookkeeping) or to the preview. Drawn from a generator each episode
-      spawns from ``self.np_random``, so the tracks are those without noise; ``info``
-      keeps the true values.
+      and 240 N on a 12 kN actuator's force. A dict gives entries their own RMS by name
+      (``{"coach_accel": 0.05, "secondary_stroke": 0.01}``; the others exact). Not added
+      to the comfort filter's states (the reward's bookkeeping) or to the preview.
+      Drawn from a generator each episode spawns from ``self.np_random``, so the tracks
+      are those without noise; ``info`` keeps the true values.
     * ``substeps``: RK4 sub-steps per control period (default derived; too few is refused).
     * ``actuator_options``: the actuator's own settings, e.g. ``{"time_constant": 0.01}``
       for ``lag`` (s); :func:`rail_env.actuators.actuator_option_names` lists them.
