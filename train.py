@@ -46,11 +46,10 @@ from agents.ppo import (
     stats_path,
 )
 from rail_env.actuators import ACTUATORS
-from rail_env.envs.core import OBSERVATIONS, EnvConfig
+from rail_env.envs.core import OBSERVATIONS, check_env_kwargs
 from rail_env.files import atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
-from rail_env.tracks import ProfileTrack
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
@@ -204,9 +203,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["preview_seconds"] = args.preview
     if args.sensor_noise is not None:
         env["sensor_noise"] = args.sensor_noise
-    checked = EnvConfig.from_kwargs(**copy.deepcopy(env))  # now, with the env's own messages
-    if checked.track.endswith(".csv"):  # a malformed profile, before any run folder exists
-        ProfileTrack.from_csv(checked.track, checked.track_options.speed)
+    check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
     hp.pop("n_timesteps", None)
     n_envs = args.n_envs or int(hp.pop("n_envs", 16))

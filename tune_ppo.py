@@ -54,6 +54,7 @@ from agents.cli import HelpFormatter
 from agents.ppo import load_hyperparams
 from agents.tune import open_study
 from rail_env.actuators import ACTUATORS
+from rail_env.envs.core import check_env_kwargs
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 
@@ -189,11 +190,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name} must be >= 1, got {value}")
-    if args.config is not None:
-        try:
-            load_hyperparams(args.placement, args.actuator, args.config)
-        except (OSError, ValueError, TypeError) as exc:
-            parser.error(f"--config {args.config}: {exc}")
+    try:  # the file, and the env it gives, before any study exists
+        hp = load_hyperparams(args.placement, args.actuator, args.config)
+        env = {**hp.get("env", {}), "placement": args.placement, "actuator": args.actuator}
+        check_env_kwargs(**env)
+    except (OSError, ValueError, TypeError) as exc:
+        parser.error(f"--config {args.config}: {exc}" if args.config else str(exc))
     return args
 
 

@@ -211,11 +211,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    from rail_env.envs.core import check_env_kwargs
+
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
-    env_kw = env_kwargs(
-        args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
-    )
+    try:  # the config file and the env it gives, before any study exists
+        env_kw = env_kwargs(
+            args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
+        )
+        check_env_kwargs(**env_kw)
+    except (ValueError, TypeError) as exc:
+        print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     args.track = env_kw["track"]
     # Another env (tracks, reward weights) is another objective: another study.
     digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]

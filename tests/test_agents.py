@@ -302,6 +302,16 @@ def test_tune_bad_inputs(tmp_path, capsys):
     assert bad.returncode == 2 and "invalid choice: 'roof'" in bad.stderr
     bad = call_main(capsys, main, "--controller", "fuzzy", "--placement", "secondary")
     assert bad.returncode == 2 and "invalid choice: 'fuzzy'" in bad.stderr
+    config = tmp_path / "noisy.yml"  # an env the file gives, refused before any study
+    config.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")
+    for path, message in (
+        (config, "unknown or unmeasured entries ['coach_acc']"),
+        (tmp_path / "none.yml", "cannot read hyperparameter file"),
+    ):
+        args = ("--controller", "pid", "--placement", "secondary", "--config", str(path))
+        bad = call_main(capsys, main, *args, "--storage", f"sqlite:///{tmp_path}/t.db")
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr
+    assert not (tmp_path / "t.db").exists()
 
 
 def test_hydraulic_inner_force_loop_tracks_the_demand():

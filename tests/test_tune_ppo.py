@@ -180,3 +180,6 @@ def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
     for argv in (["--placement", "secondary", "--trials", "0"], ["--placement", "roof"]):
         res = call_main(capsys, tune_ppo.main, *argv)
         assert res.returncode == 2 and "usage:" in res.stderr, res.stderr
+    bad.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")  # the env it gives
+    res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--config", str(bad))
+    assert res.returncode == 2 and "unknown or unmeasured entries ['coach_acc']" in res.stderr

@@ -485,8 +485,13 @@ def test_sensor_noise_by_entry():
             assert np.all(d[:, k] == 0.0), name
     for bad, match in (
         ({"coach_acceleration": 0.1}, r"unknown or unmeasured entries \['coach_acceleration'\]"),
-        ({"comfort_filter_0": 0.1}, r"the measured entries of this observation: \['secondary_"),
+        ({"comfort_filter_0": 0.1}, r"the measured entries: \['secondary_stroke"),
         ({"coach_accel": -1.0}, r"sensor_noise\['coach_accel'\] must be a finite number >= 0"),
     ):
         with pytest.raises(ValueError, match=match):
             QuarterBogieVectorEnv(num_envs=1, sensor_noise=bad)
+    # One dict for controllers on either observation: names of the other do not apply.
+    full = QuarterBogieVectorEnv(num_envs=1, observation="full", sensor_noise=asked)
+    assert full.sim._noisy.size == 0  # neither entry is in the full observation
+    mixed = {**asked, "coach_relative_displacement": 0.05}
+    assert QuarterBogieVectorEnv(num_envs=1, sensor_noise=mixed).sim._noisy.size == 2

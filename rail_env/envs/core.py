@@ -7,6 +7,7 @@ arithmetic. Randomness enters only through the per-env generators the caller pas
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -56,6 +57,7 @@ from rail_env.tracks import (
 )
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
+_OTHER = {"sensors": "full", "full": "sensors"}
 
 # Observation scales (typical magnitudes on a typical track; see the env docstring).
 VELOCITY_SCALE = 0.05  # m/s
@@ -204,11 +206,15 @@ _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
 
 
 def sensor_noise_rms(
-    sensor_noise: float | Mapping[str, float], names: Sequence[str]
+    sensor_noise: float | Mapping[str, float],
+    names: Sequence[str],
+    elsewhere: Sequence[str] = (),
 ) -> NDArray[np.float64]:
     """The noise RMS of each observation entry in ``names`` (in its scale): ``sensor_noise``
     on every measured entry, or a dict's value by entry name (0 for the others). The
-    comfort filter's states are the reward's bookkeeping, not a sensor: never noisy.
+    comfort filter's states are the reward's bookkeeping, not a sensor: never noisy. A
+    dict may also name entries of ``elsewhere`` (the bogie's other observation: one noise
+    for controllers on either), which do not apply here.
 
     Examples
     --------
@@ -222,13 +228,14 @@ def sensor_noise_rms(
     measured = [name for name in names if not name.startswith("comfort_filter_")]
     if not isinstance(sensor_noise, Mapping):
         return np.array([float(sensor_noise) if n in measured else 0.0 for n in names])
-    unknown = sorted(set(sensor_noise) - set(measured))
+    valid = measured + [n for n in elsewhere if n not in measured and "comfort_filter_" not in n]
+    unknown = sorted(set(sensor_noise) - set(valid))
     if unknown:
         raise ValueError(
             f"sensor_noise names unknown or unmeasured entries {unknown}; the measured "
-            f"entries of this observation: {measured}"
+            f"entries: {valid}"
         )
-    return np.array([float(sensor_noise.get(n, 0.0)) for n in names])
+    return np.array([float(sensor_noise.get(n, 0.0)) if n in measured else 0.0 for n in names])
 
 
 def params_dict(params: BogieParams) -> dict[str, float]:
@@ -386,6 +393,22 @@ def _output_matrix(
     return np.vstack([obs_rows, q, accel, force]), layout
 
 
+def check_env_kwargs(**kwargs: Any) -> EnvConfig:
+    """The :class:`EnvConfig` of the env's keyword arguments, and a one-env batch built
+    from it, so that every argument is checked now with the env's own messages: a profile
+    file's content and sensor-noise names included. For command lines, before any work.
+
+    Examples
+    --------
+    >>> from rail_env.envs.core import check_env_kwargs
+    >>> check_env_kwargs(placement="both", sensor_noise={"coach_accel": 0.05}).placement
+    'both'
+    """
+    config = EnvConfig.from_kwargs(**copy.deepcopy(kwargs))
+    BogieBatch(config, 1)
+    return config
+
+
 class BogieBatch:
     """N quarter bogies stepped together.
 
@@ -519,7 +542,13 @@ class BogieBatch:
         # each env spawns at its reset, so the tracks drawn are those without noise. An
         # env's current noise is _noise_rms times row _noise_pos[i] of its chunk of
         # float32 standard normal draws.
-        rms = sensor_noise_rms(config.sensor_noise, self.observation_layout.names[: self.obs_dim])
+        elsewhere: tuple[str, ...] = ()
+        if isinstance(config.sensor_noise, Mapping):  # it may name the other observation's
+            other = dataclasses.replace(config, observation=_OTHER[config.observation])
+            layout = _output_matrix(self.system, self.integrator, other, self._filter_scale)[1]
+            elsewhere = layout.names
+        names = self.observation_layout.names[: self.obs_dim]
+        rms = sensor_noise_rms(config.sensor_noise, names, elsewhere)
         self._noisy = np.flatnonzero(rms > 0)
         self._noise_rms = rms[self._noisy]
         self._noise_chunk: NDArray[np.float32] | None = None
