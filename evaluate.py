@@ -40,6 +40,11 @@ from rail_env.scenarios import TrackOptions
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
+# The preview's measurement errors an evaluation may set (flag: what it is).
+PREVIEW_ERRORS = {
+    "preview-error": "a level error fixed along the track of this RMS, m, white on a 0.25 m grid",
+    "preview-offset": "a position error of this RMS, m, drawn once an episode",
+}
 REFERENCES = {"lqg": "LQG", "preview_mpc": "preview MPC"}  # in evaluate.py's last line
 
 
@@ -140,11 +145,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "same draws for every controller; LQG and MPC design their filter for it (default: "
         "the run's, else none)",
     )
+    for flag, what in PREVIEW_ERRORS.items():
+        parser.add_argument(
+            f"--{flag}",
+            type=float,
+            default=None,
+            metavar="M",
+            help=f"for a run trained with a preview: measure the preview with {what} (env "
+            f"{flag.replace('-', '_')}; the same draws for every controller; default: the "
+            "run's, else exact)",
+        )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    if args.sensor_noise is not None and not (0 <= args.sensor_noise < float("inf")):
-        parser.error(f"--sensor-noise must be a finite RMS >= 0, got {args.sensor_noise}")
+    for name in ("sensor_noise", "preview_error", "preview_offset"):
+        value = getattr(args, name)
+        if value is not None and not (0 <= value < float("inf")):
+            parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
     listed = args.controllers or ",".join(ALL)
     names = [c.strip() for c in listed.split(",") if c.strip()]
     unknown = [c for c in names if c not in ALL]
@@ -256,6 +273,30 @@ def main(argv: list[str] | None = None) -> Path:
             f"Sensor noise: {rms}, the same draws for every controller; LQG's and MPC's "
             "filters are designed for it, the PID's and skyhook's gains were tuned without it"
             + ("" if trained is None else f", and PPO trained with sensor_noise={trained}")
+        )
+    for flag in PREVIEW_ERRORS:
+        value = getattr(args, flag.replace("-", "_"))
+        if value is None:
+            continue
+        if not base.get("preview_seconds"):
+            print(
+                f"evaluate.py: error: --{flag} measures a preview of the track; give --model "
+                "a run trained with --preview",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
+        base[flag.replace("-", "_")] = value
+    if base.get("preview_error") or base.get("preview_offset"):
+        assert agent is not None  # only a run's env has a preview
+        trained = [
+            f"{k}={agent.env_kwargs.get(k, 0.0)}" for k in ("preview_error", "preview_offset")
+        ]
+        notes.append(
+            f"Preview measured: level error RMS {base.get('preview_error', 0.0):g} m fixed along "
+            f"the track (white on a 0.25 m grid), position error RMS "
+            f"{base.get('preview_offset', 0.0):g} m an episode, the same draws for every "
+            f"controller; the preview MPC takes the preview as exact; PPO trained with "
+            + ", ".join(trained)
         )
     if not base.get("preview_seconds"):
         asked = [n for n in args.names if n in PREVIEW_CONTROLLERS]

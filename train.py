@@ -5,10 +5,11 @@
 Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
 so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
-folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>]-s<seed>/``) receives the model and
-its VecNormalize statistics, the best model on validation tracks with the statistics it
-was validated with, the resolved ``config.yaml``, the command, checkpoints (each with its
-statistics), TensorBoard logs and ``learning_curve.png``:
+folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>[-err<m>][-off<m>]]``
+``[-noise<rms>]-s<seed>/``) receives the model and its VecNormalize statistics, the
+best model on validation tracks with the statistics it was validated with, the resolved
+``config.yaml``, the command, checkpoints (each with its statistics), TensorBoard logs
+and ``learning_curve.png``:
 the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
@@ -61,6 +62,8 @@ RUN_DEFINING = (
     "track",
     "observation",
     "preview",
+    "preview_error",
+    "preview_offset",
     "sensor_noise",
     "n_envs",
     "seed",
@@ -99,6 +102,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="SECONDS",
         help="observe the track this far ahead (env preview_seconds; default 0: no preview)",
+    )
+    parser.add_argument(
+        "--preview-error",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the preview as measured: RMS, m, of a level error fixed along the track, white "
+        "on a 0.25 m grid (env preview_error; e.g. 0.0005; default 0: exact)",
+    )
+    parser.add_argument(
+        "--preview-offset",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the preview as measured: RMS, m, of a position error drawn once an episode "
+        "(env preview_offset; e.g. 0.5; default 0: exact)",
     )
     parser.add_argument(
         "--sensor-noise",
@@ -201,8 +220,9 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
-    if args.sensor_noise is not None:
-        env["sensor_noise"] = args.sensor_noise
+    for name in ("preview_error", "preview_offset", "sensor_noise"):
+        if getattr(args, name) is not None:
+            env[name] = getattr(args, name)
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
     hp.pop("n_timesteps", None)
@@ -646,6 +666,9 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     preview = env.get("preview_seconds") or 0
     noise = env.get("sensor_noise") or 0
     name = f"ppo-{env['placement']}-{env['actuator']}" + (f"-preview{preview:g}" if preview else "")
+    for key, label in (("preview_error", "err"), ("preview_offset", "off")):
+        if env.get(key):
+            name += f"-{label}{env[key]:g}"
     if noise:  # a dict of RMS by entry (from a --config) is named by its largest
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
     base = Path("runs") / f"{name}-s{args.seed}"

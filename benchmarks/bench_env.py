@@ -21,7 +21,8 @@ Prints, in one run (medians over repeats; these machines are noisy):
 * N = 4096 once more with OpenBLAS's threads not limited (the batch limits them to one
   from 256 envs on: ``rail_env.envs.core.SINGLE_THREAD_BLAS_FROM``);
 * N = 64 and 4096 on random tracks with a 0.5 s preview of the track in the
-  observation, against the same without;
+  observation, against the same without, and with the preview measured (a level and a
+  position error), against the exact preview;
 * N = 64 and 4096 on random tracks with sensor noise (``sensor_noise=0.05``), against
   the same without;
 * the single env against Pendulum-v1, and the batch of 4096 against the single env,
@@ -55,6 +56,7 @@ from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
+MEASURED_PREVIEW = {"preview_error": 0.001, "preview_offset": 0.5}  # m
 WARM_UP_STEPS = 20_000  # steps before a single env is timed (steady state)
 # The cases timed in turns: label, env kwargs, single-env steps per timing.
 TURN_CASES: tuple[tuple[str, dict[str, Any], int], ...] = (
@@ -244,6 +246,14 @@ def main() -> None:
         print(
             f"  {n:>6} {ahead:>14,.0f} {ahead / single_random:>9.1f}x   (random tracks, "
             f"preview_seconds=0.5: {ahead / plain:.2f}x the rate without)"
+        )
+        exact = batched_stepper(n, "random", preview_seconds=0.5)
+        measured = batched_stepper(n, "random", preview_seconds=0.5, **MEASURED_PREVIEW)
+        _, rate, ratio = rates_in_turns((*exact, n), (*measured, n), 5 if args.quick else 9)
+        print(
+            f"  {n:>6} {rate:>14,.0f} {rate / single_random:>9.1f}x   (the same, measured: "
+            f"preview_error=1 mm, preview_offset=0.5 m; {ratio:.2f}x the exact preview's "
+            "rate, timed in turns)"
         )
     for n in (64, 4096):  # what sensor noise on the observation costs
         noisy = batched_rate(n, repeats, track="random", sensor_noise=0.05)

@@ -15,10 +15,11 @@ contacts, the training time and the share of it spent in the env.
 
 With ``--preview`` PPO observes the track ahead (``preview_seconds``; run folders
 ``runs/ppo-P-A-previewX-sS``); the baselines above run in the same env and ignore it,
-and the preview MPC (which uses it) joins them. Writes the numbers to
-``runs/ppo_vs_baselines-<actuator>[-preview<X>].json``. ``--runs`` scores the given run
-folders instead (one env for all, PPO's training tracks and observation aside; nothing is
-trained) and writes ``...-runs.json``.
+and the preview MPC (which uses it) joins them. ``--preview-error`` and
+``--preview-offset`` measure that preview with errors (``...-previewX-errE-offO-sS``).
+Writes the numbers to ``runs/ppo_vs_baselines-<actuator>[-preview<X>...].json``.
+``--runs`` scores the given run folders instead (one env for all, PPO's training tracks
+and observation aside; nothing is trained) and writes ``...-runs.json``.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from rail_env.model import PLACEMENTS
 from rail_env.scenarios import eval_seeds
 
 ROOT = Path(__file__).resolve().parent.parent  # where train.py lives
+ERROR_LABELS = {"preview_error": "err", "preview_offset": "off"}  # in run folders' names
 
 
 def random_tracks(episodes: int) -> tuple[list[int], list[dict[str, Any]]]:
@@ -75,6 +77,7 @@ def train_runs(
     jobs: int,
     timesteps: int | None = None,
     preview: float = 0.0,
+    preview_errors: dict[str, float] | None = None,
 ) -> None:
     """``python train.py`` for each ``(placement, seed, run folder)``, ``jobs`` at a time,
     each with ``--threads`` its share of the cores (oversubscribed torch threads made two
@@ -92,6 +95,11 @@ def train_runs(
                 *("--out", str(run), "--threads", str(threads), "--no-progress"),
                 *(("--timesteps", str(timesteps)) if timesteps else ()),
                 *(("--preview", str(preview)) if preview else ()),
+                *(
+                    arg
+                    for key, value in (preview_errors or {}).items()
+                    for arg in (f"--{key.replace('_', '-')}", str(value))
+                ),
             ]
             running.append((subprocess.Popen(command), run))
         time.sleep(0.5)
@@ -125,6 +133,19 @@ def main() -> None:
         metavar="SECONDS",
         help="train PPO with a preview of the track this far ahead (the baselines ignore it)",
     )
+    for flag, what in (
+        ("preview-error", "a level error fixed along the track, this RMS in m"),
+        ("preview-offset", "a position error drawn once an episode, this RMS in m"),
+    ):
+        parser.add_argument(
+            f"--{flag}",
+            type=float,
+            default=None,
+            metavar="M",
+            help=f"with --preview: the preview as measured, with {what} (env "
+            f"{flag.replace('-', '_')}): PPO trains with it (run folders ...-err<M>-off<M>), "
+            "and every policy is evaluated with it (with --runs: evaluated only)",
+        )
     parser.add_argument(
         "--sensor-noise",
         type=float,
@@ -145,8 +166,11 @@ def main() -> None:
         "trained",
     )
     args = parser.parse_args()
-    if args.sensor_noise is not None and not (0 <= args.sensor_noise < float("inf")):
-        parser.error(f"--sensor-noise must be a finite RMS >= 0, got {args.sensor_noise}")
+    for name in ("sensor_noise", "preview_error", "preview_offset"):
+        value = getattr(args, name)
+        if value is not None and not (0 <= value < float("inf")):
+            parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
+    errors = {k: getattr(args, k) for k in ("preview_error", "preview_offset") if getattr(args, k)}
     for name in ("jobs", "episodes"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -167,16 +191,19 @@ def main() -> None:
         args.placements, args.skip_training = [shared[0]["placement"]], True
         args.actuator = shared[0]["actuator"]
         args.preview = shared[0].get("preview_seconds", 0.0)
+    if errors and not args.preview:
+        parser.error("--preview-error and --preview-offset measure a preview: give --preview")
     warnings.simplefilter("ignore", UserWarning)
     # but say so when an old run's best model cannot be paired with its statistics
     warnings.filterwarnings("default", message=".*without its normalisation statistics")
     report: dict[str, Any] = {}
+    suffix = f"-preview{args.preview:g}" if args.preview else ""  # as train.py names runs
+    suffix += "".join(f"-{label}{errors[k]:g}" for k, label in ERROR_LABELS.items() if k in errors)
 
     def run_dirs(placement: str) -> list[Path]:
         if args.runs is not None:
             return list(args.runs)
-        preview = f"-preview{args.preview:g}" if args.preview else ""
-        name = f"ppo-{placement}-{args.actuator}{preview}"
+        name = f"ppo-{placement}-{args.actuator}{suffix}"
         return [Path("runs") / f"{name}-s{seed}" for seed in args.seeds]
 
     if not args.skip_training:
@@ -189,7 +216,7 @@ def main() -> None:
             if (run / "model.zip").exists():
                 print(f"reusing the finished run {run} (delete it to train it again)")
         cases = [c for c in cases if not (c[2] / "model.zip").exists()]
-        train_runs(cases, args.actuator, args.jobs, args.timesteps, args.preview)
+        train_runs(cases, args.actuator, args.jobs, args.timesteps, args.preview, errors)
     baselines = [*CONTROLLERS, *(PREVIEW_CONTROLLERS if args.preview else ())]
     for placement in args.placements:
         rows: dict[str, Any] = {"ppo": []}
@@ -198,6 +225,7 @@ def main() -> None:
             kw = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
             if args.sensor_noise is not None:
                 kw["sensor_noise"] = args.sensor_noise
+            kw.update(errors)
             result = {"run": str(run), **summarise(agent, kw, args.episodes)}
             timing_file = run / "timing.yaml"
             if timing_file.is_file():
@@ -248,10 +276,9 @@ def main() -> None:
             f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
             "of it in the env's step"
         )
-    preview = f"-preview{args.preview:g}" if args.preview else ""
     chosen = "-runs" if args.runs is not None else ""  # not the default runs' file
     noise = f"-noise{args.sensor_noise:g}" if args.sensor_noise is not None else ""
-    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{preview}{chosen}{noise}.json"
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{suffix}{chosen}{noise}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")

@@ -680,13 +680,17 @@ def rewards_of_rows(res, rows, q0, nq, term_matrix, weights, terms, reward):
 
 
 @numba.njit(cache=True)
-def track_ahead(out, samples, chunk_pos, stride, level, scale):
+def track_ahead(out, samples, chunk_pos, stride, level, here, scale):
     """The preview: ``out[i, j] = (samples[i, (chunk_pos[i] - 1) * stride + j] - level[i])
-    / scale``, the levels ahead of the step env ``i`` just took, relative to its level."""
+    / scale``, the levels ahead of the step env ``i`` just took, relative to its level;
+    or, if ``here`` has columns (a measured preview), relative to ``here[i, chunk_pos[i]
+    - 1]``, the same reading where the bogie is."""
+    measured = here.shape[1] > 0
     for i in range(out.shape[0]):
         start = (chunk_pos[i] - 1) * stride
+        ref = here[i, chunk_pos[i] - 1] if measured else level[i]
         for j in range(out.shape[1]):
-            out[i, j] = (samples[i, start + j] - level[i]) / scale
+            out[i, j] = (samples[i, start + j] - ref) / scale
 
 
 @numba.njit(cache=True)

@@ -66,6 +66,7 @@ FRAME_ACCEL_SCALE = 2.0  # m/s²
 STROKE_SCALE_FRACTION = 0.1  # of the clearance
 RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
 TRACK_AHEAD_SCALE = 0.005  # m, the preview's level differences
+PREVIEW_ERROR_SPACING = 0.25  # m: preview_error is white on this grid, linear in between
 
 # randomize_params ranges.
 COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
@@ -114,6 +115,10 @@ class EnvConfig:
     actuator_options: dict[str, float] = field(default_factory=dict)
     preview_seconds: float = 0.0
     preview_points: int | None = None  # None: one per control step
+    # The preview as measured: RMS of a level error fixed along the track, m, and of a
+    # position error drawn once an episode, m (see the env docstring)
+    preview_error: float = 0.0
+    preview_offset: float = 0.0
     # RMS of the measured entries' noise, in their scales: one for all, or by entry name
     sensor_noise: float | dict[str, float] = 0.0
 
@@ -136,6 +141,16 @@ class EnvConfig:
         number = isinstance(p, (int, float)) and not isinstance(p, bool)
         if not (number and math.isfinite(p) and p >= 0):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
+        for name in ("preview_error", "preview_offset"):
+            rms = getattr(self, name)
+            number = isinstance(rms, (int, float)) and not isinstance(rms, bool)
+            if not (number and math.isfinite(rms) and rms >= 0):
+                raise ValueError(f"{name} must be a finite RMS >= 0 in m, got {rms!r}")
+            if rms > 0 and self.preview_seconds == 0:
+                raise ValueError(
+                    f"{name}={rms!r} is an error of the preview, but the env has none: "
+                    "give preview_seconds > 0 as well"
+                )
         noise = self.sensor_noise
         for key, rms in noise.items() if isinstance(noise, Mapping) else [(None, noise)]:
             if isinstance(rms, bool) or not (
@@ -461,6 +476,21 @@ class BogieBatch:
         self._ahead_chunk_offsets = offsets[None, :]  # from the chunk's start, s
         self._ahead = np.zeros((1, num_envs, offsets.size))
         self._preview = np.zeros((num_envs, self.n_preview))  # scaled, as observed
+        # A measured preview (preview_error, preview_offset) reads the track plus an error
+        # track at a shifted time, relative to the same reading where the bogie is, from a
+        # generator each env spawns at its reset (after the noise's), so the tracks drawn
+        # are those without. Exact: relative to the level, no shift, _here holds nothing.
+        self._measured_preview = config.preview_error > 0 or config.preview_offset > 0
+        self._preview_shift = np.zeros(num_envs)  # s: the position error at the speed
+        here_steps = LEVEL_CHUNK_STEPS if self._measured_preview else 0
+        self._here = np.zeros((1, num_envs, here_steps))  # the reading at each step's end
+        self._here_offsets = np.arange(1.0, here_steps + 1)[None, :] * config.dt
+        if self._measured_preview:
+            self._error_tracks: list[ProfileTrack | None] = [None] * num_envs
+            self._error_kinds = np.zeros(num_envs, dtype=np.int64)
+            self._error_params = np.zeros((num_envs, 4))
+            self._error_profiles = ProfilePool(num_envs)
+            self._error_samples = (np.zeros_like(self._ahead), np.zeros_like(self._here))
         self.outputs: list[NDArray[np.float64]] = [out] * num_envs
         n, nf, m = self.system.n_states, self.integrator.n_filter, self.system.n_commands
         nl = self.integrator.track_samples + 1
@@ -674,15 +704,49 @@ class BogieBatch:
         post[:3] = rest
         post[self._n + self._nf + 1] = level
         self._out[i] = self.outputs[i] @ post
-        if self.n_preview:
-            ahead = track.level(self._ahead_offsets)
-            self._preview[i] = (ahead - level) / TRACK_AHEAD_SCALE
         self.terms[i] = 0.0
         self._episode_terms[i] = 0.0
         self._reward[i] = 0.0
         if self._noise_chunk is not None:
             self._noise_rngs[i] = rng.spawn(1)[0]  # leaves rng's own stream as it was
             self._refill_noise(i)
+        if self._measured_preview:  # after the noise's spawn: the noise is as without
+            self._reset_preview_error(i, rng.spawn(1)[0], track_options)
+        if self.n_preview:
+            ahead = self._read_preview(i, self._ahead_offsets)
+            here = self._read_preview(i, np.zeros(1))[0] if self._measured_preview else level
+            self._preview[i] = (ahead - here) / TRACK_AHEAD_SCALE
+
+    def _reset_preview_error(
+        self, i: int, draws: np.random.Generator, options: TrackOptions
+    ) -> None:
+        """Env ``i``'s preview error for its new episode, from ``draws``: a position
+        error, and a level error track white on :data:`PREVIEW_ERROR_SPACING` over all
+        that the preview reads. The episode's speed turns metres into seconds."""
+        c = self.config
+        speed = float(self.scenarios[i].get("speed", options.speed))  # type: ignore[arg-type]
+        offset = c.preview_offset * float(draws.standard_normal())
+        self._preview_shift[i] = offset / speed
+        self.scenarios[i] = {**self.scenarios[i], "preview_offset": offset}  # not a cached one
+        reach = speed * (c.episode_seconds + c.dt + c.preview_seconds) + abs(offset)
+        n_points = math.ceil(reach / PREVIEW_ERROR_SPACING) + 2
+        errors = c.preview_error * draws.standard_normal(n_points)
+        error_track = ProfileTrack(np.arange(n_points) * PREVIEW_ERROR_SPACING, errors, speed)
+        self._error_tracks[i] = error_track
+        kind, self._error_params[i], profile = sampling_code(error_track)
+        self._error_kinds[i] = kind
+        self._error_profiles.set(i, profile)
+
+    def _read_preview(self, i: int, times: NDArray[np.float64]) -> NDArray[np.float64]:
+        """What env ``i``'s preview reads for the track at ``times``, s: the track's
+        level there, or with a measured preview the level and error at shifted times."""
+        track = self.tracks[i]
+        if not self._measured_preview:
+            return track.level(times)
+        shifted = self._preview_shift[i] + times
+        error_track = self._error_tracks[i]
+        assert error_track is not None
+        return track.level(shifted) + error_track.level(shifted)
 
     def reset_info(self, i: int) -> dict[str, Any]:
         """The info of env ``i`` at its episode's start: ``params`` (its bogie, a dict),
@@ -724,25 +788,40 @@ class BogieBatch:
         the steps until the next refill."""
         rows = np.nonzero(self._chunk_pos >= LEVEL_CHUNK_STEPS)[0]
         t0 = self.steps[rows] * self.config.dt
-        sample_tracks(
-            self._levels,
-            rows,
-            t0,
-            self._chunk_offsets,
-            self._track_kinds,
-            self._track_params,
-            *self._profiles.arrays(),
-        )
-        for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
-            self._levels[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + self._chunk_offsets)
+        self._sample_rows(self._levels, rows, t0, self._chunk_offsets)
         if self.n_preview:
-            args = (self._track_kinds, self._track_params, *self._profiles.arrays())
-            sample_tracks(self._ahead, rows, t0, self._ahead_chunk_offsets, *args)
-            for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
-                track = self.tracks[rows[r]]
-                self._ahead[:, rows[r]] = track.level(t0[r] + self._ahead_chunk_offsets)
+            if self._measured_preview:
+                t0 = t0 + self._preview_shift[rows]
+            self._sample_rows(self._ahead, rows, t0, self._ahead_chunk_offsets)
+        if self._measured_preview:
+            self._sample_rows(self._here, rows, t0, self._here_offsets)
+            pool = self._error_profiles.arrays()
+            args = (self._error_kinds, self._error_params, *pool)
+            for out, offsets, errors in zip(
+                (self._ahead, self._here),
+                (self._ahead_chunk_offsets, self._here_offsets),
+                self._error_samples,
+                strict=True,
+            ):
+                sample_tracks(errors, rows, t0, offsets, *args)
+                out[:, rows] += errors[:, rows]
         self._chunk_pos[rows] = 0
         self._next_refill = LEVEL_CHUNK_STEPS - int(self._chunk_pos.max())
+
+    def _sample_rows(
+        self,
+        out: NDArray[np.float64],
+        rows: NDArray[np.intp],
+        t0: NDArray[np.floating[Any]],
+        offsets: NDArray[np.float64],
+    ) -> None:
+        """``out[s, i, k]`` = level of env ``i = rows[r]``'s track at ``t0[r] + offsets[s,
+        k]``: compiled for the tracks :func:`~rail_env.tracks.sample_tracks` knows,
+        through ``level`` for others."""
+        args = (self._track_kinds, self._track_params, *self._profiles.arrays())
+        sample_tracks(out, rows, t0, offsets, *args)
+        for r in np.nonzero(self._track_kinds[rows] == GENERIC)[0]:
+            out[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + offsets)
 
     def _update_preview(self) -> None:
         """The track ahead of the end of the step just taken, relative to its level."""
@@ -752,6 +831,7 @@ class BogieBatch:
             self._chunk_pos,
             self._ahead_stride,
             np.ascontiguousarray(self.level),
+            self._here[0],
             TRACK_AHEAD_SCALE,
         )
 

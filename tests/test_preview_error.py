@@ -1,0 +1,215 @@
+"""The measured preview: a level error fixed along the track (``preview_error``) and a
+position error drawn once an episode (``preview_offset``)."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import rail_env  # noqa: F401
+from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
+from rail_env.envs.vector import QuarterBogieVectorEnv
+
+SCALE = 0.005  # m: the preview entries are level differences over 5 mm
+GRID = 0.25  # m: the level error is white on this grid
+
+
+def make(**kwargs):
+    return gym.make("QuarterBogie-v0", **kwargs)
+
+
+def test_a_measured_preview_changes_only_the_preview():
+    """The tracks, the bogie, the rewards, the other entries and their sensor noise are
+    exactly those with an exact preview: the error has its own stream."""
+    kw = {"track": "mixed", "episode_seconds": 1.0, "preview_seconds": 0.2, "sensor_noise": 0.05}
+    exact = make(**kw)
+    measured = make(**kw, preview_error=0.001, preview_offset=0.5)
+    rng = np.random.default_rng(2)
+    differed = 0.0
+    for seed in range(4):  # steps, bumps and random tracks
+        o1, i1 = exact.reset(seed=seed)
+        o2, i2 = measured.reset(seed=seed)
+        offset = i2["scenario"].pop("preview_offset")
+        assert i1["scenario"] == i2["scenario"] and offset != 0.0
+        d = exact.unwrapped.sim.obs_dim
+        for _ in range(100):
+            np.testing.assert_array_equal(o1[:d], o2[:d])
+            differed = max(differed, float(np.abs(o1[d:] - o2[d:]).max()))
+            a = rng.uniform(-1, 1, 1)
+            o1, r1, _, _, i1 = exact.step(a)
+            o2, r2, _, _, i2 = measured.step(a)
+            assert r1 == r2
+            np.testing.assert_array_equal(i1["state"], i2["state"])
+    assert differed > 0.1  # the preview itself did change
+
+
+def test_the_level_error_is_fixed_along_the_track_and_white_on_its_grid():
+    """At 25 m/s and dt = 0.01 s every step and every preview point is one 0.25 m grid
+    point further, so on level track entry k after step n is ``(e[n + k] - e[n]) /
+    scale`` for the grid's errors ``e``.
+
+    Fixed along the track: the reading of a point does not change from one look to the
+    next, ``D[n, k] - D[n, 1] = D[n + 1, k - 1]`` (a fresh error at every look would
+    break this). White of RMS sigma: ``D[0, k]`` has variance ``2 sigma²`` and
+    covariance ``sigma²`` between entries, over 4096 envs within 4 standard errors.
+    """
+    sigma, points = 0.001, 8
+    kw = {
+        "track": "step",
+        "step_amplitude": 0.0,
+        "speed": 25.0,
+        "preview_seconds": points * 0.01,
+        "preview_error": sigma,
+        "episode_seconds": 1.0,
+    }
+    n_envs = 4096
+    env = QuarterBogieVectorEnv(num_envs=n_envs, **kw)
+    obs, _ = env.reset(seed=0)
+    looks = [obs[:, -points:].astype(np.float64) * SCALE]
+    for _ in range(70):  # past a refill of the track samples (64 steps)
+        obs, *_ = env.step(np.zeros((n_envs, 1), dtype=np.float32))
+        looks.append(obs[:, -points:].astype(np.float64) * SCALE)
+    d = np.array(looks)  # (look, env, k - 1)
+    np.testing.assert_allclose(d[:-1, :, 1:] - d[:-1, :, :1], d[1:, :, :-1], atol=1e-8)
+    first = d[0]
+    cov = first.T @ first / n_envs
+    variance, covariance = np.diag(cov), cov[np.triu_indices(points, 1)]
+    se_var = 2 * sigma**2 * np.sqrt(2 / n_envs)  # of a variance 2 sigma² (normal)
+    assert np.all(np.abs(variance - 2 * sigma**2) < 4 * se_var), variance / sigma**2
+    se_cov = sigma**2 * np.sqrt(5 / n_envs)  # (2 sigma²)² + sigma⁴ over n
+    assert np.all(np.abs(covariance - sigma**2) < 4 * se_cov), covariance / sigma**2
+    assert np.all(np.abs(first.mean(axis=0)) < 4 * sigma * np.sqrt(2 / n_envs))
+
+
+def test_the_position_error_shifts_where_the_preview_sees_a_step():
+    """A 10 mm step at 0.5 s (15 m at 30 m/s) under a 0.1 s preview: the last entry
+    first sees it at the step whose reach passes 15 m, which gives each env's position
+    error to within a step (0.3 m). Against the reported offset, and its spread over
+    4096 envs against the RMS asked for."""
+    rms, n_envs = 0.5, 4096
+    kw = {
+        "track": "step",
+        "step_amplitude": 0.01,
+        "step_time": 0.5,
+        "preview_seconds": 0.1,
+        "preview_offset": rms,
+        "episode_seconds": 0.6,
+    }
+    env = QuarterBogieVectorEnv(num_envs=n_envs, **kw)
+    obs, info = env.reset(seed=1)
+    offset = info["scenario"]["preview_offset"]
+    first_seen = np.full(n_envs, -1)
+    for n in range(1, 60):
+        obs, *_ = env.step(np.zeros((n_envs, 1), dtype=np.float32))
+        seen = (obs[:, -1] * SCALE > 0.005) & (first_seen < 0)
+        first_seen[seen] = n
+    assert np.all(first_seen > 0)
+    # Seen after step n: n dt + 0.1 + offset / v >= 0.5 > (n - 1) dt + 0.1 + offset / v.
+    upper = 30.0 * (0.5 - 0.1 - (first_seen - 1) * 0.01)
+    lower = 30.0 * (0.5 - 0.1 - first_seen * 0.01)
+    assert np.all((offset > lower - 1e-9) & (offset <= upper + 1e-9))
+    estimate = (lower + upper) / 2
+    assert abs(estimate.std() - rms) < 4 * rms / np.sqrt(2 * n_envs) + 0.3 / np.sqrt(12)
+    assert abs(offset.std() - rms) < 4 * rms / np.sqrt(2 * n_envs)
+    assert abs(offset.mean()) < 4 * rms / np.sqrt(n_envs)
+
+
+def test_batch_equals_single_envs_with_a_measured_preview_across_resets():
+    kw = {
+        "track": "mixed",
+        "episode_seconds": 0.3,
+        "preview_seconds": 0.25,
+        "preview_error": 0.002,
+        "preview_offset": 1.0,
+    }
+    n, steps = 4, 65
+    actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1))
+    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=30, **kw)
+    venv.reset()
+    batch, terminal = [], []
+    for k in range(steps):
+        obs, _, dones, infos = venv.step(actions[k])
+        batch.append(obs)
+        terminal += [
+            (k, i, info["terminal_observation"]) for i, info in enumerate(infos) if dones[i]
+        ]
+    assert len(terminal) == 2 * n
+    for i in range(n):
+        env = make(**kw)
+        env.reset(seed=30 + i)
+        for k in range(steps):
+            obs, _, _, truncated, _ = env.step(actions[k, i])
+            if truncated:
+                want = next(t for kk, ii, t in terminal if (kk, ii) == (k, i))
+                np.testing.assert_allclose(want, obs, atol=1e-6)
+                obs, _ = env.reset()
+            np.testing.assert_allclose(batch[k][i], obs, atol=1e-6)
+
+
+def test_a_measured_preview_on_a_profile_read_through_its_own_level(tmp_path):
+    """A profile on an uneven grid is sampled through its own ``level`` (no compiled
+    kind): the preview is still the track plus the error at the shifted position."""
+    path = tmp_path / "dip.csv"
+    x = np.r_[0.0, np.sort(np.random.default_rng(0).uniform(1, 299, 200)), 300.0]
+    path.write_text("distance,level\n" + "\n".join(f"{a},{0.004 * np.sin(a / 7.0)}" for a in x))
+    env = make(
+        track=str(path),
+        preview_seconds=0.2,
+        preview_error=0.0005,
+        preview_offset=0.4,
+        episode_seconds=1.0,
+    )
+    obs, info = env.reset(seed=2)
+    sim = env.unwrapped.sim
+    road, errors = sim.tracks[0], sim._error_tracks[0]
+    shift = info["scenario"]["preview_offset"] / 30.0
+
+    def reading(t):
+        return road.level(t + shift) + errors.level(t + shift)
+
+    ahead = sim.config.preview_offsets
+    for n in range(80):
+        t = n * 0.01
+        want = (reading(t + ahead) - reading(np.array([t]))[0]) / SCALE
+        np.testing.assert_allclose(obs[-ahead.size :], want, atol=1e-5, rtol=1e-6)
+        obs, *_ = env.step(np.zeros(1))
+    # The error track is white draws of the RMS asked for on the 0.25 m grid.
+    assert np.allclose(np.diff(errors.distance), GRID)
+    assert 0.8 < errors.levels.std() / 0.0005 < 1.2
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_checkers_pass_with_a_measured_preview(actuator):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = make(actuator=actuator, preview_seconds=0.2, preview_error=0.001, preview_offset=0.3)
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+
+
+def test_no_error_is_the_exact_preview():
+    envs = [make(preview_seconds=0.2, **x) for x in ({}, {"preview_error": 0.0})]
+    outs = [e.reset(seed=4)[0] for e in envs]
+    np.testing.assert_array_equal(*outs)
+    for _ in range(70):
+        outs = [e.step(np.full(1, 0.3))[0] for e in envs]
+        np.testing.assert_array_equal(*outs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"preview_seconds": 0.1, "preview_error": -0.001}, "preview_error must be a finite RMS"),
+        ({"preview_seconds": 0.1, "preview_error": float("nan")}, "preview_error must be"),
+        ({"preview_seconds": 0.1, "preview_offset": True}, "preview_offset must be"),
+        ({"preview_seconds": 0.1, "preview_offset": "1"}, "preview_offset must be"),
+        ({"preview_error": 0.001}, "error of the preview, but the env has none"),
+        ({"preview_offset": 0.5}, "give preview_seconds > 0"),
+    ],
+)
+def test_bad_preview_error_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make(**kwargs)
