@@ -44,6 +44,8 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--actuator", "magnet"], "invalid choice: 'magnet'"),
         ("ppo_vs_baselines", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
         ("ppo_vs_baselines", ["--seeds", "0", "-1"], "--seeds must be >= 0"),
+        ("ppo_vs_baselines", ["--preview-error", "0.001"], "measure a preview: give --preview"),
+        ("ppo_vs_baselines", ["--preview-offset", "nan"], "--preview-offset must be a finite"),
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("comfort_floor", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
     ],

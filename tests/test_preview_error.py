@@ -213,3 +213,64 @@ def test_no_error_is_the_exact_preview():
 def test_bad_preview_error_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         make(**kwargs)
+
+
+def test_train_and_evaluate_take_the_preview_errors(tmp_path, monkeypatch):
+    """`train.py --preview-error/--preview-offset` train in that env, keep it in
+    config.yaml and name it in the run folder; `evaluate.py` evaluates the run with its
+    own errors or with the ones it is given, every controller on the same draws, and
+    says so; both refuse the errors without a preview."""
+    import json
+    from pathlib import Path
+
+    import yaml
+
+    import evaluate
+    import train
+    from agents.ppo import PPOAgent
+
+    monkeypatch.chdir(tmp_path)
+    config = tmp_path / "tiny.yml"
+    tiny = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [8]}}
+    config.write_text(yaml.safe_dump({"default": {**tiny, "env": {"episode_seconds": 0.5}}}))
+    common = ["--config", str(config), "--timesteps", "64", "--n-envs", "2", "--no-progress"]
+    common += ["--eval-episodes", "1", "--evaluations", "1"]
+    run = train.main(
+        [
+            *("--placement", "secondary", "--preview", "0.1", *common),
+            *("--preview-error", "0.0005", "--preview-offset", "0.5"),
+        ]
+    )
+    assert run == Path("runs") / "ppo-secondary-ideal-preview0.1-err0.0005-off0.5-s0"
+    env = yaml.safe_load((run / "config.yaml").read_text())["env"]
+    assert (env["preview_error"], env["preview_offset"]) == (0.0005, 0.5)
+    assert PPOAgent.load(run).config.preview_error == 0.0005
+    reports = {}
+    for errors in ([], ["--preview-error", "0.002", "--preview-offset", "0"]):
+        out = evaluate.main(
+            [
+                *("--placement", "secondary", "--model", str(run), "--episodes", "1", *errors),
+                *("--controllers", "passive,pid,preview_mpc,ppo", "--no-progress"),
+                *("--out", str(tmp_path / f"eval{len(errors)}")),
+            ]
+        )
+        reports[len(errors)] = (out / "report.md").read_text()
+        rows = json.loads((out / "metrics.json").read_text())["rows"]
+        assert {r["controller"] for r in rows} == {"passive", "pid", "preview_mpc", "ppo"}
+    assert "level error RMS 0.0005 m" in reports[0] and "position error RMS 0.5 m" in reports[0]
+    assert "level error RMS 0.002 m" in reports[4] and "position error RMS 0 m" in reports[4]
+    assert "PPO trained with preview_error=0.0005, preview_offset=0.5" in reports[4]
+    for argv in (
+        ["--placement", "secondary", "--preview-error", "0.001", *common],
+        ["--resume", str(run), "--preview-offset", "1"],
+    ):
+        with pytest.raises(SystemExit) as stop:
+            train.main(argv)
+        assert stop.value.code == 2
+    for argv in (
+        ["--placement", "secondary", "--controllers", "pid", "--preview-error", "0.001"],
+        ["--placement", "secondary", "--model", str(run), "--preview-offset", "-1"],
+    ):
+        with pytest.raises(SystemExit) as stop:
+            evaluate.main(argv)
+        assert stop.value.code == 2

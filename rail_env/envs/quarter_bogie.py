@@ -83,6 +83,13 @@ class QuarterBogieEnv(gym.Env):
     axle (a wheelbase ahead: 2.5 m is 0.08 s at 30 m/s), would tell the controller. The
     classical controllers of ``agents`` ignore these entries.
 
+    The preview is exact unless measured (``preview_error``, ``preview_offset``): then
+    each entry is ``m(x + d + e) - m(x + e)``, ``m`` the track level plus a level error
+    fixed along the track (white, RMS ``preview_error``, on a 0.25 m grid, linear in
+    between: a point reads the same at every look, so looking again does not average it
+    out), ``e`` a position error drawn once an episode (RMS ``preview_offset``; in the
+    reset info's ``scenario``).
+
     ## Rewards
 
     ``reward = -sum_k w_k * term_k`` per step, terms of :mod:`rail_env.reward`, each
@@ -153,6 +160,11 @@ class QuarterBogieEnv(gym.Env):
       the track, s. ``preview_points``: how many evenly spaced levels it holds (default
       one per control step: 50 for 0.5 s at 10 ms; coarser points cost the preview MPC
       much of its gain on the primary placement).
+    * ``preview_error``, ``preview_offset``: 0 (default: an exact preview); the RMS, m,
+      of the measured preview's level error fixed along the track and of its position
+      error an episode (above). Drawn from a generator each episode spawns from
+      ``self.np_random`` after the sensor noise's, so the tracks and the noise are those
+      of the exact preview. They need ``preview_seconds`` > 0.
     * ``sensor_noise``: 0 (default: ideal sensors); the RMS of white noise added to each
       measured entry of the observation, in that entry's scale above: 0.02 is 0.01 m/s²
       on the coach accelerometer, 0.08 mm on the secondary stroke, 1 mm/s on a velocity
