@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from agents.lqg import LQGController, TrackStepModel
 from agents.lqr import ControlStepModel, control_step_model
-from rail_env.envs.core import EnvConfig, ObservationLayout
+from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig, ObservationLayout
 
 HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
 ITERATIONS = 100  # of the projected-gradient solver, warm-started from the last step's plan
@@ -237,6 +237,13 @@ class PreviewMPCController(MPCController):
     observation instead cost the same (secondary, 16 held-out tracks: 58.64 with 0.1 s
     of preview, 43.13 against 43.12 with 0.5 s).
 
+    In an env whose preview is measured with a level error (``preview_error``) it acts
+    on the preview's mean given the measured preview and the track model's state
+    (:func:`preview_smoother`, the error's covariance :func:`spline_error_covariance`):
+    taking a preview with 0.25 mm of error as exact made it worse than the passive bogie
+    (secondary, 8 training-seed tracks: a_w 0.18 against the smoother's 0.055). The
+    position error (``preview_offset``) it ignores: up to 0.5 m it cost nothing there.
+
     Parameters
     ----------
     config, layout
@@ -328,6 +335,16 @@ class PreviewMPCController(MPCController):
         self._lin_ahead = (
             hess[np.ix_(u_idx, d_idx)] @ interp + to_terminal @ from_changes @ changes
         ).T
+        if config.preview_error > 0:  # the preview's mean given its error: ahead @ wy + xi @ wx
+            error = spline_error_covariance(
+                config.preview_offsets,
+                config.preview_error,
+                PREVIEW_ERROR_SPACING,
+                config.track_options.speed,
+            )
+            wy, wx = preview_smoother(self.model.track, config.preview_offsets, config.dt, error)
+            self._lin_track = self._lin_track + wx @ self._lin_ahead
+            self._lin_ahead = wy @ self._lin_ahead
         return hess[np.ix_(u_idx, u_idx)]
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -368,6 +385,93 @@ def track_state_given_changes(
         g_map[:, step] += gain
         cov = phi @ cov @ phi.T + q - np.outer(gain, gain) * innovation
     return m_map, g_map
+
+
+def spline_error_covariance(
+    times: NDArray[np.float64], rms: float, spacing: float, speed: float
+) -> NDArray[np.float64]:
+    """Covariance of a measured preview's level error, m²: entry ``k`` reads ``e(x +
+    v times[k]) - e(x)``, ``e`` white of ``rms`` on a grid ``spacing`` m apart, linear in
+    between, at a position ``x`` uniform over a grid interval (as the env's
+    ``preview_error``).
+
+    A linear interpolant of white values has, averaged over where ``x`` falls, the
+    autocovariance ``rms² B(h / spacing)``, ``B`` the cubic B-spline (2/3 at 0, 0 from 2
+    on): the hat function's autocorrelation.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.mpc import spline_error_covariance
+    >>> # points 1 m apart, well beyond the 0.25 m grid's reach: each 2/3 + 2/3
+    >>> cov = spline_error_covariance(np.array([1.0, 2.0]), 1.0, 0.25, 1.0)
+    >>> np.round(cov * 3, 6).tolist()
+    [[4.0, 2.0], [2.0, 4.0]]
+    """
+    u = np.abs(np.asarray(times, dtype=float)) * speed / spacing
+    diff = np.abs(u[:, None] - u[None, :])
+
+    def bspline(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        near = 2.0 / 3.0 - x**2 + 0.5 * x**3
+        far = np.clip(2.0 - x, 0.0, None) ** 3 / 6.0
+        return np.where(x <= 1.0, near, far)
+
+    here = 2.0 / 3.0
+    return rms**2 * (bspline(diff) - bspline(u)[:, None] - bspline(u)[None, :] + here)
+
+
+def preview_smoother(
+    track: TrackStepModel,
+    times: NDArray[np.float64],
+    dt: float,
+    error_cov: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The mean of the track's level changes ``times`` ahead, given a preview of them
+    with an error of covariance ``error_cov`` and the track model's state now.
+
+    Under the track model (:class:`agents.lqg.TrackStepModel`, its state ``xi`` now
+    taken as known) the changes are ``L = A xi + eta``, ``eta`` of covariance ``C``; the
+    preview reads ``y = L + error``. Their mean given both is ``A xi + G (y - A xi)``,
+    ``G = C (C + error_cov)^-1`` (a Wiener smoother). Returns ``(Wy, Wx)`` with the mean
+    ``y @ Wy + xi @ Wx`` (rows of a batch).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.lqg import track_step_model
+    >>> from agents.mpc import preview_smoother
+    >>> # level' = xi, xi' = -xi + w: an exact preview is taken as it is
+    >>> track = track_step_model(-np.eye(1), np.ones(1), np.ones(1), np.array([0.0, 0.1]))
+    >>> wy, wx = preview_smoother(track, np.array([0.1, 0.2]), 0.1, np.zeros((2, 2)))
+    >>> np.allclose(wy, np.eye(2)), np.allclose(wx, 0.0)
+    (True, True)
+    """
+    phi, c = track.transition, track.level_change[-1]
+    j = track.level_change.shape[0] - 1  # the noise of the change over a whole step
+    noise = track.noise_cov[j:, j:]  # [that change, xi's]
+    k, per = phi.shape[0], noise.shape[0]
+    steps = int(np.ceil(times.max() / dt - 1e-9))
+    # Step ends' levels L_s = sum of the changes before, linear in xi now and the noises.
+    on_state = np.eye(k)
+    on_noise = np.zeros((k, steps * per))
+    level_state, level_noise = np.zeros(k), np.zeros(steps * per)
+    a_ends, b_ends = [], []
+    for s in range(steps):
+        level_state = level_state + c @ on_state
+        level_noise = level_noise + c @ on_noise
+        level_noise[s * per] += 1.0
+        a_ends.append(level_state.copy())
+        b_ends.append(level_noise.copy())
+        on_state = phi @ on_state
+        on_noise = phi @ on_noise
+        on_noise[:, s * per + 1 : (s + 1) * per] += np.eye(k)
+    knots = np.arange(steps + 1.0) * dt
+    interp = _interpolation_matrix(knots, times)[:, 1:]  # the level now is 0
+    a = interp @ np.array(a_ends)
+    b = interp @ np.array(b_ends)
+    cov = b @ np.kron(np.eye(steps), noise) @ b.T
+    gain = np.linalg.solve(cov + error_cov, cov).T  # G = C (C + R)^-1 (both symmetric)
+    return gain.T, a.T @ (np.eye(times.size) - gain.T)
 
 
 def _interpolation_matrix(knots: NDArray[np.float64], at: NDArray[np.float64]) -> NDArray:

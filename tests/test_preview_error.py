@@ -274,3 +274,81 @@ def test_train_and_evaluate_take_the_preview_errors(tmp_path, monkeypatch):
         with pytest.raises(SystemExit) as stop:
             evaluate.main(argv)
         assert stop.value.code == 2
+
+
+def test_the_error_covariance_is_the_envs():
+    """`spline_error_covariance` (the preview MPC's model of the error) against the
+    env's own draws: 4096 envs x 40 steps on level track, within 8 % (the draws are
+    correlated along the track, fewer than their number)."""
+    from agents.mpc import spline_error_covariance
+
+    sigma, n = 0.001, 4096
+    kw = {"track": "step", "step_amplitude": 0.0, "preview_seconds": 0.1, "episode_seconds": 1.0}
+    env = QuarterBogieVectorEnv(num_envs=n, preview_error=sigma, **kw)
+    env.reset(seed=0)
+    reads = []
+    for _ in range(40):
+        obs, *_ = env.step(np.zeros((n, 1), dtype=np.float32))
+        reads.append(obs[:, -10:].astype(np.float64) * SCALE)  # the track is level: all error
+    d = np.concatenate(reads)
+    want = spline_error_covariance(np.arange(1, 11) * 0.01, sigma, GRID, 30.0)
+    assert np.abs(d.T @ d / len(d) - want).max() < 0.08 * want.max()
+
+
+def test_the_preview_smoother_leaves_an_error_orthogonal_to_what_it_saw():
+    """The orthogonality principle, on the track model simulated: the smoothed preview's
+    error is uncorrelated with the measured preview and with the track state it was
+    given (so no linear estimator does better), and its error is smaller than the
+    measured preview's."""
+    from agents.mpc import PreviewMPCController, preview_smoother, spline_error_covariance
+
+    env = make(track="random", preview_seconds=0.1)
+    config = env.unwrapped.config
+    track = PreviewMPCController.from_env(env).model.track
+    times = config.preview_offsets
+    error_cov = spline_error_covariance(times, 0.0005, GRID, 30.0)
+    wy, wx = preview_smoother(track, times, config.dt, error_cov)
+    rng = np.random.default_rng(0)
+    n, steps = 200_000, times.size
+    j = track.level_change.shape[0] - 1
+    noise = rng.multivariate_normal(
+        np.zeros(track.noise_cov.shape[0] - j), track.noise_cov[j:, j:], (steps, n)
+    )
+    xi0 = rng.multivariate_normal(np.zeros(track.transition.shape[0]), track.stationary_cov, n)
+    xi, level, levels = xi0.copy(), np.zeros(n), []
+    for s in range(steps):  # one preview point per step
+        level = level + xi @ track.level_change[-1] + noise[s, :, 0]
+        levels.append(level)
+        xi = xi @ track.transition.T + noise[s, :, 1:]
+    truth = np.array(levels).T
+    seen = truth + rng.multivariate_normal(np.zeros(steps), error_cov, n)
+    error = seen @ wy + xi0 @ wx - truth
+    for data in (seen, xi0):
+        corr = (error - error.mean(0)).T @ (data - data.mean(0)) / n
+        corr /= np.outer(error.std(0), data.std(0))
+        assert np.abs(corr).max() < 4.5 / np.sqrt(n), np.abs(corr).max()
+    assert np.all(error.var(0) < np.diag(error_cov))
+
+
+def test_the_preview_mpc_weighs_a_measured_preview():
+    """With a 1 mm level error the preview MPC that knows it beats the blind MPC, and the
+    one that takes the preview as exact does worse than either (its cost several
+    times the blind MPC's)."""
+    import dataclasses
+
+    from agents.mpc import MPCController, PreviewMPCController
+    from agents.rollout import run_episodes
+
+    kw = {"track": "random", "preview_seconds": 0.1, "preview_error": 0.001, "episode_seconds": 3.0}
+    env = make(**kw)
+    config, layout = env.unwrapped.config, env.unwrapped.observation_layout
+    naive = PreviewMPCController(dataclasses.replace(config, preview_error=0.0), layout)
+    cost = {
+        name: -run_episodes(policy, kw, [300, 301, 302, 303]).returns.mean()
+        for name, policy in (
+            ("aware", PreviewMPCController(config, layout)),
+            ("blind", MPCController.from_env(env)),
+            ("naive", naive),
+        )
+    }
+    assert cost["aware"] < 0.95 * cost["blind"] and cost["naive"] > 2 * cost["blind"], cost
