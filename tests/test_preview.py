@@ -88,13 +88,17 @@ def test_checkers_pass_with_preview(placement, actuator):
         sb3_check_env(env.unwrapped, warn=True)
 
 
+@pytest.mark.parametrize(
+    "measured", [{}, {"preview_error": 0.002, "preview_offset": 1.0}], ids=["exact", "measured"]
+)
 @pytest.mark.parametrize("points", [5, None])
-def test_batch_equals_single_envs_with_preview_across_resets(points):
+def test_batch_equals_single_envs_with_preview_across_resets(points, measured):
     kw = {
         "track": "mixed",
         "episode_seconds": 0.3,
         "preview_seconds": 0.25,
         "preview_points": points,
+        **measured,
     }
     n, steps = 4, 65
     actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1))

@@ -10,7 +10,6 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rail_env  # noqa: F401
-from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
 from rail_env.envs.vector import QuarterBogieVectorEnv
 
 SCALE = 0.005  # m: the preview entries are level differences over 5 mm
@@ -115,38 +114,6 @@ def test_the_position_error_shifts_where_the_preview_sees_a_step():
     assert abs(estimate.std() - rms) < 4 * rms / np.sqrt(2 * n_envs) + 0.3 / np.sqrt(12)
     assert abs(offset.std() - rms) < 4 * rms / np.sqrt(2 * n_envs)
     assert abs(offset.mean()) < 4 * rms / np.sqrt(n_envs)
-
-
-def test_batch_equals_single_envs_with_a_measured_preview_across_resets():
-    kw = {
-        "track": "mixed",
-        "episode_seconds": 0.3,
-        "preview_seconds": 0.25,
-        "preview_error": 0.002,
-        "preview_offset": 1.0,
-    }
-    n, steps = 4, 65
-    actions = np.random.default_rng(3).uniform(-1, 1, (steps, n, 1))
-    venv = QuarterBogieSB3VecEnv(num_envs=n, seed=30, **kw)
-    venv.reset()
-    batch, terminal = [], []
-    for k in range(steps):
-        obs, _, dones, infos = venv.step(actions[k])
-        batch.append(obs)
-        terminal += [
-            (k, i, info["terminal_observation"]) for i, info in enumerate(infos) if dones[i]
-        ]
-    assert len(terminal) == 2 * n
-    for i in range(n):
-        env = make(**kw)
-        env.reset(seed=30 + i)
-        for k in range(steps):
-            obs, _, _, truncated, _ = env.step(actions[k, i])
-            if truncated:
-                want = next(t for kk, ii, t in terminal if (kk, ii) == (k, i))
-                np.testing.assert_allclose(want, obs, atol=1e-6)
-                obs, _ = env.reset()
-            np.testing.assert_allclose(batch[k][i], obs, atol=1e-6)
 
 
 def test_a_measured_preview_on_a_profile_read_through_its_own_level(tmp_path):
