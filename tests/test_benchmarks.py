@@ -31,7 +31,9 @@ def test_bench_startup_cases_run_against_todays_api():
         exec(compile(code, "bench_startup case", "exec"), {})
 
 
-@pytest.mark.parametrize("name", ["bench_integrator", "comfort_floor", "ppo_vs_baselines"])
+@pytest.mark.parametrize(
+    "name", ["bench_integrator", "comfort_floor", "ppo_vs_baselines", "preview_error"]
+)
 def test_the_other_benchmarks_import(name):
     module = __import__(name)
     assert callable(module.main)
@@ -48,6 +50,8 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--preview-offset", "nan"], "--preview-offset must be a finite"),
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("comfort_floor", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
+        ("preview_error", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
     ],
 )
 def test_benchmarks_refuse_bad_arguments_before_any_work(name, argv, message, monkeypatch, capsys):
