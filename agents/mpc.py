@@ -17,6 +17,7 @@ import dataclasses
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import fractional_matrix_power
 
 from agents.lqg import LQGController, TrackStepModel
 from agents.lqr import ControlStepModel, control_step_model
@@ -237,12 +238,15 @@ class PreviewMPCController(MPCController):
     observation instead cost the same (secondary, 16 held-out tracks: 58.64 with 0.1 s
     of preview, 43.13 against 43.12 with 0.5 s).
 
-    In an env whose preview is measured with a level error (``preview_error``) it acts
+    In an env whose preview is measured (``preview_error``, ``preview_offset``) it acts
     on the preview's mean given the measured preview and the track model's state
-    (:func:`preview_smoother`, the error's covariance :func:`spline_error_covariance`):
-    taking a preview with 0.25 mm of error as exact made it worse than the passive bogie
-    (secondary, 8 training-seed tracks: a_w 0.18 against the smoother's 0.055). The
-    position error (``preview_offset``) it ignores: up to 0.5 m it cost nothing there.
+    (:func:`preview_smoother`; the errors' covariances :func:`spline_error_covariance`
+    and, to first order, :func:`offset_error_covariance`, at the env's nominal speed).
+    On 8 training-seed tracks with 0.1 s of preview: taking a preview with 0.25 mm of
+    level error as exact made it worse than the passive bogie (secondary: a_w 0.18
+    against 0.055); weighing a 1 m position error cut its cost on the primary placement
+    from 99.8 to 76.6, and raised it on the secondary from 64.0 to 68.7 (0.5 m: 58.8
+    to 60.5), where ignoring the position error had cost little.
 
     Parameters
     ----------
@@ -335,12 +339,13 @@ class PreviewMPCController(MPCController):
         self._lin_ahead = (
             hess[np.ix_(u_idx, d_idx)] @ interp + to_terminal @ from_changes @ changes
         ).T
-        if config.preview_error > 0:  # the preview's mean given its error: ahead @ wy + xi @ wx
+        if config.preview_error > 0 or config.preview_offset > 0:
+            # the preview's mean given its errors: ahead @ wy + xi @ wx
+            speed, ahead = config.track_options.speed, config.preview_offsets
             error = spline_error_covariance(
-                config.preview_offsets,
-                config.preview_error,
-                PREVIEW_ERROR_SPACING,
-                config.track_options.speed,
+                ahead, config.preview_error, PREVIEW_ERROR_SPACING, speed
+            ) + offset_error_covariance(
+                self.model.track, ahead, config.dt, config.preview_offset / speed
             )
             wy, wx = preview_smoother(self.model.track, config.preview_offsets, config.dt, error)
             self._lin_track = self._lin_track + wx @ self._lin_ahead
@@ -418,6 +423,33 @@ def spline_error_covariance(
 
     here = 2.0 / 3.0
     return rms**2 * (bspline(diff) - bspline(u)[:, None] - bspline(u)[None, :] + here)
+
+
+def offset_error_covariance(
+    track: TrackStepModel, times: NDArray[np.float64], dt: float, rms_seconds: float
+) -> NDArray[np.float64]:
+    """Covariance of a preview's error from a position error ``s`` (``rms_seconds`` RMS,
+    the env's ``preview_offset`` over the speed), to first order in ``s``: entry ``k``
+    reads ``L(t_k + s) - L(s) ~ L(t_k) + s (v(t_k) - v(0))``, ``v`` the track's
+    velocity, of the track model's stationary covariance.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.lqg import track_step_model
+    >>> from agents.mpc import offset_error_covariance
+    >>> # velocity an Ornstein-Uhlenbeck process of variance 1/2, correlation exp(-t)
+    >>> track = track_step_model(-np.eye(1), np.ones(1), np.ones(1), np.array([0.0, 1.0]))
+    >>> cov = offset_error_covariance(track, np.array([1.0]), 1.0, 1.0)
+    >>> round(float(cov[0, 0]), 6), round(1.0 - float(np.exp(-1.0)), 6)  # 2 (1/2) (1 - 1/e)
+    (0.632121, 0.632121)
+    """
+    h, p = track.velocity, track.stationary_cov
+    lags = np.abs(np.r_[0.0, times][:, None] - np.r_[0.0, times][None, :]) / dt
+    rho = np.vectorize(lambda n: h @ fractional_matrix_power(track.transition, n).real @ p @ h)
+    cov = rho(lags)  # velocity covariances of [now, times]
+    diff = cov[1:, 1:] - cov[1:, :1] - cov[:1, 1:] + cov[0, 0]
+    return rms_seconds**2 * diff
 
 
 def preview_smoother(
