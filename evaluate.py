@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> Path:
             f"Preview measured: level error RMS {base.get('preview_error', 0.0):g} m fixed along "
             f"the track (white on a 0.25 m grid), position error RMS "
             f"{base.get('preview_offset', 0.0):g} m an episode, the same draws for every "
-            f"controller; the preview MPC takes the preview as exact; PPO trained with "
+            f"controller; the preview MPC weighs the preview against them; PPO trained with "
             + ", ".join(trained)
         )
     if not base.get("preview_seconds"):
