@@ -25,6 +25,7 @@ and observation aside; nothing is trained) and writes ``...-runs.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -45,6 +46,7 @@ from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
+from rail_env.files import write_text_atomic
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import eval_seeds
@@ -280,8 +282,18 @@ def main() -> None:
     noise = f"-noise{args.sensor_noise:g}" if args.sensor_noise is not None else ""
     out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{suffix}{chosen}{noise}.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
-    print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')})")
+    kept = {}  # the file's other placements, from an earlier run: not lost
+    if out.is_file():
+        with contextlib.suppress(ValueError, OSError):
+            earlier = json.loads(out.read_text())
+            kept = (
+                {k: v for k, v in earlier.items() if k not in report}
+                if isinstance(earlier, dict)
+                else {}
+            )
+    write_text_atomic(out, json.dumps({**kept, **report}, indent=1))
+    also = f"; kept its {sorted(kept)}" if kept else ""
+    print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')}{also})")
 
 
 if __name__ == "__main__":

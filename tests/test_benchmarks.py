@@ -89,6 +89,11 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     report = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
     assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
+    # Another placement into the same file keeps the first's numbers.
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[2]), "--episodes", "1"])
+    ppo_vs_baselines.main()
+    both = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
+    assert both["secondary"] == report["secondary"] and set(both) == {"secondary", "primary"}
     for mixed in ([runs[0], runs[2]], [runs[2], runs[0]]):  # either order
         monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, mixed)])
         with pytest.raises(SystemExit) as stop:
