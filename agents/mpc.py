@@ -243,10 +243,10 @@ class PreviewMPCController(MPCController):
     (:func:`preview_smoother`; the errors' covariances :func:`spline_error_covariance`
     and, to first order, :func:`offset_error_covariance`, at the env's nominal speed).
     On 8 training-seed tracks with 0.1 s of preview: taking a preview with 0.25 mm of
-    level error as exact made it worse than the passive bogie (secondary: a_w 0.18
-    against 0.055); weighing a 1 m position error cut its cost on the primary placement
-    from 99.8 to 76.6, and raised it on the secondary from 64.0 to 68.7 (0.5 m: 58.8
-    to 60.5), where ignoring the position error had cost little.
+    level error as exact made it far worse than the PID (secondary: a_w 0.18 against
+    the PID's 0.099 and the smoother's 0.055); weighing a 1 m position error cut its
+    cost on the primary placement from 99.8 to 76.6, and raised it on the secondary
+    from 64.0 to 68.7 (0.5 m: 58.8 to 60.5), where ignoring the error had cost little.
 
     Parameters
     ----------
