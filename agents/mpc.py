@@ -347,7 +347,7 @@ class PreviewMPCController(MPCController):
             ) + offset_error_covariance(
                 self.model.track, ahead, config.dt, config.preview_offset / speed
             )
-            wy, wx = preview_smoother(self.model.track, config.preview_offsets, config.dt, error)
+            wy, wx = preview_smoother(self.model.track, ahead, config.dt, error)
             self._lin_track = self._lin_track + wx @ self._lin_ahead
             self._lin_ahead = wy @ self._lin_ahead
         return hess[np.ix_(u_idx, u_idx)]
