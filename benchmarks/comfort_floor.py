@@ -50,8 +50,9 @@ def a_w(policy: object, kw: dict, episodes: int) -> float:
     return summarise(policy, kw, episodes)["weighted_rms_accel"]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def parse_args(description: str) -> argparse.Namespace:
+    """``--placements`` and ``--episodes``, checked (this and preview_error.py)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument(
         "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
     )
@@ -59,6 +60,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    return args
+
+
+def main() -> None:
+    args = parse_args(__doc__.splitlines()[0])
     seeds, options = random_tracks(args.episodes)
     results = {}
     for placement in args.placements:
@@ -125,9 +131,14 @@ def main() -> None:
             "preview_reached": reached,
             "preview_mpc": previews,
         }
-    out = ROOT / "runs" / "comfort_floor.json"
+    write_results("comfort_floor.json", args.episodes, results)
+
+
+def write_results(name: str, episodes: int, results: dict) -> None:
+    """``runs/<name>``: the episodes per case and the results (this and preview_error.py)."""
+    out = ROOT / "runs" / name
     out.parent.mkdir(exist_ok=True)
-    write_text_atomic(out, json.dumps({"episodes": args.episodes, "results": results}, indent=2))
+    write_text_atomic(out, json.dumps({"episodes": episodes, "results": results}, indent=2))
     print(f"\nwrote {out}")
 
 

@@ -17,36 +17,20 @@ be for the preview to pay. Writes the numbers to ``runs/preview_error.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-
 import gymnasium as gym
-from ppo_vs_baselines import ROOT, summarise
+from comfort_floor import a_w, parse_args, write_results
 
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.mpc import PreviewMPCController
-from rail_env.files import write_text_atomic
-from rail_env.model import PLACEMENTS
 
 PREVIEW_SECONDS = (0.1, 0.5)
 LEVEL_ERRORS = (0.0, 0.00025, 0.0005, 0.001, 0.002)  # m RMS
 POSITION_ERRORS = (0.5, 1.0)  # m RMS
 
 
-def a_w(policy: object, kw: dict, episodes: int) -> float:
-    return summarise(policy, kw, episodes)["weighted_rms_accel"]
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
-    )
-    parser.add_argument("--episodes", type=int, default=16)
-    args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    args = parse_args(__doc__.splitlines()[0])
     cases = [{"preview_error": e} for e in LEVEL_ERRORS]
     cases += [{"preview_offset": o} for o in POSITION_ERRORS]
     results = {}
@@ -79,10 +63,7 @@ def main() -> None:
             )
             print(f"  {label:<26}{cells}", flush=True)
         results[placement] = {"pid": pid, "mpc": mpc, "preview_mpc": rows}
-    out = ROOT / "runs" / "preview_error.json"
-    out.parent.mkdir(exist_ok=True)
-    write_text_atomic(out, json.dumps({"episodes": args.episodes, "results": results}, indent=2))
-    print(f"\nwrote {out}")
+    write_results("preview_error.json", args.episodes, results)
 
 
 if __name__ == "__main__":
