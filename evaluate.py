@@ -34,7 +34,7 @@ from agents.cli import HelpFormatter
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
-from rail_env.envs.core import EnvConfig
+from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import TrackOptions
 
@@ -42,7 +42,8 @@ ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
 # The preview's measurement errors an evaluation may set (flag: what it is).
 PREVIEW_ERRORS = {
-    "preview-error": "a level error fixed along the track of this RMS, m, white on a 0.25 m grid",
+    "preview-error": "a level error fixed along the track of this RMS, m, white on a "
+    f"{PREVIEW_ERROR_SPACING:g} m grid",
     "preview-offset": "a position error of this RMS, m, drawn once an episode",
 }
 REFERENCES = {"lqg": "LQG", "preview_mpc": "preview MPC"}  # in evaluate.py's last line
@@ -293,7 +294,7 @@ def main(argv: list[str] | None = None) -> Path:
         ]
         notes.append(
             f"Preview measured: level error RMS {base.get('preview_error', 0.0):g} m fixed along "
-            f"the track (white on a 0.25 m grid), position error RMS "
+            f"the track (white on a {PREVIEW_ERROR_SPACING:g} m grid), position error RMS "
             f"{base.get('preview_offset', 0.0):g} m an episode, the same draws for every "
             f"controller; the preview MPC weighs the preview against them; PPO trained with "
             + ", ".join(trained)

@@ -47,7 +47,7 @@ from agents.ppo import (
     stats_path,
 )
 from rail_env.actuators import ACTUATORS
-from rail_env.envs.core import OBSERVATIONS, check_env_kwargs
+from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
@@ -109,7 +109,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="M",
         help="the preview as measured: RMS, m, of a level error fixed along the track, white "
-        "on a 0.25 m grid (env preview_error; e.g. 0.0005; default 0: exact)",
+        f"on a {PREVIEW_ERROR_SPACING:g} m grid (env preview_error; e.g. 0.0005; default 0: "
+        "exact)",
     )
     parser.add_argument(
         "--preview-offset",
