@@ -824,7 +824,8 @@ class BogieBatch:
             out[:, rows[r]] = self.tracks[rows[r]].level(t0[r] + offsets)
 
     def _update_preview(self) -> None:
-        """The track ahead of the end of the step just taken, relative to its level."""
+        """The track ahead of the end of the step just taken, relative to its level (or,
+        measured, to the same reading where the bogie is)."""
         track_ahead(
             self._preview,
             self._ahead[0],
