@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
-from agents.cli import HelpFormatter
+from agents.cli import HelpFormatter, check_rms_flags
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
@@ -159,10 +159,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    for name in ("sensor_noise", "preview_error", "preview_offset"):
-        value = getattr(args, name)
-        if value is not None and not (0 <= value < float("inf")):
-            parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
+    check_rms_flags(parser, args)
     listed = args.controllers or ",".join(ALL)
     names = [c.strip() for c in listed.split(",") if c.strip()]
     unknown = [c for c in names if c not in ALL]

@@ -29,3 +29,12 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         if "default" in text or unset or (isinstance(default, list) and not default):
             return text
         return super()._get_help_string(action)
+
+
+def check_rms_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``parser.error`` for any of ``--sensor-noise``, ``--preview-error`` and
+    ``--preview-offset`` in ``args`` that is given but not a finite RMS >= 0."""
+    for name in ("sensor_noise", "preview_error", "preview_offset"):
+        value = getattr(args, name, None)
+        if value is not None and not (0 <= value < float("inf")):
+            parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")

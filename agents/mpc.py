@@ -446,8 +446,9 @@ def offset_error_covariance(
     """
     h, p = track.velocity, track.stationary_cov
     lags = np.abs(np.r_[0.0, times][:, None] - np.r_[0.0, times][None, :]) / dt
-    rho = np.vectorize(lambda n: h @ fractional_matrix_power(track.transition, n).real @ p @ h)
-    cov = rho(lags)  # velocity covariances of [now, times]
+    distinct, where = np.unique(lags, return_inverse=True)  # one matrix power per lag
+    rho = [h @ fractional_matrix_power(track.transition, n).real @ p @ h for n in distinct]
+    cov = np.asarray(rho)[where.reshape(lags.shape)]  # velocity covariances of [now, times]
     diff = cov[1:, 1:] - cov[1:, :1] - cov[:1, 1:] + cov[0, 0]
     return rms_seconds**2 * diff
 

@@ -42,6 +42,7 @@ import yaml
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS
+from agents.cli import check_rms_flags
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
@@ -168,10 +169,7 @@ def main() -> None:
         "trained",
     )
     args = parser.parse_args()
-    for name in ("sensor_noise", "preview_error", "preview_offset"):
-        value = getattr(args, name)
-        if value is not None and not (0 <= value < float("inf")):
-            parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
+    check_rms_flags(parser, args)
     errors = {k: getattr(args, k) for k in ("preview_error", "preview_offset") if getattr(args, k)}
     for name in ("jobs", "episodes"):
         if getattr(args, name) < 1:

@@ -138,13 +138,11 @@ class EnvConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
         p = self.preview_seconds
-        number = isinstance(p, (int, float)) and not isinstance(p, bool)
-        if not (number and math.isfinite(p) and p >= 0):
+        if not _nonnegative(p):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
         for name in ("preview_error", "preview_offset"):
             rms = getattr(self, name)
-            number = isinstance(rms, (int, float)) and not isinstance(rms, bool)
-            if not (number and math.isfinite(rms) and rms >= 0):
+            if not _nonnegative(rms):
                 raise ValueError(f"{name} must be a finite RMS >= 0 in m, got {rms!r}")
             if rms > 0 and self.preview_seconds == 0:
                 raise ValueError(
@@ -153,9 +151,7 @@ class EnvConfig:
                 )
         noise = self.sensor_noise
         for key, rms in noise.items() if isinstance(noise, Mapping) else [(None, noise)]:
-            if isinstance(rms, bool) or not (
-                isinstance(rms, (int, float)) and math.isfinite(rms) and rms >= 0
-            ):
+            if not _nonnegative(rms):
                 what = "sensor_noise" if key is None else f"sensor_noise[{key!r}]"
                 raise ValueError(
                     f"{what} must be a finite number >= 0 (an RMS in the entry's observation "
@@ -218,6 +214,12 @@ class EnvConfig:
 
 
 _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
+
+
+def _nonnegative(value: object) -> bool:
+    """A finite int or float >= 0 (not a bool)."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return number and math.isfinite(value) and value >= 0  # type: ignore[arg-type,operator]
 
 
 def sensor_noise_rms(
