@@ -120,8 +120,15 @@ def make_track(
     options: TrackOptions,
     rng: np.random.Generator,
     duration: float,
+    ahead_seconds: float = 0.0,
+    ahead_metres: float = 0.0,
 ) -> tuple[Track, dict[str, object]]:
-    """Build the track of one episode; returns the track and a description of it."""
+    """Build the track of one episode; returns the track and a description of it.
+
+    ``duration`` s are run; a preview reads ``ahead_seconds`` (at the episode's speed)
+    plus ``ahead_metres`` further, so a random track covers that too. Step and bump
+    tracks are defined everywhere; a measured profile holds its last level.
+    """
     kind = check_track_kind(kind)
     if kind == "mixed":
         kind = ("step", "bump", "random")[rng.choice(3, p=MIXED_PROBABILITIES)]
@@ -159,7 +166,8 @@ def make_track(
             "speed": options.speed,
         }
     elif kind == "random":
-        track = RandomTrack(options.spectrum, options.speed, duration, rng)
+        ahead = ahead_seconds * options.speed + ahead_metres
+        track = RandomTrack(options.spectrum, options.speed, duration, rng, ahead=ahead)
         info = {"kind": "random", "spectrum": options.spectrum, "speed": options.speed}
     else:
         track = ProfileTrack.from_csv(kind, options.speed)

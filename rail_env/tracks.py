@@ -521,11 +521,15 @@ class RandomTrack(ProfileTrack):
     speed : float
         m/s.
     duration : float
-        s of track to synthesise (the level holds beyond).
+        s of track to synthesise (the level holds beyond, unless ``ahead`` covers it).
     rng : numpy.random.Generator
     dx : float, optional
         Spacing, m. Default: a twentieth of the shortest wavelength (linear
         interpolation then keeps the shortest wave's amplitude within 1 %).
+    ahead : float, optional
+        m beyond ``speed * duration`` that must be track too (what a preview reads
+        ahead at the run's end). The synthesised profile is periodic, so it repeats
+        there: the same random process, with nothing drawn. Default 0.
 
     Examples
     --------
@@ -555,10 +559,20 @@ class RandomTrack(ProfileTrack):
         duration: float,
         rng: np.random.Generator,
         dx: float | None = None,
+        ahead: float = 0.0,
     ) -> None:
         _positive("speed", speed)
         _positive("duration", duration)
+        if not (math.isfinite(ahead) and ahead >= 0):
+            raise ValueError(f"ahead must be a finite distance >= 0 m, got {ahead!r}")
         x, z = random_profile(spectrum, speed * duration, dx or self.default_dx(spectrum), rng)
+        reach = speed * duration + ahead
+        if ahead > 0 and reach > x[-1]:
+            # Period len(x) * dx: sample len(x) is sample 0 again. Only with ``ahead``,
+            # so a run without one keeps its track to the last bit.
+            n_points = math.ceil(reach / (x[1] - x[0])) + 2
+            z = z[np.arange(n_points) % z.size]
+            x = np.arange(n_points, dtype=np.float64) * (x[1] - x[0])
         # Start from the level track: the profile is shifted to start at zero.
         super().__init__(x, z - z[0], speed, name=spectrum)
         self.spectrum = spectrum

@@ -214,6 +214,8 @@ def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
     assert len(caught) == 1
     with pytest.warns(UserWarning, match="covers 2.50 s at 40 m/s"):  # another speed, at reset
         env.reset(seed=2, options={"speed": 40.0})
+    with pytest.warns(UserWarning, match=r"the last 0.30 s of each episode the preview"):
+        make(track=str(path), speed=20.0, episode_seconds=4.9, preview_seconds=0.4)
     malformed = tmp_path / "malformed.csv"
     malformed.write_text("distance,level\n0,0\n1,abc\n")
     with pytest.raises(ValueError, match=r"malformed.csv:3: expected numbers"):

@@ -1,6 +1,7 @@
 """The preview observation: the track ahead, relative to the level now."""
 
 import json
+import math
 import warnings
 
 import gymnasium as gym
@@ -58,6 +59,40 @@ def test_preview_is_the_track_ahead(tmp_path, track, points):
         np.testing.assert_allclose(obs[-points:], want, atol=1e-5, rtol=1e-6)
         seen.append(np.abs(want).max())
     assert max(seen) > 0.1  # the track ahead did change: the test compared something
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.5])
+def test_preview_reads_the_random_track_on_past_the_episodes_end(offset):
+    """A random track synthesised for the episode alone (German, 40 m/s: 4 s are 160 m,
+    more than its 150-m longest wave) goes on where the preview reads past it, as its
+    periodic profile: not a held level, which would show a level track ahead."""
+    seconds, speed = 0.5, 40.0
+    env = make(
+        track="random",
+        spectrum="german-low",
+        speed=speed,
+        episode_seconds=4.0,
+        preview_seconds=seconds,
+        preview_offset=offset,
+    )
+    env.reset(seed=3)
+    sim = env.unwrapped.sim
+    road = sim.tracks[0]
+    # the synthesised profile's period: an even count of points over the 4.01 s run
+    dx = road.distance[1]
+    n_points = math.ceil(speed * 4.01 / dx)
+    period = (n_points + n_points % 2) * dx / speed
+    shift = sim.scenarios[0]["preview_offset"] / speed if offset else 0.0
+    points = round(seconds / 0.01)
+    truncated = False
+    while not truncated:
+        obs, _, _, truncated, info = env.step(np.zeros(1))
+        t = info["time"] + shift
+        ahead = t + seconds * np.arange(1, points + 1) / points
+        wrapped = np.where(ahead > period, ahead - period, ahead)  # the run's own track
+        want = (road.level(wrapped) - road.level(np.array([t]))[0]) / SCALE
+        np.testing.assert_allclose(obs[-points:], want, atol=1e-5, rtol=1e-6)
+    assert np.ptp(obs[-points // 2 :]) > 0.05  # past the end: the track does change
 
 
 def test_preview_changes_neither_the_dynamics_nor_the_tracks():

@@ -78,6 +78,37 @@ def test_random_track_resampled_at_speed():
     assert track.distance[-1] >= 100.0
 
 
+def test_random_track_ahead_continues_the_synthesised_process():
+    """Past its synthesised length, a track with ``ahead`` goes on as the sum of cosines
+    it was drawn as (REFERENCE §3: amplitude sqrt(2 G(n) dn), uniform phases), evaluated
+    here directly; on that length it is the track without ``ahead``, to the bit."""
+    speed, duration, ahead = 40.0, 4.0, 60.0  # 160 m synthesised, read to 220 m
+    plain = RandomTrack("german-low", speed, duration, np.random.default_rng(8))
+    track = RandomTrack("german-low", speed, duration, np.random.default_rng(8), ahead=ahead)
+    dx = plain.distance[1]
+    n_points = plain.distance.size
+    assert n_points * dx == pytest.approx(speed * duration, abs=2 * dx)
+    assert track.distance[-1] >= speed * duration + ahead
+    np.testing.assert_array_equal(track.levels[:n_points], plain.levels)
+    # the reference: its own draw of the phases, one per frequency line k / L
+    total = n_points * dx
+    lines = np.arange(n_points // 2 + 1) / total
+    phases = np.random.default_rng(8).uniform(0.0, 2.0 * np.pi, lines.size)
+    band = (lines >= 1 / 150.0) & (lines <= 1 / 3.0)
+    amplitude = np.sqrt(2.0 * psd("german-low", lines[band]) / total)
+    x = np.arange(0.0, speed * duration + ahead, dx)  # on the grid: no interpolation
+
+    def cosines(at):
+        return np.cos(2 * np.pi * np.outer(at, lines[band]) + phases[band]) @ amplitude
+
+    want = cosines(x) - cosines(np.zeros(1))[0]
+    np.testing.assert_allclose(track.level(x / speed), want, atol=1e-12)
+    past = x > plain.distance[-1] + dx
+    assert past.sum() > 200 and np.ptp(want[past]) > 1e-3  # compared a real stretch
+    with pytest.raises(ValueError, match="ahead must be a finite distance"):
+        RandomTrack("fra4", 30.0, 1.0, np.random.default_rng(0), ahead=-1.0)
+
+
 def test_step_semantics():
     track = StepTrack(0.01, 0.5)
     np.testing.assert_array_equal(

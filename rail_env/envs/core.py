@@ -67,6 +67,7 @@ STROKE_SCALE_FRACTION = 0.1  # of the clearance
 RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
 TRACK_AHEAD_SCALE = 0.005  # m, the preview's level differences
 PREVIEW_ERROR_SPACING = 0.25  # m: preview_error is white on this grid, linear in between
+PREVIEW_OFFSET_SIGMAS = 10.0  # a random track covers a preview's offset out to this many RMS
 
 # randomize_params ranges.
 COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
@@ -684,8 +685,14 @@ class BogieBatch:
         if kind.endswith(".csv"):
             track, scenario = self._profile(kind, track_options)
         else:
-            duration = self.config.episode_seconds + self.config.dt
-            track, scenario = make_track(kind, track_options, rng, duration)
+            c = self.config
+            duration = c.episode_seconds + c.dt
+            # What the preview reads past the run's end is track too (for a position
+            # error, out to PREVIEW_OFFSET_SIGMAS of it).
+            ahead_metres = PREVIEW_OFFSET_SIGMAS * c.preview_offset
+            track, scenario = make_track(
+                kind, track_options, rng, duration, c.preview_seconds, ahead_metres
+            )
         self.tracks[i], self.scenarios[i] = track, scenario
         code, self._track_params[i], profile = sampling_code(track)
         self._track_kinds[i] = code
@@ -772,7 +779,8 @@ class BogieBatch:
         return self._profile_cache[key]
 
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
-        """A measured section shorter than an episode: the rest of it is level track."""
+        """A measured section shorter than an episode (the rest of it is level track) or
+        than an episode and its preview (the preview reads level track past its end)."""
         seconds = self.config.episode_seconds
         if track.duration < seconds - self.config.dt:
             warnings.warn(
@@ -780,6 +788,15 @@ class BogieBatch:
                 f"{speed:g} m/s, less than episode_seconds={seconds:g}: the level holds its "
                 f"last value for the rest of each episode (episode_seconds="
                 f"{track.duration:.2f} runs the section alone)",
+                stacklevel=2,
+            )
+        elif track.duration < seconds + self.config.preview_seconds - self.config.dt:
+            blind = seconds + self.config.preview_seconds - track.duration
+            warnings.warn(
+                f"track profile {path} covers {track.duration:.2f} s at {speed:g} m/s, "
+                f"less than the episode and its preview ({seconds:g} + "
+                f"{self.config.preview_seconds:g} s): for the last {blind:.2f} s of each "
+                "episode the preview reads the profile's last level past its end",
                 stacklevel=2,
             )
 

@@ -81,7 +81,10 @@ class QuarterBogieEnv(gym.Env):
     preview_seconds / K`` minus the level at ``t`` (the end of the step), over 5 mm. This
     is what a track-geometry map with the vehicle's position, or sensors on a leading
     axle (a wheelbase ahead: 2.5 m is 0.08 s at 30 m/s), would tell the controller. The
-    classical controllers of ``agents`` ignore these entries.
+    classical controllers of ``agents`` ignore these entries. Near the episode's end
+    the preview reads past the run: a random track goes on there as its periodic
+    profile (the same random process); a measured profile holds its last level (a
+    warning says so when the env reads a profile too short for it).
 
     The preview is exact unless measured (``preview_error``, ``preview_offset``): then
     each entry is ``m(x + d + e) - m(x + e)``, ``m`` the track level plus a level error
