@@ -44,6 +44,9 @@ from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
 MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
+# The linear control step's map has a column per track level at the 2 x substeps + 1
+# stage times, built from that many unit vectors: 1000 sub-steps are 64 MB of them.
+MAX_SUBSTEPS = 1000
 # Bump-stop contact is checked on the strokes at sub-step ends this far apart at most:
 # a contact lasts at least half a period of the stop mode (~10 ms), so none is missed.
 STROKE_CHECK_SPACING = 1e-3  # s
@@ -131,6 +134,13 @@ class RK4Integrator:
             substeps = default_substeps(dt, rate)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        if substeps > MAX_SUBSTEPS:
+            raise ValueError(
+                f"{substeps:,} sub-steps per control step (dt = {dt:g} s, h = "
+                f"{dt / substeps * 1e3:.3g} ms) are more than the {MAX_SUBSTEPS} allowed: "
+                "the control step's map would not fit in memory; use a shorter dt or "
+                "fewer sub-steps"
+            )
         h = dt / substeps
         if rate * h > MAX_RATE_STEP:
             raise ValueError(

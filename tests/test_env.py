@@ -297,6 +297,8 @@ def test_bad_actions(action, match):
         ({"observation": "camera"}, r"unknown observation 'camera'.*'sensors', 'full'"),
         ({"dt": 0.0}, "dt must be"),
         ({"dt": -0.01}, "dt must be"),
+        ({"dt": 5.0}, r"dt must be at most 0.1 s \(control at 10 Hz or faster"),
+        ({"substeps": 10**6}, r"1,000,000 sub-steps per control step .* more than the 1000"),
         ({"speed": -5.0}, "speed must be > 0"),
         ({"episode_seconds": 0.0}, "episode_seconds must be"),
         ({"track": "missing.csv"}, "does not exist"),

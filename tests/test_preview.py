@@ -186,6 +186,9 @@ def test_classical_controllers_ignore_the_preview():
         ({"preview_seconds": 0.5, "preview_points": 0}, "preview_points must be an integer >= 1"),
         ({"preview_seconds": 0.5, "preview_points": True}, "preview_points must be an integer"),
         ({"preview_seconds": 0.5, "preview_points": 2.5}, "preview_points must be an integer"),
+        ({"preview_seconds": 1e6}, r"preview_seconds must be at most 10 s"),
+        ({"preview_seconds": 5.0, "dt": 1e-3}, r"preview of 5,000 points .* more than the 1000"),
+        ({"preview_seconds": 0.5, "preview_points": 10**9}, r"preview of 1,000,000,000 points"),
     ],
 )
 def test_bad_preview_arguments(kwargs, match):

@@ -68,6 +68,10 @@ RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
 TRACK_AHEAD_SCALE = 0.005  # m, the preview's level differences
 PREVIEW_ERROR_SPACING = 0.25  # m: preview_error is white on this grid, linear in between
 PREVIEW_OFFSET_SIGMAS = 10.0  # a random track covers a preview's offset out to this many RMS
+# Bounds on the settings, with their reasons (the checks' messages give them).
+MAX_DT = 0.1  # s: 10 Hz control, three samples a period of the coach's 3.1-Hz bounce
+MAX_PREVIEW_SECONDS = 10.0  # s: the preview MPC's gain saturates by 0.2-0.5 s
+MAX_PREVIEW_POINTS = 1000  # observation entries of the preview
 
 # randomize_params ranges.
 COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
@@ -138,9 +142,19 @@ class EnvConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
+        if self.dt > MAX_DT:
+            raise ValueError(
+                f"dt must be at most {MAX_DT} s (control at 10 Hz or faster: the coach "
+                f"bounces at 3.1 Hz), got {self.dt!r}"
+            )
         p = self.preview_seconds
         if not _nonnegative(p):
             raise ValueError(f"preview_seconds must be a finite number of seconds >= 0, got {p!r}")
+        if p > MAX_PREVIEW_SECONDS:
+            raise ValueError(
+                f"preview_seconds must be at most {MAX_PREVIEW_SECONDS:g} s (the preview "
+                f"MPC's gain saturates by 0.2-0.5 s), got {p!r}"
+            )
         for name in ("preview_error", "preview_offset"):
             rms = getattr(self, name)
             if not _nonnegative(rms):
@@ -161,6 +175,13 @@ class EnvConfig:
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
             raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
+        if self.preview_count > MAX_PREVIEW_POINTS:
+            raise ValueError(
+                f"a preview of {self.preview_count:,} points (preview_seconds="
+                f"{p:g}, preview_points={k!r}, dt={self.dt:g}) is more than the "
+                f"{MAX_PREVIEW_POINTS} observation entries allowed; give fewer "
+                "preview_points or a shorter preview_seconds"
+            )
         for name in ("randomize_params", "bump_stops"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
@@ -208,10 +229,16 @@ class EnvConfig:
     def preview_offsets(self) -> NDArray[np.float64]:
         """How far ahead the preview looks, s: ``preview_points`` times evenly spaced up to
         ``preview_seconds``, by default one per control step (none without preview)."""
+        points = self.preview_count
+        return np.arange(1, points + 1, dtype=np.float64) * (self.preview_seconds / max(points, 1))
+
+    @property
+    def preview_count(self) -> int:
+        """How many points the preview has: ``preview_points``, by default one per control
+        step (0 without preview)."""
         if self.preview_seconds == 0:
-            return np.zeros(0)
-        points = self.preview_points or max(1, round(self.preview_seconds / self.dt))
-        return np.arange(1, points + 1, dtype=np.float64) * (self.preview_seconds / points)
+            return 0
+        return self.preview_points or max(1, round(self.preview_seconds / self.dt))
 
 
 _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))

@@ -144,7 +144,8 @@ class QuarterBogieEnv(gym.Env):
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
       ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s).
-    * ``dt``: control period, 0.01 s (100 Hz: well above the coach bounce at 3 Hz).
+    * ``dt``: control period, 0.01 s (100 Hz: well above the coach bounce at 3 Hz);
+      at most 0.1 s.
     * ``episode_seconds``: 10 s (several hundred metres of track).
     * ``observation``: ``"sensors"`` (default) | ``"full"``.
     * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299).
@@ -160,9 +161,9 @@ class QuarterBogieEnv(gym.Env):
       clearances; False gives the purely linear model of the paper (e.g. to reproduce
       its unit step, whose strokes exceed any real clearance).
     * ``preview_seconds``: 0 (default: no preview); how far ahead the observation sees
-      the track, s. ``preview_points``: how many evenly spaced levels it holds (default
-      one per control step: 50 for 0.5 s at 10 ms; coarser points cost the preview MPC
-      much of its gain on the primary placement).
+      the track, s, at most 10. ``preview_points``: how many evenly spaced levels it holds
+      (default one per control step: 50 for 0.5 s at 10 ms; coarser points cost the
+      preview MPC much of its gain on the primary placement), at most 1000.
     * ``preview_error``, ``preview_offset``: 0 (default: an exact preview); the RMS, m,
       of the measured preview's level error fixed along the track and of its position
       error an episode (above). Drawn from a generator each episode spawns from
