@@ -24,6 +24,7 @@ env setting are the run's, whether or not ``ppo`` is among the controllers.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -169,6 +170,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error("--episodes must be >= 1")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
+    if not (math.isfinite(args.step_amplitude) and args.step_amplitude != 0):
+        parser.error(
+            f"--step-amplitude must be a finite height other than 0, m (0.01 by default, 1.0 "
+            f"the paper's unit step, < 0 a step down), got {args.step_amplitude}"
+        )
     args.names = names
     if args.model is not None:
         try:  # the run's placement; a bad folder is a usage error, before any run

@@ -357,6 +357,10 @@ def test_bad_inputs(tiny_run, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2
+    for height in ("nan", "inf", "0"):  # a traceback from the step's track, before
+        res = here("--placement", "secondary", "--step-amplitude", height)
+        assert res.returncode == 2 and "--step-amplitude must be a finite height" in res.stderr
+        assert "Traceback" not in res.stderr
     with pytest.raises(ValueError, match="must be >= 0"):
         eval_seeds(3, -1)
 

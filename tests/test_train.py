@@ -469,6 +469,25 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
         assert "Traceback" not in res.stderr and not out.exists()
 
 
+def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, capsys):
+    """The file's sections are picked by --placement and --actuator, so its env may not
+    set them otherwise (it was silently overridden)."""
+    run_here = functools.partial(call_main, capsys, train.main)
+    out = tmp_path / "run"
+    config = tmp_path / "env.yml"
+    for env, message in (
+        ("{placement: roof}", "its env sets placement='roof', but the run is --placement"),
+        ("{actuator: lag}", "its env sets actuator='lag', but the run is --actuator ideal"),
+    ):
+        config.write_text(f"secondary: {{env: {env}}}\n")
+        res = run_here("--placement", "secondary", "--out", str(out), "--config", str(config))
+        assert res.returncode == 2 and message in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr and not out.exists()
+    config.write_text("secondary: {env: {placement: secondary, actuator: ideal}}\n")
+    args = train.parse_args(["--placement", "secondary", "--config", str(config)])
+    assert train.resolve(args, "train.py")["env"]["placement"] == "secondary"  # the same: fine
+
+
 def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(tmp_path, capsys):
     run_here = functools.partial(call_main, capsys, train.main)
     out = tmp_path / "run"
