@@ -45,7 +45,8 @@ from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
 MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
 # The linear control step's map has a column per track level at the 2 x substeps + 1
-# stage times, built from that many unit vectors: 1000 sub-steps are 64 MB of them.
+# stage times, built from that many unit vectors: 1000 sub-steps are a 2,000-square
+# identity (32 MB) run through them all. dt = 0.1 s takes about 400 by default.
 MAX_SUBSTEPS = 1000
 # Bump-stop contact is checked on the strokes at sub-step ends this far apart at most:
 # a contact lasts at least half a period of the stop mode (~10 ms), so none is missed.
