@@ -325,15 +325,20 @@ def main(argv: list[str] | None = None) -> Path:
 
             policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
     notes += [str(w.message) for w in caught]
-    result = evaluate(
-        policies,
-        args.placement,
-        args.episodes,
-        args.seed,
-        args.step_amplitude,
-        progress=not args.no_progress,
-        profiles=args.profiles,
-    )
+    with warnings.catch_warnings(record=True) as caught:  # e.g. a profile short of a preview
+        warnings.simplefilter("always")
+        result = evaluate(
+            policies,
+            args.placement,
+            args.episodes,
+            args.seed,
+            args.step_amplitude,
+            progress=not args.no_progress,
+            profiles=args.profiles,
+        )
+    for message in dict.fromkeys(str(w.message) for w in caught):  # once each, in the report
+        notes.append(message)
+        print(f"warning: {message}", file=sys.stderr)
     if args.randomize_params and result.episodes:
         drawn = [p for ep in next(iter(result.episodes.values())).values() for p in ep.params]
         masses = [p["coach_mass"] for p in drawn]

@@ -522,6 +522,35 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
     assert "PPO trained on " + str(other) not in report
 
 
+def test_a_profile_too_short_for_the_preview_is_noted_in_the_report(tmp_path):
+    """A run over a whole measured profile: its preview reads past the profile's end for
+    the last preview_seconds. The report says so (it was on stderr only)."""
+    x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
+    section = tmp_path / "section.csv"
+    section.write_text("distance,level\n" + "".join(f"{a},{0.002 * np.sin(a / 3)}\n" for a in x))
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
+        " env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
+    run = train.main(
+        [
+            *("--placement", "secondary", "--preview", "0.2", "--out", str(tmp_path / "run")),
+            *("--config", str(config), *tiny, "--no-progress"),
+        ]
+    )
+    out = evaluate.main(
+        [
+            *("--model", str(run), "--controllers", "ppo,pid", "--episodes", "1"),
+            *("--profile", str(section), "--out", str(tmp_path / "eval"), "--no-progress"),
+        ]
+    )
+    report = (out / "report.md").read_text()
+    assert "for the last 0.20 s of each episode the preview reads the profile's last" in report
+    assert report.count("preview reads the profile's last level") == 1  # once, not per env
+
+
 def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
     from rail_env.envs.core import COACH_MASS_RANGE
 

@@ -821,7 +821,7 @@ class BogieBatch:
             blind = seconds + self.config.preview_seconds - track.duration
             warnings.warn(
                 f"track profile {path} covers {track.duration:.2f} s at {speed:g} m/s, "
-                f"less than the episode and its preview ({seconds:g} + "
+                f"less than the episode and its preview ({seconds:.2f} + "
                 f"{self.config.preview_seconds:g} s): for the last {blind:.2f} s of each "
                 "episode the preview reads the profile's last level past its end",
                 stacklevel=2,
