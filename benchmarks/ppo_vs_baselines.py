@@ -47,6 +47,7 @@ from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
+from rail_env.envs.core import check_env_kwargs
 from rail_env.files import write_text_atomic
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
@@ -171,8 +172,8 @@ def main() -> None:
     args = parser.parse_args()
     check_rms_flags(parser, args)
     errors = {k: getattr(args, k) for k in ("preview_error", "preview_offset") if getattr(args, k)}
-    for name in ("jobs", "episodes"):
-        if getattr(args, name) < 1:
+    for name in ("jobs", "episodes", "timesteps"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if min(args.seeds) < 0:
         parser.error(f"--seeds must be >= 0, got {args.seeds}")
@@ -193,6 +194,10 @@ def main() -> None:
         args.preview = shared[0].get("preview_seconds", 0.0)
     if errors and not args.preview:
         parser.error("--preview-error and --preview-offset measure a preview: give --preview")
+    try:  # the env's own checks, before any training
+        check_env_kwargs(actuator=args.actuator, preview_seconds=args.preview, **errors)
+    except (ValueError, TypeError) as exc:
+        parser.error(str(exc))
     warnings.simplefilter("ignore", UserWarning)
     # but say so when an old run's best model cannot be paired with its statistics
     warnings.filterwarnings("default", message=".*without its normalisation statistics")
@@ -214,6 +219,12 @@ def main() -> None:
         ]
         for _, _, run in cases:
             if (run / "model.zip").exists():
+                budget = read_config(run).get("timesteps")
+                if args.timesteps is not None and budget != args.timesteps:
+                    parser.error(
+                        f"{run} holds a run of {budget} steps, not the --timesteps "
+                        f"{args.timesteps} asked: delete it, or leave out --timesteps"
+                    )
                 print(f"reusing the finished run {run} (delete it to train it again)")
         cases = [c for c in cases if not (c[2] / "model.zip").exists()]
         train_runs(cases, args.actuator, args.jobs, args.timesteps, args.preview, errors)

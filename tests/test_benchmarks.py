@@ -48,6 +48,8 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--seeds", "0", "-1"], "--seeds must be >= 0"),
         ("ppo_vs_baselines", ["--preview-error", "0.001"], "measure a preview: give --preview"),
         ("ppo_vs_baselines", ["--preview-offset", "nan"], "--preview-offset must be a finite"),
+        ("ppo_vs_baselines", ["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
+        ("ppo_vs_baselines", ["--preview", "-1"], "preview_seconds must be a finite number"),
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("comfort_floor", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
         ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
@@ -100,3 +102,13 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
             ppo_vs_baselines.main()
         assert stop.value.code == 2
     assert "they differ in ['placement', 'reward_weights']" in capsys.readouterr().err
+    # A finished run of another budget is not reused for the --timesteps asked.
+    import shutil
+
+    shutil.copytree(runs[0], tmp_path / "runs" / "ppo-secondary-ideal-s0")
+    argv = ["x", "--placements", "secondary", "--seeds", "0", "--timesteps", "512"]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as stop:
+        ppo_vs_baselines.main()
+    assert stop.value.code == 2
+    assert "holds a run of 256 steps, not the --timesteps 512 asked" in capsys.readouterr().err
