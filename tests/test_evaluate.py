@@ -491,6 +491,22 @@ def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
         )
 
 
+def tiny_secondary_run(tmp_path, *args):
+    """A secondary run of 256 steps in 1-s episodes, with train.py's extra ``args``."""
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
+        " env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
+    return train.main(
+        [
+            *("--placement", "secondary", *args, "--out", str(tmp_path / "run")),
+            *("--config", str(config), *tiny, "--no-progress"),
+        ]
+    )
+
+
 def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
     x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
     section = tmp_path / "section.csv"
@@ -498,18 +514,7 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
     section.write_text(section.read_text().removeprefix("# "))
     other = tmp_path / "other.csv"
     other.write_text(section.read_text())
-    config = tmp_path / "tiny.yml"
-    config.write_text(
-        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
-        " env: {episode_seconds: 1.0}}\n"
-    )
-    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
-    run = train.main(
-        [
-            *("--placement", "secondary", "--track", str(section), "--out", str(tmp_path / "run")),
-            *("--config", str(config), *tiny, "--no-progress"),
-        ]
-    )
+    run = tiny_secondary_run(tmp_path, "--track", str(section))
     profiles = ["--profile", str(section), "--profile", str(other)]
     out = evaluate.main(
         [
@@ -528,18 +533,7 @@ def test_a_profile_too_short_for_the_preview_is_noted_in_the_report(tmp_path):
     x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
     section = tmp_path / "section.csv"
     section.write_text("distance,level\n" + "".join(f"{a},{0.002 * np.sin(a / 3)}\n" for a in x))
-    config = tmp_path / "tiny.yml"
-    config.write_text(
-        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
-        " env: {episode_seconds: 1.0}}\n"
-    )
-    tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
-    run = train.main(
-        [
-            *("--placement", "secondary", "--preview", "0.2", "--out", str(tmp_path / "run")),
-            *("--config", str(config), *tiny, "--no-progress"),
-        ]
-    )
+    run = tiny_secondary_run(tmp_path, "--preview", "0.2")
     out = evaluate.main(
         [
             *("--model", str(run), "--controllers", "ppo,pid", "--episodes", "1"),
