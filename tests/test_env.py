@@ -408,6 +408,10 @@ def test_render_rgb_array(tmp_path):
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.shape[2] == 3 and frame.std() > 0
     assert "rgb_array" in env.metadata["render_modes"]
+    plain = make()
+    plain.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode=.rgb_array"):  # as classic_control
+        assert plain.render() is None
 
     def red(frame):  # the actuators and their force
         r, g, b = (frame[..., k].astype(int) for k in range(3))

@@ -197,6 +197,8 @@ def test_vector_render():
     envs.reset(seed=0)
     frames = envs.render()
     assert len(frames) == 2 and frames[0].ndim == 3
+    with pytest.warns(UserWarning, match="render_mode=.rgb_array"):  # as classic_control
+        assert QuarterBogieVectorEnv(num_envs=2).render() is None
 
 
 def test_hydraulic_batch_equals_single_envs_through_contact_and_track_steps():

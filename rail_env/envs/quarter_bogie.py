@@ -240,8 +240,10 @@ class QuarterBogieEnv(gym.Env):
         return obs, reward, False, truncated, info
 
     def render(self) -> NDArray[np.uint8] | None:
+        from rail_env.envs.render import draw_bogie, warn_without_render_mode
+
         if self.render_mode != "rgb_array":
+            warn_without_render_mode('gym.make("QuarterBogie-v0", render_mode="rgb_array")')
             return None
-        from rail_env.envs.render import draw_bogie
 
         return draw_bogie(self.sim, 0)

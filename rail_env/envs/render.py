@@ -18,6 +18,14 @@ ACTUATOR_COLOR = "tab:red"
 COACH_COLOR = "tab:orange"
 
 
+def warn_without_render_mode(how: str) -> None:
+    """As classic_control does when ``render()`` has no mode: nothing is drawn, and
+    ``how`` says how to ask for frames."""
+    import gymnasium as gym
+
+    gym.logger.warn(f"render() without a render mode draws nothing; make the env with {how}")
+
+
 def _spring(
     x: float, y0: float, y1: float, coils: int = 6, width: float = 0.05
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -202,4 +202,11 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         }
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
-        return tuple(self._render_frames()) if self.render_mode == "rgb_array" else None
+        if self.render_mode != "rgb_array":
+            from rail_env.envs.render import warn_without_render_mode
+
+            warn_without_render_mode(
+                'gym.make_vec("QuarterBogie-v0", num_envs=N, render_mode="rgb_array")'
+            )
+            return None
+        return tuple(self._render_frames())
