@@ -214,14 +214,6 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     """The full run configuration from the CLI and the hyperparameter file."""
     hp = load_hyperparams(args.placement, args.actuator, args.config)
     env = dict(hp.pop("env", {}))
-    for name in ("placement", "actuator"):  # they choose the file's sections: no override
-        given = env.get(name, getattr(args, name))
-        if given != getattr(args, name):
-            raise ValueError(
-                f"hyperparameter file {args.config}: its env sets {name}={given!r}, but the "
-                f"run is --{name} {getattr(args, name)} (which also picks the file's "
-                f"sections); remove {name} from env, or pass --{name} {given}"
-            )
     env.update(placement=args.placement, actuator=args.actuator)
     if args.track is not None:
         env["track"] = args.track

@@ -190,6 +190,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name} must be >= 1, got {value}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
     try:  # the file, and the env it gives, before any study exists
         hp = load_hyperparams(args.placement, args.actuator, args.config)
         env = {**hp.get("env", {}), "placement": args.placement, "actuator": args.actuator}

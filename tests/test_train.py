@@ -476,8 +476,8 @@ def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, cap
     out = tmp_path / "run"
     config = tmp_path / "env.yml"
     for env, message in (
-        ("{placement: roof}", "its env sets placement='roof', but the run is --placement"),
-        ("{actuator: lag}", "its env sets actuator='lag', but the run is --actuator ideal"),
+        ("{placement: roof}", "its env sets placement='roof', but the case is placement"),
+        ("{actuator: lag}", "its env sets actuator='lag', but the case is actuator 'ideal'"),
     ):
         config.write_text(f"secondary: {{env: {env}}}\n")
         res = run_here("--placement", "secondary", "--out", str(out), "--config", str(config))

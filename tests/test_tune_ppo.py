@@ -177,9 +177,16 @@ def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
     )
     assert proc.returncode == 2 and "learning_rat" in proc.stderr, proc.stderr
     assert "usage:" in proc.stderr and "Traceback" not in proc.stderr
-    for argv in (["--placement", "secondary", "--trials", "0"], ["--placement", "roof"]):
+    for argv in (
+        ["--placement", "secondary", "--trials", "0"],
+        ["--placement", "roof"],
+        ["--placement", "secondary", "--seed", "-1"],  # was Optuna's traceback
+    ):
         res = call_main(capsys, tune_ppo.main, *argv)
         assert res.returncode == 2 and "usage:" in res.stderr, res.stderr
     bad.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")  # the env it gives
     res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--config", str(bad))
     assert res.returncode == 2 and "unknown or unmeasured entries ['coach_acc']" in res.stderr
+    bad.write_text("default: {env: {placement: both}}\n")  # would be overridden unseen
+    res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--config", str(bad))
+    assert res.returncode == 2 and "its env sets placement='both'" in res.stderr
