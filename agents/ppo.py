@@ -327,7 +327,16 @@ def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | Non
     try:
         with stats.open("rb") as handle:
             normalizer = pickle.load(handle)
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError) as exc:
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        AttributeError,
+        ImportError,
+        IndexError,
+        KeyError,
+        TypeError,
+        ValueError,  # a damaged file: what pickle's opcodes raise on bytes they cannot read
+    ) as exc:
         raise ValueError(
             f"{stats}: not readable normalisation statistics ({type(exc).__name__}: {exc}); "
             "train.py writes them beside each model"

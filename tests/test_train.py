@@ -109,6 +109,8 @@ def test_statistics_that_are_not_the_models_are_refused(tmp_path, short_config):
     for content, message in (
         ((tmp_path / "both.pkl").read_bytes(), rf"of shape \({size + 1},\), but .* \({size},\)"),
         (good[: len(good) // 2], "not readable normalisation statistics"),
+        (b"garbage\n", "not readable normalisation statistics"),  # a ValueError in pickle
+        (b"", "not readable normalisation statistics"),
         (pickle.dumps({"mean": 0.0}), "not a VecNormalize's statistics"),
     ):
         stats.write_bytes(content)
