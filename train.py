@@ -656,6 +656,13 @@ def plot_learning_curve(run_dir: Path) -> None:
 def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     """The folder of a new run; never one that already holds a trained model."""
     if args.out is not None:
+        if args.out.exists() and not args.out.is_dir():
+            print(
+                f"train.py: error: --out {args.out} is a file, not a folder; choose another "
+                "--out (the run folder is made if it does not exist)",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
         if (args.out / "model.zip").exists():
             print(
                 f"train.py: error: {args.out} already holds a trained model; continue it with "

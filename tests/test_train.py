@@ -457,6 +457,14 @@ def test_cli_help_and_bad_arguments(capsys):
     assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
 
 
+def test_an_out_that_is_a_file_is_a_usage_error_and_the_file_is_kept(tmp_path, capsys):
+    out = tmp_path / "notes.txt"
+    out.write_text("mine")
+    res = call_main(capsys, train.main, "--placement", "secondary", "--out", str(out))
+    assert res.returncode == 2 and "is a file, not a folder" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and out.read_text() == "mine"
+
+
 def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
     run_here = functools.partial(call_main, capsys, train.main)
     malformed = tmp_path / "section.csv"
