@@ -168,6 +168,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} is a file, not a folder (it is made if missing)")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
     if not (math.isfinite(args.step_amplitude) and args.step_amplitude != 0):

@@ -357,6 +357,11 @@ def test_bad_inputs(tiny_run, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("mine")
+    res = here("--placement", "secondary", "--out", str(a_file))  # before any episode
+    assert res.returncode == 2 and "is a file, not a folder" in res.stderr
+    assert a_file.read_text() == "mine"
     for height in ("nan", "inf", "0"):  # a traceback from the step's track, before
         res = here("--placement", "secondary", "--step-amplitude", height)
         assert res.returncode == 2 and "--step-amplitude must be a finite height" in res.stderr
