@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
-from agents.cli import HelpFormatter, check_rms_flags
+from agents.cli import HelpFormatter, check_out_folder, check_rms_flags
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
@@ -161,6 +161,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     check_rms_flags(parser, args)
+    check_out_folder(parser, args)
     listed = args.controllers or ",".join(ALL)
     names = [c.strip() for c in listed.split(",") if c.strip()]
     unknown = [c for c in names if c not in ALL]
@@ -168,8 +169,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        parser.error(f"--out {args.out} is a file, not a folder (it is made if missing)")
     if args.seed < 0:
         parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
     if not (math.isfinite(args.step_amplitude) and args.step_amplitude != 0):

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.cli import HelpFormatter
+from agents.cli import HelpFormatter, check_out_folder
 from agents.ppo import (
     VALIDATION_SEED,
     load_hyperparams,
@@ -185,6 +185,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    check_out_folder(parser, args)
     if args.resume is not None:
         # A resumed run is the same experiment: what defines it comes from its config.yaml.
         fixed = [name for name in RUN_DEFINING if getattr(args, name) is not None]
@@ -656,13 +657,6 @@ def plot_learning_curve(run_dir: Path) -> None:
 def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     """The folder of a new run; never one that already holds a trained model."""
     if args.out is not None:
-        if args.out.exists() and not args.out.is_dir():
-            print(
-                f"train.py: error: --out {args.out} is a file, not a folder; choose another "
-                "--out (the run folder is made if it does not exist)",
-                file=sys.stderr,
-            )
-            raise SystemExit(2)
         if (args.out / "model.zip").exists():
             print(
                 f"train.py: error: {args.out} already holds a trained model; continue it with "

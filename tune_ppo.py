@@ -50,7 +50,7 @@ import optuna
 import yaml
 
 import train
-from agents.cli import HelpFormatter
+from agents.cli import HelpFormatter, check_out_folder
 from agents.ppo import load_hyperparams
 from agents.tune import open_study
 from rail_env.actuators import ACTUATORS
@@ -186,6 +186,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--study", default=None, help="study name (default from the case)")
     args = parser.parse_args(argv)
+    check_out_folder(parser, args)
     for name in ("trials", "timesteps", "evaluations", "threads"):
         value = getattr(args, name)
         if value is not None and value < 1:

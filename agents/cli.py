@@ -1,4 +1,5 @@
-"""What the command lines (train.py, evaluate.py, ``python -m agents.tune``) share."""
+"""What the command lines (train.py, evaluate.py, tune_ppo.py, ``python -m agents.tune``)
+share."""
 
 from __future__ import annotations
 
@@ -38,3 +39,11 @@ def check_rms_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         value = getattr(args, name, None)
         if value is not None and not (0 <= value < float("inf")):
             parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
+
+
+def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``parser.error`` if ``args.out`` names an existing file: an output folder is made
+    if missing, but a file there is the user's, and is kept."""
+    out = getattr(args, "out", None)
+    if out is not None and out.exists() and not out.is_dir():
+        parser.error(f"--out {out} is a file, not a folder (the folder is made if missing)")
