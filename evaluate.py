@@ -30,6 +30,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import agents
+import rail_env
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter, check_out_folder, check_rms_flags
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
@@ -337,9 +339,13 @@ def main(argv: list[str] | None = None) -> Path:
             progress=not args.no_progress,
             profiles=args.profiles,
         )
-    for message in dict.fromkeys(str(w.message) for w in caught):  # once each, in the report
-        notes.append(message)
-        print(f"warning: {message}", file=sys.stderr)
+    ours = tuple(str(Path(str(package.__file__)).parent) for package in (rail_env, agents))
+    for w in caught:  # the env's and the agents' once each in the report; others as ever
+        if not w.filename.startswith(ours):
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        elif str(w.message) not in notes:
+            notes.append(str(w.message))
+            print(f"warning: {w.message}", file=sys.stderr)
     if args.randomize_params and result.episodes:
         drawn = [p for ep in next(iter(result.episodes.values())).values() for p in ep.params]
         masses = [p["coach_mass"] for p in drawn]

@@ -166,7 +166,8 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
         given = resolved.get("env", {}).get(name, value)
         if given != value:
             raise ValueError(
-                f"hyperparameter file {path}: its env sets {name}={given!r}, but the case "
+                f"hyperparameter file {path or 'agents/hyperparams/ppo.yml'}: its env sets "
+                f"{name}={given!r}, but the case "
                 f"is {name} {value!r} (which also picks the file's sections); remove "
                 f"{name} from env, or ask for {name} {given!r}"
             )
