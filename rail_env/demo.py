@@ -43,6 +43,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--amplitude", type=float, default=1.0, help="step height, m (1 = paper)")
     args = parser.parse_args(argv)
+    if not (np.isfinite(args.amplitude) and args.amplitude != 0):
+        parser.error(
+            f"--amplitude must be a finite step height other than 0, m, got {args.amplitude}"
+        )
     t, x = passive_step(args.amplitude)
     system = SuspensionSystem()
     a, b = system.state_matrix, system.track_vector
@@ -52,8 +56,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'mass':<8}{'peak (m)':>12}{'t_peak (s)':>12}{'2 % (s)':>10}{'5 % (s)':>10}")
     for i, name in enumerate(MASSES):
         u = x[:, i]
+        peak = int(np.argmax(u * np.sign(args.amplitude)))  # the overshoot: down for a dip
         print(
-            f"{name:<8}{u.max():>12.4g}{t[np.argmax(u)]:>12.3f}"
+            f"{name:<8}{u[peak]:>12.4g}{t[peak]:>12.3f}"
             f"{settling_time(t, u, args.amplitude, 0.02):>10.3f}"
             f"{settling_time(t, u, args.amplitude, 0.05):>10.3f}"
         )

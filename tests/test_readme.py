@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import pytest
+
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
@@ -23,3 +25,10 @@ def test_demo_reproduces_paper_step(capsys):
     main([])
     out = capsys.readouterr().out
     assert "coach" in out and "1.726" in out
+    main(["--amplitude", "-0.01"])  # a step down: its overshoot, down (REFERENCE §1 / -100)
+    assert re.search(r"coach\s+-0\.01726\s+0\.147", capsys.readouterr().out)
+    for bad in ("nan", "0"):
+        with pytest.raises(SystemExit) as stop:
+            main(["--amplitude", bad])
+        assert stop.value.code == 2
+    assert "--amplitude must be a finite step height" in capsys.readouterr().err
