@@ -161,15 +161,15 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
         raise ValueError(
             f"unknown hyperparameter(s) {unknown}; valid: {sorted(PPO_KEYS | RUN_KEYS)}"
         )
+    shown = path or "agents/hyperparams/ppo.yml"
     case = {"placement": placement, "actuator": actuator}
     for name, value in case.items():  # they pick the sections: an env may not change them
         given = resolved.get("env", {}).get(name, value)
         if given != value:
             raise ValueError(
-                f"hyperparameter file {path or 'agents/hyperparams/ppo.yml'}: its env sets "
-                f"{name}={given!r}, but the case "
-                f"is {name} {value!r} (which also picks the file's sections); remove "
-                f"{name} from env, or ask for {name} {given!r}"
+                f"hyperparameter file {shown}: its env sets {name}={given!r}, but the case is "
+                f"{name} {value!r} (which also picks the file's sections); remove {name} "
+                f"from env, or ask for {name} {given!r}"
             )
     return resolved
 

@@ -219,7 +219,10 @@ def main() -> None:
         ]
         for _, _, run in cases:
             if (run / "model.zip").exists():
-                budget = read_config(run).get("timesteps")
+                try:
+                    budget = read_config(run).get("timesteps")
+                except ValueError as exc:  # a damaged config.yaml
+                    parser.error(str(exc))
                 if args.timesteps is not None and budget != args.timesteps:
                     parser.error(
                         f"{run} holds a run of {budget} steps, not the --timesteps "
