@@ -131,16 +131,23 @@ class RK4Integrator:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite control period > 0 s, got {dt!r}")
         rate = system.fastest_rate
+        given = substeps is not None
         if substeps is None:
             substeps = default_substeps(dt, rate)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if substeps > MAX_SUBSTEPS:
+            why = (
+                "asked for"
+                if given
+                else f"for the fastest eigenvalue |lambda| = {rate:.3g} 1/s at |lambda| h <= "
+                f"{ACCURATE_RATE_STEP} (a fast actuator or a stiff spring sets it)"
+            )
             raise ValueError(
                 f"{substeps:,} sub-steps per control step (dt = {dt:g} s, h = "
-                f"{dt / substeps * 1e3:.3g} ms) are more than the {MAX_SUBSTEPS} allowed: "
-                "the control step's map would not fit in memory; use a shorter dt or "
-                "fewer sub-steps"
+                f"{dt / substeps * 1e3:.3g} ms), {why}, are more than the {MAX_SUBSTEPS} "
+                "allowed: the control step's map would not fit in memory; use a shorter dt"
+                + (" or fewer sub-steps" if given else " or a slower system")
             )
         h = dt / substeps
         if rate * h > MAX_RATE_STEP:

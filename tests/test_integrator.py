@@ -185,10 +185,13 @@ def test_bad_dt(dt):
         RK4Integrator(passive(), dt=dt)
 
 
-@pytest.mark.parametrize(("dt", "substeps"), [(5.0, None), (0.01, 10**5)])
-def test_a_map_too_big_for_memory_is_refused(dt, substeps):
+@pytest.mark.parametrize(
+    ("dt", "substeps", "why"),
+    [(5.0, None, r"for the fastest eigenvalue \|lambda\| = 264 1/s"), (0.01, 10**5, "asked for")],
+)
+def test_a_map_too_big_for_memory_is_refused(dt, substeps, why):
     # 5 s at the accurate sub-step would be ~19,000 of them: a map of ~38,000 columns
-    with pytest.raises(ValueError, match=r"sub-steps per control step .* more than the 1000"):
+    with pytest.raises(ValueError, match=rf"sub-steps per control step .*{why}.* than the 1000"):
         RK4Integrator(passive(), dt=dt, substeps=substeps)
 
 
