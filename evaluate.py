@@ -328,7 +328,7 @@ def main(argv: list[str] | None = None) -> Path:
 
             policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
     notes += [str(w.message) for w in caught]
-    with warnings.catch_warnings(record=True) as caught:  # e.g. a profile short of a preview
+    with warnings.catch_warnings(record=True) as during_run:  # e.g. a profile short of a preview
         warnings.simplefilter("always")
         result = evaluate(
             policies,
@@ -340,7 +340,7 @@ def main(argv: list[str] | None = None) -> Path:
             profiles=args.profiles,
         )
     ours = tuple(str(Path(str(package.__file__)).parent) for package in (rail_env, agents))
-    for w in caught:  # the env's and the agents' once each in the report; others as ever
+    for w in during_run:  # the env's and the agents' once each in the report; others as ever
         if not w.filename.startswith(ours):
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
         elif str(w.message) not in notes:

@@ -298,11 +298,8 @@ def main() -> None:
     if out.is_file():
         with contextlib.suppress(ValueError, OSError):
             earlier = json.loads(out.read_text())
-            kept = (
-                {k: v for k, v in earlier.items() if k not in report}
-                if isinstance(earlier, dict)
-                else {}
-            )
+            if isinstance(earlier, dict):
+                kept = {k: v for k, v in earlier.items() if k not in report}
     write_text_atomic(out, json.dumps({**kept, **report}, indent=1))
     also = f"; kept its {sorted(kept)}" if kept else ""
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')}{also})")

@@ -6,7 +6,7 @@ On the held-out random tracks of ``ppo_vs_baselines.py``, per placement (ideal
 actuator, sensors observation), prints the ISO 2631-1 weighted RMS coach acceleration
 a_w of the tuned PID and the blind MPC, and of the preview MPC
 (:class:`agents.mpc.PreviewMPCController`, which weighs the preview against its level
-error) with 0.1 and 0.5 s of preview measured with
+and position errors) with 0.1 and 0.5 s of preview measured with
 
 * a level error fixed along the track (``preview_error``) of 0 to 2 mm RMS;
 * a position error an episode (``preview_offset``) of 0.5 and 1 m RMS;
@@ -55,7 +55,7 @@ def main() -> None:
             label = (
                 f"level error {1000 * value:g} mm"
                 if name == "preview_error"
-                else (f"position error {value:g} m")
+                else f"position error {value:g} m"
             )
             cells = "".join(
                 f"{row[f'a_w_{s:g}']:>12.4f} ({100 * (1 - row[f'a_w_{s:g}'] / pid):+5.1f} %)"

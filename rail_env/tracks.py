@@ -566,13 +566,13 @@ class RandomTrack(ProfileTrack):
         if not (math.isfinite(ahead) and ahead >= 0):
             raise ValueError(f"ahead must be a finite distance >= 0 m, got {ahead!r}")
         x, z = random_profile(spectrum, speed * duration, dx or self.default_dx(spectrum), rng)
-        reach = speed * duration + ahead
+        reach, step = speed * duration + ahead, x[1] - x[0]
         if ahead > 0 and reach > x[-1]:
             # Period len(x) * dx: sample len(x) is sample 0 again. Only with ``ahead``,
             # so a run without one keeps its track to the last bit.
-            n_points = math.ceil(reach / (x[1] - x[0])) + 2
+            n_points = math.ceil(reach / step) + 2
             z = z[np.arange(n_points) % z.size]
-            x = np.arange(n_points, dtype=np.float64) * (x[1] - x[0])
+            x = np.arange(n_points, dtype=np.float64) * step
         # Start from the level track: the profile is shifted to start at zero.
         super().__init__(x, z - z[0], speed, name=spectrum)
         self.spectrum = spectrum
