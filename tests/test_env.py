@@ -342,6 +342,41 @@ def test_bad_render_mode():
         QuarterBogieEnv(render_mode="ansi")
 
 
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_step_or_render_before_reset_asks_for_reset(actuator):
+    from gymnasium.error import ResetNeeded
+
+    from rail_env.envs import QuarterBogieEnv, QuarterBogieVectorEnv
+
+    env = QuarterBogieEnv(render_mode="rgb_array", actuator=actuator)  # no OrderEnforcing
+    with pytest.raises(ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        env.step(np.zeros(1, np.float32))
+    with pytest.raises(ResetNeeded, match=r"call reset\(\) before render\(\)"):
+        env.render()
+    vec = QuarterBogieVectorEnv(2, actuator=actuator)
+    with pytest.raises(ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        vec.step(np.zeros((2, 1), np.float32))
+    vec.reset(seed=0)
+    vec.step(np.zeros((2, 1), np.float32))  # then it runs
+
+
+def test_a_step_after_the_time_limit_warns_once():
+    env = make(track="step", episode_seconds=0.03)
+    env.reset(seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        truncated = [env.step(np.zeros(1, np.float32))[3] for _ in range(6)]
+    assert truncated == [False, False, True, True, True, True]
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 1 and "after the episode was truncated" in messages[0]
+    env.reset(seed=0)  # a new episode: silent again until its own end
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(3):
+            env.step(np.zeros(1, np.float32))
+    assert not caught
+
+
 def test_unknown_kwarg():
     with pytest.raises(TypeError, match=r"unknown argument\(s\) \['colour'\]"):
         make(colour="red")

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium import error as gym_error
 from numpy.typing import NDArray
 from threadpoolctl import ThreadpoolController
 
@@ -537,6 +538,7 @@ class BogieBatch:
             self._fast = np.repeat(fast[None], num_envs, 0) if config.randomize_params else fast
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self.tracks: list[Any] = [None] * num_envs
+        self._never_reset = num_envs  # envs without an episode yet: step() refuses to run
         self.scenarios: list[dict[str, object]] = [{} for _ in range(num_envs)]
         self.next_break = np.full(num_envs, np.inf)
         # (chunk step, env, sample): in step, the envs' rows lie side by side in memory
@@ -720,6 +722,8 @@ class BogieBatch:
             track, scenario = make_track(
                 kind, track_options, rng, duration, c.preview_seconds, ahead_metres
             )
+        if self.tracks[i] is None:
+            self._never_reset -= 1
         self.tracks[i], self.scenarios[i] = track, scenario
         code, self._track_params[i], profile = sampling_code(track)
         self._track_kinds[i] = code
@@ -905,6 +909,11 @@ class BogieBatch:
             with _blas().limit(limits=1):
                 self._step(command)
 
+    def require_reset(self, call: str) -> None:
+        """Raise :class:`gymnasium.error.ResetNeeded` if an env has no episode yet."""
+        if self._never_reset:
+            raise gym_error.ResetNeeded(f"call reset() before {call}: no episode has started")
+
     def _refresh_bounds(self) -> None:
         """The earliest track step and the largest step count of the envs, after resets."""
         self._next_break_time = float(self.next_break.min())
@@ -912,6 +921,7 @@ class BogieBatch:
         self._stale_bounds = False
 
     def _step(self, command: NDArray[np.float64]) -> None:
+        self.require_reset("step()")
         if self._stale_bounds:
             self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl
@@ -1028,6 +1038,7 @@ class BogieBatch:
         (:func:`rail_env.compiled_rk4.nonlinear_step_one`). A step off those (a track
         step, stop contact) goes through :meth:`step`.
         """
+        self.require_reset("step()")
         if self._stale_bounds:
             self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl

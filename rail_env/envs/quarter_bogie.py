@@ -120,7 +120,9 @@ class QuarterBogieEnv(gym.Env):
 
     No termination: a bump-stop contact is a stiff spring and a penalty, never an early
     end (with a cost-only reward an early end would be a gift). Truncation at
-    ``episode_seconds``. A non-finite state raises ``FloatingPointError``.
+    ``episode_seconds``; a step after it warns once (call ``reset()``). A non-finite
+    state raises ``FloatingPointError``; ``step()`` or ``render()`` before the first
+    ``reset()`` raises ``gymnasium.error.ResetNeeded``.
 
     ## Info
 
@@ -211,6 +213,7 @@ class QuarterBogieEnv(gym.Env):
             -OBS_BOUND, OBS_BOUND, (self.sim.observation_size,), np.float32
         )
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
+        self._truncated = self._warned_past_end = False
 
     @property
     def system(self) -> SuspensionSystem:
@@ -229,12 +232,21 @@ class QuarterBogieEnv(gym.Env):
         "step_amplitude": 1.0, ...}`` (any track argument of the constructor)."""
         super().reset(seed=seed)
         self.sim.reset_env(0, self.np_random, options)
+        self._truncated = self._warned_past_end = False
         return self.sim.observe()[0], self.sim.reset_info(0)
 
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        obs, reward, truncated, info = self.sim.step_single(
-            check_action(action, self.sim.n_commands)
-        )
+        command = check_action(action, self.sim.n_commands)
+        if self._truncated and not self._warned_past_end:
+            # As classic_control's CartPole: the track past the episode is not its own.
+            gym.logger.warn(
+                "step() called after the episode was truncated at "
+                f"episode_seconds={self.config.episode_seconds} s; call reset(): the "
+                "steps after it are not part of the episode, its track or its statistics"
+            )
+            self._warned_past_end = True
+        obs, reward, truncated, info = self.sim.step_single(command)
+        self._truncated = truncated
         if truncated:
             info.update(self.sim.episode_summary(0))
         return obs, reward, False, truncated, info
@@ -245,5 +257,5 @@ class QuarterBogieEnv(gym.Env):
         if self.render_mode != "rgb_array":
             warn_without_render_mode('gym.make("QuarterBogie-v0", render_mode="rgb_array")')
             return None
-
+        self.sim.require_reset("render()")
         return draw_bogie(self.sim, 0)

@@ -209,4 +209,5 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
                 'gym.make_vec("QuarterBogie-v0", num_envs=N, render_mode="rgb_array")'
             )
             return None
+        self.sim.require_reset("render()")
         return tuple(self._render_frames())
