@@ -681,6 +681,30 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
     return run_dir
 
 
+def check_device(device: str, what: str = "--device") -> None:
+    """Usage error (exit 2) unless torch can compute on ``device`` here: SB3 would fall
+    back to the CPU without a word where CUDA is missing, and config.yaml would say cuda."""
+    import torch
+
+    try:
+        torch.device(device)
+    except RuntimeError:
+        print(
+            f"train.py: error: unknown {what} {device!r}; e.g. cpu, cuda, cuda:1", file=sys.stderr
+        )
+        raise SystemExit(2) from None
+    try:
+        (torch.zeros(1, device=device) + 1).cpu()
+    except (RuntimeError, AssertionError, NotImplementedError) as exc:
+        reason = str(exc).splitlines()[0][:120]
+        print(
+            f"train.py: error: {what} {device!r} cannot run here ({reason}); "
+            "use --device cpu (everything here runs on the CPU)",
+            file=sys.stderr,
+        )
+        raise SystemExit(2) from None
+
+
 def main(
     argv: list[str] | None = None, on_evaluation: Callable[[int, float], bool] | None = None
 ) -> Path:
@@ -690,14 +714,7 @@ def main(
     import torch
 
     if args.device is not None:
-        try:
-            torch.device(args.device)
-        except RuntimeError:
-            print(
-                f"train.py: error: unknown --device {args.device!r}; e.g. cpu, cuda, cuda:1",
-                file=sys.stderr,
-            )
-            raise SystemExit(2) from None
+        check_device(args.device)
 
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     new_folder = False
@@ -712,6 +729,8 @@ def main(
             config["timesteps"] = args.timesteps
         if args.device is not None:
             config["device"] = args.device
+        else:  # the run's own device, which this machine may not have
+            check_device(str(config["device"]), "the run's device")
         if args.threads is not None:
             config["threads"] = args.threads
         config.setdefault("resumed", []).append(command)

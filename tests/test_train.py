@@ -11,6 +11,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 import yaml
 from conftest import call_main
 
@@ -210,6 +211,15 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(damaged)])
     assert stop.value.code == 2 and "config.yaml is not valid YAML" in capsys.readouterr().err
+    elsewhere = tmp_path / "elsewhere"  # trained on a device this machine cannot run
+    elsewhere.mkdir()
+    (elsewhere / "model.zip").write_bytes((run / "model.zip").read_bytes())
+    (elsewhere / "config.yaml").write_text(config_before.replace("device: cpu", "device: meta"))
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(elsewhere), "--timesteps", "2048"])
+    message = capsys.readouterr().err
+    assert stop.value.code == 2 and "the run's device 'meta' cannot run here" in message
+    assert "use --device cpu" in message
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
@@ -473,6 +483,9 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
     for args, message in (
         (["--track", str(malformed)], "section.csv:3: expected numbers"),
         (["--device", "gpu"], "unknown --device 'gpu'"),
+        # SB3 would train on the CPU instead, silently, with config.yaml saying meta/cuda
+        (["--device", "meta"], "--device 'meta' cannot run here"),
+        *([] if torch.cuda.is_available() else [(["--device", "cuda"], "cannot run here")]),
     ):
         res = run_here("--placement", "secondary", "--out", str(out), *args)
         assert res.returncode == 2 and message in res.stderr, res.stderr
