@@ -277,6 +277,10 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
 def read_config(run_dir: str | Path) -> dict[str, Any]:
     run_dir = Path(run_dir)
     path = run_dir / "config.yaml"
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ValueError(
+            f"{run_dir} is a file, not a run folder (a folder train.py made, or a .zip in it)"
+        )
     if not run_dir.is_dir():
         raise ValueError(f"run folder {run_dir} does not exist")
     if not path.is_file():

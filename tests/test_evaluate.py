@@ -390,6 +390,7 @@ def test_a_model_alone_gives_placement_and_env(tiny_run, tmp_path, monkeypatch, 
         ([], "give --placement"),
         (["--model", str(tmp_path / "nowhere")], "does not exist"),
         (["--model", str(tmp_path / "nowhere.zip")], "does not exist"),
+        (["--model", str(tiny_run / "command.txt")], "is a file, not a run folder"),
         (["--model", str(tiny_run), "--placement", "primary"], "leave out --placement"),
     ):
         with pytest.raises(SystemExit) as stop:
