@@ -2,6 +2,7 @@ import math
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +17,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import rail_env
 from rail_env.envs.core import COACH_MASS_RANGE
 from rail_env.reward import TERMS
+from rail_env.tracks import ProfileTrack
 
 
 def make(**kwargs):
@@ -220,6 +222,23 @@ def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
     malformed.write_text("distance,level\n0,0\n1,abc\n")
     with pytest.raises(ValueError, match=r"malformed.csv:3: expected numbers"):
         make(track=str(malformed))  # at make, not at the first reset
+
+
+def test_a_profile_in_millimetres_is_flagged(tmp_path):
+    """Levels in mm read as m rise 1000 times too steeply; the example section, in m,
+    and a grade of 4 % are not flagged."""
+    x = np.arange(0, 310.0, 0.25)  # 10 s at 31 m/s
+    level_mm = 3.0 * np.sin(x / 7) + 2.0 * np.sin(x / 0.9)  # slopes up to 2.7 mm/m
+    in_mm, graded = tmp_path / "in_mm.csv", tmp_path / "graded.csv"
+    ProfileTrack(x, level_mm, speed=31.0).to_csv(in_mm)
+    ProfileTrack(x, 0.04 * x + level_mm / 1000, speed=31.0).to_csv(graded)
+    with pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 2.\d*; "):
+        make(track=str(in_mm), speed=31.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(track=str(graded), speed=31.0).reset(seed=0)
+        example = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
+        make(track=str(example), speed=30.0).reset(seed=0)
 
 
 def test_info_and_reward():

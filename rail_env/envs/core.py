@@ -455,6 +455,27 @@ def check_env_kwargs(**kwargs: Any) -> EnvConfig:
     return config
 
 
+# Steeper than this between two samples, a profile is likely not in metres: rail level
+# irregularities are millimetres over metres and gradients a few per cent.
+STEEPEST_PLAUSIBLE_SLOPE = 0.5
+
+
+def _warn_if_steep(track: ProfileTrack, path: str) -> None:
+    """Warn once a profile if its level changes faster than STEEPEST_PLAUSIBLE_SLOPE."""
+    slopes = np.abs(np.diff(track.levels)) / np.diff(track.distance)
+    k = int(np.argmax(slopes))
+    if slopes[k] > STEEPEST_PLAUSIBLE_SLOPE:
+        rise = track.levels[k + 1] - track.levels[k]
+        warnings.warn(
+            f"track profile {path}: the level changes by {rise:+.4g} m over "
+            f"{track.distance[k + 1] - track.distance[k]:.4g} m at distance "
+            f"{track.distance[k]:.6g} m, a slope of {slopes[k]:.3g}; rail level "
+            "irregularities are millimetres over metres: are the levels in mm? Both columns "
+            "must be in m (ignore this for a deliberate step, such as the paper's unit step)",
+            stacklevel=3,
+        )
+
+
 class BogieBatch:
     """N quarter bogies stepped together.
 
@@ -807,6 +828,7 @@ class BogieBatch:
             assert isinstance(track, ProfileTrack)
             self._profile_cache[key] = track, scenario
             self._warn_if_short(track, path, options.speed)
+            _warn_if_steep(track, path)
         return self._profile_cache[key]
 
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
