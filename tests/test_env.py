@@ -228,11 +228,11 @@ def test_a_profile_in_millimetres_is_flagged(tmp_path):
     """Levels in mm read as m rise 1000 times too steeply; the example section, in m,
     and a grade of 4 % are not flagged."""
     x = np.arange(0, 310.0, 0.25)  # 10 s at 31 m/s
-    level_mm = 3.0 * np.sin(x / 7) + 2.0 * np.sin(x / 0.9)  # slopes up to 2.7 mm/m
+    level_mm = 3.0 * np.sin(x / 7)  # long waves: slopes up to 0.43 mm/m
     in_mm, graded = tmp_path / "in_mm.csv", tmp_path / "graded.csv"
     ProfileTrack(x, level_mm, speed=31.0).to_csv(in_mm)
     ProfileTrack(x, 0.04 * x + level_mm / 1000, speed=31.0).to_csv(graded)
-    with pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 2.\d*; "):
+    with pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 0.4\d+; "):
         make(track=str(in_mm), speed=31.0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -456,8 +456,9 @@ def check_env_kwargs(**kwargs: Any) -> EnvConfig:
 
 
 # Steeper than this between two samples, a profile is likely not in metres: rail level
-# irregularities are millimetres over metres and gradients a few per cent.
-STEEPEST_PLAUSIBLE_SLOPE = 0.5
+# irregularities are millimetres over metres, main-line gradients at most a few per cent
+# and the steepest adhesion lines about 13 %.
+STEEPEST_PLAUSIBLE_SLOPE = 0.15
 
 
 def _warn_if_steep(track: ProfileTrack, path: str) -> None:

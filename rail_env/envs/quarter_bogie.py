@@ -142,7 +142,7 @@ class QuarterBogieEnv(gym.Env):
       randomised amplitude, spectrum and speed) | ``"step"`` | ``"bump"`` | ``"random"`` |
       a path to a profile CSV (columns ``distance,level`` in m), run from its first
       sample; past its last the level holds (a UserWarning says so when the section is
-      shorter than an episode, and when its level changes faster than 0.5 m per metre:
+      shorter than an episode, and when its level changes faster than 0.15 m per metre:
       levels in mm, say).
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
