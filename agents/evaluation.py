@@ -556,6 +556,13 @@ def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
     return ", ".join(shared + differing) + " (QuarterBogie-v0 arguments; the rest at defaults)"
 
 
+def lifts_off(metrics: dict[str, NDArray]) -> bool:
+    """Whether an episode's wheel load fell by the whole static load or more (the
+    linear contact spring then pulls the wheel, where a real one would lift off)."""
+    unloading = metrics.get("max_wheel_unloading")
+    return unloading is not None and bool(np.any(np.asarray(unloading) >= 1.0))
+
+
 def report(
     result: Evaluation,
     rows: list[dict[str, Any]],
@@ -603,6 +610,15 @@ def report(
                     cell += f" ± {k * value[1]:.2g}"
                 cells.append(cell)
             lines.append("| " + " | ".join(cells) + " |")
+        lifted = [n for n in names if lifts_off(result.metrics[n].get(sc.name, {}))]
+        if lifted:
+            lines += [
+                "",
+                f"The wheel unloads by its whole static load or more here ({', '.join(lifted)}:"
+                " max_wheel_unloading ≥ 100 %). A real wheel would lift off the rail; the"
+                " paper's linear contact spring pulls it back instead, so these rows are"
+                " beyond the model (README, Physics notes).",
+            ]
         lines.append("")
     lines += [
         'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',

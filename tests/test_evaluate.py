@@ -12,7 +12,7 @@ from conftest import K3, M1, M2, M3, call_main, exact_step_response
 import evaluate
 import train
 from agents.base import make_controller, observation_for
-from agents.evaluation import METRICS
+from agents.evaluation import METRICS, report
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
@@ -158,6 +158,12 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
     assert np.all((random["max_wheel_load_change"] > 0.01) & (random["max_wheel_load_change"] < 1))
     assert np.all(random["max_wheel_unloading"] <= random["max_wheel_load_change"])
     assert np.all(random["max_wheel_unloading"] > 0.0)
+    # the report says so under the step's table, and only there
+    text = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    sections = {part.split("\n", 1)[0]: part for part in text.split("\n## ")[1:]}
+    assert "A real wheel would lift off the rail" in sections["step"]
+    assert "(passive, pid, lqr: max_wheel_unloading ≥ 100 %)" in sections["step"]
+    assert "lift off" not in sections["random"] and "lift off" not in sections["bump"]
     # 10 mm strokes stay inside the 40 / 25 mm clearances: no stop contact anywhere
     for controller in baselines.metrics:
         for scenario in ("step", "bump", "random"):
