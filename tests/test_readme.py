@@ -19,6 +19,21 @@ def test_readme_library_example_runs(capsys):
     assert "mine: a_w" in out  # your own agent beside the baselines
 
 
+def test_readme_links_lead_somewhere():
+    """Its #anchors name headings (GitHub's slugs) and its relative links files."""
+    text = README.read_text()
+    slugs = {
+        re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+        for heading in re.findall(r"^#+ (.*)$", text, re.M)
+    }
+    links = re.findall(r"\]\(([^)\s]+)\)", text)
+    anchors = [link[1:] for link in links if link.startswith("#")]
+    assert anchors and not set(anchors) - slugs
+    for link in links:
+        if not link.startswith(("#", "http")):
+            assert (README.parent / link.split("#")[0]).exists(), link
+
+
 def test_demo_reproduces_paper_step(capsys):
     from rail_env.demo import main
 
