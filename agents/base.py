@@ -100,20 +100,34 @@ class Controller:
         episode_start: NDArray | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
-        """Action(s) in [-1, 1] for one observation ``(d,)`` or a batch ``(N, d)``."""
+        """Action(s) in [-1, 1] for one observation ``(d,)`` or a batch ``(N, d)``.
+
+        ``episode_start`` (as SB3 passes it): one flag per observation, or one for all;
+        the rows flagged forget their memory (a PID's integral, a filter's estimate).
+        ``state`` is returned as given, and ``deterministic`` is ignored: the classical
+        controllers are deterministic.
+        """
         c = self.config
         batch, single = observation_batch(
             observation,
             self._obs_width,
             f"{self.name} controller ({c.placement}/{c.actuator}/{c.observation})",
         )
+        mask = None
+        if episode_start is not None:
+            mask = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if mask.size == 1:  # one flag for every row
+                mask = np.repeat(mask, batch.shape[0])
+            elif mask.size != batch.shape[0]:
+                raise ValueError(
+                    f"{self.name} controller: episode_start has {mask.size} entries for "
+                    f"{batch.shape[0]} observation(s); give one per observation (or one)"
+                )
         if batch.shape[0] != self._batch:
             self._batch = batch.shape[0]
             self._reset_rows(np.ones(self._batch, dtype=bool), new_batch=True)
-        elif episode_start is not None:
-            mask = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if mask.any():
-                self._reset_rows(mask, new_batch=False)
+        elif mask is not None and mask.any():
+            self._reset_rows(mask, new_batch=False)
         width = self._obs_width if self.uses_preview else len(self.layout.names)
         action = np.clip(self._act(batch[:, :width]), -1.0, 1.0)
         action32: NDArray[np.float32] = action.astype(np.float32)

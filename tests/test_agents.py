@@ -52,6 +52,8 @@ def test_interface_single_and_batched(name, placement):
         ctrl.predict(bad)
     with pytest.raises(ValueError, match="expects numeric observations"):
         ctrl.predict("obs")
+    with pytest.raises(ValueError, match="episode_start has 2 entries for 3 observation"):
+        ctrl.predict(batch, episode_start=np.array([True, False]))
 
 
 def test_pid_memory_resets_on_episode_start():
@@ -69,6 +71,9 @@ def test_pid_memory_resets_on_episode_start():
     for obs in obs_seq[:10]:
         cont.predict(obs)
     assert out[1] == pytest.approx(cont.predict(obs_seq[10])[0][1])  # row 1 did not
+    # one flag for the whole batch: every row forgets (it used to raise an IndexError)
+    everyone, _ = cont.predict(obs_seq[11], episode_start=True)
+    np.testing.assert_allclose(everyone, fresh.predict(obs_seq[11], episode_start=[1, 1])[0])
 
 
 def test_pid_is_skyhook_when_only_integral():
