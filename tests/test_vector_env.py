@@ -179,6 +179,12 @@ def test_sb3_vec_env_seeding():
         ob = b.step(np.zeros((2, 1)))[0]
     np.testing.assert_array_equal(oa, ob)
     assert not np.allclose(oa[0], oa[1])  # env i gets seed + i
+    assert b.seed(7) == [7, 8]
+    for bad in (-1, 1.5, True):  # at seed(), not at the next reset
+        with pytest.raises(ValueError, match=r"seed must be an integer >= 0"):
+            b.seed(bad)
+    with pytest.raises(ValueError, match=r"seed must be an integer >= 0"):
+        QuarterBogieSB3VecEnv(num_envs=2, seed=-1)
 
 
 def test_vector_bad_actions():

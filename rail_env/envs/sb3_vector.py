@@ -120,6 +120,15 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
         self._actions: NDArray[np.float64] | None = None
         self.reset_infos: list[dict[str, Any]] = [{} for _ in range(num_envs)]
 
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seeds ``seed + i`` for the next reset (SB3's rule); refused at once if negative,
+        not at that reset."""
+        if seed is not None and (
+            isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
+        ):
+            raise ValueError(f"seed must be an integer >= 0 (or None), got {seed!r}")
+        return super().seed(seed)
+
     def reset(self) -> NDArray[np.float32]:
         for i in range(self.num_envs):
             self._reset_env(i, self._seeds[i], self._options[i] or None)
