@@ -38,13 +38,16 @@ import yaml
 
 from agents.cli import HelpFormatter, check_out_folder
 from agents.ppo import (
+    UNPICKLING_ERRORS,
     VALIDATION_SEED,
     load_hyperparams,
+    load_ppo,
     make_vec_env,
     read_config,
     resolve_schedules,
     save_model_and_stats,
     stats_path,
+    unreadable_stats,
 )
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
@@ -303,6 +306,10 @@ class HyperparameterError(ValueError):
     """PPO could not be built from a run's hyperparameters."""
 
 
+class DamagedRunError(ValueError):
+    """A resumed run's model or statistics file that cannot be read (it is kept)."""
+
+
 def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
     """Model, training env and validation env for a run configuration.
 
@@ -332,7 +339,10 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
         norm = normalize if isinstance(normalize, dict) else {}
         stats = stats_path(run_dir / "model.zip")  # the final model's, which a resume loads
         if resume and stats.is_file():
-            normalized = VecNormalize.load(str(stats), venv)
+            try:
+                normalized = VecNormalize.load(str(stats), venv)
+            except UNPICKLING_ERRORS as exc:
+                raise DamagedRunError(str(unreadable_stats(stats, exc))) from None
             normalized.training = True
         else:
             normalized = VecNormalize(venv, **norm)
@@ -344,12 +354,15 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
             **{k: v for k, v in norm.items() if k not in ("norm_reward",)},
         )
     if resume:
-        model = PPO.load(
-            run_dir / "model.zip",
-            env=venv,
-            device=config["device"],
-            tensorboard_log=str(run_dir / "tb"),
-        )
+        try:
+            model = load_ppo(
+                run_dir / "model.zip",
+                env=venv,
+                device=config["device"],
+                tensorboard_log=str(run_dir / "tb"),
+            )
+        except ValueError as exc:
+            raise DamagedRunError(str(exc)) from None
     else:
         policy = hp.pop("policy", "MlpPolicy")
         try:
@@ -749,7 +762,7 @@ def main(
     torch.set_num_threads(config["threads"])
     try:
         model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
-    except HyperparameterError as exc:  # only a new run builds PPO from its settings
+    except (HyperparameterError, DamagedRunError) as exc:  # a new run's settings, a resume's files
         if args.resume is None:
             (run_dir / "monitor.csv").unlink(missing_ok=True)  # nothing else is written yet
             if new_folder and not any(run_dir.iterdir()):

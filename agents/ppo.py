@@ -23,6 +23,7 @@ import re
 import signal
 import threading
 import warnings
+import zipfile
 from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
@@ -303,7 +304,6 @@ def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tupl
     kept (runs trained before they were). If no training step followed its save, the
     final statistics are its own; otherwise the final model is used, with a warning,
     unless the best model was asked for by name (ValueError)."""
-    from stable_baselines3 import PPO
     from stable_baselines3.common.save_util import load_from_zip_file
 
     final = model_path.with_name("model.zip")
@@ -323,7 +323,43 @@ def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tupl
     if asked.suffix == ".zip":
         raise ValueError(f"{message}; load the run's model.zip instead")
     warnings.warn(f"{message}: using the final model.zip", stacklevel=3)
-    return PPO.load(final, device=device), final, final.with_name("vecnormalize.pkl")
+    return load_ppo(final, device=device), final, final.with_name("vecnormalize.pkl")
+
+
+# What pickle's opcodes raise on a damaged file's bytes.
+UNPICKLING_ERRORS = (
+    pickle.UnpicklingError,
+    EOFError,
+    AttributeError,
+    ImportError,
+    IndexError,
+    KeyError,
+    TypeError,
+    ValueError,
+)
+
+
+def unreadable_stats(stats: Path, exc: BaseException) -> ValueError:
+    """The error for statistics ``stats`` that could not be unpickled."""
+    return ValueError(
+        f"{stats}: not readable normalisation statistics ({type(exc).__name__}: {exc}); "
+        "train.py writes them beside each model"
+    )
+
+
+def load_ppo(model_path: Path, **kwargs: Any) -> Any:
+    """``PPO.load(model_path, **kwargs)``; ValueError naming the file if it is not a
+    readable model (SB3 asserts on a zip without its data)."""
+    from stable_baselines3 import PPO
+
+    try:
+        return PPO.load(model_path, **kwargs)
+    except (AssertionError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        reason = str(exc).removeprefix("Error: ")  # SB3's ValueError begins "Error: "
+        raise ValueError(
+            f"{model_path}: not a readable SB3 PPO model ({type(exc).__name__}: {reason}); "
+            "train.py writes them"
+        ) from None
 
 
 def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | None) -> Any:
@@ -332,20 +368,8 @@ def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | Non
     try:
         with stats.open("rb") as handle:
             normalizer = pickle.load(handle)
-    except (
-        pickle.UnpicklingError,
-        EOFError,
-        AttributeError,
-        ImportError,
-        IndexError,
-        KeyError,
-        TypeError,
-        ValueError,  # a damaged file: what pickle's opcodes raise on bytes they cannot read
-    ) as exc:
-        raise ValueError(
-            f"{stats}: not readable normalisation statistics ({type(exc).__name__}: {exc}); "
-            "train.py writes them beside each model"
-        ) from None
+    except UNPICKLING_ERRORS as exc:
+        raise unreadable_stats(stats, exc) from None
     rms = getattr(normalizer, "obs_rms", None)
     mean = getattr(rms, "mean", None)
     if not isinstance(mean, np.ndarray) or not hasattr(normalizer, "clip_obs"):
@@ -408,10 +432,8 @@ class PPOAgent:
         given, it must be the env the policy was trained for: a different placement,
         actuator or observation raises ValueError saying which.
         """
-        from stable_baselines3 import PPO
-
         _, model_path, config = run_files(path, best)
-        model = PPO.load(model_path, device=device)
+        model = load_ppo(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8
         stats: Path | None = None

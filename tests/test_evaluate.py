@@ -2,6 +2,7 @@ import functools
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -402,6 +403,16 @@ def test_a_model_alone_gives_placement_and_env(tiny_run, tmp_path, monkeypatch, 
         with pytest.raises(SystemExit) as stop:
             evaluate.parse_args(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err, argv
+
+
+def test_a_damaged_model_is_a_usage_error(tiny_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_bytes((tiny_run / "config.yaml").read_bytes())
+    zipfile.ZipFile(run / "model.zip", "w").close()  # a zip, but not SB3's
+    res = call_main(capsys, evaluate.main, "--model", str(run), "--controllers", "ppo")
+    assert res.returncode == 2 and "model.zip: not a readable SB3 PPO model" in res.stderr
+    assert "Traceback" not in res.stderr
 
 
 def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):

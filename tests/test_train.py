@@ -220,6 +220,19 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     message = capsys.readouterr().err
     assert stop.value.code == 2 and "the run's device 'meta' cannot run here" in message
     assert "use --device cpu" in message
+    for damaged_file, named in (  # usage errors, and the damaged file is kept as it was
+        ("model.zip", "model.zip: not a readable SB3 PPO model"),
+        ("vecnormalize.pkl", "vecnormalize.pkl: not readable normalisation statistics"),
+    ):
+        copy = tmp_path / f"damaged-{damaged_file}"
+        copy.mkdir()
+        for name in ("model.zip", "vecnormalize.pkl", "config.yaml"):
+            (copy / name).write_bytes((run / name).read_bytes())
+        (copy / damaged_file).write_bytes(b"garbage")
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
+        assert stop.value.code == 2 and named in capsys.readouterr().err
+        assert (copy / damaged_file).read_bytes() == b"garbage"
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
