@@ -33,7 +33,11 @@ def section() -> ProfileTrack:
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=SHIPPED, help=f"default: {SHIPPED}")
-    path = section().to_csv(parser.parse_args(argv).out)
+    out = parser.parse_args(argv).out
+    try:
+        path = section().to_csv(out)
+    except OSError as exc:  # a folder, or a place that cannot be written
+        parser.error(f"cannot write {out}: {exc.strerror or exc}")
     print(f"wrote {path}")
     return path
 
