@@ -177,7 +177,11 @@ def main() -> None:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if min(args.seeds) < 0:
         parser.error(f"--seeds must be >= 0, got {args.seeds}")
+    if len(set(args.seeds)) < len(args.seeds):  # one run counted twice: a narrower interval
+        parser.error(f"--seeds must differ, got {args.seeds}")
     if args.runs is not None:
+        if len({Path(run).resolve() for run in args.runs}) < len(args.runs):
+            parser.error(f"--runs must differ (one run counted twice), got {args.runs}")
         try:
             envs = [read_config(run)["env"] for run in args.runs]
         except ValueError as exc:

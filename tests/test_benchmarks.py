@@ -46,6 +46,8 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--actuator", "magnet"], "invalid choice: 'magnet'"),
         ("ppo_vs_baselines", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
         ("ppo_vs_baselines", ["--seeds", "0", "-1"], "--seeds must be >= 0"),
+        ("ppo_vs_baselines", ["--seeds", "1", "1"], "--seeds must differ, got [1, 1]"),
+        ("ppo_vs_baselines", ["--runs", "runs/a", "runs/./a"], "--runs must differ"),
         ("ppo_vs_baselines", ["--preview-error", "0.001"], "measure a preview: give --preview"),
         ("ppo_vs_baselines", ["--preview-offset", "nan"], "--preview-offset must be a finite"),
         ("ppo_vs_baselines", ["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
