@@ -28,9 +28,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
     ('whole', ['out.txt'])
     """
     if path.is_dir():  # os.replace would fail only after the work, and say less
-        raise IsADirectoryError(
-            f"{path} is a folder; give the file to write in it, e.g. {path / 'out'}{path.suffix}"
-        )
+        raise IsADirectoryError(f"{path} is a folder; give the file to write in it, by name")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=path.suffix)
     os.close(fd)

@@ -239,7 +239,7 @@ class QuarterBogieEnv(gym.Env):
     def step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         command = check_action(action, self.sim.n_commands)
         if self._truncated and not self._warned_past_end:
-            # As classic_control's CartPole: the track past the episode is not its own.
+            # As CartPole warns of a step after termination (once, until the next reset)
             gym.logger.warn(
                 "step() called after the episode was truncated at "
                 f"episode_seconds={self.config.episode_seconds} s; call reset(): the "
