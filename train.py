@@ -338,7 +338,12 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     if normalize:
         norm = normalize if isinstance(normalize, dict) else {}
         stats = stats_path(run_dir / "model.zip")  # the final model's, which a resume loads
-        if resume and stats.is_file():
+        if resume and not stats.is_file():  # fresh statistics would misread the policy
+            raise DamagedRunError(
+                f"{stats} is missing: the statistics {run_dir / 'model.zip'} was trained with "
+                "(a resume needs both)"
+            )
+        if resume:
             try:
                 normalized = VecNormalize.load(str(stats), venv)
             except UNPICKLING_ERRORS as exc:

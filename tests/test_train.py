@@ -233,6 +233,10 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
             train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
         assert stop.value.code == 2 and named in capsys.readouterr().err
         assert (copy / damaged_file).read_bytes() == b"garbage"
+    (copy / "vecnormalize.pkl").unlink()  # missing: a resume would start fresh statistics
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
+    assert stop.value.code == 2 and "vecnormalize.pkl is missing" in capsys.readouterr().err
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
