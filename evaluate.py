@@ -380,12 +380,12 @@ def headline(result: Any) -> str:
     }
     if "ppo" not in a_w or "pid" not in a_w:
         return ""
-    ratio, half, _ = result.paired_ratio("ppo", "pid", "random", "weighted_rms_accel")
+    ratio, half, n = result.paired_ratio("ppo", "pid", "random", "weighted_rms_accel")
     change = 100 * (1 - ratio)
+    spread = f"± {100 * half:.1f}, paired 95 %" if n > 1 else "one track: no interval"
     line = (
         f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
-        f"(± {100 * half:.1f}, paired 95 %) {'below' if change >= 0 else 'above'} the tuned "
-        f"PID's {a_w['pid']:.4f}"
+        f"({spread}) {'below' if change >= 0 else 'above'} the tuned PID's {a_w['pid']:.4f}"
     )
     others = [f"{label} {a_w[name]:.4f}" for name, label in REFERENCES.items() if name in a_w]
     return line + (f" ({', '.join(others)})" if others else "")

@@ -313,6 +313,18 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     )
 
 
+def test_the_headline_of_one_track_gives_no_interval():
+    """With one random track there is no spread to give (it printed "± 0.0")."""
+    import gymnasium as gym
+
+    policies = {}
+    for name, controller in (("pid", "pid"), ("ppo", "skyhook")):  # a stand-in for PPO
+        policies[name] = (make_controller(controller, gym.make("QuarterBogie-v0")), {})
+    result = run_evaluation(policies, "secondary", episodes=1, progress=False)
+    line = evaluate.headline(result)
+    assert "(one track: no interval)" in line and "±" not in line, line
+
+
 def run_cli(*args, cwd=ROOT):
     return subprocess.run(
         [sys.executable, str(ROOT / "evaluate.py"), *args],
