@@ -1,6 +1,7 @@
 import functools
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -220,23 +221,26 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     message = capsys.readouterr().err
     assert stop.value.code == 2 and "the run's device 'meta' cannot run here" in message
     assert "use --device cpu" in message
-    for damaged_file, named in (  # usage errors, and the damaged file is kept as it was
+
+    def files(folder):
+        return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+    for damaged_file, named in (  # usage errors that leave the whole run as it was
         ("model.zip", "model.zip: not a readable SB3 PPO model"),
         ("vecnormalize.pkl", "vecnormalize.pkl: not readable normalisation statistics"),
+        ("vecnormalize.pkl", "vecnormalize.pkl is missing"),  # would start fresh statistics
     ):
-        copy = tmp_path / f"damaged-{damaged_file}"
-        copy.mkdir()
-        for name in ("model.zip", "vecnormalize.pkl", "config.yaml"):
-            (copy / name).write_bytes((run / name).read_bytes())
-        (copy / damaged_file).write_bytes(b"garbage")
+        copy = tmp_path / f"damaged-{len(list(tmp_path.glob('damaged-*')))}"
+        shutil.copytree(run, copy)
+        if "missing" in named:
+            (copy / damaged_file).unlink()
+        else:
+            (copy / damaged_file).write_bytes(b"garbage")
+        before = files(copy)
         with pytest.raises(SystemExit) as stop:
             train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
         assert stop.value.code == 2 and named in capsys.readouterr().err
-        assert (copy / damaged_file).read_bytes() == b"garbage"
-    (copy / "vecnormalize.pkl").unlink()  # missing: a resume would start fresh statistics
-    with pytest.raises(SystemExit) as stop:
-        train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
-    assert stop.value.code == 2 and "vecnormalize.pkl is missing" in capsys.readouterr().err
+        assert files(copy) == before
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
