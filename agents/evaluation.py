@@ -287,6 +287,27 @@ def evaluate(
 
     ``profiles`` adds measured tracks, ``(CSV path, speed m/s)``: see
     :func:`profile_scenarios`.
+
+    Examples
+    --------
+    The tuned PID against the passive bogie, one held-out track of each kind; on the
+    random one the PID cuts the weighted coach acceleration by 70 %:
+
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import make_controller
+    >>> from agents.evaluation import evaluate
+    >>> kw = {"placement": "secondary"}
+    >>> policies = {
+    ...     name: (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+    ...     for name in ("passive", "pid")
+    ... }
+    >>> result = evaluate(policies, "secondary", episodes=1, progress=False)
+    >>> [scenario.name for scenario in result.scenarios]
+    ['step', 'bump', 'random']
+    >>> ratio, _, n = result.paired_ratio("pid", "passive", "random", "weighted_rms_accel")
+    >>> round(1.0 - ratio, 2), n
+    (0.7, 1)
     """
     from tqdm import tqdm
 

@@ -145,6 +145,22 @@ def run_episodes(
     options
         Reset options (e.g. ``{"track": "step"}``): one dict for every episode, or one
         per episode.
+
+    Examples
+    --------
+    The passive bogie under a 10 mm step: the coach overshoots to 1.726 times the step
+    0.147 s after it (REFERENCE §1; here sampled every 10 ms):
+
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents import make_controller
+    >>> from agents.rollout import run_episodes
+    >>> kw = {"track": "step", "step_amplitude": 0.01, "step_time": 0.0, "episode_seconds": 2.0}
+    >>> passive = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
+    >>> episodes = run_episodes(passive, kw, seeds=[0])
+    >>> coach = episodes.state[:, 0, 0]  # m, one column per episode
+    >>> round(float(coach.max()) / 0.01, 2), float(episodes.time[coach.argmax(), 0])
+    (1.72, 0.15)
     """
     envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
     obs, _ = envs.reset(seed=list(seeds), options=options)

@@ -128,6 +128,18 @@ def make_track(
     ``duration`` s are run; a preview reads ``ahead_seconds`` (at the episode's speed)
     plus ``ahead_metres`` further, so a random track covers that too. Step and bump
     tracks are defined everywhere; a measured profile holds its last level.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.scenarios import TrackOptions, make_track
+    >>> track, description = make_track("step", TrackOptions(), np.random.default_rng(0), 10.0)
+    >>> description
+    {'kind': 'step', 'amplitude': 0.01, 'step_time': 0.5}
+    >>> track.level([0.4, 0.6]).tolist()
+    [0.0, 0.01]
+    >>> make_track("random", TrackOptions(), np.random.default_rng(0), 10.0)[1]
+    {'kind': 'random', 'spectrum': 'fra4', 'speed': 30.0}
     """
     kind = check_track_kind(kind)
     if kind == "mixed":
@@ -193,7 +205,16 @@ EVAL_SEED_BASE = 1_000_000
 
 
 def eval_seeds(n: int, offset: int = 0) -> list[int]:
-    """``n`` held-out evaluation seeds (never used for training or tuning)."""
+    """``n`` held-out evaluation seeds (never used for training or tuning).
+
+    Examples
+    --------
+    >>> from rail_env.scenarios import eval_seeds, train_seeds
+    >>> eval_seeds(3), eval_seeds(2, offset=10)
+    ([1000000, 1000001, 1000002], [1000010, 1000011])
+    >>> max(train_seeds(16)) < min(eval_seeds(1))
+    True
+    """
     if offset < 0:
         raise ValueError(f"evaluation seed offsets must be >= 0 (held-out seeds), got {offset}")
     return [EVAL_SEED_BASE + offset + i for i in range(n)]
