@@ -15,6 +15,8 @@ tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` an
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
 Ctrl-C saves the current model and statistics and prints how to resume;
 ``--resume RUN_DIR`` continues a run with its step counter and statistics intact.
+A run folder is locked while a train.py writes it: another one started meanwhile takes
+the next default folder, or is refused the same ``--out`` or ``--resume``.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import yaml
@@ -672,8 +674,45 @@ def plot_learning_curve(run_dir: Path) -> None:
     plt.close(fig)
 
 
-def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
-    """The folder of a new run; never one that already holds a trained model."""
+LOCK_NAME = ".train.lock"  # held by the train.py that writes the folder
+
+
+def claim(run_dir: Path, held: contextlib.ExitStack) -> bool:
+    """Lock ``run_dir`` for this process until ``held`` closes; False if another
+    train.py holds it. The operating system drops the lock when a process ends, however
+    it ends, so a crashed run leaves none behind, only its empty lock file; a run that
+    ends removes its own. (No locking where fcntl is missing.)"""
+    try:
+        import fcntl
+    except ImportError:
+        return True
+    path = run_dir / LOCK_NAME
+    with contextlib.ExitStack() as attempt:
+        handle = attempt.enter_context(path.open("a"))
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        attempt.callback(path.unlink, missing_ok=True)  # before the handle closes
+        held.push(attempt.pop_all())
+    return True
+
+
+def in_use(run_dir: Path) -> NoReturn:
+    print(
+        f"train.py: error: {run_dir} is in use: another train.py is writing it; wait for it, "
+        "or choose another --out",
+        file=sys.stderr,
+    )
+    raise SystemExit(2)
+
+
+def new_run_dir(
+    args: argparse.Namespace, env: dict[str, Any], held: contextlib.ExitStack
+) -> tuple[Path, bool]:
+    """The folder of a new run, claimed (:func:`claim`), and whether it is new: never one
+    that already holds a trained model, or that another train.py is writing (a run only
+    writes its model.zip at the end)."""
     if args.out is not None:
         if (args.out / "model.zip").exists():
             print(
@@ -682,7 +721,11 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
                 file=sys.stderr,
             )
             raise SystemExit(2)
-        return args.out
+        created = not args.out.exists()
+        args.out.mkdir(parents=True, exist_ok=True)
+        if not claim(args.out, held):
+            in_use(args.out)
+        return args.out, created
     preview = env.get("preview_seconds") or 0
     noise = env.get("sensor_noise") or 0
     name = f"ppo-{env['placement']}-{env['actuator']}" + (f"-preview{preview:g}" if preview else "")
@@ -693,10 +736,14 @@ def new_run_dir(args: argparse.Namespace, env: dict[str, Any]) -> Path:
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
     base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
-    while (run_dir / "model.zip").exists():  # keep earlier runs: base-2, base-3, ...
+    while True:  # keep earlier runs and leave running ones: base-2, base-3, ...
+        if not (run_dir / "model.zip").exists():
+            created = not run_dir.exists()
+            run_dir.mkdir(parents=True, exist_ok=True)
+            if claim(run_dir, held):
+                return run_dir, created
         k += 1
         run_dir = base.with_name(f"{base.name}-{k}")
-    return run_dir
 
 
 def check_device(device: str, what: str = "--device") -> None:
@@ -727,7 +774,16 @@ def main(
     argv: list[str] | None = None, on_evaluation: Callable[[int, float], bool] | None = None
 ) -> Path:
     """Train as the command line says and return the run folder; ``on_evaluation``, for
-    callers in Python, as in :func:`callbacks`."""
+    callers in Python, as in :func:`callbacks`. The run folder is locked while it runs."""
+    with contextlib.ExitStack() as held:
+        return _train(argv, on_evaluation, held)
+
+
+def _train(
+    argv: list[str] | None,
+    on_evaluation: Callable[[int, float], bool] | None,
+    held: contextlib.ExitStack,
+) -> Path:
     args = parse_args(argv)
     import torch
 
@@ -743,6 +799,8 @@ def main(
         except ValueError as exc:
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
+        if not claim(run_dir, held):
+            in_use(run_dir)
         if args.timesteps is not None:
             config["timesteps"] = args.timesteps
         if args.device is not None:
@@ -758,9 +816,7 @@ def main(
         except (ValueError, TypeError) as exc:  # bad track, config file, env argument
             print(f"train.py: error: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
-        run_dir = new_run_dir(args, config["env"])
-        new_folder = not run_dir.exists()
-        run_dir.mkdir(parents=True, exist_ok=True)
+        run_dir, new_folder = new_run_dir(args, config["env"], held)
     # The thread count changes torch's floating-point order, hence the policy: it is kept
     # with the run (a resume goes on with it; runs from before it was kept: every core).
     config.setdefault("threads", EVERY_CORE)
@@ -770,7 +826,8 @@ def main(
     except (HyperparameterError, DamagedRunError) as exc:  # a new run's settings, a resume's files
         if args.resume is None:
             (run_dir / "monitor.csv").unlink(missing_ok=True)  # nothing else is written yet
-            if new_folder and not any(run_dir.iterdir()):
+            if new_folder and {p.name for p in run_dir.iterdir()} <= {LOCK_NAME}:
+                (run_dir / LOCK_NAME).unlink(missing_ok=True)
                 run_dir.rmdir()
         print(f"train.py: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None

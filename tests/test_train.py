@@ -594,6 +594,28 @@ def test_a_trained_run_is_never_overwritten(tmp_path, short_config, monkeypatch)
     assert exc.value.code == 2
 
 
+def test_a_run_folder_in_use_is_left_to_its_train_py(tmp_path, short_config, monkeypatch, capsys):
+    """A run writes model.zip only at its end: a second train.py started meanwhile took
+    the same default folder, and the two wrote into each other's files."""
+    import contextlib
+
+    monkeypatch.chdir(tmp_path)
+    args = ["--placement", "secondary", "--config", str(short_config), *TINY]
+    busy = Path("runs/ppo-secondary-ideal-s0")
+    busy.mkdir(parents=True)
+    with contextlib.ExitStack() as other:  # another train.py, still training there
+        assert train.claim(busy, other)
+        done = train.main(args)
+        assert done == Path("runs/ppo-secondary-ideal-s0-2")
+        assert train.claim(done, other)  # and another resuming that one
+        for argv in ([*args, "--out", str(busy)], ["--resume", str(done), "--timesteps", "2048"]):
+            with pytest.raises(SystemExit) as stop:
+                train.main(argv)
+            assert stop.value.code == 2 and "is in use: another train.py" in capsys.readouterr().err
+        assert sorted(p.name for p in busy.iterdir()) == [train.LOCK_NAME]  # nothing written
+    assert train.main(args) == busy  # free again: the other's end released it
+
+
 def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, short_config, capsys):
     # 8 steps with 4 envs x 64 steps a rollout: PPO runs the whole rollout (256 steps).
     # The policy is the same all through it, so one evaluation and one checkpoint.
