@@ -83,6 +83,11 @@ SCALE = {
 }
 
 
+# The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per
+# controller: a run of 10,000 s (a million 10-ms steps) took 92 s and 0.46 GB (passive).
+MAX_PROFILE_SECONDS = 3600.0
+
+
 @dataclass
 class Scenario:
     name: str
@@ -109,11 +114,20 @@ def profile_scenarios(
     Raises
     ------
     ValueError
-        For a malformed file (naming its line) or a speed that is not > 0.
+        For a malformed file (naming its line), a speed that is not > 0, or a run
+        longer than :data:`MAX_PROFILE_SECONDS`.
     """
     out: list[Scenario] = []
     for k, (path, speed) in enumerate(profiles):
         track = ProfileTrack.from_csv(path, speed)
+        if track.duration > MAX_PROFILE_SECONDS:
+            least = math.ceil(track.length / MAX_PROFILE_SECONDS * 1e3) / 1e3
+            raise ValueError(
+                f"{path} at {speed:g} m/s is a run of {track.duration:,.0f} s, more than the "
+                f"{MAX_PROFILE_SECONDS:,.0f} s allowed (each controller's whole run is kept "
+                f"in memory); give a higher --profile-speed (at least {least:g} m/s) or "
+                "split the section"
+            )
         name = f"profile:{Path(path).stem}@{speed:g}"
         if any(sc.name == name for sc in out):
             raise ValueError(

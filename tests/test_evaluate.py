@@ -500,6 +500,10 @@ def test_bad_profile_arguments(tmp_path, capsys):
         (["--profile", str(tmp_path / "none.csv")], "cannot open profile file"),
         (["--profile", str(good), "--profile-speed", "-5"], "speed must be > 0"),
         (["--profile-speed", "20"], "--profile-speed needs a --profile"),
+        # 100 m at 1 mm/s: 100,000 s per controller, each kept whole (it ran on for hours;
+        # 1e-9 m/s failed in the env's check of a random track's size, with a traceback)
+        (["--profile", str(good), "--profile-speed", "0.001"], "more than the 3,600 s allowed"),
+        (["--profile", str(good), "--profile-speed", "1e-9"], "(at least 0.028 m/s)"),
     ):
         argv = ["--placement", "secondary", "--controllers", "passive", *args]
         res = call_main(capsys, evaluate.main, *argv)
