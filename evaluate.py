@@ -52,6 +52,11 @@ PREVIEW_ERRORS = {
 REFERENCES = {"lqg": "LQG", "preview_mpc": "preview MPC"}  # in evaluate.py's last line
 
 
+# Episodes per scenario. Each controller's are kept whole: 1000 of the passive bogie
+# alone took 9 s and 0.66 GB at its peak (2026-12-18); all seven controllers take more.
+MAX_EPISODES = 1000
+
+
 def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:
     """The most recently modified ``runs/ppo-<placement>-*`` folder with a model."""
     runs = [p for p in root.glob(f"ppo-{placement}-*") if (p / "model.zip").is_file()]
@@ -171,6 +176,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.episodes > MAX_EPISODES:
+        parser.error(
+            f"--episodes must be at most {MAX_EPISODES}, got {args.episodes}: every "
+            "controller's episodes are kept whole in memory (1000 of one controller: 0.66 GB)"
+        )
     if args.seed < 0:
         parser.error(f"--seed must be >= 0 (an offset into the held-out seeds), got {args.seed}")
     if not (math.isfinite(args.step_amplitude) and args.step_amplitude != 0):

@@ -490,7 +490,7 @@ def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path):
     assert a_w == pytest.approx(0.967 * coach / np.sqrt(2), rel=0.01)
 
 
-def test_bad_profile_arguments(tmp_path, capsys):
+def test_bad_profile_and_episode_arguments(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("distance,level\n0,0\n1,oops\n")
     good = tmp_path / "good.csv"
@@ -500,6 +500,7 @@ def test_bad_profile_arguments(tmp_path, capsys):
         (["--profile", str(tmp_path / "none.csv")], "cannot open profile file"),
         (["--profile", str(good), "--profile-speed", "-5"], "speed must be > 0"),
         (["--profile-speed", "20"], "--profile-speed needs a --profile"),
+        (["--episodes", "100000"], "--episodes must be at most 1000, got 100000"),
         # 100 m at 1 mm/s: 100,000 s per controller, each kept whole (it ran on for hours;
         # 1e-9 m/s failed in the env's check of a random track's size, with a traceback)
         (["--profile", str(good), "--profile-speed", "0.001"], "more than the 3,600 s allowed"),
