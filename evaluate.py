@@ -34,7 +34,7 @@ import agents
 import rail_env
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter, check_out_folder, check_rms_flags
-from agents.evaluation import evaluate, profile_scenarios, write_outputs
+from agents.evaluation import MAX_EPISODES, evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
@@ -50,11 +50,6 @@ PREVIEW_ERRORS = {
     "preview-offset": "a position error of this RMS, m, drawn once an episode",
 }
 REFERENCES = {"lqg": "LQG", "preview_mpc": "preview MPC"}  # in evaluate.py's last line
-
-
-# Episodes per scenario. Each controller's are kept whole: 1000 of the passive bogie
-# alone took 9 s and 0.66 GB at its peak (2026-12-18); all seven controllers take more.
-MAX_EPISODES = 1000
 
 
 def newest_run(placement: str, root: Path = Path("runs")) -> Path | None:

@@ -35,6 +35,7 @@ from ppo_vs_baselines import ROOT, random_tracks, summarise
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
+from agents.evaluation import MAX_EPISODES
 from agents.mpc import PreviewMPCController
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
@@ -58,8 +59,8 @@ def parse_args(description: str) -> argparse.Namespace:
     )
     parser.add_argument("--episodes", type=int, default=16)
     args = parser.parse_args()
-    if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        parser.error(f"--episodes must be in [1, {MAX_EPISODES}], got {args.episodes}")
     return args
 
 

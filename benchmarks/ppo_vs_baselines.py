@@ -43,7 +43,7 @@ import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS
 from agents.cli import check_rms_flags
-from agents.evaluation import RANDOM_CASES
+from agents.evaluation import MAX_EPISODES, RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
@@ -175,6 +175,8 @@ def main() -> None:
     for name in ("jobs", "episodes", "timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.episodes > MAX_EPISODES:  # one batch, its whole history recorded
+        parser.error(f"--episodes must be at most {MAX_EPISODES}, got {args.episodes}")
     if min(args.seeds) < 0:
         parser.error(f"--seeds must be >= 0, got {args.seeds}")
     if len(set(args.seeds)) < len(args.seeds):  # one run counted twice: a narrower interval

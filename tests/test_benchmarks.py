@@ -53,9 +53,11 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
         ("ppo_vs_baselines", ["--preview", "-1"], "preview_seconds must be a finite number"),
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
-        ("comfort_floor", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        ("comfort_floor", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
+        ("comfort_floor", ["--episodes", "5000"], "--episodes must be in [1, 1000], got 5000"),
+        ("ppo_vs_baselines", ["--episodes", "5000"], "--episodes must be at most 1000"),
         ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
-        ("preview_error", ["--episodes", "0"], "--episodes must be >= 1, got 0"),
+        ("preview_error", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
     ],
 )
 def test_benchmarks_refuse_bad_arguments_before_any_work(name, argv, message, monkeypatch, capsys):
