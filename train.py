@@ -243,7 +243,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
             f"(validation tracks use seeds from {VALIDATION_SEED}, evaluation from "
             f"{EVAL_SEED_BASE})"
         )
-    return {
+    config = {
         "algo": "ppo",
         "env": env,
         "n_envs": n_envs,
@@ -259,6 +259,14 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         },
         "command": command,
     }
+    rollout = rollout_steps(config)
+    if rollout > MAX_ROLLOUT_STEPS:  # PPO's buffer holds a whole rollout
+        raise ValueError(
+            f"a rollout of {n_envs} envs x {rollout // n_envs} steps is {rollout:,} steps, "
+            f"more than the {MAX_ROLLOUT_STEPS:,} allowed (PPO keeps a whole rollout in "
+            "memory); use fewer --n-envs or a smaller n_steps"
+        )
+    return config
 
 
 def monitor_writer(path: Path, resume: bool) -> Any:
@@ -673,6 +681,10 @@ def plot_learning_curve(run_dir: Path) -> None:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
 
+
+# Steps in one rollout, at most: PPO's buffer holds them all (observations, actions,
+# values, returns, in float32). The defaults are 16 x 1024.
+MAX_ROLLOUT_STEPS = 16 * 1024 * 1024
 
 LOCK_NAME = ".train.lock"  # held by the train.py that writes the folder
 

@@ -486,6 +486,8 @@ def test_cli_help_and_bad_arguments(capsys):
     assert "Traceback" not in bad_track.stderr
     no_threads = run_here("--placement", "secondary", "--threads", "0")
     assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
+    huge = run_here("--placement", "secondary", "--n-envs", "100000")  # a 100 M-step rollout
+    assert huge.returncode == 2 and "102,400,000 steps, more than the" in huge.stderr
 
 
 def test_an_out_that_is_a_file_is_a_usage_error_and_the_file_is_kept(tmp_path, capsys):
