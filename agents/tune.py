@@ -35,6 +35,7 @@ import optuna
 
 from agents.base import gains_file, loops, observation_for
 from agents.cli import HelpFormatter
+from agents.evaluation import MAX_EPISODES
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
@@ -207,6 +208,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         args.trials = 400 if args.placement == "both" and args.controller == "pid" else 200
     if args.trials < 1 or args.episodes < 1:
         parser.error("--trials and --episodes must be >= 1")
+    if args.episodes > MAX_EPISODES:  # one batch a trial, its whole history recorded
+        parser.error(f"--episodes must be at most {MAX_EPISODES}, got {args.episodes}")
     return args
 
 
