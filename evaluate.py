@@ -34,12 +34,12 @@ import agents
 import rail_env
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter, check_out_folder, check_rms_flags
-from agents.evaluation import MAX_EPISODES, evaluate, profile_scenarios, write_outputs
+from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import TrackOptions
+from rail_env.scenarios import MAX_EPISODES, TrackOptions
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s

@@ -55,7 +55,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import EVAL_SEED_BASE, TRACK_KINDS
+from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
@@ -213,6 +213,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.eval_episodes > MAX_EPISODES:  # validation envs, one batch
+        parser.error(f"--eval-episodes must be at most {MAX_EPISODES}, got {args.eval_episodes}")
     return args
 
 

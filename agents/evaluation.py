@@ -83,9 +83,6 @@ SCALE = {
 }
 
 
-# Episodes of a scenario, at most: each runs in one batch, and its whole history is kept
-# (an evaluate.py of 1000, the passive bogie alone: 9 s and 0.66 GB at its peak).
-MAX_EPISODES = 1000
 # The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per
 # controller: a run of 10,000 s (a million 10-ms steps) took 92 s and 0.46 GB (passive).
 MAX_PROFILE_SECONDS = 3600.0

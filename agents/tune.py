@@ -35,14 +35,13 @@ import optuna
 
 from agents.base import gains_file, loops, observation_for
 from agents.cli import HelpFormatter
-from agents.evaluation import MAX_EPISODES
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import TRACK_KINDS, train_seeds
+from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, train_seeds
 
 TUNABLE = ("pid", "skyhook", "lqr")
 GAINS_DIR = Path(__file__).resolve().parent / "gains"

@@ -35,10 +35,10 @@ from ppo_vs_baselines import ROOT, random_tracks, summarise
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.bounds import preview_bound
-from agents.evaluation import MAX_EPISODES
 from agents.mpc import PreviewMPCController
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
+from rail_env.scenarios import MAX_EPISODES
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"

@@ -43,7 +43,7 @@ import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS
 from agents.cli import check_rms_flags
-from agents.evaluation import MAX_EPISODES, RANDOM_CASES
+from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
@@ -51,7 +51,7 @@ from rail_env.envs.core import check_env_kwargs
 from rail_env.files import write_text_atomic
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import eval_seeds
+from rail_env.scenarios import MAX_EPISODES, eval_seeds
 
 ROOT = Path(__file__).resolve().parent.parent  # where train.py lives
 ERROR_LABELS = {"preview_error": "err", "preview_offset": "off"}  # in run folders' names

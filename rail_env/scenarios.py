@@ -89,6 +89,12 @@ class TrackOptions:
         return replace(self, **changes)
 
 
+# Episodes of a scenario, at most, in an evaluation, a tuning trial or validation: each
+# runs in one batch with its whole history kept (evaluate.py with 1000, the passive
+# bogie alone: 9 s and 0.66 GB at its peak, 2026-12-18).
+MAX_EPISODES = 1000
+
+
 def check_track_kind(kind: str | Path) -> str:
     """Return a valid track kind or an existing CSV path; raise ValueError otherwise."""
     kind = str(kind)

@@ -486,6 +486,8 @@ def test_cli_help_and_bad_arguments(capsys):
     assert "Traceback" not in bad_track.stderr
     no_threads = run_here("--placement", "secondary", "--threads", "0")
     assert no_threads.returncode == 2 and "--threads must be >= 1, got 0" in no_threads.stderr
+    many = run_here("--placement", "secondary", "--eval-episodes", "5000")
+    assert many.returncode == 2 and "--eval-episodes must be at most 1000" in many.stderr
     huge = run_here("--placement", "secondary", "--n-envs", "100000")  # a 100 M-step rollout
     assert huge.returncode == 2 and "102,400,000 steps, more than the" in huge.stderr
 
@@ -695,3 +697,33 @@ def test_usage_errors_come_before_torch_is_imported():
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
     assert out.stdout.splitlines()[-1] == "[]", out.stderr
+
+
+@pytest.mark.parametrize(
+    ("command", "absent"),
+    [
+        (["train.py"], ("torch", "stable_baselines3", "scipy.stats", "matplotlib", "optuna")),
+        (["evaluate.py"], ("torch", "stable_baselines3", "matplotlib", "optuna")),
+        (["-m", "agents.tune"], ("torch", "stable_baselines3", "scipy.stats", "matplotlib")),
+    ],
+)
+def test_help_loads_no_heavy_library(command, absent):
+    """`--help` answers in a fraction of a second: each of these costs 0.5-2.5 s to
+    import (a limit's import from agents.evaluation once pulled scipy.stats into
+    train.py and agents.tune, 0.6 -> 1.4 s)."""
+    root = Path(__file__).resolve().parent.parent
+    code = (
+        "import contextlib, io, runpy, sys\n"
+        f"command = {command!r}\n"
+        "sys.argv = [command[-1], '--help']\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        "    if command[0] == '-m':\n"
+        "        runpy.run_module(command[1], run_name='__main__')\n"
+        "    else:\n"
+        "        runpy.run_path(command[0], run_name='__main__')\n"
+        f"print([m for m in {absent!r} if m in sys.modules])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]", (out.stdout, out.stderr)
