@@ -712,10 +712,10 @@ def claim(run_dir: Path, held: contextlib.ExitStack) -> bool:
     return True
 
 
-def in_use(run_dir: Path) -> NoReturn:
+def in_use(run_dir: Path, instead: str) -> NoReturn:
     print(
-        f"train.py: error: {run_dir} is in use: another train.py is writing it; wait for it, "
-        "or choose another --out",
+        f"train.py: error: {run_dir} is in use: another train.py is writing it; wait for it "
+        f"to end, or {instead}",
         file=sys.stderr,
     )
     raise SystemExit(2)
@@ -738,7 +738,7 @@ def new_run_dir(
         created = not args.out.exists()
         args.out.mkdir(parents=True, exist_ok=True)
         if not claim(args.out, held):
-            in_use(args.out)
+            in_use(args.out, "choose another --out")
         return args.out, created
     preview = env.get("preview_seconds") or 0
     noise = env.get("sensor_noise") or 0
@@ -814,7 +814,7 @@ def _train(
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         if not claim(run_dir, held):
-            in_use(run_dir)
+            in_use(run_dir, "stop it first (it saves on Ctrl-C)")
         if args.timesteps is not None:
             config["timesteps"] = args.timesteps
         if args.device is not None:
