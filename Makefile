@@ -18,7 +18,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q
 
 # The default agent: PPO on the secondary suspension (runs/ppo-secondary-ideal-s0, or
-# -2, -3... if that holds a model already), then its evaluation against the passive
+# -2, -3... if a run started in that one), then its evaluation against the passive
 # bogie, PID, skyhook, LQR, LQG and MPC on held-out tracks (report in <run>/eval).
 train: $(STAMP)
 	$(BIN)/python train.py --placement secondary

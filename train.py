@@ -16,7 +16,8 @@ tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` an
 Ctrl-C saves the current model and statistics and prints how to resume;
 ``--resume RUN_DIR`` continues a run with its step counter and statistics intact.
 A run folder is locked while a train.py writes it: another one started meanwhile takes
-the next default folder, or is refused the same ``--out`` or ``--resume``.
+the next default folder, or is refused the same ``--out`` or ``--resume``. The default
+folder is never one where a run started, even one that crashed.
 """
 
 from __future__ import annotations
@@ -724,9 +725,10 @@ def in_use(run_dir: Path, instead: str) -> NoReturn:
 def new_run_dir(
     args: argparse.Namespace, env: dict[str, Any], held: contextlib.ExitStack
 ) -> tuple[Path, bool]:
-    """The folder of a new run, claimed (:func:`claim`), and whether it is new: never one
-    that already holds a trained model, or that another train.py is writing (a run only
-    writes its model.zip at the end)."""
+    """The folder of a new run, claimed (:func:`claim`), and whether it is new. Never one
+    that holds a trained model, or that another train.py is writing (a run writes its
+    model.zip only at the end); by default not one where a run started either (its
+    config.yaml: a run that crashed leaves its checkpoints there)."""
     if args.out is not None:
         if (args.out / "model.zip").exists():
             print(
@@ -750,8 +752,8 @@ def new_run_dir(
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
     base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
-    while True:  # keep earlier runs and leave running ones: base-2, base-3, ...
-        if not (run_dir / "model.zip").exists():
+    while True:  # keep earlier runs, crashed ones and running ones: base-2, base-3, ...
+        if not ((run_dir / "model.zip").exists() or (run_dir / "config.yaml").exists()):
             created = not run_dir.exists()
             run_dir.mkdir(parents=True, exist_ok=True)
             if claim(run_dir, held):

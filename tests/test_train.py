@@ -618,6 +618,10 @@ def test_a_run_folder_in_use_is_left_to_its_train_py(tmp_path, short_config, mon
             assert stop.value.code == 2 and "is in use: another train.py" in capsys.readouterr().err
         assert sorted(p.name for p in busy.iterdir()) == [train.LOCK_NAME]  # nothing written
     assert train.main(args) == busy  # free again: the other's end released it
+    crashed = Path("runs/ppo-secondary-ideal-s0-3")  # started, killed before its model.zip
+    (busy / "model.zip").rename(crashed.with_name("elsewhere.zip"))
+    shutil.copytree(busy, crashed)
+    assert train.main(args) == Path("runs/ppo-secondary-ideal-s0-4")  # left as it was
 
 
 def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, short_config, capsys):
