@@ -360,7 +360,7 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
             try:
                 normalized = VecNormalize.load(str(stats), venv)
             except UNPICKLING_ERRORS as exc:
-                raise DamagedRunError(str(unreadable_stats(stats, exc))) from None
+                raise DamagedRunError(unreadable_stats(stats, exc)) from None
             normalized.training = True
         else:
             normalized = VecNormalize(venv, **norm)

@@ -339,9 +339,9 @@ UNPICKLING_ERRORS = (
 )
 
 
-def unreadable_stats(stats: Path, exc: BaseException) -> ValueError:
-    """The error for statistics ``stats`` that could not be unpickled."""
-    return ValueError(
+def unreadable_stats(stats: Path, exc: BaseException) -> str:
+    """What to say of statistics ``stats`` that could not be unpickled."""
+    return (
         f"{stats}: not readable normalisation statistics ({type(exc).__name__}: {exc}); "
         "train.py writes them beside each model"
     )
@@ -369,7 +369,7 @@ def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | Non
         with stats.open("rb") as handle:
             normalizer = pickle.load(handle)
     except UNPICKLING_ERRORS as exc:
-        raise unreadable_stats(stats, exc) from None
+        raise ValueError(unreadable_stats(stats, exc)) from None
     rms = getattr(normalizer, "obs_rms", None)
     mean = getattr(rms, "mean", None)
     if not isinstance(mean, np.ndarray) or not hasattr(normalizer, "clip_obs"):

@@ -944,7 +944,8 @@ class BogieBatch:
         self._stale_bounds = False
 
     def _step(self, command: NDArray[np.float64]) -> None:
-        self.require_reset("step()")
+        if self._never_reset:  # the check inline: this is every step's path
+            self.require_reset("step()")
         if self._stale_bounds:
             self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl
@@ -1061,7 +1062,8 @@ class BogieBatch:
         (:func:`rail_env.compiled_rk4.nonlinear_step_one`). A step off those (a track
         step, stop contact) goes through :meth:`step`.
         """
-        self.require_reset("step()")
+        if self._never_reset:
+            self.require_reset("step()")
         if self._stale_bounds:
             self._refresh_bounds()
         n, nf, nl = self._n, self._nf, self._nl
