@@ -83,6 +83,7 @@ class Controller:
         # The classical controllers do not use a preview of the track: they read the
         # entries before it.
         self.layout = layout.without_preview()
+        self._built_for = tuple(layout.names)
         self._obs_width = len(layout.names)
         self.n_actions = 2 if config.placement == "both" else 1
         self._batch = 0
@@ -132,6 +133,41 @@ class Controller:
         action = np.clip(self._act(batch[:, :width]), -1.0, 1.0)
         action32: NDArray[np.float32] = action.astype(np.float32)
         return (action32[0] if single else action32), state
+
+    def check_env(self, env: Any) -> None:
+        """Raise ValueError if ``env`` is not the kind of env this controller was built for.
+
+        Its placement, actuator, control period, observation and preview must be the ones
+        the controller was built (and its gains tuned or its model discretised) for. The
+        track, the bogie's parameters and sensor noise may differ: a robustness test runs
+        a controller on bogies or sensors it was not designed for.
+
+        Examples
+        --------
+        >>> import gymnasium as gym
+        >>> import rail_env
+        >>> from agents import make_controller
+        >>> pid = make_controller("pid", gym.make("QuarterBogie-v0", placement="secondary"))
+        >>> try:
+        ...     pid.check_env(gym.make("QuarterBogie-v0", placement="primary"))
+        ... except ValueError as error:
+        ...     print(str(error).split(";")[0])
+        the pid controller was built for placement='secondary', the env has placement='primary'
+        """
+        config, layout = env_description(env)
+        for key in ("placement", "actuator", "dt", "observation", "preview_seconds"):
+            mine, theirs = getattr(self.config, key), getattr(config, key)
+            if mine != theirs:
+                raise ValueError(
+                    f"the {self.name} controller was built for {key}={mine!r}, the env has "
+                    f"{key}={theirs!r}; build one for that env: make_controller({self.name!r}, env)"
+                )
+        if tuple(layout.names) != self._built_for:
+            raise ValueError(
+                f"the {self.name} controller was built for the observation entries "
+                f"{list(self._built_for)}, the env has {list(layout.names)}; build one for "
+                f"that env: make_controller({self.name!r}, env)"
+            )
 
     def reset(self) -> None:
         """Forget all memory (the next call starts fresh episodes)."""

@@ -22,10 +22,10 @@ from numpy.typing import NDArray
 
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
-from rail_env.envs.core import EnvConfig
+from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
-from rail_env.scenarios import eval_seeds
+from rail_env.scenarios import MAX_EPISODES, eval_seeds
 from rail_env.tracks import ProfileTrack
 
 # Random tracks of the evaluation: (spectrum, speed m/s), cycled over the episodes.
@@ -325,6 +325,23 @@ def evaluate(
     """
     from tqdm import tqdm
 
+    if not policies:
+        raise ValueError("no policies to evaluate: give {name: (policy, env_kwargs)}")
+    if not (isinstance(episodes, (int, np.integer)) and 1 <= episodes <= MAX_EPISODES):
+        raise ValueError(
+            f"episodes must be an integer in [1, {MAX_EPISODES}] (per random and bump "
+            f"scenario), got {episodes!r}"
+        )
+    for name, (policy, env_kwargs) in policies.items():  # a bad setting fails now, not after
+        config = EnvConfig.from_kwargs(**env_kwargs)  # hours of runs
+        if config.placement != placement:
+            raise ValueError(
+                f"policy {name!r} runs on placement={config.placement!r} (its env kwargs), "
+                f"but the evaluation is of placement={placement!r}"
+            )
+        check_env = getattr(policy, "check_env", None)
+        if callable(check_env):
+            check_env(BogieBatch(config, 1))
     result = Evaluation(
         placement,
         scenarios(episodes, seed_offset, step_amplitude, profiles),
@@ -332,7 +349,7 @@ def evaluate(
         seed_offset=seed_offset,
         episodes_per_scenario=episodes,
     )
-    for _, env_kwargs in policies.values():  # a bad setting fails now, not after hours of runs
+    for _, env_kwargs in policies.values():
         for sc in result.scenarios:
             EnvConfig.from_kwargs(**{**env_kwargs, **sc.env_overrides})
     total = len(policies) * sum(len(s.seeds) for s in result.scenarios)

@@ -462,7 +462,7 @@ class PPOAgent:
         from agents.base import env_description
 
         config, layout = env_description(env)
-        for key in ("placement", "actuator", "observation", "preview_seconds"):
+        for key in ("placement", "actuator", "dt", "observation", "preview_seconds"):
             mine, theirs = getattr(self.config, key), getattr(config, key)
             if mine != theirs:
                 raise ValueError(

@@ -137,7 +137,9 @@ def run_episodes(
     Parameters
     ----------
     policy
-        Anything with SB3's ``predict`` (controllers, PPO agents).
+        Anything with SB3's ``predict`` (controllers, PPO agents). If it has a
+        ``check_env(env)``, as they do, it is called first: a policy built or trained
+        for another env (placement, actuator, dt, observation) raises ValueError.
     env_kwargs
         Keyword arguments of QuarterBogie-v0.
     seeds
@@ -145,6 +147,12 @@ def run_episodes(
     options
         Reset options (e.g. ``{"track": "step"}``): one dict for every episode, or one
         per episode.
+
+    Raises
+    ------
+    ValueError
+        If ``seeds`` is empty, ``env_kwargs`` are not valid, or ``policy`` does not fit
+        the env.
 
     Examples
     --------
@@ -162,7 +170,12 @@ def run_episodes(
     >>> round(float(coach.max()) / 0.01, 2), float(episodes.time[coach.argmax(), 0])
     (1.72, 0.15)
     """
+    if len(seeds) == 0:
+        raise ValueError("seeds is empty: give one track seed per episode to run")
     envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
+    check_env = getattr(policy, "check_env", None)
+    if callable(check_env):  # a controller or PPO policy built for another env
+        check_env(envs)
     obs, _ = envs.reset(seed=list(seeds), options=options)
     steps = envs.config.max_steps
     n = len(seeds)

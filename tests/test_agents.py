@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 
@@ -18,6 +19,7 @@ from agents import (
     make_controller,
     observation_for,
 )
+from agents.evaluation import evaluate
 from agents.lqr import design_model, discrete_lqr
 from agents.rollout import run_episodes
 from rail_env.envs.core import EnvConfig
@@ -195,6 +197,39 @@ def test_bad_controller_inputs():
         SkyhookController.from_env(env_for(), gains=[-1.0])
     with pytest.raises(TypeError, match="not a QuarterBogie env"):
         PassiveController.from_env(object())
+
+
+def test_a_controller_refuses_an_env_it_was_not_built_for():
+    """A PID tuned for the secondary placement has the primary's observation width, so
+    predict() alone cannot tell: run_episodes and evaluate ask the controller first."""
+    pid = make_controller("pid", env_for())
+    seeds = eval_seeds(2)
+    for kwargs, key in (
+        ({"placement": "primary"}, "placement='secondary', the env has placement='primary'"),
+        ({"actuator": "lag"}, "actuator='ideal', the env has actuator='lag'"),
+        ({"dt": 0.005}, "dt=0.01, the env has dt=0.005"),
+        ({"preview_seconds": 0.1}, "preview_seconds=0.0, the env has preview_seconds=0.1"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(key) + ".*make_controller\\('pid', env\\)"):
+            run_episodes(pid, {"track": "random", **kwargs}, seeds)
+    with pytest.raises(ValueError, match=r"observation='full', the env has observation='sensors'"):
+        run_episodes(make_controller("lqr", env_for(observation="full")), {}, seeds)
+    with pytest.raises(ValueError, match="policy 'pid' runs on placement='primary'.*'secondary'"):
+        evaluate({"pid": (pid, {"placement": "primary"})}, "secondary", episodes=1, progress=False)
+    with pytest.raises(ValueError, match="built for placement='secondary'"):
+        evaluate({"pid": (pid, {"placement": "primary"})}, "primary", episodes=1, progress=False)
+    with pytest.raises(ValueError, match="no policies"):
+        evaluate({}, "secondary", episodes=1, progress=False)
+    for episodes in (0, 1001, 2.0):
+        with pytest.raises(ValueError, match=r"episodes must be an integer in \[1, 1000\]"):
+            evaluate({"pid": (pid, {})}, "secondary", episodes=episodes, progress=False)
+    with pytest.raises(ValueError, match="seeds is empty"):
+        run_episodes(pid, {}, [])
+    # What a robustness test changes is allowed: the track, drawn bogies, sensor noise.
+    kw = {"track": "random", "randomize_params": True, "sensor_noise": 0.05}
+    noisy = run_episodes(pid, kw, seeds).weighted_rms_accel()
+    clean = run_episodes(pid, {"track": "random"}, seeds).weighted_rms_accel()
+    assert np.all(np.isfinite(noisy)) and not np.allclose(noisy, clean)
 
 
 def tune(*args, check=True):

@@ -19,6 +19,7 @@ from conftest import call_main
 import rail_env  # noqa: F401
 import train
 from agents.ppo import PPOAgent, load_hyperparams
+from agents.rollout import run_episodes
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [
@@ -446,6 +447,11 @@ def test_mismatched_env_is_refused(tmp_path, short_config):
         PPOAgent.load(run, env=gym.make("QuarterBogie-v0", actuator="lag"))
     with pytest.raises(ValueError, match="trained for observation='sensors'.*'full'"):
         PPOAgent.load(run, env=gym.make("QuarterBogie-v0", observation="full"))
+    with pytest.raises(ValueError, match="trained for dt=0.01, the env has dt=0.02"):
+        PPOAgent.load(run, env=gym.make("QuarterBogie-v0", dt=0.02))
+    agent = PPOAgent.load(run)  # run_episodes asks the policy before it drives the env
+    with pytest.raises(ValueError, match="trained for placement='secondary'.*'primary'"):
+        run_episodes(agent, {"placement": "primary"}, [0])
     with pytest.raises(ValueError, match="does not exist"):
         PPOAgent.load(tmp_path / "nowhere")
     with pytest.raises(ValueError, match="no config.yaml"):
