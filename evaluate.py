@@ -33,7 +33,7 @@ from typing import Any
 import agents
 import rail_env
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
-from agents.cli import HelpFormatter, check_out_folder, check_rms_flags
+from agents.cli import HelpFormatter, check_out_folder, check_rms_flags, interrupt_exits
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files
 from rail_env.actuators import ACTUATORS
@@ -397,4 +397,9 @@ def headline(result: Any) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    with interrupt_exits(
+        "evaluate.py",
+        "an evaluation writes its files only once every episode has run, all together, so "
+        "none is half written",
+    ):
+        main()

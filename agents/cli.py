@@ -4,6 +4,9 @@ share."""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import sys
+from collections.abc import Iterator
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -47,3 +50,25 @@ def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     out = getattr(args, "out", None)
     if out is not None and out.exists() and not out.is_dir():
         parser.error(f"--out {out} is a file, not a folder (the folder is made if missing)")
+
+
+@contextlib.contextmanager
+def interrupt_exits(prog: str, kept: str) -> Iterator[None]:
+    """Ctrl-C in the block ends the program with one line on stderr, ``<prog>:
+    interrupted; <kept>``, and exit status 130 (128 + SIGINT), not a traceback.
+
+    Examples
+    --------
+    >>> from agents.cli import interrupt_exits
+    >>> try:
+    ...     with interrupt_exits("demo.py", "nothing was written"):
+    ...         raise KeyboardInterrupt
+    ... except SystemExit as stop:
+    ...     print(stop.code)
+    130
+    """
+    try:
+        yield
+    except KeyboardInterrupt:
+        print(f"\n{prog}: interrupted; {kept}", file=sys.stderr)
+        raise SystemExit(130) from None

@@ -12,6 +12,9 @@ import dataclasses
 import io
 import json
 import math
+import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +26,7 @@ from numpy.typing import NDArray
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import weighting_response
 from rail_env.envs.core import BogieBatch, EnvConfig
-from rail_env.files import atomic_path, write_text_atomic
+from rail_env.files import atomic_path, sigint_deferred, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
 from rail_env.tracks import ProfileTrack
@@ -373,8 +376,26 @@ def evaluate(
 
 # -- output -----------------------------------------------------------------------
 def write_outputs(result: Evaluation, out: Path) -> list[Path]:
-    """metrics.json, metrics.csv, the figures and report.md in ``out``."""
+    """metrics.json, metrics.csv, the figures and report.md in ``out``.
+
+    They are made in a hidden folder inside ``out``, then moved into it together with
+    Ctrl-C held off, so an interruption leaves the earlier evaluation's files or this
+    one's, never a mix of the two.
+    """
     out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=out, prefix=".writing-"))
+    try:
+        names = [path.name for path in _write_files(result, staging)]
+        with sigint_deferred():
+            for name in names:
+                os.replace(staging / name, out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return [out / name for name in names]
+
+
+def _write_files(result: Evaluation, out: Path) -> list[Path]:
+    """What :func:`write_outputs` writes, into ``out`` directly."""
     rows = result.rows()
     comparisons = result.comparisons()
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]

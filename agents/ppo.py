@@ -17,14 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import os
 import pickle
 import re
-import signal
-import threading
 import warnings
 import zipfile
-from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,7 +31,7 @@ from numpy.typing import NDArray
 
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
-from rail_env.files import atomic_path
+from rail_env.files import atomic_path, sigint_deferred
 from rail_env.model import PLACEMENTS
 
 if TYPE_CHECKING:
@@ -210,23 +206,6 @@ def stats_path(model_path: Path) -> Path:
     return model_path.with_name(name)
 
 
-@contextlib.contextmanager
-def sigint_deferred() -> Iterator[None]:
-    """Hold a Ctrl-C off until the block is done, then deliver it as it would have been
-    (main thread only; elsewhere Python delivers no signals anyway)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if received:
-            os.kill(os.getpid(), signal.SIGINT)
-
-
 def save_model_and_stats(model: Any, venv: Any, model_path: Path) -> None:
     """``model_path`` and, if ``venv`` normalises, its statistics at :func:`stats_path`.
 
@@ -273,6 +252,25 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
     if run_dir.name == "checkpoints" and not (run_dir / "config.yaml").is_file():
         run_dir = run_dir.parent
     return run_dir, path, read_config(run_dir)
+
+
+def trained_steps(model_path: str | Path) -> int:
+    """The steps a saved SB3 model was trained for (its ``num_timesteps``), read from the
+    zip's ``data`` record without loading the policy; ValueError if it cannot be read.
+
+    A run interrupted with Ctrl-C saves its ``model.zip`` too: compare this with the
+    config's ``timesteps`` to tell a finished run from an interrupted one.
+    """
+    import json
+
+    try:
+        with zipfile.ZipFile(model_path) as archive:
+            steps = json.loads(archive.read("data"))["num_timesteps"]
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{model_path}: not a readable SB3 model ({exc})") from None
+    if not isinstance(steps, int):
+        raise ValueError(f"{model_path}: its num_timesteps is not a count ({steps!r})")
+    return steps
 
 
 def read_config(run_dir: str | Path) -> dict[str, Any]:

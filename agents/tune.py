@@ -34,7 +34,7 @@ import numpy as np
 import optuna
 
 from agents.base import gains_file, loops, observation_for
-from agents.cli import HelpFormatter
+from agents.cli import HelpFormatter, interrupt_exits
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
@@ -250,10 +250,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
     studies = {}
-    for name in SAMPLERS:
-        study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
-        study.optimize(objective, n_trials=args.trials, callbacks=[done])
-        studies[name] = study
+    kept = f"the finished trials are kept in {storage}: the same command goes on from them"
+    with interrupt_exits("python -m agents.tune", kept):
+        for name in SAMPLERS:
+            study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
+            study.optimize(objective, n_trials=args.trials, callbacks=[done])
+            studies[name] = study
     best_sampler = max(studies, key=lambda name: studies[name].best_value)
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)

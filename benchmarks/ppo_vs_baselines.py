@@ -44,7 +44,7 @@ from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS
 from agents.cli import check_rms_flags
 from agents.evaluation import RANDOM_CASES
-from agents.ppo import PPOAgent, read_config
+from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
@@ -227,8 +227,14 @@ def main() -> None:
             if (run / "model.zip").exists():
                 try:
                     budget = read_config(run).get("timesteps")
-                except ValueError as exc:  # a damaged config.yaml
+                    steps = trained_steps(run / "model.zip")
+                except ValueError as exc:  # a damaged config.yaml or model
                     parser.error(str(exc))
+                if isinstance(budget, int) and steps < budget:  # Ctrl-C saves a model too
+                    parser.error(
+                        f"{run} stopped at {steps:,} of its {budget:,} steps (interrupted): "
+                        f"finish it with python train.py --resume {run}, or delete it"
+                    )
                 if args.timesteps is not None and budget != args.timesteps:
                     parser.error(
                         f"{run} holds a run of {budget} steps, not the --timesteps "

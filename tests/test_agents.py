@@ -308,6 +308,29 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
     PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
 
 
+def test_ctrl_c_while_tuning_keeps_the_study_and_says_so(tmp_path, monkeypatch, capsys):
+    import agents.tune
+
+    calls = []
+
+    def interrupted_on_the_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return run_episodes(*args, **kwargs)
+
+    monkeypatch.setattr(agents.tune, "run_episodes", interrupted_on_the_third)
+    storage = f"sqlite:///{tmp_path}/s.db"
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "5"]
+    argv += ["--episodes", "1", "--seconds", "0.3", "--storage", storage]
+    with pytest.raises(SystemExit) as stop:
+        agents.tune.main(argv)
+    assert stop.value.code == 130
+    assert f"interrupted; the finished trials are kept in {storage}" in capsys.readouterr().err
+    study = optuna.load_study(study_name=optuna.get_all_study_names(storage)[0], storage=storage)
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE", "FAIL"]
+
+
 def test_baselines_are_tuned_on_the_env_ppo_trains_on(tmp_path):
     from agents.ppo import load_hyperparams
     from agents.tune import env_kwargs

@@ -116,3 +116,13 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         ppo_vs_baselines.main()
     assert stop.value.code == 2
     assert "holds a run of 256 steps, not the --timesteps 512 asked" in capsys.readouterr().err
+    # Nor is one that Ctrl-C stopped short of its budget (it saved a model.zip too).
+    stopped = tmp_path / "runs" / "ppo-secondary-ideal-s0"
+    config_file = stopped / "config.yaml"
+    config_file.write_text(config_file.read_text().replace("timesteps: 256", "timesteps: 10000"))
+    monkeypatch.setattr(sys, "argv", argv[:-2])
+    with pytest.raises(SystemExit) as stop:
+        ppo_vs_baselines.main()
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "stopped at 256 of its 10,000 steps (interrupted)" in err and "--resume" in err

@@ -1,7 +1,9 @@
+import dataclasses
 import functools
 import json
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -13,7 +15,7 @@ from conftest import K3, M1, M2, M3, call_main, exact_step_response
 import evaluate
 import train
 from agents.base import make_controller, observation_for
-from agents.evaluation import METRICS, report
+from agents.evaluation import METRICS, report, write_outputs
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
@@ -335,6 +337,33 @@ def run_cli(*args, cwd=ROOT):
     )
 
 
+def test_ctrl_c_ends_evaluate_py_with_a_line_not_a_traceback(tmp_path):
+    import signal
+    import threading
+
+    args = ["--placement", "secondary", "--controllers", "mpc", "--episodes", "1000"]
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "evaluate.py"), *args, "--out", str(tmp_path / "eval")],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    err: list[str] = []
+    reader = threading.Thread(target=lambda: err.extend(iter(lambda: proc.stderr.read(1), "")))
+    reader.start()
+    deadline = time.time() + 120
+    while "evaluating:" not in "".join(err):  # the episodes have started
+        assert time.time() < deadline and proc.poll() is None, "".join(err)
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    reader.join(timeout=10)
+    text = "".join(err)
+    assert "evaluate.py: interrupted; an evaluation writes its files only once" in text
+    assert "Traceback" not in text and not (tmp_path / "eval").exists()
+
+
 def test_without_a_model_ppo_is_skipped_and_explained(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     res = call_main(
@@ -442,6 +471,45 @@ def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):
     assert f"ppo_vecnormalize_{steps}_steps.pkl)" in meta["notes"][0]
     assert evaluate.eval_folder(tiny_run) == tiny_run / "eval"
     assert evaluate.eval_folder(tiny_run / "model.zip") == tiny_run / "eval-model"
+
+
+def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, monkeypatch):
+    """Ctrl-C while the figures are drawn keeps the earlier evaluation's files; one while
+    they move into place is held off until all have moved. Never a mix, no leftovers."""
+    import os
+    import signal
+
+    import agents.evaluation as evaluation
+
+    out = tmp_path / "eval"
+    earlier = {p.name: p.read_bytes() for p in write_outputs(baselines, out)}
+    later = dataclasses.replace(baselines, notes=["a later evaluation"])
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation, "plot_forces", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_outputs(later, out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier  # no hidden folder
+    monkeypatch.undo()
+
+    replace, moved = os.replace, []
+
+    def replace_then_ctrl_c(src, dst):
+        replace(src, dst)
+        if Path(dst).parent == out:  # a move into place, not a write of the staging folder
+            moved.append(dst)
+            if len(moved) == 1:
+                os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C after the first file
+
+    monkeypatch.setattr(evaluation.os, "replace", replace_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        write_outputs(later, out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(earlier)
+    assert len(moved) == len(earlier)
+    assert "a later evaluation" in (out / "report.md").read_text()
+    assert "a later evaluation" in (out / "metrics.json").read_text()
 
 
 def test_same_seed_same_table():
