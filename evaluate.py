@@ -35,7 +35,7 @@ import rail_env
 from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
 from agents.cli import HelpFormatter, check_out_folder, check_rms_flags, interrupt_exits
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
-from agents.ppo import PPOAgent, run_files
+from agents.ppo import PPOAgent, run_files, trained_steps
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
@@ -211,6 +211,23 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def stopped_short(model: Path) -> str:
+    """A note if the run of ``model`` stopped short of its budget (Ctrl-C saves a
+    ``model.zip`` too), else ''."""
+    run_dir, _, config = run_files(model)
+    budget, final = config.get("timesteps"), run_dir / "model.zip"
+    try:
+        steps = trained_steps(final) if final.is_file() else None
+    except ValueError:  # a damaged final model: the model evaluated was read
+        return ""
+    if not isinstance(budget, int) or steps is None or steps >= budget:
+        return ""
+    return (
+        f"The run {run_dir} stopped at {steps:,} of its {budget:,} steps (interrupted); "
+        f"python train.py --resume {run_dir} finishes it"
+    )
+
+
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     notes: list[str] = []
@@ -243,6 +260,10 @@ def main(argv: list[str] | None = None) -> Path:
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
+            stopped = stopped_short(model)
+            if stopped:
+                notes.append(stopped)
+                print(f"note: {stopped}", file=sys.stderr)
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
                 if (

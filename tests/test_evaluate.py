@@ -473,6 +473,20 @@ def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):
     assert evaluate.eval_folder(tiny_run / "model.zip") == tiny_run / "eval-model"
 
 
+def test_a_run_stopped_short_of_its_budget_is_noted(tiny_run, tmp_path, capsys):
+    import shutil
+
+    assert evaluate.stopped_short(tiny_run) == ""  # finished: 512 of 512 steps
+    run = tmp_path / "ppo-secondary-ideal-s0"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("eval*"))
+    config = run / "config.yaml"  # as if Ctrl-C had stopped a run of 2,048 steps
+    config.write_text(config.read_text().replace("timesteps: 512", "timesteps: 2048"))
+    call_main(capsys, evaluate.main, "--model", str(run), "--controllers", "ppo", "--episodes", "1")
+    meta = json.loads((run / "eval" / "metrics.json").read_text())["meta"]
+    assert f"The run {run} stopped at 512 of its 2,048 steps (interrupted)" in meta["notes"][1]
+    assert f"python train.py --resume {run} finishes it" in meta["notes"][1]
+
+
 def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, monkeypatch):
     """Ctrl-C while the figures are drawn keeps the earlier evaluation's files; one while
     they move into place is held off until all have moved. Never a mix, no leftovers."""
