@@ -40,6 +40,21 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
     raise TypeError(f"not a QuarterBogie env: {type(env).__name__}")
 
 
+# What a controller is designed for and a policy trained for: an env that differs in
+# one of these is another problem (the track, bogie draws and sensor noise may differ).
+DESIGN_KEYS: tuple[str, ...] = ("placement", "actuator", "dt", "observation", "preview_seconds")
+
+
+def design_mismatch(mine: EnvConfig, theirs: EnvConfig) -> str:
+    """``"<key>=<mine>, the env has <key>=<theirs>"`` for the first of :data:`DESIGN_KEYS`
+    in which the two configs differ, or ''."""
+    for key in DESIGN_KEYS:
+        a, b = getattr(mine, key), getattr(theirs, key)
+        if a != b:
+            return f"{key}={a!r}, the env has {key}={b!r}"
+    return ""
+
+
 def observation_batch(observation: Any, width: int, who: str) -> tuple[NDArray[np.float64], bool]:
     """``observation`` as a batch ``(N, width)`` of floats, and whether it was one ``(width,)``;
     ValueError naming ``who`` if it is not numbers of that shape or not finite."""
@@ -155,13 +170,12 @@ class Controller:
         the pid controller was built for placement='secondary', the env has placement='primary'
         """
         config, layout = env_description(env)
-        for key in ("placement", "actuator", "dt", "observation", "preview_seconds"):
-            mine, theirs = getattr(self.config, key), getattr(config, key)
-            if mine != theirs:
-                raise ValueError(
-                    f"the {self.name} controller was built for {key}={mine!r}, the env has "
-                    f"{key}={theirs!r}; build one for that env: make_controller({self.name!r}, env)"
-                )
+        differ = design_mismatch(self.config, config)
+        if differ:
+            raise ValueError(
+                f"the {self.name} controller was built for {differ}; build one for that "
+                f"env: make_controller({self.name!r}, env)"
+            )
         if tuple(layout.names) != self._built_for:
             raise ValueError(
                 f"the {self.name} controller was built for the observation entries "

@@ -457,15 +457,12 @@ class PPOAgent:
 
     def check_env(self, env: Any) -> None:
         """Raise ValueError if ``env`` is not the kind of env this policy was trained on."""
-        from agents.base import env_description
+        from agents.base import design_mismatch, env_description
 
         config, layout = env_description(env)
-        for key in ("placement", "actuator", "dt", "observation", "preview_seconds"):
-            mine, theirs = getattr(self.config, key), getattr(config, key)
-            if mine != theirs:
-                raise ValueError(
-                    f"this PPO policy was trained for {key}={mine!r}, the env has {key}={theirs!r}"
-                )
+        differ = design_mismatch(self.config, config)
+        if differ:
+            raise ValueError(f"this PPO policy was trained for {differ}")
         mine, theirs = self.config.preview_offsets, config.preview_offsets
         if mine.shape != theirs.shape or not np.allclose(mine, theirs):
             raise ValueError(
