@@ -15,29 +15,37 @@ def settling_time(
 ) -> float:
     """Time after ``start`` from which ``signal`` stays within ``band`` of ``final``.
 
-    The band is relative to ``|final|`` (2 % by default). Returns 0 if the signal is
+    The band is relative to ``|final|`` (2 % by default). The last exit from the band is
+    interpolated linearly between the last sample outside and the first inside, so the
+    time is not rounded up to the sampling grid (at evaluate.py's 10 ms, the passive
+    coach's 1.481 s of REFERENCE §1 would read 1.49 s). Returns 0 if the signal is
     always inside, and NaN if it is still outside at the end of the record.
 
     Examples
     --------
     >>> import numpy as np
     >>> from rail_env.metrics import settling_time
-    >>> t = np.linspace(0, 10, 10001)
-    >>> x = 1 - np.exp(-t)  # first order: 2 % band reached at ln(50) = 3.912 s
-    >>> round(settling_time(t, x, 1.0), 2)  # the first sample inside for good, 1 ms grid
-    3.91
+    >>> t = np.linspace(0, 10, 1001)  # 10 ms samples, as evaluate.py records
+    >>> x = 1 - np.exp(-t)  # first order: in the 2 % band from ln(50) = 3.912 s on
+    >>> round(settling_time(t, x, 1.0), 3)
+    3.912
     """
     t = np.asarray(t, dtype=float)
     x = np.asarray(signal, dtype=float)
     if t.shape != x.shape or t.ndim != 1:
         raise ValueError("t and signal must be 1-D arrays of the same length")
-    outside = np.nonzero(np.abs(x - final) > band * abs(final))[0]
+    deviation = x - final
+    limit = band * abs(final)
+    outside = np.nonzero(np.abs(deviation) > limit)[0]
     if outside.size == 0:
         return 0.0
     last = outside[-1]
     if last == t.size - 1:
         return math.nan
-    return float(t[last + 1] - start)
+    d_out, d_in = deviation[last], deviation[last + 1]
+    edge = math.copysign(limit, d_out)  # the band's edge it crossed last
+    fraction = (d_out - edge) / (d_out - d_in)  # in (0, 1]: d_in is inside the band
+    return float(t[last] + fraction * (t[last + 1] - t[last]) - start)
 
 
 def mean_ci95(values: ArrayLike) -> tuple[float, float, int]:

@@ -134,10 +134,12 @@ def test_passive_step_agrees_with_reference(baselines):
         assert t[np.argmax(u[:, j])] - 0.5 == pytest.approx(t_peak, abs=0.01)
     # the wheel peaks 12 ms after the step: between two 10 ms samples
     assert 0.9 * 0.01783 < u[:, 2].max() <= 0.01783
-    for j, ts in ((0, 1.481), (1, 1.291)):
-        assert settling_time(t, u[:, j], 0.01, 0.02, start=0.5) == pytest.approx(ts, abs=0.011)
+    # Sampled every 10 ms, the settling times interpolated to REFERENCE's within 1 ms.
+    for j, ts2, ts5 in ((0, 1.481, 1.152), (1, 1.291, 0.829)):
+        assert settling_time(t, u[:, j], 0.01, 0.02, start=0.5) == pytest.approx(ts2, abs=1e-3)
+        assert settling_time(t, u[:, j], 0.01, 0.05, start=0.5) == pytest.approx(ts5, abs=1e-3)
     settle = baselines.metrics["passive"]["step"]["settling_time"][0]
-    assert settle == pytest.approx(1.481, abs=0.011)
+    assert settle == pytest.approx(1.481, abs=1e-3)
 
 
 def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):

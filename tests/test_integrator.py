@@ -3,6 +3,7 @@ import pytest
 from conftest import exact_step_response, reference_matrices
 
 from rail_env.integrator import RK4Integrator
+from rail_env.metrics import settling_time
 from rail_env.params import BogieParams
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
@@ -101,6 +102,7 @@ def test_reference_peaks_and_settling_times():
         for band, ts in ((0.02, ts2), (0.05, ts5)):
             outside = np.nonzero(np.abs(u - 1.0) > band)[0]
             assert t[outside[-1] + 1] == pytest.approx(ts, abs=2e-3)
+            assert settling_time(t, u, 1.0, band) == pytest.approx(ts, abs=6e-4)  # interpolated
 
 
 @pytest.mark.parametrize("step_time", [0.01234, 0.0125, 0.015])
