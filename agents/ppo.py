@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 import pickle
 import re
 import warnings
 import zipfile
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -87,12 +89,141 @@ def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
                 if not value.startswith("lin_"):
                     raise ValueError
                 start = float(value[4:])
+                if not (math.isfinite(start) and start > 0):
+                    raise ValueError
             except ValueError:
                 raise ValueError(
-                    f"{key} must be a number or 'lin_<start>' (linear decay to 0), got {value!r}"
+                    f"{key} must be a number > 0 or 'lin_<start>' (a linear decay from start "
+                    f"> 0 to 0), got {value!r}"
                 ) from None
             out[key] = linear_schedule(start)
     return out
+
+
+class HyperparameterLoader(yaml.SafeLoader):
+    """YAML's safe loader, reading ``3e-4`` and ``2e6`` as numbers, as YAML 1.2 does
+    (PyYAML follows YAML 1.1, where a float needs a dot: ``3e-4`` was the text "3e-4").
+
+    Examples
+    --------
+    >>> import yaml
+    >>> from agents.ppo import HyperparameterLoader
+    >>> text = "{learning_rate: 3e-4, n_timesteps: 2e6, policy: MlpPolicy}"
+    >>> yaml.load(text, HyperparameterLoader)
+    {'learning_rate': 0.0003, 'n_timesteps': 2000000.0, 'policy': 'MlpPolicy'}
+    """
+
+
+HyperparameterLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+COUNT_KEYS = ("n_envs", "n_steps", "n_epochs", "n_timesteps", "batch_size", "sde_sample_freq")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _count(value: Any, least: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= least
+
+
+def _layers(value: Any) -> bool:
+    return isinstance(value, list) and bool(value) and all(_count(n, 1) for n in value)
+
+
+BOOLEAN: tuple[Callable[[Any], bool], str] = (lambda v: isinstance(v, bool), "true or false")
+RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "n_envs": (lambda v: _count(v, 1), "an integer >= 1"),
+    "n_steps": (lambda v: _count(v, 1), "an integer >= 1"),
+    "n_epochs": (lambda v: _count(v, 1), "an integer >= 1"),
+    "n_timesteps": (lambda v: _count(v, 1), "an integer >= 1"),
+    "batch_size": (lambda v: _count(v, 2), "an integer >= 2 (advantages are normalised per batch)"),
+    "gamma": (lambda v: _number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "gae_lambda": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
+    "learning_rate": (lambda v: isinstance(v, str) or (_number(v) and v > 0), "a number > 0"),
+    "clip_range": (lambda v: isinstance(v, str) or (_number(v) and v > 0), "a number > 0"),
+    "ent_coef": (lambda v: _number(v) and v >= 0, "a finite number >= 0"),
+    "vf_coef": (lambda v: _number(v) and v >= 0, "a finite number >= 0"),
+    "max_grad_norm": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "target_kl": (lambda v: v is None or (_number(v) and v > 0), "null or a number > 0"),
+    "use_sde": BOOLEAN,
+    "sde_sample_freq": (lambda v: _count(v, -1), "an integer >= -1"),
+    "policy": (lambda v: v == "MlpPolicy", "'MlpPolicy' (the observation is a flat vector)"),
+    "normalize": (lambda v: isinstance(v, bool | dict), "true, false or a mapping of options"),
+    "policy_kwargs": (lambda v: isinstance(v, dict), "a mapping"),
+}
+# The policy's and VecNormalize's arguments a YAML file can give (classes, such as an
+# activation function, cannot be written in it), and what each may be.
+POLICY_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "net_arch": (
+        lambda v: (
+            _layers(v)
+            or (isinstance(v, dict) and set(v) == {"pi", "vf"} and all(map(_layers, v.values())))
+        ),
+        "a list of layer widths >= 1, or {pi: [...], vf: [...]}",
+    ),
+    "log_std_init": (_number, "a finite number"),
+    "optimizer_kwargs": (lambda v: isinstance(v, dict), "a mapping"),
+    **dict.fromkeys(
+        ("ortho_init", "full_std", "use_expln", "squash_output", "share_features_extractor"),
+        BOOLEAN,
+    ),
+}
+NORMALIZE_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "gamma": (lambda v: _number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "clip_obs": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "clip_reward": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "epsilon": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "norm_obs": BOOLEAN,
+    "norm_reward": BOOLEAN,
+}
+
+
+def check_hyperparams(hp: dict[str, Any], shown: str = "agents/hyperparams/ppo.yml") -> None:
+    """ValueError naming the key, its value and what is valid, for a value that PPO
+    would refuse with a traceback, or take and then train on nonsense (zero epochs,
+    a discount above 1, NaN losses). ``shown`` names the file in the message.
+
+    Examples
+    --------
+    >>> from agents.ppo import check_hyperparams
+    >>> check_hyperparams({"n_epochs": 0, "gamma": 0.99}, "my.yml")
+    Traceback (most recent call last):
+    ...
+    ValueError: hyperparameter file my.yml: n_epochs must be an integer >= 1, got 0
+    """
+
+    def check(where: str, table: dict[str, Any], ranges: dict[str, Any]) -> None:
+        for key, (valid, what) in ranges.items():
+            if key in table and not valid(table[key]):
+                raise ValueError(
+                    f"hyperparameter file {shown}: {where}{key} must be {what}, got {table[key]!r}"
+                )
+
+    check("", hp, RANGES)
+    steps, envs = hp.get("n_steps"), hp.get("n_envs")
+    if steps == 1 and envs == 1:
+        raise ValueError(f"hyperparameter file {shown}: n_steps x n_envs must be at least 2")
+    policy = hp.get("policy_kwargs") or {}
+    unknown = sorted(set(policy) - set(POLICY_RANGES))
+    if unknown:
+        raise ValueError(
+            f"hyperparameter file {shown}: unknown policy_kwargs {unknown}; valid: "
+            f"{sorted(POLICY_RANGES)}"
+        )
+    check("policy_kwargs.", policy, POLICY_RANGES)
+    normalize = hp.get("normalize")
+    if isinstance(normalize, dict):
+        unknown = sorted(set(normalize) - set(NORMALIZE_RANGES))
+        if unknown:
+            raise ValueError(
+                f"hyperparameter file {shown}: unknown normalize option(s) {unknown}; valid: "
+                f"{sorted(NORMALIZE_RANGES)} (VecNormalize's)"
+            )
+        check("normalize.", normalize, NORMALIZE_RANGES)
 
 
 def _read_table(path: str | Path | None) -> dict[str, Any]:
@@ -106,7 +237,7 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
         except OSError as exc:
             raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
     try:
-        table = yaml.safe_load(text) or {}
+        table = yaml.load(text, HyperparameterLoader) or {}
     except yaml.YAMLError as exc:
         raise ValueError(f"hyperparameter file {name} is not valid YAML: {exc}") from None
     if not isinstance(table, dict):
@@ -158,7 +289,12 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
         raise ValueError(
             f"unknown hyperparameter(s) {unknown}; valid: {sorted(PPO_KEYS | RUN_KEYS)}"
         )
-    shown = path or "agents/hyperparams/ppo.yml"
+    for key in COUNT_KEYS:  # 2e6 steps, say: a whole number written as a float
+        value = resolved.get(key)
+        if isinstance(value, float) and value.is_integer():
+            resolved[key] = int(value)
+    shown = str(path or "agents/hyperparams/ppo.yml")
+    check_hyperparams(resolved, shown)
     case = {"placement": placement, "actuator": actuator}
     for name, value in case.items():  # they pick the sections: an env may not change them
         given = resolved.get("env", {}).get(name, value)

@@ -545,9 +545,8 @@ def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, cap
 def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(tmp_path, capsys):
     run_here = functools.partial(call_main, capsys, train.main)
     out = tmp_path / "run"
-    for setting, message in (
-        ("learning_rate: -1.0", "Invalid learning rate: -1.0"),  # SB3's own check
-        ("policy_kwargs: {net_arch: [64, x]}", "'net_arch': [64, 'x']"),  # torch's, named
+    for setting, message in (  # what only torch checks, named with the error it gave
+        ("policy_kwargs: {optimizer_kwargs: {bogus: 1}}", "unexpected keyword argument 'bogus'"),
     ):
         config = tmp_path / "bad.yml"
         config.write_text(f"default: {{{setting}}}\n")
@@ -573,6 +572,53 @@ def test_hyperparams_resolve_per_case(tmp_path):
         load_hyperparams("secondary", "ideal", bad)
 
 
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [  # each one SB3 took with a traceback, or trained on nonsense with, before
+        ("n_epochs: 0", "n_epochs must be an integer >= 1, got 0"),  # UnboundLocalError
+        ("batch_size: 1", "batch_size must be an integer >= 2"),  # AssertionError
+        ("n_steps: 2.5", "n_steps must be an integer >= 1, got 2.5"),
+        ("gamma: 1.5", "gamma must be a number in (0, 1], got 1.5"),  # NaN losses
+        ("gae_lambda: -0.1", "gae_lambda must be a number in [0, 1]"),
+        ("learning_rate: -1.0", "learning_rate must be a number > 0, got -1.0"),
+        ("learning_rate: lin_-1", "learning_rate must be a number > 0 or 'lin_<start>'"),
+        ("clip_range: 0", "clip_range must be a number > 0, got 0"),
+        ("ent_coef: .nan", "ent_coef must be a finite number >= 0, got nan"),
+        ("max_grad_norm: 0", "max_grad_norm must be a finite number > 0"),
+        ("target_kl: -1", "target_kl must be null or a number > 0"),  # silently never stops
+        ("use_sde: yes please", "use_sde must be true or false"),
+        ("policy: CnnPolicy", "policy must be 'MlpPolicy'"),
+        ("policy_kwargs: {net_arch: [64, x]}", "policy_kwargs.net_arch must be a list of layer"),
+        ("policy_kwargs: {net_arch: [0]}", "policy_kwargs.net_arch must be a list of layer"),
+        ("policy_kwargs: {net_arch: {pi: [8]}}", "policy_kwargs.net_arch must be a list of layer"),
+        ("policy_kwargs: {ortho_init: 1}", "policy_kwargs.ortho_init must be true or false"),
+        ("policy_kwargs: {activation_fn: nn.ReLU}", "unknown policy_kwargs ['activation_fn']"),
+        ("normalize: {foo: 1}", "unknown normalize option(s) ['foo']"),  # TypeError
+        ("normalize: {gamma: 2}", "normalize.gamma must be a number in (0, 1], got 2"),
+        ("normalize: {clip_obs: -1}", "normalize.clip_obs must be a finite number > 0"),
+    ],
+)
+def test_hyperparameters_out_of_range_are_refused_naming_the_file(tmp_path, setting, message):
+    bad = tmp_path / "bad.yml"
+    bad.write_text(f"default:\n  {setting}\n")
+    with pytest.raises(ValueError) as error:
+        load_hyperparams("secondary", "ideal", bad)
+    assert str(error.value).startswith(f"hyperparameter file {bad}: ") or "lin_" in setting
+    assert message in str(error.value)
+
+
+def test_hyperparameters_in_exponent_notation_are_numbers(tmp_path):
+    """PyYAML reads 3e-4 as text (YAML 1.1 wants 3.0e-4); the files are read as YAML 1.2."""
+    path = tmp_path / "hp.yml"
+    path.write_text("default:\n  learning_rate: 3e-4\n  n_timesteps: 2e6\n  env: {speed: 2.5e1}\n")
+    hp = load_hyperparams("secondary", "ideal", path)
+    assert hp["learning_rate"] == 3e-4 and hp["n_timesteps"] == 2_000_000
+    assert isinstance(hp["n_timesteps"], int) and hp["env"]["speed"] == 25.0
+    path.write_text("default: {n_timesteps: 2.5e0}\n")
+    with pytest.raises(ValueError, match="n_timesteps must be an integer >= 1, got 2.5"):
+        load_hyperparams("secondary", "ideal", path)
+
+
 def test_linear_schedule_decays_the_learning_rate(tmp_path, short_config):
     config = yaml.safe_load(short_config.read_text())
     config["default"]["learning_rate"] = "lin_1e-3"
@@ -588,7 +634,7 @@ def test_linear_schedule_decays_the_learning_rate(tmp_path, short_config):
     assert model.policy.optimizer.param_groups[0]["lr"] == 0.0
     config["default"]["learning_rate"] = "fast"
     path.write_text(yaml.safe_dump(config))
-    with pytest.raises(ValueError, match=r"learning_rate must be a number or 'lin_<start>'"):
+    with pytest.raises(ValueError, match=r"learning_rate must be a number > 0 or 'lin_<start>'"):
         load_hyperparams("secondary", "ideal", path)
 
 
