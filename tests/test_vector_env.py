@@ -167,6 +167,12 @@ def test_sb3_vec_env_attributes_and_methods():
     assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
     with pytest.raises(AttributeError):
         venv.set_attr("time", 3.0)
+    # An env argument set here would change nothing: the batch's settings are fixed.
+    with pytest.raises(AttributeError, match="'dt' is an argument of QuarterBogie-v0, fixed"):
+        venv.set_attr("dt", 0.005)
+    assert venv.get_attr("config")[0].dt == 0.01
+    venv.set_attr("curriculum_level", 2, indices=[0])  # what a user's callback keeps, kept
+    assert venv.get_attr("curriculum_level", indices=[0]) == [2]
 
 
 def test_sb3_vec_env_seeding():
@@ -185,6 +191,19 @@ def test_sb3_vec_env_seeding():
             b.seed(bad)
     with pytest.raises(ValueError, match=r"seed must be an integer >= 0"):
         QuarterBogieSB3VecEnv(num_envs=2, seed=-1)
+
+
+def test_gymnasium_vector_env_reset_seeds():
+    envs = QuarterBogieVectorEnv(num_envs=3, track="random")
+    first = envs.reset(seed=4)[0]
+    np.testing.assert_array_equal(first, envs.reset(seed=[4, 5, 6])[0])  # seed + i
+    np.testing.assert_array_equal(first, envs.reset(seed=np.array([4, 5, 6]))[0])
+    envs.reset(seed=[1, None, 3])
+    for bad in (1.5, -3, True, "4", [1, 2, -1], [1, 2.0, 3]):  # were TypeErrors or Gymnasium's
+        with pytest.raises(ValueError, match=r"seed must be an integer >= 0 .* got"):
+            envs.reset(seed=bad)
+    with pytest.raises(ValueError, match="expected 3 seeds, got 2"):
+        envs.reset(seed=[1, 2])
 
 
 def test_vector_bad_actions():

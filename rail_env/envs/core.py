@@ -203,11 +203,17 @@ class EnvConfig:
             )
 
     @classmethod
+    def argument_names(cls) -> list[str]:
+        """The env's keyword arguments, sorted: the fields, with the track options flat."""
+        track_keys = {f.name for f in dataclasses.fields(TrackOptions)}
+        return sorted({f.name for f in dataclasses.fields(cls)} - {"track_options"} | track_keys)
+
+    @classmethod
     def from_kwargs(cls, **kwargs: Any) -> EnvConfig:
         """Build from the env's keyword arguments (track options given flat)."""
         track_keys = {f.name for f in dataclasses.fields(TrackOptions)}
         track_kw = {k: kwargs.pop(k) for k in list(kwargs) if k in track_keys}
-        valid = sorted({f.name for f in dataclasses.fields(cls)} - {"track_options"} | track_keys)
+        valid = cls.argument_names()
         unknown = sorted(set(kwargs) - set(valid))
         if unknown:
             raise TypeError(f"unknown argument(s) {unknown}; valid arguments: {valid}")

@@ -175,6 +175,12 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
         if attr_name == "render_mode":
             self.render_mode = value
             return
+        if attr_name in EnvConfig.argument_names():  # setting it would change nothing
+            raise AttributeError(
+                f"{attr_name!r} is an argument of QuarterBogie-v0, fixed when the envs are "
+                f"made: make a new QuarterBogieSB3VecEnv({attr_name}=...) (reset options "
+                "change an episode's track)"
+            )
         for view in self._views_at(indices):
             setattr(view, attr_name, value)
 

@@ -47,14 +47,26 @@ def check_actions(actions: Any, num_envs: int, n: int) -> NDArray[np.float64]:
 
 
 def _seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
+    """One seed per env: ``seed + i`` for an int, or the list's; ValueError otherwise."""
+
+    def valid(s: object) -> bool:
+        return s is None or (
+            isinstance(s, int | np.integer) and not isinstance(s, bool) and bool(s >= 0)
+        )
+
+    what = f"an integer >= 0 (env i gets seed + i), a list of {num_envs} of them (or None), or None"
     if seed is None:
         return [None] * num_envs
-    if isinstance(seed, (int, np.integer)):
+    if isinstance(seed, int | np.integer) and valid(seed):
         return [int(seed) + i for i in range(num_envs)]
+    if isinstance(seed, str | bytes | int | np.integer | float) or not hasattr(seed, "__len__"):
+        raise ValueError(f"seed must be {what}, got {seed!r}")
     seeds = list(seed)
     if len(seeds) != num_envs:
         raise ValueError(f"expected {num_envs} seeds, got {len(seeds)}")
-    return seeds
+    if not all(valid(s) for s in seeds):
+        raise ValueError(f"seed must be {what}, got {seeds!r}")
+    return [None if s is None else int(s) for s in seeds]
 
 
 class VectorFace:
