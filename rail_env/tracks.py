@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -367,8 +368,10 @@ class ProfileTrack:
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
 
-        Other columns are ignored, lines starting with ``#`` are comments, and blank lines
-        and a UTF-8 byte-order mark are skipped.
+        The names may carry their unit, ``level (m)`` or ``level [m]``; another unit
+        (``level (mm)``) is an error, not a scaling. Other columns are ignored, lines
+        starting with ``#`` are comments, and blank lines and a UTF-8 byte-order mark are
+        skipped.
 
         A file is parsed once while it stays unchanged (same file, size and modification
         time): an evaluation runs each profile in one env per controller.
@@ -376,8 +379,9 @@ class ProfileTrack:
         Raises
         ------
         ValueError
-            Naming the file and line of a missing column, a non-numeric or non-finite
-            value, or a distance that does not increase.
+            Naming the file and line of a missing column, a unit other than metres, a
+            non-numeric or non-finite value, or a distance that does not increase; or a
+            file that is not UTF-8 text.
         """
         path = Path(path)
         try:
@@ -450,42 +454,68 @@ def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]
     except OSError as exc:
         raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
     with handle:
-        # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
-        reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
-        header = next((row for row in reader if row), None)
-        if header is None:
+        try:
+            return _parse_rows(path, handle)
+        except UnicodeDecodeError as exc:
             raise ValueError(
-                f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
-                f"expected a header 'distance,level'"
-            )
-        names = [h.strip().lower() for h in header]
-        missing = [c for c in ("distance", "level") if c not in names]
-        if missing:
+                f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as "
+                'CSV UTF-8 (a spreadsheet\'s "Unicode text" is UTF-16)'
+            ) from None
+
+
+def _column_name(cell: str, path: Path, line: int) -> str:
+    """A header cell as a column name: ``Level (m)`` and ``level [m]`` are ``level``;
+    another unit of a distance or level is a ValueError (the profile is read in metres)."""
+    name = cell.strip().lower()
+    unit = re.fullmatch(r"(distance|level)\s*[(\[]\s*([^)\]]*?)\s*[)\]]", name)
+    if unit is None:
+        return name
+    if unit[2] != "m":
+        raise ValueError(
+            f"{path}:{line}: column {cell.strip()!r} is in {unit[2]!r}; the profile is read "
+            f"in metres: convert the column, and name it {unit[1]!r} or '{unit[1]} (m)'"
+        )
+    return unit[1]
+
+
+def _parse_rows(path: Path, handle: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The distance and level columns of a profile file open as ``handle``."""
+    # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
+    reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
+    header = next((row for row in reader if row), None)
+    if header is None:
+        raise ValueError(
+            f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
+            f"expected a header 'distance,level'"
+        )
+    names = [_column_name(h, path, reader.line_num) for h in header]
+    missing = [c for c in ("distance", "level") if c not in names]
+    if missing:
+        other = next((sep for sep in (";", "\t") if sep in header[0]), None)
+        hint = f" (columns are separated by commas, not {other!r})" if other else ""
+        raise ValueError(
+            f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
+            f"'distance' (m) and 'level' (m), got {header}{hint}"
+        )
+    i_x, i_z = names.index("distance"), names.index("level")
+    xs: list[float] = []
+    zs: list[float] = []
+    for row in reader:
+        line = reader.line_num
+        if not row or all(not c.strip() for c in row):
+            continue
+        try:
+            x, z = float(row[i_x]), float(row[i_z])
+        except (ValueError, IndexError):
             raise ValueError(
-                f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
-                f"'distance' (m) and 'level' (m), got {header}"
-            )
-        i_x, i_z = names.index("distance"), names.index("level")
-        xs: list[float] = []
-        zs: list[float] = []
-        for row in reader:
-            line = reader.line_num
-            if not row or all(not c.strip() for c in row):
-                continue
-            try:
-                x, z = float(row[i_x]), float(row[i_z])
-            except (ValueError, IndexError):
-                raise ValueError(
-                    f"{path}:{line}: expected numbers in columns 'distance' and 'level', got {row}"
-                ) from None
-            if not (math.isfinite(x) and math.isfinite(z)):
-                raise ValueError(f"{path}:{line}: non-finite value in {row}")
-            if xs and x <= xs[-1]:
-                raise ValueError(
-                    f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})"
-                )
-            xs.append(x)
-            zs.append(z)
+                f"{path}:{line}: expected numbers in columns 'distance' and 'level', got {row}"
+            ) from None
+        if not (math.isfinite(x) and math.isfinite(z)):
+            raise ValueError(f"{path}:{line}: non-finite value in {row}")
+        if xs and x <= xs[-1]:
+            raise ValueError(f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})")
+        xs.append(x)
+        zs.append(z)
     if len(xs) < 2:
         raise ValueError(f"{path}: a profile needs at least 2 data rows, got {len(xs)}")
     return np.array(xs), np.array(zs)

@@ -202,6 +202,16 @@ def test_profile_runs_from_its_first_sample(uniform):
         ("# survey 12\n\ndistance;level\n0;0\n", r"profile.csv:3: missing column\(s\)"),
         ("# survey 12\ndistance,level\n0,0\n# gap\n1,x\n", r"profile.csv:5: expected numbers"),
         ("# only a comment\n", r"profile.csv:1: empty file \(or only comments\)"),
+        (
+            "distance;level\n0;0\n1;0\n",
+            r"got \['distance;level'\] \(columns are separated by commas, not ';'\)",
+        ),
+        ("distance\tlevel\n0\t0\n", r"separated by commas, not '\\t'"),
+        (
+            "distance (m),level (mm)\n0,0\n1,1\n",
+            r"profile.csv:1: column 'level \(mm\)' is in 'mm'; the profile is read in metres",
+        ),
+        ("Distance [km],level\n0,0\n1,0\n", r"column 'Distance \[km\]' is in 'km'"),
     ],
 )
 def test_malformed_profile_names_file_and_line(tmp_path, text, match):
@@ -226,6 +236,17 @@ def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
     track = ProfileTrack.from_csv(exported, speed=10.0)
     assert track.distance.tolist() == expected.distance.tolist() == [0.0, 0.25, 0.5]
     assert track.levels.tolist() == expected.levels.tolist() == [0.0, 0.001, -0.0005]
+
+
+def test_a_profile_header_may_name_metres_and_must_be_utf8(tmp_path):
+    plain = ProfileTrack.from_csv(write(tmp_path, "distance,level\n0,0\n1,0.001\n"), 10.0)
+    for header in ("distance (m),level (m)", "Distance [m], Level [ m ]"):
+        track = ProfileTrack.from_csv(write(tmp_path, f"{header}\n0,0\n1,0.001\n"), 10.0)
+        assert track.levels.tolist() == plain.levels.tolist()
+    utf16 = tmp_path / "unicode.csv"  # a spreadsheet's "Unicode text" export
+    utf16.write_bytes("distance,level\n0,0\n1,0.001\n".encode("utf-16"))
+    with pytest.raises(ValueError, match=r"unicode.csv: not UTF-8 text .*save it as CSV UTF-8"):
+        ProfileTrack.from_csv(utf16, 10.0)
 
 
 def test_missing_profile_file(tmp_path):
