@@ -223,8 +223,8 @@ def stopped_short(model: Path) -> str:
     if not isinstance(budget, int) or steps is None or steps >= budget:
         return ""
     return (
-        f"The run {run_dir} stopped at {steps:,} of its {budget:,} steps (interrupted); "
-        f"python train.py --resume {run_dir} finishes it"
+        f"The run {run_dir} is at {steps:,} of its {budget:,} steps (interrupted, or still "
+        f"training); python train.py --resume {run_dir} finishes an interrupted one"
     )
 
 

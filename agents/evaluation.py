@@ -335,8 +335,9 @@ def evaluate(
             f"episodes must be an integer in [1, {MAX_EPISODES}] (per random and bump "
             f"scenario), got {episodes!r}"
         )
-    for name, (policy, env_kwargs) in policies.items():  # a bad setting fails now, not after
-        config = EnvConfig.from_kwargs(**env_kwargs)  # hours of runs
+    # A bad setting or a policy for another env fails now, not after hours of runs.
+    for name, (policy, env_kwargs) in policies.items():
+        config = EnvConfig.from_kwargs(**env_kwargs)
         if config.placement != placement:
             raise ValueError(
                 f"policy {name!r} runs on placement={config.placement!r} (its env kwargs), "

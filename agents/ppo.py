@@ -131,7 +131,7 @@ def _count(value: Any, least: int) -> bool:
 
 
 def _layers(value: Any) -> bool:
-    return isinstance(value, list) and bool(value) and all(_count(n, 1) for n in value)
+    return isinstance(value, list) and all(_count(n, 1) for n in value)  # []: linear
 
 
 BOOLEAN: tuple[Callable[[Any], bool], str] = (lambda v: isinstance(v, bool), "true or false")
@@ -163,7 +163,7 @@ POLICY_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
             _layers(v)
             or (isinstance(v, dict) and set(v) == {"pi", "vf"} and all(map(_layers, v.values())))
         ),
-        "a list of layer widths >= 1, or {pi: [...], vf: [...]}",
+        "a list of layer widths >= 1 ([]: none), or {pi: [...], vf: [...]}",
     ),
     "log_std_init": (_number, "a finite number"),
     "optimizer_kwargs": (lambda v: isinstance(v, dict), "a mapping"),

@@ -232,8 +232,8 @@ def main() -> None:
                     parser.error(str(exc))
                 if isinstance(budget, int) and steps < budget:  # Ctrl-C saves a model too
                     parser.error(
-                        f"{run} stopped at {steps:,} of its {budget:,} steps (interrupted): "
-                        f"finish it with python train.py --resume {run}, or delete it"
+                        f"{run} is at {steps:,} of its {budget:,} steps (interrupted, or still "
+                        f"training): finish it with python train.py --resume {run}, or delete it"
                     )
                 if args.timesteps is not None and budget != args.timesteps:
                     parser.error(

@@ -125,4 +125,7 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         ppo_vs_baselines.main()
     assert stop.value.code == 2
     err = capsys.readouterr().err
-    assert "stopped at 256 of its 10,000 steps (interrupted)" in err and "--resume" in err
+    assert (
+        "is at 256 of its 10,000 steps (interrupted, or still training)" in err
+        and "--resume" in err
+    )

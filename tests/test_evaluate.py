@@ -485,8 +485,11 @@ def test_a_run_stopped_short_of_its_budget_is_noted(tiny_run, tmp_path, capsys):
     config.write_text(config.read_text().replace("timesteps: 512", "timesteps: 2048"))
     call_main(capsys, evaluate.main, "--model", str(run), "--controllers", "ppo", "--episodes", "1")
     meta = json.loads((run / "eval" / "metrics.json").read_text())["meta"]
-    assert f"The run {run} stopped at 512 of its 2,048 steps (interrupted)" in meta["notes"][1]
-    assert f"python train.py --resume {run} finishes it" in meta["notes"][1]
+    assert (
+        f"The run {run} is at 512 of its 2,048 steps (interrupted, or still training)"
+        in meta["notes"][1]
+    )
+    assert f"python train.py --resume {run} finishes an interrupted one" in meta["notes"][1]
 
 
 def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, monkeypatch):
