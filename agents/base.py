@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from importlib import resources
@@ -42,7 +43,16 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
 
 # What a controller is designed for and a policy trained for: an env that differs in
 # one of these is another problem (the track, bogie draws and sensor noise may differ).
-DESIGN_KEYS: tuple[str, ...] = ("placement", "actuator", "dt", "observation", "preview_seconds")
+# The weighting filter's states are observed; the limits scale an action to a force.
+DESIGN_KEYS: tuple[str, ...] = (
+    "placement",
+    "actuator",
+    "dt",
+    "observation",
+    "preview_seconds",
+    "weighting",
+    "limits",
+)
 
 
 def design_mismatch(mine: EnvConfig, theirs: EnvConfig) -> str:
@@ -50,6 +60,11 @@ def design_mismatch(mine: EnvConfig, theirs: EnvConfig) -> str:
     in which the two configs differ, or ''."""
     for key in DESIGN_KEYS:
         a, b = getattr(mine, key), getattr(theirs, key)
+        if a != b and dataclasses.is_dataclass(a) and type(a) is type(b):  # name the field
+            field = next(
+                f.name for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)
+            )
+            key, a, b = f"{key}.{field}", getattr(a, field), getattr(b, field)
         if a != b:
             return f"{key}={a!r}, the env has {key}={b!r}"
     return ""

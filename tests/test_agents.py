@@ -209,6 +209,11 @@ def test_a_controller_refuses_an_env_it_was_not_built_for():
         ({"actuator": "lag"}, "actuator='ideal', the env has actuator='lag'"),
         ({"dt": 0.005}, "dt=0.01, the env has dt=0.005"),
         ({"preview_seconds": 0.1}, "preview_seconds=0.0, the env has preview_seconds=0.1"),
+        ({"weighting": "Wb"}, "weighting='Wk', the env has weighting='Wb'"),  # observed states
+        (  # an action is a fraction of this force
+            {"limits": {"secondary_force_max": 6000.0}},
+            "limits.secondary_force_max=12000.0, the env has limits.secondary_force_max=6000.0",
+        ),
     ):
         with pytest.raises(ValueError, match=re.escape(key) + ".*make_controller\\('pid', env\\)"):
             run_episodes(pid, {"track": "random", **kwargs}, seeds)
