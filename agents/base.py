@@ -265,8 +265,12 @@ class LoopController(Controller):
         super().__init__(config, layout)
         self.loops = loops(config.placement)
         self.signals = tuple(self.loop_signals[loop] for loop in self.loops)
-        for name in self.signals:
-            layout.index(name)  # raises, naming what the observation has, if absent
+        missing = [name for name in self.signals if name not in layout.names]
+        if missing:
+            raise ValueError(
+                f"the {self.name} controller reads {missing}, measured by the sensors: make "
+                f"the env with observation='sensors' (it has observation={config.observation!r})"
+            )
         if gains is None:
             gains = default_gains(self.name, config.placement, config.actuator, self.fallback)
         if isinstance(gains, dict) and force_loop_gain is None:

@@ -180,6 +180,9 @@ def test_lqr_cost_model_equals_the_env_reward():
 def test_lqr_needs_full_observation():
     with pytest.raises(ValueError, match="observation='full'"):
         LQRController.from_env(env_for())
+    # and the PID reads an accelerometer, which the privileged state has not
+    with pytest.raises(ValueError, match=r"reads \['coach_accel'\].*observation='sensors'"):
+        PIDController.from_env(env_for(observation="full"))
 
 
 def test_bad_controller_inputs():
