@@ -196,34 +196,26 @@ def check_hyperparams(hp: dict[str, Any], shown: str = "agents/hyperparams/ppo.y
     ValueError: hyperparameter file my.yml: n_epochs must be an integer >= 1, got 0
     """
 
-    def check(where: str, table: dict[str, Any], ranges: dict[str, Any]) -> None:
+    def check(where: str, table: dict[str, Any], ranges: dict[str, Any], closed: bool) -> None:
+        unknown = sorted(set(table) - set(ranges)) if closed else []
+        if unknown:
+            raise ValueError(
+                f"hyperparameter file {shown}: unknown {where} option(s) {unknown}; valid: "
+                f"{sorted(ranges)}"
+            )
+        prefix = f"{where}." if where else ""
         for key, (valid, what) in ranges.items():
             if key in table and not valid(table[key]):
                 raise ValueError(
-                    f"hyperparameter file {shown}: {where}{key} must be {what}, got {table[key]!r}"
+                    f"hyperparameter file {shown}: {prefix}{key} must be {what}, got {table[key]!r}"
                 )
 
-    check("", hp, RANGES)
-    steps, envs = hp.get("n_steps"), hp.get("n_envs")
-    if steps == 1 and envs == 1:
+    check("", hp, RANGES, closed=False)  # load_hyperparams names unknown keys
+    if hp.get("n_steps") == 1 and hp.get("n_envs") == 1:
         raise ValueError(f"hyperparameter file {shown}: n_steps x n_envs must be at least 2")
-    policy = hp.get("policy_kwargs") or {}
-    unknown = sorted(set(policy) - set(POLICY_RANGES))
-    if unknown:
-        raise ValueError(
-            f"hyperparameter file {shown}: unknown policy_kwargs {unknown}; valid: "
-            f"{sorted(POLICY_RANGES)}"
-        )
-    check("policy_kwargs.", policy, POLICY_RANGES)
-    normalize = hp.get("normalize")
-    if isinstance(normalize, dict):
-        unknown = sorted(set(normalize) - set(NORMALIZE_RANGES))
-        if unknown:
-            raise ValueError(
-                f"hyperparameter file {shown}: unknown normalize option(s) {unknown}; valid: "
-                f"{sorted(NORMALIZE_RANGES)} (VecNormalize's)"
-            )
-        check("normalize.", normalize, NORMALIZE_RANGES)
+    check("policy_kwargs", hp.get("policy_kwargs") or {}, POLICY_RANGES, closed=True)
+    if isinstance(hp.get("normalize"), dict):  # VecNormalize's options
+        check("normalize", hp["normalize"], NORMALIZE_RANGES, closed=True)
 
 
 def _read_table(path: str | Path | None) -> dict[str, Any]:

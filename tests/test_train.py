@@ -592,7 +592,10 @@ def test_hyperparams_resolve_per_case(tmp_path):
         ("policy_kwargs: {net_arch: [0]}", "policy_kwargs.net_arch must be a list of layer"),
         ("policy_kwargs: {net_arch: {pi: [8]}}", "policy_kwargs.net_arch must be a list of layer"),
         ("policy_kwargs: {ortho_init: 1}", "policy_kwargs.ortho_init must be true or false"),
-        ("policy_kwargs: {activation_fn: nn.ReLU}", "unknown policy_kwargs ['activation_fn']"),
+        (
+            "policy_kwargs: {activation_fn: nn.ReLU}",
+            "unknown policy_kwargs option(s) ['activation_fn']",
+        ),
         ("normalize: {foo: 1}", "unknown normalize option(s) ['foo']"),  # TypeError
         ("normalize: {gamma: 2}", "normalize.gamma must be a number in (0, 1], got 2"),
         ("normalize: {clip_obs: -1}", "normalize.clip_obs must be a finite number > 0"),
