@@ -167,8 +167,9 @@ class Controller:
     def check_env(self, env: Any) -> None:
         """Raise ValueError if ``env`` is not the kind of env this controller was built for.
 
-        Its placement, actuator, control period, observation and preview must be the ones
-        the controller was built (and its gains tuned or its model discretised) for. The
+        Its placement, actuator, control period, observation, preview, comfort weighting
+        and limits (:data:`DESIGN_KEYS`) must be the ones the controller was built (and
+        its gains tuned or its model discretised) for. The
         track, the bogie's parameters and sensor noise may differ: a robustness test runs
         a controller on bogies or sensors it was not designed for.
 

@@ -458,7 +458,7 @@ def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]
             return _parse_rows(path, handle)
         except UnicodeDecodeError as exc:
             raise ValueError(
-                f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); save it as "
+                f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
                 'CSV UTF-8 (a spreadsheet\'s "Unicode text" is UTF-16)'
             ) from None
 
