@@ -603,8 +603,11 @@ class RandomTrack(ProfileTrack):
             n_points = math.ceil(reach / step) + 2
             z = z[np.arange(n_points) % z.size]
             x = np.arange(n_points, dtype=np.float64) * step
-        # Start from the level track: the profile is shifted to start at zero.
-        super().__init__(x, z - z[0], speed, name=spectrum)
+        # Start from the level track: the profile is shifted to start at zero. The grid
+        # is np.arange(n) * dx and the levels finite by construction, so ProfileTrack's
+        # checks of a file's samples are skipped (a fifth of a 4096-env reset).
+        self.distance, self.levels = x, z - z[0]
+        self.speed, self.name, self._uniform = float(speed), spectrum, True
         self.spectrum = spectrum
 
 
