@@ -263,6 +263,11 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         "command": command,
     }
     rollout = rollout_steps(config)
+    if rollout < 2:  # SB3 asserts it; advantages are normalised over the rollout
+        raise ValueError(
+            f"a rollout of {n_envs} env x {rollout // n_envs} step is too short: "
+            "n_envs x n_steps must be at least 2"
+        )
     if rollout > MAX_ROLLOUT_STEPS:  # PPO's buffer holds a whole rollout
         raise ValueError(
             f"a rollout of {n_envs} envs x {rollout // n_envs} steps is {rollout:,} steps, "

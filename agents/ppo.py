@@ -211,8 +211,6 @@ def check_hyperparams(hp: dict[str, Any], shown: str = "agents/hyperparams/ppo.y
                 )
 
     check("", hp, RANGES, closed=False)  # load_hyperparams names unknown keys
-    if hp.get("n_steps") == 1 and hp.get("n_envs") == 1:
-        raise ValueError(f"hyperparameter file {shown}: n_steps x n_envs must be at least 2")
     check("policy_kwargs", hp.get("policy_kwargs") or {}, POLICY_RANGES, closed=True)
     if isinstance(hp.get("normalize"), dict):  # VecNormalize's options
         check("normalize", hp["normalize"], NORMALIZE_RANGES, closed=True)

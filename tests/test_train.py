@@ -610,6 +610,16 @@ def test_hyperparameters_out_of_range_are_refused_naming_the_file(tmp_path, sett
     assert message in str(error.value)
 
 
+def test_a_rollout_of_one_step_is_a_usage_error(tmp_path, capsys):
+    config = tmp_path / "one.yml"
+    config.write_text("default: {n_steps: 1, batch_size: 2}\n")
+    out = tmp_path / "run"
+    argv = ["--placement", "secondary", "--config", str(config), "--n-envs", "1", "--out", str(out)]
+    res = call_main(capsys, train.main, *argv)
+    assert res.returncode == 2 and "n_envs x n_steps must be at least 2" in res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()
+
+
 def test_hyperparameters_in_exponent_notation_are_numbers(tmp_path):
     """PyYAML reads 3e-4 as text (YAML 1.1 wants 3.0e-4); the files are read as YAML 1.2."""
     path = tmp_path / "hp.yml"
