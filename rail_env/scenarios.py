@@ -9,6 +9,7 @@ ignores the amplitude and speed settings and draws its own within documented ran
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -148,6 +149,7 @@ def make_track(
     {'kind': 'random', 'spectrum': 'fra4', 'speed': 30.0}
     """
     kind = check_track_kind(kind)
+    asked = kind != "mixed"  # a track the user chose, not one drawn for them
     if kind == "mixed":
         kind = ("step", "bump", "random")[rng.choice(3, p=MIXED_PROBABILITIES)]
         sign = 1.0 if rng.random() < 0.5 else -1.0
@@ -172,11 +174,25 @@ def make_track(
     if kind == "step":
         track = StepTrack(options.step_amplitude, options.step_time)
         info = {"kind": "step", "amplitude": options.step_amplitude, "step_time": options.step_time}
+        if asked and options.step_time >= duration:  # step_time=500 meant as ms, say
+            warnings.warn(
+                f"the step at step_time={options.step_time:g} s comes after the episode's "
+                f"end ({duration:.3g} s): the episode runs on a level track (step_time is in s)",
+                stacklevel=2,
+            )
     elif kind == "bump":
         # Start the bump after 0.5 s of level track.
         track = BumpTrack(
             options.bump_height, options.bump_length, options.speed, 0.5 * options.speed
         )
+        ends = 0.5 + options.bump_length / options.speed
+        if asked and ends > duration:
+            warnings.warn(
+                f"the bump of {options.bump_length:g} m at {options.speed:g} m/s ends at "
+                f"{ends:.3g} s, after the episode's end ({duration:.3g} s): the episode runs on "
+                "part of it",
+                stacklevel=2,
+            )
         info = {
             "kind": "bump",
             "height": options.bump_height,

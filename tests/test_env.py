@@ -380,7 +380,7 @@ def test_step_or_render_before_reset_asks_for_reset(actuator):
 
 
 def test_a_step_after_the_time_limit_warns_once():
-    env = make(track="step", episode_seconds=0.03)
+    env = make(track="step", step_time=0.0, episode_seconds=0.03)
     env.reset(seed=0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -394,6 +394,22 @@ def test_a_step_after_the_time_limit_warns_once():
         for _ in range(3):
             env.step(np.zeros(1, np.float32))
     assert not caught
+
+
+def test_a_step_or_bump_the_episode_never_reaches_warns():
+    """step_time=500 meant as ms, say: the episode would run on a level track."""
+    env = make(track="step", step_time=500.0)
+    with pytest.warns(UserWarning, match=r"step_time=500 s comes after the episode's end"):
+        env.reset(seed=0)
+    env = make(track="bump", speed=0.1)  # 2 m at 0.1 m/s: 20 s of bump in a 10-s episode
+    with pytest.warns(UserWarning, match=r"the bump of 2 m at 0.1 m/s ends at 20.5 s"):
+        env.reset(seed=0)
+    with warnings.catch_warnings():  # inside the episode, and drawn by mixed: silent
+        warnings.simplefilter("error")
+        make(track="step", step_time=9.0).reset(seed=0)
+        mixed = make(track="mixed", episode_seconds=0.3)
+        for seed in range(20):
+            mixed.reset(seed=seed)
 
 
 def test_unknown_kwarg():
