@@ -39,7 +39,7 @@ from typing import Any, NoReturn
 import numpy as np
 import yaml
 
-from agents.cli import HelpFormatter, check_out_folder
+from agents.cli import HelpFormatter, check_out_folder, step_count
 from agents.ppo import (
     UNPICKLING_ERRORS,
     VALIDATION_SEED,
@@ -137,7 +137,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--timesteps",
-        type=int,
+        type=step_count,
         default=None,
         help="total env steps (default from the hyperparameter file); PPO trains whole "
         "rollouts of n_envs x n_steps, so it rounds up to the next one",

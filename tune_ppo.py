@@ -50,7 +50,7 @@ import optuna
 import yaml
 
 import train
-from agents.cli import HelpFormatter, check_out_folder
+from agents.cli import HelpFormatter, check_out_folder, step_count
 from agents.ppo import load_hyperparams
 from agents.tune import open_study
 from rail_env.actuators import ACTUATORS
@@ -156,7 +156,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
     parser.add_argument("--trials", type=int, default=20, help="finished trials in the study")
     parser.add_argument(
-        "--timesteps", type=int, default=500_000, help="training steps of each trial"
+        "--timesteps", type=step_count, default=500_000, help="training steps of each trial"
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="hyperparameter file the search starts from"

@@ -35,6 +35,28 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
+def step_count(text: str) -> int:
+    """An argparse type for a number of steps: ``2000000``, ``2_000_000`` or ``2e6``.
+
+    Examples
+    --------
+    >>> from agents.cli import step_count
+    >>> step_count("2e6"), step_count("2_000_000"), step_count("512")
+    (2000000, 2000000, 512)
+    """
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value.is_integer():  # NaN, inf and 1.5 alike
+        raise argparse.ArgumentTypeError(f"not a whole number of steps: {text!r}")
+    return int(value)
+
+
 def check_rms_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """``parser.error`` for any of ``--sensor-noise``, ``--preview-error`` and
     ``--preview-offset`` in ``args`` that is given but not a finite RMS >= 0."""

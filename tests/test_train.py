@@ -620,6 +620,15 @@ def test_a_rollout_of_one_step_is_a_usage_error(tmp_path, capsys):
     assert "Traceback" not in res.stderr and not out.exists()
 
 
+def test_timesteps_may_be_written_2e6(capsys):
+    for text, steps in (("2e6", 2_000_000), ("2_000_000", 2_000_000), ("512", 512)):
+        assert (
+            train.parse_args(["--placement", "secondary", "--timesteps", text]).timesteps == steps
+        )
+    res = call_main(capsys, train.main, "--placement", "secondary", "--timesteps", "1.5")
+    assert res.returncode == 2 and "not a whole number of steps: '1.5'" in res.stderr
+
+
 def test_hyperparameters_in_exponent_notation_are_numbers(tmp_path):
     """PyYAML reads 3e-4 as text (YAML 1.1 wants 3.0e-4); the files are read as YAML 1.2."""
     path = tmp_path / "hp.yml"
