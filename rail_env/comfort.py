@@ -194,6 +194,13 @@ def sperling_wz(accel: ArrayLike, fs: float) -> float:
         Acceleration, m/s².
     fs : float
         Sampling rate, Hz.
+
+    Returns
+    -------
+    float
+        Wz, or NaN if no frequency line of the record falls in 0.5-30 Hz (a record of
+        a few samples, say): such a record says nothing of the ride, and 0 would read as
+        a perfect one.
     """
     from scipy import signal  # here, not at the top: its import takes 1.5 s, the envs' path
 
@@ -202,6 +209,8 @@ def sperling_wz(accel: ArrayLike, fs: float) -> float:
     # A²/2 in its bins, whatever its phase, so the integral is the mean square in band.
     f, psd = signal.periodogram(a, fs=fs, window="boxcar", detrend="constant")
     band = (f >= SPERLING_BAND[0]) & (f <= SPERLING_BAND[1])
+    if not band.any():  # too short (or too coarse) a record to resolve any of the band
+        return math.nan
     df = f[1] - f[0]
     weighted_ms = float(np.sum(psd[band] * sperling_weighting(f[band]) ** 2) * df)
     return weighted_ms ** (1.0 / 6.67)

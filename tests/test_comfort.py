@@ -172,3 +172,4 @@ def test_comfort_bad_inputs():
         vdv(np.ones(10), 0.0)
     with pytest.raises(ValueError, match="1-D"):
         sperling_wz(np.ones((3, 3)), 100.0)
+    assert np.isnan(sperling_wz(np.array([0.1, -0.2, 0.3]), 100.0))  # lines 0 and 33 Hz only
