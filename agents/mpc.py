@@ -25,6 +25,8 @@ from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig, ObservationLayo
 
 HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
 ITERATIONS = 100  # of the projected-gradient solver, warm-started from the last step's plan
+MAX_HORIZON = 1000  # 10 s at 10 ms: a whole default episode
+MAX_ITERATIONS = 10_000
 
 
 def condensed_qp(
@@ -151,9 +153,14 @@ class MPCController(LQGController):
         horizon: int = HORIZON,
         iterations: int = ITERATIONS,
     ) -> None:
-        for label, value in (("horizon", horizon), ("iterations", iterations)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{label} must be an integer >= 1, got {value!r}")
+        # The horizon's Hessian is (horizon x actions)^2 and built in O(horizon^2); the
+        # solver runs every step: both at most what a 10-s episode could use.
+        for label, value, most in (
+            ("horizon", horizon, MAX_HORIZON),
+            ("iterations", iterations, MAX_ITERATIONS),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+                raise ValueError(f"{label} must be an integer in [1, {most}], got {value!r}")
         super().__init__(config, layout, design_weights)
         self.horizon, self.iterations = horizon, iterations
         self.hessian = self._programme()

@@ -134,8 +134,13 @@ def test_mpc_has_no_higher_cost_than_lqg_and_resets_per_row():
 def test_mpc_bad_input():
     env = gym.make("QuarterBogie-v0", **SENSORS)
     for kwargs in ({"horizon": 0}, {"iterations": 2.5}, {"horizon": True}):
-        with pytest.raises(ValueError, match="must be an integer >= 1"):
+        with pytest.raises(ValueError, match=r"must be an integer in \[1, "):
             MPCController.from_env(env, **kwargs)
+    # a (10^6)^2 Hessian was a MemoryError after the attempt; 10^9 iterations a hang
+    with pytest.raises(ValueError, match=r"horizon must be an integer in \[1, 1000\], got 1000000"):
+        MPCController.from_env(env, horizon=10**6)
+    with pytest.raises(ValueError, match=r"iterations must be an integer in \[1, 10000\]"):
+        MPCController.from_env(env, iterations=10**9)
 
 
 # -- MPC with a preview of the track ---------------------------------------------------
