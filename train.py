@@ -817,7 +817,8 @@ def _train(
         run_dir = args.resume
         try:
             config = read_config(run_dir)
-        except ValueError as exc:
+            check_env_kwargs(**config["env"])  # a training profile moved away, say
+        except (ValueError, TypeError) as exc:
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         if not claim(run_dir, held):

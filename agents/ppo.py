@@ -542,7 +542,13 @@ class PPOAgent:
         self.env_kwargs = dict(env_kwargs)
         # What load() read: the model file and its normalisation statistics (None if none).
         self.files: tuple[Path | None, Path | None] = (None, None)
-        self.config = EnvConfig.from_kwargs(**copy.deepcopy(self.env_kwargs))
+        kwargs = copy.deepcopy(self.env_kwargs)
+        track = str(kwargs.get("track", ""))
+        if track.lower().endswith(".csv") and not Path(track).is_file():
+            # The profile it trained on has moved: the policy still runs on other tracks
+            # (what evaluate.py does); only a resumed training needs that file.
+            del kwargs["track"]
+        self.config = EnvConfig.from_kwargs(**kwargs)
 
     @classmethod
     def load(

@@ -634,7 +634,7 @@ def tiny_secondary_run(tmp_path, *args):
     )
 
 
-def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
+def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
     x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
     section = tmp_path / "section.csv"
     np.savetxt(section, np.c_[x, 0.002 * np.sin(x / 3)], delimiter=",", header="distance,level")
@@ -652,6 +652,16 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path):
     report = (out / "report.md").read_text()
     assert f"PPO trained on {section}: its rows on that profile are on its training" in report
     assert "PPO trained on " + str(other) not in report
+    # The training profile moved away: the policy still evaluates on the held-out tracks,
+    # and only a resumed training, which needs it, refuses.
+    section.unlink()
+    out = evaluate.main(
+        [*("--model", str(run), "--controllers", "ppo", "--episodes", "1", "--no-progress")]
+    )
+    assert "ppo" in json.loads((out / "metrics.json").read_text())["meta"]["env"]
+    res = call_main(capsys, train.main, "--resume", str(run), "--timesteps", "512")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert f"--resume {run}: track profile file '{section}' does not exist" in res.stderr
 
 
 def test_a_profile_too_short_for_the_preview_is_noted_in_the_report(tmp_path):
