@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -106,14 +107,42 @@ def train_runs(
                 ),
             ]
             running.append((subprocess.Popen(command), run))
-        time.sleep(0.5)
+        try:
+            time.sleep(0.5)
+        except KeyboardInterrupt:  # the terminal's Ctrl-C reached the trainings too
+            stop_trainings(running, already_told=True)
+            resume = "".join(f"\n  python train.py --resume {run}" for _, run in running)
+            print(
+                f"\nppo_vs_baselines.py: interrupted; each training saved its model. Resume "
+                f"with:{resume}\nthen run this command again (it reuses finished runs)",
+                file=sys.stderr,
+            )
+            raise SystemExit(130) from None
         for proc, run in list(running):
             if proc.poll() is not None:
                 running.remove((proc, run))
                 if proc.returncode != 0:
-                    for other, _ in running:
-                        other.terminate()
+                    stop_trainings(running, already_told=False)
                     raise SystemExit(f"training {run} failed (exit code {proc.returncode})")
+
+
+GRACE_SECONDS = 10.0  # for the trainings to save and end after a terminal's Ctrl-C
+
+
+def stop_trainings(running: list[Any], already_told: bool) -> None:
+    """Stop the train.py processes in ``running`` as Ctrl-C does, so each saves its model
+    and statistics (SIGTERM would lose them), and wait for them. ``already_told``: a
+    terminal's Ctrl-C has reached them; only those still running after
+    :data:`GRACE_SECONDS` get SIGINT (a second one would interrupt their save)."""
+    if already_told:
+        deadline = time.monotonic() + GRACE_SECONDS
+        while time.monotonic() < deadline and any(p.poll() is None for p, _ in running):
+            time.sleep(0.1)
+    for proc, _ in running:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc, _ in running:
+        proc.wait()
 
 
 def main() -> None:

@@ -129,3 +129,73 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         "is at 256 of its 10,000 steps (interrupted, or still training)" in err
         and "--resume" in err
     )
+
+
+class FakeTraining:
+    """A train.py process that ends when told (SIGINT: it saves) or when ``code`` is set."""
+
+    def __init__(self, command):
+        self.command, self.signals, self.code = command, [], None
+
+    def poll(self):
+        return self.code
+
+    @property
+    def returncode(self):
+        return self.code
+
+    def send_signal(self, signum):
+        self.signals.append(signum)
+        self.code = 130
+
+    def wait(self):
+        return self.code
+
+
+def test_ppo_vs_baselines_stops_its_trainings_so_they_save(tmp_path, monkeypatch, capsys):
+    """Ctrl-C: the trainings got it from the terminal; one that has not ended in the grace
+    time gets SIGINT, none gets SIGTERM (which would lose its model). A failed training
+    stops the others the same way."""
+    import signal
+
+    import ppo_vs_baselines
+
+    made = []
+
+    def popen(command):
+        made.append(FakeTraining(command))
+        return made[-1]
+
+    sleeps = []
+
+    def sleep(seconds):
+        sleeps.append(seconds)
+        if len(sleeps) == 1:
+            raise KeyboardInterrupt
+        made[0].code = 130  # the first saved and ended on its own
+
+    monkeypatch.setattr(ppo_vs_baselines.subprocess, "Popen", popen)
+    monkeypatch.setattr(ppo_vs_baselines.time, "sleep", sleep)
+    monkeypatch.setattr(ppo_vs_baselines, "GRACE_SECONDS", 0.2)
+    cases = [("secondary", 0, tmp_path / "s0"), ("secondary", 1, tmp_path / "s1")]
+    with pytest.raises(SystemExit) as stop:
+        ppo_vs_baselines.train_runs(cases, "ideal", jobs=2)
+    assert stop.value.code == 130
+    assert made[0].signals == [] and made[1].signals == [signal.SIGINT]
+    err = capsys.readouterr().err
+    assert f"python train.py --resume {tmp_path / 's0'}" in err
+    assert f"python train.py --resume {tmp_path / 's1'}" in err
+
+    made.clear()
+    monkeypatch.setattr(ppo_vs_baselines.time, "sleep", lambda seconds: None)
+
+    def failing(command):
+        made.append(FakeTraining(command))
+        if len(made) == 1:
+            made[-1].code = 1  # the first fails at once
+        return made[-1]
+
+    monkeypatch.setattr(ppo_vs_baselines.subprocess, "Popen", failing)
+    with pytest.raises(SystemExit, match=r"training .*s0 failed \(exit code 1\)"):
+        ppo_vs_baselines.train_runs(cases, "ideal", jobs=2)
+    assert made[1].signals == [signal.SIGINT]  # saved, not terminated
