@@ -842,6 +842,13 @@ def _train(
     # The thread count changes torch's floating-point order, hence the policy: it is kept
     # with the run (a resume goes on with it; runs from before it was kept: every core).
     config.setdefault("threads", EVERY_CORE)
+    if config["threads"] > EVERY_CORE:
+        print(
+            f"train.py: note: {config['threads']} torch threads on {EVERY_CORE} "
+            f"core{'s' if EVERY_CORE > 1 else ''}: oversubscribed, they run slower than one "
+            "a core",
+            file=sys.stderr,
+        )
     torch.set_num_threads(config["threads"])
     try:
         model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)

@@ -176,7 +176,7 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert "--resume" in (run / "command.txt").read_text()
 
 
-def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config):
+def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config, monkeypatch, capsys):
     import torch
 
     before = torch.get_num_threads()
@@ -187,6 +187,11 @@ def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config):
         train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
         assert torch.get_num_threads() == 1  # the run's, not the machine's
         assert yaml.safe_load((run / "config.yaml").read_text())["threads"] == 1
+        assert "oversubscribed" not in capsys.readouterr().err
+        monkeypatch.setattr(train, "EVERY_CORE", 1)  # a one-core machine: 2 are too many
+        train.main(["--resume", str(run), "--timesteps", "3072", "--threads", "2"])
+        assert torch.get_num_threads() == 2
+        assert "note: 2 torch threads on 1 core: oversubscribed" in capsys.readouterr().err
     finally:
         torch.set_num_threads(before)
 
