@@ -189,7 +189,7 @@ def test_the_thread_count_is_kept_with_the_run(tmp_path, short_config, monkeypat
         assert yaml.safe_load((run / "config.yaml").read_text())["threads"] == 1
         assert "oversubscribed" not in capsys.readouterr().err
         monkeypatch.setattr(train, "EVERY_CORE", 1)  # a one-core machine: 2 are too many
-        train.main(["--resume", str(run), "--timesteps", "3072", "--threads", "2"])
+        train.main(["--resume", str(run), "--timesteps", "3072", "--threads", "2", "--no-progress"])
         assert torch.get_num_threads() == 2
         assert "note: 2 torch threads on 1 core: oversubscribed" in capsys.readouterr().err
     finally:
