@@ -119,7 +119,6 @@ HyperparameterLoader.add_implicit_resolver(
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
     list("-+0123456789"),
 )
-COUNT_KEYS = ("n_envs", "n_steps", "n_epochs", "n_timesteps", "batch_size", "sde_sample_freq")
 
 
 def _number(value: Any) -> bool:
@@ -130,17 +129,21 @@ def _count(value: Any, least: int) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= least
 
 
+def _at_least(least: int, why: str = "") -> tuple[Callable[[Any], bool], str]:
+    return (lambda v: _count(v, least)), f"an integer >= {least}{why}"
+
+
 def _layers(value: Any) -> bool:
     return isinstance(value, list) and all(_count(n, 1) for n in value)  # []: linear
 
 
 BOOLEAN: tuple[Callable[[Any], bool], str] = (lambda v: isinstance(v, bool), "true or false")
 RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "n_envs": (lambda v: _count(v, 1), "an integer >= 1"),
-    "n_steps": (lambda v: _count(v, 1), "an integer >= 1"),
-    "n_epochs": (lambda v: _count(v, 1), "an integer >= 1"),
-    "n_timesteps": (lambda v: _count(v, 1), "an integer >= 1"),
-    "batch_size": (lambda v: _count(v, 2), "an integer >= 2 (advantages are normalised per batch)"),
+    "n_envs": _at_least(1),
+    "n_steps": _at_least(1),
+    "n_epochs": _at_least(1),
+    "n_timesteps": _at_least(1),
+    "batch_size": _at_least(2, " (advantages are normalised per batch)"),
     "gamma": (lambda v: _number(v) and 0 < v <= 1, "a number in (0, 1]"),
     "gae_lambda": (lambda v: _number(v) and 0 <= v <= 1, "a number in [0, 1]"),
     "learning_rate": (lambda v: isinstance(v, str) or (_number(v) and v > 0), "a number > 0"),
@@ -150,11 +153,12 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "max_grad_norm": (lambda v: _number(v) and v > 0, "a finite number > 0"),
     "target_kl": (lambda v: v is None or (_number(v) and v > 0), "null or a number > 0"),
     "use_sde": BOOLEAN,
-    "sde_sample_freq": (lambda v: _count(v, -1), "an integer >= -1"),
+    "sde_sample_freq": _at_least(-1),
     "policy": (lambda v: v == "MlpPolicy", "'MlpPolicy' (the observation is a flat vector)"),
     "normalize": (lambda v: isinstance(v, bool | dict), "true, false or a mapping of options"),
     "policy_kwargs": (lambda v: isinstance(v, dict), "a mapping"),
 }
+COUNT_KEYS = tuple(k for k, (_, what) in RANGES.items() if what.startswith("an integer"))
 # The policy's and VecNormalize's arguments a YAML file can give (classes, such as an
 # activation function, cannot be written in it), and what each may be.
 POLICY_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {

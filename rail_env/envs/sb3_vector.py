@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from rail_env.envs.core import EnvConfig
-from rail_env.envs.vector import VectorFace, check_actions
+from rail_env.envs.vector import VectorFace, check_actions, valid_seed
 
 
 class _EnvView:
@@ -123,9 +123,7 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seeds ``seed + i`` for the next reset (SB3's rule); refused at once if negative,
         not at that reset."""
-        if seed is not None and (
-            isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0
-        ):
+        if not valid_seed(seed):
             raise ValueError(f"seed must be an integer >= 0 (or None), got {seed!r}")
         return super().seed(seed)
 

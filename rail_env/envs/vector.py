@@ -46,25 +46,26 @@ def check_actions(actions: Any, num_envs: int, n: int) -> NDArray[np.float64]:
     return a
 
 
+def valid_seed(seed: object) -> bool:
+    """Whether ``seed`` is one env's seed: None or an integer >= 0 (not a bool)."""
+    return seed is None or (
+        isinstance(seed, int | np.integer) and not isinstance(seed, bool) and bool(seed >= 0)
+    )
+
+
 def _seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int | None]:
     """One seed per env: ``seed + i`` for an int, or the list's; ValueError otherwise."""
-
-    def valid(s: object) -> bool:
-        return s is None or (
-            isinstance(s, int | np.integer) and not isinstance(s, bool) and bool(s >= 0)
-        )
-
     what = f"an integer >= 0 (env i gets seed + i), a list of {num_envs} of them (or None), or None"
     if seed is None:
         return [None] * num_envs
-    if isinstance(seed, int | np.integer) and valid(seed):
+    if isinstance(seed, int | np.integer) and valid_seed(seed):
         return [int(seed) + i for i in range(num_envs)]
     if isinstance(seed, str | bytes | int | np.integer | float) or not hasattr(seed, "__len__"):
         raise ValueError(f"seed must be {what}, got {seed!r}")
     seeds = list(seed)
     if len(seeds) != num_envs:
         raise ValueError(f"expected {num_envs} seeds, got {len(seeds)}")
-    if not all(valid(s) for s in seeds):
+    if not all(valid_seed(s) for s in seeds):
         raise ValueError(f"seed must be {what}, got {seeds!r}")
     return [None if s is None else int(s) for s in seeds]
 
