@@ -386,3 +386,21 @@ def test_a_profile_rewritten_within_the_clocks_tick_is_read_again(tmp_path):
     os.utime(path, ns=(first.st_atime_ns, first.st_mtime_ns))  # the same tick
     assert path.stat().st_size == first.st_size
     assert ProfileTrack.from_csv(path, 1.0).levels.tolist() == [0.002, 0.001]
+
+
+@pytest.mark.parametrize("ahead", [0.0, 40.0])
+def test_a_random_track_is_the_checked_profile_of_its_synthesis(ahead):
+    """RandomTrack sets its grid itself, without ProfileTrack's checks of a file's
+    samples: it must be the profile those checks would have built, bit for bit."""
+    track = RandomTrack("fra4", 30.0, 2.0, np.random.default_rng(5), ahead=ahead)
+    x, z = random_profile("fra4", 60.0, RandomTrack.default_dx("fra4"), np.random.default_rng(5))
+    if ahead:  # periodic: the synthesis repeated out to the preview's reach
+        n = len(track.distance)
+        z = z[np.arange(n) % z.size]
+        x = np.arange(n, dtype=np.float64) * (x[1] - x[0])
+    checked = ProfileTrack(x, z - z[0], 30.0, name="fra4")
+    np.testing.assert_array_equal(track.distance, checked.distance)
+    np.testing.assert_array_equal(track.levels, checked.levels)
+    assert (track._uniform, track.speed, track.name) == (checked._uniform, 30.0, "fra4")
+    t = np.linspace(0.0, 2.5, 301)
+    np.testing.assert_array_equal(track.level(t), checked.level(t))
