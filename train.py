@@ -277,6 +277,40 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     return config
 
 
+def check_resumed(config: dict[str, Any]) -> None:
+    """ValueError naming the key if a resumed run's config.yaml (edited by hand, say) holds
+    a count, seed or validation setting that train.py would not have written."""
+
+    def count(where: dict[str, Any], key: str, label: str, least: int, most: int | None) -> int:
+        value = where.get(key)
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int)
+            or value < least
+            or (most is not None and value > most)
+        ):
+            bound = f"from {least} to {most:,}" if most is not None else f">= {least}"
+            raise ValueError(f"its config.yaml's {label} must be an integer {bound}, got {value!r}")
+        return value
+
+    n_envs = count(config, "n_envs", "n_envs", 1, None)
+    count(config, "seed", "seed", 0, VALIDATION_SEED - n_envs)  # training tracks below it
+    count(config, "timesteps", "timesteps", 1, None)
+    if "threads" in config:  # runs from before it was kept have none
+        count(config, "threads", "threads", 1, None)
+    if not isinstance(config.get("device", "cpu"), str):
+        raise ValueError(f"its config.yaml's device must be a name, got {config['device']!r}")
+    val = config.get("validation")
+    if not isinstance(val, dict):
+        raise ValueError(
+            "its config.yaml's validation must be the mapping of seed, episodes and "
+            f"evaluations that train.py writes, got {val!r}"
+        )
+    count(val, "seed", "validation seed", 0, None)
+    count(val, "episodes", "validation episodes", 1, MAX_EPISODES)
+    count(val, "evaluations", "validation evaluations", 1, None)
+
+
 def monitor_writer(path: Path, resume: bool) -> Any:
     """SB3's writer of monitor.csv; a resumed run appends to its file (SB3's VecMonitor
     would start it anew). A file of another layout is kept beside, not overwritten."""
@@ -818,6 +852,7 @@ def _train(
         try:
             config = read_config(run_dir)
             check_env_kwargs(**config["env"])  # a training profile moved away, say
+            check_resumed(config)
         except (ValueError, TypeError) as exc:
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None

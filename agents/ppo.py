@@ -566,7 +566,7 @@ class PPOAgent:
         given, it must be the env the policy was trained for: a different placement,
         actuator or observation raises ValueError saying which.
         """
-        _, model_path, config = run_files(path, best)
+        run_dir, model_path, config = run_files(path, best)
         model = load_ppo(model_path, device=device)
         mean = var = None
         clip_obs, epsilon = 10.0, 1e-8
@@ -578,7 +578,10 @@ class PPOAgent:
             normalizer = _read_normalizer(stats, model_path, model.observation_space.shape)
             mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
             clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
-        agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
+        try:
+            agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
+        except (TypeError, ValueError) as exc:  # an edited or foreign config.yaml
+            raise ValueError(f"{run_dir / 'config.yaml'}: its env arguments: {exc}") from None
         agent.files = (model_path, stats)
         expected = model.observation_space.shape
         layout = BogieBatch(agent.config, 1).observation_layout

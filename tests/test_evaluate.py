@@ -404,6 +404,14 @@ def test_bad_inputs(tiny_run, tmp_path, capsys):
         (broken / "config.yaml").write_text(text)
         res = here("--model", str(broken), "--no-progress")
         assert res.returncode == 2 and message in res.stderr, res.stderr
+    good = (tiny_run / "config.yaml").read_text()
+    for edit, message in (  # an env argument edited in: a TypeError traceback, before
+        ("env:\n  bogus_kw: 3\n", "config.yaml: its env arguments: unknown argument(s)"),
+        ("env:\n  dt: -0.01\n", "config.yaml: its env arguments: dt must be"),
+    ):
+        (broken / "config.yaml").write_text(good.replace("env:\n", edit, 1))
+        res = here("--model", str(broken), "--no-progress")
+        assert res.returncode == 2 and message in res.stderr, res.stderr
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2

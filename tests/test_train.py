@@ -218,6 +218,24 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(damaged)])
     assert stop.value.code == 2 and "config.yaml is not valid YAML" in capsys.readouterr().err
+    edited = tmp_path / "edited"  # config.yaml edited by hand: tracebacks, before
+    edited.mkdir()
+    (edited / "model.zip").write_bytes((run / "model.zip").read_bytes())
+    for old, new, named in (
+        ("n_envs: 4", "n_envs: -1", "n_envs must be an integer >= 1, got -1"),
+        ("seed: 0\n", "seed: 1.5\n", "seed must be an integer from 0 to 899,996, got 1.5"),
+        ("threads: ", "threads: 0\nold_threads: ", "threads must be an integer >= 1, got 0"),
+        ("timesteps: 1024", "timesteps: lots", "timesteps must be an integer >= 1, got 'lots'"),
+        ("validation:", "validation: 3\nold:", "validation must be the mapping of seed"),
+        ("episodes: 2", "episodes: 0", "validation episodes must be an integer from 1 to 1,000"),
+        ("env:\n", "env:\n  bogus_kw: 3\n", "unknown argument(s) ['bogus_kw']"),
+    ):
+        assert old in config_before, old
+        (edited / "config.yaml").write_text(config_before.replace(old, new, 1))
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(edited), "--no-progress"])
+        assert stop.value.code == 2 and f"--resume {edited}: " in (err := capsys.readouterr().err)
+        assert named in err, err
     elsewhere = tmp_path / "elsewhere"  # trained on a device this machine cannot run
     elsewhere.mkdir()
     (elsewhere / "model.zip").write_bytes((run / "model.zip").read_bytes())
