@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import warnings
 from importlib import resources
 from typing import Any, ClassVar
@@ -274,11 +275,24 @@ class LoopController(Controller):
             )
         if gains is None:
             gains = default_gains(self.name, config.placement, config.actuator, self.fallback)
-        if isinstance(gains, dict) and force_loop_gain is None:
-            force_loop_gain = gains.get("force_loop_gain")
+        if isinstance(gains, dict):
+            unknown = sorted(set(map(str, gains)) - {*self.loops, "force_loop_gain"})
+            if unknown:  # a typo, or another placement's loop, would be ignored
+                raise ValueError(
+                    f"{self.name} gains for placement {config.placement!r} take the loops "
+                    f"{list(self.loops)} (and force_loop_gain); unknown {unknown}"
+                )
+            if force_loop_gain is None:
+                force_loop_gain = gains.get("force_loop_gain")
         self.force_loop_gain = (
             FORCE_LOOP_GAIN if force_loop_gain is None else float(force_loop_gain)
         )
+        if not (math.isfinite(self.force_loop_gain) and self.force_loop_gain > 0):
+            # <= 0 feeds the measured force back with the wrong sign (or not at all)
+            raise ValueError(
+                f"force_loop_gain (the hydraulic servo's force loop, spool per unit force "
+                f"error) must be finite and > 0, got {self.force_loop_gain}"
+            )
         self.gains = self._check_gains(gains)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:

@@ -99,6 +99,17 @@ class PIDController(LoopController):
                     f"PID gains for placement {self.config.placement!r} need loops "
                     f"{list(self.loops)}; missing {missing}"
                 )
+            for loop in self.loops:
+                given = gains[loop]
+                extra = (
+                    sorted(set(map(str, given)) - set(GAIN_NAMES))
+                    if isinstance(given, dict)
+                    else []
+                )
+                if extra:
+                    raise ValueError(
+                        f"PID loop {loop!r} takes the gains {list(GAIN_NAMES)}; unknown {extra}"
+                    )
             try:
                 arr = np.array([[float(gains[loop][g]) for g in GAIN_NAMES] for loop in self.loops])
             except (KeyError, TypeError) as exc:

@@ -1,3 +1,4 @@
+import math
 import re
 import subprocess
 import sys
@@ -200,6 +201,16 @@ def test_bad_controller_inputs():
         SkyhookController.from_env(env_for(), gains=[-1.0])
     with pytest.raises(TypeError, match="not a QuarterBogie env"):
         PassiveController.from_env(object())
+    one = {"kp": 1, "ki": 1, "kd": 1}
+    with pytest.raises(ValueError, match=r"take the loops \['secondary'\].*unknown \['primary'\]"):
+        PIDController.from_env(env_for(), gains={"secondary": one, "primary": one})  # ignored
+    with pytest.raises(ValueError, match=r"'secondary' takes the gains .*unknown \['Kd'\]"):
+        PIDController.from_env(env_for(), gains={"secondary": {**one, "Kd": 5}})
+    with pytest.raises(ValueError, match=r"unknown \['c'\]"):
+        SkyhookController.from_env(env_for(), gains={"secondary": 1.0, "c": 3.0})
+    for loop_gain in (0.0, -1.0, math.nan):  # positive feedback of the force, or NaN commands
+        with pytest.raises(ValueError, match="force_loop_gain .* must be finite and > 0"):
+            PIDController.from_env(env_for(actuator="hydraulic"), force_loop_gain=loop_gain)
 
 
 def test_a_controller_refuses_an_env_it_was_not_built_for():
