@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import control
@@ -269,8 +270,13 @@ class LQRController(Controller):
             record = load_gains("lqr", config.placement, config.actuator)
             weight_scale = 1.0 if record is None else float(record["gains"]["weight_scale"])
         self.weight_scale = weight_scale
-        if not (isinstance(weight_scale, (int, float)) and weight_scale > 0):
-            raise ValueError(f"weight_scale must be > 0, got {weight_scale!r}")
+        if not (
+            isinstance(weight_scale, (int, float))
+            and not isinstance(weight_scale, bool)
+            and math.isfinite(weight_scale)
+            and weight_scale > 0
+        ):
+            raise ValueError(f"weight_scale must be a finite number > 0, got {weight_scale!r}")
         self.model = design_model(config)
         m = self.model
         self.gain, self.riccati = discrete_lqr(

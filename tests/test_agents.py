@@ -208,6 +208,9 @@ def test_bad_controller_inputs():
         PIDController.from_env(env_for(), gains={"secondary": {**one, "Kd": 5}})
     with pytest.raises(ValueError, match=r"unknown \['c'\]"):
         SkyhookController.from_env(env_for(), gains={"secondary": 1.0, "c": 3.0})
+    for scale in (0.0, -1.0, math.inf, math.nan, True):  # inf: no effort cost at all
+        with pytest.raises(ValueError, match="weight_scale must be a finite number > 0"):
+            make_controller("lqr", env_for(observation="full"), weight_scale=scale)
     for loop_gain in (0.0, -1.0, math.nan):  # positive feedback of the force, or NaN commands
         with pytest.raises(ValueError, match="force_loop_gain .* must be finite and > 0"):
             PIDController.from_env(env_for(actuator="hydraulic"), force_loop_gain=loop_gain)
