@@ -206,6 +206,42 @@ def test_gymnasium_vector_env_reset_seeds():
         envs.reset(seed=[1, 2])
 
 
+def test_reset_mask_resets_those_envs_as_gymnasium_s_sync_vector_env_does():
+    """``options={"reset_mask": mask}`` against Gymnasium's SyncVectorEnv of single envs
+    (next-step autoreset): one masked reset mid-episode, one just after the envs'
+    episodes ended (an env that is reset then skips its pending autoreset)."""
+    mask = np.array([True, False, True, False])
+    actions = actions_for(75, seed=3)
+    batch = QuarterBogieVectorEnv(num_envs=N, **KW)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("QuarterBogie-v0", **KW) for _ in range(N)],
+        autoreset_mode=AutoresetMode.NEXT_STEP,
+    )
+    options = {"reset_mask": mask, "track": "step", "step_time": 0.1}
+    for env in (batch, sync):
+        env.reset(seed=10)
+    for k in range(75):
+        if k in (12, 30):  # mid-episode; just after step 30 truncated every episode
+            seed = 20 + k
+            got, want = (env.reset(seed=seed, options=dict(options)) for env in (batch, sync))
+            np.testing.assert_allclose(got[0], want[0], rtol=1e-6, atol=1e-6)
+            np.testing.assert_array_equal(got[1]["_scenario"], mask)
+            assert list(got[1]["scenario"]["kind"][mask]) == ["step", "step"]
+            np.testing.assert_array_equal(got[1]["_scenario"], want[1]["_scenario"])
+        got, want = (env.step(actions[k]) for env in (batch, sync))
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(got[3], want[3])
+    assert options["reset_mask"] is mask  # the caller's dict is left as it was
+    for bad in (mask.tolist(), mask.astype(int), mask[:3], np.zeros(N, bool)):
+        with pytest.raises(ValueError, match=r"reset_mask'\] must be a boolean NumPy array"):
+            batch.reset(options={"reset_mask": bad})
+    fresh = QuarterBogieVectorEnv(num_envs=N, **KW)
+    fresh.reset(seed=0, options={"reset_mask": mask})
+    with pytest.raises(gym.error.ResetNeeded):  # envs 1 and 3 have no episode yet
+        fresh.step(actions[0])
+
+
 def test_vector_bad_actions():
     envs = QuarterBogieVectorEnv(num_envs=2)
     envs.reset(seed=0)

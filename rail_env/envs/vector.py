@@ -18,7 +18,7 @@ Env ``i`` seeded with ``seed + i`` follows the same trajectory as a
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -147,17 +147,41 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         options: dict[str, Any] | Sequence[dict[str, Any] | None] | None = None,
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Reset every env: ``seed`` (int: env i gets seed + i; or one per env) and
-        ``options`` (one dict for all, or one per env, e.g. a scenario per env)."""
+        ``options`` (one dict for all, or one per env, e.g. a scenario per env).
+
+        As in Gymnasium's own vector envs, ``options={"reset_mask": mask}`` (a boolean
+        array, one per env) resets only the envs where ``mask`` is True, with the dict's
+        other options; the others go on with their episodes, and the start infos are
+        for the envs reset.
+        """
+        rows: Sequence[int] = range(self.num_envs)
+        if isinstance(options, Mapping) and "reset_mask" in options:
+            options = dict(options)  # the caller's dict stays as it was
+            rows = [int(i) for i in np.nonzero(self._reset_mask(options.pop("reset_mask")))[0]]
         if isinstance(options, (list, tuple)):
             per_env = list(options)
         else:
             per_env = [options] * self.num_envs
         if len(per_env) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} option dicts, got {len(per_env)}")
-        for i, s in enumerate(_seeds(seed, self.num_envs)):
-            self._reset_env(i, s, per_env[i])
-        self._prev_done[:] = False
-        return self.sim.observe(), self._start_infos(self._infos(), range(self.num_envs))
+        seeds = _seeds(seed, self.num_envs)
+        for i in rows:
+            self._reset_env(i, seeds[i], per_env[i])
+        self._prev_done[rows] = False
+        return self.sim.observe(), self._start_infos(self._infos(), rows)
+
+    def _reset_mask(self, mask: Any) -> NDArray[np.bool_]:
+        if (
+            not isinstance(mask, np.ndarray)
+            or mask.dtype != np.bool_
+            or mask.shape != (self.num_envs,)
+            or not mask.any()
+        ):
+            raise ValueError(
+                f"options['reset_mask'] must be a boolean NumPy array of shape "
+                f"({self.num_envs},) with at least one True (the envs to reset), got {mask!r}"
+            )
+        return mask
 
     def step(
         self, actions: Any
