@@ -260,6 +260,18 @@ def test_vector_render():
     assert len(frames) == 2 and frames[0].ndim == 3
     with pytest.warns(UserWarning, match="render_mode=.rgb_array"):  # as classic_control
         assert QuarterBogieVectorEnv(num_envs=2).render() is None
+    for fresh in (  # before any reset: an AttributeError from the drawing, before
+        QuarterBogieVectorEnv(num_envs=2, render_mode="rgb_array"),
+        QuarterBogieSB3VecEnv(2, render_mode="rgb_array"),
+    ):
+        with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before render"):
+            fresh.render()
+    venv = QuarterBogieSB3VecEnv(2)
+    venv.reset()
+    with pytest.raises(ValueError, match=r"unknown render_mode 'human'"):  # was kept, drew None
+        venv.set_attr("render_mode", "human")
+    venv.set_attr("render_mode", "rgb_array")
+    assert venv.render().ndim == 3  # SB3 tiles the frames
 
 
 def test_hydraulic_batch_equals_single_envs_through_contact_and_track_steps():

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from rail_env.envs.core import EnvConfig
-from rail_env.envs.vector import VectorFace, check_actions, valid_seed
+from rail_env.envs.vector import VectorFace, check_actions, check_render_mode, valid_seed
 
 
 class _EnvView:
@@ -171,7 +171,7 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         if attr_name == "render_mode":
-            self.render_mode = value
+            self.render_mode = check_render_mode(value)
             return
         if attr_name in EnvConfig.argument_names():  # setting it would change nothing
             raise AttributeError(

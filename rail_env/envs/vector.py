@@ -70,14 +70,19 @@ def _seeds(seed: int | Sequence[int | None] | None, num_envs: int) -> list[int |
     return [None if s is None else int(s) for s in seeds]
 
 
+def check_render_mode(render_mode: str | None) -> str | None:
+    """``render_mode`` if the vector envs can draw it, else ValueError."""
+    if render_mode not in (None, "rgb_array"):
+        raise ValueError(f"unknown render_mode {render_mode!r}; valid: [None, 'rgb_array']")
+    return render_mode
+
+
 class VectorFace:
     """What both vector faces (Gymnasium's and SB3's) share: the batch, the per-env
     generators, the spaces."""
 
     def _setup(self, num_envs: int, render_mode: str | None, kwargs: dict[str, Any]) -> None:
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"unknown render_mode {render_mode!r}; valid: ['rgb_array']")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self.config = EnvConfig.from_kwargs(**kwargs)
         self.sim = BogieBatch(self.config, num_envs)
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
@@ -98,6 +103,8 @@ class VectorFace:
 
     def _render_frames(self) -> list[NDArray[np.uint8]]:
         from rail_env.envs.render import draw_bogie
+
+        self.sim.require_reset("render()")
 
         return [draw_bogie(self.sim, i) for i in range(self.sim.num_envs)]
 
@@ -246,5 +253,4 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
                 'gym.make_vec("QuarterBogie-v0", num_envs=N, render_mode="rgb_array")'
             )
             return None
-        self.sim.require_reset("render()")
         return tuple(self._render_frames())
