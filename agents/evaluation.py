@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.rollout import Episodes, run_episodes
-from rail_env.comfort import weighting_response
+from rail_env.comfort import MTVV_RATIO_LIMIT, VDV_RATIO_LIMIT, weighting_response
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, sigint_deferred, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
@@ -50,6 +50,8 @@ METRICS = (
     "weighted_rms_accel",
     "sperling_wz",
     "vdv",
+    "mtvv",
+    "crest_factor",
     "peak_accel",
     "settling_time",
     "max_secondary_stroke",
@@ -65,6 +67,8 @@ UNITS = {
     "weighted_rms_accel": "m/s²",
     "sperling_wz": "",
     "vdv": "m/s^1.75",
+    "mtvv": "m/s²",
+    "crest_factor": "",
     "peak_accel": "m/s²",
     "settling_time": "s",
     "max_secondary_stroke": "mm",
@@ -199,6 +203,8 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
         "weighted_rms_accel": ep.weighted_rms_accel(),
         "sperling_wz": ep.sperling(),
         "vdv": ep.vdv(),
+        "mtvv": ep.mtvv(),
+        "crest_factor": ep.crest_factor(),
         "peak_accel": np.abs(ep.accel[..., 0]).max(axis=0),
         "max_secondary_stroke": ep.max_strokes()[:, 0],
         "max_primary_stroke": ep.max_strokes()[:, 1],
@@ -630,6 +636,28 @@ def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
     return ", ".join(shared + differing) + " (QuarterBogie-v0 arguments; the rest at defaults)"
 
 
+def shock_counts(result: Evaluation, scenario: str) -> dict[str, tuple[int, int]]:
+    """Per controller, how many of its episodes of ``scenario`` exceed ISO 2631-1's
+    ratios for the additional methods (MTVV / a_w > 1.5 or VDV / (a_w T^(1/4)) > 1.75,
+    T the episode's duration), and of how many; only controllers with any."""
+    counts = {}
+    for name, by_scenario in result.metrics.items():
+        m = by_scenario.get(scenario)
+        if m is None or "mtvv" not in m:
+            continue
+        duration = (
+            result.episodes[name][scenario].reward.shape[0] * result.episodes[name][scenario].dt
+        )
+        a_w = np.asarray(m["weighted_rms_accel"], dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):  # a_w 0: a level track
+            over = (np.asarray(m["mtvv"]) / a_w > MTVV_RATIO_LIMIT) | (
+                np.asarray(m["vdv"]) / (a_w * duration**0.25) > VDV_RATIO_LIMIT
+            )
+        if over.any():
+            counts[name] = (int(over.sum()), int(a_w.size))
+    return counts
+
+
 def lifts_off(metrics: dict[str, NDArray]) -> bool:
     """Whether an episode's wheel load fell by the whole static load or more (the
     linear contact spring then pulls the wheel, where a real one would lift off)."""
@@ -684,6 +712,15 @@ def report(
                     cell += f" ± {k * value[1]:.2g}"
                 cells.append(cell)
             lines.append("| " + " | ".join(cells) + " |")
+        shocks = shock_counts(result, sc.name)
+        if shocks:
+            counted = ", ".join(f"{n} {k} of {m}" for n, (k, m) in shocks.items())
+            lines += [
+                "",
+                f"ISO 2631-1 (6.3.3) calls for its additional methods here: MTVV / a_w > "
+                f"{MTVV_RATIO_LIMIT} or VDV / (a_w T^¼) > {VDV_RATIO_LIMIT} in {counted} "
+                "episodes. a_w alone understates such shocks: compare MTVV and VDV too.",
+            ]
         lifted = [n for n in names if lifts_off(result.metrics[n].get(sc.name, {}))]
         if lifted:
             lines += [

@@ -13,7 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_env.comfort import sperling_wz, vdv, weighted_rms
+from rail_env.comfort import crest_factor, mtvv, sperling_wz, vdv, weighted_rms
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import params_dict
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
@@ -87,6 +87,20 @@ class Episodes:
         """Vibration dose value of the weighted coach acceleration per episode, m/s^1.75."""
         fs = 1.0 / self.dt
         return np.array([vdv(self.weighted_accel[:, i], fs, weighting=None) for i in range(self.n)])
+
+    def mtvv(self) -> NDArray[np.float64]:
+        """Maximum transient vibration value (running RMS over 1 s, ISO 2631-1) of the
+        weighted coach acceleration per episode, m/s²."""
+        fs = 1.0 / self.dt
+        return np.array(
+            [mtvv(self.weighted_accel[:, i], fs, weighting=None) for i in range(self.n)]
+        )
+
+    def crest_factor(self) -> NDArray[np.float64]:
+        """Peak over RMS of the weighted coach acceleration per episode."""
+        fs = 1.0 / self.dt
+        a_w = self.weighted_accel
+        return np.array([crest_factor(a_w[:, i], fs, weighting=None) for i in range(self.n)])
 
     def sperling(self) -> NDArray[np.float64]:
         fs = 1.0 / self.dt

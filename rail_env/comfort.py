@@ -1,4 +1,5 @@
-"""Ride-comfort metrics: ISO 2631-1 Wk and EN 12299 Wb weighting, weighted RMS, VDV, Sperling Wz.
+"""Ride-comfort metrics: ISO 2631-1 Wk and EN 12299 Wb weighting, weighted RMS, VDV, MTVV
+and crest factor, Sperling Wz.
 
 Two forms of the frequency weighting share one analog definition
 (:func:`weighting_sections`):
@@ -166,6 +167,78 @@ def vdv(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
     """
     a_w = weighted_signal(accel, fs, weighting)
     return float((np.sum(a_w**4) / fs) ** 0.25)
+
+
+# ISO 2631-1, 6.3: the running RMS's integration time for the MTVV, s, and the ratios
+# beyond which the basic method (a_w) may understate shocks and the additional methods
+# (MTVV, VDV) matter; 6.2.1: the crest factor up to which the basic method normally is
+# enough.
+RUNNING_RMS_TAU = 1.0
+MTVV_RATIO_LIMIT = 1.5
+VDV_RATIO_LIMIT = 1.75
+CREST_FACTOR_LIMIT = 9.0
+
+
+def running_rms(
+    accel: ArrayLike, fs: float, weighting: str | None = "Wk", tau: float = RUNNING_RMS_TAU
+) -> NDArray[np.float64]:
+    """Running RMS of the weighted acceleration at each sample (ISO 2631-1 eq. 4), m/s².
+
+    ``a_w(t0) = (1/tau integral_{t0 - tau}^{t0} a_w(t)^2 dt)^(1/2)``, the linear
+    integration over the last ``tau`` seconds (the record taken as at rest before it
+    starts, as an episode is). Its largest value is the :func:`mtvv`.
+
+    Parameters
+    ----------
+    accel : array_like, shape (n,)
+        Acceleration, m/s², sampled at ``fs`` Hz.
+    fs : float
+        Sampling rate, Hz.
+    weighting : {"Wk", "Wb"} or None
+        None for a signal already weighted.
+    tau : float
+        Integration time, s (ISO 2631-1 recommends 1 s for the MTVV); at least one
+        sample.
+    """
+    a_w = weighted_signal(accel, fs, weighting)
+    window = round(tau * fs) if math.isfinite(tau) and tau > 0 else 0
+    if window < 1:
+        raise ValueError(f"tau must be a finite time of at least one sample (s), got {tau!r}")
+    energy = np.concatenate([[0.0], np.cumsum(a_w**2)])
+    start = np.maximum(np.arange(1, a_w.size + 1) - window, 0)
+    in_window = energy[1:] - energy[start]
+    return np.sqrt(np.maximum(in_window, 0.0) / window)  # rounding can leave -1e-18
+
+
+def mtvv(
+    accel: ArrayLike, fs: float, weighting: str | None = "Wk", tau: float = RUNNING_RMS_TAU
+) -> float:
+    """Maximum transient vibration value, the largest :func:`running_rms` (ISO 2631-1
+    eq. 6), m/s².
+
+    ISO 2631-1 (6.3.3) has the additional methods matter when ``mtvv / a_w`` exceeds
+    1.5 (:data:`MTVV_RATIO_LIMIT`) or ``vdv / (a_w T^(1/4))`` 1.75
+    (:data:`VDV_RATIO_LIMIT`), with ``T`` the record's duration.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.comfort import mtvv
+    >>> fs = 100.0
+    >>> pulse = np.zeros(1000)
+    >>> pulse[300:325] = 2.0  # 2 m/s² for 0.25 s of a 1-s window: 2 sqrt(0.25) = 1
+    >>> round(mtvv(pulse, fs, weighting=None), 12)
+    1.0
+    """
+    return float(running_rms(accel, fs, weighting, tau).max())
+
+
+def crest_factor(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
+    """Peak over RMS of the weighted acceleration (ISO 2631-1 6.2.1); NaN if it is all
+    zero. Up to 9 (:data:`CREST_FACTOR_LIMIT`) the basic method is normally enough."""
+    a_w = weighted_signal(accel, fs, weighting)
+    rms = float(np.sqrt(np.mean(a_w**2)))
+    return float(np.abs(a_w).max() / rms) if rms > 0 else math.nan
 
 
 def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:

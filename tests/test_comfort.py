@@ -5,6 +5,9 @@ from rail_env.comfort import (
     ACCURACY_BAND,
     WeightingFilter,
     _discrete_sos,
+    crest_factor,
+    mtvv,
+    running_rms,
     sperling_wz,
     streaming_gain_error,
     vdv,
@@ -173,3 +176,31 @@ def test_comfort_bad_inputs():
     with pytest.raises(ValueError, match="1-D"):
         sperling_wz(np.ones((3, 3)), 100.0)
     assert np.isnan(sperling_wz(np.array([0.1, -0.2, 0.3]), 100.0))  # lines 0 and 33 Hz only
+
+
+def test_running_rms_and_mtvv_of_a_sine_and_a_pulse_are_iso_2631_1_s_integrals():
+    """ISO 2631-1 eq. (4), closed forms: over a whole number of periods a sine's running
+    RMS is A / sqrt(2); a pulse of A for d < tau gives an MTVV of A sqrt(d / tau)."""
+    fs, amplitude = 200.0, 2.0
+    t = np.arange(0, 10, 1 / fs)
+    sine = amplitude * np.sin(2 * np.pi * 5.0 * t)  # its peaks on samples
+    run = running_rms(sine, fs, weighting=None)  # tau = 1 s: five periods
+    np.testing.assert_allclose(run[int(fs) - 1 :], amplitude / np.sqrt(2), rtol=1e-12)
+    assert np.all(run[: int(fs) - 1] < amplitude / np.sqrt(2))  # the window still filling
+    assert mtvv(sine, fs, weighting=None) == pytest.approx(amplitude / np.sqrt(2), rel=1e-12)
+    assert crest_factor(sine, fs, weighting=None) == pytest.approx(np.sqrt(2), rel=1e-12)
+    for d, tau in ((0.25, 1.0), (0.1, 0.5), (0.5, 2.0)):
+        pulse = np.zeros(t.size)
+        pulse[400 : 400 + round(d * fs)] = amplitude
+        assert mtvv(pulse, fs, weighting=None, tau=tau) == pytest.approx(
+            amplitude * np.sqrt(d / tau), rel=1e-12
+        )
+    # weighted: once the filter has settled, the ISO table's factor at 8 Hz (eight
+    # periods a window; the switched-on sine's transient may exceed it at first)
+    wk_sine = np.sin(2 * np.pi * 8.0 * np.arange(0, 20, 1 / 400.0))
+    settled = running_rms(wk_sine, 400.0)[4000:6000]  # 10-15 s
+    np.testing.assert_allclose(settled, WK_TABLE[8.0] / 1000 / np.sqrt(2), rtol=5e-3)
+    for tau in (0.0, -1.0, np.nan, np.inf, 1e-4):  # 1e-4 s: under one sample at 200 Hz
+        with pytest.raises(ValueError, match="tau must be a finite time of at least one sample"):
+            running_rms(sine, fs, weighting=None, tau=tau)
+    assert np.isnan(crest_factor(np.zeros(10), fs, weighting=None))

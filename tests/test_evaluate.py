@@ -15,7 +15,7 @@ from conftest import K3, M1, M2, M3, call_main, exact_step_response
 import evaluate
 import train
 from agents.base import make_controller, observation_for
-from agents.evaluation import METRICS, report, write_outputs
+from agents.evaluation import METRICS, report, shock_counts, write_outputs
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
@@ -196,6 +196,22 @@ def test_improvement_is_measured_against_passive(baselines):
     )
     assert rows[("passive", "random", "rms_force")]["mean"] == 0.0
     assert rows[("pid", "random", "weighted_rms_accel")]["n"] == 2
+
+
+def test_mtvv_and_iso_2631_s_note_on_shocks(baselines):
+    """A 10-s episode is ten whole 1-s windows whose mean square is a_w's, so no MTVV is
+    below a_w; the paper's step is a shock by ISO 2631-1's ratio (its transient lasts
+    about 2 s of the 10), and the report says so."""
+    for name, by_scenario in baselines.metrics.items():
+        for scenario, m in by_scenario.items():
+            assert np.all(m["mtvv"] >= m["weighted_rms_accel"] * (1 - 1e-12)), (name, scenario)
+            assert np.all(m["crest_factor"] >= m["mtvv"] / m["weighted_rms_accel"] - 1e-9)
+    step = baselines.metrics["passive"]["step"]
+    assert step["mtvv"][0] / step["weighted_rms_accel"][0] > 2.0
+    assert shock_counts(baselines, "step") == {name: (1, 1) for name in baselines.metrics}
+    text = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    assert "ISO 2631-1 (6.3.3) calls for its additional methods here" in text
+    assert "| controller | weighted_rms_accel (m/s²) |" in text and "mtvv (m/s²)" in text
 
 
 @pytest.fixture(scope="module")
