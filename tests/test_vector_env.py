@@ -242,6 +242,26 @@ def test_reset_mask_resets_those_envs_as_gymnasium_s_sync_vector_env_does():
         fresh.step(actions[0])
 
 
+def test_a_bad_reset_option_for_one_env_resets_none():
+    """Before, the envs ahead of the bad dict had been reset: their episodes were lost."""
+    gym_face = QuarterBogieVectorEnv(num_envs=3, track="random")
+    sb3_face = QuarterBogieSB3VecEnv(3, seed=0, track="random")
+    gym_face.reset(seed=0)
+    sb3_face.reset()
+    for _ in range(5):
+        gym_face.step(np.zeros((3, 1)))
+        sb3_face.step(np.zeros((3, 1)))
+    before = [face.sim.state.copy() for face in (gym_face, sb3_face)]
+    with pytest.raises(ValueError, match="unknown track 'nope'"):
+        gym_face.reset(options=[{"track": "step"}, {"track": "step"}, {"track": "nope"}])
+    sb3_face.set_options([{"track": "step"}, {"track": "step"}, {"trak": "step"}])
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['trak'\]"):
+        sb3_face.reset()
+    for face, state in zip((gym_face, sb3_face), before, strict=True):
+        np.testing.assert_array_equal(face.sim.state, state)
+        np.testing.assert_allclose(face.sim.time, 0.05)
+
+
 def test_vector_bad_actions():
     envs = QuarterBogieVectorEnv(num_envs=2)
     envs.reset(seed=0)

@@ -700,10 +700,9 @@ class BogieBatch:
         return base.replace(**changes)
 
     # -- reset ------------------------------------------------------------------
-    def reset_env(
-        self, i: int, rng: np.random.Generator, options: dict[str, Any] | None = None
-    ) -> None:
-        """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
+    def episode_track(self, options: Mapping[str, Any] | None) -> tuple[str, TrackOptions]:
+        """The track kind and options that reset ``options`` ask for; ValueError naming
+        the valid ones (the vector envs check every env's before resetting any)."""
         if options is not None and not isinstance(options, Mapping):
             raise ValueError(
                 f"reset options must be a dict such as {{'track': 'step'}}, got {options!r}"
@@ -717,6 +716,13 @@ class BogieBatch:
         track_options = self.config.track_options
         if options:
             track_options = track_options.updated(**options)
+        return kind, track_options
+
+    def reset_env(
+        self, i: int, rng: np.random.Generator, options: dict[str, Any] | None = None
+    ) -> None:
+        """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
+        kind, track_options = self.episode_track(options)
         if self.config.randomize_params:
             params = self._draw_params(rng)
             self.env_params[i] = params

@@ -128,6 +128,8 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
         return super().seed(seed)
 
     def reset(self) -> NDArray[np.float32]:
+        for i in range(self.num_envs):  # a bad dict for one env resets none
+            self.sim.episode_track(self._options[i] or None)
         for i in range(self.num_envs):
             self._reset_env(i, self._seeds[i], self._options[i] or None)
             self.reset_infos[i] = self.sim.reset_info(i)

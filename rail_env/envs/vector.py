@@ -172,6 +172,8 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         if len(per_env) != self.num_envs:
             raise ValueError(f"expected {self.num_envs} option dicts, got {len(per_env)}")
         seeds = _seeds(seed, self.num_envs)
+        for i in rows:  # a bad dict for one env resets none
+            self.sim.episode_track(per_env[i])
         for i in rows:
             self._reset_env(i, seeds[i], per_env[i])
         self._prev_done[rows] = False
