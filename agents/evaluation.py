@@ -24,7 +24,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.rollout import Episodes, run_episodes
-from rail_env.comfort import MTVV_RATIO_LIMIT, VDV_RATIO_LIMIT, weighting_response
+from rail_env.comfort import (
+    CREST_FACTOR_LIMIT,
+    MTVV_RATIO_LIMIT,
+    VDV_RATIO_LIMIT,
+    weighting_response,
+)
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, sigint_deferred, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
@@ -637,21 +642,24 @@ def _env_summary(env_kwargs: dict[str, dict[str, Any]]) -> str:
 
 
 def shock_counts(result: Evaluation, scenario: str) -> dict[str, tuple[int, int]]:
-    """Per controller, how many of its episodes of ``scenario`` exceed ISO 2631-1's
-    ratios for the additional methods (MTVV / a_w > 1.5 or VDV / (a_w T^(1/4)) > 1.75,
-    T the episode's duration), and of how many; only controllers with any."""
+    """Per controller, how many of its episodes of ``scenario`` pass ISO 2631-1's limits
+    for the basic method (a crest factor above 9, MTVV / a_w above 1.5 or VDV / (a_w
+    T^(1/4)) above 1.75, T the episode's duration), and of how many; only controllers
+    with any."""
     counts = {}
     for name, by_scenario in result.metrics.items():
         m = by_scenario.get(scenario)
-        if m is None or "mtvv" not in m:
+        if m is None or "mtvv" not in m or "crest_factor" not in m:
             continue
         duration = (
             result.episodes[name][scenario].reward.shape[0] * result.episodes[name][scenario].dt
         )
         a_w = np.asarray(m["weighted_rms_accel"], dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):  # a_w 0: a level track
-            over = (np.asarray(m["mtvv"]) / a_w > MTVV_RATIO_LIMIT) | (
-                np.asarray(m["vdv"]) / (a_w * duration**0.25) > VDV_RATIO_LIMIT
+            over = (
+                (np.asarray(m["crest_factor"]) > CREST_FACTOR_LIMIT)
+                | (np.asarray(m["mtvv"]) / a_w > MTVV_RATIO_LIMIT)
+                | (np.asarray(m["vdv"]) / (a_w * duration**0.25) > VDV_RATIO_LIMIT)
             )
         if over.any():
             counts[name] = (int(over.sum()), int(a_w.size))
@@ -717,9 +725,10 @@ def report(
             counted = ", ".join(f"{n} {k} of {m}" for n, (k, m) in shocks.items())
             lines += [
                 "",
-                f"ISO 2631-1 (6.3.3) calls for its additional methods here: MTVV / a_w > "
-                f"{MTVV_RATIO_LIMIT} or VDV / (a_w T^¼) > {VDV_RATIO_LIMIT} in {counted} "
-                "episodes. a_w alone understates such shocks: compare MTVV and VDV too.",
+                f"ISO 2631-1 (6.2.1, 6.3.3) calls for its additional methods here: a crest "
+                f"factor > {CREST_FACTOR_LIMIT:g}, MTVV / a_w > {MTVV_RATIO_LIMIT} or VDV / "
+                f"(a_w T^¼) > {VDV_RATIO_LIMIT} in {counted} episodes. a_w alone "
+                "understates such shocks: compare MTVV and VDV too.",
             ]
         lifted = [n for n in names if lifts_off(result.metrics[n].get(sc.name, {}))]
         if lifted:

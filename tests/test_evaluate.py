@@ -210,7 +210,7 @@ def test_mtvv_and_iso_2631_s_note_on_shocks(baselines):
     assert step["mtvv"][0] / step["weighted_rms_accel"][0] > 2.0
     assert shock_counts(baselines, "step") == {name: (1, 1) for name in baselines.metrics}
     text = report(baselines, baselines.rows(), baselines.comparisons(), [])
-    assert "ISO 2631-1 (6.3.3) calls for its additional methods here" in text
+    assert "ISO 2631-1 (6.2.1, 6.3.3) calls for its additional methods here" in text
     assert "| controller | weighted_rms_accel (m/s²) |" in text and "mtvv (m/s²)" in text
 
 
