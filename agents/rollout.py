@@ -184,6 +184,8 @@ def run_episodes(
     >>> round(float(coach.max()) / 0.01, 2), float(episodes.time[coach.argmax(), 0])
     (1.72, 0.15)
     """
+    if isinstance(seeds, str | bytes) or not hasattr(seeds, "__len__"):
+        raise ValueError(f"seeds must be a list of track seeds, one per episode, got {seeds!r}")
     if len(seeds) == 0:
         raise ValueError("seeds is empty: give one track seed per episode to run")
     envs = QuarterBogieVectorEnv(num_envs=len(seeds), **env_kwargs)
@@ -208,7 +210,13 @@ def run_episodes(
     params = [params_dict(p) for p in envs.sim.env_params]
     start = np.ones(n, dtype=bool)
     for k in range(steps):
-        action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+        answer = policy.predict(obs, episode_start=start, deterministic=True)
+        if not (isinstance(answer, tuple) and len(answer) == 2):
+            raise TypeError(
+                f"{type(policy).__name__}.predict must return (actions, state), as SB3's "
+                f"predict does; it returned {type(answer).__name__}"
+            )
+        action = answer[0]
         start[:] = False
         obs, reward, _, _, info = envs.step(action)
         rec["reward"][k] = reward

@@ -247,6 +247,15 @@ def test_a_controller_refuses_an_env_it_was_not_built_for():
             evaluate({"pid": (pid, {})}, "secondary", episodes=episodes, progress=False)
     with pytest.raises(ValueError, match="seeds is empty"):
         run_episodes(pid, {}, [])
+    with pytest.raises(ValueError, match="seeds must be a list of track seeds"):
+        run_episodes(pid, {}, 3)  # a TypeError of len(), before
+
+    class Bare:  # predict() returning the actions alone, not SB3's (actions, state)
+        def predict(self, obs, **_):
+            return np.zeros((len(obs), 1))
+
+    with pytest.raises(TypeError, match=r"Bare.predict must return \(actions, state\)"):
+        run_episodes(Bare(), {"episode_seconds": 0.1}, [0])
     # What a robustness test changes is allowed: the track, drawn bogies, sensor noise.
     kw = {"track": "random", "randomize_params": True, "sensor_noise": 0.05}
     noisy = run_episodes(pid, kw, seeds).weighted_rms_accel()
