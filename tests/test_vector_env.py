@@ -242,6 +242,48 @@ def test_reset_mask_resets_those_envs_as_gymnasium_s_sync_vector_env_does():
         fresh.step(actions[0])
 
 
+@pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
+def test_autoreset_modes_follow_gymnasium_s_sync_vector_env(mode):
+    """SAME_STEP and DISABLED against Gymnasium's SyncVectorEnv of single envs, over two
+    episodes of 30 steps (DISABLED: the caller resets the finished envs by mask)."""
+    actions = actions_for(75, seed=5)
+    batch = gym.make_vec("QuarterBogie-v0", num_envs=N, autoreset_mode=mode, **KW)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("QuarterBogie-v0", **KW) for _ in range(N)], autoreset_mode=mode
+    )
+    assert batch.metadata["autoreset_mode"] == mode
+    assert QuarterBogieVectorEnv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    got, want = batch.reset(seed=7), sync.reset(seed=7)
+    for k in range(75):
+        if mode == AutoresetMode.DISABLED and k in (30, 60):  # both ended at the last step
+            with pytest.raises(gym.error.ResetNeeded, match=r"env\(s\) \[0, 1, 2, 3\] ended"):
+                batch.step(actions[k])
+            mask = np.ones(N, dtype=bool)
+            got, want = (e.reset(options={"reset_mask": mask}) for e in (batch, sync))
+            np.testing.assert_allclose(got[0], want[0], rtol=1e-6, atol=1e-6)
+        got, want = batch.step(actions[k]), sync.step(actions[k])
+        np.testing.assert_allclose(got[0], want[0], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(got[3], want[3])
+        if mode == AutoresetMode.SAME_STEP:
+            np.testing.assert_array_equal(got[4].get("_final_obs"), want[4].get("_final_obs"))
+            if got[3].any():
+                assert k in (29, 59)
+                for i in range(N):
+                    np.testing.assert_allclose(
+                        got[4]["final_obs"][i], want[4]["final_obs"][i], rtol=1e-6, atol=1e-6
+                    )
+                np.testing.assert_allclose(
+                    got[4]["final_info"]["episode_weighted_rms_accel"],
+                    want[4]["final_info"]["episode_weighted_rms_accel"],
+                    rtol=1e-9,
+                )
+                assert got[4]["final_info"]["time"] == pytest.approx(0.3)
+                np.testing.assert_array_equal(got[4]["_scenario"], want[4]["_scenario"])
+    with pytest.raises(ValueError, match="unknown autoreset_mode 'sometimes'"):
+        QuarterBogieVectorEnv(num_envs=2, autoreset_mode="sometimes")
+
+
 def test_a_bad_reset_option_for_one_env_resets_none():
     """Before, the envs ahead of the bad dict had been reset: their episodes were lost."""
     gym_face = QuarterBogieVectorEnv(num_envs=3, track="random")

@@ -4,8 +4,9 @@ Two faces of the same :class:`~rail_env.envs.core.BogieBatch`:
 
 * :class:`QuarterBogieVectorEnv`, a :class:`gymnasium.vector.VectorEnv` (the pattern of
   Gymnasium's ``CartPoleVectorEnv``; ``gym.make_vec("QuarterBogie-v0", num_envs=N)``
-  builds it). Finished envs reset on the *next* step (``AutoresetMode.NEXT_STEP``), infos
-  are a dict of arrays.
+  builds it). Finished envs reset on the *next* step (``AutoresetMode.NEXT_STEP``, the
+  default), in the same step (``SAME_STEP``) or when the caller resets them
+  (``DISABLED``), as Gymnasium's own vector envs do; infos are a dict of arrays.
 * :class:`~rail_env.envs.sb3_vector.QuarterBogieSB3VecEnv`, a Stable-Baselines3
   ``VecEnv``: finished envs reset in the same step, with
   ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``, as SB3's
@@ -121,6 +122,17 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
     description, a dict of arrays), as the single env's reset info. Each comes with
     Gymnasium's ``_``-prefixed mask of the envs it is for.
 
+    ``autoreset_mode`` is Gymnasium's (:class:`gymnasium.vector.AutoresetMode`):
+
+    * ``NEXT_STEP`` (the default): the step after an episode's last one resets that env
+      (its reward 0, its action ignored);
+    * ``SAME_STEP``: the last step resets it at once and returns the new episode's first
+      observation; the last one is in ``infos["final_obs"]`` and that step's info (with
+      the episode's a_w and summed terms) in ``infos["final_info"]``, each with its
+      ``_`` mask;
+    * ``DISABLED``: no env resets by itself; ``reset(options={"reset_mask": mask})``
+      starts the finished ones, and stepping one before raises ``ResetNeeded``.
+
     Examples
     --------
     >>> import gymnasium as gym
@@ -140,8 +152,24 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        render_mode: str | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        **kwargs: Any,
+    ) -> None:
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            valid = [m.value for m in AutoresetMode]
+            raise ValueError(
+                f"unknown autoreset_mode {autoreset_mode!r}; valid: AutoresetMode members or "
+                f"{valid}"
+            ) from None
         self._setup(num_envs, render_mode, kwargs)
+        # the instance's own copy: the class's dict is shared by every instance
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.num_envs = num_envs
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
@@ -196,15 +224,28 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         self, actions: Any
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray, NDArray, dict[str, Any]]:
         a = check_actions(actions, self.num_envs, self.sim.n_commands)
+        if self.autoreset_mode is AutoresetMode.DISABLED and self._prev_done.any():
+            from gymnasium.error import ResetNeeded
+
+            raise ResetNeeded(
+                f"env(s) {np.nonzero(self._prev_done)[0].tolist()} ended their episode: with "
+                "autoreset_mode DISABLED, reset them first (reset(options={'reset_mask': "
+                "mask}))"
+            )
         self.sim.step(a)
         rewards = self.sim.reward
         truncated = self.sim.truncated.copy()
-        done = self._prev_done
-        started = np.nonzero(done)[0]
-        for i in started:
-            self._reset_env(int(i), None, None)
-        rewards[done] = 0.0
-        truncated[done] = False
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            return self._same_step_reset(rewards.copy(), terminated, truncated)
+        started: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        if self.autoreset_mode is AutoresetMode.NEXT_STEP:
+            done = self._prev_done
+            started = np.nonzero(done)[0]
+            for i in started:
+                self._reset_env(int(i), None, None)
+            rewards[done] = 0.0
+            truncated[done] = False
         self._prev_done = truncated.copy()
         infos = self._start_infos(self._infos(), started)
         if truncated.any():  # Gymnasium's convention: an array and its "_" mask
@@ -216,13 +257,22 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
             infos["_episode_weighted_rms_accel"] = truncated.copy()
             infos["episode_reward_terms"] = {t: sums[:, k] for k, t in enumerate(TERMS)}
             infos["_episode_reward_terms"] = truncated.copy()
-        return (
-            self.sim.observe(),
-            rewards,
-            np.zeros(self.num_envs, dtype=bool),
-            truncated,
-            infos,
-        )
+        return self.sim.observe(), rewards, terminated, truncated, infos
+
+    def _same_step_reset(
+        self, rewards: NDArray[np.float64], terminated: NDArray, truncated: NDArray
+    ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray, NDArray, dict[str, Any]]:
+        """Gymnasium's SAME_STEP: the finished envs start anew within this step; their
+        last observation and step info go into ``final_obs`` and ``final_info``."""
+        rows = [int(i) for i in np.nonzero(truncated)[0]]
+        last = self.sim.observe()
+        finals = [{**self.sim.step_info(i), **self.sim.episode_summary(i)} for i in rows]
+        for i in rows:
+            self._reset_env(i, None, None)
+        infos = self._start_infos(self._infos(), rows)  # the restarted envs at their start
+        for i, final in zip(rows, finals, strict=True):
+            infos = self._add_info(infos, {"final_obs": last[i], "final_info": final}, i)
+        return self.sim.observe(), rewards, terminated, truncated, infos
 
     def _start_infos(self, infos: dict[str, Any], rows: Any) -> dict[str, Any]:
         """``infos`` with the ``params`` and ``scenario`` of the envs in ``rows``, which
