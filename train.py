@@ -32,6 +32,7 @@ import signal
 import sys
 import threading
 import time
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NoReturn
@@ -411,6 +412,9 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
             **{k: v for k, v in norm.items() if k not in ("norm_reward",)},
         )
     if resume:
+        history = run_dir / "evaluations.npz"
+        if history.is_file():
+            validation_history(history)  # before anything of the run is rewritten
         try:
             model = load_ppo(
                 run_dir / "model.zip",
@@ -439,6 +443,34 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
                 f"{type(exc).__name__}: {exc}"
             ) from exc
     return model, venv, eval_venv
+
+
+HISTORY_KEYS = ("timesteps", "results", "ep_lengths")
+
+
+def validation_history(path: Path) -> dict[str, np.ndarray]:
+    """A run's ``evaluations.npz`` (its validations so far, which pick the best model);
+    :class:`DamagedRunError` if it cannot be read."""
+    try:
+        if not zipfile.is_zipfile(path):
+            raise ValueError("not an .npz archive")
+        with np.load(path) as archive:
+            history = {key: archive[key] for key in archive.files}
+        missing = [key for key in HISTORY_KEYS if key not in history]
+        if missing:
+            raise ValueError(f"it has no {missing}")
+        lengths = {
+            len(history[key]) for key in (*HISTORY_KEYS, "weighted_rms_accel") if key in history
+        }
+        if len(lengths) != 1:
+            raise ValueError("its records differ in length")
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DamagedRunError(
+            f"{path}: not a readable validation history ({exc}); it holds the validations "
+            "that pick best_model.zip: restore it, or move it away to resume with a new "
+            "history (the best model may then be replaced by a later, worse one)"
+        ) from None
+    return history
 
 
 def callbacks(
@@ -549,7 +581,7 @@ def callbacks(
     per_env = max(rollout, config["timesteps"]) // config["n_envs"]
     previous = run_dir / "evaluations.npz"
     if resume and previous.is_file():  # a resumed run keeps its history and best score
-        ev = np.load(previous)
+        ev = validation_history(previous)
         evaluation.evaluations_timesteps = list(ev["timesteps"])
         evaluation.evaluations_results = [list(r) for r in ev["results"]]
         evaluation.evaluations_length = [list(r) for r in ev["ep_lengths"]]
@@ -635,7 +667,13 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
 
     path = run_dir / "validation_reference.json"
     if path.is_file():
-        return json.loads(path.read_text())
+        try:
+            kept = json.loads(path.read_text())
+            pid = kept["pid"]
+            if all(isinstance(pid[k], int | float) for k in ("weighted_rms_accel", "return")):
+                return dict(kept)
+        except (ValueError, KeyError, TypeError):
+            pass  # damaged: it is only a cache of the PID's run below, so run it again
     val = config["validation"]
     kw = {**config["env"], "observation": observation_for("pid")}
     with warnings.catch_warnings(record=True) as caught:  # e.g. gains tuned for other weights

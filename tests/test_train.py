@@ -253,6 +253,7 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
         ("model.zip", "model.zip: not a readable SB3 PPO model"),
         ("vecnormalize.pkl", "vecnormalize.pkl: not readable normalisation statistics"),
         ("vecnormalize.pkl", "vecnormalize.pkl is missing"),  # would start fresh statistics
+        ("evaluations.npz", "evaluations.npz: not a readable validation history"),  # picks best
     ):
         copy = tmp_path / f"damaged-{len(list(tmp_path.glob('damaged-*')))}"
         shutil.copytree(run, copy)
@@ -265,6 +266,13 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
             train.main(["--resume", str(copy), "--timesteps", "2048", "--no-progress"])
         assert stop.value.code == 2 and named in capsys.readouterr().err
         assert files(copy) == before
+    # the PID's validation figures are a cache: a damaged one is made again, the same
+    cached = tmp_path / "cached"
+    shutil.copytree(run, cached)
+    reference = (run / "validation_reference.json").read_text()
+    (cached / "validation_reference.json").write_text("{garbage")  # a traceback, before
+    train.main(["--resume", str(cached), "--timesteps", "2048", "--no-progress"])
+    assert (cached / "validation_reference.json").read_text() == reference
     # already at its total: nothing trained, nothing rewritten
     model_before = (run / "model.zip").read_bytes()
     assert train.main(["--resume", str(run), "--no-progress"]) == run
