@@ -352,7 +352,11 @@ def main(argv: list[str] | None = None) -> Path:
             kw = {**base, "observation": observation_for(name)}
             import gymnasium as gym
 
-            policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+            try:
+                policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+            except ValueError as exc:  # e.g. a damaged file of tuned gains
+                print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
+                raise SystemExit(2) from None
     notes += [str(w.message) for w in caught]
     with warnings.catch_warnings(record=True) as during_run:  # e.g. a profile short of a preview
         warnings.simplefilter("always")

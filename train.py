@@ -680,7 +680,10 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
         warnings.simplefilter("always")
         try:
             pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
-        except ValueError:
+        except ValueError as exc:  # the run trains on; it only lacks the reference line
+            print(
+                f"train.py: note: no PID reference on the validation tracks: {exc}", file=sys.stderr
+            )
             return None
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
     ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])])

@@ -303,6 +303,9 @@ class LoopController(Controller):
         return np.column_stack([self.signal(obs, s) for s in self.signals])
 
 
+RETUNE = "restore it (git checkout agents/gains) or tune anew: python -m agents.tune --write-gains"
+
+
 def gains_file(controller: str, placement: str, actuator: str) -> str:
     return f"{controller}-{placement}-{actuator}.json"
 
@@ -312,7 +315,13 @@ def load_gains(controller: str, placement: str, actuator: str) -> dict[str, Any]
     path = resources.files("agents") / "gains" / gains_file(controller, placement, actuator)
     if not path.is_file():
         return None
-    return json.loads(path.read_text())
+    try:
+        record = json.loads(path.read_text())
+    except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
+        raise ValueError(f"{path}: not readable tuned gains ({exc}); {RETUNE}") from None
+    if not isinstance(record, dict) or "gains" not in record:
+        raise ValueError(f"{path}: tuned gains need a 'gains' entry (as tune writes); {RETUNE}")
+    return record
 
 
 def default_gains(

@@ -290,9 +290,11 @@ def main() -> None:
         base = {k: v for k, v in kw.items() if k != "observation"}
         for name in baselines:
             kw = {**base, "observation": observation_for(name)}
-            rows[name] = summarise(
-                make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw, args.episodes
-            )
+            try:
+                controller = make_controller(name, gym.make("QuarterBogie-v0", **kw))
+            except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
+                raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None
+            rows[name] = summarise(controller, kw, args.episodes)
         report[placement] = rows
         ppo_aw = [r["weighted_rms_accel"] for r in rows["ppo"]]
         ppo_cost = [r["cost"] for r in rows["ppo"]]

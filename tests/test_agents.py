@@ -425,3 +425,19 @@ def test_hydraulic_inner_force_loop_tracks_the_demand():
     # the servo is an integrator (spool -> flow -> force rate): no steady-state error
     assert ep.force[-1, 0, 0] == pytest.approx(6e3, rel=0.02)
     assert np.all(np.abs(ep.force) <= 12e3 * (1 + 1e-9))
+
+
+def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
+    """A hand-edited gains file gave json's bare JSONDecodeError or a KeyError."""
+    import agents.base
+
+    (tmp_path / "gains").mkdir()
+    monkeypatch.setattr(agents.base.resources, "files", lambda _: tmp_path)
+    path = tmp_path / "gains" / "pid-secondary-ideal.json"
+    for text, message in (
+        ('{"gains": {"secondary": ', "pid-secondary-ideal.json: not readable tuned gains"),
+        ('{"secondary": {"kp": 1}}', "pid-secondary-ideal.json: tuned gains need a 'gains'"),
+    ):
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            make_controller("pid", env_for())

@@ -768,3 +768,16 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
 
     assert a_w("0.1", "passive") == a_w("0", "passive")
     assert a_w("0.1", "pid") != a_w("0", "pid")
+
+
+def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    import agents.base
+
+    shutil.copytree(ROOT / "agents" / "gains", tmp_path / "gains")
+    (tmp_path / "gains" / "pid-secondary-ideal.json").write_text("{")  # a hand edit gone wrong
+    monkeypatch.setattr(agents.base.resources, "files", lambda _: tmp_path)
+    res = call_main(capsys, evaluate.main, "--placement", "secondary", "--controllers", "pid")
+    assert res.returncode == 2
+    assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr

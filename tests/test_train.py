@@ -836,3 +836,21 @@ def test_help_loads_no_heavy_library(command, absent):
         [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]", (out.stdout, out.stderr)
+
+
+def test_a_pid_that_cannot_be_built_leaves_a_note_not_a_reference(tmp_path, monkeypatch, capsys):
+    """Damaged tuned gains: the run trains on without the PID's reference line, and says
+    why (before, silently)."""
+    import agents.base
+
+    (tmp_path / "gains").mkdir()
+    (tmp_path / "gains" / "pid-secondary-ideal.json").write_text("{")
+    monkeypatch.setattr(agents.base.resources, "files", lambda _: tmp_path)
+    config = {
+        "env": {"placement": "secondary", "actuator": "ideal"},
+        "validation": {"seed": 900000, "episodes": 1, "evaluations": 1},
+    }
+    assert train.validation_reference(config, tmp_path) is None
+    err = capsys.readouterr().err
+    assert "note: no PID reference on the validation tracks" in err
+    assert "not readable tuned gains" in err
