@@ -320,6 +320,8 @@ def test_bad_actions(action, match):
         ({"substeps": 10**6}, r"1,000,000 sub-steps per control step .* more than the 1000"),
         ({"speed": -5.0}, "speed must be > 0"),
         ({"episode_seconds": 0.0}, "episode_seconds must be"),
+        ({"episode_seconds": True}, "episode_seconds must be a finite number"),  # ran 1 s
+        ({"dt": True}, "dt must be a finite number"),
         ({"track": "missing.csv"}, "does not exist"),
         ({"reward_weights": {"comfrt": 1.0}}, r"unknown reward term.*'comfort'"),
         ({"reward_weights": {"comfort": -1.0}}, "must be a finite number >= 0"),

@@ -141,7 +141,7 @@ class EnvConfig:
             )
         for name in ("dt", "episode_seconds"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (_nonnegative(value) and value > 0):  # True is no number of seconds
                 raise ValueError(f"{name} must be a finite number of seconds > 0, got {value!r}")
         if self.dt > MAX_DT:
             raise ValueError(
