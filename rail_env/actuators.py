@@ -39,7 +39,9 @@ def check_actuator(kind: str) -> str:
 
 
 def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if isinstance(value, bool) or not (
+        isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+    ):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 

@@ -72,7 +72,9 @@ class TrackOptions:
             value = getattr(self, f.name)
             if f.name == "spectrum":
                 check_spectrum(value)
-            elif not (isinstance(value, (int, float)) and math.isfinite(value)):
+            elif isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value)
+            ):
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
         if self.speed <= 0:
             raise ValueError(f"speed must be > 0 m/s, got {self.speed!r}")

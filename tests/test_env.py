@@ -322,6 +322,9 @@ def test_bad_actions(action, match):
         ({"episode_seconds": 0.0}, "episode_seconds must be"),
         ({"episode_seconds": True}, "episode_seconds must be a finite number"),  # ran 1 s
         ({"dt": True}, "dt must be a finite number"),
+        ({"speed": True}, "speed must be a finite number, got True"),  # ran at 1 m/s
+        ({"reward_weights": {"comfort": True}}, "comfort must be a finite number >= 0"),
+        ({"actuator": "lag", "actuator_options": {"time_constant": True}}, "time_constant must"),
         ({"track": "missing.csv"}, "does not exist"),
         ({"reward_weights": {"comfrt": 1.0}}, r"unknown reward term.*'comfort'"),
         ({"reward_weights": {"comfort": -1.0}}, "must be a finite number >= 0"),
