@@ -304,6 +304,40 @@ def test_a_bad_reset_option_for_one_env_resets_none():
         np.testing.assert_allclose(face.sim.time, 0.05)
 
 
+def test_start_infos_are_gymnasium_s_add_info_built_a_key_at_a_time():
+    """merge_infos against Gymnasium's own VectorEnv._add_info, one env at a time: the
+    same keys in the same order, dtypes, values and masks, on every kind of track and
+    with drawn bogies, for all envs and for a few (an autoreset's)."""
+    from gymnasium.vector import VectorEnv
+
+    from rail_env.envs.core import params_dict
+    from rail_env.envs.vector import merge_infos
+
+    envs = QuarterBogieVectorEnv(num_envs=12, track="mixed", randomize_params=True)
+    envs.reset(seed=20)
+    kinds = {s["kind"] for s in envs.sim.scenarios}
+    assert kinds == {"step", "bump", "random"}  # keys that only some envs have
+
+    def same(got, want):
+        assert list(got) == list(want)
+        for key, value in want.items():
+            if isinstance(value, dict):
+                same(got[key], value)
+            else:
+                assert got[key].dtype == value.dtype and got[key].shape == value.shape, key
+                assert got[key].tolist() == value.tolist(), key
+
+    for rows in (list(range(12)), [7, 2, 9]):
+        starts = [
+            {"params": params_dict(envs.sim.env_params[i]), "scenario": envs.sim.scenarios[i]}
+            for i in rows
+        ]
+        want = {"time": np.zeros(12)}
+        for i, start in zip(rows, starts, strict=True):
+            want = VectorEnv._add_info(envs, want, start, i)
+        same(merge_infos({"time": np.zeros(12)}, starts, rows, 12), want)
+
+
 def test_vector_bad_actions():
     envs = QuarterBogieVectorEnv(num_envs=2)
     envs.reset(seed=0)
