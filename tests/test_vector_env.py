@@ -242,6 +242,19 @@ def test_reset_mask_resets_those_envs_as_gymnasium_s_sync_vector_env_does():
         fresh.step(actions[0])
 
 
+def close_trees(got, want):
+    """Two vector infos alike: the same keys in the same order, masks equal, values to
+    rounding (the single envs' fast path and the batch's round differently)."""
+    assert list(got) == list(want)
+    for key, value in want.items():
+        if isinstance(value, dict):
+            close_trees(got[key], value)
+        elif key.startswith("_"):
+            np.testing.assert_array_equal(got[key], value)
+        else:
+            np.testing.assert_allclose(got[key], value, rtol=1e-6, atol=1e-9, err_msg=key)
+
+
 @pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
 def test_autoreset_modes_follow_gymnasium_s_sync_vector_env(mode):
     """SAME_STEP and DISABLED against Gymnasium's SyncVectorEnv of single envs, over two
@@ -273,11 +286,7 @@ def test_autoreset_modes_follow_gymnasium_s_sync_vector_env(mode):
                     np.testing.assert_allclose(
                         got[4]["final_obs"][i], want[4]["final_obs"][i], rtol=1e-6, atol=1e-6
                     )
-                np.testing.assert_allclose(
-                    got[4]["final_info"]["episode_weighted_rms_accel"],
-                    want[4]["final_info"]["episode_weighted_rms_accel"],
-                    rtol=1e-9,
-                )
+                close_trees(got[4]["final_info"], want[4]["final_info"])
                 assert got[4]["final_info"]["time"] == pytest.approx(0.3)
                 np.testing.assert_array_equal(got[4]["_scenario"], want[4]["_scenario"])
     with pytest.raises(ValueError, match="unknown autoreset_mode 'sometimes'"):

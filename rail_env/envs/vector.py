@@ -304,8 +304,12 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         for i in rows:
             self._reset_env(i, None, None)
         infos = self._start_infos(self._infos(), rows)  # the restarted envs at their start
-        for i, final in zip(rows, finals, strict=True):
-            infos = self._add_info(infos, {"final_obs": last[i], "final_info": final}, i)
+        if rows:  # as Gymnasium's _add_info lays them out: final_obs an array of objects
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in rows:
+                final_obs[i] = last[i]
+            infos["final_obs"], infos["_final_obs"] = final_obs, truncated.copy()
+            infos = merge_infos(infos, [{"final_info": f} for f in finals], rows, self.num_envs)
         return self.sim.observe(), rewards, terminated, truncated, infos
 
     def _start_infos(self, infos: dict[str, Any], rows: Any) -> dict[str, Any]:
