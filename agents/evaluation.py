@@ -15,7 +15,7 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -347,7 +347,18 @@ def evaluate(
             f"scenario), got {episodes!r}"
         )
     # A bad setting or a policy for another env fails now, not after hours of runs.
-    for name, (policy, env_kwargs) in policies.items():
+    for name, entry in policies.items():
+        if not (isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[1], Mapping)):
+            raise ValueError(
+                f"policies[{name!r}] must be a pair (policy, env_kwargs: a dict of "
+                f"QuarterBogie-v0 arguments), got {entry!r}"
+            )
+        policy, env_kwargs = entry
+        if not callable(getattr(policy, "predict", None)):
+            raise ValueError(
+                f"policies[{name!r}]: {type(policy).__name__} has no predict(obs, ...), the "
+                "method of SB3's policies that every controller here has"
+            )
         config = EnvConfig.from_kwargs(**env_kwargs)
         if config.placement != placement:
             raise ValueError(

@@ -242,6 +242,14 @@ def test_a_controller_refuses_an_env_it_was_not_built_for():
         evaluate({"pid": (pid, {"placement": "primary"})}, "primary", episodes=1, progress=False)
     with pytest.raises(ValueError, match="no policies"):
         evaluate({}, "secondary", episodes=1, progress=False)
+    for entry, message in (  # unpacking errors and an AttributeError, before
+        (pid, r"policies\['pid'\] must be a pair \(policy, env_kwargs"),
+        ((pid,), r"must be a pair"),
+        ((pid, "secondary"), r"must be a pair"),
+        ((object(), {}), r"object has no predict\(obs, ...\)"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            evaluate({"pid": entry}, "secondary", episodes=1, progress=False)
     for episodes in (0, 1001, 2.0):
         with pytest.raises(ValueError, match=r"episodes must be an integer in \[1, 1000\]"):
             evaluate({"pid": (pid, {})}, "secondary", episodes=episodes, progress=False)
