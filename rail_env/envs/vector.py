@@ -140,7 +140,6 @@ class VectorFace:
         from rail_env.envs.render import draw_bogie
 
         self.sim.require_reset("render()")
-
         return [draw_bogie(self.sim, i) for i in range(self.sim.num_envs)]
 
 
