@@ -403,24 +403,52 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
 
     They are made in a hidden folder inside ``out``, then moved into it together with
     Ctrl-C held off, so an interruption leaves the earlier evaluation's files or this
-    one's, never a mix of the two.
+    one's, never a mix of the two. Files the earlier evaluation wrote that this one
+    does not (a profile's figure, say) are removed with them; nothing else is.
     """
     out.mkdir(parents=True, exist_ok=True)
+    earlier = _written_before(out)
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".writing-"))
     try:
         names = [path.name for path in _write_files(result, staging)]
         with sigint_deferred():
             for name in names:
                 os.replace(staging / name, out / name)
+            for name in sorted(earlier - set(names)):  # the last evaluation's, not this one's
+                (out / name).unlink(missing_ok=True)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return [out / name for name in names]
+
+
+def _written_before(out: Path) -> set[str]:
+    """The files the last evaluation wrote into ``out``, as its metrics.json lists them
+    (none if it lists none, or cannot be read): only those are ever removed."""
+    try:
+        listed = json.loads((out / "metrics.json").read_text())["meta"]["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+    if not isinstance(listed, list):
+        return set()
+    # plain names in this folder only: a damaged or foreign list removes nothing else
+    return {
+        n for n in listed if isinstance(n, str) and n == Path(n).name and n not in ("", ".", "..")
+    }
 
 
 def _write_files(result: Evaluation, out: Path) -> list[Path]:
     """What :func:`write_outputs` writes, into ``out`` directly."""
     rows = result.rows()
     comparisons = result.comparisons()
+    figures = [
+        *plot_step_responses(result, out),
+        plot_psd(result, out),
+        plot_transmissibility(result, out),
+        plot_bars(result, out),
+        plot_forces(result, out),
+        *plot_profiles(result, out),
+    ]
+    files = [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
     meta = {
         "placement": result.placement,
@@ -434,6 +462,7 @@ def _write_files(result: Evaluation, out: Path) -> list[Path]:
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
         "notes": result.notes,
+        "files": [path.name for path in files],  # what the next evaluation here replaces
     }
     text = json.dumps({"meta": meta, "rows": clean}, indent=1, default=_json_value)
     write_text_atomic(out / "metrics.json", text + "\n")
@@ -444,16 +473,8 @@ def _write_files(result: Evaluation, out: Path) -> list[Path]:
     writer.writeheader()
     writer.writerows(rows)
     write_text_atomic(out / "metrics.csv", buffer.getvalue())
-    figures = [
-        *plot_step_responses(result, out),
-        plot_psd(result, out),
-        plot_transmissibility(result, out),
-        plot_bars(result, out),
-        plot_forces(result, out),
-        *plot_profiles(result, out),
-    ]
     write_text_atomic(out / "report.md", report(result, rows, comparisons, figures))
-    return [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
+    return files
 
 
 def _finite(x: float) -> float | None:

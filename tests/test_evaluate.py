@@ -555,6 +555,27 @@ def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, m
     assert "a later evaluation" in (out / "metrics.json").read_text()
 
 
+def test_a_new_evaluation_removes_the_last_one_s_files_it_does_not_write(baselines, tmp_path):
+    """A profile's figure from an earlier evaluation used to stay beside a report that no
+    longer linked it. Only what the earlier metrics.json lists goes; nothing else."""
+    out = tmp_path / "eval"
+    written = {p.name for p in write_outputs(baselines, out)}
+    record = json.loads((out / "metrics.json").read_text())
+    assert set(record["meta"]["files"]) == written and "report.md" in written
+    (out / "profile_old_track.png").write_bytes(b"an earlier evaluation's figure")
+    (out / "mine.txt").write_text("the user's")  # listed by no evaluation
+    (tmp_path / "outside.txt").write_text("not in the folder")
+    record["meta"]["files"] += ["profile_old_track.png", "../outside.txt", "mine.txt/.."]
+    (out / "metrics.json").write_text(json.dumps(record))
+    write_outputs(baselines, out)
+    assert {p.name for p in out.iterdir()} == written | {"mine.txt"}
+    assert (tmp_path / "outside.txt").read_text() == "not in the folder"
+    (out / "metrics.json").write_text("{damaged")  # an unreadable list removes nothing
+    (out / "profile_old_track.png").write_bytes(b"kept")
+    write_outputs(baselines, out)
+    assert (out / "profile_old_track.png").read_bytes() == b"kept"
+
+
 def test_same_seed_same_table():
     import gymnasium as gym
 
