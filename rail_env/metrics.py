@@ -34,6 +34,15 @@ def settling_time(
     x = np.asarray(signal, dtype=float)
     if t.shape != x.shape or t.ndim != 1:
         raise ValueError("t and signal must be 1-D arrays of the same length")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
+        raise ValueError("t and signal must be finite (a NaN would count as inside the band)")
+    if not (math.isfinite(final) and final != 0):
+        raise ValueError(
+            f"final must be a finite value other than 0, got {final!r}: the band is relative "
+            "to |final|, so a signal settling to 0 has none (every sample off 0 is outside)"
+        )
+    if not (math.isfinite(band) and band > 0):
+        raise ValueError(f"band must be a finite fraction > 0 of |final|, got {band!r}")
     deviation = x - final
     limit = band * abs(final)
     outside = np.nonzero(np.abs(deviation) > limit)[0]

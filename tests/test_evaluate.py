@@ -42,6 +42,14 @@ def test_settling_time_of_a_decaying_oscillation():
     assert bound - 1.0 / np.sqrt(1 - zeta**2) < ts <= bound
     assert np.all(np.abs(x[t >= ts] - 1) <= 0.02)
     assert np.isnan(settling_time(t, np.sin(t), 1.0))
+    gap = x.copy()
+    gap[-10] = np.nan  # counted as inside the band, before: a record with a gap "settled"
+    with pytest.raises(ValueError, match="must be finite"):
+        settling_time(t, gap, 1.0)
+    with pytest.raises(ValueError, match=r"final must be a finite value other than 0"):
+        settling_time(t, x - 1, 0.0)  # a 0 % band: NaN, before
+    with pytest.raises(ValueError, match="band must be a finite fraction > 0"):
+        settling_time(t, x, 1.0, band=-0.02)
 
 
 def test_paired_ratio_interval_covers_the_true_ratio_95_percent_of_the_time():
