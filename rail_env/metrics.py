@@ -60,7 +60,9 @@ def settling_time(
 def mean_ci95(values: ArrayLike) -> tuple[float, float, int]:
     """Mean, half-width of the 95 % Student-t confidence interval, and count.
 
-    The half-width is 0 for a single value (a deterministic scenario).
+    Non-finite values are left out (a settling time that never came, say), and the count
+    is of those kept; with none kept all three are NaN, NaN, 0. The half-width is 0 for a
+    single value (a deterministic scenario).
     """
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
