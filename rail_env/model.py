@@ -109,6 +109,13 @@ class QuarterBogieModel:
 
     params: BogieParams = field(default_factory=BogieParams)
 
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, BogieParams):  # a dict, say: it fails far from here
+            raise TypeError(
+                f"params must be a BogieParams (BogieParams.from_dict makes one of a "
+                f"mapping), got {type(self.params).__name__}"
+            )
+
     @cached_property
     def mass_matrix(self) -> NDArray[np.float64]:
         """M = diag(m1, m2, m3), kg."""

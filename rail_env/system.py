@@ -63,6 +63,14 @@ class SuspensionSystem:
     ) -> None:
         self.params = params if params is not None else BogieParams()
         self.limits = limits if limits is not None else SuspensionLimits()
+        for name, value, kind in (
+            ("params", self.params, BogieParams),
+            ("limits", self.limits, SuspensionLimits),
+        ):
+            if not isinstance(value, kind):
+                raise TypeError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
+        if not isinstance(bump_stops, bool):
+            raise ValueError(f"bump_stops must be True or False, got {bump_stops!r}")
         self.placement = check_placement(placement)
         self.actuator_kind = actuator
         self.model = QuarterBogieModel(self.params)

@@ -97,3 +97,14 @@ def test_bad_inputs():
         model.accelerations(np.zeros(6), np.zeros(1), 0.0, "both")
     with pytest.raises(ValueError, match="6 components"):
         model.accelerations(np.zeros(5), np.zeros(1), 0.0, "secondary")
+    # a mapping or a name for the parameters: AttributeErrors far from the call, before
+    with pytest.raises(TypeError, match=r"params must be a BogieParams \(BogieParams.from_dict"):
+        QuarterBogieModel({"coach_mass": 1e4})
+    from rail_env.system import SuspensionSystem
+
+    with pytest.raises(TypeError, match="params must be a BogieParams, got str"):
+        SuspensionSystem(params="paper")
+    with pytest.raises(TypeError, match="limits must be a SuspensionLimits, got dict"):
+        SuspensionSystem(limits={"secondary_clearance": 0.04})
+    with pytest.raises(ValueError, match="bump_stops must be True or False"):
+        SuspensionSystem(bump_stops="yes")  # was taken as True
