@@ -165,10 +165,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     check_rms_flags(parser, args)
     check_out_folder(parser, args)
     listed = args.controllers or ",".join(ALL)
-    names = [c.strip() for c in listed.split(",") if c.strip()]
+    names = [c.strip().lower() for c in listed.split(",") if c.strip()]  # PID is pid
     unknown = [c for c in names if c not in ALL]
-    if unknown or not names:
+    if unknown:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")
+    if not names:
+        parser.error(f"--controllers names none; give some of {list(ALL)}, comma-separated")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     if args.episodes > MAX_EPISODES:

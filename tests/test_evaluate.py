@@ -439,6 +439,12 @@ def test_bad_inputs(tiny_run, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2
+    res = here("--placement", "secondary", "--controllers", ",,")  # "unknown []", before
+    assert res.returncode == 2 and "--controllers names none" in res.stderr
+    assert evaluate.parse_args(["--placement", "secondary", "--controllers", "PID, LQG"]).names == [
+        "pid",
+        "lqg",
+    ]
     a_file = tmp_path / "notes.txt"
     a_file.write_text("mine")
     res = here("--placement", "secondary", "--out", str(a_file))  # before any episode
