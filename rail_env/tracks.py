@@ -16,10 +16,8 @@ spatial frequency ``n`` in cycles/m, so the variance is the integral of G over t
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_env.files import write_text_atomic
+from rail_env.records import read_columns
 
 SPECTRA: tuple[str, ...] = (
     "fra1",
@@ -444,81 +443,11 @@ def _read_profile(
 
 
 def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Distance and level columns of a profile CSV; ValueError naming file and line.
-
-    Lines starting with ``#`` are comments (a survey's notes above the header, say), and a
-    UTF-8 byte-order mark, as spreadsheet programs write, is skipped.
-    """
-    try:
-        handle = path.open(newline="", encoding="utf-8-sig")
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
-    with handle:
-        try:
-            return _parse_rows(path, handle)
-        except UnicodeDecodeError as exc:
-            raise ValueError(
-                f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
-                'CSV UTF-8 (a spreadsheet\'s "Unicode text" is UTF-16)'
-            ) from None
-
-
-def _column_name(cell: str, path: Path, line: int) -> str:
-    """A header cell as a column name: ``Level (m)`` and ``level [m]`` are ``level``;
-    another unit of a distance or level is a ValueError (the profile is read in metres)."""
-    name = cell.strip().lower()
-    unit = re.fullmatch(r"(distance|level)\s*[(\[]\s*([^)\]]*?)\s*[)\]]", name)
-    if unit is None:
-        return name
-    if unit[2] != "m":
-        raise ValueError(
-            f"{path}:{line}: column {cell.strip()!r} is in {unit[2]!r}; the profile is read "
-            f"in metres: convert the column, and name it {unit[1]!r} or '{unit[1]} (m)'"
-        )
-    return unit[1]
-
-
-def _parse_rows(path: Path, handle: Any) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The distance and level columns of a profile file open as ``handle``."""
-    # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
-    reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
-    header = next((row for row in reader if row), None)
-    if header is None:
-        raise ValueError(
-            f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
-            f"expected a header 'distance,level'"
-        )
-    names = [_column_name(h, path, reader.line_num) for h in header]
-    missing = [c for c in ("distance", "level") if c not in names]
-    if missing:
-        other = next((sep for sep in (";", "\t") if sep in header[0]), None)
-        hint = f" (columns are separated by commas, not {other!r})" if other else ""
-        raise ValueError(
-            f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
-            f"'distance' (m) and 'level' (m), got {header}{hint}"
-        )
-    i_x, i_z = names.index("distance"), names.index("level")
-    xs: list[float] = []
-    zs: list[float] = []
-    for row in reader:
-        line = reader.line_num
-        if not row or all(not c.strip() for c in row):
-            continue
-        try:
-            x, z = float(row[i_x]), float(row[i_z])
-        except (ValueError, IndexError):
-            raise ValueError(
-                f"{path}:{line}: expected numbers in columns 'distance' and 'level', got {row}"
-            ) from None
-        if not (math.isfinite(x) and math.isfinite(z)):
-            raise ValueError(f"{path}:{line}: non-finite value in {row}")
-        if xs and x <= xs[-1]:
-            raise ValueError(f"{path}:{line}: distance {x} does not increase (previous {xs[-1]})")
-        xs.append(x)
-        zs.append(z)
-    if len(xs) < 2:
-        raise ValueError(f"{path}: a profile needs at least 2 data rows, got {len(xs)}")
-    return np.array(xs), np.array(zs)
+    """Distance and level columns of a profile CSV (:func:`rail_env.records.read_columns`:
+    ``#`` comments, a byte-order mark, units in the header); ValueError naming file and
+    line."""
+    columns = read_columns(path, {"distance": "m", "level": "m"}, "profile", "distance")
+    return columns["distance"], columns["level"]
 
 
 @numba.njit(cache=True, inline="always")

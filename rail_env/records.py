@@ -1,0 +1,119 @@
+"""CSV records read by column: measured track profiles (distance, level) and measured
+accelerations (time, acceleration), with errors that name the file and the line.
+
+A header names the columns; a cell may give the unit, ``level (m)`` or ``level [m]``, and
+another unit than the one the column is read in is refused, not scaled. Lines starting
+with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs write) is
+skipped, and other columns are ignored.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+# How a column's unit may be written in its header, and the unit's name in messages.
+UNITS: dict[str, tuple[tuple[str, ...], str]] = {
+    "m": (("m",), "metres"),
+    "s": (("s",), "seconds"),
+    "m/s²": (("m/s²", "m/s^2", "m/s2", "m s-2", "m·s-2"), "m/s²"),
+}
+
+
+def read_columns(
+    path: Path, columns: Mapping[str, str], what: str, increasing: str | None = None
+) -> dict[str, NDArray[np.float64]]:
+    """The columns ``columns`` (name: unit, a key of :data:`UNITS`) of a CSV file.
+
+    ``what`` names the record in messages ("profile"); the column ``increasing``, if
+    given, must increase strictly from row to row. ValueError naming the file and line
+    for a file that cannot be read, a missing column, a unit other than the column's, a
+    cell that is not a finite number, or fewer than 2 data rows.
+    """
+    try:
+        handle = path.open(newline="", encoding="utf-8-sig")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
+    with handle:
+        try:
+            return _read_rows(path, handle, columns, what, increasing)
+        except UnicodeDecodeError as exc:
+            raise ValueError(
+                f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
+                'CSV UTF-8 (a spreadsheet\'s "Unicode text" is UTF-16)'
+            ) from None
+
+
+def _column_name(cell: str, columns: Mapping[str, str], what: str, path: Path, line: int) -> str:
+    """A header cell as a column name: ``Level (m)`` and ``level [m]`` are ``level``;
+    another unit of one of ``columns`` is a ValueError."""
+    name = cell.strip().lower()
+    wanted = "|".join(re.escape(c) for c in columns)
+    unit = re.fullmatch(rf"({wanted})\s*[(\[]\s*([^)\]]*?)\s*[)\]]", name)
+    if unit is None:
+        return name
+    spellings, word = UNITS[columns[unit[1]]]
+    if unit[2] not in spellings:
+        raise ValueError(
+            f"{path}:{line}: column {cell.strip()!r} is in {unit[2]!r}; the {what} is read "
+            f"in {word}: convert the column, and name it {unit[1]!r} or "
+            f"'{unit[1]} ({spellings[0]})'"
+        )
+    return unit[1]
+
+
+def _read_rows(
+    path: Path, handle: Any, columns: Mapping[str, str], what: str, increasing: str | None
+) -> dict[str, NDArray[np.float64]]:
+    names_wanted = list(columns)
+    # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
+    reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
+    header = next((row for row in reader if row), None)
+    if header is None:
+        raise ValueError(
+            f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
+            f"expected a header '{','.join(names_wanted)}'"
+        )
+    names = [_column_name(h, columns, what, path, reader.line_num) for h in header]
+    missing = [c for c in names_wanted if c not in names]
+    if missing:
+        other = next((sep for sep in (";", "\t") if sep in header[0]), None)
+        hint = f" (columns are separated by commas, not {other!r})" if other else ""
+        wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items())
+        raise ValueError(
+            f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
+            f"{wanted}, got {header}{hint}"
+        )
+    where = [names.index(c) for c in names_wanted]
+    values: list[list[float]] = [[] for _ in names_wanted]
+    k_up = names_wanted.index(increasing) if increasing is not None else None
+    for row in reader:
+        line = reader.line_num
+        if not row or all(not c.strip() for c in row):
+            continue
+        try:
+            numbers = [float(row[i]) for i in where]
+        except (ValueError, IndexError):
+            listed = " and ".join(repr(c) for c in names_wanted)
+            raise ValueError(
+                f"{path}:{line}: expected numbers in columns {listed}, got {row}"
+            ) from None
+        if not all(math.isfinite(v) for v in numbers):
+            raise ValueError(f"{path}:{line}: non-finite value in {row}")
+        if k_up is not None and values[k_up] and numbers[k_up] <= values[k_up][-1]:
+            raise ValueError(
+                f"{path}:{line}: {increasing} {numbers[k_up]} does not increase (previous "
+                f"{values[k_up][-1]})"
+            )
+        for column, v in zip(values, numbers, strict=True):
+            column.append(v)
+    if len(values[0]) < 2:
+        raise ValueError(f"{path}: a {what} needs at least 2 data rows, got {len(values[0])}")
+    return {c: np.array(v) for c, v in zip(names_wanted, values, strict=True)}
