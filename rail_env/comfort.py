@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.polynomial.polynomial import polyval
@@ -438,3 +439,134 @@ class WeightingFilter:
     def filter(self, accel: ArrayLike) -> NDArray[np.float64]:
         """Filter a whole record ``(n, *batch_shape)`` sample by sample, keeping the state."""
         return np.stack([self.step(sample) for sample in np.asarray(accel, dtype=float)])
+
+
+def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str, Any]:
+    """Every comfort figure of one vertical acceleration record (m/s², ``fs`` Hz).
+
+    Returns a dict: ``duration`` (s), ``weighted_rms_accel`` (a_w, m/s²), ``vdv``
+    (m/s^1.75), ``mtvv`` (m/s²), ``crest_factor``, ``sperling_wz``, ISO 2631-1's ratios
+    ``mtvv_ratio`` (MTVV / a_w) and ``vdv_ratio`` (VDV / (a_w T^(1/4))), and
+    ``basic_method_enough``: whether the record stays within ISO's limits for a_w alone
+    (crest factor 9, ratios 1.5 and 1.75).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.comfort import ride_comfort
+    >>> t = np.arange(0, 20, 1 / 200)
+    >>> figures = ride_comfort(np.sin(2 * np.pi * 8.0 * t), fs=200.0)  # 1 m/s² at 8 Hz
+    >>> round(float(figures["weighted_rms_accel"] * np.sqrt(2)), 2)  # ISO's Wk at 8 Hz: 1.036
+    1.04
+    >>> figures["basic_method_enough"]
+    True
+    """
+    a = _check_signal(accel, fs)
+    check_weighting(weighting)
+    a_w = weighted_rms(a, fs, weighting)
+    duration = a.size / fs
+    figures: dict[str, Any] = {
+        "duration": duration,
+        "weighted_rms_accel": a_w,
+        "vdv": vdv(a, fs, weighting),
+        "mtvv": mtvv(a, fs, weighting),
+        "crest_factor": crest_factor(a, fs, weighting),
+        "sperling_wz": sperling_wz(a, fs),
+    }
+    ratios = (
+        (figures["mtvv"] / a_w, figures["vdv"] / (a_w * duration**0.25))
+        if a_w > 0
+        else (math.nan, math.nan)
+    )
+    figures["mtvv_ratio"], figures["vdv_ratio"] = ratios
+    figures["basic_method_enough"] = bool(
+        figures["crest_factor"] <= CREST_FACTOR_LIMIT
+        and ratios[0] <= MTVV_RATIO_LIMIT
+        and ratios[1] <= VDV_RATIO_LIMIT
+    )
+    return figures
+
+
+def record_rate(time: NDArray[np.float64], path: object) -> float:
+    """The sampling rate of a record's ``time`` column, Hz; ValueError if its steps are not
+    uniform (the weighting and the running RMS assume one rate: resample first)."""
+    steps = np.diff(time)
+    step = float(np.median(steps))
+    if np.max(np.abs(steps - step)) > 1e-6 * step:
+        raise ValueError(
+            f"{path}: the time steps are not uniform ({steps.min():.6g} to {steps.max():.6g} s); "
+            "resample the record to one rate first, or give --fs for rows taken as uniform"
+        )
+    return float(f"{1.0 / step:.12g}")  # 200 Hz, not the 200.00000000000426 of rounding
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """``python -m rail_env.comfort RECORD.csv``: the comfort figures of a measured (or
+    exported) vertical acceleration record, by the same filters the envs and
+    ``evaluate.py`` use."""
+    import argparse
+    import json
+    from pathlib import Path
+
+    from rail_env.records import read_columns
+
+    parser = argparse.ArgumentParser(
+        prog="python -m rail_env.comfort",
+        description="ISO 2631-1 / EN 12299 weighted RMS, VDV, MTVV, crest factor and "
+        "Sperling Wz of a vertical acceleration record (CSV: a header naming a 'time' "
+        "column in s and the acceleration column in m/s²; '#' lines are comments).",
+    )
+    parser.add_argument("record", type=Path, help="the CSV file")
+    parser.add_argument(
+        "--column", default="accel", help="the acceleration column's name (default: accel)"
+    )
+    parser.add_argument(
+        "--fs",
+        type=float,
+        default=None,
+        help="sampling rate, Hz, for a record without a time column",
+    )
+    parser.add_argument("--weighting", choices=WEIGHTINGS, default="Wk")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = parser.parse_args(argv)
+    column = args.column.strip().lower()
+    if column == "time":
+        parser.error("--column names the acceleration, not the time")
+    try:
+        if args.fs is not None:
+            if not (math.isfinite(args.fs) and args.fs > 0):
+                raise ValueError(f"--fs must be a sampling rate > 0 Hz, got {args.fs}")
+            accel = read_columns(args.record, {column: "m/s²"}, "record")[column]
+            fs = args.fs
+        else:
+            read = read_columns(args.record, {"time": "s", column: "m/s²"}, "record", "time")
+            accel, fs = read[column], record_rate(read["time"], args.record)
+        figures = ride_comfort(accel, fs, args.weighting)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.json:
+        print(json.dumps({"record": str(args.record), "fs": fs, **figures}, indent=1))
+        return figures
+    lines = [
+        f"{args.record}: {accel.size} samples at {fs:.6g} Hz ({figures['duration']:.6g} s), "
+        f"weighting {args.weighting}",
+        f"  a_w (weighted RMS)     {figures['weighted_rms_accel']:.4g} m/s²",
+        f"  VDV                    {figures['vdv']:.4g} m/s^1.75",
+        f"  MTVV (1-s running RMS) {figures['mtvv']:.4g} m/s²",
+        f"  crest factor           {figures['crest_factor']:.4g}",
+        f"  Sperling Wz            {figures['sperling_wz']:.4g}",
+        f"  ISO 2631-1: MTVV / a_w {figures['mtvv_ratio']:.3g} (limit {MTVV_RATIO_LIMIT}), "
+        f"VDV / (a_w T^¼) {figures['vdv_ratio']:.3g} (limit {VDV_RATIO_LIMIT}), crest factor "
+        f"limit {CREST_FACTOR_LIMIT:g}: "
+        + (
+            "a_w alone describes the record"
+            if figures["basic_method_enough"]
+            else "past a limit, so quote MTVV and VDV with a_w"
+        ),
+    ]
+    print("\n".join(lines))
+    return figures
+
+
+if __name__ == "__main__":
+    main()

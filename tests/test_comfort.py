@@ -204,3 +204,54 @@ def test_running_rms_and_mtvv_of_a_sine_and_a_pulse_are_iso_2631_1_s_integrals()
         with pytest.raises(ValueError, match="tau must be a finite time of at least one sample"):
             running_rms(sine, fs, weighting=None, tau=tau)
     assert np.isnan(crest_factor(np.zeros(10), fs, weighting=None))
+
+
+def write_record(path, t, accel, header="time (s),az (m/s^2),note"):
+    rows = "".join(f"{ti:.17g},{a:.17g},x\n" for ti, a in zip(t, accel, strict=True))
+    path.write_text(f"# a record exported by a data logger\n{header}\n{rows}")
+    return path
+
+
+def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
+    """python -m rail_env.comfort on CSV records: an 8 Hz sine carries ISO's Wk factor
+    (1.036) and passes ISO's limits for a_w alone; a shock does not."""
+    import json
+
+    from conftest import call_main
+
+    from rail_env import comfort
+
+    fs, t = 200.0, np.arange(0, 20, 1 / 200.0)
+    sine = np.sin(2 * np.pi * 8.0 * t)
+    path = write_record(tmp_path / "sine.csv", t, sine)
+    res = call_main(capsys, comfort.main, str(path), "--column", "az", "--json")
+    figures = json.loads(res.stdout)
+    assert res.returncode == 0 and figures["fs"] == fs and figures["duration"] == 20.0
+    assert figures["weighted_rms_accel"] * np.sqrt(2) == pytest.approx(
+        WK_TABLE[8.0] / 1000, rel=5e-3
+    )
+    assert figures["mtvv"] == pytest.approx(figures["weighted_rms_accel"], rel=2e-2)
+    assert figures["basic_method_enough"] is True
+    bare = tmp_path / "bare.csv"  # no time column: the rate given
+    bare.write_text("az\n" + "".join(f"{a:.17g}\n" for a in sine))
+    res = call_main(capsys, comfort.main, str(bare), "--column", "AZ", "--fs", "200", "--json")
+    assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    shock = np.where((t > 5) & (t < 5.2), 5.0 * np.sin(2 * np.pi * 5.0 * t), 0.0)
+    res = call_main(
+        capsys, comfort.main, str(write_record(tmp_path / "shock.csv", t, shock)), "--column", "az"
+    )
+    assert res.returncode == 0 and "past a limit, so quote MTVV and VDV with a_w" in res.stdout
+    uneven = t.copy()
+    uneven[100:] += 0.001
+    for args, message in (
+        ((write_record(tmp_path / "uneven.csv", uneven, sine), "--column", "az"), "not uniform"),
+        (
+            (write_record(tmp_path / "g.csv", t, sine, "time (s),az (g),note"), "--column", "az"),
+            "column 'az (g)' is in 'g'; the record is read in m/s²",
+        ),
+        ((path,), "missing column(s) ['accel']; the header must name 'time' (s) and 'accel'"),
+        ((path, "--column", "az", "--fs", "-1"), "--fs must be a sampling rate > 0 Hz"),
+        ((path, "--column", "time"), "--column names the acceleration"),
+    ):
+        res = call_main(capsys, comfort.main, *map(str, args))
+        assert res.returncode == 2 and message in res.stderr, res.stderr
