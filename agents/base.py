@@ -303,9 +303,6 @@ class LoopController(Controller):
         return np.column_stack([self.signal(obs, s) for s in self.signals])
 
 
-RETUNE = "restore it (git checkout agents/gains) or tune anew: python -m agents.tune --write-gains"
-
-
 def gains_file(controller: str, placement: str, actuator: str) -> str:
     return f"{controller}-{placement}-{actuator}.json"
 
@@ -315,12 +312,16 @@ def load_gains(controller: str, placement: str, actuator: str) -> dict[str, Any]
     path = resources.files("agents") / "gains" / gains_file(controller, placement, actuator)
     if not path.is_file():
         return None
+    retune = (
+        "restore it (git checkout agents/gains) or tune anew: python -m agents.tune "
+        f"--controller {controller} --placement {placement} --actuator {actuator} --write-gains"
+    )
     try:
         record = json.loads(path.read_text())
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
-        raise ValueError(f"{path}: not readable tuned gains ({exc}); {RETUNE}") from None
+        raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
     if not isinstance(record, dict) or "gains" not in record:
-        raise ValueError(f"{path}: tuned gains need a 'gains' entry (as tune writes); {RETUNE}")
+        raise ValueError(f"{path}: tuned gains need a 'gains' entry (as tune writes); {retune}")
     return record
 
 
