@@ -357,6 +357,15 @@ def test_bad_reset_options():
     env = make()
     with pytest.raises(ValueError, match=r"reset options must be a dict such as .*got 'step'"):
         env.reset(seed=0, options="step")
+    # a bad reset leaves the env as it was: its generator was reseeded before the failure,
+    # so the next reset without a seed drew another track than the env's own next one
+    failed, twin = (make(track="mixed").unwrapped for _ in range(2))
+    for e in (failed, twin):
+        e.reset(seed=1)
+    with pytest.raises(ValueError, match="unknown track 'cobbles'"):
+        failed.reset(seed=0, options={"track": "cobbles"})
+    for _ in range(3):
+        assert failed.reset()[1]["scenario"] == twin.reset()[1]["scenario"]
 
 
 def test_bad_render_mode():

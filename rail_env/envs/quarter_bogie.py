@@ -232,6 +232,7 @@ class QuarterBogieEnv(gym.Env):
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
         """Start an episode. ``options`` may pick the scenario: ``{"track": "step",
         "step_amplitude": 1.0, ...}`` (any track argument of the constructor)."""
+        self.sim.episode_track(options)  # bad options: an error before the seed is taken
         super().reset(seed=seed)
         self.sim.reset_env(0, self.np_random, options)
         self._truncated = self._warned_past_end = False
