@@ -237,8 +237,17 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
 COMPARISONS = (
     ("a_w_vs_passive", "passive", "weighted_rms_accel", True),
     ("a_w_vs_pid", "pid", "weighted_rms_accel", True),
+    # ISO 2631-1's worst 1-s window: on evaluate.py's tracks PPO's gain there is smaller
+    ("mtvv_vs_pid", "pid", "mtvv", True),
     ("cost_over_lqg", "lqg", "return", False),
 )
+# The report's heading of each comparison's column.
+COMPARISON_HEADINGS = {
+    "a_w_vs_passive": "a_w vs passive",
+    "a_w_vs_pid": "a_w vs PID",
+    "mtvv_vs_pid": "MTVV vs PID",
+    "cost_over_lqg": "cost / LQG",
+}
 
 
 @dataclass
@@ -268,7 +277,8 @@ class Evaluation:
 
     def comparisons(self) -> dict[str, dict[str, dict[str, list[float] | None]]]:
         """Per scenario and controller: a_w's reduction against the passive bogie and the
-        PID, and the episode cost over LQG's, each ``[value, ci95]`` (paired)."""
+        PID, MTVV's against the PID, and the episode cost over LQG's, each ``[value,
+        ci95]`` (paired)."""
         out: dict[str, dict[str, dict[str, list[float] | None]]] = {}
         for sc in self.scenarios:
             out[sc.name] = {}
@@ -723,9 +733,7 @@ def report(
         header = [
             "controller",
             *[f"{m} ({UNITS[m]})" if UNITS[m] else m for m in METRICS],
-            "a_w vs passive",
-            "a_w vs PID",
-            "cost / LQG",
+            *(COMPARISON_HEADINGS[key] for key, *_ in COMPARISONS),
         ]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         compared = comparisons[sc.name]
@@ -774,10 +782,11 @@ def report(
         lines.append("")
     lines += [
         'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',
-        'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration;',
+        'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration,',
+        '"MTVV vs PID" that of its worst 1-s running RMS (ISO 2631-1\'s MTVV);',
         '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
         "near-optimal linear controller for the reward (`agents.lqg`); MPC is LQG with",
-        "the force limit in its optimisation (`agents.mpc`). The intervals of these three",
+        "the force limit in its optimisation (`agents.mpc`). The intervals of these four",
         "columns are paired: every controller runs the same tracks, so they are those of",
         "the ratio of means over the same episodes (delta method), narrower than the two",
         "means' own intervals would suggest.",

@@ -316,16 +316,21 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     }
     section = report.split("## random")[1].split("##")[0]
     cells = {
-        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[-4:-1]]
+        line.split("|")[1].strip(): [c.strip() for c in line.split("|")[-5:-1]]
         for line in section.splitlines()
         if line.startswith("| ") and "controller" not in line
     }
-    assert cells["pid"][1] == "+0.0 %" and cells["lqg"][2] == "1.00"
+    assert cells["pid"][1] == cells["pid"][2] == "+0.0 %" and cells["lqg"][3] == "1.00"
     # ratios of the means; their paired intervals as metrics.json gives them
     compared = data["meta"]["comparisons"]["random"]["ppo"]
     ratio = mean[("ppo", "return")] / mean[("lqg", "return")]
     assert compared["cost_over_lqg"][0] == pytest.approx(ratio, rel=1e-12)
-    assert cells["ppo"][2] == f"{ratio:.2f} ± {compared['cost_over_lqg'][1]:.2g}"
+    assert cells["ppo"][3] == f"{ratio:.2f} ± {compared['cost_over_lqg'][1]:.2g}"
+    # 1-s episodes, 1-s MTVV window: the running RMS at the end is the episode's a_w
+    assert mean[("ppo", "mtvv")] == pytest.approx(mean[("ppo", "weighted_rms_accel")], rel=1e-9)
+    mtvv_gain = 1 - mean[("ppo", "mtvv")] / mean[("pid", "mtvv")]
+    assert compared["mtvv_vs_pid"][0] == pytest.approx(mtvv_gain, rel=1e-9)
+    assert cells["ppo"][2].startswith(f"{100 * mtvv_gain:+.1f} %")
     gain = 100 * (1 - mean[("ppo", "weighted_rms_accel")] / mean[("pid", "weighted_rms_accel")])
     assert 100 * compared["a_w_vs_pid"][0] == pytest.approx(gain, rel=1e-12)
     half = 100 * compared["a_w_vs_pid"][1]
