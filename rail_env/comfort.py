@@ -448,7 +448,7 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     (m/s^1.75), ``mtvv`` (m/s²), ``crest_factor``, ``sperling_wz``, ISO 2631-1's ratios
     ``mtvv_ratio`` (MTVV / a_w) and ``vdv_ratio`` (VDV / (a_w T^(1/4))), and
     ``basic_method_enough``: whether the record stays within ISO's limits for a_w alone
-    (crest factor 9, ratios 1.5 and 1.75).
+    (crest factor 9, ratios 1.5 and 1.75), None if a_w is 0.
 
     Examples
     --------
@@ -479,10 +479,14 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
         else (math.nan, math.nan)
     )
     figures["mtvv_ratio"], figures["vdv_ratio"] = ratios
-    figures["basic_method_enough"] = bool(
-        figures["crest_factor"] <= CREST_FACTOR_LIMIT
-        and ratios[0] <= MTVV_RATIO_LIMIT
-        and ratios[1] <= VDV_RATIO_LIMIT
+    figures["basic_method_enough"] = (
+        bool(
+            figures["crest_factor"] <= CREST_FACTOR_LIMIT
+            and ratios[0] <= MTVV_RATIO_LIMIT
+            and ratios[1] <= VDV_RATIO_LIMIT
+        )
+        if a_w > 0
+        else None  # an all-zero record: no ratio is defined
     )
     return figures
 
@@ -545,7 +549,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     except ValueError as exc:
         parser.error(str(exc))
     if args.json:
-        print(json.dumps({"record": str(args.record), "fs": fs, **figures}, indent=1))
+        strict = {  # JSON has no NaN: an undefined figure is null
+            k: None if isinstance(v, float) and not math.isfinite(v) else v
+            for k, v in figures.items()
+        }
+        print(json.dumps({"record": str(args.record), "fs": fs, **strict}, indent=1))
         return figures
     lines = [
         f"{args.record}: {accel.size} samples at {fs:.6g} Hz ({figures['duration']:.6g} s), "
@@ -558,12 +566,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"  ISO 2631-1: MTVV / a_w {figures['mtvv_ratio']:.3g} (limit {MTVV_RATIO_LIMIT}), "
         f"VDV / (a_w T^¼) {figures['vdv_ratio']:.3g} (limit {VDV_RATIO_LIMIT}), crest factor "
         f"limit {CREST_FACTOR_LIMIT:g}: "
-        + (
-            "a_w alone describes the record"
-            if figures["basic_method_enough"]
-            else "past a limit, so quote MTVV and VDV with a_w"
-        ),
+        + {
+            True: "a_w alone describes the record",
+            False: "past a limit, so quote MTVV and VDV with a_w",
+            None: "a_w is 0 (an all-zero record), so no ratio is defined",
+        }[figures["basic_method_enough"]],
     ]
+    if figures["duration"] < RUNNING_RMS_TAU:
+        lines.append(
+            f"  note: the record is shorter than MTVV's {RUNNING_RMS_TAU:g}-s window: its MTVV "
+            "spreads the record's energy over the whole window"
+        )
     print("\n".join(lines))
     return figures
 

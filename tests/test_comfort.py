@@ -241,6 +241,12 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
         capsys, comfort.main, str(write_record(tmp_path / "shock.csv", t, shock)), "--column", "az"
     )
     assert res.returncode == 0 and "past a limit, so quote MTVV and VDV with a_w" in res.stdout
+    quiet = write_record(tmp_path / "quiet.csv", t[:50], np.zeros(50))  # said "past a limit"
+    res = call_main(capsys, comfort.main, str(quiet), "--column", "az")
+    assert "a_w is 0 (an all-zero record), so no ratio is defined" in res.stdout
+    assert "shorter than MTVV's 1-s window" in res.stdout  # 0.25 s
+    res = call_main(capsys, comfort.main, str(quiet), "--column", "az", "--json")
+    assert json.loads(res.stdout)["mtvv_ratio"] is None  # JSON has no NaN
     uneven = t.copy()
     uneven[100:] += 0.001
     for args, message in (
