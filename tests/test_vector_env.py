@@ -164,6 +164,9 @@ def test_sb3_vec_env_attributes_and_methods():
     obs, info = venv.env_method("reset", seed=5, options={"track": "step"}, indices=1)[0]
     assert info["scenario"]["kind"] == "step"
     assert venv.get_attr("scenario")[1]["kind"] == "step"
+    assert venv.reset_infos[1]["scenario"]["kind"] == "step"  # it kept the random track's
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        venv.env_method("reset", seed=-1, indices=1)  # gymnasium.error.Error, before
     assert venv.env_is_wrapped(gym.Wrapper) == [False] * 3
     with pytest.raises(AttributeError):
         venv.set_attr("time", 3.0)

@@ -72,8 +72,14 @@ class _EnvView:
         return self._owner.action_space
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        """Env ``i`` alone starts a new episode (``env_method("reset", indices=[i])``);
+        its ``reset_infos`` entry is that episode's, as after the batch's reset."""
+        if not valid_seed(seed):
+            raise ValueError(f"seed must be an integer >= 0 (or None), got {seed!r}")
         self._owner._reset_env(self._i, seed, options)
-        return self._owner.sim.observe()[self._i], self._owner.sim.reset_info(self._i)
+        info = self._owner.sim.reset_info(self._i)
+        self._owner.reset_infos[self._i] = info
+        return self._owner.sim.observe()[self._i], info
 
     def render(self) -> NDArray[np.uint8] | None:
         return self._owner.get_images()[self._i]
