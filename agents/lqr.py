@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import control
@@ -12,6 +11,7 @@ from numpy.typing import NDArray
 from agents.base import Controller, load_gains
 from rail_env.actuators import HydraulicActuator
 from rail_env.envs.core import BogieBatch, EnvConfig, ObservationLayout
+from rail_env.params import is_number
 
 
 def discrete_lqr(
@@ -270,12 +270,7 @@ class LQRController(Controller):
             record = load_gains("lqr", config.placement, config.actuator)
             weight_scale = 1.0 if record is None else float(record["gains"]["weight_scale"])
         self.weight_scale = weight_scale
-        if not (
-            isinstance(weight_scale, (int, float))
-            and not isinstance(weight_scale, bool)
-            and math.isfinite(weight_scale)
-            and weight_scale > 0
-        ):
+        if not (is_number(weight_scale) and weight_scale > 0):
             raise ValueError(f"weight_scale must be a finite number > 0, got {weight_scale!r}")
         self.model = design_model(config)
         m = self.model

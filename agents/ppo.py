@@ -35,6 +35,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, sigint_deferred
 from rail_env.model import PLACEMENTS
+from rail_env.params import is_number
 
 if TYPE_CHECKING:
     from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
@@ -122,7 +123,7 @@ HyperparameterLoader.add_implicit_resolver(
 
 
 def _number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return is_number(value)
 
 
 def _count(value: Any, least: int) -> bool:

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.model import N_STATE, check_placement
+from rail_env.params import is_number
 
 ACTUATORS: tuple[str, ...] = ("ideal", "lag", "hydraulic")
 
@@ -39,9 +40,7 @@ def check_actuator(kind: str) -> str:
 
 
 def _positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not (
-        isinstance(value, (int, float)) and math.isfinite(value) and value > 0
-    ):
+    if not (is_number(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 

@@ -21,6 +21,19 @@ T = TypeVar("T", bound="DataclassInstance")
 GRAVITY = 9.81  # m/s²
 
 
+def is_number(value: object) -> bool:
+    """A finite int or float, not a bool (``True`` would pass as 1): the check the
+    numeric arguments of tracks, actuators, rewards, envs and controllers share.
+
+    Examples
+    --------
+    >>> from rail_env.params import is_number
+    >>> is_number(0.01), is_number(3), is_number(True), is_number(float("nan")), is_number("1")
+    (True, True, False, False, False)
+    """
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _check_fields(
     obj: DataclassInstance, positive: tuple[str, ...], non_negative: tuple[str, ...]
 ) -> None:

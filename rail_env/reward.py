@@ -23,13 +23,12 @@ weight is 0.01; the bump-stop term is large so that contact is never worth it.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_env.params import SuspensionLimits
+from rail_env.params import SuspensionLimits, is_number
 
 TERMS: tuple[str, ...] = (
     "comfort",
@@ -70,9 +69,7 @@ class RewardWeights:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not (
-                isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
-            ):
+            if not (is_number(value) and value >= 0):
                 raise ValueError(
                     f"reward weight {f.name} must be a finite number >= 0, got {value!r}"
                 )

@@ -8,7 +8,6 @@ ignores the amplitude and speed settings and draws its own within documented ran
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from rail_env.params import is_number
 from rail_env.tracks import (
     SPECTRA,
     BumpTrack,
@@ -72,9 +72,7 @@ class TrackOptions:
             value = getattr(self, f.name)
             if f.name == "spectrum":
                 check_spectrum(value)
-            elif isinstance(value, bool) or not (
-                isinstance(value, (int, float)) and math.isfinite(value)
-            ):
+            elif not is_number(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
         if self.speed <= 0:
             raise ValueError(f"speed must be > 0 m/s, got {self.speed!r}")

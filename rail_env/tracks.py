@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_env.files import write_text_atomic
+from rail_env.params import is_number
 from rail_env.records import read_columns
 
 SPECTRA: tuple[str, ...] = (
@@ -682,7 +683,7 @@ def sample_tracks(
 
 
 def _finite(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_number(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
 
 

@@ -37,7 +37,7 @@ from rail_env.compiled_rk4 import (
 )
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
-from rail_env.params import BogieParams, SuspensionLimits
+from rail_env.params import BogieParams, SuspensionLimits, is_number
 from rail_env.reward import (
     COMFORT_REF,
     PENETRATION_REF,
@@ -253,8 +253,7 @@ _PARAM_NAMES = tuple(f.name for f in dataclasses.fields(BogieParams))
 
 def _nonnegative(value: object) -> bool:
     """A finite int or float >= 0 (not a bool)."""
-    number = isinstance(value, (int, float)) and not isinstance(value, bool)
-    return number and math.isfinite(value) and value >= 0  # type: ignore[arg-type,operator]
+    return is_number(value) and value >= 0  # type: ignore[operator]
 
 
 def sensor_noise_rms(
