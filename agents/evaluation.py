@@ -693,9 +693,8 @@ def shock_counts(result: Evaluation, scenario: str) -> dict[str, tuple[int, int]
         m = by_scenario.get(scenario)
         if m is None or "mtvv" not in m or "crest_factor" not in m:
             continue
-        duration = (
-            result.episodes[name][scenario].reward.shape[0] * result.episodes[name][scenario].dt
-        )
+        ep = result.episodes[name][scenario]
+        duration = ep.reward.shape[0] * ep.dt
         a_w = np.asarray(m["weighted_rms_accel"], dtype=float)
         with np.errstate(divide="ignore", invalid="ignore"):  # a_w 0: a level track
             over = (

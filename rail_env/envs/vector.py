@@ -271,12 +271,12 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         terminated = np.zeros(self.num_envs, dtype=bool)
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             return self._same_step_reset(rewards.copy(), terminated, truncated)
-        started: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        started: Sequence[int] = ()
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             done = self._prev_done
-            started = np.nonzero(done)[0]
+            started = [int(i) for i in np.nonzero(done)[0]]
             for i in started:
-                self._reset_env(int(i), None, None)
+                self._reset_env(i, None, None)
             rewards[done] = 0.0
             truncated[done] = False
         self._prev_done = truncated.copy()
