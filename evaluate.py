@@ -33,9 +33,18 @@ from typing import Any
 
 import agents
 import rail_env
-from agents.base import CONTROLLERS, PREVIEW_CONTROLLERS, make_controller, observation_for
+from agents.base import (
+    CONTROLLERS,
+    PREVIEW_CONTROLLERS,
+    env_description,
+    gains_file,
+    gains_from,
+    make_controller,
+    observation_for,
+)
 from agents.cli import (
     HelpFormatter,
+    check_gains_dir,
     check_out_folder,
     check_rms_flags,
     interrupt_exits,
@@ -181,9 +190,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             f"{flag.replace('-', '_')}; the same draws for every controller; default: the "
             "run's, else exact)",
         )
+    parser.add_argument(
+        "--gains-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="tuned gains of the PID, skyhook and LQR from DIR (as python -m agents.tune "
+        "--write-gains --gains-dir DIR writes them: tuned on a run's own bogie or cost) in "
+        "place of those shipped in agents/gains/; a controller with no file there keeps "
+        "the shipped ones",
+    )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    check_gains_dir(parser, args)
     check_rms_flags(parser, args)
     check_out_folder(parser, args)
     listed = args.controllers or ",".join(ALL)
@@ -381,7 +401,13 @@ def main(argv: list[str] | None = None) -> Path:
             import gymnasium as gym
 
             try:
-                policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+                env = gym.make("QuarterBogie-v0", **kw)
+                given = gains_from(args.gains_dir, name, env_description(env)[0])
+                policies[name] = (make_controller(name, env, **given), kw)
+                if given:
+                    path = args.gains_dir / gains_file(name, args.placement, actuator)
+                    notes.append(f"{name}: gains of {path} (--gains-dir), not the shipped ones")
+                    print(f"note: {notes[-1]}", file=sys.stderr)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None

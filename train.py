@@ -708,6 +708,8 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
         except (ValueError, KeyError, TypeError):
             pass  # damaged: it is only a cache of the PID's run below, so run it again
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
+    for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
+        print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
     ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])])
     reference = {
         "pid": {
@@ -1079,12 +1081,14 @@ def validation_summary(run_dir: Path) -> str:
     last = float(np.mean(ev["weighted_rms_accel"][-1]))
     best = int(np.argmax(np.mean(ev["results"], axis=1)))  # the first of equals, as SB3
     best_a_w = float(np.mean(ev["weighted_rms_accel"][best]))
-    pid = json.loads(reference.read_text())["pid"]["weighted_rms_accel"]
+    figures = json.loads(reference.read_text())["pid"]
+    pid = figures["weighted_rms_accel"]
+    caveat = f" (with notes: {reference})" if figures.get("notes") else ""
     return (
         f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
         f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
-        f"the tuned PID {pid:.4f} ({100 * (1 - best_a_w / pid):+.1f} % for the best); "
-        "evaluate.py compares on held-out tracks"
+        f"the tuned PID {pid:.4f}{caveat} ({100 * (1 - best_a_w / pid):+.1f} % for the "
+        "best); evaluate.py compares on held-out tracks"
     )
 
 

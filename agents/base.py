@@ -7,6 +7,7 @@ import json
 import warnings
 from collections.abc import Mapping
 from importlib import resources
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -21,6 +22,8 @@ PREVIEW_CONTROLLERS: tuple[str, ...] = ("preview_mpc",)
 # LQR reads the privileged state (observation="full"); LQG and MPC estimate it from
 # the sensors, as PPO sees them (they take "full" too).
 NEEDS_FULL_STATE = frozenset({"lqr"})
+# The controllers with gains tuned by `python -m agents.tune` (shipped in agents/gains/).
+TUNABLE: tuple[str, ...] = ("pid", "skyhook", "lqr")
 # Hydraulic actuator: spool command per unit of force error (relative to the force
 # limit) of the inner force loop that force-demanding controllers close around it.
 FORCE_LOOP_GAIN = 3.0
@@ -283,7 +286,7 @@ class LoopController(Controller):
                 f"the env with observation='sensors' (it has observation={config.observation!r})"
             )
         if gains is None:
-            gains = default_gains(self.name, config.placement, config.actuator, self.fallback)
+            gains = default_gains(self.name, config, self.fallback)
         if isinstance(gains, dict):
             unknown = sorted(set(map(str, gains)) - {*self.loops, "force_loop_gain"})
             if unknown:  # a typo, or another placement's loop, would be ignored
@@ -337,31 +340,140 @@ def gains_file(controller: str, placement: str, actuator: str) -> str:
     return f"{controller}-{placement}-{actuator}.json"
 
 
-def load_gains(controller: str, placement: str, actuator: str) -> dict[str, Any] | None:
-    """The tuned gains shipped for this case, or None if there are none."""
-    path = resources.files("agents") / "gains" / gains_file(controller, placement, actuator)
+# The env settings that make the plant and the cost tuned gains were fitted to. The
+# tracks, observation, episode length, drawn bogies, sensor noise and preview are the
+# scenario the tuned controller is tested in, and may differ.
+TUNED_FOR: tuple[str, ...] = (
+    "dt",
+    "weighting",
+    "reward_weights",
+    "params",
+    "limits",
+    "actuator_options",
+    "bump_stops",
+)
+
+
+def _shown(value: Any) -> str:
+    return f"{value:g}" if is_number(value) and not isinstance(value, bool) else repr(value)
+
+
+def tuning_differences(tuned_env: Mapping[str, Any], config: EnvConfig) -> list[str]:
+    """Where ``config`` differs from the env tuned gains were fitted on (a gains file's
+    ``env``, the arguments it was tuned with) in plant or cost (:data:`TUNED_FOR`), one
+    ``"<setting> <here> here, <there> tuned"`` each; [] if nowhere.
+
+    Examples
+    --------
+    >>> from rail_env.envs.core import EnvConfig
+    >>> heavy = EnvConfig.from_kwargs(params={"coach_mass": 12000.0}, dt=0.005)
+    >>> tuning_differences({"track": "random", "observation": "sensors"}, heavy)
+    ['dt 0.005 here, 0.01 tuned', 'params.coach_mass 12000 here, 8000 tuned']
+    >>> tuning_differences({"track": "random"}, EnvConfig.from_kwargs(track="step"))
+    []
+    """
+    kept = {key: tuned_env[key] for key in TUNED_FOR if key in tuned_env}
+    tuned = EnvConfig.from_kwargs(actuator=tuned_env.get("actuator", config.actuator), **kept)
+    differences = []
+    for key in TUNED_FOR:
+        here, there = getattr(config, key), getattr(tuned, key)
+        if dataclasses.is_dataclass(here) and type(here) is type(there):  # name the fields
+            pairs = [
+                (f"{key}.{f.name}", getattr(here, f.name), getattr(there, f.name))
+                for f in dataclasses.fields(here)
+            ]
+        else:
+            pairs = [(key, here, there)]
+        differences += [
+            f"{name} {_shown(a)} here, {_shown(b)} tuned" for name, a, b in pairs if a != b
+        ]
+    return differences
+
+
+def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> None:
+    """Warn if the tuned gains ``record`` (read from ``source``) were fitted to another
+    plant or cost than ``config``'s (:func:`tuning_differences`): a comparison against
+    them would flatter whatever is compared."""
+    try:
+        differences = tuning_differences(record.get("env") or {}, config)
+    except (TypeError, ValueError) as exc:  # an edited file: say so, do not guess
+        differences = [f"its env record is not readable ({exc})"]
+    if not differences:
+        return
+    controller = record.get("controller", "the controller")
+    warnings.warn(
+        f"the {controller} gains of {source} were tuned for another env "
+        f"({'; '.join(differences)}): against them a comparison is not a fair one. Tune "
+        f"them for this env: python -m agents.tune --controller {controller} --placement "
+        f"{config.placement} --actuator {config.actuator} --config FILE --write-gains "
+        "--gains-dir DIR (FILE: the env as train.py's --config takes it), then "
+        "evaluate.py --gains-dir DIR",
+        stacklevel=4,
+    )
+
+
+def load_gains(
+    controller: str, placement: str, actuator: str, folder: str | Path | None = None
+) -> dict[str, Any] | None:
+    """The tuned gains of this case in ``folder`` (as ``python -m agents.tune
+    --write-gains --gains-dir`` writes them), by default those shipped in
+    ``agents/gains/``; None if there are none."""
+    name = gains_file(controller, placement, actuator)
+    path = (resources.files("agents") / "gains" if folder is None else Path(folder)) / name
     if not path.is_file():
         return None
     retune = (
         "restore it (git checkout agents/gains) or tune anew: python -m agents.tune "
         f"--controller {controller} --placement {placement} --actuator {actuator} --write-gains"
     )
+    if folder is not None:
+        retune += f" --gains-dir {folder}"
     try:
         record = json.loads(path.read_text())
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
         raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
     if not isinstance(record, dict) or "gains" not in record:
         raise ValueError(f"{path}: tuned gains need a 'gains' entry (as tune writes); {retune}")
+    case = {"controller": controller, "placement": placement, "actuator": actuator}
+    other = {k: record[k] for k in case if k in record and record[k] != case[k]}
+    if other:  # a file renamed or copied in by hand
+        raise ValueError(f"{path}: holds the gains of {other}, not of {case}; {retune}")
+    record.setdefault("controller", controller)
+    record["path"] = str(path)
     return record
 
 
-def default_gains(
-    controller: str, placement: str, actuator: str, fallback: dict[str, Any]
-) -> dict[str, Any]:
-    """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune."""
-    record = load_gains(controller, placement, actuator)
+def shipped_gains(controller: str, config: EnvConfig) -> dict[str, Any] | None:
+    """The gains shipped for ``config``'s case (:func:`load_gains`), with a warning if
+    they were tuned for another plant or cost (:func:`warn_if_tuned_elsewhere`)."""
+    record = load_gains(controller, config.placement, config.actuator)
     if record is not None:
-        return record["gains"]
+        warn_if_tuned_elsewhere(record, record["path"], config)
+    return record
+
+
+def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> dict[str, Any]:
+    """Controller ``name``'s keyword arguments for its tuned gains in ``folder`` (as
+    ``python -m agents.tune --write-gains --gains-dir`` writes them); {} if it has none
+    there or ``folder`` is None, and the controller then loads the shipped ones itself.
+    Warns, as for the shipped ones, if they were tuned for another plant or cost."""
+    if folder is None or name not in TUNABLE:
+        return {}
+    record = load_gains(name, config.placement, config.actuator, folder)
+    if record is None:
+        return {}
+    warn_if_tuned_elsewhere(record, record["path"], config)
+    if name == "lqr":
+        return {"weight_scale": record["gains"]["weight_scale"]}
+    return {"gains": record["gains"]}
+
+
+def default_gains(controller: str, config: EnvConfig, fallback: dict[str, Any]) -> dict[str, Any]:
+    """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune."""
+    record = shipped_gains(controller, config)
+    if record is not None:
+        return dict(record["gains"])
+    placement, actuator = config.placement, config.actuator
     warnings.warn(
         f"no tuned {controller} gains for {placement}/{actuator}; using untuned defaults. "
         f"Tune: python -m agents.tune --controller {controller} --placement {placement} "

@@ -81,6 +81,16 @@ def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         parser.error(f"--out {out} is a file, not a folder (the folder is made if missing)")
 
 
+def check_gains_dir(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``parser.error`` if ``args.gains_dir`` is given but not a folder."""
+    folder = getattr(args, "gains_dir", None)
+    if folder is not None and not folder.is_dir():
+        parser.error(
+            f"--gains-dir {folder} is not a folder (python -m agents.tune --write-gains "
+            "--gains-dir DIR writes one)"
+        )
+
+
 def writable_or_exit(prog: str, folder: Path, what: str) -> None:
     """:func:`~rail_env.files.writable_folder`, or a usage error (``<prog>: error: ...``,
     exit 2) before any work, so none is lost."""

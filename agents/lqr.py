@@ -8,7 +8,7 @@ import control
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.base import Controller, load_gains
+from agents.base import Controller, shipped_gains
 from rail_env.actuators import HydraulicActuator
 from rail_env.envs.core import BogieBatch, EnvConfig, ObservationLayout
 from rail_env.params import is_number
@@ -267,7 +267,7 @@ class LQRController(Controller):
     ) -> None:
         super().__init__(config, layout)
         if weight_scale is None:
-            record = load_gains("lqr", config.placement, config.actuator)
+            record = shipped_gains("lqr", config)
             weight_scale = 1.0 if record is None else float(record["gains"]["weight_scale"])
         self.weight_scale = weight_scale
         if not (is_number(weight_scale) and weight_scale > 0):

@@ -12,8 +12,11 @@ the same tracks and the same cost. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
 finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE)
-and keeps the best. ``--write-gains`` stores the best gains, the objective and the
-command that made them in ``agents/gains/``, where the controllers load them by default.
+and keeps the best. ``--write-gains`` stores the best gains, the objective, the env and
+the command that made them in ``agents/gains/``, where the controllers load them by
+default (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir
+DIR`` compares against them). Gains used on an env with another bogie, cost, control
+period or force limit than they were tuned on warn that the comparison is not fair.
 A study of the same name continues where it stopped: delete its database (or name
 another ``--study``) to start afresh.
 """
@@ -33,7 +36,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from agents.base import gains_file, loops, observation_for
+from agents.base import TUNABLE, gains_file, loops, observation_for
 from agents.cli import HelpFormatter, interrupt_exits
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
@@ -43,7 +46,6 @@ from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, train_seeds
 
-TUNABLE = ("pid", "skyhook", "lqr")
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
 # Tuning seeds: a fixed block of training seeds, away from those PPO starts with.
 TUNING_SEED_OFFSET = 500_000
@@ -214,7 +216,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
     parser.add_argument("--study", default=None, help="study name (default from the case)")
     parser.add_argument("--write-gains", action="store_true", help="ship the best gains")
-    parser.add_argument("--gains-dir", type=Path, default=GAINS_DIR, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--gains-dir",
+        type=Path,
+        default=GAINS_DIR,
+        help="where --write-gains writes (default: agents/gains/, the shipped gains every "
+        "controller loads). For an env of your own (--config), give another folder and "
+        "evaluate.py --gains-dir it",
+    )
     args = parser.parse_args(argv)
     if args.trials is None:
         # 40 trials left the secondary PID's return 7 % short of 200 trials' (random tracks)

@@ -42,8 +42,8 @@ import yaml
 
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
-from agents.base import PREVIEW_CONTROLLERS
-from agents.cli import check_rms_flags
+from agents.base import PREVIEW_CONTROLLERS, env_description, gains_file, gains_from
+from agents.cli import check_gains_dir, check_rms_flags
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
@@ -190,6 +190,15 @@ def main() -> None:
         help="evaluate every policy with this sensor noise (env sensor_noise; PPO as trained, "
         "LQG and MPC designed for it)",
     )
+    parser.add_argument(
+        "--gains-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the PID's, skyhook's and LQR's tuned gains from DIR (python -m agents.tune "
+        "--write-gains --gains-dir DIR: for runs of another bogie or cost) where it has "
+        "them, else the shipped ones",
+    )
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
     parser.add_argument(
         "--runs",
@@ -203,6 +212,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     check_rms_flags(parser, args)
+    check_gains_dir(parser, args)
     errors = {k: getattr(args, k) for k in ("preview_error", "preview_offset") if getattr(args, k)}
     for name in ("jobs", "episodes", "timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
@@ -299,10 +309,16 @@ def main() -> None:
         for name in baselines:
             kw = {**base, "observation": observation_for(name)}
             try:
-                controller = make_controller(name, gym.make("QuarterBogie-v0", **kw))
+                env = gym.make("QuarterBogie-v0", **kw)
+                config = env_description(env)[0]
+                given = gains_from(args.gains_dir, name, config)
+                controller = make_controller(name, env, **given)
             except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
                 raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None
             rows[name] = summarise(controller, kw, args.episodes)
+            if given:  # where the gains came from, with the figures they gave
+                from_file = gains_file(name, config.placement, config.actuator)
+                rows[name]["gains"] = str(args.gains_dir / from_file)
         report[placement] = rows
         ppo_aw = [r["weighted_rms_accel"] for r in rows["ppo"]]
         ppo_cost = [r["cost"] for r in rows["ppo"]]

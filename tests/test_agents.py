@@ -452,6 +452,68 @@ def test_baselines_are_tuned_on_the_env_ppo_trains_on(tmp_path):
     assert (env["placement"], env["actuator"], env["episode_seconds"]) == ("both", "lag", 5.0)
 
 
+def test_every_shipped_gain_was_tuned_on_its_case_s_training_env():
+    """The shipped gains fit the bogie, cost, control period and limits PPO trains on
+    (ppo.yml's env of the case, the nominal bogie), so a default comparison warns of
+    nothing."""
+    from agents.base import TUNABLE, load_gains, tuning_differences
+    from agents.tune import env_kwargs
+
+    for name in TUNABLE:
+        for placement in ("secondary", "primary", "both"):
+            for actuator in ("ideal", "lag", "hydraulic"):
+                record = load_gains(name, placement, actuator)
+                assert record is not None, (name, placement, actuator)
+                env = EnvConfig.from_kwargs(**env_kwargs(name, placement, actuator, 10.0))
+                assert tuning_differences(record["env"], env) == [], record["path"]
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [  # the nominal values: the paper's coach mass, the reward's weight, the 10-ms step
+        ({"params": {"coach_mass": 12000.0}}, "params.coach_mass 12000 here, 8000 tuned"),
+        ({"reward_weights": {"effort": 0.002}}, "reward_weights.effort 0.002 here, 0.02 tuned"),
+        ({"dt": 0.005}, "dt 0.005 here, 0.01 tuned"),
+        ({"weighting": "Wb"}, "weighting 'Wb' here, 'Wk' tuned"),
+        (
+            {"limits": {"secondary_force_max": 6000.0}},
+            "limits.secondary_force_max 6000 here, 12000 tuned",
+        ),
+    ],
+)
+def test_gains_tuned_for_another_bogie_or_cost_say_so(change, named):
+    for name in ("pid", "skyhook", "lqr"):
+        env = env_for(**SECONDARY, observation=observation_for(name), **change)
+        with pytest.warns(UserWarning, match="tuned for another env") as caught:
+            make_controller(name, env)
+        message = str(caught[0].message)
+        assert named in message and f"{name}-secondary-ideal.json" in message
+        assert f"agents.tune --controller {name} --placement secondary" in message
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"track": "step"},
+        {"speed": 40.0},
+        {"episode_seconds": 5.0},
+        {"sensor_noise": 0.05},
+        {"randomize_params": True},
+        {"preview_seconds": 0.1},
+    ],
+)
+def test_gains_in_another_scenario_of_the_same_bogie_and_cost_do_not_warn(change):
+    """What a tuned controller is tested in (tracks, noise, drawn bogies) may differ
+    from what it was tuned in without a warning: that is the point of the test."""
+    import warnings
+
+    for name in ("pid", "skyhook", "lqr", "lqg"):
+        kw = {**SECONDARY, "observation": observation_for(name), **change}
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            make_controller(name, env_for(**kw))
+
+
 def test_tune_bad_inputs(tmp_path, capsys):
     bad = tune(  # a real process: a message, no traceback
         "--controller",

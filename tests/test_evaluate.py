@@ -936,3 +936,57 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     res = call_main(capsys, evaluate.main, "--placement", "secondary", "--controllers", "pid")
     assert res.returncode == 2
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
+
+
+def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, capsys):
+    """A run on a heavier coach: the shipped PID was tuned for the nominal one, and the
+    report says so. ``--gains-dir`` with gains tuned on the run's env takes their place
+    (here a PID of negligible gains, whose rows must then be the passive bogie's), and
+    the warning goes."""
+    config = tmp_path / "heavy.yml"
+    config.write_text("default:\n  env: {params: {coach_mass: 12000.0}}\n")
+    run = tmp_path / "run"
+    train.main(
+        [
+            *("--placement", "secondary", "--config", str(config), "--timesteps", "1"),
+            *("--n-envs", "1", "--eval-episodes", "1", "--evaluations", "1"),
+            *("--out", str(run), "--no-progress"),
+        ]
+    )
+    common = ["--model", str(run), "--controllers", "passive,pid", "--episodes", "1"]
+
+    def evaluated(*extra):
+        out = evaluate.main([*common, *extra, "--no-progress"])
+        rows = json.loads((out / "metrics.json").read_text())["rows"]
+        a_w = {
+            r["controller"]: r["mean"]
+            for r in rows
+            if (r["scenario"], r["metric"]) == ("random", "weighted_rms_accel")
+        }
+        return (out / "report.md").read_text(), a_w
+
+    report, a_w = evaluated("--out", str(tmp_path / "shipped"))
+    assert "tuned for another env (params.coach_mass 12000 here, 8000 tuned)" in report
+    assert a_w["pid"] < 0.9 * a_w["passive"]  # the shipped gains do act
+
+    gains = tmp_path / "gains"
+    gains.mkdir()
+    record = {
+        "controller": "pid",
+        "placement": "secondary",
+        "actuator": "ideal",
+        "gains": {"secondary": {"kp": 1e-9, "ki": 1e-9, "kd": 1e-9}},  # next to no force
+        "env": {"params": {"coach_mass": 12000.0}},
+    }
+    (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
+    report, a_w = evaluated("--gains-dir", str(gains), "--out", str(tmp_path / "own"))
+    assert "tuned for another env" not in report
+    assert f"pid: gains of {gains / 'pid-secondary-ideal.json'} (--gains-dir)" in report
+    assert a_w["pid"] == pytest.approx(a_w["passive"], rel=1e-6)
+
+    record["controller"] = "skyhook"  # a file copied in under another name
+    (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
+    res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(gains), "--no-progress")
+    assert res.returncode == 2 and "holds the gains of {'controller': 'skyhook'}" in res.stderr
+    res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(tmp_path / "none"))
+    assert res.returncode == 2 and "--gains-dir" in res.stderr and "is not a folder" in res.stderr
