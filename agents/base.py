@@ -394,10 +394,13 @@ def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvC
     """Warn if the tuned gains ``record`` (read from ``source``) were fitted to another
     plant or cost than ``config``'s (:func:`tuning_differences`): a comparison against
     them would flatter whatever is compared."""
-    try:
-        differences = tuning_differences(record.get("env") or {}, config)
-    except (TypeError, ValueError) as exc:  # an edited file: say so, do not guess
-        differences = [f"its env record is not readable ({exc})"]
+    if not isinstance(record.get("env"), Mapping):  # written by hand: say so, do not guess
+        differences = ["the file records no env they were tuned on ('env', as tune writes)"]
+    else:
+        try:
+            differences = tuning_differences(record["env"], config)
+        except (TypeError, ValueError) as exc:  # an edited file
+            differences = [f"its env record is not readable ({exc})"]
     if not differences:
         return
     controller = record.get("controller", "the controller")
@@ -463,16 +466,18 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> dict[
     if record is None:
         return {}
     warn_if_tuned_elsewhere(record, record["path"], config)
-    if name == "lqr":
-        return {"weight_scale": record["gains"]["weight_scale"]}
-    return {"gains": record["gains"]}
+    if name != "lqr":
+        return {"gains": record["gains"]}  # the controller checks them
+    if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
+        raise ValueError(f"{record['path']}: LQR's tuned gains are a 'weight_scale'")
+    return {"weight_scale": record["gains"]["weight_scale"]}
 
 
 def default_gains(controller: str, config: EnvConfig, fallback: dict[str, Any]) -> dict[str, Any]:
     """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune."""
     record = shipped_gains(controller, config)
     if record is not None:
-        return dict(record["gains"])
+        return record["gains"]
     placement, actuator = config.placement, config.actuator
     warnings.warn(
         f"no tuned {controller} gains for {placement}/{actuator}; using untuned defaults. "

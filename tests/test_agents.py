@@ -491,6 +491,23 @@ def test_gains_tuned_for_another_bogie_or_cost_say_so(change, named):
         assert f"agents.tune --controller {name} --placement secondary" in message
 
 
+def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
+    import json
+
+    from agents.base import gains_from
+
+    config = EnvConfig.from_kwargs(**SECONDARY)
+    assert gains_from(None, "pid", config) == {} and gains_from(tmp_path, "pid", config) == {}
+    assert gains_from(tmp_path, "lqg", config) == {}  # designed, not tuned
+    pid = {"secondary": {"kp": 1.0, "ki": 2.0, "kd": 3.0}}
+    (tmp_path / "pid-secondary-ideal.json").write_text(json.dumps({"gains": pid}))
+    with pytest.warns(UserWarning, match="records no env they were tuned on"):
+        assert gains_from(tmp_path, "pid", config) == {"gains": pid}
+    (tmp_path / "lqr-secondary-ideal.json").write_text(json.dumps({"gains": {}, "env": {}}))
+    with pytest.raises(ValueError, match="lqr-secondary-ideal.json: LQR's tuned gains are a"):
+        gains_from(tmp_path, "lqr", config)
+
+
 @pytest.mark.parametrize(
     "change",
     [
