@@ -392,8 +392,8 @@ def tuning_differences(tuned_env: Mapping[str, Any], config: EnvConfig) -> list[
 
 def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> None:
     """Warn if the tuned gains ``record`` (read from ``source``) were fitted to another
-    plant or cost than ``config``'s (:func:`tuning_differences`): a comparison against
-    them would flatter whatever is compared."""
+    plant or cost than ``config``'s (:func:`tuning_differences`): a policy trained on
+    ``config``'s env, compared against them, is not compared on equal terms."""
     if not isinstance(record.get("env"), Mapping):  # written by hand: say so, do not guess
         differences = ["the file records no env they were tuned on ('env', as tune writes)"]
     else:
@@ -406,8 +406,9 @@ def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvC
     controller = record.get("controller", "the controller")
     warnings.warn(
         f"the {controller} gains of {source} were tuned for another env "
-        f"({'; '.join(differences)}): against them a comparison is not a fair one. Tune "
-        f"them for this env: python -m agents.tune --controller {controller} --placement "
+        f"({'; '.join(differences)}), not this one: a comparison against them is not on "
+        "equal terms. For one, tune them on this env: python -m agents.tune --controller "
+        f"{controller} --placement "
         f"{config.placement} --actuator {config.actuator} --config FILE --write-gains "
         "--gains-dir DIR (FILE: the env as train.py's --config takes it), then "
         "evaluate.py --gains-dir DIR",

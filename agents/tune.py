@@ -16,8 +16,8 @@ and keeps the best. ``--write-gains`` stores the best gains, the objective, the 
 the command that made them in ``agents/gains/``, where the controllers load them by
 default (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir
 DIR`` compares against them). Gains used on an env with another bogie, cost, control
-period or force limit than they were tuned on warn that the comparison is not fair.
-A study of the same name continues where it stopped: delete its database (or name
+period or force limit than they were tuned on warn that the comparison is not on
+equal terms. A study of the same name continues where it stopped: delete its database (or name
 another ``--study``) to start afresh.
 """
 

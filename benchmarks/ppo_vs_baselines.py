@@ -247,8 +247,10 @@ def main() -> None:
     except (ValueError, TypeError) as exc:
         parser.error(str(exc))
     warnings.simplefilter("ignore", UserWarning)
-    # but say so when an old run's best model cannot be paired with its statistics
+    # but say so when an old run's best model cannot be paired with its statistics, and
+    # when a baseline's gains were tuned for another bogie or cost (--gains-dir)
     warnings.filterwarnings("default", message=".*without its normalisation statistics")
+    warnings.filterwarnings("default", message=".* gains of .* were tuned for another env")
     report: dict[str, Any] = {}
     suffix = f"-preview{args.preview:g}" if args.preview else ""  # as train.py names runs
     suffix += "".join(f"-{label}{errors[k]:g}" for k, label in ERROR_LABELS.items() if k in errors)

@@ -2,6 +2,7 @@
 
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -54,6 +55,7 @@ def test_the_other_benchmarks_import(name):
         ("ppo_vs_baselines", ["--preview-error", "0.001"], "measure a preview: give --preview"),
         ("ppo_vs_baselines", ["--preview-offset", "nan"], "--preview-offset must be a finite"),
         ("ppo_vs_baselines", ["--timesteps", "0"], "--timesteps must be >= 1, got 0"),
+        ("ppo_vs_baselines", ["--gains-dir", "no/such/dir"], "is not a folder"),
         ("ppo_vs_baselines", ["--preview", "-1"], "preview_seconds must be a finite number"),
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("comfort_floor", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
@@ -124,9 +126,32 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
     # Another placement into the same file keeps the first's numbers.
     monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[2]), "--episodes", "1"])
-    ppo_vs_baselines.main()
+
+    def warned(main):  # what main() shows of the warnings, the others being ignored
+        with warnings.catch_warnings(record=True) as caught:
+            main()
+        return " ".join(str(w.message) for w in caught)
+
+    said = warned(ppo_vs_baselines.main)
     both = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
     assert both["secondary"] == report["secondary"] and set(both) == {"secondary", "primary"}
+    # That run's cheaper effort is not what the shipped gains were tuned for: it says so.
+    assert "the pid gains of" in said and "reward_weights.effort 0.002 here, 0.02 tuned" in said
+    # The same gains from a --gains-dir, recorded as tuned for that cost: the same figures,
+    # their file named, and no warning for the PID.
+    from agents.base import load_gains
+
+    record = load_gains("pid", "primary", "ideal")
+    record["env"]["reward_weights"] = {"effort": 0.002}
+    (tmp_path / "gains").mkdir()
+    (tmp_path / "gains" / "pid-primary-ideal.json").write_text(json.dumps(record))
+    argv = ["x", "--runs", str(runs[2]), "--episodes", "1", "--gains-dir", str(tmp_path / "gains")]
+    monkeypatch.setattr(sys, "argv", argv)
+    said = warned(ppo_vs_baselines.main)
+    own = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
+    assert own["primary"]["pid"].pop("gains") == str(tmp_path / "gains" / "pid-primary-ideal.json")
+    assert own["primary"]["pid"] == both["primary"]["pid"]
+    assert "the pid gains of" not in said and "the skyhook gains of" in said
     for mixed in ([runs[0], runs[2]], [runs[2], runs[0]]):  # either order
         monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, mixed)])
         with pytest.raises(SystemExit) as stop:
