@@ -703,13 +703,14 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
             if (
                 all(isinstance(figures[k], int | float) for k in ("weighted_rms_accel", "return"))
                 and figures.get("gains") == gains
+                and figures.get("tuned_elsewhere") == pid.tuned_elsewhere
             ):
                 return dict(kept)
         except (ValueError, KeyError, TypeError):
             pass  # damaged: it is only a cache of the PID's run below, so run it again
-    # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
+    # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
     ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])])
     reference = {
         "pid": {
@@ -717,6 +718,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
             "return": float(ep.returns.mean()),
             "notes": [str(w.message) for w in caught],
             "gains": gains,
+            "tuned_elsewhere": pid.tuned_elsewhere,
         }
     }
     write_text_atomic(path, json.dumps(reference, indent=1) + "\n")
@@ -768,14 +770,9 @@ def plot_learning_curve(run_dir: Path) -> None:
     reference = run_dir / "validation_reference.json"
     if reference.is_file():
         pid = json.loads(reference.read_text())["pid"]
-        ax.axhline(pid["return"], color="k", ls="--", lw=1, label="tuned PID, validation tracks")
-        ax_aw.axhline(
-            pid["weighted_rms_accel"],
-            color="k",
-            ls="--",
-            lw=1,
-            label="tuned PID, validation tracks",
-        )
+        label = f"{pid_label(pid)}, validation tracks"
+        ax.axhline(pid["return"], color="k", ls="--", lw=1, label=label)
+        ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label=label)
     ax.set_ylabel("episode return")
     ax_aw.set_ylabel("a_w, ISO 2631-1 (m/s²)")
     ax_aw.set_xlabel("env steps")
@@ -1083,13 +1080,20 @@ def validation_summary(run_dir: Path) -> str:
     best_a_w = float(np.mean(ev["weighted_rms_accel"][best]))
     figures = json.loads(reference.read_text())["pid"]
     pid = figures["weighted_rms_accel"]
-    caveat = f" (with notes: {reference})" if figures.get("notes") else ""
+    elsewhere = figures.get("tuned_elsewhere") or []
+    caveat = f" ({'; '.join(elsewhere)})" if elsewhere else ""
     return (
         f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
         f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
-        f"the tuned PID {pid:.4f}{caveat} ({100 * (1 - best_a_w / pid):+.1f} % for the "
-        "best); evaluate.py compares on held-out tracks"
+        f"the {pid_label(figures)}{caveat} {pid:.4f} ({100 * (1 - best_a_w / pid):+.1f} % "
+        "for the best); evaluate.py compares on held-out tracks"
     )
+
+
+def pid_label(figures: dict[str, Any]) -> str:
+    """What the PID of ``validation_reference.json``'s ``figures`` is: tuned, or tuned
+    for another env than the run's (another bogie or cost, say)."""
+    return "PID tuned for another env" if figures.get("tuned_elsewhere") else "tuned PID"
 
 
 def _timer(venv: Any) -> Any:

@@ -285,8 +285,10 @@ class LoopController(Controller):
                 f"the {self.name} controller reads {missing}, measured by the sensors: make "
                 f"the env with observation='sensors' (it has observation={config.observation!r})"
             )
+        # How the env differs from the one the shipped gains were tuned on (they warn).
+        self.tuned_elsewhere: list[str] = []
         if gains is None:
-            gains = default_gains(self.name, config, self.fallback)
+            gains, self.tuned_elsewhere = default_gains(self.name, config, self.fallback)
         if isinstance(gains, dict):
             unknown = sorted(set(map(str, gains)) - {*self.loops, "force_loop_gain"})
             if unknown:  # a typo, or another placement's loop, would be ignored
@@ -390,10 +392,11 @@ def tuning_differences(tuned_env: Mapping[str, Any], config: EnvConfig) -> list[
     return differences
 
 
-def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> None:
+def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> list[str]:
     """Warn if the tuned gains ``record`` (read from ``source``) were fitted to another
     plant or cost than ``config``'s (:func:`tuning_differences`): a policy trained on
-    ``config``'s env, compared against them, is not compared on equal terms."""
+    ``config``'s env, compared against them, is not compared on equal terms. Returns the
+    differences ([] if none)."""
     if not isinstance(record.get("env"), Mapping):  # written by hand: say so, do not guess
         differences = ["the file records no env they were tuned on ('env', as tune writes)"]
     else:
@@ -402,7 +405,7 @@ def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvC
         except (TypeError, ValueError) as exc:  # an edited file
             differences = [f"its env record is not readable ({exc})"]
     if not differences:
-        return
+        return []
     controller = record.get("controller", "the controller")
     warnings.warn(
         f"the {controller} gains of {source} were tuned for another env "
@@ -414,6 +417,7 @@ def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvC
         "evaluate.py --gains-dir DIR",
         stacklevel=4,
     )
+    return differences
 
 
 def load_gains(
@@ -452,7 +456,7 @@ def shipped_gains(controller: str, config: EnvConfig) -> dict[str, Any] | None:
     they were tuned for another plant or cost (:func:`warn_if_tuned_elsewhere`)."""
     record = load_gains(controller, config.placement, config.actuator)
     if record is not None:
-        warn_if_tuned_elsewhere(record, record["path"], config)
+        record["tuned_elsewhere"] = warn_if_tuned_elsewhere(record, record["path"], config)
     return record
 
 
@@ -474,11 +478,14 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> dict[
     return {"weight_scale": record["gains"]["weight_scale"]}
 
 
-def default_gains(controller: str, config: EnvConfig, fallback: dict[str, Any]) -> dict[str, Any]:
-    """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune."""
+def default_gains(
+    controller: str, config: EnvConfig, fallback: dict[str, Any]
+) -> tuple[Any, list[str]]:
+    """Tuned gains if shipped, else ``fallback`` with a warning saying how to tune; and
+    how ``config`` differs from the env they were tuned on (:func:`shipped_gains`)."""
     record = shipped_gains(controller, config)
     if record is not None:
-        return record["gains"]
+        return record["gains"], record["tuned_elsewhere"]
     placement, actuator = config.placement, config.actuator
     warnings.warn(
         f"no tuned {controller} gains for {placement}/{actuator}; using untuned defaults. "
@@ -486,7 +493,7 @@ def default_gains(controller: str, config: EnvConfig, fallback: dict[str, Any]) 
         f"--actuator {actuator} --write-gains",
         stacklevel=3,
     )
-    return fallback
+    return fallback, []
 
 
 def observation_for(name: str) -> str:

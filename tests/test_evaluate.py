@@ -953,6 +953,12 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
             *("--out", str(run), "--no-progress"),
         ]
     )
+    out, err = capsys.readouterr()  # the training's PID reference line says so too
+    heavier = "params.coach_mass 12000 here, 8000 tuned"
+    assert f"the pid gains of {ROOT / 'agents' / 'gains' / 'pid-secondary-ideal.json'}" in err
+    assert f"the PID tuned for another env ({heavier})" in out
+    reference = json.loads((run / "validation_reference.json").read_text())
+    assert reference["pid"]["tuned_elsewhere"] == [heavier]
     common = ["--model", str(run), "--controllers", "passive,pid", "--episodes", "1"]
 
     def evaluated(*extra):
