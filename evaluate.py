@@ -259,6 +259,31 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+def training_tracks(env_kwargs: dict[str, Any]) -> str:
+    """The tracks a run's env trained on, for the report: which scenarios are new to it.
+
+    Examples
+    --------
+    >>> training_tracks({"track": "random"})
+    'random tracks, fra4 at 30 m/s'
+    >>> training_tracks({"track": "step", "step_amplitude": 0.02})
+    'steps of 20 mm'
+    """
+    track = str(env_kwargs.get("track", EnvConfig().track))
+    options = TrackOptions().updated(
+        **{k: v for k, v in env_kwargs.items() if k in TrackOptions.__dataclass_fields__}
+    )
+    if track == "random":
+        return f"random tracks, {options.spectrum} at {options.speed:g} m/s"
+    if track == "step":
+        return f"steps of {1000 * options.step_amplitude:g} mm"
+    if track == "bump":
+        return f"bumps of {1000 * options.bump_height:g} mm over {options.bump_length:g} m"
+    if track == "mixed":
+        return "mixed tracks (steps, bumps and random ones of drawn size, spectrum and speed)"
+    return f"the profile {track} at {options.speed:g} m/s"
+
+
 def stopped_short(model: Path) -> str:
     """A note if the run of ``model`` stopped short of its budget (Ctrl-C saves a
     ``model.zip`` too), else ''."""
@@ -309,7 +334,8 @@ def main(argv: list[str] | None = None) -> Path:
             model_file, stats_file = agent.files
             notes.append(
                 f"PPO model: {model_file} ({agent.model.num_timesteps:,} steps"
-                + (f"; statistics {stats_file.name})" if stats_file else "; not normalised)")
+                + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
+                + f"; trained on {training_tracks(agent.env_kwargs)})"
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )

@@ -595,7 +595,8 @@ def test_a_checkpoint_is_evaluated_beside_the_run(tiny_run, capsys):
     assert meta["placement"] == "secondary"
     steps = checkpoint.stem.split("_")[1]
     assert f"PPO model: {checkpoint} ({int(steps):,} steps; statistics " in meta["notes"][0]
-    assert f"ppo_vecnormalize_{steps}_steps.pkl)" in meta["notes"][0]
+    assert meta["notes"][0].endswith("; trained on random tracks, fra4 at 30 m/s)")  # ppo.yml's
+    assert f"ppo_vecnormalize_{steps}_steps.pkl;" in meta["notes"][0]
     assert evaluate.eval_folder(tiny_run) == tiny_run / "eval"
     assert evaluate.eval_folder(tiny_run / "model.zip") == tiny_run / "eval-model"
 
