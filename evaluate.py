@@ -36,6 +36,7 @@ import rail_env
 from agents.base import (
     CONTROLLERS,
     PREVIEW_CONTROLLERS,
+    TUNABLE,
     env_description,
     gains_file,
     gains_from,
@@ -416,6 +417,7 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(2)
         args.names = [n for n in args.names if n not in PREVIEW_CONTROLLERS]
     policies: dict[str, tuple[Any, dict[str, Any]]] = {}
+    from_gains_dir = []  # the controllers whose gains came from --gains-dir
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for name in args.names:
@@ -431,12 +433,21 @@ def main(argv: list[str] | None = None) -> Path:
                 given = gains_from(args.gains_dir, name, env_description(env)[0])
                 policies[name] = (make_controller(name, env, **given), kw)
                 if given:
+                    from_gains_dir.append(name)
                     path = args.gains_dir / gains_file(name, args.placement, actuator)
                     notes.append(f"{name}: gains of {path} (--gains-dir), not the shipped ones")
                     print(f"note: {notes[-1]}", file=sys.stderr)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None
+    tuned = [n for n in args.names if n in TUNABLE]
+    if args.gains_dir is not None and tuned and not from_gains_dir:
+        wanted = ", ".join(gains_file(n, args.placement, actuator) for n in tuned)
+        print(  # another case's folder, say: the shipped gains are what runs
+            f"evaluate.py: warning: --gains-dir {args.gains_dir} holds none of {wanted}; "
+            "the shipped gains are used",
+            file=sys.stderr,
+        )
     notes += [str(w.message) for w in caught]
     if not policies:  # only ppo asked, and no run to load (a traceback, before)
         print(

@@ -995,5 +995,9 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
     res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(gains), "--no-progress")
     assert res.returncode == 2 and "holds the gains of {'controller': 'skyhook'}" in res.stderr
+    (gains / "pid-secondary-ideal.json").rename(gains / "pid-primary-ideal.json")
+    res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(gains), "--no-progress")
+    assert res.returncode == 0
+    assert f"--gains-dir {gains} holds none of pid-secondary-ideal.json;" in res.stderr
     res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(tmp_path / "none"))
     assert res.returncode == 2 and "--gains-dir" in res.stderr and "is not a folder" in res.stderr
