@@ -360,10 +360,12 @@ def _shown(value: Any) -> str:
     return f"{value:g}" if is_number(value) and not isinstance(value, bool) else repr(value)
 
 
-def tuning_differences(tuned_env: Mapping[str, Any], config: EnvConfig) -> list[str]:
+def tuning_differences(
+    tuned_env: Mapping[str, Any], config: EnvConfig, there: str = "tuned"
+) -> list[str]:
     """Where ``config`` differs from the env tuned gains were fitted on (a gains file's
     ``env``, the arguments it was tuned with) in plant or cost (:data:`TUNED_FOR`), one
-    ``"<setting> <here> here, <there> tuned"`` each; [] if nowhere.
+    ``"<setting> <here> here, <there's> <there>"`` each; [] if nowhere.
 
     Examples
     --------
@@ -378,16 +380,16 @@ def tuning_differences(tuned_env: Mapping[str, Any], config: EnvConfig) -> list[
     tuned = EnvConfig.from_kwargs(actuator=tuned_env.get("actuator", config.actuator), **kept)
     differences = []
     for key in TUNED_FOR:
-        here, there = getattr(config, key), getattr(tuned, key)
-        if dataclasses.is_dataclass(here) and type(here) is type(there):  # name the fields
+        mine, theirs = getattr(config, key), getattr(tuned, key)
+        if dataclasses.is_dataclass(mine) and type(mine) is type(theirs):  # name the fields
             pairs = [
-                (f"{key}.{f.name}", getattr(here, f.name), getattr(there, f.name))
-                for f in dataclasses.fields(here)
+                (f"{key}.{f.name}", getattr(mine, f.name), getattr(theirs, f.name))
+                for f in dataclasses.fields(mine)
             ]
         else:
-            pairs = [(key, here, there)]
+            pairs = [(key, mine, theirs)]
         differences += [
-            f"{name} {_shown(a)} here, {_shown(b)} tuned" for name, a, b in pairs if a != b
+            f"{name} {_shown(a)} here, {_shown(b)} {there}" for name, a, b in pairs if a != b
         ]
     return differences
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import optuna
 
-from agents.base import TUNABLE, gains_file, loops, observation_for
+from agents.base import TUNABLE, gains_file, loops, observation_for, tuning_differences
 from agents.cli import HelpFormatter, interrupt_exits
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
@@ -244,10 +244,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         env_kw = env_kwargs(
             args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
         )
-        check_env_kwargs(**env_kw)
+        config = check_env_kwargs(**env_kw)
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    if args.write_gains and args.gains_dir == GAINS_DIR:
+        # The shipped gains are for the case's nominal env, which every default comparison
+        # runs: gains for another bogie or cost would replace them there.
+        nominal = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
+        differences = tuning_differences(nominal, config, there="shipped")
+        if differences:
+            print(
+                "python -m agents.tune: error: --write-gains would replace the shipped gains "
+                f"(agents/gains/, for the nominal bogie and cost) with gains for another env "
+                f"({'; '.join(differences)}); write them to a folder of their own with "
+                "--gains-dir DIR (evaluate.py --gains-dir DIR reads them)",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
     args.track = env_kw["track"]
     # Another env (tracks, reward weights) is another objective: another study.
     digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]

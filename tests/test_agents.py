@@ -562,6 +562,14 @@ def test_tune_bad_inputs(tmp_path, capsys):
         bad = call_main(capsys, main, *args, "--storage", f"sqlite:///{tmp_path}/t.db")
         assert bad.returncode == 2 and message in bad.stderr, bad.stderr
     assert not (tmp_path / "t.db").exists()
+    # Gains for another cost would replace the shipped ones, which default comparisons run.
+    cheaper = tmp_path / "cheaper.yml"
+    cheaper.write_text("default: {env: {reward_weights: {effort: 0.002}}}\n")
+    args = ("--controller", "pid", "--placement", "secondary", "--config", str(cheaper))
+    bad = call_main(capsys, main, *args, "--write-gains", "--storage", f"sqlite:///{tmp_path}/t.db")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert "(reward_weights.effort 0.002 here, 0.02 shipped)" in bad.stderr
+    assert "--gains-dir DIR" in bad.stderr and not (tmp_path / "t.db").exists()
 
 
 def test_hydraulic_inner_force_loop_tracks_the_demand():
