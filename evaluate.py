@@ -379,7 +379,7 @@ def main(argv: list[str] | None = None) -> Path:
         )
         notes.append(
             f"Sensor noise: {rms}, the same draws for every controller; LQG's and MPC's "
-            "filters are designed for it, the PID's and skyhook's gains were tuned without it"
+            "filters are designed for it, the shipped PID and skyhook gains were tuned without it"
             + ("" if trained is None else f", and PPO trained with sensor_noise={trained}")
         )
     for flag in PREVIEW_ERRORS:
