@@ -53,6 +53,7 @@ from agents.cli import (
 )
 from agents.evaluation import evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files, trained_steps
+from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
@@ -344,6 +345,10 @@ def main(argv: list[str] | None = None) -> Path:
             if stopped:
                 notes.append(stopped)
                 print(f"note: {stopped}", file=sys.stderr)
+            other_code = trained_by_other_code(run_files(model)[0])
+            if other_code:
+                notes.append(other_code)
+                print(f"note: {other_code}", file=sys.stderr)
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
                 if (

@@ -8,8 +8,9 @@ so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>[-err<m>][-off<m>]]``
 ``[-noise<rms>]-s<seed>/``) receives the model and its VecNormalize statistics, the
 best model on validation tracks with the statistics it was validated with, the resolved
-``config.yaml``, the command, checkpoints (each with its statistics), TensorBoard logs
-and ``learning_curve.png``:
+``config.yaml``, the command, ``provenance.yaml`` (the code's git commit and the
+libraries' versions of each training session), checkpoints (each with its statistics),
+TensorBoard logs and ``learning_curve.png``:
 the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
@@ -60,6 +61,7 @@ from agents.ppo import (
     stats_path,
     unreadable_stats,
 )
+from agents.provenance import record_session
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
@@ -796,6 +798,7 @@ LOCK_NAME = ".train.lock"  # held by the train.py that writes the folder
 RUN_FILES = (
     "config.yaml",
     "command.txt",
+    "provenance.yaml",
     "monitor.csv",
     "validation_reference.json",
     "evaluations.npz",
@@ -1001,6 +1004,7 @@ def _train(
     write_text_atomic(
         run_dir / "command.txt", "\n".join([config["command"], *config.get("resumed", [])]) + "\n"
     )
+    record_session(run_dir / "provenance.yaml", command)  # which code trains it, this time
     validation_reference(config, run_dir)
     rollout = rollout_steps(config)
     whole = -(-remaining // rollout) * rollout  # SB3 stops only at the end of a rollout

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.provenance import code_version
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import (
     CREST_FACTOR_LIMIT,
@@ -476,6 +477,7 @@ def _write_files(result: Evaluation, out: Path) -> list[Path]:
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
         "notes": result.notes,
+        "code": code_version(),  # the commit and libraries that made these figures
         "files": [path.name for path in files],  # what the next evaluation here replaces
     }
     text = json.dumps({"meta": meta, "rows": clean}, indent=1, default=_json_value)

@@ -618,6 +618,39 @@ def test_a_run_stopped_short_of_its_budget_is_noted(tiny_run, tmp_path, capsys):
     assert f"python train.py --resume {run} finishes an interrupted one" in meta["notes"][1]
 
 
+def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
+    tiny_run, tmp_path, capsys, monkeypatch
+):
+    import shutil
+
+    import agents.evaluation
+    import agents.provenance
+
+    now = {"project": "0.1.0", "git_commit": "c" * 40, "git_dirty": False, "python": "3"}
+    for module in (agents.provenance, agents.evaluation):  # this process's code, as if
+        monkeypatch.setattr(module, "code_version", lambda: {**now, "packages": {}})
+    run = tmp_path / "ppo-secondary-ideal-s0"
+    shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("eval*"))
+    argv = ["--model", str(run), "--controllers", "ppo", "--episodes", "1", "--no-progress"]
+    sessions = yaml.safe_load((run / "provenance.yaml").read_text())
+    for commit, dirty, said in (
+        ("c" * 40, False, None),
+        ("c" * 40, True, "commit cccccccc, with uncommitted changes; this evaluation runs"),
+        ("a" * 40, False, "trained by commit aaaaaaaa; this evaluation runs commit cccccccc"),
+    ):
+        sessions[-1].update(git_commit=commit, git_dirty=dirty)
+        (run / "provenance.yaml").write_text(yaml.safe_dump(sessions))
+        call_main(capsys, evaluate.main, *argv)
+        meta = json.loads((run / "eval" / "metrics.json").read_text())["meta"]
+        notes = [n for n in meta["notes"] if n.startswith("The PPO run was trained by")]
+        assert notes == ([] if said is None else [notes[0]]) and meta["code"] == {
+            **now,
+            "packages": {},
+        }
+        if said is not None:
+            assert said in notes[0]
+
+
 def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, monkeypatch):
     """Ctrl-C while the figures are drawn keeps the earlier evaluation's files; one while
     they move into place is held off until all have moved. Never a mix, no leftovers."""

@@ -212,6 +212,17 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert after[: len(before)] == before and len(after) > len(before)  # history kept
     assert ev["weighted_rms_accel"].shape == (len(after), 2)
     assert "--resume" in (run / "command.txt").read_text()
+    # Each training session's code: git's own HEAD of this checkout, and the libraries'
+    sessions = yaml.safe_load((run / "provenance.yaml").read_text())
+    assert [s["command"].split()[2] for s in sessions] == ["--placement", "--resume"]
+    head = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True
+    )
+    if head.returncode == 0:  # a checkout (CI's clone is one)
+        assert {s["git_commit"] for s in sessions} == {head.stdout.strip()}
+    import stable_baselines3
+
+    assert sessions[1]["packages"]["stable-baselines3"] == stable_baselines3.__version__
 
 
 def test_a_run_on_a_profile_named_relatively_resumes_from_another_folder(
