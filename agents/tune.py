@@ -16,9 +16,9 @@ and keeps the best. ``--write-gains`` stores the best gains, the objective, the 
 the command that made them in ``agents/gains/``, where the controllers load them by
 default (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir
 DIR`` compares against them). Gains used on an env with another bogie, cost, control
-period or force limit than they were tuned on warn that the comparison is not on
-equal terms. A study of the same name continues where it stopped: delete its database (or name
-another ``--study``) to start afresh.
+period or force limit than they were tuned on warn that the comparison is not on equal
+terms. A study of the same name continues where it stopped: delete its database (or
+name another ``--study``) to start afresh.
 """
 
 from __future__ import annotations
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    if args.write_gains and args.gains_dir == GAINS_DIR:
+    if args.write_gains and args.gains_dir.resolve() == GAINS_DIR.resolve():
         # The shipped gains are for the case's nominal env, which every default comparison
         # runs: gains for another bogie or cost would replace them there.
         nominal = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
