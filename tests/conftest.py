@@ -3,7 +3,8 @@ and a command line's ``main`` run in this process."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import signal
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,6 +51,16 @@ def exact_step_response(
         if tau > 0:
             out[i] = amplitude * np.linalg.solve(a, (expm(a * tau) - np.eye(6)) @ b)
     return out
+
+
+@pytest.fixture
+def ctrl_c_raises() -> Iterator[None]:
+    """Python's own SIGINT handler (a KeyboardInterrupt) for the test, as an interactive
+    run has it, even when the suite was started with SIGINT ignored (``make test &`` from
+    a script: a shell's background job ignores it, and Python then leaves it so)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 @pytest.fixture

@@ -651,7 +651,9 @@ def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
             assert said in notes[0]
 
 
-def test_an_interrupted_write_leaves_one_evaluation_whole(baselines, tmp_path, monkeypatch):
+def test_an_interrupted_write_leaves_one_evaluation_whole(
+    baselines, tmp_path, monkeypatch, ctrl_c_raises
+):
     """Ctrl-C while the figures are drawn keeps the earlier evaluation's files; one while
     they move into place is held off until all have moved. Never a mix, no leftovers."""
     import os

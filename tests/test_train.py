@@ -534,7 +534,9 @@ def test_evaluations_are_written_only_atomically(tmp_path, short_config, monkeyp
     assert np.load(run / "evaluations.npz")["results"].shape == (2, 2)
 
 
-def test_a_ctrl_c_while_saving_leaves_the_model_and_its_statistics_together(tmp_path):
+def test_a_ctrl_c_while_saving_leaves_the_model_and_its_statistics_together(
+    tmp_path, ctrl_c_raises
+):
     """A Ctrl-C in the middle of a save is held off until both files are in place."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
