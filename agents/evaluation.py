@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.provenance import code_version
+from agents.provenance import code_version, describe
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import (
     CREST_FACTOR_LIMIT,
@@ -780,6 +780,12 @@ def report(
     lines += [f"- **{s.name}**: {s.description}" for s in result.scenarios]
     if result.env_kwargs:
         lines.append(f"- **env**: {_env_summary(result.env_kwargs)}")
+    code = code_version()
+    libraries = ", ".join(f"{k} {v}" for k, v in code["packages"].items() if v)
+    lines.append(
+        f"- **code**: rail-suspension-rl, {describe(code)}"
+        + (f"; {libraries}" if libraries else "")
+    )
     lines += ["", *[f"> {note}" for note in result.notes], ""]
     names = list(result.metrics)
     for sc in result.scenarios:

@@ -68,14 +68,13 @@ def code_version() -> dict[str, Any]:
 
 
 def describe(version: dict[str, Any]) -> str:
-    """``code_version()``'s commit in a few words: ``commit 1a2b3c4d`` (``, with uncommitted
-    changes``), or ``version 0.1.0 (no git commit)``."""
+    """``code_version()``'s commit in a few words: ``commit 1a2b3c4d`` (and ``(with
+    uncommitted changes)``), or ``version 0.1.0 (no git commit)``."""
     commit = version.get("git_commit")
     if not commit:
         return f"version {version.get('project')} (no git commit)"
-    return f"commit {commit[:8]}" + (
-        ", with uncommitted changes" if version.get("git_dirty") else ""
-    )
+    dirty = " (with uncommitted changes)" if version.get("git_dirty") else ""
+    return f"commit {commit[:8]}{dirty}"
 
 
 def read_sessions(path: Path) -> list[dict[str, Any]]:

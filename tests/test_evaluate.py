@@ -635,7 +635,7 @@ def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
     sessions = yaml.safe_load((run / "provenance.yaml").read_text())
     for commit, dirty, said in (
         ("c" * 40, False, None),
-        ("c" * 40, True, "commit cccccccc, with uncommitted changes; this evaluation runs"),
+        ("c" * 40, True, "commit cccccccc (with uncommitted changes); this evaluation runs"),
         ("a" * 40, False, "trained by commit aaaaaaaa; this evaluation runs commit cccccccc"),
     ):
         sessions[-1].update(git_commit=commit, git_dirty=dirty)
@@ -649,6 +649,8 @@ def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
         }
         if said is not None:
             assert said in notes[0]
+        report = (run / "eval" / "report.md").read_text()
+        assert "- **code**: rail-suspension-rl, commit cccccccc\n" in report  # no packages
 
 
 def test_an_interrupted_write_leaves_one_evaluation_whole(
