@@ -104,7 +104,8 @@ def trained_by_other_code(run_dir: Path) -> str:
     if not sessions:
         return ""
     trained, now = sessions[-1], code_version()
-    same = trained.get("git_commit") == now["git_commit"] and not trained.get("git_dirty")
+    keys = ("git_commit", "project")  # outside a checkout, the version alone
+    same = all(trained.get(k) == now[k] for k in keys) and not trained.get("git_dirty")
     if same and not now["git_dirty"]:
         return ""
     return (

@@ -638,7 +638,7 @@ def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
         ("c" * 40, True, "commit cccccccc (with uncommitted changes); this evaluation runs"),
         ("a" * 40, False, "trained by commit aaaaaaaa; this evaluation runs commit cccccccc"),
     ):
-        sessions[-1].update(git_commit=commit, git_dirty=dirty)
+        sessions[-1].update(git_commit=commit, git_dirty=dirty, project="0.1.0")
         (run / "provenance.yaml").write_text(yaml.safe_dump(sessions))
         call_main(capsys, evaluate.main, *argv)
         meta = json.loads((run / "eval" / "metrics.json").read_text())["meta"]
