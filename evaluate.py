@@ -435,7 +435,7 @@ def main(argv: list[str] | None = None) -> Path:
 
             try:
                 env = gym.make("QuarterBogie-v0", **kw)
-                given = gains_from(args.gains_dir, name, env_description(env)[0])
+                given, _ = gains_from(args.gains_dir, name, env_description(env)[0])
                 policies[name] = (make_controller(name, env, **given), kw)
                 if given:
                     from_gains_dir.append(name)

@@ -43,6 +43,7 @@ import yaml
 
 from agents.cli import (
     HelpFormatter,
+    check_gains_dir,
     check_out_folder,
     interrupted_by,
     lost_stops_unsaid,
@@ -87,6 +88,7 @@ RUN_DEFINING = (
     "config",
     "eval_episodes",
     "evaluations",
+    "gains_dir",
 )
 NEW_RUN_DEFAULTS = {"actuator": "ideal", "seed": 0, "eval_episodes": 8, "evaluations": 10}
 
@@ -199,9 +201,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--evaluations", type=int, default=None, help="evaluations over the run (default: 10)"
     )
+    parser.add_argument(
+        "--gains-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the PID reference on the validation tracks (learning curve, last line) with "
+        "the gains in DIR (python -m agents.tune --config FILE --write-gains --gains-dir "
+        "DIR: tuned for a --config of your own bogie or cost) instead of the shipped ones",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     check_out_folder(parser, args)
+    check_gains_dir(parser, args)
     if args.resume is not None:
         # A resumed run is the same experiment: what defines it comes from its config.yaml.
         fixed = [name for name in RUN_DEFINING if getattr(args, name) is not None]
@@ -271,6 +283,8 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
             "seed": VALIDATION_SEED,
             "episodes": args.eval_episodes,
             "evaluations": args.evaluations,
+            # the PID reference's gains, if not the shipped ones
+            **({"pid_gains_dir": str(args.gains_dir.resolve())} if args.gains_dir else {}),
         },
         "command": command,
     }
@@ -323,6 +337,11 @@ def check_resumed(config: dict[str, Any]) -> None:
     # EVAL_SEED_BASE), which a hand-edited seed would validate on
     count(val, "seed", "validation seed", VALIDATION_SEED, EVAL_SEED_BASE - episodes)
     count(val, "evaluations", "validation evaluations", 1, None)
+    if not isinstance(val.get("pid_gains_dir", ""), str):
+        raise ValueError(
+            f"its config.yaml's validation pid_gains_dir must be a folder's path, got "
+            f"{val['pid_gains_dir']!r}"
+        )
 
 
 def monitor_writer(path: Path, resume: bool) -> Any:
@@ -681,7 +700,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
 
     import gymnasium as gym
 
-    from agents.base import observation_for
+    from agents.base import env_description, gains_from, observation_for
     from agents.pid import PIDController
     from agents.rollout import run_episodes
 
@@ -690,7 +709,16 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     with warnings.catch_warnings(record=True) as caught:  # e.g. gains tuned for other weights
         warnings.simplefilter("always")
         try:
-            pid = PIDController.from_env(gym.make("QuarterBogie-v0", **kw))
+            env = gym.make("QuarterBogie-v0", **kw)
+            folder = val.get("pid_gains_dir")
+            given, elsewhere = gains_from(folder, "pid", env_description(env)[0])
+            if folder and not given:
+                warnings.warn(  # caught: a note below, kept with the reference
+                    f"no PID gains for the case in {folder}; the shipped ones run", stacklevel=2
+                )
+            pid = PIDController.from_env(env, **given)
+            if given:  # from --gains-dir: whether they fit is known from their file
+                pid.tuned_elsewhere = elsewhere
         except ValueError as exc:  # the run trains on; it only lacks the reference line
             print(
                 f"train.py: note: no PID reference on the validation tracks: {exc}", file=sys.stderr

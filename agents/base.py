@@ -462,22 +462,25 @@ def shipped_gains(controller: str, config: EnvConfig) -> dict[str, Any] | None:
     return record
 
 
-def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> dict[str, Any]:
+def gains_from(
+    folder: str | Path | None, name: str, config: EnvConfig
+) -> tuple[dict[str, Any], list[str]]:
     """Controller ``name``'s keyword arguments for its tuned gains in ``folder`` (as
-    ``python -m agents.tune --write-gains --gains-dir`` writes them); {} if it has none
-    there or ``folder`` is None, and the controller then loads the shipped ones itself.
-    Warns, as for the shipped ones, if they were tuned for another plant or cost."""
+    ``python -m agents.tune --write-gains --gains-dir`` writes them), and how ``config``
+    differs from the env they were tuned on; ``({}, [])`` if it has none there or
+    ``folder`` is None, and the controller then loads the shipped ones itself. Warns, as
+    for the shipped ones, if they were tuned for another plant or cost."""
     if folder is None or name not in TUNABLE:
-        return {}
+        return {}, []
     record = load_gains(name, config.placement, config.actuator, folder)
     if record is None:
-        return {}
-    warn_if_tuned_elsewhere(record, record["path"], config)
+        return {}, []
+    elsewhere = warn_if_tuned_elsewhere(record, record["path"], config)
     if name != "lqr":
-        return {"gains": record["gains"]}  # the controller checks them
+        return {"gains": record["gains"]}, elsewhere  # the controller checks them
     if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
         raise ValueError(f"{record['path']}: LQR's tuned gains are a 'weight_scale'")
-    return {"weight_scale": record["gains"]["weight_scale"]}
+    return {"weight_scale": record["gains"]["weight_scale"]}, elsewhere
 
 
 def default_gains(

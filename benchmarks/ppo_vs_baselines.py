@@ -313,7 +313,7 @@ def main() -> None:
             try:
                 env = gym.make("QuarterBogie-v0", **kw)
                 config = env_description(env)[0]
-                given = gains_from(args.gains_dir, name, config)
+                given, _ = gains_from(args.gains_dir, name, config)
                 controller = make_controller(name, env, **given)
             except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
                 raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None

@@ -1027,6 +1027,22 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert "tuned for another env" not in report
     assert f"pid: gains of {gains / 'pid-secondary-ideal.json'} (--gains-dir)" in report
     assert a_w["pid"] == pytest.approx(a_w["passive"], rel=1e-6)
+    # train.py takes them for its PID reference line, and keeps where they came from.
+    capsys.readouterr()
+    again = tmp_path / "run-with-own-gains"
+    train.main(
+        [
+            *("--placement", "secondary", "--config", str(config), "--timesteps", "1"),
+            *("--n-envs", "1", "--eval-episodes", "1", "--evaluations", "1"),
+            *("--out", str(again), "--gains-dir", str(gains), "--no-progress"),
+        ]
+    )
+    out, err = capsys.readouterr()
+    assert "the tuned PID " in out and "tuned for another env" not in out + err
+    reference = json.loads((again / "validation_reference.json").read_text())["pid"]
+    assert reference["gains"] == record["gains"] and reference["tuned_elsewhere"] == []
+    kept = yaml.safe_load((again / "config.yaml").read_text())["validation"]
+    assert kept["pid_gains_dir"] == str(gains.resolve())
 
     record["controller"] = "skyhook"  # a file copied in under another name
     (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))

@@ -267,6 +267,7 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
         (["--placement", "both"], "['--placement']"),
         (["--actuator", "lag", "--seed", "0"], "['--actuator', '--seed']"),
         (["--n-envs", "8"], "['--n-envs']"),
+        (["--gains-dir", str(tmp_path)], "['--gains-dir']"),  # its PID reference's gains
     ):
         with pytest.raises(SystemExit) as stop:
             train.main(["--resume", str(run), "--timesteps", "2048", *extra])
@@ -612,6 +613,8 @@ def test_cli_help_and_bad_arguments(capsys):
     assert many.returncode == 2 and "--eval-episodes must be at most 1000" in many.stderr
     huge = run_here("--placement", "secondary", "--n-envs", "100000")  # a 100 M-step rollout
     assert huge.returncode == 2 and "102,400,000 steps, more than the" in huge.stderr
+    no_gains = run_here("--placement", "secondary", "--gains-dir", "no/such/dir")
+    assert no_gains.returncode == 2 and "--gains-dir no/such/dir is not a folder" in no_gains.stderr
 
 
 def test_an_out_that_is_a_file_is_a_usage_error_and_the_file_is_kept(tmp_path, capsys):
