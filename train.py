@@ -690,11 +690,12 @@ class _Interrupt:
 
 
 def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
-    """The tuned PID (the paper's proposal) on the validation tracks: its mean a_w and
-    return, the learning curve's reference lines. Kept in the run folder
-    (``validation_reference.json``) with the PID's gains, and run again when the
-    shipped gains have changed since (re-tuned); None if no PID can be made for the
-    env."""
+    """The tuned PID (the paper's proposal; with ``--gains-dir``'s gains if the run has
+    one) on the validation tracks: its mean a_w and return, the learning curve's
+    reference lines. Kept in the run folder (``validation_reference.json``) with the
+    PID's gains and how the run's env differs from the one they were tuned on, and run
+    again when the gains have changed since (re-tuned); None if no PID can be made for
+    the env."""
     import json
     import warnings
 
