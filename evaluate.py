@@ -200,7 +200,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="tuned gains of the PID, skyhook and LQR from DIR (as python -m agents.tune "
         "--write-gains --gains-dir DIR writes them: tuned on a run's own bogie or cost) in "
         "place of those shipped in agents/gains/; a controller with no file there keeps "
-        "the shipped ones",
+        "the shipped ones (default: the --model run's train.py --gains-dir, else none)",
     )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
@@ -306,6 +306,7 @@ def stopped_short(model: Path) -> str:
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     notes: list[str] = []
+    gains_source = "--gains-dir"
     agent, model = None, None
     if "ppo" in args.names or args.model is not None:  # a --model sets the env in any case
         model = args.model or newest_run(args.placement, args.actuator)
@@ -345,10 +346,15 @@ def main(argv: list[str] | None = None) -> Path:
             if stopped:
                 notes.append(stopped)
                 print(f"note: {stopped}", file=sys.stderr)
-            other_code = trained_by_other_code(run_files(model)[0])
+            run_dir, _, run_config = run_files(model)
+            other_code = trained_by_other_code(run_dir)
             if other_code:
                 notes.append(other_code)
                 print(f"note: {other_code}", file=sys.stderr)
+            own_gains = (run_config.get("validation") or {}).get("pid_gains_dir")
+            if args.gains_dir is None and isinstance(own_gains, str) and Path(own_gains).is_dir():
+                args.gains_dir = Path(own_gains)  # the run's, as its PID reference had them
+                gains_source = "the run's train.py --gains-dir"
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
                 if (
@@ -440,7 +446,7 @@ def main(argv: list[str] | None = None) -> Path:
                 if given:
                     from_gains_dir.append(name)
                     path = args.gains_dir / gains_file(name, args.placement, actuator)
-                    notes.append(f"{name}: gains of {path} (--gains-dir), not the shipped ones")
+                    notes.append(f"{name}: gains of {path} ({gains_source}), not the shipped ones")
                     print(f"note: {notes[-1]}", file=sys.stderr)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)

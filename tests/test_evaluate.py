@@ -1043,6 +1043,9 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert reference["gains"] == record["gains"] and reference["tuned_elsewhere"] == []
     kept = yaml.safe_load((again / "config.yaml").read_text())["validation"]
     assert kept["pid_gains_dir"] == str(gains.resolve())
+    out = evaluate.main([*common[2:], "--model", str(again), "--no-progress"])  # its own
+    own = f"{gains.resolve() / 'pid-secondary-ideal.json'} (the run's train.py --gains-dir)"
+    assert f"pid: gains of {own}, not the shipped ones" in (out / "report.md").read_text()
 
     record["controller"] = "skyhook"  # a file copied in under another name
     (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
