@@ -412,7 +412,6 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
         step_timer(make_vec_env(config["env"], config["n_envs"], config["seed"])),
         info_keywords=(COMFORT_KEY,),
     )
-    monitor.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
     venv: VecEnv = monitor
     val = config["validation"]
     # wrapped like the training env: EvalCallback syncs VecNormalize through the same chain
@@ -474,6 +473,8 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
                 f"PPO could not be built from the hyperparameters {given}: "
                 f"{type(exc).__name__}: {exc}"
             ) from exc
+    # opened last: a run refused above leaves no monitor.csv, and no file open
+    monitor.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
     return model, venv, eval_venv
 
 
@@ -1021,6 +1022,9 @@ def _train(
                 run_dir.rmdir()
         print(f"train.py: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    # monitor.csv's file closed however this ends (tune_ppo.py runs many in one process)
+    held.callback(eval_venv.close)
+    held.callback(venv.close)
     remaining = config["timesteps"] - model.num_timesteps
     if remaining <= 0:  # a resumed run at its total: leave the folder as it is
         print(

@@ -1,3 +1,4 @@
+import contextlib
 import functools
 import os
 import pickle
@@ -193,6 +194,20 @@ def test_same_seed_same_policy(tmp_path, short_config):
     np.testing.assert_array_equal(first_actions(runs[0]), first_actions(runs[1]))
     other = train_tiny(tmp_path / "r3", short_config, "--seed", "8")
     assert not np.array_equal(first_actions(runs[0]), first_actions(other))
+
+
+def test_a_training_leaves_no_file_open(tmp_path, short_config):
+    """train.main in a process that goes on (tune_ppo.py's trials) closes monitor.csv:
+    before, the file stayed open until the garbage collector found it."""
+    run = train_tiny(tmp_path / "run", short_config)
+    fds = Path("/proc/self/fd")
+    if not fds.is_dir():
+        pytest.skip("needs /proc to list this process's open files")
+    opened = []
+    for fd in fds.iterdir():
+        with contextlib.suppress(OSError):
+            opened.append(os.readlink(fd))
+    assert not [path for path in opened if path.startswith(str(run))]
 
 
 def test_resume_continues_the_step_count(tmp_path, short_config):
