@@ -352,9 +352,16 @@ def main(argv: list[str] | None = None) -> Path:
                 notes.append(other_code)
                 print(f"note: {other_code}", file=sys.stderr)
             own_gains = (run_config.get("validation") or {}).get("pid_gains_dir")
-            if args.gains_dir is None and isinstance(own_gains, str) and Path(own_gains).is_dir():
-                args.gains_dir = Path(own_gains)  # the run's, as its PID reference had them
-                gains_source = "the run's train.py --gains-dir"
+            if args.gains_dir is None and isinstance(own_gains, str):
+                if Path(own_gains).is_dir():
+                    args.gains_dir = Path(own_gains)  # the run's, as its PID reference had them
+                    gains_source = "the run's train.py --gains-dir"
+                else:
+                    notes.append(
+                        f"The run was trained with --gains-dir {own_gains}, which is gone: the "
+                        "shipped gains run (give --gains-dir for others)"
+                    )
+                    print(f"note: {notes[-1]}", file=sys.stderr)
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
                 if (

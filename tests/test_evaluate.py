@@ -1046,6 +1046,13 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     out = evaluate.main([*common[2:], "--model", str(again), "--no-progress"])  # its own
     own = f"{gains.resolve() / 'pid-secondary-ideal.json'} (the run's train.py --gains-dir)"
     assert f"pid: gains of {own}, not the shipped ones" in (out / "report.md").read_text()
+    moved = gains.rename(tmp_path / "moved")  # the run's folder gone: said, shipped ones run
+    out = evaluate.main([*common[2:], "--model", str(again), "--no-progress"])
+    assert (
+        f"trained with --gains-dir {gains.resolve()}, which is gone"
+        in (out / "report.md").read_text()
+    )
+    gains = moved.rename(gains)
 
     record["controller"] = "skyhook"  # a file copied in under another name
     (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
