@@ -60,18 +60,31 @@ DESIGN_KEYS: tuple[str, ...] = (
 )
 
 
+def config_differences(
+    mine: EnvConfig, theirs: EnvConfig, keys: tuple[str, ...]
+) -> list[tuple[str, Any, Any]]:
+    """``(name, mine, theirs)`` for each of ``keys`` in which the two configs differ, in
+    order; a dataclass setting (``params``, ``limits``, ...) by each field that differs
+    (``"params.coach_mass"``)."""
+    differences = []
+    for key in keys:
+        a, b = getattr(mine, key), getattr(theirs, key)
+        if a != b and dataclasses.is_dataclass(a) and type(a) is type(b):  # name the fields
+            differences += [
+                (f"{key}.{f.name}", getattr(a, f.name), getattr(b, f.name))
+                for f in dataclasses.fields(a)
+                if getattr(a, f.name) != getattr(b, f.name)
+            ]
+        elif a != b:
+            differences.append((key, a, b))
+    return differences
+
+
 def design_mismatch(mine: EnvConfig, theirs: EnvConfig) -> str:
     """``"<key>=<mine>, the env has <key>=<theirs>"`` for the first of :data:`DESIGN_KEYS`
     in which the two configs differ, or ''."""
-    for key in DESIGN_KEYS:
-        a, b = getattr(mine, key), getattr(theirs, key)
-        if a != b and dataclasses.is_dataclass(a) and type(a) is type(b):  # name the field
-            field = next(
-                f.name for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)
-            )
-            key, a, b = f"{key}.{field}", getattr(a, field), getattr(b, field)
-        if a != b:
-            return f"{key}={a!r}, the env has {key}={b!r}"
+    for key, a, b in config_differences(mine, theirs, DESIGN_KEYS)[:1]:
+        return f"{key}={a!r}, the env has {key}={b!r}"
     return ""
 
 
@@ -378,20 +391,10 @@ def tuning_differences(
     """
     kept = {key: tuned_env[key] for key in TUNED_FOR if key in tuned_env}
     tuned = EnvConfig.from_kwargs(actuator=tuned_env.get("actuator", config.actuator), **kept)
-    differences = []
-    for key in TUNED_FOR:
-        mine, theirs = getattr(config, key), getattr(tuned, key)
-        if dataclasses.is_dataclass(mine) and type(mine) is type(theirs):  # name the fields
-            pairs = [
-                (f"{key}.{f.name}", getattr(mine, f.name), getattr(theirs, f.name))
-                for f in dataclasses.fields(mine)
-            ]
-        else:
-            pairs = [(key, mine, theirs)]
-        differences += [
-            f"{name} {_shown(a)} here, {_shown(b)} {there}" for name, a, b in pairs if a != b
-        ]
-    return differences
+    return [
+        f"{name} {_shown(a)} here, {_shown(b)} {there}"
+        for name, a, b in config_differences(config, tuned, TUNED_FOR)
+    ]
 
 
 def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> list[str]:
