@@ -448,12 +448,13 @@ def main(argv: list[str] | None = None) -> Path:
 
             try:
                 env = gym.make("QuarterBogie-v0", **kw)
-                given, _ = gains_from(args.gains_dir, name, env_description(env)[0])
-                policies[name] = (make_controller(name, env, **given), kw)
-                if given:
+                given = gains_from(args.gains_dir, name, env_description(env)[0])
+                policies[name] = (make_controller(name, env, **given.kwargs), kw)
+                if given.path is not None:
                     from_gains_dir.append(name)
-                    path = args.gains_dir / gains_file(name, args.placement, actuator)
-                    notes.append(f"{name}: gains of {path} ({gains_source}), not the shipped ones")
+                    notes.append(
+                        f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
+                    )
                     print(f"note: {notes[-1]}", file=sys.stderr)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)

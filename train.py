@@ -713,14 +713,14 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
         try:
             env = gym.make("QuarterBogie-v0", **kw)
             folder = val.get("pid_gains_dir")
-            given, elsewhere = gains_from(folder, "pid", env_description(env)[0])
-            if folder and not given:
+            given = gains_from(folder, "pid", env_description(env)[0])
+            if folder and given.path is None:
                 warnings.warn(  # caught: a note below, kept with the reference
                     f"no PID gains for the case in {folder}; the shipped ones run", stacklevel=2
                 )
-            pid = PIDController.from_env(env, **given)
-            if given:  # from --gains-dir: whether they fit is known from their file
-                pid.tuned_elsewhere = elsewhere
+            pid = PIDController.from_env(env, **given.kwargs)
+            if given.path is not None:  # from --gains-dir: whether they fit is in their file
+                pid.tuned_elsewhere = given.tuned_elsewhere
         except ValueError as exc:  # the run trains on; it only lacks the reference line
             print(
                 f"train.py: note: no PID reference on the validation tracks: {exc}", file=sys.stderr
@@ -1119,11 +1119,12 @@ def validation_summary(run_dir: Path) -> str:
     pid = figures["weighted_rms_accel"]
     elsewhere = figures.get("tuned_elsewhere") or []
     caveat = f" ({'; '.join(elsewhere)})" if elsewhere else ""
+    change = 100 * (best_a_w / pid - 1)
     return (
         f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
         f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
-        f"the {pid_label(figures)}{caveat} {pid:.4f} ({100 * (1 - best_a_w / pid):+.1f} % "
-        "for the best); evaluate.py compares on held-out tracks"
+        f"the {pid_label(figures)}{caveat} {pid:.4f} (the best {abs(change):.1f} % "
+        f"{'above' if change > 0 else 'below'} it); evaluate.py compares on held-out tracks"
     )
 
 

@@ -8,7 +8,7 @@ import warnings
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -397,7 +397,9 @@ def tuning_differences(
     ]
 
 
-def warn_if_tuned_elsewhere(record: Mapping[str, Any], source: str, config: EnvConfig) -> list[str]:
+def warn_if_tuned_elsewhere(
+    record: Mapping[str, Any], source: str | Path, config: EnvConfig
+) -> list[str]:
     """Warn if the tuned gains ``record`` (read from ``source``) were fitted to another
     plant or cost than ``config``'s (:func:`tuning_differences`): a policy trained on
     ``config``'s env, compared against them, is not compared on equal terms. Returns the
@@ -465,25 +467,32 @@ def shipped_gains(controller: str, config: EnvConfig) -> dict[str, Any] | None:
     return record
 
 
-def gains_from(
-    folder: str | Path | None, name: str, config: EnvConfig
-) -> tuple[dict[str, Any], list[str]]:
+class TunedGains(NamedTuple):
+    """A controller's gains from a folder of tuned gains (:func:`gains_from`)."""
+
+    kwargs: dict[str, Any]  # for the controller's constructor; {} for none there
+    tuned_elsewhere: list[str]  # how the env differs from the one they were tuned on
+    path: Path | None  # the file they came from
+
+
+def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> TunedGains:
     """Controller ``name``'s keyword arguments for its tuned gains in ``folder`` (as
-    ``python -m agents.tune --write-gains --gains-dir`` writes them), and how ``config``
-    differs from the env they were tuned on; ``({}, [])`` if it has none there or
-    ``folder`` is None, and the controller then loads the shipped ones itself. Warns, as
-    for the shipped ones, if they were tuned for another plant or cost."""
+    ``python -m agents.tune --write-gains --gains-dir`` writes them), how ``config``
+    differs from the env they were tuned on, and their file; no keyword arguments if it
+    has none there or ``folder`` is None, and the controller then loads the shipped ones
+    itself. Warns, as for the shipped ones, if they were tuned for another plant or cost."""
     if folder is None or name not in TUNABLE:
-        return {}, []
+        return TunedGains({}, [], None)
     record = load_gains(name, config.placement, config.actuator, folder)
     if record is None:
-        return {}, []
-    elsewhere = warn_if_tuned_elsewhere(record, record["path"], config)
+        return TunedGains({}, [], None)
+    path = Path(record["path"])
+    elsewhere = warn_if_tuned_elsewhere(record, path, config)
     if name != "lqr":
-        return {"gains": record["gains"]}, elsewhere  # the controller checks them
+        return TunedGains({"gains": record["gains"]}, elsewhere, path)  # the controller checks
     if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
-        raise ValueError(f"{record['path']}: LQR's tuned gains are a 'weight_scale'")
-    return {"weight_scale": record["gains"]["weight_scale"]}, elsewhere
+        raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale'")
+    return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
 
 
 def default_gains(

@@ -42,7 +42,7 @@ import yaml
 
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
-from agents.base import PREVIEW_CONTROLLERS, env_description, gains_file, gains_from
+from agents.base import PREVIEW_CONTROLLERS, env_description, gains_from
 from agents.cli import check_gains_dir, check_rms_flags
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config, trained_steps
@@ -313,14 +313,13 @@ def main() -> None:
             try:
                 env = gym.make("QuarterBogie-v0", **kw)
                 config = env_description(env)[0]
-                given, _ = gains_from(args.gains_dir, name, config)
-                controller = make_controller(name, env, **given)
+                given = gains_from(args.gains_dir, name, config)
+                controller = make_controller(name, env, **given.kwargs)
             except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
                 raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None
             rows[name] = summarise(controller, kw, args.episodes)
-            if given:  # where the gains came from, with the figures they gave
-                from_file = gains_file(name, config.placement, config.actuator)
-                rows[name]["gains"] = str(args.gains_dir / from_file)
+            if given.path is not None:  # where the gains came from, with their figures
+                rows[name]["gains"] = str(given.path)
         report[placement] = rows
         ppo_aw = [r["weighted_rms_accel"] for r in rows["ppo"]]
         ppo_cost = [r["cost"] for r in rows["ppo"]]

@@ -497,16 +497,17 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
     from agents.base import gains_from
 
     config = EnvConfig.from_kwargs(**SECONDARY)
-    none = ({}, [])
+    none = ({}, [], None)
     assert gains_from(None, "pid", config) == none and gains_from(tmp_path, "pid", config) == none
     assert gains_from(tmp_path, "lqg", config) == none  # designed, not tuned
     pid = {"secondary": {"kp": 1.0, "ki": 2.0, "kd": 3.0}}
     (tmp_path / "pid-secondary-ideal.json").write_text(json.dumps({"gains": pid}))
     with pytest.warns(UserWarning, match="records no env they were tuned on"):
-        given, elsewhere = gains_from(tmp_path, "pid", config)
+        given, elsewhere, path = gains_from(tmp_path, "pid", config)
     assert given == {"gains": pid} and elsewhere == [
         "the file records no env they were tuned on ('env', as tune writes)"
     ]
+    assert path == tmp_path / "pid-secondary-ideal.json"
     (tmp_path / "lqr-secondary-ideal.json").write_text(json.dumps({"gains": {}, "env": {}}))
     with pytest.raises(ValueError, match="lqr-secondary-ideal.json: LQR's tuned gains are a"):
         gains_from(tmp_path, "lqr", config)

@@ -412,6 +412,9 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     best = PPOAgent.load(run).model.num_timesteps  # the best model is the one named
     row = ev["timesteps"].tolist().index(best)
     assert f"{ev['weighted_rms_accel'][row].mean():.4f} for the best model ({best:,} steps" in line
+    change = 100 * (ev["weighted_rms_accel"][row].mean() / pid_a_w - 1)  # a tiny run: above
+    side = "above" if change > 0 else "below"
+    assert f"(the best {abs(change):.1f} % {side} it)" in line
     # kept with the PID's gains: figures of other gains (re-tuned since) are run again
     assert reference["gains"] == json.loads(json.dumps(pid.gains_dict()))
     path = run / "validation_reference.json"
