@@ -769,6 +769,65 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
     )
 
 
+def summary_table(
+    result: Evaluation,
+    table: dict[tuple[str, str, str], dict[str, Any]],
+    comparisons: dict[str, dict[str, dict[str, list[float] | None]]],
+) -> list[str]:
+    """The report's first table: each controller's a_w per scenario and its reduction
+    against the PID's (paired), and its episode cost over LQG's, so the comparison
+    reads at a glance before the full tables, and which controllers touched a bump
+    stop (the strokes' limit) where."""
+    header = ["controller"]
+    for sc in result.scenarios:
+        header += [f"{sc.name}: a_w (m/s²)", "vs PID", "cost / LQG"]
+    lines = [
+        "## Summary",
+        "",
+        "Mean a_w (ISO 2631-1 weighted RMS coach acceleration) of each scenario's "
+        "episodes, its reduction against the PID's and the episode cost over LQG's, on "
+        "the same tracks (paired 95 % intervals; the full tables below).",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+
+    def cell(value: list[float] | None, percent: bool, several: bool) -> str:
+        if value is None:
+            return "–"
+        k, fmt, unit = (100.0, "+.1f", " %") if percent else (1.0, ".2f", "")
+        text = f"{k * value[0]:{fmt}}{unit}"
+        return text + (f" ± {k * value[1]:.2g}" if several and math.isfinite(value[1]) else "")
+
+    for name in result.metrics:
+        cells = [name]
+        for sc in result.scenarios:
+            a_w = table[(name, sc.name, "weighted_rms_accel")]
+            several = a_w["n"] > 1
+            compared = comparisons[sc.name][name]
+            cells.append(f"{a_w['mean']:.4g}" if math.isfinite(a_w["mean"]) else "–")
+            cells.append(cell(compared["a_w_vs_pid"], True, several and name != "pid"))
+            cells.append(cell(compared["cost_over_lqg"], False, several and name != "lqg"))
+        lines.append("| " + " | ".join(cells) + " |")
+    touched = {
+        name: [
+            f"{sc.name} {int(np.count_nonzero(contact > 0))} of {contact.size}"
+            for sc in result.scenarios
+            if (contact := by_scenario.get(sc.name, {}).get("stop_contact_time")) is not None
+            and np.any(contact > 0)
+        ]
+        for name, by_scenario in result.metrics.items()
+    }
+    said = [f"{name} ({', '.join(where)} episodes)" for name, where in touched.items() if where]
+    lines += [
+        "",
+        f"On the bump stops (the strokes' limits): {'; '.join(said)}."
+        if said
+        else "No controller touched a bump stop (the strokes' limits).",
+    ]
+    return [*lines, ""]
+
+
 def report(
     result: Evaluation,
     rows: list[dict[str, Any]],
@@ -788,6 +847,7 @@ def report(
     )
     lines += ["", *[f"> {note}" for note in result.notes], ""]
     names = list(result.metrics)
+    lines += summary_table(result, table, comparisons)
     for sc in result.scenarios:
         lines += [f"## {sc.name}", ""]
         header = [

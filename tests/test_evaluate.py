@@ -202,6 +202,48 @@ def test_stop_contact_time_counts_the_steps_beyond_a_clearance():
     assert big.stop_contact_time()[0] > 0.05
 
 
+def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines):
+    text = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
+    assert text.index("## Summary") < text.index("## step")
+    rows = {
+        line.split(" | ")[0].strip("| "): line.strip("| ").split(" | ")[1:]
+        for line in summary.splitlines()
+        if line.startswith("| ") and not line.startswith("| controller")
+    }
+    assert set(rows) == {"passive", "pid", "lqr"}
+    m = baselines.metrics
+    for name, cells in rows.items():
+        for i, scenario in enumerate(("step", "bump", "random")):
+            a_w = m[name][scenario]["weighted_rms_accel"]
+            a_w_cell, vs_pid, over_lqg = cells[3 * i : 3 * i + 3]
+            assert a_w_cell == f"{a_w.mean():.4g}"
+            gain = 100 * (1 - a_w.mean() / m["pid"][scenario]["weighted_rms_accel"].mean())
+            assert vs_pid.split(" ±")[0] == f"{gain:+.1f} %"
+            assert over_lqg == "–"  # no LQG here
+    # the passive bogie is worse than the PID everywhere; paired interval over 2 tracks
+    assert rows["passive"][7].startswith("-") and " ± " in rows["passive"][7]
+    assert "No controller touched a bump stop" in summary
+
+
+def test_the_summary_names_the_controllers_on_the_bump_stops():
+    import gymnasium as gym
+
+    policies = {}
+    for name in ("passive", "lqg"):
+        kw = {"placement": "secondary", "observation": observation_for(name)}
+        policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+    # a 0.12 m step compresses the passive secondary beyond its 40 mm clearance
+    result = run_evaluation(policies, "secondary", episodes=1, step_amplitude=0.12, progress=False)
+    contact = {n: result.metrics[n]["step"]["stop_contact_time"][0] for n in policies}
+    assert contact["passive"] > 0
+    text = report(result, result.rows(), result.comparisons(), [])
+    summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
+    assert "On the bump stops (the strokes' limits): passive (step 1 of 1 episodes" in summary
+    assert ("lqg (step 1 of 1" in summary) == (contact["lqg"] > 0)
+    assert "| lqg |" in summary and "| 1.00 |" in summary  # LQG over itself
+
+
 def test_improvement_is_measured_against_passive(baselines):
     rows = {(r["controller"], r["scenario"], r["metric"]): r for r in baselines.rows()}
     assert (
