@@ -15,7 +15,8 @@ the episode return and the ISO 2631-1 a_w of training and validation episodes, w
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
 Ctrl-C (or a SIGTERM) saves the current model and statistics and prints how to resume;
-``--resume RUN_DIR`` continues a run with its step counter and statistics intact.
+``--resume RUN_DIR`` continues a run with its step counter and statistics intact, from
+its newest checkpoint if it was killed before it could save.
 A run folder is locked while a train.py writes it: another one started meanwhile takes
 the next default folder, or is refused the same ``--out`` or ``--resume``. The default
 folder is never one where a run started, even one that crashed.
@@ -60,6 +61,7 @@ from agents.ppo import (
     resolve_schedules,
     save_model_and_stats,
     stats_path,
+    trained_steps,
     unreadable_stats,
 )
 from agents.provenance import record_session
@@ -181,7 +183,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=Path,
         default=None,
         help="continue the run in this folder, with its configuration (--timesteps: the new "
-        "total; --device, --threads and --no-progress may change too)",
+        "total; --device, --threads and --no-progress may change too), from its model.zip "
+        "or, for a run killed before it could save, its newest checkpoint",
     )
     parser.add_argument("--device", default=None, help="torch device (default: cpu)")
     parser.add_argument(
@@ -223,9 +226,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                 f"--resume continues {args.resume} with its own configuration; {flags} "
                 "cannot change it (start a new run for that)"
             )
-        if not (args.resume / "config.yaml").is_file() or not (args.resume / "model.zip").is_file():
+        if not (args.resume / "config.yaml").is_file() or resume_point(args.resume) is None:
             parser.error(
-                f"--resume {args.resume}: not a run folder (it needs config.yaml and model.zip)"
+                f"--resume {args.resume}: not a run folder (it needs config.yaml, and model.zip "
+                "or a checkpoint in checkpoints/)"
             )
     elif args.placement is None:
         parser.error("--placement is required (or --resume RUN_DIR)")
@@ -344,9 +348,11 @@ def check_resumed(config: dict[str, Any]) -> None:
         )
 
 
-def monitor_writer(path: Path, resume: bool) -> Any:
+def monitor_writer(path: Path, resume: bool, keep_steps: int | None = None) -> Any:
     """SB3's writer of monitor.csv; a resumed run appends to its file (SB3's VecMonitor
-    would start it anew). A file of another layout is kept beside, not overwritten."""
+    would start it anew), keeping only its first ``keep_steps`` steps' episodes if given
+    (a resume from a checkpoint trains the rest again). A file of another layout is kept
+    beside, not overwritten."""
     from stable_baselines3.common.monitor import ResultsWriter
 
     columns = ["r", "l", "t", COMFORT_KEY]
@@ -356,6 +362,17 @@ def monitor_writer(path: Path, resume: bool) -> Any:
         append = len(lines) >= 2 and lines[1].split(",") == columns
         if not append:
             path.replace(path.with_name("monitor.before-resume.csv"))
+        elif keep_steps is not None:
+            kept, steps = lines[:2], 0
+            for line in lines[2:]:
+                try:
+                    steps += int(line.split(",")[1])
+                except (IndexError, ValueError):  # a line cut short by the kill
+                    break
+                if steps > keep_steps:
+                    break
+                kept.append(line)
+            write_text_atomic(path, "\n".join(kept) + "\n")
     return ResultsWriter(
         str(path),
         header={"t_start": time.time(), "env_id": "None"},
@@ -395,8 +412,9 @@ class DamagedRunError(ValueError):
     """A resumed run's model or statistics file that cannot be read (it is kept)."""
 
 
-def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any, Any]:
-    """Model, training env and validation env for a run configuration.
+def build(config: dict[str, Any], run_dir: Path, resume: Path | None) -> tuple[Any, Any, Any]:
+    """Model, training env and validation env for a run configuration; ``resume``, the
+    saved model (with its statistics) a resumed run goes on from.
 
     Raises
     ------
@@ -421,13 +439,13 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
     )
     if normalize:
         norm = normalize if isinstance(normalize, dict) else {}
-        stats = stats_path(run_dir / "model.zip")  # the final model's, which a resume loads
-        if resume and not stats.is_file():  # fresh statistics would misread the policy
+        if resume is not None and not stats_path(resume).is_file():  # fresh ones would misread
             raise DamagedRunError(
-                f"{stats} is missing: the statistics {run_dir / 'model.zip'} was trained with "
+                f"{stats_path(resume)} is missing: the statistics {resume} was trained with "
                 "(a resume needs both)"
             )
-        if resume:
+        if resume is not None:
+            stats = stats_path(resume)
             try:
                 normalized = VecNormalize.load(str(stats), venv)
             except UNPICKLING_ERRORS as exc:
@@ -442,13 +460,13 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
             norm_reward=False,
             **{k: v for k, v in norm.items() if k not in ("norm_reward",)},
         )
-    if resume:
+    if resume is not None:
         history = run_dir / "evaluations.npz"
         if history.is_file():
             validation_history(history)  # before anything of the run is rewritten
         try:
             model = load_ppo(
-                run_dir / "model.zip",
+                resume,
                 env=venv,
                 device=config["device"],
                 tensorboard_log=str(run_dir / "tb"),
@@ -474,7 +492,11 @@ def build(config: dict[str, Any], run_dir: Path, resume: bool) -> tuple[Any, Any
                 f"{type(exc).__name__}: {exc}"
             ) from exc
     # opened last: a run refused above leaves no monitor.csv, and no file open
-    monitor.results_writer = monitor_writer(run_dir / "monitor.csv", resume)
+    monitor.results_writer = monitor_writer(
+        run_dir / "monitor.csv",
+        resume is not None,
+        None if resume is None else checkpoint_steps(resume),  # None for model.zip
+    )
     return model, venv, eval_venv
 
 
@@ -785,7 +807,10 @@ def plot_learning_curve(run_dir: Path) -> None:
             )
     evaluations = run_dir / "evaluations.npz"
     if evaluations.is_file():
-        ev = np.load(evaluations)
+        ev = dict(np.load(evaluations))
+        # in step order: a resume from a checkpoint validates some steps' models again
+        order = np.argsort(ev["timesteps"], kind="stable")
+        ev = {key: value[order] for key, value in ev.items()}
         mean, std = ev["results"].mean(axis=1), ev["results"].std(axis=1)
         ax.errorbar(
             ev["timesteps"], mean, yerr=std, marker="o", label="validation tracks (deterministic)"
@@ -841,6 +866,39 @@ RUN_FILES = (
     "model.zip",
     "vecnormalize.pkl",
 )
+
+
+def checkpoint_steps(path: Path) -> int | None:
+    """The steps in the name of a checkpoint (``ppo_<N>_steps.zip``), or None."""
+    prefix, suffix = "ppo_", "_steps.zip"
+    middle = path.name[len(prefix) : -len(suffix)]
+    ok = path.name.startswith(prefix) and path.name.endswith(suffix) and middle.isdigit()
+    return int(middle) if ok else None
+
+
+def resume_point(run_dir: Path) -> Path | None:
+    """The model a resume of ``run_dir`` goes on from: its ``model.zip`` (saved when a
+    session ends or is stopped), or its newest checkpoint where that is further on: a
+    run killed before it could save (SIGKILL, the out-of-memory killer, a power cut, a
+    machine's time limit) has only its checkpoints. None if it has neither."""
+    final = run_dir / "model.zip"
+    newest = max(
+        (
+            (steps, path)
+            for path in (run_dir / "checkpoints").glob("ppo_*_steps.zip")
+            if (steps := checkpoint_steps(path)) is not None
+        ),
+        default=None,
+    )
+    if newest is None:
+        return final if final.is_file() else None
+    if final.is_file():
+        try:
+            if trained_steps(final) >= newest[0]:
+                return final
+        except ValueError:  # an unreadable model.zip: build() says so when it loads it
+            return final
+    return newest[1]
 
 
 def earlier_run_files(folder: Path) -> list[str]:
@@ -1013,7 +1071,16 @@ def _train(
         )
     torch.set_num_threads(config["threads"])
     try:
-        model, venv, eval_venv = build(config, run_dir, resume=args.resume is not None)
+        start_from = None if args.resume is None else resume_point(run_dir)
+        if start_from is not None and start_from.name != "model.zip":
+            print(
+                f"train.py: note: {run_dir} did not save when it last stopped (killed, say): "
+                f"it goes on from its newest checkpoint, {start_from} "
+                f"({checkpoint_steps(start_from):,} steps); what it trained after it is trained "
+                "again",
+                file=sys.stderr,
+            )
+        model, venv, eval_venv = build(config, run_dir, resume=start_from)
     except (HyperparameterError, DamagedRunError) as exc:  # a new run's settings, a resume's files
         if args.resume is None:
             (run_dir / "monitor.csv").unlink(missing_ok=True)  # nothing else is written yet
@@ -1076,6 +1143,20 @@ def _train(
             file=sys.stderr,
         )
         raise SystemExit(128 + interrupt.signum) from None  # 130 for Ctrl-C, as shells say
+    except Exception:  # the traceback follows; say what is kept
+        kept = resume_point(run_dir)
+        then = (
+            f"python train.py --resume {shlex.quote(str(run_dir))} goes on from {kept}, once "
+            "the cause is mended"
+            if kept is not None
+            else "no model of it was saved yet"
+        )
+        print(
+            f"\ntrain.py: the training stopped on an error at {model.num_timesteps:,} steps; "
+            f"{then}",
+            file=sys.stderr,
+        )
+        raise
     save_model_and_stats(model, venv, run_dir / "model.zip")
     plot_learning_curve(run_dir)
     seconds = time.perf_counter() - start

@@ -240,6 +240,71 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert sessions[1]["packages"]["stable-baselines3"] == stable_baselines3.__version__
 
 
+def test_a_killed_run_resumes_from_its_newest_checkpoint(tmp_path, short_config, capsys):
+    """A run killed before it could save (SIGKILL, the out-of-memory killer, a time
+    limit) has checkpoints but no model.zip: --resume goes on from the newest."""
+    from stable_baselines3 import PPO
+
+    run = train_tiny(tmp_path / "run", short_config)
+    points = run / "checkpoints"
+    assert sorted(p.name for p in points.glob("ppo_*_steps.zip")) == [
+        f"ppo_{n}_steps.zip" for n in (1024, 256, 512, 768)
+    ]
+    # what a kill after the 768-step checkpoint leaves: no final pair, no later checkpoint
+    for name in ("model.zip", "vecnormalize.pkl"):
+        (run / name).unlink()
+    for name in ("ppo_1024_steps.zip", "ppo_vecnormalize_1024_steps.pkl"):
+        (points / name).unlink()
+    assert train.resume_point(run) == points / "ppo_768_steps.zip"
+    history = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    assert max(history) > 768  # validations of the lost part, whose best model is kept
+    episodes = (run / "monitor.csv").read_text().splitlines()
+    lengths = [int(line.split(",")[1]) for line in episodes[2:]]
+    kept = int(np.searchsorted(np.cumsum(lengths), 768, side="right"))
+    assert 0 < kept < len(lengths)
+    train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
+    err = capsys.readouterr().err
+    assert f"goes on from its newest checkpoint, {points / 'ppo_768_steps.zip'} (768 steps)" in err
+    assert PPO.load(run / "model.zip").num_timesteps == 2048  # 768 + 5 rollouts of 256
+    after = np.load(run / "evaluations.npz")["timesteps"].tolist()
+    assert after[: len(history)] == history and len(after) > len(history)
+    resumed = (run / "monitor.csv").read_text().splitlines()
+    assert resumed[: 2 + kept] == episodes[: 2 + kept]  # the episodes up to the checkpoint
+    assert resumed[2 + kept] != episodes[2 + kept]  # then the ones trained again
+    steps = sum(int(line.split(",")[1]) for line in resumed[2:])
+    assert 768 <= steps <= 2048
+    # a model.zip behind the newest checkpoint (a resumed session killed later) loses to it
+    (points / "ppo_256_steps.zip").rename(run / "model.zip")
+    newest = max(points.glob("ppo_*_steps.zip"), key=train.checkpoint_steps)
+    assert train.checkpoint_steps(newest) > 256 and train.resume_point(run) == newest
+    for path in [run / "model.zip", *points.glob("ppo_*_steps.zip")]:
+        path.unlink()
+    assert train.resume_point(run) is None
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(run)])
+    assert stop.value.code == 2
+    assert "it needs config.yaml, and model.zip or a checkpoint" in capsys.readouterr().err
+
+
+def test_a_training_stopped_by_an_error_says_what_a_resume_goes_on_from(
+    tmp_path, short_config, capsys
+):
+    def fail(steps: int, mean_return: float) -> bool:
+        raise RuntimeError("a callback's bug")
+
+    out = tmp_path / "run"
+    argv = ["--placement", "secondary", "--out", str(out), "--config", str(short_config), *TINY]
+    with pytest.raises(RuntimeError, match="a callback's bug"):  # the traceback is kept
+        train.main(argv, on_evaluation=fail)  # the one validation, at 1024 steps
+    newest = out / "checkpoints" / "ppo_768_steps.zip"  # 1024's comes after the validation
+    assert not (out / "model.zip").exists() and newest.is_file()
+    err = capsys.readouterr().err
+    assert "the training stopped on an error at 1,024 steps; python train.py --resume" in err
+    assert f"goes on from {newest}, once the cause is mended" in err
+    train.main(["--resume", str(out), "--timesteps", "1024", "--no-progress"])
+    assert (out / "model.zip").is_file()
+
+
 def test_a_run_on_a_profile_named_relatively_resumes_from_another_folder(
     tmp_path, short_config, monkeypatch
 ):
