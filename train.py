@@ -54,9 +54,11 @@ from agents.cli import (
 from agents.ppo import (
     UNPICKLING_ERRORS,
     VALIDATION_SEED,
+    checkpoint_steps,
     load_hyperparams,
     load_ppo,
     make_vec_env,
+    newest_checkpoint,
     read_config,
     resolve_schedules,
     save_model_and_stats,
@@ -868,37 +870,21 @@ RUN_FILES = (
 )
 
 
-def checkpoint_steps(path: Path) -> int | None:
-    """The steps in the name of a checkpoint (``ppo_<N>_steps.zip``), or None."""
-    prefix, suffix = "ppo_", "_steps.zip"
-    middle = path.name[len(prefix) : -len(suffix)]
-    ok = path.name.startswith(prefix) and path.name.endswith(suffix) and middle.isdigit()
-    return int(middle) if ok else None
-
-
 def resume_point(run_dir: Path) -> Path | None:
     """The model a resume of ``run_dir`` goes on from: its ``model.zip`` (saved when a
     session ends or is stopped), or its newest checkpoint where that is further on: a
     run killed before it could save (SIGKILL, the out-of-memory killer, a power cut, a
     machine's time limit) has only its checkpoints. None if it has neither."""
-    final = run_dir / "model.zip"
-    newest = max(
-        (
-            (steps, path)
-            for path in (run_dir / "checkpoints").glob("ppo_*_steps.zip")
-            if (steps := checkpoint_steps(path)) is not None
-        ),
-        default=None,
-    )
+    final, newest = run_dir / "model.zip", newest_checkpoint(run_dir)
     if newest is None:
         return final if final.is_file() else None
     if final.is_file():
         try:
-            if trained_steps(final) >= newest[0]:
+            if trained_steps(final) >= (checkpoint_steps(newest) or 0):
                 return final
         except ValueError:  # an unreadable model.zip: build() says so when it loads it
             return final
-    return newest[1]
+    return newest
 
 
 def earlier_run_files(folder: Path) -> list[str]:

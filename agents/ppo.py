@@ -333,6 +333,34 @@ def stats_path(model_path: Path) -> Path:
     return model_path.with_name(name)
 
 
+def checkpoint_steps(path: Path) -> int | None:
+    """The steps in the name of a checkpoint (``ppo_<N>_steps.zip``), or None.
+
+    Examples
+    --------
+    >>> from pathlib import Path
+    >>> from agents.ppo import checkpoint_steps
+    >>> checkpoint_steps(Path("run/checkpoints/ppo_400000_steps.zip"))
+    400000
+    >>> checkpoint_steps(Path("run/model.zip")) is None
+    True
+    """
+    prefix, suffix = "ppo_", "_steps.zip"
+    middle = path.name[len(prefix) : -len(suffix)]
+    ok = path.name.startswith(prefix) and path.name.endswith(suffix) and middle.isdigit()
+    return int(middle) if ok else None
+
+
+def newest_checkpoint(run_dir: Path) -> Path | None:
+    """The checkpoint of ``run_dir`` furthest on (``checkpoints/ppo_<N>_steps.zip``), or None."""
+    found = [
+        (steps, path)
+        for path in (run_dir / "checkpoints").glob("ppo_*_steps.zip")
+        if (steps := checkpoint_steps(path)) is not None
+    ]
+    return max(found)[1] if found else None
+
+
 def save_model_and_stats(model: Any, venv: Any, model_path: Path) -> None:
     """``model_path`` and, if ``venv`` normalises, its statistics at :func:`stats_path`.
 
@@ -375,6 +403,13 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
         if not model_path.is_file():
             model_path = path / "model.zip"
         if not model_path.is_file():
+            newest = newest_checkpoint(path)
+            if newest is not None:  # killed before it could save, say
+                raise ValueError(
+                    f"{path} has no model.zip (it stopped before it saved one): name its "
+                    f"newest checkpoint, {newest}, or resume it (python train.py --resume "
+                    f"{path})"
+                )
             raise ValueError(f"{path} has no model.zip: train it first")
         return path, model_path, config
     if not path.is_file():

@@ -256,6 +256,10 @@ def test_a_killed_run_resumes_from_its_newest_checkpoint(tmp_path, short_config,
     for name in ("ppo_1024_steps.zip", "ppo_vecnormalize_1024_steps.pkl"):
         (points / name).unlink()
     assert train.resume_point(run) == points / "ppo_768_steps.zip"
+    from agents.ppo import run_files
+
+    with pytest.raises(ValueError, match=r"no model.zip \(it stopped before it saved one\)"):
+        run_files(run, best=False)  # what evaluate.py --model of it would load
     history = np.load(run / "evaluations.npz")["timesteps"].tolist()
     assert max(history) > 768  # validations of the lost part, whose best model is kept
     episodes = (run / "monitor.csv").read_text().splitlines()
