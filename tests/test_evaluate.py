@@ -1018,7 +1018,7 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
 
 
-def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, capsys):
+def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, capsys, monkeypatch):
     """A run on a heavier coach: the shipped PID was tuned for the nominal one, and the
     report says so. ``--gains-dir`` with gains tuned on the run's env takes their place
     (here a PID of negligible gains, whose rows must then be the passive bogie's), and
@@ -1085,7 +1085,9 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert reference["gains"] == record["gains"] and reference["tuned_elsewhere"] == []
     kept = yaml.safe_load((again / "config.yaml").read_text())["validation"]
     assert kept["pid_gains_dir"] == str(gains.resolve())
+    monkeypatch.chdir(tmp_path)  # no --out and no PPO: runs/eval-<placement> here, not the repo's
     out = evaluate.main([*common[2:], "--model", str(again), "--no-progress"])  # its own
+    assert out.resolve() == (tmp_path / "runs" / "eval-secondary").resolve()
     own = f"{gains.resolve() / 'pid-secondary-ideal.json'} (the run's train.py --gains-dir)"
     assert f"pid: gains of {own}, not the shipped ones" in (out / "report.md").read_text()
     moved = gains.rename(tmp_path / "moved")  # the run's folder gone: said, shipped ones run
