@@ -281,6 +281,8 @@ class LoopController(Controller):
 
     loop_signals: ClassVar[dict[str, str]] = {}
     fallback: ClassVar[dict[str, Any]] = {}
+    # Settings a gains file may hold beside the loops' gains (and force_loop_gain).
+    extra_settings: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
         self,
@@ -300,17 +302,20 @@ class LoopController(Controller):
             )
         # How the env differs from the one the shipped gains were tuned on (they warn).
         self.tuned_elsewhere: list[str] = []
+        self._given_settings: dict[str, Any] = {}  # of extra_settings, from the gains
         if gains is None:
             gains, self.tuned_elsewhere = default_gains(self.name, config, self.fallback)
         if isinstance(gains, dict):
-            unknown = sorted(set(map(str, gains)) - {*self.loops, "force_loop_gain"})
+            extra = ("force_loop_gain", *self.extra_settings)
+            unknown = sorted(set(map(str, gains)) - {*self.loops, *extra})
             if unknown:  # a typo, or another placement's loop, would be ignored
                 raise ValueError(
                     f"{self.name} gains for placement {config.placement!r} take the loops "
-                    f"{list(self.loops)} (and force_loop_gain); unknown {unknown}"
+                    f"{list(self.loops)} (and {', '.join(extra)}); unknown {unknown}"
                 )
             if force_loop_gain is None:
                 force_loop_gain = gains.get("force_loop_gain")
+            self._given_settings = {k: gains[k] for k in self.extra_settings if k in gains}
         self.force_loop_gain = self._check_force_loop_gain(
             FORCE_LOOP_GAIN if force_loop_gain is None else force_loop_gain
         )

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents.base import LoopController
 from rail_env.envs.core import EnvConfig, ObservationLayout
+from rail_env.params import is_number
 
 # Signal each loop regulates to zero, by the suspension its actuator acts across.
 LOOP_SIGNALS = {"secondary": "coach_accel", "primary": "frame_accel"}
@@ -39,9 +40,12 @@ class PIDController(LoopController):
     a 2 s time constant so that a sensor offset cannot wind it up, and it stops
     integrating while the output saturates in the same direction (anti-windup). The
     derivative is filtered by a first-order lag of ``derivative_filter`` s. The force is
-    divided by the actuator's force limit and saturated to [-1, 1]; for the lag and
-    hydraulic actuators the command is the force set-point / spool opening, so the
-    loop is tuned with the actuator in it.
+    divided by the actuator's force limit and saturated to [-1, 1], then, if
+    ``output_filter`` is given, passed through a first-order low-pass of that time
+    constant (a roll-off, as practical PIDs have: it lets higher gains act in the body's
+    band without driving the wheel's modes). For the lag and hydraulic actuators, which
+    are such filters themselves, the command is the force set-point / spool opening, so
+    the loop is tuned with the actuator in it.
 
     Parameters
     ----------
@@ -59,6 +63,9 @@ class PIDController(LoopController):
         Hydraulic actuator only: gain of the inner force loop (see
         :meth:`Controller.command_for`), one for all loops or ``{loop: gain}``;
         default the tuned value, else 3.
+    output_filter : float, optional
+        Time constant of the force demand's low-pass, s, for every loop; default the
+        tuned value (``output_filter`` in the gains), else none.
 
     Examples
     --------
@@ -75,6 +82,7 @@ class PIDController(LoopController):
     name = "pid"
     loop_signals = LOOP_SIGNALS
     fallback = FALLBACK
+    extra_settings = ("output_filter",)
 
     def __init__(
         self,
@@ -84,6 +92,7 @@ class PIDController(LoopController):
         derivative_filter: float | None = None,
         integral_leak: float = 2.0,
         force_loop_gain: float | dict[str, float] | None = None,
+        output_filter: float | None = None,
     ) -> None:
         super().__init__(config, layout, gains, force_loop_gain)
         self.dt = config.dt
@@ -91,6 +100,16 @@ class PIDController(LoopController):
         if not (self.derivative_filter > 0 and integral_leak > 0):
             raise ValueError("derivative_filter and integral_leak must be > 0 s")
         self.leak = math.exp(-self.dt / integral_leak)
+        if output_filter is None:  # the tuned gains' own, if they hold one
+            output_filter = self._given_settings.get("output_filter")
+        if output_filter is not None and not (is_number(output_filter) and output_filter > 0):
+            raise ValueError(
+                f"output_filter must be a time constant > 0 s (or None: no filter), "
+                f"got {output_filter!r}"
+            )
+        self.output_filter = None if output_filter is None else float(output_filter)
+        # the low-pass over one control period, the demand held through it
+        self._keep = 0.0 if output_filter is None else math.exp(-self.dt / output_filter)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:
         if isinstance(gains, dict):
@@ -134,16 +153,21 @@ class PIDController(LoopController):
         }
         if self.config.actuator == "hydraulic":
             gains["force_loop_gain"] = self.force_loop_gain_dict()
+        if self.output_filter is not None:
+            gains["output_filter"] = self.output_filter
         return gains
 
     def _reset_rows(self, mask: NDArray[np.bool_], new_batch: bool) -> None:
         if new_batch:
             shape = (self._batch, len(self.loops))
-            self._integral, self._previous, self._derivative = (np.zeros(shape) for _ in range(3))
+            self._integral, self._previous, self._derivative, self._output = (
+                np.zeros(shape) for _ in range(4)
+            )
             self._fresh = np.ones(self._batch, dtype=bool)
         else:
             self._integral[mask] = 0.0
             self._derivative[mask] = 0.0
+            self._output[mask] = 0.0
             self._fresh[mask] = True
 
     def _act(self, obs: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -161,6 +185,5 @@ class PIDController(LoopController):
         # Anti-windup: freeze the integral where the demand saturates in its direction.
         winding = (np.abs(demand) > 1.0) & (np.sign(demand) == np.sign(ki * error))
         self._integral = np.where(winding, self._integral, integral)
-        return self.command_for(
-            np.clip(demand, -1.0, 1.0) * self.force_max, obs, self.force_loop_gain
-        )
+        self._output = self._keep * self._output + (1.0 - self._keep) * np.clip(demand, -1, 1)
+        return self.command_for(self._output * self.force_max, obs, self.force_loop_gain)

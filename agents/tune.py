@@ -56,6 +56,9 @@ SKYHOOK_RANGE = (1e3, 2e6)  # N s/m
 # Hydraulic inner force loop; one gain per cylinder on `both`. From 0.01: the primary
 # cylinders' tuned gains sat at a lower bound of 0.3 (0.32-0.36), 2026-12-18.
 FORCE_LOOP_RANGE = (0.01, 30.0)
+# The PID's output low-pass on the ideal actuator, s (the lag and hydraulic actuators are
+# such filters themselves). From 1 ms, a tenth of the control step: no filter at all.
+OUTPUT_FILTER_RANGE = (1e-3, 0.1)
 LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
 # One study per sampler, the best of them kept: the objective has separate optima (the
 # secondary PID: returns -193 and -262 on random tracks; the primary hydraulic one: -248
@@ -92,7 +95,7 @@ def suggest(
 ) -> dict[str, Any]:
     """The controller's keyword arguments for one trial."""
     if actuator == "hydraulic" and controller in ("pid", "skyhook"):
-        kw = suggest(trial, controller, placement)
+        kw = suggest(trial, controller, placement, "lag")  # the gains, with no output filter
         if placement == "both":  # two cylinders, each its own loop
             kw["force_loop_gain"] = {
                 loop: trial.suggest_float(f"{loop}_force_loop_gain", *FORCE_LOOP_RANGE, log=True)
@@ -104,11 +107,15 @@ def suggest(
             )
         return kw
     if controller == "pid":
-        gains = {}
+        gains: dict[str, Any] = {}
         for loop in loops(placement):
             gains[loop] = {
                 g: trial.suggest_float(f"{loop}_{g}", *PID_RANGES[g], log=True) for g in GAIN_NAMES
             }
+        if actuator == "ideal":
+            gains["output_filter"] = trial.suggest_float(
+                "output_filter", *OUTPUT_FILTER_RANGE, log=True
+            )
         return {"gains": gains}
     if controller == "skyhook":
         return {
@@ -130,6 +137,8 @@ def kwargs_from_params(controller: str, placement: str, params: dict[str, float]
         gains = {loop: params[f"{loop}_c_sky"] for loop in loops(placement)}
     else:
         return {"weight_scale": params["weight_scale"]}
+    if "output_filter" in params:
+        gains["output_filter"] = params["output_filter"]
     if "force_loop_gain" in params:
         gains["force_loop_gain"] = params["force_loop_gain"]
     elif f"{loops(placement)[0]}_force_loop_gain" in params:

@@ -79,6 +79,33 @@ def test_pid_memory_resets_on_episode_start():
     np.testing.assert_allclose(everyone, fresh.predict(obs_seq[11], episode_start=[1, 1])[0])
 
 
+def test_pid_output_filter_is_a_first_order_low_pass_of_the_demand():
+    """A constant error through kp alone: the force rises as 1 - exp(-t / tau), the
+    exact step response of the low-pass sampled at the control instants."""
+    env = env_for()
+    tau, dt = 0.05, env.unwrapped.config.dt
+    gains = {"secondary": {"kp": 1e3, "ki": 0.0, "kd": 0.0}, "output_filter": tau}
+    pid = PIDController.from_env(env, gains=gains)
+    plain = PIDController.from_env(env, gains={"secondary": gains["secondary"]})
+    obs = np.zeros(env.observation_space.shape, np.float32)
+    column = env.unwrapped.observation_layout.index("coach_accel")
+    obs[column] = 1.0
+    steady = plain.predict(obs)[0][0]  # the unfiltered demand: what the filter tends to
+    assert steady != 0.0
+    k = np.arange(1, 31)
+    got = np.array([pid.predict(obs)[0][0] for _ in k])
+    np.testing.assert_allclose(got, steady * (1 - np.exp(-k * dt / tau)), rtol=1e-5)
+    # kept in gains_dict, so a gains file of it loads back the same controller
+    again = PIDController.from_env(env, gains=pid.gains_dict())
+    assert again.output_filter == tau and pid.gains_dict()["output_filter"] == tau
+    assert "output_filter" not in plain.gains_dict()
+    for bad in (0.0, -1.0, float("nan"), "fast"):
+        with pytest.raises(ValueError, match="output_filter must be a time constant > 0 s"):
+            PIDController.from_env(env, gains=gains, output_filter=bad)
+    with pytest.raises(ValueError, match=r"\(and force_loop_gain, output_filter\); unknown"):
+        PIDController.from_env(env, gains={**gains, "output_filtre": tau})
+
+
 def test_pid_is_skyhook_when_only_integral():
     """ki on the coach acceleration integrates to the coach velocity (skyhook)."""
     kw = {**SECONDARY, "episode_seconds": 2.0}
@@ -390,7 +417,13 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
     # the best of the samplers' studies is kept
     assert record["objective"]["mean_return"] == max(record["studies"].values())
     assert record["studies"][record["sampler"]] == record["objective"]["mean_return"]
-    PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
+    pid = PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
+    # on the ideal actuator the search includes the PID's output low-pass
+    from agents.tune import OUTPUT_FILTER_RANGE
+
+    low, high = OUTPUT_FILTER_RANGE
+    assert low <= record["gains"]["output_filter"] <= high
+    assert pid.output_filter == record["gains"]["output_filter"]
 
 
 def test_tuning_both_hydraulic_gives_each_cylinder_its_force_loop_gain(tmp_path):
@@ -411,6 +444,7 @@ def test_tuning_both_hydraulic_gives_each_cylinder_its_force_loop_gain(tmp_path)
     assert all(FORCE_LOOP_RANGE[0] <= k <= FORCE_LOOP_RANGE[1] for k in loop_gains.values())
     pid = PIDController.from_env(env_for(placement="both", actuator="hydraulic"), gains=gains)
     assert pid.force_loop_gain.tolist() == [loop_gains["secondary"], loop_gains["primary"]]
+    assert "output_filter" not in gains  # the servo is a low-pass itself
 
 
 def test_ctrl_c_while_tuning_keeps_the_study_and_says_so(tmp_path, monkeypatch, capsys):
