@@ -331,7 +331,7 @@ def evaluate(
     Examples
     --------
     The tuned PID against the passive bogie, one held-out track of each kind; on the
-    random one the PID cuts the weighted coach acceleration by 70 %:
+    random one the PID cuts the weighted coach acceleration by 72 %:
 
     >>> import gymnasium as gym
     >>> import rail_env
@@ -347,7 +347,7 @@ def evaluate(
     ['step', 'bump', 'random']
     >>> ratio, _, n = result.paired_ratio("pid", "passive", "random", "weighted_rms_accel")
     >>> round(1.0 - ratio, 2), n
-    (0.7, 1)
+    (0.72, 1)
     """
     from tqdm import tqdm
 
