@@ -153,6 +153,7 @@ def interrupt_exits(prog: str, kept: str) -> Iterator[None]:
     """
     received: list[int] = []
     done = threading.Event()
+    insisting: list[threading.Thread] = []
 
     def insist() -> None:
         while not done.wait(INSIST_SECONDS):
@@ -163,8 +164,12 @@ def interrupt_exits(prog: str, kept: str) -> Iterator[None]:
             return
         if not received:
             received.append(signum)
-            threading.Thread(target=insist, name="interrupt-insist", daemon=True).start()
+            insisting.append(threading.Thread(target=insist, name="interrupt-insist", daemon=True))
+            insisting[0].start()
         raise KeyboardInterrupt
+
+    def pending_signals_run() -> None:
+        """A Python call: the interpreter runs pending signal handlers on entering it."""
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -184,6 +189,13 @@ def interrupt_exits(prog: str, kept: str) -> Iterator[None]:
         raise SystemExit(128 + signum) from None
     finally:
         done.set()
+        # An insist() that woke just before done.set() raises its request once more: let
+        # it, and let stop() take it (it returns now), before the previous handlers are
+        # back: Python's own would raise it anywhere later, inside a destructor, say
+        # ("Exception ignored in: ... __del__ ... KeyboardInterrupt").
+        for thread in insisting:
+            thread.join()
+        pending_signals_run()
         for signum, handler in previous.items():
             if handler is not None:  # None: not set from Python
                 signal.signal(signum, handler)

@@ -107,6 +107,50 @@ def test_a_stop_swallowed_in_a_c_callback_is_raised_again(name, code, capsys):
     assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers
 
 
+def test_a_stop_raised_again_as_the_block_ends_is_not_raised_after_it(monkeypatch, ctrl_c_raises):
+    """The insisting thread may wake just before the block ends and raise the request
+    once more: that must reach the block's handler (which lets it go), not Python's own,
+    back after the block, which would raise it anywhere later (in a destructor, say,
+    printed as "Exception ignored in: ... __del__": seen once in a fresh clone's run of
+    evaluate.py's Ctrl-C test)."""
+    import os
+    import signal
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    import agents.cli
+
+    _in_main_thread()
+
+    class LateEvent(threading.Event):
+        """wait() as if its timeout ran out just as the event was set, once."""
+
+        late = True
+
+        def wait(self, timeout=None):
+            super().wait()
+            if self.late:
+                self.late = False
+                time.sleep(0.05)  # the block's end goes on meanwhile
+                return False  # insist() raises the request once more
+            return True
+
+    fake = SimpleNamespace(**{n: getattr(threading, n) for n in dir(threading) if n[0] != "_"})
+    fake.Event = LateEvent
+    monkeypatch.setattr(agents.cli, "threading", fake)
+    with pytest.raises(SystemExit), agents.cli.interrupt_exits("demo.py", "nothing lost"):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1.0)  # the handler raises in here
+    try:
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:  # what the program does after the block
+            time.sleep(0.001)
+    except KeyboardInterrupt:
+        pytest.fail("the request raised again reached Python's handler after the block")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_a_folder_that_cannot_be_locked_is_written_unlocked(tmp_path, monkeypatch):
     """A file system without locks (flock's ENOLCK on some network ones) or a folder
     that cannot be opened for reading: the block runs, as before the lock was added,
