@@ -769,6 +769,15 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
     )
 
 
+def comparison_cell(value: list[float] | None, reduction: bool, interval: bool) -> str:
+    """A comparison's table cell (:meth:`Evaluation.comparisons`): a reduction in %, or a
+    ratio, with its paired interval if ``interval``; "–" where there is none."""
+    if value is None:
+        return "–"
+    k, fmt, unit = (100.0, "+.1f", " %") if reduction else (1.0, ".2f", "")
+    return f"{k * value[0]:{fmt}}{unit}" + (f" ± {k * value[1]:.2g}" if interval else "")
+
+
 def summary_table(
     result: Evaluation,
     table: dict[tuple[str, str, str], dict[str, Any]],
@@ -792,13 +801,6 @@ def summary_table(
         "|" + "---|" * len(header),
     ]
 
-    def cell(value: list[float] | None, percent: bool, several: bool) -> str:
-        if value is None:
-            return "–"
-        k, fmt, unit = (100.0, "+.1f", " %") if percent else (1.0, ".2f", "")
-        text = f"{k * value[0]:{fmt}}{unit}"
-        return text + (f" ± {k * value[1]:.2g}" if several and math.isfinite(value[1]) else "")
-
     for name in result.metrics:
         cells = [name]
         for sc in result.scenarios:
@@ -806,8 +808,10 @@ def summary_table(
             several = a_w["n"] > 1
             compared = comparisons[sc.name][name]
             cells.append(f"{a_w['mean']:.4g}" if math.isfinite(a_w["mean"]) else "–")
-            cells.append(cell(compared["a_w_vs_pid"], True, several and name != "pid"))
-            cells.append(cell(compared["cost_over_lqg"], False, several and name != "lqg"))
+            cells.append(comparison_cell(compared["a_w_vs_pid"], True, several and name != "pid"))
+            cells.append(
+                comparison_cell(compared["cost_over_lqg"], False, several and name != "lqg")
+            )
         lines.append("| " + " | ".join(cells) + " |")
     touched = {
         name: [
@@ -869,16 +873,10 @@ def report(
                 else:
                     cells.append(f"{k * r['mean']:.4g}")
             # (a step after the episode's end leaves a reference's a_w at 0: no ratio)
+            several = table[(name, sc.name, "return")]["n"] > 1
             for key, reference, _, reduction in COMPARISONS:
-                value = compared[name][key]
-                if value is None:
-                    cells.append("–")
-                    continue
-                k, fmt, unit = (100.0, "+.1f", " %") if reduction else (1.0, ".2f", "")
-                cell = f"{k * value[0]:{fmt}}{unit}"
-                if name != reference and table[(name, sc.name, "return")]["n"] > 1:
-                    cell += f" ± {k * value[1]:.2g}"
-                cells.append(cell)
+                interval = several and name != reference
+                cells.append(comparison_cell(compared[name][key], reduction, interval))
             lines.append("| " + " | ".join(cells) + " |")
         shocks = shock_counts(result, sc.name)
         if shocks:
