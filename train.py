@@ -1057,6 +1057,8 @@ def _train(
         )
     torch.set_num_threads(config["threads"])
     try:
+        # Found again, now under the run's lock: a train.py that held the run until the
+        # argument check may have saved since.
         start_from = None if args.resume is None else resume_point(run_dir)
         if start_from is not None and start_from.name != "model.zip":
             print(

@@ -94,8 +94,22 @@ def suggest(
     trial: optuna.Trial, controller: str, placement: str, actuator: str = "ideal"
 ) -> dict[str, Any]:
     """The controller's keyword arguments for one trial."""
-    if actuator == "hydraulic" and controller in ("pid", "skyhook"):
-        kw = suggest(trial, controller, placement, "lag")  # the gains, with no output filter
+    if controller == "lqr":
+        return {"weight_scale": trial.suggest_float("weight_scale", *LQR_RANGE, log=True)}
+    gains: dict[str, Any] = {}
+    for loop in loops(placement):
+        if controller == "pid":
+            gains[loop] = {
+                g: trial.suggest_float(f"{loop}_{g}", *PID_RANGES[g], log=True) for g in GAIN_NAMES
+            }
+        else:
+            gains[loop] = trial.suggest_float(f"{loop}_c_sky", *SKYHOOK_RANGE, log=True)
+    if controller == "pid" and actuator == "ideal":
+        gains["output_filter"] = trial.suggest_float(
+            "output_filter", *OUTPUT_FILTER_RANGE, log=True
+        )
+    kw: dict[str, Any] = {"gains": gains}
+    if actuator == "hydraulic":
         if placement == "both":  # two cylinders, each its own loop
             kw["force_loop_gain"] = {
                 loop: trial.suggest_float(f"{loop}_force_loop_gain", *FORCE_LOOP_RANGE, log=True)
@@ -105,26 +119,7 @@ def suggest(
             kw["force_loop_gain"] = trial.suggest_float(
                 "force_loop_gain", *FORCE_LOOP_RANGE, log=True
             )
-        return kw
-    if controller == "pid":
-        gains: dict[str, Any] = {}
-        for loop in loops(placement):
-            gains[loop] = {
-                g: trial.suggest_float(f"{loop}_{g}", *PID_RANGES[g], log=True) for g in GAIN_NAMES
-            }
-        if actuator == "ideal":
-            gains["output_filter"] = trial.suggest_float(
-                "output_filter", *OUTPUT_FILTER_RANGE, log=True
-            )
-        return {"gains": gains}
-    if controller == "skyhook":
-        return {
-            "gains": {
-                loop: trial.suggest_float(f"{loop}_c_sky", *SKYHOOK_RANGE, log=True)
-                for loop in loops(placement)
-            }
-        }
-    return {"weight_scale": trial.suggest_float("weight_scale", *LQR_RANGE, log=True)}
+    return kw
 
 
 def kwargs_from_params(controller: str, placement: str, params: dict[str, float]) -> dict[str, Any]:
