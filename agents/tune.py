@@ -2,7 +2,7 @@
 
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
         [--trials N] [--episodes 8] [--track KIND] [--config FILE] [--storage URL]
-        [--study NAME] [--write-gains]
+        [--study NAME] [--polish N] [--write-gains]
 
 The objective is the mean episode return over *training* track seeds, the same for
 every trial, so trials compare fairly; held-out evaluation seeds are never used. The env
@@ -11,14 +11,17 @@ tracks, ``random`` by default, and reward weights), so a baseline and PPO are fi
 the same tracks and the same cost. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
-finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE)
-and keeps the best. ``--write-gains`` stores the best gains, the objective, the env and
-the command that made them in ``agents/gains/``, where the controllers load them by
-default (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir
-DIR`` compares against them). Gains used on an env with another bogie, cost, control
-period or force limit than they were tuned on warn that the comparison is not on equal
-terms. A study of the same name continues where it stopped: delete its database (or
-name another ``--study``) to start afresh.
+finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE),
+each starting from the gains already there for the case (shipped, and in
+``--gains-dir``), so that a search never ends worse than the gains it would replace;
+then Nelder-Mead (SciPy) polishes the best trial in the logarithm of the gains
+(``--polish`` evaluations, added to its study). ``--write-gains`` stores the best gains,
+the objective, the env and the command that made them in ``agents/gains/``, where the
+controllers load them by default (or in ``--gains-dir DIR``, for an env of your own:
+``evaluate.py --gains-dir DIR`` compares against them). Gains used on an env with
+another bogie, cost, control period or force limit than they were tuned on warn that the
+comparison is not on equal terms. A study of the same name continues where it stopped:
+delete its database (or name another ``--study``) to start afresh.
 """
 
 from __future__ import annotations
@@ -35,8 +38,17 @@ from typing import Any
 
 import numpy as np
 import optuna
+from numpy.typing import NDArray
+from scipy.optimize import minimize
 
-from agents.base import TUNABLE, gains_file, loops, observation_for, tuning_differences
+from agents.base import (
+    TUNABLE,
+    gains_file,
+    load_gains,
+    loops,
+    observation_for,
+    tuning_differences,
+)
 from agents.cli import HelpFormatter, interrupt_exits
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
@@ -64,6 +76,11 @@ LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-po
 # secondary PID: returns -193 and -262 on random tracks; the primary hydraulic one: -248
 # and -574), and each sampler alone locked onto a worse one in some of the 27 cases.
 SAMPLERS = ("tpe", "mvtpe")
+# Nelder-Mead evaluations after the search. TPE can miss a narrow optimum by far: for
+# a 24 kN secondary actuator its 400 trials returned -199.3, the 12 kN gains -129.4 and
+# 200 evaluations of Nelder-Mead from them -105.5 (2026-12-23).
+POLISH_EVALUATIONS = 150
+POLISH_STEP = 0.5  # the first simplex's edge in the log of each gain: a factor of 1.65
 
 
 def env_kwargs(
@@ -143,6 +160,111 @@ def kwargs_from_params(controller: str, placement: str, params: dict[str, float]
     return {"gains": gains}
 
 
+def params_from_gains(controller: str, placement: str, gains: Any) -> dict[str, float]:
+    """The trial parameters of a gains file's ``gains``: :func:`kwargs_from_params`
+    inverted. KeyError or TypeError if they are not this case's."""
+    if controller == "lqr":
+        return {"weight_scale": float(gains["weight_scale"])}
+    params: dict[str, float] = {}
+    for loop in loops(placement):
+        if controller == "pid":
+            params.update({f"{loop}_{g}": float(gains[loop][g]) for g in GAIN_NAMES})
+        else:
+            params[f"{loop}_c_sky"] = float(gains[loop])
+    if "output_filter" in gains:
+        params["output_filter"] = float(gains["output_filter"])
+    loop_gain = gains.get("force_loop_gain")
+    if isinstance(loop_gain, dict):
+        params.update(
+            {f"{loop}_force_loop_gain": float(loop_gain[loop]) for loop in loops(placement)}
+        )
+    elif loop_gain is not None:
+        params["force_loop_gain"] = float(loop_gain)
+    return params
+
+
+def search_space(
+    controller: str, placement: str, actuator: str
+) -> dict[str, optuna.distributions.BaseDistribution]:
+    """The distributions :func:`suggest` draws the case's parameters from."""
+    probe = optuna.create_study().ask()
+    suggest(probe, controller, placement, actuator)
+    return dict(probe.distributions)
+
+
+def in_space(params: dict[str, float], space: dict[str, Any]) -> bool:
+    """Whether ``params`` name exactly the space's parameters, each within its range."""
+    return set(params) == set(space) and all(
+        space[k].low <= v <= space[k].high for k, v in params.items()
+    )
+
+
+def starting_points(
+    controller: str, placement: str, actuator: str, folders: list[Path]
+) -> list[tuple[Path, dict[str, float]]]:
+    """The gains of the case in ``folders`` (the shipped ones, a ``--gains-dir``) that are
+    points of its search space, with their files."""
+    space = search_space(controller, placement, actuator)
+    points: list[tuple[Path, dict[str, float]]] = []
+    for folder in dict.fromkeys(f.resolve() for f in folders):
+        try:
+            record = load_gains(controller, placement, actuator, folder)
+            if record is None:
+                continue
+            params = params_from_gains(controller, placement, record["gains"])
+        except (ValueError, KeyError, TypeError):  # damaged, or another case's layout
+            continue
+        if in_space(params, space) and all(params != p for _, p in points):
+            points.append((Path(record["path"]), params))
+    return points
+
+
+def polish(
+    study: optuna.Study,
+    evaluate: Any,
+    space: dict[str, Any],
+    evaluations: int,
+) -> tuple[float, float]:
+    """Nelder-Mead from ``study``'s best trial, in the logarithm of its parameters and
+    within their ranges; each evaluation ``evaluate(params)`` (the mean return, None if
+    the gains cannot be built) is added to the study. Returns the best value before and
+    after."""
+    names = sorted(space)
+    before = float(study.best_value)
+    start = np.log([study.best_trial.params[k] for k in names])
+    low = np.log([space[k].low for k in names])
+    high = np.log([space[k].high for k in names])
+    simplex = [start]
+    for i in range(len(names)):  # an edge per gain, turned back inside at a bound
+        vertex = start.copy()
+        vertex[i] += POLISH_STEP if start[i] + POLISH_STEP <= high[i] else -POLISH_STEP
+        simplex.append(vertex)
+
+    def cost(x: NDArray[np.float64]) -> float:
+        params = {k: float(v) for k, v in zip(names, np.exp(np.clip(x, low, high)), strict=True)}
+        value = evaluate(params)
+        if value is None:
+            return float("inf")
+        study.add_trial(
+            optuna.trial.create_trial(
+                params=params,
+                distributions={k: space[k] for k in names},
+                value=value,
+                user_attrs={"polish": True},
+            )
+        )
+        return -value
+
+    minimize(
+        cost,
+        start,
+        method="Nelder-Mead",
+        bounds=list(zip(low, high, strict=True)),
+        options={"maxfev": evaluations, "initial_simplex": np.array(simplex), "xatol": 1e-3},
+    )
+    return before, float(study.best_value)
+
+
 def build(controller: str, kw: dict[str, Any], env_kw: dict[str, Any]) -> Any:
     from agents.lqr import LQRController
     from agents.pid import PIDController
@@ -219,6 +341,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length, s")
     parser.add_argument("--storage", default=None, help="Optuna storage URL (default: SQLite)")
     parser.add_argument("--study", default=None, help="study name (default from the case)")
+    parser.add_argument(
+        "--polish",
+        type=int,
+        default=POLISH_EVALUATIONS,
+        metavar="N",
+        help="Nelder-Mead evaluations from the best trial after the search (0: none)",
+    )
     parser.add_argument("--write-gains", action="store_true", help="ship the best gains")
     parser.add_argument(
         "--gains-dir",
@@ -234,6 +363,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         args.trials = 400 if args.placement == "both" and args.controller == "pid" else 200
     if args.trials < 1 or args.episodes < 1:
         parser.error("--trials and --episodes must be >= 1")
+    if args.polish < 0:
+        parser.error(f"--polish must be >= 0, got {args.polish}")
     if args.episodes > MAX_EPISODES:  # one batch a trial, its whole history recorded
         parser.error(f"--episodes must be at most {MAX_EPISODES}, got {args.episodes}")
     return args
@@ -277,29 +408,49 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
+    def mean_return(kw: dict[str, Any]) -> float:
+        controller = build(args.controller, kw, env_kw)
+        return float(np.mean(run_episodes(controller, env_kw, seeds).returns))
+
     def objective(trial: optuna.Trial) -> float:
         if trial.number >= args.trials:  # another worker already filled the study
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
-        kw = suggest(trial, args.controller, args.placement, args.actuator)
         try:
-            controller = build(args.controller, kw, env_kw)
+            return mean_return(suggest(trial, args.controller, args.placement, args.actuator))
         except ValueError as exc:  # e.g. LQR weights without a stabilising solution
             raise optuna.TrialPruned(str(exc)) from None
-        episodes = run_episodes(controller, env_kw, seeds)
-        return float(np.mean(episodes.returns))
 
+    def evaluate(params: dict[str, float]) -> float | None:
+        try:
+            return mean_return(kwargs_from_params(args.controller, args.placement, params))
+        except ValueError:
+            return None
+
+    space = search_space(args.controller, args.placement, args.actuator)
+    folders = [GAINS_DIR, args.gains_dir]
+    starts = starting_points(args.controller, args.placement, args.actuator, folders)
     done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
     studies = {}
     kept = f"the finished trials are kept in {storage}: the same command goes on from them"
     with interrupt_exits("python -m agents.tune", kept):
         for name in SAMPLERS:
             study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
+            for _, params in starts:
+                study.enqueue_trial(params, skip_if_exists=True)
             study.optimize(objective, n_trials=args.trials, callbacks=[done])
             studies[name] = study
-    best_sampler = max(studies, key=lambda name: studies[name].best_value)
+        searched = {name: float(st.best_value) for name, st in studies.items()}
+        best_sampler = max(studies, key=lambda name: searched[name])
+        before, after = polish(studies[best_sampler], evaluate, space, args.polish)
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
+    finished = optuna.trial.TrialState.COMPLETE
+    started_from = []
+    for path, params in starts:
+        values = [t.value for t in studies[best_sampler].trials if t.params == params]
+        if values and values[0] is not None:
+            started_from.append({"gains": str(path), "mean_return": values[0]})
     result = {
         "controller": args.controller,
         "placement": args.placement,
@@ -308,11 +459,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "objective": {"mean_return": best.value, "episodes": args.episodes, "track": args.track},
         "env": env_kw,
         "trials": {
-            name: len([t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE])
+            name: len(
+                [t for t in st.trials if t.state == finished and "polish" not in t.user_attrs]
+            )
             for name, st in studies.items()
         },
-        "studies": {name: st.best_value for name, st in studies.items()},
+        "studies": searched,
         "sampler": best_sampler,
+        "started_from": started_from,
+        "polish": {"evaluations": args.polish, "from": before, "to": after},
         "command": "python -m agents.tune " + shlex.join(sys.argv[1:] if argv is None else argv),
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
     }

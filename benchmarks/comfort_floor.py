@@ -1,6 +1,7 @@
 """How low can a_w go? Model-based controllers over their effort weight, and the preview bound.
 
     python benchmarks/comfort_floor.py [--placements secondary primary both] [--episodes 16]
+        [--force-scale S [--gains-dir DIR]] [--skip-preview]
 
 On the held-out random tracks of ``ppo_vs_baselines.py``, per placement (ideal
 actuator, sensors observation), prints the ISO 2631-1 weighted RMS coach acceleration
@@ -20,6 +21,15 @@ a_w of
   preview gets;
 
 and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``.
+
+``--force-scale S`` asks the same of an actuator S times as strong (both force limits
+times S), which issue 5's choice of a target needs: how much of the gap the force
+limit holds. The reward's effort term is relative to the force limit, so its weights
+price a newton S² times lower there; weight 0.02 / S² is the nominal reward's price.
+The PID keeps the shipped gains (with a warning: tuned for another actuator) unless
+``--gains-dir`` gives gains tuned on that env (``python -m agents.tune --config FILE
+--write-gains --gains-dir DIR``, FILE's ``env`` holding the scaled ``limits``).
+``--skip-preview`` leaves out the preview bound and the preview MPC.
 """
 
 from __future__ import annotations
@@ -27,17 +37,23 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import time
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 from ppo_vs_baselines import ROOT, random_tracks, summarise
 
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
+from agents.base import env_description, gains_from
 from agents.bounds import preview_bound
+from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
+from rail_env.params import SuspensionLimits
 from rail_env.scenarios import MAX_EPISODES
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
@@ -51,27 +67,69 @@ def a_w(policy: object, kw: dict, episodes: int) -> float:
     return summarise(policy, kw, episodes)["weighted_rms_accel"]
 
 
-def parse_args(description: str) -> argparse.Namespace:
-    """``--placements`` and ``--episodes``, checked (this and preview_error.py)."""
+def parse_args(description: str, actuator_options: bool = False) -> argparse.Namespace:
+    """``--placements`` and ``--episodes``, checked (this and preview_error.py); with
+    ``actuator_options``, this script's ``--force-scale``, ``--gains-dir`` and
+    ``--skip-preview`` too."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument(
         "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
     )
     parser.add_argument("--episodes", type=int, default=16)
+    if actuator_options:
+        parser.add_argument(
+            "--force-scale",
+            type=float,
+            default=1.0,
+            metavar="S",
+            help="both actuators' force limits times S (default 1: 12 kN)",
+        )
+        parser.add_argument(
+            "--gains-dir",
+            type=Path,
+            default=None,
+            metavar="DIR",
+            help="the PID's tuned gains from DIR (tuned on the env with the scaled force "
+            "limits) instead of the shipped ones",
+        )
+        parser.add_argument(
+            "--skip-preview",
+            action="store_true",
+            help="leave out the preview bound and the preview MPC (the slow part)",
+        )
     args = parser.parse_args()
     if not 1 <= args.episodes <= MAX_EPISODES:
         parser.error(f"--episodes must be in [1, {MAX_EPISODES}], got {args.episodes}")
+    if actuator_options:
+        if not (math.isfinite(args.force_scale) and args.force_scale > 0):
+            parser.error(f"--force-scale must be a finite number > 0, got {args.force_scale}")
+        check_gains_dir(parser, args)
     return args
 
 
+def scaled_limits(scale: float) -> dict[str, float]:
+    """The env's ``limits`` argument for actuators ``scale`` times as strong ({} for 1)."""
+    if scale == 1.0:
+        return {}
+    nominal = SuspensionLimits()
+    return {
+        "secondary_force_max": scale * nominal.secondary_force_max,
+        "primary_force_max": scale * nominal.primary_force_max,
+    }
+
+
 def main() -> None:
-    args = parse_args(__doc__.splitlines()[0])
+    args = parse_args(__doc__.splitlines()[0], actuator_options=True)
     seeds, options = random_tracks(args.episodes)
-    results = {}
+    limits_kw = scaled_limits(args.force_scale)
+    results: dict[str, Any] = {}
     for placement in args.placements:
-        kw = {"placement": placement}
+        kw: dict[str, Any] = {"placement": placement}
+        if limits_kw:
+            kw["limits"] = limits_kw
         env = gym.make("QuarterBogie-v0", **kw)
-        pid = a_w(make_controller("pid", env), kw, args.episodes)
+        given = gains_from(args.gains_dir, "pid", env_description(env)[0])
+        pid = a_w(make_controller("pid", env, **given.kwargs), kw, args.episodes)
         limits = env.get_wrapper_attr("config").limits
         wide = dataclasses.replace(
             limits,
@@ -81,7 +139,17 @@ def main() -> None:
         kw_wide = {**kw, "limits": wide}
         env_wide = gym.make("QuarterBogie-v0", **kw_wide)
         rows = []
-        print(f"\n{placement}: PID a_w {pid:.4f} m/s²; 30 % below it: {0.7 * pid:.4f}")
+        force = " / ".join(f"{f / 1e3:g}" for f in limits.force_max(placement))
+        gains = "shipped" if given.path is None else str(given.path)
+        print(
+            f"\n{placement}, {force} kN: PID a_w {pid:.4f} m/s² (gains: {gains}); 30 % below "
+            f"it: {0.7 * pid:.4f}"
+        )
+        if args.force_scale != 1.0:
+            print(
+                f"  (the nominal reward's price of a newton: effort weight "
+                f"{0.02 / args.force_scale**2:g})"
+            )
         print(f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}")
         for weight in EFFORT_WEIGHTS:
             design = {"effort": weight}
@@ -96,18 +164,30 @@ def main() -> None:
             )
             rows.append({"effort": weight, "lqg": lqg, "mpc": mpc, "lqg_no_force_limit": free})
             print(f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f}", flush=True)
-        start = time.perf_counter()
-        preview = preview_bound(kw, seeds, options, iterations=PREVIEW_ITERATIONS)
-        seconds = time.perf_counter() - start
-        bound, reached = float(preview.weighted_rms_accel.mean()), float(preview.achieved.mean())
         best = {k: min(r[k] for r in rows) for k in ("lqg", "mpc", "lqg_no_force_limit")}
-        for label, value in (
+        results[placement] = {
+            "force_max": list(limits.force_max(placement)),
+            "pid": pid,
+            "pid_gains": gains,
+            "sweep": rows,
+            "best": best,
+        }
+        floors = [
             ("best LQG", best["lqg"]),
             ("best MPC", best["mpc"]),
             ("best LQG, no force limit", best["lqg_no_force_limit"]),
-            ("preview bound", bound),
-        ):
+        ]
+        if not args.skip_preview:
+            start = time.perf_counter()
+            preview = preview_bound(kw, seeds, options, iterations=PREVIEW_ITERATIONS)
+            seconds = time.perf_counter() - start
+            bound = float(preview.weighted_rms_accel.mean())
+            reached = float(preview.achieved.mean())
+            floors.append(("preview bound", bound))
+        for label, value in floors:
             print(f"  {label:<26} {value:.4f}  ({100 * (1 - value / pid):+.1f} % vs PID)")
+        if args.skip_preview:
+            continue
         print(f"  (the preview bound took {seconds:.0f} s; its commands reach {reached:.4f})")
         print(
             f"  preview MPC: {'preview (s)':>11}"
@@ -124,15 +204,15 @@ def main() -> None:
             previews.append(row)
             cells = "".join(f"{row[f'effort_{w:g}']:>14.4f}" for w in PREVIEW_EFFORT_WEIGHTS)
             print(f"  {'':13}{ahead:>11g}{cells}", flush=True)
-        results[placement] = {
-            "pid": pid,
-            "sweep": rows,
-            "best": best,
-            "preview_bound": bound,
-            "preview_reached": reached,
-            "preview_mpc": previews,
-        }
-    write_results("comfort_floor.json", args.episodes, results)
+        results[placement].update(
+            preview_bound=bound, preview_reached=reached, preview_mpc=previews
+        )
+    name = (
+        "comfort_floor.json"
+        if args.force_scale == 1.0
+        else f"comfort_floor-force{args.force_scale:g}.json"
+    )
+    write_results(name, args.episodes, results)
 
 
 def write_results(name: str, episodes: int, results: dict) -> None:

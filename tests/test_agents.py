@@ -405,6 +405,8 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
         "0.3",
         "--storage",
         f"sqlite:///{tmp_path}/s.db",
+        "--polish",
+        "6",
         "--write-gains",
         "--gains-dir",
         str(tmp_path),
@@ -414,9 +416,11 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
 
     record = json.loads((tmp_path / "pid-primary-ideal.json").read_text())
     assert record["command"].startswith("python -m agents.tune --controller pid")
-    # the best of the samplers' studies is kept
-    assert record["objective"]["mean_return"] == max(record["studies"].values())
-    assert record["studies"][record["sampler"]] == record["objective"]["mean_return"]
+    # the best of the samplers' studies is polished and kept
+    assert record["studies"][record["sampler"]] == max(record["studies"].values())
+    assert record["polish"]["from"] == max(record["studies"].values())
+    assert record["objective"]["mean_return"] == record["polish"]["to"] >= record["polish"]["from"]
+    assert record["trials"] == {"tpe": 2, "mvtpe": 2}  # the polish's evaluations aside
     pid = PIDController.from_env(env_for(placement="primary"), gains=record["gains"])
     # on the ideal actuator the search includes the PID's output low-pass
     from agents.tune import OUTPUT_FILTER_RANGE
@@ -424,6 +428,83 @@ def test_tune_writes_gains_the_controller_loads(tmp_path):
     low, high = OUTPUT_FILTER_RANGE
     assert low <= record["gains"]["output_filter"] <= high
     assert pid.output_filter == record["gains"]["output_filter"]
+
+
+def test_a_search_never_ends_worse_than_the_shipped_gains(tmp_path):
+    """Each study starts from the gains already there: two random trials alone end far
+    below the shipped gains (-212 to -771 against their -184 in five runs of the code
+    before; for a 24 kN actuator TPE's 400 trials ended at -199.3 against their -129.4).
+    The reference is the shipped gains' return on the tuning env and seeds, computed
+    here."""
+    import json
+
+    from agents.base import load_gains
+    from agents.tune import TUNING_SEED_OFFSET, env_kwargs, train_seeds
+
+    argv = ["--controller", "pid", "--placement", "secondary", "--trials", "2"]
+    argv += ["--episodes", "2", "--seconds", "10", "--polish", "0"]
+    argv += ["--storage", f"sqlite:///{tmp_path}/s.db", "--write-gains", "--gains-dir"]
+    tune(*argv, str(tmp_path))
+    record = json.loads((tmp_path / "pid-secondary-ideal.json").read_text())
+    env_kw = env_kwargs("pid", "secondary", "ideal", 10.0)
+    shipped = load_gains("pid", "secondary", "ideal")
+    pid = PIDController.from_env(env_for(**env_kw), gains=shipped["gains"])
+    reference = float(
+        np.mean(run_episodes(pid, env_kw, train_seeds(2, TUNING_SEED_OFFSET)).returns)
+    )
+    assert record["started_from"][0]["mean_return"] == pytest.approx(reference, rel=1e-12)
+    assert record["objective"]["mean_return"] >= reference
+
+
+def test_polish_finds_a_known_optimum_within_the_ranges():
+    """Nelder-Mead in the logarithm of the gains from a trial a decade or more away: an
+    objective with its peak at a = 3, b = 0.5 inside the ranges, and one whose peak lies
+    beyond b's upper bound, where the polish must stop at the bound."""
+    from agents.tune import polish
+
+    space = {
+        "a": optuna.distributions.FloatDistribution(0.01, 100.0, log=True),
+        "b": optuna.distributions.FloatDistribution(0.01, 2.0, log=True),
+    }
+    for peak_b, expected_b in ((0.5, 0.5), (20.0, 2.0)):
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        study = optuna.create_study(direction="maximize")
+
+        def value(p, peak_b=peak_b):
+            return -(math.log(p["a"] / 3.0) ** 2) - math.log(p["b"] / peak_b) ** 2
+
+        start = {"a": 0.2, "b": 0.05}
+        study.add_trial(
+            optuna.trial.create_trial(params=start, distributions=space, value=value(start))
+        )
+        before, after = polish(study, value, space, evaluations=300)
+        assert before == value(start) and after == study.best_value > before
+        best = study.best_trial.params
+        assert best["a"] == pytest.approx(3.0, rel=0.01)
+        assert best["b"] == pytest.approx(expected_b, rel=0.01)
+        assert all(
+            space[k].low <= v <= space[k].high for t in study.trials for k, v in t.params.items()
+        )
+
+
+@pytest.mark.parametrize("controller", ["pid", "skyhook", "lqr"])
+@pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
+@pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
+def test_every_shipped_gain_is_a_starting_point_of_its_search(controller, placement, actuator):
+    """A search starts from the shipped gains only if they are a point of its space (the
+    same parameters, within the ranges): ranges narrowed later would drop them silently.
+    And the parameters map back to the very gains."""
+    from agents.base import load_gains
+    from agents.tune import GAINS_DIR, kwargs_from_params, starting_points
+
+    shipped = load_gains(controller, placement, actuator)
+    if shipped is None:
+        pytest.skip("none shipped")
+    [(path, params)] = starting_points(controller, placement, actuator, [GAINS_DIR])
+    assert path == GAINS_DIR / f"{controller}-{placement}-{actuator}.json"
+    kw = kwargs_from_params(controller, placement, params)
+    gains = {k: v for k, v in shipped["gains"].items()}
+    assert kw.get("gains", kw) == gains
 
 
 def test_tuning_both_hydraulic_gives_each_cylinder_its_force_loop_gain(tmp_path):
