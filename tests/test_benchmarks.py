@@ -60,6 +60,9 @@ def test_the_other_benchmarks_import(name):
         ("comfort_floor", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("comfort_floor", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
         ("comfort_floor", ["--episodes", "5000"], "--episodes must be in [1, 1000], got 5000"),
+        ("comfort_floor", ["--force-scale", "0"], "--force-scale must be a finite number > 0"),
+        ("comfort_floor", ["--force-scale", "nan"], "--force-scale must be a finite number > 0"),
+        ("comfort_floor", ["--gains-dir", "no/such/dir"], "is not a folder"),
         ("ppo_vs_baselines", ["--episodes", "5000"], "--episodes must be at most 1000"),
         ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("preview_error", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
@@ -295,3 +298,24 @@ def test_other_algorithms_train_and_score_as_ppo_is_scored(tmp_path, monkeypatch
     except ImportError:
         with pytest.raises(SystemExit, match="recurrent_ppo needs sb3-contrib"):
             other_algorithms.main(["--algorithms", "recurrent_ppo", "--timesteps", "64"])
+
+
+def test_comfort_floor_s_stronger_actuator_prices_a_newton_as_its_docstring_says():
+    """``--force-scale 2``: both limits 24 kN, and the same force (6 kN, half the
+    nominal command, a quarter of the scaled one) costs a quarter of the effort term,
+    so weight 0.02 / S² is the nominal reward's price."""
+    import comfort_floor
+
+    assert comfort_floor.scaled_limits(1.0) == {}
+    terms, forces = [], []
+    for scale, command in ((1.0, 0.5), (2.0, 0.25)):
+        limits = comfort_floor.scaled_limits(scale)
+        env = gym.make("QuarterBogie-v0", placement="both", track="step", limits=limits)
+        assert env.get_wrapper_attr("config").limits.force_max("both") == (12e3 * scale,) * 2
+        env.reset(seed=0)
+        _, _, _, _, info = env.step([command, command])
+        terms.append(info["reward_terms"]["effort"])
+        forces.append(info["force"])
+    assert forces[1] == pytest.approx(forces[0], rel=1e-12)
+    assert forces[0] == pytest.approx([6e3, 6e3], rel=1e-12)
+    assert terms[1] == pytest.approx(terms[0] / 4, rel=1e-12)
