@@ -15,13 +15,14 @@ finished trials in total. Each case runs one study per sampler (TPE, multivariat
 each starting from the gains already there for the case (shipped, and in
 ``--gains-dir``), so that a search never ends worse than the gains it would replace;
 then Nelder-Mead (SciPy) polishes the best trial in the logarithm of the gains
-(``--polish`` evaluations, added to its study). ``--write-gains`` stores the best gains,
-the objective, the env and the command that made them in ``agents/gains/``, where the
-controllers load them by default (or in ``--gains-dir DIR``, for an env of your own:
-``evaluate.py --gains-dir DIR`` compares against them). Gains used on an env with
-another bogie, cost, control period or force limit than they were tuned on warn that the
-comparison is not on equal terms. A study of the same name continues where it stopped:
-delete its database (or name another ``--study``) to start afresh.
+(``--polish`` evaluations, added to its study; each worker of a shared study polishes at
+its end). ``--write-gains`` stores the best gains, the objective, the env and the
+command that made them in ``agents/gains/``, where the controllers load them by default
+(or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir DIR``
+compares against them). Gains used on an env with another bogie, cost, control period or
+force limit than they were tuned on warn that the comparison is not on equal terms. A
+study of the same name continues where it stopped: delete its database (or name another
+``--study``) to start afresh.
 """
 
 from __future__ import annotations

@@ -388,7 +388,7 @@ def test_two_tuning_workers_share_one_study(tmp_path):
     for sampler in SAMPLERS:  # one study per sampler, each filled once by the two workers
         study = optuna.load_study(study_name=f"shared-{sampler}", storage=storage)
         complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        assert len(complete) == 6
+        assert len([t for t in complete if "polish" not in t.user_attrs]) == 6
 
 
 def test_tune_writes_gains_the_controller_loads(tmp_path):
