@@ -50,7 +50,7 @@ tune: $(STAMP)
 	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
 	  echo "$$c $$p $$a"; \
 	done; done; done | xargs -P 2 -L 1 sh -c \
-	  '$(BIN)/python -m agents.tune --controller $$0 --placement $$1 --actuator $$2 --write-gains > /dev/null'
+	  '$(BIN)/python -m agents.tune --controller $$0 --placement $$1 --actuator $$2 --write-gains --no-progress > /dev/null'
 
 clean:
 	rm -rf $(VENV)

@@ -225,11 +225,14 @@ def polish(
     evaluate: Any,
     space: dict[str, Any],
     evaluations: int,
+    progress: bool = False,
 ) -> tuple[float, float]:
     """Nelder-Mead from ``study``'s best trial, in the logarithm of its parameters and
     within their ranges; each evaluation ``evaluate(params)`` (the mean return, None if
     the gains cannot be built) is added to the study. Returns the best value before and
-    after."""
+    after; ``progress`` shows a bar of the evaluations."""
+    from tqdm import tqdm
+
     names = sorted(space)
     before = float(study.best_value)
     start = np.log([study.best_trial.params[k] for k in names])
@@ -241,9 +244,12 @@ def polish(
         vertex[i] += POLISH_STEP if start[i] + POLISH_STEP <= high[i] else -POLISH_STEP
         simplex.append(vertex)
 
+    bar = tqdm(total=evaluations, unit="evaluation", desc="polish", disable=not progress)
+
     def cost(x: NDArray[np.float64]) -> float:
         params = {k: float(v) for k, v in zip(names, np.exp(np.clip(x, low, high)), strict=True)}
         value = evaluate(params)
+        bar.update()
         if value is None:
             return float("inf")
         study.add_trial(
@@ -256,13 +262,14 @@ def polish(
         )
         return -value
 
-    minimize(
-        cost,
-        start,
-        method="Nelder-Mead",
-        bounds=list(zip(low, high, strict=True)),
-        options={"maxfev": evaluations, "initial_simplex": np.array(simplex), "xatol": 1e-3},
-    )
+    with bar:
+        minimize(
+            cost,
+            start,
+            method="Nelder-Mead",
+            bounds=list(zip(low, high, strict=True)),
+            options={"maxfev": evaluations, "initial_simplex": np.array(simplex), "xatol": 1e-3},
+        )
     return before, float(study.best_value)
 
 
@@ -350,6 +357,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="Nelder-Mead evaluations from the best trial after the search (0: none)",
     )
     parser.add_argument("--write-gains", action="store_true", help="ship the best gains")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument(
         "--gains-dir",
         type=Path,
@@ -439,11 +447,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
             for _, params in starts:
                 study.enqueue_trial(params, skip_if_exists=True)
-            study.optimize(objective, n_trials=args.trials, callbacks=[done])
+            if not args.no_progress:
+                print(f"{case}: {args.trials} trials of {name}", file=sys.stderr)
+            study.optimize(
+                objective,
+                n_trials=args.trials,
+                callbacks=[done],
+                show_progress_bar=not args.no_progress,
+            )
             studies[name] = study
         searched = {name: float(st.best_value) for name, st in studies.items()}
         best_sampler = max(studies, key=lambda name: searched[name])
-        before, after = polish(studies[best_sampler], evaluate, space, args.polish)
+        before, after = polish(
+            studies[best_sampler], evaluate, space, args.polish, not args.no_progress
+        )
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
     finished = optuna.trial.TrialState.COMPLETE
