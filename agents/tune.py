@@ -458,9 +458,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             studies[name] = study
         searched = {name: float(st.best_value) for name, st in studies.items()}
         best_sampler = max(studies, key=lambda name: searched[name])
-        before, after = polish(
-            studies[best_sampler], evaluate, space, args.polish, not args.no_progress
-        )
+        before = after = searched[best_sampler]
+        if set(studies[best_sampler].best_trial.params) != set(space):
+            print(
+                f"python -m agents.tune: note: the best trial of {study_name}-{best_sampler} "
+                "has other parameters than this search (a study of older code): not polished; "
+                "delete its database, or name another --study, to tune afresh",
+                file=sys.stderr,
+            )
+        elif args.polish:
+            before, after = polish(
+                studies[best_sampler], evaluate, space, args.polish, not args.no_progress
+            )
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
     finished = optuna.trial.TrialState.COMPLETE

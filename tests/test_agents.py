@@ -456,6 +456,29 @@ def test_a_search_never_ends_worse_than_the_shipped_gains(tmp_path):
     assert record["objective"]["mean_return"] >= reference
 
 
+def test_a_study_of_older_code_is_not_polished_and_says_so(tmp_path, capsys):
+    """A study kept from before the PID's output filter has trials without it: the
+    polish would need a parameter the trial lacks, so it is skipped with a note."""
+    import agents.tune
+
+    storage = f"sqlite:///{tmp_path}/s.db"
+    log = optuna.distributions.FloatDistribution(1e-3, 1e7, log=True)
+    old = {"secondary_kp": 2e4, "secondary_ki": 2e5, "secondary_kd": 1.0}
+    for sampler in agents.tune.SAMPLERS:
+        study = optuna.create_study(
+            storage=storage, study_name=f"old-{sampler}", direction="maximize"
+        )
+        study.add_trial(
+            optuna.trial.create_trial(params=old, distributions=dict.fromkeys(old, log), value=-1.0)
+        )
+    argv = ["--controller", "pid", "--placement", "secondary", "--trials", "1"]
+    argv += ["--episodes", "1", "--seconds", "0.3", "--storage", storage, "--study", "old"]
+    result = agents.tune.main([*argv, "--no-progress"])
+    assert "a study of older code): not polished" in capsys.readouterr().err
+    assert result["objective"]["mean_return"] == -1.0
+    assert result["gains"] == {"secondary": {"kp": 2e4, "ki": 2e5, "kd": 1.0}}
+
+
 def test_polish_finds_a_known_optimum_within_the_ranges():
     """Nelder-Mead in the logarithm of the gains from a trial a decade or more away: an
     objective with its peak at a = 3, b = 0.5 inside the ranges, and one whose peak lies
