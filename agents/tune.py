@@ -72,7 +72,10 @@ FORCE_LOOP_RANGE = (0.01, 30.0)
 # The PID's output low-pass on the ideal actuator, s (the lag and hydraulic actuators are
 # such filters themselves). From 1 ms, a tenth of the control step: no filter at all.
 OUTPUT_FILTER_RANGE = (1e-3, 0.1)
-LQR_RANGE = (1.0, 30.0)  # multiplier of R (below 1 the Riccati pencil is ill-posed here)
+# Multiplier of R. Below 1 the Riccati pencil is ill-posed in most cases (those trials are
+# pruned), not for the primary hydraulic servo: its optimum lies near 0.07, where the
+# range stopping at 1 left LQR's return at -252.1 against -219.8 (2026-12-23).
+LQR_RANGE = (0.01, 30.0)
 # One study per sampler, the best of them kept: the objective has separate optima (the
 # secondary PID: returns -193 and -262 on random tracks; the primary hydraulic one: -248
 # and -574), and each sampler alone locked onto a worse one in some of the 27 cases.
