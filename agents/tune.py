@@ -239,8 +239,9 @@ def polish(
     names = sorted(space)
     before = float(study.best_value)
     start = np.log([study.best_trial.params[k] for k in names])
-    low = np.log([space[k].low for k in names])
-    high = np.log([space[k].high for k in names])
+    lowest = np.array([space[k].low for k in names])
+    highest = np.array([space[k].high for k in names])
+    low, high = np.log(lowest), np.log(highest)
     simplex = [start]
     for i in range(len(names)):  # an edge per gain, turned back inside at a bound
         vertex = start.copy()
@@ -250,7 +251,9 @@ def polish(
     bar = tqdm(total=evaluations, unit="evaluation", desc="polish", disable=not progress)
 
     def cost(x: NDArray[np.float64]) -> float:
-        params = {k: float(v) for k, v in zip(names, np.exp(np.clip(x, low, high)), strict=True)}
+        # clipped after exp too: exp(log(0.1)) is 0.10000000000000002, outside the range
+        values = np.clip(np.exp(x), lowest, highest)
+        params = {k: float(v) for k, v in zip(names, values, strict=True)}
         value = evaluate(params)
         bar.update()
         if value is None:
@@ -420,24 +423,27 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
-    def mean_return(kw: dict[str, Any]) -> float:
-        controller = build(args.controller, kw, env_kw)
+    def mean_return(controller: Any) -> float:
         return float(np.mean(run_episodes(controller, env_kw, seeds).returns))
 
     def objective(trial: optuna.Trial) -> float:
         if trial.number >= args.trials:  # another worker already filled the study
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
+        kw = suggest(trial, args.controller, args.placement, args.actuator)
         try:
-            return mean_return(suggest(trial, args.controller, args.placement, args.actuator))
+            controller = build(args.controller, kw, env_kw)
         except ValueError as exc:  # e.g. LQR weights without a stabilising solution
             raise optuna.TrialPruned(str(exc)) from None
+        return mean_return(controller)
 
     def evaluate(params: dict[str, float]) -> float | None:
+        kw = kwargs_from_params(args.controller, args.placement, params)
         try:
-            return mean_return(kwargs_from_params(args.controller, args.placement, params))
+            controller = build(args.controller, kw, env_kw)
         except ValueError:
             return None
+        return mean_return(controller)
 
     space = search_space(args.controller, args.placement, args.actuator)
     folders = [GAINS_DIR, args.gains_dir]

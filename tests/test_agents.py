@@ -481,22 +481,23 @@ def test_a_study_of_older_code_is_not_polished_and_says_so(tmp_path, capsys):
 
 def test_polish_finds_a_known_optimum_within_the_ranges():
     """Nelder-Mead in the logarithm of the gains from a trial a decade or more away: an
-    objective with its peak at a = 3, b = 0.5 inside the ranges, and one whose peak lies
-    beyond b's upper bound, where the polish must stop at the bound."""
+    objective with its peak at a = 3, b = 0.05 inside the ranges, and one whose peak lies
+    beyond b's upper bound, 0.1 (whose exp(log()) is 0.10000000000000002), where the
+    polish must stop at the bound."""
     from agents.tune import polish
 
     space = {
         "a": optuna.distributions.FloatDistribution(0.01, 100.0, log=True),
-        "b": optuna.distributions.FloatDistribution(0.01, 2.0, log=True),
+        "b": optuna.distributions.FloatDistribution(0.001, 0.1, log=True),
     }
-    for peak_b, expected_b in ((0.5, 0.5), (20.0, 2.0)):
+    for peak_b, expected_b in ((0.05, 0.05), (20.0, 0.1)):
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         study = optuna.create_study(direction="maximize")
 
         def value(p, peak_b=peak_b):
             return -(math.log(p["a"] / 3.0) ** 2) - math.log(p["b"] / peak_b) ** 2
 
-        start = {"a": 0.2, "b": 0.05}
+        start = {"a": 0.2, "b": 0.005}
         study.add_trial(
             optuna.trial.create_trial(params=start, distributions=space, value=value(start))
         )
