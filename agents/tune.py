@@ -482,7 +482,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
     finished = optuna.trial.TrialState.COMPLETE
-    started_from = []
+    started_from: list[dict[str, Any]] = []
     for path, params in starts:
         values = [t.value for t in studies[best_sampler].trials if t.params == params]
         if values and values[0] is not None:
@@ -508,6 +508,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
     }
     print(json.dumps(result, indent=2))
+    for start in started_from:
+        if best.value is not None and best.value <= start["mean_return"]:
+            print(
+                f"python -m agents.tune: note: no trial beat the gains it started from, "
+                f"{start['gains']} (mean return {start['mean_return']:.4g})",
+                file=sys.stderr,
+            )
     if args.write_gains:
         path = args.gains_dir / gains_file(args.controller, args.placement, args.actuator)
         write_text_atomic(path, json.dumps(result, indent=2) + "\n")

@@ -444,7 +444,7 @@ def test_a_search_never_ends_worse_than_the_shipped_gains(tmp_path):
     argv = ["--controller", "pid", "--placement", "secondary", "--trials", "2"]
     argv += ["--episodes", "2", "--seconds", "10", "--polish", "0"]
     argv += ["--storage", f"sqlite:///{tmp_path}/s.db", "--write-gains", "--gains-dir"]
-    tune(*argv, str(tmp_path))
+    out = tune(*argv, str(tmp_path))
     record = json.loads((tmp_path / "pid-secondary-ideal.json").read_text())
     env_kw = env_kwargs("pid", "secondary", "ideal", 10.0)
     shipped = load_gains("pid", "secondary", "ideal")
@@ -454,6 +454,8 @@ def test_a_search_never_ends_worse_than_the_shipped_gains(tmp_path):
     )
     assert record["started_from"][0]["mean_return"] == pytest.approx(reference, rel=1e-12)
     assert record["objective"]["mean_return"] >= reference
+    unbeaten = record["objective"]["mean_return"] == record["started_from"][0]["mean_return"]
+    assert ("no trial beat the gains it started from" in out.stderr) == unbeaten
 
 
 def test_a_study_of_older_code_is_not_polished_and_says_so(tmp_path, capsys):
