@@ -54,6 +54,7 @@ from agents.mpc import PreviewMPCController
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.params import SuspensionLimits
+from rail_env.reward import RewardWeights
 from rail_env.scenarios import MAX_EPISODES
 
 EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
@@ -148,7 +149,7 @@ def main() -> None:
         if args.force_scale != 1.0:
             print(
                 f"  (the nominal reward's price of a newton: effort weight "
-                f"{0.02 / args.force_scale**2:g})"
+                f"{RewardWeights().effort / args.force_scale**2:g})"
             )
         print(f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}")
         for weight in EFFORT_WEIGHTS:

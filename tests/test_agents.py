@@ -529,8 +529,7 @@ def test_every_shipped_gain_is_a_starting_point_of_its_search(controller, placem
     [(path, params)] = starting_points(controller, placement, actuator, [GAINS_DIR])
     assert path == GAINS_DIR / f"{controller}-{placement}-{actuator}.json"
     kw = kwargs_from_params(controller, placement, params)
-    gains = {k: v for k, v in shipped["gains"].items()}
-    assert kw.get("gains", kw) == gains
+    assert kw.get("gains", kw) == shipped["gains"]
 
 
 def test_tuning_both_hydraulic_gives_each_cylinder_its_force_loop_gain(tmp_path):
