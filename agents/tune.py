@@ -40,7 +40,6 @@ from typing import Any
 import numpy as np
 import optuna
 from numpy.typing import NDArray
-from scipy.optimize import minimize
 
 from agents.base import (
     TUNABLE,
@@ -234,6 +233,7 @@ def polish(
     within their ranges; each evaluation ``evaluate(params)`` (the mean return, None if
     the gains cannot be built) is added to the study. Returns the best value before and
     after; ``progress`` shows a bar of the evaluations."""
+    from scipy.optimize import minimize  # 0.3 s to import: not for --help
     from tqdm import tqdm
 
     names = sorted(space)

@@ -697,6 +697,8 @@ def test_tune_bad_inputs(tmp_path, capsys):
     args = ("--controller", "pid", "--placement", "secondary", "--episodes", "5000")
     bad = call_main(capsys, main, *args)  # one batch of 5000 a trial, each step recorded
     assert bad.returncode == 2 and "--episodes must be at most 1000, got 5000" in bad.stderr
+    bad = call_main(capsys, main, "--controller", "pid", "--placement", "primary", "--polish", "-1")
+    assert bad.returncode == 2 and "--polish must be >= 0, got -1" in bad.stderr
     config = tmp_path / "noisy.yml"  # an env the file gives, refused before any study
     config.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")
     for path, message in (

@@ -1038,7 +1038,10 @@ def test_usage_errors_come_before_torch_is_imported():
     [
         (["train.py"], ("torch", "stable_baselines3", "scipy.stats", "matplotlib", "optuna")),
         (["evaluate.py"], ("torch", "stable_baselines3", "matplotlib", "optuna")),
-        (["-m", "agents.tune"], ("torch", "stable_baselines3", "scipy.stats", "matplotlib")),
+        (
+            ["-m", "agents.tune"],
+            ("torch", "stable_baselines3", "scipy.stats", "scipy.optimize", "matplotlib"),
+        ),
     ],
 )
 def test_help_loads_no_heavy_library(command, absent):
