@@ -485,7 +485,9 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     ``python -m agents.tune --write-gains --gains-dir`` writes them), how ``config``
     differs from the env they were tuned on, and their file; no keyword arguments if it
     has none there or ``folder`` is None, and the controller then loads the shipped ones
-    itself. Warns, as for the shipped ones, if they were tuned for another plant or cost."""
+    itself. Warns, as for the shipped ones, if they were tuned for another plant or cost,
+    and if ``python -m agents.tune`` wrote them before its searches started from the
+    gains already there (2026-12-23): such a search could end far from the optimum."""
     if folder is None or name not in TUNABLE:
         return TunedGains({}, [], None)
     record = load_gains(name, config.placement, config.actuator, folder)
@@ -493,6 +495,16 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
         return TunedGains({}, [], None)
     path = Path(record["path"])
     elsewhere = warn_if_tuned_elsewhere(record, path, config)
+    tuner = str(record.get("command", "")).startswith("python -m agents.tune")
+    if tuner and "started_from" not in record:
+        warnings.warn(
+            f"the {name} gains of {path} were tuned before python -m agents.tune started "
+            "from the gains already there and polished its best trial (2026-12-23): such a "
+            "search could end far from the optimum (for a 24 kN actuator at -199.3 where "
+            "the shipped gains give -129.4), and a comparison against them could flatter the "
+            f"policy; tune again: {record['command']}",
+            stacklevel=2,
+        )
     if name != "lqr":
         return TunedGains({"gains": record["gains"]}, elsewhere, path)  # the controller checks
     if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:

@@ -653,6 +653,31 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
         gains_from(tmp_path, "lqr", config)
 
 
+def test_gains_a_tuner_without_a_start_wrote_say_so(tmp_path):
+    """A gains file python -m agents.tune wrote before its searches started from the
+    gains already there (no 'started_from') may sit far from the optimum: its use warns,
+    naming the command that tunes it again; one the tuner writes now does not."""
+    import json
+    import warnings
+
+    from agents.base import gains_from, load_gains
+
+    config = EnvConfig.from_kwargs(**SECONDARY)
+    record = load_gains("pid", "secondary", "ideal")
+    record.pop("path")
+    command = "python -m agents.tune --controller pid --placement secondary --write-gains"
+    old = {k: v for k, v in record.items() if k != "started_from"} | {"command": command}
+    path = tmp_path / "pid-secondary-ideal.json"
+    path.write_text(json.dumps(old))
+    with pytest.warns(UserWarning, match="tuned before python -m agents.tune started") as w:
+        gains_from(tmp_path, "pid", config)
+    assert f"tune again: {command}" in str(w[0].message)
+    path.write_text(json.dumps(old | {"started_from": []}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert gains_from(tmp_path, "pid", config).path == path
+
+
 @pytest.mark.parametrize(
     "change",
     [
