@@ -174,28 +174,29 @@ def interrupt_exits(prog: str, kept: str) -> Iterator[None]:
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {signum: signal.signal(signum, stop) for signum in STOP_SIGNALS}
-    try:
-        with lost_stops_unsaid(lambda: bool(received)):  # raised again, by insist()
+    # Unsaid until the very end: a request raised again (by insist()) while the block
+    # ends may land in a destructor, which prints it ("Exception ignored in: ... __del__").
+    with lost_stops_unsaid(lambda: bool(received)):
+        try:
             yield
-    except KeyboardInterrupt:
-        while True:  # a request raised again just now must not escape as a traceback
-            try:
-                done.set()
-                break
-            except KeyboardInterrupt:
-                continue
-        signum = received[0] if received else signal.SIGINT  # or raised by the program
-        print(f"\n{prog}: interrupted{interrupted_by(signum)}; {kept}", file=sys.stderr)
-        raise SystemExit(128 + signum) from None
-    finally:
-        done.set()
-        # An insist() that woke just before done.set() raises its request once more: let
-        # it, and let stop() take it (it returns now), before the previous handlers are
-        # back: Python's own would raise it anywhere later, inside a destructor, say
-        # ("Exception ignored in: ... __del__ ... KeyboardInterrupt").
-        for thread in insisting:
-            thread.join()
-        pending_signals_run()
-        for signum, handler in previous.items():
-            if handler is not None:  # None: not set from Python
-                signal.signal(signum, handler)
+        except KeyboardInterrupt:
+            while True:  # a request raised again just now must not escape as a traceback
+                try:
+                    done.set()
+                    break
+                except KeyboardInterrupt:
+                    continue
+            signum = received[0] if received else signal.SIGINT  # or raised by the program
+            print(f"\n{prog}: interrupted{interrupted_by(signum)}; {kept}", file=sys.stderr)
+            raise SystemExit(128 + signum) from None
+        finally:
+            done.set()
+            # An insist() that woke just before done.set() raises its request once more:
+            # let it, and let stop() take it (it returns now), before the previous
+            # handlers are back: Python's own would raise it anywhere later.
+            for thread in insisting:
+                thread.join()
+            pending_signals_run()
+            for signum, handler in previous.items():
+                if handler is not None:  # None: not set from Python
+                    signal.signal(signum, handler)

@@ -151,6 +151,50 @@ def test_a_stop_raised_again_as_the_block_ends_is_not_raised_after_it(monkeypatc
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def test_a_stop_raised_again_in_a_destructor_as_the_block_ends_is_unsaid(monkeypatch, capsys):
+    """While the block ends (its handler setting the stop done), the insisting thread
+    may raise the request once more inside a destructor, where Python cannot raise it
+    and prints "Exception ignored in: ... __del__" with a traceback (seen in evaluate.py's
+    SIGTERM test, one run in ten with both cores loaded). Simulated here: the stop's
+    ``done.set()`` meets such a lost KeyboardInterrupt, and it must not be reported."""
+    import os
+    import signal
+    import sys
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    import agents.cli
+
+    _in_main_thread()
+    reported = []
+    monkeypatch.setattr(sys, "unraisablehook", reported.append)
+
+    class LostOnSet(threading.Event):
+        """set() as if a destructor swallowed a KeyboardInterrupt just then, once."""
+
+        lost = True
+
+        def set(self):
+            if self.lost:
+                self.lost = False
+                lost = KeyboardInterrupt()
+                info = {"exc_type": KeyboardInterrupt, "exc_value": lost, "exc_traceback": None}
+                sys.unraisablehook(SimpleNamespace(**info, err_msg=None, object=None))
+            super().set()
+
+    fake = SimpleNamespace(**{n: getattr(threading, n) for n in dir(threading) if n[0] != "_"})
+    fake.Event = LostOnSet
+    monkeypatch.setattr(agents.cli, "threading", fake)
+    with pytest.raises(SystemExit) as stopped:
+        with agents.cli.interrupt_exits("demo.py", "nothing lost"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler raises in here
+    assert stopped.value.code == 143 and reported == []
+    assert "demo.py: interrupted by SIGTERM; nothing lost" in capsys.readouterr().err
+    assert sys.unraisablehook == reported.append  # the hook is given back after the block
+
+
 def test_a_folder_that_cannot_be_locked_is_written_unlocked(tmp_path, monkeypatch):
     """A file system without locks (flock's ENOLCK on some network ones) or a folder
     that cannot be opened for reading: the block runs, as before the lock was added,
