@@ -190,7 +190,12 @@ def search_space(
     controller: str, placement: str, actuator: str
 ) -> dict[str, optuna.distributions.BaseDistribution]:
     """The distributions :func:`suggest` draws the case's parameters from."""
-    probe = optuna.create_study().ask()
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # not "A new study created"
+    try:
+        probe = optuna.create_study().ask()
+    finally:
+        optuna.logging.set_verbosity(verbosity)
     suggest(probe, controller, placement, actuator)
     return dict(probe.distributions)
 
