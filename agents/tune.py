@@ -208,11 +208,17 @@ def in_space(params: dict[str, float], space: dict[str, Any]) -> bool:
 
 
 def starting_points(
-    controller: str, placement: str, actuator: str, folders: list[Path]
+    controller: str,
+    placement: str,
+    actuator: str,
+    folders: list[Path],
+    space: dict[str, Any] | None = None,
 ) -> list[tuple[Path, dict[str, float]]]:
     """The gains of the case in ``folders`` (the shipped ones, a ``--gains-dir``) that are
-    points of its search space, with their files."""
-    space = search_space(controller, placement, actuator)
+    points of its search space (``space``, if the caller has it already), with their
+    files."""
+    if space is None:
+        space = search_space(controller, placement, actuator)
     points: list[tuple[Path, dict[str, float]]] = []
     for folder in dict.fromkeys(f.resolve() for f in folders):
         try:
@@ -452,7 +458,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     space = search_space(args.controller, args.placement, args.actuator)
     folders = [GAINS_DIR, args.gains_dir]
-    starts = starting_points(args.controller, args.placement, args.actuator, folders)
+    starts = starting_points(args.controller, args.placement, args.actuator, folders, space)
     done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
     studies = {}
     kept = f"the finished trials are kept in {storage}: the same command goes on from them"
