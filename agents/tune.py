@@ -233,6 +233,14 @@ def starting_points(
     return points
 
 
+def gains_label(path: Path) -> str:
+    """How a result file names the gains it started from: the shipped ones by their place
+    in the package (``agents/gains/...``, the same on every machine), others by path."""
+    if path.resolve().parent == GAINS_DIR:
+        return f"agents/gains/{path.name}"
+    return str(path)
+
+
 def polish(
     study: optuna.Study,
     evaluate: Any,
@@ -497,7 +505,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for path, params in starts:
         values = [t.value for t in studies[best_sampler].trials if t.params == params]
         if values and values[0] is not None:
-            started_from.append({"gains": str(path), "mean_return": values[0]})
+            started_from.append({"gains": gains_label(path), "mean_return": values[0]})
     result = {
         "controller": args.controller,
         "placement": args.placement,

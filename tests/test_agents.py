@@ -453,6 +453,8 @@ def test_a_search_never_ends_worse_than_the_shipped_gains(tmp_path):
         np.mean(run_episodes(pid, env_kw, train_seeds(2, TUNING_SEED_OFFSET)).returns)
     )
     assert record["started_from"][0]["mean_return"] == pytest.approx(reference, rel=1e-12)
+    # named by its place in the package, not by this machine's path to it
+    assert record["started_from"][0]["gains"] == "agents/gains/pid-secondary-ideal.json"
     assert record["objective"]["mean_return"] >= reference
     unbeaten = record["objective"]["mean_return"] == record["started_from"][0]["mean_return"]
     assert ("no trial beat the gains it started from" in out.stderr) == unbeaten
