@@ -1,5 +1,5 @@
 """Ride-comfort metrics: ISO 2631-1 Wk and EN 12299 Wb weighting, weighted RMS, VDV, MTVV
-and crest factor, Sperling Wz.
+and crest factor, Sperling Wz, EN 12299's mean comfort (vertical term).
 
 Two forms of the frequency weighting share one analog definition
 (:func:`weighting_sections`):
@@ -247,6 +247,57 @@ def crest_factor(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> f
     return float(np.abs(a_w).max() / rms) if rms > 0 else math.nan
 
 
+# EN 12299's mean comfort (standard method): RMS over consecutive 5-s intervals of a
+# 5-min test zone, their 95th percentile per axis, N_MV = 6 sqrt(ax95² + ay95² + az95²).
+MEAN_COMFORT_INTERVAL = 5.0  # s
+MEAN_COMFORT_ZONE = 300.0  # s: 60 intervals
+# EN 12299's scale of N_MV: below 1 very comfortable, below 2 comfortable, ...
+MEAN_COMFORT_SCALE: tuple[tuple[float, str], ...] = (
+    (1.0, "very comfortable"),
+    (2.0, "comfortable"),
+    (4.0, "medium"),
+    (5.0, "uncomfortable"),
+    (math.inf, "very uncomfortable"),
+)
+
+
+def mean_comfort_vertical(
+    accel: ArrayLike, fs: float, weighting: str | None = "Wb"
+) -> dict[str, Any]:
+    """EN 12299's mean comfort (standard method), its vertical term: the RMS of the
+    Wb-weighted floor acceleration over each whole 5-s interval from the record's start,
+    their 95th percentile ``a_zp95`` (m/s², NumPy's linear percentile), and
+    ``n_mv_vertical`` = 6 a_zp95. N_MV itself adds the lateral and longitudinal terms
+    (Wd-weighted, which a vertical model has not), so it is at least this; ``scale`` is
+    where this term alone sits on N_MV's scale. The standard takes a 5-min zone (60
+    intervals); ``intervals`` says how many the record held. None for each figure of a
+    record shorter than one interval.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.comfort import mean_comfort_vertical, weighting_response
+    >>> fs = 200.0
+    >>> t = np.arange(0, 300, 1 / fs)
+    >>> figures = mean_comfort_vertical(0.5 * np.sin(2 * np.pi * 4.0 * t), fs)  # 0.5 m/s², 4 Hz
+    >>> figures["intervals"], figures["scale"]
+    (60, 'comfortable')
+    >>> expected = 6 * 0.5 / np.sqrt(2) * abs(weighting_response(4.0, "Wb"))
+    >>> bool(abs(figures["n_mv_vertical"] - expected) < 1e-3 * expected)
+    True
+    """
+    a_w = weighted_signal(accel, fs, weighting)
+    per_interval = round(MEAN_COMFORT_INTERVAL * float(fs))
+    count = a_w.size // per_interval if per_interval >= 1 else 0
+    if count == 0:
+        return {"intervals": 0, "a_zp95": None, "n_mv_vertical": None, "scale": None}
+    blocks = a_w[: count * per_interval].reshape(count, per_interval)
+    a_zp95 = float(np.percentile(np.sqrt(np.mean(blocks**2, axis=1)), 95.0))
+    index = 6.0 * a_zp95
+    scale = next(label for bound, label in MEAN_COMFORT_SCALE if index < bound)
+    return {"intervals": count, "a_zp95": a_zp95, "n_mv_vertical": index, "scale": scale}
+
+
 def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:
     """Sperling's vertical weighting B(f) (f in Hz), as in EN 12299 Annex / UIC 513."""
     f = np.asarray(f, dtype=float)
@@ -474,9 +525,11 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
 
     Returns a dict: ``duration`` (s), ``weighted_rms_accel`` (a_w, m/s²), ``vdv``
     (m/s^1.75), ``mtvv`` (m/s²), ``crest_factor``, ``sperling_wz``, ISO 2631-1's ratios
-    ``mtvv_ratio`` (MTVV / a_w) and ``vdv_ratio`` (VDV / (a_w T^(1/4))), and
+    ``mtvv_ratio`` (MTVV / a_w) and ``vdv_ratio`` (VDV / (a_w T^(1/4))),
     ``basic_method_enough``: whether the record stays within ISO's limits for a_w alone
-    (crest factor 9, ratios 1.5 and 1.75), None if a_w is 0.
+    (crest factor 9, ratios 1.5 and 1.75), None if a_w is 0; and EN 12299's vertical
+    mean comfort, always Wb-weighted (:func:`mean_comfort_vertical`): ``en12299_intervals``,
+    ``en12299_a_zp95`` (m/s²), ``en12299_n_mv_vertical`` and ``en12299_scale``.
 
     Examples
     --------
@@ -513,6 +566,9 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     )
     # None for an all-zero record: no ratio is defined
     figures["basic_method_enough"] = not bool(beyond) if a_w > 0 else None
+    wb = (weighted, None) if weighting == "Wb" else (a, "Wb")
+    for key, value in mean_comfort_vertical(wb[0], fs, wb[1]).items():
+        figures[f"en12299_{key}"] = value
     return figures
 
 
@@ -541,9 +597,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     parser = argparse.ArgumentParser(
         prog="python -m rail_env.comfort",
-        description="ISO 2631-1 / EN 12299 weighted RMS, VDV, MTVV, crest factor and "
-        "Sperling Wz of a vertical acceleration record (CSV: a header naming a 'time' "
-        "column in s and the acceleration column in m/s²; '#' lines are comments).",
+        description="ISO 2631-1 / EN 12299 weighted RMS, VDV, MTVV, crest factor, "
+        "Sperling Wz and EN 12299's vertical mean comfort of a vertical acceleration record "
+        "(CSV: a header naming a 'time' column in s and the acceleration column in m/s²; "
+        "'#' lines are comments).",
     )
     parser.add_argument("record", type=Path, help="the CSV file")
     parser.add_argument(
@@ -604,6 +661,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             None: "a_w is 0 (an all-zero record), so no ratio is defined",
         }[figures["basic_method_enough"]],
     ]
+    if figures["en12299_intervals"]:
+        lines.append(
+            f"  EN 12299 (Wb), of {figures['en12299_intervals']} 5-s intervals: a_zP95 "
+            f"{figures['en12299_a_zp95']:.4g} m/s², vertical term of N_MV "
+            f"{figures['en12299_n_mv_vertical']:.3g} (alone, {figures['en12299_scale']} on "
+            "N_MV's scale; N_MV adds the lateral and longitudinal terms)"
+        )
+        if figures["duration"] < MEAN_COMFORT_ZONE:
+            lines.append(
+                f"  note: EN 12299 takes the percentile over a {MEAN_COMFORT_ZONE / 60:g}-min "
+                f"zone of {MEAN_COMFORT_ZONE / MEAN_COMFORT_INTERVAL:g} intervals; this record "
+                f"has {figures['en12299_intervals']}"
+            )
+    else:
+        lines.append(
+            f"  EN 12299 mean comfort: undefined, the record is shorter than one "
+            f"{MEAN_COMFORT_INTERVAL:g}-s interval"
+        )
     if not math.isfinite(figures["sperling_wz"]):
         lines.append(
             "  note: Sperling Wz is undefined: no frequency line of the record (1/T apart, up "

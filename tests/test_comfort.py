@@ -6,6 +6,7 @@ from rail_env.comfort import (
     WeightingFilter,
     _discrete_sos,
     crest_factor,
+    mean_comfort_vertical,
     mtvv,
     running_rms,
     sperling_wz,
@@ -214,6 +215,44 @@ def test_running_rms_and_mtvv_of_a_sine_and_a_pulse_are_iso_2631_1_s_integrals()
     assert np.isnan(crest_factor(np.zeros(10), fs, weighting=None))
 
 
+def test_en12299_mean_comfort_vertical_term():
+    """EN 12299's mean comfort, vertical term: 6 times the 95th percentile of the 5-s RMS
+    values of the Wb-weighted acceleration (worked out here by hand)."""
+    fs = 200.0
+    t = np.arange(0, 300, 1 / fs)
+    for f in (1.0, 4.0, 10.0):  # a steady sine: every interval's RMS is A |Wb(f)| / sqrt 2
+        figures = mean_comfort_vertical(0.5 * np.sin(2 * np.pi * f * t), fs)
+        expected = 6 * 0.5 / np.sqrt(2) * wb_formula(f)
+        assert figures["intervals"] == 60
+        assert figures["n_mv_vertical"] == pytest.approx(expected, rel=1e-3)
+        assert figures["a_zp95"] == pytest.approx(expected / 6, rel=1e-3)
+    # Interval k (k = 1..60) a sine of amplitude k/100 (20 periods): its RMS k/100/sqrt 2.
+    # Sorted, the 95th percentile lies 0.95 * 59 = 56.05 places in: 57.05/100/sqrt 2.
+    amplitude = np.repeat(np.arange(1, 61) / 100, round(5 * fs))
+    figures = mean_comfort_vertical(amplitude * np.sin(2 * np.pi * 4.0 * t), fs, weighting=None)
+    assert figures["a_zp95"] == pytest.approx(0.5705 / np.sqrt(2), rel=1e-9)
+    # Only whole intervals count; under one, nothing is defined.
+    assert mean_comfort_vertical(np.ones(round(7.5 * fs)), fs, None)["intervals"] == 1
+    assert mean_comfort_vertical(np.ones(round(4.9 * fs)), fs, None) == {
+        "intervals": 0,
+        "a_zp95": None,
+        "n_mv_vertical": None,
+        "scale": None,
+    }
+    # EN 12299's scale of N_MV: < 1, 1-2, 2-4, 4-5, >= 5
+    square = np.sign(np.sin(2 * np.pi * 2.0 * t + 0.1))  # RMS 1
+    for n_mv, label in (
+        (0.5, "very comfortable"),
+        (1.5, "comfortable"),
+        (3.0, "medium"),
+        (4.5, "uncomfortable"),
+        (6.0, "very uncomfortable"),
+    ):
+        figures = mean_comfort_vertical(square * n_mv / 6, fs, weighting=None)
+        assert figures["n_mv_vertical"] == pytest.approx(n_mv, rel=1e-12)
+        assert figures["scale"] == label
+
+
 def write_record(path, t, accel, header="time (s),az (m/s^2),note"):
     rows = "".join(f"{ti:.17g},{a:.17g},x\n" for ti, a in zip(t, accel, strict=True))
     path.write_text(f"# a record exported by a data logger\n{header}\n{rows}")
@@ -240,6 +279,13 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     )
     assert figures["mtvv"] == pytest.approx(figures["weighted_rms_accel"], rel=2e-2)
     assert figures["basic_method_enough"] is True
+    # EN 12299's vertical term, Wb-weighted whatever --weighting: 4 intervals of 5 s
+    assert figures["en12299_intervals"] == 4
+    assert figures["en12299_n_mv_vertical"] == pytest.approx(
+        6 / np.sqrt(2) * wb_formula(8.0), rel=5e-3
+    )
+    text = call_main(capsys, comfort.main, str(path), "--column", "az").stdout
+    assert "EN 12299 (Wb), of 4 5-s intervals" in text and "a 5-min zone of 60" in text
     bare = tmp_path / "bare.csv"  # no time column: the rate given
     bare.write_text("az\n" + "".join(f"{a:.17g}\n" for a in sine))
     res = call_main(capsys, comfort.main, str(bare), "--column", "AZ", "--fs", "200", "--json")
@@ -253,6 +299,7 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     res = call_main(capsys, comfort.main, str(quiet), "--column", "az")
     assert "a_w is 0 (an all-zero record), so no ratio is defined" in res.stdout
     assert "shorter than MTVV's 1-s window" in res.stdout  # 0.25 s
+    assert "EN 12299 mean comfort: undefined, the record is shorter than one 5-s" in res.stdout
     res = call_main(capsys, comfort.main, str(quiet), "--column", "az", "--json")
     assert json.loads(res.stdout)["mtvv_ratio"] is None  # JSON has no NaN
     # A measured file's own column names; 5 samples (0.025 s): no line in 0.5-30 Hz
