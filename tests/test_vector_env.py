@@ -147,6 +147,32 @@ def test_sb3_vec_env_infos_equal_single_envs_and_share_no_memory():
         copies = [{key: info[key].copy() for key in arrays} for info in infos]
 
 
+def test_gymnasium_vector_env_infos_are_arrays_of_their_own():
+    """A step's infos stay as they were through later steps, and share no memory with
+    the simulation's arrays or with each other."""
+    envs = QuarterBogieVectorEnv(num_envs=N, **KW)
+    envs.reset(seed=3)
+    actions = actions_for(3, seed=4)
+    infos = envs.step(actions[0])[4]
+
+    def arrays(info):
+        return {k: v for k, v in info.items() if isinstance(v, np.ndarray)} | {
+            f"reward_terms.{t}": v for t, v in info["reward_terms"].items()
+        }
+
+    kept = {k: v.copy() for k, v in arrays(infos).items()}
+    assert {"time", "state", "accel", "track", "force", "weighted_accel"} <= set(kept)
+    sim = envs.sim
+    owned = (sim._buffer, sim._res, sim.terms, sim._episode_terms, sim.steps)
+    for key, value in arrays(infos).items():
+        assert not any(np.shares_memory(value, a) for a in owned), key
+    for step in actions[1:]:
+        later = envs.step(step)[4]
+        for key, value in arrays(infos).items():
+            np.testing.assert_array_equal(value, kept[key], err_msg=key)
+            assert not any(np.shares_memory(value, v) for v in arrays(later).values()), key
+
+
 def test_sb3_vec_env_without_step_infos_is_the_same_env():
     steps = 65  # two episodes' ends
     actions = actions_for(steps, seed=3)

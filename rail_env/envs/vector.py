@@ -323,15 +323,18 @@ class QuarterBogieVectorEnv(VectorFace, VectorEnv):
         return merge_infos(infos, starts, rows, self.num_envs)
 
     def _infos(self) -> dict[str, Any]:
+        """This step's infos: arrays of their own, which later steps leave as they are
+        (``time`` and ``weighted_accel`` are computed anew, the terms copied at once)."""
         s = self.sim
+        terms = s.terms.copy()
         return {
-            "time": s.time.copy(),
+            "time": s.time,
             "state": s.state[:, :6].copy(),
             "accel": s.accel.copy(),
             "track": s.level.copy(),
             "force": s.force.copy(),
-            "weighted_accel": s.weighted_accel.copy(),
-            "reward_terms": {t: s.terms[:, k].copy() for k, t in enumerate(TERMS)},
+            "weighted_accel": s.weighted_accel,
+            "reward_terms": {t: terms[:, k] for k, t in enumerate(TERMS)},
         }
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
