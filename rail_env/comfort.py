@@ -264,14 +264,19 @@ MEAN_COMFORT_SCALE: tuple[tuple[float, str], ...] = (
 def mean_comfort_vertical(
     accel: ArrayLike, fs: float, weighting: str | None = "Wb"
 ) -> dict[str, Any]:
-    """EN 12299's mean comfort (standard method), its vertical term: the RMS of the
-    Wb-weighted floor acceleration over each whole 5-s interval from the record's start,
-    their 95th percentile ``a_zp95`` (m/s², NumPy's linear percentile), and
-    ``n_mv_vertical`` = 6 a_zp95. N_MV itself adds the lateral and longitudinal terms
-    (Wd-weighted, which a vertical model has not), so it is at least this; ``scale`` is
-    where this term alone sits on N_MV's scale. The standard takes a 5-min zone (60
-    intervals); ``intervals`` says how many the record held. None for each figure of a
-    record shorter than one interval.
+    """EN 12299's mean comfort (standard method), its vertical term, per 5-min zone.
+
+    The RMS of the Wb-weighted floor acceleration over each whole 5-s interval from the
+    record's start; in each zone of 60 intervals their 95th percentile a_zP95 (m/s²,
+    NumPy's linear percentile) and the vertical term of N_MV, 6 a_zP95. N_MV itself adds
+    the lateral and longitudinal terms (Wd-weighted, which a vertical model has not), so
+    it is at least this.
+
+    Returns a dict: ``intervals`` (the whole 5-s intervals used), ``zone_n_mv_vertical``
+    (each zone's term: one per whole 5-min zone, the intervals past the last whole zone
+    left out; a record shorter than one zone is one zone of the intervals it has), and
+    ``a_zp95``, ``n_mv_vertical`` and ``scale`` (its place on N_MV's scale) of the worst
+    zone. None for each figure of a record shorter than one interval.
 
     Examples
     --------
@@ -287,15 +292,32 @@ def mean_comfort_vertical(
     True
     """
     a_w = weighted_signal(accel, fs, weighting)
-    per_interval = round(MEAN_COMFORT_INTERVAL * float(fs))
-    count = a_w.size // per_interval if per_interval >= 1 else 0
+    per_interval = max(1, round(MEAN_COMFORT_INTERVAL * float(fs)))
+    count = a_w.size // per_interval
+    per_zone = round(MEAN_COMFORT_ZONE / MEAN_COMFORT_INTERVAL)
     if count == 0:
-        return {"intervals": 0, "a_zp95": None, "n_mv_vertical": None, "scale": None}
+        return {
+            "intervals": 0,
+            "zone_n_mv_vertical": [],
+            "a_zp95": None,
+            "n_mv_vertical": None,
+            "scale": None,
+        }
+    if count >= per_zone:
+        count -= count % per_zone  # whole zones only
     blocks = a_w[: count * per_interval].reshape(count, per_interval)
-    a_zp95 = float(np.percentile(np.sqrt(np.mean(blocks**2, axis=1)), 95.0))
-    index = 6.0 * a_zp95
-    scale = next(label for bound, label in MEAN_COMFORT_SCALE if index < bound)
-    return {"intervals": count, "a_zp95": a_zp95, "n_mv_vertical": index, "scale": scale}
+    rms = np.sqrt(np.mean(blocks**2, axis=1))
+    zones = rms.reshape(-1, min(count, per_zone))
+    a_zp95 = np.percentile(zones, 95.0, axis=1)
+    worst = float(a_zp95.max())
+    index = 6.0 * worst
+    return {
+        "intervals": count,
+        "zone_n_mv_vertical": (6.0 * a_zp95).tolist(),
+        "a_zp95": worst,
+        "n_mv_vertical": index,
+        "scale": next(label for bound, label in MEAN_COMFORT_SCALE if index < bound),
+    }
 
 
 def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:
@@ -529,7 +551,8 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     ``basic_method_enough``: whether the record stays within ISO's limits for a_w alone
     (crest factor 9, ratios 1.5 and 1.75), None if a_w is 0; and EN 12299's vertical
     mean comfort, always Wb-weighted (:func:`mean_comfort_vertical`): ``en12299_intervals``,
-    ``en12299_a_zp95`` (m/s²), ``en12299_n_mv_vertical`` and ``en12299_scale``.
+    ``en12299_zone_n_mv_vertical``, and the worst zone's ``en12299_a_zp95`` (m/s²),
+    ``en12299_n_mv_vertical`` and ``en12299_scale``.
 
     Examples
     --------
@@ -661,23 +684,28 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             None: "a_w is 0 (an all-zero record), so no ratio is defined",
         }[figures["basic_method_enough"]],
     ]
+    interval, zone = f"{MEAN_COMFORT_INTERVAL:g}-s", f"{MEAN_COMFORT_ZONE / 60:g}-min"
+    zones = figures["en12299_zone_n_mv_vertical"]
     if figures["en12299_intervals"]:
         lines.append(
-            f"  EN 12299 (Wb), of {figures['en12299_intervals']} 5-s intervals: a_zP95 "
-            f"{figures['en12299_a_zp95']:.4g} m/s², vertical term of N_MV "
+            f"  EN 12299 (Wb), {figures['en12299_intervals']} {interval} intervals"
+            + (f" in {len(zones)} {zone} zones, the worst" if len(zones) > 1 else "")
+            + f": a_zP95 {figures['en12299_a_zp95']:.4g} m/s², vertical term of N_MV "
             f"{figures['en12299_n_mv_vertical']:.3g} (alone, {figures['en12299_scale']} on "
             "N_MV's scale; N_MV adds the lateral and longitudinal terms)"
         )
+        if len(zones) > 1:
+            lines.append("  N_MV's vertical term by zone: " + ", ".join(f"{z:.3g}" for z in zones))
         if figures["duration"] < MEAN_COMFORT_ZONE:
             lines.append(
-                f"  note: EN 12299 takes the percentile over a {MEAN_COMFORT_ZONE / 60:g}-min "
-                f"zone of {MEAN_COMFORT_ZONE / MEAN_COMFORT_INTERVAL:g} intervals; this record "
+                f"  note: EN 12299 takes the percentile over a {zone} zone of "
+                f"{MEAN_COMFORT_ZONE / MEAN_COMFORT_INTERVAL:g} intervals; this record "
                 f"has {figures['en12299_intervals']}"
             )
     else:
         lines.append(
-            f"  EN 12299 mean comfort: undefined, the record is shorter than one "
-            f"{MEAN_COMFORT_INTERVAL:g}-s interval"
+            f"  EN 12299 mean comfort: undefined, the record is shorter than one {interval} "
+            "interval"
         )
     if not math.isfinite(figures["sperling_wz"]):
         lines.append(

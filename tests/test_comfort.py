@@ -235,10 +235,20 @@ def test_en12299_mean_comfort_vertical_term():
     assert mean_comfort_vertical(np.ones(round(7.5 * fs)), fs, None)["intervals"] == 1
     assert mean_comfort_vertical(np.ones(round(4.9 * fs)), fs, None) == {
         "intervals": 0,
+        "zone_n_mv_vertical": [],
         "a_zp95": None,
         "n_mv_vertical": None,
         "scale": None,
     }
+    # A 12-min record: two whole 5-min zones (the last 2 min left out), each its own
+    # percentile; the headline is the worse zone. Zone 1 RMS 0.1, zone 2 RMS 0.3.
+    long = np.r_[np.full(round(300 * fs), 0.1), np.full(round(420 * fs), 0.3)]
+    long[::2] *= -1
+    figures = mean_comfort_vertical(long, fs, weighting=None)
+    assert figures["intervals"] == 120
+    assert figures["zone_n_mv_vertical"] == pytest.approx([0.6, 1.8], rel=1e-12)
+    assert figures["n_mv_vertical"] == pytest.approx(1.8, rel=1e-12)
+    assert figures["scale"] == "comfortable"
     # EN 12299's scale of N_MV: < 1, 1-2, 2-4, 4-5, >= 5
     square = np.sign(np.sin(2 * np.pi * 2.0 * t + 0.1))  # RMS 1
     for n_mv, label in (
@@ -285,7 +295,13 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
         6 / np.sqrt(2) * wb_formula(8.0), rel=5e-3
     )
     text = call_main(capsys, comfort.main, str(path), "--column", "az").stdout
-    assert "EN 12299 (Wb), of 4 5-s intervals" in text and "a 5-min zone of 60" in text
+    assert "EN 12299 (Wb), 4 5-s intervals: a_zP95" in text and "a 5-min zone of 60" in text
+    slow = np.arange(0, 720, 1 / 25.0)  # 12 min at 25 Hz: two whole zones
+    swell = np.where(slow < 300, 0.1, 0.3) * np.sin(2 * np.pi * 4.0 * slow)
+    long_record = write_record(tmp_path / "long.csv", slow, swell)
+    text = call_main(capsys, comfort.main, str(long_record), "--column", "az").stdout
+    assert "120 5-s intervals in 2 5-min zones, the worst: a_zP95" in text
+    assert "N_MV's vertical term by zone: " in text and "a 5-min zone of 60" not in text
     bare = tmp_path / "bare.csv"  # no time column: the rate given
     bare.write_text("az\n" + "".join(f"{a:.17g}\n" for a in sine))
     res = call_main(capsys, comfort.main, str(bare), "--column", "AZ", "--fs", "200", "--json")
