@@ -44,7 +44,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_startup.py
 
 # Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json),
-# two cases at a time (about 25 min on 2 cores).
+# two cases at a time (33 min on 2 cores on 2026-12-23).
 tune: $(STAMP)
 	rm -f runs/tune/*.db
 	for c in pid skyhook lqr; do for p in secondary primary both; do for a in ideal lag hydraulic; do \
