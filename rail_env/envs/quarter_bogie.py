@@ -134,6 +134,10 @@ class QuarterBogieEnv(gym.Env):
     reset also ``params`` (the BogieParams used, as a dict) and ``scenario`` (the
     track). At the episode's last step also ``episode_weighted_rms_accel`` (a_w over
     the episode, m/s²) and ``episode_reward_terms`` (each term summed over it).
+    ``accel`` is the acceleration at the control instants only: weighted afterwards, its
+    record aliases what a force stepping every ``dt`` puts above ``1 / (2 dt)`` (for the
+    tuned PID, a secondary a_w a fifth too high); ``weighted_accel`` is filtered at the
+    RK4 sub-step rate.
 
     ## Arguments
 
