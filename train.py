@@ -767,7 +767,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
-    ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])])
+    ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])], dense=False)
     reference = {
         "pid": {
             "weighted_rms_accel": float(ep.weighted_rms_accel().mean()),

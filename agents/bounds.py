@@ -41,7 +41,7 @@ class PreviewBound:
 def _weighted_accel(
     env_kwargs: dict[str, Any], seeds: list[int], options: Any, actions: NDArray
 ) -> NDArray[np.float64]:
-    episodes = run_episodes(ActionReplay(actions), env_kwargs, seeds, options)
+    episodes = run_episodes(ActionReplay(actions), env_kwargs, seeds, options, dense=False)
     if episodes.bump_stop_steps().any():
         raise ValueError("a bump stop was hit: the bogie is not linear there")
     return episodes.weighted_accel

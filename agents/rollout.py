@@ -18,6 +18,10 @@ from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import params_dict
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 
+# Samples of the dense coach acceleration per control step (1 ms at 10 ms): Sperling's
+# band ends at 30 Hz, and the images of a 10-ms staircase then fold back from 500 Hz.
+DENSE_PER_STEP = 10
+
 
 class Policy(Protocol):
     def predict(
@@ -65,6 +69,10 @@ class Episodes:
     terms: dict[str, NDArray[np.float64]]
     scenarios: list[dict[str, Any]] = field(default_factory=list)
     params: list[dict[str, float]] = field(default_factory=list)  # each episode's bogie
+    # The coach acceleration DENSE_PER_STEP times a control step, (steps x that,
+    # episodes), from the exact solution between the control instants; NaN for an
+    # episode it cannot be solved for (hydraulic servo, bump-stop contact).
+    dense_accel: NDArray[np.float64] | None = None
 
     @property
     def returns(self) -> NDArray[np.float64]:
@@ -103,8 +111,20 @@ class Episodes:
         return self._per_episode(crest_factor)
 
     def sperling(self) -> NDArray[np.float64]:
+        """Sperling's Wz of the coach acceleration per episode, from :attr:`dense_accel`
+        where it is known: at the control instants alone, the record would alias the
+        steps an ideal actuator's held force puts in the acceleration (Wz 4-5 % too
+        high for the tuned PID and LQG). Otherwise from that record: a lag's force has
+        no steps (0.4 % too high), a servo's less."""
         fs = 1.0 / self.dt
-        return np.array([sperling_wz(self.accel[:, i, 0], fs) for i in range(self.n)])
+        out = np.empty(self.n)
+        for i in range(self.n):
+            dense = None if self.dense_accel is None else self.dense_accel[:, i]
+            if dense is not None and np.isfinite(dense).all():
+                out[i] = sperling_wz(dense, DENSE_PER_STEP * fs)
+            else:
+                out[i] = sperling_wz(self.accel[:, i, 0], fs)
+        return out
 
     def strokes(self) -> NDArray[np.float64]:
         """Secondary and primary strokes, ``(steps, episodes, 2)``, m."""
@@ -145,6 +165,7 @@ def run_episodes(
     env_kwargs: dict[str, Any],
     seeds: list[int],
     options: dict[str, Any] | list[dict[str, Any]] | None = None,
+    dense: bool = True,
 ) -> Episodes:
     """One episode per seed, all in one batched env; ``policy.predict`` drives it.
 
@@ -161,6 +182,10 @@ def run_episodes(
     options
         Reset options (e.g. ``{"track": "step"}``): one dict for every episode, or one
         per episode.
+    dense
+        Also solve for the coach acceleration between the control instants
+        (:attr:`Episodes.dense_accel`, what :meth:`Episodes.sperling` needs; about a
+        sixth more time). False leaves it None, for callers that need no Sperling Wz.
 
     Raises
     ------
@@ -208,6 +233,12 @@ def run_episodes(
     terms = {t: np.zeros((steps, n)) for t in TERMS}
     scenarios = [dict(s) for s in envs.sim.scenarios]
     params = [params_dict(p) for p in envs.sim.env_params]
+    # every state variable at each control instant and the commands held over each
+    # step, for the accelerations between the instants (dense_accelerations)
+    full_state = np.zeros((steps + 1 if dense else 0, n, envs.sim.state.shape[1]))
+    commands = np.zeros((steps if dense else 0, n, m))
+    if dense:
+        full_state[0] = envs.sim.state
     start = np.ones(n, dtype=bool)
     for k in range(steps):
         answer = policy.predict(obs, episode_start=start, deterministic=True)
@@ -219,9 +250,49 @@ def run_episodes(
         action = answer[0]
         start[:] = False
         obs, reward, _, _, info = envs.step(action)
+        if dense:
+            full_state[k + 1] = envs.sim.state
+            commands[k] = envs.sim.command
         rec["reward"][k] = reward
         for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
             rec[key][k] = info[key]
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]
-    return Episodes(dt=envs.config.dt, terms=terms, scenarios=scenarios, params=params, **rec)
+    dense_accel = (
+        dense_accelerations(envs, full_state, commands, terms["bump_stop"]) if dense else None
+    )
+    return Episodes(
+        dt=envs.config.dt,
+        terms=terms,
+        scenarios=scenarios,
+        params=params,
+        dense_accel=dense_accel,
+        **rec,
+    )
+
+
+def dense_accelerations(
+    envs: QuarterBogieVectorEnv,
+    full_state: NDArray[np.float64],
+    commands: NDArray[np.float64],
+    stop_term: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The coach acceleration of each episode just run in ``envs``, DENSE_PER_STEP times
+    a control step, ``(steps x DENSE_PER_STEP, episodes)``: the exact solution of its
+    linear bogie between the control instants from the states there (``full_state``,
+    ``(steps + 1, episodes, n)``), the commands held (``(steps, episodes, m)``) and its
+    track sampled as densely. NaN for an episode that touched a bump stop
+    (``stop_term``) or whose actuator is not linear."""
+    dt, steps, n = envs.config.dt, commands.shape[0], commands.shape[1]
+    out = np.full((steps * DENSE_PER_STEP, n), np.nan)
+    times = (
+        np.arange(steps)[:, None] * dt + np.linspace(0.0, dt, DENSE_PER_STEP + 1)[None, :]
+    )  # (steps, R + 1)
+    for i in range(n):
+        system = envs.sim.systems[i]
+        if not system.is_linear or np.any(stop_term[:, i] > 0):
+            continue
+        levels = np.asarray(envs.sim.tracks[i].level(times.ravel())).reshape(times.shape)
+        acc = system.held_command_accelerations(full_state[:-1, i], commands[:, i], levels, dt)
+        out[:, i] = acc[..., 0].ravel()
+    return out

@@ -443,7 +443,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     seeds = train_seeds(args.episodes, TUNING_SEED_OFFSET)
 
     def mean_return(controller: Any) -> float:
-        return float(np.mean(run_episodes(controller, env_kw, seeds).returns))
+        return float(np.mean(run_episodes(controller, env_kw, seeds, dense=False).returns))
 
     def objective(trial: optuna.Trial) -> float:
         if trial.number >= args.trials:  # another worker already filled the study

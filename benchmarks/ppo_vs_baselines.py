@@ -66,7 +66,7 @@ def random_tracks(episodes: int) -> tuple[list[int], list[dict[str, Any]]]:
 
 def summarise(policy: Any, env_kwargs: dict[str, Any], episodes: int) -> dict[str, float]:
     seeds, options = random_tracks(episodes)
-    ep = run_episodes(policy, env_kwargs, seeds, options)
+    ep = run_episodes(policy, env_kwargs, seeds, options, dense=False)
     return {
         "weighted_rms_accel": float(ep.weighted_rms_accel().mean()),
         "cost": float(-ep.returns.mean()),

@@ -204,3 +204,86 @@ class SuspensionSystem:
     def initial_state(self, batch: int = 1) -> NDArray[np.float64]:
         """Static equilibrium on a level track (all zeros), shape ``(batch, n)``."""
         return np.zeros((batch, self.n_states))
+
+    def held_command_accelerations(
+        self,
+        states: ArrayLike,
+        commands: ArrayLike,
+        levels: ArrayLike,
+        dt: float,
+    ) -> NDArray[np.float64]:
+        """``[u1'', u2'', u3'']`` between the control instants of a linear system, m/s².
+
+        Control step ``k`` starts from ``states[k]`` (``(K, n)``) and holds
+        ``commands[k]`` (``(K, m)``, clipped to [-1, 1]); ``levels[k]`` (``(K, R + 1)``)
+        are the track's levels at ``R + 1`` even instants from its start to its end, the
+        track taken as linear between them. The result, ``(K, R, 3)``, holds the
+        accelerations at the ``R`` instants after its start, the last at its end: the
+        exact solution (matrix exponentials of the system with its inputs as states).
+        Where a record at the control instants would alias what a command stepping each
+        ``dt`` puts above ``1 / (2 dt)``, this one, ``R`` times denser, does not.
+
+        Raises
+        ------
+        ValueError
+            If the system is not linear (the hydraulic servo), or the shapes disagree.
+
+        Examples
+        --------
+        A held force of 12 kN between the 8 t coach at rest and its frame: the coach's
+        acceleration jumps to 12 kN / 8 t = 1.5 m/s², then falls within the step as the
+        light frame moves away and the secondary damper answers (every 0.1 ms):
+
+        >>> import numpy as np
+        >>> from rail_env.system import SuspensionSystem
+        >>> sys = SuspensionSystem(placement="secondary", actuator="ideal")
+        >>> at_rest, level = np.zeros((1, 6)), np.zeros((1, 101))
+        >>> acc = sys.held_command_accelerations(at_rest, [[1.0]], level, 0.01)
+        >>> acc.shape, round(float(acc[0, 0, 0]), 2), round(float(acc[0, -1, 0]), 2)
+        ((1, 100, 3), 1.47, 0.35)
+        """
+        from scipy.linalg import expm
+
+        if not self.is_linear:
+            raise ValueError(
+                "held_command_accelerations needs a linear system (ideal or lag actuators); "
+                f"this one's {self.actuator_kind!r} actuator is not"
+            )
+        z = np.asarray(states, dtype=float)
+        u = np.clip(np.asarray(commands, dtype=float), -1.0, 1.0)
+        t = np.asarray(levels, dtype=float)
+        n, m = self.n_states, self.n_commands
+        if z.ndim != 2 or z.shape[1] != n or u.shape != (len(z), m) or t.ndim != 2:
+            raise ValueError(
+                f"states must be (K, {n}), commands (K, {m}) and levels (K, R + 1); got "
+                f"{z.shape}, {u.shape} and {t.shape}"
+            )
+        if t.shape[0] != len(z) or t.shape[1] < 2:
+            raise ValueError(
+                f"levels must be (K, R + 1) with K = {len(z)} and R >= 1, got {t.shape}"
+            )
+        per_step = t.shape[1] - 1
+        h = float(dt) / per_step
+        # Augmented state [z, u, t, t']: u and t' held, t rising at t' over each sub-step.
+        size = n + m + 2
+        aug = np.zeros((size, size))
+        aug[:n, :n], aug[:n, n : n + m], aug[:n, n + m] = (
+            self.state_matrix,
+            self.command_matrix,
+            self.track_vector,
+        )
+        aug[n + m, n + m + 1] = 1.0
+        step = expm(aug * h)
+        rows = slice(COACH_ACCEL_ROW, COACH_ACCEL_ROW + 3)
+        out = np.empty((len(z), per_step, 3))
+        x = z.copy()
+        for j in range(per_step):
+            slope = (t[:, j + 1] - t[:, j]) / h
+            full = np.concatenate([x, u, t[:, j : j + 1], slope[:, None]], axis=1)
+            x = (full @ step.T)[:, :n]
+            out[:, j] = (
+                x @ self.state_matrix[rows].T
+                + u @ self.command_matrix[rows].T
+                + t[:, j + 1 : j + 2] * self.track_vector[rows]
+            )
+        return out

@@ -1,0 +1,96 @@
+"""The coach acceleration between the control instants, and Sperling's Wz from it."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import rail_env  # noqa: F401
+from agents import make_controller, observation_for
+from agents.rollout import DENSE_PER_STEP, run_episodes
+from rail_env.comfort import sperling_wz
+from rail_env.system import SuspensionSystem
+
+SEED = 1_000_000  # a held-out random track
+
+
+def finer_run(name, kw, seconds, factor=10):
+    """The coach acceleration of ``name`` on the same track in an env whose control step
+    is ``factor`` times shorter, each command held for ``factor`` of its steps: the
+    reference, a record dense enough not to alias the held force's steps."""
+    coarse = gym.make("QuarterBogie-v0", episode_seconds=seconds, **kw)
+    controller = make_controller(name, coarse)
+    fine = gym.make("QuarterBogie-v0", episode_seconds=seconds, dt=0.01 / factor, **kw)
+    obs, _ = fine.reset(seed=SEED)
+    start, accel = np.array([True]), []
+    for k in range(round(seconds / 0.01) * factor):
+        if k % factor == 0:
+            action = controller.predict(obs[None], episode_start=start)[0][0]
+            start = np.array([False])
+        obs, *_, info = fine.step(action)
+        accel.append(info["accel"][0])
+    return np.array(accel)
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "lag"])
+def test_sperling_of_held_forces_equals_that_of_a_ten_times_finer_simulation(actuator):
+    """The PID's held force steps the coach acceleration every 10 ms. At the control
+    instants alone the record aliases those steps (Wz several per cent too high on the
+    ideal actuator); from the exact solution between them, Wz is that of a simulation
+    sampled ten times as densely."""
+    kw = {"placement": "secondary", "actuator": actuator, "track": "random"}
+    kw["observation"] = observation_for("pid")
+    seconds = 4.0
+    pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
+    ep = run_episodes(pid, {**kw, "episode_seconds": seconds}, [SEED])
+    reference = sperling_wz(finer_run("pid", kw, seconds), 1000.0)
+    assert ep.sperling()[0] == pytest.approx(reference, rel=1e-4)  # 2e-8 here
+    at_instants = sperling_wz(ep.accel[:, 0, 0], 100.0)  # the aliasing this avoids
+    assert at_instants > (1.02 if actuator == "ideal" else 1.002) * reference
+
+
+def test_dense_acceleration_meets_the_env_at_the_control_instants():
+    """Every DENSE_PER_STEP-th sample is the instant the env records: the exact solution
+    against the env's own RK4 sub-steps (with a track step inside the episode, `both`)."""
+    for kw in (
+        {"placement": "secondary", "track": "random"},
+        {"placement": "both", "actuator": "lag", "track": "step", "step_time": 0.2055},
+    ):
+        kw = {**kw, "episode_seconds": 1.0, "observation": observation_for("lqg")}
+        ep = run_episodes(make_controller("lqg", gym.make("QuarterBogie-v0", **kw)), kw, [SEED])
+        dense = ep.dense_accel[:, 0]
+        assert dense.shape == (ep.accel.shape[0] * DENSE_PER_STEP,)
+        at_instants = dense[DENSE_PER_STEP - 1 :: DENSE_PER_STEP]
+        scale = np.abs(ep.accel[:, 0, 0]).max()
+        # the track step inside one control step is a ramp over 1 ms here
+        np.testing.assert_allclose(at_instants, ep.accel[:, 0, 0], atol=2e-3 * scale)
+        if kw["track"] == "random":
+            np.testing.assert_allclose(at_instants, ep.accel[:, 0, 0], atol=1e-4 * scale)
+
+
+def test_no_dense_record_where_the_solution_is_not_linear():
+    """The hydraulic servo is not linear, nor is a bump stop's contact: Wz then comes
+    from the record at the control instants."""
+    kw = {"placement": "secondary", "actuator": "hydraulic", "track": "random"}
+    kw = {**kw, "episode_seconds": 1.0, "observation": observation_for("pid")}
+    ep = run_episodes(make_controller("pid", gym.make("QuarterBogie-v0", **kw)), kw, [SEED])
+    assert np.isnan(ep.dense_accel).all()
+    assert ep.sperling()[0] == sperling_wz(ep.accel[:, 0, 0], 100.0)
+    # a big step drives the passive bogie onto its stops
+    kw = {"track": "step", "step_amplitude": 0.08, "step_time": 0.1, "episode_seconds": 1.0}
+    ep = run_episodes(make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, [0])
+    assert ep.terms["bump_stop"].max() > 0 and np.isnan(ep.dense_accel).all()
+
+
+def test_held_command_accelerations_bad_input():
+    with pytest.raises(ValueError, match="needs a linear system"):
+        SuspensionSystem(actuator="hydraulic").held_command_accelerations(
+            np.zeros((1, 8)), [[0.0]], np.zeros((1, 3)), 0.01
+        )
+    system = SuspensionSystem()
+    for states, commands, levels in (
+        (np.zeros((2, 5)), np.zeros((2, 1)), np.zeros((2, 3))),
+        (np.zeros((2, 6)), np.zeros((3, 1)), np.zeros((2, 3))),
+        (np.zeros((2, 6)), np.zeros((2, 1)), np.zeros((2, 1))),
+    ):
+        with pytest.raises(ValueError, match="must be"):
+            system.held_command_accelerations(states, commands, levels, 0.01)
