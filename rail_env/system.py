@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rail_env.actuators import Actuator, check_actuator_options, make_actuator
 from rail_env.model import N_STATE, STATE_NAMES, QuarterBogieModel, check_placement
-from rail_env.params import BogieParams, SuspensionLimits
+from rail_env.params import BogieParams, SuspensionLimits, is_number
 
 COACH_ACCEL_ROW = 3  # index of u1'' among the state rates
 
@@ -220,8 +220,9 @@ class SuspensionSystem:
         track taken as linear between them. The result, ``(K, R, 3)``, holds the
         accelerations at the ``R`` instants after its start, the last at its end: the
         exact solution (matrix exponentials of the system with its inputs as states).
-        Where a record at the control instants would alias what a command stepping each
-        ``dt`` puts above ``1 / (2 dt)``, this one, ``R`` times denser, does not.
+        A record at the control instants folds back what a command stepping each ``dt``
+        puts above ``1 / (2 dt)``; this one, ``R`` times denser, only what lies above
+        ``R / (2 dt)``.
 
         Raises
         ------
@@ -249,6 +250,8 @@ class SuspensionSystem:
                 "held_command_accelerations needs a linear system (ideal or lag actuators); "
                 f"this one's {self.actuator_kind!r} actuator is not"
             )
+        if not (is_number(dt) and dt > 0):
+            raise ValueError(f"dt must be a control period > 0 s, got {dt!r}")
         z = np.asarray(states, dtype=float)
         u = np.clip(np.asarray(commands, dtype=float), -1.0, 1.0)
         t = np.asarray(levels, dtype=float)

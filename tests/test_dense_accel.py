@@ -94,3 +94,6 @@ def test_held_command_accelerations_bad_input():
     ):
         with pytest.raises(ValueError, match="must be"):
             system.held_command_accelerations(states, commands, levels, 0.01)
+    for dt in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError, match="dt must be a control period > 0 s"):
+            system.held_command_accelerations(np.zeros((1, 6)), [[0.0]], np.zeros((1, 3)), dt)
