@@ -212,7 +212,7 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
         "vdv": ep.vdv(),
         "mtvv": ep.mtvv(),
         "crest_factor": ep.crest_factor(),
-        "peak_accel": np.abs(ep.accel[..., 0]).max(axis=0),
+        "peak_accel": ep.peak_accel(),
         "max_secondary_stroke": ep.max_strokes()[:, 0],
         "max_primary_stroke": ep.max_strokes()[:, 1],
         "stop_contact_time": ep.stop_contact_time(),

@@ -126,6 +126,16 @@ class Episodes:
                 out[i] = sperling_wz(self.accel[:, i, 0], fs)
         return out
 
+    def peak_accel(self) -> NDArray[np.float64]:
+        """Largest ``|u1''|`` per episode, m/s²: of :attr:`dense_accel` where it is known
+        (every 1 ms), else of the record at the control instants, which can miss a peak
+        between them (the passive coach's after a step by 1 %)."""
+        at_instants = np.abs(self.accel[..., 0]).max(axis=0)
+        if self.dense_accel is None:
+            return at_instants
+        dense = np.abs(self.dense_accel).max(axis=0)  # NaN where not known
+        return np.where(np.isfinite(dense), dense, at_instants)
+
     def strokes(self) -> NDArray[np.float64]:
         """Secondary and primary strokes, ``(steps, episodes, 2)``, m."""
         s = self.state

@@ -67,6 +67,20 @@ def test_dense_acceleration_meets_the_env_at_the_control_instants():
             np.testing.assert_allclose(at_instants, ep.accel[:, 0, 0], atol=1e-4 * scale)
 
 
+def test_peak_of_the_passive_coach_after_a_step_is_the_exact_one():
+    """REFERENCE §1: after a 1 m step the passive coach's acceleration peaks at
+    1282 m/s², so 12.82 m/s² after 10 mm. Every 1 ms the record finds it to 0.2 %; at
+    the 10-ms control instants alone it reads 1.2 % low."""
+    kw = {"track": "step", "step_amplitude": 0.01, "step_time": 0.5, "episode_seconds": 2.0}
+    ep = run_episodes(make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, [0])
+    assert ep.peak_accel()[0] == pytest.approx(12.82, rel=2e-3)
+    assert np.abs(ep.accel[:, 0, 0]).max() < 0.99 * 12.82
+    ep = run_episodes(
+        make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, [0], dense=False
+    )
+    assert ep.dense_accel is None and ep.peak_accel()[0] == np.abs(ep.accel[:, 0, 0]).max()
+
+
 def test_no_dense_record_where_the_solution_is_not_linear():
     """The hydraulic servo is not linear, nor is a bump stop's contact: Wz then comes
     from the record at the control instants."""
