@@ -56,6 +56,7 @@ SCENARIOS = ("step", "bump", "random")
 METRICS = (
     "weighted_rms_accel",
     "sperling_wz",
+    "n_mv_vertical",
     "vdv",
     "mtvv",
     "crest_factor",
@@ -73,6 +74,7 @@ METRICS = (
 UNITS = {
     "weighted_rms_accel": "m/s²",
     "sperling_wz": "",
+    "n_mv_vertical": "",
     "vdv": "m/s^1.75",
     "mtvv": "m/s²",
     "crest_factor": "",
@@ -209,6 +211,7 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
     out: dict[str, NDArray] = {
         "weighted_rms_accel": ep.weighted_rms_accel(),
         "sperling_wz": ep.sperling(),
+        "n_mv_vertical": ep.n_mv_vertical(),  # EN 12299; runs of 5 min or more
         "vdv": ep.vdv(),
         "mtvv": ep.mtvv(),
         "crest_factor": ep.crest_factor(),

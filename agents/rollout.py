@@ -13,14 +13,25 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_env.comfort import crest_factor, mtvv, sperling_wz, vdv, weighted_rms
+from rail_env.comfort import (
+    MEAN_COMFORT_ZONE,
+    crest_factor,
+    mean_comfort_vertical,
+    mtvv,
+    sperling_wz,
+    vdv,
+    weighted_rms,
+)
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import params_dict
+from rail_env.metrics import band_limited_staircase
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
+from rail_env.system import COACH_ACCEL_ROW
 
 # Samples of the dense coach acceleration per control step (1 ms at 10 ms): Sperling's
 # band ends at 30 Hz, and the images of a 10-ms staircase then fold back from 500 Hz.
 DENSE_PER_STEP = 10
+DENSE_CHUNK_STEPS = 10_000  # control steps solved at a time
 
 
 class Policy(Protocol):
@@ -73,6 +84,10 @@ class Episodes:
     # episodes), from the exact solution between the control instants; NaN for an
     # episode it cannot be solved for (hydraulic servo, bump-stop contact).
     dense_accel: NDArray[np.float64] | None = None
+    # Its part that the held commands step at each control instant, (steps, episodes):
+    # an ideal actuator's force over the coach's mass; zero for a lag's.
+    dense_steps: NDArray[np.float64] | None = None
+    dense_per_step: int = 0  # samples of dense_accel per control step
 
     @property
     def returns(self) -> NDArray[np.float64]:
@@ -110,21 +125,30 @@ class Episodes:
         """Peak over RMS of the weighted coach acceleration per episode."""
         return self._per_episode(crest_factor)
 
-    def sperling(self) -> NDArray[np.float64]:
-        """Sperling's Wz of the coach acceleration per episode, from :attr:`dense_accel`
-        where it is known: at the control instants alone, the record would alias the
-        steps an ideal actuator's held force puts in the acceleration (Wz 4-5 % too
-        high for the tuned PID and LQG). Otherwise from that record: a lag's force has
-        no steps (0.4 % too high), a servo's less."""
+    def comfort_record(self, i: int) -> tuple[NDArray[np.float64], float]:
+        """Episode ``i``'s coach acceleration as an accelerometer behind an ideal
+        anti-aliasing filter would record it, and its rate (Hz): :attr:`dense_accel`
+        with its steps band-limited (:func:`~rail_env.metrics.band_limited_staircase`)
+        where it is known, else the record at the control instants. That one folds back
+        the steps an ideal actuator's held force puts in the acceleration: Sperling's Wz
+        4.6-6 % too high for the tuned PID and LQG at 100 Hz, 0.6-0.8 % even at 1 kHz."""
         fs = 1.0 / self.dt
-        out = np.empty(self.n)
-        for i in range(self.n):
-            dense = None if self.dense_accel is None else self.dense_accel[:, i]
-            if dense is not None and np.isfinite(dense).all():
-                out[i] = sperling_wz(dense, DENSE_PER_STEP * fs)
-            else:
-                out[i] = sperling_wz(self.accel[:, i, 0], fs)
-        return out
+        dense = None if self.dense_accel is None else self.dense_accel[:, i]
+        if dense is None or self.dense_steps is None or not np.isfinite(dense).all():
+            return self.accel[:, i, 0], fs
+        steps = self.dense_steps[:, i]
+        if not steps.any():  # nothing steps (a lag): the dense record as it is
+            return dense, self.dense_per_step * fs
+        per_step = self.dense_per_step
+        held = np.repeat(steps, per_step)
+        band = band_limited_staircase(steps, self.dt, per_step)
+        return dense - held + band, per_step * fs
+
+    def sperling(self) -> NDArray[np.float64]:
+        """Sperling's Wz of the coach acceleration per episode, of
+        :meth:`comfort_record` (a lag's force has no steps; without a dense record, as
+        for the servo, the record at the instants is within 0.01 %)."""
+        return np.array([sperling_wz(*self.comfort_record(i)) for i in range(self.n)])
 
     def peak_accel(self) -> NDArray[np.float64]:
         """Largest ``|u1''|`` per episode, m/s²: of :attr:`dense_accel` where it is known
@@ -135,6 +159,18 @@ class Episodes:
             return at_instants
         dense = np.abs(self.dense_accel).max(axis=0)  # NaN where not known
         return np.where(np.isfinite(dense), dense, at_instants)
+
+    def n_mv_vertical(self) -> NDArray[np.float64]:
+        """EN 12299's mean comfort, its vertical term (the worst 5-min zone's 6 a_zP95,
+        :func:`~rail_env.comfort.mean_comfort_vertical`) per episode, of
+        :meth:`comfort_record`; NaN for an episode shorter than the standard's 5-min
+        zone."""
+        out = np.full(self.n, np.nan)
+        if self.accel.shape[0] * self.dt < MEAN_COMFORT_ZONE - 1e-9:
+            return out
+        for i in range(self.n):
+            out[i] = mean_comfort_vertical(*self.comfort_record(i), "Wb")["n_mv_vertical"]
+        return out
 
     def strokes(self) -> NDArray[np.float64]:
         """Secondary and primary strokes, ``(steps, episodes, 2)``, m."""
@@ -268,8 +304,10 @@ def run_episodes(
             rec[key][k] = info[key]
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]
-    dense_accel = (
-        dense_accelerations(envs, full_state, commands, terms["bump_stop"]) if dense else None
+    dense_accel, dense_steps = (
+        dense_accelerations(envs, full_state, commands, terms["bump_stop"])
+        if dense
+        else (None, None)
     )
     return Episodes(
         dt=envs.config.dt,
@@ -277,6 +315,8 @@ def run_episodes(
         scenarios=scenarios,
         params=params,
         dense_accel=dense_accel,
+        dense_steps=dense_steps,
+        dense_per_step=DENSE_PER_STEP if dense else 0,
         **rec,
     )
 
@@ -286,23 +326,30 @@ def dense_accelerations(
     full_state: NDArray[np.float64],
     commands: NDArray[np.float64],
     stop_term: NDArray[np.float64],
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The coach acceleration of each episode just run in ``envs``, DENSE_PER_STEP times
     a control step, ``(steps x DENSE_PER_STEP, episodes)``: the exact solution of its
     linear bogie between the control instants from the states there (``full_state``,
     ``(steps + 1, episodes, n)``), the commands held (``(steps, episodes, m)``) and its
     track sampled as densely. NaN for an episode that touched a bump stop
-    (``stop_term``) or whose actuator is not linear."""
+    (``stop_term``) or whose actuator is not linear. Also its part that the commands
+    step, ``(steps, episodes)``."""
     dt, steps, n = envs.config.dt, commands.shape[0], commands.shape[1]
-    out = np.full((steps * DENSE_PER_STEP, n), np.nan)
-    times = (
-        np.arange(steps)[:, None] * dt + np.linspace(0.0, dt, DENSE_PER_STEP + 1)[None, :]
-    )  # (steps, R + 1)
+    out = np.full((steps, DENSE_PER_STEP, n), np.nan)
+    stepped = np.full((steps, n), np.nan)
+    within = np.linspace(0.0, dt, DENSE_PER_STEP + 1)[None, :]
     for i in range(n):
         system = envs.sim.systems[i]
         if not system.is_linear or np.any(stop_term[:, i] > 0):
             continue
-        levels = np.asarray(envs.sim.tracks[i].level(times.ravel())).reshape(times.shape)
-        acc = system.held_command_accelerations(full_state[:-1, i], commands[:, i], levels, dt)
-        out[:, i] = acc[..., 0].ravel()
-    return out
+        for first in range(0, steps, DENSE_CHUNK_STEPS):  # an hour's run in bounded memory
+            rows = slice(first, min(steps, first + DENSE_CHUNK_STEPS))
+            times = np.arange(rows.start, rows.stop)[:, None] * dt + within  # (K, R + 1)
+            levels = np.asarray(envs.sim.tracks[i].level(times.ravel())).reshape(times.shape)
+            acc = system.held_command_accelerations(
+                full_state[rows, i], commands[rows, i], levels, dt
+            )
+            out[rows, :, i] = acc[..., 0]
+        # the coach's row of the command matrix: what a held command adds at once
+        stepped[:, i] = np.clip(commands[:, i], -1.0, 1.0) @ system.command_matrix[COACH_ACCEL_ROW]
+    return out.reshape(steps * DENSE_PER_STEP, n), stepped

@@ -160,3 +160,47 @@ def transmissibility(
         h = sxy / sxx
         coherence = np.abs(sxy) ** 2 / (sxx * syy)
     return f, h, coherence
+
+
+def band_limited_staircase(values: ArrayLike, dt: float, per_step: int) -> NDArray[np.float64]:
+    """A staircase, ``values[k]`` held over ``(k dt, (k + 1) dt]``, as a record of
+    ``per_step`` samples a step would hold it after an ideal anti-aliasing filter: every
+    frequency below half its rate kept exactly, none above (none folded back). Samples
+    at ``dt / per_step, 2 dt / per_step, ..., K dt``; the record taken as periodic, as
+    the comfort measures' Fourier transforms take it.
+
+    Sampling the staircase itself instead would fold back its steps' content: Sperling's
+    Wz of the tuned PID's coach on an ideal actuator 0.6 % too high at 1 kHz, 4.6 % at
+    100 Hz.
+
+    Examples
+    --------
+    Held samples of a cosine: the staircase's cosine is ``sinc(f dt)`` as large and half
+    a step late.
+
+    >>> import numpy as np
+    >>> from rail_env.metrics import band_limited_staircase
+    >>> dt, k = 0.01, np.arange(100)
+    >>> fine = band_limited_staircase(np.cos(2 * np.pi * 20.0 * k * dt), dt, 10)
+    >>> t = np.arange(1, 1001) * dt / 10
+    >>> amplitude = 2 * np.mean(fine * np.cos(2 * np.pi * 20.0 * (t - dt / 2)))
+    >>> round(float(amplitude), 4), round(float(np.sinc(20.0 * dt)), 4)
+    (0.9355, 0.9355)
+    """
+    g = np.asarray(values, dtype=float)
+    if g.ndim != 1 or g.size == 0:
+        raise ValueError(f"values must be a 1-D array of held values, got shape {g.shape}")
+    if not (is_number(dt) and dt > 0) or not (isinstance(per_step, int) and per_step >= 1):
+        raise ValueError(f"dt must be > 0 s and per_step an integer >= 1, got {dt!r}, {per_step!r}")
+    n_held, n = g.size, g.size * per_step
+    f = np.fft.fftfreq(n, d=dt / per_step)
+    # the staircase's Fourier coefficients: its held values' DFT, sinc(f dt) as large,
+    # half a step late; then a shift of one sample (the record starts at dt / per_step)
+    coefficients = (
+        np.fft.fft(g)[np.round(f * n_held * dt).astype(int) % n_held]
+        * np.sinc(f * dt)
+        * np.exp(-1j * np.pi * f * dt + 2j * np.pi * f * dt / per_step)
+    )
+    if n % 2 == 0:
+        coefficients[n // 2] = 0.0  # the Nyquist line: kept by neither side of the filter
+    return np.fft.ifft(coefficients).real * per_step
