@@ -24,7 +24,6 @@ from rail_env.comfort import (
 )
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import params_dict
-from rail_env.metrics import band_limited_staircase
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 from rail_env.system import COACH_ACCEL_ROW
 
@@ -139,6 +138,9 @@ class Episodes:
         steps = self.dense_steps[:, i]
         if not steps.any():  # nothing steps (a lag): the dense record as it is
             return dense, self.dense_per_step * fs
+        # rail_env.metrics imports scipy.stats (0.5 s): not for agents.tune --help
+        from rail_env.metrics import band_limited_staircase
+
         per_step = self.dense_per_step
         held = np.repeat(steps, per_step)
         band = band_limited_staircase(steps, self.dt, per_step)
