@@ -130,7 +130,7 @@ class Episodes:
         with its steps band-limited (:func:`~rail_env.metrics.band_limited_staircase`)
         where it is known, else the record at the control instants. That one folds back
         the steps an ideal actuator's held force puts in the acceleration: Sperling's Wz
-        4.6-6 % too high for the tuned PID and LQG at 100 Hz, 0.6-0.8 % even at 1 kHz."""
+        4.5-6.1 % too high for the tuned PID and LQG at 100 Hz, 0.6-0.8 % even at 1 kHz."""
         fs = 1.0 / self.dt
         dense = None if self.dense_accel is None else self.dense_accel[:, i]
         if dense is None or self.dense_steps is None or not np.isfinite(dense).all():
