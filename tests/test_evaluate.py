@@ -224,6 +224,7 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
     # the passive bogie is worse than the PID everywhere; paired interval over 2 tracks
     assert rows["passive"][7].startswith("-") and " ± " in rows["passive"][7]
     assert "No controller touched a bump stop" in summary
+    assert "How the comfort figures are taken: a_w" in text and "ideal anti-aliasing" in text
 
 
 def test_the_summary_names_the_controllers_on_the_bump_stops():
