@@ -99,6 +99,8 @@ SCALE = {
 }
 
 
+PSD_TOP_FREQUENCY = 100.0  # Hz: the coach's PSD figure ends at Wk's band edge
+
 # How the comfort figures are taken, under the summary of every report.
 MEASURES_NOTE = (
     "How the comfort figures are taken: a_w (weighted_rms_accel), VDV, MTVV and the crest "
@@ -574,13 +576,20 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for name, by_scenario in result.episodes.items():
         ep = by_scenario["random"]
-        fs = 1.0 / ep.dt
-        nperseg = min(256, ep.accel.shape[0])
-        f, p = signal.welch(ep.accel[:, :, 0].T, fs=fs, nperseg=nperseg, axis=-1)
+        # the band-limited 1-ms records where every episode has one: at the control
+        # instants alone an ideal actuator's held force folds back into the band
+        records = [ep.comfort_record(i) for i in range(ep.n)]
+        fs = records[0][1]
+        if any(rate != fs for _, rate in records):
+            records, fs = [(ep.accel[:, i, 0], 1.0 / ep.dt) for i in range(ep.n)], 1.0 / ep.dt
+        nperseg = min(round(2.56 * fs), len(records[0][0]))  # 0.39 Hz lines, at any rate
+        data = np.stack([record for record, _ in records])
+        f, p = signal.welch(data, fs=fs, nperseg=nperseg, axis=-1)
         p = p.mean(axis=0)
+        keep = (f > 0) & (f <= PSD_TOP_FREQUENCY)
         w2 = np.abs(weighting_response(f)) ** 2
-        axes[0].loglog(f[1:], p[1:], label=name, lw=1)
-        axes[1].loglog(f[1:], (w2 * p)[1:], label=name, lw=1)
+        axes[0].loglog(f[keep], p[keep], label=name, lw=1)
+        axes[1].loglog(f[keep], (w2 * p)[keep], label=name, lw=1)
     axes[0].set_title("coach acceleration PSD")
     axes[1].set_title("Wk-weighted (ISO 2631-1)")
     for ax in axes:
@@ -758,7 +767,9 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
         edge = max(o["speed"] / wavelength_band(o["spectrum"])[0] for o in cases)
         return (
             "Power spectral density of the coach acceleration on the random tracks (Welch, "
-            "averaged over the episodes), as measured and weighted by ISO 2631-1's Wk. A "
+            "averaged over the episodes; from the band-limited 1-ms records where every "
+            "episode has one, to 100 Hz, else at the control instants, to half their rate), "
+            "as it is and weighted by ISO 2631-1's Wk. A "
             "track holds no wavelength shorter than its spectrum's band, so no frequency "
             f"above speed / that wavelength ({edge:.1f} Hz for the fastest here): the fall "
             "beyond comes from the tracks, not the suspension."
