@@ -107,15 +107,17 @@ MEASURES_NOTE = (
     "factor from the env's streaming weighting filter (ISO 2631-1 Wk unless the env says "
     "otherwise), run at the RK4 sub-step rate; sperling_wz and n_mv_vertical (EN 12299's "
     "mean comfort, its vertical term 6 a_zP95 of the worst 5-min zone, Wb; only for runs "
-    "of 5 min or more) from the coach acceleration solved every 1 ms between the control "
+    "of 5 min or more) from the coach acceleration solved 10 times a control step "
+    "(every 1 ms at 10 ms) between the control "
     "instants, the held commands' steps band-limited, as an accelerometer behind an ideal "
     "anti-aliasing filter would record it (the hydraulic servo's runs and those with "
     "bump-stop contact: the record at the control instants); peak_accel from the same "
-    "1-ms solution."
+    "solution."
 )
 
 # The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per
-# controller: a run of 10,000 s (a million 10-ms steps) took 92 s and 0.46 GB (passive).
+# controller: a run of 10,000 s (a million 10-ms steps) took 92 s and 0.46 GB (passive),
+# before the 1-ms comfort record of 2026-12-23 added to both.
 MAX_PROFILE_SECONDS = 3600.0
 
 
