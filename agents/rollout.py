@@ -87,6 +87,10 @@ class Episodes:
     # an ideal actuator's force over the coach's mass; zero for a lag's.
     dense_steps: NDArray[np.float64] | None = None
     dense_per_step: int = 0  # samples of dense_accel per control step
+    # comfort_record's records, built once each (Wz, N_MV and the PSD figure share them)
+    _comfort_records: dict[int, tuple[NDArray[np.float64], float]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @property
     def returns(self) -> NDArray[np.float64]:
@@ -131,6 +135,11 @@ class Episodes:
         where it is known, else the record at the control instants. That one folds back
         the steps an ideal actuator's held force puts in the acceleration: Sperling's Wz
         4.5-6.1 % too high for the tuned PID and LQG at 100 Hz, 0.6-0.8 % even at 1 kHz."""
+        if i not in self._comfort_records:
+            self._comfort_records[i] = self._build_comfort_record(i)
+        return self._comfort_records[i]
+
+    def _build_comfort_record(self, i: int) -> tuple[NDArray[np.float64], float]:
         fs = 1.0 / self.dt
         dense = None if self.dense_accel is None else self.dense_accel[:, i]
         if dense is None or self.dense_steps is None or not np.isfinite(dense).all():
@@ -353,5 +362,5 @@ def dense_accelerations(
             )
             out[rows, :, i] = acc[..., 0]
         # the coach's row of the command matrix: what a held command adds at once
-        stepped[:, i] = np.clip(commands[:, i], -1.0, 1.0) @ system.command_matrix[COACH_ACCEL_ROW]
+        stepped[:, i] = commands[:, i] @ system.command_matrix[COACH_ACCEL_ROW]  # clipped
     return out.reshape(steps * DENSE_PER_STEP, n), stepped
