@@ -125,6 +125,7 @@ def train_and_score(
     """Train ``name`` for ``timesteps`` env steps and score it on ``episodes`` held-out
     random tracks (:func:`ppo_vs_baselines.summarise`); its training time in
     ``train_seconds``."""
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     cls = algorithm_class(name)
@@ -140,6 +141,8 @@ def train_and_score(
         gamma=0.99,
     )
     model = cls(policy, venv, seed=seed, device="cpu", verbose=0, **settings)
+    # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn()
+    model.set_logger(Logger(folder=None, output_formats=[]))
     start = time.perf_counter()
     model.learn(timesteps)
     seconds = time.perf_counter() - start

@@ -2,6 +2,7 @@
 
 import json
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -284,8 +285,12 @@ def test_other_algorithms_train_and_score_as_ppo_is_scored(tmp_path, monkeypatch
     import other_algorithms
 
     monkeypatch.setattr(other_algorithms, "ROOT", tmp_path)
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))  # where SB3's default logger writes
     argv = ["--algorithms", "sac", "--timesteps", "64", "--episodes", "1"]
     results = other_algorithms.main(argv)
+    assert list(temp.glob("SB3-*")) == []  # no empty log folder left behind
     assert set(results) == {"pid", "lqg", "sac"} and results["sac"]["train_seconds"] > 0
     out = capsys.readouterr().out
     assert "secondary, seed 0, 1 held-out random tracks" in out and "sac" in out
