@@ -213,17 +213,23 @@ def random_profile(
     if not (math.isfinite(length) and length > 0):
         raise ValueError(f"length must be > 0 m, got {length!r}")
     n_points = _profile_points(length, dx, hi)
-    scale = _line_scales(spectrum, n_points, dx, lo, hi)
-    phase = rng.uniform(0.0, 2.0 * np.pi, scale.size)
-    z = np.fft.irfft(scale * np.exp(1j * phase), n_points)
+    scale, band = _line_scales(spectrum, n_points, dx, lo, hi)
+    phase = rng.uniform(0.0, 2.0 * np.pi, scale.size)  # every line's: the same stream
+    lines = np.zeros(scale.size, dtype=np.complex128)
+    # exp only in the band (a tenth of the lines; the others' amplitude is 0)
+    lines[band] = scale[band] * np.exp(1j * phase[band])
+    z = np.fft.irfft(lines, n_points)
     x = np.arange(n_points, dtype=np.float64) * dx
     return x, z
 
 
 @functools.lru_cache(maxsize=64)
-def _line_scales(spectrum: str, n_points: int, dx: float, lo: float, hi: float) -> NDArray:
+def _line_scales(
+    spectrum: str, n_points: int, dx: float, lo: float, hi: float
+) -> tuple[NDArray, slice]:
     """``N a_k / 2`` of :func:`random_profile`'s frequency lines (read-only; the same for
-    every profile of one spectrum, length and spacing, so kept).
+    every profile of one spectrum, length and spacing, so kept), and the slice of the
+    lines in the band (the others are 0).
 
     irfft of X gives (1/N) sum_k X_k e^{...} with conjugate symmetry: a cosine of
     amplitude a_k and phase phi is X_k = N a_k/2 e^{i phi}.
@@ -235,7 +241,8 @@ def _line_scales(spectrum: str, n_points: int, dx: float, lo: float, hi: float) 
     amplitude[band] = np.sqrt(2.0 * psd(spectrum, n[band]) / total)
     scale = 0.5 * n_points * amplitude
     scale.flags.writeable = False
-    return scale
+    inside = np.flatnonzero(band)  # one run of lines: n increases
+    return scale, slice(int(inside[0]), int(inside[-1]) + 1)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from rail_env.tracks import (
     random_profile,
     sample_tracks,
     sampling_code,
+    wavelength_band,
 )
 
 # REFERENCE §3 (computed independently): RMS over the band, mm.
@@ -65,6 +66,44 @@ def test_random_profile_seeded():
     c = random_profile("fra5", 500.0, 0.25, np.random.default_rng(4))[1]
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+@pytest.mark.parametrize("spectrum, length", [("fra4", 300.0), ("german-low", 120.0)])
+def test_random_profile_is_its_sum_of_cosines(spectrum, length):
+    """The docstring's definition summed directly, no FFT: one cosine per line n_k = k / L
+    in the band, amplitude sqrt(2 G(n_k) / L), phase the k-th uniform draw."""
+    dx = 0.25 if spectrum == "fra4" else 0.5
+    x, z = random_profile(spectrum, length, dx, np.random.default_rng(11))
+    total = len(x) * dx
+    phases = np.random.default_rng(11).uniform(0.0, 2.0 * np.pi, len(x) // 2 + 1)
+    lo, hi = wavelength_band(spectrum)
+    k = np.arange(len(phases))
+    band = (k / total >= 1 / hi) & (k / total <= 1 / lo)
+    n_k, phi = k[band] / total, phases[band]
+    amplitude = np.sqrt(2.0 * psd(spectrum, n_k) / total)
+    direct = np.cos(2 * np.pi * np.outer(x, n_k) + phi) @ amplitude
+    np.testing.assert_allclose(z, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
+
+
+def test_random_tracks_are_the_ones_the_results_were_measured_on():
+    """Samples of three profiles as synthesised when the README's results were measured
+    (held-out seed 1,002,000; 2026-12-23, before the synthesis was made faster). A change
+    of the synthesis would change every random track, and every result, silently; rounding
+    on another CPU stays far inside the tolerance."""
+    pinned = {
+        ("fra4", 300.0): ["-0x1.34a994153e998p-6", "0x1.baeff9eb89042p-6", "-0x1.34cc09fbde723p-6"],
+        ("german-low", 300.0): [
+            "0x1.53d86582eae42p-8",
+            "-0x1.5a1c1205cd81fp-10",
+            "0x1.52105e6e4a52bp-8",
+        ],
+        ("fra5", 381.3): ["0x1.18bc86a5917afp-7", "-0x1.5886e6a43ee87p-14", "0x1.182321ad875dfp-7"],
+    }
+    for (spectrum, length), values in pinned.items():
+        dx = RandomTrack.default_dx(spectrum)
+        z = random_profile(spectrum, length, dx, np.random.default_rng(1_002_000))[1]
+        got = z[[0, len(z) // 2, -1]]
+        np.testing.assert_allclose(got, [float.fromhex(v) for v in values], rtol=1e-9)
 
 
 def test_random_track_resampled_at_speed():
