@@ -544,6 +544,15 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+LINE_STYLES = ("-", "--", "-.", ":")
+
+
+def line_style(k: int) -> dict[str, Any]:
+    """The ``k``-th controller's colour (as in the bar chart) and dash, so curves that
+    coincide (an untrained policy on the passive bogie's, MPC on LQG's) stay apart."""
+    return {"color": f"C{k % 10}", "linestyle": LINE_STYLES[k % len(LINE_STYLES)], "lw": 1}
+
+
 def plot_step_responses(result: Evaluation, out: Path) -> list[Path]:
     """The paper's Figs. 6-8: displacement, velocity, acceleration of the three masses."""
     plt = _pyplot()
@@ -555,11 +564,11 @@ def plot_step_responses(result: Evaluation, out: Path) -> list[Path]:
     )
     for quantity, unit, get in quantities:
         fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-        for name, by_scenario in result.episodes.items():
+        for k, (name, by_scenario) in enumerate(result.episodes.items()):
             ep = by_scenario["step"]
             values = get(ep)
             for j, mass in enumerate(("coach", "frame", "wheel")):
-                axes[j].plot(ep.time[:, 0], values[:, j], label=name, lw=1)
+                axes[j].plot(ep.time[:, 0], values[:, j], label=name, **line_style(k))
                 axes[j].set_ylabel(f"{mass} {quantity}\n({unit})")
         for ax in axes:
             ax.grid(alpha=0.3)
@@ -576,7 +585,7 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for name, by_scenario in result.episodes.items():
+    for k, (name, by_scenario) in enumerate(result.episodes.items()):
         ep = by_scenario["random"]
         # the band-limited 1-ms records where every episode has one: at the control
         # instants alone an ideal actuator's held force folds back into the band
@@ -590,8 +599,8 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
         p = p.mean(axis=0)
         keep = (f > 0) & (f <= PSD_TOP_FREQUENCY)
         w2 = np.abs(weighting_response(f)) ** 2
-        axes[0].loglog(f[keep], p[keep], label=name, lw=1)
-        axes[1].loglog(f[keep], (w2 * p)[keep], label=name, lw=1)
+        axes[0].loglog(f[keep], p[keep], label=name, **line_style(k))
+        axes[1].loglog(f[keep], (w2 * p)[keep], label=name, **line_style(k))
     axes[0].set_title("coach acceleration PSD")
     axes[1].set_title("Wk-weighted (ISO 2631-1)")
     for ax in axes:
@@ -608,11 +617,11 @@ def plot_transmissibility(result: Evaluation, out: Path) -> Path:
     episodes (:func:`rail_env.metrics.transmissibility`), each controller's."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for name, by_scenario in result.episodes.items():
+    for k, (name, by_scenario) in enumerate(result.episodes.items()):
         ep = by_scenario["random"]
         f, h, _ = transmissibility(ep.track, ep.state[:, :, 0], 1.0 / ep.dt)
         band = (f >= 0.3) & (f <= 20.0)
-        ax.loglog(f[band], np.abs(h[band]), label=name, lw=1)
+        ax.loglog(f[band], np.abs(h[band]), label=name, **line_style(k))
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("|coach displacement / track level|")
     ax.grid(alpha=0.3, which="both")
@@ -632,7 +641,13 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
             stats = [mean_ci95(result.metrics[name][s.name][metric]) for s in result.scenarios]
             x = np.arange(len(result.scenarios)) + k * width
             ax.bar(
-                x, [s[0] for s in stats], width, yerr=[s[1] for s in stats], label=name, capsize=3
+                x,
+                [s[0] for s in stats],
+                width,
+                yerr=[s[1] for s in stats],
+                label=name,
+                capsize=3,
+                color=f"C{k % 10}",  # as in the line figures
             )
         ax.set_xticks(np.arange(len(result.scenarios)) + 0.4 - width / 2)
         labels = [s.name.removeprefix("profile:") for s in result.scenarios]
@@ -648,15 +663,15 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
 def plot_forces(result: Evaluation, out: Path) -> Path:
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(8, 6))
-    for name, by_scenario in result.episodes.items():
+    for k, (name, by_scenario) in enumerate(result.episodes.items()):
         for ax, scenario in zip(axes, ("step", "random"), strict=True):
             ep = by_scenario[scenario]
-            for j in range(ep.force.shape[2]):
-                style = "-" if j == 0 else "--"
+            for j in range(ep.force.shape[2]):  # a controller's actuators in its colour
                 ax.plot(
                     ep.time[:, 0],
                     1e-3 * ep.force[:, 0, j],
-                    style,
+                    "-" if j == 0 else "--",
+                    color=f"C{k % 10}",
                     lw=1,
                     label=name if j == 0 else None,
                 )
@@ -692,7 +707,8 @@ def plot_profiles(result: Evaluation, out: Path) -> list[Path]:
             if k == 0:
                 axes[0].plot(x, 1e3 * ep.track[:, 0], color="k", lw=1)
             a_w = ep.weighted_rms_accel()[0]
-            axes[1].plot(x, ep.accel[:, 0, 0], lw=0.8, label=f"{name} (a_w {a_w:.3f})")
+            style = {**line_style(k), "lw": 0.8}
+            axes[1].plot(x, ep.accel[:, 0, 0], label=f"{name} (a_w {a_w:.3f})", **style)
         axes[0].set_ylabel("track level (mm)")
         axes[1].set_ylabel("coach acceleration (m/s²)")
         axes[1].set_xlabel("chainage (m)")

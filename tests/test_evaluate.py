@@ -1109,3 +1109,49 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert f"--gains-dir {gains} holds none of pid-secondary-ideal.json;" in res.stderr
     res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(tmp_path / "none"))
     assert res.returncode == 2 and "--gains-dir" in res.stderr and "is not a folder" in res.stderr
+
+
+def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path):
+    """On `both` (two actuators a controller): a controller's colour is the same in the
+    bars and in every line figure, both its force lines share it, and no two
+    controllers share a colour and a dash (curves that coincide stay apart)."""
+    import gymnasium as gym
+    from matplotlib.colors import to_hex
+
+    import rail_env  # noqa: F401
+    from agents import evaluation
+
+    names = ("passive", "pid", "skyhook")
+    policies = {}
+    for name in names:
+        kw = {"placement": "both", "observation": observation_for(name)}
+        policies[name] = (make_controller(name, gym.make("QuarterBogie-v0", **kw)), kw)
+    result = run_evaluation(policies, "both", episodes=1, progress=False)
+    figures = {}
+
+    def keep(fig, path):
+        figures[Path(path).name] = fig
+        return path
+
+    monkeypatch.setattr(evaluation, "_save", keep)
+    evaluation.plot_bars(result, tmp_path)
+    evaluation.plot_forces(result, tmp_path)
+    evaluation.plot_transmissibility(result, tmp_path)
+    evaluation.plot_psd(result, tmp_path)
+    evaluation.plot_step_responses(result, tmp_path)
+    bars = figures["comfort_bars.png"].axes[0]
+    colour = {}
+    for container in bars.containers:
+        if hasattr(container, "patches"):
+            colour[container.get_label()] = to_hex(container.patches[0].get_facecolor())
+    assert sorted(colour) == sorted(names) and len(set(colour.values())) == len(names)
+    for ax in figures["force_history.png"].axes:
+        lines = ax.get_lines()
+        assert len(lines) == 2 * len(names)  # two actuators each, in the legend once
+        for k, name in enumerate(names):
+            assert {to_hex(line.get_color()) for line in lines[2 * k : 2 * k + 2]} == {colour[name]}
+    for figure in ("transmissibility.png", "accel_psd.png", "step_acceleration.png"):
+        lines = figures[figure].axes[0].get_lines()
+        assert [line.get_label() for line in lines] == list(names)
+        assert [to_hex(line.get_color()) for line in lines] == [colour[n] for n in names]
+        assert len({line.get_linestyle() for line in lines}) == len(names), figure
