@@ -459,6 +459,15 @@ def test_step_or_render_before_reset_asks_for_reset(actuator):
     vec.step(np.zeros((2, 1), np.float32))  # then it runs
 
 
+@pytest.mark.parametrize(("dt", "seconds", "steps"), [(0.003, 0.1, 33), (0.004, 0.1, 25)])
+def test_an_episode_is_the_nearest_whole_number_of_control_steps(dt, seconds, steps):
+    env = make(track="step", step_time=0.0, dt=dt, episode_seconds=seconds)
+    env.reset(seed=0)
+    truncated = [env.step(np.zeros(1, np.float32))[3] for _ in range(steps)]
+    assert truncated == [False] * (steps - 1) + [True]
+    assert env.unwrapped.sim.time[0] == pytest.approx(steps * dt)  # 0.099 s at dt=0.003
+
+
 def test_a_step_after_the_time_limit_warns_once():
     env = make(track="step", step_time=0.0, episode_seconds=0.03)
     env.reset(seed=0)

@@ -155,7 +155,9 @@ class QuarterBogieEnv(gym.Env):
       step or bump asked for that the episode does not reach whole warns.
     * ``dt``: control period, 0.01 s (100 Hz: well above the coach bounce at 3 Hz);
       at most 0.1 s.
-    * ``episode_seconds``: 10 s (several hundred metres of track).
+    * ``episode_seconds``: 10 s (several hundred metres of track), run as the nearest
+      whole number of control steps (``round(episode_seconds / dt)``: 3333 steps, 9.999 s,
+      at ``dt=0.003``).
     * ``observation``: ``"sensors"`` (default) | ``"full"``.
     * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299).
     * ``reward_weights``: dict of some of the weights above.
