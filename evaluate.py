@@ -51,13 +51,21 @@ from agents.cli import (
     interrupt_exits,
     writable_or_exit,
 )
-from agents.evaluation import evaluate, profile_scenarios, write_outputs
+from agents.evaluation import (
+    RANDOM_CASES,
+    check_random_case,
+    evaluate,
+    parse_random_case,
+    profile_scenarios,
+    write_outputs,
+)
 from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions
+from rail_env.tracks import SPECTRA
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
@@ -149,6 +157,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=float,
         default=0.01,
         help="step height, m (1.0: the paper's unit step)",
+    )
+    parser.add_argument(
+        "--random-track",
+        action="append",
+        default=None,
+        metavar="SPECTRUM@SPEED",
+        help="the random tracks' spectrum and speed in m/s (fra6@50; the spectra: "
+        f"{', '.join(SPECTRA)}); repeat for several, the episodes cycling through them "
+        "(default: " + ", ".join(f"{s}@{v:g}" for s, v in RANDOM_CASES) + ")",
     )
     parser.add_argument(
         "--profile",
@@ -247,6 +264,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(
             "give --placement (its newest run under runs/ is evaluated) or --model RUN_DIR_OR_ZIP"
         )
+    args.random_cases = RANDOM_CASES
+    if args.random_track:
+        cases = []
+        for text in args.random_track:
+            try:
+                cases.append(parse_random_case(text))
+            except ValueError as exc:
+                parser.error(f"--random-track {text}: {exc}")
+        args.random_cases = tuple(cases)
     speeds = args.profile_speed or [DEFAULT_SPEED]
     if args.profile_speed and not args.profile:
         parser.error("--profile-speed needs a --profile")
@@ -434,6 +460,14 @@ def main(argv: list[str] | None = None) -> Path:
             )
             raise SystemExit(2)
         args.names = [n for n in args.names if n not in PREVIEW_CONTROLLERS]
+    for spectrum, speed in args.random_cases:  # on the run's env: its episode's length, say
+        try:
+            check_random_case(spectrum, speed, base)
+        except ValueError as exc:
+            print(
+                f"evaluate.py: error: --random-track {spectrum}@{speed:g}: {exc}", file=sys.stderr
+            )
+            raise SystemExit(2) from None
     policies: dict[str, tuple[Any, dict[str, Any]]] = {}
     from_gains_dir = []  # the controllers whose gains came from --gains-dir
     with warnings.catch_warnings(record=True) as caught:
@@ -497,6 +531,7 @@ def main(argv: list[str] | None = None) -> Path:
                 args.step_amplitude,
                 progress=not args.no_progress,
                 profiles=args.profiles,
+                random_cases=args.random_cases,
             )
     except BaseException:  # Ctrl-C, say: no empty folder left where there was none
         if made:

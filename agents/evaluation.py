@@ -186,11 +186,15 @@ def scenarios(
     seed_offset: int,
     step_amplitude: float,
     profiles: Sequence[tuple[str | Path, float]] = (),
+    random_cases: Sequence[tuple[str, float]] = RANDOM_CASES,
 ) -> list[Scenario]:
-    """The evaluation scenarios, on held-out seeds; then any measured ``profiles``."""
+    """The evaluation scenarios, on held-out seeds; then any measured ``profiles``.
+    The random tracks cycle through ``random_cases``, ``(spectrum, speed m/s)``."""
+    if not random_cases:
+        raise ValueError("random_cases is empty: give at least one (spectrum, speed m/s)")
     step_options = {"track": "step", "step_amplitude": step_amplitude, "step_time": 0.5}
     bumps = [BUMP_CASES[i % len(BUMP_CASES)] for i in range(episodes)]
-    randoms = [RANDOM_CASES[i % len(RANDOM_CASES)] for i in range(episodes)]
+    randoms = [random_cases[i % len(random_cases)] for i in range(episodes)]
     return [
         Scenario(
             "step",
@@ -215,11 +219,42 @@ def scenarios(
             eval_seeds(episodes, seed_offset + 2000),
             [{"track": "random", "spectrum": s, "speed": v} for s, v in randoms],
             "random irregularity (spectrum @ speed): "
-            + ", ".join(f"{s} @ {v:g} m/s" for s, v in RANDOM_CASES[:episodes])
+            + ", ".join(f"{s} @ {v:g} m/s" for s, v in random_cases[:episodes])
             + "; held-out seeds",
         ),
         *profile_scenarios(profiles, seed_offset),
     ]
+
+
+def check_random_case(spectrum: str, speed: float, env_kwargs: Mapping[str, Any]) -> None:
+    """ValueError, naming the valid spectra or the limit, if an env of ``env_kwargs``
+    cannot run random tracks of ``spectrum`` at ``speed`` m/s."""
+    overrides = {"track": "random", "spectrum": spectrum, "speed": speed}
+    EnvConfig.from_kwargs(**{**env_kwargs, **overrides})
+
+
+def parse_random_case(text: str) -> tuple[str, float]:
+    """``"fra6@50"`` as ``("fra6", 50.0)``: a spectrum of :data:`rail_env.tracks.SPECTRA`
+    at a speed in m/s; ValueError saying what is valid.
+
+    Examples
+    --------
+    >>> from agents.evaluation import parse_random_case
+    >>> parse_random_case("german-low@ 41.7")
+    ('german-low', 41.7)
+    """
+    spectrum, at, speed_text = str(text).partition("@")
+    spectrum = spectrum.strip().lower()
+    try:
+        speed = float(speed_text)
+    except ValueError:
+        speed = math.nan
+    if not at or not math.isfinite(speed) or speed <= 0:
+        raise ValueError(
+            f"a random track is SPECTRUM@SPEED, the speed in m/s and > 0 (fra6@50), got {text!r}"
+        )
+    check_random_case(spectrum, speed, {})
+    return spectrum, speed
 
 
 def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[str, NDArray]:
@@ -342,11 +377,13 @@ def evaluate(
     step_amplitude: float = 0.01,
     progress: bool = True,
     profiles: Sequence[tuple[str | Path, float]] = (),
+    random_cases: Sequence[tuple[str, float]] = RANDOM_CASES,
 ) -> Evaluation:
     """Run every ``(policy, env_kwargs)`` on every scenario; same seeds for all.
 
     ``profiles`` adds measured tracks, ``(CSV path, speed m/s)``: see
-    :func:`profile_scenarios`.
+    :func:`profile_scenarios`. The random tracks cycle through ``random_cases``,
+    ``(spectrum, speed m/s)`` (default :data:`RANDOM_CASES`).
 
     Examples
     --------
@@ -402,7 +439,7 @@ def evaluate(
             check_env(BogieBatch(config, 1))
     result = Evaluation(
         placement,
-        scenarios(episodes, seed_offset, step_amplitude, profiles),
+        scenarios(episodes, seed_offset, step_amplitude, profiles, random_cases),
         env_kwargs={name: dict(kw) for name, (_, kw) in policies.items()},
         seed_offset=seed_offset,
         episodes_per_scenario=episodes,
@@ -410,6 +447,8 @@ def evaluate(
     for _, env_kwargs in policies.values():
         for sc in result.scenarios:
             EnvConfig.from_kwargs(**{**env_kwargs, **sc.env_overrides})
+        for spectrum, speed in dict.fromkeys(random_cases):  # a track each env can run
+            check_random_case(spectrum, speed, env_kwargs)
     total = len(policies) * sum(len(s.seeds) for s in result.scenarios)
     bar = tqdm(total=total, unit="episode", disable=not progress, desc="evaluating")
     for name, (policy, env_kwargs) in policies.items():

@@ -16,7 +16,7 @@ from conftest import K3, M1, M2, M3, call_main, exact_step_response
 import evaluate
 import train
 from agents.base import make_controller, observation_for
-from agents.evaluation import METRICS, report, shock_counts, write_outputs
+from agents.evaluation import METRICS, check_random_case, report, shock_counts, write_outputs
 from agents.evaluation import evaluate as run_evaluation
 from rail_env.comfort import vdv, weighted_rms
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time
@@ -857,6 +857,50 @@ def test_bad_profile_and_episode_arguments(tmp_path, capsys):
         res = call_main(capsys, evaluate.main, *argv)
         assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
         assert "usage:" in res.stderr
+
+
+def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
+    """--random-track fra6@50 --random-track german-high@40: the random episodes run, in
+    turn, on the env's own tracks of those cases and seeds (as a plain env reset with them
+    gives), and the report and metrics.json say so; bad cases are usage errors."""
+    import gymnasium as gym
+
+    import rail_env  # noqa: F401
+
+    argv = ["--placement", "secondary", "--controllers", "passive,pid", "--episodes", "3"]
+    cases = ["--random-track", "fra6@50", "--random-track", "German-High @ 40"]
+    out = tmp_path / "eval"
+    res = call_main(capsys, evaluate.main, *argv, *cases, "--out", str(out), "--no-progress")
+    assert res.returncode == 0, res.stderr
+    meta = json.loads((out / "metrics.json").read_text())["meta"]
+    described = "(spectrum @ speed): fra6 @ 50 m/s, german-high @ 40 m/s; held-out seeds"
+    assert meta["scenarios"]["random"].endswith(described)
+    assert described in (out / "report.md").read_text()
+    result = run_evaluation(
+        {"passive": (make_controller("passive", gym.make("QuarterBogie-v0")), {})},
+        "secondary",
+        episodes=3,
+        progress=False,
+        random_cases=[("fra6", 50.0), ("german-high", 40.0)],
+    )
+    ep = result.episodes["passive"]["random"]
+    for i, (spectrum, speed) in enumerate([("fra6", 50.0), ("german-high", 40.0), ("fra6", 50.0)]):
+        env = gym.make("QuarterBogie-v0", track="random", spectrum=spectrum, speed=speed)
+        env.reset(seed=eval_seeds(3, 2000)[i])
+        levels = [env.step(np.zeros(1, np.float32))[4]["track"] for _ in range(ep.track.shape[0])]
+        np.testing.assert_allclose(ep.track[:, i], levels, rtol=0, atol=1e-15)
+    for case, message in (
+        ("fra9@30", "unknown spectrum 'fra9'; valid spectra: ['fra1',"),
+        ("fra4", "a random track is SPECTRUM@SPEED, the speed in m/s and > 0 (fra6@50)"),
+        ("fra4@-30", "a random track is SPECTRUM@SPEED"),
+        ("fra4@1e7", "a random profile of 1.001e+08 m"),
+    ):
+        res = call_main(capsys, evaluate.main, *argv, "--random-track", case)
+        assert res.returncode == 2 and f"--random-track {case}: {message}" in res.stderr
+        assert "usage:" in res.stderr and "Traceback" not in res.stderr
+    check_random_case("fra4", 3e5, {})  # 10-s episodes: within the limit
+    with pytest.raises(ValueError, match="more than the 50,000,000"):  # a run's 20-s ones
+        check_random_case("fra4", 3e5, {"episode_seconds": 20.0})
 
 
 def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
