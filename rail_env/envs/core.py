@@ -46,7 +46,13 @@ from rail_env.reward import (
     normalisers,
     term_matrix,
 )
-from rail_env.scenarios import TrackOptions, check_track_kind, check_track_size, make_track
+from rail_env.scenarios import (
+    TRACK_KINDS,
+    TrackOptions,
+    check_track_kind,
+    check_track_size,
+    make_track,
+)
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
     GENERIC,
@@ -707,6 +713,9 @@ class BogieBatch:
     def episode_track(self, options: Mapping[str, Any] | None) -> tuple[str, TrackOptions]:
         """The track kind and options that reset ``options`` ask for; ValueError naming
         the valid ones (the vector envs check every env's before resetting any)."""
+        plain_reset = options is None or (isinstance(options, Mapping) and not options)
+        if plain_reset and self.config.track in TRACK_KINDS:  # every autoreset: the env's own
+            return self.config.track, self.config.track_options  # (a profile: checked again)
         if options is not None and not isinstance(options, Mapping):
             raise ValueError(
                 f"reset options must be a dict such as {{'track': 'step'}}, got {options!r}"
