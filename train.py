@@ -6,7 +6,8 @@ Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
 so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>[-err<m>][-off<m>]]``
-``[-noise<rms>]-s<seed>/``) receives the model and its VecNormalize statistics, the
+``[-noise<rms>][-<spectrum>][-v<speed>]-s<seed>/``, the spectrum and speed when not
+FRA 4 at 30 m/s) receives the model and its VecNormalize statistics, the
 best model on validation tracks with the statistics it was validated with, the resolved
 ``config.yaml``, the command, ``provenance.yaml`` (the code's git commit and the
 libraries' versions of each training session), checkpoints (each with its statistics),
@@ -71,7 +72,8 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS
+from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS, TrackOptions
+from rail_env.tracks import SPECTRA
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
@@ -86,6 +88,8 @@ RUN_DEFINING = (
     "preview_error",
     "preview_offset",
     "sensor_noise",
+    "spectrum",
+    "speed",
     "n_envs",
     "seed",
     "out",
@@ -114,6 +118,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help=f"training tracks: one of {list(TRACK_KINDS)} or a profile CSV "
         "(default from the hyperparameter file: random)",
+    )
+    parser.add_argument(
+        "--spectrum",
+        choices=SPECTRA,
+        default=None,
+        help="the random training tracks' spectrum (env spectrum; default from the "
+        "hyperparameter file: fra4)",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        metavar="M_PER_S",
+        help="speed over the random, bump and profile training tracks, m/s (env speed; "
+        "default 30; mixed tracks draw their own)",
     )
     parser.add_argument(
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
@@ -258,7 +277,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
-    for name in ("preview_error", "preview_offset", "sensor_noise"):
+    for name in ("preview_error", "preview_offset", "sensor_noise", "spectrum", "speed"):
         if getattr(args, name) is not None:
             env[name] = getattr(args, name)
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
@@ -960,6 +979,11 @@ def new_run_dir(
             name += f"-{label}{env[key]:g}"
     if noise:  # a dict of RMS by entry (from a --config) is named by its largest
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
+    line = TrackOptions()  # another line than the default's: FRA 4 at 30 m/s
+    if env.get("spectrum", line.spectrum) != line.spectrum:
+        name += f"-{env['spectrum']}"
+    if env.get("speed", line.speed) != line.speed:
+        name += f"-v{env['speed']:g}"
     base = Path("runs") / f"{name}-s{args.seed}"
     run_dir, k = base, 1
     while True:  # keep earlier runs, crashed ones and running ones: base-2, base-3, ...

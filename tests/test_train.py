@@ -177,6 +177,39 @@ def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, 
     assert stop.value.code == 2
 
 
+def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
+    """`--spectrum german-high --speed 40`: the training and validation tracks are that
+    line's (the PID's validation a_w is that of German-high at 40 m/s, five times FRA
+    4's at 30), kept in config.yaml and the run's name, and not changed on resume."""
+    import json
+
+    from agents.base import make_controller, observation_for
+    from agents.rollout import run_episodes
+
+    monkeypatch.chdir(tmp_path)
+    line = ["--spectrum", "german-high", "--speed", "40"]
+    run = train.main(["--placement", "secondary", "--config", str(short_config), *TINY, *line])
+    assert run == Path("runs") / "ppo-secondary-ideal-german-high-v40-s0"
+    env = yaml.safe_load((run / "config.yaml").read_text())["env"]
+    assert (env["spectrum"], env["speed"]) == ("german-high", 40.0)
+    assert PPOAgent.load(run).config.track_options.spectrum == "german-high"
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    pid = make_controller("pid", gym.make("QuarterBogie-v0"))
+    seeds = list(range(train.VALIDATION_SEED, train.VALIDATION_SEED + 2))  # TINY's 2
+    for spectrum, speed in (("german-high", 40.0), ("fra4", 30.0)):
+        kw = {"track": "random", "spectrum": spectrum, "speed": speed}
+        ep = run_episodes(pid, {**kw, "observation": observation_for("pid")}, seeds, dense=False)
+        a_w = np.mean(ep.weighted_rms_accel())
+        if spectrum == "german-high":
+            assert reference["weighted_rms_accel"] == pytest.approx(a_w, rel=0.5)
+        else:
+            assert reference["weighted_rms_accel"] > 3 * a_w
+    for flag in (["--speed", "30"], ["--spectrum", "fra4"]):
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(run), *flag])
+        assert stop.value.code == 2
+
+
 def first_actions(run):
     agent = PPOAgent.load(run, best=False)
     env = gym.make("QuarterBogie-v0", **agent.env_kwargs)
