@@ -312,6 +312,23 @@ def training_tracks(env_kwargs: dict[str, Any]) -> str:
     return f"the profile {track} at {options.speed:g} m/s"
 
 
+def trained_line(env_kwargs: dict[str, Any]) -> tuple[str, float] | None:
+    """``(spectrum, speed m/s)`` of a run that trained on random tracks, else None.
+
+    Examples
+    --------
+    >>> trained_line({"track": "random", "spectrum": "german-high", "speed": 40})
+    ('german-high', 40.0)
+    >>> trained_line({"track": "mixed"}) is None
+    True
+    """
+    if str(env_kwargs.get("track", EnvConfig().track)) != "random":
+        return None
+    defaults = TrackOptions()
+    spectrum = str(env_kwargs.get("spectrum", defaults.spectrum))
+    return spectrum, float(env_kwargs.get("speed", defaults.speed))
+
+
 def stopped_short(model: Path) -> str:
     """A note if the run of ``model`` stopped short of its budget (Ctrl-C saves a
     ``model.zip`` too), else ''."""
@@ -368,6 +385,15 @@ def main(argv: list[str] | None = None) -> Path:
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
+            line = trained_line(agent.env_kwargs)
+            if "ppo" in args.names and line is not None and line not in args.random_cases:
+                spectrum, speed = line
+                notes.append(
+                    f"PPO trained on random tracks of {spectrum} at {speed:g} m/s, which are "
+                    f"not among the random tracks here: --random-track {spectrum}@{speed:g} "
+                    "evaluates it on its own line"
+                )
+                print(f"note: {notes[-1]}", file=sys.stderr)
             stopped = stopped_short(model)
             if stopped:
                 notes.append(stopped)

@@ -1199,3 +1199,18 @@ def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path)
         assert [line.get_label() for line in lines] == list(names)
         assert [to_hex(line.get_color()) for line in lines] == [colour[n] for n in names]
         assert len({line.get_linestyle() for line in lines}) == len(names), figure
+
+
+def test_a_run_trained_on_another_line_is_pointed_to_its_own(tmp_path):
+    run = tiny_secondary_run(tmp_path, "--spectrum", "german-high", "--speed", "40")
+    base = ["--model", str(run), "--controllers", "ppo,pid", "--episodes", "1", "--no-progress"]
+    note = (
+        "PPO trained on random tracks of german-high at 40 m/s, which are not among the "
+        "random tracks here: --random-track german-high@40 evaluates it on its own line"
+    )
+    out = evaluate.main([*base, "--out", str(tmp_path / "default")])
+    assert note in (out / "report.md").read_text()
+    own = ["--random-track", "german-high@40", "--out", str(tmp_path / "own")]
+    out = evaluate.main([*base, *own])
+    report = (out / "report.md").read_text()
+    assert note not in report and "german-high @ 40 m/s; held-out seeds" in report
