@@ -45,27 +45,21 @@ from agents.base import (
 )
 from agents.cli import (
     HelpFormatter,
+    add_random_track_argument,
     check_gains_dir,
     check_out_folder,
     check_rms_flags,
     interrupt_exits,
+    random_cases,
     writable_or_exit,
 )
-from agents.evaluation import (
-    RANDOM_CASES,
-    check_random_case,
-    evaluate,
-    parse_random_case,
-    profile_scenarios,
-    write_outputs,
-)
+from agents.evaluation import check_random_case, evaluate, profile_scenarios, write_outputs
 from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions
-from rail_env.tracks import SPECTRA
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
@@ -158,15 +152,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=0.01,
         help="step height, m (1.0: the paper's unit step)",
     )
-    parser.add_argument(
-        "--random-track",
-        action="append",
-        default=None,
-        metavar="SPECTRUM@SPEED",
-        help="the random tracks' spectrum and speed in m/s (fra6@50; the spectra: "
-        f"{', '.join(SPECTRA)}); repeat for several, the episodes cycling through them "
-        "(default: " + ", ".join(f"{s}@{v:g}" for s, v in RANDOM_CASES) + ")",
-    )
+    add_random_track_argument(parser)
     parser.add_argument(
         "--profile",
         action="append",
@@ -264,15 +250,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(
             "give --placement (its newest run under runs/ is evaluated) or --model RUN_DIR_OR_ZIP"
         )
-    args.random_cases = RANDOM_CASES
-    if args.random_track:
-        cases = []
-        for text in args.random_track:
-            try:
-                cases.append(parse_random_case(text))
-            except ValueError as exc:
-                parser.error(f"--random-track {text}: {exc}")
-        args.random_cases = tuple(cases)
+    args.random_cases = random_cases(parser, args)
     speeds = args.profile_speed or [DEFAULT_SPEED]
     if args.profile_speed and not args.profile:
         parser.error("--profile-speed needs a --profile")

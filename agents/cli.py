@@ -73,6 +73,41 @@ def check_rms_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             parser.error(f"--{name.replace('_', '-')} must be a finite RMS >= 0, got {value}")
 
 
+def add_random_track_argument(parser: argparse.ArgumentParser) -> None:
+    """``--random-track SPECTRUM@SPEED`` (repeatable): the held-out random tracks'
+    spectra and speeds; :func:`random_cases` reads it."""
+    from agents.evaluation import RANDOM_CASES
+    from rail_env.tracks import SPECTRA
+
+    parser.add_argument(
+        "--random-track",
+        action="append",
+        default=None,
+        metavar="SPECTRUM@SPEED",
+        help="the random tracks' spectrum and speed in m/s (fra6@50; the spectra: "
+        f"{', '.join(SPECTRA)}); repeat for several, the episodes cycling through them "
+        "(default: " + ", ".join(f"{s}@{v:g}" for s, v in RANDOM_CASES) + ")",
+    )
+
+
+def random_cases(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> tuple[tuple[str, float], ...]:
+    """The ``(spectrum, speed m/s)`` cases of ``--random-track``, or the default ones;
+    ``parser.error`` naming a bad one and what is valid."""
+    from agents.evaluation import RANDOM_CASES, parse_random_case
+
+    if not args.random_track:
+        return RANDOM_CASES
+    cases = []
+    for text in args.random_track:
+        try:
+            cases.append(parse_random_case(text))
+        except ValueError as exc:
+            parser.error(f"--random-track {text}: {exc}")
+    return tuple(cases)
+
+
 def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """``parser.error`` if ``args.out`` names an existing file: an output folder is made
     if missing, but a file there is the user's, and is kept."""

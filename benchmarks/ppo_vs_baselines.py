@@ -20,6 +20,8 @@ and the preview MPC (which uses it) joins them. ``--preview-error`` and
 Writes the numbers to ``runs/ppo_vs_baselines-<actuator>[-preview<X>...].json``.
 ``--runs`` scores the given run folders instead (one env for all, PPO's training tracks
 and observation aside; nothing is trained) and writes ``...-runs.json``.
+``--random-track SPECTRUM@SPEED`` (repeatable) scores on those lines' tracks in place of
+evaluate.py's four, and names them in the file (``...-german-high@40.json``).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import subprocess
 import sys
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +46,7 @@ import yaml
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS, env_description, gains_from
-from agents.cli import check_gains_dir, check_rms_flags
+from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
 from agents.evaluation import RANDOM_CASES
 from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
@@ -58,14 +61,23 @@ ROOT = Path(__file__).resolve().parent.parent  # where train.py lives
 ERROR_LABELS = {"preview_error": "err", "preview_offset": "off"}  # in run folders' names
 
 
-def random_tracks(episodes: int) -> tuple[list[int], list[dict[str, Any]]]:
-    cases = [RANDOM_CASES[i % len(RANDOM_CASES)] for i in range(episodes)]
-    options = [{"track": "random", "spectrum": s, "speed": v} for s, v in cases]
+def random_tracks(
+    episodes: int, cases: Sequence[tuple[str, float]] = RANDOM_CASES
+) -> tuple[list[int], list[dict[str, Any]]]:
+    """The held-out seeds and reset options of ``episodes`` random tracks, cycling
+    through ``cases`` (spectrum, speed m/s)."""
+    chosen = [cases[i % len(cases)] for i in range(episodes)]
+    options = [{"track": "random", "spectrum": s, "speed": v} for s, v in chosen]
     return eval_seeds(episodes, 5000), options
 
 
-def summarise(policy: Any, env_kwargs: dict[str, Any], episodes: int) -> dict[str, float]:
-    seeds, options = random_tracks(episodes)
+def summarise(
+    policy: Any,
+    env_kwargs: dict[str, Any],
+    episodes: int,
+    cases: Sequence[tuple[str, float]] = RANDOM_CASES,
+) -> dict[str, float]:
+    seeds, options = random_tracks(episodes, cases)
     ep = run_episodes(policy, env_kwargs, seeds, options, dense=False)
     return {
         "weighted_rms_accel": float(ep.weighted_rms_accel().mean()),
@@ -199,6 +211,7 @@ def main() -> None:
         "--write-gains --gains-dir DIR: for runs of another bogie or cost) where it has "
         "them, else the shipped ones",
     )
+    add_random_track_argument(parser)
     parser.add_argument("--skip-training", action="store_true", help="evaluate existing runs")
     parser.add_argument(
         "--runs",
@@ -213,6 +226,7 @@ def main() -> None:
     args = parser.parse_args()
     check_rms_flags(parser, args)
     check_gains_dir(parser, args)
+    track_cases = random_cases(parser, args)
     errors = {k: getattr(args, k) for k in ("preview_error", "preview_offset") if getattr(args, k)}
     for name in ("jobs", "episodes", "timesteps"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
@@ -301,7 +315,7 @@ def main() -> None:
             if args.sensor_noise is not None:
                 kw["sensor_noise"] = args.sensor_noise
             kw.update(errors)
-            result = {"run": str(run), **summarise(agent, kw, args.episodes)}
+            result = {"run": str(run), **summarise(agent, kw, args.episodes, track_cases)}
             timing_file = run / "timing.yaml"
             if timing_file.is_file():
                 result.update(yaml.safe_load(timing_file.read_text()))
@@ -317,7 +331,7 @@ def main() -> None:
                 controller = make_controller(name, env, **given.kwargs)
             except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
                 raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None
-            rows[name] = summarise(controller, kw, args.episodes)
+            rows[name] = summarise(controller, kw, args.episodes, track_cases)
             if given.path is not None:  # where the gains came from, with their figures
                 rows[name]["gains"] = str(given.path)
         report[placement] = rows
@@ -327,7 +341,9 @@ def main() -> None:
         mc, cic, _ = mean_ci95(ppo_cost)
         gains = [100 * (1 - a / rows["pid"]["weighted_rms_accel"]) for a in ppo_aw]
         g, gci, _ = mean_ci95(gains)
-        print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks)")
+        named = ", ".join(f"{spectrum} @ {speed:g} m/s" for spectrum, speed in track_cases)
+        line = "" if track_cases == RANDOM_CASES else f": {named}"
+        print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks{line})")
         print(f"  {'policy':<10}{'a_w (m/s²)':>18}{'episode cost':>20}{'stop contacts':>15}")
         print(
             f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
@@ -360,7 +376,9 @@ def main() -> None:
         )
     chosen = "-runs" if args.runs is not None else ""  # not the default runs' file
     noise = f"-noise{args.sensor_noise:g}" if args.sensor_noise is not None else ""
-    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{suffix}{chosen}{noise}.json"
+    lines = "+".join(f"{spectrum}@{speed:g}" for spectrum, speed in track_cases)
+    tracks = "" if track_cases == RANDOM_CASES else f"-{lines}"  # another file per choice
+    out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{suffix}{chosen}{noise}{tracks}.json"
     out.parent.mkdir(exist_ok=True)
     kept = {}  # the file's other placements, from an earlier run: not lost
     if out.is_file():

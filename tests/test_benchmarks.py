@@ -65,6 +65,7 @@ def test_the_other_benchmarks_import(name):
         ("comfort_floor", ["--force-scale", "nan"], "--force-scale must be a finite number > 0"),
         ("comfort_floor", ["--gains-dir", "no/such/dir"], "is not a folder"),
         ("ppo_vs_baselines", ["--episodes", "5000"], "--episodes must be at most 1000"),
+        ("ppo_vs_baselines", ["--random-track", "fra9@30"], "--random-track fra9@30: unknown"),
         ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("preview_error", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
         ("other_algorithms", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
@@ -128,6 +129,28 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     report = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
     assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
+    # On another line: its own file, and the PID's a_w that of a plain env on those tracks
+    from agents import make_controller
+    from rail_env.scenarios import eval_seeds
+
+    argv = ["x", "--runs", *map(str, runs[:2]), "--episodes", "1", "--random-track", "fra1@20"]
+    monkeypatch.setattr(sys, "argv", argv)
+    ppo_vs_baselines.main()
+    line = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs-fra1@20.json").read_text())
+    pid = make_controller("pid", gym.make("QuarterBogie-v0"))
+    env = gym.make(
+        "QuarterBogie-v0", track="random", spectrum="fra1", speed=20.0, episode_seconds=1
+    )
+    obs, _ = env.reset(seed=eval_seeds(1, 5000)[0])
+    done = False
+    while not done:
+        obs, _, _, done, info = env.step(pid.predict(obs)[0])
+    expected = info["episode_weighted_rms_accel"]
+    assert line["secondary"]["pid"]["weighted_rms_accel"] == pytest.approx(expected, rel=1e-9)
+    assert (
+        line["secondary"]["pid"]["weighted_rms_accel"]
+        > report["secondary"]["pid"]["weighted_rms_accel"]
+    )  # FRA 1 is the roughest class
     # Another placement into the same file keeps the first's numbers.
     monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[2]), "--episodes", "1"])
 
