@@ -179,15 +179,16 @@ def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, 
 
 def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
     """`--spectrum german-high --speed 40`: the training and validation tracks are that
-    line's (the PID's validation a_w is that of German-high at 40 m/s, five times FRA
-    4's at 30), kept in config.yaml and the run's name, and not changed on resume."""
+    line's (the PID's validation a_w is its a_w on German-high at 40 m/s on those seeds,
+    three times FRA 4's at 30), kept in config.yaml and the run's name, and not changed
+    on resume."""
     import json
 
     from agents.base import make_controller, observation_for
     from agents.rollout import run_episodes
 
     monkeypatch.chdir(tmp_path)
-    line = ["--spectrum", "german-high", "--speed", "40"]
+    line = ["--track", "random", "--spectrum", "german-high", "--speed", "40"]
     run = train.main(["--placement", "secondary", "--config", str(short_config), *TINY, *line])
     assert run == Path("runs") / "ppo-secondary-ideal-german-high-v40-s0"
     env = yaml.safe_load((run / "config.yaml").read_text())["env"]
@@ -197,17 +198,36 @@ def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, mo
     pid = make_controller("pid", gym.make("QuarterBogie-v0"))
     seeds = list(range(train.VALIDATION_SEED, train.VALIDATION_SEED + 2))  # TINY's 2
     for spectrum, speed in (("german-high", 40.0), ("fra4", 30.0)):
-        kw = {"track": "random", "spectrum": spectrum, "speed": speed}
+        kw = {"track": "random", "spectrum": spectrum, "speed": speed, "episode_seconds": 1.0}
         ep = run_episodes(pid, {**kw, "observation": observation_for("pid")}, seeds, dense=False)
         a_w = np.mean(ep.weighted_rms_accel())
-        if spectrum == "german-high":
-            assert reference["weighted_rms_accel"] == pytest.approx(a_w, rel=0.5)
+        if spectrum == "german-high":  # the validation's own tracks
+            assert reference["weighted_rms_accel"] == pytest.approx(a_w, rel=1e-9)
         else:
-            assert reference["weighted_rms_accel"] > 3 * a_w
+            assert reference["weighted_rms_accel"] > 2 * a_w
     for flag in (["--speed", "30"], ["--spectrum", "fra4"]):
         with pytest.raises(SystemExit) as stop:
             train.main(["--resume", str(run), *flag])
         assert stop.value.code == 2
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--track", "mixed", "--speed", "40"], "--speed has no effect on 'mixed' training"),
+        (
+            ["--track", "step", "--spectrum", "fra6", "--speed", "40"],
+            "--spectrum and --speed have no effect on 'step' training tracks",
+        ),
+        (["--track", "bump", "--spectrum", "fra6"], "--spectrum has no effect on 'bump'"),
+    ],
+)
+def test_a_line_flag_that_sets_nothing_is_a_usage_error(tmp_path, capsys, args, message):
+    res = call_main(
+        capsys, train.main, "--placement", "secondary", *args, "--out", str(tmp_path / "r")
+    )
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "r").exists()
 
 
 def first_actions(run):
