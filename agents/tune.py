@@ -57,6 +57,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, train_seeds
+from rail_env.tracks import SPECTRA
 
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
 # Tuning seeds: a fixed block of training seeds, away from those PPO starts with.
@@ -365,6 +366,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="training tracks of the objective (default: those PPO trains on, ppo.yml)",
     )
     parser.add_argument(
+        "--spectrum",
+        default=None,
+        choices=SPECTRA,
+        help="the random tracks' spectrum (as train.py --spectrum; default: ppo.yml's, fra4)",
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        metavar="M_PER_S",
+        help="the tracks' speed, m/s (as train.py --speed; default: ppo.yml's, 30)",
+    )
+    parser.add_argument(
         "--config",
         type=Path,
         default=None,
@@ -405,7 +419,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    from rail_env.envs.core import check_env_kwargs
+    from rail_env.envs.core import EnvConfig, check_env_kwargs
 
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
@@ -413,6 +427,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         env_kw = env_kwargs(
             args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
         )
+        line = {k: getattr(args, k) for k in ("spectrum", "speed") if getattr(args, k) is not None}
+        env_kw.update(line)
         config = check_env_kwargs(**env_kw)
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
@@ -422,10 +438,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         # runs: gains for another bogie or cost would replace them there.
         nominal = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
         differences = tuning_differences(nominal, config, there="shipped")
+        shipped_line = EnvConfig.from_kwargs(**nominal).track_options
+        for name in ("spectrum", "speed"):  # another line's gains: not the shipped ones
+            here, there = getattr(config.track_options, name), getattr(shipped_line, name)
+            if here != there:
+                differences.append(f"{name} {here} here, {there} shipped")
         if differences:
             print(
                 "python -m agents.tune: error: --write-gains would replace the shipped gains "
-                f"(agents/gains/, for the nominal bogie and cost) with gains for another env "
+                f"(agents/gains/, for the nominal bogie, cost and line) with gains for another env "
                 f"({'; '.join(differences)}); write them to a folder of their own with "
                 "--gains-dir DIR (evaluate.py --gains-dir DIR reads them)",
                 file=sys.stderr,

@@ -1,3 +1,4 @@
+import json
 import math
 import re
 import subprocess
@@ -776,3 +777,28 @@ def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
         path.write_text(text)
         with pytest.raises(ValueError, match=message):
             make_controller("pid", env_for())
+
+
+def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(tmp_path, capsys):
+    """--spectrum german-high --speed 40: the objective's tracks are that line's (its
+    returns those of a rougher track), the gains file records it, and --write-gains
+    without a --gains-dir of their own is refused, naming the line."""
+    from agents.tune import main
+
+    common = ("--controller", "pid", "--placement", "secondary", "--trials", "2")
+    common += ("--episodes", "1", "--seconds", "1", "--polish", "0")
+    results = {}
+    for line in ((), ("--spectrum", "german-high", "--speed", "40")):
+        out = tmp_path / ("gh" if line else "fra4")
+        storage = f"sqlite:///{tmp_path}/{out.name}.db"
+        results[bool(line)] = main(
+            [*common, *line, "--write-gains", "--gains-dir", str(out), "--storage", storage]
+        )
+        record = json.loads((out / "pid-secondary-ideal.json").read_text())
+        assert record["env"].get("spectrum") == ("german-high" if line else None)
+    rough, nominal = (results[k]["objective"]["mean_return"] for k in (True, False))
+    assert rough < 5 * nominal < 0  # a far larger cost on German-high at 40 m/s
+    line = ("--spectrum", "german-high", "--speed", "40")
+    bad = call_main(capsys, main, *common, *line, "--write-gains")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert "spectrum german-high here, fra4 shipped; speed 40.0 here, 30.0 shipped" in bad.stderr
