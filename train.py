@@ -48,6 +48,7 @@ from agents.cli import (
     check_gains_dir,
     check_out_folder,
     interrupted_by,
+    line_flags_unused,
     lost_stops_unsaid,
     step_count,
     writable_or_exit,
@@ -280,20 +281,9 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     for name in ("preview_error", "preview_offset", "sensor_noise", "spectrum", "speed"):
         if getattr(args, name) is not None:
             env[name] = getattr(args, name)
-    track = str(env.get("track", "mixed"))
-    unused = [
-        f"--{name}"
-        for name, used_by in (("spectrum", ("random",)), ("speed", ("random", "bump")))
-        if getattr(args, name) is not None
-        and track not in used_by
-        and not (name == "speed" and track.lower().endswith(".csv"))
-    ]
-    if unused:  # mixed tracks draw their own spectrum and speed; a step has neither
-        verb = "have" if len(unused) > 1 else "has"
-        raise ValueError(
-            f"{' and '.join(unused)} {verb} no effect on {track!r} training tracks (the "
-            "spectrum is the random tracks'; the speed the random, bump and profile tracks')"
-        )
+    unused = line_flags_unused(args, str(env.get("track", "mixed")))
+    if unused:
+        raise ValueError(unused)
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
     if str(env.get("track", "")).lower().endswith(".csv"):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())

@@ -108,6 +108,37 @@ def random_cases(
     return tuple(cases)
 
 
+def line_flags_unused(args: argparse.Namespace, track: str) -> str:
+    """The error for ``--spectrum``/``--speed`` given for ``track`` tracks they do not set
+    (``mixed`` draws its own; a step has neither), else ''.
+
+    Examples
+    --------
+    >>> import argparse
+    >>> from agents.cli import line_flags_unused
+    >>> line_flags_unused(argparse.Namespace(spectrum="fra6", speed=None), "random")
+    ''
+    >>> line_flags_unused(argparse.Namespace(spectrum=None, speed=40.0), "mixed")[:41]
+    "--speed has no effect on 'mixed' training"
+    """
+    used_by = {"spectrum": ("random",), "speed": ("random", "bump")}
+    profile = track.lower().endswith(".csv")  # a profile runs at a speed too
+    unused = [
+        f"--{name}"
+        for name, kinds in used_by.items()
+        if getattr(args, name, None) is not None
+        and track not in kinds
+        and not (name == "speed" and profile)
+    ]
+    if not unused:
+        return ""
+    verb = "have" if len(unused) > 1 else "has"
+    return (
+        f"{' and '.join(unused)} {verb} no effect on {track!r} training tracks (the "
+        "spectrum is the random tracks'; the speed the random, bump and profile tracks')"
+    )
+
+
 def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """``parser.error`` if ``args.out`` names an existing file: an output folder is made
     if missing, but a file there is the user's, and is kept."""

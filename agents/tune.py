@@ -49,7 +49,7 @@ from agents.base import (
     observation_for,
     tuning_differences,
 )
-from agents.cli import HelpFormatter, interrupt_exits
+from agents.cli import HelpFormatter, interrupt_exits, line_flags_unused
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
@@ -429,6 +429,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
         line = {k: getattr(args, k) for k in ("spectrum", "speed") if getattr(args, k) is not None}
         env_kw.update(line)
+        unused = line_flags_unused(args, str(env_kw["track"]))
+        if unused:
+            raise ValueError(unused)
         config = check_env_kwargs(**env_kw)
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)

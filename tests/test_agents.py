@@ -802,3 +802,5 @@ def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(t
     bad = call_main(capsys, main, *common, *line, "--write-gains")
     assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
     assert "spectrum german-high here, fra4 shipped; speed 40.0 here, 30.0 shipped" in bad.stderr
+    bad = call_main(capsys, main, *common, "--track", "mixed", "--speed", "40")
+    assert bad.returncode == 2 and "--speed has no effect on 'mixed' training tracks" in bad.stderr
