@@ -125,7 +125,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         choices=SPECTRA,
         default=None,
         help="the random training tracks' spectrum (env spectrum; default from the "
-        "hyperparameter file: fra4)",
+        "hyperparameter file: fra4; refused with other tracks)",
     )
     parser.add_argument(
         "--speed",
@@ -133,7 +133,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         metavar="M_PER_S",
         help="speed over the random, bump and profile training tracks, m/s (env speed; "
-        "default 30; mixed tracks draw their own)",
+        "default 30; refused with mixed tracks, which draw their own, and steps)",
     )
     parser.add_argument(
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
