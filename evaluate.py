@@ -290,21 +290,20 @@ def training_tracks(env_kwargs: dict[str, Any]) -> str:
     return f"the profile {track} at {options.speed:g} m/s"
 
 
-def trained_line(env_kwargs: dict[str, Any]) -> tuple[str, float] | None:
-    """``(spectrum, speed m/s)`` of a run that trained on random tracks, else None.
+def trained_line(config: EnvConfig) -> tuple[str, float] | None:
+    """``(spectrum, speed m/s)`` of a run's env (``PPOAgent.config``) that trains on
+    random tracks, else None.
 
     Examples
     --------
-    >>> trained_line({"track": "random", "spectrum": "german-high", "speed": 40})
+    >>> trained_line(EnvConfig.from_kwargs(track="random", spectrum="german-high", speed=40))
     ('german-high', 40.0)
-    >>> trained_line({"track": "mixed"}) is None
+    >>> trained_line(EnvConfig.from_kwargs(track="mixed")) is None
     True
     """
-    if str(env_kwargs.get("track", EnvConfig().track)) != "random":
+    if config.track != "random":
         return None
-    defaults = TrackOptions()
-    spectrum = str(env_kwargs.get("spectrum", defaults.spectrum))
-    return spectrum, float(env_kwargs.get("speed", defaults.speed))
+    return config.track_options.spectrum, float(config.track_options.speed)
 
 
 def stopped_short(model: Path) -> str:
@@ -363,7 +362,7 @@ def main(argv: list[str] | None = None) -> Path:
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
-            line = trained_line(agent.env_kwargs)
+            line = trained_line(agent.config)
             if "ppo" in args.names and line is not None and line not in args.random_cases:
                 spectrum, speed = line
                 notes.append(
