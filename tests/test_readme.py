@@ -19,19 +19,37 @@ def test_readme_library_example_runs(capsys):
     assert "mine: a_w" in out  # your own agent beside the baselines
 
 
-def test_readme_links_lead_somewhere():
-    """Its #anchors name headings (GitHub's slugs) and its relative links files."""
-    text = README.read_text()
-    slugs = {
+def _slugs(path: Path) -> set[str]:
+    """GitHub's anchors for a Markdown file's headings."""
+    return {
         re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
-        for heading in re.findall(r"^#+ (.*)$", text, re.M)
+        for heading in re.findall(r"^#+ (.*)$", path.read_text(), re.M)
     }
-    links = re.findall(r"\]\(([^)\s]+)\)", text)
-    anchors = [link[1:] for link in links if link.startswith("#")]
-    assert anchors and not set(anchors) - slugs
+
+
+@pytest.mark.parametrize(
+    "page", [README, *sorted((README.parent / "docs").glob("*.md"))], ids=lambda p: p.name
+)
+def test_links_lead_somewhere(page):
+    """The README's and docs' #anchors name headings (GitHub's slugs), in their own page
+    or the one linked, and their relative links name files."""
+    links = re.findall(r"\]\(([^)\s]+)\)", page.read_text())
+    assert links
     for link in links:
-        if not link.startswith(("#", "http")):
-            assert (README.parent / link.split("#")[0]).exists(), link
+        if link.startswith("http"):
+            continue
+        target, _, anchor = link.partition("#")
+        linked = (page.parent / target).resolve() if target else page
+        assert linked.exists(), f"{page.name}: {link}"
+        if anchor:
+            assert anchor in _slugs(linked), f"{page.name}: {link}"
+
+
+def test_docs_are_linked_from_the_readme():
+    """A page in docs/ that nothing links to is lost to a reader."""
+    text = README.read_text()
+    for page in (README.parent / "docs").glob("*.md"):
+        assert f"](docs/{page.name}" in text, page.name
 
 
 def test_demo_reproduces_paper_step(capsys):
