@@ -231,6 +231,53 @@ class FakeTraining:
         return self.code
 
 
+def test_ppo_vs_baselines_on_another_line_with_a_measured_preview_and_noise(tmp_path, monkeypatch):
+    """--random-track with a preview run, its preview's error and sensor noise: the
+    preview MPC's a_w is a plain env's with all three on that line's held-out track."""
+    import ppo_vs_baselines
+
+    import train
+    from agents import make_controller
+    from rail_env.scenarios import eval_seeds
+
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--config", str(config), "--timesteps", "128", "--n-envs", "2"]
+    tiny += ["--eval-episodes", "1", "--evaluations", "1", "--no-progress"]
+    run = train.main(
+        ["--placement", "secondary", "--preview", "0.1", "--out", str(tmp_path / "run"), *tiny]
+    )
+    monkeypatch.chdir(tmp_path)
+    argv = ["x", "--runs", str(run), "--episodes", "1", "--random-track", "fra2@25"]
+    argv += ["--preview-error", "0.0005", "--sensor-noise", "0.05"]
+    monkeypatch.setattr(sys, "argv", argv)
+    ppo_vs_baselines.main()
+    (written,) = (tmp_path / "runs").glob("ppo_vs_baselines-*.json")
+    assert "fra2@25" in written.name and "noise0.05" in written.name
+    rows = json.loads(written.read_text())["secondary"]
+    kwargs = {"preview_seconds": 0.1, "preview_error": 0.0005, "sensor_noise": 0.05}
+    env = gym.make(
+        "QuarterBogie-v0",
+        track="random",
+        spectrum="fra2",
+        speed=25.0,
+        episode_seconds=1,
+        **kwargs,
+    )
+    # designed for the line the run trained on, as the script builds it
+    mpc = make_controller("preview_mpc", gym.make("QuarterBogie-v0", episode_seconds=1, **kwargs))
+    obs, _ = env.reset(seed=eval_seeds(1, 5000)[0])
+    done = False
+    while not done:
+        obs, _, _, done, info = env.step(mpc.predict(obs)[0])
+    expected = info["episode_weighted_rms_accel"]
+    # (a batch's programme stops at its own tolerance: 1e-7 apart at most)
+    assert rows["preview_mpc"]["weighted_rms_accel"] == pytest.approx(expected, rel=1e-6)
+    # (without the noise, 1.4 % lower; without the error, 14 %: each reached it)
+
+
 def test_ppo_vs_baselines_stops_its_trainings_so_they_save(tmp_path, monkeypatch, capsys):
     """Ctrl-C: the trainings got it from the terminal; one that has not ended in the grace
     time gets SIGINT. A failed training stops the others the same way. A SIGTERM to this
