@@ -274,6 +274,8 @@ def training_tracks(env_kwargs: dict[str, Any]) -> str:
     'random tracks, fra4 at 30 m/s'
     >>> training_tracks({"track": "step", "step_amplitude": 0.02})
     'steps of 20 mm'
+    >>> training_tracks({"track": "line.csv", "speed": 40, "profile_start": "random"})
+    'the profile line.csv at 40 m/s, from random starts'
     """
     track = str(env_kwargs.get("track", EnvConfig().track))
     options = TrackOptions().updated(
@@ -287,7 +289,9 @@ def training_tracks(env_kwargs: dict[str, Any]) -> str:
         return f"bumps of {1000 * options.bump_height:g} mm over {options.bump_length:g} m"
     if track == "mixed":
         return "mixed tracks (steps, bumps and random ones of drawn size, spectrum and speed)"
-    return f"the profile {track} at {options.speed:g} m/s"
+    start = options.profile_start
+    where = "from random starts" if start == "random" else f"from {start:g} m past its first sample"
+    return f"the profile {track} at {options.speed:g} m/s" + (f", {where}" if start else "")
 
 
 def trained_line(config: EnvConfig) -> tuple[str, float] | None:

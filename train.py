@@ -6,12 +6,13 @@ Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
 so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>[-err<m>][-off<m>]]``
-``[-noise<rms>][-<spectrum>][-v<speed>]-s<seed>/``, the spectrum and speed when not
-FRA 4 at 30 m/s) receives the model and its VecNormalize statistics, the
-best model on validation tracks with the statistics it was validated with, the resolved
-``config.yaml``, the command, ``provenance.yaml`` (the code's git commit and the
-libraries' versions of each training session), checkpoints (each with its statistics),
-TensorBoard logs and ``learning_curve.png``:
+``[-noise<rms>][-<spectrum>][-<profile>][-v<speed>]-s<seed>/``, the spectrum and speed
+when not FRA 4 at 30 m/s, the profile CSV's name when trained on one) receives the
+model and its VecNormalize statistics, the best model on validation tracks with the
+statistics it was validated with, the resolved ``config.yaml``, the command,
+``provenance.yaml`` (the code's git commit and the libraries' versions of each training
+session), checkpoints (each with its statistics), TensorBoard logs and
+``learning_curve.png``:
 the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
@@ -73,7 +74,13 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS, TrackOptions
+from rail_env.scenarios import (
+    EVAL_SEED_BASE,
+    MAX_EPISODES,
+    PROFILE_START_RANDOM,
+    TRACK_KINDS,
+    TrackOptions,
+)
 from rail_env.tracks import SPECTRA
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
@@ -91,6 +98,7 @@ RUN_DEFINING = (
     "sensor_noise",
     "spectrum",
     "speed",
+    "profile_start",
     "n_envs",
     "seed",
     "out",
@@ -100,6 +108,28 @@ RUN_DEFINING = (
     "gains_dir",
 )
 NEW_RUN_DEFAULTS = {"actuator": "ideal", "seed": 0, "eval_episodes": 8, "evaluations": 10}
+
+
+def profile_start_arg(text: str) -> float | str:
+    """``--profile-start``: ``random``, or a distance >= 0 m.
+
+    Examples
+    --------
+    >>> profile_start_arg("random"), profile_start_arg("250")
+    ('random', 250.0)
+    """
+    if text == PROFILE_START_RANDOM:
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(
+            f"must be a distance >= 0 m past the profile's first sample, or "
+            f"{PROFILE_START_RANDOM}; got {text!r}"
+        )
+    return value
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -134,6 +164,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="M_PER_S",
         help="speed over the random, bump and profile training tracks, m/s (env speed; "
         "default 30; refused with mixed tracks, which draw their own, and steps)",
+    )
+    parser.add_argument(
+        "--profile-start",
+        type=profile_start_arg,
+        default=None,
+        metavar="M|random",
+        help="where on a profile CSV (--track) each training episode starts: m past its "
+        "first sample, or random, drawn per episode over the whole section (env "
+        "profile_start; default for a profile: random)",
     )
     parser.add_argument(
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
@@ -284,6 +323,19 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     unused = line_flags_unused(args, str(env.get("track", "mixed")))
     if unused:
         raise ValueError(unused)
+    if str(env.get("track", "")).lower().endswith(".csv"):
+        # A profile's first episode_seconds alone, every episode, would train on a few
+        # hundred metres of it: by default each episode starts somewhere else.
+        env["profile_start"] = (
+            args.profile_start
+            if args.profile_start is not None
+            else env.get("profile_start", PROFILE_START_RANDOM)
+        )
+    elif args.profile_start is not None:
+        raise ValueError(
+            f"--profile-start has no effect on {env.get('track', 'mixed')!r} training "
+            "tracks: it places the episodes on a profile CSV (--track FILE.csv)"
+        )
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
     if str(env.get("track", "")).lower().endswith(".csv"):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())
@@ -986,6 +1038,8 @@ def new_run_dir(
     line = TrackOptions()  # another line than the default's: FRA 4 at 30 m/s
     if env.get("spectrum", line.spectrum) != line.spectrum:
         name += f"-{env['spectrum']}"
+    if str(env.get("track", "")).lower().endswith(".csv"):
+        name += f"-{Path(env['track']).stem}"
     if env.get("speed", line.speed) != line.speed:
         name += f"-v{env['speed']:g}"
     base = Path("runs") / f"{name}-s{args.seed}"

@@ -171,7 +171,8 @@ def profile_scenarios(
             Scenario(
                 name,
                 eval_seeds(1, seed_offset + 3000 + k),
-                [{"track": str(path), "speed": float(speed)}],
+                # from its first sample, whatever start the run's env gives profiles
+                [{"track": str(path), "speed": float(speed), "profile_start": 0.0}],
                 f"measured profile {path}: {track.length:.0f} m from chainage "
                 f"{track.distance[0]:g} m at {speed:g} m/s, {track.duration:.1f} s (1 episode)",
                 {"episode_seconds": track.duration},

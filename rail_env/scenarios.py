@@ -35,6 +35,7 @@ MIXED_BUMP_HEIGHT = (0.005, 0.02)  # m, bump or dip
 MIXED_BUMP_LENGTH = (1.0, 10.0)  # m
 MIXED_SPEED = (15.0, 45.0)  # m/s
 MIXED_SPECTRA = ("fra3", "fra4", "fra5", "fra6", "german-low", "german-high")
+PROFILE_START_RANDOM = "random"  # a measured profile's start, drawn per episode
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,11 @@ class TrackOptions:
     speed : float
         Vehicle speed, m/s, of the spatial tracks. Default 30 m/s (108 km/h), a typical
         speed for ICF coaches.
+    profile_start : float or "random"
+        Where on a measured profile an episode starts, m past its first sample. Default
+        0: every episode runs the section's first ``episode_seconds``. ``"random"``
+        draws the start per episode, uniform over the starts whose episode (and preview)
+        the section covers, so training sees the whole section.
     """
 
     step_amplitude: float = 0.01
@@ -66,6 +72,7 @@ class TrackOptions:
     bump_length: float = 2.0
     spectrum: str = "fra4"
     speed: float = 30.0
+    profile_start: float | str = 0.0
 
     def __post_init__(self) -> None:
         plain_fields(self)  # NumPy scalars: their numbers
@@ -73,6 +80,12 @@ class TrackOptions:
             value = getattr(self, f.name)
             if f.name == "spectrum":
                 check_spectrum(value)
+            elif f.name == "profile_start":
+                if not (value == PROFILE_START_RANDOM or (is_number(value) and value >= 0)):
+                    raise ValueError(
+                        f"profile_start must be a distance >= 0 m past the profile's first "
+                        f"sample or {PROFILE_START_RANDOM!r}, got {value!r}"
+                    )
             elif not is_number(value):
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
         if self.speed <= 0:

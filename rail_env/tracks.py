@@ -16,6 +16,7 @@ spatial frequency ``n`` in cycles/m, so the variance is the integral of G over t
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from dataclasses import dataclass, field
@@ -319,10 +320,11 @@ class BumpTrack:
 class ProfileTrack:
     """A profile ``z(x)`` sampled on increasing ``x``, run at ``speed``; linear in between.
 
-    The run starts at the first sample: at time ``t`` the wheel is at ``x = distance[0]
-    + speed t`` (a measured section's chainage may start anywhere). Beyond the last
-    sample the level holds the last value; :attr:`duration` is the time the run takes
-    to cover the profile.
+    The run starts at the first sample, or ``start`` m past it (:meth:`starting_at`): at
+    time ``t`` the wheel is at ``x = distance[0] + start + speed t`` (a measured
+    section's chainage may start anywhere). Beyond the last sample the level holds the
+    last value; :attr:`duration` is the time the run takes from its start to the last
+    sample.
 
     Parameters
     ----------
@@ -339,9 +341,13 @@ class ProfileTrack:
     >>> track = ProfileTrack([1200.0, 1201.0, 1202.0], [0.004, 0.006, 0.004], speed=2.0)
     >>> track.level([0.0, 0.25, 0.5]).tolist(), track.duration
     ([0.004, 0.005, 0.006], 1.0)
+    >>> later = track.starting_at(1.0)  # from chainage 1201 m
+    >>> later.level([0.0, 0.25]).tolist(), later.duration
+    ([0.006, 0.005], 0.5)
     """
 
     breakpoints: tuple[float, ...] = ()
+    start: float = 0.0  # m past the first sample where the run starts
 
     def __init__(self, distance: ArrayLike, level: ArrayLike, speed: float, name: str = "") -> None:
         self.distance = np.asarray(distance, dtype=float)
@@ -368,8 +374,22 @@ class ProfileTrack:
 
     @property
     def duration(self) -> float:
-        """Time to run the profile from its first sample to its last, s."""
-        return self.length / self.speed
+        """Time to run the profile from its start (the first sample, unless
+        :meth:`starting_at` moved it) to its last sample, s."""
+        return (self.length - self.start) / self.speed
+
+    def starting_at(self, start: float) -> ProfileTrack:
+        """The same profile (its arrays shared, not copied) run from ``start`` m past its
+        first sample; ``0 <= start <= length``, else ValueError."""
+        if not (is_number(start) and 0.0 <= start <= self.length):
+            raise ValueError(
+                f"a profile's start must be in [0, {self.length:g}] m (past its first sample, "
+                f"chainage {self.distance[0]:g} m; {self.name or 'the profile'} is "
+                f"{self.length:g} m long), got {start!r}"
+            )
+        track = copy.copy(self)
+        track.start = float(start)
+        return track
 
     @classmethod
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
@@ -432,9 +452,10 @@ class ProfileTrack:
     def level(self, t: ArrayLike, left: bool = False) -> NDArray[np.float64]:
         t = np.asarray(t, dtype=float)
         if not self._uniform:
-            return np.interp(self.distance[0] + self.speed * t, self.distance, self.levels)
+            x = self.distance[0] + self.start + self.speed * t
+            return np.interp(x, self.distance, self.levels)
         dx = self.distance[1] - self.distance[0]
-        flat = _uniform_interp(self.levels, dx, self.speed, t.ravel())
+        flat = _uniform_interp(self.levels, dx, self.speed, t.ravel(), self.start)
         return flat.reshape(t.shape)
 
 
@@ -459,10 +480,12 @@ def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always")
-def _profile_level(levels: NDArray[np.float64], dx: float, speed: float, t: float) -> float:
-    """Level of a profile sampled every ``dx`` at ``speed t`` past its first sample,
-    linear in between, holding the end values beyond the grid."""
-    pos = min(max(speed * t / dx, 0.0), levels.size - 1.0)
+def _profile_level(
+    levels: NDArray[np.float64], dx: float, speed: float, t: float, start: float
+) -> float:
+    """Level of a profile sampled every ``dx`` at ``start + speed t`` past its first
+    sample, linear in between, holding the end values beyond the grid."""
+    pos = min(max((start + speed * t) / dx, 0.0), levels.size - 1.0)
     i = min(int(pos), levels.size - 2)
     frac = pos - i
     return levels[i] * (1.0 - frac) + levels[i + 1] * frac
@@ -470,11 +493,11 @@ def _profile_level(levels: NDArray[np.float64], dx: float, speed: float, t: floa
 
 @numba.njit(cache=True)
 def _uniform_interp(
-    levels: NDArray[np.float64], dx: float, speed: float, t: NDArray[np.float64]
+    levels: NDArray[np.float64], dx: float, speed: float, t: NDArray[np.float64], start: float
 ) -> NDArray[np.float64]:
     out = np.empty(t.size)
     for k in range(t.size):
-        out[k] = _profile_level(levels, dx, speed, t[k])
+        out[k] = _profile_level(levels, dx, speed, t[k], start)
     return out
 
 
@@ -572,7 +595,7 @@ def sampling_code(track: object) -> tuple[int, NDArray[np.float64], NDArray[np.f
         return BUMP, params, None
     uniform = getattr(track, "_uniform", False)
     if isinstance(track, ProfileTrack) and type(track).level is ProfileTrack.level and uniform:
-        params[:2] = track.distance[1] - track.distance[0], track.speed
+        params[:3] = track.distance[1] - track.distance[0], track.speed, track.start
         return UNIFORM_PROFILE, params, np.ascontiguousarray(track.levels)
     return GENERIC, params, None
 
@@ -685,7 +708,7 @@ def sample_tracks(
                     if x >= 0.0 and x <= p[1]:
                         value = 0.5 * p[0] * (1.0 - np.cos(2.0 * np.pi * x / p[1]))
                 else:
-                    value = _profile_level(profile, p[0], p[1], t)
+                    value = _profile_level(profile, p[0], p[1], t, p[2])
                 out[s, i, k] = value
 
 

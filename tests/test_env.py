@@ -219,6 +219,53 @@ def test_profile_track_from_csv(tmp_path):
     assert by_path["track"] == info["track"]
 
 
+def test_episodes_start_along_a_profile(tmp_path):
+    """profile_start="random": each episode starts at a start drawn from the env's seed,
+    and its track is the file's level there (np.interp of the file's own columns),
+    in the single env and in the batch; a fixed start is that start. (1e-14 m: the
+    rounding of a chainage of 8 km.)"""
+    path = tmp_path / "line.csv"
+    x = 8000.0 + np.arange(0, 1500.0, 0.25)  # 1.5 km: 50 s at 30 m/s
+    z = 0.003 * np.sin(x / 7) + 0.001 * np.cos(x / 1.3)
+    np.savetxt(path, np.c_[x, z], delimiter=",", header="distance,level", comments="")
+    seconds, preview = 2.0, 0.3
+    kw = dict(track=str(path), speed=30.0, episode_seconds=seconds, profile_start="random")
+    env = make(**kw, preview_seconds=preview)
+    starts = []
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        starts.append(info["scenario"]["start"])
+        levels = [env.step(np.zeros(1))[4]["track"] for _ in range(20)]
+        chainage = x[0] + starts[-1] + 30.0 * 0.01 * np.arange(1, 21)
+        np.testing.assert_allclose(levels, np.interp(chainage, x, z), rtol=0, atol=1e-14)
+    assert len(set(starts)) == 6
+    many = [env.reset(seed=seed)[1]["scenario"]["start"] for seed in range(200)]
+    last = x[-1] - x[0] - (seconds + 0.01 + preview) * 30.0  # the episode and its preview
+    assert 0 <= min(many) < 0.05 * last and 0.95 * last < max(many) <= last
+    assert make(**kw, preview_seconds=preview).reset(seed=3)[1]["scenario"]["start"] == starts[3]
+    # the batch: env i seeded seed + i starts where the single env seeded so does
+    envs = gym.make_vec("QuarterBogie-v0", num_envs=3, **kw)
+    _, infos = envs.reset(seed=10)
+    single = [make(**kw).reset(seed=10 + i)[1]["scenario"]["start"] for i in range(3)]
+    assert infos["scenario"]["start"].tolist() == single
+    step = envs.step(np.zeros((3, 1), np.float32))[4]
+    chainage = x[0] + np.array(single) + 30.0 * 0.01
+    np.testing.assert_allclose(step["track"], np.interp(chainage, x, z), rtol=0, atol=1e-14)
+    # a fixed start, and per episode as a reset option
+    fixed = make(track=str(path), speed=30.0, profile_start=250.0)
+    assert fixed.reset(seed=0)[1]["scenario"]["start"] == 250.0
+    assert fixed.step(np.zeros(1))[4]["track"] == pytest.approx(np.interp(x[0] + 250.3, x, z))
+    _, info = fixed.reset(seed=0, options={"profile_start": 0.0})
+    assert info["scenario"]["start"] == 0.0
+    assert make(track=str(path), speed=30.0).reset(seed=0)[1]["scenario"]["start"] == 0.0
+    with pytest.warns(UserWarning, match=r"from profile_start=1300 m covers 6.66 s at 30 m/s"):
+        make(track=str(path), speed=30.0, profile_start=1300.0)  # 200 m left
+    with pytest.raises(ValueError, match=r"start must be in \[0, 1499.75\] m"):
+        make(track=str(path), speed=30.0, profile_start=1600.0)
+    with pytest.raises(ValueError, match=r"profile_start must be a distance >= 0 m .* 'random'"):
+        make(track=str(path), profile_start="middle")
+
+
 def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
     path = tmp_path / "short.csv"
     x = np.arange(0, 100.5, 0.5)  # 100 m: 5 s at 20 m/s, half the default 10-s episode

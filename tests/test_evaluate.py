@@ -800,10 +800,13 @@ def test_same_seed_same_table():
     assert table() == table()
 
 
-def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path):
+@pytest.mark.parametrize("profile_start", [0.0, 120.0, "random"])
+def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path, profile_start):
     """A 1 mm sine at 4 Hz (5 m waves at 20 m/s), 1200 m from chainage 8000 m and 3 mm up:
     the run covers it all, and the passive a_w is the steady state's, from the reference
-    A matrix's frequency response and ISO 2631-1's table (Wk(4 Hz) = 0.967)."""
+    A matrix's frequency response and ISO 2631-1's table (Wk(4 Hz) = 0.967). From its
+    first sample also for a policy's env whose episodes start elsewhere along profiles
+    (a run trained on one)."""
     import gymnasium as gym
     from conftest import reference_matrices
 
@@ -812,7 +815,7 @@ def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path):
     path = tmp_path / "sine_section.csv"
     z = 0.003 + amplitude * np.sin(2 * np.pi * frequency * x / speed)
     np.savetxt(path, np.c_[8000.0 + x, z], delimiter=",", header="distance,level", comments="")
-    kw = {"placement": "secondary"}
+    kw = {"placement": "secondary", "profile_start": profile_start}
     policy = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
     result = run_evaluation(
         {"passive": (policy, kw)},

@@ -202,20 +202,25 @@ def test_profile_csv_is_parsed_once_while_unchanged(tmp_path, monkeypatch):
     tracks._read_profile.cache_clear()
 
 
+@pytest.mark.parametrize("start", [0.0, 37.3])
 @pytest.mark.parametrize("uniform", [True, False])
-def test_profile_runs_from_its_first_sample(uniform):
-    """A measured section's chainage starts anywhere: the run starts at its first sample.
-    A linear profile z = a + b x is interpolated exactly, so the level at t is
-    a + b (x0 + v t) whatever the grid (the compiled refill included)."""
+def test_profile_runs_from_its_first_sample(uniform, start):
+    """A measured section's chainage starts anywhere: the run starts at its first sample,
+    or ``start`` m past it. A linear profile z = a + b x is interpolated exactly, so the
+    level at t is a + b (x0 + start + v t) whatever the grid (the compiled refill
+    included)."""
     x0, a, b, speed = 1234.5, 0.004, -2e-5, 25.0
     rng = np.random.default_rng(3)
     x = x0 + (np.arange(0, 400.0, 0.25) if uniform else np.r_[0, np.sort(rng.uniform(0, 400, 900))])
     x = np.unique(x)
-    track = ProfileTrack(x, a + b * x, speed)
+    whole = ProfileTrack(x, a + b * x, speed)
+    track = whole.starting_at(start)
+    assert track.levels is whole.levels and whole.start == 0.0  # shared, not copied
     t = np.linspace(0.0, 0.99 * track.duration, 257)
-    np.testing.assert_allclose(track.level(t), a + b * (x0 + speed * t), rtol=0, atol=1e-15)
+    expected = a + b * (x0 + start + speed * t)
+    np.testing.assert_allclose(track.level(t), expected, rtol=0, atol=1e-15)
     assert track.length == pytest.approx(x[-1] - x0)
-    assert track.duration == pytest.approx((x[-1] - x0) / speed)
+    assert track.duration == pytest.approx((x[-1] - x0 - start) / speed)
     assert track.level(np.array([2 * track.duration]))[0] == pytest.approx(a + b * x[-1])
     kind, params, profile = sampling_code(track)
     assert (kind == UNIFORM_PROFILE) == uniform
@@ -225,7 +230,14 @@ def test_profile_runs_from_its_first_sample(uniform):
         pool.set(0, profile)
         codes = (np.array([kind]), params[None], *pool.arrays())
         sample_tracks(out, np.array([0]), np.array([0.0]), t[None], *codes)
-        np.testing.assert_allclose(out[0, 0], a + b * (x0 + speed * t), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(out[0, 0], expected, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("start", [-1.0, 400.5, float("nan"), "10"])
+def test_a_profile_start_off_the_profile_is_refused(start):
+    track = ProfileTrack([100.0, 200.0, 500.0], [0.0, 0.001, 0.0], 30.0, name="line.csv")
+    with pytest.raises(ValueError, match=r"start must be in \[0, 400\] m .*line.csv is 400 m long"):
+        track.starting_at(start)
 
 
 @pytest.mark.parametrize(

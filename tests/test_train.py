@@ -211,6 +211,42 @@ def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, mo
         assert stop.value.code == 2
 
 
+def test_training_on_a_profile_starts_its_episodes_along_it(tmp_path, short_config, monkeypatch):
+    """On a profile CSV each training and validation episode starts somewhere along it by
+    default (its first 10 s alone would be a few hundred metres of it): the PID's
+    validation a_w is its a_w from random starts on those seeds, not from the first
+    sample. Kept in config.yaml, the run's name and on resume; a start can be given."""
+    import json
+
+    from agents.base import make_controller, observation_for
+    from agents.rollout import run_episodes
+
+    shutil.copy(ROOT / "examples" / "fra4_synthetic_section.csv", tmp_path / "section.csv")
+    monkeypatch.chdir(tmp_path)
+    track = ["--track", "section.csv"]
+    run = train.main(["--placement", "secondary", "--config", str(short_config), *TINY, *track])
+    assert run == Path("runs") / "ppo-secondary-ideal-section-s0"
+    assert yaml.safe_load((run / "config.yaml").read_text())["env"]["profile_start"] == "random"
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    pid = make_controller("pid", gym.make("QuarterBogie-v0"))
+    seeds = list(range(train.VALIDATION_SEED, train.VALIDATION_SEED + 2))  # TINY's 2
+    a_w = {}
+    for start in ("random", 0.0):
+        kw = {"track": str(tmp_path / "section.csv"), "profile_start": start}
+        kw |= {"episode_seconds": 1.0, "observation": observation_for("pid")}
+        a_w[start] = np.mean(run_episodes(pid, kw, seeds, dense=False).weighted_rms_accel())
+    assert reference["weighted_rms_accel"] == pytest.approx(a_w["random"], rel=1e-9)
+    assert reference["weighted_rms_accel"] != pytest.approx(a_w[0.0], rel=1e-3)
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(run), "--profile-start", "0"])
+    assert stop.value.code == 2
+    fixed = ["--profile-start", "120", "--out", "fixed"]
+    given = train.main(
+        ["--placement", "secondary", "--config", str(short_config), *TINY, *track, *fixed]
+    )
+    assert PPOAgent.load(given).config.track_options.profile_start == 120.0
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -220,6 +256,8 @@ def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, mo
             "--spectrum and --speed have no effect on 'step' training tracks",
         ),
         (["--track", "bump", "--spectrum", "fra6"], "--spectrum has no effect on 'bump'"),
+        (["--profile-start", "10"], "--profile-start has no effect on 'random' training"),
+        (["--profile-start", "-5"], "--profile-start: must be a distance >= 0 m"),
     ],
 )
 def test_a_line_flag_that_sets_nothing_is_a_usage_error(tmp_path, capsys, args, message):

@@ -47,6 +47,7 @@ from rail_env.reward import (
     term_matrix,
 )
 from rail_env.scenarios import (
+    PROFILE_START_RANDOM,
     TRACK_KINDS,
     TrackOptions,
     check_track_kind,
@@ -600,8 +601,13 @@ class BogieBatch:
         self._reward = np.zeros(num_envs)
         self.weights = config.reward_weights.as_array()
         self._profile_cache: dict[str, tuple[ProfileTrack, dict[str, object]]] = {}
+        self._started: dict[tuple[str, float], ProfileTrack] = {}  # fixed profile starts
         if config.track.endswith(".csv"):  # a malformed file fails here, not at the reset
-            self._profile(config.track, config.track_options)
+            self._profile_window(
+                *self._profile(config.track, config.track_options),
+                config.track_options,
+                np.random.default_rng(0),  # a random start: checked, not used
+            )
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
         # Where things sit in a fast-map result row [z', w', y, stroke ratios, outputs].
@@ -759,7 +765,9 @@ class BogieBatch:
                     stacked[i] = mine
         track: Track
         if kind.endswith(".csv"):
-            track, scenario = self._profile(kind, track_options)
+            track, scenario = self._profile_window(
+                *self._profile(kind, track_options), track_options, rng
+            )
         else:
             c = self.config
             duration = c.episode_seconds + c.dt
@@ -857,10 +865,37 @@ class BogieBatch:
             _warn_if_steep(track, path)
         return self._profile_cache[key]
 
+    def _profile_window(
+        self,
+        track: ProfileTrack,
+        scenario: dict[str, object],
+        options: TrackOptions,
+        rng: np.random.Generator,
+    ) -> tuple[ProfileTrack, dict[str, object]]:
+        """The episode's part of a measured profile: from ``options.profile_start`` m past
+        its first sample, or, ``"random"``, from a start drawn from ``rng`` (only then)
+        uniform over those whose episode and preview the profile covers (0 if none)."""
+        if options.profile_start == PROFILE_START_RANDOM:
+            c = self.config
+            seconds = c.episode_seconds + c.dt + c.preview_seconds
+            reach = seconds * track.speed + PREVIEW_OFFSET_SIGMAS * c.preview_offset
+            start = float(rng.uniform(0.0, max(track.length - reach, 0.0)))
+            return track.starting_at(start), {**scenario, "start": start}
+        start = float(options.profile_start)
+        if not start:
+            return track, {**scenario, "start": 0.0}
+        key = (f"{scenario['path']}@{track.speed}", start)
+        if key not in self._started:  # checked and warned about once
+            self._started[key] = track.starting_at(start)
+            self._warn_if_short(self._started[key], str(scenario["path"]), track.speed)
+        return self._started[key], {**scenario, "start": start}
+
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
         """A measured section shorter than an episode (the rest of it is level track) or
         than an episode and its preview (the preview reads level track past its end)."""
         seconds = self.config.episode_seconds
+        if track.start:
+            path += f" from profile_start={track.start:g} m"
         if track.duration < seconds - self.config.dt:
             warnings.warn(
                 f"track profile {path} covers {track.duration:.2f} s at "

@@ -146,9 +146,12 @@ class QuarterBogieEnv(gym.Env):
     * ``track``: ``"mixed"`` (default; per episode a step, bump or random track with
       randomised amplitude, spectrum and speed) | ``"step"`` | ``"bump"`` | ``"random"`` |
       the path (a str or ``Path``) of a profile CSV (columns ``distance,level`` in m),
-      run from its first sample; past its last the level holds (a UserWarning says so
-      when the section is shorter than an episode, and when its level changes faster
-      than 0.15 m per metre: levels in mm, say).
+      run from its first sample, or ``profile_start`` m past it (``"random"``: a start
+      drawn per episode from ``self.np_random``, uniform over those whose episode and
+      preview the section covers; the scenario info's ``start``); past its last sample
+      the level holds (a UserWarning says so when the section from its start is shorter
+      than an episode, and when its level changes faster than 0.15 m per metre: levels
+      in mm, say).
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
       ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s). The bump starts after 0.5 s; a
