@@ -219,6 +219,43 @@ def test_profile_track_from_csv(tmp_path):
     assert by_path["track"] == info["track"]
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"observation": "full", "placement": "both", "actuator": "lag"}],
+    ids=["sensors", "full"],
+)
+def test_the_observation_layout_names_each_entry(kw):
+    """Entry ``name`` times its scale is that quantity of the step's info: the docstring's
+    table and the layout agree with the state, track, accelerations and forces."""
+    env = make(track="random", **kw)
+    env.reset(seed=4)
+    for _ in range(30):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+    u, v = info["state"][:3], info["state"][3:]
+    physical = {
+        "secondary_stroke": u[0] - u[1],
+        "primary_stroke": u[1] - u[2],
+        "secondary_stroke_rate": v[0] - v[1],
+        "primary_stroke_rate": v[1] - v[2],
+        "coach_accel": info["accel"][0],
+        "frame_accel": info["accel"][1],
+        "secondary_force": info["force"][0],
+        "primary_force": info["force"][-1],
+        **{f"{m}_velocity": v[j] for j, m in enumerate(("coach", "frame", "wheel"))},
+        **{
+            f"{m}_relative_displacement": u[j] - info["track"]
+            for j, m in enumerate(("coach", "frame", "wheel"))
+        },
+    }
+    layout = env.unwrapped.observation_layout
+    assert len(layout.names) == obs.size == layout.scales.size
+    checked = [name for name in layout.names if not name.startswith("comfort_filter_")]
+    assert len(checked) >= 7
+    for name in checked:
+        k = layout.index(name)
+        assert obs[k] * layout.scales[k] == pytest.approx(physical[name], rel=1e-5, abs=1e-9)
+
+
 def test_episodes_start_along_a_profile(tmp_path):
     """profile_start="random": each episode starts at a start drawn from the env's seed,
     and its track is the file's level there (np.interp of the file's own columns),

@@ -73,9 +73,12 @@ class QuarterBogieEnv(gym.Env):
 
     Absolute levels are never observed (a random track wanders by metres). The filter
     states make the reward a function of the observation (Markov). With
-    ``observation="full"`` the first 8 entries are replaced by the privileged true state
-    relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1', u2', u3') /
-    0.05 m/s``.
+    ``observation="full"`` the first 8 entries are replaced by the 6 of the privileged
+    true state relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1',
+    u2', u3') / 0.05 m/s``. ``env.unwrapped.observation_layout`` names every entry
+    (``names``: ``secondary_stroke``, ..., ``coach_accel``, ``secondary_force``,
+    ``comfort_filter_0``, ...; ``.index(name)`` finds one) and holds the scales each was
+    divided by (``scales``, SI).
 
     With ``preview_seconds`` > 0 the observation ends with K (``preview_points``) more
     entries, ``track_ahead_1`` .. ``track_ahead_K``: the track level at ``t + k
