@@ -51,6 +51,8 @@ from agents.cli import (
     interrupted_by,
     line_flags_unused,
     lost_stops_unsaid,
+    profile_start_arg,
+    set_profile_start,
     step_count,
     writable_or_exit,
 )
@@ -74,13 +76,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import (
-    EVAL_SEED_BASE,
-    MAX_EPISODES,
-    PROFILE_START_RANDOM,
-    TRACK_KINDS,
-    TrackOptions,
-)
+from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS, TrackOptions
 from rail_env.tracks import SPECTRA
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
@@ -108,28 +104,6 @@ RUN_DEFINING = (
     "gains_dir",
 )
 NEW_RUN_DEFAULTS = {"actuator": "ideal", "seed": 0, "eval_episodes": 8, "evaluations": 10}
-
-
-def profile_start_arg(text: str) -> float | str:
-    """``--profile-start``: ``random``, or a distance >= 0 m.
-
-    Examples
-    --------
-    >>> profile_start_arg("random"), profile_start_arg("250")
-    ('random', 250.0)
-    """
-    if text == PROFILE_START_RANDOM:
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(
-            f"must be a distance >= 0 m past the profile's first sample, or "
-            f"{PROFILE_START_RANDOM}; got {text!r}"
-        )
-    return value
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -323,19 +297,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     unused = line_flags_unused(args, str(env.get("track", "mixed")))
     if unused:
         raise ValueError(unused)
-    if str(env.get("track", "")).lower().endswith(".csv"):
-        # A profile's first episode_seconds alone, every episode, would train on a few
-        # hundred metres of it: by default each episode starts somewhere else.
-        env["profile_start"] = (
-            args.profile_start
-            if args.profile_start is not None
-            else env.get("profile_start", PROFILE_START_RANDOM)
-        )
-    elif args.profile_start is not None:
-        raise ValueError(
-            f"--profile-start has no effect on {env.get('track', 'mixed')!r} training "
-            "tracks: it places the episodes on a profile CSV (--track FILE.csv)"
-        )
+    set_profile_start(env, args.profile_start)
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
     if str(env.get("track", "")).lower().endswith(".csv"):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())

@@ -6,6 +6,7 @@ from __future__ import annotations
 import _thread
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import threading
@@ -14,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from rail_env.files import STOP_SIGNALS, writable_folder
+from rail_env.scenarios import PROFILE_START_RANDOM
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -137,6 +139,60 @@ def line_flags_unused(args: argparse.Namespace, track: str) -> str:
         f"{' and '.join(unused)} {verb} no effect on {track!r} training tracks (the "
         "spectrum is the random tracks'; the speed the random, bump and profile tracks')"
     )
+
+
+def profile_start_arg(text: str) -> float | str:
+    """``--profile-start``: ``random``, or a distance >= 0 m.
+
+    Examples
+    --------
+    >>> from agents.cli import profile_start_arg
+    >>> profile_start_arg("random"), profile_start_arg("250")
+    ('random', 250.0)
+    """
+    if text == PROFILE_START_RANDOM:
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(
+            f"must be a distance >= 0 m past the profile's first sample, or "
+            f"{PROFILE_START_RANDOM}; got {text!r}"
+        )
+    return value
+
+
+def set_profile_start(env: dict[str, Any], given: float | str | None) -> None:
+    """Set a training env's ``profile_start`` (env kwargs, in place): ``given`` on a
+    profile CSV, else the env's own, else ``random``; ValueError if ``given`` for tracks
+    that are not a profile.
+
+    A profile's first ``episode_seconds`` alone, every episode, would train (or tune) on
+    a few hundred metres of it: by default each episode starts somewhere else.
+
+    Examples
+    --------
+    >>> from agents.cli import set_profile_start
+    >>> env = {"track": "line.csv"}
+    >>> set_profile_start(env, None)
+    >>> env["profile_start"]
+    'random'
+    >>> set_profile_start({"track": "random"}, 10.0)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: --profile-start has no effect on 'random' training tracks: it places ...
+    """
+    track = str(env.get("track", "mixed"))
+    if track.lower().endswith(".csv"):
+        default = env.get("profile_start", PROFILE_START_RANDOM)
+        env["profile_start"] = given if given is not None else default
+    elif given is not None:
+        raise ValueError(
+            f"--profile-start has no effect on {track!r} training tracks: it places the "
+            "episodes on a profile CSV (--track FILE.csv)"
+        )
 
 
 def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

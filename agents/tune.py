@@ -1,14 +1,16 @@
 """Tune the gains of a classical controller on the env's own return, with Optuna.
 
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
-        [--trials N] [--episodes 8] [--track KIND] [--config FILE] [--storage URL]
-        [--study NAME] [--polish N] [--write-gains]
+        [--trials N] [--episodes 8] [--track KIND|FILE.csv] [--profile-start M|random]
+        [--spectrum NAME] [--speed M_PER_S] [--config FILE] [--storage URL]
+        [--study NAME] [--polish N] [--write-gains] [--gains-dir DIR]
 
 The objective is the mean episode return over *training* track seeds, the same for
 every trial, so trials compare fairly; held-out evaluation seeds are never used. The env
 is the one PPO trains on for the case (``env`` in ``agents/hyperparams/ppo.yml``: its
 tracks, ``random`` by default, and reward weights), so a baseline and PPO are fitted to
-the same tracks and the same cost. The default storage is a SQLite file under
+the same tracks and the same cost. On a profile CSV (``--track``) the episodes start
+at random along it, as train.py's do. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
 finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE),
@@ -49,7 +51,13 @@ from agents.base import (
     observation_for,
     tuning_differences,
 )
-from agents.cli import HelpFormatter, interrupt_exits, line_flags_unused
+from agents.cli import (
+    HelpFormatter,
+    interrupt_exits,
+    line_flags_unused,
+    profile_start_arg,
+    set_profile_start,
+)
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
@@ -362,8 +370,16 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--track",
         default=None,
-        choices=TRACK_KINDS,
-        help="training tracks of the objective (default: those PPO trains on, ppo.yml)",
+        help=f"training tracks of the objective: one of {list(TRACK_KINDS)} or a profile CSV "
+        "(default: those PPO trains on, ppo.yml)",
+    )
+    parser.add_argument(
+        "--profile-start",
+        type=profile_start_arg,
+        default=None,
+        metavar="M|random",
+        help="where on a profile CSV (--track) each episode starts (as train.py "
+        "--profile-start; default for a profile: random)",
     )
     parser.add_argument(
         "--spectrum",
@@ -432,7 +448,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         unused = line_flags_unused(args, str(env_kw["track"]))
         if unused:
             raise ValueError(unused)
+        set_profile_start(env_kw, args.profile_start)
         config = check_env_kwargs(**env_kw)
+        if config.track.lower().endswith(".csv"):  # found from any folder, as train.py keeps it
+            env_kw["track"] = str(Path(config.track).resolve())
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -441,9 +460,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         # runs: gains for another bogie or cost would replace them there.
         nominal = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
         differences = tuning_differences(nominal, config, there="shipped")
-        shipped_line = EnvConfig.from_kwargs(**nominal).track_options
+        shipped = EnvConfig.from_kwargs(**nominal)
+        if config.track.lower().endswith(".csv"):  # a section's gains: not the shipped ones
+            differences.append(
+                f"the profile {env_kw['track']} here, {shipped.track} tracks shipped"
+            )
         for name in ("spectrum", "speed"):  # another line's gains: not the shipped ones
-            here, there = getattr(config.track_options, name), getattr(shipped_line, name)
+            here, there = getattr(config.track_options, name), getattr(shipped.track_options, name)
             if here != there:
                 differences.append(f"{name} {here} here, {there} shipped")
         if differences:
@@ -458,7 +481,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.track = env_kw["track"]
     # Another env (tracks, reward weights) is another objective: another study.
     digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]
-    study_name = args.study or f"{case}-{args.track}-{digest}"
+    study_name = args.study or f"{case}-{Path(args.track).stem}-{digest}"  # (a CSV: its name)
     storage = args.storage
     if storage is None:
         Path("runs/tune").mkdir(parents=True, exist_ok=True)

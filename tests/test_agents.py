@@ -3,6 +3,7 @@ import math
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -777,6 +778,45 @@ def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
         path.write_text(text)
         with pytest.raises(ValueError, match=message):
             make_controller("pid", env_for())
+
+
+def test_tuning_on_a_profile_runs_its_episodes_along_it(tmp_path, capsys, monkeypatch):
+    """--track FILE.csv: the objective's episodes start at random along the section (as
+    train.py's do): the shipped PID's return there is the trial's; --write-gains into
+    the shipped gains is refused, naming the profile; --profile-start elsewhere, too."""
+    import shutil
+
+    from agents.base import load_gains
+    from agents.tune import TUNING_SEED_OFFSET, main, train_seeds
+
+    root = Path(__file__).resolve().parent.parent
+    shutil.copy(root / "examples" / "fra4_synthetic_section.csv", tmp_path / "section.csv")
+    monkeypatch.chdir(tmp_path)  # the default storage, named for the profile, goes here
+    common = ("--controller", "pid", "--placement", "secondary", "--trials", "2")
+    common += ("--episodes", "2", "--seconds", "2", "--polish", "0")
+    main([*common, "--track", "section.csv", "--write-gains", "--gains-dir", "mine"])
+    record = json.loads((tmp_path / "mine" / "pid-secondary-ideal.json").read_text())
+    assert record["env"]["profile_start"] == "random"
+    assert record["env"]["track"] == str(tmp_path / "section.csv")
+    assert any(
+        p.name.startswith("pid-secondary-ideal-section-") for p in Path("runs/tune").iterdir()
+    )
+    shipped = load_gains("pid", "secondary", "ideal")["gains"]
+    returns = {}
+    for start in ("random", 0.0):
+        kw = {"track": "section.csv", "profile_start": start, "episode_seconds": 2.0}
+        pid = PIDController.from_env(env_for(**kw), gains=shipped)
+        seeds = train_seeds(2, TUNING_SEED_OFFSET)
+        returns[start] = float(np.mean(run_episodes(pid, kw, seeds, dense=False).returns))
+    assert record["started_from"][0]["mean_return"] == pytest.approx(returns["random"], rel=1e-9)
+    assert returns["random"] != pytest.approx(returns[0.0], rel=1e-3)
+    bad = call_main(capsys, main, *common, "--track", "section.csv", "--write-gains")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert f"the profile {tmp_path / 'section.csv'} here" in bad.stderr
+    bad = call_main(capsys, main, *common, "--profile-start", "5")
+    assert bad.returncode == 2 and "--profile-start has no effect on 'random'" in bad.stderr
+    bad = call_main(capsys, main, *common, "--track", "nowhere.csv")
+    assert bad.returncode == 2 and "'nowhere.csv' does not exist" in bad.stderr
 
 
 def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(tmp_path, capsys):
