@@ -295,6 +295,13 @@ def test_episodes_start_along_a_profile(tmp_path):
     _, info = fixed.reset(seed=0, options={"profile_start": 0.0})
     assert info["scenario"]["start"] == 0.0
     assert make(track=str(path), speed=30.0).reset(seed=0)[1]["scenario"]["start"] == 0.0
+    # every episode on the same 300 m of a 1.5-km section: said once, at make
+    with pytest.warns(UserWarning, match=r"1500 m long, and every episode runs the same 300 m"):
+        make(track=str(path), speed=30.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(**kw)  # random starts
+        make(track=str(path), speed=30.0, profile_start=1000.0)  # 500 m on: under 2 episodes
     with pytest.warns(UserWarning, match=r"from profile_start=1300 m covers 6.66 s at 30 m/s"):
         make(track=str(path), speed=30.0, profile_start=1300.0)  # 200 m left
     with pytest.raises(ValueError, match=r"start must be in \[0, 1499.75\] m"):

@@ -603,11 +603,12 @@ class BogieBatch:
         self._profile_cache: dict[str, tuple[ProfileTrack, dict[str, object]]] = {}
         self._started: dict[tuple[str, float], ProfileTrack] = {}  # fixed profile starts
         if config.track.endswith(".csv"):  # a malformed file fails here, not at the reset
-            self._profile_window(
+            started, _ = self._profile_window(
                 *self._profile(config.track, config.track_options),
                 config.track_options,
                 np.random.default_rng(0),  # a random start: checked, not used
             )
+            self._warn_if_long(started, config)
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
         # Where things sit in a fast-map result row [z', w', y, stroke ratios, outputs].
@@ -889,6 +890,22 @@ class BogieBatch:
             self._started[key] = track.starting_at(start)
             self._warn_if_short(self._started[key], str(scenario["path"]), track.speed)
         return self._started[key], {**scenario, "start": start}
+
+    @staticmethod
+    def _warn_if_long(track: ProfileTrack, config: EnvConfig) -> None:
+        """Every episode from one fixed start on a section more than twice an episode's
+        length runs the same part of it (what a training would see of the section)."""
+        if config.track_options.profile_start == PROFILE_START_RANDOM:
+            return
+        run = (config.episode_seconds + config.dt) * track.speed
+        if track.length - track.start > 2 * run:
+            warnings.warn(
+                f"track profile {config.track} is {track.length:.0f} m long, and every "
+                f"episode runs the same {run:.0f} m of it, from profile_start="
+                f"{track.start:g} m; profile_start='random' starts each episode somewhere "
+                "else along it (train.py --track does)",
+                stacklevel=2,
+            )
 
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
         """A measured section shorter than an episode (the rest of it is level track) or

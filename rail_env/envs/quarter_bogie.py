@@ -153,8 +153,9 @@ class QuarterBogieEnv(gym.Env):
       drawn per episode from ``self.np_random``, uniform over those whose episode and
       preview the section covers; the scenario info's ``start``); past its last sample
       the level holds (a UserWarning says so when the section from its start is shorter
-      than an episode, and when its level changes faster than 0.15 m per metre: levels
-      in mm, say).
+      than an episode, when it is more than twice an episode and every episode starts
+      at the same place, and when its level changes faster than 0.15 m per metre:
+      levels in mm, say).
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
       ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s). The bump starts after 0.5 s; a
