@@ -19,7 +19,8 @@ and the preview MPC (which uses it) joins them. ``--preview-error`` and
 ``--preview-offset`` measure that preview with errors (``...-previewX-errE-offO-sS``).
 Writes the numbers to ``runs/ppo_vs_baselines-<actuator>[-preview<X>...].json``.
 ``--runs`` scores the given run folders instead (one env for all, PPO's training tracks
-and observation aside; nothing is trained) and writes ``...-runs.json``.
+and observation aside; nothing is trained) and writes a file of their own,
+``...-runs-<a run's folder>[+<more runs>]-<digest of their paths>.json``.
 ``--random-track SPECTRUM@SPEED`` (repeatable) scores on those lines' tracks in place of
 evaluate.py's four, and names them in the file (``...-german-high@40.json``).
 """
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import json
 import os
 import signal
@@ -374,7 +376,12 @@ def main() -> None:
             f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
             "of it in the env's step"
         )
-    chosen = "-runs" if args.runs is not None else ""  # not the default runs' file
+    chosen = ""  # the default runs' file; given runs: a file of their own, so none is lost
+    if args.runs is not None:
+        resolved = sorted(str(Path(run).resolve()) for run in args.runs)
+        digest = hashlib.sha1("\n".join(resolved).encode()).hexdigest()[:6]
+        more = f"+{len(args.runs) - 1}" if len(args.runs) > 1 else ""
+        chosen = f"-runs-{Path(resolved[0]).name}{more}-{digest}"  # (either order: one file)
     noise = f"-noise{args.sensor_noise:g}" if args.sensor_noise is not None else ""
     lines = "+".join(f"{spectrum}@{speed:g}" for spectrum, speed in track_cases)
     tracks = "" if track_cases == RANDOM_CASES else f"-{lines}"  # another file per choice

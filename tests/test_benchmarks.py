@@ -126,7 +126,9 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, runs[:2]), "--episodes", "1"])
     ppo_vs_baselines.main()
-    report = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
+    (first,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-*.json")
+    assert first.name.startswith("ppo_vs_baselines-ideal-runs-secondary-0+1-")
+    report = json.loads(first.read_text())
     assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
     # On another line: its own file, and the PID's a_w that of a plain env on those tracks
@@ -136,7 +138,8 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     argv = ["x", "--runs", *map(str, runs[:2]), "--episodes", "1", "--random-track", "fra1@20"]
     monkeypatch.setattr(sys, "argv", argv)
     ppo_vs_baselines.main()
-    line = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs-fra1@20.json").read_text())
+    (line_file,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-*-fra1@20.json")
+    line = json.loads(line_file.read_text())
     pid = make_controller("pid", gym.make("QuarterBogie-v0"))
     env = gym.make(
         "QuarterBogie-v0", track="random", spectrum="fra1", speed=20.0, episode_seconds=1
@@ -151,7 +154,8 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         line["secondary"]["pid"]["weighted_rms_accel"]
         > report["secondary"]["pid"]["weighted_rms_accel"]
     )  # FRA 1 is the roughest class
-    # Another placement into the same file keeps the first's numbers.
+    # Other runs go to a file of their own: the first's numbers stay, and the same runs
+    # in the other order are the same file.
     monkeypatch.setattr(sys, "argv", ["x", "--runs", str(runs[2]), "--episodes", "1"])
 
     def warned(main):  # what main() shows of the warnings, the others being ignored
@@ -160,8 +164,16 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         return " ".join(str(w.message) for w in caught)
 
     said = warned(ppo_vs_baselines.main)
-    both = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
-    assert both["secondary"] == report["secondary"] and set(both) == {"secondary", "primary"}
+    (other,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-primary-0-*.json")
+    both = json.loads(other.read_text())
+    assert set(both) == {"primary"} and json.loads(first.read_text()) == report
+    argv = ["x", "--runs", str(runs[1]), str(runs[0]), "--episodes", "1"]
+    monkeypatch.setattr(sys, "argv", argv)
+    ppo_vs_baselines.main()
+    assert sorted((tmp_path / "runs").glob("*.json")) == sorted([first, line_file, other])
+    again = json.loads(first.read_text())["secondary"]
+    assert sorted(again.pop("ppo"), key=str) == sorted(report["secondary"]["ppo"], key=str)
+    assert again == {k: v for k, v in report["secondary"].items() if k != "ppo"}
     # That run's cheaper effort is not what the shipped gains were tuned for: it says so.
     assert "the pid gains of" in said and "reward_weights.effort 0.002 here, 0.02 tuned" in said
     # The same gains from a --gains-dir, recorded as tuned for that cost: the same figures,
@@ -175,7 +187,7 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     argv = ["x", "--runs", str(runs[2]), "--episodes", "1", "--gains-dir", str(tmp_path / "gains")]
     monkeypatch.setattr(sys, "argv", argv)
     said = warned(ppo_vs_baselines.main)
-    own = json.loads((tmp_path / "runs" / "ppo_vs_baselines-ideal-runs.json").read_text())
+    own = json.loads(other.read_text())
     assert own["primary"]["pid"].pop("gains") == str(tmp_path / "gains" / "pid-primary-ideal.json")
     assert own["primary"]["pid"] == both["primary"]["pid"]
     assert "the pid gains of" not in said and "the skyhook gains of" in said
