@@ -17,8 +17,11 @@ ci95, n), ``report.md`` (each figure with a caption) and figures (step responses
 in the paper's Figs. 6-8, acceleration PSDs, the coach's transmissibility on the random
 tracks, comfort bars, actuator forces, and each profile's level and coach acceleration)
 to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>`` when no PPO model
-is evaluated). With ``--model`` the placement, actuator and every other
-env setting are the run's, whether or not ``ppo`` is among the controllers.
+is evaluated; ``...-2``, ``...-3``, ... when that folder holds another evaluation, of
+other tracks, seeds, controllers, env or gains: a default folder is never overwritten by
+a different evaluation, only by the same one run again). With ``--model`` the placement,
+actuator and every other env setting are the run's, whether or not ``ppo`` is among the
+controllers.
 """
 
 from __future__ import annotations
@@ -53,7 +56,13 @@ from agents.cli import (
     random_cases,
     writable_or_exit,
 )
-from agents.evaluation import check_random_case, evaluate, profile_scenarios, write_outputs
+from agents.evaluation import (
+    check_random_case,
+    differences_from,
+    evaluate,
+    profile_scenarios,
+    write_outputs,
+)
 from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
@@ -332,6 +341,7 @@ def main(argv: list[str] | None = None) -> Path:
     notes: list[str] = []
     gains_source = "--gains-dir"
     agent, model = None, None
+    sources: dict[str, str] = {}  # where a policy came from: the model, a --gains-dir file
     if "ppo" in args.names or args.model is not None:  # a --model sets the env in any case
         model = args.model or newest_run(args.placement, args.actuator)
         if model is None:
@@ -359,6 +369,8 @@ def main(argv: list[str] | None = None) -> Path:
                 )
                 raise SystemExit(2)
             model_file, stats_file = agent.files
+            if "ppo" in args.names:
+                sources["ppo"] = str(Path(str(model_file)).resolve())
             notes.append(
                 f"PPO model: {model_file} ({agent.model.num_timesteps:,} steps"
                 + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
@@ -493,6 +505,7 @@ def main(argv: list[str] | None = None) -> Path:
                 policies[name] = (make_controller(name, env, **given.kwargs), kw)
                 if given.path is not None:
                     from_gains_dir.append(name)
+                    sources[name] = str(Path(given.path).resolve())
                     notes.append(
                         f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
                     )
@@ -561,6 +574,9 @@ def main(argv: list[str] | None = None) -> Path:
             f"{len(masses)} episodes (nominal {nominal:,.0f} kg)"
         )
     result.notes = notes
+    result.sources = sources
+    if args.out is None:  # the default folder: another evaluation's files there are kept
+        out = free_folder(out, result)
     write_outputs(result, out)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
@@ -568,6 +584,24 @@ def main(argv: list[str] | None = None) -> Path:
     if summary:
         print(summary)
     return out
+
+
+def free_folder(out: Path, result: Any) -> Path:
+    """``out``, or ``out-2``, ``out-3``, ... : the first folder that holds no evaluation
+    or this same one (:func:`agents.evaluation.differences_from`), so a default folder
+    keeps an evaluation of other tracks, seeds, controllers or gains; says so."""
+    differ = differences_from(out, result)
+    folder, k = out, 1
+    while differences_from(folder, result):  # another evaluation's files: kept
+        k += 1
+        folder = out.with_name(f"{out.name}-{k}")
+    if folder != out:
+        print(
+            f"note: {out} holds another evaluation (its {', '.join(differ or [])} differ); "
+            f"this one goes to {folder}",
+            file=sys.stderr,
+        )
+    return folder
 
 
 def headline(result: Any) -> str:

@@ -320,6 +320,8 @@ class Evaluation:
     env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)  # per controller
     seed_offset: int = 0
     episodes_per_scenario: int = 0
+    # where a policy came from, when not the defaults: a PPO model, a --gains-dir file
+    sources: dict[str, str] = field(default_factory=dict)
 
     def paired_ratio(
         self, controller: str, reference: str, scenario: str, metric: str
@@ -496,6 +498,36 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
     return [out / name for name in names]
 
 
+def _what_was_evaluated(result: Evaluation) -> dict[str, Any]:
+    """The part of metrics.json's ``meta`` that makes two evaluations the same one."""
+    return {
+        "placement": result.placement,
+        "scenarios": {s.name: s.description for s in result.scenarios},
+        "seed_offset": result.seed_offset,  # into the held-out seeds (eval_seeds)
+        "episodes_per_scenario": result.episodes_per_scenario,
+        "env": result.env_kwargs,  # each controller's QuarterBogie-v0 arguments
+        "sources": result.sources,
+    }
+
+
+def differences_from(out: Path, result: Evaluation) -> list[str] | None:
+    """What differs between ``result`` and the evaluation whose files ``out`` holds (its
+    metrics.json's ``meta``): [] for the same evaluation, None for none there. An
+    unreadable metrics.json is ``["metrics.json"]``: not known to be the same."""
+    path = out / "metrics.json"
+    if not path.exists():
+        return None
+    try:
+        earlier = json.loads(path.read_text())["meta"]
+        assert isinstance(earlier, dict)
+    except (OSError, ValueError, KeyError, TypeError, AssertionError):
+        return ["metrics.json"]
+    ours = json.loads(json.dumps(_what_was_evaluated(result), default=_json_value))
+    if "sources" not in earlier:  # an evaluation from before 2026-12-23: judged on the rest
+        del ours["sources"]
+    return sorted(k for k, v in ours.items() if earlier.get(k) != v)
+
+
 def _written_before(out: Path) -> set[str]:
     """The files the last evaluation wrote into ``out``, as its metrics.json lists them
     (none if it lists none, or cannot be read): only those are ever removed."""
@@ -526,11 +558,7 @@ def _write_files(result: Evaluation, out: Path) -> list[Path]:
     files = [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
     meta = {
-        "placement": result.placement,
-        "scenarios": {s.name: s.description for s in result.scenarios},
-        "seed_offset": result.seed_offset,  # into the held-out seeds (eval_seeds)
-        "episodes_per_scenario": result.episodes_per_scenario,
-        "env": result.env_kwargs,  # each controller's QuarterBogie-v0 arguments
+        **_what_was_evaluated(result),
         # [value, paired ci95] per scenario and controller, as the report's last columns
         "comparisons": comparisons,
         "units": UNITS

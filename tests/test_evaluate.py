@@ -941,6 +941,32 @@ def tiny_secondary_run(tmp_path, *args):
     )
 
 
+def test_a_default_folder_keeps_another_evaluation(tmp_path, capsys):
+    """<run>/eval holds one evaluation; another (other tracks, episodes) goes to eval-2,
+    eval-3, ... and the same one run again replaces its own folder. --out is the user's:
+    replaced."""
+    run = tiny_secondary_run(tmp_path)
+    base = ["--model", str(run), "--controllers", "ppo,pid", "--no-progress"]
+
+    def evaluated(*extra):
+        out = evaluate.main([*base, *extra])
+        return out, json.loads((out / "metrics.json").read_text())
+
+    first, default = evaluated("--episodes", "1")
+    assert first == run / "eval"
+    assert evaluated("--episodes", "1") == (first, default)  # the same: its own folder
+    line, on_fra6 = evaluated("--episodes", "1", "--random-track", "fra6@50")
+    assert line == run / "eval-2" and "holds another evaluation (its scenarios differ)" in (
+        capsys.readouterr().err
+    )
+    assert json.loads((first / "metrics.json").read_text()) == default  # kept
+    assert evaluated("--episodes", "2")[0] == run / "eval-3"
+    assert evaluated("--episodes", "1", "--random-track", "fra6@50") == (line, on_fra6)
+    mine = tmp_path / "mine"
+    assert evaluated("--episodes", "1", "--out", str(mine))[0] == mine
+    assert evaluated("--episodes", "2", "--out", str(mine))[0] == mine  # replaced
+
+
 def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
     x = np.arange(0.0, 60.5, 0.5)  # 60 m: 2 s at 30 m/s
     section = tmp_path / "section.csv"
