@@ -272,6 +272,8 @@ def test_episodes_start_along_a_profile(tmp_path):
     for seed in range(6):
         _, info = env.reset(seed=seed)
         starts.append(info["scenario"]["start"])
+        at_rest = np.interp(x[0] + starts[-1], x, z)  # on the level where it starts
+        np.testing.assert_allclose(info["state"], [at_rest] * 3 + [0] * 3, rtol=0, atol=1e-14)
         levels = [env.step(np.zeros(1))[4]["track"] for _ in range(20)]
         chainage = x[0] + starts[-1] + 30.0 * 0.01 * np.arange(1, 21)
         np.testing.assert_allclose(levels, np.interp(chainage, x, z), rtol=0, atol=1e-14)

@@ -117,8 +117,9 @@ class QuarterBogieEnv(gym.Env):
 
     At rest in static equilibrium on the track at t = 0: the three displacements equal
     the track's level just before t = 0 (zero for the step, bump and random tracks,
-    whose level starts at zero; a measured profile's first level), velocities,
-    actuator and filter states zero. A step at t = 0 is therefore still a step.
+    whose level starts at zero; a measured profile's level where the episode starts:
+    its first sample, or ``profile_start`` past it), velocities, actuator and filter
+    states zero. A step at t = 0 is therefore still a step.
 
     ## Episode End
 
