@@ -903,7 +903,7 @@ class BogieBatch:
                 f"track profile {config.track} is {track.length:.0f} m long, and every "
                 f"episode runs the same {run:.0f} m of it, from profile_start="
                 f"{track.start:g} m; profile_start='random' starts each episode somewhere "
-                "else along it (train.py --track does)",
+                "else along it (train.py's default for a profile)",
                 stacklevel=2,
             )
 
