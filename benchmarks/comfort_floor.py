@@ -20,7 +20,9 @@ a_w of
   weight and at a tenth of it: how much of that bound a causal controller with a finite
   preview gets;
 
-and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``.
+and how far below the PID each is. Writes the numbers to ``runs/comfort_floor.json``
+(``comfort_floor[-force<S>][-gains-<DIR>][-nopreview][-ep<N>].json`` with the options
+below), keeping the placements an earlier run of other ``--placements`` wrote there.
 
 ``--force-scale S`` asks the same of an actuator S times as strong (both force limits
 times S), which issue 5's choice of a target needs: how much of the gap the force
@@ -35,6 +37,7 @@ The PID keeps the shipped gains (with a warning: tuned for another actuator) unl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
@@ -61,6 +64,7 @@ EFFORT_WEIGHTS = (0.02, 0.01, 0.005, 0.002, 0.001, 0.0002)
 UNLIMITED = 1000.0  # force limit multiplier of "no force limit"
 PREVIEW_SECONDS = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 PREVIEW_EFFORT_WEIGHTS = (0.02, 0.002)
+DEFAULT_EPISODES = 16  # the held-out tracks of ppo_vs_baselines.py's table
 PREVIEW_ITERATIONS = 10_000  # `both` converges slowest: its bound 0.0022 at 3000, 0.0029 here
 
 
@@ -76,7 +80,7 @@ def parse_args(description: str, actuator_options: bool = False) -> argparse.Nam
     parser.add_argument(
         "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
     )
-    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES)
     if actuator_options:
         parser.add_argument(
             "--force-scale",
@@ -208,20 +212,33 @@ def main() -> None:
         results[placement].update(
             preview_bound=bound, preview_reached=reached, preview_mpc=previews
         )
-    name = (
-        "comfort_floor.json"
-        if args.force_scale == 1.0
-        else f"comfort_floor-force{args.force_scale:g}.json"
-    )
-    write_results(name, args.episodes, results)
+    variant = f"-force{args.force_scale:g}" if args.force_scale != 1.0 else ""
+    if args.gains_dir is not None:
+        variant += f"-gains-{Path(args.gains_dir).resolve().name}"
+    if args.skip_preview:
+        variant += "-nopreview"
+    write_results("comfort_floor" + variant, args.episodes, results)
 
 
-def write_results(name: str, episodes: int, results: dict) -> None:
-    """``runs/<name>``: the episodes per case and the results (this and preview_error.py)."""
-    out = ROOT / "runs" / name
+def write_results(
+    stem: str, episodes: int, results: dict[str, Any], folder: Path | None = None
+) -> Path:
+    """``runs/<stem>[-ep<episodes>].json`` (the count named unless the default 16): the
+    episodes per case and each placement's results (this and preview_error.py). The
+    file's other placements, from an earlier run with other ``--placements``, are kept.
+    """
+    count = "" if episodes == DEFAULT_EPISODES else f"-ep{episodes}"
+    out = (folder if folder is not None else ROOT / "runs") / f"{stem}{count}.json"
     out.parent.mkdir(exist_ok=True)
-    write_text_atomic(out, json.dumps({"episodes": episodes, "results": results}, indent=2))
-    print(f"\nwrote {out}")
+    kept: dict[str, Any] = {}
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError, AttributeError):
+        earlier = json.loads(out.read_text())
+        if earlier["episodes"] == episodes:
+            kept = {k: v for k, v in earlier["results"].items() if k not in results}
+    merged = {"episodes": episodes, "results": {**kept, **results}}
+    write_text_atomic(out, json.dumps(merged, indent=2))
+    print(f"\nwrote {out} (kept its {sorted(kept)})")
+    return out
 
 
 if __name__ == "__main__":

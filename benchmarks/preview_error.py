@@ -12,7 +12,9 @@ and position errors) with 0.1 and 0.5 s of preview measured with
 * a position error an episode (``preview_offset``) of 0.5 and 1 m RMS;
 
 and how far below the PID each is: how good a track map or a look-ahead sensor must
-be for the preview to pay. Writes the numbers to ``runs/preview_error.json``.
+be for the preview to pay. Writes the numbers to ``runs/preview_error.json`` (``-ep<N>`` for
+another ``--episodes``), keeping the placements an earlier run of other ``--placements``
+wrote there.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def main() -> None:
             )
             print(f"  {label:<26}{cells}", flush=True)
         results[placement] = {"pid": pid, "mpc": mpc, "preview_mpc": rows}
-    write_results("preview_error.json", args.episodes, results)
+    write_results("preview_error", args.episodes, results)
 
 
 if __name__ == "__main__":

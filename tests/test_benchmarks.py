@@ -387,6 +387,23 @@ def test_other_algorithms_train_and_score_as_ppo_is_scored(tmp_path, monkeypatch
             other_algorithms.main(["--algorithms", "recurrent_ppo", "--timesteps", "64"])
 
 
+def test_the_benchmarks_results_keep_other_placements_and_counts(tmp_path):
+    """comfort_floor.py and preview_error.py's file: another run's placements stay in it,
+    and another episode count is a file of its own (it overwrote the whole file)."""
+    from comfort_floor import write_results
+
+    write_results("floor", 16, {"secondary": {"pid": 0.1}, "both": {"pid": 0.2}}, tmp_path)
+    path = write_results("floor", 16, {"both": {"pid": 0.09}}, tmp_path)
+    assert json.loads(path.read_text()) == {
+        "episodes": 16,
+        "results": {"secondary": {"pid": 0.1}, "both": {"pid": 0.09}},
+    }
+    fewer = write_results("floor", 4, {"primary": {"pid": 0.3}}, tmp_path)
+    assert fewer.name == "floor-ep4.json" and path.name == "floor.json"
+    assert json.loads(fewer.read_text())["results"] == {"primary": {"pid": 0.3}}
+    assert json.loads(path.read_text())["results"]["secondary"] == {"pid": 0.1}
+
+
 def test_comfort_floor_s_stronger_actuator_prices_a_newton_as_its_docstring_says():
     """``--force-scale 2``: both limits 24 kN, and the same force (6 kN, half the
     nominal command, a quarter of the scaled one) costs a quarter of the effort term,
