@@ -9,7 +9,8 @@ project) on ``ppo.yml``'s env of the placement (``sensors`` on random tracks), o
 thread. Each is scored as ``ppo_vs_baselines.py`` scores PPO, on the same held-out
 random tracks, next to the tuned PID and LQG: ISO 2631-1 a_w, the episode cost, the
 reduction of a_w against the PID's, and the training time. Nothing is saved but
-``runs/other_algorithms-<placement>-<algorithms>-s<seed>.json``.
+``runs/other_algorithms-<placement>-<algorithms>-s<seed>[-t<timesteps>][-ep<episodes>]``
+``[-rollout<steps>].json`` (the defaults unnamed, so another budget keeps their file).
 
 Settings (`SETTINGS`): 16 envs; SAC with observations normalised (rewards not), one
 gradient step of 256 per vector step, [256, 256], learning rate 3e-4, 10 k random steps
@@ -40,6 +41,7 @@ from rail_env.scenarios import MAX_EPISODES
 
 N_ENVS = 16
 ALGORITHMS = ("sac", "recurrent_ppo")
+DEFAULTS = {"timesteps": 1_000_000, "episodes": 16, "rollout": 128}  # unnamed in the file
 SETTINGS: dict[str, dict[str, Any]] = {
     "sac": {
         "learning_rate": 3e-4,
@@ -157,10 +159,13 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
     parser.add_argument("--placement", choices=PLACEMENTS, default="secondary")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--timesteps", type=int, default=1_000_000)
-    parser.add_argument("--episodes", type=int, default=16)
+    parser.add_argument("--timesteps", type=int, default=DEFAULTS["timesteps"])
+    parser.add_argument("--episodes", type=int, default=DEFAULTS["episodes"])
     parser.add_argument(
-        "--rollout", type=int, default=128, help="RecurrentPPO's rollout, steps per env"
+        "--rollout",
+        type=int,
+        default=DEFAULTS["rollout"],
+        help="RecurrentPPO's rollout, steps per env",
     )
     args = parser.parse_args(argv)
     if args.timesteps < 1:
@@ -198,7 +203,15 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             f"{trained:>9}"
         )
     algorithms = "-".join(args.algorithms)  # a run of another one keeps this one's file
-    out = ROOT / "runs" / f"other_algorithms-{args.placement}-{algorithms}-s{args.seed}.json"
+    # and so does a run of another budget, track count or rollout (the defaults unnamed)
+    others = "".join(
+        f"-{label}{getattr(args, name)}"
+        for name, label in (("timesteps", "t"), ("episodes", "ep"), ("rollout", "rollout"))
+        if getattr(args, name) != DEFAULTS[name]
+    )
+    out = (
+        ROOT / "runs" / f"other_algorithms-{args.placement}-{algorithms}-s{args.seed}{others}.json"
+    )
     out.parent.mkdir(exist_ok=True)
     write_text_atomic(out, json.dumps({"args": vars(args), "results": results}, indent=2))
     print(f"wrote {out}")

@@ -376,7 +376,9 @@ def test_other_algorithms_train_and_score_as_ppo_is_scored(tmp_path, monkeypatch
     assert set(results) == {"pid", "lqg", "sac"} and results["sac"]["train_seconds"] > 0
     out = capsys.readouterr().out
     assert "secondary, seed 0, 1 held-out random tracks" in out and "sac" in out
-    saved = json.loads((tmp_path / "runs" / "other_algorithms-secondary-sac-s0.json").read_text())
+    # named for its budget and track count, so the default run's file is kept
+    name = "other_algorithms-secondary-sac-s0-t64-ep1.json"
+    saved = json.loads((tmp_path / "runs" / name).read_text())
     assert saved["results"]["pid"] == results["pid"]
     lqg = other_algorithms.make_controller("lqg", gym.make("QuarterBogie-v0", track="random"))
     assert results["lqg"] == summarise(lqg, {"track": "random", "observation": "sensors"}, 1)
