@@ -68,7 +68,7 @@ from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import MAX_EPISODES, TrackOptions
+from rail_env.scenarios import MAX_EPISODES, TrackOptions, is_profile
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
@@ -409,10 +409,7 @@ def main(argv: list[str] | None = None) -> Path:
                     print(f"note: {notes[-1]}", file=sys.stderr)
             trained_on = str(agent.env_kwargs.get("track", ""))
             for path in dict.fromkeys(path for path, _ in args.profiles):
-                if (
-                    trained_on.endswith(".csv")
-                    and Path(path).resolve() == Path(trained_on).resolve()
-                ):
+                if is_profile(trained_on) and Path(path).resolve() == Path(trained_on).resolve():
                     notes.append(
                         f"PPO trained on {path}: its rows on that profile are on its training "
                         "track, not held-out"

@@ -76,7 +76,13 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import EVAL_SEED_BASE, MAX_EPISODES, TRACK_KINDS, TrackOptions
+from rail_env.scenarios import (
+    EVAL_SEED_BASE,
+    MAX_EPISODES,
+    TRACK_KINDS,
+    TrackOptions,
+    is_profile,
+)
 from rail_env.tracks import SPECTRA
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
@@ -299,7 +305,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         raise ValueError(unused)
     set_profile_start(env, args.profile_start)
     check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
-    if str(env.get("track", "")).lower().endswith(".csv"):  # found from any folder later
+    if is_profile(env.get("track", "")):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))
     hp.pop("n_timesteps", None)
@@ -1000,7 +1006,7 @@ def new_run_dir(
     line = TrackOptions()  # another line than the default's: FRA 4 at 30 m/s
     if env.get("spectrum", line.spectrum) != line.spectrum:
         name += f"-{env['spectrum']}"
-    if str(env.get("track", "")).lower().endswith(".csv"):
+    if is_profile(env.get("track", "")):
         name += f"-{Path(env['track']).stem}"
     if env.get("speed", line.speed) != line.speed:
         name += f"-v{env['speed']:g}"

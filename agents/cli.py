@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from rail_env.files import STOP_SIGNALS, writable_folder
-from rail_env.scenarios import PROFILE_START_RANDOM
+from rail_env.scenarios import PROFILE_START_RANDOM, is_profile
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -124,7 +124,7 @@ def line_flags_unused(args: argparse.Namespace, track: str) -> str:
     "--speed has no effect on 'mixed' training"
     """
     used_by = {"spectrum": ("random",), "speed": ("random", "bump")}
-    profile = track.lower().endswith(".csv")  # a profile runs at a speed too
+    profile = is_profile(track)  # a profile runs at a speed too
     unused = [
         f"--{name}"
         for name, kinds in used_by.items()
@@ -185,7 +185,7 @@ def set_profile_start(env: dict[str, Any], given: float | str | None) -> None:
     ValueError: --profile-start has no effect on 'random' training tracks: it places ...
     """
     track = str(env.get("track", "mixed"))
-    if track.lower().endswith(".csv"):
+    if is_profile(track):
         default = env.get("profile_start", PROFILE_START_RANDOM)
         env["profile_start"] = given if given is not None else default
     elif given is not None:

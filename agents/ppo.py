@@ -36,6 +36,7 @@ from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred
 from rail_env.model import PLACEMENTS
 from rail_env.params import is_number
+from rail_env.scenarios import is_profile
 
 if TYPE_CHECKING:
     from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
@@ -584,7 +585,7 @@ class PPOAgent:
         self.files: tuple[Path | None, Path | None] = (None, None)
         kwargs = copy.deepcopy(self.env_kwargs)
         track = str(kwargs.get("track", ""))
-        if track.lower().endswith(".csv") and not Path(track).is_file():
+        if is_profile(track) and not Path(track).is_file():
             # The profile it trained on has moved: the policy still runs on other tracks
             # (what evaluate.py does); only a resumed training needs that file.
             del kwargs["track"]

@@ -64,7 +64,7 @@ from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
-from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, train_seeds
+from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, is_profile, train_seeds
 from rail_env.tracks import SPECTRA
 
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
@@ -450,7 +450,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raise ValueError(unused)
         set_profile_start(env_kw, args.profile_start)
         config = check_env_kwargs(**env_kw)
-        if config.track.lower().endswith(".csv"):  # found from any folder, as train.py keeps it
+        if is_profile(config.track):  # found from any folder, as train.py keeps it
             env_kw["track"] = str(Path(config.track).resolve())
     except (ValueError, TypeError) as exc:
         print(f"python -m agents.tune: error: {exc}", file=sys.stderr)
@@ -461,7 +461,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         nominal = env_kwargs(args.controller, args.placement, args.actuator, args.seconds)
         differences = tuning_differences(nominal, config, there="shipped")
         shipped = EnvConfig.from_kwargs(**nominal)
-        if config.track.lower().endswith(".csv"):  # a section's gains: not the shipped ones
+        if is_profile(config.track):  # a section's gains: not the shipped ones
             differences.append(
                 f"the profile {env_kw['track']} here, {shipped.track} tracks shipped"
             )

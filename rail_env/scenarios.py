@@ -110,12 +110,24 @@ class TrackOptions:
 MAX_EPISODES = 1000
 
 
+def is_profile(track: str | Path) -> bool:
+    """Whether ``track`` names a profile CSV (``.csv`` in any case), not a track kind.
+
+    Examples
+    --------
+    >>> from rail_env.scenarios import is_profile
+    >>> is_profile("line.CSV"), is_profile("random")
+    (True, False)
+    """
+    return str(track).lower().endswith(".csv")
+
+
 def check_track_kind(kind: str | Path) -> str:
     """Return a valid track kind or an existing CSV path; raise ValueError otherwise."""
     kind = str(kind)
     if kind in TRACK_KINDS:
         return kind
-    if kind.lower().endswith(".csv"):
+    if is_profile(kind):
         if not Path(kind).is_file():
             where = "" if Path(kind).is_absolute() else f" in the current folder, {Path.cwd()}"
             raise ValueError(f"track profile file {kind!r} does not exist{where}")
@@ -231,6 +243,7 @@ __all__ = [
     "TrackOptions",
     "check_track_kind",
     "eval_seeds",
+    "is_profile",
     "make_track",
     "train_seeds",
 ]

@@ -310,6 +310,14 @@ def test_episodes_start_along_a_profile(tmp_path):
         make(track=str(path), speed=30.0, profile_start=1600.0)
     with pytest.raises(ValueError, match=r"profile_start must be a distance >= 0 m .* 'random'"):
         make(track=str(path), profile_start="middle")
+    # a spreadsheet's upper-case extension is a profile all the same (its start was ignored)
+    upper = path.rename(path.with_name("LINE.CSV"))
+    assert make(track=str(upper), speed=30.0, profile_start=250.0).reset(seed=0)[1]["scenario"] == {
+        "kind": "profile",
+        "path": str(upper),
+        "speed": 30.0,
+        "start": 250.0,
+    }
 
 
 def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):

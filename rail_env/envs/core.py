@@ -52,6 +52,7 @@ from rail_env.scenarios import (
     TrackOptions,
     check_track_kind,
     check_track_size,
+    is_profile,
     make_track,
 )
 from rail_env.system import SuspensionSystem
@@ -602,7 +603,7 @@ class BogieBatch:
         self.weights = config.reward_weights.as_array()
         self._profile_cache: dict[str, tuple[ProfileTrack, dict[str, object]]] = {}
         self._started: dict[tuple[str, float], ProfileTrack] = {}  # fixed profile starts
-        if config.track.endswith(".csv"):  # a malformed file fails here, not at the reset
+        if is_profile(config.track):  # a malformed file fails here, not at the reset
             started, _ = self._profile_window(
                 *self._profile(config.track, config.track_options),
                 config.track_options,
@@ -765,7 +766,7 @@ class BogieBatch:
                 for stacked, mine in zip(self._drawn_systems, drawn, strict=True):
                     stacked[i] = mine
         track: Track
-        if kind.endswith(".csv"):
+        if is_profile(kind):
             track, scenario = self._profile_window(
                 *self._profile(kind, track_options), track_options, rng
             )
