@@ -587,11 +587,12 @@ def free_folder(out: Path, result: Any) -> Path:
     """``out``, or ``out-2``, ``out-3``, ... : the first folder that holds no evaluation
     or this same one (:func:`agents.evaluation.differences_from`), so a default folder
     keeps an evaluation of other tracks, seeds, controllers or gains; says so."""
-    differ = differences_from(out, result)
+    differ = found = differences_from(out, result)
     folder, k = out, 1
-    while differences_from(folder, result):  # another evaluation's files: kept
+    while found:  # another evaluation's files: kept
         k += 1
         folder = out.with_name(f"{out.name}-{k}")
+        found = differences_from(folder, result)
     if folder != out:
         print(
             f"note: {out} holds another evaluation (its {', '.join(differ or [])} differ); "

@@ -195,7 +195,6 @@ def scenarios(
         raise ValueError("random_cases is empty: give at least one (spectrum, speed m/s)")
     step_options = {"track": "step", "step_amplitude": step_amplitude, "step_time": 0.5}
     bumps = [BUMP_CASES[i % len(BUMP_CASES)] for i in range(episodes)]
-    randoms = [random_cases[i % len(random_cases)] for i in range(episodes)]
     return [
         Scenario(
             "step",
@@ -218,13 +217,29 @@ def scenarios(
         Scenario(
             "random",
             eval_seeds(episodes, seed_offset + 2000),
-            [{"track": "random", "spectrum": s, "speed": v} for s, v in randoms],
+            random_options(episodes, random_cases),
             "random irregularity (spectrum @ speed): "
             + ", ".join(f"{s} @ {v:g} m/s" for s, v in random_cases[:episodes])
             + "; held-out seeds",
         ),
         *profile_scenarios(profiles, seed_offset),
     ]
+
+
+def random_options(
+    episodes: int, cases: Sequence[tuple[str, float]] = RANDOM_CASES
+) -> list[dict[str, Any]]:
+    """The reset options of ``episodes`` random tracks, cycling through ``cases``,
+    ``(spectrum, speed m/s)``.
+
+    Examples
+    --------
+    >>> from agents.evaluation import random_options
+    >>> [o["speed"] for o in random_options(3, [("fra4", 30.0), ("fra6", 50.0)])]
+    [30.0, 50.0, 30.0]
+    """
+    chosen = [cases[i % len(cases)] for i in range(episodes)]
+    return [{"track": "random", "spectrum": s, "speed": v} for s, v in chosen]
 
 
 def check_random_case(spectrum: str, speed: float, env_kwargs: Mapping[str, Any]) -> None:
@@ -715,7 +730,7 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
                 yerr=[s[1] for s in stats],
                 label=name,
                 capsize=3,
-                color=f"C{k % 10}",  # as in the line figures
+                color=line_style(k)["color"],  # as in the line figures
             )
         ax.set_xticks(np.arange(len(result.scenarios)) + 0.4 - width / 2)
         labels = [s.name.removeprefix("profile:") for s in result.scenarios]
@@ -739,7 +754,7 @@ def plot_forces(result: Evaluation, out: Path) -> Path:
                     ep.time[:, 0],
                     1e-3 * ep.force[:, 0, j],
                     "-" if j == 0 else "--",
-                    color=f"C{k % 10}",
+                    color=line_style(k)["color"],
                     lw=1,
                     label=name if j == 0 else None,
                 )

@@ -49,7 +49,7 @@ import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import PREVIEW_CONTROLLERS, env_description, gains_from
 from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
-from agents.evaluation import RANDOM_CASES
+from agents.evaluation import RANDOM_CASES, random_options
 from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
@@ -68,9 +68,7 @@ def random_tracks(
 ) -> tuple[list[int], list[dict[str, Any]]]:
     """The held-out seeds and reset options of ``episodes`` random tracks, cycling
     through ``cases`` (spectrum, speed m/s)."""
-    chosen = [cases[i % len(cases)] for i in range(episodes)]
-    options = [{"track": "random", "spectrum": s, "speed": v} for s, v in chosen]
-    return eval_seeds(episodes, 5000), options
+    return eval_seeds(episodes, 5000), random_options(episodes, cases)
 
 
 def summarise(
