@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import fractional_matrix_power
@@ -27,6 +28,11 @@ HORIZON = 30  # control steps (0.3 s at 10 ms); 80 gave the same a_w to 0.2 %
 ITERATIONS = 100  # of the projected-gradient solver, warm-started from the last step's plan
 MAX_HORIZON = 1000  # 10 s at 10 ms: a whole default episode
 MAX_ITERATIONS = 10_000
+# box_qp's compiled loop takes batches of up to this many rows x commands²: at an MPC's
+# size (10-200 commands, 1-16 rows) NumPy's per-call overhead was most of the solver's
+# time (30 commands, 8 rows: 3 ms a solve against 0.2 ms). Beyond it BLAS's product was
+# the faster (200 commands: as fast at 16 rows, 1.4x at 8 in the loop's favour).
+COMPILED_QP_WORK = 500_000
 
 
 def condensed_qp(
@@ -87,13 +93,43 @@ def box_qp(
 ) -> NDArray[np.float64]:
     """Minimise ``U'HU + 2 f'U`` over ``|U| <= 1`` for a batch of ``f`` (rows of ``lin``).
 
-    Accelerated projected gradient (FISTA, with restarts) from ``start``, all rows at
-    once: the Hessian is the same for every row and step, so a per-row solver call
-    would only add Python overhead. ``step``: the gradient step, ``1 / max eig(H)``
-    (computed if not given). Tested against SciPy's ``lsq_linear``.
+    Accelerated projected gradient (FISTA, with restarts) from ``start``: the Hessian
+    is the same for every row and step, so nothing is factorised. ``step``: the
+    gradient step, ``1 / max eig(H)`` (computed if not given). A small batch (rows x
+    commands² up to :data:`COMPILED_QP_WORK`, as an MPC's) runs compiled, row by row;
+    a larger one in NumPy, all rows at once. The two do the same arithmetic, the
+    products summed in another order (within 1e-13 of each other, tested). Tested
+    against SciPy's ``lsq_linear``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from agents.mpc import box_qp
+    >>> # min u'u + 2 f u over |u| <= 1: u = -f, clipped to the box
+    >>> box_qp(np.eye(3), np.array([[0.5, -2.0, 3.0]]), np.zeros((1, 3)), 50).tolist()
+    [[-0.5, 1.0, -1.0]]
     """
     if step is None:
         step = 1.0 / np.linalg.eigvalsh(hess)[-1]
+    if start.shape[0] * hess.shape[0] ** 2 <= COMPILED_QP_WORK:
+        return _box_qp_rows(
+            np.ascontiguousarray(hess, dtype=np.float64),
+            np.ascontiguousarray(lin, dtype=np.float64),
+            np.ascontiguousarray(start, dtype=np.float64),
+            iterations,
+            float(step),
+        )
+    return _box_qp_numpy(hess, lin, start, iterations, step)
+
+
+def _box_qp_numpy(
+    hess: NDArray[np.float64],
+    lin: NDArray[np.float64],
+    start: NDArray[np.float64],
+    iterations: int,
+    step: float,
+) -> NDArray[np.float64]:
+    """:func:`box_qp` in NumPy calls on all rows at once (one BLAS product a step)."""
     u = np.clip(start, -1.0, 1.0)
     y = u
     t = np.ones((u.shape[0], 1))
@@ -107,6 +143,56 @@ def box_qp(
         y = u_next + ((t - 1.0) / t_next) * (u_next - u)
         u, t = u_next, t_next
     return u
+
+
+@numba.njit(cache=True)
+def _box_qp_rows(
+    hess: NDArray[np.float64],
+    lin: NDArray[np.float64],
+    start: NDArray[np.float64],
+    iterations: int,
+    step: float,
+) -> NDArray[np.float64]:
+    """:func:`_box_qp_numpy`'s iterations, one row at a time, compiled."""
+    rows, n = start.shape
+    out = np.empty((rows, n))
+    u, y = np.empty(n), np.empty(n)
+    u_next, grad = np.empty(n), np.empty(n)
+    for row in range(rows):
+        for j in range(n):
+            v = start[row, j]
+            if v > 1.0:  # written out, not min/max: a NaN stays NaN, as in np.clip
+                v = 1.0
+            elif v < -1.0:
+                v = -1.0
+            u[j] = v
+            y[j] = v
+        t = 1.0
+        for _ in range(iterations):
+            grad[:] = 0.0
+            for k in range(n):  # grad = y @ hess, summed over k in order
+                yk = y[k]
+                for j in range(n):
+                    grad[j] += yk * hess[k, j]
+            uphill = 0.0
+            for j in range(n):
+                v = y[j] - step * (grad[j] + lin[row, j])
+                if v > 1.0:
+                    v = 1.0
+                elif v < -1.0:
+                    v = -1.0
+                u_next[j] = v
+                uphill += (y[j] - v) * (v - u[j])
+            if uphill > 0.0:  # the momentum restart, as in the NumPy path
+                t = 1.0
+            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+            momentum = (t - 1.0) / t_next
+            for j in range(n):
+                y[j] = u_next[j] + momentum * (u_next[j] - u[j])
+                u[j] = u_next[j]
+            t = t_next
+        out[row] = u
+    return out
 
 
 class MPCController(LQGController):

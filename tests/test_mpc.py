@@ -10,7 +10,9 @@ import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
 from agents.lqr import control_step_model, discrete_lqr
 from agents.mpc import (
+    COMPILED_QP_WORK,
     PreviewMPCController,
+    _box_qp_numpy,
     box_qp,
     condensed_qp,
     disturbance_cost_model,
@@ -67,16 +69,42 @@ def test_condensed_cost_is_the_simulated_cost():
     assert flat @ hess @ flat + 2 * x0 @ lin.T @ flat + free == pytest.approx(cost, rel=1e-12)
 
 
-def test_box_qp_matches_scipy_lsq_linear():
+@pytest.mark.parametrize("solver", [box_qp, _box_qp_numpy], ids=["compiled", "numpy"])
+def test_box_qp_matches_scipy_lsq_linear(solver):
     rng = np.random.default_rng(2)
     m = rng.normal(size=(12, 12))
     hess = m @ m.T + 0.5 * np.eye(12)
     f = rng.normal(scale=8.0, size=(5, 12))  # large enough that bounds bind
-    u = box_qp(hess, f, np.zeros_like(f), 3000)
+    u = solver(hess, f, np.zeros_like(f), 3000, 1.0 / np.linalg.eigvalsh(hess)[-1])
     for row in range(5):
         exact = exact_box_qp(hess, f[row])
         assert np.abs(exact).max() == pytest.approx(1.0)  # the box is active
         np.testing.assert_allclose(u[row], exact, atol=1e-6)
+
+
+def test_the_compiled_solver_iterates_as_the_numpy_one():
+    """Iterate by iterate (few iterations: not yet converged, so a change of the method
+    would show), on an MPC's own programme and from a warm start outside the box; a
+    larger batch takes the NumPy path."""
+    env = gym.make("QuarterBogie-v0", **SENSORS)
+    mpc = MPCController.from_env(env, design_weights={"effort": 0.001})
+    rng = np.random.default_rng(3)
+    n = mpc.hessian.shape[0]
+    f, start = rng.normal(scale=5.0, size=(7, n)), rng.normal(scale=2.0, size=(7, n))
+    for iterations in (1, 3, 40):
+        fast = box_qp(mpc.hessian, f, start, iterations, mpc._step)
+        slow = _box_qp_numpy(mpc.hessian, f, start, iterations, mpc._step)
+        assert np.abs(slow).max() == 1.0  # the box binds
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-13)
+    start[2, 5] = np.nan  # as np.clip, a NaN stays one
+    assert np.isnan(box_qp(mpc.hessian, f, start, 3, mpc._step)[2]).any()
+    big = int(np.sqrt(COMPILED_QP_WORK / 2)) + 1
+    m = rng.normal(size=(big, big))
+    hess, f = m @ m.T / big + np.eye(big), rng.normal(scale=3.0, size=(2, big))
+    step = 1.0 / np.linalg.eigvalsh(hess)[-1]
+    np.testing.assert_array_equal(
+        box_qp(hess, f, np.zeros_like(f), 5), _box_qp_numpy(hess, f, np.zeros_like(f), 5, step)
+    )
 
 
 @pytest.mark.parametrize("observation", ["sensors", "full"])
