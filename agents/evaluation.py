@@ -29,6 +29,7 @@ from rail_env.comfort import (
     CREST_FACTOR_LIMIT,
     MTVV_RATIO_LIMIT,
     VDV_RATIO_LIMIT,
+    WEIGHTING_NAMES,
     beyond_basic_method,
     weighting_response,
 )
@@ -104,8 +105,8 @@ PSD_TOP_FREQUENCY = 100.0  # Hz: the coach's PSD figure ends at Wk's band edge
 # How the comfort figures are taken, under the summary of every report.
 MEASURES_NOTE = (
     "How the comfort figures are taken: a_w (weighted_rms_accel), VDV, MTVV and the crest "
-    "factor from the env's streaming weighting filter (ISO 2631-1 Wk unless the env says "
-    "otherwise), run at the RK4 sub-step rate; sperling_wz and n_mv_vertical (EN 12299's "
+    "factor from the env's streaming weighting filter ({weighting}), run at the RK4 "
+    "sub-step rate; sperling_wz and n_mv_vertical (EN 12299's "
     "mean comfort, its vertical term 6 a_zP95 of the worst 5-min zone, Wb; only for runs "
     "of 5 min or more) from the coach acceleration solved 10 times a control step "
     "(every 1 ms at 10 ms) between the control "
@@ -883,8 +884,8 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
         )
     if figure.stem == "comfort_bars":
         return (
-            "a_w (ISO 2631-1 Wk), Sperling's Wz and VDV per scenario: mean over the "
-            "episodes and 95 % interval."
+            f"a_w ({weighting_name(result)}), Sperling's Wz and VDV per scenario: mean "
+            "over the episodes and 95 % interval."
         )
     if figure.stem == "force_history":
         return f"Actuator force after {step_text} and on the first random track."
@@ -895,6 +896,13 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
         f"The measured profile {name} at {speed:g} m/s: its level, and each controller's "
         "coach acceleration along it (a_w in the legend)."
     )
+
+
+def weighting_name(result: Evaluation) -> str:
+    """The standard whose weighting the a_w of ``result`` is taken with: its envs'
+    ``weighting`` (``"ISO 2631-1 Wk"`` by default; several, if the envs differ)."""
+    used = {kw.get("weighting", "Wk") for kw in result.env_kwargs.values()} or {"Wk"}
+    return " / ".join(WEIGHTING_NAMES[w] for w in sorted(used))
 
 
 def comparison_cell(value: list[float] | None, reduction: bool, interval: bool) -> str:
@@ -921,7 +929,8 @@ def summary_table(
     lines = [
         "## Summary",
         "",
-        "Mean a_w (ISO 2631-1 weighted RMS coach acceleration) of each scenario's "
+        f"Mean a_w ({weighting_name(result)} weighted RMS coach acceleration) of each "
+        "scenario's "
         "episodes, its reduction against the PID's and the episode cost over LQG's, on "
         "the same tracks (paired 95 % intervals; the full tables below).",
         "",
@@ -980,7 +989,7 @@ def report(
     lines += ["", *[f"> {note}" for note in result.notes], ""]
     names = list(result.metrics)
     lines += summary_table(result, table, comparisons)
-    lines += [MEASURES_NOTE, ""]
+    lines += [MEASURES_NOTE.format(weighting=weighting_name(result)), ""]
     for sc in result.scenarios:
         lines += [f"## {sc.name}", ""]
         header = [
@@ -1029,8 +1038,9 @@ def report(
         lines.append("")
     lines += [
         'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',
-        'vs PID" are the reductions of the ISO 2631-1 weighted RMS coach acceleration,',
-        '"MTVV vs PID" that of its worst 1-s running RMS (ISO 2631-1\'s MTVV);',
+        'vs PID" are the reductions of the weighted RMS coach acceleration',
+        f'({weighting_name(result)}), "MTVV vs PID" that of its worst 1-s running RMS',
+        "(ISO 2631-1's MTVV);",
         '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
         "near-optimal linear controller for the reward (`agents.lqg`); MPC is LQG with",
         "the force limit in its optimisation (`agents.mpc`). The intervals of these four",

@@ -1,5 +1,5 @@
 """Ride-comfort metrics: ISO 2631-1 Wk and EN 12299 Wb weighting, weighted RMS, VDV, MTVV
-and crest factor, Sperling Wz, EN 12299's mean comfort (vertical term).
+and crest factor, Sperling Wz and its weighting, EN 12299's mean comfort (vertical term).
 
 Two forms of the frequency weighting share one analog definition
 (:func:`weighting_sections`):
@@ -16,6 +16,13 @@ Two forms of the frequency weighting share one analog definition
 
 The Wb implemented is EN 12299's (Q1 = 1/sqrt(2), Q2 = 0.63, Q3 = Q4 = 0.8, K = 0.4),
 not BS 6841's, whose Q values differ.
+
+``"Sperling"`` is the weighting B(f) of Sperling's vertical ride index Wz
+(:func:`sperling_weighting`) as a filter, so a reward can follow Wz: B(f) is the gain of
+a rational function of ``j f``, third order over second, realised here as a first-order
+and a second-order section. The RMS ``a_B`` of the B-weighted acceleration gives
+``Wz = (100 a_B)^(2/6.67)`` (a_B in m/s²; :func:`sperling_wz` integrates over 0.5-30 Hz only,
+the filter over all frequencies, where B falls as f below 1 Hz and as 1/f above 10 Hz).
 """
 
 from __future__ import annotations
@@ -30,7 +37,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from rail_env.params import is_number, plain
 
-WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb")
+WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb", "Sperling")
+# The weightings of ISO 2631-1's and EN 12299's measures (a_w, VDV, MTVV, crest factor)
+ISO_WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb")
+WEIGHTING_NAMES: dict[str, str] = {
+    "Wk": "ISO 2631-1 Wk",
+    "Wb": "EN 12299 Wb",
+    "Sperling": "Sperling's B(f)",
+}
 
 # ISO 2631-1 Table 3: Wk factors x 1000 at the one-third-octave centre frequencies.
 ISO2631_WK_TABLE: dict[float, float] = {
@@ -69,10 +83,14 @@ def _w(f: float) -> float:
 def weighting_sections(weighting: str = "Wk") -> tuple[Section, ...]:
     """Analog second-order sections of a weighting, in s (rad/s), highest power first.
 
-    Returns a tuple of ``(num, den, corner_hz)``: band-limiting high-pass and
-    low-pass, acceleration-velocity transition, upward step.
+    Returns a tuple of ``(num, den, corner_hz)``: for Wk and Wb the band-limiting
+    high-pass and low-pass, acceleration-velocity transition, upward step; for
+    Sperling's B(f) a first-order high-pass (``num`` and ``den`` of degree 1, their
+    leading coefficient 0) and a second-order low-pass with a zero.
     """
     check_weighting(weighting)
+    if weighting == "Sperling":
+        return _sperling_sections()
     if weighting == "Wk":
         f1, f2, f3, f4, q4, f5, q5, f6, q6 = 0.4, 100.0, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91
         q1 = q2 = 1.0 / math.sqrt(2.0)
@@ -99,6 +117,25 @@ def weighting_sections(weighting: str = "Wk") -> tuple[Section, ...]:
     )
     step = (step_num, step_den, math.sqrt(f5 * f6))
     return (high_pass, low_pass, transition, step)
+
+
+def _sperling_sections() -> tuple[Section, ...]:
+    """B(f) = 0.588 |(0.25 p² + sqrt(1.911) p) / (0.0368 p³ + 0.277 p² + 1.563 p + 1)|,
+    p = j f (the square root of :func:`sperling_weighting`'s ratio, the zeros and poles
+    in the left half-plane), as sections in s = 2 pi p."""
+    poles = np.roots([0.0368, 0.277, 1.563, 1.0]) * 2.0 * math.pi  # rad/s, all stable
+    real = float(-poles[np.isreal(poles)].real[0])  # one real pole: 0.72 Hz
+    pair = poles[np.iscomplex(poles)][0]
+    w0, sigma = float(abs(pair)), float(-pair.real)  # the pair: 6.13 Hz, damping 0.56
+    # 1/(1 + s/real) (1 + 2 sigma s/w0² + s²/w0²): the denominator, 1 at s = 0
+    high_pass = (np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, real]), real / (2.0 * math.pi))
+    gain = 0.588 * real * w0**2 / (2.0 * math.pi)
+    low_pass = (
+        gain * np.array([0.0, 0.25 / (2.0 * math.pi), math.sqrt(1.911)]),
+        np.array([1.0, 2.0 * sigma, w0**2]),
+        w0 / (2.0 * math.pi),
+    )
+    return (high_pass, low_pass)
 
 
 def weighting_response(f: ArrayLike, weighting: str = "Wk") -> NDArray[np.complex128]:
@@ -134,7 +171,7 @@ def weighted_signal(
         Acceleration, m/s², sampled at ``fs``.
     fs : float
         Sampling rate, Hz.
-    weighting : {"Wk", "Wb"} or None
+    weighting : {"Wk", "Wb", "Sperling"} or None
         None returns the signal unweighted.
     """
     a = _check_signal(accel, fs)
@@ -400,7 +437,14 @@ def _discrete_sos(weighting: str, fs: float) -> NDArray[np.float64]:
 
 
 def _bilinear_biquad(num: NDArray[np.float64], den: NDArray[np.float64], k: float) -> list[float]:
-    """Substitute s = k (z-1)/(z+1) into a 2nd-order section; return an SOS row."""
+    """Substitute s = k (z-1)/(z+1) into a 2nd-order section; return an SOS row.
+
+    A first-order section (``num[0] == den[0] == 0``) gives a first-order row (its
+    z^-2 coefficients 0), not a biquad with a pole and a zero at z = -1."""
+    if num[0] == 0.0 and den[0] == 0.0:
+        # (c1 s + c0) (z + 1) in powers of z^-1
+        b1, a1 = (np.array([p[1] * k + p[2], p[2] - p[1] * k]) for p in (num, den))
+        return [*(b1 / a1[0]), 0.0, 1.0, a1[1] / a1[0], 0.0]
 
     # (b2 s² + b1 s + b0) with s = k(z-1)/(z+1), times (z+1)², in powers of z^-1.
     def sub(p: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -421,24 +465,29 @@ def sos_state_space(sos: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray
     """State-space of a cascade of biquads, each in transposed direct form II.
 
     Built section by section (not through one high-order polynomial, whose
-    coefficients span twenty decades for these weightings).
+    coefficients span twenty decades for these weightings). A first-order row (``b2 =
+    a2 = 0``) has one state.
     """
-    n = 2 * len(sos)
+    orders = [1 if b2 == 0.0 and a2 == 0.0 else 2 for _, _, b2, _, _, a2 in sos]
+    n = sum(orders)
     a_ss, b_ss, c_ss = np.zeros((n, n)), np.zeros(n), np.zeros(n)
     d_ss = 1.0
+    j = 0
     # Running output y = c_ss x + d_ss u of the cascade so far.
-    for i, (b0, b1, b2, _, a1, a2) in enumerate(sos):
-        j = 2 * i
+    for order, (b0, b1, b2, _, a1, a2) in zip(orders, sos, strict=True):
         # Section input is the previous output: u_i = c_ss x + d_ss u.
         a_ss[j, :] += (b1 - a1 * b0) * c_ss
-        a_ss[j + 1, :] += (b2 - a2 * b0) * c_ss
-        a_ss[j, j], a_ss[j, j + 1] = -a1, 1.0
-        a_ss[j + 1, j] = -a2
+        a_ss[j, j] = -a1
         b_ss[j] += (b1 - a1 * b0) * d_ss
-        b_ss[j + 1] += (b2 - a2 * b0) * d_ss
+        if order == 2:
+            a_ss[j + 1, :] += (b2 - a2 * b0) * c_ss
+            a_ss[j, j + 1] = 1.0
+            a_ss[j + 1, j] = -a2
+            b_ss[j + 1] += (b2 - a2 * b0) * d_ss
         c_new = b0 * c_ss
         c_new[j] += 1.0
         c_ss, d_ss = c_new, b0 * d_ss
+        j += order
     return a_ss, b_ss, c_ss, d_ss
 
 
@@ -458,11 +507,11 @@ def streaming_gain_error(weighting: str, fs: float) -> float:
 
 
 class WeightingFilter:
-    """Streaming (causal, stateful) Wk or Wb weighting filter, batched.
+    """Streaming (causal, stateful) Wk, Wb or Sperling weighting filter, batched.
 
     Parameters
     ----------
-    weighting : {"Wk", "Wb"}
+    weighting : {"Wk", "Wb", "Sperling"}
     fs : float
         Sampling rate, Hz. It must be high enough for the digital gain to stay within
         1 % of the analog gain over 0.5-31.5 Hz (about 1 kHz or more); a lower rate
@@ -504,7 +553,7 @@ class WeightingFilter:
 
     @property
     def n_states(self) -> int:
-        """Number of internal states (8 for both weightings)."""
+        """Number of internal states (8 for Wk and Wb, 3 for Sperling)."""
         return self.a.shape[0]
 
     def reset(self, mask: ArrayLike | None = None) -> None:
@@ -566,7 +615,11 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     True
     """
     a = _check_signal(accel, fs)
-    check_weighting(weighting)
+    if weighting not in ISO_WEIGHTINGS:
+        raise ValueError(
+            f"unknown weighting {weighting!r} for ISO 2631-1's and EN 12299's measures; "
+            f"valid: {list(ISO_WEIGHTINGS)} (Sperling's Wz is sperling_wz, in the figures)"
+        )
     weighted = weighted_signal(a, fs, weighting)  # once, for the four measures of it
     a_w = weighted_rms(weighted, fs, weighting=None)
     duration = a.size / fs
@@ -638,7 +691,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=None,
         help="sampling rate, Hz, for a record without a time column",
     )
-    parser.add_argument("--weighting", choices=WEIGHTINGS, default="Wk")
+    parser.add_argument("--weighting", choices=ISO_WEIGHTINGS, default="Wk")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     column, time = args.column.strip().lower(), args.time_column.strip().lower()

@@ -95,7 +95,7 @@ class RK4Integrator:
         Control period, s (commands are held over it).
     substeps : int, optional
         RK4 sub-steps per control period. Default: derived from the fastest eigenvalue.
-    weighting : {"Wk", "Wb"} or None
+    weighting : {"Wk", "Wb", "Sperling"} or None
         If given, the coach acceleration is sampled at every sub-step end and passed
         through a streaming :class:`~rail_env.comfort.WeightingFilter` at ``1/h`` Hz.
     compiled_map : bool

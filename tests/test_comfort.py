@@ -3,11 +3,13 @@ import pytest
 
 from rail_env.comfort import (
     ACCURACY_BAND,
+    WEIGHTINGS,
     WeightingFilter,
     _discrete_sos,
     crest_factor,
     mean_comfort_vertical,
     mtvv,
+    ride_comfort,
     running_rms,
     sperling_wz,
     streaming_gain_error,
@@ -96,7 +98,42 @@ def test_streaming_wb_matches_definition_at_env_rates(fs):
         assert gain == pytest.approx(wb_formula(f), rel=0.01), f
 
 
-@pytest.mark.parametrize("weighting", ["Wk", "Wb"])
+def test_analog_sperling_is_its_b_function():
+    f = np.geomspace(0.05, 200.0, 300)
+    np.testing.assert_allclose(np.abs(weighting_response(f, "Sperling")), sperling_b(f), rtol=1e-12)
+
+
+@pytest.mark.parametrize("fs", env_sampling_rates())
+def test_streaming_sperling_matches_b_at_env_rates(fs):
+    filt = WeightingFilter("Sperling", fs)
+    assert filt.n_states == 3  # a first-order section and a second-order one, no idle state
+    assert np.abs(np.linalg.eigvals(filt.a)).max() < 1.0
+    for f in (0.1, 0.5, 1.0, 2.0, 4.0, 6.0, 8.0, 16.0, 30.0):
+        assert steady_gain(filt, f) == pytest.approx(sperling_b(f), rel=0.01), f
+
+
+def test_streaming_sperling_recursion_has_that_gain():
+    filt = WeightingFilter("Sperling", 1000.0)
+    t = np.arange(0, 12.0, 1 / filt.fs)  # the 0.72 Hz high-pass settles within seconds
+    for f in (1.0, 6.0):
+        y = filt.filter(np.sin(2 * np.pi * f * t))
+        assert np.sqrt(2 * np.mean(y[t > 10.0] ** 2)) == pytest.approx(sperling_b(f), rel=2e-3)
+        filt.reset()
+
+
+def test_wz_is_the_b_weighted_rms_to_the_power_2_over_6_67(rng):
+    """For a record within Sperling's 0.5-30 Hz band, Wz from its spectrum (sperling_wz)
+    equals ``(100 a_B)^(2/6.67)`` of the RMS ``a_B`` of the B-weighted record."""
+    fs, n = 200.0, 120_000
+    spectrum = np.fft.rfft(rng.normal(size=n))
+    f = np.fft.rfftfreq(n, 1 / fs)
+    spectrum[(f < 0.6) | (f > 29.0)] = 0.0
+    a = 0.1 * np.fft.irfft(spectrum, n)
+    a_b = weighted_rms(a, fs, "Sperling")
+    assert sperling_wz(a, fs) == pytest.approx((100 * a_b) ** (2 / 6.67), rel=2e-3)
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
 def test_streaming_gain_error_matches_scipy_sosfreqz(weighting):
     from scipy.signal import sosfreqz
 
@@ -155,21 +192,27 @@ def test_vdv_of_a_constant_is_nearly_zero():
     assert const < 0.5 * sine
 
 
+def sperling_b(f):
+    """Sperling's vertical weighting B(f), written out (EN 12299 Annex, UIC 513)."""
+    return 0.588 * np.sqrt(
+        (1.911 * f**2 + (0.25 * f**2) ** 2)
+        / ((1 - 0.277 * f**2) ** 2 + (1.563 * f - 0.0368 * f**3) ** 2)
+    )
+
+
 @pytest.mark.parametrize("f", [1.0, 3.0, 8.0])
 def test_sperling_of_a_sine(f):
     fs, amp = 200.0, 0.3  # m/s²
     t = np.arange(0, 60.0, 1 / fs)
-    b = 0.588 * np.sqrt(
-        (1.911 * f**2 + (0.25 * f**2) ** 2)
-        / ((1 - 0.277 * f**2) ** 2 + (1.563 * f - 0.0368 * f**3) ** 2)
-    )
-    expected = ((100 * amp) ** 2 / 2 * b**2) ** (1 / 6.67)
+    expected = ((100 * amp) ** 2 / 2 * sperling_b(f) ** 2) ** (1 / 6.67)
     assert sperling_wz(amp * np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=0.01)
 
 
 def test_comfort_bad_inputs():
-    with pytest.raises(ValueError, match=r"unknown weighting 'Wz'.*'Wk', 'Wb'"):
+    with pytest.raises(ValueError, match=r"unknown weighting 'Wz'.*'Wk', 'Wb', 'Sperling'"):
         weighted_rms(np.ones(10), 100.0, "Wz")
+    with pytest.raises(ValueError, match=r"'Sperling' for ISO 2631-1's .* valid: \['Wk', 'Wb'\]"):
+        ride_comfort(np.ones(100), 100.0, "Sperling")
     with pytest.raises(ValueError, match="NaN"):
         weighted_rms(np.array([0.0, np.nan, 1.0]), 100.0)
     with pytest.raises(ValueError, match="fs must be"):

@@ -15,6 +15,7 @@ from scipy.linalg import expm
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rail_env
+from rail_env.comfort import WEIGHTINGS, WeightingFilter
 from rail_env.envs.core import COACH_MASS_RANGE
 from rail_env.reward import TERMS
 from rail_env.tracks import ProfileTrack
@@ -54,6 +55,24 @@ def test_checkers_pass_without_warnings(placement, actuator, observation):
     n = 2 if placement == "both" else 1
     assert env.action_space == gym.spaces.Box(-1, 1, (n,), np.float32)
     assert env.observation_space.dtype == np.float32
+
+
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_checkers_pass_for_every_weighting(actuator, weighting):
+    """The observation ends with the weighting filter's states, however many it has."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = make(placement="both", actuator=actuator, weighting=weighting)
+        gym_check_env(env.unwrapped)
+        sb3_check_env(env.unwrapped, warn=True)
+    names = env.unwrapped.observation_layout.names
+    fs = 1.0 / env.unwrapped.sim.integrator.h
+    n = WeightingFilter(weighting, fs).n_states
+    assert [k for k in names if k.startswith("comfort_filter")] == [
+        f"comfort_filter_{i}" for i in range(n)
+    ]
+    assert names[-n:] == tuple(f"comfort_filter_{i}" for i in range(n))
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
@@ -377,8 +396,11 @@ def test_info_and_reward():
     assert reward == pytest.approx(expected)
 
 
-def test_reward_terms_have_their_physical_meaning():
-    env = make(track="random", speed=30.0, spectrum="fra4", episode_seconds=10.0)
+@pytest.mark.parametrize("weighting", WEIGHTINGS)
+def test_reward_terms_have_their_physical_meaning(weighting):
+    env = make(
+        track="random", speed=30.0, spectrum="fra4", episode_seconds=10.0, weighting=weighting
+    )
     env.reset(seed=5)
     coach_accel, comfort, wheel = [], [], []
     truncated = False
@@ -395,7 +417,7 @@ def test_reward_terms_have_their_physical_meaning():
     from rail_env.comfort import weighted_rms
 
     # the streaming comfort term's mean equals (weighted RMS / 0.3)^2 of the recorded accel
-    a_w = weighted_rms(np.array(coach_accel), 100.0)
+    a_w = weighted_rms(np.array(coach_accel), 100.0, weighting)
     assert np.sqrt(np.mean(comfort)) * 0.3 == pytest.approx(a_w, rel=0.03)
     # passive on a typical track: order 1
     assert 0.3 < np.mean(comfort) < 3.0

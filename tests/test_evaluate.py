@@ -1243,3 +1243,23 @@ def test_a_run_trained_on_another_line_is_pointed_to_its_own(tmp_path):
     out = evaluate.main([*base, *own])
     report = (out / "report.md").read_text()
     assert note not in report and "german-high @ 40 m/s; held-out seeds" in report
+
+
+def test_the_report_names_the_weighting_its_a_w_is_taken_with(tmp_path):
+    """An env with Sperling's weighting: its a_w is the RMS of the B-weighted coach
+    acceleration, which Sperling's Wz is of (100 a_B)^(2/6.67); the report says so, not
+    ISO 2631-1 Wk."""
+    import gymnasium as gym
+
+    kw = {"placement": "secondary", "weighting": "Sperling"}
+    env = gym.make("QuarterBogie-v0", **kw)
+    policies = {name: (make_controller(name, env), kw) for name in ("passive", "lqg")}
+    result = run_evaluation(policies, "secondary", episodes=1, progress=False)
+    ep = result.episodes["lqg"]["random"]
+    a_b = ep.weighted_rms_accel()[0]
+    assert ep.sperling()[0] == pytest.approx((100 * a_b) ** (2 / 6.67), rel=0.02)
+    text = (tmp_path / "report.md").read_text() if write_outputs(result, tmp_path) else ""
+    assert "Mean a_w (Sperling's B(f) weighted RMS coach acceleration)" in text
+    assert "from the env's streaming weighting filter (Sperling's B(f))" in text
+    assert 'acceleration\n(Sperling\'s B(f)), "MTVV vs PID" that of' in text
+    assert "ISO 2631-1 Wk" not in text.split("![")[0]  # above the figures (the PSD's is Wk)

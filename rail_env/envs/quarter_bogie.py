@@ -69,7 +69,7 @@ class QuarterBogieEnv(gym.Env):
     | 4, 5 | coach, frame absolute velocities (inertial sensors) | 0.05 m/s |
     | 6, 7 | coach, frame absolute accelerations | 0.5, 2 m/s² |
     | 8.. | actuator force(s) / force limit; spool position / travel (hydraulic) | |
-    | last 8 | states of the comfort weighting filter | RMS for 1 m/s² input |
+    | last 8 (3 for Sperling) | states of the comfort weighting filter | RMS for 1 m/s² input |
 
     Absolute levels are never observed (a random track wanders by metres). The filter
     states make the reward a function of the observation (Markov). With
@@ -103,8 +103,9 @@ class QuarterBogieEnv(gym.Env):
     a squared ratio to a reference scale so the passive bogie on FRA class 4 at 30 m/s
     scores about 1 on it:
 
-    * ``comfort``: (a_w / 0.3 m/s²)², a_w the ISO 2631-1 Wk (or EN 12299 Wb) weighted
-      coach acceleration, filtered at the integrator's sub-step rate;
+    * ``comfort``: (a_w / 0.3 m/s²)², a_w the ISO 2631-1 Wk (or EN 12299 Wb, or
+      Sperling's B(f)) weighted coach acceleration, filtered at the integrator's
+      sub-step rate;
     * ``secondary_stroke``, ``primary_stroke``: (stroke / (clearance / 50))²;
     * ``effort``: mean of (F / (F_max / 4))²;
     * ``wheel_load``: (k3 (t - u3) / (0.05 static wheel load))²;
@@ -167,7 +168,9 @@ class QuarterBogieEnv(gym.Env):
       whole number of control steps (``round(episode_seconds / dt)``: 3333 steps, 9.999 s,
       at ``dt=0.003``).
     * ``observation``: ``"sensors"`` (default) | ``"full"``.
-    * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299).
+    * ``weighting``: ``"Wk"`` (default, ISO 2631-1) | ``"Wb"`` (EN 12299) |
+      ``"Sperling"`` (the B(f) of Sperling's Wz, which is ``(100 a_B)^(2/6.67)`` of
+      its weighted RMS a_B in m/s²: a reward on it follows Wz; 3 filter states, not 8).
     * ``reward_weights``: dict of some of the weights above.
     * ``params``: a ``BogieParams`` (paper Table I by default); ``limits``: a
       ``SuspensionLimits``. Either may be a dict of some of its fields (as a YAML
