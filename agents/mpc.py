@@ -145,6 +145,16 @@ def _box_qp_numpy(
     return u
 
 
+@numba.njit(cache=True, inline="always")
+def _clip_unit(v: float) -> float:
+    """``v`` clipped to [-1, 1]; a NaN stays NaN, as in np.clip (min/max would drop it)."""
+    if v > 1.0:
+        return 1.0
+    if v < -1.0:
+        return -1.0
+    return v
+
+
 @numba.njit(cache=True)
 def _box_qp_rows(
     hess: NDArray[np.float64],
@@ -160,13 +170,7 @@ def _box_qp_rows(
     u_next, grad = np.empty(n), np.empty(n)
     for row in range(rows):
         for j in range(n):
-            v = start[row, j]
-            if v > 1.0:  # written out, not min/max: a NaN stays NaN, as in np.clip
-                v = 1.0
-            elif v < -1.0:
-                v = -1.0
-            u[j] = v
-            y[j] = v
+            u[j] = y[j] = _clip_unit(start[row, j])
         t = 1.0
         for _ in range(iterations):
             grad[:] = 0.0
@@ -176,11 +180,7 @@ def _box_qp_rows(
                     grad[j] += yk * hess[k, j]
             uphill = 0.0
             for j in range(n):
-                v = y[j] - step * (grad[j] + lin[row, j])
-                if v > 1.0:
-                    v = 1.0
-                elif v < -1.0:
-                    v = -1.0
+                v = _clip_unit(y[j] - step * (grad[j] + lin[row, j]))
                 u_next[j] = v
                 uphill += (y[j] - v) * (v - u[j])
             if uphill > 0.0:  # the momentum restart, as in the NumPy path
