@@ -6,8 +6,9 @@ Hyperparameters and env arguments per placement and actuator come from
 ``agents/hyperparams/ppo.yml``; ``--config FILE`` (same layout) overrides it key by key,
 so a file may hold only what it changes, e.g. ``default: {learning_rate: 3.0e-4}``. The run
 folder (default ``runs/ppo-<placement>-<actuator>[-preview<s>[-err<m>][-off<m>]]``
-``[-noise<rms>][-<spectrum>][-<profile>][-v<speed>]-s<seed>/``, the spectrum and speed
-when not FRA 4 at 30 m/s, the profile CSV's name when trained on one) receives the
+``[-noise<rms>][-wb|-sperling][-<spectrum>][-<profile>][-v<speed>]-s<seed>/``, the
+comfort weighting when not Wk, the spectrum and speed when not FRA 4 at 30 m/s, the
+profile CSV's name when trained on one) receives the
 model and its VecNormalize statistics, the best model on validation tracks with the
 statistics it was validated with, the resolved ``config.yaml``, the command,
 ``provenance.yaml`` (the code's git commit and the libraries' versions of each training
@@ -46,6 +47,7 @@ import yaml
 
 from agents.cli import (
     HelpFormatter,
+    add_weighting_flag,
     check_gains_dir,
     check_out_folder,
     interrupted_by,
@@ -98,6 +100,7 @@ RUN_DEFINING = (
     "preview_error",
     "preview_offset",
     "sensor_noise",
+    "weighting",
     "spectrum",
     "speed",
     "profile_start",
@@ -190,6 +193,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "entry's scale (env sensor_noise; 0.02: 0.01 m/s² on the coach accelerometer; "
         "default 0: ideal sensors)",
     )
+    add_weighting_flag(parser, "")
     parser.add_argument(
         "--timesteps",
         type=step_count,
@@ -297,7 +301,14 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
-    for name in ("preview_error", "preview_offset", "sensor_noise", "spectrum", "speed"):
+    for name in (
+        "preview_error",
+        "preview_offset",
+        "sensor_noise",
+        "weighting",
+        "spectrum",
+        "speed",
+    ):
         if getattr(args, name) is not None:
             env[name] = getattr(args, name)
     unused = line_flags_unused(args, str(env.get("track", "mixed")))
@@ -1003,6 +1014,8 @@ def new_run_dir(
             name += f"-{label}{env[key]:g}"
     if noise:  # a dict of RMS by entry (from a --config) is named by its largest
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
+    if env.get("weighting", "Wk") != "Wk":  # another comfort term than ISO 2631-1's
+        name += f"-{env['weighting'].lower()}"
     line = TrackOptions()  # another line than the default's: FRA 4 at 30 m/s
     if env.get("spectrum", line.spectrum) != line.spectrum:
         name += f"-{env['spectrum']}"

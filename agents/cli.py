@@ -14,8 +14,22 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from rail_env.comfort import WEIGHTINGS
 from rail_env.files import STOP_SIGNALS, writable_folder
 from rail_env.scenarios import PROFILE_START_RANDOM, is_profile
+
+
+def add_weighting_flag(parser: argparse.ArgumentParser, usage: str) -> None:
+    """``--weighting``: the frequency weighting of the reward's comfort term (env
+    ``weighting``); ``usage`` ends the help ("as train.py --weighting", say)."""
+    parser.add_argument(
+        "--weighting",
+        choices=WEIGHTINGS,
+        default=None,
+        help="the frequency weighting of the reward's comfort term (env weighting): Wk, ISO "
+        "2631-1; Wb, EN 12299; Sperling, the B(f) of Sperling's Wz, so the reward follows "
+        f"Wz{usage} (default: Wk)",
+    )
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):

@@ -2,7 +2,8 @@
 
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
         [--trials N] [--episodes 8] [--track KIND|FILE.csv] [--profile-start M|random]
-        [--spectrum NAME] [--speed M_PER_S] [--config FILE] [--storage URL]
+        [--spectrum NAME] [--speed M_PER_S] [--weighting Wk|Wb|Sperling] [--config FILE]
+        [--storage URL]
         [--study NAME] [--polish N] [--write-gains] [--gains-dir DIR]
 
 The objective is the mean episode return over *training* track seeds, the same for
@@ -53,6 +54,7 @@ from agents.base import (
 )
 from agents.cli import (
     HelpFormatter,
+    add_weighting_flag,
     interrupt_exits,
     line_flags_unused,
     profile_start_arg,
@@ -394,6 +396,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="M_PER_S",
         help="the tracks' speed, m/s (as train.py --speed; default: ppo.yml's, 30)",
     )
+    add_weighting_flag(parser, " (as train.py --weighting)")
     parser.add_argument(
         "--config",
         type=Path,
@@ -443,8 +446,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         env_kw = env_kwargs(
             args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
         )
-        line = {k: getattr(args, k) for k in ("spectrum", "speed") if getattr(args, k) is not None}
-        env_kw.update(line)
+        given = ("spectrum", "speed", "weighting")
+        env_kw.update({k: getattr(args, k) for k in given if getattr(args, k) is not None})
         unused = line_flags_unused(args, str(env_kw["track"]))
         if unused:
             raise ValueError(unused)

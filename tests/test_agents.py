@@ -844,3 +844,33 @@ def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(t
     assert "spectrum german-high here, fra4 shipped; speed 40.0 here, 30.0 shipped" in bad.stderr
     bad = call_main(capsys, main, *common, "--track", "mixed", "--speed", "40")
     assert bad.returncode == 2 and "--speed has no effect on 'mixed' training tracks" in bad.stderr
+
+
+def test_tuning_for_sperling_s_weighting_keeps_off_the_shipped_gains(tmp_path, capsys):
+    """--weighting Sperling: the objective is the return on Sperling's B(f) (the shipped
+    gains' return equals the PID's on that env, on the tuning seeds, and differs from
+    its return on Wk's), the gains file records it, and --write-gains into the shipped
+    gains is refused, naming the weighting."""
+    from agents.base import load_gains
+    from agents.tune import TUNING_SEED_OFFSET, main, train_seeds
+
+    common = ("--controller", "pid", "--placement", "secondary", "--trials", "1")
+    common += ("--episodes", "2", "--seconds", "1", "--polish", "0", "--no-progress")
+    out, storage = tmp_path / "gains", f"sqlite:///{tmp_path}/sperling.db"
+    mine = ("--weighting", "Sperling", "--write-gains", "--gains-dir", str(out))
+    main([*common, *mine, "--storage", storage])
+    record = json.loads((out / "pid-secondary-ideal.json").read_text())
+    assert record["env"]["weighting"] == "Sperling"
+    shipped = load_gains("pid", "secondary", "ideal")["gains"]
+    returns = {}
+    for weighting in ("Sperling", "Wk"):
+        kw = {"track": "random", "episode_seconds": 1.0, "weighting": weighting}
+        pid = PIDController.from_env(env_for(**kw), gains=shipped)
+        seeds = train_seeds(2, TUNING_SEED_OFFSET)
+        returns[weighting] = float(np.mean(run_episodes(pid, kw, seeds, dense=False).returns))
+    started = record["started_from"][0]["mean_return"]
+    assert started == pytest.approx(returns["Sperling"], rel=1e-9)
+    assert started != pytest.approx(returns["Wk"], rel=1e-3)
+    bad = call_main(capsys, main, *common, "--weighting", "Sperling", "--write-gains")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert "weighting 'Sperling' here, 'Wk' shipped" in bad.stderr

@@ -177,6 +177,51 @@ def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, 
     assert stop.value.code == 2
 
 
+def test_training_for_sperling_s_weighting_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
+    """`--weighting Sperling`: the reward's comfort term and the observed filter states
+    are Sperling's B(f) (3 states, not Wk's 8); kept in config.yaml and the run's name,
+    the validation's PID reference taken with it, and not changed on resume."""
+    import json
+
+    from agents.base import make_controller, observation_for
+
+    monkeypatch.chdir(tmp_path)
+    run = train.main(
+        [
+            "--placement",
+            "secondary",
+            "--config",
+            str(short_config),
+            *TINY,
+            "--weighting",
+            "Sperling",
+        ]
+    )
+    assert run == Path("runs") / "ppo-secondary-ideal-sperling-s0"
+    assert yaml.safe_load((run / "config.yaml").read_text())["env"]["weighting"] == "Sperling"
+    agent = PPOAgent.load(run)
+    wk_size = gym.make("QuarterBogie-v0").observation_space.shape[0]
+    assert agent.config.weighting == "Sperling" and agent.mean.shape == (wk_size - 5,)
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    seeds = list(range(train.VALIDATION_SEED, train.VALIDATION_SEED + 2))  # TINY's 2
+    for weighting in ("Sperling", "Wk"):
+        kw = {"episode_seconds": 1.0, "track": "mixed", "weighting": weighting}
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
+        elsewhere = [w for w in caught if "weighting 'Sperling' here, 'Wk' tuned" in str(w.message)]
+        assert len(elsewhere) == (weighting == "Sperling")  # the shipped gains are Wk's
+        ep = run_episodes(pid, {**kw, "observation": observation_for("pid")}, seeds, dense=False)
+        a_w = np.mean(ep.weighted_rms_accel())
+        if weighting == "Sperling":  # the validation's own comfort measure
+            assert reference["weighted_rms_accel"] == pytest.approx(a_w, rel=1e-9)
+        else:
+            assert reference["weighted_rms_accel"] != pytest.approx(a_w, rel=1e-3)
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--resume", str(run), "--weighting", "Wk"])
+    assert stop.value.code == 2
+
+
 def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
     """`--spectrum german-high --speed 40`: the training and validation tracks are that
     line's (the PID's validation a_w is its a_w on German-high at 40 m/s on those seeds,
