@@ -3,8 +3,7 @@
     python -m agents.tune --controller pid --placement secondary [--actuator ideal]
         [--trials N] [--episodes 8] [--track KIND|FILE.csv] [--profile-start M|random]
         [--spectrum NAME] [--speed M_PER_S] [--weighting Wk|Wb|Sperling] [--config FILE]
-        [--storage URL]
-        [--study NAME] [--polish N] [--write-gains] [--gains-dir DIR]
+        [--storage URL] [--study NAME] [--polish N] [--write-gains] [--gains-dir DIR]
 
 The objective is the mean episode return over *training* track seeds, the same for
 every trial, so trials compare fairly; held-out evaluation seeds are never used. The env
