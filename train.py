@@ -14,7 +14,8 @@ statistics it was validated with, the resolved ``config.yaml``, the command,
 ``provenance.yaml`` (the code's git commit and the libraries' versions of each training
 session), checkpoints (each with its statistics), TensorBoard logs and
 ``learning_curve.png``:
-the episode return and the ISO 2631-1 a_w of training and validation episodes, with the
+the episode return and the a_w (ISO 2631-1, or the run's weighting) of training and
+validation episodes, with the
 tuned PID on the validation tracks for reference (``eval/weighted_rms_accel`` and
 ``rollout/ep_weighted_rms_accel_mean`` in TensorBoard).
 Ctrl-C (or a SIGTERM) saves the current model and statistics and prints how to resume;
@@ -75,6 +76,7 @@ from agents.ppo import (
 )
 from agents.provenance import record_session
 from rail_env.actuators import ACTUATORS
+from rail_env.comfort import WEIGHTING_NAMES
 from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
@@ -887,7 +889,9 @@ def plot_learning_curve(run_dir: Path) -> None:
         ax.axhline(pid["return"], color="k", ls="--", lw=1, label=label)
         ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label=label)
     ax.set_ylabel("episode return")
-    ax_aw.set_ylabel("a_w, ISO 2631-1 (m/s²)")
+    config_file = run_dir / "config.yaml"
+    env = yaml.safe_load(config_file.read_text()).get("env", {}) if config_file.is_file() else {}
+    ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[env.get('weighting', 'Wk')]} (m/s²)")
     ax_aw.set_xlabel("env steps")
     ax.set_title(run_dir.name)
     for a in (ax, ax_aw):

@@ -127,7 +127,7 @@ def _sperling_sections() -> tuple[Section, ...]:
     real = float(-poles[np.isreal(poles)].real[0])  # one real pole: 0.72 Hz
     pair = poles[np.iscomplex(poles)][0]
     w0, sigma = float(abs(pair)), float(-pair.real)  # the pair: 6.13 Hz, damping 0.56
-    # 1/(1 + s/real) (1 + 2 sigma s/w0² + s²/w0²): the denominator, 1 at s = 0
+    # the denominator, 1 at s = 0: (1 + s/real) (1 + 2 sigma s/w0² + s²/w0²)
     high_pass = (np.array([0.0, 1.0, 0.0]), np.array([0.0, 1.0, real]), real / (2.0 * math.pi))
     gain = 0.588 * real * w0**2 / (2.0 * math.pi)
     low_pass = (
