@@ -91,6 +91,8 @@ from rail_env.tracks import SPECTRA
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise
+# Options that are the env argument of their name, as given
+ENV_AS_GIVEN = ("preview_error", "preview_offset", "sensor_noise", "weighting", "spectrum", "speed")
 # Options that define a run (a resumed run takes them from its config.yaml), and the
 # defaults of those that have one.
 RUN_DEFINING = (
@@ -99,12 +101,7 @@ RUN_DEFINING = (
     "track",
     "observation",
     "preview",
-    "preview_error",
-    "preview_offset",
-    "sensor_noise",
-    "weighting",
-    "spectrum",
-    "speed",
+    *ENV_AS_GIVEN,
     "profile_start",
     "n_envs",
     "seed",
@@ -303,14 +300,7 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
         env["observation"] = args.observation
     if args.preview is not None:
         env["preview_seconds"] = args.preview
-    for name in (
-        "preview_error",
-        "preview_offset",
-        "sensor_noise",
-        "weighting",
-        "spectrum",
-        "speed",
-    ):
+    for name in ENV_AS_GIVEN:
         if getattr(args, name) is not None:
             env[name] = getattr(args, name)
     unused = line_flags_unused(args, str(env.get("track", "mixed")))
