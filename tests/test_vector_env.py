@@ -69,6 +69,25 @@ def test_gymnasium_vector_env_equals_single_envs_across_autoreset():
     assert infos["state"].shape == (N, 6)
 
 
+@pytest.mark.parametrize("weighting", ["Wb", "Sperling"])
+@pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
+def test_a_batch_of_another_weighting_equals_single_envs(weighting, actuator):
+    """Sperling's filter has 3 states, not 8: the batch's kernels take any number."""
+    kw = {**KW, "episode_seconds": 2.0, "weighting": weighting, "actuator": actuator}
+    envs = QuarterBogieVectorEnv(num_envs=N, **kw)
+    envs.reset(seed=10)
+    singles = [gym.make("QuarterBogie-v0", **kw) for _ in range(N)]
+    for i, env in enumerate(singles):
+        env.reset(seed=10 + i)
+    actions = actions_for(199)  # within one episode of 200 steps
+    for k in range(199):
+        obs, rewards, *_ = envs.step(actions[k])
+        for i, env in enumerate(singles):
+            single_obs, reward, *_ = env.step(actions[k, i])
+            np.testing.assert_allclose(obs[i], single_obs, rtol=1e-6, atol=1e-6)
+            assert rewards[i] == pytest.approx(reward, rel=1e-9, abs=1e-12)
+
+
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_gymnasium_s_own_vector_envs_of_the_single_env_equal_the_batch(mode):
     """gym.make_vec's "sync" and "async" modes (the single env in a loop, or one per
