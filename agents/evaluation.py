@@ -682,11 +682,12 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
         f, p = signal.welch(data, fs=fs, nperseg=nperseg, axis=-1)
         p = p.mean(axis=0)
         keep = (f > 0) & (f <= PSD_TOP_FREQUENCY)
-        w2 = np.abs(weighting_response(f)) ** 2
+        weighting = result.env_kwargs.get(name, {}).get("weighting", "Wk")  # its a_w's
+        w2 = np.abs(weighting_response(f, weighting)) ** 2
         axes[0].loglog(f[keep], p[keep], label=name, **line_style(k))
         axes[1].loglog(f[keep], (w2 * p)[keep], label=name, **line_style(k))
     axes[0].set_title("coach acceleration PSD")
-    axes[1].set_title("Wk-weighted (ISO 2631-1)")
+    axes[1].set_title(f"weighted: {weighting_name(result)}")
     for ax in axes:
         ax.set_xlabel("frequency (Hz)")
         ax.grid(alpha=0.3, which="both")
@@ -871,7 +872,7 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
             "Power spectral density of the coach acceleration on the random tracks (Welch, "
             "averaged over the episodes; from the band-limited 1-ms records where every "
             "episode has one, to 100 Hz, else at the control instants, to half their rate), "
-            "as it is and weighted by ISO 2631-1's Wk. A "
+            f"as it is and weighted as its a_w is ({weighting_name(result)}). A "
             "track holds no wavelength shorter than its spectrum's band, so no frequency "
             f"above speed / that wavelength ({edge:.1f} Hz for the fastest here): the fall "
             "beyond comes from the tracks, not the suspension."

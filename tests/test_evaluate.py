@@ -1262,4 +1262,5 @@ def test_the_report_names_the_weighting_its_a_w_is_taken_with(tmp_path):
     assert "Mean a_w (Sperling's B(f) weighted RMS coach acceleration)" in text
     assert "from the env's streaming weighting filter (Sperling's B(f))" in text
     assert 'acceleration\n(Sperling\'s B(f)), "MTVV vs PID" that of' in text
-    assert "ISO 2631-1 Wk" not in text.split("![")[0]  # above the figures (the PSD's is Wk)
+    assert "ISO 2631-1 Wk" not in text  # the PSD's weighting too
+    assert "weighted as its a_w is (Sperling's B(f))" in text
