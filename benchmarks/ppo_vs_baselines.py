@@ -8,7 +8,8 @@ For each placement and seed: ``python train.py --placement P --seed S`` (default
 run folder ``runs/ppo-P-A-sS``, reused if it holds a finished run; ``--jobs`` trainings
 at a time, each on its share of the cores), then every policy on the same held-out
 random tracks (FRA 3/4/5 and German-low at 20-40 m/s, seeds from 1,000,000 up). Prints,
-per placement, the ISO 2631-1 weighted RMS coach acceleration and the episode cost of
+per placement, the weighted RMS coach acceleration (ISO 2631-1 Wk, or the weighting
+the ``--runs`` were trained with, on which the baselines run too) and the episode cost of
 PPO (mean and 95 % interval over the training seeds), the tuned PID, skyhook, LQR, LQG
 and MPC, PPO's improvement over PID, its cost over LQR's and LQG's, the bump-stop
 contacts, the training time and the share of it spent in the env.
