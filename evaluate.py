@@ -577,7 +577,8 @@ def main(argv: list[str] | None = None) -> Path:
     write_outputs(result, out)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
-    summary = headline(result)
+    pid = policies.get("pid", (None,))[0]
+    summary = headline(result, bool(getattr(pid, "tuned_elsewhere", False)))
     if summary:
         print(summary)
     return out
@@ -602,9 +603,11 @@ def free_folder(out: Path, result: Any) -> Path:
     return folder
 
 
-def headline(result: Any) -> str:
+def headline(result: Any, pid_tuned_elsewhere: bool = False) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
-    tuned PID's (and LQG's and the preview MPC's, if run), or '' without both."""
+    tuned PID's (and LQG's and the preview MPC's, if run), or '' without both.
+    ``pid_tuned_elsewhere``: the PID's gains were tuned for another env (another
+    weighting, say), as the report's notes say; the line says so too."""
     a_w = {  # the means of the report's tables and metrics.json
         r["controller"]: r["mean"]
         for r in result.rows()
@@ -617,7 +620,9 @@ def headline(result: Any) -> str:
     spread = f"± {100 * half:.1f}, paired 95 %" if n > 1 else "one track: no interval"
     line = (
         f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
-        f"({spread}) {'below' if change >= 0 else 'above'} the tuned PID's {a_w['pid']:.4f}"
+        f"({spread}) {'below' if change >= 0 else 'above'} the "
+        f"{'PID (tuned for another env)' if pid_tuned_elsewhere else 'tuned PID'}'s "
+        f"{a_w['pid']:.4f}"
     )
     others = [f"{label} {a_w[name]:.4f}" for name, label in REFERENCES.items() if name in a_w]
     return line + (f" ({', '.join(others)})" if others else "")

@@ -411,6 +411,9 @@ def test_the_headline_of_one_track_gives_no_interval():
     result = run_evaluation(policies, "secondary", episodes=1, progress=False)
     line = evaluate.headline(result)
     assert "(one track: no interval)" in line and "±" not in line, line
+    assert "below the tuned PID's" in line or "above the tuned PID's" in line
+    elsewhere = evaluate.headline(result, pid_tuned_elsewhere=True)
+    assert "the PID (tuned for another env)'s" in elsewhere and "tuned PID" not in elsewhere
 
 
 def run_cli(*args, cwd=ROOT):
