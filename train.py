@@ -77,7 +77,12 @@ from agents.ppo import (
 from agents.provenance import record_session
 from rail_env.actuators import ACTUATORS
 from rail_env.comfort import WEIGHTING_NAMES
-from rail_env.envs.core import OBSERVATIONS, PREVIEW_ERROR_SPACING, check_env_kwargs
+from rail_env.envs.core import (
+    OBSERVATIONS,
+    PREVIEW_ERROR_SPACING,
+    check_env_kwargs,
+    env_weighting,
+)
 from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import (
@@ -881,7 +886,7 @@ def plot_learning_curve(run_dir: Path) -> None:
     ax.set_ylabel("episode return")
     config_file = run_dir / "config.yaml"
     env = yaml.safe_load(config_file.read_text()).get("env", {}) if config_file.is_file() else {}
-    ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[env.get('weighting', 'Wk')]} (m/s²)")
+    ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[env_weighting(env)]} (m/s²)")
     ax_aw.set_xlabel("env steps")
     ax.set_title(run_dir.name)
     for a in (ax, ax_aw):
@@ -1008,7 +1013,7 @@ def new_run_dir(
             name += f"-{label}{env[key]:g}"
     if noise:  # a dict of RMS by entry (from a --config) is named by its largest
         name += f"-noise{max(noise.values()) if isinstance(noise, dict) else noise:g}"
-    if env.get("weighting", "Wk") != "Wk":  # another comfort term than ISO 2631-1's
+    if env_weighting(env) != env_weighting({}):  # another comfort term than the default
         name += f"-{env['weighting'].lower()}"
     line = TrackOptions()  # another line than the default's: FRA 4 at 30 m/s
     if env.get("spectrum", line.spectrum) != line.spectrum:

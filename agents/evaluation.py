@@ -33,7 +33,7 @@ from rail_env.comfort import (
     beyond_basic_method,
     weighting_response,
 )
-from rail_env.envs.core import BogieBatch, EnvConfig
+from rail_env.envs.core import BogieBatch, EnvConfig, env_weighting
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
@@ -682,8 +682,7 @@ def plot_psd(result: Evaluation, out: Path) -> Path:
         f, p = signal.welch(data, fs=fs, nperseg=nperseg, axis=-1)
         p = p.mean(axis=0)
         keep = (f > 0) & (f <= PSD_TOP_FREQUENCY)
-        weighting = result.env_kwargs.get(name, {}).get("weighting", "Wk")  # its a_w's
-        w2 = np.abs(weighting_response(f, weighting)) ** 2
+        w2 = np.abs(weighting_response(f, env_weighting(result.env_kwargs.get(name, {})))) ** 2
         axes[0].loglog(f[keep], p[keep], label=name, **line_style(k))
         axes[1].loglog(f[keep], (w2 * p)[keep], label=name, **line_style(k))
     axes[0].set_title("coach acceleration PSD")
@@ -902,7 +901,7 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
 def weighting_name(result: Evaluation) -> str:
     """The standard whose weighting the a_w of ``result`` is taken with: its envs'
     ``weighting`` (``"ISO 2631-1 Wk"`` by default; several, if the envs differ)."""
-    used = {kw.get("weighting", "Wk") for kw in result.env_kwargs.values()} or {"Wk"}
+    used = {env_weighting(kw) for kw in result.env_kwargs.values()} or {EnvConfig.weighting}
     return " / ".join(WEIGHTING_NAMES[w] for w in sorted(used))
 
 

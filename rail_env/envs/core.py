@@ -456,6 +456,18 @@ def _output_matrix(
     return np.vstack([obs_rows, q, accel, force]), layout
 
 
+def env_weighting(env_kwargs: Mapping[str, Any]) -> str:
+    """The comfort weighting of an env of ``env_kwargs``: its own, else the default.
+
+    Examples
+    --------
+    >>> from rail_env.envs.core import env_weighting
+    >>> env_weighting({}), env_weighting({"weighting": "Sperling"})
+    ('Wk', 'Sperling')
+    """
+    return str(env_kwargs.get("weighting", EnvConfig.weighting))
+
+
 def check_env_kwargs(**kwargs: Any) -> EnvConfig:
     """The :class:`EnvConfig` of the env's keyword arguments, and a one-env batch built
     from it, so that every argument is checked now with the env's own messages: a profile
