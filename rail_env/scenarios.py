@@ -156,12 +156,15 @@ def make_track(
     duration: float,
     ahead_seconds: float = 0.0,
     ahead_metres: float = 0.0,
+    run_seconds: float | None = None,
 ) -> tuple[Track, dict[str, object]]:
     """Build the track of one episode; returns the track and a description of it.
 
-    ``duration`` s are run; a preview reads ``ahead_seconds`` (at the episode's speed)
+    ``duration`` s are built; a preview reads ``ahead_seconds`` (at the episode's speed)
     plus ``ahead_metres`` further, so a random track covers that too. Step and bump
-    tracks are defined everywhere; a measured profile holds its last level.
+    tracks are defined everywhere; a measured profile holds its last level. A step or
+    bump the user chose that comes after the episode's end, ``run_seconds`` (default
+    ``duration``: an env builds a step more than its whole control steps run), warns.
 
     Examples
     --------
@@ -177,6 +180,7 @@ def make_track(
     """
     kind = check_track_kind(kind)
     asked = kind != "mixed"  # a track the user chose, not one drawn for them
+    end = duration if run_seconds is None else run_seconds
     if kind == "mixed":
         kind = ("step", "bump", "random")[rng.choice(3, p=MIXED_PROBABILITIES)]
         sign = 1.0 if rng.random() < 0.5 else -1.0
@@ -201,10 +205,10 @@ def make_track(
     if kind == "step":
         track = StepTrack(options.step_amplitude, options.step_time)
         info = {"kind": "step", "amplitude": options.step_amplitude, "step_time": options.step_time}
-        if asked and options.step_time >= duration:  # step_time=500 meant as ms, say
+        if asked and options.step_time >= end:  # step_time=500 meant as ms, say
             warnings.warn(
                 f"the step at step_time={options.step_time:g} s comes after the episode's "
-                f"end ({duration:.3g} s): the episode runs on a level track (step_time is in s)",
+                f"end ({end:.3g} s): the episode runs on a level track (step_time is in s)",
                 stacklevel=2,
             )
     elif kind == "bump":
@@ -213,10 +217,10 @@ def make_track(
             options.bump_height, options.bump_length, options.speed, 0.5 * options.speed
         )
         ends = 0.5 + options.bump_length / options.speed
-        if asked and ends > duration:
+        if asked and ends > end:
             warnings.warn(
                 f"the bump of {options.bump_length:g} m at {options.speed:g} m/s ends at "
-                f"{ends:.3g} s, after the episode's end ({duration:.3g} s): the episode runs on "
+                f"{ends:.3g} s, after the episode's end ({end:.3g} s): the episode runs on "
                 "part of it",
                 stacklevel=2,
             )

@@ -616,9 +616,18 @@ def test_a_step_or_bump_the_episode_never_reaches_warns():
     env = make(track="bump", speed=0.1)  # 2 m at 0.1 m/s: 20 s of bump in a 10-s episode
     with pytest.warns(UserWarning, match=r"the bump of 2 m at 0.1 m/s ends at 20.5 s"):
         env.reset(seed=0)
+    # The end named is the last control step's: 0.77 s at 20 ms is 38 steps, 0.76 s.
+    env = make(track="bump", episode_seconds=0.5)
+    with pytest.warns(UserWarning, match=r"ends at 0.567 s, after the episode's end \(0.5 s\)"):
+        env.reset(seed=0)
+    env = make(track="step", step_time=0.765, episode_seconds=0.77, dt=0.02)
+    with pytest.warns(UserWarning, match=r"comes after the episode's end \(0.76 s\)"):
+        env.reset(seed=0)
+    assert env.unwrapped.config.max_steps == 38
     with warnings.catch_warnings():  # inside the episode, and drawn by mixed: silent
         warnings.simplefilter("error")
         make(track="step", step_time=9.0).reset(seed=0)
+        make(track="step", step_time=0.755, episode_seconds=0.77, dt=0.02).reset(seed=0)
         mixed = make(track="mixed", episode_seconds=0.3)
         for seed in range(20):
             mixed.reset(seed=seed)

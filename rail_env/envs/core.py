@@ -789,7 +789,13 @@ class BogieBatch:
             # error, out to PREVIEW_OFFSET_SIGMAS of it).
             ahead_metres = PREVIEW_OFFSET_SIGMAS * c.preview_offset
             track, scenario = make_track(
-                kind, track_options, rng, duration, c.preview_seconds, ahead_metres
+                kind,
+                track_options,
+                rng,
+                duration,
+                c.preview_seconds,
+                ahead_metres,
+                run_seconds=c.max_steps * c.dt,
             )
         if self.tracks[i] is None:
             self._never_reset -= 1
