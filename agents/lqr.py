@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import control
@@ -257,7 +258,9 @@ class LQRController(Controller):
         solution; for a cheaper force design for other reward weights
         (:class:`agents.lqg.LQGController` takes ``design_weights``). Default: the
         tuned value shipped for the case (tuning can only help with what the
-        quadratic cost leaves out: saturation, actuator nonlinearity).
+        quadratic cost leaves out: saturation, actuator nonlinearity); if that value,
+        tuned for another control period or weighting, is below 1 and has no solution
+        on this env, 1, with a warning.
     """
 
     name = "lqr"
@@ -266,6 +269,7 @@ class LQRController(Controller):
         self, config: EnvConfig, layout: ObservationLayout, weight_scale: float | None = None
     ) -> None:
         super().__init__(config, layout)
+        record = None
         if weight_scale is None:
             record = shipped_gains("lqr", config)
             weight_scale = 1.0 if record is None else float(record["gains"]["weight_scale"])
@@ -274,9 +278,26 @@ class LQRController(Controller):
             raise ValueError(f"weight_scale must be a finite number > 0, got {weight_scale!r}")
         self.model = design_model(config)
         m = self.model
-        self.gain, self.riccati = discrete_lqr(
-            m.a, m.b, m.q, weight_scale * m.r, m.n, scale=m.state_scale
-        )
+        try:
+            self.gain, self.riccati = discrete_lqr(
+                m.a, m.b, m.q, weight_scale * m.r, m.n, scale=m.state_scale
+            )
+        except ValueError as exc:
+            if record is None or weight_scale >= 1.0:  # the caller's weight, or no way out
+                raise
+            # A shipped weight below 1, tuned for another env (another control period or
+            # weighting), can leave the cost indefinite here; 1 is the reward's own cost.
+            elsewhere = record.get("tuned_elsewhere")
+            tuned = f"another env ({'; '.join(elsewhere)})" if elsewhere else "this env"
+            warnings.warn(
+                f"the shipped LQR weight_scale {weight_scale:.4g}, tuned for {tuned}, has no "
+                f"stabilising solution on this one ({exc}): "
+                "LQR uses weight_scale 1, the reward's own weights (python -m agents.tune "
+                "--controller lqr tunes it for this env)",
+                stacklevel=2,
+            )
+            self.weight_scale = 1.0
+            self.gain, self.riccati = discrete_lqr(m.a, m.b, m.q, m.r, m.n, scale=m.state_scale)
         assert m.state_from_obs is not None  # design_model insists on the full observation
         self.gain_obs = self.gain @ m.state_from_obs
 

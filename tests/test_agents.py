@@ -3,6 +3,7 @@ import math
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,6 +23,7 @@ from agents import (
     make_controller,
     observation_for,
 )
+from agents.base import load_gains
 from agents.evaluation import evaluate
 from agents.lqr import design_model, discrete_lqr
 from agents.rollout import run_episodes
@@ -179,6 +181,43 @@ def test_lqr_gain_matches_scipy_riccati():
     x = scipy.linalg.solve_discrete_are(m.a, m.b, m.q, m.r, s=m.n)
     k_ref = np.linalg.solve(m.r + m.b.T @ x @ m.b, m.b.T @ x @ m.a + m.n.T)
     np.testing.assert_allclose(k, k_ref, rtol=1e-6, atol=1e-9 * np.abs(k_ref).max())
+
+
+def test_lqr_falls_back_to_the_reward_s_weights_where_the_shipped_ones_have_no_solution():
+    """The primary hydraulic LQR's shipped weight_scale (below 1, tuned at 10 ms) leaves
+    the cost indefinite at 5 ms: no stabilising Riccati solution. The controller then
+    designs on the reward's own weights (a warning says so) rather than refusing, so an
+    evaluation of a run at 5 ms still has its LQR; a weight the caller gives still
+    raises."""
+    env = env_for(placement="primary", actuator="hydraulic", dt=0.005, observation="full")
+    m = design_model(env.unwrapped.config)
+    shipped = load_gains("lqr", "primary", "hydraulic")
+    assert shipped is not None and "dt" not in shipped["env"]  # tuned at the default, 10 ms
+    scale = shipped["gains"]["weight_scale"]
+    assert scale < 1.0 and EnvConfig().dt == 0.01
+    with pytest.raises(ValueError, match="no stabilising LQR solution"):
+        discrete_lqr(m.a, m.b, m.q, scale * m.r, m.n, scale=m.state_scale)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lqr = make_controller("lqr", env)
+    messages = [str(w.message) for w in caught]  # the gains' own warning, then the fallback's
+    assert len(messages) == 2 and "tuned for another env (dt 0.005 here" in messages[0]
+    assert re.search(
+        r"0\.0913, tuned for another env .* no stabilising solution on this", messages[1]
+    )
+    assert "uses weight_scale 1" in messages[1]
+    assert lqr.weight_scale == 1.0
+    k, p = lqr.gain, lqr.riccati
+    assert np.abs(np.linalg.eigvals(m.a - m.b @ k)).max() < 1.0  # a stabilising gain
+    # P solves the Riccati equation of the reward's weights (in the scaled states).
+    d = m.state_scale
+    a, b = m.a * d[None, :] / d[:, None], m.b / d[:, None]
+    q, n, ps = m.q * np.outer(d, d), m.n * d[:, None], p * np.outer(d, d)
+    cross = a.T @ ps @ b + n
+    residual = a.T @ ps @ a - cross @ np.linalg.solve(m.r + b.T @ ps @ b, cross.T) + q - ps
+    assert np.abs(residual).max() < 1e-8 * np.abs(ps).max()
+    with pytest.raises(ValueError, match="no stabilising LQR solution"):
+        LQRController.from_env(env, weight_scale=scale)
 
 
 def test_scalar_lqr_known_answer():
