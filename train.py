@@ -48,13 +48,13 @@ import yaml
 
 from agents.cli import (
     HelpFormatter,
+    add_profile_start_flag,
     add_weighting_flag,
     check_gains_dir,
     check_out_folder,
     interrupted_by,
     line_flags_unused,
     lost_stops_unsaid,
-    profile_start_arg,
     set_profile_start,
     step_count,
     writable_or_exit,
@@ -152,15 +152,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="speed over the random, bump and profile training tracks, m/s (env speed; "
         "default 30; refused with mixed tracks, which draw their own, and steps)",
     )
-    parser.add_argument(
-        "--profile-start",
-        type=profile_start_arg,
-        default=None,
-        metavar="M|random",
-        help="where on a profile CSV (--track) each training episode starts: m past its "
-        "first sample, or random, drawn per episode over the whole section (env "
-        "profile_start; default for a profile: random)",
-    )
+    add_profile_start_flag(parser, "training episode")
     parser.add_argument(
         "--observation", choices=OBSERVATIONS, default=None, help="observation (default sensors)"
     )

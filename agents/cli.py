@@ -32,6 +32,20 @@ def add_weighting_flag(parser: argparse.ArgumentParser, usage: str) -> None:
     )
 
 
+def add_profile_start_flag(parser: argparse.ArgumentParser, episodes: str) -> None:
+    """``--profile-start``: where on a profile CSV (``--track``) each of ``episodes``
+    ("training episode", say) starts (env ``profile_start``)."""
+    parser.add_argument(
+        "--profile-start",
+        type=profile_start_arg,
+        default=None,
+        metavar="M|random",
+        help=f"where on a profile CSV (--track) each {episodes} starts: m past its first "
+        "sample, or random, drawn per episode over the whole section (env profile_start; "
+        "default for a profile: random)",
+    )
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """argparse's defaults formatter, without "(default: None)", "(default: False)" or a
     second default where the help already states one.

@@ -53,10 +53,10 @@ from agents.base import (
 )
 from agents.cli import (
     HelpFormatter,
+    add_profile_start_flag,
     add_weighting_flag,
     interrupt_exits,
     line_flags_unused,
-    profile_start_arg,
     set_profile_start,
 )
 from agents.pid import GAIN_NAMES
@@ -374,14 +374,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help=f"training tracks of the objective: one of {list(TRACK_KINDS)} or a profile CSV "
         "(default: those PPO trains on, ppo.yml)",
     )
-    parser.add_argument(
-        "--profile-start",
-        type=profile_start_arg,
-        default=None,
-        metavar="M|random",
-        help="where on a profile CSV (--track) each episode starts (as train.py "
-        "--profile-start; default for a profile: random)",
-    )
+    add_profile_start_flag(parser, "episode of the objective")
     parser.add_argument(
         "--spectrum",
         default=None,
