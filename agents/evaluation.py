@@ -898,6 +898,28 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
     )
 
 
+def yardstick_line(result: Evaluation) -> str:
+    """How optimal LQG is on ``result``'s tracks: optimal on a Gaussian track of the line
+    (spectrum and speed) its env was made with, designed for it as PPO was trained on it;
+    near that on the random tracks of other lines, where a design for theirs does better."""
+    kw = result.env_kwargs.get("lqg") or result.env_kwargs.get("mpc")
+    if kw is None:
+        return "the optimum of the linear model on a Gaussian track of its design line"
+    opts = EnvConfig.from_kwargs(**kw).track_options
+    line = (opts.spectrum, opts.speed)
+    randoms = [o for sc in result.scenarios if sc.name == "random" for o in sc.options]
+    run = dict.fromkeys((o["spectrum"], o["speed"]) for o in randoms)
+    others = [f"{spectrum} @ {speed:g} m/s" for spectrum, speed in run if (spectrum, speed) != line]
+    text = f"designed for {line[0]} at {line[1]:g} m/s (the env's line) and optimal on it"
+    if others:
+        text += (
+            f"; on the random tracks of {', '.join(others)} it runs that design, as PPO runs "
+            "the policy trained on its line: a design for theirs would do better there "
+            "(`benchmarks/comfort_floor.py`'s per-line columns)"
+        )
+    return text
+
+
 def weighting_name(result: Evaluation) -> str:
     """The standard whose weighting the a_w of ``result`` is taken with: its envs'
     ``weighting`` (``"ISO 2631-1 Wk"`` by default; several, if the envs differ)."""
@@ -1042,8 +1064,8 @@ def report(
         f'({weighting_name(result)}), "MTVV vs PID" that of its worst 1-s running RMS',
         "(ISO 2631-1's MTVV);",
         '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
-        "near-optimal linear controller for the reward (`agents.lqg`); MPC is LQG with",
-        "the force limit in its optimisation (`agents.mpc`). The intervals of these four",
+        f"linear controller for the reward (`agents.lqg`), {yardstick_line(result)}; MPC is",
+        "LQG with the force limit in its optimisation (`agents.mpc`). The intervals of these four",
         "columns are paired: every controller runs the same tracks, so they are those of",
         "the ratio of means over the same episodes (delta method), narrower than the two",
         "means' own intervals would suggest.",

@@ -12,6 +12,9 @@ a_w of
   optimisation, :mod:`agents.mpc`) and LQG with no force limit, each designed for a
   range of effort weights (the reward's is 0.02); the force limit, not the sensors,
   sets the floor where the unlimited LQG goes on down;
+* LQG and MPC "per line": each track's controller designed for that track's spectrum
+  and speed, where the others are designed for the env's (FRA 4 at 30 m/s, PPO's
+  training line) and run on all the tracks, as PPO is;
 * the preview bound (:mod:`agents.bounds`): the least a_w of any policy, causal or not,
   that keeps within the force limit and knows the whole track ahead (certified; and
   what its commands reach);
@@ -42,10 +45,13 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from ppo_vs_baselines import ROOT, random_tracks, summarise
 
 import rail_env  # noqa: F401
@@ -54,6 +60,7 @@ from agents.base import env_description, gains_from
 from agents.bounds import preview_bound
 from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
+from agents.rollout import run_episodes
 from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.params import SuspensionLimits
@@ -70,6 +77,21 @@ PREVIEW_ITERATIONS = 10_000  # `both` converges slowest: its bound 0.0022 at 300
 
 def a_w(policy: object, kw: dict, episodes: int) -> float:
     return summarise(policy, kw, episodes)["weighted_rms_accel"]
+
+
+def a_w_per_line(make: Callable[[gym.Env], Any], kw: dict, episodes: int) -> float:
+    """Mean a_w over the same tracks as :func:`a_w`, each track's controller ``make(env)``
+    built on an env of that track's spectrum and speed: a model-based design for the
+    line it runs on, where :func:`a_w`'s is for the env's own (FRA 4 at 30 m/s)."""
+    seeds, options = random_tracks(episodes)
+    values = np.empty(len(seeds))
+    for line in dict.fromkeys((o["spectrum"], o["speed"]) for o in options):
+        rows = [i for i, o in enumerate(options) if (o["spectrum"], o["speed"]) == line]
+        env = gym.make("QuarterBogie-v0", **{**kw, "spectrum": line[0], "speed": line[1]})
+        picked = ([seeds[i] for i in rows], [options[i] for i in rows])
+        ep = run_episodes(make(env), kw, *picked, dense=False)
+        values[rows] = ep.weighted_rms_accel()
+    return float(values.mean())
 
 
 def parse_args(description: str, actuator_options: bool = False) -> argparse.Namespace:
@@ -155,11 +177,18 @@ def main() -> None:
                 f"  (the nominal reward's price of a newton: effort weight "
                 f"{RewardWeights().effort / args.force_scale**2:g})"
             )
-        print(f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}")
+        print(
+            f"  {'effort weight':>13} {'LQG':>8} {'MPC':>8} {'LQG, no force limit':>20}"
+            f" {'LQG, per line':>14} {'MPC, per line':>14}"
+        )
         for weight in EFFORT_WEIGHTS:
             design = {"effort": weight}
             lqg = a_w(LQGController.from_env(env, design_weights=design), kw, args.episodes)
             mpc = a_w(MPCController.from_env(env, design_weights=design), kw, args.episodes)
+            lqg_line, mpc_line = (
+                a_w_per_line(partial(cls.from_env, design_weights=design), kw, args.episodes)
+                for cls in (LQGController, MPCController)
+            )
             # the same physical weight on force: the term is relative to the force limit
             design_wide = {"effort": weight * UNLIMITED**2}
             free = a_w(
@@ -167,9 +196,22 @@ def main() -> None:
                 kw_wide,
                 args.episodes,
             )
-            rows.append({"effort": weight, "lqg": lqg, "mpc": mpc, "lqg_no_force_limit": free})
-            print(f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f}", flush=True)
-        best = {k: min(r[k] for r in rows) for k in ("lqg", "mpc", "lqg_no_force_limit")}
+            rows.append(
+                {
+                    "effort": weight,
+                    "lqg": lqg,
+                    "mpc": mpc,
+                    "lqg_no_force_limit": free,
+                    "lqg_per_line": lqg_line,
+                    "mpc_per_line": mpc_line,
+                }
+            )
+            print(
+                f"  {weight:>13g} {lqg:>8.4f} {mpc:>8.4f} {free:>20.4f} {lqg_line:>14.4f}"
+                f" {mpc_line:>14.4f}",
+                flush=True,
+            )
+        best = {k: min(r[k] for r in rows) for k in rows[0] if k != "effort"}
         results[placement] = {
             "force_max": list(limits.force_max(placement)),
             "pid": pid,
@@ -181,6 +223,8 @@ def main() -> None:
             ("best LQG", best["lqg"]),
             ("best MPC", best["mpc"]),
             ("best LQG, no force limit", best["lqg_no_force_limit"]),
+            ("best LQG, per line", best["lqg_per_line"]),
+            ("best MPC, per line", best["mpc_per_line"]),
         ]
         if not args.skip_preview:
             start = time.perf_counter()

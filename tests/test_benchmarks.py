@@ -425,3 +425,30 @@ def test_comfort_floor_s_stronger_actuator_prices_a_newton_as_its_docstring_says
     assert forces[1] == pytest.approx(forces[0], rel=1e-12)
     assert forces[0] == pytest.approx([6e3, 6e3], rel=1e-12)
     assert terms[1] == pytest.approx(terms[0] / 4, rel=1e-12)
+
+
+def test_comfort_floor_s_per_line_design_designs_each_track_s_controller_for_its_line():
+    """The per-line column: on FRA 4 at 30 m/s (the env's own line) it is the plain
+    column's LQG; on FRA 5 at 40 m/s its LQG is the one designed for FRA 5 at 40 m/s
+    (that design's own a_w on the track), not the FRA 4 design's."""
+    import comfort_floor
+    from ppo_vs_baselines import random_tracks
+
+    from agents import LQGController
+    from agents.rollout import run_episodes
+
+    kw = {"placement": "secondary", "episode_seconds": 1.0}
+    env = gym.make("QuarterBogie-v0", **kw)
+    own = comfort_floor.a_w_per_line(LQGController.from_env, kw, 1)
+    assert own == pytest.approx(comfort_floor.a_w(LQGController.from_env(env), kw, 1), rel=1e-12)
+    seeds, options = random_tracks(2)
+    assert (options[1]["spectrum"], options[1]["speed"]) == ("fra5", 40.0)
+    fra5 = gym.make("QuarterBogie-v0", **kw, spectrum="fra5", speed=40.0)
+    by_line = [LQGController.from_env(env), LQGController.from_env(fra5)]
+    expected = [
+        run_episodes(c, kw, [s], [o], dense=False).weighted_rms_accel()[0]
+        for c, s, o in zip(by_line, seeds, options, strict=True)
+    ]
+    per_line = comfort_floor.a_w_per_line(LQGController.from_env, kw, 2)
+    assert per_line == pytest.approx(sum(expected) / 2, rel=1e-12)
+    assert per_line != pytest.approx(comfort_floor.a_w(by_line[0], kw, 2), rel=1e-4)

@@ -1267,3 +1267,24 @@ def test_the_report_names_the_weighting_its_a_w_is_taken_with(tmp_path):
     assert 'acceleration\n(Sperling\'s B(f)), "MTVV vs PID" that of' in text
     assert "ISO 2631-1 Wk" not in text  # the PSD's weighting too
     assert "weighted as its a_w is (Sperling's B(f))" in text
+
+
+def test_the_report_says_which_line_lqg_is_designed_for():
+    """LQG's model of the track is the env's spectrum at its speed: optimal there, run
+    as it is on the random tracks of other lines (as PPO runs its policy there)."""
+    import gymnasium as gym
+
+    for kw, episodes, others in (
+        ({"placement": "secondary"}, 1, None),
+        ({"placement": "secondary", "spectrum": "german-high", "speed": 40.0}, 2, "fra4 @ 30"),
+    ):
+        env = gym.make("QuarterBogie-v0", **kw)
+        policies = {"lqg": (make_controller("lqg", env), kw)}
+        result = run_evaluation(policies, "secondary", episodes=episodes, progress=False)
+        text = report(result, result.rows(), result.comparisons(), [])
+        line = f"{env.unwrapped.config.track_options.spectrum} at {kw.get('speed', 30.0):g} m/s"
+        assert f"(`agents.lqg`), designed for {line} (the env's line) and optimal on it" in text
+        if others is None:  # evaluated on its own line only
+            assert "it runs that design" not in text
+        else:
+            assert f"on the random tracks of {others} m/s, fra5 @ 40 m/s it runs that" in text
