@@ -899,9 +899,10 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
 
 
 def yardstick_line(result: Evaluation) -> str:
-    """How optimal LQG is on ``result``'s tracks: optimal on a Gaussian track of the line
-    (spectrum and speed) its env was made with, designed for it as PPO was trained on it;
-    near that on the random tracks of other lines, where a design for theirs does better."""
+    """How optimal LQG is on ``result``'s tracks: near the optimum on a Gaussian track of
+    the line (spectrum and speed) its env was made with, designed for it as PPO was
+    trained on it; on the random tracks of other lines it runs that design, where a
+    design for theirs does better."""
     kw = result.env_kwargs.get("lqg") or result.env_kwargs.get("mpc")
     if kw is None:
         return "the optimum of the linear model on a Gaussian track of its design line"
@@ -910,7 +911,7 @@ def yardstick_line(result: Evaluation) -> str:
     randoms = [o for sc in result.scenarios if sc.name == "random" for o in sc.options]
     run = dict.fromkeys((o["spectrum"], o["speed"]) for o in randoms)
     others = [f"{spectrum} @ {speed:g} m/s" for spectrum, speed in run if (spectrum, speed) != line]
-    text = f"designed for {line[0]} at {line[1]:g} m/s (the env's line) and optimal on it"
+    text = f"designed for {line[0]} at {line[1]:g} m/s (the env's line) and near-optimal on it"
     if others:
         text += (
             f"; on the random tracks of {', '.join(others)} it runs that design, as PPO runs "

@@ -1283,7 +1283,7 @@ def test_the_report_says_which_line_lqg_is_designed_for():
         result = run_evaluation(policies, "secondary", episodes=episodes, progress=False)
         text = report(result, result.rows(), result.comparisons(), [])
         line = f"{env.unwrapped.config.track_options.spectrum} at {kw.get('speed', 30.0):g} m/s"
-        assert f"(`agents.lqg`), designed for {line} (the env's line) and optimal on it" in text
+        assert f"(`agents.lqg`), designed for {line} (the env's line) and near-optimal" in text
         if others is None:  # evaluated on its own line only
             assert "it runs that design" not in text
         else:
