@@ -675,8 +675,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         prog="python -m rail_env.comfort",
         description="ISO 2631-1 / EN 12299 weighted RMS, VDV, MTVV, crest factor, "
         "Sperling Wz and EN 12299's vertical mean comfort of a vertical acceleration record "
-        "(CSV: a header naming a 'time' column in s and the acceleration column in m/s²; "
-        "'#' lines are comments).",
+        "(CSV: a header naming a 'time' column in s and the acceleration column in m/s², "
+        "or in the unit its name gives: 'az (g)', 'az (mm/s²)', 'time (ms)'; '#' lines are "
+        "comments).",
     )
     parser.add_argument("record", type=Path, help="the CSV file")
     parser.add_argument(

@@ -1,10 +1,11 @@
 """CSV records read by column: measured track profiles (distance, level) and measured
 accelerations (time, acceleration), with errors that name the file and the line.
 
-A header names the columns; a cell may give the unit, ``level (m)`` or ``level [m]``, and
-another unit than the one the column is read in is refused, not scaled. Lines starting
-with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs write) is
-skipped, and other columns are ignored.
+A header names the columns; a cell may give the unit, ``level (m)`` or ``level [mm]``.
+A unit of :data:`UNITS` is converted to the one the column is read in (millimetres of
+track level, kilometres of chainage, an accelerometer's g); another is refused. Lines
+starting with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs
+write) is skipped, and other columns are ignored.
 """
 
 from __future__ import annotations
@@ -19,11 +20,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-# How a column's unit may be written in its header, and the unit's name in messages.
-UNITS: dict[str, tuple[tuple[str, ...], str]] = {
-    "m": (("m",), "metres"),
-    "s": (("s",), "seconds"),
-    "m/s²": (("m/s²", "m/s^2", "m/s2", "m s-2", "m·s-2"), "m/s²"),
+STANDARD_GRAVITY = 9.80665  # m/s² in a g (ISO 80000-3)
+
+# Per unit a column is read in: the units its header may name, each with its size in
+# that unit (the first is the unit's own spelling), and the unit's name in messages.
+UNITS: dict[str, tuple[dict[str, float], str]] = {
+    "m": ({"m": 1.0, "mm": 1e-3, "cm": 1e-2, "km": 1e3}, "metres"),
+    "s": ({"s": 1.0, "ms": 1e-3}, "seconds"),
+    "m/s²": (
+        {
+            "m/s²": 1.0,
+            "m/s^2": 1.0,
+            "m/s2": 1.0,
+            "m s-2": 1.0,
+            "m·s-2": 1.0,
+            "mm/s²": 1e-3,
+            "mm/s^2": 1e-3,
+            "g": STANDARD_GRAVITY,
+        },
+        "m/s²",
+    ),
 }
 
 
@@ -56,22 +72,28 @@ def read_columns(
             ) from None
 
 
-def _column_name(cell: str, columns: Mapping[str, str], what: str, path: Path, line: int) -> str:
-    """A header cell as a column name: ``Level (m)`` and ``level [m]`` are ``level``;
-    another unit of one of ``columns`` is a ValueError."""
-    name = cell.strip().lower()
+def _column_name(
+    cell: str, columns: Mapping[str, str], what: str, path: Path, line: int
+) -> tuple[str, float]:
+    """A header cell as a column name and the factor to its unit: ``Level (m)`` and
+    ``level [mm]`` are ``level``, 1 and 0.001; a unit :data:`UNITS` does not list for one
+    of ``columns`` is a ValueError."""
+    text = cell.strip()
     wanted = "|".join(re.escape(c) for c in columns)
-    unit = re.fullmatch(rf"({wanted})\s*[(\[]\s*([^)\]]*?)\s*[)\]]", name)
+    unit = re.fullmatch(rf"({wanted})\s*[(\[]\s*([^)\]]*?)\s*[)\]]", text, re.IGNORECASE)
     if unit is None:
-        return name
-    spellings, word = UNITS[columns[unit[1]]]
-    if unit[2] not in spellings:
+        return text.lower(), 1.0
+    name, written = unit[1].lower(), unit[2]
+    sizes, word = UNITS[columns[name]]
+    # "MM" is mm; "G" is not g (giga, or a typo), so g is asked for as written.
+    size = sizes.get(written, sizes.get(written.lower()) if written != "G" else None)
+    if size is None:
         raise ValueError(
-            f"{path}:{line}: column {cell.strip()!r} is in {unit[2]!r}; the {what} is read "
-            f"in {word}: convert the column, and name it {unit[1]!r} or "
-            f"'{unit[1]} ({spellings[0]})'"
+            f"{path}:{line}: column {text!r} is in {written!r}; the {what} is read in "
+            f"{word}, from a column in {', '.join(sizes)}: convert it, or name it {name!r} "
+            f"for {next(iter(sizes))}"
         )
-    return unit[1]
+    return name, size
 
 
 def _read_rows(
@@ -91,7 +113,8 @@ def _read_rows(
             f"{path}:{max(reader.line_num, 1)}: empty file (or only comments); "
             f"expected a header '{','.join(names_wanted)}'"
         )
-    names = [_column_name(h, columns, what, path, reader.line_num) for h in header]
+    named = [_column_name(h, columns, what, path, reader.line_num) for h in header]
+    names, sizes = [n for n, _ in named], [k for _, k in named]
     missing = [c for c in names_wanted if c not in names]
     if missing:
         other = next((sep for sep in (";", "\t") if sep in header[0]), None)
@@ -126,4 +149,4 @@ def _read_rows(
             column.append(v)
     if len(values[0]) < 2:
         raise ValueError(f"{path}: a {what} needs at least 2 data rows, got {len(values[0])}")
-    return {c: np.array(v) for c, v in zip(names_wanted, values, strict=True)}
+    return {c: np.array(v) * sizes[i] for c, v, i in zip(names_wanted, values, where, strict=True)}

@@ -395,8 +395,9 @@ class ProfileTrack:
     def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
 
-        The names may carry their unit, ``level (m)`` or ``level [m]``; another unit
-        (``level (mm)``) is an error, not a scaling. Other columns are ignored, lines
+        The names may carry their unit, ``level (m)`` or ``level [m]``: ``mm``, ``cm``
+        and ``km`` are converted to metres, another unit (``level (in)``) is an error.
+        Other columns are ignored, lines
         starting with ``#`` are comments, and blank lines and a UTF-8 byte-order mark are
         skipped.
 

@@ -339,6 +339,12 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     )
     text = call_main(capsys, comfort.main, str(path), "--column", "az").stdout
     assert "EN 12299 (Wb), 4 5-s intervals: a_zP95" in text and "a 5-min zone of 60" in text
+    # An accelerometer's record in g (standard gravity, 9.80665 m/s²): the same figures
+    in_g = write_record(tmp_path / "in_g.csv", t, sine / 9.80665, "time (s),az (g),note")
+    res = call_main(capsys, comfort.main, str(in_g), "--column", "az", "--json")
+    assert json.loads(res.stdout)["weighted_rms_accel"] == pytest.approx(
+        figures["weighted_rms_accel"], rel=1e-12
+    )
     slow = np.arange(0, 720, 1 / 25.0)  # 12 min at 25 Hz: two whole zones
     swell = np.where(slow < 300, 0.1, 0.3) * np.sin(2 * np.pi * 4.0 * slow)
     long_record = write_record(tmp_path / "long.csv", slow, swell)
@@ -373,8 +379,12 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     for args, message in (
         ((write_record(tmp_path / "uneven.csv", uneven, sine), "--column", "az"), "not uniform"),
         (
-            (write_record(tmp_path / "g.csv", t, sine, "time (s),az (g),note"), "--column", "az"),
-            "column 'az (g)' is in 'g'; the record is read in m/s²",
+            (write_record(tmp_path / "ft.csv", t, sine, "time (s),az (ft/s²),n"), "--column", "az"),
+            "column 'az (ft/s²)' is in 'ft/s²'; the record is read in m/s², from a column in",
+        ),
+        (
+            (write_record(tmp_path / "G.csv", t, sine, "time (s),az (G),note"), "--column", "az"),
+            "column 'az (G)' is in 'G'",
         ),
         ((path,), "missing column(s) ['accel']; the header must name 'time' (s) and 'accel'"),
         ((path, "--column", "az", "--fs", "-1"), "--fs must be a sampling rate > 0 Hz"),

@@ -259,15 +259,29 @@ def test_a_profile_start_off_the_profile_is_refused(start):
         ),
         ("distance\tlevel\n0\t0\n", r"separated by commas, not '\\t'"),
         (
-            "distance (m),level (mm)\n0,0\n1,1\n",
-            r"profile.csv:1: column 'level \(mm\)' is in 'mm'; the profile is read in metres",
+            "distance (m),level (in)\n0,0\n1,1\n",
+            r"profile.csv:1: column 'level \(in\)' is in 'in'; the profile is read in metres, "
+            r"from a column in m, mm, cm, km: convert it, or name it 'level' for m",
         ),
-        ("Distance [km],level\n0,0\n1,0\n", r"column 'Distance \[km\]' is in 'km'"),
+        ("Distance [mi],level\n0,0\n1,0\n", r"column 'Distance \[mi\]' is in 'mi'"),
     ],
 )
 def test_malformed_profile_names_file_and_line(tmp_path, text, match):
     with pytest.raises(ValueError, match=match):
         ProfileTrack.from_csv(write(tmp_path, text), speed=10.0)
+
+
+def test_a_profile_in_millimetres_and_kilometres_is_read_in_metres(tmp_path):
+    """A survey's usual units, named in the header: chainage in km, level in mm (any
+    case); the arrays are those of the same profile written in metres."""
+    plain = write(tmp_path, "distance,level\n1200.0,0.004\n1200.25,-0.0015\n1200.5,0.0\n")
+    surveyed = tmp_path / "survey.csv"
+    surveyed.write_text("Chainage,Distance [km],Level (MM)\nA,1.2,4\nB,1.20025,-1.5\nC,1.2005,0\n")
+    a, b = ProfileTrack.from_csv(plain, 30.0), ProfileTrack.from_csv(surveyed, 30.0)
+    np.testing.assert_allclose(b.distance, a.distance, rtol=1e-15)
+    np.testing.assert_allclose(b.levels, a.levels, rtol=1e-15, atol=1e-18)
+    centimetres = write(tmp_path, "distance (cm),level (m)\n0,0\n25,0.001\n")
+    assert ProfileTrack.from_csv(centimetres, 30.0).distance.tolist() == [0.0, 0.25]
 
 
 def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
