@@ -85,8 +85,9 @@ def _column_name(
         return text.lower(), 1.0
     name, written = unit[1].lower(), unit[2]
     sizes, word = UNITS[columns[name]]
-    # "MM" is mm; "G" is not g (giga, or a typo), so g is asked for as written.
-    size = sizes.get(written, sizes.get(written.lower()) if written != "G" else None)
+    # "MM" is mm, but "Mm" is not, and "G" is not g: a unit as written, or in capitals.
+    shouted = written.isupper() and written != "G"
+    size = sizes.get(written, sizes.get(written.lower()) if shouted else None)
     if size is None:
         raise ValueError(
             f"{path}:{line}: column {text!r} is in {written!r}; the {what} is read in "
@@ -123,6 +124,13 @@ def _read_rows(
         raise ValueError(
             f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
             f"{wanted}, got {header}{hint}{missing_hint}"
+        )
+    twice = [c for c in names_wanted if names.count(c) > 1]
+    if twice:
+        cells = [h.strip() for h, n in zip(header, names, strict=True) if n == twice[0]]
+        raise ValueError(
+            f"{path}:{reader.line_num}: {len(cells)} columns are {twice[0]!r} ({cells}); "
+            "keep one, or rename the others"
         )
     where = [names.index(c) for c in names_wanted]
     values: list[list[float]] = [[] for _ in names_wanted]

@@ -264,6 +264,11 @@ def test_a_profile_start_off_the_profile_is_refused(start):
             r"from a column in m, mm, cm, km: convert it, or name it 'level' for m",
         ),
         ("Distance [mi],level\n0,0\n1,0\n", r"column 'Distance \[mi\]' is in 'mi'"),
+        ("distance,level (Mm)\n0,0\n1,0\n", r"column 'level \(Mm\)' is in 'Mm'"),  # not mm
+        (
+            "distance,level (m),level (mm)\n0,0,0\n1,0,0\n",
+            r"profile.csv:1: 2 columns are 'level' \(\['level \(m\)', 'level \(mm\)'\]\)",
+        ),
     ],
 )
 def test_malformed_profile_names_file_and_line(tmp_path, text, match):
