@@ -14,6 +14,7 @@ import csv
 import math
 import re
 from collections.abc import Mapping
+from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
@@ -23,20 +24,24 @@ from numpy.typing import NDArray
 STANDARD_GRAVITY = 9.80665  # m/s² in a g (ISO 80000-3)
 
 # Per unit a column is read in: the units its header may name, each with its size in
-# that unit (the first is the unit's own spelling), and the unit's name in messages.
-UNITS: dict[str, tuple[dict[str, float], str]] = {
-    "m": ({"m": 1.0, "mm": 1e-3, "cm": 1e-2, "km": 1e3}, "metres"),
-    "s": ({"s": 1.0, "ms": 1e-3}, "seconds"),
+# that unit (the first is the unit's own spelling); and the unit's name in messages.
+# Decimal: a cell is scaled as written, so "-19.4" mm reads as "-0.0194" m would.
+UNITS: dict[str, tuple[dict[str, Decimal], str]] = {
+    "m": (
+        {"m": Decimal(1), "mm": Decimal("0.001"), "cm": Decimal("0.01"), "km": Decimal(1000)},
+        "metres",
+    ),
+    "s": ({"s": Decimal(1), "ms": Decimal("0.001")}, "seconds"),
     "m/s²": (
         {
-            "m/s²": 1.0,
-            "m/s^2": 1.0,
-            "m/s2": 1.0,
-            "m s-2": 1.0,
-            "m·s-2": 1.0,
-            "mm/s²": 1e-3,
-            "mm/s^2": 1e-3,
-            "g": STANDARD_GRAVITY,
+            "m/s²": Decimal(1),
+            "m/s^2": Decimal(1),
+            "m/s2": Decimal(1),
+            "m s-2": Decimal(1),
+            "m·s-2": Decimal(1),
+            "mm/s²": Decimal("0.001"),
+            "mm/s^2": Decimal("0.001"),
+            "g": Decimal(str(STANDARD_GRAVITY)),
         },
         "m/s²",
     ),
@@ -74,15 +79,15 @@ def read_columns(
 
 def _column_name(
     cell: str, columns: Mapping[str, str], what: str, path: Path, line: int
-) -> tuple[str, float]:
-    """A header cell as a column name and the factor to its unit: ``Level (m)`` and
-    ``level [mm]`` are ``level``, 1 and 0.001; a unit :data:`UNITS` does not list for one
-    of ``columns`` is a ValueError."""
+) -> tuple[str, Decimal]:
+    """A header cell as a column name and its unit's size in the unit it is read in:
+    ``Level (m)`` and ``level [mm]`` are ``level``, 1 and 0.001; a unit :data:`UNITS`
+    does not list for one of ``columns`` is a ValueError."""
     text = cell.strip()
     wanted = "|".join(re.escape(c) for c in columns)
     unit = re.fullmatch(rf"({wanted})\s*[(\[]\s*([^)\]]*?)\s*[)\]]", text, re.IGNORECASE)
     if unit is None:
-        return text.lower(), 1.0
+        return text.lower(), Decimal(1)
     name, written = unit[1].lower(), unit[2]
     sizes, word = UNITS[columns[name]]
     # "MM" is mm, but "Mm" is not, and "G" is not g: a unit as written, or in capitals.
@@ -134,6 +139,8 @@ def _read_rows(
         )
     where = [names.index(c) for c in names_wanted]
     values: list[list[float]] = [[] for _ in names_wanted]
+    scaled = {j: sizes[i] for j, i in enumerate(where) if sizes[i] != 1}
+    written: dict[int, list[str]] = {j: [] for j in scaled}  # the cells, to scale exactly
     k_up = names_wanted.index(increasing) if increasing is not None else None
     for row in reader:
         line = reader.line_num
@@ -155,6 +162,11 @@ def _read_rows(
             )
         for column, v in zip(values, numbers, strict=True):
             column.append(v)
+        for j, texts in written.items():
+            texts.append(row[where[j]])
     if len(values[0]) < 2:
         raise ValueError(f"{path}: a {what} needs at least 2 data rows, got {len(values[0])}")
-    return {c: np.array(v) * sizes[i] for c, v, i in zip(names_wanted, values, where, strict=True)}
+    out = {name: np.array(column) for name, column in zip(names_wanted, values, strict=True)}
+    for j, size in scaled.items():
+        out[names_wanted[j]] = np.array([float(Decimal(t) * size) for t in written[j]])
+    return out

@@ -279,12 +279,15 @@ def test_malformed_profile_names_file_and_line(tmp_path, text, match):
 def test_a_profile_in_millimetres_and_kilometres_is_read_in_metres(tmp_path):
     """A survey's usual units, named in the header: chainage in km, level in mm (any
     case); the arrays are those of the same profile written in metres."""
-    plain = write(tmp_path, "distance,level\n1200.0,0.004\n1200.25,-0.0015\n1200.5,0.0\n")
+    plain = write(tmp_path, "distance,level\n1200.0,0.004\n1200.25,-0.0194\n1200.5,-0.018\n")
     surveyed = tmp_path / "survey.csv"
-    surveyed.write_text("Chainage,Distance [km],Level (MM)\nA,1.2,4\nB,1.20025,-1.5\nC,1.2005,0\n")
+    survey = "Chainage,Distance [km],Level (MM)\nA,1.2,4\nB,1.20025,-19.4\nC,1.2005,-18\n"
+    surveyed.write_text(survey)
     a, b = ProfileTrack.from_csv(plain, 30.0), ProfileTrack.from_csv(surveyed, 30.0)
-    np.testing.assert_allclose(b.distance, a.distance, rtol=1e-15)
-    np.testing.assert_allclose(b.levels, a.levels, rtol=1e-15, atol=1e-18)
+    # The cells scaled as written, not as floats: -19.4 / 1000 and -18 x 0.001 in floats
+    # miss -0.0194 and -0.018 by a bit; the survey's levels are the metres' to the bit.
+    assert b.distance.tolist() == a.distance.tolist()
+    assert b.levels.tolist() == a.levels.tolist()
     centimetres = write(tmp_path, "distance (cm),level (m)\n0,0\n25,0.001\n")
     assert ProfileTrack.from_csv(centimetres, 30.0).distance.tolist() == [0.0, 0.25]
 
