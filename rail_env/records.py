@@ -168,5 +168,9 @@ def _read_rows(
         raise ValueError(f"{path}: a {what} needs at least 2 data rows, got {len(values[0])}")
     out = {name: np.array(column) for name, column in zip(names_wanted, values, strict=True)}
     for j, size in scaled.items():
-        out[names_wanted[j]] = np.array([float(Decimal(t) * size) for t in written[j]])
+        name = names_wanted[j]
+        out[name] = np.array([float(Decimal(t) * size) for t in written[j]])
+        if not np.isfinite(out[name]).all():  # 1e306 km is no float of metres
+            big = written[j][int(np.argmin(np.isfinite(out[name])))]
+            raise ValueError(f"{path}: {name} {big.strip()} overflows a float once converted")
     return out

@@ -265,6 +265,7 @@ def test_a_profile_start_off_the_profile_is_refused(start):
         ),
         ("Distance [mi],level\n0,0\n1,0\n", r"column 'Distance \[mi\]' is in 'mi'"),
         ("distance,level (Mm)\n0,0\n1,0\n", r"column 'level \(Mm\)' is in 'Mm'"),  # not mm
+        ("distance (km),level\n0,0\n1e306,0\n", r"distance 1e306 overflows a float once"),
         (
             "distance,level (m),level (mm)\n0,0,0\n1,0,0\n",
             r"profile.csv:1: 2 columns are 'level' \(\['level \(m\)', 'level \(mm\)'\]\)",
