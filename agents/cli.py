@@ -263,20 +263,26 @@ INSIST_SECONDS = 0.5
 
 @contextlib.contextmanager
 def lost_stops_unsaid(stopping: Callable[[], bool]) -> Iterator[None]:
-    """While ``stopping()`` is true, a KeyboardInterrupt that Python could not raise (it
-    came inside a C callback) is not printed as "Exception ignored ... Traceback": the
-    stop it carried is being handled anyway. Anything else is reported as ever."""
+    """While ``stopping()`` is true, Python's "Exception ignored ... Traceback" is not
+    printed for a KeyboardInterrupt it could not raise (it came inside a C callback or a
+    destructor: the stop it carried is being handled anyway), nor for a destructor that
+    fails on an object such an interrupt left half-made (llvmlite's, in Numba's
+    compiler: ``del self._as_parameter_``, AttributeError). Anything else is reported as
+    ever. After a stop the filter stays for the rest of the process: the stop's
+    traceback, released only as the program exits, frees such objects last."""
     hook = sys.unraisablehook
 
     def unraisable(info: Any) -> None:
-        if not (stopping() and isinstance(info.exc_value, KeyboardInterrupt)):
+        lost = isinstance(info.exc_value, KeyboardInterrupt)
+        if not (stopping() and (lost or getattr(info.object, "__name__", "") == "__del__")):
             hook(info)
 
     sys.unraisablehook = unraisable
     try:
         yield
     finally:
-        sys.unraisablehook = hook
+        if not stopping():
+            sys.unraisablehook = hook
 
 
 @contextlib.contextmanager

@@ -192,7 +192,49 @@ def test_a_stop_raised_again_in_a_destructor_as_the_block_ends_is_unsaid(monkeyp
             time.sleep(1.0)  # the handler raises in here
     assert stopped.value.code == 143 and reported == []
     assert "demo.py: interrupted by SIGTERM; nothing lost" in capsys.readouterr().err
-    assert sys.unraisablehook == reported.append  # the hook is given back after the block
+    # After a stop the filter stays (the program is ending); all else reaches the hook.
+    failure = {"exc_type": ValueError, "exc_value": ValueError("x"), "exc_traceback": None}
+    sys.unraisablehook(SimpleNamespace(**failure, err_msg=None, object=None))
+    assert [r.exc_type for r in reported] == [ValueError]
+
+
+def test_a_destructor_failing_after_a_stop_is_unsaid():
+    """A stop that lands inside Numba's compiler can leave an llvmlite object half-made;
+    its destructor then fails (AttributeError) when the stop's traceback is freed, after
+    the block, as the program exits: Python printed "Exception ignored in: ... __del__"
+    with a traceback (evaluate.py's SIGTERM test, once in a fresh clone). Only the one
+    line is printed now; such a destructor outside a stop is still reported."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = """if True:
+        import os, signal, sys, time
+        from agents.cli import interrupt_exits
+
+        class HalfMade:
+            def __del__(self):
+                raise AttributeError("_as_parameter_")
+
+        def work():
+            half = HalfMade()  # freed with the stop's traceback, after the block
+            if sys.argv[1] == "stop":
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)
+
+        with interrupt_exits("demo.py", "nothing lost"):
+            work()
+    """
+    root = str(Path(__file__).resolve().parent.parent)
+    for case, code, err in (
+        ("stop", 143, "\ndemo.py: interrupted by SIGTERM; nothing lost\n"),
+        ("no stop", 0, "AttributeError: _as_parameter_"),
+    ):
+        run = subprocess.run(
+            [sys.executable, "-c", script, case], cwd=root, capture_output=True, text=True
+        )
+        assert run.returncode == code, run.stderr
+        assert run.stderr == err if case == "stop" else err in run.stderr, run.stderr
 
 
 def test_a_folder_that_cannot_be_locked_is_written_unlocked(tmp_path, monkeypatch):
