@@ -43,8 +43,11 @@ from agents.base import (
     env_description,
     gains_file,
     gains_from,
+    load_gains,
     make_controller,
     observation_for,
+    other_tracks_note,
+    tracks_description,
 )
 from agents.cli import (
     HelpFormatter,
@@ -274,35 +277,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def training_tracks(env_kwargs: dict[str, Any]) -> str:
-    """The tracks a run's env trained on, for the report: which scenarios are new to it.
-
-    Examples
-    --------
-    >>> training_tracks({"track": "random"})
-    'random tracks, fra4 at 30 m/s'
-    >>> training_tracks({"track": "step", "step_amplitude": 0.02})
-    'steps of 20 mm'
-    >>> training_tracks({"track": "line.csv", "speed": 40, "profile_start": "random"})
-    'the profile line.csv at 40 m/s, from random starts'
-    """
-    track = str(env_kwargs.get("track", EnvConfig().track))
-    options = TrackOptions().updated(
-        **{k: v for k, v in env_kwargs.items() if k in TrackOptions.__dataclass_fields__}
-    )
-    if track == "random":
-        return f"random tracks, {options.spectrum} at {options.speed:g} m/s"
-    if track == "step":
-        return f"steps of {1000 * options.step_amplitude:g} mm"
-    if track == "bump":
-        return f"bumps of {1000 * options.bump_height:g} mm over {options.bump_length:g} m"
-    if track == "mixed":
-        return "mixed tracks (steps, bumps and random ones of drawn size, spectrum and speed)"
-    start = options.profile_start
-    where = "from random starts" if start == "random" else f"from {start:g} m past its first sample"
-    return f"the profile {track} at {options.speed:g} m/s" + (f", {where}" if start else "")
-
-
 def trained_line(config: EnvConfig) -> tuple[str, float] | None:
     """``(spectrum, speed m/s)`` of a run's env (``PPOAgent.config``) that trains on
     random tracks, else None.
@@ -341,6 +315,7 @@ def main(argv: list[str] | None = None) -> Path:
     notes: list[str] = []
     gains_source = "--gains-dir"
     agent, model = None, None
+    run_config: dict[str, Any] = {}  # the --model run's config.yaml
     sources: dict[str, str] = {}  # where a policy came from: the model, a --gains-dir file
     if "ppo" in args.names or args.model is not None:  # a --model sets the env in any case
         model = args.model or newest_run(args.placement, args.actuator)
@@ -374,7 +349,7 @@ def main(argv: list[str] | None = None) -> Path:
             notes.append(
                 f"PPO model: {model_file} ({agent.model.num_timesteps:,} steps"
                 + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
-                + f"; trained on {training_tracks(agent.env_kwargs)})"
+                + f"; trained on {tracks_description(agent.env_kwargs)})"
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
@@ -486,6 +461,7 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(2) from None
     policies: dict[str, tuple[Any, dict[str, Any]]] = {}
     from_gains_dir = []  # the controllers whose gains came from --gains-dir
+    tuned_records: list[dict[str, Any]] = []  # the gains files of the tuned controllers
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for name in args.names:
@@ -507,9 +483,23 @@ def main(argv: list[str] | None = None) -> Path:
                         f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
                     )
                     print(f"note: {notes[-1]}", file=sys.stderr)
+                if agent is not None and name in TUNABLE:  # tuned on PPO's tracks?
+                    folder = args.gains_dir if given.path is not None else None
+                    record = load_gains(name, args.placement, actuator, folder)
+                    if record is not None:
+                        tuned_records.append(record)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None
+    other, other_tracks = other_tracks_note(
+        tuned_records,
+        agent.env_kwargs if agent is not None else {},
+        str(run_config.get("command", "")),
+        str(model),
+    )
+    if other:
+        notes.append(other[0].upper() + other[1:])
+        print(f"note: {other}", file=sys.stderr)
     tuned = [n for n in args.names if n in TUNABLE]
     if args.gains_dir is not None and tuned and not from_gains_dir:
         wanted = ", ".join(gains_file(n, args.placement, actuator) for n in tuned)
@@ -578,7 +568,7 @@ def main(argv: list[str] | None = None) -> Path:
     print((out / "report.md").read_text())
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]
-    summary = headline(result, bool(getattr(pid, "tuned_elsewhere", False)))
+    summary = headline(result, bool(getattr(pid, "tuned_elsewhere", False)), "pid" in other_tracks)
     if summary:
         print(summary)
     return out
@@ -603,11 +593,12 @@ def free_folder(out: Path, result: Any) -> Path:
     return folder
 
 
-def headline(result: Any, pid_tuned_elsewhere: bool = False) -> str:
+def headline(result: Any, pid_tuned_elsewhere: bool = False, pid_other_tracks: bool = False) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
     tuned PID's (and LQG's and the preview MPC's, if run), or '' without both.
     ``pid_tuned_elsewhere``: the PID's gains were tuned for another env (another
-    weighting, say), as the report's notes say; the line says so too."""
+    weighting, say), ``pid_other_tracks``: on other tracks than PPO trained on, as the
+    report's notes say; the line says so too."""
     a_w = {  # the means of the report's tables and metrics.json
         r["controller"]: r["mean"]
         for r in result.rows()
@@ -617,11 +608,16 @@ def headline(result: Any, pid_tuned_elsewhere: bool = False) -> str:
         return ""
     ratio, half, n = result.paired_ratio("ppo", "pid", "random", "weighted_rms_accel")
     change = 100 * (1 - ratio)
+    pid = "tuned PID"
+    if pid_tuned_elsewhere:
+        pid = "PID (tuned for another env)"
+    elif pid_other_tracks:
+        pid = "PID (tuned on other tracks)"
     spread = f"± {100 * half:.1f}, paired 95 %" if n > 1 else "one track: no interval"
     line = (
         f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
         f"({spread}) {'below' if change >= 0 else 'above'} the "
-        f"{'PID (tuned for another env)' if pid_tuned_elsewhere else 'tuned PID'}'s "
+        f"{pid}'s "
         f"{a_w['pid']:.4f}"
     )
     others = [f"{label} {a_w[name]:.4f}" for name, label in REFERENCES.items() if name in a_w]

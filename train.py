@@ -769,7 +769,14 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
 
     import gymnasium as gym
 
-    from agents.base import env_description, gains_from, observation_for
+    from agents.base import (
+        env_description,
+        gains_from,
+        load_gains,
+        observation_for,
+        other_tracks_note,
+        tuned_on_other_tracks,
+    )
     from agents.pid import PIDController
     from agents.rollout import run_episodes
 
@@ -794,6 +801,13 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
             )
             return None
     gains = json.loads(json.dumps(pid.gains_dict()))  # as the file keeps them
+    # the tracks the gains were tuned on, if not the run's: the line would flatter PPO
+    record = load_gains(
+        "pid", pid.config.placement, pid.config.actuator, folder if given.path else None
+    )
+    tuned_env = (record or {}).get("env")
+    other = tuned_on_other_tracks(tuned_env, config["env"]) if isinstance(tuned_env, dict) else None
+    other_tracks = other[0] if other else None
     path = run_dir / "validation_reference.json"
     if path.is_file():
         try:
@@ -803,12 +817,16 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
                 all(isinstance(figures[k], int | float) for k in ("weighted_rms_accel", "return"))
                 and figures.get("gains") == gains
                 and figures.get("tuned_elsewhere") == pid.tuned_elsewhere
+                and figures.get("tuned_on_other_tracks") == other_tracks
             ):
                 return dict(kept)
         except (ValueError, KeyError, TypeError):
             pass  # damaged: it is only a cache of the PID's run below, so run it again
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
+    if record is not None and other_tracks:
+        told, _ = other_tracks_note([record], config["env"], config["command"], str(run_dir))
+        print(f"train.py: note: the PID reference: {told}", file=sys.stderr)
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
     ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])], dense=False)
     reference = {
@@ -818,6 +836,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
             "notes": [str(w.message) for w in caught],
             "gains": gains,
             "tuned_elsewhere": pid.tuned_elsewhere,
+            "tuned_on_other_tracks": other_tracks,
         }
     }
     write_text_atomic(path, json.dumps(reference, indent=1) + "\n")
@@ -1240,7 +1259,10 @@ def validation_summary(run_dir: Path) -> str:
     best_a_w = float(np.mean(ev["weighted_rms_accel"][best]))
     figures = json.loads(reference.read_text())["pid"]
     pid = figures["weighted_rms_accel"]
-    elsewhere = figures.get("tuned_elsewhere") or []
+    elsewhere = list(figures.get("tuned_elsewhere") or [])
+    tracks = figures.get("tuned_on_other_tracks")
+    if tracks:  # after the label "PID tuned on other tracks", or another env's differences
+        elsewhere.append(f"and on {tracks}" if elsewhere else str(tracks))
     caveat = f" ({'; '.join(elsewhere)})" if elsewhere else ""
     change = 100 * (best_a_w / pid - 1)
     return (
@@ -1253,8 +1275,10 @@ def validation_summary(run_dir: Path) -> str:
 
 def pid_label(figures: dict[str, Any]) -> str:
     """What the PID of ``validation_reference.json``'s ``figures`` is: tuned, or tuned
-    for another env than the run's (another bogie or cost, say)."""
-    return "PID tuned for another env" if figures.get("tuned_elsewhere") else "tuned PID"
+    for another env than the run's (another bogie or cost, say), or on other tracks."""
+    if figures.get("tuned_elsewhere"):
+        return "PID tuned for another env"
+    return "PID tuned on other tracks" if figures.get("tuned_on_other_tracks") else "tuned PID"
 
 
 def _timer(venv: Any) -> Any:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shlex
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple, TypeVar
@@ -15,6 +16,7 @@ from numpy.typing import NDArray
 
 from rail_env.envs.core import EnvConfig, ObservationLayout
 from rail_env.params import is_number, plain
+from rail_env.scenarios import TrackOptions, is_profile
 
 CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg", "mpc")
 # Controllers that need an env with a preview of the track (preview_seconds > 0).
@@ -400,6 +402,166 @@ def tuning_differences(
         f"{name} {_shown(a)} here, {_shown(b)} {there}"
         for name, a, b in config_differences(config, tuned, TUNED_FOR)
     ]
+
+
+def tracks_description(env_kwargs: Mapping[str, Any]) -> str:
+    """The tracks an env's episodes run on (its ``track`` and line), in words: what a
+    run trained on, or what tuned gains were fitted to.
+
+    Examples
+    --------
+    >>> tracks_description({"track": "random"})
+    'random tracks, fra4 at 30 m/s'
+    >>> tracks_description({"track": "step", "step_amplitude": 0.02})
+    'steps of 20 mm'
+    >>> tracks_description({"track": "line.csv", "speed": 40, "profile_start": "random"})
+    'the profile line.csv at 40 m/s, from random starts'
+    """
+    track = str(env_kwargs.get("track", EnvConfig().track))
+    options = TrackOptions().updated(
+        **{k: v for k, v in env_kwargs.items() if k in TrackOptions.__dataclass_fields__}
+    )
+    if track == "random":
+        return f"random tracks, {options.spectrum} at {options.speed:g} m/s"
+    if track == "step":
+        return f"steps of {1000 * options.step_amplitude:g} mm"
+    if track == "bump":
+        return f"bumps of {1000 * options.bump_height:g} mm over {options.bump_length:g} m"
+    if track == "mixed":
+        return "mixed tracks (steps, bumps and random ones of drawn size, spectrum and speed)"
+    start = options.profile_start
+    where = "from random starts" if start == "random" else f"from {start:g} m past its first sample"
+    return f"the profile {track} at {options.speed:g} m/s" + (f", {where}" if start else "")
+
+
+def tuned_on_other_tracks(
+    tuned_env: Mapping[str, Any], trained_env: Mapping[str, Any]
+) -> tuple[str, str] | None:
+    """``(the tracks, the tracks)`` that gains were tuned on (a gains file's ``env``) and
+    that a policy trained on (its run's env), in words (:func:`tracks_description`), if
+    they differ; None if they are the same, or if the gains' env names no tracks (a file
+    written by hand: its tracks are not known). A fair baseline is tuned on the tracks
+    the policy learned on: on others, whichever of the two learned nearer the tracks of
+    a comparison is favoured.
+
+    Examples
+    --------
+    >>> tuned_on_other_tracks({"track": "random"}, {"track": "random", "speed": 30.0}) is None
+    True
+    >>> tuned_on_other_tracks({"track": "random"}, {"track": "random", "spectrum": "fra6"})
+    ('random tracks, fra4 at 30 m/s', 'random tracks, fra6 at 30 m/s')
+    >>> tuned_on_other_tracks({"params": {"coach_mass": 12000.0}}, {"track": "step"}) is None
+    True
+    """
+
+    def described(env: Mapping[str, Any]) -> str:
+        track = str(env.get("track", EnvConfig().track))
+        if is_profile(track):  # one file, however its path was written
+            env = {**env, "track": str(Path(track).resolve())}
+        return tracks_description(env)
+
+    if "track" not in tuned_env:
+        return None
+    tuned, trained = described(tuned_env), described(trained_env)
+    return None if tuned == trained else (tuned, trained)
+
+
+def tune_command(controller: str, trained_env: Mapping[str, Any], train_command: str = "") -> str:
+    """The ``python -m agents.tune`` command that tunes ``controller`` on a run's tracks,
+    weighting and episode length (its ``env``), with the ``--config`` file of its
+    ``train_command`` if it had one, writing the gains to a folder ``DIR`` of their own.
+
+    Examples
+    --------
+    >>> env = {"placement": "secondary", "track": "random", "spectrum": "german-high",
+    ...        "speed": 40.0}
+    >>> command = "python train.py --placement secondary --config my.yml"
+    >>> import textwrap
+    >>> print(textwrap.fill(tune_command("pid", env, command), 76, break_on_hyphens=False))
+    python -m agents.tune --controller pid --placement secondary --actuator
+    ideal --track random --spectrum german-high --speed 40 --config my.yml
+    --write-gains --gains-dir DIR
+    """
+    track = str(trained_env.get("track", EnvConfig().track))
+    options = TrackOptions().updated(
+        **{k: v for k, v in trained_env.items() if k in TrackOptions.__dataclass_fields__}
+    )
+    flags = ["--controller", controller, "--placement", str(trained_env["placement"])]
+    flags += ["--actuator", str(trained_env.get("actuator", "ideal")), "--track", track]
+    if track == "random":
+        flags += ["--spectrum", options.spectrum]
+    if track in ("random", "bump") or is_profile(track):
+        flags += ["--speed", f"{options.speed:g}"]
+    if is_profile(track) and options.profile_start != "random":  # tune's default for one
+        flags += ["--profile-start", f"{options.profile_start or 0:g}"]
+    if trained_env.get("weighting", "Wk") != "Wk":
+        flags += ["--weighting", str(trained_env["weighting"])]
+    seconds = trained_env.get("episode_seconds")
+    if seconds is not None and seconds != EnvConfig().episode_seconds:
+        flags += ["--seconds", f"{seconds:g}"]
+    try:
+        words = shlex.split(train_command)
+    except ValueError:  # a command line written by hand: its file cannot be named
+        words = []
+    for i, word in enumerate(words):
+        if word == "--config" and i + 1 < len(words):
+            flags += ["--config", words[i + 1]]
+        elif word.startswith("--config="):
+            flags += ["--config", word.partition("=")[2]]
+    return "python -m agents.tune " + shlex.join([*flags, "--write-gains", "--gains-dir", "DIR"])
+
+
+def other_tracks_note(
+    records: Sequence[Mapping[str, Any]],
+    trained_env: Mapping[str, Any],
+    train_command: str,
+    run: str,
+) -> tuple[str, list[str]]:
+    """A note on the tuned gains among ``records`` (:func:`load_gains`) that were tuned
+    on other tracks than the PPO run ``run`` trained on (:func:`tuned_on_other_tracks`;
+    its env ``trained_env`` and command line ``train_command``), with the commands that
+    tune them on the run's tracks and compare against those; and their controllers.
+    ('', []) if all were tuned on the run's tracks. A file that records no env is left
+    out (:func:`warn_if_tuned_elsewhere` says so).
+
+    Examples
+    --------
+    >>> shipped = {"controller": "pid", "path": "pid.json", "env": {"track": "random"}}
+    >>> run_env = {"placement": "secondary", "track": "random", "speed": 40.0}
+    >>> note, names = other_tracks_note([shipped], run_env, "", "runs/fast")
+    >>> names, note[:71]
+    (['pid'], 'the gains of pid (pid.json) were tuned on random tracks, fra4 at 30 m/s')
+    >>> other_tracks_note([shipped], {**run_env, "speed": 30.0}, "", "runs/fast")
+    ('', [])
+    """
+    by_tracks: dict[str, list[str]] = {}
+    names: list[str] = []
+    trained = ""
+    for record in records:
+        tuned_env = record.get("env")
+        if not isinstance(tuned_env, Mapping):
+            continue
+        try:
+            other = tuned_on_other_tracks(tuned_env, trained_env)
+        except (TypeError, ValueError):  # an edited file: warn_if_tuned_elsewhere says so
+            continue
+        if other is not None:
+            controller = str(record.get("controller", "the controller"))
+            by_tracks.setdefault(other[0], []).append(f"{controller} ({record.get('path')})")
+            names.append(controller)
+            trained = other[1]
+    if not names:
+        return "", []
+    tuned = [f"{' and '.join(who)} {{}} {tracks}" for tracks, who in by_tracks.items()]
+    tuned = [tuned[0].format("were tuned on"), *(t.format("on") for t in tuned[1:])]
+    commands = " and ".join(tune_command(name, trained_env, train_command) for name in names)
+    return (
+        f"the gains of {', those of '.join(tuned)}, and PPO trained on {trained}: not the "
+        "same tracks, so the comparison favours the one that learned nearer the tracks it "
+        f"runs on. For gains tuned on PPO's: {commands}, then evaluate.py --model {run} "
+        "--gains-dir DIR",
+        names,
+    )
 
 
 def warn_if_tuned_elsewhere(

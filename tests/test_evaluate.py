@@ -1095,6 +1095,54 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
 
 
+def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
+    tmp_path, capsys, monkeypatch
+):
+    """A run trained on German-high at 40 m/s against the shipped PID and skyhook, tuned
+    on FRA 4 at 30 m/s: the report, the headline and train.py's PID line say so, with
+    the tuning command. That command, run (at a tiny budget), gives gains the report
+    then takes as tuned on the run's tracks."""
+    import shlex
+
+    from agents import tune
+
+    monkeypatch.chdir(tmp_path)  # tune's study database: runs/tune/ here
+    run = tmp_path / "run"
+    train.main(
+        [
+            *("--placement", "secondary", "--spectrum", "german-high", "--speed", "40"),
+            *("--timesteps", "1", "--n-envs", "1", "--eval-episodes", "1"),
+            *("--evaluations", "1", "--out", str(run), "--no-progress"),
+        ]
+    )
+    out, err = capsys.readouterr()
+    assert "the PID tuned on other tracks (random tracks, fra4 at 30 m/s)" in out
+    assert "and PPO trained on random tracks, german-high at 40 m/s" in err
+    common = ["--model", str(run), "--controllers", "passive,pid,skyhook,ppo", "--episodes", "1"]
+    folder = evaluate.main([*common, "--out", str(tmp_path / "shipped"), "--no-progress"])
+    out, err = capsys.readouterr()
+    report = (folder / "report.md").read_text()
+    note = report[report.index("The gains of pid") :].split("\n")[0]
+    shipped = ROOT / "agents" / "gains"
+    assert f"pid ({shipped / 'pid-secondary-ideal.json'}) and skyhook (" in note
+    assert "were tuned on random tracks, fra4 at 30 m/s, and PPO trained on random " in note
+    assert "the PID (tuned on other tracks)'s" in out  # the headline
+    commands = note[note.index("python -m agents.tune") : note.index(", then evaluate.py")]
+    gains = tmp_path / "gains"
+    for command in commands.split(" and "):
+        words = shlex.split(command.replace("DIR", str(gains)))
+        assert words[:3] == ["python", "-m", "agents.tune"]
+        tiny = ["--trials", "1", "--episodes", "1", "--polish", "0", "--no-progress"]
+        tune.main([*words[3:], *tiny])
+    tuned = json.loads((gains / "pid-secondary-ideal.json").read_text())["env"]
+    assert (tuned["track"], tuned["spectrum"], tuned["speed"]) == ("random", "german-high", 40.0)
+    capsys.readouterr()
+    folder = evaluate.main([*common, "--gains-dir", str(gains), "--out", str(tmp_path / "own")])
+    out, err = capsys.readouterr()
+    assert "not the same tracks" not in (folder / "report.md").read_text() + err
+    assert "the tuned PID's" in out
+
+
 def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, capsys, monkeypatch):
     """A run on a heavier coach: the shipped PID was tuned for the nominal one, and the
     report says so. ``--gains-dir`` with gains tuned on the run's env takes their place
@@ -1130,6 +1178,7 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
 
     report, a_w = evaluated("--out", str(tmp_path / "shipped"))
     assert "tuned for another env (params.coach_mass 12000 here, 8000 tuned)" in report
+    assert "not the same tracks" not in report  # trained on the shipped gains' tracks
     assert a_w["pid"] < 0.9 * a_w["passive"]  # the shipped gains do act
 
     gains = tmp_path / "gains"

@@ -613,7 +613,10 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     assert reference["weighted_rms_accel"] == pytest.approx(np.mean(a_w), rel=1e-9)
     line = train.validation_summary(run)  # what train.py prints at the end
     last, pid_a_w = ev["weighted_rms_accel"][-1].mean(), reference["weighted_rms_accel"]
-    assert f"a_w {last:.4f}" in line and f"PID {pid_a_w:.4f}" in line
+    assert f"a_w {last:.4f}" in line and f"{pid_a_w:.4f} (the best" in line
+    # the run trains on mixed tracks, the shipped PID was tuned on random ones: said
+    tuned_on = "random tracks, fra4 at 30 m/s"
+    assert f"the PID tuned on other tracks ({tuned_on}) {pid_a_w:.4f}" in line
     best = PPOAgent.load(run).model.num_timesteps  # the best model is the one named
     row = ev["timesteps"].tolist().index(best)
     assert f"{ev['weighted_rms_accel'][row].mean():.4f} for the best model ({best:,} steps" in line
