@@ -495,7 +495,7 @@ def main(argv: list[str] | None = None) -> Path:
         tuned_records,
         agent.env_kwargs if agent is not None else {},
         str(run_config.get("command", "")),
-        str(model),
+        f"evaluate.py --model {model} --gains-dir DIR",
     )
     if other:
         notes.append(other[0].upper() + other[1:])

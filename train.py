@@ -825,7 +825,8 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
     if record is not None and other_tracks:
-        told, _ = other_tracks_note([record], config["env"], config["command"], str(run_dir))
+        compare = f"evaluate.py --model {run_dir} --gains-dir DIR"
+        told, _ = other_tracks_note([record], config["env"], config["command"], compare)
         print(f"train.py: note: the PID reference: {told}", file=sys.stderr)
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
     ep = run_episodes(pid, kw, [val["seed"] + i for i in range(val["episodes"])], dense=False)

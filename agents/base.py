@@ -515,23 +515,27 @@ def other_tracks_note(
     records: Sequence[Mapping[str, Any]],
     trained_env: Mapping[str, Any],
     train_command: str,
-    run: str,
+    compare: str,
 ) -> tuple[str, list[str]]:
     """A note on the tuned gains among ``records`` (:func:`load_gains`) that were tuned
-    on other tracks than the PPO run ``run`` trained on (:func:`tuned_on_other_tracks`;
-    its env ``trained_env`` and command line ``train_command``), with the commands that
-    tune them on the run's tracks and compare against those; and their controllers.
-    ('', []) if all were tuned on the run's tracks. A file that records no env is left
-    out (:func:`warn_if_tuned_elsewhere` says so).
+    on other tracks than a PPO run trained on (:func:`tuned_on_other_tracks`; its env
+    ``trained_env`` and command line ``train_command``), with the commands that tune
+    them on the run's tracks into a folder ``DIR``, and ``compare``, the one that then
+    compares against those; and their controllers. ('', []) if all were tuned on the
+    run's tracks. A file that records no env is left out (:func:`warn_if_tuned_elsewhere`
+    says so).
 
     Examples
     --------
     >>> shipped = {"controller": "pid", "path": "pid.json", "env": {"track": "random"}}
     >>> run_env = {"placement": "secondary", "track": "random", "speed": 40.0}
-    >>> note, names = other_tracks_note([shipped], run_env, "", "runs/fast")
+    >>> compare = "evaluate.py --model runs/fast --gains-dir DIR"
+    >>> note, names = other_tracks_note([shipped], run_env, "", compare)
     >>> names, note[:71]
     (['pid'], 'the gains of pid (pid.json) were tuned on random tracks, fra4 at 30 m/s')
-    >>> other_tracks_note([shipped], {**run_env, "speed": 30.0}, "", "runs/fast")
+    >>> note[-79:]
+    'write-gains --gains-dir DIR, then evaluate.py --model runs/fast --gains-dir DIR'
+    >>> other_tracks_note([shipped], {**run_env, "speed": 30.0}, "", compare)
     ('', [])
     """
     by_tracks: dict[str, list[str]] = {}
@@ -558,8 +562,7 @@ def other_tracks_note(
     return (
         f"the gains of {', those of '.join(tuned)}, and PPO trained on {trained}: not the "
         "same tracks, so the comparison favours the one that learned nearer the tracks it "
-        f"runs on. For gains tuned on PPO's: {commands}, then evaluate.py --model {run} "
-        "--gains-dir DIR",
+        f"runs on. For gains tuned on PPO's: {commands}, then {compare}",
         names,
     )
 

@@ -33,6 +33,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -48,7 +49,14 @@ import yaml
 
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
-from agents.base import PREVIEW_CONTROLLERS, env_description, gains_from
+from agents.base import (
+    PREVIEW_CONTROLLERS,
+    TUNABLE,
+    env_description,
+    gains_from,
+    load_gains,
+    other_tracks_note,
+)
 from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
 from agents.evaluation import RANDOM_CASES, random_options
 from agents.ppo import PPOAgent, read_config, trained_steps
@@ -323,6 +331,7 @@ def main() -> None:
             rows["ppo"].append(result)
         # the baselines on the runs' env (reward weights too), with their own observation
         base = {k: v for k, v in kw.items() if k != "observation"}
+        records = []  # the tuned baselines' gains files: tuned on the runs' tracks?
         for name in baselines:
             kw = {**base, "observation": observation_for(name)}
             try:
@@ -335,7 +344,22 @@ def main() -> None:
             rows[name] = summarise(controller, kw, args.episodes, track_cases)
             if given.path is not None:  # where the gains came from, with their figures
                 rows[name]["gains"] = str(given.path)
+            if name in TUNABLE:
+                folder = args.gains_dir if given.path is not None else None
+                record = load_gains(name, placement, args.actuator, folder)
+                records += [record] if record is not None else []
         report[placement] = rows
+        compare = "python benchmarks/ppo_vs_baselines.py " + shlex.join(
+            ["--runs", *map(str, run_dirs(placement)), "--gains-dir", "DIR"]
+        )
+        notes = {  # the runs may differ in their tracks: each note once
+            other_tracks_note(
+                records, config_of["env"], str(config_of.get("command", "")), compare
+            )[0]
+            for config_of in map(read_config, run_dirs(placement))
+        }
+        for note in sorted(notes - {""}):
+            print(f"note: {note}")
         ppo_aw = [r["weighted_rms_accel"] for r in rows["ppo"]]
         ppo_cost = [r["cost"] for r in rows["ppo"]]
         m, ci, n = mean_ci95(ppo_aw)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import pytest
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
 
@@ -126,6 +127,7 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, runs[:2]), "--episodes", "1"])
     ppo_vs_baselines.main()
+    assert "not the same tracks" not in capsys.readouterr().out  # the shipped gains' tracks
     (first,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-*.json")
     assert first.name.startswith("ppo_vs_baselines-ideal-runs-secondary-0+1-")
     report = json.loads(first.read_text())
@@ -191,6 +193,25 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     assert own["primary"]["pid"].pop("gains") == str(tmp_path / "gains" / "pid-primary-ideal.json")
     assert own["primary"]["pid"] == both["primary"]["pid"]
     assert "the pid gains of" not in said and "the skyhook gains of" in said
+    # A run trained on another line than the shipped gains were tuned on: said, with the
+    # commands that tune them on its tracks and score against those.
+    import shutil
+
+    german = tmp_path / "german-high"
+    shutil.copytree(runs[0], german)
+    kept = yaml.safe_load((german / "config.yaml").read_text())
+    kept["env"].update(spectrum="german-high", speed=40.0)
+    (german / "config.yaml").write_text(yaml.safe_dump(kept))
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(german), "--episodes", "1"])
+    capsys.readouterr()
+    ppo_vs_baselines.main()
+    (note,) = [x for x in capsys.readouterr().out.splitlines() if "not the same tracks" in x]
+    assert "pid (" in note and "skyhook (" in note and "lqr (" in note
+    assert "and PPO trained on random tracks, german-high at 40 m/s" in note
+    assert "--controller pid --placement secondary --actuator ideal --track random" in note
+    assert note.endswith(
+        f"then python benchmarks/ppo_vs_baselines.py --runs {german} --gains-dir DIR"
+    )
     for mixed in ([runs[0], runs[2]], [runs[2], runs[0]]):  # either order
         monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, mixed)])
         with pytest.raises(SystemExit) as stop:
@@ -198,8 +219,6 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
         assert stop.value.code == 2
     assert "they differ in ['placement', 'reward_weights']" in capsys.readouterr().err
     # A finished run of another budget is not reused for the --timesteps asked.
-    import shutil
-
     shutil.copytree(runs[0], tmp_path / "runs" / "ppo-secondary-ideal-s0")
     argv = ["x", "--placements", "secondary", "--seeds", "0", "--timesteps", "512"]
     monkeypatch.setattr(sys, "argv", argv)
