@@ -460,6 +460,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             differences.append(
                 f"the profile {env_kw['track']} here, {shipped.track} tracks shipped"
             )
+        elif config.track != shipped.track:  # mixed tracks', say: not the shipped ones
+            differences.append(f"{config.track} tracks here, {shipped.track} tracks shipped")
         for name in ("spectrum", "speed"):  # another line's gains: not the shipped ones
             here, there = getattr(config.track_options, name), getattr(shipped.track_options, name)
             if here != there:

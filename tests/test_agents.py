@@ -883,6 +883,9 @@ def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(t
     assert "spectrum german-high here, fra4 shipped; speed 40.0 here, 30.0 shipped" in bad.stderr
     bad = call_main(capsys, main, *common, "--track", "mixed", "--speed", "40")
     assert bad.returncode == 2 and "--speed has no effect on 'mixed' training tracks" in bad.stderr
+    bad = call_main(capsys, main, *common, "--track", "mixed", "--write-gains")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert "(mixed tracks here, random tracks shipped)" in bad.stderr
 
 
 def test_tuning_for_sperling_s_weighting_keeps_off_the_shipped_gains(tmp_path, capsys):
