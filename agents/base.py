@@ -437,9 +437,9 @@ def tracks_description(env_kwargs: Mapping[str, Any]) -> str:
 def tuned_on_other_tracks(
     tuned_env: Mapping[str, Any], trained_env: Mapping[str, Any]
 ) -> tuple[str, str] | None:
-    """``(the tracks, the tracks)`` that gains were tuned on (a gains file's ``env``) and
-    that a policy trained on (its run's env), in words (:func:`tracks_description`), if
-    they differ; None if they are the same, or if the gains' env names no tracks (a file
+    """The tracks that gains were tuned on (a gains file's ``env``) and those a policy
+    trained on (its run's env), in words (:func:`tracks_description`), as a pair if they
+    differ; None if they are the same, or if the gains' env names no tracks (a file
     written by hand: its tracks are not known). A fair baseline is tuned on the tracks
     the policy learned on: on others, whichever of the two learned nearer the tracks of
     a comparison is favoured.
@@ -556,8 +556,10 @@ def other_tracks_note(
             trained = other[1]
     if not names:
         return "", []
-    tuned = [f"{' and '.join(who)} {{}} {tracks}" for tracks, who in by_tracks.items()]
-    tuned = [tuned[0].format("were tuned on"), *(t.format("on") for t in tuned[1:])]
+    tuned = [
+        f"{' and '.join(who)} {'on' if k else 'were tuned on'} {tracks}"
+        for k, (tracks, who) in enumerate(by_tracks.items())
+    ]
     commands = " and ".join(tune_command(name, trained_env, train_command) for name in names)
     return (
         f"the gains of {', those of '.join(tuned)}, and PPO trained on {trained}: not the "
