@@ -497,6 +497,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         try:
             controller = build(args.controller, kw, env_kw)
         except ValueError as exc:  # e.g. LQR weights without a stabilising solution
+            trial.set_user_attr("unbuildable", str(exc))  # said if no trial finishes
             raise optuna.TrialPruned(str(exc)) from None
         return mean_return(controller)
 
@@ -528,6 +529,28 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 show_progress_bar=not args.no_progress,
             )
             studies[name] = study
+        finished = optuna.trial.TrialState.COMPLETE
+        unfinished = {n for n, st in studies.items() if all(t.state != finished for t in st.trials)}
+        if unfinished == set(studies):  # every trial pruned: no best to keep
+            why = sorted(
+                {
+                    str(t.user_attrs["unbuildable"])
+                    for st in studies.values()
+                    for t in st.trials
+                    if "unbuildable" in t.user_attrs
+                }
+            )
+            print(
+                f"python -m agents.tune: error: no trial of {study_name} finished: every "
+                f"{args.controller} of the {sum(len(st.trials) for st in studies.values())} "
+                "tried could not be built for this env"
+                + (f" ({why[0]})" if why else "")
+                + "; give more --trials, so that the search reaches gains that work",
+                file=sys.stderr,
+            )
+            raise SystemExit(1)
+        for name in unfinished:  # a sampler whose trials were all pruned: the other's
+            del studies[name]
         searched = {name: float(st.best_value) for name, st in studies.items()}
         best_sampler = max(studies, key=lambda name: searched[name])
         before = after = searched[best_sampler]
@@ -544,7 +567,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             )
     best = studies[best_sampler].best_trial
     kw = kwargs_from_params(args.controller, args.placement, best.params)
-    finished = optuna.trial.TrialState.COMPLETE
     started_from: list[dict[str, Any]] = []
     for path, params in starts:
         values = [t.value for t in studies[best_sampler].trials if t.params == params]

@@ -888,6 +888,24 @@ def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(t
     assert "(mixed tracks here, random tracks shipped)" in bad.stderr
 
 
+def test_a_search_whose_every_trial_is_pruned_ends_in_a_message_not_a_traceback(tmp_path, capsys):
+    """LQR on Sperling's weighting with both hydraulic actuators has no stabilising
+    solution below the reward's own weights (weight_scale 1), and the shipped weight,
+    the one trial of --trials 1 in each sampler's study, is 0.09: every trial is
+    pruned. The tuner says why and what to do (it raised Optuna's "Record does not
+    exist" before)."""
+    from agents.tune import main
+
+    args = ("--controller", "lqr", "--placement", "both", "--actuator", "hydraulic")
+    args += ("--weighting", "Sperling", "--trials", "1", "--episodes", "1", "--polish", "0")
+    args += ("--no-progress", "--storage", f"sqlite:///{tmp_path}/all-pruned.db")
+    result = call_main(capsys, main, *args, "--write-gains", "--gains-dir", str(tmp_path / "g"))
+    assert result.returncode == 1
+    assert "no trial of lqr-both-hydraulic-random-" in result.stderr
+    assert "no stabilising LQR solution" in result.stderr and "give more --trials" in result.stderr
+    assert not (tmp_path / "g").exists()  # nothing written
+
+
 def test_tuning_for_sperling_s_weighting_keeps_off_the_shipped_gains(tmp_path, capsys):
     """--weighting Sperling: the objective is the return on Sperling's B(f) (the shipped
     gains' return equals the PID's on that env, on the tuning seeds, and differs from
