@@ -398,9 +398,12 @@ def main(argv: list[str] | None = None) -> Path:
         base = {k: v for k, v in agent.env_kwargs.items() if k != "track"}
     if args.randomize_params:
         base["randomize_params"] = True
+    if base.get("randomize_params"):  # asked, or the run's own (trained on drawn bogies)
+        drawn_in_training = agent is not None and agent.env_kwargs.get("randomize_params")
         notes.append(
             "Bogie parameters drawn per episode (randomize_params: coach mass tare to laden, "
             "±10 % on every spring and damper), the same for every controller"
+            + ("; PPO trained on bogies drawn so" if drawn_in_training else "")
         )
     if args.sensor_noise is not None:
         base["sensor_noise"] = args.sensor_noise
@@ -552,7 +555,7 @@ def main(argv: list[str] | None = None) -> Path:
         elif str(w.message) not in notes:
             notes.append(str(w.message))
             print(f"warning: {w.message}", file=sys.stderr)
-    if args.randomize_params and result.episodes:
+    if base.get("randomize_params") and result.episodes:
         drawn = [p for ep in next(iter(result.episodes.values())).values() for p in ep.params]
         masses = [p["coach_mass"] for p in drawn]
         nominal = EnvConfig.from_kwargs(**base).params.coach_mass

@@ -1054,6 +1054,41 @@ def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
         assert not np.allclose(a_w, nominal.metrics["passive"][scenario]["weighted_rms_accel"])
 
 
+def test_a_run_trained_on_drawn_bogies_is_evaluated_on_them_and_the_report_says_so(tmp_path):
+    """A run trained with randomize_params: its env, so every controller runs on drawn
+    bogies without --randomize-params. The report says so, and that PPO trained on
+    them, and gives the masses drawn (it said neither before)."""
+    config = tmp_path / "drawn.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
+        " env: {episode_seconds: 1.0, randomize_params: true}}\n"
+    )
+    run = train.main(
+        [
+            *("--placement", "secondary", "--config", str(config), "--timesteps", "64"),
+            *("--n-envs", "1", "--eval-episodes", "1", "--evaluations", "1"),
+            *("--out", str(tmp_path / "run"), "--no-progress"),
+        ]
+    )
+    out = evaluate.main(
+        [
+            *("--model", str(run), "--controllers", "passive,ppo", "--episodes", "2"),
+            *("--out", str(tmp_path / "eval"), "--no-progress"),
+        ]
+    )
+    report = (out / "report.md").read_text()
+    assert "Bogie parameters drawn per episode" in report
+    assert "the same for every controller; PPO trained on bogies drawn so" in report
+    assert "over 5 episodes (nominal 8,000 kg)" in report
+    plain = evaluate.main(  # on the nominal bogie the report says neither
+        [
+            *("--placement", "secondary", "--controllers", "passive", "--episodes", "1"),
+            *("--out", str(tmp_path / "nominal"), "--no-progress"),
+        ]
+    )
+    assert "Bogie parameters drawn" not in (plain / "report.md").read_text()
+
+
 def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
     """`--sensor-noise`: the passive bogie does not read its sensors, so its rows are those
     without noise; the PID acts on noisy readings and so changes; the report says so."""
