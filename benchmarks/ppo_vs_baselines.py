@@ -368,6 +368,12 @@ def main() -> None:
         g, gci, _ = mean_ci95(gains)
         named = ", ".join(f"{spectrum} @ {speed:g} m/s" for spectrum, speed in track_cases)
         line = "" if track_cases == RANDOM_CASES else f": {named}"
+        scenario = [  # the runs' env's, or the flags': every policy runs them
+            *(["bogies drawn per episode"] if base.get("randomize_params") else []),
+            *([f"sensor noise {base['sensor_noise']}"] if base.get("sensor_noise") else []),
+            *(f"{k} {base[k]:g} m" for k in ERROR_LABELS if base.get(k)),
+        ]
+        line += "".join(f"; {what}" for what in scenario)
         print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks{line})")
         print(f"  {'policy':<10}{'a_w (m/s²)':>18}{'episode cost':>20}{'stop contacts':>15}")
         print(

@@ -262,7 +262,9 @@ class FakeTraining:
         return self.code
 
 
-def test_ppo_vs_baselines_on_another_line_with_a_measured_preview_and_noise(tmp_path, monkeypatch):
+def test_ppo_vs_baselines_on_another_line_with_a_measured_preview_and_noise(
+    tmp_path, monkeypatch, capsys
+):
     """--random-track with a preview run, its preview's error and sensor noise: the
     preview MPC's a_w is a plain env's with all three on that line's held-out track."""
     import ppo_vs_baselines
@@ -285,6 +287,8 @@ def test_ppo_vs_baselines_on_another_line_with_a_measured_preview_and_noise(tmp_
     argv += ["--preview-error", "0.0005", "--sensor-noise", "0.05"]
     monkeypatch.setattr(sys, "argv", argv)
     ppo_vs_baselines.main()
+    header = "(1 held-out random tracks: fra2 @ 25 m/s; sensor noise 0.05; preview_error 0.0005 m)"
+    assert header in capsys.readouterr().out  # what every policy ran with, said
     (written,) = (tmp_path / "runs").glob("ppo_vs_baselines-*.json")
     assert "fra2@25" in written.name and "noise0.05" in written.name
     rows = json.loads(written.read_text())["secondary"]
