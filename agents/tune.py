@@ -466,10 +466,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             here, there = getattr(config.track_options, name), getattr(shipped.track_options, name)
             if here != there:
                 differences.append(f"{name} {here} here, {there} shipped")
+        if config.randomize_params:  # gains for drawn bogies: not the nominal one's
+            differences.append("bogies drawn per episode here (randomize_params), none shipped")
+        if config.sensor_noise:  # gains for noisy sensors: the shipped ones read ideal ones
+            differences.append(f"sensor noise {config.sensor_noise} here, none shipped")
         if differences:
             print(
                 "python -m agents.tune: error: --write-gains would replace the shipped gains "
-                f"(agents/gains/, for the nominal bogie, cost and line) with gains for another env "
+                "(agents/gains/, for the nominal bogie, cost, line and ideal sensors) with gains "
+                "for another env "
                 f"({'; '.join(differences)}); write them to a folder of their own with "
                 "--gains-dir DIR (evaluate.py --gains-dir DIR reads them)",
                 file=sys.stderr,

@@ -785,6 +785,17 @@ def test_tune_bad_inputs(tmp_path, capsys):
     assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
     assert "(reward_weights.effort 0.002 here, 0.02 shipped)" in bad.stderr
     assert "--gains-dir DIR" in bad.stderr and not (tmp_path / "t.db").exists()
+    # So would gains for drawn bogies or noisy sensors.
+    for env, said in (
+        ("{randomize_params: true}", "bogies drawn per episode here (randomize_params)"),
+        ("{sensor_noise: 0.05}", "sensor noise 0.05 here, none shipped"),
+    ):
+        other = tmp_path / "other.yml"
+        other.write_text(f"default: {{env: {env}}}\n")
+        args = ("--controller", "pid", "--placement", "secondary", "--config", str(other))
+        storage = f"sqlite:///{tmp_path}/t.db"
+        bad = call_main(capsys, main, *args, "--write-gains", "--storage", storage)
+        assert bad.returncode == 2 and said in bad.stderr and not (tmp_path / "t.db").exists()
 
 
 def test_hydraulic_inner_force_loop_tracks_the_demand():
