@@ -486,7 +486,7 @@ def main(argv: list[str] | None = None) -> Path:
                         f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
                     )
                     print(f"note: {notes[-1]}", file=sys.stderr)
-                if agent is not None and name in TUNABLE:  # tuned on PPO's tracks?
+                if agent is not None and "ppo" in args.names and name in TUNABLE:  # as PPO's?
                     folder = args.gains_dir if given.path is not None else None
                     record = load_gains(name, args.placement, actuator, folder)
                     if record is not None:

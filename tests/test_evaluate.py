@@ -1176,6 +1176,10 @@ def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     out, err = capsys.readouterr()
     assert "not the same tracks" not in (folder / "report.md").read_text() + err
     assert "the tuned PID's" in out
+    # the run's env without PPO itself: no comparison with PPO, so no note
+    alone = ["--model", str(run), "--controllers", "pid", "--episodes", "1", "--no-progress"]
+    folder = evaluate.main([*alone, "--out", str(tmp_path / "pid-alone")])
+    assert "not the same tracks" not in (folder / "report.md").read_text()
 
 
 def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, capsys, monkeypatch):
