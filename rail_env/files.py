@@ -24,11 +24,13 @@ def atomic_path(path: Path) -> Iterator[Path]:
     >>> import tempfile
     >>> from pathlib import Path
     >>> from rail_env.files import atomic_path
-    >>> target = Path(tempfile.mkdtemp()) / "out.txt"
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> target = Path(folder.name) / "out.txt"
     >>> with atomic_path(target) as tmp:
     ...     _ = tmp.write_text("whole")
     >>> target.read_text(), sorted(p.name for p in target.parent.iterdir())
     ('whole', ['out.txt'])
+    >>> folder.cleanup()
     """
     if path.is_dir():  # os.replace would fail only after the work, and say less
         raise IsADirectoryError(f"{path} is a folder; give the file to write in it, by name")
@@ -54,7 +56,8 @@ def writable_folder(path: Path, what: str) -> Path:
     >>> import tempfile
     >>> from pathlib import Path
     >>> from rail_env.files import writable_folder
-    >>> root = Path(tempfile.mkdtemp())
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> root = Path(folder.name)
     >>> writable_folder(root / "eval" / "new", "--out").is_dir()
     True
     >>> (root / "a_file").write_text("")
@@ -63,6 +66,7 @@ def writable_folder(path: Path, what: str) -> Path:
     Traceback (most recent call last):
     ...
     ValueError: --out ...a_file/eval: cannot make a folder there (Not a directory)
+    >>> folder.cleanup()
     """
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -96,7 +100,7 @@ def folder_locked(folder: Path) -> Iterator[None]:
     >>> import tempfile
     >>> from pathlib import Path
     >>> from rail_env.files import folder_locked
-    >>> with folder_locked(Path(tempfile.mkdtemp())):
+    >>> with tempfile.TemporaryDirectory() as folder, folder_locked(Path(folder)):
     ...     pass
     """
     try:

@@ -433,7 +433,8 @@ class ProfileTrack:
         >>> from pathlib import Path
         >>> from rail_env.tracks import ProfileTrack
         >>> track = ProfileTrack([0.0, 0.25, 0.5], [0.0, 0.001, -0.0005], speed=30.0)
-        >>> path = track.to_csv(Path(tempfile.mkdtemp()) / "section.csv")
+        >>> folder = tempfile.TemporaryDirectory()
+        >>> path = track.to_csv(Path(folder.name) / "section.csv")
         >>> print(path.read_text(), end="")
         distance,level
         0.0,0.0
@@ -441,6 +442,7 @@ class ProfileTrack:
         0.5,-0.0005
         >>> ProfileTrack.from_csv(path, speed=30.0).levels.tolist()
         [0.0, 0.001, -0.0005]
+        >>> folder.cleanup()
         """
         path = Path(path)
         rows = "".join(

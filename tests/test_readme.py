@@ -8,7 +8,8 @@ import pytest
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 
-def test_readme_library_example_runs(capsys):
+def test_readme_library_example_runs(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # its runs/eval-mine: here, not in the clone
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
     assert blocks, "README has no python example"
     for code in blocks:
@@ -17,6 +18,7 @@ def test_readme_library_example_runs(capsys):
     assert "weighted RMS coach acceleration" in out
     assert "pid: a_w" in out and "lqg: a_w" in out  # the controllers example
     assert "mine: a_w" in out  # your own agent beside the baselines
+    assert "mine" in (tmp_path / "runs" / "eval-mine" / "report.md").read_text()
 
 
 def _slugs(path: Path) -> set[str]:
