@@ -417,7 +417,7 @@ def main(argv: list[str] | None = None) -> Path:
         )
         notes.append(
             f"Sensor noise: {rms}, the same draws for every controller; LQG's and MPC's "
-            "filters are designed for it, the shipped PID and skyhook gains were tuned without it"
+            "filters are designed for it"
             + ("" if trained is None else f", and PPO trained with sensor_noise={trained}")
         )
     for flag in PREVIEW_ERRORS:
@@ -486,7 +486,7 @@ def main(argv: list[str] | None = None) -> Path:
                         f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
                     )
                     print(f"note: {notes[-1]}", file=sys.stderr)
-                if agent is not None and "ppo" in args.names and name in TUNABLE:  # as PPO's?
+                if name in TUNABLE:  # what its gains were tuned on: PPO's tracks? noise?
                     folder = args.gains_dir if given.path is not None else None
                     record = load_gains(name, args.placement, actuator, folder)
                     if record is not None:
@@ -494,8 +494,20 @@ def main(argv: list[str] | None = None) -> Path:
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None
-    other, other_tracks = other_tracks_note(
-        tuned_records,
+    if base.get("sensor_noise") and tuned_records:  # which gains know of the noise
+        tuned_with = {
+            str(r.get("controller")): (r.get("env") or {}).get("sensor_noise") or 0.0
+            for r in tuned_records
+        }
+        notes.append(
+            "Gains of "
+            + ", ".join(
+                f"{name} tuned with sensor_noise={value}" if value else f"{name} tuned without it"
+                for name, value in tuned_with.items()
+            )
+        )
+    other, other_tracks = other_tracks_note(  # only where PPO is compared with them
+        tuned_records if agent is not None and "ppo" in args.names else [],
         agent.env_kwargs if agent is not None else {},
         str(run_config.get("command", "")),
         f"evaluate.py --model {model} --gains-dir DIR",

@@ -1103,6 +1103,7 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
         rows[noise] = json.loads((out / "metrics.json").read_text())
         report = (out / "report.md").read_text()
         assert ("Sensor noise: RMS 0.1 of each measured entry's scale" in report) == (noise != "0")
+        assert ("Gains of pid tuned without it" in report) == (noise != "0")  # the shipped
 
     def a_w(noise, controller):
         (row,) = [
@@ -1115,6 +1116,20 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
 
     assert a_w("0.1", "passive") == a_w("0", "passive")
     assert a_w("0.1", "pid") != a_w("0", "pid")
+    # gains tuned with the noise (a --gains-dir's): the report says which
+    record = json.loads((ROOT / "agents" / "gains" / "pid-secondary-ideal.json").read_text())
+    record["env"]["sensor_noise"] = 0.1
+    (tmp_path / "gains").mkdir()
+    (tmp_path / "gains" / "pid-secondary-ideal.json").write_text(json.dumps(record))
+    out = evaluate.main(
+        [
+            *("--placement", "secondary", "--controllers", "pid,skyhook", "--episodes", "1"),
+            *("--sensor-noise", "0.1", "--gains-dir", str(tmp_path / "gains")),
+            *("--out", str(tmp_path / "own"), "--no-progress"),
+        ]
+    )
+    report = (out / "report.md").read_text()
+    assert "Gains of pid tuned with sensor_noise=0.1, skyhook tuned without it" in report
 
 
 def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
