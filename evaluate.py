@@ -502,7 +502,9 @@ def main(argv: list[str] | None = None) -> Path:
         notes.append(
             "Gains of "
             + ", ".join(
-                f"{name} tuned with sensor_noise={value}" if value else f"{name} tuned without it"
+                f"{name} tuned with sensor_noise={value}"
+                if value
+                else f"{name} tuned without sensor noise"
                 for name, value in tuned_with.items()
             )
         )

@@ -1103,7 +1103,7 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
         rows[noise] = json.loads((out / "metrics.json").read_text())
         report = (out / "report.md").read_text()
         assert ("Sensor noise: RMS 0.1 of each measured entry's scale" in report) == (noise != "0")
-        assert ("Gains of pid tuned without it" in report) == (noise != "0")  # the shipped
+        assert ("Gains of pid tuned without sensor noise" in report) == (noise != "0")  # shipped
 
     def a_w(noise, controller):
         (row,) = [
@@ -1129,7 +1129,7 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
         ]
     )
     report = (out / "report.md").read_text()
-    assert "Gains of pid tuned with sensor_noise=0.1, skyhook tuned without it" in report
+    assert "Gains of pid tuned with sensor_noise=0.1, skyhook tuned without sensor noise" in report
 
 
 def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
