@@ -43,10 +43,10 @@ from agents.base import (
     env_description,
     gains_file,
     gains_from,
-    load_gains,
     make_controller,
     observation_for,
     other_tracks_note,
+    running_gains,
     tracks_description,
 )
 from agents.cli import (
@@ -477,7 +477,8 @@ def main(argv: list[str] | None = None) -> Path:
 
             try:
                 env = gym.make("QuarterBogie-v0", **kw)
-                given = gains_from(args.gains_dir, name, env_description(env)[0])
+                config = env_description(env)[0]
+                given = gains_from(args.gains_dir, name, config)
                 policies[name] = (make_controller(name, env, **given.kwargs), kw)
                 if given.path is not None:
                     from_gains_dir.append(name)
@@ -486,11 +487,9 @@ def main(argv: list[str] | None = None) -> Path:
                         f"{name}: gains of {given.path} ({gains_source}), not the shipped ones"
                     )
                     print(f"note: {notes[-1]}", file=sys.stderr)
-                if name in TUNABLE:  # what its gains were tuned on: PPO's tracks? noise?
-                    folder = args.gains_dir if given.path is not None else None
-                    record = load_gains(name, args.placement, actuator, folder)
-                    if record is not None:
-                        tuned_records.append(record)
+                record = running_gains(name, config, given)  # tuned on PPO's tracks? noise?
+                if record is not None:
+                    tuned_records.append(record)
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None

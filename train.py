@@ -772,9 +772,9 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     from agents.base import (
         env_description,
         gains_from,
-        load_gains,
         observation_for,
         other_tracks_note,
+        running_gains,
         tuned_on_other_tracks,
     )
     from agents.pid import PIDController
@@ -802,9 +802,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
             return None
     gains = json.loads(json.dumps(pid.gains_dict()))  # as the file keeps them
     # the tracks the gains were tuned on, if not the run's: the line would flatter PPO
-    record = load_gains(
-        "pid", pid.config.placement, pid.config.actuator, folder if given.path else None
-    )
+    record = running_gains("pid", pid.config, given)
     tuned_env = (record or {}).get("env")
     other = tuned_on_other_tracks(tuned_env, config["env"]) if isinstance(tuned_env, dict) else None
     other_tracks = other[0] if other else None

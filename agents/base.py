@@ -404,6 +404,13 @@ def tuning_differences(
     ]
 
 
+def _track_options(env_kwargs: Mapping[str, Any]) -> TrackOptions:
+    """The track options of env arguments (the rest ignored), defaults where unset."""
+    return TrackOptions().updated(
+        **{k: v for k, v in env_kwargs.items() if k in TrackOptions.__dataclass_fields__}
+    )
+
+
 def tracks_description(env_kwargs: Mapping[str, Any]) -> str:
     """The tracks an env's episodes run on (its ``track`` and line), in words: what a
     run trained on, or what tuned gains were fitted to.
@@ -418,9 +425,7 @@ def tracks_description(env_kwargs: Mapping[str, Any]) -> str:
     'the profile line.csv at 40 m/s, from random starts'
     """
     track = str(env_kwargs.get("track", EnvConfig().track))
-    options = TrackOptions().updated(
-        **{k: v for k, v in env_kwargs.items() if k in TrackOptions.__dataclass_fields__}
-    )
+    options = _track_options(env_kwargs)
     if track == "random":
         return f"random tracks, {options.spectrum} at {options.speed:g} m/s"
     if track == "step":
@@ -483,9 +488,7 @@ def tune_command(controller: str, trained_env: Mapping[str, Any], train_command:
     --write-gains --gains-dir DIR
     """
     track = str(trained_env.get("track", EnvConfig().track))
-    options = TrackOptions().updated(
-        **{k: v for k, v in trained_env.items() if k in TrackOptions.__dataclass_fields__}
-    )
+    options = _track_options(trained_env)
     flags = ["--controller", controller, "--placement", str(trained_env["placement"])]
     flags += ["--actuator", str(trained_env.get("actuator", "ideal")), "--track", track]
     if track == "random":
@@ -677,6 +680,16 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
         raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale'")
     return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
+
+
+def running_gains(name: str, config: EnvConfig, given: TunedGains) -> dict[str, Any] | None:
+    """The gains file's record (:func:`load_gains`) that controller ``name``, built on
+    ``config``'s env with ``given`` (:func:`gains_from`), runs: the folder's if it had
+    them, else the shipped one; None for a controller without tuned gains."""
+    if name not in TUNABLE:
+        return None
+    folder = given.path.parent if given.path is not None else None
+    return load_gains(name, config.placement, config.actuator, folder)
 
 
 def default_gains(

@@ -51,11 +51,10 @@ import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
 from agents.base import (
     PREVIEW_CONTROLLERS,
-    TUNABLE,
     env_description,
     gains_from,
-    load_gains,
     other_tracks_note,
+    running_gains,
 )
 from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
 from agents.evaluation import RANDOM_CASES, random_options
@@ -344,10 +343,8 @@ def main() -> None:
             rows[name] = summarise(controller, kw, args.episodes, track_cases)
             if given.path is not None:  # where the gains came from, with their figures
                 rows[name]["gains"] = str(given.path)
-            if name in TUNABLE:
-                folder = args.gains_dir if given.path is not None else None
-                record = load_gains(name, placement, args.actuator, folder)
-                records += [record] if record is not None else []
+            record = running_gains(name, config, given)
+            records += [record] if record is not None else []
         report[placement] = rows
         compare = "python benchmarks/ppo_vs_baselines.py " + shlex.join(
             ["--runs", *map(str, run_dirs(placement)), "--gains-dir", "DIR"]
