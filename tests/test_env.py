@@ -374,8 +374,14 @@ def test_a_profile_in_millimetres_is_flagged(tmp_path):
     ProfileTrack(x, 0.04 * x + level_mm / 1000, speed=31.0).to_csv(graded)
     with pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 0.4\d+; "):
         make(track=str(in_mm), speed=31.0)
+    # The hint's fix: the unit named in the header, the file read in metres, no warning.
+    with pytest.warns(UserWarning, match=r"Name the unit in the header, 'level \[mm\]'"):
+        make(track=str(in_mm), speed=31.0)
+    named = tmp_path / "named.csv"
+    named.write_text(in_mm.read_text().replace("distance,level", "distance,level [mm]", 1))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        make(track=str(named), speed=31.0).reset(seed=0)
         make(track=str(graded), speed=31.0).reset(seed=0)
         example = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
         make(track=str(example), speed=30.0).reset(seed=0)

@@ -500,8 +500,10 @@ def _warn_if_steep(track: ProfileTrack, path: str) -> None:
             f"track profile {path}: the level changes by {rise:+.4g} m over "
             f"{track.distance[k + 1] - track.distance[k]:.4g} m at distance "
             f"{track.distance[k]:.6g} m, a slope of {slopes[k]:.3g}; rail level "
-            "irregularities are millimetres over metres: are the levels in mm? Both columns "
-            "must be in m (ignore this for a deliberate step, such as the paper's unit step)",
+            "irregularities are millimetres over metres: are the levels in mm (or the "
+            "distances in km)? Name the unit in the header, 'level [mm]' or 'distance [km]', "
+            "and the column is read in m (ignore this for a deliberate step, such as the "
+            "paper's unit step)",
             stacklevel=3,
         )
 
