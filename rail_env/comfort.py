@@ -61,6 +61,9 @@ ISO2631_WK_TABLE: dict[float, float] = {
     80.0: 132,
 }
 
+# The frequencies ISO 2631-1 assesses for comfort (its Wk table's range), Hz.
+ISO_COMFORT_BAND = (0.5, 80.0)
+
 # Band over which the streaming filter must match the analog gain, Hz.
 ACCURACY_BAND = (0.5, 31.5)
 ACCURACY_TOLERANCE = 0.01
@@ -765,6 +768,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         lines.append(
             "  note: Sperling Wz is undefined: no frequency line of the record (1/T apart, up "
             f"to fs/2) falls in its {SPERLING_BAND[0]:g}-{SPERLING_BAND[1]:g} Hz band"
+        )
+    cut = [  # a band the record's Nyquist frequency ends short of
+        f"{name} ({top:g} Hz)"
+        for name, top in (
+            ("ISO 2631-1's comfort range", ISO_COMFORT_BAND[1]),
+            ("Sperling's band", SPERLING_BAND[1]),
+        )
+        if fs / 2 < top
+    ]
+    if cut:
+        lines.append(
+            f"  note: at {fs:.6g} Hz the record holds frequencies up to {fs / 2:.6g} Hz, below "
+            "the top of " + " and of ".join(cut) + ": the figures leave out any vibration "
+            f"above {fs / 2:.6g} Hz (sample at {2 * ISO_COMFORT_BAND[1]:g} Hz or faster for "
+            "the whole range)"
         )
     if figures["duration"] < RUNNING_RMS_TAU:
         lines.append(

@@ -351,6 +351,17 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     text = call_main(capsys, comfort.main, str(long_record), "--column", "az").stdout
     assert "120 5-s intervals in 2 5-min zones, the worst: a_zP95" in text
     assert "N_MV's vertical term by zone: " in text and "a 5-min zone of 60" not in text
+    # 25 Hz holds 12.5 Hz at most: below both ISO 2631-1's 80 Hz and Sperling's 30 Hz
+    assert (
+        "note: at 25 Hz the record holds frequencies up to 12.5 Hz, below the top of ISO "
+        "2631-1's comfort range (80 Hz) and of Sperling's band (30 Hz): the figures leave "
+        "out any vibration above 12.5 Hz (sample at 160 Hz or faster for the whole range)"
+    ) in text
+    at_100 = write_record(tmp_path / "at_100.csv", t[::2], sine[::2])  # 50 Hz: ISO's only
+    text = call_main(capsys, comfort.main, str(at_100), "--column", "az").stdout
+    assert "below the top of ISO 2631-1's comfort range (80 Hz): the figures leave" in text
+    text = call_main(capsys, comfort.main, str(path), "--column", "az").stdout  # 200 Hz
+    assert "the record holds frequencies" not in text
     bare = tmp_path / "bare.csv"  # no time column: the rate given
     bare.write_text("az\n" + "".join(f"{a:.17g}\n" for a in sine))
     res = call_main(capsys, comfort.main, str(bare), "--column", "AZ", "--fs", "200", "--json")
