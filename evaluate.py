@@ -55,6 +55,7 @@ from agents.cli import (
     check_gains_dir,
     check_out_folder,
     check_rms_flags,
+    disk_failures_exit,
     interrupt_exits,
     random_cases,
     writable_or_exit,
@@ -580,7 +581,12 @@ def main(argv: list[str] | None = None) -> Path:
     result.sources = sources
     if args.out is None:  # the default folder: another evaluation's files there are kept
         out = free_folder(out, result)
-    write_outputs(result, out)
+    nothing = (  # its files move in together (write_outputs): none of them is there
+        f"nothing of this evaluation was written to {out}; free some space, or give --out "
+        "a folder on another disk, and evaluate again"
+    )
+    with disk_failures_exit("evaluate.py", out, lambda: nothing):
+        write_outputs(result, out)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]

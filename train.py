@@ -52,6 +52,8 @@ from agents.cli import (
     add_weighting_flag,
     check_gains_dir,
     check_out_folder,
+    disk_failure,
+    disk_failures_exit,
     interrupted_by,
     line_flags_unused,
     lost_stops_unsaid,
@@ -1160,6 +1162,19 @@ def _train(
             file=sys.stderr,
         )
         return run_dir
+
+    def kept_on_disk() -> str:  # after a disk failure: what the run can go on from
+        point = resume_point(run_dir)
+        if point is None:
+            return f"no model of {run_dir} was saved yet: once there is room, train again"
+        return (
+            f"{point} is kept: once there is room, python train.py --resume "
+            f"{shlex.quote(str(run_dir))} goes on from it"
+        )
+
+    # From here on a full or read-only disk is one line, not a traceback (the lock is
+    # released after it: the stack unwinds in reverse)
+    held.enter_context(disk_failures_exit("train.py", run_dir, kept_on_disk))
     write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
     write_text_atomic(
         run_dir / "command.txt", "\n".join([config["command"], *config.get("resumed", [])]) + "\n"
@@ -1203,7 +1218,9 @@ def _train(
             file=sys.stderr,
         )
         raise SystemExit(128 + interrupt.signum) from None  # 130 for Ctrl-C, as shells say
-    except Exception:  # the traceback follows; say what is kept
+    except Exception as exc:  # the traceback follows; say what is kept
+        if disk_failure(exc) is not None:  # one line instead, from disk_failures_exit
+            raise
         kept = resume_point(run_dir)
         then = (
             f"python train.py --resume {shlex.quote(str(run_dir))} goes on from {kept}, once "

@@ -35,6 +35,7 @@ few seconds after the first.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import csv
 import hashlib
@@ -51,7 +52,14 @@ import optuna
 import yaml
 
 import train
-from agents.cli import HelpFormatter, check_out_folder, step_count, writable_or_exit
+from agents.cli import (
+    DiskFailure,
+    HelpFormatter,
+    check_out_folder,
+    disk_failures_exit,
+    step_count,
+    writable_or_exit,
+)
 from agents.ppo import load_hyperparams
 from agents.tune import open_study
 from rail_env.actuators import ACTUATORS
@@ -287,8 +295,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         try:
             train.main(cli, on_evaluation=on_evaluation)
         except SystemExit as exc:
-            if exc.code in (130, 143):  # Ctrl-C or SIGTERM: train.py saved the trial's model
-                stopped_by.append(exc.code)
+            # Ctrl-C or SIGTERM: train.py saved the trial's model; a full disk: it said so
+            if exc.code in (130, 143) or isinstance(exc, DiskFailure):
+                stopped_by.append(int(exc.code))  # type: ignore[arg-type]
                 raise KeyboardInterrupt from None  # optuna marks the trial failed
             raise
         steps = int(np.load(run_dir / "evaluations.npz")["timesteps"][-1])
@@ -309,17 +318,29 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # A SIGTERM outside a trial's training (which takes it itself) would end Python at
     # once, leaving the trial RUNNING in the study and trials.csv unwritten: as Ctrl-C,
     # Optuna marks the trial failed.
-    with sigterm_as_interrupt() as terminated:
-        try:
-            if left > 0:  # other workers on the same study stop it at --trials in all
-                done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
-                study.optimize(objective, n_trials=left, callbacks=[done])
-        except KeyboardInterrupt:
-            write_trials(out / "trials.csv", study)
-            print(f"\ninterrupted; the study is kept. Continue with:\n  {command}", file=sys.stderr)
-            code = stopped_by[-1] if stopped_by else 128 + (terminated or [signal.SIGINT])[-1]
-            raise SystemExit(code) from None
-    write_trials(out / "trials.csv", study)
+    kept = f"the study is kept in {storage}: once there is room, continue with:\n  {command}"
+    # A full disk, for a trial's files or the study's own SQLite file: one line
+    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+        with sigterm_as_interrupt() as terminated:
+            try:
+                if left > 0:  # other workers on the same study stop it at --trials in all
+                    done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
+                    study.optimize(objective, n_trials=left, callbacks=[done])
+            except KeyboardInterrupt:
+                if stopped_by == [1]:  # train.py said the disk is full; trials.csv may not fit
+                    print(f"tune_ppo.py: {kept}", file=sys.stderr)
+                    with contextlib.suppress(OSError):
+                        write_trials(out / "trials.csv", study)
+                    raise SystemExit(1) from None
+                write_trials(out / "trials.csv", study)
+                print(
+                    f"\ninterrupted; the study is kept. Continue with:\n  {command}",
+                    file=sys.stderr,
+                )
+                code = stopped_by[-1] if stopped_by else 128 + (terminated or [signal.SIGINT])[-1]
+                raise SystemExit(code) from None
+    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+        write_trials(out / "trials.csv", study)
     complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     if not complete:
         raise SystemExit(f"no trial of study {study_name!r} finished unpruned; see {out}")
@@ -334,7 +355,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"# train with: python train.py --placement {args.placement} --actuator "
         f"{args.actuator} --config {out / 'best.yml'}\n"
     )
-    write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))
+    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+        write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))
     own_trials = [t for t in complete if t.user_attrs.get("own_settings")]
     result = {
         "study": study_name,

@@ -6,8 +6,11 @@ from __future__ import annotations
 import _thread
 import argparse
 import contextlib
+import errno
 import math
+import os
 import signal
+import sqlite3
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -249,6 +252,86 @@ def writable_or_exit(prog: str, folder: Path, what: str) -> None:
     except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+# A disk that cannot take the files: full, over its quota, or mounted read-only.
+DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+SQLITE_FULL = 13  # SQLite's "database or disk is full" (sqlite3.SQLITE_FULL from 3.11)
+
+
+def disk_failure(exc: BaseException) -> OSError | None:
+    """The OSError of a full, over-quota or read-only disk behind ``exc``: ``exc``
+    itself, or one it was raised from or while handling (torch's zip writer turns it into
+    a RuntimeError, Pillow's PNG writer into an AttributeError's handling), or SQLite's
+    "database or disk is full" as an OSError of ENOSPC; else None.
+
+    Examples
+    --------
+    >>> import errno, os
+    >>> from agents.cli import disk_failure
+    >>> full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    >>> try:
+    ...     try:
+    ...         raise full
+    ...     except OSError as exc:
+    ...         raise RuntimeError("unexpected pos 73920 vs 73808") from exc
+    ... except RuntimeError as wrapped:
+    ...     disk_failure(wrapped) is full
+    True
+    >>> disk_failure(FileNotFoundError(errno.ENOENT, "No such file")) is None
+    True
+    """
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, OSError) and current.errno in DISK_ERRNOS:
+            return current
+        if isinstance(current, sqlite3.OperationalError) and (
+            getattr(current, "sqlite_errorcode", None) == SQLITE_FULL  # Python 3.11+
+            or "database or disk is full" in str(current)
+        ):  # an Optuna study's SQLite file on the full disk
+            return OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (SQLite: {current})")
+        current = current.__cause__ or current.__context__
+    return None
+
+
+class DiskFailure(SystemExit):
+    """:func:`disk_failures_exit`'s exit (status 1), which a caller running a command's
+    ``main`` in Python (tune_ppo.py's trials) can tell from the others."""
+
+
+@contextlib.contextmanager
+def disk_failures_exit(prog: str, folder: Path, kept: Callable[[], str]) -> Iterator[None]:
+    """A full, over-quota or read-only disk (:func:`disk_failure`) in the block ends the
+    program with one line on stderr, ``<prog>: error: cannot write <file>: <reason>;
+    <kept()>`` (``folder`` where the error names no file), and exit status 1, not a
+    traceback; ``kept()`` says what is left and how to go on. Other errors pass as they
+    are.
+
+    Examples
+    --------
+    >>> import errno, os
+    >>> from agents.cli import disk_failures_exit
+    >>> from pathlib import Path
+    >>> try:
+    ...     with disk_failures_exit("demo.py", Path("out"), lambda: "nothing was written"):
+    ...         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), "out/report.md")
+    ... except SystemExit as stop:
+    ...     print(stop.code)
+    1
+    """
+    try:
+        yield
+    except Exception as exc:
+        failed = disk_failure(exc)
+        if failed is None:
+            raise
+        where = failed.filename or folder
+        print(
+            f"\n{prog}: error: cannot write {where}: {failed.strerror}; {kept()}", file=sys.stderr
+        )
+        raise DiskFailure(1) from None
 
 
 def interrupted_by(signum: int) -> str:

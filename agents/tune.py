@@ -55,6 +55,7 @@ from agents.cli import (
     HelpFormatter,
     add_profile_start_flag,
     add_weighting_flag,
+    disk_failures_exit,
     interrupt_exits,
     line_flags_unused,
     set_profile_start,
@@ -607,7 +608,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             )
     if args.write_gains:
         path = args.gains_dir / gains_file(args.controller, args.placement, args.actuator)
-        write_text_atomic(path, json.dumps(result, indent=2) + "\n")
+        kept = (  # the search's result is on stdout already, and its trials in the study
+            f"the result is the JSON printed above: once there is room, save it as {path}, "
+            f"or run the command again (study {study_name!r} in {storage} keeps its trials)"
+        )
+        with disk_failures_exit("python -m agents.tune", path, lambda: kept):
+            write_text_atomic(path, json.dumps(result, indent=2) + "\n")
         print(f"wrote {path}")
     return result
 

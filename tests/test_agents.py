@@ -945,3 +945,38 @@ def test_tuning_for_sperling_s_weighting_keeps_off_the_shipped_gains(tmp_path, c
     bad = call_main(capsys, main, *common, "--weighting", "Sperling", "--write-gains")
     assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
     assert "weighting 'Sperling' here, 'Wk' shipped" in bad.stderr
+
+
+def test_a_full_disk_at_the_gains_write_is_one_line_that_keeps_the_result(
+    tmp_path, capsys, monkeypatch
+):
+    """The search's result is on stdout before the write; a disk full there (before, a
+    traceback) says so, and where the study keeps its trials, so a second run of the
+    same command, with room, writes the file without searching again."""
+    import errno
+    import os
+
+    from conftest import call_main
+
+    import agents.tune
+
+    write = agents.tune.write_text_atomic
+
+    def disk_full(path, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    storage = f"sqlite:///{tmp_path}/s.db"
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "2", "--polish"]
+    argv += ["0", "--episodes", "1", "--seconds", "0.3", "--storage", storage, "--no-progress"]
+    argv += ["--write-gains", "--gains-dir", str(tmp_path / "gains")]
+    monkeypatch.setattr(agents.tune, "write_text_atomic", disk_full)
+    res = call_main(capsys, agents.tune.main, *argv)
+    path = tmp_path / "gains" / "skyhook-secondary-ideal.json"
+    assert res.returncode == 1 and not path.exists()
+    assert f"cannot write {path}: No space left on device; the result is the JSON" in res.stderr
+    assert "study 'skyhook-secondary-ideal-random-" in res.stderr and storage in res.stderr
+    printed = json.loads(res.stdout)
+    monkeypatch.setattr(agents.tune, "write_text_atomic", write)
+    res = call_main(capsys, agents.tune.main, *argv)
+    assert res.returncode == 0 and json.loads(path.read_text())["gains"] == printed["gains"]
+    assert json.loads(path.read_text())["trials"] == printed["trials"]  # no new trials

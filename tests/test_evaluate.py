@@ -1391,3 +1391,34 @@ def test_the_report_says_which_line_lqg_is_designed_for():
             assert "it runs that design" not in text
         else:
             assert f"on the random tracks of {others} m/s, fra5 @ 40 m/s it runs that" in text
+
+
+def test_a_full_disk_is_one_line_and_the_folder_keeps_the_earlier_evaluation(
+    tmp_path, capsys, monkeypatch
+):
+    """ENOSPC while the figures are written (Pillow's PNG writer raises it while
+    handling an error of its own): before, a traceback of three exceptions."""
+    import errno
+
+    import agents.evaluation as evaluation
+
+    out = tmp_path / "eval"
+    argv = ["--placement", "secondary", "--controllers", "passive", "--episodes", "1"]
+    assert call_main(capsys, evaluate.main, *argv, "--out", str(out)).returncode == 0
+    earlier = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def disk_full(*args, **kwargs):
+        try:
+            raise AttributeError("'_idat' object has no attribute 'fileno'")
+        except AttributeError:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC)) from None
+
+    monkeypatch.setattr(evaluation, "plot_forces", disk_full)
+    res = call_main(capsys, evaluate.main, *argv, "--out", str(out), "--episodes", "2")
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert (
+        f"evaluate.py: error: cannot write {out}: No space left on device; nothing of this "
+        f"evaluation was written to {out}; free some space, or give --out a folder on another "
+        "disk, and evaluate again"
+    ) in res.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier  # no staging folder

@@ -1243,3 +1243,33 @@ def test_a_stop_lost_in_a_c_callback_still_stops_the_training_without_a_message(
     assert interrupt.requested and interrupt.signum == signal.SIGTERM
     assert interrupt.callback()._on_step() is False  # learn() stops, then the run is saved
     assert "Exception ignored" not in capsys.readouterr().err
+
+
+def test_a_full_disk_stops_training_with_one_line_and_a_resume_goes_on(
+    tmp_path, short_config, capsys
+):
+    """ENOSPC as torch's zip writer gives it (a RuntimeError raised while handling the
+    OSError), here at the validation: before, a traceback of three exceptions and no
+    word of what is kept. Once there is room, --resume goes on from the checkpoint."""
+    import errno
+    import os
+
+    def disk_full(steps: int, mean_return: float) -> bool:
+        try:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        except OSError:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] unexpected pos")  # noqa: B904 (as torch: raised while handling)
+
+    out = tmp_path / "run"
+    argv = ["--placement", "secondary", "--out", str(out), "--config", str(short_config), *TINY]
+    with pytest.raises(SystemExit) as stop:
+        train.main(argv, on_evaluation=disk_full)  # the one validation, at 1024 steps
+    err = capsys.readouterr().err
+    newest = out / "checkpoints" / "ppo_768_steps.zip"
+    assert stop.value.code == 1 and "Traceback" not in err and "stopped on an error" not in err
+    assert err.endswith(
+        f"train.py: error: cannot write {out}: No space left on device; {newest} is kept: "
+        f"once there is room, python train.py --resume {out} goes on from it\n"
+    )
+    train.main(["--resume", str(out), "--timesteps", "1024", "--no-progress"])
+    assert PPOAgent.load(out, best=False).model.num_timesteps == 1024

@@ -257,3 +257,55 @@ def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
     bad.write_text("default: {env: {placement: both}}\n")  # would be overridden unseen
     res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--config", str(bad))
     assert res.returncode == 2 and "its env sets placement='both'" in res.stderr
+
+
+def test_a_full_disk_ends_the_search_with_one_line_and_the_study_goes_on(
+    tmp_path, monkeypatch, capsys
+):
+    """A trial's train.py stopped by a full disk (its own line said so): the search ends
+    with status 1, the trial marked failed, and says how to go on; before, train.py's
+    exit escaped Optuna, leaving the trial RUNNING. The study's own SQLite file full
+    (SQLite's error in SQLAlchemy's and Optuna's): the same line, not a traceback."""
+    import sqlite3
+
+    from agents.cli import DiskFailure
+
+    def disk_full(argv, on_evaluation=None):
+        raise DiskFailure(1)
+
+    monkeypatch.setattr(train, "main", disk_full)
+    out = tmp_path / "search"
+    res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out))
+    storage = f"sqlite:///{out / 'study.db'}"
+    assert res.returncode == 1 and "interrupted" not in res.stderr
+    kept = f"tune_ppo.py: the study is kept in {storage}: once there is room, continue with:\n"
+    assert kept in res.stderr
+    assert "  python tune_ppo.py --placement secondary --out" in res.stderr
+    (study,) = optuna.get_all_study_summaries(storage)
+    trials = optuna.load_study(study_name=study.study_name, storage=storage)
+    assert [t.state for t in trials.trials] == [optuna.trial.TrialState.FAIL]
+
+    full = sqlite3.connect(tmp_path / "full.db")  # a real SQLITE_FULL: one page at most
+    full.execute("PRAGMA max_page_count = 1")
+    with pytest.raises(sqlite3.OperationalError, match="database or disk is full") as caught:
+        full.execute("CREATE TABLE t (x)")
+        full.executemany("INSERT INTO t VALUES (?)", [("x" * 500,)] * 100)
+
+    def storage_full(self, *args, **kwargs):
+        try:
+            raise RuntimeError("(sqlite3.OperationalError) database or disk is full") from (
+                caught.value
+            )
+        except RuntimeError:
+            raise AssertionError("Should not reach.")  # noqa: B904 (as Optuna's)
+
+    monkeypatch.setattr(optuna.study.Study, "optimize", storage_full)
+    res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out))
+    assert (
+        res.returncode == 1
+        and (
+            f"tune_ppo.py: error: cannot write {out}: No space left on device (SQLite: database "
+            f"or disk is full); the study is kept in {storage}: once there is room, continue"
+        )
+        in res.stderr
+    )
