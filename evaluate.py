@@ -541,9 +541,11 @@ def main(argv: list[str] | None = None) -> Path:
         out = Path("runs") / f"eval-{args.placement}"
     made = not out.exists()
     # before the episodes, which a folder that cannot be written would lose
-    writable_or_exit(
-        "evaluate.py", out, "--out" if args.out is not None else "the evaluation folder"
-    )
+    if args.out is not None:
+        writable_or_exit("evaluate.py", out, "--out")
+    else:  # beside a run on a read-only disk, say
+        hint = "; give --out a folder that can be written"
+        writable_or_exit("evaluate.py", out, "the evaluation folder", hint)
     try:  # the warnings of the run: a profile short of a preview, say
         with warnings.catch_warnings(record=True) as during_run:
             warnings.simplefilter("always")

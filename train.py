@@ -1101,6 +1101,7 @@ def _train(
         except (ValueError, TypeError) as exc:
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
+        writable_or_exit("train.py", run_dir, "--resume")  # before the lock file is made
         if not claim(run_dir, held):
             in_use(run_dir, "stop it first (it saves on Ctrl-C)")
         if args.timesteps is not None:

@@ -244,13 +244,13 @@ def check_gains_dir(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         )
 
 
-def writable_or_exit(prog: str, folder: Path, what: str) -> None:
+def writable_or_exit(prog: str, folder: Path, what: str, hint: str = "") -> None:
     """:func:`~rail_env.files.writable_folder`, or a usage error (``<prog>: error: ...``,
-    exit 2) before any work, so none is lost."""
+    then ``hint``; exit 2) before any work, so none is lost."""
     try:
         writable_folder(folder, what)
     except ValueError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}{hint}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

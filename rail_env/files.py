@@ -76,7 +76,9 @@ def writable_folder(path: Path, what: str) -> Path:
         reason = exc.strerror or type(exc).__name__
         if path.is_file():
             reason = "a file, not a folder"
-        raise ValueError(f"{what} {path}: cannot make a folder there ({reason})") from None
+        # A folder there already (a read-only disk's, say): its files cannot be written
+        where = "cannot write in it" if path.is_dir() else "cannot make a folder there"
+        raise ValueError(f"{what} {path}: {where} ({reason})") from None
     return path
 
 

@@ -92,3 +92,22 @@ def call_main(capsys: Any, main: Callable[[list[str]], Any], *argv: str) -> CliR
             message = f"{stop.code}\n"  # what the interpreter prints for SystemExit("...")
     out, err = capsys.readouterr()
     return CliResult(code, out, err + message)
+
+
+def read_only_tempfile() -> Any:
+    """``tempfile`` as ``rail_env.files`` sees it on a read-only disk: its
+    ``TemporaryFile`` (the writability check) fails with EROFS. Only that module's view:
+    Numba's cache checks its own folders with the real ``TemporaryFile``."""
+    import errno
+    import os
+    import tempfile
+
+    class ReadOnly:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(tempfile, name)
+
+        @staticmethod
+        def TemporaryFile(*args: Any, **kwargs: Any) -> Any:
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    return ReadOnly()

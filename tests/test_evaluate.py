@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import K3, M1, M2, M3, call_main, exact_step_response
+from conftest import K3, M1, M2, M3, call_main, exact_step_response, read_only_tempfile
 
 import evaluate
 import train
@@ -1422,3 +1422,24 @@ def test_a_full_disk_is_one_line_and_the_folder_keeps_the_earlier_evaluation(
         "disk, and evaluate again"
     ) in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier  # no staging folder
+
+
+def test_a_default_folder_that_cannot_be_written_says_to_give_out(tmp_path, capsys, monkeypatch):
+    """Beside a run on a read-only disk the default folder cannot be made: the error
+    says what to do, before any episode runs."""
+    import rail_env.files
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(rail_env.files, "tempfile", read_only_tempfile())
+    res = call_main(capsys, evaluate.main, "--placement", "secondary", "--controllers", "passive")
+    folder = Path("runs") / "eval-secondary"
+    assert (
+        res.returncode == 2
+        and (
+            f"evaluate.py: error: the evaluation folder {folder}: cannot write in it (Read-only "
+            "file system); give --out a folder that can be written"
+        )
+        in res.stderr
+    )
+    res = call_main(capsys, evaluate.main, "--placement", "secondary", "--out", "elsewhere")
+    assert res.returncode == 2 and "(Read-only file system)\n" in res.stderr  # --out: no hint

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import call_main
+from conftest import call_main, read_only_tempfile
 
 import rail_env  # noqa: F401
 import train
@@ -1273,3 +1273,22 @@ def test_a_full_disk_stops_training_with_one_line_and_a_resume_goes_on(
     )
     train.main(["--resume", str(out), "--timesteps", "1024", "--no-progress"])
     assert PPOAgent.load(out, best=False).model.num_timesteps == 1024
+
+
+def test_a_resume_of_a_run_that_cannot_be_written_is_a_usage_error(
+    tmp_path, short_config, capsys, monkeypatch
+):
+    """A run folder on a read-only disk (a colleague's, mounted so): before, the lock
+    file's open ended in a traceback. Now a usage error, before any work."""
+    import rail_env.files
+
+    run = train_tiny(tmp_path / "run", short_config)
+    before = sorted(p.name for p in run.iterdir())
+
+    monkeypatch.setattr(rail_env.files, "tempfile", read_only_tempfile())
+    res = call_main(capsys, train.main, "--resume", str(run), "--timesteps", "2048")
+    assert res.returncode == 2
+    assert f"train.py: error: --resume {run}: cannot write in it (Read-only file system)" in (
+        res.stderr
+    )
+    assert sorted(p.name for p in run.iterdir()) == before  # no lock file left
