@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import shlex
 import sys
 import warnings
 from pathlib import Path
@@ -307,7 +308,8 @@ def stopped_short(model: Path) -> str:
         return ""
     return (
         f"The run {run_dir} is at {steps:,} of its {budget:,} steps (interrupted, or still "
-        f"training); python train.py --resume {run_dir} finishes an interrupted one"
+        f"training); python train.py --resume {shlex.quote(str(run_dir))} finishes an "
+        "interrupted one"
     )
 
 
@@ -512,7 +514,7 @@ def main(argv: list[str] | None = None) -> Path:
         tuned_records if agent is not None and "ppo" in args.names else [],
         agent.env_kwargs if agent is not None else {},
         str(run_config.get("command", "")),
-        f"evaluate.py --model {model} --gains-dir DIR",
+        f"evaluate.py --model {shlex.quote(str(model))} --gains-dir DIR",
     )
     if other:
         notes.append(other[0].upper() + other[1:])

@@ -825,7 +825,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
     if record is not None and other_tracks:
-        compare = f"evaluate.py --model {run_dir} --gains-dir DIR"
+        compare = f"evaluate.py --model {shlex.quote(str(run_dir))} --gains-dir DIR"
         told, _ = other_tracks_note([record], config["env"], config["command"], compare)
         print(f"train.py: note: the PID reference: {told}", file=sys.stderr)
     # the validation env's first episodes: env i seeded seed + i, as EvalCallback seeds it
@@ -999,7 +999,7 @@ def new_run_dir(
         if (args.out / "model.zip").exists():
             print(
                 f"train.py: error: {args.out} already holds a trained model; continue it with "
-                f"--resume {args.out} or choose another --out",
+                f"--resume {shlex.quote(str(args.out))} or choose another --out",
                 file=sys.stderr,
             )
             raise SystemExit(2)

@@ -353,7 +353,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"{best.user_attrs['validation_a_w']:.4f} m/s² after {args.timesteps} steps "
         f"(objective: {args.objective})\n"
         f"# train with: python train.py --placement {args.placement} --actuator "
-        f"{args.actuator} --config {out / 'best.yml'}\n"
+        f"{args.actuator} --config {shlex.quote(str(out / 'best.yml'))}\n"
     )
     with disk_failures_exit("tune_ppo.py", out, lambda: kept):
         write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))

@@ -617,7 +617,7 @@ def load_gains(
         f"--controller {controller} --placement {placement} --actuator {actuator} --write-gains"
     )
     if folder is not None:
-        retune += f" --gains-dir {folder}"
+        retune += f" --gains-dir {shlex.quote(str(folder))}"
     try:
         record = json.loads(path.read_text())
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser

@@ -134,7 +134,9 @@ def train_runs(
                 time.sleep(0.5)
             except KeyboardInterrupt:  # a terminal's Ctrl-C reached the trainings too
                 stop_trainings(running, already_told=not terminated)
-                resume = "".join(f"\n  python train.py --resume {run}" for _, run in running)
+                resume = "".join(
+                    f"\n  python train.py --resume {shlex.quote(str(run))}" for _, run in running
+                )
                 print(
                     f"\nppo_vs_baselines.py: interrupted; each training saved its model. Resume "
                     f"with:{resume}\nthen run this command again (it reuses finished runs)",
@@ -299,7 +301,8 @@ def main() -> None:
                 if isinstance(budget, int) and steps < budget:  # Ctrl-C saves a model too
                     parser.error(
                         f"{run} is at {steps:,} of its {budget:,} steps (interrupted, or still "
-                        f"training): finish it with python train.py --resume {run}, or delete it"
+                        f"training): finish it with python train.py --resume "
+                        f"{shlex.quote(str(run))}, or delete it"
                     )
                 if args.timesteps is not None and budget != args.timesteps:
                     parser.error(

@@ -1151,13 +1151,14 @@ def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     """A run trained on German-high at 40 m/s against the shipped PID and skyhook, tuned
     on FRA 4 at 30 m/s: the report, the headline and train.py's PID line say so, with
     the tuning command. That command, run (at a tiny budget), gives gains the report
-    then takes as tuned on the run's tracks."""
+    then takes as tuned on the run's tracks, as does the evaluation the note then gives
+    (the folders' names have spaces: the commands quote them)."""
     import shlex
 
     from agents import tune
 
     monkeypatch.chdir(tmp_path)  # tune's study database: runs/tune/ here
-    run = tmp_path / "run"
+    run = tmp_path / "the run"
     train.main(
         [
             *("--placement", "secondary", "--spectrum", "german-high", "--speed", "40"),
@@ -1178,16 +1179,19 @@ def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     assert "were tuned on random tracks, fra4 at 30 m/s, and PPO trained on random " in note
     assert "the PID (tuned on other tracks)'s" in out  # the headline
     commands = note[note.index("python -m agents.tune") : note.index(", then evaluate.py")]
-    gains = tmp_path / "gains"
+    then = note[note.index(", then evaluate.py") + len(", then ") :].split(":")[0]
+    gains = tmp_path / "my gains"
     for command in commands.split(" and "):
-        words = shlex.split(command.replace("DIR", str(gains)))
+        words = shlex.split(command.replace("DIR", shlex.quote(str(gains))))
         assert words[:3] == ["python", "-m", "agents.tune"]
         tiny = ["--trials", "1", "--episodes", "1", "--polish", "0", "--no-progress"]
         tune.main([*words[3:], *tiny])
     tuned = json.loads((gains / "pid-secondary-ideal.json").read_text())["env"]
     assert (tuned["track"], tuned["spectrum"], tuned["speed"]) == ("random", "german-high", 40.0)
     capsys.readouterr()
-    folder = evaluate.main([*common, "--gains-dir", str(gains), "--out", str(tmp_path / "own")])
+    words = shlex.split(then.replace("DIR", shlex.quote(str(gains))))
+    assert words[:3] == ["evaluate.py", "--model", str(run)]
+    folder = evaluate.main([*words[1:], *common[2:], "--out", str(tmp_path / "own")])
     out, err = capsys.readouterr()
     assert "not the same tracks" not in (folder / "report.md").read_text() + err
     assert "the tuned PID's" in out
