@@ -613,11 +613,13 @@ def load_gains(
     if not path.is_file():
         return None
     retune = (
-        "restore it (git checkout agents/gains) or tune anew: python -m agents.tune "
-        f"--controller {controller} --placement {placement} --actuator {actuator} --write-gains"
+        f"python -m agents.tune --controller {controller} --placement {placement} "
+        f"--actuator {actuator} --write-gains"
     )
-    if folder is not None:
-        retune += f" --gains-dir {shlex.quote(str(folder))}"
+    if folder is None:  # a shipped file: the repository has it
+        retune = f"restore it (git checkout agents/gains) or tune anew: {retune}"
+    else:  # a folder of the user's own
+        retune = f"tune anew: {retune} --gains-dir {shlex.quote(str(folder))}"
     try:
         record = json.loads(path.read_text())
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser

@@ -228,6 +228,11 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
             text = Path(path).read_text()
         except OSError as exc:
             raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(
+                f"hyperparameter file {path} is not UTF-8 text ({exc.reason} at byte "
+                f"{exc.start}); save it as UTF-8"
+            ) from None
     try:
         table = yaml.load(text, HyperparameterLoader) or {}
     except yaml.YAMLError as exc:
@@ -453,6 +458,10 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
     try:
         config = yaml.safe_load(path.read_text())
+    except UnicodeDecodeError as exc:  # a damaged file: train.py writes UTF-8
+        raise ValueError(
+            f"{path} is not UTF-8 text ({exc.reason} at byte {exc.start}; train.py writes it)"
+        ) from None
     except yaml.YAMLError as exc:
         raise ValueError(f"{path} is not valid YAML (train.py writes it): {exc}") from None
     if not isinstance(config, dict) or not isinstance(config.get("env"), dict):

@@ -769,9 +769,12 @@ def test_tune_bad_inputs(tmp_path, capsys):
     assert bad.returncode == 2 and "--polish must be >= 0, got -1" in bad.stderr
     config = tmp_path / "noisy.yml"  # an env the file gives, refused before any study
     config.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")
+    utf16 = tmp_path / "utf16.yml"  # a Windows editor's "Unicode": codec's words, before
+    utf16.write_text("default: {n_steps: 64}\n", encoding="utf-16")
     for path, message in (
         (config, "unknown or unmeasured entries ['coach_acc']"),
         (tmp_path / "none.yml", "cannot read hyperparameter file"),
+        (utf16, f"hyperparameter file {utf16} is not UTF-8 text (invalid start byte at byte 0)"),
     ):
         args = ("--controller", "pid", "--placement", "secondary", "--config", str(path))
         bad = call_main(capsys, main, *args, "--storage", f"sqlite:///{tmp_path}/t.db")
@@ -826,8 +829,19 @@ def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
         ('{"secondary": {"kp": 1}}', "pid-secondary-ideal.json: tuned gains need a 'gains'"),
     ):
         path.write_text(text)
-        with pytest.raises(ValueError, match=message):
+        with pytest.raises(ValueError, match=message) as raised:
             make_controller("pid", env_for())
+        assert "restore it (git checkout agents/gains) or tune anew: " in str(raised.value)
+    own = tmp_path / "own"  # a --gains-dir: the repository has no copy to restore
+    own.mkdir()
+    (own / "pid-secondary-ideal.json").write_text('{"gains": ')
+    with pytest.raises(ValueError, match="not readable tuned gains") as raised:
+        load_gains("pid", "secondary", "ideal", own)
+    assert "git checkout" not in str(raised.value)
+    assert str(raised.value).endswith(
+        "tune anew: python -m agents.tune --controller pid --placement secondary --actuator "
+        f"ideal --write-gains --gains-dir {own}"
+    )
 
 
 def test_tuning_on_a_profile_runs_its_episodes_along_it(tmp_path, capsys, monkeypatch):

@@ -511,8 +511,9 @@ def test_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     for text, message in (
         ("env: [placement", "config.yaml is not valid YAML"),
         ("- 1\n- 2\n", "config.yaml is not a run's configuration: it needs the mapping 'env'"),
+        ("\udcff", "config.yaml is not UTF-8 text (invalid start byte at byte 0; train.py"),
     ):
-        (broken / "config.yaml").write_text(text)
+        (broken / "config.yaml").write_text(text, errors="surrogateescape")  # \udcff: 0xff
         res = here("--model", str(broken), "--no-progress")
         assert res.returncode == 2 and message in res.stderr, res.stderr
     good = (tiny_run / "config.yaml").read_text()
