@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         except SystemExit as exc:
             # Ctrl-C or SIGTERM: train.py saved the trial's model; a full disk: it said so
             if exc.code in (130, 143) or isinstance(exc, DiskFailure):
-                stopped_by.append(int(exc.code))  # type: ignore[arg-type]
+                stopped_by.append(exc.code if isinstance(exc.code, int) else 1)
                 raise KeyboardInterrupt from None  # optuna marks the trial failed
             raise
         steps = int(np.load(run_dir / "evaluations.npz")["timesteps"][-1])
