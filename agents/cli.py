@@ -254,8 +254,9 @@ def writable_or_exit(prog: str, folder: Path, what: str, hint: str = "") -> None
         raise SystemExit(2) from None
 
 
-# A disk that cannot take the files: full, over its quota, or mounted read-only.
-DISK_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS})
+# A disk that cannot take the files: full, over its quota (no EDQUOT on Windows), or
+# mounted read-only.
+DISK_ERRNOS = frozenset({errno.ENOSPC, getattr(errno, "EDQUOT", errno.ENOSPC), errno.EROFS})
 SQLITE_FULL = 13  # SQLite's "database or disk is full" (sqlite3.SQLITE_FULL from 3.11)
 
 
