@@ -1167,7 +1167,10 @@ def _train(
     def kept_on_disk() -> str:  # after a disk failure: what the run can go on from
         point = resume_point(run_dir)
         if point is None:
-            return f"no model of {run_dir} was saved yet: once there is room, train again"
+            return (  # its other files make --out refuse it: a new run mixes with none
+                f"no model of {run_dir} was saved yet: once there is room, remove it and "
+                "train again, or train with another --out"
+            )
         return (
             f"{point} is kept: once there is room, python train.py --resume "
             f"{shlex.quote(str(run_dir))} goes on from it"

@@ -1273,6 +1273,25 @@ def test_a_full_disk_stops_training_with_one_line_and_a_resume_goes_on(
     )
     train.main(["--resume", str(out), "--timesteps", "1024", "--no-progress"])
     assert PPOAgent.load(out, best=False).model.num_timesteps == 1024
+    # Full from the first file: nothing to resume from, and --out refuses the folder's
+    # files, so the line says to remove it or to give another --out.
+    import shutil
+
+    fresh = tmp_path / "fresh"
+
+    def full_at_once(path, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(train, "write_text_atomic", full_at_once)
+        with pytest.raises(SystemExit) as stop:
+            train.main([*argv[:3], str(fresh), *argv[4:]])
+    assert stop.value.code == 1 and capsys.readouterr().err.endswith(
+        f"cannot write {fresh}: No space left on device; no model of {fresh} was saved "
+        "yet: once there is room, remove it and train again, or train with another --out\n"
+    )
+    shutil.rmtree(fresh)
+    assert (train.main([*argv[:3], str(fresh), *argv[4:]]) / "model.zip").is_file()
 
 
 def test_a_resume_of_a_run_that_cannot_be_written_is_a_usage_error(
