@@ -220,6 +220,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "the shipped ones (default: the --model run's train.py --gains-dir, else none)",
     )
     parser.add_argument("--out", type=Path, default=None, help="output folder")
+    parser.add_argument(
+        "--histories",
+        action="store_true",
+        help="also write each episode's time histories as CSV files in <out>/histories/ "
+        "(SI units in the headers: displacements, velocities, accelerations, strokes, "
+        "forces, reward at the control instants; and the coach acceleration every 1 ms, "
+        "which python -m rail_env.comfort reads)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     check_gains_dir(parser, args)
@@ -589,8 +597,14 @@ def main(argv: list[str] | None = None) -> Path:
         f"nothing of this evaluation was written to {out}; free some space, or give --out "
         "a folder on another disk, and evaluate again"
     )
+    if args.histories:
+        result.notes.append(
+            "Each episode's time histories are in histories/ (CSV, SI units in the "
+            "headers): <controller>-<scenario>-<episode>.csv at the control instants, and "
+            "...-accel.csv, the coach acceleration for python -m rail_env.comfort"
+        )
     with disk_failures_exit("evaluate.py", out, lambda: nothing):
-        write_outputs(result, out)
+        write_outputs(result, out, histories=args.histories)
     print((out / "report.md").read_text())
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]

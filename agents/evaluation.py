@@ -488,8 +488,9 @@ def evaluate(
 
 
 # -- output -----------------------------------------------------------------------
-def write_outputs(result: Evaluation, out: Path) -> list[Path]:
-    """metrics.json, metrics.csv, the figures and report.md in ``out``.
+def write_outputs(result: Evaluation, out: Path, histories: bool = False) -> list[Path]:
+    """metrics.json, metrics.csv, the figures and report.md in ``out``; with
+    ``histories``, each episode's time histories too (:func:`write_histories`).
 
     They are made in a hidden folder inside ``out``, then moved into it together with
     Ctrl-C held off and the folder locked, so an interruption, or another evaluation
@@ -500,15 +501,20 @@ def write_outputs(result: Evaluation, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".writing-"))
     try:
-        names = [path.name for path in _write_files(result, staging)]
+        names = [path.name for path in _write_files(result, staging, histories)]
         # Another evaluation finishing into this folder waits, so its files and these
         # do not interleave: the folder holds one whole evaluation, the last to move in.
         with folder_locked(out), interrupts_deferred():
             earlier = _written_before(out)
             for name in names:
+                if (out / name).is_dir():  # the last histories/: out of the way, removed below
+                    os.replace(out / name, staging / f".earlier-{name}")
                 os.replace(staging / name, out / name)
             for name in sorted(earlier - set(names)):  # the last evaluation's, not this one's
-                (out / name).unlink(missing_ok=True)
+                if (out / name).is_dir():
+                    shutil.rmtree(out / name)
+                else:
+                    (out / name).unlink(missing_ok=True)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return [out / name for name in names]
@@ -559,7 +565,59 @@ def _written_before(out: Path) -> set[str]:
     }
 
 
-def _write_files(result: Evaluation, out: Path) -> list[Path]:
+def write_histories(result: Evaluation, folder: Path) -> Path:
+    """Each episode's time histories as CSV files in ``folder`` (made here), for other
+    tools; the units are in the headers, SI.
+
+    ``<controller>-<scenario>-<episode>.csv`` holds, at the control instants: the time,
+    the track's level, the three masses' absolute displacements, velocities and
+    accelerations, both strokes (secondary ``u1 - u2``, primary ``u2 - u3``), the
+    actuator force of each suspension with one, the weighted coach acceleration (the
+    env's weighting) and the reward. ``...-accel.csv`` holds the coach acceleration as
+    :meth:`~agents.rollout.Episodes.comfort_record` gives it, every 1 ms where the exact
+    solution between the instants is known: ``python -m rail_env.comfort`` reads it as
+    it is. Episode ``k`` is the scenario's ``k``-th (0-based), as in the metrics.
+    """
+    folder.mkdir()
+    masses = ("coach", "frame", "wheel")
+    for name, by_scenario in result.episodes.items():
+        for sc in result.scenarios:
+            ep = by_scenario[sc.name]
+            stem = _profile_stem(f"{name}-{sc.name}")
+            forces = [f"{loop}_force (N)" for loop in ("secondary", "primary")]
+            forces = forces if ep.force.shape[2] == 2 else [f"{result.placement}_force (N)"]
+            for k in range(ep.n):
+                state, accel = ep.state[:, k], ep.accel[:, k]
+                columns = {
+                    "time (s)": ep.time[:, k],
+                    "track (m)": ep.track[:, k],
+                    **{f"{m}_displacement (m)": state[:, j] for j, m in enumerate(masses)},
+                    **{f"{m}_velocity (m/s)": state[:, 3 + j] for j, m in enumerate(masses)},
+                    **{f"{m}_accel (m/s²)": accel[:, j] for j, m in enumerate(masses)},
+                    "secondary_stroke (m)": state[:, 0] - state[:, 1],
+                    "primary_stroke (m)": state[:, 1] - state[:, 2],
+                    **{f: ep.force[:, k, j] for j, f in enumerate(forces)},
+                    "weighted_coach_accel (m/s²)": ep.weighted_accel[:, k],
+                    "reward": ep.reward[:, k],
+                }
+                _write_columns(folder / f"{stem}-{k}.csv", columns)
+                record, fs = ep.comfort_record(k)
+                times = np.arange(1, record.size + 1) / fs  # each sample at its instant's end
+                _write_columns(
+                    folder / f"{stem}-{k}-accel.csv", {"time (s)": times, "accel (m/s²)": record}
+                )
+    return folder
+
+
+def _write_columns(path: Path, columns: dict[str, NDArray[np.float64]]) -> None:
+    """A CSV of equal-length columns, named by the keys; 10 significant digits."""
+    table = np.column_stack(list(columns.values()))
+    buffer = io.StringIO()
+    np.savetxt(buffer, table, fmt="%.10g", delimiter=",", header=",".join(columns), comments="")
+    write_text_atomic(path, buffer.getvalue())
+
+
+def _write_files(result: Evaluation, out: Path, histories: bool = False) -> list[Path]:
     """What :func:`write_outputs` writes, into ``out`` directly."""
     rows = result.rows()
     comparisons = result.comparisons()
@@ -572,6 +630,8 @@ def _write_files(result: Evaluation, out: Path) -> list[Path]:
         *plot_profiles(result, out),
     ]
     files = [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
+    if histories:
+        files.append(write_histories(result, out / "histories"))
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
     meta = {
         **_what_was_evaluated(result),

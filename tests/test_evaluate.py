@@ -1448,3 +1448,72 @@ def test_a_default_folder_that_cannot_be_written_says_to_give_out(tmp_path, caps
     )
     res = call_main(capsys, evaluate.main, "--placement", "secondary", "--out", "elsewhere")
     assert res.returncode == 2 and "(Read-only file system)\n" in res.stderr  # --out: no hint
+
+
+def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, capsys):
+    """--histories: a file per controller, scenario and episode. Its columns obey the
+    paper's equations (1)-(3) with Table I's values typed in conftest, so each holds what
+    its header says, in SI; its coach acceleration read by python -m rail_env.comfort
+    gives the a_w the evaluation reports; an evaluation without the flag removes them."""
+    import csv
+
+    from conftest import C1, C2, K1, K2
+
+    from rail_env import comfort
+
+    out = tmp_path / "eval"
+    argv = ["--placement", "both", "--controllers", "passive,pid", "--episodes", "2"]
+    assert call_main(capsys, evaluate.main, *argv, "--histories", "--out", str(out)).returncode == 0
+    expected = {
+        f"{c}-{sc}-{k}{kind}.csv"
+        for c in ("passive", "pid")
+        for sc, n in (("step", 1), ("bump", 2), ("random", 2))
+        for k in range(n)
+        for kind in ("", "-accel")
+    }
+    assert {p.name for p in (out / "histories").iterdir()} == expected
+    assert "Each episode's time histories are in histories/" in (out / "report.md").read_text()
+
+    def columns(path):
+        rows = list(csv.reader(path.open()))
+        return {h: np.array([float(r[i]) for r in rows[1:]]) for i, h in enumerate(rows[0])}
+
+    for name in ("pid-random-1.csv", "pid-step-0.csv", "passive-bump-0.csv"):
+        c = columns(out / "histories" / name)
+        u = [c[f"{m}_displacement (m)"] for m in ("coach", "frame", "wheel")]
+        v = [c[f"{m}_velocity (m/s)"] for m in ("coach", "frame", "wheel")]
+        a = [c[f"{m}_accel (m/s²)"] for m in ("coach", "frame", "wheel")]
+        fs, fp = c["secondary_force (N)"], c["primary_force (N)"]  # each pushes its upper mass up
+        np.testing.assert_allclose(c["secondary_stroke (m)"], u[0] - u[1], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(c["time (s)"], 0.01 * np.arange(1, c["time (s)"].size + 1))
+        residuals = (
+            M1 * a[0] + C1 * (v[0] - v[1]) + K1 * (u[0] - u[1]) - fs,
+            M2 * a[1] + C1 * (v[1] - v[0]) + C2 * (v[1] - v[2]) + K1 * (u[1] - u[0])
+            + K2 * (u[1] - u[2]) + fs - fp,
+            M3 * a[2] + C2 * (v[2] - v[1]) + K2 * (u[2] - u[1]) + K3 * (u[2] - c["track (m)"]) + fp,
+        )  # fmt: skip
+        for residual, mass, acc in zip(residuals, (M1, M2, M3), a, strict=True):
+            assert np.abs(residual).max() <= 1e-6 * mass * np.abs(acc).max(), name
+    assert (
+        np.abs(columns(out / "histories" / "pid-random-0.csv")["secondary_force (N)"]).max() > 100
+    )
+    table = json.loads((out / "metrics.json").read_text())["rows"]
+    for controller in ("passive", "pid"):
+        reported = next(
+            r["mean"]
+            for r in table
+            if (r["controller"], r["scenario"], r["metric"])
+            == (controller, "random", "weighted_rms_accel")
+        )
+        records = [out / "histories" / f"{controller}-random-{k}-accel.csv" for k in range(2)]
+        read = [call_main(capsys, comfort.main, str(path), "--json") for path in records]
+        a_w = np.mean([json.loads(r.stdout)["weighted_rms_accel"] for r in read])
+        assert json.loads(read[0].stdout)["fs"] == 1000.0
+        # The passive bogie's to 0.03 %. The PID's held force steps every 10 ms: the
+        # env's filter weighs the steps as the sub-steps sample them, the record band-
+        # limits them below 500 Hz (0.98 % apart here).
+        assert a_w == pytest.approx(reported, rel=1e-3 if controller == "passive" else 2e-2)
+    assert call_main(capsys, evaluate.main, *argv, "--histories", "--out", str(out)).returncode == 0
+    assert {p.name for p in out.iterdir() if p.name.startswith(".")} == set()  # none left
+    assert call_main(capsys, evaluate.main, *argv, "--out", str(out)).returncode == 0
+    assert not (out / "histories").exists()  # the same evaluation's, replaced whole
