@@ -223,6 +223,7 @@ def run_episodes(
     seeds: list[int],
     options: dict[str, Any] | list[dict[str, Any]] | None = None,
     dense: bool = True,
+    dense_per_step: int = DENSE_PER_STEP,
 ) -> Episodes:
     """One episode per seed, all in one batched env; ``policy.predict`` drives it.
 
@@ -243,6 +244,8 @@ def run_episodes(
         Also solve for the coach acceleration between the control instants
         (:attr:`Episodes.dense_accel`, what :meth:`Episodes.sperling` needs; about a
         sixth more time). False leaves it None, for callers that need no Sperling Wz.
+    dense_per_step
+        Its samples per control step (10: every 1 ms at the 10-ms step).
 
     Raises
     ------
@@ -316,7 +319,7 @@ def run_episodes(
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]
     dense_accel, dense_steps = (
-        dense_accelerations(envs, full_state, commands, terms["bump_stop"])
+        dense_accelerations(envs, full_state, commands, terms["bump_stop"], dense_per_step)
         if dense
         else (None, None)
     )
@@ -327,7 +330,7 @@ def run_episodes(
         params=params,
         dense_accel=dense_accel,
         dense_steps=dense_steps,
-        dense_per_step=DENSE_PER_STEP if dense else 0,
+        dense_per_step=dense_per_step if dense else 0,
         **rec,
     )
 
@@ -337,18 +340,19 @@ def dense_accelerations(
     full_state: NDArray[np.float64],
     commands: NDArray[np.float64],
     stop_term: NDArray[np.float64],
+    per_step: int = DENSE_PER_STEP,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The coach acceleration of each episode just run in ``envs``, DENSE_PER_STEP times
-    a control step, ``(steps x DENSE_PER_STEP, episodes)``: the exact solution of its
+    """The coach acceleration of each episode just run in ``envs``, ``per_step`` times
+    a control step, ``(steps x per_step, episodes)``: the exact solution of its
     linear bogie between the control instants from the states there (``full_state``,
     ``(steps + 1, episodes, n)``), the commands held (``(steps, episodes, m)``) and its
     track sampled as densely. NaN for an episode that touched a bump stop
     (``stop_term``) or whose actuator is not linear. Also its part that the commands
     step, ``(steps, episodes)``."""
     dt, steps, n = envs.config.dt, commands.shape[0], commands.shape[1]
-    out = np.full((steps, DENSE_PER_STEP, n), np.nan)
+    out = np.full((steps, per_step, n), np.nan)
     stepped = np.full((steps, n), np.nan)
-    within = np.linspace(0.0, dt, DENSE_PER_STEP + 1)[None, :]
+    within = np.linspace(0.0, dt, per_step + 1)[None, :]
     for i in range(n):
         system = envs.sim.systems[i]
         if not system.is_linear or np.any(stop_term[:, i] > 0):
@@ -363,4 +367,4 @@ def dense_accelerations(
             out[rows, :, i] = acc[..., 0]
         # the coach's row of the command matrix: what a held command adds at once
         stepped[:, i] = commands[:, i] @ system.command_matrix[COACH_ACCEL_ROW]  # clipped
-    return out.reshape(steps * DENSE_PER_STEP, n), stepped
+    return out.reshape(steps * per_step, n), stepped

@@ -38,7 +38,8 @@ def test_bench_startup_cases_run_against_todays_api():
 
 
 @pytest.mark.parametrize(
-    "name", ["bench_integrator", "comfort_floor", "ppo_vs_baselines", "preview_error"]
+    "name",
+    ["aw_accuracy", "bench_integrator", "comfort_floor", "ppo_vs_baselines", "preview_error"],
 )
 def test_the_other_benchmarks_import(name):
     module = __import__(name)
@@ -70,6 +71,9 @@ def test_the_other_benchmarks_import(name):
         ("preview_error", ["--placements", "roof"], "invalid choice: 'roof'"),
         ("preview_error", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
         ("other_algorithms", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
+        ("aw_accuracy", ["--episodes", "0"], "--episodes must be in [1, 1000], got 0"),
+        ("aw_accuracy", ["--controllers", "pid,fuzzy"], "unknown controller(s) ['fuzzy']"),
+        ("aw_accuracy", ["--placement", "roof"], "invalid choice: 'roof'"),
         ("other_algorithms", ["--seed", "-1"], "--seed must lie in [0, 899984], got -1"),
         ("other_algorithms", ["--algorithms", "ddpg"], "invalid choice: 'ddpg'"),
     ],
@@ -475,3 +479,24 @@ def test_comfort_floor_s_per_line_design_designs_each_track_s_controller_for_its
     per_line = comfort_floor.a_w_per_line(LQGController.from_env, kw, 2)
     assert per_line == pytest.approx(sum(expected) / 2, rel=1e-12)
     assert per_line != pytest.approx(comfort_floor.a_w(by_line[0], kw, 2), rel=1e-4)
+
+
+def test_aw_accuracy_s_exact_a_w_is_the_passive_bogie_s_and_a_sine_s():
+    """The passive bogie's acceleration has no steps: its exact a_w, the env's reading
+    and the 1-kHz record's agree. The exact one's weighting, of the 20-kHz record in
+    frequency, gives ISO's table factor for a sine (8 Hz: 1.036, the same function)."""
+    import aw_accuracy
+    import numpy as np
+
+    from agents import make_controller
+    from rail_env.comfort import weighted_rms
+
+    kw = {"placement": "secondary"}
+    passive = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
+    figures = aw_accuracy.a_w_three_ways(passive, kw, [1_000_000])
+    assert figures["env"] == pytest.approx(figures["exact"], rel=1e-3)
+    assert figures["record"] == pytest.approx(figures["exact"], rel=1e-3)
+    t = np.arange(1, 200_001) / 20_000.0
+    assert weighted_rms(np.sin(2 * np.pi * 8.0 * t), 20_000.0) * np.sqrt(2) == pytest.approx(
+        1.036, rel=2e-3
+    )

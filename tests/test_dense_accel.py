@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import rail_env  # noqa: F401
-from agents import make_controller, observation_for, rollout
+from agents import make_controller, observation_for
 from agents.rollout import DENSE_PER_STEP, ActionReplay, run_episodes
 from rail_env.comfort import mean_comfort_vertical, sperling_wz
 from rail_env.system import SuspensionSystem
@@ -31,13 +31,12 @@ def finer_run(name, kw, seconds, factor=10):
     return np.array(accel)
 
 
-def pid_episode(actuator, seconds, monkeypatch=None, per_step=None):
+def pid_episode(actuator, seconds, per_step=DENSE_PER_STEP):
     kw = {"placement": "secondary", "actuator": actuator, "track": "random"}
     kw["observation"] = observation_for("pid")
-    if per_step is not None:
-        monkeypatch.setattr(rollout, "DENSE_PER_STEP", per_step)
     pid = make_controller("pid", gym.make("QuarterBogie-v0", **kw))
-    return kw, run_episodes(pid, {**kw, "episode_seconds": seconds}, [SEED])
+    episode_kw = {**kw, "episode_seconds": seconds}
+    return kw, run_episodes(pid, episode_kw, [SEED], dense_per_step=per_step)
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "lag"])
@@ -51,14 +50,14 @@ def test_dense_acceleration_is_that_of_a_ten_times_finer_simulation(actuator):
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "lag"])
-def test_sperling_of_held_forces_is_that_of_a_record_without_aliasing(actuator, monkeypatch):
+def test_sperling_of_held_forces_is_that_of_a_record_without_aliasing(actuator):
     """The PID's held force steps the coach acceleration every 10 ms. Sampled, even
     densely, the steps fold back into the band: at the control instants Wz is several
     per cent too high on the ideal actuator, and the error falls only as the step
     between samples. With the steps band-limited, Wz is that of the solution sampled
     400 times a step (40 kHz: its error a fortieth of the 1-kHz record's)."""
     kw, ep = pid_episode(actuator, 4.0)
-    _, brute = pid_episode(actuator, 4.0, monkeypatch, per_step=400)
+    _, brute = pid_episode(actuator, 4.0, per_step=400)
     reference = sperling_wz(brute.dense_accel[:, 0], 40_000.0)
     # to the transform the record's ends, which differ, are a step too: 5e-4 of it here
     assert ep.sperling()[0] == pytest.approx(reference, rel=1e-3)
@@ -99,7 +98,7 @@ def test_peak_of_the_passive_coach_after_a_step_is_the_exact_one():
     assert ep.dense_accel is None and ep.peak_accel()[0] == np.abs(ep.accel[:, 0, 0]).max()
 
 
-def test_mean_comfort_of_a_five_minute_run_does_not_depend_on_the_sampling(monkeypatch):
+def test_mean_comfort_of_a_five_minute_run_does_not_depend_on_the_sampling():
     """EN 12299's vertical term of a 5-min run (its dense record solved in three chunks)
     under random held forces, the hardest staircase: from the band-limited record, the
     same at 1 and 2 kHz; sampled plainly, it moves by several per cent."""
@@ -108,8 +107,7 @@ def test_mean_comfort_of_a_five_minute_run_does_not_depend_on_the_sampling(monke
     kw = {"track": "random", "episode_seconds": 300.0}
     figures = {}
     for per_step in (10, 20):
-        monkeypatch.setattr(rollout, "DENSE_PER_STEP", per_step)
-        ep = run_episodes(ActionReplay(actions), kw, [SEED])
+        ep = run_episodes(ActionReplay(actions), kw, [SEED], dense_per_step=per_step)
         at_instants = ep.dense_accel[per_step - 1 :: per_step, 0]
         scale = np.abs(ep.accel[:, 0, 0]).max()
         np.testing.assert_allclose(at_instants, ep.accel[:, 0, 0], atol=1e-4 * scale)

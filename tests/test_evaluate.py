@@ -1509,9 +1509,10 @@ def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, ca
         read = [call_main(capsys, comfort.main, str(path), "--json") for path in records]
         a_w = np.mean([json.loads(r.stdout)["weighted_rms_accel"] for r in read])
         assert json.loads(read[0].stdout)["fs"] == 1000.0
-        # The passive bogie's to 0.03 %. The PID's held force steps every 10 ms: the
-        # env's filter weighs the steps as the sub-steps sample them, the record band-
-        # limits them below 500 Hz (0.98 % apart here).
+        # The passive bogie's to 0.03 %. The PID's force is held over each 10-ms step,
+        # so the coach acceleration ripples with the control period; the env's a_w reads
+        # its filter at the control instants, one phase of that ripple, the record's
+        # averages over all (0.98 % apart here; benchmarks/aw_accuracy.py).
         assert a_w == pytest.approx(reported, rel=1e-3 if controller == "passive" else 2e-2)
     assert call_main(capsys, evaluate.main, *argv, "--histories", "--out", str(out)).returncode == 0
     assert {p.name for p in out.iterdir() if p.name.startswith(".")} == set()  # none left
