@@ -62,6 +62,7 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.evaluation import (
+    check_folders_free,
     check_random_case,
     differences_from,
     evaluate,
@@ -553,6 +554,12 @@ def main(argv: list[str] | None = None) -> Path:
     # before the episodes, which a folder that cannot be written would lose
     if args.out is not None:
         writable_or_exit("evaluate.py", out, "--out")
+        if args.histories:  # before the episodes: a folder of the user's own is kept
+            try:
+                check_folders_free(out, ["histories"])
+            except ValueError as exc:
+                print(f"evaluate.py: error: {exc}", file=sys.stderr)
+                raise SystemExit(2) from None
     else:  # beside a run on a read-only disk, say
         hint = "; give --out a folder that can be written"
         writable_or_exit("evaluate.py", out, "the evaluation folder", hint)
@@ -604,7 +611,11 @@ def main(argv: list[str] | None = None) -> Path:
             "...-accel.csv, the coach acceleration for python -m rail_env.comfort"
         )
     with disk_failures_exit("evaluate.py", out, lambda: nothing):
-        write_outputs(result, out, histories=args.histories)
+        try:
+            write_outputs(result, out, histories=args.histories)
+        except ValueError as exc:  # a folder of somebody else's where histories/ goes
+            print(f"evaluate.py: error: {exc}; {nothing}", file=sys.stderr)
+            raise SystemExit(2) from None
     print((out / "report.md").read_text())
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]

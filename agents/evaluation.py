@@ -506,6 +506,7 @@ def write_outputs(result: Evaluation, out: Path, histories: bool = False) -> lis
         # do not interleave: the folder holds one whole evaluation, the last to move in.
         with folder_locked(out), interrupts_deferred():
             earlier = _written_before(out)
+            check_folders_free(out, names, earlier)
             for name in names:
                 if (out / name).is_dir():  # the last histories/: out of the way, removed below
                     os.replace(out / name, staging / f".earlier-{name}")
@@ -548,6 +549,19 @@ def differences_from(out: Path, result: Evaluation) -> list[str] | None:
     if "sources" not in earlier:  # an evaluation from before 2026-12-23: judged on the rest
         del ours["sources"]
     return sorted(k for k, v in ours.items() if earlier.get(k) != v)
+
+
+def check_folders_free(out: Path, names: Sequence[str], earlier: set[str] | None = None) -> None:
+    """ValueError if a folder among ``names`` (``histories``) is in ``out`` but was not
+    written by the evaluation there before (``earlier``, default :func:`_written_before`):
+    an evaluation replaces its own folders whole, never one of somebody else's."""
+    earlier = _written_before(out) if earlier is None else earlier
+    for name in names:
+        if (out / name).is_dir() and name not in earlier:
+            raise ValueError(
+                f"{out / name} is a folder of files no evaluation there wrote; move it away, "
+                "or give --out another folder"
+            )
 
 
 def _written_before(out: Path) -> set[str]:

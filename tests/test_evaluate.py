@@ -1518,3 +1518,25 @@ def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, ca
     assert {p.name for p in out.iterdir() if p.name.startswith(".")} == set()  # none left
     assert call_main(capsys, evaluate.main, *argv, "--out", str(out)).returncode == 0
     assert not (out / "histories").exists()  # the same evaluation's, replaced whole
+
+
+def test_histories_never_replace_a_folder_no_evaluation_wrote(baselines, tmp_path, capsys):
+    """A histories/ of the user's own in the --out folder: refused before the episodes
+    run, and, should one appear while they run, before any file moves in."""
+    out = tmp_path / "eval"
+    (out / "histories").mkdir(parents=True)
+    (out / "histories" / "mine.csv").write_text("my measurements\n")
+    argv = ["--placement", "secondary", "--controllers", "passive", "--episodes", "1"]
+    res = call_main(capsys, evaluate.main, *argv, "--histories", "--out", str(out))
+    assert (
+        res.returncode == 2
+        and (
+            f"evaluate.py: error: {out / 'histories'} is a folder of files no evaluation there "
+            "wrote; move it away, or give --out another folder"
+        )
+        in res.stderr
+    )
+    with pytest.raises(ValueError, match="no evaluation there wrote"):
+        write_outputs(baselines, out, histories=True)
+    assert sorted(p.name for p in out.rglob("*")) == ["histories", "mine.csv"]
+    assert (out / "histories" / "mine.csv").read_text() == "my measurements\n"
