@@ -53,7 +53,12 @@ def a_w_three_ways(policy: Any, env_kwargs: dict[str, Any], seeds: list[int]) ->
     fine = run_episodes(policy, kw, seeds, dense_per_step=EXACT_PER_STEP)
     assert fine.dense_accel is not None
     rate = EXACT_PER_STEP / fine.dt
-    exact = [weighted_rms(fine.dense_accel[:, i], rate, "Wk") for i in range(fine.n)]
+    exact = [
+        weighted_rms(fine.dense_accel[:, i], rate, "Wk")
+        if np.isfinite(fine.dense_accel[:, i]).all()
+        else np.nan  # the servo, or a bump stop touched: no exact solution here
+        for i in range(fine.n)
+    ]
     record = [weighted_rms(*ep.comfort_record(i), "Wk") for i in range(ep.n)]
     return {
         "env": float(np.mean(ep.weighted_rms_accel())),
