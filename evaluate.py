@@ -62,6 +62,7 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.evaluation import (
+    ForeignFolder,
     check_folders_free,
     check_random_case,
     differences_from,
@@ -557,7 +558,7 @@ def main(argv: list[str] | None = None) -> Path:
         if args.histories:  # before the episodes: a folder of the user's own is kept
             try:
                 check_folders_free(out, ["histories"])
-            except ValueError as exc:
+            except ForeignFolder as exc:
                 print(f"evaluate.py: error: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None
     else:  # beside a run on a read-only disk, say
@@ -613,7 +614,7 @@ def main(argv: list[str] | None = None) -> Path:
     with disk_failures_exit("evaluate.py", out, lambda: nothing):
         try:
             write_outputs(result, out, histories=args.histories)
-        except ValueError as exc:  # a folder of somebody else's where histories/ goes
+        except ForeignFolder as exc:  # a folder of somebody else's where histories/ goes
             print(f"evaluate.py: error: {exc}; {nothing}", file=sys.stderr)
             raise SystemExit(2) from None
     print((out / "report.md").read_text())

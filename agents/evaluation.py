@@ -551,14 +551,18 @@ def differences_from(out: Path, result: Evaluation) -> list[str] | None:
     return sorted(k for k, v in ours.items() if earlier.get(k) != v)
 
 
+class ForeignFolder(ValueError):
+    """A folder an evaluation would replace holds files no evaluation wrote."""
+
+
 def check_folders_free(out: Path, names: Sequence[str], earlier: set[str] | None = None) -> None:
-    """ValueError if a folder among ``names`` (``histories``) is in ``out`` but was not
+    """ForeignFolder if a folder among ``names`` (``histories``) is in ``out`` but was not
     written by the evaluation there before (``earlier``, default :func:`_written_before`):
     an evaluation replaces its own folders whole, never one of somebody else's."""
     earlier = _written_before(out) if earlier is None else earlier
     for name in names:
         if (out / name).is_dir() and name not in earlier:
-            raise ValueError(
+            raise ForeignFolder(
                 f"{out / name} is a folder of files no evaluation there wrote; move it away, "
                 "or give --out another folder"
             )

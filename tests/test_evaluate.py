@@ -1536,7 +1536,9 @@ def test_histories_never_replace_a_folder_no_evaluation_wrote(baselines, tmp_pat
         )
         in res.stderr
     )
-    with pytest.raises(ValueError, match="no evaluation there wrote"):
+    from agents.evaluation import ForeignFolder
+
+    with pytest.raises(ForeignFolder, match="no evaluation there wrote"):
         write_outputs(baselines, out, histories=True)
     assert sorted(p.name for p in out.rglob("*")) == ["histories", "mine.csv"]
     assert (out / "histories" / "mine.csv").read_text() == "my measurements\n"
