@@ -615,7 +615,10 @@ def main(argv: list[str] | None = None) -> Path:
         try:
             write_outputs(result, out, histories=args.histories)
         except ForeignFolder as exc:  # a folder of somebody else's where histories/ goes
-            print(f"evaluate.py: error: {exc}; {nothing}", file=sys.stderr)
+            print(
+                f"evaluate.py: error: {exc}; nothing of this evaluation was written to {out}",
+                file=sys.stderr,
+            )
             raise SystemExit(2) from None
     print((out / "report.md").read_text())
     print(f"wrote {out}")
