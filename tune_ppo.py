@@ -38,6 +38,7 @@ import argparse
 import contextlib
 import copy
 import csv
+import functools
 import hashlib
 import io
 import json
@@ -320,7 +321,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     # Optuna marks the trial failed.
     kept = f"the study is kept in {storage}: once there is room, continue with:\n  {command}"
     # A full disk, for a trial's files or the study's own SQLite file: one line
-    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+    on_full_disk = functools.partial(disk_failures_exit, "tune_ppo.py", out, lambda: kept)
+    with on_full_disk():
         with sigterm_as_interrupt() as terminated:
             try:
                 if left > 0:  # other workers on the same study stop it at --trials in all
@@ -339,7 +341,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 )
                 code = stopped_by[-1] if stopped_by else 128 + (terminated or [signal.SIGINT])[-1]
                 raise SystemExit(code) from None
-    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+    with on_full_disk():
         write_trials(out / "trials.csv", study)
     complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     if not complete:
@@ -355,7 +357,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"# train with: python train.py --placement {args.placement} --actuator "
         f"{args.actuator} --config {shlex.quote(str(out / 'best.yml'))}\n"
     )
-    with disk_failures_exit("tune_ppo.py", out, lambda: kept):
+    with on_full_disk():
         write_text_atomic(out / "best.yml", header + yaml.safe_dump(best_hp, sort_keys=False))
     own_trials = [t for t in complete if t.user_attrs.get("own_settings")]
     result = {

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.base import loops
 from agents.provenance import code_version, describe
 from agents.rollout import Episodes, run_episodes
 from rail_env.comfort import (
@@ -602,8 +603,7 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
         for sc in result.scenarios:
             ep = by_scenario[sc.name]
             stem = _profile_stem(f"{name}-{sc.name}")
-            forces = [f"{loop}_force (N)" for loop in ("secondary", "primary")]
-            forces = forces if ep.force.shape[2] == 2 else [f"{result.placement}_force (N)"]
+            forces = [f"{loop}_force (N)" for loop in loops(result.placement)]
             for k in range(ep.n):
                 state, accel = ep.state[:, k], ep.accel[:, k]
                 columns = {
