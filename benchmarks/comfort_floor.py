@@ -53,6 +53,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from ppo_vs_baselines import ROOT, random_tracks, summarise
+from report import write_report
 
 import rail_env  # noqa: F401
 from agents import LQGController, MPCController, make_controller
@@ -61,7 +62,6 @@ from agents.bounds import preview_bound
 from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
 from agents.rollout import run_episodes
-from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.params import SuspensionLimits
 from rail_env.reward import RewardWeights
@@ -273,14 +273,13 @@ def write_results(
     """
     count = "" if episodes == DEFAULT_EPISODES else f"-ep{episodes}"
     out = (folder if folder is not None else ROOT / "runs") / f"{stem}{count}.json"
-    out.parent.mkdir(exist_ok=True)
     kept: dict[str, Any] = {}
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError, AttributeError):
         earlier = json.loads(out.read_text())
         if earlier["episodes"] == episodes:
             kept = {k: v for k, v in earlier["results"].items() if k not in results}
     merged = {"episodes": episodes, "results": {**kept, **results}}
-    write_text_atomic(out, json.dumps(merged, indent=2))
+    write_report(out, json.dumps(merged, indent=2))
     print(f"\nwrote {out} (kept its {sorted(kept)})")
     return out
 

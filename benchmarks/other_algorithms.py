@@ -31,11 +31,11 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from ppo_vs_baselines import ROOT, summarise
+from report import write_report
 
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.ppo import VALIDATION_SEED, load_hyperparams, make_vec_env
-from rail_env.files import write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES
 
@@ -212,8 +212,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     out = (
         ROOT / "runs" / f"other_algorithms-{args.placement}-{algorithms}-s{args.seed}{others}.json"
     )
-    out.parent.mkdir(exist_ok=True)
-    write_text_atomic(out, json.dumps({"args": vars(args), "results": results}, indent=2))
+    write_report(out, json.dumps({"args": vars(args), "results": results}, indent=2))
     print(f"wrote {out}")
     return results
 

@@ -46,6 +46,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import yaml
+from report import write_report
 
 import rail_env  # noqa: F401
 from agents import CONTROLLERS, make_controller, observation_for
@@ -62,7 +63,7 @@ from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
-from rail_env.files import sigterm_as_interrupt, write_text_atomic
+from rail_env.files import sigterm_as_interrupt
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
@@ -415,14 +416,13 @@ def main() -> None:
     lines = "+".join(f"{spectrum}@{speed:g}" for spectrum, speed in track_cases)
     tracks = "" if track_cases == RANDOM_CASES else f"-{lines}"  # another file per choice
     out = Path("runs") / f"ppo_vs_baselines-{args.actuator}{suffix}{chosen}{noise}{tracks}.json"
-    out.parent.mkdir(exist_ok=True)
     kept = {}  # the file's other placements, from an earlier run: not lost
     if out.is_file():
         with contextlib.suppress(ValueError, OSError):
             earlier = json.loads(out.read_text())
             if isinstance(earlier, dict):
                 kept = {k: v for k, v in earlier.items() if k not in report}
-    write_text_atomic(out, json.dumps({**kept, **report}, indent=1))
+    write_report(out, json.dumps({**kept, **report}, indent=1))
     also = f"; kept its {sorted(kept)}" if kept else ""
     print(f"\nwrote {out} ({time.strftime('%Y-%m-%d')}{also})")
 

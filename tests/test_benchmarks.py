@@ -1,6 +1,8 @@
 """The benchmark scripts still run against today's API (tiny sizes; no timing is judged)."""
 
+import errno
 import json
+import os
 import sys
 import tempfile
 import warnings
@@ -500,3 +502,34 @@ def test_aw_accuracy_s_exact_a_w_is_the_passive_bogie_s_and_a_sine_s():
     assert weighted_rms(np.sin(2 * np.pi * 8.0 * t), 20_000.0) * np.sqrt(2) == pytest.approx(
         1.036, rel=2e-3
     )
+
+
+def test_a_benchmark_s_report_on_a_full_disk_goes_to_stdout(tmp_path, monkeypatch, capsys):
+    """A run of hours is not lost to a full disk at its last write: the JSON is printed,
+    and one line says why (it was a traceback, the JSON lost)."""
+    import doctest
+
+    import report
+    from comfort_floor import write_results
+
+    assert doctest.testmod(report).failed == 0  # benchmarks/ is not among the doctest paths
+
+    def full(path, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(report, "write_text_atomic", full)
+    with pytest.raises(SystemExit) as stop:
+        write_results("floor", 16, {"secondary": {"pid": 0.1}}, tmp_path)
+    assert stop.value.code == 1
+    out, err = capsys.readouterr()
+    assert json.loads(out) == {"episodes": 16, "results": {"secondary": {"pid": 0.1}}}
+    assert f"cannot write {tmp_path / 'floor.json'}: No space left on device" in err
+    assert "the report is the JSON printed above" in err and "Traceback" not in err
+
+    def broken(path, text):  # not the disk's fault: the traceback stays
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(report, "write_text_atomic", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        write_results("floor", 16, {"secondary": {"pid": 0.1}}, tmp_path)
+    assert capsys.readouterr().out == ""
