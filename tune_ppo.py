@@ -229,7 +229,7 @@ def write_trials(path: Path, study: optuna.Study) -> None:
                 t.number,
                 t.state.name,
                 *["" if v is None else f"{v:.6g}" for v in scores],
-                t.user_attrs.get("steps", ""),
+                t.user_attrs.get("steps") or "",
                 t.user_attrs.get("run", ""),
                 "yes" if t.user_attrs.get("own_settings") else "",
                 *[t.params.get(name, "") for name in names],
@@ -264,6 +264,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     stopped_by: list[int] = []  # the exit code of a trial's train.py that was stopped
 
     def objective(trial: optuna.Trial) -> float:
+        for key in ("validation_return", "validation_a_w", "steps"):  # a dead trial's retry
+            if key in trial.user_attrs:  # (its parameters again) begins with no scores
+                trial.set_user_attr(key, None)
         hp = suggest(trial, base)
         run_dir, k = out / f"trial-{trial.number:03d}", 1
         while train.earlier_run_files(run_dir):  # a study started afresh, a trial killed

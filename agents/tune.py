@@ -35,6 +35,7 @@ import json
 import shlex
 import sys
 import time
+import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -90,6 +91,10 @@ LQR_RANGE = (0.01, 30.0)
 # secondary PID: returns -193 and -262 on random tracks; the primary hydraulic one: -248
 # and -574), and each sampler alone locked onto a worse one in some of the 27 cases.
 SAMPLERS = ("tpe", "mvtpe")
+# A running trial's heartbeat (s), and the silence after which it is taken for dead: long
+# enough for a worker busy in a trial's training, or waiting on a shared SQLite file.
+HEARTBEAT_SECONDS = 60
+GRACE_SECONDS = 300
 # Nelder-Mead evaluations after the search. TPE can miss a narrow optimum by far: for
 # a 24 kN secondary actuator its 400 trials returned -199.3, the 12 kN gains -129.4 and
 # 200 evaluations of Nelder-Mead from them -105.5 (2026-12-23).
@@ -335,11 +340,28 @@ def open_study(
     storage: str, study: str, sampler: optuna.samplers.BaseSampler, attempts: int = 5
 ) -> optuna.Study:
     """Create or join the study; workers starting together may race to create the
-    schema of a fresh database, so a failed attempt is retried before giving up."""
+    schema of a fresh database, so a failed attempt is retried before giving up.
+
+    Running trials beat a heartbeat into the storage (Optuna's). A trial whose process
+    died (killed, the machine restarted, the study's disk full) stops beating; the next
+    trial asked of the study, by any worker, marks it failed, not RUNNING for ever, and
+    queues its parameters to be tried once more (:data:`HEARTBEAT_SECONDS`).
+    """
     for attempt in range(attempts):
         try:
+            with warnings.catch_warnings():  # "experimental" since Optuna 2.8, on every run
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                retry = optuna.storages.RetryHeartbeatStaleTrialCallback(
+                    max_retry=1  # a trial that kills its process each time: not for ever
+                )
+                rdb = optuna.storages.RDBStorage(  # what optuna makes of a URL, and the beat
+                    storage,
+                    heartbeat_interval=HEARTBEAT_SECONDS,
+                    grace_period=GRACE_SECONDS,
+                    heartbeat_stale_trial_callback=retry,
+                )
             return optuna.create_study(
-                storage=storage,
+                storage=rdb,
                 study_name=study,
                 direction="maximize",
                 load_if_exists=True,

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 import yaml
 from conftest import call_main
 
+import agents.tune
 import train
 import tune_ppo
 from agents.ppo import load_hyperparams
@@ -146,6 +148,58 @@ def test_a_sigterm_between_trainings_ends_the_search_with_its_study_kept(tmp_pat
     trials = optuna.load_study(study_name=study.study_name, storage=storage)
     assert [t.state for t in trials.trials] == [optuna.trial.TrialState.FAIL]
     assert (out / "trials.csv").is_file()
+
+
+@pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
+def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search_goes_on(
+    tmp_path, monkeypatch, capsys
+):
+    """A search killed in a trial (kill -9, the machine restarted, the study's disk full)
+    left the trial RUNNING for ever and its parameters untried. Its heartbeat stops, so
+    going on marks it failed and trains its parameters again, without its scores."""
+    out = tmp_path / "search"
+    code = (
+        "import os, numpy as np, agents.tune, train, tune_ppo\n"
+        "agents.tune.HEARTBEAT_SECONDS = agents.tune.GRACE_SECONDS = 1\n"
+        "def killed(argv, on_evaluation=None):\n"
+        "    run = argv[argv.index('--out') + 1]\n"
+        "    np.savez(run + '/evaluations.npz', timesteps=[256], results=[[-7.0]],\n"
+        "             weighted_rms_accel=[[0.5]])\n"
+        "    on_evaluation(256, -7.0)\n"
+        "    os._exit(9)\n"
+        "train.main = killed\n"
+        f"tune_ppo.main(['--placement', 'secondary', '--out', {str(out)!r}])\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert res.returncode == 9, res.stderr
+    storage = f"sqlite:///{out / 'study.db'}"
+    (summary,) = optuna.get_all_study_summaries(storage)
+    (dead,) = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    assert dead.state == optuna.trial.TrialState.RUNNING
+    assert dead.user_attrs["validation_return"] == -7.0
+
+    monkeypatch.setattr(agents.tune, "HEARTBEAT_SECONDS", 1)
+    monkeypatch.setattr(agents.tune, "GRACE_SECONDS", 1)
+    time.sleep(2.5)  # the dead trial's last beat, older than the grace
+    trained = []
+
+    def stopped(argv, on_evaluation=None):
+        trained.append(yaml.safe_load(Path(argv[argv.index("--config") + 1]).read_text()))
+        raise SystemExit(130)
+
+    monkeypatch.setattr(train, "main", stopped)
+    res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out))
+    assert res.returncode == 130
+    first, retry = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    assert first.state == optuna.trial.TrialState.FAIL
+    assert retry.params == first.params and retry.user_attrs["own_settings"]
+    assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(retry) == 0
+    assert trained == [yaml.safe_load((out / "trial-000" / "trial.yml").read_text())]
+    assert retry.user_attrs["validation_return"] is None  # not the dead trial's -7
+    row = next(r for r in (out / "trials.csv").read_text().splitlines() if r.startswith("1,"))
+    assert row.split(",")[1:5] == ["FAIL", "", "", ""]
 
 
 def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
