@@ -3,7 +3,7 @@
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
     python evaluate.py --model RUN_DIR_OR_ZIP       # the placement is the run's
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
-        [--profile MEASURED.csv [--profile-speed 30 ...]]
+        [--profile MEASURED.csv [--profile-speed 30 ...]] [--histories] [--no-figures]
 
 A model trained with a preview of the track (``train.py --preview``) is evaluated in its
 env, preview included; the classical controllers ignore the preview, and the preview
@@ -15,11 +15,12 @@ irregularity over several spectra and speeds, and any measured profiles given
 ``metrics.json`` and ``metrics.csv`` (long form: controller, scenario, metric, mean,
 ci95, n), ``report.md`` (each figure with a caption) and figures (step responses as
 in the paper's Figs. 6-8, acceleration PSDs, the coach's transmissibility on the random
-tracks, comfort bars, actuator forces, and each profile's level and coach acceleration)
-to ``--out`` (default: ``<run>/eval``, or ``runs/eval-<placement>`` when no PPO model
-is evaluated; ``...-2``, ``...-3``, ... when that folder holds another evaluation, of
-other tracks, seeds, controllers, env or gains: a default folder is never overwritten by
-a different evaluation, only by the same one run again). With ``--model`` the placement,
+tracks, comfort bars, actuator forces, and each profile's level and coach acceleration;
+not with ``--no-figures``) to ``--out`` (default: ``<run>/eval``, or
+``runs/eval-<placement>`` when no PPO model is evaluated; ``...-2``, ``...-3``, ... when
+that folder holds another evaluation, of other tracks, seeds, controllers, env or gains:
+a default folder is never overwritten by a different evaluation, only by the same one
+run again). With ``--model`` the placement,
 actuator and every other env setting are the run's, whether or not ``ppo`` is among the
 controllers.
 """
@@ -229,6 +230,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "(SI units in the headers: displacements, velocities, accelerations, strokes, "
         "forces, reward at the control instants; and the coach acceleration every 1 ms, "
         "which python -m rail_env.comfort reads)",
+    )
+    parser.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="leave out the figures (PNG files): metrics.json, metrics.csv and report.md "
+        "only, in a fraction of the time an evaluation of few episodes takes",
     )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -613,7 +620,7 @@ def main(argv: list[str] | None = None) -> Path:
         )
     with disk_failures_exit("evaluate.py", out, lambda: nothing):
         try:
-            write_outputs(result, out, histories=args.histories)
+            write_outputs(result, out, histories=args.histories, figures=not args.no_figures)
         except ForeignFolder as exc:  # a folder of somebody else's where histories/ goes
             print(
                 f"evaluate.py: error: {exc}; nothing of this evaluation was written to {out}",

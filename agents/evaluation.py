@@ -489,9 +489,12 @@ def evaluate(
 
 
 # -- output -----------------------------------------------------------------------
-def write_outputs(result: Evaluation, out: Path, histories: bool = False) -> list[Path]:
-    """metrics.json, metrics.csv, the figures and report.md in ``out``; with
-    ``histories``, each episode's time histories too (:func:`write_histories`).
+def write_outputs(
+    result: Evaluation, out: Path, histories: bool = False, figures: bool = True
+) -> list[Path]:
+    """metrics.json, metrics.csv, the figures (unless not ``figures``) and report.md in
+    ``out``; with ``histories``, each episode's time histories too
+    (:func:`write_histories`).
 
     They are made in a hidden folder inside ``out``, then moved into it together with
     Ctrl-C held off and the folder locked, so an interruption, or another evaluation
@@ -502,7 +505,7 @@ def write_outputs(result: Evaluation, out: Path, histories: bool = False) -> lis
     out.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".writing-"))
     try:
-        names = [path.name for path in _write_files(result, staging, histories)]
+        names = [path.name for path in _write_files(result, staging, histories, figures)]
         # Another evaluation finishing into this folder waits, so its files and these
         # do not interleave: the folder holds one whole evaluation, the last to move in.
         with folder_locked(out), interrupts_deferred():
@@ -635,19 +638,25 @@ def _write_columns(path: Path, columns: dict[str, NDArray[np.float64]]) -> None:
     write_text_atomic(path, buffer.getvalue())
 
 
-def _write_files(result: Evaluation, out: Path, histories: bool = False) -> list[Path]:
+def _write_files(
+    result: Evaluation, out: Path, histories: bool = False, figures: bool = True
+) -> list[Path]:
     """What :func:`write_outputs` writes, into ``out`` directly."""
     rows = result.rows()
     comparisons = result.comparisons()
-    figures = [
-        *plot_step_responses(result, out),
-        plot_psd(result, out),
-        plot_transmissibility(result, out),
-        plot_bars(result, out),
-        plot_forces(result, out),
-        *plot_profiles(result, out),
-    ]
-    files = [out / "metrics.json", out / "metrics.csv", out / "report.md", *figures]
+    pictures = (
+        [
+            *plot_step_responses(result, out),
+            plot_psd(result, out),
+            plot_transmissibility(result, out),
+            plot_bars(result, out),
+            plot_forces(result, out),
+            *plot_profiles(result, out),
+        ]
+        if figures
+        else []
+    )
+    files = [out / "metrics.json", out / "metrics.csv", out / "report.md", *pictures]
     if histories:
         files.append(write_histories(result, out / "histories"))
     clean = [{**r, "mean": _finite(r["mean"]), "ci95": _finite(r["ci95"])} for r in rows]
@@ -671,7 +680,7 @@ def _write_files(result: Evaluation, out: Path, histories: bool = False) -> list
     writer.writeheader()
     writer.writerows(rows)
     write_text_atomic(out / "metrics.csv", buffer.getvalue())
-    write_text_atomic(out / "report.md", report(result, rows, comparisons, figures))
+    write_text_atomic(out / "report.md", report(result, rows, comparisons, pictures))
     return files
 
 

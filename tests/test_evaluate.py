@@ -2,6 +2,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -679,6 +680,7 @@ def test_a_run_trained_by_other_code_is_noted_and_the_evaluation_keeps_its_own(
     run = tmp_path / "ppo-secondary-ideal-s0"
     shutil.copytree(tiny_run, run, ignore=shutil.ignore_patterns("eval*"))
     argv = ["--model", str(run), "--controllers", "ppo", "--episodes", "1", "--no-progress"]
+    argv.append("--no-figures")
     sessions = yaml.safe_load((run / "provenance.yaml").read_text())
     for commit, dirty, said in (
         ("c" * 40, False, None),
@@ -877,7 +879,9 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
     argv = ["--placement", "secondary", "--controllers", "passive,pid", "--episodes", "3"]
     cases = ["--random-track", "fra6@50", "--random-track", "German-High @ 40"]
     out = tmp_path / "eval"
-    res = call_main(capsys, evaluate.main, *argv, *cases, "--out", str(out), "--no-progress")
+    res = call_main(
+        capsys, evaluate.main, *argv, *cases, "--out", str(out), "--no-figures", "--no-progress"
+    )
     assert res.returncode == 0, res.stderr
     meta = json.loads((out / "metrics.json").read_text())["meta"]
     described = "(spectrum @ speed): fra6 @ 50 m/s, german-high @ 40 m/s; held-out seeds"
@@ -950,7 +954,7 @@ def test_a_default_folder_keeps_another_evaluation(tmp_path, capsys):
     eval-3, ... and the same one run again replaces its own folder. --out is the user's:
     replaced."""
     run = tiny_secondary_run(tmp_path)
-    base = ["--model", str(run), "--controllers", "ppo,pid", "--no-progress"]
+    base = ["--model", str(run), "--controllers", "ppo,pid", "--no-progress", "--no-figures"]
 
     def evaluated(*extra):
         out = evaluate.main([*base, *extra])
@@ -969,6 +973,29 @@ def test_a_default_folder_keeps_another_evaluation(tmp_path, capsys):
     mine = tmp_path / "mine"
     assert evaluated("--episodes", "1", "--out", str(mine))[0] == mine
     assert evaluated("--episodes", "2", "--out", str(mine))[0] == mine  # replaced
+
+
+def test_no_figures_writes_the_same_tables_and_report_without_the_figures(baselines, tmp_path):
+    """--no-figures: the same metrics and report, less its figures and their captions;
+    run into a folder of the same evaluation with figures, it removes them (the folder
+    holds one evaluation's files, as metrics.json lists them)."""
+    argv = ["--placement", "secondary", "--controllers", "passive,pid", "--episodes", "1"]
+    out = tmp_path / "eval"
+    evaluate.main([*argv, "--out", str(out), "--no-progress"])
+    drawn = json.loads((out / "metrics.json").read_text())
+    report = (out / "report.md").read_text()
+    assert {p.name for p in out.glob("*.png")} >= {"step_displacement.png", "comfort_bars.png"}
+    evaluate.main([*argv, "--out", str(out), "--no-progress", "--no-figures"])
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.csv", "metrics.json", "report.md"]
+    plain = json.loads((out / "metrics.json").read_text())
+    assert plain["rows"] == drawn["rows"]
+    assert plain["meta"]["files"] == ["metrics.json", "metrics.csv", "report.md"]
+    without = (out / "report.md").read_text()
+    assert "![" not in without and "](step_displacement.png)" in report
+    figures = re.findall(r"!\[\w+\]\(\w+\.png\)\n\n[^\n]+\n\n?", report)
+    assert len(figures) == len(drawn["meta"]["files"]) - 3 == 7  # each figure, captioned
+    stripped = functools.reduce(lambda text, fig: text.replace(fig, ""), figures, report)
+    assert stripped.rstrip("\n") == without.rstrip("\n")  # the rest, word for word
 
 
 def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
@@ -1012,6 +1039,7 @@ def test_a_profile_too_short_for_the_preview_is_noted_in_the_report(tmp_path):
         [
             *("--model", str(run), "--controllers", "ppo,pid", "--episodes", "1"),
             *("--profile", str(section), "--out", str(tmp_path / "eval"), "--no-progress"),
+            "--no-figures",
         ]
     )
     report = (out / "report.md").read_text()
@@ -1026,6 +1054,7 @@ def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
         [
             *("--placement", "secondary", "--controllers", "passive,pid", "--episodes", "2"),
             *("--randomize-params", "--out", str(tmp_path / "eval"), "--no-progress"),
+            "--no-figures",
         ]
     )
     report = (out / "report.md").read_text()
@@ -1074,7 +1103,7 @@ def test_a_run_trained_on_drawn_bogies_is_evaluated_on_them_and_the_report_says_
     out = evaluate.main(
         [
             *("--model", str(run), "--controllers", "passive,ppo", "--episodes", "2"),
-            *("--out", str(tmp_path / "eval"), "--no-progress"),
+            *("--out", str(tmp_path / "eval"), "--no-progress", "--no-figures"),
         ]
     )
     report = (out / "report.md").read_text()
@@ -1084,7 +1113,7 @@ def test_a_run_trained_on_drawn_bogies_is_evaluated_on_them_and_the_report_says_
     plain = evaluate.main(  # on the nominal bogie the report says neither
         [
             *("--placement", "secondary", "--controllers", "passive", "--episodes", "1"),
-            *("--out", str(tmp_path / "nominal"), "--no-progress"),
+            *("--out", str(tmp_path / "nominal"), "--no-progress", "--no-figures"),
         ]
     )
     assert "Bogie parameters drawn" not in (plain / "report.md").read_text()
@@ -1099,6 +1128,7 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
             [
                 *("--placement", "secondary", "--controllers", "passive,pid", "--episodes", "2"),
                 *("--sensor-noise", noise, "--out", str(tmp_path / noise), "--no-progress"),
+                "--no-figures",
             ]
         )
         rows[noise] = json.loads((out / "metrics.json").read_text())
@@ -1126,7 +1156,7 @@ def test_sensor_noise_reaches_every_controller_and_the_report(tmp_path):
         [
             *("--placement", "secondary", "--controllers", "pid,skyhook", "--episodes", "1"),
             *("--sensor-noise", "0.1", "--gains-dir", str(tmp_path / "gains")),
-            *("--out", str(tmp_path / "own"), "--no-progress"),
+            *("--out", str(tmp_path / "own"), "--no-progress", "--no-figures"),
         ]
     )
     report = (out / "report.md").read_text()
@@ -1171,6 +1201,7 @@ def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     assert "the PID tuned on other tracks (random tracks, fra4 at 30 m/s)" in out
     assert "and PPO trained on random tracks, german-high at 40 m/s" in err
     common = ["--model", str(run), "--controllers", "passive,pid,skyhook,ppo", "--episodes", "1"]
+    common.append("--no-figures")
     folder = evaluate.main([*common, "--out", str(tmp_path / "shipped"), "--no-progress"])
     out, err = capsys.readouterr()
     report = (folder / "report.md").read_text()
@@ -1197,7 +1228,8 @@ def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     assert "not the same tracks" not in (folder / "report.md").read_text() + err
     assert "the tuned PID's" in out
     # the run's env without PPO itself: no comparison with PPO, so no note
-    alone = ["--model", str(run), "--controllers", "pid", "--episodes", "1", "--no-progress"]
+    alone = ["--model", str(run), "--controllers", "pid", "--episodes", "1", "--no-figures"]
+    alone.append("--no-progress")
     folder = evaluate.main([*alone, "--out", str(tmp_path / "pid-alone")])
     assert "not the same tracks" not in (folder / "report.md").read_text()
 
@@ -1224,6 +1256,7 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     reference = json.loads((run / "validation_reference.json").read_text())
     assert reference["pid"]["tuned_elsewhere"] == [heavier]
     common = ["--model", str(run), "--controllers", "passive,pid", "--episodes", "1"]
+    common.append("--no-figures")
 
     def evaluated(*extra):
         out = evaluate.main([*common, *extra, "--no-progress"])
@@ -1343,7 +1376,8 @@ def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path)
 
 def test_a_run_trained_on_another_line_is_pointed_to_its_own(tmp_path):
     run = tiny_secondary_run(tmp_path, "--spectrum", "german-high", "--speed", "40")
-    base = ["--model", str(run), "--controllers", "ppo,pid", "--episodes", "1", "--no-progress"]
+    base = ["--model", str(run), "--controllers", "ppo,pid", "--episodes", "1", "--no-figures"]
+    base.append("--no-progress")
     note = (
         "PPO trained on random tracks of german-high at 40 m/s, which are not among the "
         "random tracks here: --random-track german-high@40 evaluates it on its own line"
@@ -1463,6 +1497,7 @@ def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, ca
 
     out = tmp_path / "eval"
     argv = ["--placement", "both", "--controllers", "passive,pid", "--episodes", "2"]
+    argv.append("--no-figures")
     assert call_main(capsys, evaluate.main, *argv, "--histories", "--out", str(out)).returncode == 0
     expected = {
         f"{c}-{sc}-{k}{kind}.csv"
