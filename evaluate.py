@@ -20,9 +20,8 @@ not with ``--no-figures``) to ``--out`` (default: ``<run>/eval``, or
 ``runs/eval-<placement>`` when no PPO model is evaluated; ``...-2``, ``...-3``, ... when
 that folder holds another evaluation, of other tracks, seeds, controllers, env or gains:
 a default folder is never overwritten by a different evaluation, only by the same one
-run again). With ``--model`` the placement,
-actuator and every other env setting are the run's, whether or not ``ppo`` is among the
-controllers.
+run again). With ``--model`` the placement, actuator and every other env setting are
+the run's, whether or not ``ppo`` is among the controllers.
 """
 
 from __future__ import annotations
