@@ -776,9 +776,10 @@ def test_two_evaluations_finishing_into_one_folder_do_not_mix(baselines, tmp_pat
 
 def test_a_new_evaluation_removes_the_last_one_s_files_it_does_not_write(baselines, tmp_path):
     """A profile's figure from an earlier evaluation used to stay beside a report that no
-    longer linked it. Only what the earlier metrics.json lists goes; nothing else."""
+    longer linked it. Only what the earlier metrics.json lists goes; nothing else. (No
+    figures drawn: a file of an earlier evaluation stands for them.)"""
     out = tmp_path / "eval"
-    written = {p.name for p in write_outputs(baselines, out)}
+    written = {p.name for p in write_outputs(baselines, out, figures=False)}
     record = json.loads((out / "metrics.json").read_text())
     assert set(record["meta"]["files"]) == written and "report.md" in written
     (out / "profile_old_track.png").write_bytes(b"an earlier evaluation's figure")
@@ -786,12 +787,12 @@ def test_a_new_evaluation_removes_the_last_one_s_files_it_does_not_write(baselin
     (tmp_path / "outside.txt").write_text("not in the folder")
     record["meta"]["files"] += ["profile_old_track.png", "../outside.txt", "mine.txt/.."]
     (out / "metrics.json").write_text(json.dumps(record))
-    write_outputs(baselines, out)
+    write_outputs(baselines, out, figures=False)
     assert {p.name for p in out.iterdir()} == written | {"mine.txt"}
     assert (tmp_path / "outside.txt").read_text() == "not in the folder"
     (out / "metrics.json").write_text("{damaged")  # an unreadable list removes nothing
     (out / "profile_old_track.png").write_bytes(b"kept")
-    write_outputs(baselines, out)
+    write_outputs(baselines, out, figures=False)
     assert (out / "profile_old_track.png").read_bytes() == b"kept"
 
 
@@ -1011,6 +1012,7 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
         [
             *("--placement", "secondary", "--model", str(run), "--controllers", "ppo,passive"),
             *("--episodes", "1", *profiles, "--out", str(tmp_path / "eval"), "--no-progress"),
+            "--no-figures",
         ]
     )
     report = (out / "report.md").read_text()
@@ -1020,7 +1022,10 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
     # and only a resumed training, which needs it, refuses.
     section.unlink()
     out = evaluate.main(
-        [*("--model", str(run), "--controllers", "ppo", "--episodes", "1", "--no-progress")]
+        [
+            *("--model", str(run), "--controllers", "ppo", "--episodes", "1", "--no-progress"),
+            "--no-figures",
+        ]
     )
     assert "ppo" in json.loads((out / "metrics.json").read_text())["meta"]["env"]
     res = call_main(capsys, train.main, "--resume", str(run), "--timesteps", "512")

@@ -130,24 +130,37 @@ def test_a_sigterm_between_trainings_ends_the_search_with_its_study_kept(tmp_pat
     with 143, the trial marked failed and trials.csv written. Before, it ended Python
     at once, leaving the trial RUNNING and no trials.csv."""
     out = tmp_path / "search"
-    code = (
-        "import os, signal, time, train, tune_ppo\n"
+    fake_train = (
+        "import os, signal, time\n"
         "def stopped(argv, on_evaluation=None):\n"
         "    os.kill(os.getpid(), signal.SIGTERM)\n"
         "    time.sleep(10)\n"
         "train.main = stopped\n"
-        f"tune_ppo.main(['--placement', 'secondary', '--out', {str(out)!r}])\n"
+    )
+    res, study = search_in_a_process(out, fake_train)
+    assert res.returncode == 143, res.stderr
+    assert "the study is kept. Continue with:" in res.stderr
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.FAIL]
+    assert (out / "trials.csv").is_file()
+
+
+def search_in_a_process(
+    out: Path, fake_train: str
+) -> tuple[subprocess.CompletedProcess, optuna.Study]:
+    """tune_ppo.py's search into ``out`` in a process of its own, with ``train.main``
+    replaced by ``fake_train`` (code run after ``import agents.tune, train, tune_ppo``),
+    and the study it leaves."""
+    code = (
+        "import agents.tune, train, tune_ppo\n"
+        + fake_train
+        + f"tune_ppo.main(['--placement', 'secondary', '--out', {str(out)!r}])\n"
     )
     res = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
     )
-    assert res.returncode == 143, res.stderr
-    assert "the study is kept. Continue with:" in res.stderr
     storage = f"sqlite:///{out / 'study.db'}"
-    (study,) = optuna.get_all_study_summaries(storage)
-    trials = optuna.load_study(study_name=study.study_name, storage=storage)
-    assert [t.state for t in trials.trials] == [optuna.trial.TrialState.FAIL]
-    assert (out / "trials.csv").is_file()
+    (summary,) = optuna.get_all_study_summaries(storage)
+    return res, optuna.load_study(study_name=summary.study_name, storage=storage)
 
 
 @pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
@@ -158,8 +171,8 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
     left the trial RUNNING for ever and its parameters untried. Its heartbeat stops, so
     going on marks it failed and trains its parameters again, without its scores."""
     out = tmp_path / "search"
-    code = (
-        "import os, numpy as np, agents.tune, train, tune_ppo\n"
+    fake_train = (
+        "import os, numpy as np\n"
         "agents.tune.HEARTBEAT_SECONDS = agents.tune.GRACE_SECONDS = 1\n"
         "def killed(argv, on_evaluation=None):\n"
         "    run = argv[argv.index('--out') + 1]\n"
@@ -168,15 +181,10 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
         "    on_evaluation(256, -7.0)\n"
         "    os._exit(9)\n"
         "train.main = killed\n"
-        f"tune_ppo.main(['--placement', 'secondary', '--out', {str(out)!r}])\n"
     )
-    res = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    res, study = search_in_a_process(out, fake_train)
     assert res.returncode == 9, res.stderr
-    storage = f"sqlite:///{out / 'study.db'}"
-    (summary,) = optuna.get_all_study_summaries(storage)
-    (dead,) = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    (dead,) = study.trials
     assert dead.state == optuna.trial.TrialState.RUNNING
     assert dead.user_attrs["validation_return"] == -7.0
 
@@ -192,7 +200,8 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
     monkeypatch.setattr(train, "main", stopped)
     res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out))
     assert res.returncode == 130
-    first, retry = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    storage = f"sqlite:///{out / 'study.db'}"
+    first, retry = optuna.load_study(study_name=study.study_name, storage=storage).trials
     assert first.state == optuna.trial.TrialState.FAIL
     assert retry.params == first.params and retry.user_attrs["own_settings"]
     assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(retry) == 0
