@@ -234,7 +234,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--no-figures",
         action="store_true",
         help="leave out the figures (PNG files): metrics.json, metrics.csv and report.md "
-        "only, in a fraction of the time an evaluation of few episodes takes",
+        "only, in a fraction of the time an evaluation of few episodes takes (the figures "
+        "of the evaluation it replaces go with it)",
     )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
