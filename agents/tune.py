@@ -23,7 +23,8 @@ command that made them in ``agents/gains/``, where the controllers load them by 
 (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir DIR``
 compares against them). Gains used on an env with another bogie, cost, control period or
 force limit than they were tuned on warn that the comparison is not on equal terms. A
-study of the same name continues where it stopped: delete its database (or name another
+study of the same name continues where it stopped, a trial killed with it (no heartbeat
+for 5 min) marked failed and its gains tried again: delete its database (or name another
 ``--study``) to start afresh.
 """
 
