@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     storage = args.storage or f"sqlite:///{out / 'study.db'}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials), seed=args.seed)
-    study = open_study(storage, study_name, sampler)
+    study = open_study(storage, study_name, sampler, heartbeat=True)  # trials of minutes
     if study.trials:  # a second worker, or a study continued: a seed of its own
         study.sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials))
     study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)

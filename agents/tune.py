@@ -23,8 +23,7 @@ command that made them in ``agents/gains/``, where the controllers load them by 
 (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir DIR``
 compares against them). Gains used on an env with another bogie, cost, control period or
 force limit than they were tuned on warn that the comparison is not on equal terms. A
-study of the same name continues where it stopped, a trial killed with it (no heartbeat
-for 5 min) marked failed and its gains tried again: delete its database (or name another
+study of the same name continues where it stopped: delete its database (or name another
 ``--study``) to start afresh.
 """
 
@@ -338,29 +337,38 @@ def make_sampler(name: str, trials: int) -> optuna.samplers.BaseSampler:
 
 
 def open_study(
-    storage: str, study: str, sampler: optuna.samplers.BaseSampler, attempts: int = 5
+    storage: str,
+    study: str,
+    sampler: optuna.samplers.BaseSampler,
+    attempts: int = 5,
+    heartbeat: bool = False,
 ) -> optuna.Study:
     """Create or join the study; workers starting together may race to create the
     schema of a fresh database, so a failed attempt is retried before giving up.
 
-    Running trials beat a heartbeat into the storage (Optuna's). A trial whose process
-    died (killed, the machine restarted, the study's disk full) stops beating; the next
-    trial asked of the study, by any worker, marks it failed, not RUNNING for ever, and
-    queues its parameters to be tried once more (:data:`HEARTBEAT_SECONDS`).
+    With ``heartbeat`` (tune_ppo.py's trials of minutes), running trials beat Optuna's
+    heartbeat into the storage. A trial whose process died (killed, the machine
+    restarted, the study's disk full) stops beating; the next trial asked of the study,
+    by any worker, marks it failed, not RUNNING for ever, and queues its parameters to
+    be tried once more (:data:`HEARTBEAT_SECONDS`). Not for this module's trials of
+    seconds, which it slowed by a fifth (60 trials of one episode each: 22.7-24.3 s
+    against 18.7-19.6 s, 2026-12-24); a killed one is lost, and stays RUNNING.
     """
     for attempt in range(attempts):
         try:
-            with warnings.catch_warnings():  # "experimental" since Optuna 2.8, on every run
-                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                retry = optuna.storages.RetryHeartbeatStaleTrialCallback(
-                    max_retry=1  # a trial that kills its process each time: not for ever
-                )
-                rdb = optuna.storages.RDBStorage(  # what optuna makes of a URL, and the beat
-                    storage,
-                    heartbeat_interval=HEARTBEAT_SECONDS,
-                    grace_period=GRACE_SECONDS,
-                    heartbeat_stale_trial_callback=retry,
-                )
+            rdb: str | optuna.storages.RDBStorage = storage
+            if heartbeat:
+                with warnings.catch_warnings():  # "experimental" since Optuna 2.8
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    retry = optuna.storages.RetryHeartbeatStaleTrialCallback(
+                        max_retry=1  # a trial that kills its process each time: not for ever
+                    )
+                    rdb = optuna.storages.RDBStorage(  # what optuna makes of a URL, and beat
+                        storage,
+                        heartbeat_interval=HEARTBEAT_SECONDS,
+                        grace_period=GRACE_SECONDS,
+                        heartbeat_stale_trial_callback=retry,
+                    )
             return optuna.create_study(
                 storage=rdb,
                 study_name=study,
