@@ -62,7 +62,7 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
-from agents.tune import open_study
+from agents.tune import open_study, optimize_shared
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import sigterm_as_interrupt, write_text_atomic
@@ -318,7 +318,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return value
 
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    left = args.trials - len(study.get_trials(deepcopy=False, states=finished))
+    done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
+
+    def search() -> None:  # other workers on the same study stop it at --trials in all
+        left = args.trials - len(study.get_trials(deepcopy=False, states=finished))
+        if left > 0:
+            study.optimize(objective, n_trials=left, callbacks=[done])
+
     # A SIGTERM outside a trial's training (which takes it itself) would end Python at
     # once, leaving the trial RUNNING in the study and trials.csv unwritten: as Ctrl-C,
     # Optuna marks the trial failed.
@@ -328,9 +334,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     with on_full_disk():
         with sigterm_as_interrupt() as terminated:
             try:
-                if left > 0:  # other workers on the same study stop it at --trials in all
-                    done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
-                    study.optimize(objective, n_trials=left, callbacks=[done])
+                optimize_shared(search)  # and another's trial taken by this one too
             except KeyboardInterrupt:
                 if stopped_by == [1]:  # train.py said the disk is full; trials.csv may not fit
                     print(f"tune_ppo.py: {kept}", file=sys.stderr)

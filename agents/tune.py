@@ -30,12 +30,14 @@ study of the same name continues where it stopped: delete its database (or name 
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import shlex
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -383,6 +385,30 @@ def open_study(
     raise AssertionError("unreachable")
 
 
+def optimize_shared(optimize: Callable[[], object], attempts: int = 20) -> None:
+    """``optimize()`` (a ``study.optimize``), called again when it stops on a trial that
+    another worker finished first.
+
+    SQLite does not lock rows, so two workers starting together can both take one queued
+    trial (the case's own settings, which each queues); the second to finish cannot
+    record it, and Optuna raises out of ``optimize`` (UpdateFinishedTrialError, or
+    "Cannot tell a COMPLETE trial" when the other finished before this one's tell
+    began), which ended that worker. The trial's result is the first worker's; this
+    worker goes on with the study. ``optimize`` must stop at the study's trials in all
+    (a MaxTrialsCallback), not at a count of its own, since it is called afresh.
+    """
+    for attempt in range(attempts):
+        try:
+            optimize()
+            return
+        except (optuna.exceptions.UpdateFinishedTrialError, ValueError) as exc:
+            taken = isinstance(exc, optuna.exceptions.UpdateFinishedTrialError) or str(
+                exc
+            ).startswith("Cannot tell a ")  # Optuna's words for a trial already finished
+            if not taken or attempt == attempts - 1:
+                raise
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m agents.tune",
@@ -559,11 +585,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 study.enqueue_trial(params, skip_if_exists=True)
             if not args.no_progress:
                 print(f"{case}: {args.trials} trials of {name}", file=sys.stderr)
-            study.optimize(
-                objective,
-                n_trials=args.trials,
-                callbacks=[done],
-                show_progress_bar=not args.no_progress,
+            optimize_shared(
+                functools.partial(
+                    study.optimize,
+                    objective,
+                    n_trials=args.trials,
+                    callbacks=[done],
+                    show_progress_bar=not args.no_progress,
+                )
             )
             studies[name] = study
         finished = optuna.trial.TrialState.COMPLETE

@@ -432,6 +432,41 @@ def test_two_tuning_workers_share_one_study(tmp_path):
         assert len([t for t in complete if "polish" not in t.user_attrs]) == 6
 
 
+def test_a_trial_another_worker_finished_first_does_not_end_the_tuning(tmp_path, monkeypatch):
+    """Two workers starting together can both take the one queued trial (SQLite locks
+    no rows); the second to finish cannot record it. Optuna's UpdateFinishedTrialError
+    ended that worker (seen in test_two_tuning_workers_share_one_study now and then);
+    now it goes on, and the study gets its trials."""
+    from types import SimpleNamespace
+
+    import agents.tune
+
+    storage = f"sqlite:///{tmp_path}/study.db"
+    finished_elsewhere = []
+
+    def episodes(controller, env_kw, seeds, dense):
+        (summary,) = [s for s in optuna.get_all_study_summaries(storage) if len(s.study_name)]
+        other = optuna.load_study(study_name=summary.study_name, storage=storage)  # the other
+        (running,) = other.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+        if not finished_elsewhere:  # the first trial: the other worker finishes it first
+            other.tell(running.number, -1.0)
+            finished_elsewhere.append(running.number)
+        return SimpleNamespace(returns=np.array([-2.0 - running.number]))
+
+    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
+    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "3"]
+    agents.tune.main([*argv, "--polish", "0", "--no-progress", "--storage", storage])
+    (summary,) = optuna.get_all_study_summaries(storage)
+    study = optuna.load_study(study_name=summary.study_name, storage=storage)
+    assert finished_elsewhere == [0]
+    assert [(t.number, t.state.name, t.value) for t in study.trials] == [
+        (0, "COMPLETE", -1.0),  # the other worker's result, kept
+        (1, "COMPLETE", -3.0),
+        (2, "COMPLETE", -4.0),
+    ]
+
+
 def test_tune_writes_gains_the_controller_loads(tmp_path):
     out = tune(
         "--controller",

@@ -211,6 +211,42 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
     assert row.split(",")[1:5] == ["FAIL", "", "", ""]
 
 
+def test_a_trial_another_worker_finished_first_does_not_end_the_search(
+    tmp_path, monkeypatch, capsys
+):
+    """Two workers starting together can both take the queued trial of the case's own
+    settings (SQLite locks no rows). The second to finish cannot record it, and the
+    error ended that worker; now it goes on to the study's --trials."""
+    out = tmp_path / "search"
+    storage = f"sqlite:///{out / 'study.db'}"
+    finished_elsewhere = []
+
+    def trained(argv, on_evaluation=None):
+        run = Path(argv[argv.index("--out") + 1])
+        np.savez(
+            run / "evaluations.npz", timesteps=[256], results=[[-5.0]], weighted_rms_accel=[[0.4]]
+        )
+        on_evaluation(256, -5.0)
+        if not finished_elsewhere:  # the other worker, on the same trial, finishes first
+            (summary,) = optuna.get_all_study_summaries(storage)
+            other = optuna.load_study(study_name=summary.study_name, storage=storage)
+            (running,) = other.get_trials(states=(optuna.trial.TrialState.RUNNING,))
+            other.tell(running.number, -5.0)
+            finished_elsewhere.append(running.number)
+        return run
+
+    monkeypatch.setattr(train, "main", trained)
+    res = call_main(
+        capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out), "--trials", "2"
+    )
+    assert res.returncode == 0, res.stderr
+    (summary,) = optuna.get_all_study_summaries(storage)
+    study = optuna.load_study(study_name=summary.study_name, storage=storage)
+    assert finished_elsewhere == [0]
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]
+    assert (out / "best.yml").is_file()
+
+
 def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     tmp_path, short_config, monkeypatch, capsys
 ):
