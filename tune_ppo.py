@@ -59,6 +59,7 @@ from agents.cli import (
     check_out_folder,
     disk_failures_exit,
     step_count,
+    thread_disk_failures_said,
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
@@ -331,7 +332,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     kept = f"the study is kept in {storage}: once there is room, continue with:\n  {command}"
     # A full disk, for a trial's files or the study's own SQLite file: one line
     on_full_disk = functools.partial(disk_failures_exit, "tune_ppo.py", out, lambda: kept)
-    with on_full_disk():
+    beat = f"cannot record the running trial's heartbeat in {storage}"  # the trial goes on
+    with on_full_disk(), thread_disk_failures_said("tune_ppo.py", beat):
         with sigterm_as_interrupt() as terminated:
             try:
                 optimize_shared(search)  # and another's trial taken by this one too

@@ -297,6 +297,43 @@ def disk_failure(exc: BaseException) -> OSError | None:
     return None
 
 
+@contextlib.contextmanager
+def thread_disk_failures_said(prog: str, what: str) -> Iterator[None]:
+    """A full, over-quota or read-only disk (:func:`disk_failure`) that ends another
+    thread in the block (Optuna's heartbeat, say) is one line on stderr, ``<prog>:
+    warning: <what>: <reason>``, not the thread's traceback; other errors in threads are
+    printed as Python prints them.
+
+    Examples
+    --------
+    >>> import errno, os, sys, threading
+    >>> from agents.cli import thread_disk_failures_said
+    >>> def write():
+    ...     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    >>> sys.stderr = sys.stdout  # (for the example)
+    >>> with thread_disk_failures_said("demo.py", "cannot record the heartbeat"):
+    ...     worker = threading.Thread(target=write)
+    ...     worker.start()
+    ...     worker.join()
+    demo.py: warning: cannot record the heartbeat: No space left on device
+    >>> sys.stderr = sys.__stderr__
+    """
+    previous = threading.excepthook
+
+    def said(args: Any) -> None:
+        failed = disk_failure(args.exc_value) if args.exc_value is not None else None
+        if failed is None:
+            previous(args)
+        else:
+            print(f"{prog}: warning: {what}: {failed.strerror}", file=sys.stderr)
+
+    threading.excepthook = said
+    try:
+        yield
+    finally:
+        threading.excepthook = previous
+
+
 class DiskFailure(SystemExit):
     """:func:`disk_failures_exit`'s exit (status 1), which a caller running a command's
     ``main`` in Python (tune_ppo.py's trials) can tell from the others."""

@@ -247,6 +247,36 @@ def test_a_trial_another_worker_finished_first_does_not_end_the_search(
     assert (out / "best.yml").is_file()
 
 
+def test_a_heartbeat_the_full_disk_cannot_record_is_one_line(tmp_path, monkeypatch, capsys):
+    """The heartbeat thread's write to a study on a full disk: a warning line, where
+    the thread's traceback was printed (the trial goes on, and says the rest itself)."""
+    import sqlite3
+
+    def full(self, trial_id):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    def trained(argv, on_evaluation=None):
+        run = Path(argv[argv.index("--out") + 1])
+        np.savez(
+            run / "evaluations.npz", timesteps=[256], results=[[-5.0]], weighted_rms_accel=[[0.4]]
+        )
+        on_evaluation(256, -5.0)
+        return run
+
+    monkeypatch.setattr(optuna.storages.RDBStorage, "record_heartbeat", full)
+    monkeypatch.setattr(train, "main", trained)
+    out = tmp_path / "search"
+    res = call_main(
+        capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out), "--trials", "1"
+    )
+    assert res.returncode == 0 and "Traceback" not in res.stderr
+    assert (
+        "tune_ppo.py: warning: cannot record the running trial's heartbeat in "
+        f"sqlite:///{out / 'study.db'}: No space left on device (SQLite: database or disk "
+        "is full)"
+    ) in res.stderr
+
+
 def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     tmp_path, short_config, monkeypatch, capsys
 ):
