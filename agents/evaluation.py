@@ -492,7 +492,7 @@ def evaluate(
 def write_outputs(
     result: Evaluation, out: Path, histories: bool = False, figures: bool = True
 ) -> list[Path]:
-    """metrics.json, metrics.csv, the figures (unless not ``figures``) and report.md in
+    """metrics.json, metrics.csv, report.md and, with ``figures``, the figures in
     ``out``; with ``histories``, each episode's time histories too
     (:func:`write_histories`).
 
