@@ -211,6 +211,14 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
     assert row.split(",")[1:5] == ["FAIL", "", "", ""]
 
 
+def validated_once(argv, on_evaluation=None):
+    """A train.py of no training: one validation of return -5 and a_w 0.4 in its run."""
+    run = Path(argv[argv.index("--out") + 1])
+    np.savez(run / "evaluations.npz", timesteps=[256], results=[[-5.0]], weighted_rms_accel=[[0.4]])
+    on_evaluation(256, -5.0)
+    return run
+
+
 def test_a_trial_another_worker_finished_first_does_not_end_the_search(
     tmp_path, monkeypatch, capsys
 ):
@@ -222,11 +230,7 @@ def test_a_trial_another_worker_finished_first_does_not_end_the_search(
     finished_elsewhere = []
 
     def trained(argv, on_evaluation=None):
-        run = Path(argv[argv.index("--out") + 1])
-        np.savez(
-            run / "evaluations.npz", timesteps=[256], results=[[-5.0]], weighted_rms_accel=[[0.4]]
-        )
-        on_evaluation(256, -5.0)
+        run = validated_once(argv, on_evaluation)
         if not finished_elsewhere:  # the other worker, on the same trial, finishes first
             (summary,) = optuna.get_all_study_summaries(storage)
             other = optuna.load_study(study_name=summary.study_name, storage=storage)
@@ -255,16 +259,8 @@ def test_a_heartbeat_the_full_disk_cannot_record_is_one_line(tmp_path, monkeypat
     def full(self, trial_id):
         raise sqlite3.OperationalError("database or disk is full")
 
-    def trained(argv, on_evaluation=None):
-        run = Path(argv[argv.index("--out") + 1])
-        np.savez(
-            run / "evaluations.npz", timesteps=[256], results=[[-5.0]], weighted_rms_accel=[[0.4]]
-        )
-        on_evaluation(256, -5.0)
-        return run
-
     monkeypatch.setattr(optuna.storages.RDBStorage, "record_heartbeat", full)
-    monkeypatch.setattr(train, "main", trained)
+    monkeypatch.setattr(train, "main", validated_once)
     out = tmp_path / "search"
     res = call_main(
         capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out), "--trials", "1"
