@@ -13,9 +13,11 @@ the same tracks and the same cost. On a profile CSV (``--track``) the episodes s
 at random along it, as train.py's do. The default storage is a SQLite file under
 ``runs/tune/``; any Optuna storage URL works, and several processes (or machines) given
 the same ``--storage`` and ``--study`` join one study and stop when it has ``--trials``
-finished trials in total. Each case runs one study per sampler (TPE, multivariate TPE),
-each starting from the gains already there for the case (shipped, and in
-``--gains-dir``), so that a search never ends worse than the gains it would replace;
+trials finished or under way in total (not counting failed ones: the same command run
+after a Ctrl-C makes up the trial it failed). Each case runs one study per sampler
+(TPE, multivariate TPE), each starting from the gains already there for the case
+(shipped, and in ``--gains-dir``), so that a search never ends worse than the gains it
+would replace;
 then Nelder-Mead (SciPy) polishes the best trial in the logarithm of the gains
 (``--polish`` evaluations, added to its study; each worker of a shared study polishes at
 its end). ``--write-gains`` stores the best gains, the objective, the env and the
@@ -552,8 +554,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     def mean_return(controller: Any) -> float:
         return float(np.mean(run_episodes(controller, env_kw, seeds, dense=False).returns))
 
+    state = optuna.trial.TrialState
+    taken = (state.RUNNING, state.COMPLETE, state.PRUNED)  # not FAIL, nor WAITING
+
     def objective(trial: optuna.Trial) -> float:
-        if trial.number >= args.trials:  # another worker already filled the study
+        # The study is full when --trials are done or under way (another worker's):
+        # a trial a Ctrl-C failed is not among them, so the same command makes it up.
+        others = trial.study.get_trials(deepcopy=False, states=taken)
+        if sum(t.number != trial.number for t in others) >= args.trials:
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
         kw = suggest(trial, args.controller, args.placement, args.actuator)

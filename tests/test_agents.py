@@ -467,6 +467,37 @@ def test_a_trial_another_worker_finished_first_does_not_end_the_tuning(tmp_path,
     ]
 
 
+def test_a_tuning_interrupted_and_run_again_reaches_its_trials(tmp_path, monkeypatch):
+    """The same command goes on from an interrupted study. A trial failed by the Ctrl-C
+    took a trial number, and the search stopped at trial number --trials, so the study
+    ended a trial short for each one failed; it now stops at --trials complete."""
+    from types import SimpleNamespace
+
+    import agents.tune
+
+    storage = f"sqlite:///{tmp_path}/study.db"
+    calls = []
+
+    def episodes(controller, env_kw, seeds, dense):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C in the third trial
+        return SimpleNamespace(returns=np.array([-float(len(calls))]))
+
+    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
+    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "5"]
+    argv += ["--polish", "0", "--no-progress", "--storage", storage]
+    with pytest.raises(SystemExit) as stop:
+        agents.tune.main(argv)
+    assert stop.value.code == 130
+    agents.tune.main(argv)  # the same command again
+    (summary,) = optuna.get_all_study_summaries(storage)
+    study = optuna.load_study(study_name=summary.study_name, storage=storage)
+    states = [t.state.name for t in study.trials]
+    assert states.count("FAIL") == 1 and states.count("COMPLETE") == 5
+
+
 def test_tune_writes_gains_the_controller_loads(tmp_path):
     out = tune(
         "--controller",
