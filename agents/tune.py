@@ -17,10 +17,9 @@ trials finished or under way in total (not counting failed ones: the same comman
 after a Ctrl-C makes up the trial it failed). Each case runs one study per sampler
 (TPE, multivariate TPE), each starting from the gains already there for the case
 (shipped, and in ``--gains-dir``), so that a search never ends worse than the gains it
-would replace;
-then Nelder-Mead (SciPy) polishes the best trial in the logarithm of the gains
-(``--polish`` evaluations, added to its study; each worker of a shared study polishes at
-its end). ``--write-gains`` stores the best gains, the objective, the env and the
+would replace; then Nelder-Mead (SciPy) polishes the best trial in the logarithm of the
+gains (``--polish`` evaluations, added to its study; each worker of a shared study
+polishes at its end). ``--write-gains`` stores the best gains, the objective, the env and the
 command that made them in ``agents/gains/``, where the controllers load them by default
 (or in ``--gains-dir DIR``, for an env of your own: ``evaluate.py --gains-dir DIR``
 compares against them). Gains used on an env with another bogie, cost, control period or
