@@ -556,11 +556,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     state = optuna.trial.TrialState
     taken = (state.RUNNING, state.COMPLETE, state.PRUNED)  # not FAIL, nor WAITING
 
+    def search_count(study: optuna.Study, but: int | None = None) -> int:
+        """The search's trials done or under way (another worker's), but trial ``but``:
+        not one a Ctrl-C failed, so the same command makes it up, nor the polish's, so a
+        larger --trials goes on searching."""
+        trials = study.get_trials(deepcopy=False, states=taken)
+        return sum(t.number != but and "polish" not in t.user_attrs for t in trials)
+
     def objective(trial: optuna.Trial) -> float:
-        # The study is full when --trials are done or under way (another worker's):
-        # a trial a Ctrl-C failed is not among them, so the same command makes it up.
-        others = trial.study.get_trials(deepcopy=False, states=taken)
-        if sum(t.number != trial.number for t in others) >= args.trials:
+        if search_count(trial.study, but=trial.number) >= args.trials:  # the study is full
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
         kw = suggest(trial, args.controller, args.placement, args.actuator)
@@ -582,7 +586,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     space = search_space(args.controller, args.placement, args.actuator)
     folders = [GAINS_DIR, args.gains_dir]
     starts = starting_points(args.controller, args.placement, args.actuator, folders, space)
-    done = optuna.study.MaxTrialsCallback(args.trials, states=(optuna.trial.TrialState.COMPLETE,))
+
+    def done(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if search_count(study) >= args.trials:  # as a MaxTrialsCallback, counted as above
+            study.stop()
+
     studies = {}
     kept = f"the finished trials are kept in {storage}: the same command goes on from them"
     with interrupt_exits("python -m agents.tune", kept):

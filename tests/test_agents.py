@@ -498,6 +498,33 @@ def test_a_tuning_interrupted_and_run_again_reaches_its_trials(tmp_path, monkeyp
     assert states.count("FAIL") == 1 and states.count("COMPLETE") == 5
 
 
+def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monkeypatch):
+    """The same study with a larger --trials goes on searching. The polish's
+    evaluations, added to the study as trials, counted as search trials, so that
+    study stopped at once."""
+    from types import SimpleNamespace
+
+    import agents.tune
+
+    storage = f"sqlite:///{tmp_path}/study.db"
+    calls = []
+
+    def episodes(controller, env_kw, seeds, dense):
+        calls.append(1)
+        return SimpleNamespace(returns=np.array([-1.0 - 0.01 * len(calls)]))
+
+    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
+    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--no-progress"]
+    argv += ["--storage", storage, "--study", "s"]
+    agents.tune.main([*argv, "--trials", "3", "--polish", "4"])
+    agents.tune.main([*argv, "--trials", "5", "--polish", "0"])
+    trials = optuna.load_study(study_name="s-tpe", storage=storage).trials
+    search = [t for t in trials if "polish" not in t.user_attrs]
+    assert [t.state.name for t in search] == ["COMPLETE"] * 5
+    assert sum("polish" in t.user_attrs for t in trials) == 4
+
+
 def test_tune_writes_gains_the_controller_loads(tmp_path):
     out = tune(
         "--controller",
