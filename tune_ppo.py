@@ -319,7 +319,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return value
 
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-    done = optuna.study.MaxTrialsCallback(args.trials, states=finished)
+
+    def done(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        # --trials finished or under way (another worker's): this worker starts no more
+        running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+        if len(study.get_trials(deepcopy=False, states=finished)) + len(running) >= args.trials:
+            study.stop()
 
     def search() -> None:  # other workers on the same study stop it at --trials in all
         left = args.trials - len(study.get_trials(deepcopy=False, states=finished))

@@ -273,6 +273,35 @@ def test_a_heartbeat_the_full_disk_cannot_record_is_one_line(tmp_path, monkeypat
     ) in res.stderr
 
 
+def test_a_worker_starts_no_trial_when_another_s_running_one_fills_the_study(
+    tmp_path, monkeypatch, capsys
+):
+    """Two workers, --trials 2: when this one's trial ends while the other's is running,
+    the study is full. It started a third trial of minutes (two workers of 4 trials
+    made 5)."""
+    out = tmp_path / "search"
+    storage = f"sqlite:///{out / 'study.db'}"
+    trained = []
+
+    def training(argv, on_evaluation=None):
+        if not trained:  # meanwhile, the other worker starts a trial of its own
+            (summary,) = optuna.get_all_study_summaries(storage)
+            optuna.load_study(study_name=summary.study_name, storage=storage).ask()
+        trained.append(argv)
+        return validated_once(argv, on_evaluation)
+
+    monkeypatch.setattr(train, "main", training)
+    res = call_main(
+        capsys, tune_ppo.main, "--placement", "secondary", "--out", str(out), "--trials", "2"
+    )
+    assert res.returncode == 0, res.stderr
+    assert len(trained) == 1
+    study = optuna.load_study(
+        study_name=optuna.get_all_study_summaries(storage)[0].study_name, storage=storage
+    )
+    assert [t.state.name for t in study.trials] == ["COMPLETE", "RUNNING"]
+
+
 def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     tmp_path, short_config, monkeypatch, capsys
 ):
