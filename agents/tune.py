@@ -355,7 +355,8 @@ def open_study(
     by any worker, marks it failed, not RUNNING for ever, and queues its parameters to
     be tried once more (:data:`HEARTBEAT_SECONDS`). Not for this module's trials of
     seconds, which it slowed by a fifth (60 trials of one episode each: 22.7-24.3 s
-    against 18.7-19.6 s, 2026-12-24); a killed one is lost, and stays RUNNING.
+    against 18.7-19.6 s, 2026-12-24); a killed one is lost, and stays RUNNING (one of
+    the ``--trials``, as a trial under way is).
     """
     for attempt in range(attempts):
         try:
