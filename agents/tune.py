@@ -557,15 +557,22 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     state = optuna.trial.TrialState
     taken = (state.RUNNING, state.COMPLETE, state.PRUNED)  # not FAIL, nor WAITING
 
-    def search_count(study: optuna.Study, but: int | None = None) -> int:
-        """The search's trials done or under way (another worker's), but trial ``but``:
-        not one a Ctrl-C failed, so the same command makes it up, nor the polish's, so a
-        larger --trials goes on searching."""
-        trials = study.get_trials(deepcopy=False, states=taken)
-        return sum(t.number != but and "polish" not in t.user_attrs for t in trials)
+    def search_count(study: optuna.Study, before: int | None = None) -> int:
+        """The search's trials done or under way (another worker's; with ``before``,
+        only those begun before that trial, so two workers starting the last trial
+        together do not each give way to the other): not one a Ctrl-C failed, so the
+        same command makes it up, nor the polish's, so a larger --trials goes on
+        searching, nor those that found the study full."""
+        return sum(
+            "polish" not in t.user_attrs
+            and "study_full" not in t.user_attrs
+            and (t.state != state.RUNNING or before is None or t.number < before)
+            for t in study.get_trials(deepcopy=False, states=taken)
+        )
 
     def objective(trial: optuna.Trial) -> float:
-        if search_count(trial.study, but=trial.number) >= args.trials:  # the study is full
+        if search_count(trial.study, before=trial.number) >= args.trials:  # full
+            trial.set_user_attr("study_full", True)
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
         kw = suggest(trial, args.controller, args.placement, args.actuator)

@@ -525,6 +525,38 @@ def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monke
     assert sum("polish" in t.user_attrs for t in trials) == 4
 
 
+def test_two_workers_starting_the_last_trial_together_do_not_both_give_way(tmp_path, monkeypatch):
+    """Two workers begin the study's last trial together, each seeing the other's
+    running: the first begun runs it (with the first check of the count, each pruned
+    itself, and the study ended a trial short; seen once in 3.10's run of
+    test_two_tuning_workers_share_one_study)."""
+    from types import SimpleNamespace
+
+    import agents.tune
+
+    storage = f"sqlite:///{tmp_path}/study.db"
+    ask = optuna.study.Study.ask
+    others = []
+
+    def ask_beside_another(self, *args, **kwargs):
+        trial = ask(self, *args, **kwargs)
+        if trial.number == 2:  # the last of 3: the other worker begins one just after
+            other = optuna.load_study(study_name=self.study_name, storage=storage)
+            others.append(ask(other).number)
+        return trial
+
+    monkeypatch.setattr(optuna.study.Study, "ask", ask_beside_another)
+    episodes = lambda *args, **kwargs: SimpleNamespace(returns=np.array([-1.0]))  # noqa: E731
+    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
+    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "3"]
+    agents.tune.main([*argv, "--polish", "0", "--no-progress", "--storage", storage])
+    (summary,) = optuna.get_all_study_summaries(storage)
+    trials = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    assert others == [3]
+    assert [t.state.name for t in trials] == ["COMPLETE"] * 3 + ["RUNNING"]
+
+
 def test_tune_writes_gains_the_controller_loads(tmp_path):
     out = tune(
         "--controller",
