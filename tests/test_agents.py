@@ -13,6 +13,7 @@ import pytest
 import scipy.linalg
 from conftest import call_main
 
+import agents.tune
 import rail_env  # noqa: F401
 from agents import (
     CONTROLLERS,
@@ -432,29 +433,36 @@ def test_two_tuning_workers_share_one_study(tmp_path):
         assert len([t for t in complete if "polish" not in t.user_attrs]) == 6
 
 
+def fake_returns(monkeypatch, episode_return):
+    """agents.tune's trials scored ``episode_return()`` without an episode run, and its
+    TPE study alone: for tests of how a study is shared, stopped and continued."""
+    from types import SimpleNamespace
+
+    def episodes(controller, env_kw, seeds, dense):
+        return SimpleNamespace(returns=np.array([episode_return()]))
+
+    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
+    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+
+
 def test_a_trial_another_worker_finished_first_does_not_end_the_tuning(tmp_path, monkeypatch):
     """Two workers starting together can both take the one queued trial (SQLite locks
     no rows); the second to finish cannot record it. Optuna's UpdateFinishedTrialError
     ended that worker (seen in test_two_tuning_workers_share_one_study now and then);
     now it goes on, and the study gets its trials."""
-    from types import SimpleNamespace
-
-    import agents.tune
-
     storage = f"sqlite:///{tmp_path}/study.db"
     finished_elsewhere = []
 
-    def episodes(controller, env_kw, seeds, dense):
+    def episode_return():
         (summary,) = [s for s in optuna.get_all_study_summaries(storage) if len(s.study_name)]
         other = optuna.load_study(study_name=summary.study_name, storage=storage)  # the other
         (running,) = other.get_trials(states=(optuna.trial.TrialState.RUNNING,))
         if not finished_elsewhere:  # the first trial: the other worker finishes it first
             other.tell(running.number, -1.0)
             finished_elsewhere.append(running.number)
-        return SimpleNamespace(returns=np.array([-2.0 - running.number]))
+        return -2.0 - running.number
 
-    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
-    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    fake_returns(monkeypatch, episode_return)
     argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "3"]
     agents.tune.main([*argv, "--polish", "0", "--no-progress", "--storage", storage])
     (summary,) = optuna.get_all_study_summaries(storage)
@@ -471,21 +479,16 @@ def test_a_tuning_interrupted_and_run_again_reaches_its_trials(tmp_path, monkeyp
     """The same command goes on from an interrupted study. A trial failed by the Ctrl-C
     took a trial number, and the search stopped at trial number --trials, so the study
     ended a trial short for each one failed; it now stops at --trials complete."""
-    from types import SimpleNamespace
-
-    import agents.tune
-
     storage = f"sqlite:///{tmp_path}/study.db"
     calls = []
 
-    def episodes(controller, env_kw, seeds, dense):
+    def episode_return():
         calls.append(1)
         if len(calls) == 3:
             raise KeyboardInterrupt  # Ctrl-C in the third trial
-        return SimpleNamespace(returns=np.array([-float(len(calls))]))
+        return -float(len(calls))
 
-    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
-    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    fake_returns(monkeypatch, episode_return)
     argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "5"]
     argv += ["--polish", "0", "--no-progress", "--storage", storage]
     with pytest.raises(SystemExit) as stop:
@@ -502,19 +505,14 @@ def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monke
     """The same study with a larger --trials goes on searching. The polish's
     evaluations, added to the study as trials, counted as search trials, so that
     study stopped at once."""
-    from types import SimpleNamespace
-
-    import agents.tune
-
     storage = f"sqlite:///{tmp_path}/study.db"
     calls = []
 
-    def episodes(controller, env_kw, seeds, dense):
+    def episode_return():
         calls.append(1)
-        return SimpleNamespace(returns=np.array([-1.0 - 0.01 * len(calls)]))
+        return -1.0 - 0.01 * len(calls)
 
-    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
-    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    fake_returns(monkeypatch, episode_return)
     argv = ["--controller", "skyhook", "--placement", "secondary", "--no-progress"]
     argv += ["--storage", storage, "--study", "s"]
     agents.tune.main([*argv, "--trials", "3", "--polish", "4"])
@@ -530,10 +528,6 @@ def test_two_workers_starting_the_last_trial_together_do_not_both_give_way(tmp_p
     running: the first begun runs it (with the first check of the count, each pruned
     itself, and the study ended a trial short; seen once in 3.10's run of
     test_two_tuning_workers_share_one_study)."""
-    from types import SimpleNamespace
-
-    import agents.tune
-
     storage = f"sqlite:///{tmp_path}/study.db"
     ask = optuna.study.Study.ask
     others = []
@@ -546,9 +540,7 @@ def test_two_workers_starting_the_last_trial_together_do_not_both_give_way(tmp_p
         return trial
 
     monkeypatch.setattr(optuna.study.Study, "ask", ask_beside_another)
-    episodes = lambda *args, **kwargs: SimpleNamespace(returns=np.array([-1.0]))  # noqa: E731
-    monkeypatch.setattr(agents.tune, "run_episodes", episodes)
-    monkeypatch.setattr(agents.tune, "SAMPLERS", ("tpe",))
+    fake_returns(monkeypatch, lambda: -1.0)
     argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "3"]
     agents.tune.main([*argv, "--polish", "0", "--no-progress", "--storage", storage])
     (summary,) = optuna.get_all_study_summaries(storage)
