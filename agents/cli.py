@@ -310,13 +310,13 @@ def thread_disk_failures_said(prog: str, what: str) -> Iterator[None]:
     >>> from agents.cli import thread_disk_failures_said
     >>> def write():
     ...     raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-    >>> sys.stderr = sys.stdout  # (for the example)
+    >>> saved, sys.stderr = sys.stderr, sys.stdout  # (the line shown here)
     >>> with thread_disk_failures_said("demo.py", "cannot record the heartbeat"):
     ...     worker = threading.Thread(target=write)
     ...     worker.start()
     ...     worker.join()
     demo.py: warning: cannot record the heartbeat: No space left on device
-    >>> sys.stderr = sys.__stderr__
+    >>> sys.stderr = saved
     """
     previous = threading.excepthook
 
