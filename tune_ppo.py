@@ -63,7 +63,7 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
-from agents.tune import open_study, optimize_shared
+from agents.tune import open_study, optimize_shared, stop_when_full
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import sigterm_as_interrupt, write_text_atomic
@@ -319,12 +319,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return value
 
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
-
-    def done(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        # --trials finished or under way (another worker's): this worker starts no more
-        running = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
-        if len(study.get_trials(deepcopy=False, states=finished)) + len(running) >= args.trials:
-            study.stop()
+    done = stop_when_full(args.trials)  # counting another worker's trials under way
 
     def search() -> None:  # other workers on the same study stop it at --trials in all
         left = args.trials - len(study.get_trials(deepcopy=False, states=finished))

@@ -602,11 +602,11 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
     """
     folder.mkdir()
     masses = ("coach", "frame", "wheel")
+    forces = [f"{loop}_force (N)" for loop in loops(result.placement)]
     for name, by_scenario in result.episodes.items():
         for sc in result.scenarios:
             ep = by_scenario[sc.name]
             stem = _profile_stem(f"{name}-{sc.name}")
-            forces = [f"{loop}_force (N)" for loop in loops(result.placement)]
             for k in range(ep.n):
                 state, accel = ep.state[:, k], ep.accel[:, k]
                 columns = {

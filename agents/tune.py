@@ -387,6 +387,38 @@ def open_study(
     raise AssertionError("unreachable")
 
 
+TAKEN = (
+    optuna.trial.TrialState.RUNNING,
+    optuna.trial.TrialState.COMPLETE,
+    optuna.trial.TrialState.PRUNED,
+)  # a trial's place among --trials: not FAIL, nor WAITING
+
+
+def trials_taken(study: optuna.Study, before: int | None = None) -> int:
+    """The study's search trials done or under way (another worker's; with ``before``,
+    only those begun before that trial, so two workers starting the last trial together
+    do not each give way to the other): not one a Ctrl-C failed, so the same command
+    makes it up, nor a polish's, so a larger --trials goes on searching, nor those that
+    found the study full."""
+    return sum(
+        "polish" not in t.user_attrs
+        and "study_full" not in t.user_attrs
+        and (t.state != optuna.trial.TrialState.RUNNING or before is None or t.number < before)
+        for t in study.get_trials(deepcopy=False, states=TAKEN)
+    )
+
+
+def stop_when_full(trials: int) -> Callable[[optuna.Study, optuna.trial.FrozenTrial], None]:
+    """A MaxTrialsCallback counted as :func:`trials_taken`: after its trial, a worker
+    starts no more once ``trials`` are done or under way."""
+
+    def done(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if trials_taken(study) >= trials:
+            study.stop()
+
+    return done
+
+
 def optimize_shared(optimize: Callable[[], object], attempts: int = 20) -> None:
     """``optimize()`` (a ``study.optimize``), called again when it stops on a trial that
     another worker finished first.
@@ -554,24 +586,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     def mean_return(controller: Any) -> float:
         return float(np.mean(run_episodes(controller, env_kw, seeds, dense=False).returns))
 
-    state = optuna.trial.TrialState
-    taken = (state.RUNNING, state.COMPLETE, state.PRUNED)  # not FAIL, nor WAITING
-
-    def search_count(study: optuna.Study, before: int | None = None) -> int:
-        """The search's trials done or under way (another worker's; with ``before``,
-        only those begun before that trial, so two workers starting the last trial
-        together do not each give way to the other): not one a Ctrl-C failed, so the
-        same command makes it up, nor the polish's, so a larger --trials goes on
-        searching, nor those that found the study full."""
-        return sum(
-            "polish" not in t.user_attrs
-            and "study_full" not in t.user_attrs
-            and (t.state != state.RUNNING or before is None or t.number < before)
-            for t in study.get_trials(deepcopy=False, states=taken)
-        )
-
     def objective(trial: optuna.Trial) -> float:
-        if search_count(trial.study, before=trial.number) >= args.trials:  # full
+        if trials_taken(trial.study, before=trial.number) >= args.trials:  # full
             trial.set_user_attr("study_full", True)
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
@@ -594,11 +610,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     space = search_space(args.controller, args.placement, args.actuator)
     folders = [GAINS_DIR, args.gains_dir]
     starts = starting_points(args.controller, args.placement, args.actuator, folders, space)
-
-    def done(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        if search_count(study) >= args.trials:  # as a MaxTrialsCallback, counted as above
-            study.stop()
-
+    done = stop_when_full(args.trials)
     studies = {}
     kept = f"the finished trials are kept in {storage}: the same command goes on from them"
     with interrupt_exits("python -m agents.tune", kept):
