@@ -63,7 +63,7 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
-from agents.tune import open_study, optimize_shared, stop_when_full
+from agents.tune import fail_dead_trials, mark_worker, open_study, optimize_shared, stop_when_full
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import sigterm_as_interrupt, write_text_atomic
@@ -265,6 +265,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     stopped_by: list[int] = []  # the exit code of a trial's train.py that was stopped
 
     def objective(trial: optuna.Trial) -> float:
+        fail_dead_trials(study, "tune_ppo.py")  # another worker's, killed: at once
+        mark_worker(trial)
         for key in ("validation_return", "validation_a_w", "steps"):  # a dead trial's retry
             if key in trial.user_attrs:  # (its parameters again) begins with no scores
                 trial.set_user_attr(key, None)
@@ -322,6 +324,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     done = stop_when_full(args.trials)  # counting another worker's trials under way
 
     def search() -> None:  # other workers on the same study stop it at --trials in all
+        fail_dead_trials(study, "tune_ppo.py")  # this search killed before: retried first
         left = args.trials - len(study.get_trials(deepcopy=False, states=finished))
         if left > 0:
             study.optimize(objective, n_trials=left, callbacks=[done])

@@ -31,10 +31,13 @@ study of the same name continues where it stopped: delete its database (or name 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import hashlib
 import json
+import os
 import shlex
+import socket
 import sys
 import time
 import warnings
@@ -355,8 +358,8 @@ def open_study(
     by any worker, marks it failed, not RUNNING for ever, and queues its parameters to
     be tried once more (:data:`HEARTBEAT_SECONDS`). Not for this module's trials of
     seconds, which it slowed by a fifth (60 trials of one episode each: 22.7-24.3 s
-    against 18.7-19.6 s, 2026-12-24); a killed one is lost, and stays RUNNING (one of
-    the ``--trials``, as a trial under way is).
+    against 18.7-19.6 s, 2026-12-24). Both tuners also fail, at once, a trial whose
+    process is gone from this machine (:func:`fail_dead_trials`).
     """
     for attempt in range(attempts):
         try:
@@ -406,6 +409,81 @@ def trials_taken(study: optuna.Study, before: int | None = None) -> int:
         and (t.state != optuna.trial.TrialState.RUNNING or before is None or t.number < before)
         for t in study.get_trials(deepcopy=False, states=TAKEN)
     )
+
+
+WORKER = "worker"  # the user attribute naming the process that runs a trial
+
+
+@functools.cache
+def this_machine() -> str:
+    """This host and, on Linux, this boot of it: where a process id names one process."""
+    boot = ""
+    with contextlib.suppress(OSError):
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    return f"{socket.gethostname()}/{boot}"
+
+
+def mark_worker(trial: optuna.Trial) -> None:
+    """Record in ``trial`` the process running it, for :func:`fail_dead_trials`. The
+    trial's own number goes with it: a retry, which copies the attributes of the trial
+    it retries, is not taken for that trial's process before its own run marks it."""
+    trial.set_user_attr(WORKER, f"{this_machine()}/{os.getpid()}#{trial.number}")
+
+
+def process_gone(pid: int) -> bool:
+    """Whether process ``pid`` has ended (a zombie too); False when it cannot be told."""
+    if os.name != "posix":  # Windows' os.kill(pid, 0) would end the process
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # another user's
+        return False
+    with contextlib.suppress(OSError, IndexError):
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")  # the state after the name
+    return False
+
+
+def fail_dead_trials(study: optuna.Study, prog: str) -> list[int]:
+    """Mark failed the study's RUNNING trials whose process, on this machine, is gone
+    (killed with SIGKILL, by the out-of-memory killer, or before a restart), and queue
+    each one's parameters to be tried once more; return their numbers.
+
+    Such a trial stayed RUNNING: it counted among ``--trials``, so the study continued
+    ended a trial short, and its parameters were never tried. A trial run on another
+    machine, or not yet marked by :func:`mark_worker`, is left to Optuna's heartbeat
+    (:func:`open_study`), or left as it is.
+    """
+    machine = this_machine()
+    with warnings.catch_warnings():  # "experimental" since Optuna 2.8
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+    failed = []
+    running = (optuna.trial.TrialState.RUNNING,)
+    for trial in study.get_trials(deepcopy=False, states=running):
+        where, _, number = str(trial.user_attrs.get(WORKER, "")).rpartition("#")
+        host, _, pid = where.rpartition("/")
+        if host != machine or number != str(trial.number) or not pid.isdigit():
+            continue
+        if int(pid) == os.getpid() or not process_gone(int(pid)):
+            continue
+        try:
+            study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
+        except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
+            continue  # another worker failed it first, and queued it again
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            retry(study, trial)
+        failed.append(trial.number)
+        print(
+            f"{prog}: note: trial {trial.number} of study {study.study_name!r} was left "
+            f"running by process {pid}, which is gone: marked failed, and its parameters "
+            "queued to be tried again",
+            file=sys.stderr,
+        )
+    return failed
 
 
 def stop_when_full(trials: int) -> Callable[[optuna.Study, optuna.trial.FrozenTrial], None]:
@@ -587,10 +665,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         return float(np.mean(run_episodes(controller, env_kw, seeds, dense=False).returns))
 
     def objective(trial: optuna.Trial) -> float:
+        fail_dead_trials(trial.study, "python -m agents.tune")  # another worker's, killed
         if trials_taken(trial.study, before=trial.number) >= args.trials:  # full
             trial.set_user_attr("study_full", True)
             trial.study.stop()
             raise optuna.TrialPruned("study complete")
+        mark_worker(trial)
         kw = suggest(trial, args.controller, args.placement, args.actuator)
         try:
             controller = build(args.controller, kw, env_kw)
@@ -616,6 +696,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     with interrupt_exits("python -m agents.tune", kept):
         for name in SAMPLERS:
             study = open_study(storage, f"{study_name}-{name}", make_sampler(name, args.trials))
+            fail_dead_trials(study, "python -m agents.tune")  # a search killed: its retry first
             for _, params in starts:
                 study.enqueue_trial(params, skip_if_exists=True)
             if not args.no_progress:

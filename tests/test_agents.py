@@ -501,6 +501,70 @@ def test_a_tuning_interrupted_and_run_again_reaches_its_trials(tmp_path, monkeyp
     assert states.count("FAIL") == 1 and states.count("COMPLETE") == 5
 
 
+def test_a_tuning_killed_outright_fails_its_trial_and_tries_it_again_when_run_again(
+    tmp_path, monkeypatch, capsys
+):
+    """A search killed in a trial (kill -9, the out-of-memory killer) left it RUNNING
+    for good: the same command then ended with a trial fewer than --trials complete,
+    and the killed trial's gains were never tried. Its process is gone: failed, retried."""
+    storage = f"sqlite:///{tmp_path}/study.db"
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "5"]
+    argv += ["--polish", "0", "--no-progress", "--storage", storage]
+    code = (
+        "import os, types, numpy as np, agents.tune\n"
+        "calls = []\n"
+        "def episodes(controller, env_kw, seeds, dense):\n"
+        "    calls.append(1)\n"
+        "    if len(calls) == 3:\n"
+        "        os._exit(9)  # as kill -9 in the third trial\n"
+        "    return types.SimpleNamespace(returns=np.array([-float(len(calls))]))\n"
+        "agents.tune.run_episodes = episodes\n"
+        "agents.tune.SAMPLERS = ('tpe',)\n"
+        f"agents.tune.main({argv!r})\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 9, res.stderr
+    (summary,) = optuna.get_all_study_summaries(storage)
+    killed = optuna.load_study(study_name=summary.study_name, storage=storage).trials[2]
+    assert killed.state == optuna.trial.TrialState.RUNNING
+
+    fake_returns(monkeypatch, lambda: -1.0)
+    agents.tune.main(argv)  # the same command again
+    trials = optuna.load_study(study_name=summary.study_name, storage=storage).trials
+    states = [t.state.name for t in trials]
+    assert states[2] == "FAIL" and states.count("COMPLETE") == 5, states
+    (retry,) = [t for t in trials if t.system_attrs.get("failed_trial") == 2]
+    assert retry.params == killed.params and retry.state.name == "COMPLETE"
+    assert "trial 2 of study" in capsys.readouterr().err
+
+
+def test_only_trials_whose_process_is_gone_from_this_machine_are_failed(tmp_path):
+    """Trials run by a live process, on another machine, copied into a retry, or never
+    marked stay RUNNING; a trial whose process here has ended is failed and queued again."""
+    study = optuna.create_study(storage=f"sqlite:///{tmp_path}/s.db", direction="maximize")
+    here = agents.tune.this_machine()
+    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)  # fmt: skip
+    dead = int(ended.stdout)
+    with subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"]) as alive:
+        workers = [
+            f"{here}/{alive.pid}#0",  # alive
+            f"another-host/{here.split('/')[1]}/{dead}#1",  # another machine's
+            f"{here}/{dead}#0",  # a retry's copy of trial 0's: not trial 2's process
+            None,  # asked, not yet marked
+            f"{here}/{dead}#4",  # gone
+        ]
+        for worker in workers:
+            trial = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
+            if worker is not None:
+                trial.set_user_attr(agents.tune.WORKER, worker)
+        assert agents.tune.fail_dead_trials(study, "test") == [4]
+        assert agents.tune.fail_dead_trials(study, "test") == []  # told once, queued once
+        alive.kill()
+    assert [t.state.name for t in study.trials] == ["RUNNING"] * 4 + ["FAIL", "WAITING"]
+    assert study.trials[5].params == study.trials[4].params
+
+
 def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monkeypatch):
     """The same study with a larger --trials goes on searching. The polish's
     evaluations, added to the study as trials, counted as search trials, so that

@@ -164,12 +164,14 @@ def search_in_a_process(
 
 
 @pytest.mark.filterwarnings("ignore::optuna.exceptions.ExperimentalWarning")
+@pytest.mark.parametrize("told_by", ["its process gone", "its heartbeat stopped"])
 def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search_goes_on(
-    tmp_path, monkeypatch, capsys
+    tmp_path, monkeypatch, capsys, told_by
 ):
     """A search killed in a trial (kill -9, the machine restarted, the study's disk full)
-    left the trial RUNNING for ever and its parameters untried. Its heartbeat stops, so
-    going on marks it failed and trains its parameters again, without its scores."""
+    left the trial RUNNING for ever and its parameters untried. Going on marks it failed
+    and trains its parameters again, without its scores: at once when its process, on
+    this machine, is gone; else once its heartbeat is older than the grace."""
     out = tmp_path / "search"
     fake_train = (
         "import os, numpy as np\n"
@@ -188,9 +190,11 @@ def test_a_killed_trial_is_failed_and_its_parameters_tried_again_when_the_search
     assert dead.state == optuna.trial.TrialState.RUNNING
     assert dead.user_attrs["validation_return"] == -7.0
 
-    monkeypatch.setattr(agents.tune, "HEARTBEAT_SECONDS", 1)
-    monkeypatch.setattr(agents.tune, "GRACE_SECONDS", 1)
-    time.sleep(2.5)  # the dead trial's last beat, older than the grace
+    if told_by == "its heartbeat stopped":  # as for a search on another machine
+        monkeypatch.setattr(agents.tune, "process_gone", lambda pid: False)
+        monkeypatch.setattr(agents.tune, "HEARTBEAT_SECONDS", 1)
+        monkeypatch.setattr(agents.tune, "GRACE_SECONDS", 1)
+        time.sleep(2.5)  # the dead trial's last beat, older than the grace
     trained = []
 
     def stopped(argv, on_evaluation=None):
