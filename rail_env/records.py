@@ -102,6 +102,14 @@ def _column_name(
     return name, size
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _read_rows(
     path: Path,
     handle: Any,
@@ -125,6 +133,9 @@ def _read_rows(
     if missing:
         other = next((sep for sep in (";", "\t") if sep in header[0]), None)
         hint = f" (columns are separated by commas, not {other!r})" if other else ""
+        if not other and all(_is_number(h) for h in header):  # a logger's bare columns
+            hint = " (a line of numbers: the file has no header; add a first line naming"
+            hint += " its columns)"
         wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items())
         raise ValueError(
             f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "

@@ -259,6 +259,11 @@ def test_a_profile_start_off_the_profile_is_refused(start):
         ),
         ("distance\tlevel\n0\t0\n", r"separated by commas, not '\\t'"),
         (
+            "0,0.001\n0.25,0.002\n",  # a logger's file without its header
+            r"got \['0', '0.001'\] \(a line of numbers: the file has no header; add a first "
+            r"line naming its columns\)",
+        ),
+        (
             "distance (m),level (in)\n0,0\n1,1\n",
             r"profile.csv:1: column 'level \(in\)' is in 'in'; the profile is read in metres, "
             r"from a column in m, mm, cm, km: convert it, or name it 'level' for m",
