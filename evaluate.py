@@ -288,6 +288,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     bad = [v for v in speeds if not (math.isfinite(v) and v > 0)]
     if bad:
         parser.error(f"--profile-speed must be a speed > 0 m/s, got {bad[0]:g}")
+    for v in speeds:
+        try:
+            TrackOptions(speed=v)  # its limit too: a speed in km/h, most likely
+        except ValueError as exc:
+            parser.error(f"--profile-speed {v:g}: {exc}")
     args.profiles = [(path, v) for path in args.profile for v in speeds]
     try:
         profile_scenarios(args.profiles)  # a bad file or speed: a usage error, before any run

@@ -151,8 +151,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=float,
         default=None,
         metavar="M_PER_S",
-        help="speed over the random, bump and profile training tracks, m/s (env speed; "
-        "default 30; refused with mixed tracks, which draw their own, and steps)",
+        help="speed over the random, bump and profile training tracks, m/s, at most 160 (env "
+        "speed; default 30; refused with mixed tracks, which draw their own, and steps)",
     )
     add_profile_start_flag(parser, "training episode")
     parser.add_argument(

@@ -38,6 +38,11 @@ MIXED_SPECTRA = ("fra3", "fra4", "fra5", "fra6", "german-low", "german-high")
 PROFILE_START_RANDOM = "random"  # a measured profile's start, drawn per episode
 
 
+# The fastest speed a track is run at, m/s: the wheel-rail record is 574.8 km/h (TGV,
+# 2007), 159.7 m/s. Above it a speed is most likely in km/h, 300 for 83.3 m/s.
+MAX_SPEED = 160.0
+
+
 @dataclass(frozen=True)
 class TrackOptions:
     """Settings of the fixed scenarios.
@@ -57,8 +62,8 @@ class TrackOptions:
         Spectrum of the ``random`` track (see :data:`rail_env.tracks.SPECTRA`).
         Default ``fra4``, an average main line.
     speed : float
-        Vehicle speed, m/s, of the spatial tracks. Default 30 m/s (108 km/h), a typical
-        speed for ICF coaches.
+        Vehicle speed, m/s, of the spatial tracks, at most :data:`MAX_SPEED` (160 m/s).
+        Default 30 m/s (108 km/h), a typical speed for ICF coaches.
     profile_start : float or "random"
         Where on a measured profile an episode starts, m past its first sample. Default
         0: every episode runs the section's first ``episode_seconds``. ``"random"``
@@ -90,6 +95,12 @@ class TrackOptions:
                 raise ValueError(f"{f.name} must be a finite number, got {value!r}")
         if self.speed <= 0:
             raise ValueError(f"speed must be > 0 m/s, got {self.speed!r}")
+        if self.speed > MAX_SPEED:  # km/h given for m/s, most likely
+            raise ValueError(
+                f"speed is in m/s, at most {MAX_SPEED:g} ({MAX_SPEED * 3.6:g} km/h, about the "
+                f"wheel-rail speed record); got {self.speed:g} m/s ({self.speed * 3.6:g} km/h); "
+                f"{self.speed:g} km/h is {self.speed / 3.6:.4g} m/s"
+            )
         if self.step_time < 0:
             raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")
         if self.bump_length <= 0:

@@ -494,7 +494,12 @@ def test_bad_actions(action, match):
             f"needs {2 * math.ceil(45 * (1e6 + 0.01) / (1.524 / 20) / 2):,} points, "
             "more than the 50,000,000",
         ),
-        ({"track": "random", "speed": 1e6}, r"random profile of 1\.001e\+07 m"),
+        ({"track": "random", "episode_seconds": 2e5}, r"random profile of 6e\+06 m"),
+        (
+            {"track": "random", "speed": 300.0},  # km/h for m/s
+            r"speed is in m/s, at most 160 \(576 km/h, about the wheel-rail speed record\); "
+            r"got 300 m/s \(1080 km/h\); 300 km/h is 83.33 m/s",
+        ),
     ],
 )
 def test_bad_kwargs(kwargs, match):

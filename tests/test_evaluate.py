@@ -862,6 +862,11 @@ def test_bad_profile_and_episode_arguments(tmp_path, capsys):
         # 1e-9 m/s failed in the env's check of a random track's size, with a traceback)
         (["--profile", str(good), "--profile-speed", "0.001"], "more than the 3,600 s allowed"),
         (["--profile", str(good), "--profile-speed", "1e-9"], "(at least 0.028 m/s)"),
+        # km/h for m/s: a traceback after the other scenarios had run
+        (
+            ["--profile", str(good), "--profile-speed", "300"],
+            "--profile-speed 300: speed is in m/s",
+        ),
     ):
         argv = ["--placement", "secondary", "--controllers", "passive", *args]
         res = call_main(capsys, evaluate.main, *argv)
@@ -905,14 +910,14 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
         ("fra9@30", "unknown spectrum 'fra9'; valid spectra: ['fra1',"),
         ("fra4", "a random track is SPECTRUM@SPEED, the speed in m/s and > 0 (fra6@50)"),
         ("fra4@-30", "a random track is SPECTRUM@SPEED"),
-        ("fra4@1e7", "a random profile of 1.001e+08 m"),
+        ("fra4@300", "speed is in m/s, at most 160 (576 km/h"),  # km/h for m/s
     ):
         res = call_main(capsys, evaluate.main, *argv, "--random-track", case)
         assert res.returncode == 2 and f"--random-track {case}: {message}" in res.stderr
         assert "usage:" in res.stderr and "Traceback" not in res.stderr
-    check_random_case("fra4", 3e5, {})  # 10-s episodes: within the limit
-    with pytest.raises(ValueError, match="more than the 50,000,000"):  # a run's 20-s ones
-        check_random_case("fra4", 3e5, {"episode_seconds": 20.0})
+    check_random_case("fra4", 150.0, {"episode_seconds": 2e4})  # within the size limit
+    with pytest.raises(ValueError, match="more than the 50,000,000"):  # a run's longer ones
+        check_random_case("fra4", 150.0, {"episode_seconds": 3e4})
 
 
 def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):

@@ -160,7 +160,7 @@ class QuarterBogieEnv(gym.Env):
       levels in mm, say).
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
-      ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s). The bump starts after 0.5 s; a
+      ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s, at most 160). The bump starts after 0.5 s; a
       step or bump asked for that the episode does not reach whole warns.
     * ``dt``: control period, 0.01 s (100 Hz: well above the coach bounce at 3 Hz);
       at most 0.1 s.
