@@ -416,11 +416,14 @@ WORKER = "worker"  # the user attribute naming the process that runs a trial
 
 @functools.cache
 def this_machine() -> str:
-    """This host and, on Linux, this boot of it: where a process id names one process."""
-    boot = ""
+    """This host and, on Linux, this boot of it and this process-id namespace (containers
+    sharing the host's name have their own): where a process id names one process."""
+    boot = namespace = ""
     with contextlib.suppress(OSError):
         boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
-    return f"{socket.gethostname()}/{boot}"
+    with contextlib.suppress(OSError):
+        namespace = os.readlink("/proc/self/ns/pid")
+    return f"{socket.gethostname()}/{boot}/{namespace}"
 
 
 def mark_worker(trial: optuna.Trial) -> None:

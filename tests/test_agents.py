@@ -539,8 +539,9 @@ def test_a_tuning_killed_outright_fails_its_trial_and_tries_it_again_when_run_ag
 
 
 def test_only_trials_whose_process_is_gone_from_this_machine_are_failed(tmp_path):
-    """Trials run by a live process, on another machine, copied into a retry, or never
-    marked stay RUNNING; a trial whose process here has ended is failed and queued again."""
+    """Trials run by a live process, on another machine or in another container, copied
+    into a retry, or never marked stay RUNNING; a trial whose process here has ended is
+    failed and queued again."""
     study = optuna.create_study(storage=f"sqlite:///{tmp_path}/s.db", direction="maximize")
     here = agents.tune.this_machine()
     ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
@@ -549,20 +550,21 @@ def test_only_trials_whose_process_is_gone_from_this_machine_are_failed(tmp_path
     with subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"]) as alive:
         workers = [
             f"{here}/{alive.pid}#0",  # alive
-            f"another-host/{here.split('/')[1]}/{dead}#1",  # another machine's
+            f"another-host/{here.split('/', 1)[1]}/{dead}#1",  # another machine's
             f"{here}/{dead}#0",  # a retry's copy of trial 0's: not trial 2's process
             None,  # asked, not yet marked
-            f"{here}/{dead}#4",  # gone
+            f"{here.rsplit('/', 1)[0]}/pid:[1]/{dead}#4",  # a container's, on this host
+            f"{here}/{dead}#5",  # gone
         ]
         for worker in workers:
             trial = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
             if worker is not None:
                 trial.set_user_attr(agents.tune.WORKER, worker)
-        assert agents.tune.fail_dead_trials(study, "test") == [4]
+        assert agents.tune.fail_dead_trials(study, "test") == [5]
         assert agents.tune.fail_dead_trials(study, "test") == []  # told once, queued once
         alive.kill()
-    assert [t.state.name for t in study.trials] == ["RUNNING"] * 4 + ["FAIL", "WAITING"]
-    assert study.trials[5].params == study.trials[4].params
+    assert [t.state.name for t in study.trials] == ["RUNNING"] * 5 + ["FAIL", "WAITING"]
+    assert study.trials[6].params == study.trials[5].params
 
 
 def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monkeypatch):
