@@ -71,15 +71,24 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser = argparse.ArgumentParser(
         description="a_w from the env's filter and from the 1-kHz record against the exact a_w"
     )
-    parser.add_argument("--placement", choices=PLACEMENTS, default="secondary")
-    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
+    parser.add_argument(
+        "--placement",
+        choices=PLACEMENTS,
+        default="secondary",
+        help="placement (default: secondary)",
+    )
+    parser.add_argument(
+        "--actuator", choices=ACTUATORS, default="ideal", help="actuator (default: ideal)"
+    )
     parser.add_argument(
         "--controllers",
         default=",".join(CONTROLLERS),
         help=f"comma-separated, of {list(CONTROLLERS)}",
     )
     parser.add_argument("--runs", nargs="*", default=[], help="trained PPO runs to add")
-    parser.add_argument("--episodes", type=int, default=8, help="held-out random tracks")
+    parser.add_argument(
+        "--episodes", type=int, default=8, help="held-out random tracks (default: 8)"
+    )
     args = parser.parse_args(argv)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     unknown = [c for c in names if c not in CONTROLLERS]

@@ -100,9 +100,18 @@ def parse_args(description: str, actuator_options: bool = False) -> argparse.Nam
     ``--skip-preview`` too."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument(
-        "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
+        "--placements",
+        nargs="+",
+        choices=PLACEMENTS,
+        default=["secondary", "primary", "both"],
+        help="placements (default: all three)",
     )
-    parser.add_argument("--episodes", type=int, default=DEFAULT_EPISODES)
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=DEFAULT_EPISODES,
+        help=f"held-out random tracks (default: {DEFAULT_EPISODES}, ppo_vs_baselines.py's)",
+    )
     if actuator_options:
         parser.add_argument(
             "--force-scale",

@@ -156,11 +156,32 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     parser = argparse.ArgumentParser(
         prog="other_algorithms.py", description=__doc__.split("\n\n")[0]
     )
-    parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS))
-    parser.add_argument("--placement", choices=PLACEMENTS, default="secondary")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--timesteps", type=int, default=DEFAULTS["timesteps"])
-    parser.add_argument("--episodes", type=int, default=DEFAULTS["episodes"])
+    parser.add_argument(
+        "--algorithms",
+        nargs="+",
+        choices=ALGORITHMS,
+        default=list(ALGORITHMS),
+        help="algorithms to train (default: all)",
+    )
+    parser.add_argument(
+        "--placement",
+        choices=PLACEMENTS,
+        default="secondary",
+        help="placement (default: secondary)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        default=DEFAULTS["timesteps"],
+        help=f"training budget per algorithm (default: {DEFAULTS['timesteps']:,})",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=DEFAULTS["episodes"],
+        help=f"held-out random tracks (default: {DEFAULTS['episodes']})",
+    )
     parser.add_argument(
         "--rollout",
         type=int,

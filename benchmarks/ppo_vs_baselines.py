@@ -174,13 +174,33 @@ def stop_trainings(running: list[Any], already_told: bool) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
-        "--placements", nargs="+", choices=PLACEMENTS, default=["secondary", "primary", "both"]
+        "--placements",
+        nargs="+",
+        choices=PLACEMENTS,
+        default=["secondary", "primary", "both"],
+        help="placements to train and compare (default: all three)",
     )
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
-    parser.add_argument("--episodes", type=int, default=16)
     parser.add_argument(
-        "--jobs", type=int, default=1, help="trainings at a time (2 on 2 cores: ~2x faster)"
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=[0, 1, 2],
+        help="training seeds, one run each (default: 0 1 2; the intervals are over them)",
+    )
+    parser.add_argument(
+        "--actuator", choices=ACTUATORS, default="ideal", help="actuator (default: ideal)"
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=16,
+        help="held-out random tracks every policy runs (default: 16)",
+    )
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="trainings at a time (default: 1; 2 on 2 cores: ~2x faster)",
     )
     parser.add_argument(
         "--timesteps", type=int, default=None, help="training budget (default: the file's)"
