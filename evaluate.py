@@ -237,7 +237,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "only, in a fraction of the time an evaluation of few episodes takes (the figures "
         "of the evaluation it replaces go with it)",
     )
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--no-progress", action="store_true", help="no progress bar (for logs and batch jobs)"
+    )
     args = parser.parse_args(argv)
     check_gains_dir(parser, args)
     check_rms_flags(parser, args)

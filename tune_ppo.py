@@ -163,8 +163,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         description=__doc__.split("\n\n")[0],
         formatter_class=HelpFormatter,
     )
-    parser.add_argument("--placement", choices=PLACEMENTS, required=True)
-    parser.add_argument("--actuator", choices=ACTUATORS, default="ideal")
+    parser.add_argument(
+        "--placement", choices=PLACEMENTS, required=True, help="placement (as train.py's)"
+    )
+    parser.add_argument(
+        "--actuator", choices=ACTUATORS, default="ideal", help="actuator (default: ideal)"
+    )
     parser.add_argument("--trials", type=int, default=20, help="finished trials in the study")
     parser.add_argument(
         "--timesteps", type=step_count, default=500_000, help="training steps of each trial"

@@ -530,9 +530,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         description=__doc__.split("\n\n")[0],
         formatter_class=HelpFormatter,
     )
-    parser.add_argument("--controller", required=True, choices=TUNABLE)
-    parser.add_argument("--placement", required=True, choices=PLACEMENTS)
-    parser.add_argument("--actuator", default="ideal", choices=ACTUATORS)
+    parser.add_argument("--controller", required=True, choices=TUNABLE, help="controller to tune")
+    parser.add_argument("--placement", required=True, choices=PLACEMENTS, help="placement")
+    parser.add_argument(
+        "--actuator", default="ideal", choices=ACTUATORS, help="actuator (default: ideal)"
+    )
     parser.add_argument(
         "--trials",
         type=int,

@@ -695,7 +695,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         default=None,
         help="sampling rate, Hz, for a record without a time column",
     )
-    parser.add_argument("--weighting", choices=ISO_WEIGHTINGS, default="Wk")
+    parser.add_argument(
+        "--weighting",
+        choices=ISO_WEIGHTINGS,
+        default="Wk",
+        help="weighting of a_w, VDV and MTVV: Wk (ISO 2631-1, vertical) or Wb (EN 12299) (default: Wk)",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     column, time = args.column.strip().lower(), args.time_column.strip().lower()
