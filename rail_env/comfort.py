@@ -699,7 +699,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--weighting",
         choices=ISO_WEIGHTINGS,
         default="Wk",
-        help="weighting of a_w, VDV and MTVV: Wk (ISO 2631-1, vertical) or Wb (EN 12299) (default: Wk)",
+        help="weighting of a_w, VDV and MTVV: Wk (ISO 2631-1, vertical) or Wb (EN 12299) "
+        "(default: Wk)",
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
