@@ -451,13 +451,14 @@ def process_gone(pid: int) -> bool:
 
 def fail_dead_trials(study: optuna.Study, prog: str) -> list[int]:
     """Mark failed the study's RUNNING trials whose process, on this machine, is gone
-    (killed with SIGKILL, by the out-of-memory killer, or before a restart), and queue
-    each one's parameters to be tried once more; return their numbers.
+    (killed with SIGKILL or by the out-of-memory killer), and queue each one's
+    parameters to be tried once more; return their numbers.
 
     Such a trial stayed RUNNING: it counted among ``--trials``, so the study continued
     ended a trial short, and its parameters were never tried. A trial run on another
-    machine, or not yet marked by :func:`mark_worker`, is left to Optuna's heartbeat
-    (:func:`open_study`), or left as it is.
+    machine, in another container or before a restart, or not yet marked by
+    :func:`mark_worker`, is left to Optuna's heartbeat (:func:`open_study`), or left as
+    it is.
     """
     machine = this_machine()
     with warnings.catch_warnings():  # "experimental" since Optuna 2.8
