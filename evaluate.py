@@ -74,6 +74,7 @@ from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
+from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions, is_profile
 
@@ -634,7 +635,7 @@ def main(argv: list[str] | None = None) -> Path:
                 file=sys.stderr,
             )
             raise SystemExit(2) from None
-    print((out / "report.md").read_text())
+    print((out / "report.md").read_text(encoding="utf-8"))
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]
     summary = headline(result, bool(getattr(pid, "tuned_elsewhere", False)), "pid" in other_tracks)
@@ -694,6 +695,7 @@ def headline(result: Any, pid_tuned_elsewhere: bool = False, pid_other_tracks: b
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     with interrupt_exits(
         "evaluate.py",
         "an evaluation writes its files only once every episode has run, all together, so "

@@ -85,7 +85,7 @@ from rail_env.envs.core import (
     check_env_kwargs,
     env_weighting,
 )
-from rail_env.files import STOP_SIGNALS, atomic_path, write_text_atomic
+from rail_env.files import STOP_SIGNALS, atomic_path, escape_unencodable_output, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import (
     EVAL_SEED_BASE,
@@ -405,7 +405,7 @@ def monitor_writer(path: Path, resume: bool, keep_steps: int | None = None) -> A
     columns = ["r", "l", "t", COMFORT_KEY]
     append = False
     if resume and path.is_file():
-        lines = path.read_text().splitlines()
+        lines = path.read_text(encoding="utf-8").splitlines()
         append = len(lines) >= 2 and lines[1].split(",") == columns
         if not append:
             path.replace(path.with_name("monitor.before-resume.csv"))
@@ -811,7 +811,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     path = run_dir / "validation_reference.json"
     if path.is_file():
         try:
-            kept = json.loads(path.read_text())
+            kept = json.loads(path.read_text(encoding="utf-8"))
             figures = kept["pid"]
             if (
                 all(isinstance(figures[k], int | float) for k in ("weighted_rms_accel", "return"))
@@ -856,7 +856,8 @@ def plot_learning_curve(run_dir: Path) -> None:
 
     fig, (ax, ax_aw) = plt.subplots(2, 1, figsize=(7, 7), sharex=True)
     monitor = run_dir / "monitor.csv"
-    if monitor.is_file() and len(monitor.read_text().splitlines()) > 2:  # header + episodes
+    lines = monitor.read_text(encoding="utf-8").splitlines() if monitor.is_file() else []
+    if len(lines) > 2:  # header + episodes
         data = np.genfromtxt(monitor, delimiter=",", skip_header=1, names=True)
         data = np.atleast_1d(data)
         steps = np.cumsum(data["l"])
@@ -891,13 +892,17 @@ def plot_learning_curve(run_dir: Path) -> None:
             )
     reference = run_dir / "validation_reference.json"
     if reference.is_file():
-        pid = json.loads(reference.read_text())["pid"]
+        pid = json.loads(reference.read_text(encoding="utf-8"))["pid"]
         label = f"{pid_label(pid)}, validation tracks"
         ax.axhline(pid["return"], color="k", ls="--", lw=1, label=label)
         ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label=label)
     ax.set_ylabel("episode return")
     config_file = run_dir / "config.yaml"
-    env = yaml.safe_load(config_file.read_text()).get("env", {}) if config_file.is_file() else {}
+    env = (
+        yaml.safe_load(config_file.read_text(encoding="utf-8")).get("env", {})
+        if config_file.is_file()
+        else {}
+    )
     ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[env_weighting(env)]} (m/s²)")
     ax_aw.set_xlabel("env steps")
     ax.set_title(run_dir.name)
@@ -968,7 +973,7 @@ def claim(run_dir: Path, held: contextlib.ExitStack) -> bool:
         return True
     path = run_dir / LOCK_NAME
     with contextlib.ExitStack() as attempt:
-        handle = attempt.enter_context(path.open("a"))
+        handle = attempt.enter_context(path.open("a", encoding="utf-8"))
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -1277,7 +1282,7 @@ def validation_summary(run_dir: Path) -> str:
     last = float(np.mean(ev["weighted_rms_accel"][-1]))
     best = int(np.argmax(np.mean(ev["results"], axis=1)))  # the first of equals, as SB3
     best_a_w = float(np.mean(ev["weighted_rms_accel"][best]))
-    figures = json.loads(reference.read_text())["pid"]
+    figures = json.loads(reference.read_text(encoding="utf-8"))["pid"]
     pid = figures["weighted_rms_accel"]
     elsewhere = list(figures.get("tuned_elsewhere") or [])
     tracks = figures.get("tuned_on_other_tracks")
@@ -1308,4 +1313,5 @@ def _timer(venv: Any) -> Any:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

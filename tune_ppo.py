@@ -66,7 +66,7 @@ from agents.ppo import load_hyperparams
 from agents.tune import fail_dead_trials, mark_worker, open_study, optimize_shared, stop_when_full
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
-from rail_env.files import sigterm_as_interrupt, write_text_atomic
+from rail_env.files import escape_unencodable_output, sigterm_as_interrupt, write_text_atomic
 from rail_env.model import PLACEMENTS
 
 # The search space. Sizes are powers of two, so every batch divides every rollout.
@@ -363,7 +363,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not complete:
         raise SystemExit(f"no trial of study {study_name!r} finished unpruned; see {out}")
     best = study.best_trial
-    best_hp = yaml.safe_load((Path(best.user_attrs["run"]) / "trial.yml").read_text())
+    best_hp = yaml.safe_load(
+        (Path(best.user_attrs["run"]) / "trial.yml").read_text(encoding="utf-8")
+    )
     header = (
         f"# PPO hyperparameters found by: {command}\n"
         f"# study {study_name!r}: best of {len(study.trials)} trials, trial {best.number}, "
@@ -396,4 +398,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

@@ -621,7 +621,7 @@ def load_gains(
     else:  # a folder of the user's own
         retune = f"tune anew: {retune} --gains-dir {shlex.quote(str(folder))}"
     try:
-        record = json.loads(path.read_text())
+        record = json.loads(path.read_text(encoding="utf-8"))
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
         raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
     if not isinstance(record, dict) or "gains" not in record:

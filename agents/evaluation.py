@@ -545,7 +545,7 @@ def differences_from(out: Path, result: Evaluation) -> list[str] | None:
     if not path.exists():
         return None
     try:
-        earlier = json.loads(path.read_text())["meta"]
+        earlier = json.loads(path.read_text(encoding="utf-8"))["meta"]
         assert isinstance(earlier, dict)
     except (OSError, ValueError, KeyError, TypeError, AssertionError):
         return ["metrics.json"]
@@ -576,7 +576,7 @@ def _written_before(out: Path) -> set[str]:
     """The files the last evaluation wrote into ``out``, as its metrics.json lists them
     (none if it lists none, or cannot be read): only those are ever removed."""
     try:
-        listed = json.loads((out / "metrics.json").read_text())["meta"]["files"]
+        listed = json.loads((out / "metrics.json").read_text(encoding="utf-8"))["meta"]["files"]
     except (OSError, ValueError, KeyError, TypeError):
         return set()
     if not isinstance(listed, list):

@@ -222,10 +222,10 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
     """The sections of a hyperparameter file (the shipped ``ppo.yml`` if ``path`` is None)."""
     name = str(path) if path is not None else "agents/hyperparams/ppo.yml"
     if path is None:
-        text = (resources.files("agents") / "hyperparams" / "ppo.yml").read_text()
+        text = (resources.files("agents") / "hyperparams" / "ppo.yml").read_text(encoding="utf-8")
     else:
         try:
-            text = Path(path).read_text()
+            text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
         except UnicodeDecodeError as exc:
@@ -457,7 +457,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
     try:
-        config = yaml.safe_load(path.read_text())
+        config = yaml.safe_load(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as exc:  # a damaged file: train.py writes UTF-8
         raise ValueError(
             f"{path} is not UTF-8 text ({exc.reason} at byte {exc.start}; train.py writes it)"

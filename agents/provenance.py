@@ -80,7 +80,7 @@ def describe(version: dict[str, Any]) -> str:
 def read_sessions(path: Path) -> list[dict[str, Any]]:
     """The entries of a ``provenance.yaml`` ([] if it is missing or not one)."""
     try:
-        sessions = yaml.safe_load(path.read_text())
+        sessions = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError):
         return []
     if not isinstance(sessions, list):

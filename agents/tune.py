@@ -71,7 +71,7 @@ from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
-from rail_env.files import write_text_atomic
+from rail_env.files import escape_unencodable_output, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, is_profile, train_seeds
 from rail_env.tracks import SPECTRA
@@ -420,7 +420,7 @@ def this_machine() -> str:
     sharing the host's name have their own): where a process id names one process."""
     boot = namespace = ""
     with contextlib.suppress(OSError):
-        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text(encoding="utf-8").strip()
     with contextlib.suppress(OSError):
         namespace = os.readlink("/proc/self/ns/pid")
     return f"{socket.gethostname()}/{boot}/{namespace}"
@@ -444,7 +444,7 @@ def process_gone(pid: int) -> bool:
     except PermissionError:  # another user's
         return False
     with contextlib.suppress(OSError, IndexError):
-        stat = Path(f"/proc/{pid}/stat").read_text()
+        stat = Path(f"/proc/{pid}/stat").read_text(encoding="utf-8")
         return stat.rsplit(")", 1)[1].split()[0] in ("Z", "X")  # the state after the name
     return False
 
@@ -801,4 +801,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

@@ -31,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+from rail_env.files import escape_unencodable_output
+
 TRAIN = Path(__file__).resolve().parent.parent / "train.py"
 CASES = {
     "bare interpreter": "pass",
@@ -92,4 +94,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

@@ -62,6 +62,7 @@ from agents.bounds import preview_bound
 from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
 from agents.rollout import run_episodes
+from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.params import SuspensionLimits
 from rail_env.reward import RewardWeights
@@ -284,7 +285,7 @@ def write_results(
     out = (folder if folder is not None else ROOT / "runs") / f"{stem}{count}.json"
     kept: dict[str, Any] = {}
     with contextlib.suppress(OSError, ValueError, KeyError, TypeError, AttributeError):
-        earlier = json.loads(out.read_text())
+        earlier = json.loads(out.read_text(encoding="utf-8"))
         if earlier["episodes"] == episodes:
             kept = {k: v for k, v in earlier["results"].items() if k not in results}
     merged = {"episodes": episodes, "results": {**kept, **results}}
@@ -294,4 +295,5 @@ def write_results(
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

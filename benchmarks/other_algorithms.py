@@ -36,6 +36,7 @@ from report import write_report
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.ppo import VALIDATION_SEED, load_hyperparams, make_vec_env
+from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES
 
@@ -239,4 +240,5 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

@@ -63,7 +63,7 @@ from agents.ppo import PPOAgent, read_config, trained_steps
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
-from rail_env.files import sigterm_as_interrupt
+from rail_env.files import escape_unencodable_output, sigterm_as_interrupt
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
@@ -350,7 +350,7 @@ def main() -> None:
             result = {"run": str(run), **summarise(agent, kw, args.episodes, track_cases)}
             timing_file = run / "timing.yaml"
             if timing_file.is_file():
-                result.update(yaml.safe_load(timing_file.read_text()))
+                result.update(yaml.safe_load(timing_file.read_text(encoding="utf-8")))
             rows["ppo"].append(result)
         # the baselines on the runs' env (reward weights too), with their own observation
         base = {k: v for k, v in kw.items() if k != "observation"}
@@ -439,7 +439,7 @@ def main() -> None:
     kept = {}  # the file's other placements, from an earlier run: not lost
     if out.is_file():
         with contextlib.suppress(ValueError, OSError):
-            earlier = json.loads(out.read_text())
+            earlier = json.loads(out.read_text(encoding="utf-8"))
             if isinstance(earlier, dict):
                 kept = {k: v for k, v in earlier.items() if k not in report}
     write_report(out, json.dumps({**kept, **report}, indent=1))
@@ -448,4 +448,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

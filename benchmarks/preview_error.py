@@ -25,6 +25,7 @@ from comfort_floor import a_w, parse_args, write_results
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.mpc import PreviewMPCController
+from rail_env.files import escape_unencodable_output
 
 PREVIEW_SECONDS = (0.1, 0.5)
 LEVEL_ERRORS = (0.0, 0.00025, 0.0005, 0.001, 0.002)  # m RMS
@@ -69,4 +70,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

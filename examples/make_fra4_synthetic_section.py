@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rail_env.files import escape_unencodable_output
 from rail_env.tracks import ProfileTrack, random_profile
 
 SPECTRUM, LENGTH_M, SPACING_M, SEED = "fra4", 600.0, 0.25, 7
@@ -43,4 +44,5 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

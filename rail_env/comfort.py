@@ -35,6 +35,7 @@ import numpy as np
 from numpy.polynomial.polynomial import polyval
 from numpy.typing import ArrayLike, NDArray
 
+from rail_env.files import escape_unencodable_output
 from rail_env.params import is_number, plain
 
 WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb", "Sperling")
@@ -800,4 +801,5 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
+from rail_env.files import escape_unencodable_output
 from rail_env.integrator import RK4Integrator
 from rail_env.metrics import settling_time
 from rail_env.system import SuspensionSystem
@@ -66,4 +67,5 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    escape_unencodable_output()
     main()

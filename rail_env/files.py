@@ -5,9 +5,12 @@ A reader (or a run interrupted by Ctrl-C) never sees half a file.
 
 from __future__ import annotations
 
+import codecs
 import contextlib
+import io
 import os
 import signal
+import sys
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -82,10 +85,21 @@ def writable_folder(path: Path, what: str) -> Path:
     return path
 
 
+def escape_unencodable_output() -> None:
+    """Let standard output print a character its encoding lacks as an escape (``\\xb2``
+    for ², as standard error does), where it raised UnicodeEncodeError: under an ASCII
+    or Latin-1 locale, or Windows' cp1252 redirected to a file, the line of a finished
+    training or evaluation with its a_w in m/s² ended the command in a traceback.
+    For the command-line entry points; a no-op where stdout is not a text stream."""
+    stream = sys.stdout
+    if isinstance(stream, io.TextIOWrapper) and codecs.lookup(stream.encoding).name != "utf-8":
+        stream.reconfigure(errors="backslashreplace")
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through :func:`atomic_path`."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text)
+        tmp.write_text(text, encoding="utf-8")
 
 
 @contextlib.contextmanager

@@ -405,3 +405,27 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     ):
         res = call_main(capsys, comfort.main, *map(str, args))
         assert res.returncode == 2 and message in res.stderr, res.stderr
+
+
+def test_the_command_line_prints_its_units_in_any_locale(tmp_path):
+    """Under an ASCII locale (or a Latin-1 one, or Windows' cp1252 redirected to a
+    file) printing m/s² ended the command in UnicodeEncodeError, after its work: as
+    standard error does, standard output now shows such a character as an escape."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    t = np.arange(0, 4, 1 / 200.0)
+    path = write_record(tmp_path / "sine.csv", t, np.sin(2 * np.pi * 8.0 * t))
+    env = {**os.environ, "LC_ALL": "C", "LANG": "C", "PYTHONCOERCECLOCALE": "0"}
+    env.pop("PYTHONUTF8", None)
+    res = subprocess.run(
+        [sys.executable, "-X", "utf8=0", "-m", "rail_env.comfort", str(path), "--column", "az"],
+        cwd=Path(__file__).resolve().parent.parent,
+        env=env,
+        capture_output=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr.decode(errors="replace")
+    assert b"a_w (weighted RMS)" in res.stdout and b" m/s\\xb2\n" in res.stdout

@@ -263,3 +263,35 @@ def test_a_folder_that_cannot_be_locked_is_written_unlocked(tmp_path, monkeypatc
     with folder_locked(tmp_path):
         ran.append("unreadable")
     assert ran == ["no locks", "unreadable"]
+
+
+def test_files_are_utf_8_whatever_the_locale(tmp_path):
+    """The files written and read (reports, configs, run files) are UTF-8 in any locale:
+    under an ASCII one (or Windows' cp1252) writing a report's m/s² raised
+    UnicodeEncodeError, and a config's UTF-8 comment was misread."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from rail_env.files import write_text_atomic\n"
+        "from agents.ppo import load_hyperparams\n"
+        "out = Path(sys.argv[1])\n"
+        "write_text_atomic(out / 'report.md', 'a_w 0.0828 m/s\\u00b2 \\u00b1 0.0047\\n')\n"
+        "comment = '# a_w in m/s\\u00b2\\n'.encode()\n"
+        "(out / 'c.yml').write_bytes(comment + b'default:\\n  gamma: 0.98\\n')\n"
+        "print(load_hyperparams('secondary', 'ideal', out / 'c.yml')['gamma'])\n"
+    )
+    env = {**os.environ, "LC_ALL": "C", "LANG": "C", "PYTHONCOERCECLOCALE": "0"}
+    env.pop("PYTHONUTF8", None)
+    root = Path(__file__).resolve().parent.parent
+    res = subprocess.run(
+        [sys.executable, "-X", "utf8=0", "-c", code, str(tmp_path)],
+        cwd=root, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "0.98"
+    assert (tmp_path / "report.md").read_bytes() == "a_w 0.0828 m/s² ± 0.0047\n".encode()
