@@ -2,6 +2,7 @@
 
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
     python evaluate.py --model RUN_DIR_OR_ZIP       # the placement is the run's
+    python evaluate.py RUN_DIR_OR_ZIP               # the same
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
         [--profile MEASURED.csv [--profile-speed 30 ...]] [--histories] [--no-figures]
 
@@ -147,6 +148,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="actuator (default: the model's, or ideal)",
     )
     parser.add_argument(
+        "run",
+        type=Path,
+        nargs="?",
+        default=None,
+        metavar="RUN",
+        help="the same as --model RUN",
+    )
+    parser.add_argument(
         "--model",
         type=Path,
         default=None,
@@ -267,6 +276,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             f"the paper's unit step, < 0 a step down), got {args.step_amplitude}"
         )
     args.names = names
+    if args.run is not None:
+        if args.model is not None:
+            parser.error(f"give the run once: {args.run} or --model {args.model}, not both")
+        args.model = args.run
     if args.model is not None:
         try:  # the run's env; a bad folder is a usage error, before any run
             trained_for = dict(zip(("placement", "actuator"), run_env(args.model), strict=True))

@@ -1265,6 +1265,10 @@ def _train(
     comfort = validation_summary(run_dir)
     if comfort:
         print(comfort)
+    print(
+        f"to compare it with the baselines on held-out tracks: python evaluate.py "
+        f"{shlex.quote(str(run_dir))}"
+    )
     return run_dir
 
 
@@ -1294,7 +1298,7 @@ def validation_summary(run_dir: Path) -> str:
         f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
         f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
         f"the {pid_label(figures)}{caveat} {pid:.4f} (the best {abs(change):.1f} % "
-        f"{'above' if change > 0 else 'below'} it); evaluate.py compares on held-out tracks"
+        f"{'above' if change > 0 else 'below'} it)"
     )
 
 

@@ -311,6 +311,23 @@ def tiny_run(tmp_path_factory):
     )
 
 
+def test_the_run_may_be_given_as_the_argument(tiny_run, tmp_path, capsys):
+    """``evaluate.py RUN`` is ``evaluate.py --model RUN`` (as train.py's last line
+    prints it); the run twice, as both, is a usage error."""
+    import json
+
+    argv = ["--controllers", "passive,ppo", "--episodes", "1", "--no-figures", "--no-progress"]
+    rows = []
+    for given in ([str(tiny_run)], ["--model", str(tiny_run)]):
+        out = tmp_path / f"eval-{len(rows)}"
+        res = call_main(capsys, evaluate.main, *given, *argv, "--out", str(out))
+        assert res.returncode == 0, res.stderr
+        rows.append(json.loads((out / "metrics.json").read_text())["rows"])
+    assert rows[0] == rows[1] and {r["controller"] for r in rows[0]} == {"passive", "ppo"}
+    res = call_main(capsys, evaluate.main, str(tiny_run), "--model", str(tiny_run), *argv)
+    assert res.returncode == 2 and "give the run once" in res.stderr
+
+
 def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     profile = tmp_path / "joint.csv"
     x = np.arange(0.0, 90.0, 0.1)

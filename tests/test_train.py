@@ -568,7 +568,7 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     assert (run / "config.yaml").read_text() == config_before
 
 
-def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_config):
+def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_config, capsys):
     """The run keeps each validation episode's a_w and, as the learning curve's
     reference, the tuned PID's a_w and return on exactly the validation tracks."""
     import json
@@ -583,6 +583,8 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     args = ["--out", str(tmp_path / "run"), "--config", str(short_config), *TINY]
     args[args.index("--evaluations") + 1] = "2"
     run = train.main(["--placement", "secondary", *args])
+    last_line = capsys.readouterr().out.splitlines()[-1]  # what to run next, as it is
+    assert last_line.endswith(f"on held-out tracks: python evaluate.py {run}")
     ev = np.load(run / "evaluations.npz")
     assert ev["weighted_rms_accel"].shape == ev["results"].shape == (2, 2)
     assert np.all((ev["weighted_rms_accel"] > 0.01) & (ev["weighted_rms_accel"] < 3.0))
