@@ -88,9 +88,10 @@ def writable_folder(path: Path, what: str) -> Path:
 def escape_unencodable_output() -> None:
     """Let standard output print a character its encoding lacks as an escape (``\\xb2``
     for ², as standard error does), where it raised UnicodeEncodeError: under an ASCII
-    or Latin-1 locale, or Windows' cp1252 redirected to a file, the line of a finished
-    training or evaluation with its a_w in m/s² ended the command in a traceback.
-    For the command-line entry points; a no-op where stdout is not a text stream."""
+    locale the line of a finished training or evaluation with its a_w in m/s² ended the
+    command in a traceback (and a report's – or ≥ under Latin-1, or Windows' cp1252
+    redirected to a file). For the command-line entry points; a no-op where stdout is
+    UTF-8 or not a text stream."""
     stream = sys.stdout
     if isinstance(stream, io.TextIOWrapper) and codecs.lookup(stream.encoding).name != "utf-8":
         stream.reconfigure(errors="backslashreplace")

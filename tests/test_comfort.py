@@ -408,9 +408,9 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
 
 
 def test_the_command_line_prints_its_units_in_any_locale(tmp_path):
-    """Under an ASCII locale (or a Latin-1 one, or Windows' cp1252 redirected to a
-    file) printing m/s² ended the command in UnicodeEncodeError, after its work: as
-    standard error does, standard output now shows such a character as an escape."""
+    """Under an ASCII locale printing m/s² ended the command in UnicodeEncodeError,
+    after its work: as standard error does, standard output now shows a character its
+    encoding lacks as an escape."""
     import os
     import subprocess
     import sys
