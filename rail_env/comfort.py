@@ -694,7 +694,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "--fs",
         type=float,
         default=None,
-        help="sampling rate, Hz, for a record without a time column",
+        help="sampling rate, Hz, for a record without a time column (with one, the two must "
+        "agree, unless its steps are uneven: its rows are then taken as uniform)",
     )
     parser.add_argument(
         "--weighting",
@@ -712,8 +713,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if args.fs is not None:
             if not (math.isfinite(args.fs) and args.fs > 0):
                 raise ValueError(f"--fs must be a sampling rate > 0 Hz, got {args.fs}")
-            accel = read_columns(args.record, {column: "m/s²"}, "record")[column]
-            fs = args.fs
+            wanted = {time: "s", column: "m/s²"}
+            read = read_columns(args.record, wanted, "record", time, optional=(time,))
+            accel, fs = read[column], args.fs
+            if time in read:  # a time column too: it must agree
+                try:
+                    rate = record_rate(read[time], args.record)
+                except ValueError:  # uneven steps: the rows taken as uniform, at --fs
+                    rate = fs
+                if abs(rate / fs - 1) > 1e-3:
+                    raise ValueError(
+                        f"--fs {fs:g} Hz, but the record's time column {time!r} is sampled "
+                        f"at {rate:g} Hz; leave out --fs"
+                    )
         else:
             hint = (
                 "; name the columns with --column and --time-column, or give --fs (Hz) for "

@@ -54,12 +54,14 @@ def read_columns(
     what: str,
     increasing: str | None = None,
     missing_hint: str = "",
+    optional: tuple[str, ...] = (),
 ) -> dict[str, NDArray[np.float64]]:
     """The columns ``columns`` (name: unit, a key of :data:`UNITS`) of a CSV file.
 
     ``what`` names the record in messages ("profile"); the column ``increasing``, if
     given, must increase strictly from row to row; ``missing_hint`` ends the message of a
-    missing column (what else the caller takes). ValueError naming the file and line
+    missing column (what else the caller takes); the ``optional`` columns may be missing,
+    and are then left out of the result. ValueError naming the file and line
     for a file that cannot be read, a missing column, a unit other than the column's, a
     cell that is not a finite number, or fewer than 2 data rows.
     """
@@ -69,7 +71,7 @@ def read_columns(
         raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
     with handle:
         try:
-            return _read_rows(path, handle, columns, what, increasing, missing_hint)
+            return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)
         except UnicodeDecodeError as exc:
             raise ValueError(
                 f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
@@ -117,6 +119,7 @@ def _read_rows(
     what: str,
     increasing: str | None,
     missing_hint: str,
+    optional: tuple[str, ...],
 ) -> dict[str, NDArray[np.float64]]:
     names_wanted = list(columns)
     # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
@@ -129,14 +132,17 @@ def _read_rows(
         )
     named = [_column_name(h, columns, what, path, reader.line_num) for h in header]
     names, sizes = [n for n, _ in named], [k for _, k in named]
-    missing = [c for c in names_wanted if c not in names]
+    missing = [c for c in names_wanted if c not in names and c not in optional]
+    names_wanted = [c for c in names_wanted if c in names or c not in optional]
+    if increasing not in names_wanted:
+        increasing = None
     if missing:
         other = next((sep for sep in (";", "\t") if sep in header[0]), None)
         hint = f" (columns are separated by commas, not {other!r})" if other else ""
         if not other and all(_is_number(h) for h in header):  # a logger's bare columns
             hint = " (a line of numbers: the file has no header; add a first line naming"
             hint += " its columns)"
-        wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items())
+        wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items() if c not in optional)
         raise ValueError(
             f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
             f"{wanted}, got {header}{hint}{missing_hint}"

@@ -366,6 +366,9 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     bare.write_text("az\n" + "".join(f"{a:.17g}\n" for a in sine))
     res = call_main(capsys, comfort.main, str(bare), "--column", "AZ", "--fs", "200", "--json")
     assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    # --fs with a time column: the same rate (its rows were used, the column unread)
+    res = call_main(capsys, comfort.main, str(path), "--column", "az", "--fs", "200", "--json")
+    assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
     shock = np.where((t > 5) & (t < 5.2), 5.0 * np.sin(2 * np.pi * 5.0 * t), 0.0)
     res = call_main(
         capsys, comfort.main, str(write_record(tmp_path / "shock.csv", t, shock)), "--column", "az"
@@ -399,12 +402,22 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
         ),
         ((path,), "missing column(s) ['accel']; the header must name 'time' (s) and 'accel'"),
         ((path, "--column", "az", "--fs", "-1"), "--fs must be a sampling rate > 0 Hz"),
+        # the record's own 200 Hz, read as 100 Hz (every figure of another record)
+        (
+            (path, "--column", "az", "--fs", "100"),
+            "--fs 100 Hz, but the record's time column 'time' is sampled at 200 Hz",
+        ),
         ((path, "--column", "time"), "--column 'time' names the acceleration"),
         ((path, "--column", "az", "--time-column", "az"), "--column 'az' names the accel"),
         ((bare, "--column", "az"), "or give --fs (Hz) for a record without a time column"),
     ):
         res = call_main(capsys, comfort.main, *map(str, args))
         assert res.returncode == 2 and message in res.stderr, res.stderr
+    # uneven steps with --fs: the rows taken as uniform, as the message above offers
+    res = call_main(
+        capsys, comfort.main, str(tmp_path / "uneven.csv"), "--column", "az", "--fs", "200"
+    )
+    assert res.returncode == 0 and "samples at 200 Hz" in res.stdout
 
 
 def test_the_command_line_prints_its_units_in_any_locale(tmp_path):
