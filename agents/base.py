@@ -622,6 +622,8 @@ def load_gains(
         retune = f"tune anew: {retune} --gains-dir {shlex.quote(str(folder))}"
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:  # another user's folder, say
+        raise ValueError(f"{path}: cannot read tuned gains ({exc.strerror})") from None
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
         raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
     if not isinstance(record, dict) or "gains" not in record:

@@ -458,6 +458,8 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
     try:
         config = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:  # another user's run, say
+        raise ValueError(f"cannot read {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:  # a damaged file: train.py writes UTF-8
         raise ValueError(
             f"{path} is not UTF-8 text ({exc.reason} at byte {exc.start}; train.py writes it)"

@@ -1025,6 +1025,16 @@ def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
         "tune anew: python -m agents.tune --controller pid --placement secondary --actuator "
         f"ideal --write-gains --gains-dir {own}"
     )
+    read_text = Path.read_text  # a file that cannot be read (root reads any): no traceback
+
+    def denied(self, *args, **kwargs):
+        if self.parent == own:
+            raise PermissionError(13, "Permission denied", str(self))
+        return read_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "read_text", denied)
+    with pytest.raises(ValueError, match=r"pid-secondary-ideal.json: cannot read tuned gains \("):
+        load_gains("pid", "secondary", "ideal", own)
 
 
 def test_tuning_on_a_profile_runs_its_episodes_along_it(tmp_path, capsys, monkeypatch):

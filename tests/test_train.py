@@ -503,6 +503,20 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(damaged)])
     assert stop.value.code == 2 and "config.yaml is not valid YAML" in capsys.readouterr().err
+    unreadable = damaged / "config.yaml"  # another user's run, say (root reads any file)
+    read_text = Path.read_text
+
+    def denied(self, *args, **kwargs):
+        if self == unreadable:
+            raise PermissionError(13, "Permission denied", str(self))
+        return read_text(self, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(Path, "read_text", denied)
+        with pytest.raises(SystemExit) as stop:
+            train.main(["--resume", str(damaged)])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and f"cannot read {unreadable}: Permission denied" in err
     edited = tmp_path / "edited"  # config.yaml edited by hand: tracebacks, before
     edited.mkdir()
     (edited / "model.zip").write_bytes((run / "model.zip").read_bytes())
