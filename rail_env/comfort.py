@@ -714,12 +714,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             if not (math.isfinite(args.fs) and args.fs > 0):
                 raise ValueError(f"--fs must be a sampling rate > 0 Hz, got {args.fs}")
             wanted = {time: "s", column: "m/s²"}
-            read = read_columns(args.record, wanted, "record", time, optional=(time,))
+            read = read_columns(args.record, wanted, "record", optional=(time,))
             accel, fs = read[column], args.fs
             if time in read:  # a time column too: it must agree
                 try:
                     rate = record_rate(read[time], args.record)
-                except ValueError:  # uneven steps: the rows taken as uniform, at --fs
+                except ValueError:  # uneven (or restarting) steps: the rows as uniform
                     rate = fs
                 if abs(rate / fs - 1) > 1e-3:
                     raise ValueError(

@@ -413,11 +413,12 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     ):
         res = call_main(capsys, comfort.main, *map(str, args))
         assert res.returncode == 2 and message in res.stderr, res.stderr
-    # uneven steps with --fs: the rows taken as uniform, as the message above offers
-    res = call_main(
-        capsys, comfort.main, str(tmp_path / "uneven.csv"), "--column", "az", "--fs", "200"
-    )
-    assert res.returncode == 0 and "samples at 200 Hz" in res.stdout
+    # uneven steps with --fs: the rows taken as uniform, as the message above offers, and
+    # so are the rows of a time column that starts again (records joined end to end)
+    restarting = write_record(tmp_path / "restarting.csv", np.r_[t, t], np.r_[sine, sine])
+    for record in (tmp_path / "uneven.csv", restarting):
+        res = call_main(capsys, comfort.main, str(record), "--column", "az", "--fs", "200")
+        assert res.returncode == 0 and "samples at 200 Hz" in res.stdout, res.stderr
 
 
 def test_the_command_line_prints_its_units_in_any_locale(tmp_path):
