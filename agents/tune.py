@@ -342,6 +342,15 @@ def make_sampler(name: str, trials: int) -> optuna.samplers.BaseSampler:
     )
 
 
+def retry_once() -> optuna.storages.RetryHeartbeatStaleTrialCallback:
+    """Optuna's callback that queues a dead trial's parameters again, once (a trial that
+    kills its process each time is not tried for ever), without its "experimental"
+    warning on every run."""
+    with warnings.catch_warnings():  # "experimental" since Optuna 2.8, warned at __init__
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+
+
 def open_study(
     storage: str,
     study: str,
@@ -367,14 +376,11 @@ def open_study(
             if heartbeat:
                 with warnings.catch_warnings():  # "experimental" since Optuna 2.8
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                    retry = optuna.storages.RetryHeartbeatStaleTrialCallback(
-                        max_retry=1  # a trial that kills its process each time: not for ever
-                    )
                     rdb = optuna.storages.RDBStorage(  # what optuna makes of a URL, and beat
                         storage,
                         heartbeat_interval=HEARTBEAT_SECONDS,
                         grace_period=GRACE_SECONDS,
-                        heartbeat_stale_trial_callback=retry,
+                        heartbeat_stale_trial_callback=retry_once(),
                     )
             return optuna.create_study(
                 storage=rdb,
@@ -460,10 +466,7 @@ def fail_dead_trials(study: optuna.Study, prog: str) -> list[int]:
     :func:`mark_worker`, is left to Optuna's heartbeat (:func:`open_study`), or left as
     it is.
     """
-    machine = this_machine()
-    with warnings.catch_warnings():  # "experimental" since Optuna 2.8
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1)
+    machine, retry = this_machine(), retry_once()
     failed = []
     running = (optuna.trial.TrialState.RUNNING,)
     for trial in study.get_trials(deepcopy=False, states=running):
@@ -477,9 +480,7 @@ def fail_dead_trials(study: optuna.Study, prog: str) -> list[int]:
             study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
         except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
             continue  # another worker failed it first, and queued it again
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            retry(study, trial)
+        retry(study, trial)
         failed.append(trial.number)
         print(
             f"{prog}: note: trial {trial.number} of study {study.study_name!r} was left "
