@@ -254,8 +254,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     check_gains_dir(parser, args)
     check_rms_flags(parser, args)
     check_out_folder(parser, args)
-    listed = args.controllers or ",".join(ALL)
-    names = [c.strip().lower() for c in listed.split(",") if c.strip()]  # PID is pid
+    listed = ",".join(ALL) if args.controllers is None else args.controllers
+    # PID is pid; a name given twice runs once
+    names = list(dict.fromkeys(c.strip().lower() for c in listed.split(",") if c.strip()))
     unknown = [c for c in names if c not in ALL]
     if unknown:
         parser.error(f"unknown controller(s) {unknown}; valid controllers: {list(ALL)}")

@@ -545,8 +545,12 @@ def test_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as stop:  # below the held-out block: training seeds
         evaluate.parse_args(["--placement", "secondary", "--seed", "-5"])
     assert stop.value.code == 2
-    res = here("--placement", "secondary", "--controllers", ",,")  # "unknown []", before
-    assert res.returncode == 2 and "--controllers names none" in res.stderr
+    for empty in (",,", ""):  # "unknown []", and for "" the preview MPC's error, before
+        res = here("--placement", "secondary", "--controllers", empty)
+        assert res.returncode == 2 and "--controllers names none" in res.stderr, res.stderr
+    assert evaluate.parse_args(["--placement", "secondary", "--controllers", "pid,PID"]).names == [
+        "pid"
+    ]
     assert evaluate.parse_args(["--placement", "secondary", "--controllers", "PID, LQG"]).names == [
         "pid",
         "lqg",
