@@ -41,7 +41,9 @@ def passive_step(
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m rail_env.demo", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--amplitude", type=float, default=1.0, help="step height, m (1 = paper)")
     args = parser.parse_args(argv)
     if not (np.isfinite(args.amplitude) and args.amplitude != 0):

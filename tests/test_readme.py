@@ -66,4 +66,6 @@ def test_demo_reproduces_paper_step(capsys):
         with pytest.raises(SystemExit) as stop:
             main(["--amplitude", bad])
         assert stop.value.code == 2
-    assert "--amplitude must be a finite step height" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--amplitude must be a finite step height" in err
+    assert err.startswith("usage: python -m rail_env.demo")  # as make paper runs it, not demo.py
