@@ -51,7 +51,8 @@ def add_profile_start_flag(parser: argparse.ArgumentParser, episodes: str) -> No
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """argparse's defaults formatter, without "(default: None)", "(default: False)" or a
-    second default where the help already states one.
+    second default where the help already states one, and without the double
+    backquotes of reST literals in a description taken from a docstring.
 
     Examples
     --------
@@ -64,7 +65,13 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     >>> text = parser.format_help()
     >>> "seed (default: 0)" in text, text.count("default"), "False" in text
     (True, 2, False)
+    >>> parser.description = "As the RL Zoo's ``--optimize``."
+    >>> "As the RL Zoo's --optimize." in parser.format_help()
+    True
     """
+
+    def _format_text(self, text: str) -> str:
+        return super()._format_text(text.replace("``", ""))
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""

@@ -32,7 +32,7 @@ def section() -> ProfileTrack:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0].replace("``", ""))
     parser.add_argument("--out", type=Path, default=SHIPPED, help=f"default: {SHIPPED}")
     out = parser.parse_args(argv).out
     try:
