@@ -270,9 +270,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                 "cannot change it (start a new run for that)"
             )
         if not (args.resume / "config.yaml").is_file() or resume_point(args.resume) is None:
+            # A run's model.zip, checkpoint or checkpoints/ given: name the run folder
+            runs = [f for f in args.resume.parents[:2] if (f / "config.yaml").is_file()]
+            hint = f"; give its run folder, {runs[0]}" if args.resume.exists() and runs else ""
             parser.error(
                 f"--resume {args.resume}: not a run folder (it needs config.yaml, and model.zip "
-                "or a checkpoint in checkpoints/)"
+                f"or a checkpoint in checkpoints/){hint}"
             )
     elif args.placement is None:
         parser.error("--placement is required (or --resume RUN_DIR)")

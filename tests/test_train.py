@@ -495,7 +495,15 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
         assert f"its own configuration; {named} cannot change it" in capsys.readouterr().err
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(tmp_path / "nowhere")])
-    assert stop.value.code == 2 and "not a run folder" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "not a run folder" in err and "give its run" not in err
+    for inside in (run / "model.zip", next((run / "checkpoints").glob("*.zip"))):
+        with pytest.raises(SystemExit) as stop:  # a file of the run: the folder is named
+            train.main(["--resume", str(inside)])
+        assert (
+            f"not a run folder (it needs config.yaml, and model.zip or a checkpoint in "
+            f"checkpoints/); give its run folder, {run}" in capsys.readouterr().err
+        )
     damaged = tmp_path / "damaged"
     damaged.mkdir()
     (damaged / "model.zip").write_bytes((run / "model.zip").read_bytes())
