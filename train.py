@@ -229,7 +229,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "total; --device, --threads and --no-progress may change too), from its model.zip "
         "or, for a run killed before it could save, its newest checkpoint",
     )
-    parser.add_argument("--device", default=None, help="torch device (default: cpu)")
+    parser.add_argument(
+        "--device",
+        default=None,
+        help="torch device: cpu, cuda, cuda:1, ... or auto (CUDA where torch has it, else "
+        "the CPU, as SB3's auto; config.yaml keeps the device it chose) (default: cpu)",
+    )
     parser.add_argument(
         "--threads",
         type=int,
@@ -1054,16 +1059,23 @@ def new_run_dir(
         run_dir = base.with_name(f"{base.name}-{k}")
 
 
-def check_device(device: str, what: str = "--device") -> None:
-    """Usage error (exit 2) unless torch can compute on ``device`` here: SB3 would fall
-    back to the CPU without a word where CUDA is missing, and config.yaml would say cuda."""
+def check_device(device: str, what: str = "--device") -> str:
+    """``device``, or for ``auto`` the device SB3 would choose; a usage error (exit 2)
+    unless torch can compute on it here: SB3 would fall back to the CPU without a word
+    where CUDA is missing, and config.yaml would say cuda."""
     import torch
+
+    if device == "auto":  # named in config.yaml as the device it chose
+        from stable_baselines3.common.utils import get_device
+
+        device = str(get_device("auto"))
 
     try:
         torch.device(device)
     except RuntimeError:
         print(
-            f"train.py: error: unknown {what} {device!r}; e.g. cpu, cuda, cuda:1", file=sys.stderr
+            f"train.py: error: unknown {what} {device!r}; e.g. cpu, cuda, cuda:1 or auto",
+            file=sys.stderr,
         )
         raise SystemExit(2) from None
     try:
@@ -1076,6 +1088,7 @@ def check_device(device: str, what: str = "--device") -> None:
             file=sys.stderr,
         )
         raise SystemExit(2) from None
+    return device
 
 
 def main(
@@ -1096,7 +1109,7 @@ def _train(
     import torch
 
     if args.device is not None:
-        check_device(args.device)
+        args.device = check_device(args.device)
 
     command = "python train.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     new_folder = False
@@ -1117,7 +1130,7 @@ def _train(
         if args.device is not None:
             config["device"] = args.device
         else:  # the run's own device, which this machine may not have
-            check_device(str(config["device"]), "the run's device")
+            config["device"] = check_device(str(config["device"]), "the run's device")
         if args.threads is not None:
             config["threads"] = args.threads
         config.setdefault("resumed", []).append(command)

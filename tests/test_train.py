@@ -554,6 +554,13 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     message = capsys.readouterr().err
     assert stop.value.code == 2 and "the run's device 'meta' cannot run here" in message
     assert "use --device cpu" in message
+    here = "cuda" if torch.cuda.is_available() else "cpu"  # SB3's auto
+    chosen = tmp_path / "chosen"  # a config.yaml saying auto resumes on the device auto picks
+    shutil.copytree(run, chosen)
+    (chosen / "config.yaml").write_text(config_before.replace("device: cpu", "device: auto"))
+    train.main(["--resume", str(chosen), "--timesteps", "2048", "--no-progress"])
+    assert yaml.safe_load((chosen / "config.yaml").read_text())["device"] == here
+    capsys.readouterr()
 
     def files(folder):
         return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
@@ -894,6 +901,9 @@ def test_cli_bad_profile_and_device_leave_no_run_folder(tmp_path, capsys):
         res = run_here("--placement", "secondary", "--out", str(out), *args)
         assert res.returncode == 2 and message in res.stderr, res.stderr
         assert "Traceback" not in res.stderr and not out.exists()
+    # SB3's auto: CUDA where torch has it, else the CPU; config.yaml names the one chosen
+    assert train.check_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    assert train.check_device("cpu") == "cpu"
 
 
 def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, capsys):
