@@ -248,6 +248,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     case = f"{args.placement}-{args.actuator}"
     base = load_hyperparams(args.placement, args.actuator, args.config)
     out = args.out or Path("runs") / f"tune-ppo-{case}"
+    new_folder = not out.exists()
     writable_or_exit("tune_ppo.py", out, "--out" if args.out is not None else "the search's folder")
     # Another starting point, budget or seed is another objective: another study.
     key = json.dumps(
@@ -257,7 +258,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     storage = args.storage or f"sqlite:///{out / 'study.db'}"
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials), seed=args.seed)
-    study = open_study(storage, study_name, sampler, heartbeat=True)  # trials of minutes
+    try:
+        study = open_study(storage, study_name, sampler, heartbeat=True, prog="tune_ppo.py")
+    except SystemExit:  # a storage that cannot be opened: no empty folder left
+        if new_folder and not any(out.iterdir()):
+            out.rmdir()
+        raise
     if study.trials:  # a second worker, or a study continued: a seed of its own
         study.sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials))
     study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)

@@ -357,6 +357,7 @@ def open_study(
     sampler: optuna.samplers.BaseSampler,
     attempts: int = 5,
     heartbeat: bool = False,
+    prog: str = "python -m agents.tune",
 ) -> optuna.Study:
     """Create or join the study; workers starting together may race to create the
     schema of a fresh database, so a failed attempt is retried before giving up.
@@ -369,6 +370,8 @@ def open_study(
     seconds, which it slowed by a fifth (60 trials of one episode each: 22.7-24.3 s
     against 18.7-19.6 s, 2026-12-24). Both tuners also fail, at once, a trial whose
     process is gone from this machine (:func:`fail_dead_trials`).
+
+    A storage that cannot be opened is a usage error (exit 2) from ``prog``, naming it.
     """
     for attempt in range(attempts):
         try:
@@ -391,7 +394,13 @@ def open_study(
             )
         except Exception as exc:  # SQLAlchemy, Redis, journal: errors differ by backend
             if attempt == attempts - 1:
-                raise SystemExit(f"cannot open Optuna storage {storage!r}: {exc}") from None
+                # a file's path for a URL: the mistake Optuna's message does not name
+                hint = f"; for a file, sqlite:///{storage}" if "://" not in storage else ""
+                print(
+                    f"{prog}: error: cannot open Optuna storage {storage!r}: {exc}{hint}",
+                    file=sys.stderr,
+                )
+                raise SystemExit(2) from None
             time.sleep(0.2 * (attempt + 1))
     raise AssertionError("unreachable")
 

@@ -937,7 +937,11 @@ def test_tune_bad_inputs(tmp_path, capsys):
         "nosuchdb://x/y",
         check=False,
     )
-    assert bad.returncode != 0 and "cannot open Optuna storage 'nosuchdb://x/y'" in bad.stderr
+    assert (
+        bad.returncode == 2
+        and "python -m agents.tune: error: cannot open Optuna storage 'nosuchdb://x/y'"
+        in bad.stderr
+    )
     assert "Traceback" not in bad.stderr
     from agents.tune import main
 

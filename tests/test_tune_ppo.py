@@ -415,6 +415,12 @@ def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
     bad.write_text("default: {env: {placement: both}}\n")  # would be overridden unseen
     res = call_main(capsys, tune_ppo.main, "--placement", "secondary", "--config", str(bad))
     assert res.returncode == 2 and "its env sets placement='both'" in res.stderr
+    out = tmp_path / "search"  # a storage that cannot be opened: no folder made for it
+    argv = ["--placement", "secondary", "--out", str(out), "--storage", "study.db"]
+    res = call_main(capsys, tune_ppo.main, *argv)
+    assert res.returncode == 2 and not out.exists(), res.stderr
+    assert "tune_ppo.py: error: cannot open Optuna storage 'study.db'" in res.stderr
+    assert "for a file, sqlite:///study.db" in res.stderr
 
 
 def test_a_full_disk_ends_the_search_with_one_line_and_the_study_goes_on(
