@@ -66,6 +66,7 @@ from agents.cli import (
     interrupt_exits,
     line_flags_unused,
     set_profile_start,
+    writable_or_exit,
 )
 from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
@@ -599,7 +600,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=Path,
         default=GAINS_DIR,
         help="where --write-gains writes (default: agents/gains/, the shipped gains every "
-        "controller loads). For an env of your own (--config), give another folder and "
+        "controller loads); the case's gains there, if any, are among the search's "
+        "starting points. For an env of your own (--config), give another folder and "
         "evaluate.py --gains-dir it",
     )
     args = parser.parse_args(argv)
@@ -612,6 +614,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--polish must be >= 0, got {args.polish}")
     if args.episodes > MAX_EPISODES:  # one batch a trial, its whole history recorded
         parser.error(f"--episodes must be at most {MAX_EPISODES}, got {args.episodes}")
+    if not args.write_gains and not args.gains_dir.is_dir():
+        parser.error(
+            f"--gains-dir {args.gains_dir} is not a folder (without --write-gains, it only "
+            "gives the search starting gains)"
+        )
     return args
 
 
@@ -666,6 +673,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 file=sys.stderr,
             )
             raise SystemExit(2)
+    if args.write_gains:  # before the search, not after it (a traceback, before)
+        writable_or_exit("python -m agents.tune", args.gains_dir, "--gains-dir")
     args.track = env_kw["track"]
     # Another env (tracks, reward weights) is another objective: another study.
     digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]

@@ -986,6 +986,17 @@ def test_tune_bad_inputs(tmp_path, capsys):
         storage = f"sqlite:///{tmp_path}/t.db"
         bad = call_main(capsys, main, *args, "--write-gains", "--storage", storage)
         assert bad.returncode == 2 and said in bad.stderr and not (tmp_path / "t.db").exists()
+    # A --gains-dir that cannot be written: refused before the search (a traceback after it,
+    # before); one that does not exist, without --write-gains, is a typo
+    in_a_file = tmp_path / "cheaper.yml" / "gains"
+    args = ("--controller", "pid", "--placement", "secondary", "--storage", storage)
+    small = ("--trials", "1", "--polish", "0", "--episodes", "1", "--seconds", "0.5")
+    bad = call_main(capsys, main, *args, *small, "--write-gains", "--gains-dir", str(in_a_file))
+    assert bad.returncode == 2 and not (tmp_path / "t.db").exists()
+    assert f"--gains-dir {in_a_file}: cannot make a folder there (Not a directory)" in bad.stderr
+    bad = call_main(capsys, main, *args, "--gains-dir", str(tmp_path / "no-such"))
+    assert bad.returncode == 2 and "is not a folder (without --write-gains" in bad.stderr
+    assert not (tmp_path / "no-such").exists()
 
 
 def test_hydraulic_inner_force_loop_tracks_the_demand():
