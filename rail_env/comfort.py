@@ -371,6 +371,41 @@ def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:
 
 
 SPERLING_BAND = (0.5, 30.0)
+# Sperling's scale of Wz for ride comfort (vibration sensitivity): its marks, each a value
+# of Wz and the feeling it stands for.
+SPERLING_SCALE: tuple[tuple[float, str], ...] = (
+    (1.0, "just noticeable"),
+    (2.0, "clearly noticeable"),
+    (2.5, "more pronounced but not unpleasant"),
+    (3.0, "strong but tolerable"),
+    (3.25, "very irregular"),
+    (3.5, "extremely irregular, unpleasant"),
+    (4.0, "extremely unpleasant"),
+)
+
+
+def sperling_scale(wz: float) -> str | None:
+    """Where ``wz`` lies on Sperling's scale of ride comfort (:data:`SPERLING_SCALE`),
+    between two of its marks; None for NaN (an undefined Wz).
+
+    Examples
+    --------
+    >>> from rail_env.comfort import sperling_scale
+    >>> sperling_scale(2.3)
+    'between 2 (clearly noticeable) and 2.5 (more pronounced but not unpleasant)'
+    >>> sperling_scale(2.0), sperling_scale(0.6), sperling_scale(4.2)
+    ('2 (clearly noticeable)', 'below 1 (just noticeable)', 'above 4 (extremely unpleasant)')
+    """
+    if not math.isfinite(wz):
+        return None
+    marks = [f"{mark:g} ({feeling})" for mark, feeling in SPERLING_SCALE]
+    values = [mark for mark, _ in SPERLING_SCALE]
+    for i, mark in enumerate(values):
+        if math.isclose(wz, mark, abs_tol=5e-3):  # at a mark, to the figure's 3 digits
+            return marks[i]
+        if wz < mark:
+            return f"below {marks[0]}" if i == 0 else f"between {marks[i - 1]} and {marks[i]}"
+    return f"above {marks[-1]}"
 
 
 def sperling_wz(accel: ArrayLike, fs: float) -> float:
@@ -599,7 +634,8 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     """Every comfort figure of one vertical acceleration record (m/s², ``fs`` Hz).
 
     Returns a dict: ``duration`` (s), ``weighted_rms_accel`` (a_w, m/s²), ``vdv``
-    (m/s^1.75), ``mtvv`` (m/s²), ``crest_factor``, ``sperling_wz``, ISO 2631-1's ratios
+    (m/s^1.75), ``mtvv`` (m/s²), ``crest_factor``, ``sperling_wz`` and its place on
+    Sperling's scale, ``sperling_scale`` (:func:`sperling_scale`), ISO 2631-1's ratios
     ``mtvv_ratio`` (MTVV / a_w) and ``vdv_ratio`` (VDV / (a_w T^(1/4))),
     ``basic_method_enough``: whether the record stays within ISO's limits for a_w alone
     (crest factor 9, ratios 1.5 and 1.75), None if a_w is 0; and EN 12299's vertical
@@ -635,6 +671,7 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
         "crest_factor": crest_factor(weighted, fs, weighting=None),
         "sperling_wz": sperling_wz(a, fs),
     }
+    figures["sperling_scale"] = sperling_scale(figures["sperling_wz"])
     ratios = (
         (figures["mtvv"] / a_w, figures["vdv"] / (a_w * duration**0.25))
         if a_w > 0
@@ -750,7 +787,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"  VDV                    {figures['vdv']:.4g} m/s^1.75",
         f"  MTVV (1-s running RMS) {figures['mtvv']:.4g} m/s²",
         f"  crest factor           {figures['crest_factor']:.4g}",
-        f"  Sperling Wz            {figures['sperling_wz']:.4g}",
+        f"  Sperling Wz            {figures['sperling_wz']:.4g}"
+        + (f": {figures['sperling_scale']} on its scale" if figures["sperling_scale"] else ""),
         f"  ISO 2631-1: MTVV / a_w {figures['mtvv_ratio']:.3g} (limit {MTVV_RATIO_LIMIT}), "
         f"VDV / (a_w T^¼) {figures['vdv_ratio']:.3g} (limit {VDV_RATIO_LIMIT}), crest factor "
         f"limit {CREST_FACTOR_LIMIT:g}: "

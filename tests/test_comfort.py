@@ -339,6 +339,19 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     )
     text = call_main(capsys, comfort.main, str(path), "--column", "az").stdout
     assert "EN 12299 (Wb), 4 5-s intervals: a_zP95" in text and "a 5-min zone of 60" in text
+    # Wz of the sine from REFERENCE §2's B(f), in cm/s²: 3.14, so on Sperling's scale
+    # between 3 (strong but tolerable) and 3.25 (very irregular)
+    f = 8.0
+    b_f = 0.588 * np.sqrt(
+        (1.911 * f**2 + (0.25 * f**2) ** 2)
+        / ((1 - 0.277 * f**2) ** 2 + (1.563 * f - 0.0368 * f**3) ** 2)
+    )
+    wz = (100.0**2 / 2 * b_f**2) ** (1 / 6.67)
+    assert 3 < wz < 3.25 and figures["sperling_wz"] == pytest.approx(wz, rel=5e-3)
+    assert (
+        f"Sperling Wz            {figures['sperling_wz']:.4g}: between 3 (strong but "
+        "tolerable) and 3.25 (very irregular) on its scale"
+    ) in text
     # An accelerometer's record in g (standard gravity, 9.80665 m/s²): the same figures
     in_g = write_record(tmp_path / "in_g.csv", t, sine / 9.80665, "time (s),az (g),note")
     res = call_main(capsys, comfort.main, str(in_g), "--column", "az", "--json")
@@ -443,3 +456,20 @@ def test_the_command_line_prints_its_units_in_any_locale(tmp_path):
     )
     assert res.returncode == 0, res.stderr.decode(errors="replace")
     assert b"a_w (weighted RMS)" in res.stdout and b" m/s\\xb2\n" in res.stdout
+
+
+def test_sperling_scale_names_the_marks_of_the_reference():
+    """REFERENCE §2: 1 just noticeable, 2 clearly noticeable, 2.5 more pronounced but not
+    unpleasant, 3 strong but tolerable, 3.25 very irregular, 3.5 extremely irregular /
+    unpleasant, 4 extremely unpleasant."""
+    from rail_env.comfort import sperling_scale
+
+    assert sperling_scale(1.0) == "1 (just noticeable)"
+    assert sperling_scale(2.499) == "2.5 (more pronounced but not unpleasant)"  # as printed
+    assert sperling_scale(3.1) == "between 3 (strong but tolerable) and 3.25 (very irregular)"
+    assert sperling_scale(3.7) == (
+        "between 3.5 (extremely irregular, unpleasant) and 4 (extremely unpleasant)"
+    )
+    assert sperling_scale(0.4) == "below 1 (just noticeable)"
+    assert sperling_scale(5.0) == "above 4 (extremely unpleasant)"
+    assert sperling_scale(float("nan")) is None  # an undefined Wz has no place
