@@ -401,7 +401,7 @@ def sperling_scale(wz: float) -> str | None:
     marks = [f"{mark:g} ({feeling})" for mark, feeling in SPERLING_SCALE]
     values = [mark for mark, _ in SPERLING_SCALE]
     for i, mark in enumerate(values):
-        if math.isclose(wz, mark, abs_tol=5e-3):  # at a mark, to the figure's 3 digits
+        if math.isclose(wz, mark, abs_tol=5e-4):  # at a mark as printed (4 digits)
             return marks[i]
         if wz < mark:
             return f"below {marks[0]}" if i == 0 else f"between {marks[i - 1]} and {marks[i]}"

@@ -465,7 +465,8 @@ def test_sperling_scale_names_the_marks_of_the_reference():
     from rail_env.comfort import sperling_scale
 
     assert sperling_scale(1.0) == "1 (just noticeable)"
-    assert sperling_scale(2.499) == "2.5 (more pronounced but not unpleasant)"  # as printed
+    assert sperling_scale(2.4996) == "2.5 (more pronounced but not unpleasant)"  # as printed
+    assert sperling_scale(2.499).startswith("between 2 ")
     assert sperling_scale(3.1) == "between 3 (strong but tolerable) and 3.25 (very irregular)"
     assert sperling_scale(3.7) == (
         "between 3.5 (extremely irregular, unpleasant) and 4 (extremely unpleasant)"
