@@ -260,13 +260,22 @@ def parse_random_case(text: str) -> tuple[str, float]:
     >>> from agents.evaluation import parse_random_case
     >>> parse_random_case("german-low@ 41.7")
     ('german-low', 41.7)
+    >>> parse_random_case("fra4@30 m/s")
+    ('fra4', 30.0)
     """
     spectrum, at, speed_text = str(text).partition("@")
     spectrum = spectrum.strip().lower()
+    number = speed_text.strip().lower().replace(" ", "")
+    unit = next((u for u in ("km/h", "kph", "m/s") if number.endswith(u)), "")
     try:
-        speed = float(speed_text)
+        speed = float(number.removesuffix(unit))
     except ValueError:
         speed = math.nan
+    if unit in ("km/h", "kph") and math.isfinite(speed) and speed > 0:  # m/s is the unit
+        raise ValueError(
+            f"a random track's speed is in m/s, got {text!r}: {speed:g} km/h is "
+            f"{spectrum}@{speed / 3.6:.4g}"
+        )
     if not at or not math.isfinite(speed) or speed <= 0:
         raise ValueError(
             f"a random track is SPECTRUM@SPEED, the speed in m/s and > 0 (fra6@50), got {text!r}"

@@ -932,6 +932,10 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
         ("fra4", "a random track is SPECTRUM@SPEED, the speed in m/s and > 0 (fra6@50)"),
         ("fra4@-30", "a random track is SPECTRUM@SPEED"),
         ("fra4@300", "speed is in m/s, at most 160 (576 km/h"),  # km/h for m/s
+        (
+            "fra4@108 km/h",
+            "a random track's speed is in m/s, got 'fra4@108 km/h': 108 km/h is fra4@30",
+        ),
     ):
         res = call_main(capsys, evaluate.main, *argv, "--random-track", case)
         assert res.returncode == 2 and f"--random-track {case}: {message}" in res.stderr
