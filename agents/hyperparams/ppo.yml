@@ -13,7 +13,8 @@
 # (0.078, but +12.8 % on the PID tuned for it); learning_rate lin_3e-4 (0.083; primary
 # 0.095 against 0.089); n_steps 2048 (primary 0.0895); random tracks of mixed's spectra
 # and speeds (0.086, cost 242 against 176; the PID tuned on them: 0.109, cost 254).
-# A default run takes ~2.5 min on 2 cores.
+# A default run trains in 2-4.5 min on 2 cores (117-263 s in fresh clones on two
+# machines; README).
 default:
   n_timesteps: 2000000
   n_envs: 16
