@@ -1216,6 +1216,14 @@ def _train(
             f"{remaining:,} asked{short}",
             file=sys.stderr,
         )
+    rollouts = -(-config["timesteps"] // rollout)
+    if config["validation"]["evaluations"] > rollouts:  # callbacks() validates once a rollout
+        print(
+            f"train.py: note: {config['validation']['evaluations']:,} evaluations asked, but "
+            f"the run has {rollouts:,} rollout{'s' if rollouts > 1 else ''} and validates "
+            "once a rollout at most, since the policy changes only at PPO's updates",
+            file=sys.stderr,
+        )
     start, start_steps = time.perf_counter(), model.num_timesteps
     interrupt = _Interrupt()
     try:

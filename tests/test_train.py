@@ -1115,6 +1115,10 @@ def test_a_budget_below_one_rollout_evaluates_and_checkpoints_once(tmp_path, sho
     run = train.main([*args, str(short_config), "--timesteps", "8", *tiny])
     err = capsys.readouterr().err
     assert "whole rollouts (4 envs x 64 steps): 256 steps for the 8 asked (less than" in err
+    assert (
+        "train.py: note: 10 evaluations asked, but the run has 1 rollout and validates once "
+        "a rollout at most"
+    ) in err
     ev = np.load(run / "evaluations.npz")
     assert ev["timesteps"].tolist() == [256]
     assert len(list((run / "checkpoints").glob("ppo_*_steps.zip"))) == 1
@@ -1127,6 +1131,7 @@ def test_a_budget_between_rollouts_says_what_ppo_will_run(tmp_path, short_config
     run = train.main([*args, str(short_config), "--timesteps", "300", *tiny])
     err = capsys.readouterr().err
     assert "PPO trains in whole rollouts (4 envs x 64 steps): 512 steps for the 300 asked\n" in err
+    assert "evaluations asked" not in err  # 1 of 2 rollouts: no note
     assert yaml.safe_load((run / "timing.yaml").read_text())["steps"] == 512
 
 
