@@ -63,7 +63,14 @@ from agents.cli import (
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
-from agents.tune import fail_dead_trials, mark_worker, open_study, optimize_shared, stop_when_full
+from agents.tune import (
+    fail_dead_trials,
+    mark_worker,
+    open_study,
+    optimize_shared,
+    say_full,
+    stop_when_full,
+)
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import escape_unencodable_output, sigterm_as_interrupt, write_text_atomic
@@ -333,11 +340,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     finished = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
     done = stop_when_full(args.trials)  # counting another worker's trials under way
 
+    calls: list[int] = []
+
     def search() -> None:  # other workers on the same study stop it at --trials in all
         fail_dead_trials(study, "tune_ppo.py")  # this search killed before: retried first
-        left = args.trials - len(study.get_trials(deepcopy=False, states=finished))
-        if left > 0:
-            study.optimize(objective, n_trials=left, callbacks=[done])
+        taken = len(study.get_trials(deepcopy=False, states=finished))
+        calls.append(taken)
+        if taken < args.trials:
+            study.optimize(objective, n_trials=args.trials - taken, callbacks=[done])
+        elif len(calls) == 1:  # not when called again after another worker's trial
+            say_full("tune_ppo.py", study, taken, args.trials)
 
     # A SIGTERM outside a trial's training (which takes it itself) would end Python at
     # once, leaving the trial RUNNING in the study and trials.csv unwritten: as Ctrl-C,

@@ -501,6 +501,16 @@ def fail_dead_trials(study: optuna.Study, prog: str) -> list[int]:
     return failed
 
 
+def say_full(prog: str, study: optuna.Study, taken: int, trials: int) -> None:
+    """Note on stderr that ``study`` holds its ``trials`` already, so this run adds none
+    (the same command run again, say): silence read as a search that ran."""
+    print(
+        f"{prog}: note: study {study.study_name!r} has {taken} trial{'s' * (taken != 1)} of "
+        f"the {trials} asked (--trials) already: none run; a larger --trials searches on",
+        file=sys.stderr,
+    )
+
+
 def stop_when_full(trials: int) -> Callable[[optuna.Study, optuna.trial.FrozenTrial], None]:
     """A MaxTrialsCallback counted as :func:`trials_taken`: after its trial, a worker
     starts no more once ``trials`` are done or under way."""
@@ -727,6 +737,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             fail_dead_trials(study, "python -m agents.tune")  # a search killed: its retry first
             for _, params in starts:
                 study.enqueue_trial(params, skip_if_exists=True)
+            studies[name] = study
+            if (taken := trials_taken(study)) >= args.trials:
+                say_full("python -m agents.tune", study, taken, args.trials)
+                continue
             if not args.no_progress:
                 print(f"{case}: {args.trials} trials of {name}", file=sys.stderr)
             optimize_shared(
@@ -738,7 +752,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     show_progress_bar=not args.no_progress,
                 )
             )
-            studies[name] = study
         finished = optuna.trial.TrialState.COMPLETE
         unfinished = {n for n, st in studies.items() if all(t.state != finished for t in st.trials)}
         if unfinished == set(studies):  # every trial pruned: no best to keep

@@ -567,7 +567,7 @@ def test_only_trials_whose_process_is_gone_from_this_machine_are_failed(tmp_path
     assert study.trials[6].params == study.trials[5].params
 
 
-def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monkeypatch):
+def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monkeypatch, capsys):
     """The same study with a larger --trials goes on searching. The polish's
     evaluations, added to the study as trials, counted as search trials, so that
     study stopped at once."""
@@ -582,11 +582,23 @@ def test_a_tuning_given_more_trials_searches_on_after_its_polish(tmp_path, monke
     argv = ["--controller", "skyhook", "--placement", "secondary", "--no-progress"]
     argv += ["--storage", storage, "--study", "s"]
     agents.tune.main([*argv, "--trials", "3", "--polish", "4"])
+    assert "none run" not in capsys.readouterr().err
     agents.tune.main([*argv, "--trials", "5", "--polish", "0"])
+    assert "none run" not in capsys.readouterr().err
     trials = optuna.load_study(study_name="s-tpe", storage=storage).trials
     search = [t for t in trials if "polish" not in t.user_attrs]
     assert [t.state.name for t in search] == ["COMPLETE"] * 5
     assert sum("polish" in t.user_attrs for t in trials) == 4
+    # The same --trials again: each sampler's study is full, and the tuner says so
+    agents.tune.main([*argv, "--trials", "5", "--polish", "0"])
+    err = capsys.readouterr().err
+    for name in agents.tune.SAMPLERS:
+        assert (
+            f"python -m agents.tune: note: study 's-{name}' has 5 trials of the 5 asked "
+            "(--trials) already: none run"
+        ) in err
+    after = optuna.load_study(study_name="s-tpe", storage=storage).trials
+    assert len(after) == len(trials)  # no trial added, not even one found the study full
 
 
 def test_two_workers_starting_the_last_trial_together_do_not_both_give_way(tmp_path, monkeypatch):

@@ -347,7 +347,12 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
     capsys.readouterr()
     again = tune_ppo.main(argv)
     assert again["trials"] == 4 and again["best_trial"] == result["best_trial"]
-    assert "trained" not in capsys.readouterr().out
+    said = capsys.readouterr()
+    assert "trained" not in said.out
+    assert (  # said, not silent as if a search ran
+        f"tune_ppo.py: note: study {again['study']!r} has 4 trials of the 4 asked (--trials) "
+        "already: none run; a larger --trials searches on"
+    ) in said.err
 
 
 def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
