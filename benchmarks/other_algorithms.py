@@ -112,7 +112,8 @@ def algorithm_class(name: str) -> Any:
     except ImportError:
         raise SystemExit(
             "other_algorithms.py: error: recurrent_ppo needs sb3-contrib (pip install "
-            "sb3-contrib), which the project does not depend on"
+            "sb3-contrib), which the project does not depend on; --algorithms sac runs "
+            "without it"
         ) from None
     return RecurrentPPO
 
