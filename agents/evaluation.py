@@ -32,6 +32,7 @@ from rail_env.comfort import (
     VDV_RATIO_LIMIT,
     WEIGHTING_NAMES,
     beyond_basic_method,
+    sperling_scale,
     weighting_response,
 )
 from rail_env.envs.core import BogieBatch, EnvConfig, env_weighting
@@ -1085,6 +1086,17 @@ def summary_table(
         if said
         else "No controller touched a bump stop (the strokes' limits).",
     ]
+    for sc in result.scenarios:  # the running ride, not a step's or a bump's transient
+        if sc.name != "random" and sc.profile is None:
+            continue
+        means = {name: table[(name, sc.name, "sperling_wz")]["mean"] for name in result.metrics}
+        bands: dict[str, list[str]] = {}  # each place on the scale, its controllers
+        for name, wz in sorted(means.items(), key=lambda item: item[1]):
+            if (place := sperling_scale(wz)) is not None:
+                bands.setdefault(place, []).append(f"{name} {wz:.3g}")
+        if bands:
+            said = "; ".join(f"{place}: {', '.join(names)}" for place, names in bands.items())
+            lines += ["", f"Mean Sperling Wz ({sc.name}) on Sperling's scale: {said}."]
     return [*lines, ""]
 
 

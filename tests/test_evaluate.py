@@ -226,6 +226,24 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
     assert rows["passive"][7].startswith("-") and " ± " in rows["passive"][7]
     assert "No controller touched a bump stop" in summary
     assert "How the comfort figures are taken: a_w" in text and "ideal anti-aliasing" in text
+    # The random tracks' mean Wz of each controller, placed between the marks of
+    # Sperling's scale (REFERENCE §2); not the step's or the bump's transients
+    marks = [1, 2, 2.5, 3, 3.25, 3.5, 4]
+    (line,) = [x for x in summary.splitlines() if x.startswith("Mean Sperling Wz")]
+    assert line.startswith("Mean Sperling Wz (random) on Sperling's scale: ")
+    groups = line.removeprefix("Mean Sperling Wz (random) on Sperling's scale: ").rstrip(".")
+    placed = {
+        entry: place
+        for place, names in (g.split(": ") for g in groups.split("; "))
+        for entry in names.split(", ")
+    }
+    assert len(placed) == len(rows)
+    for name in rows:
+        wz = m[name]["random"]["sperling_wz"].mean()
+        low = max(x for x in marks if x < wz)  # none of these ride at a mark or past 4
+        high = min(x for x in marks if x > wz)
+        place = placed[f"{name} {wz:.3g}"]
+        assert place.startswith(f"between {low:g} (") and f" and {high:g} (" in place, place
 
 
 def test_the_summary_names_the_controllers_on_the_bump_stops():
