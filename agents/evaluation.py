@@ -1095,8 +1095,8 @@ def summary_table(
             if (place := sperling_scale(wz)) is not None:
                 bands.setdefault(place, []).append(f"{name} {wz:.3g}")
         if bands:
-            said = "; ".join(f"{place}: {', '.join(names)}" for place, names in bands.items())
-            lines += ["", f"Mean Sperling Wz ({sc.name}) on Sperling's scale: {said}."]
+            placed = "; ".join(f"{place}: {', '.join(names)}" for place, names in bands.items())
+            lines += ["", f"Mean Sperling Wz ({sc.name}) on Sperling's scale: {placed}."]
     return [*lines, ""]
 
 
