@@ -45,7 +45,10 @@ def env_description(env: Any) -> tuple[EnvConfig, ObservationLayout]:
             return env.get_attr("config")[0], env.get_attr("observation_layout")[0]
         except AttributeError:
             pass
-    raise TypeError(f"not a QuarterBogie env: {type(env).__name__}")
+    inner = type(getattr(env, "unwrapped", env)).__name__  # CartPoleEnv, not TimeLimit
+    raise TypeError(
+        f"not a QuarterBogie env: {inner} (make one with gym.make('QuarterBogie-v0', ...))"
+    )
 
 
 # What a controller is designed for and a policy trained for: an env that differs in

@@ -270,6 +270,8 @@ def test_bad_controller_inputs():
         SkyhookController.from_env(env_for(), gains=[-1.0])
     with pytest.raises(TypeError, match="not a QuarterBogie env"):
         PassiveController.from_env(object())
+    with pytest.raises(TypeError, match=r"not a QuarterBogie env: CartPoleEnv \(make one"):
+        PassiveController.from_env(gym.make("CartPole-v1"))  # named inside its wrappers
     one = {"kp": 1, "ki": 1, "kd": 1}
     with pytest.raises(ValueError, match=r"take the loops \['secondary'\].*unknown \['primary'\]"):
         PIDController.from_env(env_for(), gains={"secondary": one, "primary": one})  # ignored
