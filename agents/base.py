@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import shlex
 import warnings
@@ -149,6 +150,14 @@ class Controller:
         """Build for ``env`` (any form accepted by :func:`env_description`); NumPy
         scalars in ``kwargs`` are the Python numbers they hold, as in the env's."""
         config, layout = env_description(env)
+        params = list(inspect.signature(cls.__init__).parameters.values())[3:]  # past layout
+        accepted = [p.name for p in params]
+        unknown = sorted(set(kwargs) - set(accepted))
+        if unknown and all(p.kind != p.VAR_KEYWORD for p in params):
+            # Python's own TypeError names the first only, and nothing valid
+            raise TypeError(
+                f"{cls.__name__} takes no argument(s) {unknown}; it takes {accepted or 'none'}"
+            )
         return cls(config, layout, **plain(kwargs))
 
     def predict(

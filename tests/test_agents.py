@@ -272,6 +272,13 @@ def test_bad_controller_inputs():
         PassiveController.from_env(object())
     with pytest.raises(TypeError, match=r"not a QuarterBogie env: CartPoleEnv \(make one"):
         PassiveController.from_env(gym.make("CartPole-v1"))  # named inside its wrappers
+    # An argument the controller does not take: every one named, with what it takes
+    # (Python's own error named the first only)
+    said = r"SkyhookController takes no argument\(s\) \['c_sky', 'z'\]; it takes \['gains', "
+    with pytest.raises(TypeError, match=said + r"'force_loop_gain'\]"):
+        make_controller("skyhook", env_for(), c_sky=1.0, z=2)
+    with pytest.raises(TypeError, match=r"takes no argument\(s\) \['gains'\]; it takes none"):
+        make_controller("passive", env_for(), gains=[1.0])
     one = {"kp": 1, "ki": 1, "kd": 1}
     with pytest.raises(ValueError, match=r"take the loops \['secondary'\].*unknown \['primary'\]"):
         PIDController.from_env(env_for(), gains={"secondary": one, "primary": one})  # ignored
