@@ -35,7 +35,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred
 from rail_env.model import PLACEMENTS
-from rail_env.params import is_number
+from rail_env.params import is_number, near_names
 from rail_env.scenarios import is_profile
 
 if TYPE_CHECKING:
@@ -284,7 +284,8 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     unknown = sorted(set(resolved) - PPO_KEYS - RUN_KEYS)
     if unknown:
         raise ValueError(
-            f"unknown hyperparameter(s) {unknown}; valid: {sorted(PPO_KEYS | RUN_KEYS)}"
+            f"unknown hyperparameter(s) {unknown}{near_names(unknown, PPO_KEYS | RUN_KEYS)}; "
+            f"valid: {sorted(PPO_KEYS | RUN_KEYS)}"
         )
     for key in COUNT_KEYS:  # 2e6 steps, say: a whole number written as a float
         value = resolved.get(key)

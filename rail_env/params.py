@@ -8,8 +8,9 @@ are engineering choices, documented field by field.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -21,6 +22,25 @@ if TYPE_CHECKING:
 T = TypeVar("T", bound="DataclassInstance")
 
 GRAVITY = 9.81  # m/s²
+
+
+def near_names(unknown: Iterable[str], valid: Iterable[str]) -> str:
+    """`` ('placment': did you mean 'placement'?)`` for the unknown names a valid one is
+    close to (difflib), for an error that lists many valid names; ``""`` for none.
+
+    Examples
+    --------
+    >>> from rail_env.params import near_names
+    >>> near_names(["learning_rat", "zzz"], ["learning_rate", "n_steps"])
+    " ('learning_rat': did you mean 'learning_rate'?)"
+    """
+    valid = list(valid)
+    guesses = [
+        f"{name!r}: did you mean {near[0]!r}?"
+        for name in unknown
+        if (near := difflib.get_close_matches(name, valid, n=1))
+    ]
+    return f" ({', '.join(guesses)})" if guesses else ""
 
 
 def plain(value: Any) -> Any:
@@ -109,7 +129,10 @@ def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
     unknown = sorted(str(k) for k in set(values) - set(fields))
     if unknown:
         valid = ", ".join(f"{name} ({unit})" for name, unit in fields.items())
-        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; valid fields: {valid}")
+        raise ValueError(
+            f"unknown {cls.__name__} field(s) {unknown}{near_names(unknown, fields)}; "
+            f"valid fields: {valid}"
+        )
     return cls(**values)
 
 

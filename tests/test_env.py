@@ -213,7 +213,9 @@ def test_reset_options_pick_the_scenario():
     _, info = env.reset(options={"track": "random", "spectrum": "german-high", "speed": 20.0})
     assert info["scenario"] == {"kind": "random", "spectrum": "german-high", "speed": 20.0}
     with pytest.raises(
-        ValueError, match=r"reset option\(s\) \['stepamp'\]; valid options: \['track', 'st"
+        ValueError,
+        match=r"reset option\(s\) \['stepamp'\] \('stepamp': did you mean 'step_amplitude'\?\); "
+        r"valid options: \['track', 'st",
     ):
         env.reset(options={"stepamp": 1.0})
 
@@ -645,8 +647,14 @@ def test_a_step_or_bump_the_episode_never_reaches_warns():
 
 
 def test_unknown_kwarg():
-    with pytest.raises(TypeError, match=r"unknown argument\(s\) \['colour'\]"):
-        make(colour="red")
+    with pytest.raises(TypeError, match=r"unknown argument\(s\) \['colour'\]; valid"):
+        make(colour="red")  # near no valid name: no guess
+    with pytest.raises(
+        TypeError,
+        match=r"unknown argument\(s\) \['placment', 'spead'\] \('placment': did you mean "
+        r"'placement'\?, 'spead': did you mean 'speed'\?\); valid arguments: \['actuator',",
+    ):
+        make(placment="both", spead=30.0)
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])  # fast path, compiled RK4

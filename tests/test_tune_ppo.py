@@ -402,6 +402,7 @@ def test_bad_arguments_exit_with_a_usage_message(tmp_path, capsys):
         text=True,
     )
     assert proc.returncode == 2 and "learning_rat" in proc.stderr, proc.stderr
+    assert "('learning_rat': did you mean 'learning_rate'?)" in proc.stderr
     assert "usage:" in proc.stderr and "Traceback" not in proc.stderr
     for argv in (
         ["--placement", "secondary", "--trials", "0"],

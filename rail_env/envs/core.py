@@ -37,7 +37,14 @@ from rail_env.compiled_rk4 import (
 )
 from rail_env.integrator import RK4Integrator
 from rail_env.model import check_placement
-from rail_env.params import BogieParams, SuspensionLimits, is_number, plain, plain_fields
+from rail_env.params import (
+    BogieParams,
+    SuspensionLimits,
+    is_number,
+    near_names,
+    plain,
+    plain_fields,
+)
 from rail_env.reward import (
     COMFORT_REF,
     PENETRATION_REF,
@@ -227,8 +234,11 @@ class EnvConfig:
         track_kw = {k: kwargs.pop(k) for k in list(kwargs) if k in track_keys}
         valid = cls.argument_names()
         unknown = sorted(set(kwargs) - set(valid))
-        if unknown:
-            raise TypeError(f"unknown argument(s) {unknown}; valid arguments: {valid}")
+        if unknown:  # a misspelling's nearest name first: the list of valid ones is long
+            raise TypeError(
+                f"unknown argument(s) {unknown}{near_names(unknown, valid)}; "
+                f"valid arguments: {valid}"
+            )
         if "reward_weights" in kwargs:
             kwargs["reward_weights"] = RewardWeights.from_dict(kwargs["reward_weights"])
         for key, kind in (("params", BogieParams), ("limits", SuspensionLimits)):
@@ -746,7 +756,10 @@ class BogieBatch:
         valid = ["track", *(f.name for f in dataclasses.fields(TrackOptions))]
         unknown = sorted(str(key) for key in set(asked) - set(valid))
         if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; valid options: {valid}")
+            raise ValueError(
+                f"unknown reset option(s) {unknown}{near_names(unknown, valid)}; valid "
+                f"options: {valid}"
+            )
         kind = check_track_kind(asked.pop("track", self.config.track))
         track_options = self.config.track_options
         if asked:
