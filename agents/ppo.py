@@ -243,7 +243,8 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
     unknown = sorted(str(key) for key in set(table) - set(sections))
     if unknown:
         raise ValueError(
-            f"hyperparameter file {name}: unknown section(s) {unknown}; valid sections: "
+            f"hyperparameter file {name}: unknown section(s) {unknown}"
+            f"{near_names(unknown, sections)}; valid sections: "
             f"{sections} (each a mapping of PPO's arguments, n_envs, n_timesteps, "
             "normalize and env)"
         )

@@ -1173,6 +1173,9 @@ def test_a_config_file_overrides_the_shipped_one_key_by_key(tmp_path):
     path.write_text("env_kwargs: {speed: -3}\n")  # not a section: it would be ignored
     with pytest.raises(ValueError, match=r"unknown section\(s\) \['env_kwargs'\]; valid sect"):
         load_hyperparams("secondary", "ideal", path)
+    path.write_text("defualt: {n_envs: 8}\n")  # misspelt: the nearest section is named
+    with pytest.raises(ValueError, match=r"\['defualt'\] \('defualt': did you mean 'default'"):
+        load_hyperparams("secondary", "ideal", path)
     path.write_text("secondary: 3\n")
     with pytest.raises(ValueError, match=r"section 'secondary' must be a mapping, got 3"):
         load_hyperparams("secondary", "ideal", path)
