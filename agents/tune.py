@@ -687,7 +687,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         missing = [f for f in (args.gains_dir, *args.gains_dir.parents) if not f.exists()]
         writable_or_exit("python -m agents.tune", args.gains_dir, "--gains-dir")
         for folder in missing:  # made for the check: the gains' write makes them again
-            folder.rmdir()
+            with contextlib.suppress(OSError):  # another process's file in it meanwhile
+                folder.rmdir()
     args.track = env_kw["track"]
     # Another env (tracks, reward weights) is another objective: another study.
     digest = hashlib.sha1(json.dumps(env_kw, sort_keys=True).encode()).hexdigest()[:8]
