@@ -1041,8 +1041,9 @@ def summary_table(
 ) -> list[str]:
     """The report's first table: each controller's a_w per scenario and its reduction
     against the PID's (paired), and its episode cost over LQG's, so the comparison
-    reads at a glance before the full tables, and which controllers touched a bump
-    stop (the strokes' limit) where."""
+    reads at a glance before the full tables, which controllers touched a bump stop
+    (the strokes' limit) where, and where each one's mean Sperling Wz on the random
+    tracks and profiles lies on Sperling's scale."""
     header = ["controller"]
     for sc in result.scenarios:
         header += [f"{sc.name}: a_w (m/s²)", "vs PID", "cost / LQG"]
