@@ -299,22 +299,35 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     """The full run configuration from the CLI and the hyperparameter file."""
     hp = load_hyperparams(args.placement, args.actuator, args.config)
-    env = dict(hp.pop("env", {}))
-    env.update(placement=args.placement, actuator=args.actuator)
+    given: dict[str, Any] = {"placement": args.placement, "actuator": args.actuator}
     if args.track is not None:
-        env["track"] = args.track
+        given["track"] = args.track
     if args.observation is not None:
-        env["observation"] = args.observation
+        given["observation"] = args.observation
     if args.preview is not None:
-        env["preview_seconds"] = args.preview
+        given["preview_seconds"] = args.preview
     for name in ENV_AS_GIVEN:
         if getattr(args, name) is not None:
-            env[name] = getattr(args, name)
+            given[name] = getattr(args, name)
+    env = {**hp.pop("env", {}), **given}
     unused = line_flags_unused(args, str(env.get("track", "mixed")))
     if unused:
         raise ValueError(unused)
     set_profile_start(env, args.profile_start)
-    check_env_kwargs(**env)  # before any run folder exists, with the env's own messages
+    try:  # before any run folder exists, with the env's own messages
+        check_env_kwargs(**env)
+    except (ValueError, TypeError) as exc:
+        if args.config is None:
+            raise
+        # The file's env is at fault if the same command without the file is not
+        shipped = {**load_hyperparams(args.placement, args.actuator, None).get("env", {})}
+        shipped.update(given)
+        set_profile_start(shipped, args.profile_start)
+        try:
+            check_env_kwargs(**shipped)
+        except (ValueError, TypeError):
+            raise exc from None
+        raise type(exc)(f"hyperparameter file {args.config}: its env: {exc}") from None
     if is_profile(env.get("track", "")):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))

@@ -923,6 +923,21 @@ def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, cap
     config.write_text("secondary: {env: {placement: secondary, actuator: ideal}}\n")
     args = train.parse_args(["--placement", "secondary", "--config", str(config)])
     assert train.resolve(args, "train.py")["env"]["placement"] == "secondary"  # the same: fine
+    # An env argument of the file the env refuses: the file is named (the env's words
+    # alone, before, as if the command line had given it)
+    config.write_text("secondary: {env: {speed: -3}}\n")
+    res = run_here("--placement", "secondary", "--out", str(out), "--config", str(config))
+    assert res.returncode == 2 and not out.exists()
+    assert f"train.py: error: hyperparameter file {config}: its env: speed must be > 0 m/s" in (
+        res.stderr
+    )
+    res = run_here("--placement", "secondary", "--out", str(out), "--speed", "-3")
+    assert "train.py: error: speed must be > 0 m/s, got -3.0" in res.stderr  # the flag's own
+    config.write_text("secondary: {env: {speed: 30}}\n")  # the flag's fault, not the file's
+    argv = ["--placement", "secondary", "--out", str(out), "--config", str(config)]
+    res = run_here(*argv, "--preview", "100")
+    assert res.returncode == 2 and "preview_seconds must be at most 10 s" in res.stderr
+    assert "hyperparameter file" not in res.stderr
 
 
 def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(tmp_path, capsys):
