@@ -220,7 +220,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         env = {**hp.get("env", {}), "placement": args.placement, "actuator": args.actuator}
         check_env_kwargs(**env)
     except (OSError, ValueError, TypeError) as exc:
-        parser.error(f"--config {args.config}: {exc}" if args.config else str(exc))
+        said = str(exc)  # the loader's own errors name the file already
+        named = args.config is None or str(args.config) in said
+        parser.error(said if named else f"--config {args.config}: {said}")
     return args
 
 

@@ -282,17 +282,17 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
                 else:
                     resolved[name] = value
     resolve_schedules(resolved)  # a malformed schedule fails here, before any training
+    shown = str(path or "agents/hyperparams/ppo.yml")
     unknown = sorted(set(resolved) - PPO_KEYS - RUN_KEYS)
     if unknown:
         raise ValueError(
-            f"unknown hyperparameter(s) {unknown}{near_names(unknown, PPO_KEYS | RUN_KEYS)}; "
-            f"valid: {sorted(PPO_KEYS | RUN_KEYS)}"
+            f"hyperparameter file {shown}: unknown hyperparameter(s) {unknown}"
+            f"{near_names(unknown, PPO_KEYS | RUN_KEYS)}; valid: {sorted(PPO_KEYS | RUN_KEYS)}"
         )
     for key in COUNT_KEYS:  # 2e6 steps, say: a whole number written as a float
         value = resolved.get(key)
         if isinstance(value, float) and value.is_integer():
             resolved[key] = int(value)
-    shown = str(path or "agents/hyperparams/ppo.yml")
     check_hyperparams(resolved, shown)
     case = {"placement": placement, "actuator": actuator}
     for name, value in case.items():  # they pick the sections: an env may not change them

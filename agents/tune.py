@@ -637,9 +637,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
-    try:  # the config file and the env it gives, before any study exists
+
+    def tuning_env(config_file: Path | None) -> dict[str, Any]:
         env_kw = env_kwargs(
-            args.controller, args.placement, args.actuator, args.seconds, args.track, args.config
+            args.controller, args.placement, args.actuator, args.seconds, args.track, config_file
         )
         given = ("spectrum", "speed", "weighting")
         env_kw.update({k: getattr(args, k) for k in given if getattr(args, k) is not None})
@@ -647,7 +648,20 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if unused:
             raise ValueError(unused)
         set_profile_start(env_kw, args.profile_start)
-        config = check_env_kwargs(**env_kw)
+        return env_kw
+
+    try:  # the config file and the env it gives, before any study exists
+        env_kw = tuning_env(args.config)
+        try:
+            config = check_env_kwargs(**env_kw)
+        except (ValueError, TypeError) as exc:
+            if args.config is None:
+                raise
+            try:  # the file's env is at fault if the same command without the file is not
+                check_env_kwargs(**tuning_env(None))
+            except (ValueError, TypeError):
+                raise exc from None
+            raise type(exc)(f"hyperparameter file {args.config}: its env: {exc}") from None
         if is_profile(config.track):  # found from any folder, as train.py keeps it
             env_kw["track"] = str(Path(config.track).resolve())
     except (ValueError, TypeError) as exc:

@@ -980,7 +980,11 @@ def test_tune_bad_inputs(tmp_path, capsys):
     utf16 = tmp_path / "utf16.yml"  # a Windows editor's "Unicode": codec's words, before
     utf16.write_text("default: {n_steps: 64}\n", encoding="utf-16")
     for path, message in (
-        (config, "unknown or unmeasured entries ['coach_acc']"),
+        (
+            config,
+            f"hyperparameter file {config}: its env: sensor_noise names unknown or unmeasured "
+            "entries ['coach_acc']",
+        ),
         (tmp_path / "none.yml", "cannot read hyperparameter file"),
         (utf16, f"hyperparameter file {utf16} is not UTF-8 text (invalid start byte at byte 0)"),
     ):
