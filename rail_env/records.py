@@ -5,12 +5,14 @@ A header names the columns; a cell may give the unit, ``level (m)`` or ``level [
 A unit of :data:`UNITS` is converted to the one the column is read in (millimetres of
 track level, kilometres of chainage, an accelerometer's g); another is refused. Lines
 starting with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs
-write) is skipped, and other columns are ignored.
+write) is skipped, other columns are ignored, and a file whose header is separated by
+tabs, not commas, is read as tab-separated.
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import re
 from collections.abc import Mapping
@@ -123,7 +125,15 @@ def _read_rows(
 ) -> dict[str, NDArray[np.float64]]:
     names_wanted = list(columns)
     # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
-    reader = csv.reader("\n" if line.lstrip().startswith("#") else line for line in handle)
+    lines = ("\n" if line.lstrip().startswith("#") else line for line in handle)
+    before = []  # the lines up to the header's, to see how it separates its cells
+    for line in lines:
+        before.append(line)
+        if line.strip():
+            break
+    # A tab-separated file (a logger's or a spreadsheet's export) is read as one
+    tab = bool(before) and "\t" in before[-1] and "," not in before[-1]
+    reader = csv.reader(itertools.chain(before, lines), delimiter="\t" if tab else ",")
     header = next((row for row in reader if row), None)
     if header is None:
         raise ValueError(
@@ -137,7 +147,7 @@ def _read_rows(
     if increasing not in names_wanted:
         increasing = None
     if missing:
-        other = next((sep for sep in (";", "\t") if sep in header[0]), None)
+        other = ";" if ";" in header[0] else None
         hint = f" (columns are separated by commas, not {other!r})" if other else ""
         if not other and all(_is_number(h) for h in header):  # a logger's bare columns
             hint = " (a line of numbers: the file has no header; add a first line naming"

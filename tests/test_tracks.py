@@ -257,7 +257,7 @@ def test_a_profile_start_off_the_profile_is_refused(start):
             "distance;level\n0;0\n1;0\n",
             r"got \['distance;level'\] \(columns are separated by commas, not ';'\)",
         ),
-        ("distance\tlevel\n0\t0\n", r"separated by commas, not '\\t'"),
+        ("# survey\ndistance\tlevel\n0\t0\n1\tx\n", r"profile.csv:4: expected numbers"),  # tabs
         (
             "0,0.001\n0.25,0.002\n",  # a logger's file without its header
             r"got \['0', '0.001'\] \(a line of numbers: the file has no header; add a first "
@@ -315,6 +315,14 @@ def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
     track = ProfileTrack.from_csv(exported, speed=10.0)
     assert track.distance.tolist() == expected.distance.tolist() == [0.0, 0.25, 0.5]
     assert track.levels.tolist() == expected.levels.tolist() == [0.0, 0.001, -0.0005]
+    # Tab-separated, as a logger or a spreadsheet's "Text (Tab delimited)" writes it
+    tabbed = tmp_path / "exported.tsv"
+    tabbed.write_text(
+        "# line 3\n\nchainage\tDistance\tLevel (mm)\n1\t0\t0\n2\t0.25\t1\n3\t0.5\t-0.5\n"
+    )
+    track = ProfileTrack.from_csv(tabbed, speed=10.0)
+    assert track.distance.tolist() == expected.distance.tolist()
+    assert track.levels.tolist() == expected.levels.tolist()
 
 
 def test_a_profile_header_may_name_metres_and_must_be_utf8(tmp_path):
