@@ -718,9 +718,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "Sperling Wz and EN 12299's vertical mean comfort of a vertical acceleration record "
         "(CSV: a header naming a 'time' column in s and the acceleration column in m/s², "
         "or in the unit its name gives: 'az (g)', 'az (mm/s²)', 'time (ms)'; '#' lines are "
-        "comments).",
+        "comments; tab-separated is read too).",
     )
-    parser.add_argument("record", type=Path, help="the CSV file")
+    parser.add_argument("record", type=Path, help="the CSV (or tab-separated) file")
     parser.add_argument(
         "--column", default="accel", help="the acceleration column's name (default: accel)"
     )
