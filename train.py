@@ -50,6 +50,7 @@ from agents.cli import (
     HelpFormatter,
     add_profile_start_flag,
     add_weighting_flag,
+    check_env_of,
     check_gains_dir,
     check_out_folder,
     disk_failure,
@@ -314,20 +315,15 @@ def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
     if unused:
         raise ValueError(unused)
     set_profile_start(env, args.profile_start)
-    try:  # before any run folder exists, with the env's own messages
-        check_env_kwargs(**env)
-    except (ValueError, TypeError) as exc:
-        if args.config is None:
-            raise
-        # The file's env is at fault if the same command without the file is not
+
+    def without_file() -> dict[str, Any]:
         shipped = {**load_hyperparams(args.placement, args.actuator, None).get("env", {})}
         shipped.update(given)
         set_profile_start(shipped, args.profile_start)
-        try:
-            check_env_kwargs(**shipped)
-        except (ValueError, TypeError):
-            raise exc from None
-        raise type(exc)(f"hyperparameter file {args.config}: its env: {exc}") from None
+        return shipped
+
+    # before any run folder exists, with the env's own messages
+    check_env_of(env, args.config, without_file)
     if is_profile(env.get("track", "")):  # found from any folder later
         env["track"] = str(Path(env["track"]).resolve())
     timesteps = args.timesteps or int(hp.pop("n_timesteps", 400_000))

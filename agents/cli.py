@@ -13,13 +13,16 @@ import signal
 import sqlite3
 import sys
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rail_env.comfort import WEIGHTINGS
 from rail_env.files import STOP_SIGNALS, writable_folder
 from rail_env.scenarios import PROFILE_START_RANDOM, is_profile
+
+if TYPE_CHECKING:
+    from rail_env.envs.core import EnvConfig
 
 
 def add_weighting_flag(parser: argparse.ArgumentParser, usage: str) -> None:
@@ -239,6 +242,27 @@ def check_out_folder(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     out = getattr(args, "out", None)
     if out is not None and out.exists() and not out.is_dir():
         parser.error(f"--out {out} is a file, not a folder (the folder is made if missing)")
+
+
+def check_env_of(
+    env: Mapping[str, Any], config: Path | None, without_file: Callable[[], Mapping[str, Any]]
+) -> EnvConfig:
+    """``check_env_kwargs(**env)``, its error naming the hyperparameter file ``config``
+    when the file's env is at fault: when the same command without the file, whose env
+    ``without_file()`` gives, is not refused. Without that, an env argument of the file
+    read as if the command line had given it."""
+    from rail_env.envs.core import check_env_kwargs
+
+    try:
+        return check_env_kwargs(**env)
+    except (ValueError, TypeError) as exc:
+        if config is None:
+            raise
+        try:
+            check_env_kwargs(**without_file())
+        except (ValueError, TypeError):
+            raise exc from None
+        raise type(exc)(f"hyperparameter file {config}: its env: {exc}") from None
 
 
 def check_gains_dir(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

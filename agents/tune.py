@@ -62,6 +62,7 @@ from agents.cli import (
     HelpFormatter,
     add_profile_start_flag,
     add_weighting_flag,
+    check_env_of,
     disk_failures_exit,
     interrupt_exits,
     line_flags_unused,
@@ -633,7 +634,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
-    from rail_env.envs.core import EnvConfig, check_env_kwargs
+    from rail_env.envs.core import EnvConfig
 
     args = parse_args(argv)
     case = f"{args.controller}-{args.placement}-{args.actuator}"
@@ -652,16 +653,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     try:  # the config file and the env it gives, before any study exists
         env_kw = tuning_env(args.config)
-        try:
-            config = check_env_kwargs(**env_kw)
-        except (ValueError, TypeError) as exc:
-            if args.config is None:
-                raise
-            try:  # the file's env is at fault if the same command without the file is not
-                check_env_kwargs(**tuning_env(None))
-            except (ValueError, TypeError):
-                raise exc from None
-            raise type(exc)(f"hyperparameter file {args.config}: its env: {exc}") from None
+        config = check_env_of(env_kw, args.config, lambda: tuning_env(None))
         if is_profile(config.track):  # found from any folder, as train.py keeps it
             env_kw["track"] = str(Path(config.track).resolve())
     except (ValueError, TypeError) as exc:
