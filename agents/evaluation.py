@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from agents.base import loops
 from agents.provenance import code_version, describe
-from agents.rollout import Episodes, run_episodes
+from agents.rollout import Episodes, check_spaces, run_episodes
 from rail_env.comfort import (
     CREST_FACTOR_LIMIT,
     MTVV_RATIO_LIMIT,
@@ -467,6 +467,8 @@ def evaluate(
         check_env = getattr(policy, "check_env", None)
         if callable(check_env):
             check_env(BogieBatch(config, 1))
+        else:
+            check_spaces(policy, BogieBatch(config, 1))
     result = Evaluation(
         placement,
         scenarios(episodes, seed_offset, step_amplitude, profiles, random_cases),

@@ -425,6 +425,14 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
     run_dir = path.parent
     if run_dir.name == "checkpoints" and not (run_dir / "config.yaml").is_file():
         run_dir = run_dir.parent
+    if not (run_dir / "config.yaml").exists():  # a model saved by the user's own SB3 code
+        raise ValueError(
+            f"{path} is not in a run folder (one train.py made, with its config.yaml): a "
+            "model saved otherwise keeps no env arguments or normalisation beside it. Load "
+            "it with SB3 (PPO.load) and give it, with the env arguments it was trained on, "
+            "to agents.evaluation.evaluate (README: Controllers and trained runs in your "
+            "own code)"
+        )
     return run_dir, path, read_config(run_dir)
 
 

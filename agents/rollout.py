@@ -23,7 +23,7 @@ from rail_env.comfort import (
     weighted_rms,
 )
 from rail_env.envs import QuarterBogieVectorEnv
-from rail_env.envs.core import params_dict
+from rail_env.envs.core import BogieBatch, params_dict
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 from rail_env.system import COACH_ACCEL_ROW
 
@@ -217,6 +217,29 @@ class Episodes:
         return np.maximum(-self.wheel_load_changes(), 0.0).max(axis=0)
 
 
+def check_spaces(policy: Any, sim: BogieBatch) -> None:
+    """Raise ValueError if ``policy`` declares spaces (an SB3 model trained outside
+    ``train.py``, say) whose shapes are not those of ``sim``'s env.
+
+    Such a policy has no ``check_env``; without this, an observation of another size
+    fails deep in its ``predict`` with no word of the env.
+    """
+    config = sim.config
+    for what, env_shape in (
+        ("observation", (len(sim.observation_layout.names),)),
+        ("action", (sim.n_commands,)),
+    ):
+        shape = getattr(getattr(policy, f"{what}_space", None), "shape", None)
+        if shape is not None and tuple(shape) != env_shape:
+            raise ValueError(
+                f"the policy's {what} space has shape {tuple(shape)}, the env's "
+                f"{env_shape} (placement={config.placement!r}, "
+                f"observation={config.observation!r}, "
+                f"preview_seconds={config.preview_seconds!r}): give the env arguments "
+                "the policy was trained on"
+            )
+
+
 def run_episodes(
     policy: Policy,
     env_kwargs: dict[str, Any],
@@ -230,9 +253,11 @@ def run_episodes(
     Parameters
     ----------
     policy
-        Anything with SB3's ``predict`` (controllers, PPO agents). If it has a
-        ``check_env(env)``, as they do, it is called first: a policy built or trained
-        for another env (placement, actuator, dt, observation) raises ValueError.
+        Anything with SB3's ``predict`` (controllers, PPO agents, SB3 models). If it
+        has a ``check_env(env)``, as controllers and PPO agents do, it is called first:
+        a policy built or trained for another env (placement, actuator, dt,
+        observation) raises ValueError. Otherwise its ``observation_space`` and
+        ``action_space``, if it has them (SB3 models do), must have the env's shapes.
     env_kwargs
         Keyword arguments of QuarterBogie-v0.
     seeds
@@ -277,6 +302,8 @@ def run_episodes(
     check_env = getattr(policy, "check_env", None)
     if callable(check_env):  # a controller or PPO policy built for another env
         check_env(envs)
+    else:
+        check_spaces(policy, envs.sim)
     obs, _ = envs.reset(seed=list(seeds), options=options)
     steps = envs.config.max_steps
     n = len(seeds)

@@ -395,6 +395,43 @@ def test_a_controller_refuses_an_env_it_was_not_built_for():
     assert np.all(np.isfinite(noisy)) and not np.allclose(noisy, clean)
 
 
+def test_an_sb3_model_of_the_users_own_is_evaluated_on_its_env_and_refused_on_another(
+    tmp_path,
+):
+    """A model trained outside train.py has SB3's predict() and its spaces but no
+    check_env: its spaces are checked against the env's, so another placement,
+    observation or preview is refused naming the env, not by SB3 deep in predict."""
+    from stable_baselines3 import PPO
+
+    from agents import PPOAgent
+
+    kw = {"placement": "secondary", "track": "random", "episode_seconds": 1.0}
+    model = PPO("MlpPolicy", gym.make("QuarterBogie-v0", **kw), seed=0, device="cpu")
+    result = evaluate({"mine": (model, kw)}, "secondary", episodes=1, progress=False)
+    assert np.all(np.isfinite(result.metrics["mine"]["random"]["weighted_rms_accel"]))
+    for change, shapes in (
+        ({"placement": "both"}, r"observation space has shape \(17,\), the env's \(18,\)"),
+        ({"observation": "full"}, r"shape \(17,\), the env's \(15,\)"),
+        ({"preview_seconds": 0.1}, r"shape \(17,\), the env's \(27,\).*preview_seconds=0.1"),
+    ):
+        other = {**kw, **change}
+        placement = other["placement"]
+        with pytest.raises(ValueError, match=shapes + ".*the env arguments the policy was"):
+            evaluate({"mine": (model, other)}, placement, episodes=1, progress=False)
+        with pytest.raises(ValueError, match=shapes):
+            run_episodes(model, other, [0])
+    # Same observation size, another action size: a secondary policy on a primary env
+    # would run; one made for both on secondary's 17 entries is refused by its actions.
+    both = PPO("MlpPolicy", gym.make("QuarterBogie-v0", placement="both"), device="cpu")
+    both.observation_space = model.observation_space
+    with pytest.raises(ValueError, match=r"action space has shape \(2,\), the env's \(1,\)"):
+        run_episodes(both, kw, [0])
+    # Such a model has no run folder: PPOAgent.load says how to evaluate it instead.
+    model.save(tmp_path / "mine.zip")
+    with pytest.raises(ValueError, match=r"not in a run folder.*PPO.load.*agents.evaluation"):
+        PPOAgent.load(tmp_path / "mine.zip")
+
+
 def tune(*args, check=True):
     return subprocess.run(
         [sys.executable, "-m", "agents.tune", *args],
