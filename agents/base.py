@@ -601,14 +601,20 @@ def warn_if_tuned_elsewhere(
     if not differences:
         return []
     controller = record.get("controller", "the controller")
+    # agents.tune has a flag for the weighting; the rest of the env takes a --config file
+    weighting = any(d.startswith("weighting ") for d in differences)
+    in_file = any(not d.startswith("weighting ") for d in differences)
+    flags = (f" --weighting {config.weighting}" if weighting else "") + (
+        " --config FILE" if in_file else ""
+    )
     warnings.warn(
         f"the {controller} gains of {source} were tuned for another env "
         f"({'; '.join(differences)}), not this one: a comparison against them is not on "
         "equal terms. For one, tune them on this env: python -m agents.tune --controller "
-        f"{controller} --placement "
-        f"{config.placement} --actuator {config.actuator} --config FILE --write-gains "
-        "--gains-dir DIR (FILE: the env as train.py's --config takes it), then "
-        "evaluate.py --gains-dir DIR",
+        f"{controller} --placement {config.placement} --actuator {config.actuator}{flags} "
+        "--write-gains --gains-dir DIR"
+        + (" (FILE: the env as train.py's --config takes it)" if in_file else "")
+        + ", then evaluate.py --gains-dir DIR",
         stacklevel=4,
     )
     return differences

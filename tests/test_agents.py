@@ -912,7 +912,35 @@ def test_gains_tuned_for_another_bogie_or_cost_say_so(change, named):
             make_controller(name, env)
         message = str(caught[0].message)
         assert named in message and f"{name}-secondary-ideal.json" in message
-        assert f"agents.tune --controller {name} --placement secondary" in message
+        command = f"agents.tune --controller {name} --placement secondary --actuator ideal"
+        # agents.tune has a flag for the weighting; the rest of the env takes a file
+        flags = " --weighting Wb" if "weighting" in change else " --config FILE"
+        assert command + flags + " --write-gains --gains-dir DIR" in message
+        assert ("FILE: the env as" in message) == ("weighting" not in change)
+
+
+def test_the_command_for_gains_of_the_env_s_weighting_tunes_gains_that_fit(tmp_path):
+    """The warning's command, run as printed (with a tiny budget), writes gains that
+    fit the Wb env: they warn no more. With the bogie changed too, it takes a file."""
+    import shlex
+
+    from agents.base import gains_from
+
+    env = env_for(**SECONDARY, weighting="Wb")
+    with pytest.warns(UserWarning, match="tuned for another env") as caught:
+        make_controller("skyhook", env)
+    message = str(caught[0].message)
+    command = message.split("tune them on this env: ")[1].split(", then")[0]
+    words = shlex.split(command.replace("DIR", str(tmp_path)))
+    assert words[:3] == ["python", "-m", "agents.tune"] and "--config" not in words
+    tune(*words[3:], "--trials", "2", "--polish", "0", "--episodes", "1", "--no-progress")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        given, elsewhere, path = gains_from(tmp_path, "skyhook", env.unwrapped.config)
+    assert elsewhere == [] and path == tmp_path / "skyhook-secondary-ideal.json" and given
+    both = env_for(**SECONDARY, weighting="Wb", params={"coach_mass": 12000.0})
+    with pytest.warns(UserWarning, match="--weighting Wb --config FILE --write-gains"):
+        make_controller("skyhook", both)
 
 
 def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
