@@ -5,6 +5,9 @@ absolute (measured from the static equilibrium on a level track), in metres. The
 level ``t`` drives the wheel through the contact spring k3 only (no contact damper),
 so only the level, never its rate, enters.
 
+``python -m rail_env.model`` prints the passive bogie's modes (:meth:`QuarterBogieModel.modes`),
+for Table I's values or others (``--set coach_mass=12000``).
+
 The state is ``[u1, u2, u3, u1', u2', u3']``. The state matrix is *built* from M, C
 and K; the paper's printed A matrix is wrong (REFERENCE §1) and is kept here only as
 :data:`PAPER_PRINTED_A` so a test can document how it differs.
@@ -12,8 +15,10 @@ and K; the paper's printed A matrix is wrong (REFERENCE §1) and is kept here on
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,6 +36,57 @@ STATE_NAMES: tuple[str, ...] = (
 )
 N_DOF = 3
 N_STATE = 2 * N_DOF
+MASS_NAMES: tuple[str, ...] = ("coach", "frame", "wheelset")
+# A mode is named by the mass that holds most of its kinetic energy.
+MODE_NAMES: dict[str, str] = {
+    "coach": "coach bounce",
+    "frame": "frame bounce",
+    "wheelset": "wheelset on the contact spring",
+}
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One mode of the passive bogie: a complex pair of eigenvalues, or a real one
+    (an overdamped mode's two decays are two such modes).
+
+    Attributes
+    ----------
+    name : str
+        ``coach bounce``, ``frame bounce`` or ``wheelset on the contact spring``: the
+        mass holding most of the mode's kinetic energy; `` (overdamped)`` is added for
+        a real eigenvalue.
+    eigenvalue : complex
+        lambda, 1/s (the one with Im >= 0 of a pair).
+    natural_frequency : float
+        ``|lambda| / 2 pi``, Hz (python-control's ``damp`` gives ``|lambda|``, rad/s).
+    damped_frequency : float
+        ``Im lambda / 2 pi``, Hz: the frequency of the free oscillation; 0 for a real
+        eigenvalue.
+    damping_ratio : float
+        ``-Re lambda / |lambda|``; 1 for a real eigenvalue.
+    energy_shares : tuple of float
+        Share of the mode shape's kinetic energy ``m_i |v_i|^2`` in the coach, frame
+        and wheelset; they sum to 1.
+    """
+
+    name: str
+    eigenvalue: complex
+    natural_frequency: float
+    damped_frequency: float
+    damping_ratio: float
+    energy_shares: tuple[float, float, float]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The mode as plain numbers (the eigenvalue as ``[Re, Im]``), for JSON."""
+        return {
+            "name": self.name,
+            "eigenvalue": [self.eigenvalue.real, self.eigenvalue.imag],
+            "natural_frequency_hz": self.natural_frequency,
+            "damped_frequency_hz": self.damped_frequency,
+            "damping_ratio": self.damping_ratio,
+            "energy_shares": dict(zip(MASS_NAMES, self.energy_shares, strict=True)),
+        }
 
 
 def check_placement(placement: str) -> str:
@@ -169,6 +225,67 @@ class QuarterBogieModel:
         """Eigenvalues of the passive system, 1/s."""
         return np.linalg.eigvals(self.state_matrix).astype(np.complex128)
 
+    def modes(self) -> list[Mode]:
+        """The passive bogie's modes, by natural frequency (REFERENCE §1's table).
+
+        Examples
+        --------
+        Table I's bogie: the coach bounces at 3.1 Hz with 12.7 % of critical damping,
+        the frame's mode is nearly critically damped, the wheelset rings at 42 Hz:
+
+        >>> from rail_env.model import QuarterBogieModel
+        >>> for mode in QuarterBogieModel().modes():
+        ...     print(f"{mode.name}: {mode.natural_frequency:.2f} Hz, "
+        ...           f"damping ratio {mode.damping_ratio:.3f}")
+        coach bounce: 3.13 Hz, damping ratio 0.127
+        frame bounce: 22.10 Hz, damping ratio 0.910
+        wheelset on the contact spring: 41.96 Hz, damping ratio 0.055
+
+        A heavier coach bounces lower:
+
+        >>> from rail_env.params import BogieParams
+        >>> heavy = QuarterBogieModel(BogieParams(coach_mass=12000.0))
+        >>> round(heavy.modes()[0].natural_frequency, 2)
+        2.55
+        """
+        values, vectors = np.linalg.eig(self.state_matrix)
+        masses = np.diag(self.mass_matrix)
+        found = []
+        for value, vector in zip(values, vectors.T, strict=True):
+            if value.imag < 0:  # the pair's other half
+                continue
+            energy = masses * np.abs(vector[N_DOF:]) ** 2  # m_i |v_i'|^2: kinetic
+            shares = energy / energy.sum()
+            name = MODE_NAMES[MASS_NAMES[int(np.argmax(shares))]]
+            size = float(abs(value))
+            real = value.imag == 0.0
+            found.append(
+                Mode(
+                    name=name + (" (overdamped)" if real else ""),
+                    eigenvalue=complex(value),
+                    natural_frequency=size / (2.0 * math.pi),
+                    damped_frequency=float(value.imag) / (2.0 * math.pi),
+                    damping_ratio=-float(value.real) / size,
+                    energy_shares=(float(shares[0]), float(shares[1]), float(shares[2])),
+                )
+            )
+        return sorted(found, key=lambda mode: mode.natural_frequency)
+
+    def undamped_frequencies(self) -> NDArray[np.float64]:
+        """Natural frequencies of the bogie without its dampers (C = 0), Hz, ascending:
+        ``sqrt(eig(K, M)) / 2 pi``.
+
+        Examples
+        --------
+        >>> from rail_env.model import QuarterBogieModel
+        >>> QuarterBogieModel().undamped_frequencies().round(2)
+        array([ 3.09, 21.92, 42.79])
+        """
+        from scipy.linalg import eigh
+
+        squared = eigh(self.stiffness_matrix, self.mass_matrix, eigvals_only=True)
+        return np.sqrt(squared) / (2.0 * math.pi)
+
     def accelerations(
         self,
         state: ArrayLike,
@@ -210,3 +327,98 @@ class QuarterBogieModel:
         """Dynamic wheel-rail contact force ``k3 (t - u3)``, N (positive = extra load)."""
         state = np.asarray(state, dtype=float)
         return self.params.contact_stiffness * (np.asarray(track_level) - state[..., 2])
+
+
+def modes_table(model: QuarterBogieModel) -> str:
+    """The text ``python -m rail_env.model`` prints: the modes, the undamped
+    frequencies and the largest |lambda|."""
+    from rail_env.integrator import ACCURATE_RATE_STEP
+
+    rows = [
+        f"{'mode':<44}{'f_n (Hz)':>9}{'f_d (Hz)':>10}{'zeta':>7}  {'eigenvalue (1/s)':<24}"
+        "kinetic energy: coach / frame / wheelset"
+    ]
+    for mode in model.modes():
+        lam = mode.eigenvalue
+        value = f"{lam.real:.3f} +/- {lam.imag:.3f}j" if lam.imag else f"{lam.real:.3f}"
+        shares = " / ".join(f"{100 * share:.1f} %" for share in mode.energy_shares)
+        rows.append(
+            f"{mode.name:<44}{mode.natural_frequency:>9.3f}{mode.damped_frequency:>10.3f}"
+            f"{mode.damping_ratio:>7.3f}  {value:<24}{shares}"
+        )
+    undamped = ", ".join(f"{f:.3f}" for f in model.undamped_frequencies())
+    fastest = float(np.max(np.abs(model.eigenvalues)))
+    rows += [
+        "f_n = |lambda| / 2 pi, f_d = Im lambda / 2 pi, zeta = -Re lambda / |lambda|",
+        f"without the dampers (C = 0): {undamped} Hz",
+        f"largest |lambda|: {fastest:.1f} 1/s; an RK4 sub-step h of at most "
+        f"{1000 * ACCURATE_RATE_STEP / fastest:.3g} ms keeps |lambda| h <= "
+        f"{ACCURATE_RATE_STEP:g}, as the envs' default does (RK4 is unstable above "
+        f"|lambda| h = 2.78: h = {1000 * 2.78 / fastest:.3g} ms)",
+    ]
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> list[Mode]:
+    """``python -m rail_env.model``: the passive bogie's modes, for Table I's values or
+    others given with ``--set``."""
+    import argparse
+    import dataclasses
+    import json
+
+    from rail_env.files import escape_unencodable_output
+
+    fields = [f.name for f in dataclasses.fields(BogieParams)]
+
+    parser = argparse.ArgumentParser(
+        prog="python -m rail_env.model",
+        description="The modes of the passive quarter bogie (natural and damped "
+        "frequencies, damping ratios, eigenvalues, where each mode's energy lies), for "
+        "the paper's Table I or parameters changed with --set.",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a BogieParams field in SI units, e.g. coach_mass=12000 (kg) or "
+        f"secondary_damping=60e3 (N s/m); repeatable. Fields: {', '.join(fields)}",
+    )
+    parser.add_argument("--json", action="store_true", help="print the modes as JSON")
+    args = parser.parse_args(argv)
+    values: dict[str, float] = {}
+    for item in args.set:
+        name, sep, text = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item!r}: expected NAME=VALUE, e.g. coach_mass=12000")
+        try:
+            values[name.strip()] = float(text)
+        except ValueError:
+            parser.error(f"--set {item!r}: {text!r} is not a number (SI units, e.g. 12000)")
+    try:
+        params = BogieParams.from_dict(values)
+    except (TypeError, ValueError) as exc:
+        parser.error(f"--set: {exc}")
+    model = QuarterBogieModel(params)
+    modes = model.modes()
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "params": dataclasses.asdict(params),
+                    "modes": [mode.as_dict() for mode in modes],
+                    "undamped_frequencies_hz": model.undamped_frequencies().tolist(),
+                },
+                indent=2,
+            )
+        )
+        return modes
+    escape_unencodable_output()
+    changed = ", ".join(f"{k}={v:g}" for k, v in values.items())
+    print(f"Modes of the passive quarter bogie ({changed or 'the paper: Table I'})")
+    print(modes_table(model))
+    return modes
+
+
+if __name__ == "__main__":
+    main()

@@ -108,3 +108,90 @@ def test_bad_inputs():
         SuspensionSystem(limits={"secondary_clearance": 0.04})
     with pytest.raises(ValueError, match="bump_stops must be True or False"):
         SuspensionSystem(bump_stops="yes")  # was taken as True
+
+
+def test_modes_are_reference_s_table():
+    """REFERENCE §1's modes: its "damped frequency" column is |lambda| / 2 pi (3.13 Hz for
+    -2.488 ± 19.493j), its "undamped" one the frequencies without the dampers."""
+    modes = QuarterBogieModel().modes()
+    assert [m.name for m in modes] == [
+        "coach bounce",
+        "frame bounce",
+        "wheelset on the contact spring",
+    ]
+    table = [(3.13, 0.127, -2.488 + 19.493j), (22.10, 0.910, -126.32 + 57.63j)]
+    table.append((41.96, 0.055, -14.39 + 263.26j))
+    for mode, (frequency, ratio, eigenvalue) in zip(modes, table, strict=True):
+        assert mode.natural_frequency == pytest.approx(frequency, abs=0.005)
+        assert mode.damping_ratio == pytest.approx(ratio, abs=0.0005)
+        assert abs(mode.eigenvalue - eigenvalue) < 0.006
+        assert mode.damped_frequency == pytest.approx(eigenvalue.imag / (2 * np.pi), rel=1e-3)
+        assert sum(mode.energy_shares) == pytest.approx(1.0, abs=1e-12)
+        assert max(mode.energy_shares) > 0.9  # each mode is one mass's, here
+    undamped = QuarterBogieModel().undamped_frequencies()
+    np.testing.assert_allclose(undamped, [3.09, 21.9, 42.8], atol=0.05)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"coach_mass": 12000.0}, {"secondary_damping": 600e3}, {"primary_damping": 5e3}],
+)
+def test_modes_agree_with_python_control_s_damp(changes):
+    """python-control's damp() gives each eigenvalue's |lambda| and -Re / |lambda|; a
+    damper heavy enough splits a mode into two real decays (damping ratio 1)."""
+    import control
+
+    model = QuarterBogieModel(BogieParams(**changes))
+    a = model.state_matrix
+    wn, zeta, poles = control.damp(control.ss(a, np.zeros((6, 1)), np.eye(6), 0), doprint=False)
+    expected = sorted(
+        (w / (2 * np.pi), z, p) for w, z, p in zip(wn, zeta, poles, strict=True) if p.imag >= 0
+    )
+    modes = model.modes()
+    assert len(modes) == len(expected)
+    for mode, (frequency, ratio, pole) in zip(modes, expected, strict=True):
+        assert mode.natural_frequency == pytest.approx(frequency, rel=1e-9)
+        assert mode.damping_ratio == pytest.approx(ratio, rel=1e-9)
+        assert abs(mode.eigenvalue - pole) < 1e-9 * abs(pole)
+        assert mode.name.endswith("(overdamped)") == (pole.imag == 0)
+    if changes == {"secondary_damping": 600e3}:
+        real = [m for m in modes if m.eigenvalue.imag == 0]
+        assert len(real) == 2
+        assert all(m.damped_frequency == 0 and m.damping_ratio == 1 for m in real)
+
+
+def test_undamped_coach_frequency_on_rigid_primary_and_contact_is_sqrt_k1_over_m1():
+    """With the primary spring and the contact rigid, the coach is a mass on k1 alone."""
+    rigid = BogieParams(primary_stiffness=1e13, contact_stiffness=1e14)
+    coach = QuarterBogieModel(rigid).undamped_frequencies()[0]
+    assert coach == pytest.approx(np.sqrt(K1 / M1) / (2 * np.pi), rel=1e-6)
+    mode = QuarterBogieModel(rigid).modes()[0]
+    # and the damped coach mode is the 1-DOF one: zeta = c1 / (2 sqrt(k1 m1))
+    assert mode.damping_ratio == pytest.approx(C1 / (2 * np.sqrt(K1 * M1)), rel=1e-5)
+    assert mode.name == "coach bounce" and mode.energy_shares[0] > 0.999
+
+
+def test_model_cli_prints_the_modes_and_refuses_bad_parameters(capsys):
+    import json
+
+    from rail_env.model import main
+
+    modes = main([])
+    out = capsys.readouterr().out
+    assert "Table I" in out and "coach bounce" in out and "3.128" in out and "0.127" in out
+    assert "without the dampers (C = 0): 3.091, 21.925, 42.790 Hz" in out
+    assert "largest |lambda|: 263.7 1/s" in out and modes[0].name == "coach bounce"
+    main(["--set", "coach_mass=12000", "--json"])
+    record = json.loads(capsys.readouterr().out)
+    assert record["params"]["coach_mass"] == 12000.0 and record["params"]["frame_mass"] == M2
+    heavy = QuarterBogieModel(BogieParams(coach_mass=12000.0)).modes()[0]
+    assert record["modes"][0]["natural_frequency_hz"] == heavy.natural_frequency
+    for argv, message in (
+        (["--set", "coach_mas=1"], "did you mean 'coach_mass'"),
+        (["--set", "coach_mass=-1"], "coach_mass must be > 0 (kg)"),
+        (["--set", "coach_mass"], "expected NAME=VALUE"),
+        (["--set", "coach_mass=abc"], "'abc' is not a number"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
