@@ -2,12 +2,13 @@
 
 Prints peak, time of peak and 2 % / 5 % settling times of coach, frame and wheel,
 integrated with :mod:`rail_env`'s RK4 and checked against the exact matrix-exponential
-solution. Run: ``python -m rail_env.demo [--amplitude 0.01]``.
+solution. Run: ``python -m rail_env.demo [--amplitude 0.01] [--set coach_mass=12000]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 import numpy as np
@@ -17,17 +18,23 @@ from scipy.linalg import expm
 from rail_env.files import escape_unencodable_output
 from rail_env.integrator import RK4Integrator
 from rail_env.metrics import settling_time
+from rail_env.params import BogieParams, add_set_argument
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
 
 MASSES = ("coach", "frame", "wheel")
+MAX_SECONDS = 96.0  # a bogie that has not settled by then is reported as such (nan)
 
 
 def passive_step(
-    amplitude: float = 1.0, seconds: float = 3.0, dt: float = 0.0005
+    amplitude: float = 1.0,
+    seconds: float = 3.0,
+    dt: float = 0.0005,
+    params: BogieParams | None = None,
 ) -> tuple[NDArray[np.floating[Any]], NDArray[np.float64]]:
-    """Integrate the passive bogie under a step at t = 0; returns ``(t, states)``."""
-    system = SuspensionSystem()
+    """Integrate the passive bogie (Table I's, or ``params``) under a step at t = 0;
+    returns ``(t, states)``."""
+    system = SuspensionSystem(params)
     integ = RK4Integrator(system, dt=dt)
     track = StepTrack(amplitude, 0.0)
     n = round(seconds / dt)
@@ -45,27 +52,41 @@ def main(argv: list[str] | None = None) -> None:
         prog="python -m rail_env.demo", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--amplitude", type=float, default=1.0, help="step height, m (1 = paper)")
+    add_set_argument(parser)
     args = parser.parse_args(argv)
+    try:
+        params = BogieParams.from_assignments(args.set)
+    except (TypeError, ValueError) as exc:
+        parser.error(f"--set: {exc}")
     if not (np.isfinite(args.amplitude) and args.amplitude != 0):
         parser.error(
             f"--amplitude must be a finite step height other than 0, m, got {args.amplitude}"
         )
-    t, x = passive_step(args.amplitude)
-    system = SuspensionSystem()
+    system = SuspensionSystem(params)
+    seconds = 3.0  # the paper's; doubled until every mass has settled within 2 %
+    while True:
+        t, x = passive_step(args.amplitude, seconds=seconds, params=params)
+        settled = [settling_time(t, x[:, i], args.amplitude, 0.02) for i in range(3)]
+        if not np.any(np.isnan(settled)) or seconds >= MAX_SECONDS:
+            break
+        seconds *= 2
     a, b = system.state_matrix, system.track_vector
     exact = np.array([np.linalg.solve(a, (expm(a * tk) - np.eye(6)) @ b) for tk in t[::20]])
     error = np.max(np.abs(x[::20, :3] - args.amplitude * exact[:, :3]))
-    print(f"Passive quarter ICF bogie, track step of {args.amplitude:g} m at t = 0")
+    changed = ", ".join(f"{k}={v:g}" for k, v in params.changed().items())
+    bogie = f" ({changed})" if changed else ""
+    print(f"Passive quarter ICF bogie{bogie}, track step of {args.amplitude:g} m at t = 0")
     print(f"{'mass':<8}{'peak (m)':>12}{'t_peak (s)':>12}{'2 % (s)':>10}{'5 % (s)':>10}")
     for i, name in enumerate(MASSES):
         u = x[:, i]
         peak = int(np.argmax(u * np.sign(args.amplitude)))  # the overshoot: down for a dip
-        print(
-            f"{name:<8}{u[peak]:>12.4g}{t[peak]:>12.3f}"
-            f"{settling_time(t, u, args.amplitude, 0.02):>10.3f}"
-            f"{settling_time(t, u, args.amplitude, 0.05):>10.3f}"
-        )
-    print(f"max |RK4 - matrix exponential| over 3 s: {error / abs(args.amplitude):.2e} x amplitude")
+        times = [settling_time(t, u, args.amplitude, band) for band in (0.02, 0.05)]
+        shown = [f"> {seconds:g}" if math.isnan(s) else f"{s:.3f}" for s in times]
+        print(f"{name:<8}{u[peak]:>12.4g}{t[peak]:>12.3f}{shown[0]:>10}{shown[1]:>10}")
+    print(
+        f"max |RK4 - matrix exponential| over {seconds:g} s: "
+        f"{error / abs(args.amplitude):.2e} x amplitude"
+    )
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.params import BogieParams
+from rail_env.params import BogieParams, add_set_argument
 
 PLACEMENTS: tuple[str, ...] = ("secondary", "primary", "both")
 STATE_NAMES: tuple[str, ...] = (
@@ -243,7 +243,7 @@ class QuarterBogieModel:
 
         A heavier coach bounces lower:
 
-        >>> from rail_env.params import BogieParams
+        >>> from rail_env.params import BogieParams, add_set_argument
         >>> heavy = QuarterBogieModel(BogieParams(coach_mass=12000.0))
         >>> round(heavy.modes()[0].natural_frequency, 2)
         2.55
@@ -368,35 +368,17 @@ def main(argv: list[str] | None = None) -> list[Mode]:
 
     from rail_env.files import escape_unencodable_output
 
-    fields = [f.name for f in dataclasses.fields(BogieParams)]
-
     parser = argparse.ArgumentParser(
         prog="python -m rail_env.model",
         description="The modes of the passive quarter bogie (natural and damped "
         "frequencies, damping ratios, eigenvalues, where each mode's energy lies), for "
         "the paper's Table I or parameters changed with --set.",
     )
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="NAME=VALUE",
-        help="a BogieParams field in SI units, e.g. coach_mass=12000 (kg) or "
-        f"secondary_damping=60e3 (N s/m); repeatable. Fields: {', '.join(fields)}",
-    )
+    add_set_argument(parser)
     parser.add_argument("--json", action="store_true", help="print the modes as JSON")
     args = parser.parse_args(argv)
-    values: dict[str, float] = {}
-    for item in args.set:
-        name, sep, text = item.partition("=")
-        if not sep:
-            parser.error(f"--set {item!r}: expected NAME=VALUE, e.g. coach_mass=12000")
-        try:
-            values[name.strip()] = float(text)
-        except ValueError:
-            parser.error(f"--set {item!r}: {text!r} is not a number (SI units, e.g. 12000)")
     try:
-        params = BogieParams.from_dict(values)
+        params = BogieParams.from_assignments(args.set)
     except (TypeError, ValueError) as exc:
         parser.error(f"--set: {exc}")
     model = QuarterBogieModel(params)
@@ -414,7 +396,7 @@ def main(argv: list[str] | None = None) -> list[Mode]:
         )
         return modes
     escape_unencodable_output()
-    changed = ", ".join(f"{k}={v:g}" for k, v in values.items())
+    changed = ", ".join(f"{k}={v:g}" for k, v in params.changed().items())
     print(f"Modes of the passive quarter bogie ({changed or 'the paper: Table I'})")
     print(modes_table(model))
     return modes

@@ -7,6 +7,7 @@ are engineering choices, documented field by field.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import difflib
 import math
@@ -136,6 +137,21 @@ def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
     return cls(**values)
 
 
+def add_set_argument(parser: argparse.ArgumentParser) -> None:
+    """A command line's ``--set NAME=VALUE`` (repeatable) for the bogie's parameters,
+    read with :meth:`BogieParams.from_assignments`."""
+    fields = ", ".join(f.name for f in dataclasses.fields(BogieParams))
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a BogieParams field in SI units, e.g. coach_mass=12000 (kg) or "
+        f"secondary_damping=60e3 (N s/m); repeatable (the rest: the paper's Table I). "
+        f"Fields: {fields}",
+    )
+
+
 def _field(default: float, unit: str) -> Any:  # a dataclass field; its annotation says float
     return dataclasses.field(default=default, metadata={"unit": unit})
 
@@ -216,9 +232,53 @@ class BogieParams:
         """
         return _from_dict(cls, values)
 
+    @classmethod
+    def from_assignments(cls, items: Iterable[str]) -> BogieParams:
+        """Build from ``NAME=VALUE`` strings (a command line's repeated ``--set``), SI
+        units, the rest as in Table I; ValueError naming the item at fault.
+
+        Examples
+        --------
+        >>> from rail_env.params import BogieParams
+        >>> BogieParams.from_assignments(["coach_mass=12000"]).coach_mass
+        12000.0
+        >>> BogieParams.from_assignments(["coach_mass"])
+        Traceback (most recent call last):
+        ...
+        ValueError: 'coach_mass': expected NAME=VALUE, e.g. coach_mass=12000
+        """
+        values: dict[str, float] = {}
+        for item in items:
+            name, sep, text = item.partition("=")
+            if not sep:
+                raise ValueError(f"{item!r}: expected NAME=VALUE, e.g. coach_mass=12000")
+            try:
+                values[name.strip()] = float(text)
+            except ValueError:
+                raise ValueError(
+                    f"{item!r}: {text!r} is not a number (SI units, e.g. 12000)"
+                ) from None
+        return cls.from_dict(values)
+
     def replace(self, **changes: float) -> BogieParams:
         """Return a copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    def changed(self) -> dict[str, float]:
+        """The fields that differ from Table I's values.
+
+        Examples
+        --------
+        >>> from rail_env.params import BogieParams
+        >>> BogieParams(coach_mass=12000.0).changed()
+        {'coach_mass': 12000.0}
+        """
+        table = BogieParams()
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(table, f.name)
+        }
 
     @property
     def static_wheel_load(self) -> float:

@@ -69,3 +69,40 @@ def test_demo_reproduces_paper_step(capsys):
     err = capsys.readouterr().err
     assert "--amplitude must be a finite step height" in err
     assert err.startswith("usage: python -m rail_env.demo")  # as make paper runs it, not demo.py
+
+
+def test_demo_of_another_bogie_is_its_exact_step_response(capsys):
+    """--set changes the bogie: the printed peak and 2 % settling of the coach are those
+    of the exact step response (SciPy's, of the state space built here from equations
+    (1)-(3)); the window grows from the paper's 3 s until every mass has settled."""
+    import numpy as np
+    import scipy.signal
+
+    from rail_env.demo import main
+
+    m1, c1 = 12000.0, 60e3
+    main(["--set", f"coach_mass={m1:g}", "--set", f"secondary_damping={c1:g}"])
+    out = capsys.readouterr().out
+    assert "(coach_mass=12000, secondary_damping=60000)" in out and "over 6 s" in out
+    k1, m2, k2, c2, m3, k3 = 5.8e6, 653.75, 7.0e6, 40e3, 1500.0, 1e8  # Table I
+    mass = np.diag([m1, m2, m3])
+    stiffness = np.array([[k1, -k1, 0], [-k1, k1 + k2, -k2], [0, -k2, k2 + k3]])
+    damping = np.array([[c1, -c1, 0], [-c1, c1 + c2, -c2], [0, -c2, c2]])
+    a = np.block(
+        [
+            [np.zeros((3, 3)), np.eye(3)],
+            [-np.linalg.solve(mass, stiffness), -np.linalg.solve(mass, damping)],
+        ]
+    )
+    b = np.r_[0, 0, 0, 0, 0, k3 / m3][:, None]
+    t = np.linspace(0.0, 6.0, 600_001)
+    _, coach = scipy.signal.step((a, b, np.eye(6)[:1], np.zeros((1, 1))), T=t)
+    outside = np.flatnonzero(np.abs(coach - 1.0) > 0.02)
+    row = re.search(r"coach\s+(\S+)\s+(\S+)\s+(\S+)", out)
+    assert row is not None
+    assert float(row[1]) == pytest.approx(coach.max(), abs=1e-3)
+    assert float(row[2]) == pytest.approx(t[coach.argmax()], abs=1e-3)
+    assert float(row[3]) == pytest.approx(t[outside[-1]], abs=2e-3)
+    with pytest.raises(SystemExit) as stop:
+        main(["--set", "coach_mass=heavy"])
+    assert stop.value.code == 2 and "'heavy' is not a number" in capsys.readouterr().err
