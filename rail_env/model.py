@@ -34,6 +34,17 @@ STATE_NAMES: tuple[str, ...] = (
     "frame_velocity",
     "wheel_velocity",
 )
+ACCELERATION_NAMES: tuple[str, ...] = (
+    "coach_acceleration",
+    "frame_acceleration",
+    "wheel_acceleration",
+)
+# the actuators of each placement, in the order of its commands and forces
+FORCE_NAMES: dict[str, tuple[str, ...]] = {
+    "secondary": ("secondary",),
+    "primary": ("primary",),
+    "both": ("secondary", "primary"),
+}
 N_DOF = 3
 N_STATE = 2 * N_DOF
 MASS_NAMES: tuple[str, ...] = ("coach", "frame", "wheelset")
@@ -270,6 +281,62 @@ class QuarterBogieModel:
                 )
             )
         return sorted(found, key=lambda mode: mode.natural_frequency)
+
+    def state_space(self, placement: str | None = None) -> Any:
+        """The bogie as a python-control ``StateSpace``, for its frequency responses,
+        Bode plots and pole analysis with that library.
+
+        Parameters
+        ----------
+        placement : {"secondary", "primary", "both"}, optional
+            Also take the actuator force(s) of this placement as inputs (N, ideal:
+            force as commanded). None: the track level alone, the passive bogie.
+
+        Returns
+        -------
+        control.StateSpace
+            Inputs ``track_level`` (m), then ``secondary_force`` and/or
+            ``primary_force`` (N); states :data:`STATE_NAMES`; outputs the six states
+            and ``coach_acceleration``, ``frame_acceleration``, ``wheel_acceleration``
+            (m/s²).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from rail_env.model import QuarterBogieModel
+        >>> bogie = QuarterBogieModel().state_space()
+        >>> bogie.input_labels, bogie.noutputs
+        (['track_level'], 9)
+        >>> coach = bogie["coach_displacement", "track_level"]
+        >>> round(float(coach.dcgain()), 12)  # the coach follows a slow change of level
+        1.0
+        >>> round(float(abs(coach(2j * np.pi * 3.1))), 2)  # at its bounce: amplified
+        4.28
+        >>> round(float(abs(coach(2j * np.pi * 10.0))), 3)  # above it: isolated
+        0.174
+        >>> QuarterBogieModel().state_space("both").input_labels
+        ['track_level', 'secondary_force', 'primary_force']
+        """
+        import control
+
+        names = ["track_level"]
+        inputs = self.track_matrix[:, None]
+        if placement is not None:
+            forces = self.force_matrix(placement)
+            names += [f"{which}_force" for which in FORCE_NAMES[check_placement(placement)]]
+            inputs = np.hstack([inputs, forces])
+        outputs = np.vstack([np.eye(N_STATE), self.state_matrix[N_DOF:]])
+        feedthrough = np.vstack([np.zeros((N_STATE, len(names))), inputs[N_DOF:]])
+        return control.ss(
+            self.state_matrix,
+            inputs,
+            outputs,
+            feedthrough,
+            inputs=names,
+            outputs=[*STATE_NAMES, *ACCELERATION_NAMES],
+            states=list(STATE_NAMES),
+            name="quarter_bogie",
+        )
 
     def undamped_frequencies(self) -> NDArray[np.float64]:
         """Natural frequencies of the bogie without its dampers (C = 0), Hz, ascending:

@@ -195,3 +195,31 @@ def test_model_cli_prints_the_modes_and_refuses_bad_parameters(capsys):
         with pytest.raises(SystemExit) as stop:
             main(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("placement", [None, "secondary", "primary", "both"])
+def test_state_space_is_the_frequency_response_of_equations_1_to_3(placement):
+    """python-control's view of the bogie: at s = j w every input's response is
+    (K - w² M + j w C)^-1 f (f: k3 on the wheel for the track, ±1 N across the
+    actuator's masses), its accelerations -w² times that."""
+    mass = np.diag([M1, M2, M3])
+    stiffness = np.array([[K1, -K1, 0], [-K1, K1 + K2, -K2], [0, -K2, K2 + K3]])
+    damping = np.array([[C1, -C1, 0], [-C1, C1 + C2, -C2], [0, -C2, C2]])
+    loads = {"track_level": [0, 0, K3], "secondary_force": [1, -1, 0], "primary_force": [0, 1, -1]}
+    inputs = {None: ["track_level"], "secondary": ["track_level", "secondary_force"]}
+    inputs |= {"primary": ["track_level", "primary_force"]}
+    inputs["both"] = ["track_level", "secondary_force", "primary_force"]
+    bogie = QuarterBogieModel().state_space(placement)
+    assert bogie.input_labels == inputs[placement]
+    assert bogie.output_labels[:3] == [
+        "coach_displacement",
+        "frame_displacement",
+        "wheel_displacement",
+    ]
+    for frequency in (0.5, 3.1, 8.0, 42.0):
+        w = 2 * np.pi * frequency
+        response = np.asarray(bogie(1j * w)).reshape(9, -1)
+        for k, name in enumerate(inputs[placement]):
+            u = np.linalg.solve(stiffness - w**2 * mass + 1j * w * damping, loads[name])
+            expected = np.concatenate([u, 1j * w * u, -(w**2) * u])
+            np.testing.assert_allclose(response[:, k], expected, rtol=1e-9, atol=1e-15)
