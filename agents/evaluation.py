@@ -38,6 +38,7 @@ from rail_env.comfort import (
 from rail_env.envs.core import BogieBatch, EnvConfig, env_weighting
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred, write_text_atomic
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
+from rail_env.model import QuarterBogieModel
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
 from rail_env.tracks import ProfileTrack, wavelength_band
 
@@ -805,6 +806,14 @@ def plot_transmissibility(result: Evaluation, out: Path) -> Path:
         f, h, _ = transmissibility(ep.track, ep.state[:, :, 0], 1.0 / ep.dt)
         band = (f >= 0.3) & (f <= 20.0)
         ax.loglog(f[band], np.abs(h[band]), label=name, **line_style(k))
+    # the reference: the bogie without actuators, from equations (1)-(3)
+    kwargs = result.env_kwargs.get("passive", next(iter(result.env_kwargs.values())))
+    config = EnvConfig.from_kwargs(**kwargs)
+    bogie = QuarterBogieModel(config.params).state_space()["coach_displacement", "track_level"]
+    f = np.geomspace(0.3, 20.0, 400)
+    exact = np.abs(np.asarray(bogie(2j * np.pi * f))).ravel()
+    nominal = "the nominal bogie" if config.randomize_params else "the bogie"
+    ax.loglog(f, exact, "k:", lw=1.0, label=f"{nominal} without actuators, exact")
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("|coach displacement / track level|")
     ax.grid(alpha=0.3, which="both")
@@ -979,7 +988,9 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
         return (
             "Gain from track level to coach displacement on the random tracks, estimated "
             "from the episodes (H1: cross spectrum over the track's spectrum); below 1 the "
-            "suspension attenuates the track."
+            "suspension attenuates the track. Dotted: the exact gain of the bogie without "
+            "actuators (equations (1)-(3)), which the passive one follows with the ideal or "
+            "lag actuator (the hydraulic one's closed valve locks the suspension)."
         )
     if figure.stem == "comfort_bars":
         return (

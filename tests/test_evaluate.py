@@ -12,7 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import K3, M1, M2, M3, call_main, exact_step_response, read_only_tempfile
+from conftest import (
+    K3,
+    M1,
+    M2,
+    M3,
+    call_main,
+    exact_step_response,
+    read_only_tempfile,
+    reference_matrices,
+)
 
 import evaluate
 import train
@@ -85,7 +94,6 @@ def test_passive_transmissibility_from_random_tracks_is_that_of_equations_1_to_3
     random tracks, against the exact frequency response of the reference A matrix: within
     5 % and 0.05 rad over 0.5-10 Hz (the coach mode at 3.2 Hz included)."""
     import gymnasium as gym
-    from conftest import reference_matrices
 
     from agents.rollout import run_episodes
     from rail_env.metrics import transmissibility
@@ -1420,8 +1428,14 @@ def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path)
         assert len(lines) == 2 * len(names)  # two actuators each, in the legend once
         for k, name in enumerate(names):
             assert {to_hex(line.get_color()) for line in lines[2 * k : 2 * k + 2]} == {colour[name]}
+    reference = figures["transmissibility.png"].axes[0].get_lines().pop()
+    assert reference.get_label() == "the bogie without actuators, exact"
+    a, b = reference_matrices()  # equations (1)-(3) written out in conftest
+    f = reference.get_xdata()
+    exact = [abs(np.linalg.solve(2j * np.pi * fk * np.eye(6) - a, b)[0]) for fk in f]
+    np.testing.assert_allclose(reference.get_ydata(), exact, rtol=1e-9)
     for figure in ("transmissibility.png", "accel_psd.png", "step_acceleration.png"):
-        lines = figures[figure].axes[0].get_lines()
+        lines = [line for line in figures[figure].axes[0].get_lines() if line is not reference]
         assert [line.get_label() for line in lines] == list(names)
         assert [to_hex(line.get_color()) for line in lines] == [colour[n] for n in names]
         assert len({line.get_linestyle() for line in lines}) == len(names), figure
