@@ -261,6 +261,21 @@ class LQRController(Controller):
         quadratic cost leaves out: saturation, actuator nonlinearity); if that value,
         tuned for another control period or weighting, is below 1 and has no solution
         on this env, 1, with a warning.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import numpy as np
+    >>> import rail_env
+    >>> from agents import make_controller
+    >>> env = gym.make("QuarterBogie-v0", observation="full", track="random")
+    >>> lqr = make_controller("lqr", env)  # the shipped weight_scale of the case
+    >>> names = env.unwrapped.observation_layout.names
+    >>> rising = np.zeros(len(names), np.float32)
+    >>> rising[names.index("coach_velocity")] = 0.5
+    >>> action, _ = lqr.predict(rising)
+    >>> action.shape, bool(action[0] < 0)  # the coach rising: the force pulls it down
+    ((1,), True)
     """
 
     name = "lqr"

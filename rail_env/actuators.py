@@ -130,6 +130,20 @@ class LagActuator(Actuator):
         s. Default 1/60 s (bandwidth 60 rad/s = 9.5 Hz), the value of MATLAB's
         "Robust control of an active suspension" example; fast enough for the coach
         bounce (3.1 Hz), too slow to act on the wheel hop (42 Hz).
+
+    Examples
+    --------
+    Its force follows a held command as ``1 - exp(-t / time_constant)``: 63 % of the
+    way after one time constant.
+
+    >>> import numpy as np
+    >>> from scipy.linalg import expm
+    >>> from rail_env.actuators import LagActuator
+    >>> lag = LagActuator("secondary", force_max=12000.0, time_constant=0.02)
+    >>> a, _, b, _, _ = lag.matrices()  # F' = a F + b u
+    >>> force = (expm(a * 0.02) - np.eye(1)) @ np.linalg.solve(a, b * 1.0)
+    >>> round(float(force[0]) / 12000.0, 4)  # 1 - 1/e
+    0.6321
     """
 
     time_constant: float = 1.0 / 60.0

@@ -307,6 +307,14 @@ class SuspensionLimits:
     bump_stop_stiffness : float
         Stiffness of a bump stop once its clearance is used up, N/m (10x the
         secondary spring). The env models contact as this spring and penalises it.
+
+    Examples
+    --------
+    >>> from rail_env.params import SuspensionLimits
+    >>> SuspensionLimits().force_max("both")  # N: secondary, then primary
+    (12000.0, 12000.0)
+    >>> SuspensionLimits.from_dict({"secondary_force_max": 6000.0}).force_max("secondary")
+    (6000.0,)
     """
 
     secondary_clearance: float = _field(0.040, "m")

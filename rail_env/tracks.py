@@ -256,6 +256,15 @@ class StepTrack:
         m. ``1.0`` is the paper's unit step; 10 mm is a realistic rail joint.
     step_time : float
         s, >= 0.
+
+    Examples
+    --------
+    >>> from rail_env.tracks import StepTrack
+    >>> joint = StepTrack(amplitude=0.01, step_time=0.5)
+    >>> joint.level([0.4, 0.5, 0.6]).tolist()  # m; up at the step's instant
+    [0.0, 0.01, 0.01]
+    >>> float(joint.level(0.5, left=True))  # its left limit, for RK4's split sub-step
+    0.0
     """
 
     amplitude: float = 0.01
@@ -295,6 +304,16 @@ class BumpTrack:
         Vehicle speed, m/s.
     start : float
         Distance to the start of the bump, m.
+
+    Examples
+    --------
+    A 10 mm bump 2 m long, 2 m ahead, at 20 m/s: its crest is under the wheel at
+    (2 + 1) / 20 = 0.15 s.
+
+    >>> from rail_env.tracks import BumpTrack
+    >>> bump = BumpTrack(height=0.01, length=2.0, speed=20.0, start=2.0)
+    >>> [round(float(z), 6) for z in bump.level([0.05, 0.125, 0.15, 0.25])]
+    [0.0, 0.005, 0.01, 0.0]
     """
 
     height: float = 0.01

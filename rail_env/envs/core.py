@@ -117,7 +117,19 @@ def _blas() -> ThreadpoolController:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Validated settings shared by the single and the vector env (see the env docstring)."""
+    """Validated settings shared by the single and the vector env (see the env docstring).
+
+    Examples
+    --------
+    >>> from rail_env.envs.core import EnvConfig
+    >>> config = EnvConfig.from_kwargs(placement="both", track="random", speed=40.0)
+    >>> config.placement, config.track, config.track_options.speed, config.dt
+    ('both', 'random', 40.0, 0.01)
+    >>> EnvConfig.from_kwargs(placment="both")
+    Traceback (most recent call last):
+    ...
+    TypeError: unknown argument(s) ['placment'] ('placment': did you mean 'placement'?); ...
+    """
 
     placement: str = "secondary"
     actuator: str = "ideal"
