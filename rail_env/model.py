@@ -254,7 +254,7 @@ class QuarterBogieModel:
 
         A heavier coach bounces lower:
 
-        >>> from rail_env.params import BogieParams, add_set_argument
+        >>> from rail_env.params import BogieParams
         >>> heavy = QuarterBogieModel(BogieParams(coach_mass=12000.0))
         >>> round(heavy.modes()[0].natural_frequency, 2)
         2.55
