@@ -40,6 +40,7 @@ from rail_env.files import atomic_path, folder_locked, interrupts_deferred, writ
 from rail_env.metrics import mean_ci95, ratio_ci95, settling_time, transmissibility
 from rail_env.model import QuarterBogieModel
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
+from rail_env.track_spectrum import nearest_in_words
 from rail_env.tracks import ProfileTrack, wavelength_band
 
 # Random tracks of the evaluation: (spectrum, speed m/s), cycled over the episodes.
@@ -178,7 +179,8 @@ def profile_scenarios(
                 # from its first sample, whatever start the run's env gives profiles
                 [{"track": str(path), "speed": float(speed), "profile_start": 0.0}],
                 f"measured profile {path}: {track.length:.0f} m from chainage "
-                f"{track.distance[0]:g} m at {speed:g} m/s, {track.duration:.1f} s (1 episode)",
+                f"{track.distance[0]:g} m at {speed:g} m/s, {track.duration:.1f} s (1 episode); "
+                + nearest_in_words(track.distance, track.levels),
                 {"episode_seconds": track.duration},
                 track,
             )

@@ -30,6 +30,9 @@ COMMON_WAVELENGTHS = GERMAN_WAVELENGTHS  # m: 3 to 150
 BANDS_PER_OCTAVE = 3
 MIN_BANDS = 3  # fewer third-octave bands than this: too short a record to compare
 SURE_LENGTH = 1000.0  # m: shorter sections were put in a neighbouring class at times
+# RMS log10 departure above which a profile is like none of the spectra (a factor of
+# 3.2): sections of the envs' own tracks, 300 m to 2 km, departed 0.29 at most
+LIKE_NONE = 0.5
 
 
 @dataclass(frozen=True)
@@ -189,6 +192,45 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
     )
 
 
+def nearest_in_words(distance: ArrayLike, level: ArrayLike) -> str:
+    """Which spectrum a profile is nearest, in words, for a report; or why it cannot say.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import random_profile
+    >>> from rail_env.track_spectrum import nearest_in_words
+    >>> x, z = random_profile("german-low", 2000.0, 0.25, np.random.default_rng(0))
+    >>> nearest_in_words(x, z)
+    'its PSD is nearest german-low (1.04 times its level over 3-150 m)'
+    >>> nearest_in_words(x[:100], z[:100])
+    'too short to compare its PSD with the spectra (3-150 m)'
+    >>> sine = 0.001 * np.sin(2 * np.pi * x / 20.0)  # a 20-m wave alone
+    >>> nearest_in_words(x, sine)[:68]
+    'its PSD over 3-150 m is like none of the spectra (the nearest, fra6,'
+    """
+    try:
+        fit = spectrum_fit(distance, level)
+    except ValueError:
+        low, high = COMMON_WAVELENGTHS
+        return f"too short to compare its PSD with the spectra ({low:g}-{high:g} m)"
+    best, (shortest, longest) = fit.nearest, fit.wavelengths
+    if best.distance > LIKE_NONE:
+        return (
+            f"its PSD over {shortest:.3g}-{longest:.3g} m is like none of the spectra (the "
+            f"nearest, {best.spectrum}, departs from it by a factor of "
+            f"{10**best.distance:.2g} in RMS over the bands)"
+        )
+    x = np.asarray(distance, dtype=float)
+    unsure = x[-1] - x[0] < SURE_LENGTH
+    caveat = f"; under {SURE_LENGTH / 1000:g} km, a neighbouring class is possible"
+    caveat = caveat if unsure else ""
+    return (
+        f"its PSD is nearest {best.spectrum} ({best.level_ratio:.2f} times its level over "
+        f"{shortest:.3g}-{longest:.3g} m{caveat})"
+    )
+
+
 def plot(fit: SpectrumFit, path: Any, title: str = "") -> None:
     """Draw the profile's band PSD over the spectra's curves into ``path`` (PNG)."""
     import matplotlib
@@ -273,6 +315,14 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
         "spread and distance: the standard deviation and RMS of its log10 over the bands"
     )
     best = fit.nearest
+    if best.distance > LIKE_NONE:
+        print(
+            f"note: the profile is like none of the spectra: the nearest departs from it "
+            f"by a factor of {10**best.distance:.2g} in RMS over the bands (sections of "
+            f"the envs' own tracks, 300 m to 2 km: 2 at most); a random track of "
+            f"{best.spectrum} would not stand for it"
+        )
+        return fit
     if x[-1] - x[0] < SURE_LENGTH:
         print(
             f"note: a section under {SURE_LENGTH:g} m may be taken for a neighbouring "

@@ -394,7 +394,8 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "mpc", "ppo"}
     assert {r["metric"] for r in data["rows"]} == set(METRICS)
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
-    assert "3.0 s (1 episode)" in data["meta"]["scenarios"]["profile:joint@30"]
+    joint = data["meta"]["scenarios"]["profile:joint@30"]  # 90 m: with a caveat
+    assert "3.0 s (1 episode); its PSD is nearest" in joint and "under 1 km" in joint
     profile_rows = [r for r in data["rows"] if r["scenario"] == "profile:joint@30"]
     assert {r["n"] for r in profile_rows if r["metric"] == "weighted_rms_accel"} == {1}
     assert {r["controller"] for r in profile_rows} == controllers
@@ -880,6 +881,8 @@ def test_a_measured_profile_is_run_whole_and_weighted_as_iso_says(tmp_path, prof
     )
     names = [s.name for s in result.scenarios]
     assert names[-2:] == ["profile:sine_section@20", "profile:sine_section@40"]
+    # a 5-m wave alone: the report says it is like no random track
+    assert "m is like none of the spectra (the nearest" in result.scenarios[-1].description
     for name, v in (("profile:sine_section@20", 20.0), ("profile:sine_section@40", 40.0)):
         ep = result.episodes["passive"][name]
         assert ep.n == 1 and ep.time[-1, 0] == pytest.approx(1200.0 / v)

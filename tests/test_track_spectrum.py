@@ -104,6 +104,11 @@ def test_command_line_names_the_nearest_spectrum(tmp_path, capsys):
     shipped = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
     assert main([str(shipped)]).nearest.spectrum == "fra4"
     assert "note: a section under 1000 m may be taken" in capsys.readouterr().out  # 600 m
+    x = np.arange(0.0, 2000.0, 0.25)
+    ProfileTrack(x, 0.001 * np.sin(2 * np.pi * x / 20.0), speed=1.0).to_csv(tmp_path / "sine.csv")
+    main([str(tmp_path / "sine.csv")])
+    out = capsys.readouterr().out
+    assert "note: the profile is like none of the spectra" in out and "train.py" not in out
     ProfileTrack(np.arange(0.0, 30.0, 0.25), np.zeros(120), speed=1.0).to_csv(tmp_path / "s.csv")
     for argv, message in (
         ([str(tmp_path / "missing.csv")], "missing.csv"),
