@@ -149,8 +149,10 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
     # bands of about a third of an octave each, spanning the band exactly
     bands = math.floor(BANDS_PER_OCTAVE * math.log2(high / low) + 0.5) if high > low else 0
     if bands < MIN_BANDS:
-        # segments of a quarter of the record at worst: low = 12 / length
-        needed = 12.0 * 2 ** ((MIN_BANDS - 0.5) / BANDS_PER_OCTAVE) / min(1 / shortest, 0.4)
+        # segments of a quarter of the record at worst (low = 12 / length), and the
+        # highest frequency a 0.5-m spacing allows (0.2 / 0.5 m, capped at 1 / 3 m)
+        best_high = min(1.0 / shortest, 0.2 / 0.5)
+        needed = 12.0 * 2 ** ((MIN_BANDS - 0.5) / BANDS_PER_OCTAVE) / best_high
         raise ValueError(
             f"a profile of {length:.4g} m sampled every {dx:.4g} m resolves too few of "
             f"the {shortest:g}-{longest:g} m wavelengths to compare with the spectra "
@@ -175,8 +177,8 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
             f"the profile's PSD is zero in part of the {1 / high:.3g}-{1 / low:.3g} m "
             "wavelengths (a constant or piecewise-linear level?): nothing to compare"
         )
-    band = (edges[-1], edges[0])
-    rms = math.sqrt(float(np.sum(g[(n >= band[1]) & (n < band[0])]) * (n[1] - n[0])))
+    n_low, n_high = edges[0], edges[-1]
+    rms = math.sqrt(float(np.sum(g[(n >= n_low) & (n < n_high)]) * (n[1] - n[0])))
     matches = []
     for s in SPECTRA:
         ratio = np.log10(measured / np.array(targets[s]))
@@ -186,7 +188,7 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
     return SpectrumFit(
         frequencies=np.array(centres),
         psd=measured,
-        wavelengths=(float(1.0 / band[0]), float(1.0 / band[1])),
+        wavelengths=(float(1.0 / n_high), float(1.0 / n_low)),
         rms_level=rms,
         matches=matches,
     )
