@@ -414,10 +414,15 @@ def modes_table(model: QuarterBogieModel) -> str:
             f"{mode.damping_ratio:>7.3f}  {value:<24}{shares}"
         )
     undamped = ", ".join(f"{f:.3f}" for f in model.undamped_frequencies())
+    static = ", ".join(
+        f"{name} {1000 * value:.2f} mm" for name, value in model.params.static_deflections.items()
+    )
     fastest = float(np.max(np.abs(model.eigenvalues)))
     rows += [
         "f_n = |lambda| / 2 pi, f_d = Im lambda / 2 pi, zeta = -Re lambda / |lambda|",
         f"without the dampers (C = 0): {undamped} Hz",
+        f"static deflections under the weight each spring carries: {static}; wheel load "
+        f"{model.params.static_wheel_load / 1000:.1f} kN",
         f"largest |lambda|: {fastest:.1f} 1/s; an RK4 sub-step h of at most "
         f"{1000 * ACCURATE_RATE_STEP / fastest:.3g} ms keeps |lambda| h <= "
         f"{ACCURATE_RATE_STEP:g}, as the envs' default does (RK4 is unstable above "
@@ -457,6 +462,7 @@ def main(argv: list[str] | None = None) -> list[Mode]:
                     "params": dataclasses.asdict(params),
                     "modes": [mode.as_dict() for mode in modes],
                     "undamped_frequencies_hz": model.undamped_frequencies().tolist(),
+                    "static_deflections_m": params.static_deflections,
                 },
                 indent=2,
             )

@@ -285,6 +285,27 @@ class BogieParams:
         """Static wheel-rail load of the quarter vehicle, N."""
         return (self.coach_mass + self.frame_mass + self.wheelset_mass) * GRAVITY
 
+    @property
+    def static_deflections(self) -> dict[str, float]:
+        """How far each spring is compressed by the weight it carries, m: the secondary
+        by the coach, the primary by coach and frame, the contact by all three. The
+        model's displacements are measured from this equilibrium.
+
+        Examples
+        --------
+        >>> from rail_env.params import BogieParams
+        >>> {k: round(1000 * v, 2) for k, v in BogieParams().static_deflections.items()}
+        {'secondary': 13.53, 'primary': 12.13, 'contact': 1.0}
+        """
+        carried = (
+            self.coach_mass,
+            self.coach_mass + self.frame_mass,
+            self.coach_mass + self.frame_mass + self.wheelset_mass,
+        )
+        springs = (self.secondary_stiffness, self.primary_stiffness, self.contact_stiffness)
+        names = ("secondary", "primary", "contact")
+        return {n: m * GRAVITY / k for n, m, k in zip(names, carried, springs, strict=True)}
+
 
 @dataclass(frozen=True)
 class SuspensionLimits:

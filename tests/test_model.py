@@ -180,6 +180,7 @@ def test_model_cli_prints_the_modes_and_refuses_bad_parameters(capsys):
     out = capsys.readouterr().out
     assert "Table I" in out and "coach bounce" in out and "3.128" in out and "0.127" in out
     assert "without the dampers (C = 0): 3.091, 21.925, 42.790 Hz" in out
+    assert "secondary 13.53 mm, primary 12.13 mm, contact 1.00 mm; wheel load 99.6 kN" in out
     assert "largest |lambda|: 263.7 1/s" in out and modes[0].name == "coach bounce"
     main(["--set", "coach_mass=12000", "--json"])
     record = json.loads(capsys.readouterr().out)

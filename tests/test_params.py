@@ -90,3 +90,19 @@ def test_limits_defaults_plausible_and_validated():
         SuspensionLimits(secondary_clearance=0.0)
     with pytest.raises(ValueError, match="unknown placement 'roof'"):
         lim.force_max("roof")
+
+
+def test_static_deflections_are_the_weight_each_spring_carries_over_its_stiffness():
+    """Table I: the coach's 8000 kg on 5.8 MN/m (13.5 mm, as SuspensionLimits' docstring
+    says), coach and frame on the primary's 7 MN/m, all three on the 100 MN/m contact."""
+    g = 9.81
+    deflections = BogieParams(coach_mass=12000.0).static_deflections
+    assert deflections == pytest.approx(
+        {
+            "secondary": 12000.0 * g / 5.8e6,
+            "primary": (12000.0 + 653.75) * g / 7.0e6,
+            "contact": (12000.0 + 653.75 + 1500.0) * g / 1e8,
+        },
+        rel=1e-12,
+    )
+    assert BogieParams().static_deflections["secondary"] == pytest.approx(0.0135, abs=5e-5)
