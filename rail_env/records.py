@@ -6,7 +6,8 @@ A unit of :data:`UNITS` is converted to the one the column is read in (millimetr
 track level, kilometres of chainage, an accelerometer's g); another is refused. Lines
 starting with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs
 write) is skipped, other columns are ignored, and a file whose header is separated by
-tabs, not commas, is read as tab-separated.
+tabs, not commas, is read as tab-separated; one separated by semicolons is read with
+decimal commas (``0,25``), as spreadsheets in German or French locales write CSV.
 """
 
 from __future__ import annotations
@@ -106,6 +107,30 @@ def _column_name(
     return name, size
 
 
+def _row_numbers(
+    row: list[str], where: list[int], decimal_comma: bool, path: Path, line: int
+) -> tuple[list[str], list[float]] | None:
+    """The cells of ``row`` at ``where`` and their numbers, or None if some are missing or
+    not numbers. With ``decimal_comma`` (a semicolon-separated file) 0,25 is 0.25, and a
+    cell with both marks is refused: 1.234,5 and 1,234.5 depend on a locale."""
+    if max(where) >= len(row):
+        return None
+    cells = [row[i] for i in where]
+    if decimal_comma:
+        both = next((c for c in cells if "," in c and "." in c), None)
+        if both is not None:
+            raise ValueError(
+                f"{path}:{line}: {both.strip()!r} has both a comma and a point; in a "
+                "semicolon-separated file the comma is read as the decimal mark: write the "
+                "numbers without thousands separators"
+            )
+        cells = [c.replace(",", ".") for c in cells]
+    try:
+        return cells, [float(c) for c in cells]
+    except ValueError:
+        return None
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -131,9 +156,15 @@ def _read_rows(
         before.append(line)
         if line.strip():
             break
-    # A tab-separated file (a logger's or a spreadsheet's export) is read as one
-    tab = bool(before) and "\t" in before[-1] and "," not in before[-1]
-    reader = csv.reader(itertools.chain(before, lines), delimiter="\t" if tab else ",")
+    # A tab-separated file (a logger's or a spreadsheet's export) is read as one, and so
+    # is a semicolon-separated one (a spreadsheet's CSV where the comma is the decimal
+    # mark): its numbers may be written 0,25.
+    head = before[-1] if before else ""
+    delimiter = ","
+    if "," not in head and ("\t" in head or ";" in head):
+        delimiter = "\t" if "\t" in head else ";"
+    reader = csv.reader(itertools.chain(before, lines), delimiter=delimiter)
+    decimal_comma = delimiter == ";"
     header = next((row for row in reader if row), None)
     if header is None:
         raise ValueError(
@@ -147,7 +178,7 @@ def _read_rows(
     if increasing not in names_wanted:
         increasing = None
     if missing:
-        other = ";" if ";" in header[0] else None
+        other = ";" if ";" in header[0] and delimiter != ";" else None
         hint = f" (columns are separated by commas, not {other!r})" if other else ""
         if not other and all(_is_number(h) for h in header):  # a logger's bare columns
             hint = " (a line of numbers: the file has no header; add a first line naming"
@@ -173,13 +204,11 @@ def _read_rows(
         line = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
-        try:
-            numbers = [float(row[i]) for i in where]
-        except (ValueError, IndexError):
+        read = _row_numbers(row, where, decimal_comma, path, line)
+        if read is None:
             listed = " and ".join(repr(c) for c in names_wanted)
-            raise ValueError(
-                f"{path}:{line}: expected numbers in columns {listed}, got {row}"
-            ) from None
+            raise ValueError(f"{path}:{line}: expected numbers in columns {listed}, got {row}")
+        cells, numbers = read
         if not all(math.isfinite(v) for v in numbers):
             raise ValueError(f"{path}:{line}: non-finite value in {row}")
         if k_up is not None and values[k_up] and numbers[k_up] <= values[k_up][-1]:
@@ -190,7 +219,7 @@ def _read_rows(
         for column, v in zip(values, numbers, strict=True):
             column.append(v)
         for j, texts in written.items():
-            texts.append(row[where[j]])
+            texts.append(cells[j])
     if len(values[0]) < 2:
         raise ValueError(f"{path}: a {what} needs at least 2 data rows, got {len(values[0])}")
     out = {name: np.array(column) for name, column in zip(names_wanted, values, strict=True)}

@@ -362,6 +362,10 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     tabbed.write_text(path.read_text().replace(",", "\t"))
     res = call_main(capsys, comfort.main, str(tabbed), "--column", "az", "--json")
     assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    semicolons = tmp_path / "sine-de.csv"  # semicolons and decimal commas: the same
+    semicolons.write_text(path.read_text().replace(",", ";").replace(".", ","))
+    res = call_main(capsys, comfort.main, str(semicolons), "--column", "az", "--json")
+    assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
     slow = np.arange(0, 720, 1 / 25.0)  # 12 min at 25 Hz: two whole zones
     swell = np.where(slow < 300, 0.1, 0.3) * np.sin(2 * np.pi * 4.0 * slow)
     long_record = write_record(tmp_path / "long.csv", slow, swell)

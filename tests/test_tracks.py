@@ -250,12 +250,16 @@ def test_a_profile_start_off_the_profile_is_refused(start):
         ("distance,level\n0,0\n1\n", r"profile.csv:3: expected numbers"),
         ("", r"profile.csv:1: empty file"),
         ("distance,level\n0,0\n", r"at least 2 data rows"),
-        ("# survey 12\n\ndistance;level\n0;0\n", r"profile.csv:3: missing column\(s\)"),
+        ("# survey 12\n\ndistance;level\n0;0\n", r"profile.csv: .*at least 2 data rows, got 1"),
         ("# survey 12\ndistance,level\n0,0\n# gap\n1,x\n", r"profile.csv:5: expected numbers"),
         ("# only a comment\n", r"profile.csv:1: empty file \(or only comments\)"),
         (
-            "distance;level\n0;0\n1;0\n",
-            r"got \['distance;level'\] \(columns are separated by commas, not ';'\)",
+            "distance;level\n0;0\n1;1.234,5\n",  # a thousands separator: which locale?
+            r"profile.csv:3: '1.234,5' has both a comma and a point; in a semicolon-separated",
+        ),
+        (
+            "distance,level;x\n0,0\n1,0\n",
+            r"got \['distance', 'level;x'\]",
         ),
         ("# survey\ndistance\tlevel\n0\t0\n1\tx\n", r"profile.csv:4: expected numbers"),  # tabs
         (
@@ -321,6 +325,15 @@ def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
         "# line 3\n\nchainage\tDistance\tLevel (mm)\n1\t0\t0\n2\t0.25\t1\n3\t0.5\t-0.5\n"
     )
     track = ProfileTrack.from_csv(tabbed, speed=10.0)
+    assert track.distance.tolist() == expected.distance.tolist()
+    assert track.levels.tolist() == expected.levels.tolist()
+    # Semicolon-separated with decimal commas, as a spreadsheet in a German or French
+    # locale saves "CSV"
+    semicolons = tmp_path / "exported-de.csv"
+    semicolons.write_text(
+        "# Strecke 3\nKm;Distance;Level (mm)\n12,0;0;0\n12,00025;0,25;1\n12,0005;0,5;-0,5\n"
+    )
+    track = ProfileTrack.from_csv(semicolons, speed=10.0)
     assert track.distance.tolist() == expected.distance.tolist()
     assert track.levels.tolist() == expected.levels.tolist()
 
