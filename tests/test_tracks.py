@@ -319,23 +319,23 @@ def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
     track = ProfileTrack.from_csv(exported, speed=10.0)
     assert track.distance.tolist() == expected.distance.tolist() == [0.0, 0.25, 0.5]
     assert track.levels.tolist() == expected.levels.tolist() == [0.0, 0.001, -0.0005]
-    # Tab-separated, as a logger or a spreadsheet's "Text (Tab delimited)" writes it
-    tabbed = tmp_path / "exported.tsv"
-    tabbed.write_text(
-        "# line 3\n\nchainage\tDistance\tLevel (mm)\n1\t0\t0\n2\t0.25\t1\n3\t0.5\t-0.5\n"
-    )
-    track = ProfileTrack.from_csv(tabbed, speed=10.0)
-    assert track.distance.tolist() == expected.distance.tolist()
-    assert track.levels.tolist() == expected.levels.tolist()
-    # Semicolon-separated with decimal commas, as a spreadsheet in a German or French
-    # locale saves "CSV"
-    semicolons = tmp_path / "exported-de.csv"
-    semicolons.write_text(
-        "# Strecke 3\nKm;Distance;Level (mm)\n12,0;0;0\n12,00025;0,25;1\n12,0005;0,5;-0,5\n"
-    )
-    track = ProfileTrack.from_csv(semicolons, speed=10.0)
-    assert track.distance.tolist() == expected.distance.tolist()
-    assert track.levels.tolist() == expected.levels.tolist()
+    for name, text in (
+        # tab-separated, as a logger or a spreadsheet's "Text (Tab delimited)" writes it
+        (
+            "exported.tsv",
+            "# line 3\n\nchainage\tDistance\tLevel (mm)\n1\t0\t0\n2\t0.25\t1\n3\t0.5\t-0.5\n",
+        ),
+        # semicolons and decimal commas, as a spreadsheet in a German or French locale
+        # saves "CSV"
+        (
+            "exported-de.csv",
+            "# Strecke 3\nKm;Distance;Level (mm)\n12,0;0;0\n12,00025;0,25;1\n12,0005;0,5;-0,5\n",
+        ),
+    ):
+        (tmp_path / name).write_text(text)
+        track = ProfileTrack.from_csv(tmp_path / name, speed=10.0)
+        assert track.distance.tolist() == expected.distance.tolist(), name
+        assert track.levels.tolist() == expected.levels.tolist(), name
 
 
 def test_a_profile_header_may_name_metres_and_must_be_utf8(tmp_path):
