@@ -743,3 +743,53 @@ def _positive(name: str, value: float) -> None:
     _finite(name, value)
     if value <= 0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """``python -m rail_env.tracks SPECTRUM --out section.csv``: a random profile of a
+    spectrum, written as the CSV that ``evaluate.py --profile`` and ``train.py
+    --track`` read (and other simulators can take)."""
+    import argparse
+
+    from rail_env.files import escape_unencodable_output
+
+    parser = argparse.ArgumentParser(
+        prog="python -m rail_env.tracks",
+        description="Write a random vertical track profile of an FRA class or a German "
+        "spectrum (the envs' synthesis: random_profile) as a CSV, distance and level in m.",
+    )
+    parser.add_argument("spectrum", choices=SPECTRA, help="the spectrum")
+    parser.add_argument("--out", type=Path, required=True, help="the CSV to write")
+    parser.add_argument(
+        "--length", type=float, default=2000.0, help="m; the wavelengths to 305 m need 305 m"
+    )
+    parser.add_argument("--spacing", type=float, default=0.25, help="between samples, m")
+    parser.add_argument("--seed", type=int, default=0, help="the random phases' seed")
+    args = parser.parse_args(argv)
+    shortest, longest = wavelength_band(args.spectrum)
+    if not (math.isfinite(args.length) and args.length >= longest):
+        parser.error(
+            f"--length must be at least the spectrum's longest wavelength, {longest:g} m, "
+            f"got {args.length:g}"
+        )
+    try:
+        x, z = random_profile(
+            args.spectrum, args.length, args.spacing, np.random.default_rng(args.seed)
+        )
+        path = ProfileTrack(x, z, speed=1.0).to_csv(args.out)
+    except ValueError as exc:
+        parser.error(str(exc).replace("dx must be", "--spacing must be"))  # its name here
+    except OSError as exc:
+        parser.error(f"cannot write {args.out}: {exc.strerror or exc}")
+    escape_unencodable_output()
+    rms = float(np.sqrt(np.mean(z**2)))
+    print(
+        f"wrote {path}: {x.size * args.spacing:g} m of {args.spectrum} every "
+        f"{args.spacing:g} m (seed {args.seed}; wavelengths {shortest:g}-{longest:g} m), "
+        f"RMS level {1000 * rms:.3g} mm"
+    )
+    return path
+
+
+if __name__ == "__main__":
+    main()

@@ -504,3 +504,30 @@ def test_a_random_track_is_the_checked_profile_of_its_synthesis(ahead):
     assert (track._uniform, track.speed, track.name) == (checked._uniform, 30.0, "fra4")
     t = np.linspace(0.0, 2.5, 301)
     np.testing.assert_array_equal(track.level(t), checked.level(t))
+
+
+def test_the_command_line_writes_a_random_profile_that_reads_back_as_synthesised(tmp_path, capsys):
+    """python -m rail_env.tracks: the file holds random_profile's arrays to the bit, its
+    RMS is REFERENCE §3's (16.3 mm for FRA 3 over 1.5-305 m) and its spectrum is found
+    nearest the one asked."""
+    from rail_env import tracks
+    from rail_env.track_spectrum import spectrum_fit
+
+    out = tmp_path / "fra3.csv"
+    assert tracks.main(["fra3", "--out", str(out), "--length", "3000", "--seed", "4"]) == out
+    said = capsys.readouterr().out
+    assert said.startswith(f"wrote {out}: 3000 m of fra3 every 0.25 m (seed 4")
+    x, z = random_profile("fra3", 3000.0, 0.25, np.random.default_rng(4))
+    track = ProfileTrack.from_csv(out, speed=30.0)
+    assert track.distance.tolist() == x.tolist() and track.levels.tolist() == z.tolist()
+    assert np.sqrt(np.mean(z**2)) == pytest.approx(0.0163, rel=0.15)
+    assert spectrum_fit(track.distance, track.levels).nearest.spectrum == "fra3"
+    for argv, message in (
+        (["fra3", "--out", str(out), "--spacing", "1"], "--spacing must be in (0, 0.381] m"),
+        (["fra3", "--out", str(out), "--length", "100"], "at least the spectrum's longest"),
+        (["german-low", "--out", str(tmp_path)], "is a folder"),
+        (["fra7", "--out", str(out)], "invalid choice: 'fra7'"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            tracks.main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
