@@ -761,10 +761,15 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("spectrum", choices=SPECTRA, help="the spectrum")
     parser.add_argument("--out", type=Path, required=True, help="the CSV to write")
     parser.add_argument(
-        "--length", type=float, default=2000.0, help="m; the wavelengths to 305 m need 305 m"
+        "--length",
+        type=float,
+        default=2000.0,
+        help="m (default 2000; FRA's wavelengths reach 305 m, the German 150 m)",
     )
-    parser.add_argument("--spacing", type=float, default=0.25, help="between samples, m")
-    parser.add_argument("--seed", type=int, default=0, help="the random phases' seed")
+    parser.add_argument(
+        "--spacing", type=float, default=0.25, help="between samples, m (default 0.25)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="the random phases' seed (default 0)")
     args = parser.parse_args(argv)
     shortest, longest = wavelength_band(args.spectrum)
     if not (math.isfinite(args.length) and args.length >= longest):
