@@ -29,6 +29,12 @@ from rail_env.tracks import GERMAN_WAVELENGTHS, SPECTRA, psd
 COMMON_WAVELENGTHS = GERMAN_WAVELENGTHS  # m: 3 to 150
 BANDS_PER_OCTAVE = 3
 MIN_BANDS = 3  # fewer third-octave bands than this: too short a record to compare
+# EN 13848-1's wavelength ranges of the longitudinal level, m
+EN13848_RANGES: dict[str, tuple[float, float]] = {
+    "D1": (3.0, 25.0),
+    "D2": (25.0, 70.0),
+    "D3": (70.0, 150.0),
+}
 SURE_LENGTH = 1000.0  # m: shorter sections were put in a neighbouring class at times
 # RMS log10 departure above which a profile is like none of the spectra (a factor of
 # 3.2): sections of the envs' own tracks, 300 m to 2 km, departed 0.29 at most
@@ -74,6 +80,11 @@ class SpectrumFit:
         The band compared, shortest and longest wavelength, m.
     rms_level : float
         The profile's RMS level over that band (from its PSD), m.
+    range_rms : dict of str to float
+        The RMS level in EN 13848-1's wavelength ranges of the longitudinal level, D1
+        (3-25 m), D2 (25-70 m) and D3 (70-150 m), m, from the PSD with sharp band
+        edges (the standard's filters roll off instead); only the ranges the record
+        resolves.
     matches : list of SpectrumMatch
         One per spectrum, nearest first.
     """
@@ -82,6 +93,7 @@ class SpectrumFit:
     psd: NDArray[np.float64]
     wavelengths: tuple[float, float]
     rms_level: float
+    range_rms: dict[str, float]
     matches: list[SpectrumMatch]
 
     @property
@@ -178,7 +190,17 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
             "wavelengths (a constant or piecewise-linear level?): nothing to compare"
         )
     n_low, n_high = edges[0], edges[-1]
-    rms = math.sqrt(float(np.sum(g[(n >= n_low) & (n < n_high)]) * (n[1] - n[0])))
+
+    def band_rms(lowest: float, highest: float) -> float:  # cycles/m
+        return math.sqrt(float(np.sum(g[(n >= lowest) & (n < highest)]) * (n[1] - n[0])))
+
+    rms = band_rms(n_low, n_high)
+    resolved = 3.0 / (per_segment * dx)  # the lowest frequency kept, as for the bands
+    range_rms = {
+        name: band_rms(1.0 / longer, 1.0 / shorter)
+        for name, (shorter, longer) in EN13848_RANGES.items()
+        if 1.0 / longer >= resolved * (1 - 1e-9) and 1.0 / shorter <= 0.2 / dx
+    }
     matches = []
     for s in SPECTRA:
         ratio = np.log10(measured / np.array(targets[s]))
@@ -190,6 +212,7 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
         psd=measured,
         wavelengths=(float(1.0 / n_high), float(1.0 / n_low)),
         rms_level=rms,
+        range_rms=range_rms,
         matches=matches,
     )
 
@@ -295,6 +318,7 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
                     "profile": str(args.profile),
                     "wavelengths_m": list(fit.wavelengths),
                     "rms_level_m": fit.rms_level,
+                    "en13848_range_rms_m": fit.range_rms,
                     "nearest": fit.nearest.spectrum,
                     "matches": [m.__dict__ for m in fit.matches],
                 },
@@ -309,6 +333,12 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
         f"{fit.wavelengths[0]:.3g}-{fit.wavelengths[1]:.3g} m wavelengths "
         f"({fit.psd.size} third-octave bands), RMS level there {1000 * fit.rms_level:.3g} mm"
     )
+    ranges = ", ".join(
+        f"{name} ({low:g}-{high:g} m) "
+        + (f"{1000 * fit.range_rms[name]:.3g} mm" if name in fit.range_rms else "not resolved")
+        for name, (low, high) in EN13848_RANGES.items()
+    )
+    print(f"RMS level in EN 13848-1's ranges (from the PSD, sharp band edges): {ranges}")
     print(f"{'spectrum':<13}{'PSD / its':>10}{'spread':>8}{'distance':>10}")
     for m in fit.matches:
         print(f"{m.spectrum:<13}{m.level_ratio:>10.3g}{m.spread:>8.3f}{m.distance:>10.3f}")

@@ -1,4 +1,5 @@
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,12 @@ def test_a_profile_of_each_spectrum_is_found_nearest_it_at_its_level(spectrum):
     n = np.geomspace(1 / fit.wavelengths[1], 1 / fit.wavelengths[0], 20_000)
     rms = np.sqrt(np.trapezoid(reference_psd(spectrum, n), n))
     assert fit.rms_level == pytest.approx(rms, rel=0.15)
+    # and in EN 13848-1's wavelength ranges D1 (3-25 m), D2 (25-70 m), D3 (70-150 m)
+    assert set(fit.range_rms) == {"D1", "D2", "D3"}
+    for name, (shorter, longer) in (("D1", (3, 25)), ("D2", (25, 70)), ("D3", (70, 150))):
+        n = np.geomspace(1 / longer, 1 / shorter, 20_000)
+        rms = np.sqrt(np.trapezoid(reference_psd(spectrum, n), n))
+        assert fit.range_rms[name] == pytest.approx(rms, rel=0.2), name
 
 
 def test_level_gradient_and_uneven_spacing():
@@ -103,7 +110,9 @@ def test_command_line_names_the_nearest_spectrum(tmp_path, capsys):
     assert "note:" not in out  # 3 km: long enough
     shipped = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
     assert main([str(shipped)]).nearest.spectrum == "fra4"
-    assert "note: a section under 1000 m may be taken" in capsys.readouterr().out  # 600 m
+    out = capsys.readouterr().out  # 600 m: too short for D3's 150-m waves
+    assert "note: a section under 1000 m may be taken" in out
+    assert re.search(r"D2 \(25-70 m\) [0-9.]+ mm, D3 \(70-150 m\) not resolved", out)
     x = np.arange(0.0, 2000.0, 0.25)
     ProfileTrack(x, 0.001 * np.sin(2 * np.pi * x / 20.0), speed=1.0).to_csv(tmp_path / "sine.csv")
     main([str(tmp_path / "sine.csv")])
