@@ -102,7 +102,9 @@ class SpectrumFit:
         return self.matches[0]
 
 
-def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
+def spectrum_fit(
+    distance: ArrayLike, level: ArrayLike, wavelengths: tuple[float, float] | None = None
+) -> SpectrumFit:
     """Compare a profile's PSD with each spectrum's.
 
     Parameters
@@ -112,6 +114,10 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
         linearly, at the median step.
     level : array_like
         Vertical level, m. A linear trend (a gradient) is removed first.
+    wavelengths : (float, float), optional
+        The band to compare over, shortest and longest wavelength, m, within 3-150 m
+        (default: all of it). For a record a recording car has filtered, its band:
+        ``(3, 25)`` for EN 13848-1's D1.
 
     Raises
     ------
@@ -133,6 +139,13 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
     >>> sorted(m.spectrum for m in fit.matches[1:3])  # then the classes either side
     ['fra3', 'fra5']
     """
+    shortest, longest = COMMON_WAVELENGTHS if wavelengths is None else wavelengths
+    lowest, highest = COMMON_WAVELENGTHS
+    if not (lowest <= shortest < longest <= highest):
+        raise ValueError(
+            f"wavelengths must lie within {lowest:g}-{highest:g} m (where every spectrum is "
+            f"defined), shortest first, got {shortest:g} and {longest:g}"
+        )
     x = np.asarray(distance, dtype=float)
     z = np.asarray(level, dtype=float)
     if x.ndim != 1 or x.shape != z.shape or x.size < 2:
@@ -153,7 +166,6 @@ def spectrum_fit(distance: ArrayLike, level: ArrayLike) -> SpectrumFit:
     # averages at least three of them with its half overlap.
     per_segment = 2 ** math.floor(math.log2(max(2.0, 0.5 * z.size)))
     n, g = welch(z, fs=1.0 / dx, nperseg=per_segment, detrend="linear")
-    shortest, longest = COMMON_WAVELENGTHS
     # A Hann window's lowest bins leak: keep above 3 bins; below Nyquist / 2.5, where
     # the recording's own anti-alias filter may act.
     low = max(1.0 / longest, 3.0 / (per_segment * dx))
@@ -298,12 +310,22 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
         "(a CSV with 'distance' and 'level' columns, m, as evaluate.py --profile reads).",
     )
     parser.add_argument("profile", type=Path, help="the profile CSV")
+    parser.add_argument(
+        "--wavelengths",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("SHORTEST", "LONGEST"),
+        help="compare over these wavelengths only, m, within 3-150 (default: all): for a "
+        "record filtered to a band, 3 25 for EN 13848-1's D1",
+    )
     parser.add_argument("--plot", type=Path, default=None, help="draw the PSDs into this PNG")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     try:
         track = ProfileTrack.from_csv(args.profile, speed=1.0)  # the speed plays no part
-        fit = spectrum_fit(track.distance, track.levels)
+        band = (args.wavelengths[0], args.wavelengths[1]) if args.wavelengths else None
+        fit = spectrum_fit(track.distance, track.levels, band)
     except (OSError, ValueError) as exc:
         parser.error(str(exc))
     if args.plot is not None:
@@ -352,7 +374,9 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
             f"note: the profile is like none of the spectra: the nearest departs from it "
             f"by a factor of {10**best.distance:.2g} in RMS over the bands (sections of "
             f"the envs' own tracks, 300 m to 2 km: 2 at most); a random track of "
-            f"{best.spectrum} would not stand for it"
+            f"{best.spectrum} would not stand for it. A record filtered to a band of "
+            "wavelengths (by a recording car, say) compares over that band alone: "
+            "--wavelengths 3 25 for D1"
         )
         return fit
     if x[-1] - x[0] < SURE_LENGTH:

@@ -22,12 +22,12 @@ def reference_psd(spectrum, n):
     return 2 * np.pi * GERMAN_AV[spectrum] * wc**2 / ((omega**2 + wr**2) * (omega**2 + wc**2))
 
 
-def cosines(spectrum, length, dx, seed, scale=1.0):
+def cosines(spectrum, length, dx, seed, scale=1.0, band=(2.0, 200.0)):
     """REFERENCE §3's synthesis, independent of rail_env.tracks: cosines of amplitude
-    sqrt(2 G(n) dn) at uniform random phases, over 2-200 m wavelengths."""
+    sqrt(2 G(n) dn) at uniform random phases, over ``band``'s wavelengths (m)."""
     rng = np.random.default_rng(seed)
     dn = 1.0 / length  # the record's own frequencies: every cosine whole over it
-    n = np.arange(1 / 200, 1 / 2, dn)
+    n = np.arange(1 / band[1], 1 / band[0], dn)
     amplitude = scale * np.sqrt(2 * reference_psd(spectrum, n) * dn)
     x = np.arange(0.0, length, dx)
     phases = rng.uniform(0, 2 * np.pi, n.size)
@@ -78,6 +78,19 @@ def test_level_gradient_and_uneven_spacing():
     assert uneven.nearest.level_ratio == pytest.approx(base.nearest.level_ratio, rel=0.1)
 
 
+def test_a_record_filtered_to_d1_compares_over_d1():
+    """A recording car's output filtered to 3-25 m is like no spectrum over 3-150 m, and
+    like its own over the band it holds."""
+    x, z = cosines("fra4", 2000.0, 0.25, seed=5, band=(3.0, 25.0))
+    assert spectrum_fit(x, z).nearest.distance > 0.5
+    fit = spectrum_fit(x, z, wavelengths=(3.0, 25.0))
+    assert fit.nearest.spectrum == "fra4" and fit.wavelengths == pytest.approx((3.0, 25.0))
+    assert fit.nearest.level_ratio == pytest.approx(1.0, abs=0.25)
+    for band in ((1.0, 25.0), (25.0, 3.0), (3.0, 300.0)):
+        with pytest.raises(ValueError, match="wavelengths must lie within 3-150 m"):
+            spectrum_fit(x, z, wavelengths=band)
+
+
 def test_profiles_it_cannot_compare_are_refused():
     x = np.arange(0.0, 40.0, 0.25)
     with pytest.raises(ValueError, match=r"too few of the 3-150 m wavelengths"):
@@ -118,11 +131,16 @@ def test_command_line_names_the_nearest_spectrum(tmp_path, capsys):
     main([str(tmp_path / "sine.csv")])
     out = capsys.readouterr().out
     assert "note: the profile is like none of the spectra" in out and "train.py" not in out
+    assert "--wavelengths 3 25 for D1" in out
+    fit = main([str(path), "--wavelengths", "3", "25"])
+    assert fit.wavelengths == pytest.approx((3.0, 25.0))
+    assert "over 3-25 m" in capsys.readouterr().out
     ProfileTrack(np.arange(0.0, 30.0, 0.25), np.zeros(120), speed=1.0).to_csv(tmp_path / "s.csv")
     for argv, message in (
         ([str(tmp_path / "missing.csv")], "missing.csv"),
         ([str(tmp_path / "s.csv")], "a section of 64 m or more"),
         ([str(path), "--plot", str(tmp_path)], "is a folder"),
+        ([str(path), "--wavelengths", "1", "25"], "wavelengths must lie within 3-150 m"),
         ([str(path), "--plot", str(path / "psd.png")], "cannot write"),  # in a file
     ):
         with pytest.raises(SystemExit) as stop:
