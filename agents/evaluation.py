@@ -1116,6 +1116,42 @@ def summary_table(
     return [*lines, ""]
 
 
+def by_line_table(result: Evaluation, sc: Scenario) -> list[str]:
+    """For random tracks of several lines (``--random-track``): each controller's mean
+    a_w on each line's episodes and its reduction against the PID's there, as report
+    lines; [] for one line. With one spectrum at several speeds, a speed sweep."""
+    cases = [(o.get("spectrum"), o.get("speed")) for o in sc.options]
+    lines_run = list(dict.fromkeys(cases))
+    if len(sc.options) < 2 or len(lines_run) < 2 or None in lines_run[0]:
+        return []
+    names = list(result.metrics)
+    heading = [f"{s} @ {v:g} m/s ({cases.count((s, v))})" for s, v in lines_run]
+    out = [
+        "",
+        f"By line: mean a_w ({weighting_name(result)}, m/s²) over each line's episodes "
+        "(their count in brackets)"
+        + (", and its reduction against the PID's there" if "pid" in names else ""),
+        "",
+        "| controller | " + " | ".join(heading) + " |",
+        "|" + "---|" * (len(heading) + 1),
+    ]
+
+    def line_means(name: str) -> list[float]:
+        a_w = np.asarray(result.metrics[name][sc.name]["weighted_rms_accel"])
+        return [float(a_w[[c == case for c in cases]].mean()) for case in lines_run]
+
+    pid = line_means("pid") if "pid" in names else None
+    for name in names:
+        means = line_means(name)
+        cells = [
+            f"{m:.4g}"
+            + (f" ({100 * (1 - m / p):+.1f} %)" if pid is not None and name != "pid" else "")
+            for m, p in zip(means, pid or means, strict=True)
+        ]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return out
+
+
 def report(
     result: Evaluation,
     rows: list[dict[str, Any]],
@@ -1173,6 +1209,7 @@ def report(
                 f"(a_w T^¼) > {VDV_RATIO_LIMIT} in {counted} episodes. a_w alone "
                 "understates such shocks: compare MTVV and VDV too.",
             ]
+        lines += by_line_table(result, sc)
         lifted = [n for n in names if lifts_off(result.metrics[n].get(sc.name, {}))]
         if lifted:
             lines += [

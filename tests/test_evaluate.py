@@ -942,7 +942,27 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
     meta = json.loads((out / "metrics.json").read_text())["meta"]
     described = "(spectrum @ speed): fra6 @ 50 m/s, german-high @ 40 m/s; held-out seeds"
     assert meta["scenarios"]["random"].endswith(described)
-    assert described in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert described in text
+    # The report's table by line: the PID's a_w on each line is that of plain runs of
+    # the env's own tracks of the line and those seeds (episodes 0 and 2 on fra6 @ 50)
+    from agents.rollout import run_episodes
+
+    by_line = text[text.index("By line: mean a_w") :]
+    row = re.search(r"\| pid \| ([0-9.]+) \| ([0-9.]+) \|", by_line)
+    assert (
+        row is not None and "| controller | fra6 @ 50 m/s (2) | german-high @ 40 m/s (1) |" in text
+    )
+    pid = make_controller("pid", gym.make("QuarterBogie-v0"))
+    seeds = eval_seeds(3, 2000)
+    for cell, (spectrum, speed), taken in (
+        (row[1], ("fra6", 50.0), [0, 2]),
+        (row[2], ("german-high", 40.0), [1]),
+    ):
+        kw = {"track": "random", "spectrum": spectrum, "speed": speed}
+        plain = run_episodes(pid, kw, [seeds[i] for i in taken]).weighted_rms_accel().mean()
+        assert float(cell) == pytest.approx(plain, rel=5e-4)
+    assert re.search(r"\| passive \| [0-9.]+ \(-[0-9.]+ %\) \|", by_line)  # worse than the PID
     result = run_evaluation(
         {"passive": (make_controller("passive", gym.make("QuarterBogie-v0")), {})},
         "secondary",
