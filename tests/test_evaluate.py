@@ -414,7 +414,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     mean = {
         (r["controller"], r["metric"]): r["mean"] for r in data["rows"] if r["scenario"] == "random"
     }
-    section = report.split("## random")[1].split("##")[0]
+    section = report.split("## random")[1].split("##")[0].split("By line")[0]  # its table
     cells = {
         line.split("|")[1].strip(): [c.strip() for c in line.split("|")[-5:-1]]
         for line in section.splitlines()
