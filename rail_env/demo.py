@@ -23,7 +23,7 @@ from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
 
 MASSES = ("coach", "frame", "wheel")
-MAX_SECONDS = 96.0  # a bogie that has not settled by then is reported as such (nan)
+MAX_SECONDS = 96.0  # a mass that has not settled by then shows as "> 96"
 
 
 def passive_step(
