@@ -41,6 +41,10 @@ SURE_LENGTH = 1000.0  # m: shorter sections were put in a neighbouring class at 
 LIKE_NONE = 0.5
 
 
+class ProfileTooShort(ValueError):
+    """A profile too short or too coarse for the band compared."""
+
+
 @dataclass(frozen=True)
 class SpectrumMatch:
     """How a profile's PSD compares with one spectrum's over the common band.
@@ -177,7 +181,7 @@ def spectrum_fit(
         # highest frequency a 0.5-m spacing allows (0.2 / 0.5 m, capped at 1 / 3 m)
         best_high = min(1.0 / shortest, 0.2 / 0.5)
         needed = 12.0 * 2 ** ((MIN_BANDS - 0.5) / BANDS_PER_OCTAVE) / best_high
-        raise ValueError(
+        raise ProfileTooShort(
             f"a profile of {length:.4g} m sampled every {dx:.4g} m resolves too few of "
             f"the {shortest:g}-{longest:g} m wavelengths to compare with the spectra "
             f"({MIN_BANDS} third octaves at least): give a section of {needed:.0f} m or "
@@ -242,15 +246,19 @@ def nearest_in_words(distance: ArrayLike, level: ArrayLike) -> str:
     'its PSD is nearest german-low (1.04 times its level over 3-150 m)'
     >>> nearest_in_words(x[:100], z[:100])
     'too short to compare its PSD with the spectra (3-150 m)'
+    >>> nearest_in_words(x, np.zeros_like(x))
+    'its PSD is zero in part of 3-150 m: not compared with the spectra'
     >>> sine = 0.001 * np.sin(2 * np.pi * x / 20.0)  # a 20-m wave alone
     >>> nearest_in_words(x, sine)[:68]
     'its PSD over 3-150 m is like none of the spectra (the nearest, fra6,'
     """
+    low, high = COMMON_WAVELENGTHS
     try:
         fit = spectrum_fit(distance, level)
-    except ValueError:
-        low, high = COMMON_WAVELENGTHS
+    except ProfileTooShort:
         return f"too short to compare its PSD with the spectra ({low:g}-{high:g} m)"
+    except ValueError:  # a level with no power in part of the band: flat, or piecewise
+        return f"its PSD is zero in part of {low:g}-{high:g} m: not compared with the spectra"
     best, (shortest, longest) = fit.nearest, fit.wavelengths
     if best.distance > LIKE_NONE:
         return (
