@@ -65,7 +65,10 @@ def main(argv: list[str] | None = None) -> None:
     system = SuspensionSystem(params)
     seconds = 3.0  # the paper's; doubled until every mass has settled within 2 %
     while True:
-        t, x = passive_step(args.amplitude, seconds=seconds, params=params)
+        try:
+            t, x = passive_step(args.amplitude, seconds=seconds, params=params)
+        except ValueError as exc:  # too stiff or too light a bogie for RK4 here
+            parser.error(f"--set: {exc}")
         settled = [settling_time(t, x[:, i], args.amplitude, 0.02) for i in range(3)]
         if not np.any(np.isnan(settled)) or seconds >= MAX_SECONDS:
             break

@@ -137,6 +137,7 @@ class RK4Integrator:
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         if substeps > MAX_SUBSTEPS:
+            count = f"{substeps:,}" if substeps < 10**12 else f"{float(substeps):.3g}"
             why = (
                 "asked for"
                 if given
@@ -144,7 +145,7 @@ class RK4Integrator:
                 f"{ACCURATE_RATE_STEP} (a fast actuator or a stiff spring sets it)"
             )
             raise ValueError(
-                f"{substeps:,} sub-steps per control step (dt = {dt:g} s, h = "
+                f"{count} sub-steps per control step (dt = {dt:g} s, h = "
                 f"{dt / substeps * 1e3:.3g} ms), {why}, are more than the {MAX_SUBSTEPS} "
                 "allowed: the control step's map would not fit in memory; use a shorter dt"
                 + (" or fewer sub-steps" if given else " or a slower system")

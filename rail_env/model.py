@@ -260,6 +260,12 @@ class QuarterBogieModel:
         2.55
         """
         values, vectors = np.linalg.eig(self.state_matrix)
+        if not (np.all(np.isfinite(values)) and np.all(values != 0)):
+            raise ValueError(
+                f"no modes to find: the state matrix of {self.params.changed() or 'Table I'} "
+                "has eigenvalues that are zero or not finite (parameters this far apart "
+                "exceed float64)"
+            )
         masses = np.diag(self.mass_matrix)
         found = []
         for value, vector in zip(values, vectors.T, strict=True):
@@ -407,11 +413,12 @@ def modes_table(model: QuarterBogieModel) -> str:
     ]
     for mode in model.modes():
         lam = mode.eigenvalue
-        value = f"{lam.real:.3f} +/- {lam.imag:.3f}j" if lam.imag else f"{lam.real:.3f}"
+        real = round(lam.real, 3) + 0.0  # no "-0.000" for an undamped mode
+        value = f"{real:.3f} +/- {lam.imag:.3f}j" if lam.imag else f"{real:.3f}"
         shares = " / ".join(f"{100 * share:.1f} %" for share in mode.energy_shares)
         rows.append(
             f"{mode.name:<44}{mode.natural_frequency:>9.3f}{mode.damped_frequency:>10.3f}"
-            f"{mode.damping_ratio:>7.3f}  {value:<24}{shares}"
+            f"{round(mode.damping_ratio, 3) + 0.0:>7.3f}  {value:<24}{shares}"
         )
     undamped = ", ".join(f"{f:.3f}" for f in model.undamped_frequencies())
     static = ", ".join(
@@ -454,7 +461,10 @@ def main(argv: list[str] | None = None) -> list[Mode]:
     except (TypeError, ValueError) as exc:
         parser.error(f"--set: {exc}")
     model = QuarterBogieModel(params)
-    modes = model.modes()
+    try:
+        modes = model.modes()
+    except ValueError as exc:
+        parser.error(f"--set: {exc}")
     if args.json:
         print(
             json.dumps(

@@ -186,12 +186,16 @@ def test_model_cli_prints_the_modes_and_refuses_bad_parameters(capsys):
     record = json.loads(capsys.readouterr().out)
     assert record["params"]["coach_mass"] == 12000.0 and record["params"]["frame_mass"] == M2
     heavy = QuarterBogieModel(BogieParams(coach_mass=12000.0)).modes()[0]
+    main(["--set", "secondary_damping=0", "--set", "primary_damping=0"])
+    undamped = capsys.readouterr().out
+    assert "-0.000" not in undamped and "0.000 +/- 19.424j" in undamped  # 3.091 Hz, as C = 0
     assert record["modes"][0]["natural_frequency_hz"] == heavy.natural_frequency
     for argv, message in (
         (["--set", "coach_mas=1"], "did you mean 'coach_mass'"),
         (["--set", "coach_mass=-1"], "coach_mass must be > 0 (kg)"),
         (["--set", "coach_mass"], "expected NAME=VALUE"),
         (["--set", "coach_mass=abc"], "'abc' is not a number"),
+        (["--set", "coach_mass=1e-300"], "no modes to find"),  # beyond float64
     ):
         with pytest.raises(SystemExit) as stop:
             main(argv)

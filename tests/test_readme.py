@@ -103,6 +103,11 @@ def test_demo_of_another_bogie_is_its_exact_step_response(capsys):
     assert float(row[1]) == pytest.approx(coach.max(), abs=1e-3)
     assert float(row[2]) == pytest.approx(t[coach.argmax()], abs=1e-3)
     assert float(row[3]) == pytest.approx(t[outside[-1]], abs=2e-3)
-    with pytest.raises(SystemExit) as stop:
-        main(["--set", "coach_mass=heavy"])
-    assert stop.value.code == 2 and "'heavy' is not a number" in capsys.readouterr().err
+    for argv, message in (
+        (["--set", "coach_mass=heavy"], "'heavy' is not a number"),
+        # too light for RK4's sub-steps: a usage error, its count not 300 digits long
+        (["--set", "coach_mass=1e-300"], "--set: 8.57e+302 sub-steps per control step"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
