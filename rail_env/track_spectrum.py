@@ -169,7 +169,12 @@ def spectrum_fit(
     # Segments of half the record at most (a power of 2, for the FFT), so that Welch
     # averages at least three of them with its half overlap.
     per_segment = 2 ** math.floor(math.log2(max(2.0, 0.5 * z.size)))
-    n, g = welch(z, fs=1.0 / dx, nperseg=per_segment, detrend="linear")
+    with np.errstate(over="ignore", invalid="ignore"):
+        n, g = welch(z, fs=1.0 / dx, nperseg=per_segment, detrend="linear")
+    if not np.all(np.isfinite(g)):
+        raise ValueError(
+            f"the levels (up to {np.max(np.abs(z)):.3g} m) overflow the PSD: give them in m"
+        )
     # A Hann window's lowest bins leak: keep above 3 bins; below Nyquist / 2.5, where
     # the recording's own anti-alias filter may act.
     low = max(1.0 / longest, 3.0 / (per_segment * dx))
@@ -246,8 +251,8 @@ def nearest_in_words(distance: ArrayLike, level: ArrayLike) -> str:
     'its PSD is nearest german-low (1.04 times its level over 3-150 m)'
     >>> nearest_in_words(x[:100], z[:100])
     'too short to compare its PSD with the spectra (3-150 m)'
-    >>> nearest_in_words(x, np.zeros_like(x))
-    'its PSD is zero in part of 3-150 m: not compared with the spectra'
+    >>> nearest_in_words(x, np.zeros_like(x))[:68]
+    "not compared with the spectra: the profile's PSD is zero in part of "
     >>> sine = 0.001 * np.sin(2 * np.pi * x / 20.0)  # a 20-m wave alone
     >>> nearest_in_words(x, sine)[:68]
     'its PSD over 3-150 m is like none of the spectra (the nearest, fra6,'
@@ -257,8 +262,8 @@ def nearest_in_words(distance: ArrayLike, level: ArrayLike) -> str:
         fit = spectrum_fit(distance, level)
     except ProfileTooShort:
         return f"too short to compare its PSD with the spectra ({low:g}-{high:g} m)"
-    except ValueError:  # a level with no power in part of the band: flat, or piecewise
-        return f"its PSD is zero in part of {low:g}-{high:g} m: not compared with the spectra"
+    except ValueError as exc:  # no power in part of the band (a flat level), say
+        return f"not compared with the spectra: {exc}"
     best, (shortest, longest) = fit.nearest, fit.wavelengths
     if best.distance > LIKE_NONE:
         return (

@@ -97,6 +97,8 @@ def test_profiles_it_cannot_compare_are_refused():
         spectrum_fit(x, np.sin(x))
     with pytest.raises(ValueError, match="PSD is zero"):
         spectrum_fit(np.arange(0.0, 2000.0, 0.25), np.zeros(8000))
+    with pytest.raises(ValueError, match=r"the levels \(up to 1e\+200 m\) overflow the PSD"):
+        spectrum_fit(np.arange(0.0, 2000.0, 0.25), 1e200 * np.sin(np.arange(8000.0)))
     with pytest.raises(ValueError, match="increase"):
         spectrum_fit([0.0, 1.0, 1.0, 2.0], [0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="finite"):
