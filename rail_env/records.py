@@ -204,6 +204,14 @@ def _read_rows(
         line = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
+        # More numbers than named columns: 0,5 split by a decimal comma, say, which
+        # would read as 0 (a text cell past the header's, a logger's flag, is kept)
+        if sum(1 for c in row if _is_number(c)) > len(header):
+            raise ValueError(
+                f"{path}:{line}: {row} holds more numbers than the header names columns "
+                f"({len(header)}: {header}): a decimal comma? Separate the columns with "
+                "semicolons, or write the decimals with a point"
+            )
         read = _row_numbers(row, where, decimal_comma, path, line)
         if read is None:
             listed = " and ".join(repr(c) for c in names_wanted)

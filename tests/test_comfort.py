@@ -362,6 +362,10 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     tabbed.write_text(path.read_text().replace(",", "\t"))
     res = call_main(capsys, comfort.main, str(tabbed), "--column", "az", "--json")
     assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    one_column = tmp_path / "one.csv"  # decimal commas and no separator: not read as 0
+    one_column.write_text("az\n0,5\n-0,25\n0,125\n")
+    res = call_main(capsys, comfort.main, str(one_column), "--column", "az", "--fs", "100")
+    assert res.returncode == 2 and "one.csv:2: ['0', '5'] holds more numbers" in res.stderr
     semicolons = tmp_path / "sine-de.csv"  # semicolons and decimal commas: the same
     semicolons.write_text(path.read_text().replace(",", ";").replace(".", ","))
     res = call_main(capsys, comfort.main, str(semicolons), "--column", "az", "--json")

@@ -257,6 +257,10 @@ def test_a_profile_start_off_the_profile_is_refused(start):
             "distance;level\n0;0\n1;1.234,5\n",  # a thousands separator: which locale?
             r"profile.csv:3: '1.234,5' has both a comma and a point; in a semicolon-separated",
         ),
+        (  # a decimal comma in a comma-separated file: 0,0,5 would read as level 0
+            "distance,level\n0,0\n0,25,0,5\n",
+            r"profile.csv:3: \['0', '25', '0', '5'\] holds more numbers than the header names",
+        ),
         (
             "distance,level;x\n0,0\n1,0\n",
             r"got \['distance', 'level;x'\]",
