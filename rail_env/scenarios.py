@@ -41,6 +41,9 @@ PROFILE_START_RANDOM = "random"  # a measured profile's start, drawn per episode
 # The fastest speed a track is run at, m/s: the wheel-rail record is 574.8 km/h (TGV,
 # 2007), 159.7 m/s. Above it a speed is most likely in km/h, 300 for 83.3 m/s.
 MAX_SPEED = 160.0
+# Above this, m/s, a speed is warned of: 250 km/h is more than the ICF coach's 160 km/h
+# and most lines' limits, and 100 km/h typed for m/s would run 3.6 times too fast.
+LIKELY_KMH_SPEED = 250.0 / 3.6
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,13 @@ class TrackOptions:
                 f"speed is in m/s, at most {MAX_SPEED:g} ({MAX_SPEED * 3.6:g} km/h, about the "
                 f"wheel-rail speed record); got {self.speed:g} m/s ({self.speed * 3.6:g} km/h); "
                 f"{self.speed:g} km/h is {self.speed / 3.6:.4g} m/s"
+            )
+        if self.speed > LIKELY_KMH_SPEED:
+            warnings.warn(
+                f"speed {self.speed:g} m/s is {self.speed * 3.6:g} km/h, above any ICF coach's "
+                f"160 km/h: the speed is in m/s, and {self.speed:g} km/h would be "
+                f"{self.speed / 3.6:.4g} m/s",
+                stacklevel=3,
             )
         if self.step_time < 0:
             raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")

@@ -509,6 +509,16 @@ def test_bad_kwargs(kwargs, match):
         make(**kwargs)
 
 
+def test_a_speed_faster_than_any_icf_coach_runs_is_warned_of_as_likely_km_h():
+    """100 km/h typed for m/s runs 3.6 times too fast: above 250 km/h a warning says
+    what the speed is in km/h and what the number would be in m/s."""
+    with pytest.warns(UserWarning, match=r"speed 100 m/s is 360 km/h, .* 100 km/h would be 27.78"):
+        make(track="random", speed=100.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(track="random", speed=69.0)  # 248 km/h: no warning
+
+
 def test_numpy_scalars_are_the_numbers_they_hold():
     """A sweep's values (np.arange gives np.int64, a float32 array np.float32) were
     refused as "must be a finite number"; they run as the Python numbers, in double

@@ -989,9 +989,10 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
         res = call_main(capsys, evaluate.main, *argv, "--random-track", case)
         assert res.returncode == 2 and f"--random-track {case}: {message}" in res.stderr
         assert "usage:" in res.stderr and "Traceback" not in res.stderr
-    check_random_case("fra4", 150.0, {"episode_seconds": 2e4})  # within the size limit
-    with pytest.raises(ValueError, match="more than the 50,000,000"):  # a run's longer ones
-        check_random_case("fra4", 150.0, {"episode_seconds": 3e4})
+    with pytest.warns(UserWarning, match="speed 150 m/s is 540 km/h, above any ICF"):
+        check_random_case("fra4", 150.0, {"episode_seconds": 2e4})  # within the size limit
+        with pytest.raises(ValueError, match="more than the 50,000,000"):  # longer ones
+            check_random_case("fra4", 150.0, {"episode_seconds": 3e4})
 
 
 def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
