@@ -655,6 +655,12 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     True
     """
     a = _check_signal(accel, fs)
+    if fs / 2 < ISO_COMFORT_BAND[0]:  # MTVV's 1-s window would be under one sample, too
+        raise ValueError(
+            f"a record sampled at {fs:.3g} Hz holds no frequency of ISO 2631-1's comfort "
+            f"range ({ISO_COMFORT_BAND[0]:g}-{ISO_COMFORT_BAND[1]:g} Hz): sample at "
+            f"{2 * ISO_COMFORT_BAND[1]:g} Hz or faster"
+        )
     if weighting not in ISO_WEIGHTINGS:
         raise ValueError(
             f"unknown weighting {weighting!r} for ISO 2631-1's and EN 12299's measures; "
@@ -770,6 +776,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             )
             read = read_columns(args.record, {time: "s", column: "m/s²"}, "record", time, hint)
             accel, fs = read[column], record_rate(read[time], args.record)
+        if fs / 2 < ISO_COMFORT_BAND[0] and args.fs is None:  # 200 Hz timed in ms, say
+            raise ValueError(
+                f"{args.record}: its time column gives {fs:.3g} Hz, too slow for any "
+                f"comfort figure (ISO 2631-1's range starts at {ISO_COMFORT_BAND[0]:g} Hz); "
+                f"if the column is in milliseconds, name it '{time} (ms)'"
+            )
         figures = ride_comfort(accel, fs, args.weighting)
     except ValueError as exc:
         parser.error(str(exc))
@@ -840,6 +852,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "the top of " + " and of ".join(cut) + ": the figures leave out any vibration "
             f"above {fs / 2:.6g} Hz (sample at {2 * ISO_COMFORT_BAND[1]:g} Hz or faster for "
             "the whole range)"
+            # an accelerometer at 10 Hz or less is rare; a time column in ms read as s is not
+            + (
+                f"; if the time column is in milliseconds, name it '{time} (ms)'"
+                if fs <= 10 and args.fs is None
+                else ""
+            )
         )
     if figures["duration"] < RUNNING_RMS_TAU:
         lines.append(

@@ -362,6 +362,19 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     tabbed.write_text(path.read_text().replace(",", "\t"))
     res = call_main(capsys, comfort.main, str(tabbed), "--column", "az", "--json")
     assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    # a time column in ms read as s: 200 Hz is 0.2 Hz, refused; 1 kHz is 1 Hz, noted
+    in_ms = write_record(tmp_path / "ms.csv", 1000 * t[:400], sine[:400], "time,az,note")
+    res = call_main(capsys, comfort.main, str(in_ms), "--column", "az")
+    assert res.returncode == 2
+    assert "ms.csv: its time column gives 0.2 Hz, too slow for any comfort figure" in res.stderr
+    assert "if the column is in milliseconds, name it 'time (ms)'" in res.stderr
+    fast = np.arange(0, 20, 0.001)  # 1 kHz, 20 s
+    in_ms = write_record(tmp_path / "ms.csv", 1000 * fast, np.sin(8 * fast), "time,az,note")
+    text = call_main(capsys, comfort.main, str(in_ms), "--column", "az").stdout
+    assert "note: at 1 Hz the record" in text
+    assert "; if the time column is in milliseconds, name it 'time (ms)'" in text
+    with pytest.raises(ValueError, match="at 0.2 Hz holds no frequency of ISO 2631-1's"):
+        comfort.ride_comfort(sine[:400], 0.2)
     one_column = tmp_path / "one.csv"  # decimal commas and no separator: not read as 0
     one_column.write_text("az\n0,5\n-0,25\n0,125\n")
     res = call_main(capsys, comfort.main, str(one_column), "--column", "az", "--fs", "100")
