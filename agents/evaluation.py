@@ -683,6 +683,10 @@ def _write_files(
         | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
         | {"rms_force": "N", "max_force": "N"},
         "notes": result.notes,
+        # mean a_w per line of random tracks of several (the report's table by line)
+        "a_w_by_line": {
+            sc.name: by_line for sc in result.scenarios if (by_line := a_w_by_line(result, sc))
+        },
         "code": code_version(),  # the commit and libraries that made these figures
         "files": [path.name for path in files],  # what the next evaluation here replaces
     }
@@ -1116,37 +1120,48 @@ def summary_table(
     return [*lines, ""]
 
 
+def a_w_by_line(result: Evaluation, sc: Scenario) -> dict[str, dict[str, float]]:
+    """Each controller's mean a_w (m/s²) on the episodes of each line of scenario
+    ``sc``, ``{controller: {"fra4@30": a_w, ...}}``, the lines in their first episode's
+    order and named as ``--random-track`` takes them; {} unless ``sc`` runs random
+    tracks of two lines or more."""
+    cases = [(o.get("spectrum"), o.get("speed")) for o in sc.options]
+    lines_run = list(dict.fromkeys(cases))
+    if len(lines_run) < 2 or any(None in case for case in lines_run):
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for name in result.metrics:
+        a_w = np.asarray(result.metrics[name][sc.name]["weighted_rms_accel"])
+        out[name] = {
+            f"{s}@{v:g}": float(a_w[[c == (s, v) for c in cases]].mean()) for s, v in lines_run
+        }
+    return out
+
+
 def by_line_table(result: Evaluation, sc: Scenario) -> list[str]:
     """For random tracks of several lines (``--random-track``): each controller's mean
     a_w on each line's episodes and its reduction against the PID's there, as report
     lines; [] for one line. With one spectrum at several speeds, a speed sweep."""
-    cases = [(o.get("spectrum"), o.get("speed")) for o in sc.options]
-    lines_run = list(dict.fromkeys(cases))
-    if len(sc.options) < 2 or len(lines_run) < 2 or None in lines_run[0]:
+    by_line = a_w_by_line(result, sc)
+    if not by_line:
         return []
-    names = list(result.metrics)
-    heading = [f"{s} @ {v:g} m/s ({cases.count((s, v))})" for s, v in lines_run]
+    cases = [f"{o['spectrum']}@{o['speed']:g}" for o in sc.options]
+    lines_run = list(next(iter(by_line.values())))
+    heading = [f"{line.replace('@', ' @ ')} m/s ({cases.count(line)})" for line in lines_run]
+    pid = by_line.get("pid")
     out = [
         "",
         f"By line: mean a_w ({weighting_name(result)}, m/s²) over each line's episodes "
         "(their count in brackets)"
-        + (", and its reduction against the PID's there" if "pid" in names else ""),
+        + (", and its reduction against the PID's there" if pid else ""),
         "",
         "| controller | " + " | ".join(heading) + " |",
         "|" + "---|" * (len(heading) + 1),
     ]
-
-    def line_means(name: str) -> list[float]:
-        a_w = np.asarray(result.metrics[name][sc.name]["weighted_rms_accel"])
-        return [float(a_w[[c == case for c in cases]].mean()) for case in lines_run]
-
-    pid = line_means("pid") if "pid" in names else None
-    for name in names:
-        means = line_means(name)
+    for name, means in by_line.items():
         cells = [
-            f"{m:.4g}"
-            + (f" ({100 * (1 - m / p):+.1f} %)" if pid is not None and name != "pid" else "")
-            for m, p in zip(means, pid or means, strict=True)
+            f"{m:.4g}" + (f" ({100 * (1 - m / pid[line]):+.1f} %)" if pid and name != "pid" else "")
+            for line, m in means.items()
         ]
         out.append(f"| {name} | " + " | ".join(cells) + " |")
     return out

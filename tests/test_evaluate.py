@@ -962,6 +962,8 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
         kw = {"track": "random", "spectrum": spectrum, "speed": speed}
         plain = run_episodes(pid, kw, [seeds[i] for i in taken]).weighted_rms_accel().mean()
         assert float(cell) == pytest.approx(plain, rel=5e-4)
+        kept = meta["a_w_by_line"]["random"]["pid"]  # metrics.json has them in full
+        assert kept[f"{spectrum}@{speed:g}"] == pytest.approx(plain, rel=1e-12)
     assert re.search(r"\| passive \| [0-9.]+ \(-[0-9.]+ %\) \|", by_line)  # worse than the PID
     result = run_evaluation(
         {"passive": (make_controller("passive", gym.make("QuarterBogie-v0")), {})},
