@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rail_env.params import SuspensionLimits, is_number, plain_fields
+from rail_env.params import SuspensionLimits, is_number, near_names, plain_fields
 
 TERMS: tuple[str, ...] = (
     "comfort",
@@ -82,10 +82,11 @@ class RewardWeights:
             return cls()
         if isinstance(weights, RewardWeights):
             return weights
-        unknown = set(weights) - set(TERMS)
+        unknown = sorted(str(k) for k in set(weights) - set(TERMS))
         if unknown:
             raise ValueError(
-                f"unknown reward term(s) {sorted(unknown)}; valid terms: {list(TERMS)}"
+                f"unknown reward term(s) {unknown}{near_names(unknown, TERMS)}; valid terms: "
+                f"{list(TERMS)}"
             )
         return cls(**weights)
 

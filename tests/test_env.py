@@ -477,7 +477,7 @@ def test_bad_actions(action, match):
         ({"reward_weights": {"comfort": True}}, "comfort must be a finite number >= 0"),
         ({"actuator": "lag", "actuator_options": {"time_constant": True}}, "time_constant must"),
         ({"track": "missing.csv"}, "'missing.csv' does not exist in the current folder, /"),
-        ({"reward_weights": {"comfrt": 1.0}}, r"unknown reward term.*'comfort'"),
+        ({"reward_weights": {"comfrt": 1.0}}, r"\('comfrt': did you mean 'comfort'\?\)"),
         ({"reward_weights": {"comfort": -1.0}}, "must be a finite number >= 0"),
         ({"substeps": 2}, "too long for the fastest eigenvalue"),
         (
