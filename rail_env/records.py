@@ -5,9 +5,10 @@ A header names the columns; a cell may give the unit, ``level (m)`` or ``level [
 A unit of :data:`UNITS` is converted to the one the column is read in (millimetres of
 track level, kilometres of chainage, an accelerometer's g); another is refused. Lines
 starting with ``#`` are comments, a UTF-8 byte-order mark (as spreadsheet programs
-write) is skipped, other columns are ignored, and a file whose header is separated by
-tabs, not commas, is read as tab-separated; one separated by semicolons is read with
-decimal commas (``0,25``), as spreadsheets in German or French locales write CSV.
+write) is skipped, a UTF-16 file with its mark (a spreadsheet's "Unicode text") is
+read, other columns are ignored, and a file whose header is separated by tabs, not
+commas, is read as tab-separated; one separated by semicolons is read with decimal
+commas (``0,25``), as spreadsheets in German or French locales write CSV.
 """
 
 from __future__ import annotations
@@ -69,16 +70,25 @@ def read_columns(
     cell that is not a finite number, or fewer than 2 data rows.
     """
     try:
-        handle = path.open(newline="", encoding="utf-8-sig")
+        with path.open("rb") as raw:  # a spreadsheet's "Unicode text" is UTF-16, marked
+            start = raw.read(4096)
+        utf16 = start[:2] in (b"\xff\xfe", b"\xfe\xff")
+        handle = path.open(newline="", encoding="utf-16" if utf16 else "utf-8-sig")
     except OSError as exc:
         raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
+    if not utf16 and b"\x00" in start:  # NUL is valid UTF-8, but no text file has it
+        handle.close()
+        raise ValueError(
+            f"{path}: not UTF-8 text (it holds NUL bytes: UTF-16 without its byte-order "
+            "mark?); save it as CSV UTF-8"
+        )
     with handle:
         try:
             return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)
         except UnicodeDecodeError as exc:
             raise ValueError(
                 f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
-                'CSV UTF-8 (a spreadsheet\'s "Unicode text" is UTF-16)'
+                "CSV UTF-8 (UTF-16 is read when the file starts with its byte-order mark)"
             ) from None
 
 

@@ -362,6 +362,10 @@ def test_comfort_of_a_measured_record_from_the_command_line(tmp_path, capsys):
     tabbed.write_text(path.read_text().replace(",", "\t"))
     res = call_main(capsys, comfort.main, str(tabbed), "--column", "az", "--json")
     assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
+    unicode = tmp_path / "sine.txt"  # a spreadsheet's "Unicode text": UTF-16, marked
+    unicode.write_bytes(tabbed.read_text().encode("utf-16"))
+    res = call_main(capsys, comfort.main, str(unicode), "--column", "az", "--json")
+    assert json.loads(res.stdout)["weighted_rms_accel"] == figures["weighted_rms_accel"]
     # a time column in ms read as s: 200 Hz is 0.2 Hz, refused; 1 kHz is 1 Hz, noted
     in_ms = write_record(tmp_path / "ms.csv", 1000 * t[:400], sine[:400], "time,az,note")
     res = call_main(capsys, comfort.main, str(in_ms), "--column", "az")

@@ -342,15 +342,19 @@ def test_a_spreadsheets_profile_reads_as_the_plain_file(tmp_path):
         assert track.levels.tolist() == expected.levels.tolist(), name
 
 
-def test_a_profile_header_may_name_metres_and_must_be_utf8(tmp_path):
+def test_a_profile_header_may_name_metres_and_must_be_utf8_or_marked_utf16(tmp_path):
     plain = ProfileTrack.from_csv(write(tmp_path, "distance,level\n0,0\n1,0.001\n"), 10.0)
     for header in ("distance (m),level (m)", "Distance [m], Level [ m ]"):
         track = ProfileTrack.from_csv(write(tmp_path, f"{header}\n0,0\n1,0.001\n"), 10.0)
         assert track.levels.tolist() == plain.levels.tolist()
-    utf16 = tmp_path / "unicode.csv"  # a spreadsheet's "Unicode text" export
-    utf16.write_bytes("distance,level\n0,0\n1,0.001\n".encode("utf-16"))
-    with pytest.raises(ValueError, match=r"unicode.csv: not UTF-8 text .*save it as CSV UTF-8"):
-        ProfileTrack.from_csv(utf16, 10.0)
+    # a spreadsheet's "Unicode text" export: UTF-16 with its byte-order mark, tabs
+    utf16 = tmp_path / "unicode.txt"
+    utf16.write_bytes("distance\tlevel\r\n0\t0\r\n1\t0.001\r\n".encode("utf-16"))
+    assert ProfileTrack.from_csv(utf16, 10.0).levels.tolist() == plain.levels.tolist()
+    unmarked = tmp_path / "unmarked.csv"  # UTF-16 without its mark: refused, with a hint
+    unmarked.write_bytes("distance,level\n0,0\n1,0.001\n".encode("utf-16-le"))
+    with pytest.raises(ValueError, match=r"unmarked.csv: not UTF-8 text .*save it as CSV UTF-8"):
+        ProfileTrack.from_csv(unmarked, 10.0)
 
 
 def test_missing_profile_file(tmp_path):
