@@ -281,6 +281,12 @@ def nearest_in_words(distance: ArrayLike, level: ArrayLike) -> str:
     )
 
 
+def _inverse(value: ArrayLike) -> ArrayLike:
+    """Wavelength of a spatial frequency and back (the plot's second axis)."""
+    with np.errstate(divide="ignore"):
+        return 1.0 / np.asarray(value, dtype=float)
+
+
 def plot(fit: SpectrumFit, path: Any, title: str = "") -> None:
     """Draw the profile's band PSD over the spectra's curves into ``path`` (PNG)."""
     import matplotlib
@@ -297,10 +303,13 @@ def plot(fit: SpectrumFit, path: Any, title: str = "") -> None:
         ax.loglog(n, psd(s, n), style, lw=0.8, color=f"C{k}", label=s)
     ax.loglog(fit.frequencies, fit.psd, "ko-", lw=1.6, ms=3, label="the profile")
     ax.set_xlabel("spatial frequency (cycles/m)")
+    top = ax.secondary_xaxis("top", functions=(_inverse, _inverse))
+    top.set_xlabel("wavelength (m)")
     ax.set_ylabel("one-sided PSD G(n) (m³)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
-    ax.set_title(title or f"nearest: {fit.nearest.spectrum}")
+    fig.suptitle(title or f"nearest: {fit.nearest.spectrum}")  # above the wavelength axis
+    fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
