@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 from rail_env.track_spectrum import main, spectrum_fit
 from rail_env.tracks import SPECTRA, ProfileTrack
@@ -22,13 +23,13 @@ def reference_psd(spectrum, n):
     return 2 * np.pi * GERMAN_AV[spectrum] * wc**2 / ((omega**2 + wr**2) * (omega**2 + wc**2))
 
 
-def cosines(spectrum, length, dx, seed, scale=1.0, band=(2.0, 200.0)):
+def cosines(spectrum, length, dx, seed, band=(2.0, 200.0)):
     """REFERENCE §3's synthesis, independent of rail_env.tracks: cosines of amplitude
     sqrt(2 G(n) dn) at uniform random phases, over ``band``'s wavelengths (m)."""
     rng = np.random.default_rng(seed)
     dn = 1.0 / length  # the record's own frequencies: every cosine whole over it
     n = np.arange(1 / band[1], 1 / band[0], dn)
-    amplitude = scale * np.sqrt(2 * reference_psd(spectrum, n) * dn)
+    amplitude = np.sqrt(2 * reference_psd(spectrum, n) * dn)
     x = np.arange(0.0, length, dx)
     phases = rng.uniform(0, 2 * np.pi, n.size)
     z = np.zeros_like(x)
@@ -48,13 +49,13 @@ def test_a_profile_of_each_spectrum_is_found_nearest_it_at_its_level(spectrum):
     assert fit.wavelengths[0] == pytest.approx(3.0, rel=0.01) and fit.wavelengths[1] > 100
     # the RMS over the band compared, against the integral of the target PSD
     n = np.geomspace(1 / fit.wavelengths[1], 1 / fit.wavelengths[0], 20_000)
-    rms = np.sqrt(np.trapezoid(reference_psd(spectrum, n), n))
+    rms = np.sqrt(trapezoid(reference_psd(spectrum, n), n))
     assert fit.rms_level == pytest.approx(rms, rel=0.15)
     # and in EN 13848-1's wavelength ranges D1 (3-25 m), D2 (25-70 m), D3 (70-150 m)
     assert set(fit.range_rms) == {"D1", "D2", "D3"}
     for name, (shorter, longer) in (("D1", (3, 25)), ("D2", (25, 70)), ("D3", (70, 150))):
         n = np.geomspace(1 / longer, 1 / shorter, 20_000)
-        rms = np.sqrt(np.trapezoid(reference_psd(spectrum, n), n))
+        rms = np.sqrt(trapezoid(reference_psd(spectrum, n), n))
         assert fit.range_rms[name] == pytest.approx(rms, rel=0.2), name
 
 
