@@ -118,14 +118,25 @@ def _column_name(
 
 
 def _row_numbers(
-    row: list[str], where: list[int], decimal_comma: bool, path: Path, line: int
+    row: list[str], where: list[int], header: list[str], decimal_comma: bool, path: Path, line: int
 ) -> tuple[list[str], list[float]] | None:
     """The cells of ``row`` at ``where`` and their numbers, or None if some are missing or
-    not numbers. With ``decimal_comma`` (a semicolon-separated file) 0,25 is 0.25, and a
-    cell with both marks is refused: 1.234,5 and 1,234.5 depend on a locale."""
+    not numbers; each cell is parsed once. ValueError for a row that holds more numbers
+    than ``header`` names columns: 0,5 split by a decimal comma, say, which would read as
+    0 (a text cell past the header's, a logger's flag, is kept). With ``decimal_comma``
+    (a semicolon-separated file) 0,25 is 0.25, and a cell with both marks is refused:
+    1.234,5 and 1,234.5 depend on a locale."""
+    parsed = [_number(c) for c in row]
+    if sum(v is not None for v in parsed) > len(header):
+        raise ValueError(
+            f"{path}:{line}: {row} holds more numbers than the header names columns "
+            f"({len(header)}: {header}): a decimal comma? Separate the columns with "
+            "semicolons, or write the decimals with a point"
+        )
     if max(where) >= len(row):
         return None
     cells = [row[i] for i in where]
+    numbers = [parsed[i] for i in where]
     if decimal_comma:
         both = next((c for c in cells if "," in c and "." in c), None)
         if both is not None:
@@ -135,18 +146,17 @@ def _row_numbers(
                 "numbers without thousands separators"
             )
         cells = [c.replace(",", ".") for c in cells]
+        numbers = [_number(c) for c in cells]
+    if any(v is None for v in numbers):
+        return None
+    return cells, [float(v) for v in numbers if v is not None]
+
+
+def _number(text: str) -> float | None:
     try:
-        return cells, [float(c) for c in cells]
+        return float(text)
     except ValueError:
         return None
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _read_rows(
@@ -190,7 +200,7 @@ def _read_rows(
     if missing:
         other = ";" if ";" in header[0] and delimiter != ";" else None
         hint = f" (columns are separated by commas, not {other!r})" if other else ""
-        if not other and all(_is_number(h) for h in header):  # a logger's bare columns
+        if not other and all(_number(h) is not None for h in header):  # a logger's bare columns
             hint = " (a line of numbers: the file has no header; add a first line naming"
             hint += " its columns)"
         wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items() if c not in optional)
@@ -214,15 +224,7 @@ def _read_rows(
         line = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
-        # More numbers than named columns: 0,5 split by a decimal comma, say, which
-        # would read as 0 (a text cell past the header's, a logger's flag, is kept)
-        if sum(1 for c in row if _is_number(c)) > len(header):
-            raise ValueError(
-                f"{path}:{line}: {row} holds more numbers than the header names columns "
-                f"({len(header)}: {header}): a decimal comma? Separate the columns with "
-                "semicolons, or write the decimals with a point"
-            )
-        read = _row_numbers(row, where, decimal_comma, path, line)
+        read = _row_numbers(row, where, header, decimal_comma, path, line)
         if read is None:
             listed = " and ".join(repr(c) for c in names_wanted)
             raise ValueError(f"{path}:{line}: expected numbers in columns {listed}, got {row}")
