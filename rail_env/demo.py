@@ -18,7 +18,7 @@ from scipy.linalg import expm
 from rail_env.files import escape_unencodable_output
 from rail_env.integrator import RK4Integrator
 from rail_env.metrics import settling_time
-from rail_env.params import BogieParams, add_set_argument
+from rail_env.params import BogieParams, add_set_argument, params_of_set
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
 
@@ -54,10 +54,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--amplitude", type=float, default=1.0, help="step height, m (1 = paper)")
     add_set_argument(parser)
     args = parser.parse_args(argv)
-    try:
-        params = BogieParams.from_assignments(args.set)
-    except (TypeError, ValueError) as exc:
-        parser.error(f"--set: {exc}")
+    params = params_of_set(parser, args)
     if not (np.isfinite(args.amplitude) and args.amplitude != 0):
         parser.error(
             f"--amplitude must be a finite step height other than 0, m, got {args.amplitude}"
@@ -76,7 +73,7 @@ def main(argv: list[str] | None = None) -> None:
     a, b = system.state_matrix, system.track_vector
     exact = np.array([np.linalg.solve(a, (expm(a * tk) - np.eye(6)) @ b) for tk in t[::20]])
     error = np.max(np.abs(x[::20, :3] - args.amplitude * exact[:, :3]))
-    changed = ", ".join(f"{k}={v:g}" for k, v in params.changed().items())
+    changed = params.changed_text()
     bogie = f" ({changed})" if changed else ""
     print(f"Passive quarter ICF bogie{bogie}, track step of {args.amplitude:g} m at t = 0")
     print(f"{'mass':<8}{'peak (m)':>12}{'t_peak (s)':>12}{'2 % (s)':>10}{'5 % (s)':>10}")

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.params import BogieParams, add_set_argument
+from rail_env.params import BogieParams, add_set_argument, params_of_set
 
 PLACEMENTS: tuple[str, ...] = ("secondary", "primary", "both")
 STATE_NAMES: tuple[str, ...] = (
@@ -456,10 +456,7 @@ def main(argv: list[str] | None = None) -> list[Mode]:
     add_set_argument(parser)
     parser.add_argument("--json", action="store_true", help="print the modes as JSON")
     args = parser.parse_args(argv)
-    try:
-        params = BogieParams.from_assignments(args.set)
-    except (TypeError, ValueError) as exc:
-        parser.error(f"--set: {exc}")
+    params = params_of_set(parser, args)
     model = QuarterBogieModel(params)
     try:
         modes = model.modes()
@@ -479,7 +476,7 @@ def main(argv: list[str] | None = None) -> list[Mode]:
         )
         return modes
     escape_unencodable_output()
-    changed = ", ".join(f"{k}={v:g}" for k, v in params.changed().items())
+    changed = params.changed_text()
     print(f"Modes of the passive quarter bogie ({changed or 'the paper: Table I'})")
     print(modes_table(model))
     return modes

@@ -152,6 +152,15 @@ def add_set_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def params_of_set(parser: argparse.ArgumentParser, args: argparse.Namespace) -> BogieParams:
+    """The bogie of :func:`add_set_argument`'s ``--set`` items; a usage error naming the
+    item at fault."""
+    try:
+        return BogieParams.from_assignments(args.set)
+    except (TypeError, ValueError) as exc:
+        parser.error(f"--set: {exc}")
+
+
 def _field(default: float, unit: str) -> Any:  # a dataclass field; its annotation says float
     return dataclasses.field(default=default, metadata={"unit": unit})
 
@@ -272,6 +281,8 @@ class BogieParams:
         >>> from rail_env.params import BogieParams
         >>> BogieParams(coach_mass=12000.0).changed()
         {'coach_mass': 12000.0}
+        >>> BogieParams(coach_mass=12000.0).changed_text()
+        'coach_mass=12000'
         """
         table = BogieParams()
         return {
@@ -279,6 +290,10 @@ class BogieParams:
             for f in dataclasses.fields(self)
             if getattr(self, f.name) != getattr(table, f.name)
         }
+
+    def changed_text(self) -> str:
+        """:meth:`changed` as ``NAME=VALUE`` items, as ``--set`` takes them; "" for Table I."""
+        return ", ".join(f"{k}={v:g}" for k, v in self.changed().items())
 
     @property
     def static_wheel_load(self) -> float:
