@@ -36,8 +36,6 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import agents
-import rail_env
 from agents.base import (
     CONTROLLERS,
     PREVIEW_CONTROLLERS,
@@ -60,6 +58,7 @@ from agents.cli import (
     disk_failures_exit,
     interrupt_exits,
     random_cases,
+    warnings_said_once,
     writable_or_exit,
 )
 from agents.evaluation import (
@@ -78,6 +77,7 @@ from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions, is_profile
+from rail_env.user_warnings import RailEnvWarning
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
@@ -352,6 +352,19 @@ def stopped_short(model: Path) -> str:
     )
 
 
+def _said_and_noted(
+    caught: list[warnings.WarningMessage], notes: list[str], everyone: bool = False
+) -> None:
+    """Each warning said once (:func:`~agents.cli.warnings_said_once`), and this project's
+    (or with ``everyone``, all) in the report's notes once each."""
+    for w in caught:
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        ours = everyone or issubclass(w.category, RailEnvWarning)
+        if ours and str(w.message) not in notes:
+            notes.append(str(w.message))
+
+
+@warnings_said_once("evaluate.py")
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     notes: list[str] = []
@@ -566,7 +579,7 @@ def main(argv: list[str] | None = None) -> Path:
             "the shipped gains are used",
             file=sys.stderr,
         )
-    notes += [str(w.message) for w in caught]
+    _said_and_noted(caught, notes, everyone=True)
     if not policies:  # only ppo asked, and no run to load (a traceback, before)
         print(
             "evaluate.py: error: nothing to evaluate once PPO is skipped; name other "
@@ -611,13 +624,7 @@ def main(argv: list[str] | None = None) -> Path:
             with contextlib.suppress(OSError):
                 out.rmdir()
         raise
-    ours = tuple(str(Path(str(package.__file__)).parent) for package in (rail_env, agents))
-    for w in during_run:  # the env's and the agents' once each in the report; others as ever
-        if not w.filename.startswith(ours):
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-        elif str(w.message) not in notes:
-            notes.append(str(w.message))
-            print(f"warning: {w.message}", file=sys.stderr)
+    _said_and_noted(during_run, notes)
     if base.get("randomize_params") and result.episodes:
         drawn = [p for ep in next(iter(result.episodes.values())).values() for p in ep.params]
         masses = [p["coach_mass"] for p in drawn]

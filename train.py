@@ -60,6 +60,7 @@ from agents.cli import (
     lost_stops_unsaid,
     set_profile_start,
     step_count,
+    warnings_said_once,
     writable_or_exit,
 )
 from agents.ppo import (
@@ -798,6 +799,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     )
     from agents.pid import PIDController
     from agents.rollout import run_episodes
+    from rail_env.user_warnings import UnitWarning
 
     val = config["validation"]
     kw = {**config["env"], "observation": observation_for("pid")}
@@ -839,6 +841,9 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
                 return dict(kept)
         except (ValueError, KeyError, TypeError):
             pass  # damaged: it is only a cache of the PID's run below, so run it again
+    for w in [w for w in caught if issubclass(w.category, UnitWarning)]:  # the run's, not the PID's
+        caught.remove(w)
+        warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     for note in caught:  # gains tuned for another bogie or cost, say: the line misleads
         print(f"train.py: note: the PID reference: {note.message}", file=sys.stderr)
     if record is not None and other_tracks:
@@ -1105,7 +1110,7 @@ def main(
 ) -> Path:
     """Train as the command line says and return the run folder; ``on_evaluation``, for
     callers in Python, as in :func:`callbacks`. The run folder is locked while it runs."""
-    with contextlib.ExitStack() as held:
+    with warnings_said_once("train.py"), contextlib.ExitStack() as held:
         return _train(argv, on_evaluation, held)
 
 

@@ -60,6 +60,7 @@ from agents.cli import (
     disk_failures_exit,
     step_count,
     thread_disk_failures_said,
+    warnings_said_once,
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
@@ -252,6 +253,7 @@ def write_trials(path: Path, study: optuna.Study) -> None:
     write_text_atomic(path, out.getvalue())
 
 
+@warnings_said_once("tune_ppo.py")
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
     case = f"{args.placement}-{args.actuator}"

@@ -6,7 +6,6 @@ import dataclasses
 import inspect
 import json
 import shlex
-import warnings
 from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
@@ -18,6 +17,7 @@ from numpy.typing import NDArray
 from rail_env.envs.core import EnvConfig, ObservationLayout
 from rail_env.params import is_number, plain
 from rail_env.scenarios import TrackOptions, is_profile
+from rail_env.user_warnings import warn_user
 
 CONTROLLERS: tuple[str, ...] = ("passive", "pid", "skyhook", "lqr", "lqg", "mpc")
 # Controllers that need an env with a preview of the track (preview_seconds > 0).
@@ -607,15 +607,14 @@ def warn_if_tuned_elsewhere(
     flags = (f" --weighting {config.weighting}" if weighting else "") + (
         " --config FILE" if in_file else ""
     )
-    warnings.warn(
+    warn_user(
         f"the {controller} gains of {source} were tuned for another env "
         f"({'; '.join(differences)}), not this one: a comparison against them is not on "
         "equal terms. For one, tune them on this env: python -m agents.tune --controller "
         f"{controller} --placement {config.placement} --actuator {config.actuator}{flags} "
         "--write-gains --gains-dir DIR"
         + (" (FILE: the env as train.py's --config takes it)" if in_file else "")
-        + ", then evaluate.py --gains-dir DIR",
-        stacklevel=4,
+        + ", then evaluate.py --gains-dir DIR"
     )
     return differences
 
@@ -689,13 +688,12 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     elsewhere = warn_if_tuned_elsewhere(record, path, config)
     tuner = str(record.get("command", "")).startswith("python -m agents.tune")
     if tuner and "started_from" not in record:
-        warnings.warn(
+        warn_user(
             f"the {name} gains of {path} were tuned before python -m agents.tune started "
             "from the gains already there and polished its best trial (2026-12-23): such a "
             "search could end far from the optimum (for a 24 kN actuator at -199.3 where "
             "the shipped gains give -129.4), and a comparison against them could flatter the "
-            f"policy; tune again: {record['command']}",
-            stacklevel=2,
+            f"policy; tune again: {record['command']}"
         )
     if name != "lqr":
         return TunedGains({"gains": record["gains"]}, elsewhere, path)  # the controller checks
@@ -723,11 +721,10 @@ def default_gains(
     if record is not None:
         return record["gains"], record["tuned_elsewhere"]
     placement, actuator = config.placement, config.actuator
-    warnings.warn(
+    warn_user(
         f"no tuned {controller} gains for {placement}/{actuator}; using untuned defaults. "
         f"Tune: python -m agents.tune --controller {controller} --placement {placement} "
-        f"--actuator {actuator} --write-gains",
-        stacklevel=3,
+        f"--actuator {actuator} --write-gains"
     )
     return fallback, []
 

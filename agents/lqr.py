@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, replace
 
 import control
@@ -13,6 +12,7 @@ from agents.base import Controller, shipped_gains
 from rail_env.actuators import HydraulicActuator
 from rail_env.envs.core import BogieBatch, EnvConfig, ObservationLayout
 from rail_env.params import is_number
+from rail_env.user_warnings import warn_user
 
 
 def discrete_lqr(
@@ -304,12 +304,11 @@ class LQRController(Controller):
             # weighting), can leave the cost indefinite here; 1 is the reward's own cost.
             elsewhere = record.get("tuned_elsewhere")
             tuned = f"another env ({'; '.join(elsewhere)})" if elsewhere else "this env"
-            warnings.warn(
+            warn_user(
                 f"the shipped LQR weight_scale {weight_scale:.4g}, tuned for {tuned}, has no "
                 f"stabilising solution on this one ({exc}): "
                 "LQR uses weight_scale 1, the reward's own weights (python -m agents.tune "
-                "--controller lqr tunes it for this env)",
-                stacklevel=2,
+                "--controller lqr tunes it for this env)"
             )
             self.weight_scale = 1.0
             self.gain, self.riccati = discrete_lqr(m.a, m.b, m.q, m.r, m.n, scale=m.state_scale)

@@ -20,7 +20,6 @@ import copy
 import math
 import pickle
 import re
-import warnings
 import zipfile
 from collections.abc import Callable
 from importlib import resources
@@ -37,6 +36,7 @@ from rail_env.files import atomic_path, folder_locked, interrupts_deferred
 from rail_env.model import PLACEMENTS
 from rail_env.params import is_number, near_names
 from rail_env.scenarios import is_profile
+from rail_env.user_warnings import warn_user
 
 if TYPE_CHECKING:
     from rail_env.envs.sb3_vector import QuarterBogieSB3VecEnv
@@ -508,7 +508,7 @@ def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tupl
     )
     if asked.suffix == ".zip":
         raise ValueError(f"{message}; load the run's model.zip instead")
-    warnings.warn(f"{message}: using the final model.zip", stacklevel=3)
+    warn_user(f"{message}: using the final model.zip")
     return load_ppo(final, device=device), final, final.with_name("vecnormalize.pkl")
 
 

@@ -67,6 +67,7 @@ from agents.cli import (
     interrupt_exits,
     line_flags_unused,
     set_profile_start,
+    warnings_said_once,
     writable_or_exit,
 )
 from agents.pid import GAIN_NAMES
@@ -633,6 +634,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
+@warnings_said_once("python -m agents.tune")
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     from rail_env.envs.core import EnvConfig
 

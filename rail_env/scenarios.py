@@ -8,7 +8,6 @@ ignores the amplitude and speed settings and draws its own within documented ran
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from rail_env.tracks import (
     Track,
     check_spectrum,
 )
+from rail_env.user_warnings import UnitWarning, warn_user
 
 TRACK_KINDS: tuple[str, ...] = ("step", "bump", "random", "mixed")
 
@@ -105,11 +105,11 @@ class TrackOptions:
                 f"{self.speed:g} km/h is {self.speed / 3.6:.4g} m/s"
             )
         if self.speed > LIKELY_KMH_SPEED:
-            warnings.warn(
+            warn_user(
                 f"speed {self.speed:g} m/s is {self.speed * 3.6:g} km/h, above any ICF coach's "
                 f"160 km/h: the speed is in m/s, and {self.speed:g} km/h would be "
                 f"{self.speed / 3.6:.4g} m/s",
-                stacklevel=3,
+                UnitWarning,
             )
         if self.step_time < 0:
             raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")
@@ -227,10 +227,10 @@ def make_track(
         track = StepTrack(options.step_amplitude, options.step_time)
         info = {"kind": "step", "amplitude": options.step_amplitude, "step_time": options.step_time}
         if asked and options.step_time >= end:  # step_time=500 meant as ms, say
-            warnings.warn(
+            warn_user(
                 f"the step at step_time={options.step_time:g} s comes after the episode's "
                 f"end ({end:.3g} s): the episode runs on a level track (step_time is in s)",
-                stacklevel=2,
+                UnitWarning,
             )
     elif kind == "bump":
         # Start the bump after 0.5 s of level track.
@@ -239,11 +239,10 @@ def make_track(
         )
         ends = 0.5 + options.bump_length / options.speed
         if asked and ends > end:
-            warnings.warn(
+            warn_user(
                 f"the bump of {options.bump_length:g} m at {options.speed:g} m/s ends at "
                 f"{ends:.3g} s, after the episode's end ({end:.3g} s): the episode runs on "
-                "part of it",
-                stacklevel=2,
+                "part of it"
             )
         info = {
             "kind": "bump",

@@ -519,6 +519,43 @@ def test_a_speed_faster_than_any_icf_coach_runs_is_warned_of_as_likely_km_h():
         make(track="random", speed=69.0)  # 248 km/h: no warning
 
 
+def test_a_warning_names_the_line_of_the_user_s_that_asked():
+    """The km/h warning (and the others of rail_env and agents) names the user's line, the
+    ``gym.make`` or ``reset`` that gave the value, not one of ``dataclasses.py`` or of
+    Gymnasium's registration; its category tells a unit from other warnings."""
+
+    from rail_env.envs import QuarterBogieSB3VecEnv
+    from rail_env.user_warnings import RailEnvWarning, UnitWarning
+
+    def line_of(call):  # the warnings of the call: each names the line of the lambda
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            call()
+        assert caught, "no warning"
+        lambda_line = (call.__code__.co_filename, call.__code__.co_firstlineno)
+        assert {(w.filename, w.lineno) for w in caught} == {lambda_line}
+        return caught
+
+    kw = {"track": "random", "speed": 100.0, "episode_seconds": 0.5}
+    for make_it in (
+        lambda: gym.make("QuarterBogie-v0", **kw),
+        lambda: gym.make_vec("QuarterBogie-v0", num_envs=2, **kw),
+        lambda: QuarterBogieSB3VecEnv(2, **kw),
+    ):
+        assert all(w.category is UnitWarning for w in line_of(make_it))
+    env = gym.make("QuarterBogie-v0", episode_seconds=0.5)
+    caught = line_of(lambda: env.reset(seed=0, options={"track": "step", "step_time": 500}))
+    assert "step_time=500 s comes after the episode's end" in str(caught[0].message)
+    from agents import make_controller
+
+    sperling = gym.make("QuarterBogie-v0", weighting="Sperling")  # the gains are Wk's
+    (caught,) = line_of(lambda: make_controller("pid", sperling))
+    assert "the pid gains of" in str(caught.message) and "tuned for another env" in str(
+        caught.message
+    )
+    assert issubclass(caught.category, RailEnvWarning) and caught.category is not UnitWarning
+
+
 def test_numpy_scalars_are_the_numbers_they_hold():
     """A sweep's values (np.arange gives np.int64, a float32 array np.float32) were
     refused as "must be a finite number"; they run as the Python numbers, in double

@@ -997,6 +997,30 @@ def test_random_tracks_of_a_chosen_spectrum_and_speed(capsys, tmp_path):
             check_random_case("fra4", 150.0, {"episode_seconds": 3e4})
 
 
+def test_a_warning_is_said_once_and_noted_once(capsys, tmp_path):
+    """A speed likely meant in km/h reaches every controller's env and every episode: it
+    is one ``evaluate.py: warning:`` line on stderr (it was one traceback-like pair of
+    lines per env, naming dataclasses.py), and one note in the report."""
+    out = tmp_path / "eval"
+    argv = ["--placement", "secondary", "--controllers", "passive,pid,lqg", "--episodes", "2"]
+    res = call_main(
+        capsys,
+        evaluate.main,
+        *argv,
+        "--random-track",
+        "fra4@75",
+        "--out",
+        str(out),
+        "--no-figures",
+        "--no-progress",
+    )
+    assert res.returncode == 0, res.stderr
+    said = "speed 75 m/s is 270 km/h, above any ICF coach's 160 km/h"
+    assert res.stderr.count(said) == 1 and f"evaluate.py: warning: {said}" in res.stderr
+    assert "dataclasses.py" not in res.stderr and "UserWarning" not in res.stderr
+    assert (out / "report.md").read_text().count(said) == 1
+
+
 def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
     class MustNotRun:
         def predict(self, *args, **kwargs):

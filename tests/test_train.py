@@ -256,6 +256,25 @@ def test_training_on_another_line_keeps_it_in_the_run(tmp_path, short_config, mo
         assert stop.value.code == 2
 
 
+def test_a_speed_likely_in_km_h_is_said_once_and_not_as_the_pid_s(
+    tmp_path, short_config, monkeypatch, capsys
+):
+    """--speed 75 (270 km/h) reaches the training, validation and PID reference envs: one
+    ``train.py: warning:`` line says it, not a note of the PID reference (whose notes are
+    about its gains), nor Python's lines naming dataclasses.py."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    line = ["--track", "random", "--speed", "75"]
+    run = train.main(["--placement", "secondary", "--config", str(short_config), *TINY, *line])
+    err = capsys.readouterr().err
+    said = "speed 75 m/s is 270 km/h, above any ICF coach's 160 km/h"
+    assert err.count(said) == 1 and f"train.py: warning: {said}" in err
+    assert "dataclasses.py" not in err and "UserWarning" not in err
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    assert not any(said in note for note in reference["notes"])
+
+
 def test_training_on_a_profile_starts_its_episodes_along_it(tmp_path, short_config, monkeypatch):
     """On a profile CSV each training and validation episode starts somewhere along it by
     default (its first 10 s alone would be a few hundred metres of it): the PID's

@@ -11,7 +11,6 @@ import copy
 import dataclasses
 import functools
 import math
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -71,6 +70,7 @@ from rail_env.tracks import (
     sample_tracks,
     sampling_code,
 )
+from rail_env.user_warnings import UnitWarning, warn_user
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 _OTHER = {"sensors": "full", "full": "sensors"}
@@ -518,7 +518,7 @@ def _warn_if_steep(track: ProfileTrack, path: str) -> None:
     k = int(np.argmax(slopes))
     if slopes[k] > STEEPEST_PLAUSIBLE_SLOPE:
         rise = track.levels[k + 1] - track.levels[k]
-        warnings.warn(
+        warn_user(
             f"track profile {path}: the level changes by {rise:+.4g} m over "
             f"{track.distance[k + 1] - track.distance[k]:.4g} m at distance "
             f"{track.distance[k]:.6g} m, a slope of {slopes[k]:.3g}; rail level "
@@ -526,7 +526,7 @@ def _warn_if_steep(track: ProfileTrack, path: str) -> None:
             "distances in km)? Name the unit in the header, 'level [mm]' or 'distance [km]', "
             "and the column is read in m (ignore this for a deliberate step, such as the "
             "paper's unit step)",
-            stacklevel=3,
+            UnitWarning,
         )
 
 
@@ -945,12 +945,11 @@ class BogieBatch:
             return
         run = (config.episode_seconds + config.dt) * track.speed
         if track.length - track.start > 2 * run:
-            warnings.warn(
+            warn_user(
                 f"track profile {config.track} is {track.length:.0f} m long, and every "
                 f"episode runs the same {run:.0f} m of it, from profile_start="
                 f"{track.start:g} m; profile_start='random' starts each episode somewhere "
-                "else along it (train.py's default for a profile)",
-                stacklevel=2,
+                "else along it (train.py's default for a profile)"
             )
 
     def _warn_if_short(self, track: ProfileTrack, path: str, speed: float) -> None:
@@ -960,21 +959,19 @@ class BogieBatch:
         if track.start:
             path += f" from profile_start={track.start:g} m"
         if track.duration < seconds - self.config.dt:
-            warnings.warn(
+            warn_user(
                 f"track profile {path} covers {track.duration:.2f} s at "
                 f"{speed:g} m/s, less than episode_seconds={seconds:g}: the level holds its "
                 f"last value for the rest of each episode (episode_seconds="
-                f"{track.duration:.2f} runs the section alone)",
-                stacklevel=2,
+                f"{track.duration:.2f} runs the section alone)"
             )
         elif track.duration < seconds + self.config.preview_seconds - self.config.dt:
             blind = seconds + self.config.preview_seconds - track.duration
-            warnings.warn(
+            warn_user(
                 f"track profile {path} covers {track.duration:.2f} s at {speed:g} m/s, "
                 f"less than the episode and its preview ({seconds:.2f} + "
                 f"{self.config.preview_seconds:g} s): for the last {blind:.2f} s of each "
-                "episode the preview reads the profile's last level past its end",
-                stacklevel=2,
+                "episode the preview reads the profile's last level past its end"
             )
 
     # -- stepping ---------------------------------------------------------------
