@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
-from rail_env.files import atomic_path, folder_locked, interrupts_deferred
+from rail_env.files import atomic_path, folder_locked, interrupts_deferred, read_user_text
 from rail_env.model import PLACEMENTS
 from rail_env.params import is_number, near_names
 from rail_env.scenarios import is_profile
@@ -225,13 +225,13 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
         text = (resources.files("agents") / "hyperparams" / "ppo.yml").read_text(encoding="utf-8")
     else:
         try:
-            text = Path(path).read_text(encoding="utf-8")
+            text = read_user_text(Path(path))
         except OSError as exc:
             raise ValueError(f"cannot read hyperparameter file {path}: {exc.strerror}") from None
-        except UnicodeDecodeError as exc:
+        except ValueError as exc:
             raise ValueError(
-                f"hyperparameter file {path} is not UTF-8 text ({exc.reason} at byte "
-                f"{exc.start}); save it as UTF-8"
+                f"hyperparameter file {path} is {exc}; save it as UTF-8 (or UTF-16 with its "
+                "byte-order mark)"
             ) from None
     try:
         table = yaml.load(text, HyperparameterLoader) or {}

@@ -1,6 +1,7 @@
 """Files written whole or not at all: a temporary file beside the target, renamed onto it.
 
-A reader (or a run interrupted by Ctrl-C) never sees half a file.
+A reader (or a run interrupted by Ctrl-C) never sees half a file. And the text files a
+user gives (a CSV record, a YAML hyperparameter file) read as editors save them.
 """
 
 from __future__ import annotations
@@ -195,3 +196,56 @@ def interrupts_deferred() -> Iterator[None]:
             signal.signal(signum, handler)
         for held in dict.fromkeys(received):
             os.kill(os.getpid(), held)
+
+
+def text_encoding(start: bytes) -> str:
+    """The encoding of a text file a user gives, from its first bytes: UTF-16 if it starts
+    with UTF-16's byte-order mark (a spreadsheet's "Unicode text", a Windows editor's
+    "Unicode", PowerShell 5's ``>``), else UTF-8, its mark skipped if there is one (as
+    spreadsheets write CSV UTF-8). ValueError for NUL bytes without that mark: valid
+    UTF-8, but no text file has them, and UTF-16 without its mark would read as text
+    with a NUL between letters.
+
+    Examples
+    --------
+    >>> from rail_env.files import text_encoding
+    >>> text_encoding("level".encode("utf-16")), text_encoding(b"level")
+    ('utf-16', 'utf-8-sig')
+    >>> text_encoding("level".encode("utf-16-le"))
+    Traceback (most recent call last):
+    ...
+    ValueError: not UTF-8 text (it holds NUL bytes: UTF-16 without its byte-order mark?)
+    """
+    if start[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):
+        return "utf-16"
+    if b"\x00" in start:
+        raise ValueError("not UTF-8 text (it holds NUL bytes: UTF-16 without its byte-order mark?)")
+    return "utf-8-sig"
+
+
+def read_user_text(path: Path) -> str:
+    r"""A text file a user gives, read in its :func:`text_encoding`. OSError if it cannot be
+    read; ValueError (the reason, without the path) if it is not UTF-8 or marked UTF-16
+    text.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from rail_env.files import read_user_text
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> path = Path(folder.name) / "heavy.yml"
+    >>> _ = path.write_text("default: {n_steps: 64}\n", encoding="utf-16")
+    >>> read_user_text(path)
+    'default: {n_steps: 64}\n'
+    >>> folder.cleanup()
+    """
+    data = path.read_bytes()
+    encoding = text_encoding(data[:4096])
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ValueError(
+            f"not UTF-8 text ({exc.reason} at byte {exc.start}, line {line})"
+        ) from None

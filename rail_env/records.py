@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rail_env.files import text_encoding
+
 STANDARD_GRAVITY = 9.80665  # m/s² in a g (ISO 80000-3)
 
 # Per unit a column is read in: the units its header may name, each with its size in
@@ -72,16 +74,13 @@ def read_columns(
     try:
         with path.open("rb") as raw:  # a spreadsheet's "Unicode text" is UTF-16, marked
             start = raw.read(4096)
-        utf16 = start[:2] in (b"\xff\xfe", b"\xfe\xff")
-        handle = path.open(newline="", encoding="utf-16" if utf16 else "utf-8-sig")
+        try:
+            encoding = text_encoding(start)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}; save it as CSV UTF-8") from None
+        handle = path.open(newline="", encoding=encoding)
     except OSError as exc:
         raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
-    if not utf16 and b"\x00" in start:  # NUL is valid UTF-8, but no text file has it
-        handle.close()
-        raise ValueError(
-            f"{path}: not UTF-8 text (it holds NUL bytes: UTF-16 without its byte-order "
-            "mark?); save it as CSV UTF-8"
-        )
     with handle:
         try:
             return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)

@@ -1042,8 +1042,10 @@ def test_tune_bad_inputs(tmp_path, capsys):
     assert bad.returncode == 2 and "--polish must be >= 0, got -1" in bad.stderr
     config = tmp_path / "noisy.yml"  # an env the file gives, refused before any study
     config.write_text("default: {env: {sensor_noise: {coach_acc: 0.1}}}\n")
-    utf16 = tmp_path / "utf16.yml"  # a Windows editor's "Unicode": codec's words, before
-    utf16.write_text("default: {n_steps: 64}\n", encoding="utf-16")
+    utf16 = tmp_path / "utf16.yml"  # UTF-16 without its mark: codec's words, before
+    utf16.write_text("default: {n_steps: 64}\n", encoding="utf-16-le")
+    latin = tmp_path / "latin.yml"  # a Windows editor's "ANSI"
+    latin.write_text("# Drehgestell für 12 t\ndefault: {n_steps: 64}\n", encoding="latin-1")
     for path, message in (
         (
             config,
@@ -1051,7 +1053,16 @@ def test_tune_bad_inputs(tmp_path, capsys):
             "entries ['coach_acc']",
         ),
         (tmp_path / "none.yml", "cannot read hyperparameter file"),
-        (utf16, f"hyperparameter file {utf16} is not UTF-8 text (invalid start byte at byte 0)"),
+        (
+            utf16,
+            f"hyperparameter file {utf16} is not UTF-8 text (it holds NUL bytes: UTF-16 "
+            "without its byte-order mark?); save it as UTF-8 (or UTF-16 with its byte-order",
+        ),
+        (
+            latin,
+            f"hyperparameter file {latin} is not UTF-8 text (invalid start byte at byte 15, "
+            "line 1)",
+        ),
     ):
         args = ("--controller", "pid", "--placement", "secondary", "--config", str(path))
         bad = call_main(capsys, main, *args, "--storage", f"sqlite:///{tmp_path}/t.db")

@@ -1058,6 +1058,22 @@ def test_hyperparameters_in_exponent_notation_are_numbers(tmp_path):
         load_hyperparams("secondary", "ideal", path)
 
 
+def test_a_hyperparameter_file_saved_as_utf_16_or_with_a_mark_reads_as_utf_8(tmp_path):
+    """Windows editors save "Unicode" as UTF-16 with its byte-order mark, and PowerShell 5's
+    ``>`` writes it too; Notepad's "UTF-8 with BOM" marks UTF-8: each reads as the plain
+    file (the first was refused as not UTF-8)."""
+    text = "# Drehgestell für 12 t\ndefault:\n  n_epochs: 5\n  env: {params: {coach_mass: 12000}}\n"
+    plain = tmp_path / "plain.yml"
+    plain.write_text(text, encoding="utf-8")
+    expected = load_hyperparams("secondary", "ideal", plain)
+    assert expected["n_epochs"] == 5 and expected["env"]["params"]["coach_mass"] == 12000
+    for encoding in ("utf-16", "utf-16-be", "utf-8-sig"):
+        path = tmp_path / f"{encoding}.yml"
+        mark = "\ufeff" if encoding == "utf-16-be" else ""  # -be writes no mark of itself
+        path.write_text(mark + text, encoding=encoding)
+        assert load_hyperparams("secondary", "ideal", path) == expected, encoding
+
+
 def test_linear_schedule_decays_the_learning_rate(tmp_path, short_config):
     config = yaml.safe_load(short_config.read_text())
     config["default"]["learning_rate"] = "lin_1e-3"
