@@ -372,7 +372,8 @@ def warnings_said_once(prog: str) -> Iterator[None]:
     on stderr, ``<prog>: warning: <message>``, however many envs and controllers warn it;
     other warnings are shown as Python shows them, once per message and line. (Python's
     own once-per-line is undone by every ``warnings.catch_warnings`` that Gymnasium, SB3
-    and the commands enter.)
+    and the commands enter.) Within another such block (train.py's ``main`` in
+    tune_ppo.py's trials) the outer one says them, once for all.
 
     Examples
     --------
@@ -393,6 +394,9 @@ def warnings_said_once(prog: str) -> Iterator[None]:
     from rail_env.user_warnings import RailEnvWarning
 
     previous = warnings.showwarning
+    if getattr(previous, "said_once", False):  # train.py's main in tune_ppo.py's trials
+        yield
+        return
     shown: set[tuple[Any, ...]] = set()
 
     def show(
@@ -413,6 +417,7 @@ def warnings_said_once(prog: str) -> Iterator[None]:
         else:
             previous(message, category, filename, lineno, file, line)
 
+    show.said_once = True  # type: ignore[attr-defined]
     warnings.showwarning = show
     try:
         yield

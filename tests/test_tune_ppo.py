@@ -356,9 +356,14 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
 
 
 def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
-    tmp_path, short_config, monkeypatch
+    tmp_path, short_config, monkeypatch, capsys
 ):
+    """The a_w objective; and a speed likely meant in km/h, in the file the search starts
+    from, is said once for the search, not once by each trial's train.py."""
     monkeypatch.setattr(tune_ppo, "CHOICES", TINY_SPACE)
+    fast = yaml.safe_load(short_config.read_text())
+    fast["default"]["env"] |= {"track": "random", "speed": 75.0}
+    short_config.write_text(yaml.safe_dump(fast))
     out = tmp_path / "search"
     argv = [
         "--placement", "secondary", "--trials", "3", "--timesteps", "512",
@@ -366,6 +371,9 @@ def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
         "--threads", "1", "--objective", "a_w",
     ]  # fmt: skip
     result = tune_ppo.main(argv)
+    err = capsys.readouterr().err
+    said = "speed 75 m/s is 270 km/h, above any ICF coach's 160 km/h"
+    assert err.count(said) == 1 and f"tune_ppo.py: warning: {said}" in err
     a_w = {}
     for run in sorted(out.glob("trial-*")):
         ev = np.load(run / "evaluations.npz")
