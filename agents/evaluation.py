@@ -853,6 +853,7 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
         ax.set_xticklabels(labels, rotation=25 if tilt else 0, ha="right" if tilt else "center")
         ax.set_title(f"{metric} ({UNITS[metric]})" if UNITS[metric] else metric)
         ax.grid(alpha=0.3, axis="y")
+        ax.set_ylim(bottom=0.0)  # no measure is < 0; a few episodes' interval may reach below
     axes[0].legend(fontsize=8)
     fig.suptitle(f"{result.placement}: comfort, mean and 95 % interval")
     return _save(fig, out / "comfort_bars.png")

@@ -1439,6 +1439,28 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert res.returncode == 2 and "--gains-dir" in res.stderr and "is not a folder" in res.stderr
 
 
+def test_the_comfort_bars_start_at_zero_where_an_interval_reaches_below(monkeypatch, tmp_path):
+    """Of 2 episodes the 95 % interval is the mean ± 12.7 standard errors (Student's t at
+    1 degree of freedom), and for the passive bogie on the bumps it reaches below zero,
+    where no comfort measure is: the bars' axes start at 0."""
+    import gymnasium as gym
+    from scipy import stats
+
+    import rail_env  # noqa: F401
+    from agents import evaluation
+
+    kw = {"placement": "secondary", "observation": observation_for("passive")}
+    policies = {"passive": (make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw)}
+    result = run_evaluation(policies, "secondary", episodes=2, progress=False)
+    a_w = result.metrics["passive"]["bump"]["weighted_rms_accel"]
+    lower = a_w.mean() - stats.t.ppf(0.975, 1) * a_w.std(ddof=1) / np.sqrt(2)
+    assert lower < 0  # what the axes would show
+    figures = {}
+    monkeypatch.setattr(evaluation, "_save", lambda fig, path: figures.setdefault("bars", fig))
+    evaluation.plot_bars(result, tmp_path)
+    assert [ax.get_ylim()[0] for ax in figures["bars"].axes] == [0.0, 0.0, 0.0]
+
+
 def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path):
     """On `both` (two actuators a controller): a controller's colour is the same in the
     bars and in every line figure, both its force lines share it, and no two
