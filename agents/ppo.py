@@ -556,11 +556,22 @@ def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | Non
             normalizer = pickle.load(handle)
     except UNPICKLING_ERRORS as exc:
         raise ValueError(unreadable_stats(stats, exc)) from None
-    rms = getattr(normalizer, "obs_rms", None)
-    mean = getattr(rms, "mean", None)
-    if not isinstance(mean, np.ndarray) or not hasattr(normalizer, "clip_obs"):
+    # Its own attributes only: an unpickled VecNormalize has no venv, and SB3's
+    # __getattr__ for one it lacks (obs_rms, with norm_obs false) recurses without end.
+    own = getattr(normalizer, "__dict__", {})
+    if not isinstance(own.get("clip_obs"), float | int) or not isinstance(
+        own.get("norm_obs"), bool
+    ):
         raise ValueError(
             f"{stats}: not a VecNormalize's statistics (got a {type(normalizer).__name__})"
+        )
+    if not own["norm_obs"]:  # rewards alone were normalised: the policy saw raw observations
+        return normalizer
+    mean = getattr(own.get("obs_rms"), "mean", None)
+    if not isinstance(mean, np.ndarray):
+        raise ValueError(
+            f"{stats}: a VecNormalize without observation statistics, though it normalised "
+            "observations (norm_obs)"
         )
     if mean.shape != shape:
         raise ValueError(
@@ -635,8 +646,9 @@ class PPOAgent:
                 if not stats.is_file():
                     model, model_path, stats = _legacy_best(model, model_path, Path(path), device)
                 normalizer = _read_normalizer(stats, model_path, model.observation_space.shape)
-                mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
-                clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
+                if normalizer.norm_obs:
+                    mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
+                    clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
         try:
             agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
         except (TypeError, ValueError) as exc:  # an edited or foreign config.yaml

@@ -162,6 +162,36 @@ def test_statistics_that_are_not_the_models_are_refused(tmp_path, short_config):
     assert PPOAgent.load(run).mean.shape == (size,)
 
 
+def test_a_run_that_normalised_rewards_alone_loads_and_acts_on_raw_observations(
+    tmp_path, short_config
+):
+    """``normalize: {norm_obs: false}`` (rewards alone): its statistics hold no observation
+    statistics, which SB3's VecNormalize, unpickled without its env, answered with a
+    RecursionError in PPOAgent.load (and evaluate.py). It loads, and its policy acts on
+    the raw observations, as SB3's own model does on them; and a resume goes on."""
+    config = yaml.safe_load(short_config.read_text())
+    config["default"]["normalize"] = {"norm_obs": False, "norm_reward": True, "gamma": 0.99}
+    path = tmp_path / "rewards.yml"
+    path.write_text(yaml.safe_dump(config))
+    run = train_tiny(tmp_path / "run", path)
+    assert pickle.loads((run / "best_vecnormalize.pkl").read_bytes()).norm_obs is False
+    agent = PPOAgent.load(run)
+    assert agent.mean is None and agent.var is None
+    from stable_baselines3 import PPO
+
+    sb3 = PPO.load(run / "best_model.zip", device="cpu")
+    env = gym.make("QuarterBogie-v0", **agent.env_kwargs)
+    obs, _ = env.reset(seed=3)
+    for _ in range(20):
+        action, _ = agent.predict(obs)
+        expected, _ = sb3.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(action, np.clip(expected, -1, 1))
+        obs, *_ = env.step(action)
+    assert np.abs(obs).max() > 0  # a ride, not the start's rest
+    again = train.main(["--resume", str(run), "--timesteps", "2048", "--no-progress"])
+    assert yaml.safe_load((again / "config.yaml").read_text())["timesteps"] == 2048
+
+
 def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
     """`--sensor-noise` is the training env's, kept in config.yaml (so evaluate.py and
     PPOAgent.load use it), named in the default run folder, and not changed on resume."""
