@@ -550,7 +550,8 @@ def build(config: dict[str, Any], run_dir: Path, resume: Path | None) -> tuple[A
                 verbose=0,
                 **hp,
             )
-        except (ValueError, TypeError, RuntimeError, KeyError) as exc:
+        except (ValueError, TypeError, RuntimeError, KeyError, AssertionError) as exc:
+            # SB3 checks some combinations with assert (squash_output without use_sde)
             given = {"policy": policy, **config["hyperparams"]}
             raise HyperparameterError(
                 f"PPO could not be built from the hyperparameters {given}: "

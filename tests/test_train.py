@@ -994,6 +994,10 @@ def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(
     out = tmp_path / "run"
     for setting, message in (  # what only torch checks, named with the error it gave
         ("policy_kwargs: {optimizer_kwargs: {bogus: 1}}", "unexpected keyword argument 'bogus'"),
+        (  # SB3's assert: a traceback, before
+            "policy_kwargs: {squash_output: true}",
+            "AssertionError: squash_output=True is only available when using gSDE (use_sde=True)",
+        ),
     ):
         config = tmp_path / "bad.yml"
         config.write_text(f"default: {{{setting}}}\n")
