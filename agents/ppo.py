@@ -21,7 +21,7 @@ import math
 import pickle
 import re
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -548,14 +548,22 @@ def load_ppo(model_path: Path, **kwargs: Any) -> Any:
         ) from None
 
 
-def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | None) -> Any:
-    """The ``VecNormalize`` pickled in ``stats``, checked to be statistics of observations
-    of the policy's ``shape``; ValueError naming the file if it is not."""
-    try:
-        with stats.open("rb") as handle:
-            normalizer = pickle.load(handle)
-    except UNPICKLING_ERRORS as exc:
-        raise ValueError(unreadable_stats(stats, exc)) from None
+def _read_normalizer(
+    stats: Path | Any, model_path: Path | str, shape: tuple[int, ...] | None
+) -> Any:
+    """The ``VecNormalize`` pickled in ``stats`` (or ``stats`` itself, if not a path),
+    checked to be statistics of observations of the policy's ``shape``; ValueError naming
+    the file if it is not."""
+    if isinstance(stats, str | Path):
+        stats = Path(stats)
+        try:
+            with stats.open("rb") as handle:
+                normalizer = pickle.load(handle)
+        except UNPICKLING_ERRORS as exc:
+            raise ValueError(unreadable_stats(stats, exc)) from None
+    else:
+        normalizer, stats = stats, f"the {type(stats).__name__} given"
+    model_name = model_path.name if isinstance(model_path, Path) else model_path
     # Its own attributes only: an unpickled VecNormalize has no venv, and SB3's
     # __getattr__ for one it lacks (obs_rms, with norm_obs false) recurses without end.
     own = getattr(normalizer, "__dict__", {})
@@ -576,7 +584,7 @@ def _read_normalizer(stats: Path, model_path: Path, shape: tuple[int, ...] | Non
     if mean.shape != shape:
         raise ValueError(
             f"{stats}: statistics of observations of shape {mean.shape}, but the policy "
-            f"{model_path.name} takes shape {shape}: they are another run's"
+            f"{model_name} takes shape {shape}: they are another run's"
         )
     return normalizer
 
@@ -663,6 +671,61 @@ class PPOAgent:
             )
         if env is not None:
             agent.check_env(env)
+        return agent
+
+    @classmethod
+    def from_model(
+        cls, model: Any, env_kwargs: Mapping[str, Any], normalization: str | Path | Any = None
+    ) -> PPOAgent:
+        """A policy trained by your own code: an SB3 model (PPO, SAC, TD3, ...), with the
+        ``VecNormalize`` it was trained under, if any (the object, or the file of its
+        ``save``), behind the same ``predict`` and env checks as a ``train.py`` run.
+
+        Without the normalisation such a policy would act on raw observations it never
+        saw in training: evaluated, it would ride far worse than it learned to, with no
+        error. ``env_kwargs`` are the QuarterBogie-v0 arguments it was trained with.
+
+        Raises
+        ------
+        ValueError
+            If the model's observation or action space is not the env's, or the
+            statistics are not a VecNormalize's of observations of the model's size.
+
+        Examples
+        --------
+        >>> from stable_baselines3 import PPO
+        >>> from stable_baselines3.common.vec_env import VecNormalize
+        >>> from agents.ppo import PPOAgent
+        >>> from rail_env.envs import QuarterBogieSB3VecEnv
+        >>> kw = {"placement": "secondary", "track": "random"}
+        >>> venv = VecNormalize(QuarterBogieSB3VecEnv(4, **kw))
+        >>> model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, device="cpu")
+        >>> # ... model.learn(...); model.save("mine.zip"); venv.save("mine-stats.pkl")
+        >>> agent = PPOAgent.from_model(model, kw, venv)  # or PPO.load(...), "mine-stats.pkl"
+        >>> import gymnasium as gym
+        >>> obs, _ = gym.make("QuarterBogie-v0", **kw).reset(seed=0)  # raw, as the env gives
+        >>> action, _ = agent.predict(obs)  # normalised as in training, then the policy
+        >>> action.shape, action.dtype
+        ((1,), dtype('float32'))
+        """
+        what = type(model).__name__
+        shape = getattr(getattr(model, "observation_space", None), "shape", None)
+        if shape is None or not hasattr(model, "predict"):
+            raise TypeError(f"not an SB3 model: a {what}, with no observation_space and predict")
+        mean = var = None
+        clip_obs, epsilon = 10.0, 1e-8
+        if normalization is not None:
+            normalizer = _read_normalizer(normalization, f"{what} model", tuple(shape))
+            if normalizer.norm_obs:
+                mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
+                clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
+        agent = cls(model, mean, var, clip_obs, epsilon, dict(env_kwargs))
+        sim = BogieBatch(agent.config, 1)
+        from agents.rollout import check_spaces
+
+        check_spaces(model, sim)
+        if isinstance(normalization, str | Path):
+            agent.files = (None, Path(normalization))
         return agent
 
     def check_env(self, env: Any) -> None:

@@ -192,6 +192,48 @@ def test_a_run_that_normalised_rewards_alone_loads_and_acts_on_raw_observations(
     assert yaml.safe_load((again / "config.yaml").read_text())["timesteps"] == 2048
 
 
+def test_an_sb3_model_of_one_s_own_acts_through_its_vecnormalize(tmp_path):
+    """A model trained by a user's own SB3 code under VecNormalize: PPOAgent.from_model with
+    its saved statistics acts as SB3 does through VecNormalize.load's normalize_obs; runs
+    beside the baselines; and statistics or env arguments of another env are refused."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from rail_env.envs import QuarterBogieSB3VecEnv
+
+    kw = {"placement": "secondary", "track": "random", "episode_seconds": 1.0}
+    venv = VecNormalize(QuarterBogieSB3VecEnv(2, seed=5, **kw))
+    PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu").learn(
+        256
+    ).save(tmp_path / "mine.zip")
+    venv.save(tmp_path / "mine.pkl")
+    model = PPO.load(tmp_path / "mine.zip", device="cpu")
+    agent = PPOAgent.from_model(model, kw, tmp_path / "mine.pkl")
+    reference = VecNormalize.load(str(tmp_path / "mine.pkl"), QuarterBogieSB3VecEnv(1, **kw))
+    env = gym.make("QuarterBogie-v0", **kw)
+    obs, _ = env.reset(seed=3)
+    for _ in range(30):
+        action, _ = agent.predict(obs)
+        expected, _ = model.predict(reference.normalize_obs(obs[None]), deterministic=True)
+        np.testing.assert_allclose(action, np.clip(expected[0], -1, 1), rtol=1e-6, atol=1e-7)
+        obs, *_ = env.step(action)
+    assert agent.files == (None, tmp_path / "mine.pkl")
+    raw = PPOAgent.from_model(model, kw)  # no statistics: the raw observations
+    assert raw.mean is None and not np.allclose(raw.predict(obs)[0], agent.predict(obs)[0])
+    episodes = run_episodes(agent, kw, [0, 1], dense=False)
+    assert np.all(np.isfinite(episodes.weighted_rms_accel()))
+    both = VecNormalize(DummyVecEnv([lambda: gym.make("QuarterBogie-v0", placement="both")]))
+    for normalization, env_kwargs, message in (
+        (both, kw, r"the VecNormalize given: statistics of observations of shape \(18,\)"),
+        (None, {**kw, "placement": "both"}, r"observation space has shape \(17,\)"),
+        (None, {**kw, "observation": "full"}, "give the env arguments the policy was trained on"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            PPOAgent.from_model(model, env_kwargs, normalization)
+    with pytest.raises(TypeError, match="not an SB3 model: a dict"):
+        PPOAgent.from_model({}, kw)
+
+
 def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
     """`--sensor-noise` is the training env's, kept in config.yaml (so evaluate.py and
     PPOAgent.load use it), named in the default run folder, and not changed on resume."""
