@@ -429,9 +429,10 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
         raise ValueError(
             f"{path} is not in a run folder (one train.py made, with its config.yaml): a "
             "model saved otherwise keeps no env arguments or normalisation beside it. Load "
-            "it with SB3 (PPO.load) and give it, with the env arguments it was trained on, "
-            "to agents.evaluation.evaluate (README: Controllers and trained runs in your "
-            "own code)"
+            "it with SB3 (PPO.load) and give it, with the env arguments it was trained on "
+            "(and its VecNormalize statistics: PPOAgent.from_model), to "
+            "agents.evaluation.evaluate (README: Controllers and trained runs in your own "
+            "code)"
         )
     return run_dir, path, read_config(run_dir)
 

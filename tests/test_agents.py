@@ -428,7 +428,8 @@ def test_an_sb3_model_of_the_users_own_is_evaluated_on_its_env_and_refused_on_an
         run_episodes(both, kw, [0])
     # Such a model has no run folder: PPOAgent.load says how to evaluate it instead.
     model.save(tmp_path / "mine.zip")
-    with pytest.raises(ValueError, match=r"not in a run folder.*PPO.load.*agents.evaluation"):
+    told = r"not in a run folder.*PPO.load.*PPOAgent.from_model.*agents.evaluation"
+    with pytest.raises(ValueError, match=told):
         PPOAgent.load(tmp_path / "mine.zip")
 
 
