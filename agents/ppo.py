@@ -624,6 +624,9 @@ class PPOAgent:
         self.env_kwargs = dict(env_kwargs)
         # What load() read: the model file and its normalisation statistics (None if none).
         self.files: tuple[Path | None, Path | None] = (None, None)
+        # A recurrent policy's state after the last call, for a caller that passes none
+        # (run_episodes, evaluate): its batch size, and the state SB3's predict returned.
+        self._kept_state: tuple[int, Any] = (0, None)
         kwargs = copy.deepcopy(self.env_kwargs)
         track = str(kwargs.get("track", ""))
         if is_profile(track) and not Path(track).is_file():
@@ -762,6 +765,11 @@ class PPOAgent:
         episode_start: NDArray | None = None,
         deterministic: bool = True,
     ) -> tuple[NDArray[np.float32], Any]:
+        """The policy's action(s) in [-1, 1] for one observation or a batch, normalised
+        as in training. A recurrent policy's ``state`` (RecurrentPPO's LSTM), if the
+        caller passes none, is the one its last call returned for a batch of this size,
+        as :func:`~agents.rollout.run_episodes` passes none; ``episode_start`` resets it
+        where true, as SB3's ``predict`` does."""
         from agents.base import observation_batch
 
         c = self.config
@@ -770,7 +778,10 @@ class PPOAgent:
             self.model.observation_space.shape[0],
             f"this PPO policy ({c.placement}/{c.actuator}/{c.observation})",
         )
+        if state is None and self._kept_state[0] == batch.shape[0]:
+            state = self._kept_state[1]  # a recurrent policy's (RecurrentPPO's LSTM) memory
         action, state = self.model.predict(
             self.normalize(batch[0] if single else batch), state, episode_start, deterministic
         )
+        self._kept_state = (batch.shape[0], state)
         return np.clip(action, -1.0, 1.0).astype(np.float32), state

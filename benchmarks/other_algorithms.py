@@ -28,14 +28,12 @@ import time
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
-from numpy.typing import NDArray
 from ppo_vs_baselines import ROOT, summarise
 from report import write_report
 
 import rail_env  # noqa: F401
 from agents import make_controller
-from agents.ppo import VALIDATION_SEED, load_hyperparams, make_vec_env
+from agents.ppo import VALIDATION_SEED, PPOAgent, load_hyperparams, make_vec_env
 from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES
@@ -71,34 +69,6 @@ SETTINGS: dict[str, dict[str, Any]] = {
         },
     },
 }
-
-
-class Trained:
-    """A trained SB3 model behind the controllers' ``predict``: the observations
-    normalised with the training's statistics; an LSTM's state kept across calls."""
-
-    def __init__(self, model: Any, venv: Any) -> None:
-        self.model, self.venv = model, venv
-        self._lstm: Any = None
-
-    def predict(
-        self,
-        observation: NDArray,
-        state: Any = None,
-        episode_start: NDArray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[NDArray, Any]:
-        obs = np.atleast_2d(observation)
-        normalized = self.venv.normalize_obs(obs).astype(np.float32)
-        if not hasattr(self.model.policy, "lstm_actor"):
-            return self.model.predict(normalized, deterministic=True)[0], state
-        starts = np.broadcast_to(
-            np.asarray(True if episode_start is None else episode_start, bool), (len(obs),)
-        )
-        action, self._lstm = self.model.predict(
-            normalized, state=self._lstm, episode_start=starts, deterministic=True
-        )
-        return action, state
 
 
 def algorithm_class(name: str) -> Any:
@@ -151,7 +121,8 @@ def train_and_score(
     model.learn(timesteps)
     seconds = time.perf_counter() - start
     venv.training = False
-    return {**summarise(Trained(model, venv), env_kwargs, episodes), "train_seconds": seconds}
+    trained = PPOAgent.from_model(model, env_kwargs, venv)  # its statistics; an LSTM's state
+    return {**summarise(trained, env_kwargs, episodes), "train_seconds": seconds}
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:

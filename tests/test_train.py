@@ -234,6 +234,34 @@ def test_an_sb3_model_of_one_s_own_acts_through_its_vecnormalize(tmp_path):
         PPOAgent.from_model({}, kw)
 
 
+def test_a_recurrent_policy_keeps_its_state_between_calls_that_pass_none():
+    """run_episodes passes no state: a recurrent policy (RecurrentPPO's LSTM; here a model
+    whose state counts its calls since an episode start, as SB3's recurrent predict
+    resets it) gets back the state its last call returned, for a batch of that size."""
+    from gymnasium import spaces
+
+    class Counting:
+        observation_space = spaces.Box(-np.inf, np.inf, (17,), np.float32)
+        action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            count = np.zeros(len(obs)) if state is None else state.copy()
+            if episode_start is not None:
+                count[np.asarray(episode_start, bool)] = 0.0
+            count += 1
+            return (count[:, None] / 100).astype(np.float32), count
+
+    agent = PPOAgent.from_model(Counting(), {"placement": "secondary"})
+    obs = np.zeros((3, 17), np.float32)
+    for expected in (1, 2, 3):
+        np.testing.assert_allclose(agent.predict(obs)[0], expected / 100)
+    start = np.array([False, True, False])
+    np.testing.assert_allclose(agent.predict(obs, episode_start=start)[0][:, 0], [0.04, 0.01, 0.04])
+    np.testing.assert_allclose(agent.predict(obs[:2])[0], 0.01)  # another batch: afresh
+    given = np.array([10.0, 20.0])
+    np.testing.assert_allclose(agent.predict(obs[:2], state=given)[0][:, 0], [0.11, 0.21])
+
+
 def test_training_with_sensor_noise_keeps_it_in_the_run(tmp_path, short_config, monkeypatch):
     """`--sensor-noise` is the training env's, kept in config.yaml (so evaluate.py and
     PPOAgent.load use it), named in the default run folder, and not changed on resume."""
