@@ -42,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_integrator.py
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_startup.py
+	$(BIN)/python benchmarks/bench_records.py
 
 # Re-tune every classical baseline from scratch and ship the gains (agents/gains/*.json),
 # two cases at a time (33 min on 2 cores on 2026-12-23).

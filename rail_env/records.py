@@ -17,7 +17,8 @@ import csv
 import itertools
 import math
 import re
-from collections.abc import Mapping
+import warnings
+from collections.abc import Iterator, Mapping
 from decimal import Decimal
 from pathlib import Path
 from typing import Any
@@ -71,24 +72,65 @@ def read_columns(
     for a file that cannot be read, a missing column, a unit other than the column's, a
     cell that is not a finite number, or fewer than 2 data rows.
     """
+
+    def opened() -> Any:
+        try:
+            return path.open(newline="", encoding=encoding)
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
+
     try:
         with path.open("rb") as raw:  # a spreadsheet's "Unicode text" is UTF-16, marked
             start = raw.read(4096)
-        try:
-            encoding = text_encoding(start)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}; save it as CSV UTF-8") from None
-        handle = path.open(newline="", encoding=encoding)
     except OSError as exc:
         raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
-    with handle:
+    try:
+        encoding = text_encoding(start)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}; save it as CSV UTF-8") from None
+    try:
         try:
-            return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)
-        except UnicodeDecodeError as exc:
-            raise ValueError(
-                f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
-                "CSV UTF-8 (UTF-16 is read when the file starts with its byte-order mark)"
-            ) from None
+            with opened() as handle:
+                return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)
+        except _ReadAgain:  # a row NumPy's reader refused: read one by one, to say which
+            with opened() as handle:
+                return _read_rows(
+                    path, handle, columns, what, increasing, missing_hint, optional, fast=False
+                )
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{path}: not UTF-8 text ({exc.encoding}: {exc.reason}); save it as "
+            "CSV UTF-8 (UTF-16 is read when the file starts with its byte-order mark)"
+        ) from None
+
+
+class _ReadAgain(Exception):
+    """NumPy's reader (:func:`_numbers_fast`) refused a row, or the numbers break a rule:
+    the rows are read again, one by one, for the error naming the line."""
+
+
+def _numbers_fast(
+    lines: Iterator[str], delimiter: str, width: int, where: list[int], k_up: int | None
+) -> list[NDArray[np.float64]]:
+    """The columns ``where`` of the data ``lines`` parsed by NumPy's C reader, 30 times
+    the rows one by one (7 s for 2 million rows, 0.23 s with ``np.loadtxt``): if every row
+    holds ``width`` numbers, the wanted ones finite and column ``k_up`` (if any)
+    increasing, with at least 2 rows; else :class:`_ReadAgain`. ``float`` and NumPy read
+    a decimal alike, to the bit (both round correctly)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # "input contained no data"
+            table = np.loadtxt(lines, delimiter=delimiter, comments=None, ndmin=2)
+    except (ValueError, UserWarning):
+        raise _ReadAgain from None
+    if table.shape[0] < 2 or table.shape[1] != width:
+        raise _ReadAgain
+    out = [np.ascontiguousarray(table[:, i]) for i in where]
+    if not all(np.isfinite(column).all() for column in out):
+        raise _ReadAgain
+    if k_up is not None and not (np.diff(out[k_up]) > 0).all():
+        raise _ReadAgain
+    return out
 
 
 def _column_name(
@@ -166,6 +208,7 @@ def _read_rows(
     increasing: str | None,
     missing_hint: str,
     optional: tuple[str, ...],
+    fast: bool = True,
 ) -> dict[str, NDArray[np.float64]]:
     names_wanted = list(columns)
     # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
@@ -219,6 +262,9 @@ def _read_rows(
     scaled = {j: sizes[i] for j, i in enumerate(where) if sizes[i] != 1}
     written: dict[int, list[str]] = {j: [] for j in scaled}  # the cells, to scale exactly
     k_up = names_wanted.index(increasing) if increasing is not None else None
+    if fast and not decimal_comma and not scaled:  # scaled cells: from their text, exactly
+        fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up)
+        return dict(zip(names_wanted, fast_columns, strict=True))
     for row in reader:
         line = reader.line_num
         if not row or all(not c.strip() for c in row):

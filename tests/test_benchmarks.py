@@ -48,6 +48,14 @@ def test_the_other_benchmarks_import(name):
     assert callable(module.main)
 
 
+def test_bench_records_runs_every_reader_on_every_record(capsys):
+    import bench_records
+
+    results = bench_records.main(["--rows", "50", "--repeats", "1"])
+    assert len(results) == 3 and all(len(r) == 3 and min(r.values()) > 0 for r in results.values())
+    assert "50 rows, medians of 1 runs" in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     ("name", "argv", "message"),
     [
@@ -78,6 +86,7 @@ def test_the_other_benchmarks_import(name):
         ("aw_accuracy", ["--placement", "roof"], "invalid choice: 'roof'"),
         ("other_algorithms", ["--seed", "-1"], "--seed must lie in [0, 899984], got -1"),
         ("other_algorithms", ["--algorithms", "ddpg"], "invalid choice: 'ddpg'"),
+        ("bench_records", ["--rows", "1"], "--rows must be >= 2, got 1"),
     ],
 )
 def test_benchmarks_refuse_bad_arguments_before_any_work(name, argv, message, monkeypatch, capsys):

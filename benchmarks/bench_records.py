@@ -1,0 +1,107 @@
+"""Reading a long CSV record, against NumPy's ``loadtxt`` of the same file (medians).
+
+Writes a record of ``--rows`` rows (time, acceleration: a 1 kHz ride; and distance,
+level: a track profile at 0.25 m, in metres and in millimetres) and prints, as medians
+of ``--repeats`` runs:
+
+* ``rail_env.records.read_columns`` (what ``ProfileTrack.from_csv`` and ``python -m
+  rail_env.comfort`` read with): NumPy's C reader for the numbers, after the header's
+  checks;
+* the same file read row by row (``csv`` and ``float`` per cell: the reader that names
+  the line of a bad row, and reads cells in mm from their text);
+* ``np.loadtxt`` alone, the reference: what no check costs.
+
+Run: ``python benchmarks/bench_records.py [--rows N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from rail_env import records
+from rail_env.files import escape_unencodable_output
+
+
+def _median_seconds(read: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        read()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _row_by_row(path: Path, columns: dict[str, str], increasing: str) -> object:
+    with path.open(newline="", encoding="utf-8-sig") as handle:
+        return records._read_rows(path, handle, columns, "record", increasing, "", (), False)
+
+
+def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]]:
+    """Seconds (medians) per reader and record, in a record of ``rows`` rows."""
+    rng = np.random.default_rng(0)
+    cases = {
+        "ride, 1 kHz (time, az)": (
+            {"time": "s", "az": "m/s²"},
+            "time,az",
+            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
+        ),
+        "profile, 0.25 m (distance, level)": (
+            {"distance": "m", "level": "m"},
+            "distance,level",
+            np.c_[np.arange(rows) * 0.25, np.cumsum(rng.normal(0.0, 1e-4, rows))],
+        ),
+        "profile in mm (distance, level (mm))": (
+            {"distance": "m", "level": "m"},
+            "distance,level (mm)",
+            np.c_[np.arange(rows) * 0.25, 1e3 * np.cumsum(rng.normal(0.0, 1e-4, rows))],
+        ),
+    }
+    out: dict[str, dict[str, float]] = {}
+    for name, (columns, header, table) in cases.items():
+        path = folder / "record.csv"
+        np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.9g")
+        first = next(iter(columns))
+        readers: dict[str, Callable[[], object]] = {
+            "read_columns": functools.partial(
+                records.read_columns, path, columns, "record", increasing=first
+            ),
+            "row by row": functools.partial(_row_by_row, path, columns, first),
+            "np.loadtxt": functools.partial(np.loadtxt, path, delimiter=",", skiprows=1),
+        }
+        out[name] = {what: _median_seconds(read, repeats) for what, read in readers.items()}
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    parser = argparse.ArgumentParser(prog="bench_records.py", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rows", type=int, default=1_000_000, help="rows of each record")
+    parser.add_argument("--repeats", type=int, default=3, help="runs of each reader")
+    args = parser.parse_args(argv)
+    if args.rows < 2:
+        parser.error(f"--rows must be >= 2, got {args.rows}")
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    escape_unencodable_output()
+    with tempfile.TemporaryDirectory() as folder:
+        results = measure(args.rows, args.repeats, Path(folder))
+    print(f"{args.rows:,} rows, medians of {args.repeats} runs (s; x np.loadtxt's time)")
+    print(f"{'record':<38} {'read_columns':>16} {'row by row':>16} {'np.loadtxt':>11}")
+    for name, r in results.items():
+        ref = r["np.loadtxt"]
+        print(
+            f"{name:<38} {r['read_columns']:>8.3f} ({r['read_columns'] / ref:4.1f}x) "
+            f"{r['row by row']:>8.3f} ({r['row by row'] / ref:4.1f}x) {ref:>11.3f}"
+        )
+    return results
+
+
+if __name__ == "__main__":
+    main()
