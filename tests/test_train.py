@@ -197,15 +197,16 @@ def test_an_sb3_model_of_one_s_own_acts_through_its_vecnormalize(tmp_path):
     its saved statistics acts as SB3 does through VecNormalize.load's normalize_obs; runs
     beside the baselines; and statistics or env arguments of another env are refused."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from rail_env.envs import QuarterBogieSB3VecEnv
 
     kw = {"placement": "secondary", "track": "random", "episode_seconds": 1.0}
     venv = VecNormalize(QuarterBogieSB3VecEnv(2, seed=5, **kw))
-    PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu").learn(
-        256
-    ).save(tmp_path / "mine.zip")
+    mine = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    mine.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<time> folder
+    mine.learn(256).save(tmp_path / "mine.zip")
     venv.save(tmp_path / "mine.pkl")
     model = PPO.load(tmp_path / "mine.zip", device="cpu")
     agent = PPOAgent.from_model(model, kw, tmp_path / "mine.pkl")
