@@ -198,13 +198,21 @@ def interrupts_deferred() -> Iterator[None]:
             os.kill(os.getpid(), held)
 
 
+# The first bytes of the binary files a spreadsheet saves, and what they are.
+SPREADSHEET_FILES: dict[bytes, str] = {
+    b"PK\x03\x04": "a zip archive (an Excel .xlsx or LibreOffice .ods workbook, most likely)",
+    b"\xd0\xcf\x11\xe0\xa1\xb1\x1a\xe1": "an OLE2 file (an Excel 97-2003 .xls, most likely)",
+}
+
+
 def text_encoding(start: bytes) -> str:
     """The encoding of a text file a user gives, from its first bytes: UTF-16 if it starts
     with UTF-16's byte-order mark (a spreadsheet's "Unicode text", a Windows editor's
     "Unicode", PowerShell 5's ``>``), else UTF-8, its mark skipped if there is one (as
     spreadsheets write CSV UTF-8). ValueError for NUL bytes without that mark: valid
     UTF-8, but no text file has them, and UTF-16 without its mark would read as text
-    with a NUL between letters.
+    with a NUL between letters; and for a spreadsheet's workbook (:data:`SPREADSHEET_FILES`),
+    naming it.
 
     Examples
     --------
@@ -218,6 +226,9 @@ def text_encoding(start: bytes) -> str:
     """
     if start[:2] in (codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE):
         return "utf-16"
+    for magic, what in SPREADSHEET_FILES.items():
+        if start.startswith(magic):
+            raise ValueError(f"not text but {what}")
     if b"\x00" in start:
         raise ValueError("not UTF-8 text (it holds NUL bytes: UTF-16 without its byte-order mark?)")
     return "utf-8-sig"

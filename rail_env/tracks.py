@@ -159,7 +159,7 @@ def _profile_points(length: float, dx: float, longest: float) -> int:
         raise ValueError(
             f"a random profile of {length:g} m sampled every {dx:g} m needs {n_points:,} "
             f"points, more than the {MAX_PROFILE_POINTS:,} (about 0.4 GB an array) allowed; "
-            "shorten it (for an env: episode_seconds x speed)"
+            "shorten it (for an env: episode_seconds x speed) or sample it more coarsely"
         )
     return n_points
 

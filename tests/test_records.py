@@ -1,6 +1,7 @@
 """rail_env.records: NumPy's fast reader of a record's numbers against the reader of rows
 one by one (csv and ``float``), which says at which line a file breaks a rule."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -116,3 +117,28 @@ def test_a_long_record_is_read_by_numpy_s_reader(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"long.csv:5002: expected numbers in columns"):
         records.read_columns(path, COLUMNS, "profile", increasing="distance")
     assert len(calls) == 5001
+
+
+def test_a_workbook_given_for_a_csv_is_named(tmp_path):
+    """An Excel or LibreOffice workbook (a zip archive, as zipfile writes one; or the
+    OLE2 file of Excel 97-2003, by its signature D0 CF 11 E0 A1 B1 1A E1) given where a
+    CSV is asked: the error says what it is (it said "UTF-16 without its byte-order
+    mark?", from the NUL bytes such files hold)."""
+    import zipfile
+
+    from rail_env.tracks import ProfileTrack
+
+    book = tmp_path / "section.xlsx"
+    with zipfile.ZipFile(book, "w") as archive:
+        archive.writestr("[Content_Types].xml", "<Types/>")
+    old = tmp_path / "section.xls"
+    old.write_bytes(bytes.fromhex("D0CF11E0A1B11AE1") + bytes(504))
+    for path, what in ((book, "a zip archive (an Excel .xlsx"), (old, "an OLE2 file (an Excel")):
+        with pytest.raises(ValueError, match=rf"{path.name}: not text but {re.escape(what)}.*; "):
+            ProfileTrack.from_csv(path, 30.0)
+    text = tmp_path / "zipped.yml"
+    text.write_bytes(book.read_bytes())
+    from agents.ppo import load_hyperparams
+
+    with pytest.raises(ValueError, match=r"zipped.yml is not text but a zip archive"):
+        load_hyperparams("secondary", "ideal", text)
