@@ -110,26 +110,50 @@ class _ReadAgain(Exception):
 
 
 def _numbers_fast(
-    lines: Iterator[str], delimiter: str, width: int, where: list[int], k_up: int | None
+    lines: Iterator[str],
+    delimiter: str,
+    width: int,
+    where: list[int],
+    k_up: int | None,
+    scaled: Mapping[int, Decimal],
 ) -> list[NDArray[np.float64]]:
-    """The columns ``where`` of the data ``lines`` parsed by NumPy's C reader, 30 times
-    the rows one by one (7 s for 2 million rows, 0.23 s with ``np.loadtxt``): if every row
-    holds ``width`` numbers, the wanted ones finite and column ``k_up`` (if any)
-    increasing, with at least 2 rows; else :class:`_ReadAgain`. ``float`` and NumPy read
-    a decimal alike, to the bit (both round correctly)."""
+    """The columns ``where`` of the data ``lines`` split by NumPy's C reader, 13 times
+    faster than row by row (2.7 s a million rows; ``benchmarks/bench_records.py``): if
+    every row holds ``width`` numbers (``width`` cells, if a column is ``scaled``), the
+    wanted ones finite and column ``k_up`` (if any) increasing, with at least 2 rows;
+    else :class:`_ReadAgain`. ``float`` and NumPy read a decimal alike, to the bit (both
+    round correctly); a ``scaled`` column (its position in ``where``: its unit's size) is
+    read as text and scaled exactly, as the row reader scales it."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # "input contained no data"
-            table = np.loadtxt(lines, delimiter=delimiter, comments=None, ndmin=2)
+            table = np.loadtxt(
+                lines, delimiter=delimiter, comments=None, ndmin=2, dtype=str if scaled else float
+            )
     except (ValueError, UserWarning):
         raise _ReadAgain from None
     if table.shape[0] < 2 or table.shape[1] != width:
         raise _ReadAgain
-    out = [np.ascontiguousarray(table[:, i]) for i in where]
+    try:  # the numbers as written, checked as the row reader checks them
+        out = [
+            np.array([float(t) for t in table[:, i].tolist()])
+            if scaled
+            else np.ascontiguousarray(table[:, i])
+            for i in where
+        ]
+    except ValueError:
+        raise _ReadAgain from None
     if not all(np.isfinite(column).all() for column in out):
         raise _ReadAgain
     if k_up is not None and not (np.diff(out[k_up]) > 0).all():
         raise _ReadAgain
+    for j, size in scaled.items():  # then converted, from the text
+        try:
+            out[j] = np.array([float(Decimal(t) * size) for t in table[:, where[j]].tolist()])
+        except ArithmeticError:  # decimal.InvalidOperation, which the row reader meets too
+            raise _ReadAgain from None
+        if not np.isfinite(out[j]).all():  # 1e306 km: the row reader says so
+            raise _ReadAgain
     return out
 
 
@@ -262,8 +286,8 @@ def _read_rows(
     scaled = {j: sizes[i] for j, i in enumerate(where) if sizes[i] != 1}
     written: dict[int, list[str]] = {j: [] for j in scaled}  # the cells, to scale exactly
     k_up = names_wanted.index(increasing) if increasing is not None else None
-    if fast and not decimal_comma and not scaled:  # scaled cells: from their text, exactly
-        fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up)
+    if fast and not decimal_comma:
+        fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up, scaled)
         return dict(zip(names_wanted, fast_columns, strict=True))
     for row in reader:
         line = reader.line_num

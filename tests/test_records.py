@@ -29,8 +29,9 @@ cell = st.one_of(number, number, number, number, odd_cell)
 def record_text(draw: st.DrawFn) -> tuple[str, str]:
     delimiter = draw(st.sampled_from([",", ",", "\t", ";"]))
     names = draw(st.permutations(["distance", "level", draw(st.sampled_from(["flag", "speed"]))]))
-    unit = draw(st.sampled_from(["", "", " (m)", " [mm]"]))  # mm: read from the text
-    header = [n + (unit if n == "level" else "") for n in names]
+    unit = draw(st.sampled_from(["", "", " (m)", " [mm]", " [km]"]))  # mm, km: from the text
+    on = draw(st.sampled_from(["level", "distance"]))
+    header = [n + (unit if n == on else "") for n in names]
     end = draw(st.sampled_from(["\n", "\r\n"]))
     lines = [delimiter.join(header) + end]
     distance = draw(st.floats(-100, 100, allow_nan=False))
@@ -45,7 +46,7 @@ def record_text(draw: st.DrawFn) -> tuple[str, str]:
         elif kind == 2:
             lines.append("# a comment, 1,2" + end)
         else:
-            steps = [0.25, 1e-9] if clean else [0.25, 0.25, 0.25, 1e-9, 0.0, -0.25]
+            steps = [0.25, 1e-9, 1e-13] if clean else [0.25, 0.25, 1e-13, 1e-9, 0.0, -0.25]
             distance += draw(st.sampled_from(steps))
             row = [repr(distance) if n == "distance" and kind > 4 else draw(cells) for n in names]
             if kind == 3:
