@@ -11,6 +11,9 @@ of ``--repeats`` runs:
   the line of a bad row, and reads cells in mm from their text);
 * ``np.loadtxt`` alone, the reference: what no check costs.
 
+A fourth record is the ride written as a spreadsheet in a German or French locale
+writes CSV: semicolons between the cells, decimal commas.
+
 Run: ``python benchmarks/bench_records.py [--rows N]``.
 """
 
@@ -44,6 +47,15 @@ def _row_by_row(path: Path, columns: dict[str, str], increasing: str) -> object:
         return records._read_rows(path, handle, columns, "record", increasing, "", (), False)
 
 
+def _loadtxt(path: Path, delimiter: str) -> object:
+    if delimiter == ",":
+        return np.loadtxt(path, delimiter=",", skiprows=1)
+    with path.open() as handle:  # decimal commas: points for NumPy, as read_columns does
+        return np.loadtxt(
+            (line.replace(",", ".") for line in handle), delimiter=delimiter, skiprows=1
+        )
+
+
 def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]]:
     """Seconds (medians) per reader and record, in a record of ``rows`` rows."""
     rng = np.random.default_rng(0)
@@ -63,18 +75,26 @@ def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]
             "distance,level (mm)",
             np.c_[np.arange(rows) * 0.25, 1e3 * np.cumsum(rng.normal(0.0, 1e-4, rows))],
         ),
+        "ride, semicolons and decimal commas": (
+            {"time": "s", "az": "m/s²"},
+            "time;az",
+            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
+        ),
     }
     out: dict[str, dict[str, float]] = {}
     for name, (columns, header, table) in cases.items():
         path = folder / "record.csv"
-        np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.9g")
+        delimiter = ";" if ";" in header else ","
+        np.savetxt(path, table, delimiter=delimiter, header=header, comments="", fmt="%.9g")
+        if delimiter == ";":  # as a spreadsheet in a German or French locale writes it
+            path.write_text(path.read_text().replace(".", ","))
         first = next(iter(columns))
         readers: dict[str, Callable[[], object]] = {
             "read_columns": functools.partial(
                 records.read_columns, path, columns, "record", increasing=first
             ),
             "row by row": functools.partial(_row_by_row, path, columns, first),
-            "np.loadtxt": functools.partial(np.loadtxt, path, delimiter=",", skiprows=1),
+            "np.loadtxt": functools.partial(_loadtxt, path, delimiter),
         }
         out[name] = {what: _median_seconds(read, repeats) for what, read in readers.items()}
     return out

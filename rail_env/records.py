@@ -286,7 +286,9 @@ def _read_rows(
     scaled = {j: sizes[i] for j, i in enumerate(where) if sizes[i] != 1}
     written: dict[int, list[str]] = {j: [] for j in scaled}  # the cells, to scale exactly
     k_up = names_wanted.index(increasing) if increasing is not None else None
-    if fast and not decimal_comma:
+    if fast:
+        if decimal_comma:  # 0,25 is 0.25; 1.234,5 is no number: the row reader says why
+            lines = (line.replace(",", ".") for line in lines)
         fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up, scaled)
         return dict(zip(names_wanted, fast_columns, strict=True))
     for row in reader:

@@ -36,6 +36,7 @@ def record_text(draw: st.DrawFn) -> tuple[str, str]:
     lines = [delimiter.join(header) + end]
     distance = draw(st.floats(-100, 100, allow_nan=False))
     clean = draw(st.booleans())  # numbers only, the distance increasing: NumPy reads it
+    commas = delimiter == ";" and draw(st.booleans())  # decimal commas, as locales write
     cells = number.filter(lambda c: c not in ("1_000", "1e400")) if clean else cell
     for _ in range(draw(st.integers(0, 12))):
         kind = draw(st.sampled_from([0, 2, 5, 5, 5]) if clean else st.integers(0, 19))
@@ -53,6 +54,8 @@ def record_text(draw: st.DrawFn) -> tuple[str, str]:
                 row.append(draw(cell))  # a cell past the header's
             if kind == 4:
                 row.pop()
+            if commas:
+                row = [c.replace(".", ",") for c in row]
             lines.append(delimiter.join(row) + end)
     return "".join(lines), delimiter
 
