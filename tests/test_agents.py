@@ -522,6 +522,21 @@ def test_a_trial_another_worker_finished_first_does_not_end_the_tuning(tmp_path,
     ]
 
 
+def test_a_tuning_says_a_speed_likely_in_km_h_once(tmp_path, capsys):
+    """--speed 75 (270 km/h) reaches the env of every trial and of the polish: one
+    ``python -m agents.tune: warning:`` line says it, not Python's lines naming
+    dataclasses.py."""
+    argv = ["--controller", "skyhook", "--placement", "secondary", "--trials", "3"]
+    argv += ["--episodes", "1", "--seconds", "1", "--speed", "75", "--polish", "1"]
+    res = call_main(
+        capsys, agents.tune.main, *argv, "--no-progress", "--storage", f"sqlite:///{tmp_path}/t.db"
+    )
+    assert res.returncode == 0, res.stderr
+    said = "speed 75 m/s is 270 km/h, above any ICF coach's 160 km/h"
+    assert res.stderr.count(said) == 1 and f"python -m agents.tune: warning: {said}" in res.stderr
+    assert "dataclasses.py" not in res.stderr and "UserWarning" not in res.stderr
+
+
 def test_a_tuning_interrupted_and_run_again_reaches_its_trials(tmp_path, monkeypatch):
     """The same command goes on from an interrupted study. A trial failed by the Ctrl-C
     took a trial number, and the search stopped at trial number --trials, so the study
