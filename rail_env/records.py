@@ -236,7 +236,8 @@ def _read_rows(
 ) -> dict[str, NDArray[np.float64]]:
     names_wanted = list(columns)
     # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
-    lines = ("\n" if line.lstrip().startswith("#") else line for line in handle)
+    # Lines of spaces too: NumPy's reader would take one for a row of one cell.
+    lines = ("\n" if line.isspace() or line.lstrip().startswith("#") else line for line in handle)
     before = []  # the lines up to the header's, to see how it separates its cells
     for line in lines:
         before.append(line)

@@ -105,22 +105,23 @@ def test_the_fast_reader_gives_the_row_reader_s_numbers_to_the_bit_or_leaves_it_
 
 
 def test_a_long_record_is_read_by_numpy_s_reader(tmp_path, monkeypatch):
-    """A plain record never reaches the row reader, and an error in its last row sends it
-    there, for the message naming that line."""
+    """A plain record never reaches the row reader, nor one with comment lines and lines
+    of spaces or tabs; an error in its last row sends it there, for the message naming
+    that line."""
     path = tmp_path / "long.csv"
     distance = np.arange(5000) * 0.25
     level = np.sin(distance) * 1e-3
     rows = "".join(f"{float(d)!r},{float(v)!r}\n" for d, v in zip(distance, level, strict=True))
-    path.write_text("distance,level\n" + rows)
+    path.write_text("distance,level\n# from the recording car\n \t \n" + rows + "   \n")
     calls = []
     row_numbers = records._row_numbers
     monkeypatch.setattr(records, "_row_numbers", lambda *a: calls.append(1) or row_numbers(*a))
     out = records.read_columns(path, COLUMNS, "profile", increasing="distance")
     assert calls == [] and out["level"].tobytes() == level.tobytes()
-    path.write_text("distance,level\n" + rows + "1250.0,oops\n")
-    with pytest.raises(ValueError, match=r"long.csv:5002: expected numbers in columns"):
+    path.write_text("distance,level\n# from the recording car\n \t \n" + rows + "1250.0,oops\n")
+    with pytest.raises(ValueError, match=r"long.csv:5004: expected numbers in columns"):
         records.read_columns(path, COLUMNS, "profile", increasing="distance")
-    assert len(calls) == 5001
+    assert len(calls) == 5001  # the rows read, the last refused
 
 
 def test_a_workbook_given_for_a_csv_is_named(tmp_path):
