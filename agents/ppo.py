@@ -619,6 +619,7 @@ class PPOAgent:
         env_kwargs: dict[str, Any],
     ) -> None:
         self.model = model
+        self.kind = type(model).__name__  # in messages: PPO, or SAC from from_model
         self.mean, self.var = obs_rms_mean, obs_rms_var
         self.clip_obs, self.epsilon = clip_obs, epsilon
         self.env_kwargs = dict(env_kwargs)
@@ -739,11 +740,11 @@ class PPOAgent:
         config, layout = env_description(env)
         differ = design_mismatch(self.config, config)
         if differ:
-            raise ValueError(f"this PPO policy was trained for {differ}")
+            raise ValueError(f"this {self.kind} policy was trained for {differ}")
         mine, theirs = self.config.preview_offsets, config.preview_offsets
         if mine.shape != theirs.shape or not np.allclose(mine, theirs):
             raise ValueError(
-                f"this PPO policy was trained with {mine.size} preview points, the env has "
+                f"this {self.kind} policy was trained with {mine.size} preview points, the env has "
                 f"{theirs.size}"
             )
         if len(layout.names) != self.model.observation_space.shape[0]:
@@ -776,7 +777,7 @@ class PPOAgent:
         batch, single = observation_batch(
             observation,
             self.model.observation_space.shape[0],
-            f"this PPO policy ({c.placement}/{c.actuator}/{c.observation})",
+            f"this {self.kind} policy ({c.placement}/{c.actuator}/{c.observation})",
         )
         if state is None and self._kept_state[0] == batch.shape[0]:
             state = self._kept_state[1]  # a recurrent policy's (RecurrentPPO's LSTM) memory

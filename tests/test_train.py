@@ -233,6 +233,8 @@ def test_an_sb3_model_of_one_s_own_acts_through_its_vecnormalize(tmp_path):
             PPOAgent.from_model(model, env_kwargs, normalization)
     with pytest.raises(TypeError, match="not an SB3 model: a dict"):
         PPOAgent.from_model({}, kw)
+    with pytest.raises(ValueError, match=r"this PPO policy was trained for placement"):
+        agent.check_env(gym.make("QuarterBogie-v0", placement="primary"))
 
 
 def test_a_recurrent_policy_keeps_its_state_between_calls_that_pass_none():
@@ -253,6 +255,8 @@ def test_a_recurrent_policy_keeps_its_state_between_calls_that_pass_none():
             return (count[:, None] / 100).astype(np.float32), count
 
     agent = PPOAgent.from_model(Counting(), {"placement": "secondary"})
+    with pytest.raises(ValueError, match=r"this Counting policy \(secondary/ideal/sensors\)"):
+        agent.predict(np.zeros(5, np.float32))  # messages name the model's class
     obs = np.zeros((3, 17), np.float32)
     for expected in (1, 2, 3):
         np.testing.assert_allclose(agent.predict(obs)[0], expected / 100)
