@@ -590,6 +590,16 @@ def _read_normalizer(
     return normalizer
 
 
+def _observation_stats(normalizer: Any) -> tuple[NDArray | None, NDArray | None, float, float]:
+    """PPOAgent's ``obs_rms_mean, obs_rms_var, clip_obs, epsilon`` from a checked
+    VecNormalize (:func:`_read_normalizer`), or None for a policy of raw observations
+    (none given, or one that normalised rewards alone)."""
+    if normalizer is None or not normalizer.norm_obs:
+        return None, None, 10.0, 1e-8
+    rms = normalizer.obs_rms
+    return rms.mean, rms.var, normalizer.clip_obs, normalizer.epsilon
+
+
 class PPOAgent:
     """A trained PPO policy with its normalisation, behind the controllers' ``predict``.
 
@@ -649,8 +659,7 @@ class PPOAgent:
         actuator or observation raises ValueError saying which.
         """
         run_dir, model_path, config = run_files(path, best)
-        mean = var = None
-        clip_obs, epsilon = 10.0, 1e-8
+        normalization = _observation_stats(None)
         stats: Path | None = None
         with folder_locked(model_path.parent):  # a training renews the pair at once
             model = load_ppo(model_path, device=device)
@@ -658,12 +667,11 @@ class PPOAgent:
                 stats = stats_path(model_path)
                 if not stats.is_file():
                     model, model_path, stats = _legacy_best(model, model_path, Path(path), device)
-                normalizer = _read_normalizer(stats, model_path, model.observation_space.shape)
-                if normalizer.norm_obs:
-                    mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
-                    clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
+                normalization = _observation_stats(
+                    _read_normalizer(stats, model_path, model.observation_space.shape)
+                )
         try:
-            agent = cls(model, mean, var, clip_obs, epsilon, config["env"])
+            agent = cls(model, *normalization, config["env"])
         except (TypeError, ValueError) as exc:  # an edited or foreign config.yaml
             raise ValueError(f"{run_dir / 'config.yaml'}: its env arguments: {exc}") from None
         agent.files = (model_path, stats)
@@ -717,14 +725,10 @@ class PPOAgent:
         shape = getattr(getattr(model, "observation_space", None), "shape", None)
         if shape is None or not hasattr(model, "predict"):
             raise TypeError(f"not an SB3 model: a {what}, with no observation_space and predict")
-        mean = var = None
-        clip_obs, epsilon = 10.0, 1e-8
+        normalizer = None
         if normalization is not None:
             normalizer = _read_normalizer(normalization, f"{what} model", tuple(shape))
-            if normalizer.norm_obs:
-                mean, var = normalizer.obs_rms.mean, normalizer.obs_rms.var
-                clip_obs, epsilon = normalizer.clip_obs, normalizer.epsilon
-        agent = cls(model, mean, var, clip_obs, epsilon, dict(env_kwargs))
+        agent = cls(model, *_observation_stats(normalizer), dict(env_kwargs))
         sim = BogieBatch(agent.config, 1)
         from agents.rollout import check_spaces
 

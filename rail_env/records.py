@@ -73,27 +73,24 @@ def read_columns(
     cell that is not a finite number, or fewer than 2 data rows.
     """
 
-    def opened() -> Any:
+    def opened(**how: Any) -> Any:
         try:
-            return path.open(newline="", encoding=encoding)
+            return path.open(**how)
         except OSError as exc:
             raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
 
-    try:
-        with path.open("rb") as raw:  # a spreadsheet's "Unicode text" is UTF-16, marked
-            start = raw.read(4096)
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot open {what} file ({exc.strerror})") from exc
+    with opened(mode="rb") as raw:  # a spreadsheet's "Unicode text" is UTF-16, marked
+        start = raw.read(4096)
     try:
         encoding = text_encoding(start)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}; save it as CSV UTF-8") from None
     try:
         try:
-            with opened() as handle:
+            with opened(newline="", encoding=encoding) as handle:
                 return _read_rows(path, handle, columns, what, increasing, missing_hint, optional)
         except _ReadAgain:  # a row NumPy's reader refused: read one by one, to say which
-            with opened() as handle:
+            with opened(newline="", encoding=encoding) as handle:
                 return _read_rows(
                     path, handle, columns, what, increasing, missing_hint, optional, fast=False
                 )
