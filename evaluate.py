@@ -72,6 +72,7 @@ from agents.evaluation import (
 )
 from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
+from agents.zoo import zoo_run
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.files import escape_unencodable_output
@@ -115,9 +116,9 @@ def run_env(model: Path) -> tuple[str, str]:
     env = (config.get("env") or {}) if isinstance(config, dict) else {}
     placement, actuator = env.get("placement"), env.get("actuator", "ideal")
     if placement not in PLACEMENTS:
-        raise ValueError(f"{model}: its config.yaml names no valid placement (got {placement!r})")
+        raise ValueError(f"{model}: its env arguments name no valid placement (got {placement!r})")
     if actuator not in ACTUATORS:
-        raise ValueError(f"{model}: its config.yaml names no valid actuator (got {actuator!r})")
+        raise ValueError(f"{model}: its env arguments name no valid actuator (got {actuator!r})")
     return str(placement), str(actuator)
 
 
@@ -338,17 +339,24 @@ def stopped_short(model: Path) -> str:
     """A note if the run of ``model`` stopped short of its budget (Ctrl-C saves a
     ``model.zip`` too), else ''."""
     run_dir, _, config = run_files(model)
-    budget, final = config.get("timesteps"), run_dir / "model.zip"
+    zoo = zoo_run(run_dir) if "zoo" in config else None
+    budget = config.get("timesteps")
+    final = zoo.final_model if zoo else run_dir / "model.zip"
     try:
         steps = trained_steps(final) if final.is_file() else None
     except ValueError:  # a damaged final model: the model evaluated was read
         return ""
     if not isinstance(budget, int) or steps is None or steps >= budget:
         return ""
+    finish = (
+        f"the RL Zoo's train -i {shlex.quote(str(final))} (--trained-agent) goes on from an "
+        "interrupted one"
+        if zoo
+        else f"python train.py --resume {shlex.quote(str(run_dir))} finishes an interrupted one"
+    )
     return (
         f"The run {run_dir} is at {steps:,} of its {budget:,} steps (interrupted, or still "
-        f"training); python train.py --resume {shlex.quote(str(run_dir))} finishes an "
-        "interrupted one"
+        f"training); {finish}"
     )
 
 
@@ -402,7 +410,9 @@ def main(argv: list[str] | None = None) -> Path:
             if "ppo" in args.names:
                 sources["ppo"] = str(Path(str(model_file)).resolve())
             notes.append(
-                f"PPO model: {model_file} ({agent.model.num_timesteps:,} steps"
+                f"{agent.kind} model"
+                + ("" if agent.kind == "PPO" else " (its rows are named ppo)")
+                + f": {model_file} ({agent.model.num_timesteps:,} steps"
                 + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
                 + f"; trained on {tracks_description(agent.env_kwargs)})"
                 if "ppo" in args.names

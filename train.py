@@ -79,6 +79,7 @@ from agents.ppo import (
     unreadable_stats,
 )
 from agents.provenance import record_session
+from agents.zoo import is_zoo_run
 from rail_env.actuators import ACTUATORS
 from rail_env.comfort import WEIGHTING_NAMES
 from rail_env.envs.core import (
@@ -280,6 +281,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             # A run's model.zip, checkpoint or checkpoints/ given: name the run folder
             runs = [f for f in args.resume.parents[:2] if (f / "config.yaml").is_file()]
             hint = f"; give its run folder, {runs[0]}" if args.resume.exists() and runs else ""
+            if not runs and is_zoo_run(args.resume):
+                hint = (
+                    ": an RL Zoo log folder, which the Zoo continues (its train -i "
+                    "MODEL.zip); evaluate.py --model reads it"
+                )
             parser.error(
                 f"--resume {args.resume}: not a run folder (it needs config.yaml, and model.zip "
                 f"or a checkpoint in checkpoints/){hint}"

@@ -11,6 +11,7 @@ with ``ppo_vecnormalize_<N>_steps.pkl``) and ``tb/`` (TensorBoard). Files are wr
 to a temporary name and renamed, so an interrupted run never leaves half a file
 (``monitor.csv``, which SB3 appends to, excepted), and a model and its statistics are
 renamed together, so it never leaves a model beside another model's statistics.
+:class:`PPOAgent` loads the RL Zoo's log folders too (:mod:`agents.zoo`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from agents.zoo import ZooRun, algorithm_class, is_zoo_run, zoo_run
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred, read_user_text
@@ -401,10 +403,14 @@ def run_files(path: str | Path, best: bool = True) -> tuple[Path, Path, dict[str
     """The run folder and the model file that ``path`` names, and the run's config.
 
     ``path`` is a run folder (its ``best_model.zip`` if ``best`` and there is one, else
-    its ``model.zip``) or a ``.zip`` in it or in its ``checkpoints/``. ValueError if
-    there is no such file or no run folder around it.
+    its ``model.zip``) or a ``.zip`` in it or in its ``checkpoints/``; or an RL Zoo log
+    folder, or a ``.zip`` in one, whose config is :meth:`agents.zoo.ZooRun.config`.
+    ValueError if there is no such file or no run folder around it.
     """
     path = Path(path)
+    if is_zoo_run(path) and not (path / "config.yaml").is_file():
+        zoo = zoo_run(path)
+        return zoo.folder, zoo.model_file(path, best), zoo.config()
     if path.suffix != ".zip":
         config = read_config(path)  # a clear error if it is not a run folder
         model_path = path / ("best_model.zip" if best else "model.zip")
@@ -465,6 +471,12 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         )
     if not run_dir.is_dir():
         raise ValueError(f"run folder {run_dir} does not exist")
+    if not path.is_file() and is_zoo_run(run_dir):
+        raise ValueError(
+            f"{run_dir} is an RL Zoo log folder, not a run folder of train.py (with its "
+            "config.yaml): evaluate.py --model and PPOAgent.load read both, but only the "
+            "Zoo continues its own (train -i)"
+        )
     if not path.is_file():
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
     try:
@@ -513,6 +525,41 @@ def _legacy_best(model: Any, model_path: Path, asked: Path, device: str) -> tupl
     return load_ppo(final, device=device), final, final.with_name("vecnormalize.pkl")
 
 
+def _zoo_stats(
+    model: Any, model_path: Path, asked: Path, zoo: ZooRun, device: str
+) -> tuple[Any, Path, Path]:
+    """The model and statistics to use for ``model_path`` of the RL Zoo run ``zoo``,
+    which keeps the final model's statistics alone (:meth:`~agents.zoo.ZooRun.stats_of`).
+    A model saved as many steps in as the final one has them too; for another, the final
+    model is used, with a warning, unless it was asked for by name (ValueError)."""
+    stats = zoo.stats_of(model_path)
+    if stats is not None:
+        if not stats.is_file():
+            raise ValueError(
+                f"{model_path}: its normalisation statistics {stats} are missing (the run "
+                "trained under VecNormalize: normalize in its config.yml)"
+            )
+        return model, model_path, stats
+    final = zoo.final_model
+    if not final.is_file():
+        raise ValueError(
+            f"{model_path}: the run has no {final.name}, whose statistics "
+            f"{zoo.stats.name} are the only ones the RL Zoo keeps"
+        )
+    final_steps = trained_steps(final)
+    if final_steps == model.num_timesteps:
+        return model, model_path, zoo.stats
+    message = (
+        f"({model.num_timesteps:,} steps) has no normalisation statistics of its own: the RL "
+        f"Zoo keeps one {zoo.stats.name}, that of the final {final.name} ({final_steps:,} steps)"
+    )
+    if asked.suffix == ".zip":
+        raise ValueError(f"{model_path} {message}; evaluate {final} instead")
+    warn_user(f"{model_path.name} {message}: using the final {final.name}")
+    algorithm = algorithm_class(zoo.algo, str(zoo.params))
+    return load_ppo(final, algorithm, device=device), final, zoo.stats
+
+
 # What pickle's opcodes raise on a damaged file's bytes.
 UNPICKLING_ERRORS = (
     pickle.UnpicklingError,
@@ -534,18 +581,21 @@ def unreadable_stats(stats: Path, exc: BaseException) -> str:
     )
 
 
-def load_ppo(model_path: Path, **kwargs: Any) -> Any:
-    """``PPO.load(model_path, **kwargs)``; ValueError naming the file if it is not a
-    readable model (SB3 asserts on a zip without its data)."""
+def load_ppo(model_path: Path, algorithm: type | None = None, **kwargs: Any) -> Any:
+    """``algorithm.load(model_path, **kwargs)``, PPO's unless another SB3 class is given
+    (an RL Zoo run's); ValueError naming the file if it is not a readable model of it
+    (SB3 asserts on a zip without its data)."""
     from stable_baselines3 import PPO
 
+    cls: Any = algorithm or PPO
     try:
-        return PPO.load(model_path, **kwargs)
+        return cls.load(model_path, **kwargs)
     except (AssertionError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         reason = str(exc).removeprefix("Error: ")  # SB3's ValueError begins "Error: "
         raise ValueError(
-            f"{model_path}: not a readable SB3 PPO model ({type(exc).__name__}: {reason}); "
-            "train.py writes them"
+            f"{model_path}: not a readable SB3 {cls.__name__} model "
+            f"({type(exc).__name__}: {reason}); "
+            + ("train.py writes them" if cls is PPO else "the RL Zoo wrote it")
         ) from None
 
 
@@ -659,21 +709,28 @@ class PPOAgent:
         actuator or observation raises ValueError saying which.
         """
         run_dir, model_path, config = run_files(path, best)
+        zoo = zoo_run(run_dir) if "zoo" in config else None
+        algorithm = algorithm_class(zoo.algo, str(zoo.params)) if zoo else None
         normalization = _observation_stats(None)
         stats: Path | None = None
         with folder_locked(model_path.parent):  # a training renews the pair at once
-            model = load_ppo(model_path, device=device)
+            model = load_ppo(model_path, algorithm, device=device)
             if config.get("hyperparams", {}).get("normalize"):
-                stats = stats_path(model_path)
-                if not stats.is_file():
-                    model, model_path, stats = _legacy_best(model, model_path, Path(path), device)
+                asked = Path(path)
+                if zoo is not None:
+                    model, model_path, stats = _zoo_stats(model, model_path, asked, zoo, device)
+                else:
+                    stats = stats_path(model_path)
+                    if not stats.is_file():
+                        model, model_path, stats = _legacy_best(model, model_path, asked, device)
                 normalization = _observation_stats(
                     _read_normalizer(stats, model_path, model.observation_space.shape)
                 )
         try:
             agent = cls(model, *normalization, config["env"])
         except (TypeError, ValueError) as exc:  # an edited or foreign config.yaml
-            raise ValueError(f"{run_dir / 'config.yaml'}: its env arguments: {exc}") from None
+            config_file = zoo.params / "args.yml" if zoo else run_dir / "config.yaml"
+            raise ValueError(f"{config_file}: its env arguments: {exc}") from None
         agent.files = (model_path, stats)
         expected = model.observation_space.shape
         layout = BogieBatch(agent.config, 1).observation_layout

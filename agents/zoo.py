@@ -1,0 +1,297 @@
+"""Runs trained by the RL Baselines3 Zoo, read for evaluation as ``train.py``'s runs are.
+
+``python -m rl_zoo3.train --algo ppo --env QuarterBogie-v0 --gym-packages rail_env
+--env-kwargs "placement:'both'"`` writes a log folder ``logs/ppo/QuarterBogie-v0_1/``
+holding the final model ``QuarterBogie-v0.zip``, ``best_model.zip`` (with evaluation
+on), checkpoints ``rl_model_<N>_steps.zip`` and a folder ``QuarterBogie-v0/`` with
+``args.yml`` (the command's arguments, the env's among them), ``config.yml`` (the
+hyperparameters) and ``vecnormalize.pkl`` (with ``normalize`` on). :func:`zoo_run`
+reads such a folder: the env it trained on, its algorithm and the files to load.
+
+The Zoo keeps one ``vecnormalize.pkl``: it saves it with each new best model and at the
+end, so it is the final model's. A best model or checkpoint saved before the end has no
+statistics of its own (:meth:`ZooRun.stats_of`).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rail_env.envs.core import EnvConfig
+
+ENV_IDS = ("QuarterBogie-v0", "rail_env:QuarterBogie-v0")
+# The Zoo's algorithm names (rl_zoo3.utils.ALGOS) of continuous actions, and their classes.
+SB3_ALGOS = {"a2c": "A2C", "ddpg": "DDPG", "ppo": "PPO", "sac": "SAC", "td3": "TD3"}
+CONTRIB_ALGOS = {
+    "ars": "ARS",
+    "crossq": "CrossQ",
+    "ppo_lstm": "RecurrentPPO",
+    "tqc": "TQC",
+    "trpo": "TRPO",
+}
+# Hyperparameters by which the Zoo wraps the env: the policy then sees what the bare env
+# does not give (stacked frames, a wrapper's observation), and cannot be run on it.
+WRAPPING_KEYS = ("env_wrapper", "vec_env_wrapper", "frame_stack")
+_ORDERED_DICT_TAG = "tag:yaml.org,2002:python/object/apply:collections.OrderedDict"
+
+
+class _ZooLoader(yaml.SafeLoader):
+    """YAML's safe reader, plus the one Python tag the Zoo writes (``args.yml`` and
+    ``config.yml`` are dumps of an OrderedDict); any other Python tag is refused."""
+
+
+def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
+    # !!python/object/apply:collections.OrderedDict [[[key, value], ...]]
+    arguments = loader.construct_sequence(node, deep=True)  # type: ignore[arg-type]
+    if len(arguments) != 1 or not all(
+        isinstance(pair, list) and len(pair) == 2 for pair in arguments[0]
+    ):
+        raise yaml.constructor.ConstructorError(
+            None, None, "an OrderedDict not of [key, value] pairs", node.start_mark
+        )
+    return {key: value for key, value in arguments[0]}
+
+
+_ZooLoader.add_constructor(_ORDERED_DICT_TAG, _ordered_dict)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=_ZooLoader)
+    except OSError as exc:
+        raise ValueError(f"cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(
+            f"{path} is not a YAML file the RL Zoo writes (read safely: of Python's tags, "
+            f"only the Zoo's OrderedDict): {exc}"
+        ) from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not the RL Zoo's mapping, got {type(data).__name__}")
+    return data
+
+
+def normalize_kwargs(value: Any, where: str) -> dict[str, Any] | None:
+    """VecNormalize's arguments from the Zoo's ``normalize`` hyperparameter, or None if
+    off: ``true``, or a string the Zoo evaluates, ``"{'norm_obs': True, 'norm_reward':
+    False}"`` or ``"dict(norm_obs=True)"``, read here without running it.
+
+    Examples
+    --------
+    >>> from agents.zoo import normalize_kwargs
+    >>> normalize_kwargs(True, "config.yml"), normalize_kwargs(False, "config.yml")
+    ({}, None)
+    >>> normalize_kwargs("dict(norm_obs=False, norm_reward=True)", "config.yml")
+    {'norm_obs': False, 'norm_reward': True}
+    """
+    if value is None or value is False:
+        return None
+    if value is True:
+        return {}
+    if isinstance(value, str):
+        try:
+            tree = ast.parse(value.strip(), mode="eval").body
+            if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name):
+                names = [k.arg for k in tree.keywords]
+                if tree.func.id != "dict" or tree.args or None in names:
+                    raise ValueError("a call other than dict(name=value, ...)")
+                kwargs = {str(k.arg): ast.literal_eval(k.value) for k in tree.keywords}
+            else:
+                kwargs = ast.literal_eval(tree)
+        except (SyntaxError, ValueError, TypeError) as exc:
+            raise ValueError(
+                f"{where}: normalize {value!r} is not a dict of literals ({exc})"
+            ) from None
+        if isinstance(kwargs, dict) and all(isinstance(k, str) for k in kwargs):
+            return kwargs
+    raise ValueError(
+        f"{where}: normalize must be true, false or a dict of VecNormalize's arguments, "
+        f"got {value!r}"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ZooRun:
+    """An RL Zoo log folder trained on QuarterBogie-v0 (read by :func:`zoo_run`).
+
+    Attributes
+    ----------
+    folder : Path
+        The log folder, ``logs/<algo>/QuarterBogie-v0_<N>``.
+    params : Path
+        Its folder of ``args.yml``, ``config.yml`` and ``vecnormalize.pkl``.
+    algo : str
+        The Zoo's name of the algorithm (``ppo``, ``sac``, ...).
+    env_kwargs : dict
+        The env's arguments (``--env-kwargs``), with its placement and actuator.
+    normalize : bool
+        Whether it trained under VecNormalize.
+    timesteps : int or None
+        Its budget (``-n``, else ``n_timesteps`` in the hyperparameters).
+    """
+
+    folder: Path
+    params: Path
+    algo: str
+    env_kwargs: dict[str, Any]
+    normalize: bool
+    timesteps: int | None
+
+    @property
+    def final_model(self) -> Path:
+        """The model the Zoo saves when training ends (or on Ctrl-C)."""
+        return self.folder / f"{self.params.name}.zip"
+
+    @property
+    def stats(self) -> Path:
+        """The one ``vecnormalize.pkl`` the Zoo keeps: the final model's."""
+        return self.params / "vecnormalize.pkl"
+
+    def model_file(self, asked: Path, best: bool) -> Path:
+        """The model ``asked`` names: a ``.zip`` itself; the folder's ``best_model.zip``
+        if ``best`` and the folder has one, else its final model. ValueError if missing."""
+        if asked.suffix == ".zip":
+            if not asked.is_file():
+                raise ValueError(f"model file {asked} does not exist")
+            return asked
+        best_model = self.folder / "best_model.zip"
+        if best and best_model.is_file():
+            return best_model
+        if self.final_model.is_file():
+            return self.final_model
+        raise ValueError(
+            f"{self.folder} has no {self.final_model.name}, the model the RL Zoo saves when "
+            "training ends (or on Ctrl-C): name a checkpoint (rl_model_<N>_steps.zip) in it, "
+            "or let the training finish"
+        )
+
+    def stats_of(self, model_path: Path) -> Path | None:
+        """The statistics of ``model_path``: SB3's checkpoint statistics beside a
+        checkpoint that has them (``rl_model_vecnormalize_<N>_steps.pkl``), the one
+        ``vecnormalize.pkl`` for the final model, else None (they were overwritten)."""
+        checkpoint = re.fullmatch(r"(.+)_(\d+)_steps", model_path.stem)
+        if checkpoint:
+            own = model_path.with_name(f"{checkpoint[1]}_vecnormalize_{checkpoint[2]}_steps.pkl")
+            if own.is_file():
+                return own
+        if model_path.resolve() == self.final_model.resolve():
+            return self.stats
+        return None
+
+    def config(self) -> dict[str, Any]:
+        """The run as a ``train.py`` config: what :class:`~agents.ppo.PPOAgent` and
+        evaluate.py read of a run."""
+        return {
+            "env": dict(self.env_kwargs),
+            "hyperparams": {"normalize": self.normalize},
+            "timesteps": self.timesteps,
+            "zoo": {"algo": self.algo, "folder": str(self.folder)},
+        }
+
+
+def _params_folder(path: Path) -> Path | None:
+    """The Zoo params folder (holding ``args.yml``) that ``path`` is, or is in, or the one
+    sub-folder of the log folder ``path``; None if it is none of these."""
+    if path.suffix == ".zip":
+        path = path.parent
+    if (path / "args.yml").is_file():
+        return path
+    if not path.is_dir():
+        return None
+    found = [p.parent for p in path.glob("*/args.yml")]
+    return found[0] if len(found) == 1 else None  # the Zoo's rule (get_trained_models)
+
+
+def is_zoo_run(path: str | Path) -> bool:
+    """Whether ``path`` is an RL Zoo log folder, its params folder or a ``.zip`` in it."""
+    return _params_folder(Path(path)) is not None
+
+
+def algorithm_class(algo: str, where: str) -> type:
+    """The SB3 (or SB3-Contrib) class of the Zoo's algorithm name ``algo``."""
+    import importlib
+
+    if algo in SB3_ALGOS:
+        return getattr(importlib.import_module("stable_baselines3"), SB3_ALGOS[algo])
+    if algo in CONTRIB_ALGOS:
+        try:
+            contrib = importlib.import_module("sb3_contrib")
+        except ImportError:
+            raise ValueError(
+                f"{where}: trained with {CONTRIB_ALGOS[algo]} ({algo}), which is in "
+                "SB3-Contrib: pip install sb3-contrib"
+            ) from None
+        return getattr(contrib, CONTRIB_ALGOS[algo])
+    known = ", ".join(sorted({*SB3_ALGOS, *CONTRIB_ALGOS}))
+    raise ValueError(
+        f"{where}: algorithm {algo!r} cannot act in QuarterBogie-v0 (its actions are "
+        f"continuous); the Zoo's that can: {known}"
+    )
+
+
+def zoo_run(path: str | Path) -> ZooRun:
+    """The RL Zoo run that ``path`` names: its log folder, its params folder
+    (``QuarterBogie-v0/``) or a ``.zip`` in the log folder.
+
+    Raises
+    ------
+    ValueError
+        If ``path`` is not in a Zoo log folder; if the run trained on another env, with a
+        wrapper or stacked frames (the policy sees what the bare env does not give), or
+        with an algorithm of discrete actions; or if its files are not the Zoo's.
+    """
+    path = Path(path)
+    params = _params_folder(path)
+    if params is None:
+        raise ValueError(f"{path} is not an RL Zoo log folder (one with <env>/args.yml)")
+    args = _read_yaml(params / "args.yml")
+    where = str(params / "args.yml")
+    env_id = args.get("env")
+    if env_id not in ENV_IDS:
+        raise ValueError(f"{where}: the run trained on env {env_id!r}, not QuarterBogie-v0")
+    hyperparams = _read_yaml(params / "config.yml") if (params / "config.yml").is_file() else {}
+    wrapped = [k for k in WRAPPING_KEYS if hyperparams.get(k)]
+    if wrapped:
+        raise ValueError(
+            f"{params / 'config.yml'}: the run wrapped the env ({', '.join(wrapped)}), so its "
+            "policy takes observations the bare QuarterBogie-v0 does not give; evaluate.py "
+            "runs the env unwrapped"
+        )
+    algo = str(args.get("algo"))
+    algorithm_class(algo, where)  # a clear error now, not at loading
+    env_kwargs = args.get("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"{where}: env_kwargs is not a mapping ({env_kwargs!r})")
+    defaults = {f.name: f.default for f in dataclasses.fields(EnvConfig)}
+    # what a run's description and the checks of a mismatched env name
+    identity = {k: defaults[k] for k in ("placement", "actuator", "observation")}
+    env_kwargs = {**identity, **env_kwargs}
+    norm = normalize_kwargs(hyperparams.get("normalize"), str(params / "config.yml"))
+    budget = _count(args.get("n_timesteps"))  # -1 unless given: the hyperparameters' own
+    return ZooRun(
+        folder=params.parent,
+        params=params,
+        algo=algo,
+        env_kwargs=env_kwargs,
+        normalize=norm is not None,
+        timesteps=budget or _count(hyperparams.get("n_timesteps")),
+    )
+
+
+def _count(value: Any) -> int | None:
+    """A positive step count as the Zoo reads one (``int(float(...))``: YAML reads ``1e6``
+    as text), or None."""
+    if isinstance(value, bool):
+        return None
+    try:
+        count = int(float(value))
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return count if count > 0 else None

@@ -1,0 +1,13 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - n_envs
+    - 4
+  - - n_steps
+    - 256
+  - - n_timesteps
+    - 4096
+  - - normalize
+    - '{''norm_obs'': True, ''norm_reward'': True}'
+  - - policy
+    - MlpPolicy

@@ -1,0 +1,178 @@
+"""RL Zoo runs: read by PPOAgent.load and evaluate.py --model as train.py's runs are.
+
+The folder's args.yml and config.yml are the Zoo's own (tests/data/rl_zoo, written by
+rl_zoo3 2.9.2); the model and statistics are made here as the Zoo saves them (SB3's
+``save``), and the actions are checked against SB3's own VecNormalize and predict.
+"""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from conftest import call_main
+
+import evaluate
+import train
+from agents.ppo import PPOAgent
+from agents.zoo import normalize_kwargs, zoo_run
+from rail_env.user_warnings import RailEnvWarning
+
+ZOO_FILES = Path(__file__).parent / "data" / "rl_zoo"
+ENV_KWARGS = {"placement": "secondary", "track": "mixed"}  # the fixture's --env-kwargs
+
+
+def zoo_folder(tmp_path: Path, steps: int = 256, algo: str = "ppo") -> tuple[Path, object]:
+    """``logs/<algo>/QuarterBogie-v0_1`` as the Zoo leaves it: the fixture's args.yml and
+    config.yml, a PPO model of ``steps`` steps and the VecNormalize it trained under."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    folder = tmp_path / "logs" / algo / "QuarterBogie-v0_1"
+    params = folder / "QuarterBogie-v0"
+    params.mkdir(parents=True)
+    for name in ("args.yml", "config.yml"):
+        shutil.copy(ZOO_FILES / name, params / name)
+    kw = {**ENV_KWARGS, "episode_seconds": 1.0}
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("QuarterBogie-v0", **kw)] * 2))
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<time> folder
+    model.learn(steps)
+    model.save(folder / "QuarterBogie-v0.zip")
+    venv.save(str(params / "vecnormalize.pkl"))
+    return folder, model
+
+
+def test_the_zoo_s_own_files_are_read_safely():
+    """The fixture's args.yml and config.yml (the Zoo's OrderedDict dumps) give the env,
+    algorithm, budget and normalisation; Zoo's 'normalize' strings are read, not run."""
+    run = zoo_run(ZOO_FILES)  # the params folder itself
+    assert (run.algo, run.normalize, run.timesteps) == ("ppo", True, 4096)
+    assert run.env_kwargs == {**ENV_KWARGS, "actuator": "ideal", "observation": "sensors"}
+    assert normalize_kwargs("{'norm_obs': False}", "c.yml") == {"norm_obs": False}
+    for bad in ("__import__('os').system('true')", "dict(**x)", "[1, 2]", 3):
+        with pytest.raises(ValueError, match="normalize"):
+            normalize_kwargs(bad, "c.yml")
+
+
+def test_a_zoo_run_acts_as_sb3_does_through_its_vecnormalize(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    folder, _ = zoo_folder(tmp_path)
+    params = folder / "QuarterBogie-v0"
+    kw = {**ENV_KWARGS, "episode_seconds": 1.0}
+    for given in (folder, params, folder / "QuarterBogie-v0.zip"):
+        agent = PPOAgent.load(given, env=gym.make("QuarterBogie-v0", **ENV_KWARGS))
+        assert agent.files == (folder / "QuarterBogie-v0.zip", params / "vecnormalize.pkl")
+    model = PPO.load(folder / "QuarterBogie-v0.zip", device="cpu")
+    dummy = DummyVecEnv([lambda: gym.make("QuarterBogie-v0", **kw)])
+    reference = VecNormalize.load(str(params / "vecnormalize.pkl"), dummy)
+    env = gym.make("QuarterBogie-v0", **kw)
+    obs, _ = env.reset(seed=3)
+    for _ in range(30):
+        action, _ = agent.predict(obs)
+        expected, _ = model.predict(reference.normalize_obs(obs[None]), deterministic=True)
+        np.testing.assert_allclose(action, np.clip(expected[0], -1, 1), rtol=1e-6, atol=1e-7)
+        obs, *_ = env.step(action)
+    with pytest.raises(ValueError, match="this PPO policy was trained for placement"):
+        agent.check_env(gym.make("QuarterBogie-v0", placement="primary"))
+
+
+def test_a_zoo_best_model_or_checkpoint_has_no_statistics_of_its_own(tmp_path):
+    """The Zoo keeps the final model's vecnormalize.pkl alone: a best model of other steps
+    is passed over for the final one with a warning, and refused if named; one of the
+    final's steps, or a checkpoint with SB3's statistics beside it, is loaded."""
+    from stable_baselines3 import PPO
+
+    folder, model = zoo_folder(tmp_path)
+    earlier = PPO.load(folder / "QuarterBogie-v0.zip", device="cpu")
+    earlier.num_timesteps = 128
+    earlier.save(folder / "best_model.zip")
+    with pytest.warns(RailEnvWarning, match=r"best_model.zip \(128 steps\) has no normal"):
+        agent = PPOAgent.load(folder)
+    assert agent.files[0] == folder / "QuarterBogie-v0.zip"
+    with pytest.raises(ValueError, match=r"evaluate .*QuarterBogie-v0.zip instead"):
+        PPOAgent.load(folder / "best_model.zip")
+    model.save(folder / "best_model.zip")  # found best at the end: the same steps
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert PPOAgent.load(folder).files[0] == folder / "best_model.zip"
+    earlier.save(folder / "rl_model_128_steps.zip")
+    with pytest.raises(ValueError, match="has no normalisation statistics of its own"):
+        PPOAgent.load(folder / "rl_model_128_steps.zip")
+    stats = folder / "QuarterBogie-v0" / "vecnormalize.pkl"
+    shutil.copy(stats, folder / "rl_model_vecnormalize_128_steps.pkl")
+    agent = PPOAgent.load(folder / "rl_model_128_steps.zip")
+    assert agent.files == (
+        folder / "rl_model_128_steps.zip",
+        folder / "rl_model_vecnormalize_128_steps.pkl",
+    )
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        ({"args": {"env": "Pendulum-v1"}}, "trained on env 'Pendulum-v1', not QuarterBogie-v0"),
+        ({"args": {"algo": "dqn"}}, "algorithm 'dqn' cannot act in QuarterBogie-v0"),
+        ({"args": {"env_kwargs": {"placement": "roof"}}}, "args.yml: its env arguments"),
+        ({"config": {"frame_stack": 4}}, r"wrapped the env \(frame_stack\)"),
+        ({"config": {"normalize": "eval('1')"}}, "normalize .* is not a dict of literals"),
+    ],
+)
+def test_a_zoo_run_the_env_cannot_run_is_refused(tmp_path, edit, message):
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    params = folder / "QuarterBogie-v0"
+    for kind, changes in edit.items():
+        path = params / f"{kind}.yml"
+        data = _read(path)
+        data.update(changes)
+        path.write_text(yaml.safe_dump(data), encoding="utf-8")  # as a plain mapping too
+    with pytest.raises(ValueError, match=message):
+        PPOAgent.load(folder)
+
+
+def _read(path: Path) -> dict:
+    from agents.zoo import _read_yaml
+
+    return _read_yaml(path)
+
+
+def test_a_python_tag_other_than_the_zoo_s_is_not_run(tmp_path):
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    args = folder / "QuarterBogie-v0" / "args.yml"
+    args.write_text("!!python/object/apply:os.system ['true']\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="not a YAML file the RL Zoo writes"):
+        PPOAgent.load(folder)
+
+
+def test_evaluate_py_evaluates_a_zoo_run_and_says_it_stopped_short(tmp_path, capsys):
+    folder, _ = zoo_folder(tmp_path)  # 256 of the fixture's 4096 steps
+    out = tmp_path / "eval"
+    result = call_main(
+        capsys,
+        evaluate.main,
+        "--model",
+        str(folder),
+        "--episodes",
+        "1",
+        "--controllers",
+        "passive,ppo",
+        "--out",
+        str(out),
+        "--no-progress",
+    )
+    assert result.returncode == 0, result.stderr
+    assert "at 256 of its 4,096 steps" in result.stderr
+    assert "the RL Zoo's train -i" in result.stderr
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert f"PPO model: {folder / 'QuarterBogie-v0.zip'} (256 steps; statistics" in report
+    resumed = call_main(capsys, train.main, "--resume", str(folder))
+    assert resumed.returncode == 2
+    assert "an RL Zoo log folder, which the Zoo continues" in resumed.stderr
