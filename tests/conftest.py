@@ -111,3 +111,24 @@ def read_only_tempfile() -> Any:
             raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
     return ReadOnly()
+
+
+def assert_acts_as_sb3(
+    agent: Any, model: Any, stats: Any, env_kwargs: dict, steps: int = 30
+) -> Any:
+    """``agent``'s actions over ``steps`` steps of one ride equal SB3's own: ``model``'s
+    ``predict`` of the observation normalised by ``VecNormalize.load(stats)``'s
+    ``normalize_obs``. The last observation is returned."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    dummy = DummyVecEnv([lambda: gym.make("QuarterBogie-v0", **env_kwargs)])
+    reference = VecNormalize.load(str(stats), dummy)
+    env = gym.make("QuarterBogie-v0", **env_kwargs)
+    obs, _ = env.reset(seed=3)
+    for _ in range(steps):
+        action, _ = agent.predict(obs)
+        expected, _ = model.predict(reference.normalize_obs(obs[None]), deterministic=True)
+        np.testing.assert_allclose(action, np.clip(expected[0], -1, 1), rtol=1e-6, atol=1e-7)
+        obs, *_ = env.step(action)
+    return obs

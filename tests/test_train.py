@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import call_main, read_only_tempfile
+from conftest import assert_acts_as_sb3, call_main, read_only_tempfile
 
 import rail_env  # noqa: F401
 import train
@@ -210,14 +210,7 @@ def test_an_sb3_model_of_one_s_own_acts_through_its_vecnormalize(tmp_path):
     venv.save(tmp_path / "mine.pkl")
     model = PPO.load(tmp_path / "mine.zip", device="cpu")
     agent = PPOAgent.from_model(model, kw, tmp_path / "mine.pkl")
-    reference = VecNormalize.load(str(tmp_path / "mine.pkl"), QuarterBogieSB3VecEnv(1, **kw))
-    env = gym.make("QuarterBogie-v0", **kw)
-    obs, _ = env.reset(seed=3)
-    for _ in range(30):
-        action, _ = agent.predict(obs)
-        expected, _ = model.predict(reference.normalize_obs(obs[None]), deterministic=True)
-        np.testing.assert_allclose(action, np.clip(expected[0], -1, 1), rtol=1e-6, atol=1e-7)
-        obs, *_ = env.step(action)
+    obs = assert_acts_as_sb3(agent, model, tmp_path / "mine.pkl", kw)
     assert agent.files == (None, tmp_path / "mine.pkl")
     raw = PPOAgent.from_model(model, kw)  # no statistics: the raw observations
     assert raw.mean is None and not np.allclose(raw.predict(obs)[0], agent.predict(obs)[0])

@@ -12,10 +12,9 @@ import warnings
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import yaml
-from conftest import call_main
+from conftest import assert_acts_as_sb3, call_main
 
 import evaluate
 import train
@@ -63,7 +62,6 @@ def test_the_zoo_s_own_files_are_read_safely():
 
 def test_a_zoo_run_acts_as_sb3_does_through_its_vecnormalize(tmp_path):
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     folder, _ = zoo_folder(tmp_path)
     params = folder / "QuarterBogie-v0"
@@ -72,15 +70,7 @@ def test_a_zoo_run_acts_as_sb3_does_through_its_vecnormalize(tmp_path):
         agent = PPOAgent.load(given, env=gym.make("QuarterBogie-v0", **ENV_KWARGS))
         assert agent.files == (folder / "QuarterBogie-v0.zip", params / "vecnormalize.pkl")
     model = PPO.load(folder / "QuarterBogie-v0.zip", device="cpu")
-    dummy = DummyVecEnv([lambda: gym.make("QuarterBogie-v0", **kw)])
-    reference = VecNormalize.load(str(params / "vecnormalize.pkl"), dummy)
-    env = gym.make("QuarterBogie-v0", **kw)
-    obs, _ = env.reset(seed=3)
-    for _ in range(30):
-        action, _ = agent.predict(obs)
-        expected, _ = model.predict(reference.normalize_obs(obs[None]), deterministic=True)
-        np.testing.assert_allclose(action, np.clip(expected[0], -1, 1), rtol=1e-6, atol=1e-7)
-        obs, *_ = env.step(action)
+    assert_acts_as_sb3(agent, model, params / "vecnormalize.pkl", kw)
     with pytest.raises(ValueError, match="this PPO policy was trained for placement"):
         agent.check_env(gym.make("QuarterBogie-v0", placement="primary"))
 
