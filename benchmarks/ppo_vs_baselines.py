@@ -59,7 +59,7 @@ from agents.base import (
 )
 from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
 from agents.evaluation import RANDOM_CASES, random_options
-from agents.ppo import PPOAgent, read_config, trained_steps
+from agents.ppo import PPOAgent, read_config, run_files, trained_steps
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
@@ -272,7 +272,7 @@ def main() -> None:
         if len({Path(run).resolve() for run in args.runs}) < len(args.runs):
             parser.error(f"--runs must differ (one run counted twice), got {args.runs}")
         try:
-            envs = [read_config(run)["env"] for run in args.runs]
+            envs = [run_files(run)[2]["env"] for run in args.runs]  # train.py's or the Zoo's
         except ValueError as exc:
             parser.error(str(exc))
         # The baselines run in the runs' env: it must be one env (PPO's track and
@@ -377,7 +377,7 @@ def main() -> None:
             other_tracks_note(
                 records, config_of["env"], str(config_of.get("command", "")), compare
             )[0]
-            for config_of in map(read_config, run_dirs(placement))
+            for config_of in (run_files(run)[2] for run in run_dirs(placement))
         }
         for note in sorted(notes - {""}):
             print(f"note: {note}")
@@ -396,19 +396,25 @@ def main() -> None:
         ]
         line += "".join(f"; {what}" for what in scenario)
         print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks{line})")
-        print(f"  {'policy':<10}{'a_w (m/s²)':>18}{'episode cost':>20}{'stop contacts':>15}")
+        # columns: policy, a_w and its interval, cost and its interval, bump-stop contacts
+        print(f"  {'policy':<10}{'a_w (m/s²)':>11}{'':10}{'episode cost':>12}{'':10}stop contacts")
+        # one run: no interval over training seeds (mean_ci95's 0 is a deterministic one's)
+        spread = n > 1
+
+        def row(name: str, aw: float, cost: float, stops: int, aw_ci: str, cost_ci: str) -> str:
+            return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}"
+
+        stops = sum(r["bump_stop_steps"] for r in rows["ppo"])
         print(
-            f"  {'ppo':<10}{m:>11.4f} ± {ci:.4f}{mc:>13.1f} ± {cic:<6.1f}"
-            f"{sum(r['bump_stop_steps'] for r in rows['ppo']):>13d}   (n = {n} runs)"
+            row("ppo", m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread)
+            + (f"   (n = {n} runs)" if spread else "   (1 run: no interval over training seeds)")
         )
         for name in baselines:
             r = rows[name]
-            print(
-                f"  {name:<10}{r['weighted_rms_accel']:>11.4f}{'':9}{r['cost']:>13.1f}"
-                f"{'':9}{r['bump_stop_steps']:>4d}"
-            )
+            print(row(name, r["weighted_rms_accel"], r["cost"], r["bump_stop_steps"], "", ""))
         print(
-            f"  PPO vs PID a_w: {g:+.1f} % ± {gci:.1f} (positive = PPO better); "
+            f"  PPO vs PID a_w: {g:+.1f} %{f' ± {gci:.1f}' if spread else ''} "
+            "(positive = PPO better); "
             f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}; "
             f"PPO / LQG cost: {mc / rows['lqg']['cost']:.2f}"
             + (
@@ -422,10 +428,13 @@ def main() -> None:
             r.get("env_step_seconds", float("nan")) / r.get("seconds", float("nan"))
             for r in rows["ppo"]
         ]
-        print(
-            f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
-            "of it in the env's step"
-        )
+        if np.all(np.isfinite(times)):
+            print(
+                f"  training: {np.mean(times):.0f} s per run, {100 * np.mean(env_share):.0f} % "
+                "of it in the env's step"
+            )
+        else:  # trained before timing.yaml was kept, or not by train.py (the RL Zoo's)
+            print("  training: not timed (a run has no timing.yaml)")
     chosen = ""  # the default runs' file; given runs: a file of their own, so none is lost
     if args.runs is not None:
         resolved = sorted(str(Path(run).resolve()) for run in args.runs)

@@ -166,3 +166,23 @@ def test_evaluate_py_evaluates_a_zoo_run_and_says_it_stopped_short(tmp_path, cap
     resumed = call_main(capsys, train.main, "--resume", str(folder))
     assert resumed.returncode == 2
     assert "an RL Zoo log folder, which the Zoo continues" in resumed.stderr
+
+
+def test_ppo_vs_baselines_scores_a_zoo_run(tmp_path, monkeypatch, capsys):
+    """--runs takes a Zoo folder; with one run it gives no interval over training seeds
+    (not a ± 0), and says the run was not timed."""
+    import json
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import ppo_vs_baselines
+
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(folder), "--episodes", "1"])
+    ppo_vs_baselines.main()
+    out = capsys.readouterr().out
+    assert "(1 run: no interval over training seeds)" in out and " ± " not in out
+    assert "training: not timed" in out
+    (written,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-QuarterBogie-v0_1-*.json")
+    assert [r["run"] for r in json.loads(written.read_text())["secondary"]["ppo"]] == [str(folder)]
