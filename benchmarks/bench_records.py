@@ -12,7 +12,8 @@ of ``--repeats`` runs:
 * ``np.loadtxt`` alone, the reference: what no check costs.
 
 A fourth record is the ride written as a spreadsheet in a German or French locale
-writes CSV: semicolons between the cells, decimal commas.
+writes CSV: semicolons between the cells, decimal commas; a fifth, the ride with its
+times in double quotes and a comma ending each line, as some loggers write.
 
 Run: ``python benchmarks/bench_records.py [--rows N]``.
 """
@@ -47,7 +48,9 @@ def _row_by_row(path: Path, columns: dict[str, str], increasing: str) -> object:
         return records._read_rows(path, handle, columns, "record", increasing, "", (), False)
 
 
-def _loadtxt(path: Path, delimiter: str) -> object:
+def _loadtxt(path: Path, delimiter: str, ended: bool = False) -> object:
+    if ended:  # the two cells, quotes read (NumPy leaves the empty third)
+        return np.loadtxt(path, delimiter=",", skiprows=1, usecols=(0, 1), quotechar='"')
     if delimiter == ",":
         return np.loadtxt(path, delimiter=",", skiprows=1)
     with path.open() as handle:  # decimal commas: points for NumPy, as read_columns does
@@ -80,6 +83,11 @@ def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]
             "time;az",
             np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
         ),
+        'ride, "times" quoted, lines end in ,': (
+            {"time": "s", "az": "m/s²"},
+            "time,az,",
+            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
+        ),
     }
     out: dict[str, dict[str, float]] = {}
     for name, (columns, header, table) in cases.items():
@@ -88,13 +96,19 @@ def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]
         np.savetxt(path, table, delimiter=delimiter, header=header, comments="", fmt="%.9g")
         if delimiter == ";":  # as a spreadsheet in a German or French locale writes it
             path.write_text(path.read_text().replace(".", ","))
+        ended = header.endswith(",")
+        if ended:  # "0.001",0.25, : the time quoted, and an empty cell ending the line
+            head, *lines = path.read_text().splitlines()
+            path.write_text(
+                "\n".join([head, *(f'"{t}",{a},' for t, a in (x.split(",") for x in lines))]) + "\n"
+            )
         first = next(iter(columns))
         readers: dict[str, Callable[[], object]] = {
             "read_columns": functools.partial(
                 records.read_columns, path, columns, "record", increasing=first
             ),
             "row by row": functools.partial(_row_by_row, path, columns, first),
-            "np.loadtxt": functools.partial(_loadtxt, path, delimiter),
+            "np.loadtxt": functools.partial(_loadtxt, path, delimiter, ended),
         }
         out[name] = {what: _median_seconds(read, repeats) for what, read in readers.items()}
     return out

@@ -116,20 +116,26 @@ def _numbers_fast(
 ) -> list[NDArray[np.float64]]:
     """The columns ``where`` of the data ``lines`` split by NumPy's C reader, 13 times
     faster than row by row (2.7 s a million rows; ``benchmarks/bench_records.py``): if
-    every row holds ``width`` numbers (``width`` cells, if a column is ``scaled``), the
-    wanted ones finite and column ``k_up`` (if any) increasing, with at least 2 rows;
-    else :class:`_ReadAgain`. ``float`` and NumPy read a decimal alike, to the bit (both
-    round correctly); a ``scaled`` column (its position in ``where``: its unit's size) is
-    read as text and scaled exactly, as the row reader scales it."""
+    every row holds as many numbers (cells, if a column is ``scaled``), no more than the
+    header's ``width`` and the wanted ones among them, those finite and column ``k_up``
+    (if any) increasing, with at least 2 rows; else :class:`_ReadAgain`. ``float`` and
+    NumPy read a decimal alike, to the bit (both round correctly); a ``scaled`` column
+    (its position in ``where``: its unit's size) is read as text and scaled exactly, as
+    the row reader scales it. Cells in double quotes ("1.5") are read as csv reads them."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # "input contained no data"
             table = np.loadtxt(
-                lines, delimiter=delimiter, comments=None, ndmin=2, dtype=str if scaled else float
+                lines,
+                delimiter=delimiter,
+                comments=None,
+                quotechar='"',
+                ndmin=2,
+                dtype=str if scaled else float,
             )
     except (ValueError, UserWarning):
         raise _ReadAgain from None
-    if table.shape[0] < 2 or table.shape[1] != width:
+    if table.shape[0] < 2 or table.shape[1] > width or max(where) >= table.shape[1]:
         raise _ReadAgain
     try:  # the numbers as written, checked as the row reader checks them
         out = [
@@ -287,6 +293,14 @@ def _read_rows(
     if fast:
         if decimal_comma:  # 0,25 is 0.25; 1.234,5 is no number: the row reader says why
             lines = (line.replace(",", ".") for line in lines)
+        # Empty cells at a line's end (1,2, as some loggers and spreadsheets write) hold
+        # no number: the row reader passes over them, and NumPy's reader would refuse.
+        # Stripped only where the first row has them: it costs a tenth of a second a
+        # million rows (a file where only later rows have them goes to the row reader).
+        first = next((line for line in lines if line.strip()), "")
+        lines = itertools.chain([first], lines)
+        if first.rstrip("\r\n").endswith(delimiter):
+            lines = (line.rstrip("\r\n").rstrip(delimiter) + "\n" for line in lines)
         fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up, scaled)
         return dict(zip(names_wanted, fast_columns, strict=True))
     for row in reader:

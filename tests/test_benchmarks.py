@@ -52,7 +52,7 @@ def test_bench_records_runs_every_reader_on_every_record(capsys):
     import bench_records
 
     results = bench_records.main(["--rows", "50", "--repeats", "1"])
-    assert len(results) == 4 and all(len(r) == 3 and min(r.values()) > 0 for r in results.values())
+    assert len(results) == 5 and all(len(r) == 3 and min(r.values()) > 0 for r in results.values())
     assert "50 rows, medians of 1 runs" in capsys.readouterr().out
 
 

@@ -21,7 +21,12 @@ number = st.one_of(
     st.integers(-(10**20), 10**20).map(str),
     st.sampled_from(["-0", "+3", " 7 ", ".5", "5.", "1_000", "0.1", "1e-320", "1e400"]),
 )
-odd_cell = st.sampled_from(["inf", "nan", "-inf", "x", "", '"1.5"', "1,5", "0x10", "1.2.3"])
+odd_cell = st.sampled_from(
+    [
+        *("inf", "nan", "-inf", "x", "", "1,5", "0x10", "1.2.3"),
+        *('"1.5"', '"1,5"', '""', '"1"5', '1"5', '" 2 "', '"3""', '"', '"1.5" ', ' "1.5"'),
+    ]
+)
 cell = st.one_of(number, number, number, number, odd_cell)
 
 
@@ -33,7 +38,11 @@ def record_text(draw: st.DrawFn) -> tuple[str, str]:
     on = draw(st.sampled_from(["level", "distance"]))
     header = [n + (unit if n == on else "") for n in names]
     end = draw(st.sampled_from(["\n", "\r\n"]))
-    lines = [delimiter.join(header) + end]
+    # a delimiter ending the lines (1,2, as some loggers and spreadsheets write): the
+    # header's, every row's or some rows'
+    trailing = draw(st.sampled_from(["", "", "header", "rows", "both", "some"]))
+    lines = [delimiter.join(header) + (delimiter if trailing in ("header", "both") else "") + end]
+    quoted = draw(st.booleans())  # numbers in double quotes, as some exports write them
     distance = draw(st.floats(-100, 100, allow_nan=False))
     clean = draw(st.booleans())  # numbers only, the distance increasing: NumPy reads it
     commas = delimiter == ";" and draw(st.booleans())  # decimal commas, as locales write
@@ -56,7 +65,10 @@ def record_text(draw: st.DrawFn) -> tuple[str, str]:
                 row.pop()
             if commas:
                 row = [c.replace(".", ",") for c in row]
-            lines.append(delimiter.join(row) + end)
+            if quoted and draw(st.booleans()):
+                row = [f'"{c}"' for c in row]
+            ends = trailing in ("rows", "both") or (trailing == "some" and draw(st.booleans()))
+            lines.append(delimiter.join(row) + delimiter * ends + end)
     return "".join(lines), delimiter
 
 
@@ -118,6 +130,13 @@ def test_a_long_record_is_read_by_numpy_s_reader(tmp_path, monkeypatch):
     monkeypatch.setattr(records, "_row_numbers", lambda *a: calls.append(1) or row_numbers(*a))
     out = records.read_columns(path, COLUMNS, "profile", increasing="distance")
     assert calls == [] and out["level"].tobytes() == level.tobytes()
+    # nor one whose lines end in a delimiter, or whose numbers are quoted, as some
+    # loggers and spreadsheets write them
+    pairs = zip(distance, level, strict=True)
+    ended = "".join(f'"{float(d)!r}",{float(v)!r},\r\n' for d, v in pairs)
+    path.write_text("distance,level,\r\n" + ended)
+    out = records.read_columns(path, COLUMNS, "profile", increasing="distance")
+    assert calls == [] and out["distance"].tobytes() == distance.tobytes()
     path.write_text("distance,level\n# from the recording car\n \t \n" + rows + "1250.0,oops\n")
     with pytest.raises(ValueError, match=r"long.csv:5004: expected numbers in columns"):
         records.read_columns(path, COLUMNS, "profile", increasing="distance")
