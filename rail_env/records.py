@@ -240,7 +240,9 @@ def _read_rows(
     names_wanted = list(columns)
     # Comment lines are blanked, not dropped, so reader.line_num stays the file's line.
     # Lines of spaces too: NumPy's reader would take one for a row of one cell.
-    lines = ("\n" if line.isspace() or line.lstrip().startswith("#") else line for line in handle)
+    lines: Iterator[str] = (
+        "\n" if line.isspace() or line.lstrip().startswith("#") else line for line in handle
+    )
     before = []  # the lines up to the header's, to see how it separates its cells
     for line in lines:
         before.append(line)
@@ -304,19 +306,19 @@ def _read_rows(
         fast_columns = _numbers_fast(lines, delimiter, len(header), where, k_up, scaled)
         return dict(zip(names_wanted, fast_columns, strict=True))
     for row in reader:
-        line = reader.line_num
+        line_no = reader.line_num
         if not row or all(not c.strip() for c in row):
             continue
-        read = _row_numbers(row, where, header, decimal_comma, path, line)
+        read = _row_numbers(row, where, header, decimal_comma, path, line_no)
         if read is None:
             listed = " and ".join(repr(c) for c in names_wanted)
-            raise ValueError(f"{path}:{line}: expected numbers in columns {listed}, got {row}")
+            raise ValueError(f"{path}:{line_no}: expected numbers in columns {listed}, got {row}")
         cells, numbers = read
         if not all(math.isfinite(v) for v in numbers):
-            raise ValueError(f"{path}:{line}: non-finite value in {row}")
+            raise ValueError(f"{path}:{line_no}: non-finite value in {row}")
         if k_up is not None and values[k_up] and numbers[k_up] <= values[k_up][-1]:
             raise ValueError(
-                f"{path}:{line}: {increasing} {numbers[k_up]} does not increase (previous "
+                f"{path}:{line_no}: {increasing} {numbers[k_up]} does not increase (previous "
                 f"{values[k_up][-1]})"
             )
         for column, v in zip(values, numbers, strict=True):
