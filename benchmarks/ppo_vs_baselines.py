@@ -272,9 +272,14 @@ def main() -> None:
         if len({Path(run).resolve() for run in args.runs}) < len(args.runs):
             parser.error(f"--runs must differ (one run counted twice), got {args.runs}")
         try:
-            envs = [run_files(run)[2]["env"] for run in args.runs]  # train.py's or the Zoo's
+            configs = [run_files(run)[2] for run in args.runs]  # train.py's or the Zoo's
         except ValueError as exc:
             parser.error(str(exc))
+        envs = [config["env"] for config in configs]
+        algorithms = [(config.get("zoo") or {}).get("algo", "ppo") for config in configs]
+        if len(set(algorithms)) > 1:  # their seeds would be pooled as one policy's
+            listed = ", ".join(f"{run} ({a})" for run, a in zip(args.runs, algorithms, strict=True))
+            parser.error(f"--runs must be of one algorithm, got {listed}; score each apart")
         # The baselines run in the runs' env: it must be one env (PPO's track and
         # observation aside, as for the default runs).
         shared = [{k: v for k, v in e.items() if k not in ("track", "observation")} for e in envs]

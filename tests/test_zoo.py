@@ -186,3 +186,22 @@ def test_ppo_vs_baselines_scores_a_zoo_run(tmp_path, monkeypatch, capsys):
     assert "training: not timed" in out
     (written,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-QuarterBogie-v0_1-*.json")
     assert [r["run"] for r in json.loads(written.read_text())["secondary"]["ppo"]] == [str(folder)]
+
+
+def test_ppo_vs_baselines_refuses_runs_of_two_algorithms(tmp_path, monkeypatch, capsys):
+    """Runs of PPO and SAC would be pooled as the seeds of one policy: refused."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+    import ppo_vs_baselines
+
+    ppo, _ = zoo_folder(tmp_path / "a", steps=64)
+    sac, _ = zoo_folder(tmp_path / "b", steps=64, algo="sac")
+    args = sac / "QuarterBogie-v0" / "args.yml"
+    args.write_text(args.read_text().replace("    - ppo\n", "    - sac\n", 1))
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(ppo), str(sac)])
+    with pytest.raises(SystemExit):
+        ppo_vs_baselines.main()
+    assert f"--runs must be of one algorithm, got {ppo} (ppo), {sac} (sac)" in (
+        capsys.readouterr().err
+    )
