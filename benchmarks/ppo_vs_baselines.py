@@ -61,6 +61,7 @@ from agents.cli import add_random_track_argument, check_gains_dir, check_rms_fla
 from agents.evaluation import RANDOM_CASES, random_options
 from agents.ppo import PPOAgent, read_config, run_files, trained_steps
 from agents.rollout import run_episodes
+from agents.zoo import CONTRIB_ALGOS, SB3_ALGOS
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import escape_unencodable_output, sigterm_as_interrupt
@@ -280,6 +281,7 @@ def main() -> None:
         if len(set(algorithms)) > 1:  # their seeds would be pooled as one policy's
             listed = ", ".join(f"{run} ({a})" for run, a in zip(args.runs, algorithms, strict=True))
             parser.error(f"--runs must be of one algorithm, got {listed}; score each apart")
+        args.algorithm = algorithms[0]  # the learned policy's rows are named by it
         # The baselines run in the runs' env: it must be one env (PPO's track and
         # observation aside, as for the default runs).
         shared = [{k: v for k, v in e.items() if k not in ("track", "observation")} for e in envs]
@@ -296,6 +298,8 @@ def main() -> None:
         check_env_kwargs(actuator=args.actuator, preview_seconds=args.preview, **errors)
     except (ValueError, TypeError) as exc:
         parser.error(str(exc))
+    learned = getattr(args, "algorithm", "ppo")  # the Zoo's name of the runs' algorithm
+    who = {**SB3_ALGOS, **CONTRIB_ALGOS}.get(learned, learned.upper())  # PPO, SAC, ...
     warnings.simplefilter("ignore", UserWarning)
     # but say so when an old run's best model cannot be paired with its statistics, and
     # when a baseline's gains were tuned for another bogie or cost (--gains-dir)
@@ -411,19 +415,19 @@ def main() -> None:
 
         stops = sum(r["bump_stop_steps"] for r in rows["ppo"])
         print(
-            row("ppo", m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread)
+            row(learned, m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread)
             + (f"   (n = {n} runs)" if spread else "   (1 run: no interval over training seeds)")
         )
         for name in baselines:
             r = rows[name]
             print(row(name, r["weighted_rms_accel"], r["cost"], r["bump_stop_steps"], "", ""))
         print(
-            f"  PPO vs PID a_w: {g:+.1f} %{f' ± {gci:.1f}' if spread else ''} "
-            "(positive = PPO better); "
-            f"PPO / LQR cost: {mc / rows['lqr']['cost']:.2f}; "
-            f"PPO / LQG cost: {mc / rows['lqg']['cost']:.2f}"
+            f"  {who} vs PID a_w: {g:+.1f} %{f' ± {gci:.1f}' if spread else ''} "
+            f"(positive = {who} better); "
+            f"{who} / LQR cost: {mc / rows['lqr']['cost']:.2f}; "
+            f"{who} / LQG cost: {mc / rows['lqg']['cost']:.2f}"
             + (
-                f"; PPO / preview MPC cost: {mc / rows['preview_mpc']['cost']:.2f}"
+                f"; {who} / preview MPC cost: {mc / rows['preview_mpc']['cost']:.2f}"
                 if args.preview
                 else ""
             )
