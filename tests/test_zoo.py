@@ -205,3 +205,17 @@ def test_ppo_vs_baselines_refuses_runs_of_two_algorithms(tmp_path, monkeypatch, 
     assert f"--runs must be of one algorithm, got {ppo} (ppo), {sac} (sac)" in (
         capsys.readouterr().err
     )
+
+
+def test_the_zoo_hyperparameter_file_is_ppo_yml_s_default():
+    """examples/rl_zoo_ppo.yml gives the Zoo the hyperparameters train.py trains with
+    (ppo.yml's default case), in the Zoo's format: its strings read as the Zoo reads them."""
+    from agents.ppo import load_hyperparams
+
+    shipped = Path(__file__).resolve().parent.parent / "examples" / "rl_zoo_ppo.yml"
+    (zoo,) = yaml.safe_load(shipped.read_text(encoding="utf-8")).values()
+    ours = load_hyperparams("secondary", "ideal")
+    assert ours.pop("env") == {"track": "random", "observation": "sensors"}  # its command's
+    zoo["normalize"] = normalize_kwargs(zoo["normalize"], "normalize")
+    zoo["policy_kwargs"] = normalize_kwargs(zoo["policy_kwargs"], "policy_kwargs")
+    assert zoo == ours
