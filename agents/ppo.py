@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from agents.zoo import ZooRun, algorithm_class, is_zoo_run, zoo_run
+from agents.zoo import ZooRun, algorithm_class, is_zoo_run, zoo_run, zoo_section
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred, read_user_text
@@ -65,6 +65,9 @@ PPO_KEYS = {
 }
 RUN_KEYS = {"n_timesteps", "n_envs", "normalize", "env"}
 SCHEDULED_KEYS = ("learning_rate", "clip_range")  # may be "lin_<start>", as in the Zoo
+MERGED_KEYS = ("env", "policy_kwargs", "normalize")  # mappings a later section adds to
+# torch.nn's activations that policy_kwargs' activation_fn may name (as the Zoo's nn.ReLU)
+ACTIVATIONS = ("Tanh", "ReLU", "LeakyReLU", "ELU", "SELU", "SiLU", "GELU", "Sigmoid")
 
 
 def linear_schedule(start: float) -> Any:
@@ -83,9 +86,26 @@ def linear_schedule(start: float) -> Any:
 
 
 def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
-    """``hyperparams`` with ``"lin_<start>"`` values of :data:`SCHEDULED_KEYS` made
-    schedules; ValueError naming a malformed one."""
+    """``hyperparams`` as PPO takes them: ``"lin_<start>"`` values of
+    :data:`SCHEDULED_KEYS` made schedules (ValueError naming a malformed one), and a
+    ``policy_kwargs`` ``activation_fn`` named in :data:`ACTIVATIONS` made torch.nn's
+    class (a file can name a class, not hold it).
+
+    Examples
+    --------
+    >>> from agents.ppo import resolve_schedules
+    >>> resolve_schedules({"policy_kwargs": {"activation_fn": "ReLU"}})["policy_kwargs"]
+    {'activation_fn': <class 'torch.nn.modules.activation.ReLU'>}
+    """
     out = dict(hyperparams)
+    activation = (out.get("policy_kwargs") or {}).get("activation_fn")
+    if isinstance(activation, str) and activation in ACTIVATIONS:
+        import torch
+
+        out["policy_kwargs"] = {
+            **out["policy_kwargs"],
+            "activation_fn": getattr(torch.nn, activation),
+        }
     for key in SCHEDULED_KEYS:
         value = out.get(key)
         if isinstance(value, str):
@@ -159,9 +179,13 @@ RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
     "policy_kwargs": (lambda v: isinstance(v, dict), "a mapping"),
 }
 COUNT_KEYS = tuple(k for k, (_, what) in RANGES.items() if what.startswith("an integer"))
-# The policy's and VecNormalize's arguments a YAML file can give (classes, such as an
-# activation function, cannot be written in it), and what each may be.
+# The policy's and VecNormalize's arguments a YAML file can give (a class cannot be
+# written in it: an activation function is named), and what each may be.
 POLICY_RANGES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "activation_fn": (
+        lambda v: v in ACTIVATIONS,
+        f"the name of one of torch.nn's activations {list(ACTIVATIONS)} (PPO's default: Tanh)",
+    ),
     "net_arch": (
         lambda v: (
             _layers(v)
@@ -241,6 +265,7 @@ def _read_table(path: str | Path | None) -> dict[str, Any]:
         raise ValueError(f"hyperparameter file {name} is not valid YAML: {exc}") from None
     if not isinstance(table, dict):
         raise ValueError(f"hyperparameter file {name} must hold a mapping of sections")
+    table = zoo_section(table, name) or table  # a file of the RL Zoo's, keyed by env id
     sections = ["default", *PLACEMENTS, *(f"{p}-{a}" for p in PLACEMENTS for a in ACTUATORS)]
     unknown = sorted(str(key) for key in set(table) - set(sections))
     if unknown:
@@ -262,10 +287,13 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     """The resolved hyperparameters of a case.
 
     Sections apply in the order ``default``, ``<placement>``, ``<placement>-<actuator>``,
-    the later winning; ``env`` (QuarterBogie-v0's arguments) merges key by key. A file
-    at ``path`` overrides the shipped ``agents/hyperparams/ppo.yml``: its keys, from
-    any of its sections, win over the shipped file's, and what it leaves out stays as
-    shipped. Unknown sections or keys raise ValueError naming the valid ones.
+    the later winning; the mappings ``env`` (QuarterBogie-v0's arguments),
+    ``policy_kwargs`` and ``normalize`` merge key by key. A file at ``path`` overrides
+    the shipped ``agents/hyperparams/ppo.yml``: its keys, from any of its sections, win
+    over the shipped file's, and what it leaves out stays as shipped. A file in the RL
+    Zoo's format (sections named by env ids) gives its QuarterBogie-v0 section as a
+    ``default`` section (:func:`agents.zoo.zoo_section`). Unknown sections or keys raise
+    ValueError naming the valid ones.
 
     Examples
     --------
@@ -279,8 +307,10 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     for table in layers:
         for key in ("default", placement, f"{placement}-{actuator}"):
             for name, value in (table.get(key) or {}).items():
-                if name == "env" and isinstance(value, dict):
-                    resolved["env"] = {**resolved.get("env", {}), **value}
+                earlier = resolved.get(name)
+                if name in MERGED_KEYS and isinstance(value, dict) and isinstance(earlier, dict):
+                    # a file giving policy_kwargs: {log_std_init: -2} keeps net_arch
+                    resolved[name] = {**earlier, **value}
                 else:
                     resolved[name] = value
     resolve_schedules(resolved)  # a malformed schedule fails here, before any training

@@ -78,6 +78,62 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
+def literal_dict(value: str, where: str) -> dict[str, Any]:
+    """The dict that the Zoo's string ``value``, ``"{'a': 1}"`` or ``"dict(a=1)"``, makes
+    when the Zoo evaluates it, read here without running it; ValueError naming ``where``
+    if it holds more than a dict of literals (a class, a call, a name).
+
+    Examples
+    --------
+    >>> from agents.zoo import literal_dict
+    >>> literal_dict("dict(net_arch=[64, 64], log_std_init=-1.0)", "policy_kwargs")
+    {'net_arch': [64, 64], 'log_std_init': -1.0}
+    """
+    try:
+        tree = ast.parse(value.strip(), mode="eval").body
+    except SyntaxError as exc:
+        raise ValueError(f"{where} {value!r} is not Python ({exc.msg})") from None
+    try:
+        kwargs = _literal(tree)
+    except (ValueError, TypeError, SyntaxError, RecursionError):
+        named = next(
+            (
+                n
+                for n in ast.walk(tree)
+                if isinstance(n, ast.Attribute) or (isinstance(n, ast.Name) and n.id != "dict")
+            ),
+            None,
+        )
+        what = f"it names {ast.unparse(named)!r}, " if named is not None else ""
+        raise ValueError(
+            f"{where} {value!r} is not a dict of literals: {what}which a file cannot give "
+            "(numbers, text, true/false, lists and dicts, dict(name=value, ...) too, can)"
+        ) from None
+    if not isinstance(kwargs, dict) or not all(isinstance(k, str) for k in kwargs):
+        raise ValueError(f"{where} {value!r} is not a dict of names and values")
+    return kwargs
+
+
+def _literal(node: ast.AST) -> Any:
+    """The value of a literal's syntax tree, ``dict(name=value, ...)`` calls among it
+    (the Zoo writes ``dict(net_arch=dict(pi=[64], vf=[64]))``), and torch.nn's classes
+    (``nn.ReLU``) as their names; ValueError for others."""
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict":
+        if node.args or any(k.arg is None for k in node.keywords):  # dict(x), dict(**x)
+            raise ValueError("only dict(name=value, ...) is read")
+        return {str(k.arg): _literal(k.value) for k in node.keywords}
+    if isinstance(node, ast.List | ast.Tuple):
+        items = [_literal(e) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict):
+        if any(k is None for k in node.keys):  # {**x}
+            raise ValueError("only literal keys are read")
+        return {_literal(k): _literal(v) for k, v in zip(node.keys, node.values, strict=True)}  # type: ignore[arg-type]
+    if isinstance(node, ast.Attribute) and ast.unparse(node.value) in ("nn", "th.nn", "torch.nn"):
+        return node.attr  # nn.ReLU: a class the hyperparameters name (activation_fn: ReLU)
+    return ast.literal_eval(node)
+
+
 def normalize_kwargs(value: Any, where: str) -> dict[str, Any] | None:
     """VecNormalize's arguments from the Zoo's ``normalize`` hyperparameter, or None if
     off: ``true``, or a string the Zoo evaluates, ``"{'norm_obs': True, 'norm_reward':
@@ -96,25 +152,33 @@ def normalize_kwargs(value: Any, where: str) -> dict[str, Any] | None:
     if value is True:
         return {}
     if isinstance(value, str):
-        try:
-            tree = ast.parse(value.strip(), mode="eval").body
-            if isinstance(tree, ast.Call) and isinstance(tree.func, ast.Name):
-                names = [k.arg for k in tree.keywords]
-                if tree.func.id != "dict" or tree.args or None in names:
-                    raise ValueError("a call other than dict(name=value, ...)")
-                kwargs = {str(k.arg): ast.literal_eval(k.value) for k in tree.keywords}
-            else:
-                kwargs = ast.literal_eval(tree)
-        except (SyntaxError, ValueError, TypeError) as exc:
-            raise ValueError(
-                f"{where}: normalize {value!r} is not a dict of literals ({exc})"
-            ) from None
-        if isinstance(kwargs, dict) and all(isinstance(k, str) for k in kwargs):
-            return kwargs
+        return literal_dict(value, f"{where}: normalize")
     raise ValueError(
         f"{where}: normalize must be true, false or a dict of VecNormalize's arguments, "
         f"got {value!r}"
     )
+
+
+def zoo_section(table: dict[Any, Any], where: str) -> dict[str, Any] | None:
+    """A hyperparameter file in the Zoo's format (sections named by env ids, its
+    ``hyperparams/ppo.yml``) as one of train.py's: QuarterBogie-v0's section, its strings
+    read as the Zoo reads them (``normalize``, ``policy_kwargs``), under ``default``;
+    the other envs' sections left aside. None if ``table`` has no section of the env.
+    ValueError for the Zoo's keys that wrap the env, which train.py does not."""
+    ours = [key for key in table if key in ENV_IDS]
+    if not ours:
+        return None
+    section = dict(table[ours[-1]] or {})
+    wrapping = [k for k in (*WRAPPING_KEYS, "callback") if section.get(k)]
+    if wrapping:
+        raise ValueError(
+            f"hyperparameter file {where}: {', '.join(wrapping)} (the RL Zoo's) cannot be "
+            "given to train.py, which trains the bare env with its own callbacks"
+        )
+    for key in ("normalize", "policy_kwargs"):
+        if isinstance(section.get(key), str):
+            section[key] = literal_dict(section[key], f"hyperparameter file {where}: {key}")
+    return {"default": section}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1085,6 +1085,15 @@ def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
     assert hp["n_envs"] == 8 and hp["n_timesteps"] == 2000000
     assert hp["env"]["track"] == "random"
+    # A file's policy_kwargs and normalize add to the shipped ones key by key, as env does:
+    # changing log_std_init keeps the case's net_arch.
+    shipped = yaml.safe_load((ROOT / "agents" / "hyperparams" / "ppo.yml").read_text())
+    mine = tmp_path / "mine.yml"
+    mine.write_text("default: {policy_kwargs: {log_std_init: -2.0}, normalize: {gamma: 0.9}}\n")
+    hp = load_hyperparams("both", "hydraulic", mine)
+    case = shipped["both-hydraulic"]
+    assert hp["policy_kwargs"] == {**case["policy_kwargs"], "log_std_init": -2.0}
+    assert hp["normalize"] == {**case["normalize"], "gamma": 0.9}
     bad = tmp_path / "bad.yml"
     bad.write_text("default: {learning_rat: 0.1}\n")
     with pytest.raises(ValueError, match=r"unknown hyperparameter\(s\) \['learning_rat'\]"):
@@ -1112,9 +1121,10 @@ def test_hyperparams_resolve_per_case(tmp_path):
         ("policy_kwargs: {net_arch: {pi: [8]}}", "policy_kwargs.net_arch must be a list of layer"),
         ("policy_kwargs: {ortho_init: 1}", "policy_kwargs.ortho_init must be true or false"),
         (
-            "policy_kwargs: {activation_fn: nn.ReLU}",
-            "unknown policy_kwargs option(s) ['activation_fn']",
+            "policy_kwargs: {activation_fn: nn.ReLU}",  # a name (ReLU): a file holds no class
+            "policy_kwargs.activation_fn must be the name of one of torch.nn's activations",
         ),
+        ("policy_kwargs: {optimizer_class: Adam}", "unknown policy_kwargs option(s)"),
         ("normalize: {foo: 1}", "unknown normalize option(s) ['foo']"),  # TypeError
         ("normalize: {gamma: 2}", "normalize.gamma must be a number in (0, 1], got 2"),
         ("normalize: {clip_obs: -1}", "normalize.clip_obs must be a finite number > 0"),

@@ -219,3 +219,53 @@ def test_the_zoo_hyperparameter_file_is_ppo_yml_s_default():
     zoo["normalize"] = normalize_kwargs(zoo["normalize"], "normalize")
     zoo["policy_kwargs"] = normalize_kwargs(zoo["policy_kwargs"], "policy_kwargs")
     assert zoo == ours
+
+
+def test_train_py_takes_a_zoo_hyperparameter_file(tmp_path, capsys):
+    """A hyperparameter file of the Zoo's format (sections named by env ids; strings the
+    Zoo evaluates, nn.ReLU among them) gives train.py its QuarterBogie-v0 section, over
+    ppo.yml's default; the other envs' sections are left aside, and the Zoo's wrappers
+    are refused."""
+    from agents.ppo import load_hyperparams
+
+    zoo = tmp_path / "zoo.yml"
+    zoo.write_text(
+        "CartPole-v1:\n  n_envs: 8\n  policy: 'CnnPolicy'\n"
+        "QuarterBogie-v0:\n"
+        "  n_envs: 2\n  n_steps: 64\n  batch_size: 64\n  n_epochs: 1\n"
+        "  normalize: \"{'norm_obs': True, 'norm_reward': False}\"\n"
+        "  learning_rate: lin_3e-4\n"
+        '  policy_kwargs: "dict(net_arch=dict(pi=[16], vf=[8]), activation_fn=nn.ReLU)"\n',
+        encoding="utf-8",
+    )
+    hp = load_hyperparams("secondary", "ideal", zoo)
+    assert hp["n_envs"] == 2 and hp["normalize"] == {
+        "norm_obs": True,
+        "norm_reward": False,
+        "gamma": 0.99,  # ppo.yml's
+    }
+    assert hp["policy_kwargs"] == {
+        "net_arch": {"pi": [16], "vf": [8]},
+        "activation_fn": "ReLU",
+        "log_std_init": -1.0,  # ppo.yml's
+        "ortho_init": True,
+    }
+    out = tmp_path / "run"
+    result = call_main(
+        capsys,
+        train.main,
+        *("--placement", "secondary", "--config", str(zoo), "--out", str(out)),
+        *("--timesteps", "128", "--eval-episodes", "1", "--evaluations", "1", "--no-progress"),
+    )
+    assert result.returncode == 0, result.stderr
+    policy = PPOAgent.load(out).model.policy
+    import torch
+
+    assert policy.activation_fn is torch.nn.ReLU
+    layers = policy.mlp_extractor.policy_net
+    assert [m.out_features for m in layers if isinstance(m, torch.nn.Linear)] == [16]
+    kept = yaml.safe_load((out / "config.yaml").read_text())["hyperparams"]["policy_kwargs"]
+    assert kept["activation_fn"] == "ReLU"  # a name in the run's config, the class in the model
+    zoo.write_text("QuarterBogie-v0:\n  env_wrapper: rl_zoo3.wrappers.TimeFeatureWrapper\n")
+    with pytest.raises(ValueError, match=r"env_wrapper \(the RL Zoo's\) cannot be given"):
+        load_hyperparams("secondary", "ideal", zoo)
