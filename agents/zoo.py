@@ -230,10 +230,14 @@ class ZooRun:
             return best_model
         if self.final_model.is_file():
             return self.final_model
+        other = (
+            "let the training finish (the final model's are the only statistics it keeps)"
+            if self.normalize
+            else "name a checkpoint (rl_model_<N>_steps.zip) in it, or let the training finish"
+        )
         raise ValueError(
             f"{self.folder} has no {self.final_model.name}, the model the RL Zoo saves when "
-            "training ends (or on Ctrl-C): name a checkpoint (rl_model_<N>_steps.zip) in it, "
-            "or let the training finish"
+            f"training ends (or on Ctrl-C): {other}"
         )
 
     def stats_of(self, model_path: Path) -> Path | None:

@@ -104,6 +104,10 @@ def test_a_zoo_best_model_or_checkpoint_has_no_statistics_of_its_own(tmp_path):
         folder / "rl_model_128_steps.zip",
         folder / "rl_model_vecnormalize_128_steps.pkl",
     )
+    (folder / "QuarterBogie-v0.zip").unlink()  # a training still running, or killed
+    (folder / "best_model.zip").unlink()
+    with pytest.raises(ValueError, match="has no QuarterBogie-v0.zip.*let the training finish"):
+        PPOAgent.load(folder)
 
 
 @pytest.mark.parametrize(
