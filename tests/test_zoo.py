@@ -54,6 +54,9 @@ def test_the_zoo_s_own_files_are_read_safely():
     run = zoo_run(ZOO_FILES)  # the params folder itself
     assert (run.algo, run.normalize, run.timesteps) == ("ppo", True, 4096)
     assert run.env_kwargs == {**ENV_KWARGS, "actuator": "ideal", "observation": "sensors"}
+    sac = zoo_run(ZOO_FILES / "sac")  # normalize: true, and no track given
+    assert (sac.algo, sac.normalize, sac.timesteps) == ("sac", True, 1500)
+    assert sac.env_kwargs == {"placement": "both", "actuator": "lag", "observation": "sensors"}
     assert normalize_kwargs("{'norm_obs': False}", "c.yml") == {"norm_obs": False}
     for bad in ("__import__('os').system('true')", "dict(**x)", "[1, 2]", 3):
         with pytest.raises(ValueError, match="normalize"):
