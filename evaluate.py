@@ -669,7 +669,12 @@ def main(argv: list[str] | None = None) -> Path:
     print((out / "report.md").read_text(encoding="utf-8"))
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]
-    summary = headline(result, bool(getattr(pid, "tuned_elsewhere", False)), "pid" in other_tracks)
+    summary = headline(
+        result,
+        bool(getattr(pid, "tuned_elsewhere", False)),
+        "pid" in other_tracks,
+        agent.kind if agent is not None else "PPO",
+    )
     if summary:
         print(summary)
     return out
@@ -694,12 +699,18 @@ def free_folder(out: Path, result: Any) -> Path:
     return folder
 
 
-def headline(result: Any, pid_tuned_elsewhere: bool = False, pid_other_tracks: bool = False) -> str:
+def headline(
+    result: Any,
+    pid_tuned_elsewhere: bool = False,
+    pid_other_tracks: bool = False,
+    kind: str = "PPO",
+) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
     tuned PID's (and LQG's and the preview MPC's, if run), or '' without both.
     ``pid_tuned_elsewhere``: the PID's gains were tuned for another env (another
     weighting, say), ``pid_other_tracks``: on other tracks than PPO trained on, as the
-    report's notes say; the line says so too."""
+    report's notes say; the line says so too. ``kind`` names the learned policy's
+    algorithm (PPO, or an RL Zoo run's SAC, say): its rows are named ppo."""
     a_w = {  # the means of the report's tables and metrics.json
         r["controller"]: r["mean"]
         for r in result.rows()
@@ -716,7 +727,7 @@ def headline(result: Any, pid_tuned_elsewhere: bool = False, pid_other_tracks: b
         pid = "PID (tuned on other tracks)"
     spread = f"± {100 * half:.1f}, paired 95 %" if n > 1 else "one track: no interval"
     line = (
-        f"held-out random tracks: PPO a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
+        f"held-out random tracks: {kind} a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
         f"({spread}) {'below' if change >= 0 else 'above'} the "
         f"{pid}'s "
         f"{a_w['pid']:.4f}"

@@ -38,9 +38,17 @@ def zoo_folder(tmp_path: Path, steps: int = 256, algo: str = "ppo") -> tuple[Pat
     params.mkdir(parents=True)
     for name in ("args.yml", "config.yml"):
         shutil.copy(ZOO_FILES / name, params / name)
+    if algo != "ppo":  # the Zoo's args.yml names the algorithm
+        args = params / "args.yml"
+        args.write_text(args.read_text().replace("    - ppo\n", f"    - {algo}\n", 1))
     kw = {**ENV_KWARGS, "episode_seconds": 1.0}
     venv = VecNormalize(DummyVecEnv([lambda: gym.make("QuarterBogie-v0", **kw)] * 2))
-    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    if algo == "sac":
+        from stable_baselines3 import SAC
+
+        model = SAC("MlpPolicy", venv, learning_starts=32, batch_size=32, seed=0, device="cpu")
+    else:
+        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
     model.set_logger(Logger(folder=None, output_formats=[]))  # no /tmp/SB3-<time> folder
     model.learn(steps)
     model.save(folder / "QuarterBogie-v0.zip")
@@ -204,8 +212,6 @@ def test_ppo_vs_baselines_refuses_runs_of_two_algorithms(tmp_path, monkeypatch, 
 
     ppo, _ = zoo_folder(tmp_path / "a", steps=64)
     sac, _ = zoo_folder(tmp_path / "b", steps=64, algo="sac")
-    args = sac / "QuarterBogie-v0" / "args.yml"
-    args.write_text(args.read_text().replace("    - ppo\n", "    - sac\n", 1))
     monkeypatch.setattr(sys, "argv", ["x", "--runs", str(ppo), str(sac)])
     with pytest.raises(SystemExit):
         ppo_vs_baselines.main()
@@ -276,3 +282,22 @@ def test_train_py_takes_a_zoo_hyperparameter_file(tmp_path, capsys):
     zoo.write_text("QuarterBogie-v0:\n  env_wrapper: rl_zoo3.wrappers.TimeFeatureWrapper\n")
     with pytest.raises(ValueError, match=r"env_wrapper \(the RL Zoo's\) cannot be given"):
         load_hyperparams("secondary", "ideal", zoo)
+
+
+def test_a_zoo_sac_run_is_evaluated_and_named_as_sac(tmp_path, capsys):
+    """An RL Zoo SAC run: loaded as SAC, acting as SB3's SAC does through its statistics,
+    and named SAC in evaluate.py's notes and last line (its rows are the ppo ones)."""
+    from stable_baselines3 import SAC
+
+    folder, _ = zoo_folder(tmp_path, steps=64, algo="sac")
+    agent = PPOAgent.load(folder)
+    assert agent.kind == "SAC"
+    model = SAC.load(folder / "QuarterBogie-v0.zip", device="cpu")
+    kw = {**ENV_KWARGS, "episode_seconds": 1.0}
+    assert_acts_as_sb3(agent, model, folder / "QuarterBogie-v0" / "vecnormalize.pkl", kw)
+    out = tmp_path / "eval"
+    argv = ["--model", str(folder), "--episodes", "1", "--controllers", "pid,ppo"]
+    result = call_main(capsys, evaluate.main, *argv, "--out", str(out), "--no-figures")
+    assert result.returncode == 0, result.stderr
+    assert "SAC model (its rows are named ppo): " in (out / "report.md").read_text()
+    assert result.stdout.splitlines()[-1].startswith("held-out random tracks: SAC a_w ")
