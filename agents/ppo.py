@@ -508,7 +508,11 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
             "Zoo continues its own (train -i)"
         )
     if not path.is_file():
-        raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml")
+        runs = sorted(p.parent for p in run_dir.glob("*/config.yaml"))
+        runs += sorted(p.parent.parent for p in run_dir.glob("*/*/args.yml"))  # the Zoo's
+        inside = f"; it holds the runs {', '.join(map(str, runs[:5]))}" if runs else ""
+        more = f", and {len(runs) - 5} more" if len(runs) > 5 else ""
+        raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml{inside}{more}")
     try:
         config = yaml.safe_load(path.read_text(encoding="utf-8"))
     except OSError as exc:  # another user's run, say

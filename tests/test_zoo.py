@@ -301,3 +301,11 @@ def test_a_zoo_sac_run_is_evaluated_and_named_as_sac(tmp_path, capsys):
     assert result.returncode == 0, result.stderr
     assert "SAC model (its rows are named ppo): " in (out / "report.md").read_text()
     assert result.stdout.splitlines()[-1].startswith("held-out random tracks: SAC a_w ")
+
+
+def test_a_folder_of_runs_names_them(tmp_path):
+    """The Zoo's logs/ppo (or a runs/ of train.py's) given for one run: the error names
+    the runs it holds."""
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    with pytest.raises(ValueError, match=f"it holds the runs {folder}$"):
+        PPOAgent.load(folder.parent)
