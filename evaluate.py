@@ -3,6 +3,7 @@
     python evaluate.py --placement secondary [--model RUN_DIR_OR_ZIP]
     python evaluate.py --model RUN_DIR_OR_ZIP       # the placement is the run's
     python evaluate.py RUN_DIR_OR_ZIP               # the same
+    python evaluate.py --model RUN --also ZOO_RUN   # and another learned policy beside it
         [--controllers passive,pid,skyhook,lqr,lqg,mpc,ppo] [--episodes 8] [--seed 0] [--out DIR]
         [--profile MEASURED.csv [--profile-speed 30 ...]] [--histories] [--no-figures]
 
@@ -166,6 +167,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         ),
     )
     parser.add_argument(
+        "--also",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="RUN",
+        help="another learned policy to evaluate beside --model's, on the same tracks: a run "
+        "folder of train.py's or the RL Zoo's, or a .zip in one, trained for the same env "
+        "(its observation may differ); its rows are named by its algorithm (sac, ppo-2); "
+        "repeat for several",
+    )
+    parser.add_argument(
         "--controllers",
         default=None,
         help=f"comma-separated, from {list(ALL)} (default: all; the preview MPC only if the "
@@ -295,6 +307,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     f"--{key} to use the run's"
                 )
         args.placement = trained_for["placement"]
+        for also in args.also:
+            try:
+                also_for = dict(zip(("placement", "actuator"), run_env(also), strict=True))
+            except ValueError as exc:
+                parser.error(f"--also {also}: {exc}")
+            if also_for != trained_for:
+                parser.error(
+                    f"--also {also} was trained for {also_for['placement']}/"
+                    f"{also_for['actuator']}, the --model run for {trained_for['placement']}/"
+                    f"{trained_for['actuator']}: policies compared on the same tracks share the env"
+                )
+        if len({Path(p).resolve() for p in [args.model, *args.also]}) < 1 + len(args.also):
+            parser.error("--also names the --model run (or another --also) again")
+    elif args.also:
+        parser.error("--also evaluates a policy beside --model's: give --model RUN too")
     elif args.placement is None:
         parser.error(
             "give --placement (its newest run under runs/ is evaluated) or --model RUN_DIR_OR_ZIP"
@@ -406,15 +433,11 @@ def main(argv: list[str] | None = None) -> Path:
                     file=sys.stderr,
                 )
                 raise SystemExit(2)
-            model_file, stats_file = agent.files
+            model_file, _ = agent.files
             if "ppo" in args.names:
                 sources["ppo"] = str(Path(str(model_file)).resolve())
             notes.append(
-                f"{agent.kind} model"
-                + ("" if agent.kind == "PPO" else " (its rows are named ppo)")
-                + f": {model_file} ({agent.model.num_timesteps:,} steps"
-                + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
-                + f"; trained on {tracks_description(agent.env_kwargs)})"
+                model_note(agent, "ppo")
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
@@ -528,6 +551,7 @@ def main(argv: list[str] | None = None) -> Path:
             )
             raise SystemExit(2) from None
     policies: dict[str, tuple[Any, dict[str, Any]]] = {}
+    extras: dict[str, str] = {}  # the --also policies' row names: their algorithms
     from_gains_dir = []  # the controllers whose gains came from --gains-dir
     tuned_records: list[dict[str, Any]] = []  # the gains files of the tuned controllers
     with warnings.catch_warnings(record=True) as caught:
@@ -558,6 +582,16 @@ def main(argv: list[str] | None = None) -> Path:
             except ValueError as exc:  # e.g. a damaged file of tuned gains
                 print(f"evaluate.py: error: {name}: {exc}", file=sys.stderr)
                 raise SystemExit(2) from None
+        for also in args.also:  # other learned policies, on the same env and tracks
+            name, extra, kw = learned_beside(also, base, [*ALL, *policies])
+            policies[name] = (extra, kw)
+            extras[name] = extra.kind
+            sources[name] = str(Path(str(extra.files[0])).resolve())
+            notes.append(f"{name}: " + model_note(extra))
+            stopped = stopped_short(also)
+            if stopped:
+                notes.append(stopped)
+                print(f"note: {stopped}", file=sys.stderr)
     if base.get("sensor_noise") and tuned_records:  # which gains know of the noise
         tuned_with = {
             str(r.get("controller")): (r.get("env") or {}).get("sensor_noise") or 0.0
@@ -669,15 +703,54 @@ def main(argv: list[str] | None = None) -> Path:
     print((out / "report.md").read_text(encoding="utf-8"))
     print(f"wrote {out}")
     pid = policies.get("pid", (None,))[0]
-    summary = headline(
-        result,
-        bool(getattr(pid, "tuned_elsewhere", False)),
-        "pid" in other_tracks,
-        agent.kind if agent is not None else "PPO",
-    )
-    if summary:
-        print(summary)
+    learned = {"ppo": agent.kind if agent is not None else "PPO", **extras}
+    for name, kind in learned.items():
+        summary = headline(
+            result,
+            bool(getattr(pid, "tuned_elsewhere", False)),
+            "pid" in other_tracks,
+            kind if name == "ppo" else f"{kind} ({name})",
+            name,
+        )
+        if summary:
+            print(summary)
     return out
+
+
+def model_note(agent: PPOAgent, rows: str = "") -> str:
+    """Where a learned policy came from: its model file, steps, statistics and tracks;
+    ``rows``, the name of its rows if not its algorithm's (an RL Zoo SAC run's, ppo)."""
+    model_file, stats_file = agent.files
+    return (
+        f"{agent.kind} model"
+        + (f" (its rows are named {rows})" if rows and rows != agent.kind.lower() else "")
+        + f": {model_file} ({agent.model.num_timesteps:,} steps"
+        + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
+        + f"; trained on {tracks_description(agent.env_kwargs)})"
+    )
+
+
+def learned_beside(
+    path: Path, base: dict[str, Any], taken: list[str]
+) -> tuple[str, PPOAgent, dict[str, Any]]:
+    """The learned policy of ``path`` (an ``--also`` run), the name of its rows (its
+    algorithm's, ``sac``; ``ppo-2`` where that is ``taken``) and its env arguments: the
+    evaluation's ``base`` env with its own observation. Exit 2 with a message if it
+    cannot run that env (another preview, control period, weighting...)."""
+    import gymnasium as gym
+
+    try:
+        extra = PPOAgent.load(path)
+        kw = {**base, "observation": extra.config.observation}
+        extra.check_env(gym.make("QuarterBogie-v0", **kw))
+    except ValueError as exc:
+        print(f"evaluate.py: error: --also {path}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    stem = extra.kind.lower()
+    name, k = stem, 2
+    while name in taken:
+        name, k = f"{stem}-{k}", k + 1
+    return name, extra, kw
 
 
 def free_folder(out: Path, result: Any) -> Path:
@@ -704,21 +777,22 @@ def headline(
     pid_tuned_elsewhere: bool = False,
     pid_other_tracks: bool = False,
     kind: str = "PPO",
+    name: str = "ppo",
 ) -> str:
     """One line: the learned policy's a_w on the held-out random tracks against the
     tuned PID's (and LQG's and the preview MPC's, if run), or '' without both.
     ``pid_tuned_elsewhere``: the PID's gains were tuned for another env (another
     weighting, say), ``pid_other_tracks``: on other tracks than PPO trained on, as the
     report's notes say; the line says so too. ``kind`` names the learned policy's
-    algorithm (PPO, or an RL Zoo run's SAC, say): its rows are named ppo."""
+    algorithm (PPO, or an RL Zoo run's SAC, say) in the line, ``name`` its rows."""
     a_w = {  # the means of the report's tables and metrics.json
         r["controller"]: r["mean"]
         for r in result.rows()
         if r["scenario"] == "random" and r["metric"] == "weighted_rms_accel"
     }
-    if "ppo" not in a_w or "pid" not in a_w:
+    if name not in a_w or "pid" not in a_w:
         return ""
-    ratio, half, n = result.paired_ratio("ppo", "pid", "random", "weighted_rms_accel")
+    ratio, half, n = result.paired_ratio(name, "pid", "random", "weighted_rms_accel")
     change = 100 * (1 - ratio)
     pid = "tuned PID"
     if pid_tuned_elsewhere:
@@ -727,7 +801,7 @@ def headline(
         pid = "PID (tuned on other tracks)"
     spread = f"± {100 * half:.1f}, paired 95 %" if n > 1 else "one track: no interval"
     line = (
-        f"held-out random tracks: {kind} a_w {a_w['ppo']:.4f} m/s², {abs(change):.1f} % "
+        f"held-out random tracks: {kind} a_w {a_w[name]:.4f} m/s², {abs(change):.1f} % "
         f"({spread}) {'below' if change >= 0 else 'above'} the "
         f"{pid}'s "
         f"{a_w['pid']:.4f}"

@@ -309,3 +309,44 @@ def test_a_folder_of_runs_names_them(tmp_path):
     folder, _ = zoo_folder(tmp_path, steps=64)
     with pytest.raises(ValueError, match=f"it holds the runs {folder}$"):
         PPOAgent.load(folder.parent)
+
+
+def test_evaluate_py_puts_another_learned_policy_beside_the_model(tmp_path, capsys):
+    """--also: a Zoo SAC run beside a PPO run, on the same tracks: its rows (sac) are
+    those it gets evaluated alone as --model, and a run of another env, no --model, or
+    the same run twice are usage errors."""
+    import json
+
+    ppo, _ = zoo_folder(tmp_path / "a", steps=64)
+    sac, _ = zoo_folder(tmp_path / "b", steps=64, algo="sac")
+    tiny = ["--episodes", "1", "--controllers", "pid,ppo", "--no-figures", "--no-progress"]
+    x, y = tmp_path / "x", tmp_path / "y"
+    both = call_main(
+        capsys, evaluate.main, "--model", str(ppo), "--also", str(sac), *tiny, "--out", str(x)
+    )
+    assert both.returncode == 0, both.stderr
+    alone = call_main(capsys, evaluate.main, "--model", str(sac), *tiny, "--out", str(y))
+    assert alone.returncode == 0, alone.stderr
+
+    def rows(folder: Path) -> dict[str, list]:  # metrics.json's rows, by controller
+        out: dict[str, list] = {}
+        for row in json.loads((folder / "metrics.json").read_text())["rows"]:
+            out.setdefault(row.pop("controller"), []).append(row)
+        return out
+
+    together, by_itself = rows(x), rows(y)
+    assert set(together) == {"pid", "ppo", "sac"}
+    assert together["sac"] == by_itself["ppo"] and together["pid"] == by_itself["pid"]
+    assert "sac: SAC model: " in (x / "report.md").read_text()
+    assert both.stdout.splitlines()[-1].startswith("held-out random tracks: SAC (sac) a_w")
+    other = tmp_path / "c" / "logs" / "ppo" / "QuarterBogie-v0_1"
+    shutil.copytree(ppo, other)
+    args = other / "QuarterBogie-v0" / "args.yml"
+    args.write_text(args.read_text().replace("placement: secondary", "placement: both"))
+    for argv, message in (
+        (["--model", str(ppo), "--also", str(other)], "was trained for both/ideal, the --model"),
+        (["--placement", "secondary", "--also", str(sac)], "give --model RUN too"),
+        (["--model", str(ppo), "--also", str(ppo)], "names the --model run (or another"),
+    ):
+        refused = call_main(capsys, evaluate.main, *argv, *tiny)
+        assert refused.returncode == 2 and message in refused.stderr, refused.stderr
