@@ -162,8 +162,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=Path,
         default=None,
         help=(
-            "PPO run folder (its best model) or a .zip in it or in its checkpoints/ "
-            "(default: newest runs/ppo-<placement>-*, trained for --actuator if given)"
+            "PPO run folder (its best model) or a .zip in it or in its checkpoints/; or an "
+            "RL Zoo log folder (logs/sac/QuarterBogie-v0_1) or a .zip in one (default: "
+            "newest runs/ppo-<placement>-*, trained for --actuator if given)"
         ),
     )
     parser.add_argument(
