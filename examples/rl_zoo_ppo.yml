@@ -5,7 +5,10 @@
 #       -conf examples/rl_zoo_ppo.yml --env-kwargs "placement:'secondary'" "track:'random'"
 #   python evaluate.py --model logs/ppo/QuarterBogie-v0_1
 #
-# The Zoo evaluates its strings (normalize, policy_kwargs) as Python.
+# The Zoo's sections are per env, not per placement or actuator: this is ppo.yml's
+# default case, which train.py uses for every placement with the ideal and lag
+# actuators; its hydraulic cases differ (n_envs 32; for both, the settings tune_ppo.py
+# found: see ppo.yml). The Zoo evaluates its strings (normalize, policy_kwargs) as Python.
 # tests/test_zoo.py checks these equal ppo.yml's.
 QuarterBogie-v0:
   n_timesteps: 2000000
