@@ -227,11 +227,14 @@ def test_the_zoo_hyperparameter_file_is_ppo_yml_s_default():
 
     shipped = Path(__file__).resolve().parent.parent / "examples" / "rl_zoo_ppo.yml"
     (zoo,) = yaml.safe_load(shipped.read_text(encoding="utf-8")).values()
-    ours = load_hyperparams("secondary", "ideal")
-    assert ours.pop("env") == {"track": "random", "observation": "sensors"}  # its command's
     zoo["normalize"] = normalize_kwargs(zoo["normalize"], "normalize")
     zoo["policy_kwargs"] = normalize_kwargs(zoo["policy_kwargs"], "policy_kwargs")
-    assert zoo == ours
+    for placement in ("secondary", "primary", "both"):  # the cases its comment names
+        for actuator in ("ideal", "lag"):
+            ours = load_hyperparams(placement, actuator)
+            assert ours.pop("env") == {"track": "random", "observation": "sensors"}
+            assert zoo == ours, (placement, actuator)
+    assert zoo != {k: v for k, v in load_hyperparams("both", "hydraulic").items() if k != "env"}
 
 
 def test_train_py_takes_a_zoo_hyperparameter_file(tmp_path, capsys):
