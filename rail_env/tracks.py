@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from rail_env.files import write_text_atomic
 from rail_env.params import is_number
 from rail_env.records import read_columns
+from rail_env.user_warnings import warn_user
 
 SPECTRA: tuple[str, ...] = (
     "fra1",
@@ -427,7 +428,8 @@ class ProfileTrack:
         ------
         ValueError
             Naming the file and line of a missing column, a unit other than metres, a
-            non-numeric or non-finite value, or a distance that does not increase; or a
+            non-numeric or non-finite value, or a distance that does not increase (one
+            that decreases throughout is read in the file's order, with a warning); or a
             file that is not UTF-8 text.
         """
         path = Path(path)
@@ -496,8 +498,34 @@ def _read_profile(
 def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Distance and level columns of a profile CSV (:func:`rail_env.records.read_columns`:
     ``#`` comments, a byte-order mark, units in the header); ValueError naming file and
-    line."""
-    columns = read_columns(path, {"distance": "m", "level": "m"}, "profile", "distance")
+    line. A distance that decreases throughout (chainage counted down, as a recording
+    car running towards lower chainage writes it) is read as the distance run from the
+    first row, in the file's order, with a warning."""
+    wanted = {"distance": "m", "level": "m"}
+    try:
+        columns = read_columns(path, wanted, "profile", "distance")
+    except ValueError as exc:
+        if "does not increase" not in str(exc):
+            raise
+        columns = read_columns(path, wanted, "profile")  # counted down, perhaps
+        distance = columns["distance"]
+        steps = np.diff(distance)
+        if not (steps < 0).all():  # neither way throughout
+            if steps[0] < 0:  # counted down, then not: say where it stops
+                back = int(np.argmax(steps >= 0))
+                raise ValueError(
+                    f"{path}: its distance decreases from {distance[0]:g} m (chainage counted "
+                    f"down, which is read), but not throughout: {distance[back + 1]:g} m "
+                    f"follows {distance[back]:g} m (data row {back + 2})"
+                ) from None
+            raise  # the line where it first fails to increase
+        warn_user(
+            f"{path}: its distance decreases throughout ({distance[0]:g} m down to "
+            f"{distance[-1]:g} m: chainage counted down, as a recording car running the "
+            "other way writes it); the profile is run in the file's order, its distance "
+            "counted from the first row"
+        )
+        return distance[0] - distance, columns["level"]
     return columns["distance"], columns["level"]
 
 

@@ -290,6 +290,28 @@ def test_malformed_profile_names_file_and_line(tmp_path, text, match):
         ProfileTrack.from_csv(write(tmp_path, text), speed=10.0)
 
 
+def test_a_profile_counted_down_is_run_in_its_order(tmp_path):
+    """A chainage that decreases throughout (a recording car running towards lower
+    chainage) is read, with a warning, as the profile written with the distance run from
+    its first row: the same levels in the file's order. One that decreases, then not, is
+    refused naming the data row."""
+    from rail_env.user_warnings import RailEnvWarning
+
+    down = write(tmp_path, "distance (km),level (mm)\n12.5,1\n12.49975,-2\n12.4995,3\n")
+    run = tmp_path / "run.csv"
+    run.write_text("distance,level\n0,0.001\n0.25,-0.002\n0.5,0.003\n")
+    with pytest.warns(RailEnvWarning, match=r"decreases throughout \(12500 m down to 12499.5 m"):
+        counted_down = ProfileTrack.from_csv(down, speed=20.0)
+    expected = ProfileTrack.from_csv(run, speed=20.0)
+    np.testing.assert_allclose(counted_down.distance, expected.distance, rtol=0, atol=1e-9)
+    assert counted_down.levels.tolist() == expected.levels.tolist()
+    t = np.linspace(0.0, 0.03, 7)
+    np.testing.assert_allclose(counted_down.level(t), expected.level(t), rtol=0, atol=1e-15)
+    back = write(tmp_path, "distance,level\n3,0\n2,0\n2.5,0\n1,0\n")
+    with pytest.raises(ValueError, match=r"decreases from 3 m .* 2.5 m follows 2 m \(data row 3\)"):
+        ProfileTrack.from_csv(back, speed=20.0)
+
+
 def test_a_profile_in_millimetres_and_kilometres_is_read_in_metres(tmp_path):
     """A survey's usual units, named in the header: chainage in km, level in mm (any
     case); the arrays are those of the same profile written in metres."""
