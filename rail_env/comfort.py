@@ -167,7 +167,8 @@ def weighted_signal(
     around), transformed, multiplied by ``W(j 2 pi f)`` and transformed back. The gain is
     exact at every frequency below Nyquist; the phase is the analog filter's, so the
     result equals the causal analog filter's output up to the end effects of a finite
-    record.
+    record. The record is weighted as given: take off a measured record's mean (an
+    accelerometer's 1 g) first, as :func:`ride_comfort` does, or its start and end ring.
 
     Parameters
     ----------
@@ -643,6 +644,11 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     ``en12299_zone_n_mv_vertical``, and the worst zone's ``en12299_a_zp95`` (m/s²),
     ``en12299_n_mv_vertical`` and ``en12299_scale``.
 
+    The record's mean, ``mean_removed`` (m/s²), is taken off first: an accelerometer
+    at rest reads 1 g (9.81 m/s²), and a logger may have a bias. That is no vibration,
+    and the weighting's high-pass would turn the record's start and end into two
+    steps of it: 1 g so read a_w 0.07 m/s² as 0.28 in a 60-s ride, VDV 0.22 as 3.5.
+
     Examples
     --------
     >>> import numpy as np
@@ -653,8 +659,13 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     1.04
     >>> figures["basic_method_enough"]
     True
+    >>> with_gravity = ride_comfort(9.80665 + np.sin(2 * np.pi * 8.0 * t), fs=200.0)
+    >>> round(float(with_gravity["weighted_rms_accel"] * np.sqrt(2)), 2)
+    1.04
     """
     a = _check_signal(accel, fs)
+    mean = float(a.mean())
+    a = a - mean  # gravity or a bias, not vibration
     if fs / 2 < ISO_COMFORT_BAND[0]:  # MTVV's 1-s window would be under one sample, too
         raise ValueError(
             f"a record sampled at {fs:.3g} Hz holds no frequency of ISO 2631-1's comfort "
@@ -671,6 +682,7 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     duration = a.size / fs
     figures: dict[str, Any] = {
         "duration": duration,
+        "mean_removed": mean,
         "weighted_rms_accel": a_w,
         "vdv": vdv(weighted, fs, weighting=None),
         "mtvv": mtvv(weighted, fs, weighting=None),
@@ -810,6 +822,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             None: "a_w is 0 (an all-zero record), so no ratio is defined",
         }[figures["basic_method_enough"]],
     ]
+    mean = figures["mean_removed"]
+    if abs(mean) >= 0.01:  # gravity, or a bias: said, as it was taken off
+        from rail_env.records import STANDARD_GRAVITY
+
+        g = mean / STANDARD_GRAVITY
+        lines.insert(
+            1,
+            f"  the record's mean, {mean:.4g} m/s² ({g:.3f} g"
+            + (": an accelerometer's gravity, most likely" if abs(abs(g) - 1) < 0.05 else "")
+            + "), taken off before weighting: it is no vibration",
+        )
     interval, zone = f"{MEAN_COMFORT_INTERVAL:g}-s", f"{MEAN_COMFORT_ZONE / 60:g}-min"
     zones = figures["en12299_zone_n_mv_vertical"]
     if figures["en12299_intervals"]:

@@ -192,6 +192,44 @@ def test_vdv_of_a_constant_is_nearly_zero():
     assert const < 0.5 * sine
 
 
+def test_a_record_with_gravity_reads_as_its_vibration(tmp_path, capsys, rng):
+    """An accelerometer at rest reads 1 g: a record of it (here in g, as loggers write)
+    gives the figures of the vibration alone, and says that its mean was taken off. The
+    8 Hz sine in it carries ISO's Wk factor (1.036), as without gravity. Before, 1 g
+    read a_w 0.07 m/s² as 0.28 and VDV 0.22 as 3.5 in a 60-s ride."""
+    import json
+
+    from conftest import call_main
+
+    from rail_env import comfort
+
+    fs = 500.0
+    t = np.arange(0, 60, 1 / fs)
+    vibration = 0.2 * np.sin(2 * np.pi * 8.0 * t) + 0.05 * rng.normal(size=t.size)
+    plain = write_record(tmp_path / "plain.csv", t, vibration)
+    in_g = tmp_path / "logger.csv"
+    rows = "".join(f"{x:.17g},{1 + a / 9.80665:.17g}\n" for x, a in zip(t, vibration, strict=True))
+    in_g.write_text("time,az (g)\n" + rows)
+    figures = {}
+    for name, path in (("plain", plain), ("in_g", in_g)):
+        res = call_main(capsys, comfort.main, str(path), "--column", "az", "--json")
+        assert res.returncode == 0, res.stderr
+        figures[name] = json.loads(res.stdout)
+    assert figures["in_g"]["mean_removed"] == pytest.approx(9.80665, rel=1e-4)
+    for key in ("weighted_rms_accel", "vdv", "mtvv", "crest_factor", "en12299_n_mv_vertical"):
+        assert figures["in_g"][key] == pytest.approx(figures["plain"][key], rel=1e-9), key
+    sine = ride_comfort_of(0.2 * np.sin(2 * np.pi * 8.0 * t) + 9.80665, fs)
+    assert sine * np.sqrt(2) / 0.2 == pytest.approx(WK_TABLE[8.0] / 1000, rel=5e-3)
+    text = call_main(capsys, comfort.main, str(in_g), "--column", "az").stdout
+    assert "the record's mean, 9.807 m/s² (1.000 g: an accelerometer's gravity" in text
+
+
+def ride_comfort_of(accel, fs):
+    from rail_env.comfort import ride_comfort
+
+    return ride_comfort(accel, fs)["weighted_rms_accel"]
+
+
 def sperling_b(f):
     """Sperling's vertical weighting B(f), written out (EN 12299 Annex, UIC 513)."""
     return 0.588 * np.sqrt(
