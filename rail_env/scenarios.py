@@ -255,7 +255,7 @@ def make_track(
         track = RandomTrack(options.spectrum, options.speed, duration, rng, ahead=ahead)
         info = {"kind": "random", "spectrum": options.spectrum, "speed": options.speed}
     else:
-        track = ProfileTrack.from_csv(kind, options.speed)
+        track = ProfileTrack.from_csv(kind, options.speed, keep_gradient=False)
         info = {"kind": "profile", "path": kind, "speed": options.speed}
     return track, info
 

@@ -412,8 +412,16 @@ class ProfileTrack:
         return track
 
     @classmethod
-    def from_csv(cls, path: str | Path, speed: float) -> ProfileTrack:
+    def from_csv(cls, path: str | Path, speed: float, keep_gradient: bool = True) -> ProfileTrack:
         """Read a measured profile: a CSV with header columns ``distance`` and ``level`` (m).
+
+        ``keep_gradient=False`` (what the envs run) takes off the profile's mean gradient,
+        the slope of its least-squares line (:func:`without_gradient`), if it is 0.1 ‰
+        or more (:data:`GRADIENT_SAID`; an irregularity's own is less): a line's grade at
+        constant speed carries no vertical acceleration, but a bogie starting at rest on
+        a track that rises under it rides a start transient (1 % at 20 m/s read a passive
+        bogie's a_w 0.229 m/s² as 0.418 on an FRA 4 section). The irregularity and any
+        vertical curve stay.
 
         The names may carry their unit, ``level (m)`` or ``level [m]``: ``mm``, ``cm``
         and ``km`` are converted to metres, another unit (``level (in)``) is an error.
@@ -438,7 +446,8 @@ class ProfileTrack:
         except OSError as exc:
             raise ValueError(f"{path}: cannot open profile file ({exc.strerror})") from exc
         key = (stat.st_ino, stat.st_mtime_ns, stat.st_size)
-        xs, zs = _read_profile(str(path), str(path.resolve()), *key)
+        read = _read_profile if keep_gradient else _read_profile_without_gradient
+        xs, zs = read(str(path), str(path.resolve()), *key)
         return cls(xs, zs, speed, name=str(path))
 
     def to_csv(self, path: str | Path) -> Path:
@@ -493,6 +502,55 @@ def _read_profile(
     the arrays, as the envs' tracks of one profile already do: nothing writes to them
     (the envs' :class:`ProfilePool` copies them)."""
     return _parse_profile(Path(shown))
+
+
+# A mean gradient this steep or steeper is taken off, and said: a line's grade (1 ‰
+# raised a passive bogie's a_w 2.6 % at 20 m/s, 0.2 ‰ 0.3 %); an irregularity
+# record's own trend is far below it (an FRA 4 section of 2 km: 0.0007 ‰).
+GRADIENT_SAID = 1e-4
+
+
+@functools.lru_cache(maxsize=16)
+def _read_profile_without_gradient(
+    shown: str, resolved: str, inode: int, mtime_ns: int, size: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_read_profile`'s arrays with the mean gradient taken off
+    (:func:`without_gradient`) if it is :data:`GRADIENT_SAID` or more, which is said
+    once a file; kept as those are."""
+    xs, zs = _read_profile(shown, resolved, inode, mtime_ns, size)
+    levels, gradient = without_gradient(xs, zs)
+    if abs(gradient) < GRADIENT_SAID:  # an irregularity's own trend: the arrays as read
+        return xs, zs
+    warn_user(
+        f"{shown}: its mean gradient, {1e3 * gradient:.3g} ‰ ({100 * gradient:.3g} %: a "
+        "line's grade, most likely), is taken off: at constant speed a grade carries no "
+        "vertical acceleration, and the bogie, starting at rest on a track rising under "
+        "it, would ride a start transient instead (the irregularity and any vertical "
+        "curve are kept)"
+    )
+    return xs, levels
+
+
+def without_gradient(
+    distance: NDArray[np.float64], level: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], float]:
+    """``level`` with its mean gradient taken off, the slope of its least-squares line
+    over ``distance``, about the first sample (whose level stays); and that gradient.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rail_env.tracks import without_gradient
+    >>> x = np.array([0.0, 1.0, 2.0, 3.0])
+    >>> levels, gradient = without_gradient(x, 0.01 * x + np.array([0.0, 1e-3, -1e-3, 0.0]))
+    >>> round(gradient, 6), np.round(levels, 6).tolist()
+    (0.0098, [0.0, 0.0012, -0.0006, 0.0006])
+    """
+    dx = distance - distance.mean()
+    gradient = float(np.dot(dx, level - level.mean()) / np.dot(dx, dx))
+    if gradient == 0.0:  # a level section: its arrays as read
+        return level, 0.0
+    return level - gradient * (distance - distance[0]), gradient
 
 
 def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

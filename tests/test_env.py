@@ -19,6 +19,7 @@ from rail_env.comfort import WEIGHTINGS, WeightingFilter
 from rail_env.envs.core import COACH_MASS_RANGE
 from rail_env.reward import TERMS
 from rail_env.tracks import ProfileTrack
+from rail_env.user_warnings import RailEnvWarning
 
 
 def make(**kwargs):
@@ -368,13 +369,16 @@ def test_a_profile_shorter_than_the_episode_is_flagged_once(tmp_path):
 
 def test_a_profile_in_millimetres_is_flagged(tmp_path):
     """Levels in mm read as m rise 1000 times too steeply; the example section, in m,
-    and a grade of 4 % are not flagged."""
+    and a grade of 4 % are not flagged so (the grade is taken off, and said)."""
     x = np.arange(0, 310.0, 0.25)  # 10 s at 31 m/s
     level_mm = 3.0 * np.sin(x / 7)  # long waves: slopes up to 0.43 mm/m
     in_mm, graded = tmp_path / "in_mm.csv", tmp_path / "graded.csv"
     ProfileTrack(x, level_mm, speed=31.0).to_csv(in_mm)
     ProfileTrack(x, 0.04 * x + level_mm / 1000, speed=31.0).to_csv(graded)
-    with pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 0.4\d+; "):
+    with (
+        pytest.warns(UserWarning, match=r"in_mm.csv: the level changes by .* a slope of 0.4\d+; "),
+        pytest.warns(RailEnvWarning, match=r"in_mm.csv: its mean gradient, -2.55 ‰"),  # 1000x
+    ):
         make(track=str(in_mm), speed=31.0)
     # The hint's fix: the unit named in the header, the file read in metres, no warning.
     with pytest.warns(UserWarning, match=r"Name the unit in the header, 'level \[mm\]'"):
@@ -384,9 +388,44 @@ def test_a_profile_in_millimetres_is_flagged(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make(track=str(named), speed=31.0).reset(seed=0)
-        make(track=str(graded), speed=31.0).reset(seed=0)
         example = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
         make(track=str(example), speed=30.0).reset(seed=0)
+    with pytest.warns(RailEnvWarning) as said:
+        make(track=str(graded), speed=31.0).reset(seed=0)
+    assert [str(w.message).split(": ", 1)[1][:26] for w in said] == ["its mean gradient, 40 ‰ (4"]
+
+
+@pytest.mark.parametrize("grade", [0.001, 0.01, -0.025])
+def test_a_line_s_grade_is_taken_off_a_measured_profile(tmp_path, grade):
+    """At constant speed a constant grade carries no vertical acceleration: a measured
+    section on a grade (and its datum, 120 m above sea level) rides as the section
+    without it. Kept, the bogie started at rest on a track rising under it, and 1 %
+    read a passive bogie's a_w 0.229 m/s² as 0.418 at 20 m/s."""
+    shipped = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
+    flat = ProfileTrack.from_csv(shipped, speed=20.0)
+    x = flat.distance - flat.distance[0]
+    own = np.polyfit(x, flat.levels, 1)[0]  # the section's own trend, -0.02 ‰: kept as read
+    level = flat.levels - own * x  # the section about its own mean line (NumPy's fit)
+    section, graded = tmp_path / "section.csv", tmp_path / "graded.csv"
+    ProfileTrack(flat.distance, level, speed=20.0).to_csv(section)
+    levels = 120.0 + grade * x + level
+    ProfileTrack(flat.distance, levels, speed=20.0).to_csv(graded)
+
+    def a_w(path):
+        env = make(track=str(path), speed=20.0, episode_seconds=10.0)
+        env.reset(seed=0)
+        done = False
+        while not done:
+            *_, terminated, truncated, info = env.step(np.zeros(1))
+            done = terminated or truncated
+        return info["episode_weighted_rms_accel"]
+
+    with pytest.warns(RailEnvWarning, match=f"its mean gradient, {1e3 * grade:.3g} ‰"):
+        on_grade = a_w(graded)
+    assert on_grade == pytest.approx(a_w(section), rel=1e-9)
+    kept = ProfileTrack.from_csv(graded, speed=20.0)  # the reader itself keeps the file's levels
+    assert kept.levels.tolist() == ProfileTrack.from_csv(graded, 20.0).levels.tolist()
+    np.testing.assert_allclose(kept.levels, levels, rtol=0, atol=1e-12)
 
 
 def test_info_and_reward():
