@@ -726,9 +726,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ``evaluate.py`` use."""
     import argparse
     import json
+    import sys
     from pathlib import Path
 
-    from rail_env.records import read_columns
+    from rail_env.records import STANDARD_GRAVITY, read_columns
 
     parser = argparse.ArgumentParser(
         prog="python -m rail_env.comfort",
@@ -797,6 +798,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         figures = ride_comfort(accel, fs, args.weighting)
     except ValueError as exc:
         parser.error(str(exc))
+    if abs(abs(figures["mean_removed"]) - 1) < 0.05:  # 1 g, in a column read in m/s²
+        print(
+            f"{parser.prog}: warning: a mean of {figures['mean_removed']:.3g} m/s² is an "
+            "accelerometer's 1 g, if the column is in g: then every figure is "
+            f"{STANDARD_GRAVITY:g} times too small; name its unit in the header, '{column} (g)'",
+            file=sys.stderr,
+        )
     if args.json:
         strict = {  # JSON has no NaN: an undefined figure is null
             k: None if isinstance(v, float) and not math.isfinite(v) else v
@@ -824,8 +832,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ]
     mean = figures["mean_removed"]
     if abs(mean) >= 0.01:  # gravity, or a bias: said, as it was taken off
-        from rail_env.records import STANDARD_GRAVITY
-
         g = mean / STANDARD_GRAVITY
         lines.insert(
             1,
@@ -833,6 +839,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             + (": an accelerometer's gravity, most likely" if abs(abs(g) - 1) < 0.05 else "")
             + "), taken off before weighting: it is no vibration",
         )
+
     interval, zone = f"{MEAN_COMFORT_INTERVAL:g}-s", f"{MEAN_COMFORT_ZONE / 60:g}-min"
     zones = figures["en12299_zone_n_mv_vertical"]
     if figures["en12299_intervals"]:

@@ -222,6 +222,17 @@ def test_a_record_with_gravity_reads_as_its_vibration(tmp_path, capsys, rng):
     assert sine * np.sqrt(2) / 0.2 == pytest.approx(WK_TABLE[8.0] / 1000, rel=5e-3)
     text = call_main(capsys, comfort.main, str(in_g), "--column", "az").stdout
     assert "the record's mean, 9.807 m/s² (1.000 g: an accelerometer's gravity" in text
+    # The same record in g with no unit in its header, read in m/s²: a mean of 1 says so.
+    unlabelled = tmp_path / "unlabelled.csv"
+    unlabelled.write_text(in_g.read_text().replace("az (g)", "az"))
+    said = call_main(capsys, comfort.main, str(unlabelled), "--column", "az", "--json")
+    assert "warning: a mean of 1 m/s² is an accelerometer's 1 g, if the column is in g" in (
+        said.stderr
+    )
+    assert json.loads(said.stdout)["weighted_rms_accel"] == pytest.approx(
+        figures["plain"]["weighted_rms_accel"] / 9.80665, rel=1e-9
+    )
+    assert "warning" not in call_main(capsys, comfort.main, str(plain), "--column", "az").stderr
 
 
 def ride_comfort_of(accel, fs):
