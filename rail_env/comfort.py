@@ -707,6 +707,11 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     return figures
 
 
+# An a_w (m/s²) no ride reaches: 10 times the top of ISO 2631-1's comfort scale (> 2
+# m/s², extremely uncomfortable). A record above it is in mm/s² or cm/s², most likely.
+IMPLAUSIBLE_AW = 20.0
+
+
 def record_rate(time: NDArray[np.float64], path: object) -> float:
     """The sampling rate of a record's ``time`` column, Hz; ValueError if its steps are not
     uniform (the weighting and the running RMS assume one rate: resample first)."""
@@ -798,6 +803,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         figures = ride_comfort(accel, fs, args.weighting)
     except ValueError as exc:
         parser.error(str(exc))
+    if figures["weighted_rms_accel"] > IMPLAUSIBLE_AW:  # mm/s² or cm/s² read as m/s²
+        print(
+            f"{parser.prog}: warning: a_w {figures['weighted_rms_accel']:.4g} m/s² is beyond "
+            f"any ride's (ISO 2631-1 calls above 2 m/s² extremely uncomfortable): if the "
+            f"column is in mm/s² or cm/s², name its unit in the header, '{column} (mm/s²)'",
+            file=sys.stderr,
+        )
     if abs(abs(figures["mean_removed"]) - 1) < 0.05:  # 1 g, in a column read in m/s²
         print(
             f"{parser.prog}: warning: a mean of {figures['mean_removed']:.3g} m/s² is an "

@@ -233,6 +233,9 @@ def test_a_record_with_gravity_reads_as_its_vibration(tmp_path, capsys, rng):
         figures["plain"]["weighted_rms_accel"] / 9.80665, rel=1e-9
     )
     assert "warning" not in call_main(capsys, comfort.main, str(plain), "--column", "az").stderr
+    in_mm = write_record(tmp_path / "mm.csv", t, 1000 * vibration, header="time,az")
+    said = call_main(capsys, comfort.main, str(in_mm), "--column", "az").stderr
+    assert "is beyond any ride's" in said and "name its unit in the header, 'az (mm/s²)'" in said
 
 
 def ride_comfort_of(accel, fs):
