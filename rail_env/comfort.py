@@ -742,7 +742,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "Sperling Wz and EN 12299's vertical mean comfort of a vertical acceleration record "
         "(CSV: a header naming a 'time' column in s and the acceleration column in m/s², "
         "or in the unit its name gives: 'az (g)', 'az (mm/s²)', 'time (ms)'; '#' lines are "
-        "comments; tab-separated is read too, and semicolon-separated with decimal commas).",
+        "comments; tab-separated is read too, and semicolon-separated with decimal commas). "
+        "The record's mean (an accelerometer's 1 g) is taken off first.",
     )
     parser.add_argument("record", type=Path, help="the CSV (or tab- or semicolon-separated) file")
     parser.add_argument(
