@@ -59,7 +59,6 @@ from agents.cli import (
     disk_failures_exit,
     interrupt_exits,
     random_cases,
-    warnings_said_once,
     writable_or_exit,
 )
 from agents.evaluation import (
@@ -79,7 +78,7 @@ from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.files import escape_unencodable_output
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions, is_profile
-from rail_env.user_warnings import RailEnvWarning
+from rail_env.user_warnings import RailEnvWarning, warnings_said_once
 
 ALL = (*CONTROLLERS, *PREVIEW_CONTROLLERS, "ppo")
 DEFAULT_SPEED = TrackOptions().speed  # m/s
@@ -391,8 +390,8 @@ def stopped_short(model: Path) -> str:
 def _said_and_noted(
     caught: list[warnings.WarningMessage], notes: list[str], everyone: bool = False
 ) -> None:
-    """Each warning said once (:func:`~agents.cli.warnings_said_once`), and this project's
-    (or with ``everyone``, all) in the report's notes once each."""
+    """Each warning said once (:func:`~rail_env.user_warnings.warnings_said_once`), and
+    this project's (or with ``everyone``, all) in the report's notes once each."""
     for w in caught:
         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
         ours = everyone or issubclass(w.category, RailEnvWarning)

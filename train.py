@@ -60,7 +60,6 @@ from agents.cli import (
     lost_stops_unsaid,
     set_profile_start,
     step_count,
-    warnings_said_once,
     writable_or_exit,
 )
 from agents.ppo import (
@@ -98,6 +97,7 @@ from rail_env.scenarios import (
     is_profile,
 )
 from rail_env.tracks import SPECTRA
+from rail_env.user_warnings import warnings_said_once
 
 COMFORT_KEY = "episode_weighted_rms_accel"  # a_w over an episode, m/s² (the env's info)
 EVERY_CORE = max(1, os.cpu_count() or 1)  # torch threads unless --threads says otherwise

@@ -60,7 +60,6 @@ from agents.cli import (
     disk_failures_exit,
     step_count,
     thread_disk_failures_said,
-    warnings_said_once,
     writable_or_exit,
 )
 from agents.ppo import load_hyperparams
@@ -76,6 +75,7 @@ from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
 from rail_env.files import escape_unencodable_output, sigterm_as_interrupt, write_text_atomic
 from rail_env.model import PLACEMENTS
+from rail_env.user_warnings import warnings_said_once
 
 # The search space. Sizes are powers of two, so every batch divides every rollout.
 CHOICES: dict[str, list[Any]] = {

@@ -67,7 +67,6 @@ from agents.cli import (
     interrupt_exits,
     line_flags_unused,
     set_profile_start,
-    warnings_said_once,
     writable_or_exit,
 )
 from agents.pid import GAIN_NAMES
@@ -78,6 +77,7 @@ from rail_env.files import escape_unencodable_output, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, is_profile, train_seeds
 from rail_env.tracks import SPECTRA
+from rail_env.user_warnings import warnings_said_once
 
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
 # Tuning seeds: a fixed block of training seeds, away from those PPO starts with.

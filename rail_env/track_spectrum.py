@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.tracks import GERMAN_WAVELENGTHS, SPECTRA, psd
+from rail_env.tracks import GERMAN_WAVELENGTHS, SPECTRA, psd, warn_if_steep
+from rail_env.user_warnings import warnings_said_once
 
 # Every spectrum covers these wavelengths (the German ones' band lies inside FRA's).
 COMMON_WAVELENGTHS = GERMAN_WAVELENGTHS  # m: 3 to 150
@@ -315,6 +316,7 @@ def plot(fit: SpectrumFit, path: Any, title: str = "") -> None:
     plt.close(fig)
 
 
+@warnings_said_once("python -m rail_env.track_spectrum")
 def main(argv: list[str] | None = None) -> SpectrumFit:
     """``python -m rail_env.track_spectrum PROFILE.csv``: which of the envs' spectra a
     measured profile is nearest."""
@@ -346,6 +348,7 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
     args = parser.parse_args(argv)
     try:
         track = ProfileTrack.from_csv(args.profile, speed=1.0)  # the speed plays no part
+        warn_if_steep(track, str(args.profile))  # levels in mm read as m, say
         band = (args.wavelengths[0], args.wavelengths[1]) if args.wavelengths else None
         fit = spectrum_fit(track.distance, track.levels, band)
     except (OSError, ValueError) as exc:

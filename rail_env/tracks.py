@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from rail_env.files import write_text_atomic
 from rail_env.params import is_number
 from rail_env.records import read_columns
-from rail_env.user_warnings import warn_user
+from rail_env.user_warnings import UnitWarning, warn_user
 
 SPECTRA: tuple[str, ...] = (
     "fra1",
@@ -551,6 +551,32 @@ def without_gradient(
     if gradient == 0.0:  # a level section: its arrays as read
         return level, 0.0
     return level - gradient * (distance - distance[0]), gradient
+
+
+# Steeper than this between two samples, a profile is likely not in metres: rail level
+# irregularities are millimetres over metres, main-line gradients at most a few per cent
+# and the steepest adhesion lines about 13 %.
+STEEPEST_PLAUSIBLE_SLOPE = 0.15
+
+
+def warn_if_steep(track: ProfileTrack, path: str) -> None:
+    """Warn if ``track``'s level changes faster than :data:`STEEPEST_PLAUSIBLE_SLOPE`
+    between two samples: levels in mm (or distances in km) read in metres, most likely.
+    ``path`` names the file in the message."""
+    slopes = np.abs(np.diff(track.levels)) / np.diff(track.distance)
+    k = int(np.argmax(slopes))
+    if slopes[k] > STEEPEST_PLAUSIBLE_SLOPE:
+        rise = track.levels[k + 1] - track.levels[k]
+        warn_user(
+            f"track profile {path}: the level changes by {rise:+.4g} m over "
+            f"{track.distance[k + 1] - track.distance[k]:.4g} m at distance "
+            f"{track.distance[k]:.6g} m, a slope of {slopes[k]:.3g}; rail level "
+            "irregularities are millimetres over metres: are the levels in mm (or the "
+            "distances in km)? Name the unit in the header, 'level [mm]' or 'distance [km]', "
+            "and the column is read in m (ignore this for a deliberate step, such as the "
+            "paper's unit step)",
+            UnitWarning,
+        )
 
 
 def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -22,11 +22,14 @@ True
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import sys
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 # The packages whose frames a warning passes over, if they are loaded (else in no stack).
 _PASSED_OVER = ("rail_env", "agents", "gymnasium", "stable_baselines3")
@@ -76,3 +79,59 @@ def user_stacklevel() -> int:
 def warn_user(message: str, category: type[RailEnvWarning] = RailEnvWarning) -> None:
     """Warn at the user's line (:func:`user_stacklevel`), in a :class:`RailEnvWarning`."""
     warnings.warn(message, category, stacklevel=user_stacklevel())
+
+
+@contextlib.contextmanager
+def warnings_said_once(prog: str) -> Iterator[None]:
+    """In the block (a command's ``main``), each of this project's warnings
+    (:class:`~rail_env.user_warnings.RailEnvWarning`, a speed in km/h, say) is one line
+    on stderr, ``<prog>: warning: <message>``, however many envs and controllers warn it;
+    other warnings are shown as Python shows them, once per message and line. (Python's
+    own once-per-line is undone by every ``warnings.catch_warnings`` that Gymnasium, SB3
+    and the commands enter.) Within another such block (train.py's ``main`` in
+    tune_ppo.py's trials) the outer one says them, once for all.
+
+    Examples
+    --------
+    >>> import sys, warnings
+    >>> from rail_env.user_warnings import warnings_said_once
+    >>> from rail_env.scenarios import TrackOptions
+    >>> saved, sys.stderr = sys.stderr, sys.stdout  # (the line shown here)
+    >>> with warnings_said_once("demo.py"):
+    ...     for _ in range(3):
+    ...         with warnings.catch_warnings():
+    ...             warnings.simplefilter("always")
+    ...             _ = TrackOptions(speed=100.0)  # doctest: +ELLIPSIS
+    demo.py: warning: speed 100 m/s is 360 km/h, above any ICF coach's 160 km/h: ...
+    >>> sys.stderr = saved
+    """
+    previous = warnings.showwarning
+    if getattr(previous, "said_once", False):  # train.py's main in tune_ppo.py's trials
+        yield
+        return
+    shown: set[tuple[Any, ...]] = set()
+
+    def show(
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: Any = None,
+        line: str | None = None,
+    ) -> None:
+        ours = issubclass(category, RailEnvWarning)
+        key = (category, str(message)) + (() if ours else (filename, lineno))
+        if key in shown:
+            return
+        shown.add(key)
+        if ours:
+            print(f"{prog}: warning: {message}", file=sys.stderr)
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    show.said_once = True  # type: ignore[attr-defined]
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = previous

@@ -149,3 +149,19 @@ def test_command_line_names_the_nearest_spectrum(tmp_path, capsys):
         with pytest.raises(SystemExit) as stop:
             main(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_command_line_says_levels_in_mm_read_as_metres_once(tmp_path, capsys):
+    """A profile in mm whose header names no unit reads 1000 times too rough: the
+    command says so, once, as 'prog: warning: ...', and names the header that fixes it
+    (it printed only a PSD 10^5 times FRA 1's)."""
+    shipped = Path(__file__).resolve().parent.parent / "examples" / "fra4_synthetic_section.csv"
+    track = ProfileTrack.from_csv(shipped, speed=1.0)
+    in_mm = tmp_path / "in_mm.csv"
+    ProfileTrack(track.distance, 1000 * track.levels, speed=1.0).to_csv(in_mm)
+    main([str(in_mm)])
+    err = capsys.readouterr().err
+    assert err.count("python -m rail_env.track_spectrum: warning: track profile ") == 1, err
+    assert "are the levels in mm" in err and "'level [mm]'" in err
+    main([str(shipped)])
+    assert "warning" not in capsys.readouterr().err

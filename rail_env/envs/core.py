@@ -69,8 +69,9 @@ from rail_env.tracks import (
     Track,
     sample_tracks,
     sampling_code,
+    warn_if_steep,
 )
-from rail_env.user_warnings import UnitWarning, warn_user
+from rail_env.user_warnings import warn_user
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 _OTHER = {"sensors": "full", "full": "sensors"}
@@ -506,30 +507,6 @@ def check_env_kwargs(**kwargs: Any) -> EnvConfig:
     return config
 
 
-# Steeper than this between two samples, a profile is likely not in metres: rail level
-# irregularities are millimetres over metres, main-line gradients at most a few per cent
-# and the steepest adhesion lines about 13 %.
-STEEPEST_PLAUSIBLE_SLOPE = 0.15
-
-
-def _warn_if_steep(track: ProfileTrack, path: str) -> None:
-    """Warn once a profile if its level changes faster than STEEPEST_PLAUSIBLE_SLOPE."""
-    slopes = np.abs(np.diff(track.levels)) / np.diff(track.distance)
-    k = int(np.argmax(slopes))
-    if slopes[k] > STEEPEST_PLAUSIBLE_SLOPE:
-        rise = track.levels[k + 1] - track.levels[k]
-        warn_user(
-            f"track profile {path}: the level changes by {rise:+.4g} m over "
-            f"{track.distance[k + 1] - track.distance[k]:.4g} m at distance "
-            f"{track.distance[k]:.6g} m, a slope of {slopes[k]:.3g}; rail level "
-            "irregularities are millimetres over metres: are the levels in mm (or the "
-            "distances in km)? Name the unit in the header, 'level [mm]' or 'distance [km]', "
-            "and the column is read in m (ignore this for a deliberate step, such as the "
-            "paper's unit step)",
-            UnitWarning,
-        )
-
-
 class BogieBatch:
     """N quarter bogies stepped together.
 
@@ -909,7 +886,7 @@ class BogieBatch:
             assert isinstance(track, ProfileTrack)
             self._profile_cache[key] = track, scenario
             self._warn_if_short(track, path, options.speed)
-            _warn_if_steep(track, path)
+            warn_if_steep(track, path)
         return self._profile_cache[key]
 
     def _profile_window(
