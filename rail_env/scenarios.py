@@ -44,6 +44,10 @@ MAX_SPEED = 160.0
 # Above this, m/s, a speed is warned of: 250 km/h is more than the ICF coach's 160 km/h
 # and most lines' limits, and 100 km/h typed for m/s would run 3.6 times too fast.
 LIKELY_KMH_SPEED = 250.0 / 3.6
+# Heights above these, m, are mm given as m, most likely: the paper's unit step is 1 m
+# (the linear bogie's response scales with it), and no bump or dip of a track is 10 cm.
+LARGEST_STEP = 1.0
+LARGEST_BUMP = 0.1
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,17 @@ class TrackOptions:
                 f"{self.speed / 3.6:.4g} m/s",
                 UnitWarning,
             )
+        for name, limit, why in (
+            ("step_amplitude", LARGEST_STEP, "the paper's unit step is 1 m"),
+            ("bump_height", LARGEST_BUMP, "a dip at a joint or a crossing is millimetres"),
+        ):
+            value = getattr(self, name)
+            if abs(value) > limit:  # 10 meant as mm, most likely
+                warn_user(
+                    f"{name} {value:g} m: it is in m, and {why}; {value:g} mm would be "
+                    f"{value / 1000:g}",
+                    UnitWarning,
+                )
         if self.step_time < 0:
             raise ValueError(f"step_time must be >= 0 s, got {self.step_time!r}")
         if self.bump_length <= 0:

@@ -1,4 +1,5 @@
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -556,6 +557,28 @@ def test_a_speed_faster_than_any_icf_coach_runs_is_warned_of_as_likely_km_h():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make(track="random", speed=69.0)  # 248 km/h: no warning
+
+
+@pytest.mark.parametrize(
+    ("kw", "said"),
+    [
+        ({"track": "bump", "bump_height": 10.0}, "bump_height 10 m: it is in m, and a dip"),
+        ({"track": "bump", "bump_height": -15.0}, "-15 mm would be -0.015"),
+        ({"track": "step", "step_amplitude": 10.0}, "the paper's unit step is 1 m; 10 mm"),
+    ],
+)
+def test_a_height_in_mm_given_for_m_is_said(kw, said):
+    """10 (mm) given for a bump's or step's height in m made a 10-m bump, silently: the
+    coach at 2,100 m/s². The paper's unit step, 1 m, and the defaults are not warned."""
+    from rail_env.user_warnings import UnitWarning
+
+    with pytest.warns(UnitWarning, match=re.escape(said)):
+        make(**kw).reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(track="step", step_amplitude=1.0, step_time=0.0).reset(seed=0)
+        make(track="bump", bump_height=-0.02).reset(seed=0)
+        make(track="mixed").reset(seed=0)
 
 
 def test_a_warning_names_the_line_of_the_user_s_that_asked():
