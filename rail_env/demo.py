@@ -21,6 +21,7 @@ from rail_env.metrics import settling_time
 from rail_env.params import BogieParams, add_set_argument, params_of_set
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
+from rail_env.user_warnings import warnings_said_once
 
 MASSES = ("coach", "frame", "wheel")
 MAX_SECONDS = 96.0  # a mass that has not settled by then shows as "> 96"
@@ -47,6 +48,7 @@ def passive_step(
     return np.arange(n + 1) * dt, states
 
 
+@warnings_said_once("python -m rail_env.demo")
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m rail_env.demo", description=__doc__.splitlines()[0]

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_env.params import BogieParams, add_set_argument, params_of_set
+from rail_env.user_warnings import warnings_said_once
 
 PLACEMENTS: tuple[str, ...] = ("secondary", "primary", "both")
 STATE_NAMES: tuple[str, ...] = (
@@ -438,6 +439,7 @@ def modes_table(model: QuarterBogieModel) -> str:
     return "\n".join(rows)
 
 
+@warnings_said_once("python -m rail_env.model")
 def main(argv: list[str] | None = None) -> list[Mode]:
     """``python -m rail_env.model``: the passive bogie's modes, for Table I's values or
     others given with ``--set``."""

@@ -23,6 +23,10 @@ if TYPE_CHECKING:
 T = TypeVar("T", bound="DataclassInstance")
 
 GRAVITY = 9.81  # m/s²
+# A spring sagging more than this, m, under the weight it carries is in kN/m or MN/m
+# given as N/m, most likely: a coach's secondary springs sag tens of millimetres (the
+# paper's 13 mm), soft ones 0.2-0.3 m.
+LARGEST_STATIC_SAG = 1.0
 
 
 def near_names(unknown: Iterable[str], valid: Iterable[str]) -> str:
@@ -228,6 +232,36 @@ class BogieParams:
             ),
             non_negative=("secondary_damping", "primary_damping"),
         )
+        self._warn_of_units()
+
+    def _warn_of_units(self) -> None:
+        """A UnitWarning for a value likely in another unit: a mass in tonnes (8 for
+        8000 kg), a stiffness in kN/m or MN/m (5.8 for 5.8e6 N/m), which sags the spring
+        metres under the weight it carries (the paper's: 13, 12 and 1 mm)."""
+        from rail_env.user_warnings import UnitWarning, warn_user
+
+        for name, least in (("coach_mass", 100.0), ("frame_mass", 10.0), ("wheelset_mass", 10.0)):
+            mass = getattr(self, name)
+            if mass < least:
+                warn_user(
+                    f"BogieParams.{name} {mass:g} kg: masses are in kg, and {mass:g} t would "
+                    f"be {1000 * mass:g} (ignore this for a model rig)",
+                    UnitWarning,
+                )
+        carried = {  # the weight each spring carries, N
+            "secondary_stiffness": self.coach_mass * GRAVITY,
+            "primary_stiffness": (self.coach_mass + self.frame_mass) * GRAVITY,
+            "contact_stiffness": (self.coach_mass + self.frame_mass + self.wheelset_mass) * GRAVITY,
+        }
+        for name, weight in carried.items():
+            k = getattr(self, name)
+            if weight / k > LARGEST_STATIC_SAG:
+                warn_user(
+                    f"BogieParams.{name} {k:g} N/m sags {weight / k:.3g} m under the "
+                    f"weight it carries: stiffnesses are in N/m, and {k:g} kN/m would be "
+                    f"{1e3 * k:g}, {k:g} MN/m {1e6 * k:g}",
+                    UnitWarning,
+                )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, float] | BogieParams) -> BogieParams:

@@ -106,3 +106,33 @@ def test_static_deflections_are_the_weight_each_spring_carries_over_its_stiffnes
         rel=1e-12,
     )
     assert BogieParams().static_deflections["secondary"] == pytest.approx(0.0135, abs=5e-5)
+
+
+@pytest.mark.parametrize(
+    ("changes", "said"),
+    [
+        ({"coach_mass": 8.0}, "coach_mass 8 kg: masses are in kg, and 8 t would be 8000"),
+        ({"wheelset_mass": 1.5}, "wheelset_mass 1.5 kg"),
+        (
+            {"secondary_stiffness": 5.8},  # MN/m meant
+            "secondary_stiffness 5.8 N/m sags 1.35e+04 m under the weight it carries",
+        ),
+        ({"primary_stiffness": 7000.0}, "primary_stiffness 7000 N/m sags 12.1 m"),  # kN/m
+    ],
+)
+def test_a_value_in_another_unit_is_said(changes, said):
+    """A mass in tonnes or a stiffness in kN/m or MN/m, given in SI's units, ran a bogie
+    of kilogram masses or springs sagging kilometres, silently (or stopped on a count of
+    RK4 sub-steps): now a UnitWarning says which. The sags are m g / k: the coach's
+    8000 kg on 5.8 N/m sags 8000 x 9.81 / 5.8 = 13,531 m."""
+    import re
+    import warnings
+
+    from rail_env.user_warnings import UnitWarning
+
+    with pytest.warns(UnitWarning, match=re.escape(said)):
+        BogieParams(**changes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        BogieParams()  # Table I: sags of 13.5, 12.1 and 1.0 mm
+        BogieParams(coach_mass=20_000.0, secondary_stiffness=0.6e6)  # laden, on soft springs
