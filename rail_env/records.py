@@ -101,6 +101,37 @@ def read_columns(
         ) from None
 
 
+# Other names of a column, as recording cars and surveys head them.
+SYNONYMS = {"distance": ("chainage", "kilometrage", "position")}
+
+
+def _renames(header: list[str], missing: list[str]) -> str:
+    """A hint naming the header cells that hold a ``missing`` column under another name
+    (``Chainage (km)``; ``Longitudinal level left (mm)``), and the name that reads each,
+    its unit kept; '' if none does.
+
+    Examples
+    --------
+    >>> from rail_env.records import _renames
+    >>> _renames(["Chainage (km)", "LL left [mm]", "Level right [mm]"], ["distance", "level"])
+    "; to read 'Chainage (km)' as the distance, name it 'distance (km)'; to read \
+'Level right [mm]' as the level, name it 'level [mm]'"
+    """
+    hints = []
+    for name in missing:
+        words = (name, *SYNONYMS.get(name, ()))
+        cells = [c.strip() for c in header if any(w in c.lower() for w in words)]
+        if not cells:
+            continue
+        unit = re.search(r"\s*([(\[][^)\]]*[)\]])\s*$", cells[0])
+        listed = " or ".join(repr(c) for c in cells)
+        hints.append(
+            f"to read {'one of ' if len(cells) > 1 else ''}{listed} as the {name}, name it "
+            f"'{name}{' ' + unit[1] if unit else ''}'"
+        )
+    return "".join(f"; {h}" for h in hints)
+
+
 class _ReadAgain(Exception):
     """NumPy's reader (:func:`_numbers_fast`) refused a row, or the numbers break a rule:
     the rows are read again, one by one, for the error naming the line."""
@@ -278,7 +309,7 @@ def _read_rows(
         wanted = " and ".join(f"{c!r} ({u})" for c, u in columns.items() if c not in optional)
         raise ValueError(
             f"{path}:{reader.line_num}: missing column(s) {missing}; the header must name "
-            f"{wanted}, got {header}{hint}{missing_hint}"
+            f"{wanted}, got {header}{hint}{_renames(header, missing)}{missing_hint}"
         )
     twice = [c for c in names_wanted if names.count(c) > 1]
     if twice:

@@ -277,6 +277,11 @@ def test_a_profile_start_off_the_profile_is_refused(start):
             r"from a column in m, mm, cm, km: convert it, or name it 'level' for m",
         ),
         ("Distance [mi],level\n0,0\n1,0\n", r"column 'Distance \[mi\]' is in 'mi'"),
+        (  # a recording car's names: the hint names the renames that read them
+            "Chainage (km),LL left [mm],Longitudinal level right [mm]\n0,0,0\n1,0,0\n",
+            r"; to read 'Chainage \(km\)' as the distance, name it 'distance \(km\)'; to "
+            r"read 'Longitudinal level right \[mm\]' as the level, name it 'level \[mm\]'$",
+        ),
         ("distance,level (Mm)\n0,0\n1,0\n", r"column 'level \(Mm\)' is in 'Mm'"),  # not mm
         ("distance (km),level\n0,0\n1e306,0\n", r"distance 1e306 overflows a float once"),
         (
