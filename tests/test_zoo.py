@@ -28,7 +28,8 @@ ENV_KWARGS = {"placement": "secondary", "track": "mixed"}  # the fixture's --env
 
 def zoo_folder(tmp_path: Path, steps: int = 256, algo: str = "ppo") -> tuple[Path, object]:
     """``logs/<algo>/QuarterBogie-v0_1`` as the Zoo leaves it: the fixture's args.yml and
-    config.yml, a PPO model of ``steps`` steps and the VecNormalize it trained under."""
+    config.yml (naming ``algo``), a model of ``steps`` steps (PPO's, or SAC's for
+    ``algo="sac"``) and the VecNormalize it trained under."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
