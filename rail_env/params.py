@@ -27,6 +27,11 @@ GRAVITY = 9.81  # m/s²
 # given as N/m, most likely: a coach's secondary springs sag tens of millimetres (the
 # paper's 13 mm), soft ones 0.2-0.3 m.
 LARGEST_STATIC_SAG = 1.0
+# A clearance above this, m, is mm given as m, and a force limit below this, N, kN
+# given as N, most likely: bump-stop clearances are tens of millimetres (40 and 25 mm
+# here), and an actuator under 100 N moves no coach.
+LARGEST_CLEARANCE = 0.5
+SMALLEST_FORCE_MAX = 100.0
 
 
 def near_names(unknown: Iterable[str], valid: Iterable[str]) -> str:
@@ -399,6 +404,24 @@ class SuspensionLimits:
             positive=tuple(f.name for f in dataclasses.fields(self)),
             non_negative=(),
         )
+        from rail_env.user_warnings import UnitWarning, warn_user
+
+        for name in ("secondary_clearance", "primary_clearance"):
+            value = getattr(self, name)
+            if value > LARGEST_CLEARANCE:  # 40 (mm) given for m, most likely
+                warn_user(
+                    f"SuspensionLimits.{name} {value:g} m: clearances are in m, and "
+                    f"{value:g} mm would be {value / 1000:g}",
+                    UnitWarning,
+                )
+        for name in ("secondary_force_max", "primary_force_max"):
+            value = getattr(self, name)
+            if value < SMALLEST_FORCE_MAX:  # 12 (kN) given for N, most likely
+                warn_user(
+                    f"SuspensionLimits.{name} {value:g} N: forces are in N, and {value:g} kN "
+                    f"would be {1000 * value:g}",
+                    UnitWarning,
+                )
 
     @classmethod
     def from_dict(cls, values: Mapping[str, float] | SuspensionLimits) -> SuspensionLimits:

@@ -565,11 +565,14 @@ def test_a_speed_faster_than_any_icf_coach_runs_is_warned_of_as_likely_km_h():
         ({"track": "bump", "bump_height": 10.0}, "bump_height 10 m: it is in m, and a dip"),
         ({"track": "bump", "bump_height": -15.0}, "-15 mm would be -0.015"),
         ({"track": "step", "step_amplitude": 10.0}, "the paper's unit step is 1 m; 10 mm"),
+        ({"preview_seconds": 0.5, "preview_error": 2.0}, "preview_error=2 m RMS: it is in m"),
+        ({"preview_seconds": 0.5, "preview_offset": 500.0}, "500 mm would be 0.5 (a position"),
     ],
 )
 def test_a_height_in_mm_given_for_m_is_said(kw, said):
     """10 (mm) given for a bump's or step's height in m made a 10-m bump, silently: the
-    coach at 2,100 m/s². The paper's unit step, 1 m, and the defaults are not warned."""
+    coach at 2,100 m/s². The paper's unit step, 1 m, and the defaults are not warned;
+    nor is a preview's error of millimetres and metres, only one in mm given for m."""
     from rail_env.user_warnings import UnitWarning
 
     with pytest.warns(UnitWarning, match=re.escape(said)):
@@ -579,6 +582,7 @@ def test_a_height_in_mm_given_for_m_is_said(kw, said):
         make(track="step", step_amplitude=1.0, step_time=0.0).reset(seed=0)
         make(track="bump", bump_height=-0.02).reset(seed=0)
         make(track="mixed").reset(seed=0)
+        make(preview_seconds=0.5, preview_error=0.002, preview_offset=2.0).reset(seed=0)
 
 
 def test_a_warning_names_the_line_of_the_user_s_that_asked():

@@ -136,3 +136,27 @@ def test_a_value_in_another_unit_is_said(changes, said):
         warnings.simplefilter("error")
         BogieParams()  # Table I: sags of 13.5, 12.1 and 1.0 mm
         BogieParams(coach_mass=20_000.0, secondary_stiffness=0.6e6)  # laden, on soft springs
+
+
+@pytest.mark.parametrize(
+    ("changes", "said"),
+    [
+        ({"secondary_clearance": 40.0}, "secondary_clearance 40 m: clearances are in m"),
+        ({"primary_force_max": 12.0}, "primary_force_max 12 N: forces are in N, and 12 kN"),
+    ],
+)
+def test_a_limit_in_another_unit_is_said(changes, said):
+    """A clearance of 40 (mm) ran bump stops 40 m away, a force limit of 12 (kN) an
+    actuator of 12 N, silently; the defaults are not warned."""
+    import re
+    import warnings
+
+    from rail_env.params import SuspensionLimits
+    from rail_env.user_warnings import UnitWarning
+
+    with pytest.warns(UnitWarning, match=re.escape(said)):
+        SuspensionLimits(**changes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        SuspensionLimits()
+        SuspensionLimits(secondary_clearance=0.1, secondary_force_max=2000.0)

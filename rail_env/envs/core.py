@@ -71,7 +71,7 @@ from rail_env.tracks import (
     sampling_code,
     warn_if_steep,
 )
-from rail_env.user_warnings import warn_user
+from rail_env.user_warnings import UnitWarning, warn_user
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 _OTHER = {"sensors": "full", "full": "sensors"}
@@ -84,6 +84,9 @@ STROKE_SCALE_FRACTION = 0.1  # of the clearance
 RELATIVE_DISPLACEMENT_SCALE = 0.005  # m
 TRACK_AHEAD_SCALE = 0.005  # m, the preview's level differences
 PREVIEW_ERROR_SPACING = 0.25  # m: preview_error is white on this grid, linear in between
+# Preview errors, RMS m, above which a value is mm given for m, most likely: the track's
+# own level is millimetres, and a 50-m position error is no preview of its wavelengths.
+LARGEST_PREVIEW_ERRORS = {"preview_error": 0.05, "preview_offset": 50.0}
 PREVIEW_OFFSET_SIGMAS = 10.0  # a random track covers a preview's offset out to this many RMS
 # Bounds on the settings, with their reasons (the checks' messages give them).
 MAX_DT = 0.1  # s: 10 Hz control, three samples a period of the coach's 3.1-Hz bounce
@@ -194,6 +197,14 @@ class EnvConfig:
                 raise ValueError(
                     f"{name}={rms!r} is an error of the preview, but the env has none: "
                     "give preview_seconds > 0 as well"
+                )
+            if rms > LARGEST_PREVIEW_ERRORS[name]:  # 1 (mm) given for m, most likely
+                kind = "a level" if name == "preview_error" else "a position"
+                warn_user(
+                    f"{name}={rms:g} m RMS: it is in m, and {rms:g} mm would be "
+                    f"{rms / 1000:g} ({kind} error above {LARGEST_PREVIEW_ERRORS[name]:g} m "
+                    "hides the track it previews)",
+                    UnitWarning,
                 )
         noise = self.sensor_noise
         for key, rms in noise.items() if isinstance(noise, Mapping) else [(None, noise)]:
