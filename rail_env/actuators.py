@@ -39,6 +39,24 @@ def check_actuator(kind: str) -> str:
     return kind
 
 
+# A time constant above this, s, is ms given as s, most likely: a lag of a second acts
+# on none of the bogie's modes (the coach's is 1.5 Hz); a supply pressure below this,
+# Pa, is bar or MPa given as Pa (hydraulic servos run at 100-300 bar).
+SLOWEST_TIME_CONSTANT = 1.0
+SMALLEST_SUPPLY_PRESSURE = 1e5
+
+
+def _warn_if_slow(name: str, seconds: float) -> None:
+    if seconds > SLOWEST_TIME_CONSTANT:
+        from rail_env.user_warnings import UnitWarning, warn_user
+
+        warn_user(
+            f"{name} {seconds:g} s: it is in s, and {seconds:g} ms would be "
+            f"{seconds / 1000:g} (a lag of seconds acts on none of the bogie's modes)",
+            UnitWarning,
+        )
+
+
 def _positive(name: str, value: float) -> None:
     if not (is_number(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -151,6 +169,7 @@ class LagActuator(Actuator):
     def __post_init__(self) -> None:
         super().__post_init__()
         _positive("time_constant", self.time_constant)
+        _warn_if_slow("time_constant", self.time_constant)
         self.state_names = ("force",)
 
     def matrices(self) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
@@ -219,6 +238,16 @@ class HydraulicActuator(Actuator):
             "car_area",
         ):
             _positive(name, getattr(self, name))
+        _warn_if_slow("spool_time_constant", self.spool_time_constant)
+        if self.supply_pressure < SMALLEST_SUPPLY_PRESSURE:  # 103 (bar) given for Pa, say
+            from rail_env.user_warnings import UnitWarning, warn_user
+
+            p = self.supply_pressure
+            warn_user(
+                f"supply_pressure {p:g} Pa: pressures are in Pa, and {p:g} bar would be "
+                f"{1e5 * p:g}, {p:g} MPa {1e6 * p:g}",
+                UnitWarning,
+            )
         self.state_names = ("spool_position", "load_pressure")
 
     @property

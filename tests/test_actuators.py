@@ -117,3 +117,25 @@ def test_bad_actuator_inputs():
         SuspensionSystem(actuator="lag", actuator_options=[("time_constant", 0.01)])
     with pytest.raises(ValueError, match="unknown placement"):
         SuspensionSystem(placement="roof")
+
+
+def test_an_actuator_value_in_another_unit_is_said():
+    """A lag of 16.7 (ms) ran a 16.7-s actuator, and a supply pressure of 103 (bar) a
+    103-Pa servo (refused then on its RK4 sub-steps, with no word of the unit): a
+    UnitWarning says which. The defaults are not warned."""
+    import re
+    import warnings
+
+    from rail_env.actuators import HydraulicActuator, LagActuator
+    from rail_env.user_warnings import UnitWarning
+
+    with pytest.warns(UnitWarning, match=re.escape("time_constant 16.7 s: it is in s")):
+        LagActuator("secondary", force_max=12e3, time_constant=16.7)
+    with pytest.warns(UnitWarning, match=re.escape("supply_pressure 103 Pa: pressures are in")):
+        HydraulicActuator("secondary", force_max=12e3, supply_pressure=103.0)
+    with pytest.warns(UnitWarning, match="spool_time_constant 30 s"):
+        HydraulicActuator("secondary", force_max=12e3, spool_time_constant=30.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        LagActuator("secondary", force_max=12e3)
+        HydraulicActuator("primary", force_max=12e3)
