@@ -27,6 +27,10 @@ GRAVITY = 9.81  # m/s²
 # given as N/m, most likely: a coach's secondary springs sag tens of millimetres (the
 # paper's 13 mm), soft ones 0.2-0.3 m.
 LARGEST_STATIC_SAG = 1.0
+# A damping ratio under this (of a damper's mass on its spring alone), of a damper
+# under 1 kN s/m, is kN s/m given as N s/m, most likely: Table I's are 0.28
+# (secondary) and 0.30 (primary), of 120 and 40 kN s/m.
+SMALLEST_DAMPING_RATIO = 0.005
 # A clearance above this, m, is mm given as m, and a force limit below this, N, kN
 # given as N, most likely: bump-stop clearances are tens of millimetres (40 and 25 mm
 # here), and an actuator under 100 N moves no coach.
@@ -258,6 +262,20 @@ class BogieParams:
             "primary_stiffness": (self.coach_mass + self.frame_mass) * GRAVITY,
             "contact_stiffness": (self.coach_mass + self.frame_mass + self.wheelset_mass) * GRAVITY,
         }
+        for name, k, m in (
+            ("secondary_damping", self.secondary_stiffness, self.coach_mass),
+            ("primary_damping", self.primary_stiffness, self.frame_mass),
+        ):
+            c = getattr(self, name)
+            ratio = c / (2 * math.sqrt(k * m))  # of the mass on the spring alone
+            # 120 (kN s/m) given for N s/m, say; not a stiff spring's ratio (1e13 N/m)
+            if 0 < ratio < SMALLEST_DAMPING_RATIO and c < 1e3:
+                warn_user(
+                    f"BogieParams.{name} {c:g} N s/m damps its spring at a ratio of "
+                    f"{ratio:.2g}: dampings are in N s/m, and {c:g} kN s/m would be "
+                    f"{1e3 * c:g} (0 for none is not warned)",
+                    UnitWarning,
+                )
         for name, weight in carried.items():
             k = getattr(self, name)
             if weight / k > LARGEST_STATIC_SAG:

@@ -118,6 +118,10 @@ def test_static_deflections_are_the_weight_each_spring_carries_over_its_stiffnes
             "secondary_stiffness 5.8 N/m sags 1.35e+04 m under the weight it carries",
         ),
         ({"primary_stiffness": 7000.0}, "primary_stiffness 7000 N/m sags 12.1 m"),  # kN/m
+        (  # kN s/m: Table I's 120 kN s/m damps the coach at 0.28 of critical
+            {"secondary_damping": 120.0},
+            "secondary_damping 120 N s/m damps its spring at a ratio of 0.00028",
+        ),
     ],
 )
 def test_a_value_in_another_unit_is_said(changes, said):
@@ -136,6 +140,8 @@ def test_a_value_in_another_unit_is_said(changes, said):
         warnings.simplefilter("error")
         BogieParams()  # Table I: sags of 13.5, 12.1 and 1.0 mm
         BogieParams(coach_mass=20_000.0, secondary_stiffness=0.6e6)  # laden, on soft springs
+        BogieParams(secondary_damping=0.0, primary_damping=0.0)  # undamped, as meant
+        BogieParams(primary_stiffness=1e13)  # a rigid primary: a small ratio, not a unit
 
 
 @pytest.mark.parametrize(
