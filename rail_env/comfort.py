@@ -717,12 +717,19 @@ def record_rate(time: NDArray[np.float64], path: object) -> float:
     uniform (the weighting and the running RMS assume one rate: resample first)."""
     steps = np.diff(time)
     step = float(np.median(steps))
-    if np.max(np.abs(steps - step)) > 1e-6 * step:
+    # A logger's Unix time (1.7e9 s) is resolved to 2.4e-7 s in a float: its 1-ms
+    # steps vary by that much, as written to the millisecond.
+    resolution = 4 * float(np.spacing(np.max(np.abs(time))))
+    if np.max(np.abs(steps - step)) > max(1e-6 * step, resolution):
         raise ValueError(
             f"{path}: the time steps are not uniform ({steps.min():.6g} to {steps.max():.6g} s); "
             "resample the record to one rate first, or give --fs for rows taken as uniform"
         )
-    return float(f"{1.0 / step:.12g}")  # 200 Hz, not the 200.00000000000426 of rounding
+    # From the whole span, to the digits the times resolve: 200 Hz, not the
+    # 200.00000000000426 of rounding, and 1000 Hz of Unix times, not 1000.07.
+    span = float(time[-1] - time[0])
+    digits = int(np.clip(-np.log10(max(resolution, 1e-300) / span), 6, 12))
+    return float(f"{(time.size - 1) / span:.{digits}g}")
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -555,3 +555,29 @@ def test_sperling_scale_names_the_marks_of_the_reference():
     assert sperling_scale(0.4) == "below 1 (just noticeable)"
     assert sperling_scale(5.0) == "above 4 (extremely unpleasant)"
     assert sperling_scale(float("nan")) is None  # an undefined Wz has no place
+
+
+def test_a_record_timed_in_unix_seconds_reads_at_its_rate(tmp_path, capsys):
+    """A logger's Unix times (1.7e9 s, written to the millisecond) were refused as uneven:
+    a float resolves them to 2.4e-7 s. The record reads at 1000 Hz and gives the figures
+    of the same record timed from 0."""
+    import json
+
+    from conftest import call_main
+
+    from rail_env import comfort
+
+    n, t0 = 20_000, 1_703_431_234
+    accel = [f"{0.1 * np.sin(2 * np.pi * 2.0 * i / 1000):.6f}" for i in range(n)]
+    figures = {}
+    for name, start in (("unix", t0), ("zero", 0)):
+        path = tmp_path / f"{name}.csv"
+        path.write_text(
+            "time,az\n" + "".join(f"{start + i / 1000:.3f},{a}\n" for i, a in enumerate(accel))
+        )
+        res = call_main(capsys, comfort.main, str(path), "--column", "az", "--json")
+        assert res.returncode == 0, res.stderr
+        figures[name] = json.loads(res.stdout)
+    assert figures["unix"]["fs"] == 1000.0
+    for key in ("weighted_rms_accel", "vdv", "mtvv", "sperling_wz"):
+        assert figures["unix"][key] == pytest.approx(figures["zero"][key], rel=1e-9), key
