@@ -40,7 +40,7 @@ def check_actuator(kind: str) -> str:
 
 
 # A time constant above this, s, is ms given as s, most likely: a lag of a second acts
-# on none of the bogie's modes (the coach's is 1.5 Hz); a supply pressure below this,
+# on none of the bogie's modes (the coach's is 3.1 Hz); a supply pressure below this,
 # Pa, is bar or MPa given as Pa (hydraulic servos run at 100-300 bar).
 SLOWEST_TIME_CONSTANT = 1.0
 SMALLEST_SUPPLY_PRESSURE = 1e5
