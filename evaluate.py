@@ -72,7 +72,7 @@ from agents.evaluation import (
 )
 from agents.ppo import PPOAgent, run_files, trained_steps
 from agents.provenance import trained_by_other_code
-from agents.zoo import zoo_run
+from agents.zoo import ZooRun
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
 from rail_env.files import escape_unencodable_output
@@ -366,7 +366,7 @@ def stopped_short(model: Path) -> str:
     """A note if the run of ``model`` stopped short of its budget (Ctrl-C saves a
     ``model.zip`` too), else ''."""
     run_dir, _, config = run_files(model)
-    zoo = zoo_run(run_dir) if "zoo" in config else None
+    zoo: ZooRun | None = config.get("zoo")
     budget = config.get("timesteps")
     final = zoo.final_model if zoo else run_dir / "model.zip"
     try:

@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from agents.zoo import ZooRun, algorithm_class, is_zoo_run, zoo_run, zoo_section
+from agents.zoo import ZooRun, is_zoo_run, zoo_run, zoo_section
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import BogieBatch, EnvConfig
 from rail_env.files import atomic_path, folder_locked, interrupts_deferred, read_user_text
@@ -590,8 +590,7 @@ def _zoo_stats(
     if asked.suffix == ".zip":
         raise ValueError(f"{model_path} {message}; evaluate {final} instead")
     warn_user(f"{model_path.name} {message}: using the final {final.name}")
-    algorithm = algorithm_class(zoo.algo, str(zoo.params))
-    return load_ppo(final, algorithm, device=device), final, zoo.stats
+    return load_ppo(final, zoo.algorithm, device=device), final, zoo.stats
 
 
 # What pickle's opcodes raise on a damaged file's bytes.
@@ -743,8 +742,8 @@ class PPOAgent:
         actuator or observation raises ValueError saying which.
         """
         run_dir, model_path, config = run_files(path, best)
-        zoo = zoo_run(run_dir) if "zoo" in config else None
-        algorithm = algorithm_class(zoo.algo, str(zoo.params)) if zoo else None
+        zoo: ZooRun | None = config.get("zoo")
+        algorithm = zoo.algorithm if zoo else None
         normalization = _observation_stats(None)
         stats: Path | None = None
         with folder_locked(model_path.parent):  # a training renews the pair at once

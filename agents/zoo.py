@@ -193,6 +193,8 @@ class ZooRun:
         Its folder of ``args.yml``, ``config.yml`` and ``vecnormalize.pkl``.
     algo : str
         The Zoo's name of the algorithm (``ppo``, ``sac``, ...).
+    algorithm : type
+        Its SB3 (or SB3-Contrib) class, whose ``load`` reads the run's models.
     env_kwargs : dict
         The env's arguments (``--env-kwargs``), with its placement and actuator.
     normalize : bool
@@ -204,6 +206,7 @@ class ZooRun:
     folder: Path
     params: Path
     algo: str
+    algorithm: type
     env_kwargs: dict[str, Any]
     normalize: bool
     timesteps: int | None
@@ -255,12 +258,12 @@ class ZooRun:
 
     def config(self) -> dict[str, Any]:
         """The run as a ``train.py`` config: what :class:`~agents.ppo.PPOAgent` and
-        evaluate.py read of a run."""
+        evaluate.py read of a run; ``zoo`` holds this run, for what only the Zoo's has."""
         return {
             "env": dict(self.env_kwargs),
             "hyperparams": {"normalize": self.normalize},
             "timesteps": self.timesteps,
-            "zoo": {"algo": self.algo, "folder": str(self.folder)},
+            "zoo": self,
         }
 
 
@@ -333,7 +336,7 @@ def zoo_run(path: str | Path) -> ZooRun:
             "runs the env unwrapped"
         )
     algo = str(args.get("algo"))
-    algorithm_class(algo, where)  # a clear error now, not at loading
+    algorithm = algorithm_class(algo, where)  # a clear error now, not at loading
     env_kwargs = args.get("env_kwargs") or {}
     if not isinstance(env_kwargs, dict):
         raise ValueError(f"{where}: env_kwargs is not a mapping ({env_kwargs!r})")
@@ -347,6 +350,7 @@ def zoo_run(path: str | Path) -> ZooRun:
         folder=params.parent,
         params=params,
         algo=algo,
+        algorithm=algorithm,
         env_kwargs=env_kwargs,
         normalize=norm is not None,
         timesteps=budget or _count(hyperparams.get("n_timesteps")),

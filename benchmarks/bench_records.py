@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rail_env import records
 from rail_env.files import escape_unencodable_output
@@ -62,32 +63,24 @@ def _loadtxt(path: Path, delimiter: str, ended: bool = False) -> object:
 def measure(rows: int, repeats: int, folder: Path) -> dict[str, dict[str, float]]:
     """Seconds (medians) per reader and record, in a record of ``rows`` rows."""
     rng = np.random.default_rng(0)
-    cases = {
-        "ride, 1 kHz (time, az)": (
-            {"time": "s", "az": "m/s²"},
-            "time,az",
-            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
-        ),
-        "profile, 0.25 m (distance, level)": (
-            {"distance": "m", "level": "m"},
-            "distance,level",
-            np.c_[np.arange(rows) * 0.25, np.cumsum(rng.normal(0.0, 1e-4, rows))],
-        ),
+    ride_columns, profile_columns = {"time": "s", "az": "m/s²"}, {"distance": "m", "level": "m"}
+
+    def rides() -> NDArray[np.float64]:  # a 1 kHz ride, drawn anew for each record
+        return np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)]
+
+    def profile(scale: float) -> NDArray[np.float64]:  # every 0.25 m, in m x scale
+        return np.c_[np.arange(rows) * 0.25, scale * np.cumsum(rng.normal(0.0, 1e-4, rows))]
+
+    cases = {  # name: (columns, header, table)
+        "ride, 1 kHz (time, az)": (ride_columns, "time,az", rides()),
+        "profile, 0.25 m (distance, level)": (profile_columns, "distance,level", profile(1.0)),
         "profile in mm (distance, level (mm))": (
-            {"distance": "m", "level": "m"},
+            profile_columns,
             "distance,level (mm)",
-            np.c_[np.arange(rows) * 0.25, 1e3 * np.cumsum(rng.normal(0.0, 1e-4, rows))],
+            profile(1e3),
         ),
-        "ride, semicolons and decimal commas": (
-            {"time": "s", "az": "m/s²"},
-            "time;az",
-            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
-        ),
-        'ride, "times" quoted, lines end in ,': (
-            {"time": "s", "az": "m/s²"},
-            "time,az,",
-            np.c_[np.arange(rows) / 1000.0, rng.normal(0.0, 0.3, rows)],
-        ),
+        "ride, semicolons and decimal commas": (ride_columns, "time;az", rides()),
+        'ride, "times" quoted, lines end in ,': (ride_columns, "time,az,", rides()),
     }
     out: dict[str, dict[str, float]] = {}
     for name, (columns, header, table) in cases.items():

@@ -172,6 +172,12 @@ def stop_trainings(running: list[Any], already_told: bool) -> None:
         proc.wait()
 
 
+def row(name: str, aw: float, cost: float, stops: int, aw_ci: str, cost_ci: str) -> str:
+    """A line of the printed table: policy, a_w and its interval, cost and its interval,
+    bump-stop contacts (an interval '' for a baseline, or a single run)."""
+    return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -277,7 +283,7 @@ def main() -> None:
         except ValueError as exc:
             parser.error(str(exc))
         envs = [config["env"] for config in configs]
-        algorithms = [(config.get("zoo") or {}).get("algo", "ppo") for config in configs]
+        algorithms = [getattr(config.get("zoo"), "algo", "ppo") for config in configs]
         if len(set(algorithms)) > 1:  # their seeds would be pooled as one policy's
             listed = ", ".join(f"{run} ({a})" for run, a in zip(args.runs, algorithms, strict=True))
             parser.error(f"--runs must be of one algorithm, got {listed}; score each apart")
@@ -409,10 +415,6 @@ def main() -> None:
         print(f"  {'policy':<10}{'a_w (m/s²)':>11}{'':10}{'episode cost':>12}{'':10}stop contacts")
         # one run: no interval over training seeds (mean_ci95's 0 is a deterministic one's)
         spread = n > 1
-
-        def row(name: str, aw: float, cost: float, stops: int, aw_ci: str, cost_ci: str) -> str:
-            return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}"
-
         stops = sum(r["bump_stop_steps"] for r in rows["ppo"])
         print(
             row(learned, m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread)
