@@ -744,6 +744,18 @@ def save_evaluations(path: Path, **arrays: Any) -> None:
             np.savez(handle, **stored)
 
 
+def _raised_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` came of a KeyboardInterrupt: one in its chain of causes."""
+    seen: set[int] = set()
+    link: BaseException | None = exc
+    while link is not None and id(link) not in seen:
+        if isinstance(link, KeyboardInterrupt):
+            return True
+        seen.add(id(link))
+        link = link.__cause__ or link.__context__
+    return False
+
+
 class _Interrupt:
     """Ctrl-C, or a SIGTERM (``kill``, ``timeout``, a batch scheduler's stop), that cannot
     be lost: the handler records the request before raising KeyboardInterrupt, and
@@ -1248,18 +1260,27 @@ def _train(
     start, start_steps = time.perf_counter(), model.num_timesteps
     interrupt = _Interrupt()
     try:
-        with interrupt.installed():
-            model.learn(
-                # what will run: the progress bar's total and a "lin_" schedule's end
-                total_timesteps=whole,
-                callback=[
-                    *callbacks(config, run_dir, eval_venv, args.resume is not None, on_evaluation),
-                    interrupt.callback(),
-                ],
-                reset_num_timesteps=args.resume is None,
-                progress_bar=not args.no_progress,
-                tb_log_name="ppo",
-            )
+        try:
+            with interrupt.installed():
+                model.learn(
+                    # what will run: the progress bar's total and a "lin_" schedule's end
+                    total_timesteps=whole,
+                    callback=[
+                        *callbacks(
+                            config, run_dir, eval_venv, args.resume is not None, on_evaluation
+                        ),
+                        interrupt.callback(),
+                    ],
+                    reset_num_timesteps=args.resume is None,
+                    progress_bar=not args.no_progress,
+                    tb_log_name="ppo",
+                )
+        except Exception as exc:
+            if not (interrupt.requested and _raised_by_interrupt(exc)):
+                raise
+            # The stop's KeyboardInterrupt, raised inside a compiled (numba) call, came
+            # out as the error it caused (a SystemError): a stop still, to be saved.
+            raise KeyboardInterrupt from exc
         if interrupt.requested:
             raise KeyboardInterrupt
     except KeyboardInterrupt:

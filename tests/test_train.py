@@ -1515,3 +1515,29 @@ def test_a_resume_of_a_run_that_cannot_be_written_is_a_usage_error(
         res.stderr
     )
     assert sorted(p.name for p in run.iterdir()) == before  # no lock file left
+
+
+def test_a_stop_that_lands_in_a_compiled_call_still_saves(tmp_path, short_config, monkeypatch):
+    """A SIGTERM whose KeyboardInterrupt is raised inside a numba-compiled step comes out
+    as the SystemError it caused ('returned a result with an exception set'): it was
+    taken for an error, and nothing was saved. It is a stop: the model is saved, and the
+    exit status is the signal's."""
+    import os
+    import time
+
+    from stable_baselines3 import PPO
+
+    def learn(self, *args, **kwargs):  # as numba's dispatcher turns the interrupt
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)  # the handler raises here
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher returned a result with an exception set") from exc
+        raise AssertionError("no SIGTERM arrived")
+
+    monkeypatch.setattr(PPO, "learn", learn)
+    run = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        train_tiny(run, short_config)
+    assert stop.value.code == 128 + signal.SIGTERM
+    assert PPOAgent.load(run, best=False).model.num_timesteps == 0
