@@ -1,16 +1,16 @@
 """The passive bogie's ride on random tracks against the linear theory of random
-vibration: the weighted RMS coach acceleration is the integral of the track's PSD
-(REFERENCE §3, at speed), the bogie's frequency response (equations (1)-(3)) and the
-weighting's (REFERENCE §2), all written out here. One check of the whole chain the
-results stand on: track synthesis, its speed, the dynamics, the weighting and the
-metrics."""
+vibration: the weighted RMS coach acceleration, and the RMS strokes and wheel load, are
+integrals of the track's PSD at speed (REFERENCE §3) times the bogie's frequency response
+(equations (1)-(3)) and the weighting's (REFERENCE §2), all written out here. One check
+of the whole chain the results stand on: track synthesis, its speed, the dynamics, the
+weighting and the metrics."""
 
 import itertools
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import reference_matrices
+from conftest import K3, M1, M2, M3, reference_matrices
 from scipy.integrate import quad
 
 import rail_env  # noqa: F401
@@ -54,11 +54,13 @@ def sperling_b(f: float) -> float:
     )
 
 
-def coach_accel_per_level(f: float) -> complex:
-    """Coach acceleration per unit track level at f Hz, from equations (1)-(3)."""
+def per_level(f: float) -> np.ndarray:
+    """Coach acceleration, secondary and primary strokes and the dynamic wheel load over
+    the static one, per unit track level at f Hz, from equations (1)-(3)."""
     a, b = reference_matrices()
     state = np.linalg.solve(2j * np.pi * f * np.eye(6) - a, b)
-    return (a @ state)[3]
+    wheel_load = K3 * (1 - state[2]) / (9.81 * (M1 + M2 + M3))
+    return np.array([(a @ state)[3], state[0] - state[1], state[1] - state[2], wheel_load])
 
 
 def band_integral(integrand, lo: float, hi: float) -> float:
@@ -75,13 +77,33 @@ def predicted(spectrum: str, speed: float) -> tuple[float, float]:
         return track_psd(spectrum, f / speed) / speed
 
     def accel_psd(f: float) -> float:
-        return abs(coach_accel_per_level(f)) ** 2 * level_psd(f)
+        return abs(per_level(f)[0]) ** 2 * level_psd(f)
 
     a_w = band_integral(lambda f: abs(wk(f)) ** 2 * accel_psd(f), speed / longest, speed / shortest)
     # Sperling's band is 0.5-30 Hz, in cm/s²
     lo, hi = max(0.5, speed / longest), min(30.0, speed / shortest)
     wz = band_integral(lambda f: 1e4 * sperling_b(f) ** 2 * accel_psd(f), lo, hi) ** (1 / 6.67)
     return float(np.sqrt(a_w)), float(wz)
+
+
+def predicted_rms(spectrum: str, speed: float) -> np.ndarray:
+    """Steady-state RMS secondary and primary strokes (m) and dynamic wheel load over the
+    static one, of the passive bogie at ``speed`` m/s."""
+    shortest, longest = wavelengths(spectrum)
+    return np.array(
+        [
+            np.sqrt(
+                band_integral(
+                    lambda f, i=i: (
+                        abs(per_level(f)[i]) ** 2 * track_psd(spectrum, f / speed) / speed
+                    ),
+                    speed / longest,
+                    speed / shortest,
+                )
+            )
+            for i in (1, 2, 3)
+        ]
+    )
 
 
 def passive_rides(placement: str, spectrum: str, speed: float, seconds: float):
@@ -108,6 +130,12 @@ def test_the_passive_ride_on_random_tracks_is_the_spectral_prediction(placement,
     a_w, wz = predicted(spectrum, speed)
     assert np.sqrt(np.mean(rides.weighted_rms_accel() ** 2)) == pytest.approx(a_w, rel=0.01)
     assert np.mean(rides.sperling()) == pytest.approx(wz, rel=0.01)
+    # sampled at the control instants: a sampled mean square is unbiased, aliased or not
+    strokes, wheel_load = rides.strokes(), rides.wheel_load_changes()
+    measured = np.sqrt(
+        [np.mean(strokes[..., 0] ** 2), np.mean(strokes[..., 1] ** 2), np.mean(wheel_load**2)]
+    )
+    np.testing.assert_allclose(measured, predicted_rms(spectrum, speed), rtol=0.01)
 
 
 def test_a_ten_second_ride_from_rest_reads_its_a_w_at_most_2_percent_low():
