@@ -58,7 +58,8 @@ class QuarterBogieEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(-inf, inf, (d,), float32)``. With ``observation="sensors"`` (default), only what
+    ``Box(-1e4, 1e4, (d,), float32)`` (entries clipped there, far beyond any real
+    input). With ``observation="sensors"`` (default), only what
     an active suspension measures, each divided by a typical magnitude:
 
     | index | observation | scale |
@@ -71,7 +72,8 @@ class QuarterBogieEnv(gym.Env):
     | 8.. | actuator force(s) / force limit; spool position / travel (hydraulic) | |
     | last 8 (3 for Sperling) | states of the comfort weighting filter | RMS for 1 m/s² input |
 
-    Absolute levels are never observed (a random track wanders by metres). The filter
+    Absolute levels are never observed (no sensor on a vehicle reads one, and a measured
+    line's level climbs metres over its grades). The filter
     states make the reward a function of the observation (Markov). With
     ``observation="full"`` the first 8 entries are replaced by the 6 of the privileged
     true state relative to the track: ``(u1 - t, u2 - t, u3 - t) / 5 mm`` and ``(u1',
