@@ -17,7 +17,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rail_env
 from rail_env.comfort import WEIGHTINGS, WeightingFilter
-from rail_env.envs.core import COACH_MASS_RANGE
+from rail_env.params import BogieParams
 from rail_env.reward import TERMS
 from rail_env.tracks import ProfileTrack
 from rail_env.user_warnings import RailEnvWarning
@@ -796,11 +796,29 @@ def test_randomize_params():
         k = info["params"]["secondary_stiffness"]
         assert 0.9 * 5.8e6 <= k <= 1.1 * 5.8e6
         env.step(np.zeros(1))
-    assert all(COACH_MASS_RANGE[0] <= m <= COACH_MASS_RANGE[1] for m in masses)
+    assert all(6800.0 <= m <= 9200.0 for m in masses)  # the paper's 8 t, tare to laden
     assert len(set(masses)) == 5
     _, again = env.reset(seed=2)
     assert again["params"]["coach_mass"] == masses[2]
     assert env.unwrapped.system.params.coach_mass == masses[2]
+
+
+def test_randomize_params_draws_around_the_given_bogie():
+    """A 20-t coach on 14.5 MN/m springs is drawn tare to laden around its own mass (17-23
+    t), not around the paper's 8 t, with the same fractions as the paper's bogie."""
+    heavy = make(
+        randomize_params=True,
+        track="random",
+        params=BogieParams(coach_mass=20000.0, secondary_stiffness=14.5e6),
+    )
+    paper = make(randomize_params=True, track="random")
+    for seed in range(5):
+        drawn = heavy.reset(seed=seed)[1]["params"]
+        assert 17000.0 <= drawn["coach_mass"] <= 23000.0
+        assert 0.9 * 14.5e6 <= drawn["secondary_stiffness"] <= 1.1 * 14.5e6
+        assert heavy.unwrapped.system.params.coach_mass == drawn["coach_mass"]
+        fraction = paper.reset(seed=seed)[1]["params"]["coach_mass"] / 8000.0
+        assert drawn["coach_mass"] / 20000.0 == pytest.approx(fraction, rel=1e-12)
 
 
 def test_bump_stop_contact_is_penalised_not_terminated():
@@ -893,8 +911,6 @@ def test_any_actions_keep_the_state_finite(actuator, data):
 @pytest.mark.parametrize("actuator", ["ideal", "hydraulic"])
 def test_randomized_params_are_the_dynamics(actuator):
     """An episode with drawn parameters equals a plain env built with those parameters."""
-    from rail_env.params import BogieParams
-
     # a deterministic track: the drawn parameters consume the generator first
     kw = {"track": "step", "step_time": 0.1, "episode_seconds": 0.5, "actuator": actuator}
     env = make(randomize_params=True, **kw)

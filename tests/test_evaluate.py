@@ -1159,8 +1159,6 @@ def test_a_profile_too_short_for_the_preview_is_noted_in_the_report(tmp_path):
 
 
 def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
-    from rail_env.envs.core import COACH_MASS_RANGE
-
     out = evaluate.main(
         [
             *("--placement", "secondary", "--controllers", "passive,pid", "--episodes", "2"),
@@ -1189,7 +1187,7 @@ def test_randomized_bogies_are_the_same_for_every_controller(tmp_path):
         passive, pid = (drawn.episodes[c][scenario] for c in ("passive", "pid"))
         assert passive.params == pid.params and len(passive.params) == passive.n
         masses = [p["coach_mass"] for p in passive.params]
-        assert all(COACH_MASS_RANGE[0] <= m <= COACH_MASS_RANGE[1] for m in masses)
+        assert all(6800.0 <= m <= 9200.0 for m in masses)  # the paper's 8 t, tare to laden
         assert masses != [p["coach_mass"] for p in nominal.episodes["passive"][scenario].params]
         a_w = drawn.metrics["passive"][scenario]["weighted_rms_accel"]
         assert not np.allclose(a_w, nominal.metrics["passive"][scenario]["weighted_rms_accel"])

@@ -94,7 +94,8 @@ MAX_PREVIEW_SECONDS = 10.0  # s: the preview MPC's gain saturates by 0.2-0.5 s
 MAX_PREVIEW_POINTS = 1000  # observation entries of the preview
 
 # randomize_params ranges.
-COACH_MASS_RANGE = (6800.0, 9200.0)  # kg: tare to fully laden quarter coach
+# Tare to fully laden, as fractions of the given coach mass: 6.8-9.2 t for the paper's 8 t
+COACH_MASS_FRACTIONS = (0.85, 1.15)
 SPRING_DAMPER_SPREAD = 0.10  # +-10 % on every stiffness and damping
 _SPREAD_FIELDS = (
     "secondary_stiffness",
@@ -735,7 +736,9 @@ class BogieBatch:
 
     def _draw_params(self, rng: np.random.Generator) -> BogieParams:
         base = self.config.params
-        changes = {"coach_mass": float(rng.uniform(*COACH_MASS_RANGE))}
+        # 0.85 and 1.15 times 8000 are 6800 and 9200 exactly: the paper's draws as before
+        tare, laden = (fraction * base.coach_mass for fraction in COACH_MASS_FRACTIONS)
+        changes = {"coach_mass": float(rng.uniform(tare, laden))}
         for name in _SPREAD_FIELDS:
             factor = rng.uniform(1.0 - SPRING_DAMPER_SPREAD, 1.0 + SPRING_DAMPER_SPREAD)
             changes[name] = float(getattr(base, name) * factor)

@@ -178,9 +178,10 @@ class QuarterBogieEnv(gym.Env):
       ``SuspensionLimits``. Either may be a dict of some of its fields (as a YAML
       ``--config`` gives it, or the reset info's ``"params"``), the rest at defaults.
     * ``randomize_params``: False; if True each episode draws the coach mass between
-      6.8 t (tare) and 9.2 t (laden) and +-10 % on every stiffness and damping, from
-      ``self.np_random``; the values are in the reset info under ``"params"``. The RK4
-      sub-step stays the one derived for the nominal parameters.
+      0.85 (tare) and 1.15 (laden) times ``params``'s (6.8-9.2 t for the paper's 8 t)
+      and +-10 % on every stiffness and damping, from ``self.np_random``; the values
+      are in the reset info under ``"params"``. The RK4 sub-step stays the one derived
+      for the nominal parameters.
     * ``bump_stops``: True (default) models the stops as stiff springs beyond the
       clearances; False gives the purely linear model of the paper (e.g. to reproduce
       its unit step, whose strokes exceed any real clearance).
