@@ -16,6 +16,9 @@ bump-stop contact are nonlinear: those steps, and the split sub-steps of a track
 Sub-step. By default ``substeps`` is derived from the fastest eigenvalue so that
 ``|lambda| h <= 0.07`` (error about 1e-6 of a unit step for the bogie); a user value
 with ``|lambda| h > 0.3`` is rejected (RK4 is stable up to 2.78 but no longer accurate).
+In bump-stop contact the stop's spring makes the system faster (477 1/s against 264
+for the default 58 MN/m stops): a stop so stiff that RK4 would be unstable there is
+rejected with the sub-steps it needs.
 
 Track samples. The envs feed the track as its level at ``track_samples + 1`` instants
 per control step (every ``dt / track_samples``, 1 ms or less), linear in between:
@@ -44,6 +47,8 @@ from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
 MAX_RATE_STEP = 0.3  # largest |lambda| h accepted
+STABLE_RATE_STEP = 2.78  # RK4 is stable to |lambda| h = 2.78 (2.83 on the imaginary axis)
+CONTACT_RATE_STEP = 2.0  # what the sub-steps asked for in contact come to, with margin
 # The linear control step's map has a column per track level at the 2 x substeps + 1
 # stage times, built from that many unit vectors: 1000 sub-steps are a 2,000-square
 # identity (32 MB) run through them all. dt = 0.1 s takes about 400 by default.
@@ -157,6 +162,17 @@ class RK4Integrator:
                 f"|lambda| = {rate:.1f} 1/s: |lambda| h = {rate * h:.2f} > {MAX_RATE_STEP} "
                 f"(RK4 inaccurate; unstable above 2.78). Use substeps >= "
                 f"{math.ceil(dt * rate / MAX_RATE_STEP)} (default {default_substeps(dt, rate)})"
+            )
+        contact = system.contact_rate
+        if contact * h > STABLE_RATE_STEP:  # brief and penalised: stable is enough there
+            needed = math.ceil(dt * contact / CONTACT_RATE_STEP)
+            raise ValueError(
+                f"bump_stop_stiffness {system.limits.bump_stop_stiffness:g} N/m: with a stop "
+                f"in contact the fastest mode is |lambda| = {contact:.0f} 1/s, and at the "
+                f"sub-step h = {h * 1e3:.3g} ms |lambda| h = {contact * h:.2f} is past RK4's "
+                f"stability ({STABLE_RATE_STEP}): the state would blow up at the first "
+                f"contact. Use substeps >= {needed} (dt = {dt:g} s), a softer stop, or "
+                "bump_stops=False"
             )
         self.system = system
         self.dt = float(dt)

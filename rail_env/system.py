@@ -145,6 +145,25 @@ class SuspensionSystem:
         """Largest eigenvalue magnitude of the linear part, 1/s."""
         return float(np.max(np.abs(np.linalg.eigvals(self.state_matrix))))
 
+    @cached_property
+    def contact_rate(self) -> float:
+        """Largest eigenvalue magnitude of the linear part with one or both bump stops in
+        contact (their spring across the suspension), 1/s; :attr:`fastest_rate` without
+        the stops."""
+        if not self.bump_stops:
+            return self.fastest_rate
+        rates = []
+        for engaged in ((0,), (1,), (0, 1)):
+            a = self.state_matrix.copy()
+            for k in engaged:
+                upper, lower, _ = self.stop_geometry[k]
+                for mass, sign in ((upper, -1.0), (lower, 1.0)):
+                    pull = sign * self.limits.bump_stop_stiffness * self._inv_mass[mass]
+                    a[3 + mass, upper] += pull
+                    a[3 + mass, lower] -= pull
+            rates.append(np.max(np.abs(np.linalg.eigvals(a))))
+        return float(max(rates))
+
     def rates(self, z: NDArray, track_level: NDArray, cmd: NDArray) -> NDArray[np.float64]:
         """z' for states ``(N, n)``, track levels ``(N,)`` and clipped commands ``(N, m)``."""
         dz = z @ self.state_matrix.T + track_level[:, None] * self.track_vector

@@ -1,10 +1,14 @@
+import re
+
+import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import exact_step_response, reference_matrices
+from conftest import M1, M2, M3, exact_step_response, reference_matrices
 
+import rail_env  # noqa: F401
 from rail_env.integrator import RK4Integrator
 from rail_env.metrics import settling_time
-from rail_env.params import BogieParams
+from rail_env.params import BogieParams, SuspensionLimits
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
 
@@ -179,6 +183,44 @@ def test_default_substep_is_derived_from_fastest_eigenvalue():
 def test_inaccurate_substep_rejected(substeps):
     with pytest.raises(ValueError, match=r"too long for the fastest eigenvalue.*substeps >= \d+"):
         RK4Integrator(passive(), dt=0.01, substeps=substeps)
+
+
+def test_contact_rate_is_the_fastest_mode_with_the_stops_engaged():
+    """Equations (1)-(3) with a bump stop's spring (58 MN/m) across each suspension."""
+    a, _ = reference_matrices()
+    stop = 58e6
+    for upper, lower, upper_mass, lower_mass in ((0, 1, M1, M2), (1, 2, M2, M3)):
+        a[3 + upper, [upper, lower]] += [-stop / upper_mass, stop / upper_mass]
+        a[3 + lower, [upper, lower]] += [stop / lower_mass, -stop / lower_mass]
+    expected = np.max(np.abs(np.linalg.eigvals(a)))
+    assert SuspensionSystem(bump_stops=True).contact_rate == pytest.approx(expected, rel=1e-9)
+    assert expected == pytest.approx(477.0, abs=0.5)  # 264 1/s out of contact
+
+
+def test_a_stop_too_stiff_for_the_substep_is_refused_with_the_substeps_it_needs():
+    """A 1e11 N/m stop at the default sub-step would make RK4 blow up at the first
+    contact; it is refused, and runs with the sub-steps the message names."""
+    stiff = SuspensionLimits(bump_stop_stiffness=1e11)
+    refused = r"bump_stop_stiffness 1e\+11 N/m.*past RK4's stability.*substeps >= \d+"
+    with pytest.raises(ValueError, match=refused) as error:
+        RK4Integrator(SuspensionSystem(limits=stiff, bump_stops=True), dt=0.01)
+    needed = int(re.search(r"substeps >= (\d+)", str(error.value)).group(1))
+    RK4Integrator(SuspensionSystem(limits=stiff), dt=0.01)  # no stops: nothing to refuse
+    env = gym.make(
+        "QuarterBogie-v0",
+        track="step",
+        step_amplitude=0.1,  # the wheel thrown up into the primary stop
+        step_time=0.0,
+        limits=stiff,
+        substeps=needed,
+    )
+    env.reset(seed=0)
+    contact = 0.0
+    for _ in range(300):
+        *_, info = env.step(np.zeros(1))
+        contact += info["reward_terms"]["bump_stop"]
+    assert contact > 0
+    assert np.all(np.isfinite(info["state"])) and info["state"][0] == pytest.approx(0.1, abs=1e-3)
 
 
 @pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf")])
