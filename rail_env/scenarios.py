@@ -185,6 +185,26 @@ def check_track_size(kind: str, options: TrackOptions, duration: float) -> None:
             RandomTrack.check_size(spectrum, MIXED_SPEED[1], duration)
 
 
+def warn_if_mixed_overrides(options: TrackOptions) -> None:
+    """Warn of track options set away from their defaults that a ``mixed`` track's draw
+    replaces (all but ``profile_start``): given to run every episode on them, most likely,
+    they apply only to the tracks a reset asks for."""
+    default = TrackOptions()
+    given = [
+        f"{f.name}={getattr(options, f.name)!r}"
+        for f in fields(TrackOptions)
+        if f.name != "profile_start" and getattr(options, f.name) != getattr(default, f.name)
+    ]
+    if given:
+        warn_user(
+            f"{', '.join(given)} with track='mixed' (the default): a mixed track draws each "
+            "episode's step, bump or random track with its own amplitude, spectrum and "
+            "speed, so these apply only to a track a reset asks for "
+            "(reset(options={'track': 'random'})); give track='random', 'step' or 'bump' "
+            "for every episode on them"
+        )
+
+
 def make_track(
     kind: str,
     options: TrackOptions,

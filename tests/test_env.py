@@ -803,6 +803,30 @@ def test_randomize_params():
     assert env.unwrapped.system.params.coach_mass == masses[2]
 
 
+def test_track_options_a_mixed_track_draws_over_are_warned_of_once():
+    """spectrum= and speed= with the default track, mixed, would run none of its episodes
+    on them: said once, at the first reset that draws; a reset asking for a random track
+    runs on them, as evaluations ask."""
+    env = make(spectrum="fra1", speed=50.0)  # track: mixed, the default
+    with pytest.warns(
+        RailEnvWarning, match=r"spectrum='fra1', speed=50.0 with track='mixed'.*track='random'"
+    ):
+        env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=1)  # once
+        asked = make(spectrum="fra1", speed=50.0)
+        _, info = asked.reset(seed=0, options={"track": "random"})
+        assert info["scenario"] == {"kind": "random", "spectrum": "fra1", "speed": 50.0}
+        make(track="random", spectrum="fra1", speed=50.0).reset(seed=0)
+        make(spectrum="fra4", speed=30.0).reset(seed=0)  # the defaults: nothing overridden
+        make(profile_start=100.0).reset(seed=0)  # a mixed track draws no profile start
+    vector = gym.make_vec("QuarterBogie-v0", num_envs=4, step_amplitude=0.02)
+    with pytest.warns(RailEnvWarning, match=r"step_amplitude=0.02 with track='mixed'") as said:
+        vector.reset(seed=0)
+    assert len(said) == 1
+
+
 def test_randomize_params_draws_around_the_given_bogie():
     """A 20-t coach on 14.5 MN/m springs is drawn tare to laden around its own mass (17-23
     t), not around the paper's 8 t, with the same fractions as the paper's bogie."""

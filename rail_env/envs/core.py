@@ -60,6 +60,7 @@ from rail_env.scenarios import (
     check_track_size,
     is_profile,
     make_track,
+    warn_if_mixed_overrides,
 )
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
@@ -544,6 +545,7 @@ class BogieBatch:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.config = config
         self.num_envs = num_envs
+        self._said_mixed_draws = False  # the track options a mixed track overrides, said once
         self.system = self._make_system(config.params)
         self.integrator = RK4Integrator(
             self.system, config.dt, config.substeps, weighting=config.weighting
@@ -774,6 +776,9 @@ class BogieBatch:
     ) -> None:
         """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
         kind, track_options = self.episode_track(options)
+        if kind == "mixed" and not self._said_mixed_draws:
+            self._said_mixed_draws = True
+            warn_if_mixed_overrides(track_options)
         if self.config.randomize_params:
             params = self._draw_params(rng)
             self.env_params[i] = params

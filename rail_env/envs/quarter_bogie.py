@@ -151,7 +151,9 @@ class QuarterBogieEnv(gym.Env):
     * ``placement``: ``"secondary"`` (default) | ``"primary"`` | ``"both"``.
     * ``actuator``: ``"ideal"`` (default) | ``"lag"`` | ``"hydraulic"``.
     * ``track``: ``"mixed"`` (default; per episode a step, bump or random track with
-      randomised amplitude, spectrum and speed) | ``"step"`` | ``"bump"`` | ``"random"`` |
+      randomised amplitude, spectrum and speed: the track options below then set only
+      the tracks a reset asks for, and the first reset that draws warns of those
+      given) | ``"step"`` | ``"bump"`` | ``"random"`` |
       the path (a str or ``Path``) of a profile CSV (columns ``distance,level`` in m),
       run from its first sample, or ``profile_start`` m past it (``"random"``: a start
       drawn per episode from ``self.np_random``, uniform over those whose episode and
