@@ -441,24 +441,11 @@ def main(argv: list[str] | None = None) -> Path:
                 if "ppo" in args.names
                 else f"Env of the PPO run {model} (PPO itself not evaluated)"
             )
-            line = trained_line(agent.config)
-            if "ppo" in args.names and line is not None and line not in args.random_cases:
-                spectrum, speed = line
-                notes.append(
-                    f"PPO trained on random tracks of {spectrum} at {speed:g} m/s, which are "
-                    f"not among the random tracks here: --random-track {spectrum}@{speed:g} "
-                    "evaluates it on its own line"
-                )
-                print(f"note: {notes[-1]}", file=sys.stderr)
-            stopped = stopped_short(model)
-            if stopped:
-                notes.append(stopped)
-                print(f"note: {stopped}", file=sys.stderr)
-            run_dir, _, run_config = run_files(model)
-            other_code = trained_by_other_code(run_dir)
-            if other_code:
-                notes.append(other_code)
-                print(f"note: {other_code}", file=sys.stderr)
+            if "ppo" in args.names:
+                notes += learned_notes(agent, model, agent.kind, args)
+            else:
+                notes += learned_notes(agent, model, agent.kind, args, rows=False)
+            run_config = run_files(model)[2]
             own_gains = (run_config.get("validation") or {}).get("pid_gains_dir")
             if args.gains_dir is None and isinstance(own_gains, str):
                 if Path(own_gains).is_dir():
@@ -468,14 +455,6 @@ def main(argv: list[str] | None = None) -> Path:
                     notes.append(
                         f"The run was trained with --gains-dir {own_gains}, which is gone: the "
                         "shipped gains run (give --gains-dir for others)"
-                    )
-                    print(f"note: {notes[-1]}", file=sys.stderr)
-            trained_on = str(agent.env_kwargs.get("track", ""))
-            for path in dict.fromkeys(path for path, _ in args.profiles):
-                if is_profile(trained_on) and Path(path).resolve() == Path(trained_on).resolve():
-                    notes.append(
-                        f"PPO trained on {path}: its rows on that profile are on its training "
-                        "track, not held-out"
                     )
                     print(f"note: {notes[-1]}", file=sys.stderr)
     # a run's own (parse_args refuses a --model of another --actuator; newest_run picks one
@@ -588,10 +567,8 @@ def main(argv: list[str] | None = None) -> Path:
             extras[name] = extra.kind
             sources[name] = str(Path(str(extra.files[0])).resolve())
             notes.append(f"{name}: " + model_note(extra))
-            stopped = stopped_short(also)
-            if stopped:
-                notes.append(stopped)
-                print(f"note: {stopped}", file=sys.stderr)
+            label = extra.kind if name == extra.kind.lower() else f"{extra.kind} ({name})"
+            notes += learned_notes(extra, also, label, args)
     if base.get("sensor_noise") and tuned_records:  # which gains know of the noise
         tuned_with = {
             str(r.get("controller")): (r.get("env") or {}).get("sensor_noise") or 0.0
@@ -728,6 +705,36 @@ def model_note(agent: PPOAgent, rows: str = "") -> str:
         + (f"; statistics {stats_file.name}" if stats_file else "; not normalised")
         + f"; trained on {tracks_description(agent.env_kwargs)})"
     )
+
+
+def learned_notes(
+    agent: PPOAgent, path: Path, label: str, args: argparse.Namespace, rows: bool = True
+) -> list[str]:
+    """What the report says of the learned policy of run ``path`` (named ``label``: PPO,
+    or an ``--also`` run's SAC), each printed as a note too: a training stopped short or
+    run by other code and, if its rows are evaluated (``rows``), a line it trained on
+    that is not among the random tracks here, or a profile it trained on that is."""
+    notes = []
+    line = trained_line(agent.config)
+    if rows and line is not None and line not in args.random_cases:
+        spectrum, speed = line
+        notes.append(
+            f"{label} trained on random tracks of {spectrum} at {speed:g} m/s, which are "
+            f"not among the random tracks here: --random-track {spectrum}@{speed:g} "
+            "evaluates it on its own line"
+        )
+    notes.append(stopped_short(path))
+    notes.append(trained_by_other_code(run_files(path)[0], f"The {label} run"))
+    trained_on = str(agent.env_kwargs.get("track", ""))
+    for profile in dict.fromkeys(profile for profile, _ in args.profiles) if rows else ():
+        if is_profile(trained_on) and Path(profile).resolve() == Path(trained_on).resolve():
+            notes.append(
+                f"{label} trained on {profile}: its rows on that profile are on its "
+                "training track, not held-out"
+            )
+    for note in filter(None, notes):
+        print(f"note: {note}", file=sys.stderr)
+    return [note for note in notes if note]
 
 
 def learned_beside(

@@ -97,9 +97,9 @@ def record_session(path: Path, command: str) -> None:
     write_text_atomic(path, text)
 
 
-def trained_by_other_code(run_dir: Path) -> str:
+def trained_by_other_code(run_dir: Path, run: str = "The PPO run") -> str:
     """A note if the last training of ``run_dir`` ran other code than this process (another
-    commit, or uncommitted changes), else ''."""
+    commit, or uncommitted changes), else ''; ``run`` names the run in it."""
     sessions = read_sessions(run_dir / "provenance.yaml")
     if not sessions:
         return ""
@@ -109,6 +109,6 @@ def trained_by_other_code(run_dir: Path) -> str:
     if same and not now["git_dirty"]:
         return ""
     return (
-        f"The PPO run was trained by {describe(trained)}; this evaluation runs "
+        f"{run} was trained by {describe(trained)}; this evaluation runs "
         f"{describe(now)}. The env may differ between them"
     )

@@ -1040,8 +1040,9 @@ def test_a_profile_too_short_for_one_step_fails_before_any_run(tmp_path):
         )
 
 
-def tiny_secondary_run(tmp_path, *args):
-    """A secondary run of 256 steps in 1-s episodes, with train.py's extra ``args``."""
+def tiny_secondary_run(tmp_path, *args, name="run"):
+    """A secondary run of 256 steps in 1-s episodes, with train.py's extra ``args``, in
+    ``tmp_path / name``."""
     config = tmp_path / "tiny.yml"
     config.write_text(
         "default: {n_steps: 64, batch_size: 64, n_epochs: 1, policy_kwargs: {net_arch: [8]},"
@@ -1050,7 +1051,7 @@ def tiny_secondary_run(tmp_path, *args):
     tiny = ["--timesteps", "256", "--n-envs", "4", "--eval-episodes", "1", "--evaluations", "1"]
     return train.main(
         [
-            *("--placement", "secondary", *args, "--out", str(tmp_path / "run")),
+            *("--placement", "secondary", *args, "--out", str(tmp_path / name)),
             *("--config", str(config), *tiny, "--no-progress"),
         ]
     )
@@ -1113,17 +1114,21 @@ def test_a_profile_ppo_trained_on_is_flagged_as_not_held_out(tmp_path, capsys):
     other = tmp_path / "other.csv"
     other.write_text(section.read_text())
     run = tiny_secondary_run(tmp_path, "--track", str(section))
+    beside = tiny_secondary_run(tmp_path, "--track", str(other), name="beside")
     profiles = ["--profile", str(section), "--profile", str(other)]
     out = evaluate.main(
         [
             *("--placement", "secondary", "--model", str(run), "--controllers", "ppo,passive"),
             *("--episodes", "1", *profiles, "--out", str(tmp_path / "eval"), "--no-progress"),
-            "--no-figures",
+            *("--no-figures", "--also", str(beside)),
         ]
     )
     report = (out / "report.md").read_text()
     assert f"PPO trained on {section}: its rows on that profile are on its training" in report
     assert "PPO trained on " + str(other) not in report
+    # an --also run's rows too (a second PPO run's rows: ppo-2)
+    assert f"PPO (ppo-2) trained on {other}: its rows on that profile are on its" in report
+    assert "PPO (ppo-2) trained on " + str(section) not in report
     # The training profile moved away: the policy still evaluates on the held-out tracks,
     # and only a resumed training, which needs it, refuses.
     section.unlink()
