@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from rail_env.envs.core import EnvConfig
+from rail_env.scenarios import is_profile
 
 ENV_IDS = ("QuarterBogie-v0", "rail_env:QuarterBogie-v0")
 # The Zoo's algorithm names (rl_zoo3.utils.ALGOS) of continuous actions, and their classes.
@@ -344,6 +345,9 @@ def zoo_run(path: str | Path) -> ZooRun:
     # what a run's description and the checks of a mismatched env name
     identity = {k: defaults[k] for k in ("placement", "actuator", "observation")}
     env_kwargs = {**identity, **env_kwargs}
+    track = env_kwargs.get("track")
+    if isinstance(track, str) and is_profile(track) and not Path(track).is_absolute():
+        env_kwargs["track"] = str(_zoo_working_folder(params.parent, args) / track)
     norm = normalize_kwargs(hyperparams.get("normalize"), str(params / "config.yml"))
     budget = _count(args.get("n_timesteps"))  # -1 unless given: the hyperparameters' own
     return ZooRun(
@@ -355,6 +359,19 @@ def zoo_run(path: str | Path) -> ZooRun:
         normalize=norm is not None,
         timesteps=budget or _count(hyperparams.get("n_timesteps")),
     )
+
+
+def _zoo_working_folder(run: Path, args: dict[str, Any]) -> Path:
+    """The folder the Zoo was run in, whose paths a run's relative ``--env-kwargs`` track
+    is relative to: ``run`` is ``<log_folder>/<algo>/<env>_<n>`` in it. Where the run
+    is no longer under its ``log_folder`` (moved, or the log folder absolute), the run's
+    own folder, the nearest guess (evaluate.py's note of a profile trained on then
+    compares the file that guess names)."""
+    logs = Path(str(args.get("log_folder") or "logs"))
+    under = run.resolve().parent.parent  # <log_folder>
+    if not logs.is_absolute() and under.parts[-len(logs.parts) :] == logs.parts:
+        return under.parents[len(logs.parts) - 1]
+    return run.resolve()
 
 
 def _count(value: Any) -> int | None:

@@ -354,3 +354,39 @@ def test_evaluate_py_puts_another_learned_policy_beside_the_model(tmp_path, caps
     ):
         refused = call_main(capsys, evaluate.main, *argv, *tiny)
         assert refused.returncode == 2 and message in refused.stderr, refused.stderr
+
+
+def test_a_zoo_run_s_relative_profile_is_the_one_in_the_folder_the_zoo_ran_in(
+    tmp_path, monkeypatch, capsys
+):
+    """The Zoo keeps ``--env-kwargs track:"'section.csv'"`` as typed, relative to the
+    folder it ran in (``logs/`` is in it): read from anywhere, it names that folder's
+    file, so evaluate.py says that file's rows are on the run's training track."""
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    args = folder / "QuarterBogie-v0" / "args.yml"
+    args.write_text(args.read_text().replace("track: mixed", "track: section.csv", 1))
+    x = [i * 0.5 for i in range(241)]  # 120 m
+    section = tmp_path / "section.csv"
+    section.write_text("distance,level\n" + "".join(f"{d},{0.001 * (d % 7)}\n" for d in x))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert zoo_run(folder).env_kwargs["track"] == str(section.resolve())
+    moved = tmp_path / "moved"
+    shutil.copytree(folder, moved)  # out of logs/ppo/: its own folder is the guess
+    assert zoo_run(moved).env_kwargs["track"] == str((moved / "section.csv").resolve())
+    tiny = ["--episodes", "1", "--controllers", "ppo", "--no-figures", "--no-progress"]
+    result = call_main(
+        capsys,
+        evaluate.main,
+        "--model",
+        str(folder),
+        "--profile",
+        str(section),
+        *tiny,
+        "--out",
+        str(tmp_path / "eval"),
+    )
+    assert result.returncode == 0, result.stderr
+    report = (tmp_path / "eval" / "report.md").read_text()
+    assert f"PPO trained on {section}: its rows on that profile are on its training" in report
