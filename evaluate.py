@@ -75,7 +75,7 @@ from agents.provenance import trained_by_other_code
 from agents.zoo import ZooRun
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import PREVIEW_ERROR_SPACING, EnvConfig
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TrackOptions, is_profile
 from rail_env.user_warnings import RailEnvWarning, warnings_said_once
@@ -818,10 +818,9 @@ def headline(
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
     with interrupt_exits(
         "evaluate.py",
         "an evaluation writes its files only once every episode has run, all together, so "
         "none is half written",
     ):
-        main()
+        run_command(main)

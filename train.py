@@ -87,7 +87,7 @@ from rail_env.envs.core import (
     check_env_kwargs,
     env_weighting,
 )
-from rail_env.files import STOP_SIGNALS, atomic_path, escape_unencodable_output, write_text_atomic
+from rail_env.files import STOP_SIGNALS, atomic_path, run_command, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import (
     EVAL_SEED_BASE,
@@ -1383,5 +1383,4 @@ def _timer(venv: Any) -> Any:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -73,7 +73,7 @@ from agents.tune import (
 )
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
-from rail_env.files import escape_unencodable_output, sigterm_as_interrupt, write_text_atomic
+from rail_env.files import run_command, sigterm_as_interrupt, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.user_warnings import warnings_said_once
 
@@ -420,5 +420,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

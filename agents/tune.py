@@ -73,7 +73,7 @@ from agents.pid import GAIN_NAMES
 from agents.ppo import load_hyperparams
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
-from rail_env.files import escape_unencodable_output, write_text_atomic
+from rail_env.files import run_command, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, is_profile, train_seeds
 from rail_env.tracks import SPECTRA
@@ -845,5 +845,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

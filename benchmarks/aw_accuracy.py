@@ -38,7 +38,7 @@ from agents import make_controller, observation_for
 from agents.rollout import run_episodes
 from rail_env.actuators import ACTUATORS
 from rail_env.comfort import weighted_rms
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
 
@@ -133,5 +133,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -53,7 +53,7 @@ from timing import seconds_per_call
 
 import rail_env  # noqa: F401  (registers QuarterBogie-v0)
 from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
 
@@ -303,5 +303,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

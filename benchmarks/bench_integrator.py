@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 from timing import seconds_per_call
 
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.integrator import RK4Integrator
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import StepTrack
@@ -118,6 +118,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
-    main()
+    run_command(main)

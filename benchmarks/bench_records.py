@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env import records
-from rail_env.files import escape_unencodable_output
+from rail_env.files import escape_unencodable_output, run_command
 
 
 def _median_seconds(read: Callable[[], object], repeats: int) -> float:
@@ -131,4 +131,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    main()
+    run_command(main)

@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 
 TRAIN = Path(__file__).resolve().parent.parent / "train.py"
 CASES = {
@@ -94,5 +94,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -62,7 +62,7 @@ from agents.bounds import preview_bound
 from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
 from agents.rollout import run_episodes
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.model import PLACEMENTS
 from rail_env.params import SuspensionLimits
 from rail_env.reward import RewardWeights
@@ -295,5 +295,4 @@ def write_results(
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -34,7 +34,7 @@ from report import write_report
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.ppo import VALIDATION_SEED, PPOAgent, load_hyperparams, make_vec_env
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES
 
@@ -212,5 +212,4 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -64,7 +64,7 @@ from agents.rollout import run_episodes
 from agents.zoo import CONTRIB_ALGOS, SB3_ALGOS
 from rail_env.actuators import ACTUATORS
 from rail_env.envs.core import check_env_kwargs
-from rail_env.files import escape_unencodable_output, sigterm_as_interrupt
+from rail_env.files import run_command, sigterm_as_interrupt
 from rail_env.metrics import mean_ci95
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, eval_seeds
@@ -468,5 +468,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -25,7 +25,7 @@ from comfort_floor import a_w, parse_args, write_results
 import rail_env  # noqa: F401
 from agents import make_controller
 from agents.mpc import PreviewMPCController
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 
 PREVIEW_SECONDS = (0.1, 0.5)
 LEVEL_ERRORS = (0.0, 0.00025, 0.0005, 0.001, 0.002)  # m RMS
@@ -70,5 +70,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.tracks import ProfileTrack, random_profile
 
 SPECTRUM, LENGTH_M, SPACING_M, SEED = "fra4", 600.0, 0.25, 7
@@ -44,5 +44,4 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

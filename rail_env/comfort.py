@@ -35,7 +35,7 @@ import numpy as np
 from numpy.polynomial.polynomial import polyval
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.params import is_number, plain
 
 WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb", "Sperling")
@@ -919,5 +919,4 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

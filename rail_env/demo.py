@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
-from rail_env.files import escape_unencodable_output
+from rail_env.files import run_command
 from rail_env.integrator import RK4Integrator
 from rail_env.metrics import settling_time
 from rail_env.params import BogieParams, add_set_argument, params_of_set
@@ -92,5 +92,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    escape_unencodable_output()
-    main()
+    run_command(main)

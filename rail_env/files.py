@@ -14,7 +14,7 @@ import signal
 import sys
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,23 @@ def escape_unencodable_output() -> None:
     stream = sys.stdout
     if isinstance(stream, io.TextIOWrapper) and codecs.lookup(stream.encoding).name != "utf-8":
         stream.reconfigure(errors="backslashreplace")
+
+
+def run_command(main: Callable[[], object]) -> None:
+    """Run a command line's ``main`` (after :func:`escape_unencodable_output`); where the
+    reader of its standard output stopped reading (``| head``), end quietly with status
+    1, as Python's documentation of SIGPIPE advises, not in a BrokenPipeError traceback.
+    For the ``__main__`` blocks only: it redirects the process's standard output."""
+    escape_unencodable_output()
+    try:
+        try:
+            main()
+        finally:  # here, where it can be caught, not at the interpreter's exit
+            sys.stdout.flush()
+    except BrokenPipeError:
+        # whatever is left in the buffer would raise again at exit: send it nowhere
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(1) from None
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -485,4 +485,6 @@ def main(argv: list[str] | None = None) -> list[Mode]:
 
 
 if __name__ == "__main__":
-    main()
+    from rail_env.files import run_command
+
+    run_command(main)

@@ -419,4 +419,6 @@ def main(argv: list[str] | None = None) -> SpectrumFit:
 
 
 if __name__ == "__main__":
-    main()
+    from rail_env.files import run_command
+
+    run_command(main)

@@ -909,4 +909,6 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    from rail_env.files import run_command
+
+    run_command(main)

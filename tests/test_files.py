@@ -295,3 +295,30 @@ def test_files_are_utf_8_whatever_the_locale(tmp_path):
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "0.98"
     assert (tmp_path / "report.md").read_bytes() == "a_w 0.0828 m/s² ± 0.0047\n".encode()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        "from rail_env.files import run_command; run_command(lambda: print('x\\n' * 10**6))",
+        "import runpy, sys; sys.argv = ['m', '--help']; runpy.run_module("
+        "'rail_env.comfort', run_name='__main__')",
+    ],
+)
+def test_a_reader_that_stops_reading_ends_the_command_quietly(command):
+    """``python -m ... | head -1``: the command ends with status 1 and no traceback. The
+    first writes a megabyte, more than a pipe holds, so it is still writing when the
+    reader goes; the second is a command line's own __main__ block, whose help may fit
+    the pipe (then it ends 0)."""
+    import subprocess
+    import sys
+
+    process = subprocess.Popen(
+        [sys.executable, "-c", command], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.readline()
+    process.stdout.close()
+    status, error = process.wait(timeout=120), process.stderr.read().decode()
+    assert "Traceback" not in error and "BrokenPipeError" not in error, error
+    assert status in ((1,) if "10**6" in command else (0, 1))
