@@ -139,7 +139,12 @@ def control_step_model(config: EnvConfig) -> ControlStepModel:
     """The control-step map of an env configuration, relative to the track (a preview
     of the track, if the env has one, is not part of it; nor is its sensor noise)."""
     config = replace(
-        config, preview_seconds=0.0, preview_error=0.0, preview_offset=0.0, sensor_noise=0.0
+        config,
+        preview_seconds=0.0,
+        preview_points=None,
+        preview_error=0.0,
+        preview_offset=0.0,
+        sensor_noise=0.0,
     )
     sim = BogieBatch(config, 1)
     full = (

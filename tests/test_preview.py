@@ -189,6 +189,7 @@ def test_classical_controllers_ignore_the_preview():
         ({"preview_seconds": 1e6}, r"preview_seconds must be at most 10 s"),
         ({"preview_seconds": 5.0, "dt": 1e-3}, r"preview of 5,000 points .* more than the 1000"),
         ({"preview_seconds": 0.5, "preview_points": 10**9}, r"preview of 1,000,000,000 points"),
+        ({"preview_points": 5}, r"preview_points=5 sets the preview's points, but the env has"),
     ],
 )
 def test_bad_preview_arguments(kwargs, match):

@@ -219,6 +219,11 @@ class EnvConfig:
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
             raise ValueError(f"preview_points must be an integer >= 1 (or None), got {k!r}")
+        if k is not None and self.preview_seconds == 0:  # as the preview's errors are
+            raise ValueError(
+                f"preview_points={k!r} sets the preview's points, but the env has none: give "
+                "preview_seconds > 0 as well"
+            )
         if self.preview_count > MAX_PREVIEW_POINTS:
             raise ValueError(
                 f"a preview of {self.preview_count:,} points (preview_seconds="

@@ -190,7 +190,8 @@ class QuarterBogieEnv(gym.Env):
     * ``preview_seconds``: 0 (default: no preview); how far ahead the observation sees
       the track, s, at most 10. ``preview_points``: how many evenly spaced levels it holds
       (default one per control step: 50 for 0.5 s at 10 ms; coarser points cost the
-      preview MPC much of its gain on the primary placement), at most 1000.
+      preview MPC much of its gain on the primary placement), at most 1000; it needs
+      ``preview_seconds`` > 0.
     * ``preview_error``, ``preview_offset``: 0 (default: an exact preview); the RMS, m,
       of the measured preview's level error fixed along the track and of its position
       error an episode (above). Drawn from a generator each episode spawns from
