@@ -832,6 +832,11 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
     plt = _pyplot()
     names = list(result.metrics)
     metrics = ("weighted_rms_accel", "sperling_wz", "vdv")
+    titles = {  # the measures' names, as the report's text gives them
+        "weighted_rms_accel": f"a_w, {weighting_name(result)} (m/s²)",
+        "sperling_wz": "Sperling's Wz",
+        "vdv": "VDV (m/s^1.75)",
+    }
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     width = 0.8 / max(1, len(names))
     for ax, metric in zip(axes, metrics, strict=True):
@@ -851,7 +856,7 @@ def plot_bars(result: Evaluation, out: Path) -> Path:
         labels = [s.name.removeprefix("profile:") for s in result.scenarios]
         tilt = len(labels) > 3  # the profiles' names would overlap
         ax.set_xticklabels(labels, rotation=25 if tilt else 0, ha="right" if tilt else "center")
-        ax.set_title(f"{metric} ({UNITS[metric]})" if UNITS[metric] else metric)
+        ax.set_title(titles[metric])
         ax.grid(alpha=0.3, axis="y")
         ax.set_ylim(bottom=0.0)  # no measure is < 0; a few episodes' interval may reach below
     axes[0].legend(fontsize=8)
