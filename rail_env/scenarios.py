@@ -197,7 +197,7 @@ def warn_if_mixed_overrides(options: TrackOptions) -> None:
     ]
     if given:
         warn_user(
-            f"{', '.join(given)} with track='mixed' (the default): a mixed track draws each "
+            f"{', '.join(given)} with track='mixed' (the env's default): a mixed track draws each "
             "episode's step, bump or random track with its own amplitude, spectrum and "
             "speed, so these apply only to a track a reset asks for "
             "(reset(options={'track': 'random'})); give track='random', 'step' or 'bump' "
