@@ -297,22 +297,14 @@ def test_files_are_utf_8_whatever_the_locale(tmp_path):
     assert (tmp_path / "report.md").read_bytes() == "a_w 0.0828 m/s² ± 0.0047\n".encode()
 
 
-@pytest.mark.parametrize(
-    "command",
-    [
-        "from rail_env.files import run_command; run_command(lambda: print('x\\n' * 10**6))",
-        "import runpy, sys; sys.argv = ['m', '--help']; runpy.run_module("
-        "'rail_env.comfort', run_name='__main__')",
-    ],
-)
-def test_a_reader_that_stops_reading_ends_the_command_quietly(command):
-    """``python -m ... | head -1``: the command ends with status 1 and no traceback. The
-    first writes a megabyte, more than a pipe holds, so it is still writing when the
-    reader goes; the second is a command line's own __main__ block, whose help may fit
-    the pipe (then it ends 0)."""
+def test_a_reader_that_stops_reading_ends_the_command_quietly():
+    """``python -m ... | head -1``: the command ends with status 1 and no traceback. It
+    writes two megabytes, more than a pipe holds, so it is still writing when the reader
+    goes (without run_command: a BrokenPipeError traceback, status 1 or 120)."""
     import subprocess
     import sys
 
+    command = "from rail_env.files import run_command; run_command(lambda: print('x\\n' * 10**6))"
     process = subprocess.Popen(
         [sys.executable, "-c", command], stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
@@ -321,4 +313,26 @@ def test_a_reader_that_stops_reading_ends_the_command_quietly(command):
     process.stdout.close()
     status, error = process.wait(timeout=120), process.stderr.read().decode()
     assert "Traceback" not in error and "BrokenPipeError" not in error, error
-    assert status in ((1,) if "10**6" in command else (0, 1))
+    assert status == 1
+
+
+def test_every_command_line_runs_through_run_command():
+    """Each __main__ block of the project's commands (train.py, the modules run with
+    ``python -m``, the benchmarks, the example) ends in ``run_command(main)``, so each
+    ends quietly under ``| head``."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).parent.parent
+    files = [*root.glob("*.py"), *root.glob("rail_env/**/*.py"), *root.glob("agents/*.py")]
+    files += [*root.glob("benchmarks/*.py"), *root.glob("examples/*.py")]
+    blocks = {}
+    for path in files:
+        text = path.read_text(encoding="utf-8")
+        if 'if __name__ == "__main__":' in text:
+            blocks[path.relative_to(root).as_posix()] = text.split('if __name__ == "__main__":')[1]
+    assert {"train.py", "evaluate.py", "tune_ppo.py", "rail_env/model.py"} <= set(blocks)
+    missing = [
+        name for name, block in blocks.items() if not re.search(r"run_command\(main\)", block)
+    ]
+    assert missing == []
