@@ -45,6 +45,16 @@ def test_registration():
     assert env.unwrapped.config.placement == "secondary"
 
 
+def test_the_spec_makes_the_env_again_through_json():
+    """Gymnasium's EnvSpec.to_json / from_json: the kwargs as JSON, a bogie's dataclass
+    and a track given as a Path too (kept as its str; to_json raised TypeError on it)."""
+    section = Path(__file__).parent.parent / "examples" / "fra4_synthetic_section.csv"
+    env = gym.make("QuarterBogie-v0", track=section, params=BogieParams(coach_mass=9000.0))
+    again = gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json()))
+    assert again.unwrapped.config == env.unwrapped.config
+    assert again.unwrapped.config.track == str(section)
+
+
 @pytest.mark.parametrize("observation", ["sensors", "full"])
 @pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
 @pytest.mark.parametrize("placement", ["secondary", "primary", "both"])

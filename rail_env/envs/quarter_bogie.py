@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from numpy.typing import NDArray
 
 from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig, ObservationLayout
@@ -224,6 +227,7 @@ class QuarterBogieEnv(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (as Env declares it)
+    _spec: EnvSpec | None = None  # spec's, set by gym.make
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -240,6 +244,19 @@ class QuarterBogieEnv(gym.Env):
         )
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
         self._truncated = self._warned_past_end = False
+
+    @property
+    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        # gym.make sets it with the kwargs as given: a track given as a Path kept as its
+        # str, so spec.to_json() (a JSON of the kwargs) works as for a str
+        track = value.kwargs.get("track") if value is not None else None
+        if value is not None and isinstance(track, os.PathLike):
+            value = dataclasses.replace(value, kwargs={**value.kwargs, "track": os.fspath(track)})
+        self._spec = value
 
     @property
     def system(self) -> SuspensionSystem:
