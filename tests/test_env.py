@@ -1,3 +1,4 @@
+import json
 import math
 import re
 import subprocess
@@ -53,6 +54,8 @@ def test_the_spec_makes_the_env_again_through_json():
     again = gym.make(gym.envs.registration.EnvSpec.from_json(env.spec.to_json()))
     assert again.unwrapped.config == env.unwrapped.config
     assert again.unwrapped.config.track == str(section)
+    vector = gym.make_vec("QuarterBogie-v0", num_envs=2, track=section)
+    assert json.loads(vector.spec.to_json())["kwargs"]["track"] == str(section)
 
 
 @pytest.mark.parametrize("observation", ["sensors", "full"])

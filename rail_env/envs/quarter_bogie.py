@@ -34,7 +34,25 @@ def check_action(action: Any, n: int) -> NDArray[np.float64]:
     return a
 
 
-class QuarterBogieEnv(gym.Env):
+class SpecTrackAsText:
+    """``spec`` as gym.make and gym.make_vec set it, a track given as a Path kept as its
+    str: ``spec.to_json()`` writes the kwargs as JSON, which has no Path."""
+
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        track = value.kwargs.get("track") if value is not None else None
+        if value is not None and isinstance(track, os.PathLike):
+            value = dataclasses.replace(value, kwargs={**value.kwargs, "track": os.fspath(track)})
+        self._spec = value
+
+
+class QuarterBogieEnv(SpecTrackAsText, gym.Env):
     """Active suspension of a quarter railway bogie running over a track.
 
     ## Description
@@ -227,7 +245,6 @@ class QuarterBogieEnv(gym.Env):
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (as Env declares it)
-    _spec: EnvSpec | None = None  # spec's, set by gym.make
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -244,19 +261,6 @@ class QuarterBogieEnv(gym.Env):
         )
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.config.dt)}
         self._truncated = self._warned_past_end = False
-
-    @property
-    def spec(self) -> EnvSpec | None:  # type: ignore[override]
-        return self._spec
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        # gym.make sets it with the kwargs as given: a track given as a Path kept as its
-        # str, so spec.to_json() (a JSON of the kwargs) works as for a str
-        track = value.kwargs.get("track") if value is not None else None
-        if value is not None and isinstance(track, os.PathLike):
-            value = dataclasses.replace(value, kwargs={**value.kwargs, "track": os.fspath(track)})
-        self._spec = value
 
     @property
     def system(self) -> SuspensionSystem:

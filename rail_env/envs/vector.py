@@ -31,6 +31,7 @@ from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
 from rail_env.envs.core import OBS_BOUND, BogieBatch, EnvConfig, params_dict
+from rail_env.envs.quarter_bogie import SpecTrackAsText
 from rail_env.reward import TERMS
 
 
@@ -143,7 +144,7 @@ class VectorFace:
         return [draw_bogie(self.sim, i) for i in range(self.sim.num_envs)]
 
 
-class QuarterBogieVectorEnv(VectorFace, VectorEnv):
+class QuarterBogieVectorEnv(SpecTrackAsText, VectorFace, VectorEnv):
     """``num_envs`` QuarterBogie-v0 envs in one batch (Gymnasium vector API).
 
     Takes the keyword arguments of :class:`~rail_env.envs.quarter_bogie.QuarterBogieEnv`
