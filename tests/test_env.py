@@ -840,6 +840,18 @@ def test_track_options_a_mixed_track_draws_over_are_warned_of_once():
     assert len(said) == 1
 
 
+def test_a_profile_start_on_a_track_that_is_no_profile_is_warned_of():
+    """As train.py refuses --profile-start with random training tracks: it starts
+    nothing. (Not with the default mixed track: an evaluation makes one with a run's
+    profile_start and asks for each track, a profile among them, by reset options.)"""
+    for start in (100.0, "random"):
+        with pytest.warns(RailEnvWarning, match=rf"profile_start={start!r} with track='random'"):
+            make(track="random", profile_start=start)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(track="random", profile_start=0.0)  # the default
+
+
 def test_randomize_params_draws_around_the_given_bogie():
     """A 20-t coach on 14.5 MN/m springs is drawn tare to laden around its own mass (17-23
     t), not around the paper's 8 t, with the same fractions as the paper's bogie."""

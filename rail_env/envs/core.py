@@ -642,6 +642,12 @@ class BogieBatch:
                 np.random.default_rng(0),  # a random start: checked, not used
             )
             self._warn_if_long(started, config)
+        elif config.track in ("step", "bump", "random") and config.track_options.profile_start:
+            warn_user(  # train.py refuses it: --profile-start has no effect on ...
+                f"profile_start={config.track_options.profile_start!r} with track="
+                f"{config.track!r}: it places the episodes on a profile CSV (track="
+                "'section.csv'), and only a reset asking for one uses it"
+            )
         self._term_matrix = term_matrix(m)
         self._next_refill = 0  # steps until some env needs new track levels
         # Where things sit in a fast-map result row [z', w', y, stroke ratios, outputs].

@@ -182,7 +182,8 @@ class QuarterBogieEnv(SpecTrackAsText, gym.Env):
       the level holds (a UserWarning says so when the section from its start is shorter
       than an episode, when it is more than twice an episode and every episode starts
       at the same place, and when its level changes faster than 0.15 m per metre:
-      levels in mm, say).
+      levels in mm, say). ``profile_start`` with a step, bump or random track warns:
+      it starts nothing there.
     * ``step_amplitude`` (0.01 m; 1.0 is the paper's unit step), ``step_time`` (0.5 s),
       ``bump_height`` (0.01 m), ``bump_length`` (2 m), ``spectrum`` (``"fra4"``; any of
       ``rail_env.tracks.SPECTRA``), ``speed`` (30 m/s, at most 160). The bump starts after 0.5 s; a
