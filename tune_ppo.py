@@ -16,7 +16,8 @@ on tracks the search has not seen. A median pruner stops a trial whose score fal
 below the median of the earlier trials' at the same evaluation.
 
 The case's own settings are the study's first trial, so the search shows whether
-it beat them. ``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
+it beat them (where the space holds them; a note names those it lacks).
+``<out>/best.yml`` receives the best trial's full hyperparameters as a ``--config``
 file, the budget left at the case's default:
 ``python train.py --placement secondary --config <out>/best.yml``. ``<out>/trials.csv``
 lists every trial. A trial's budget is short of a full run's, so the search favours
@@ -136,6 +137,38 @@ def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
     return hp
 
 
+def outside_space(base: dict[str, Any]) -> list[str]:
+    """``name=value`` of each of the case's own settings the search space lacks ([] if it
+    holds them all, so they can be a trial).
+
+    Examples
+    --------
+    >>> from agents.ppo import load_hyperparams
+    >>> from tune_ppo import outside_space
+    >>> outside_space(load_hyperparams("secondary", "ideal"))
+    []
+    >>> outside_space({**load_hyperparams("secondary", "ideal"), "n_steps": 64})
+    ['n_steps=64']
+    """
+    policy = base.get("policy_kwargs", {})
+    params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
+    params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
+    outside = [
+        f"{name}={params[name]!r}"
+        for name, options in CHOICES.items()
+        if params[name] not in options
+    ]
+    values = {
+        "learning_rate": base.get("learning_rate"),
+        "log_std_init": policy.get("log_std_init", 0.0),
+    }
+    for (low, high), name in ((LEARNING_RATE, "learning_rate"), (LOG_STD_INIT, "log_std_init")):
+        value = values[name]
+        if not (isinstance(value, (int, float)) and low <= value <= high):
+            outside.append(f"{name}={value!r}")
+    return outside
+
+
 def base_params(base: dict[str, Any]) -> dict[str, Any] | None:
     """The case's own settings as a trial's parameters, or None if the space lacks them.
 
@@ -147,17 +180,14 @@ def base_params(base: dict[str, Any]) -> dict[str, Any] | None:
     >>> p["n_envs"], p["net_arch"], p["learning_rate"]
     (16, '64x64', 0.0001)
     """
+    if outside_space(base):
+        return None
     policy = base.get("policy_kwargs", {})
     params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
     params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
     params["learning_rate"] = base.get("learning_rate")
     params["log_std_init"] = policy.get("log_std_init", 0.0)  # SB3's default
-    inside = all(params[name] in options for name, options in CHOICES.items())
-    ranges = ((LEARNING_RATE, "learning_rate"), (LOG_STD_INIT, "log_std_init"))
-    for (low, high), name in ranges:
-        value = params[name]
-        inside = inside and isinstance(value, (int, float)) and low <= value <= high
-    return params if inside else None
+    return params
 
 
 def config_file(placement: str, actuator: str, hp: dict[str, Any]) -> str:
@@ -281,6 +311,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     own = base_params(base)
     if own is not None:  # the case's own settings first: did the search beat them?
         study.enqueue_trial(own, user_attrs={"own_settings": True}, skip_if_exists=True)
+    else:
+        print(
+            f"tune_ppo.py: note: the case's own settings ({', '.join(outside_space(base))}) "
+            "lie outside the search space, so no trial runs them and the search cannot "
+            "show whether it beats them",
+            file=sys.stderr,
+        )
     command = "python tune_ppo.py " + shlex.join(sys.argv[1:] if argv is None else argv)
 
     stopped_by: list[int] = []  # the exit code of a trial's train.py that was stopped

@@ -353,6 +353,26 @@ def test_a_search_writes_a_config_train_py_takes_and_continues_its_study(
         f"tune_ppo.py: note: study {again['study']!r} has 4 trials of the 4 asked (--trials) "
         "already: none run; a larger --trials searches on"
     ) in said.err
+    assert "outside the search space" not in said.err
+
+
+def test_own_settings_outside_the_search_space_are_said_not_to_be_a_trial(
+    tmp_path, short_config, capsys
+):
+    """The docstring's promise, the case's own settings as the first trial, cannot hold
+    for settings the space lacks (short_config's 2 envs of 64 steps): said, naming them."""
+    argv = [
+        "--placement", "secondary", "--trials", "1", "--timesteps", "64",
+        "--config", str(short_config), "--out", str(tmp_path / "s"), "--evaluations", "1",
+        "--threads", "1",
+    ]  # fmt: skip
+    result = tune_ppo.main(argv)
+    err = capsys.readouterr().err
+    assert result["own_settings"] is None
+    assert (
+        "tune_ppo.py: note: the case's own settings (n_envs=2, n_steps=64, batch_size=64, "
+        "n_epochs=2, net_arch='16x16') lie outside the search space, so no trial runs them"
+    ) in err
 
 
 def test_the_a_w_objective_keeps_the_trial_whose_kept_model_rides_smoothest(
