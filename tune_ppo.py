@@ -137,6 +137,17 @@ def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
     return hp
 
 
+def own_settings(base: dict[str, Any]) -> dict[str, Any]:
+    """The case's hyperparameters ``base`` as the search space names them (net_arch as
+    ``"64x64"``, log_std_init SB3's 0 unless given)."""
+    policy = base.get("policy_kwargs", {})
+    params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
+    params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
+    params["learning_rate"] = base.get("learning_rate")
+    params["log_std_init"] = policy.get("log_std_init", 0.0)  # SB3's default
+    return params
+
+
 def outside_space(base: dict[str, Any]) -> list[str]:
     """``name=value`` of each of the case's own settings the search space lacks ([] if it
     holds them all, so they can be a trial).
@@ -150,20 +161,14 @@ def outside_space(base: dict[str, Any]) -> list[str]:
     >>> outside_space({**load_hyperparams("secondary", "ideal"), "n_steps": 64})
     ['n_steps=64']
     """
-    policy = base.get("policy_kwargs", {})
-    params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
-    params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
+    params = own_settings(base)
     outside = [
         f"{name}={params[name]!r}"
         for name, options in CHOICES.items()
         if params[name] not in options
     ]
-    values = {
-        "learning_rate": base.get("learning_rate"),
-        "log_std_init": policy.get("log_std_init", 0.0),
-    }
     for (low, high), name in ((LEARNING_RATE, "learning_rate"), (LOG_STD_INIT, "log_std_init")):
-        value = values[name]
+        value = params[name]
         if not (isinstance(value, (int, float)) and low <= value <= high):
             outside.append(f"{name}={value!r}")
     return outside
@@ -180,14 +185,7 @@ def base_params(base: dict[str, Any]) -> dict[str, Any] | None:
     >>> p["n_envs"], p["net_arch"], p["learning_rate"]
     (16, '64x64', 0.0001)
     """
-    if outside_space(base):
-        return None
-    policy = base.get("policy_kwargs", {})
-    params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
-    params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
-    params["learning_rate"] = base.get("learning_rate")
-    params["log_std_init"] = policy.get("log_std_init", 0.0)  # SB3's default
-    return params
+    return None if outside_space(base) else own_settings(base)
 
 
 def config_file(placement: str, actuator: str, hp: dict[str, Any]) -> str:
