@@ -132,6 +132,11 @@ def _renames(header: list[str], missing: list[str]) -> str:
     return "".join(f"; {h}" for h in hints)
 
 
+class NotIncreasing(ValueError):
+    """:func:`read_columns`' column ``increasing`` fails to increase at a line (the
+    message names it): a caller may read the file another way (a profile counted down)."""
+
+
 class _ReadAgain(Exception):
     """NumPy's reader (:func:`_numbers_fast`) refused a row, or the numbers break a rule:
     the rows are read again, one by one, for the error naming the line."""
@@ -348,7 +353,7 @@ def _read_rows(
         if not all(math.isfinite(v) for v in numbers):
             raise ValueError(f"{path}:{line_no}: non-finite value in {row}")
         if k_up is not None and values[k_up] and numbers[k_up] <= values[k_up][-1]:
-            raise ValueError(
+            raise NotIncreasing(
                 f"{path}:{line_no}: {increasing} {numbers[k_up]} does not increase (previous "
                 f"{values[k_up][-1]})"
             )

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rail_env.files import write_text_atomic
 from rail_env.params import is_number
-from rail_env.records import read_columns
+from rail_env.records import NotIncreasing, read_columns
 from rail_env.user_warnings import UnitWarning, warn_user
 
 SPECTRA: tuple[str, ...] = (
@@ -588,9 +588,7 @@ def _parse_profile(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]
     wanted = {"distance": "m", "level": "m"}
     try:
         columns = read_columns(path, wanted, "profile", "distance")
-    except ValueError as exc:
-        if "does not increase" not in str(exc):
-            raise
+    except NotIncreasing:
         columns = read_columns(path, wanted, "profile")  # counted down, perhaps
         distance = columns["distance"]
         steps = np.diff(distance)
