@@ -938,13 +938,8 @@ def plot_learning_curve(run_dir: Path) -> None:
         ax.axhline(pid["return"], color="k", ls="--", lw=1, label=label)
         ax_aw.axhline(pid["weighted_rms_accel"], color="k", ls="--", lw=1, label=label)
     ax.set_ylabel("episode return")
-    config_file = run_dir / "config.yaml"
-    env = (
-        yaml.safe_load(config_file.read_text(encoding="utf-8")).get("env", {})
-        if config_file.is_file()
-        else {}
-    )
-    ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[env_weighting(env)]} (m/s²)")
+    weighting = env_weighting(read_run_env(run_dir))
+    ax_aw.set_ylabel(f"a_w, {WEIGHTING_NAMES[weighting]} (m/s²)")
     ax_aw.set_xlabel("env steps")
     ax.set_title(run_dir.name)
     for a in (ax, ax_aw):
@@ -1360,12 +1355,23 @@ def validation_summary(run_dir: Path) -> str:
         elsewhere.append(f"and on {tracks}" if elsewhere else str(tracks))
     caveat = f" ({'; '.join(elsewhere)})" if elsewhere else ""
     change = 100 * (best_a_w / pid - 1)
+    weighting = env_weighting(read_run_env(run_dir))
+    # a_w on B(f) or Wb is not ISO's a_w: said, as the learning curve's axis says it
+    named = "" if weighting == env_weighting({}) else f" ({WEIGHTING_NAMES[weighting]})"
     return (
-        f"validation tracks: a_w {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
+        f"validation tracks: a_w{named} {last:.4f} m/s² at the last evaluation, {best_a_w:.4f} for "
         f"the best model ({int(ev['timesteps'][best]):,} steps; the one evaluate.py loads), "
         f"the {pid_label(figures)}{caveat} {pid:.4f} (the best {abs(change):.1f} % "
         f"{'above' if change > 0 else 'below'} it)"
     )
+
+
+def read_run_env(run_dir: Path) -> dict[str, Any]:
+    """The env kwargs of ``run_dir``'s config.yaml, or {} where it has none yet."""
+    config_file = run_dir / "config.yaml"
+    if not config_file.is_file():
+        return {}
+    return dict(yaml.safe_load(config_file.read_text(encoding="utf-8")).get("env") or {})
 
 
 def pid_label(figures: dict[str, Any]) -> str:

@@ -1043,6 +1043,17 @@ def yardstick_line(result: Evaluation) -> str:
     return text
 
 
+# A zero spool command closes the servo's valve: the cylinder then holds its oil and
+# locks the suspension it spans, so "passive" there is not Table I's bogie.
+HYDRAULIC_PASSIVE_NOTE = (
+    "The passive row here is the hydraulic servo with its valve closed: the cylinder "
+    "locks the suspension it spans, so it is a stiffer bogie than the passive one of "
+    "the paper's Table I (its a_w on the ideal or lag actuator: evaluate.py --actuator "
+    "ideal). The reductions against it say what closing the valve costs, not what "
+    "control gains over the passive bogie (README, Physics notes)."
+)
+
+
 def weighting_name(result: Evaluation) -> str:
     """The standard whose weighting the a_w of ``result`` is taken with: its envs'
     ``weighting`` (``"ISO 2631-1 Wk"`` by default; several, if the envs differ)."""
@@ -1112,6 +1123,8 @@ def summary_table(
         if said
         else "No controller touched a bump stop (the strokes' limits).",
     ]
+    if result.env_kwargs.get("passive", {}).get("actuator") == "hydraulic":
+        lines += ["", HYDRAULIC_PASSIVE_NOTE]
     for sc in result.scenarios:  # the running ride, not a step's or a bump's transient
         if sc.name != "random" and sc.profile is None:
             continue

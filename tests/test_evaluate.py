@@ -272,6 +272,25 @@ def test_the_summary_names_the_controllers_on_the_bump_stops():
     assert "| lqg |" in summary and "| 1.00 |" in summary  # LQG over itself
 
 
+def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
+    """With the servo's valve closed the cylinder locks the secondary: the passive row
+    rides stiffer than the passive bogie on the same tracks, and the summary says what
+    that row is; on the ideal actuator it does not."""
+    import gymnasium as gym
+
+    kw = {"placement": "secondary", "actuator": "hydraulic"}
+    passive = make_controller("passive", gym.make("QuarterBogie-v0", **kw))
+    result = run_evaluation({"passive": (passive, kw)}, "secondary", episodes=2, progress=False)
+    locked = result.metrics["passive"]["random"]["weighted_rms_accel"]
+    free = baselines.metrics["passive"]["random"]["weighted_rms_accel"]  # the same tracks
+    assert np.all(locked > 1.3 * free)
+    text = report(result, result.rows(), result.comparisons(), [])
+    summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
+    assert "the hydraulic servo with its valve closed: the cylinder locks" in summary
+    plain = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    assert "valve closed" not in plain
+
+
 def test_improvement_is_measured_against_passive(baselines):
     rows = {(r["controller"], r["scenario"], r["metric"]): r for r in baselines.rows()}
     assert (

@@ -315,6 +315,8 @@ def test_training_for_sperling_s_weighting_keeps_it_in_the_run(tmp_path, short_c
             assert reference["weighted_rms_accel"] == pytest.approx(a_w, rel=1e-9)
         else:
             assert reference["weighted_rms_accel"] != pytest.approx(a_w, rel=1e-3)
+    # the closing line says which a_w it gives: B(f)'s is not ISO's
+    assert train.validation_summary(run).startswith("validation tracks: a_w (Sperling's B(f)) ")
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(run), "--weighting", "Wk"])
     assert stop.value.code == 2
@@ -761,7 +763,7 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     assert reference["weighted_rms_accel"] == pytest.approx(np.mean(a_w), rel=1e-9)
     line = train.validation_summary(run)  # what train.py prints at the end
     last, pid_a_w = ev["weighted_rms_accel"][-1].mean(), reference["weighted_rms_accel"]
-    assert f"a_w {last:.4f}" in line and f"{pid_a_w:.4f} (the best" in line
+    assert f"validation tracks: a_w {last:.4f}" in line and f"{pid_a_w:.4f} (the best" in line
     # the run trains on mixed tracks, the shipped PID was tuned on random ones: said
     tuned_on = "random tracks, fra4 at 30 m/s"
     assert f"the PID tuned on other tracks ({tuned_on}) {pid_a_w:.4f}" in line
