@@ -243,6 +243,10 @@ def test_sb3_vec_env_attributes_and_methods():
     with pytest.raises(AttributeError, match="'dt' is an argument of QuarterBogie-v0, fixed"):
         venv.set_attr("dt", 0.005)
     assert venv.get_attr("config")[0].dt == 0.01
+    with pytest.raises(AttributeError, match=r"in get_attr\('config'\): config.placement"):
+        venv.get_attr("placement")  # an argument, read where both faces keep it
+    with pytest.raises(AttributeError, match=r"did you mean config.placement \(get_attr"):
+        venv.get_attr("placment")
     venv.set_attr("curriculum_level", 2, indices=[0])  # what a user's callback keeps, kept
     assert venv.get_attr("curriculum_level", indices=[0]) == [2]
 

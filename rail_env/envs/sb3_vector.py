@@ -9,6 +9,7 @@ seeded with ``seed + i`` follows the same trajectory as a
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Sequence
 from typing import Any
 
@@ -26,6 +27,24 @@ class _EnvView:
 
     def __init__(self, owner: QuarterBogieSB3VecEnv, i: int) -> None:
         self._owner, self._i = owner, i
+
+    def __getattr__(self, name: str) -> Any:  # only for names neither set nor defined
+        if name.startswith("_"):
+            raise AttributeError(name)
+        known = sorted(n for n in dir(type(self)) if not n.startswith("_"))
+        arguments = EnvConfig.argument_names()
+        if name in arguments:
+            hint = f"; the env's arguments are in get_attr('config'): config.{name}"
+        elif near := difflib.get_close_matches(name, known, n=1):
+            hint = f"; did you mean {near[0]!r}?"
+        elif near := difflib.get_close_matches(name, arguments, n=1):
+            hint = f"; did you mean config.{near[0]} (get_attr('config'))?"
+        else:
+            hint = ""
+        raise AttributeError(
+            f"env {self._i} of the batch has no attribute {name!r}{hint} (it has "
+            f"{', '.join(known)}, and what set_attr gave it)"
+        )
 
     @property
     def np_random(self) -> np.random.Generator | None:
