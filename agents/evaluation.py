@@ -1046,8 +1046,8 @@ def yardstick_line(result: Evaluation) -> str:
 # A zero spool command closes the servo's valve: the cylinder then holds its oil and
 # locks the suspension it spans, so "passive" there is not Table I's bogie.
 HYDRAULIC_PASSIVE_NOTE = (
-    "The passive row here is the hydraulic servo with its valve closed: the cylinder "
-    "locks the suspension it spans, so it is a stiffer bogie than the passive one of "
+    "The passive row here is the hydraulic servo with its valve closed: a cylinder so "
+    "closed locks the suspension it spans, so it is a stiffer bogie than the passive one of "
     "the paper's Table I (its a_w on the ideal or lag actuator: evaluate.py --actuator "
     "ideal). The reductions against it say what closing the valve costs, not what "
     "control gains over the passive bogie (README, Physics notes)."

@@ -286,7 +286,7 @@ def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
     assert np.all(locked > 1.3 * free)
     text = report(result, result.rows(), result.comparisons(), [])
     summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
-    assert "the hydraulic servo with its valve closed: the cylinder locks" in summary
+    assert "the hydraulic servo with its valve closed: a cylinder so closed locks" in summary
     plain = report(baselines, baselines.rows(), baselines.comparisons(), [])
     assert "valve closed" not in plain
 
