@@ -1080,16 +1080,29 @@ def summary_table(
     reads at a glance before the full tables, which controllers touched a bump stop
     (the strokes' limit) where, and where each one's mean Sperling Wz on the random
     tracks and profiles lies on Sperling's scale."""
+    # a column against a controller that did not run would be dashes only
+    pid, lqg = "pid" in result.metrics, "lqg" in result.metrics
     header = ["controller"]
     for sc in result.scenarios:
-        header += [f"{sc.name}: a_w (m/s²)", "vs PID", "cost / LQG"]
+        header += [f"{sc.name}: a_w (m/s²)", *(["vs PID"] * pid), *(["cost / LQG"] * lqg)]
+    against = [
+        *(["its reduction against the PID's"] * pid),
+        *(["the episode cost over LQG's"] * lqg),
+    ]
+    intro = (
+        f"Mean a_w ({weighting_name(result)} weighted RMS coach acceleration) of each "
+        "scenario's episodes"
+        + (
+            f", {' and '.join(against)}, on the same tracks (paired 95 % intervals; the "
+            "full tables below)."
+            if against
+            else " (the full tables below)."
+        )
+    )
     lines = [
         "## Summary",
         "",
-        f"Mean a_w ({weighting_name(result)} weighted RMS coach acceleration) of each "
-        "scenario's "
-        "episodes, its reduction against the PID's and the episode cost over LQG's, on "
-        "the same tracks (paired 95 % intervals; the full tables below).",
+        intro,
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
@@ -1102,10 +1115,12 @@ def summary_table(
             several = a_w["n"] > 1
             compared = comparisons[sc.name][name]
             cells.append(f"{a_w['mean']:.4g}" if math.isfinite(a_w["mean"]) else "–")
-            cells.append(comparison_cell(compared["a_w_vs_pid"], True, several and name != "pid"))
-            cells.append(
-                comparison_cell(compared["cost_over_lqg"], False, several and name != "lqg")
-            )
+            if pid:
+                interval = several and name != "pid"
+                cells.append(comparison_cell(compared["a_w_vs_pid"], True, interval))
+            if lqg:
+                interval = several and name != "lqg"
+                cells.append(comparison_cell(compared["cost_over_lqg"], False, interval))
         lines.append("| " + " | ".join(cells) + " |")
     touched = {
         name: [
@@ -1207,12 +1222,13 @@ def report(
     names = list(result.metrics)
     lines += summary_table(result, table, comparisons)
     lines += [MEASURES_NOTE.format(weighting=weighting_name(result)), ""]
+    ran = [c for c in COMPARISONS if c[1] in result.metrics]  # the others: dashes only
     for sc in result.scenarios:
         lines += [f"## {sc.name}", ""]
         header = [
             "controller",
             *[f"{m} ({UNITS[m]})" if UNITS[m] else m for m in METRICS],
-            *(COMPARISON_HEADINGS[key] for key, *_ in COMPARISONS),
+            *(COMPARISON_HEADINGS[key] for key, *_ in ran),
         ]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         compared = comparisons[sc.name]
@@ -1229,7 +1245,7 @@ def report(
                     cells.append(f"{k * r['mean']:.4g}")
             # (a step after the episode's end leaves a reference's a_w at 0: no ratio)
             several = table[(name, sc.name, "return")]["n"] > 1
-            for key, reference, _, reduction in COMPARISONS:
+            for key, reference, _, reduction in ran:
                 interval = several and name != reference
                 cells.append(comparison_cell(compared[name][key], reduction, interval))
             lines.append("| " + " | ".join(cells) + " |")

@@ -223,15 +223,18 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
     assert set(rows) == {"passive", "pid", "lqr"}
     m = baselines.metrics
     for name, cells in rows.items():
+        assert len(cells) == 2 * 3  # no LQG here: no column of its cost ratio
         for i, scenario in enumerate(("step", "bump", "random")):
             a_w = m[name][scenario]["weighted_rms_accel"]
-            a_w_cell, vs_pid, over_lqg = cells[3 * i : 3 * i + 3]
+            a_w_cell, vs_pid = cells[2 * i : 2 * i + 2]
             assert a_w_cell == f"{a_w.mean():.4g}"
             gain = 100 * (1 - a_w.mean() / m["pid"][scenario]["weighted_rms_accel"].mean())
             assert vs_pid.split(" ±")[0] == f"{gain:+.1f} %"
-            assert over_lqg == "–"  # no LQG here
+    assert "| random: a_w (m/s²) | vs PID |\n" in summary and "cost / LQG" not in summary
+    assert "its reduction against the PID's, on the same tracks" in summary
+    assert "cost / LQG" not in text.split("## random", 1)[1].split("\n\n")[1]  # full table
     # the passive bogie is worse than the PID everywhere; paired interval over 2 tracks
-    assert rows["passive"][7].startswith("-") and " ± " in rows["passive"][7]
+    assert rows["passive"][5].startswith("-") and " ± " in rows["passive"][5]
     assert "No controller touched a bump stop" in summary
     assert "How the comfort figures are taken: a_w" in text and "ideal anti-aliasing" in text
     # The random tracks' mean Wz of each controller, placed between the marks of
@@ -270,6 +273,7 @@ def test_the_summary_names_the_controllers_on_the_bump_stops():
     assert "On the bump stops (the strokes' limits): passive (step 1 of 1 episodes" in summary
     assert ("lqg (step 1 of 1" in summary) == (contact["lqg"] > 0)
     assert "| lqg |" in summary and "| 1.00 |" in summary  # LQG over itself
+    assert "vs PID" not in summary and "the episode cost over LQG's, on the same" in summary
 
 
 def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
@@ -287,6 +291,7 @@ def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
     text = report(result, result.rows(), result.comparisons(), [])
     summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
     assert "the hydraulic servo with its valve closed: a cylinder so closed locks" in summary
+    assert "episodes (the full tables below).\n\n| controller | step: a_w (m/s²) | bump" in summary
     plain = report(baselines, baselines.rows(), baselines.comparisons(), [])
     assert "valve closed" not in plain
 
