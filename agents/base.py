@@ -469,6 +469,12 @@ def tuned_on_other_tracks(
     ('random tracks, fra4 at 30 m/s', 'random tracks, fra6 at 30 m/s')
     >>> tuned_on_other_tracks({"params": {"coach_mass": 12000.0}}, {"track": "step"}) is None
     True
+
+    Episodes of another length are other tracks too: each one starts at rest, so a
+    short one weighs the start more.
+
+    >>> tuned_on_other_tracks({"track": "step", "episode_seconds": 1.0}, {})  # doctest: +ELLIPSIS
+    ('steps of 10 mm, in 1-s episodes', 'mixed tracks (...), in 10-s episodes')
     """
 
     def described(env: Mapping[str, Any]) -> str:
@@ -480,6 +486,15 @@ def tuned_on_other_tracks(
     if "track" not in tuned_env:
         return None
     tuned, trained = described(tuned_env), described(trained_env)
+    lengths = [
+        float(env.get("episode_seconds", EnvConfig().episode_seconds))
+        for env in (tuned_env, trained_env)
+    ]
+    if lengths[0] != lengths[1]:
+        tuned, trained = (
+            f"{tuned}, in {lengths[0]:g}-s episodes",
+            f"{trained}, in {lengths[1]:g}-s episodes",
+        )
     return None if tuned == trained else (tuned, trained)
 
 

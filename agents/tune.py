@@ -677,6 +677,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             here, there = getattr(config.track_options, name), getattr(shipped.track_options, name)
             if here != there:
                 differences.append(f"{name} {here} here, {there} shipped")
+        if args.seconds != EnvConfig().episode_seconds:  # each starts at rest: other tracks
+            differences.append(
+                f"{args.seconds:g}-s episodes here, {EnvConfig().episode_seconds:g}-s shipped"
+            )
         if config.randomize_params:  # gains for drawn bogies: not the nominal one's
             differences.append("bogies drawn per episode here (randomize_params), none shipped")
         if config.sensor_noise:  # gains for noisy sensors: the shipped ones read ideal ones

@@ -1235,7 +1235,11 @@ def test_tuning_on_another_line_is_that_line_s_and_keeps_off_the_shipped_gains(t
     assert bad.returncode == 2 and "--speed has no effect on 'mixed' training tracks" in bad.stderr
     bad = call_main(capsys, main, *common, "--track", "mixed", "--write-gains")
     assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
-    assert "(mixed tracks here, random tracks shipped)" in bad.stderr
+    assert "(mixed tracks here, random tracks shipped; 1-s episodes here" in bad.stderr
+    # the shipped line in 1-s episodes: each starts at rest, so the start weighs more
+    bad = call_main(capsys, main, *common, "--write-gains")
+    assert bad.returncode == 2 and "would replace the shipped gains" in bad.stderr
+    assert "(1-s episodes here, 10-s shipped)" in bad.stderr
 
 
 def test_a_search_whose_every_trial_is_pruned_ends_in_a_message_not_a_traceback(tmp_path, capsys):

@@ -142,7 +142,12 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["x", "--runs", *map(str, runs[:2]), "--episodes", "1"])
     ppo_vs_baselines.main()
-    assert "not the same tracks" not in capsys.readouterr().out  # the shipped gains' tracks
+    # the shipped gains' tracks, but in 10-s episodes: each one starts at rest
+    printed = capsys.readouterr().out
+    assert (
+        "were tuned on random tracks, fra4 at 30 m/s, in 10-s episodes, and PPO trained "
+        "on random tracks, fra4 at 30 m/s, in 1-s episodes: not the same tracks" in printed
+    )
     (first,) = (tmp_path / "runs").glob("ppo_vs_baselines-ideal-runs-*.json")
     assert first.name.startswith("ppo_vs_baselines-ideal-runs-secondary-0+1-")
     report = json.loads(first.read_text())

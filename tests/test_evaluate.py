@@ -465,7 +465,9 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     side = "below" if gain >= 0 else "above"
     assert last == (
         f"held-out random tracks: PPO a_w {mean[('ppo', 'weighted_rms_accel')]:.4f} m/s², "
-        f"{abs(gain):.1f} % (± {half:.1f}, paired 95 %) {side} the tuned PID's "
+        # the shipped PID was tuned on 10-s episodes, the tiny run trained on 1-s ones
+        f"{abs(gain):.1f} % (± {half:.1f}, paired 95 %) {side} the PID (tuned on other "
+        "tracks)'s "
         f"{mean[('pid', 'weighted_rms_accel')]:.4f} (LQG {mean[('lqg', 'weighted_rms_accel')]:.4f})"
     )
 

@@ -765,7 +765,7 @@ def test_validation_a_w_and_the_tuned_pid_on_the_same_tracks(tmp_path, short_con
     last, pid_a_w = ev["weighted_rms_accel"][-1].mean(), reference["weighted_rms_accel"]
     assert f"validation tracks: a_w {last:.4f}" in line and f"{pid_a_w:.4f} (the best" in line
     # the run trains on mixed tracks, the shipped PID was tuned on random ones: said
-    tuned_on = "random tracks, fra4 at 30 m/s"
+    tuned_on = "random tracks, fra4 at 30 m/s, in 10-s episodes"  # the run's are 1 s
     assert f"the PID tuned on other tracks ({tuned_on}) {pid_a_w:.4f}" in line
     best = PPOAgent.load(run).model.num_timesteps  # the best model is the one named
     row = ev["timesteps"].tolist().index(best)
