@@ -1048,9 +1048,9 @@ def yardstick_line(result: Evaluation) -> str:
 HYDRAULIC_PASSIVE_NOTE = (
     "The passive row here is the hydraulic servo with its valve closed: a cylinder so "
     "closed locks the suspension it spans, so it is a stiffer bogie than the passive one of "
-    "the paper's Table I (its a_w on the ideal or lag actuator: evaluate.py --actuator "
-    "ideal). The reductions against it say what closing the valve costs, not what "
-    "control gains over the passive bogie (README, Physics notes)."
+    "the paper's Table I (the ideal and lag actuators' passive rows). A controller's "
+    "gain over it is a gain over the locked cylinder, not over the passive bogie "
+    "(README, Physics notes)."
 )
 
 

@@ -58,7 +58,7 @@ from agents.base import (
     running_gains,
 )
 from agents.cli import add_random_track_argument, check_gains_dir, check_rms_flags, random_cases
-from agents.evaluation import RANDOM_CASES, random_options
+from agents.evaluation import HYDRAULIC_PASSIVE_NOTE, RANDOM_CASES, random_options
 from agents.ppo import PPOAgent, read_config, run_files, trained_steps
 from agents.rollout import run_episodes
 from agents.zoo import CONTRIB_ALGOS, SB3_ALGOS
@@ -423,6 +423,8 @@ def main() -> None:
         for name in baselines:
             r = rows[name]
             print(row(name, r["weighted_rms_accel"], r["cost"], r["bump_stop_steps"], "", ""))
+        if args.actuator == "hydraulic":
+            print(f"  note: {HYDRAULIC_PASSIVE_NOTE}")
         print(
             f"  {who} vs PID a_w: {g:+.1f} %{f' ± {gci:.1f}' if spread else ''} "
             f"(positive = {who} better); "

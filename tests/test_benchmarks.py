@@ -118,6 +118,28 @@ def test_ppo_vs_baselines_refuses_a_killed_training_s_folder_before_any_training
     assert stop.value.code == 2 and f"{killed} holds a training that never saved a model" in err
 
 
+def test_ppo_vs_baselines_says_what_the_hydraulic_passive_row_is(tmp_path, monkeypatch, capsys):
+    """With the servo's valve closed the cylinder locks the suspension: the printed
+    passive row is not the passive bogie, and the table says so."""
+    import ppo_vs_baselines
+
+    import train
+    from agents.evaluation import HYDRAULIC_PASSIVE_NOTE
+
+    config = tmp_path / "tiny.yml"
+    config.write_text(
+        "default: {n_steps: 64, batch_size: 64, n_epochs: 1, env: {episode_seconds: 1.0}}\n"
+    )
+    tiny = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--evaluations", "1"]
+    args = ["--placement", "secondary", "--actuator", "hydraulic", "--out", str(tmp_path / "h")]
+    run = train.main([*args, "--config", str(config), *tiny, "--no-progress"])
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["x", "--runs", str(run), "--episodes", "1"])
+    ppo_vs_baselines.main()
+    table = capsys.readouterr().out.split("secondary / hydraulic", 1)[1]
+    assert "  passive" in table and f"  note: {HYDRAULIC_PASSIVE_NOTE}" in table
+
+
 def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypatch, capsys):
     import json
 
