@@ -142,6 +142,85 @@ def test_an_actuator_value_in_another_unit_is_said():
         HydraulicActuator("primary", force_max=12e3)
 
 
+def bogie_rates(y, f_s, f_p, level):
+    """Equations (1)-(3) with a secondary force ``f_s`` (+ on the coach, - on the frame)
+    and a primary one ``f_p`` (+ on the frame, - on the wheelset), written out here."""
+    from conftest import C1, C2, K1, K2, K3, M1, M2, M3
+
+    u1, u2, u3, v1, v2, v3 = y
+    a1 = (-C1 * (v1 - v2) - K1 * (u1 - u2) + f_s) / M1
+    a2 = (-C1 * (v2 - v1) - C2 * (v2 - v3) - K1 * (u2 - u1) - K2 * (u2 - u3) - f_s + f_p) / M2
+    a3 = (-C2 * (v3 - v2) - K2 * (u3 - u2) - K3 * (u3 - level) - f_p) / M3
+    return [v1, v2, v3, a1, a2, a3]
+
+
+def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01):
+    """Both actuators' states and forces over ``commands`` (one row a control step),
+    from the env's ``info``, on a track step."""
+    import gymnasium as gym
+
+    import rail_env  # noqa: F401
+
+    env = gym.make(
+        "QuarterBogie-v0", placement="both", actuator=actuator, track="step",
+        step_amplitude=amplitude, step_time=step_time, episode_seconds=len(commands) * dt,
+    )  # fmt: skip
+    env.reset(seed=0)
+    infos = [env.step(c)[4] for c in commands]
+    return np.array([i["state"] for i in infos]), np.array([i["force"] for i in infos])
+
+
+def solved_ride(rates, n_states, commands, amplitude, step_time, atol, dt=0.01):
+    """The same ride by SciPy's DOP853 at rtol 1e-12: ``rates(t, y, command, level)``
+    over each control step with its command held, split at the step of the track."""
+    from scipy.integrate import solve_ivp
+
+    y, out = np.zeros(n_states), []
+    for k, command in enumerate(commands.astype(float)):  # the env's float32 commands
+        t0, t1 = k * dt, (k + 1) * dt
+        edges = [t0, *([step_time] if t0 < step_time < t1 else []), t1]
+        for a, b in itertools.pairwise(edges):
+            level = amplitude if a >= step_time else 0.0
+            y = solve_ivp(
+                rates, (a, b), y, "DOP853", rtol=1e-12, atol=atol, args=(command, level)
+            ).y[:, -1]
+        out.append(y.copy())
+    return np.array(out)
+
+
+def assert_within(got, expected, fraction):
+    """Each column of ``got`` within ``fraction`` of ``expected``'s range of it."""
+    assert np.all(np.abs(got - expected) <= fraction * np.ptp(expected, axis=0))
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "lag"])
+def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(actuator):
+    """Both actuators commanded open-loop over a track step against SciPy on equations
+    (1)-(3) and REFERENCE §4 (F = F_max u held over the control step; F' = (F_max u -
+    F) / tau, tau = 1/60 s): the env's RK4 came within 8e-7 of each state's range
+    (tested to 3e-6), the lag's force within 2e-10."""
+    f_max, tau = 12e3, 1 / 60
+    commands = np.random.default_rng(8).uniform(-1, 1, (60, 2)).astype(np.float32)
+    amplitude, step_time = 0.002, 0.0123
+
+    def rates(t, y, command, level):
+        if actuator == "ideal":
+            return bogie_rates(y, *(f_max * command), level)
+        forces = y[6:]
+        return [*bogie_rates(y[:6], *forces, level), *((f_max * command - forces) / tau)]
+
+    n_states = 6 if actuator == "ideal" else 8
+    atol = [1e-13] * 3 + [1e-11] * 3 + [1e-6] * (n_states - 6)
+    expected = solved_ride(rates, n_states, commands, amplitude, step_time, atol)
+    state, force = open_loop_ride(actuator, commands, amplitude, step_time)
+    assert_within(state, expected[:, :6], 3e-6)
+    if actuator == "ideal":
+        np.testing.assert_array_equal(force, f_max * commands.astype(float))
+    else:
+        assert_within(force, expected[:, 6:], 1e-8)
+        assert np.abs(expected[:, 6:]).max() > 0.5 * f_max  # the lag in play
+
+
 def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
     """Both servos driven open-loop over a track step, in the nonlinear range (load
     pressures to 0.9 of the supply), against SciPy's DOP853 at 1e-12 on equations
@@ -150,17 +229,11 @@ def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
     The env's RK4 came within 2e-6 of each state's range (tested to 2e-5); 5 % on the
     leakage beta alone moves the solution by 8e-4, a flipped sign under the orifice's
     root by 0.4."""
-    import gymnasium as gym
-    from conftest import C1, C2, K1, K2, K3, M1, M2, M3
-    from scipy.integrate import solve_ivp
-
-    import rail_env  # noqa: F401
-
     alpha_car, beta, gamma, tau, ps, area_car = 4.515e13, 1.0, 1.545e9, 1 / 30, 10.3425e6, 3.35e-4
     s = 12e3 / (ps * area_car)
     area, alpha = area_car * s, alpha_car / s
     spool_max = alpha * area * 0.3 / (gamma * math.sqrt(ps))  # 0.3 m/s with no load
-    amplitude, step_time, dt, steps = 3e-4, 0.0123, 0.01, 60
+    amplitude, step_time = 3e-4, 0.0123
 
     def servo(spool, pressure, command, stroke_rate):  # the rates of x_v and P_L
         orifice = gamma * spool * math.sqrt(max(ps - np.sign(spool) * pressure, 0.0))
@@ -168,44 +241,16 @@ def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
         return spool_rate, -beta * pressure - alpha * area * stroke_rate + orifice
 
     def rates(t, y, command, level):
-        u1, u2, u3, v1, v2, v3, spool_s, p_s, spool_p, p_p = y
-        f_s, f_p = area * p_s, area * p_p  # +F_s on the coach, -F_s on the frame; F_p below
-        a1 = (-C1 * (v1 - v2) - K1 * (u1 - u2) + f_s) / M1
-        a2 = (-C1 * (v2 - v1) - C2 * (v2 - v3) - K1 * (u2 - u1) - K2 * (u2 - u3) - f_s + f_p) / M2
-        a3 = (-C2 * (v3 - v2) - K2 * (u3 - u2) - K3 * (u3 - level) - f_p) / M3
-        return [v1, v2, v3, a1, a2, a3, *servo(spool_s, p_s, command[0], v1 - v2),
+        v1, v2, v3, spool_s, p_s, spool_p, p_p = y[3:]
+        return [*bogie_rates(y[:6], area * p_s, area * p_p, level),
+                *servo(spool_s, p_s, command[0], v1 - v2),
                 *servo(spool_p, p_p, command[1], v2 - v3)]  # fmt: skip
 
-    commands = np.random.default_rng(7).uniform(-0.4, 0.4, (steps, 2)).astype(np.float32)
-    env = gym.make(
-        "QuarterBogie-v0", placement="both", actuator="hydraulic", track="step",
-        step_amplitude=amplitude, step_time=step_time, episode_seconds=steps * dt,
-    )  # fmt: skip
-    env.reset(seed=0)
-    got = [env.step(c)[4] for c in commands]
-    y = np.zeros(10)
+    commands = np.random.default_rng(7).uniform(-0.4, 0.4, (60, 2)).astype(np.float32)
     atol = [1e-13] * 3 + [1e-11] * 3 + [1e-16, 1e-4] * 2
-    expected_state, expected_force = [], []
-    for k, command in enumerate(commands.astype(float)):  # the env's float32 commands
-        t0, t1 = k * dt, (k + 1) * dt
-        edges = [t0, *([step_time] if t0 < step_time < t1 else []), t1]
-        for a, b in itertools.pairwise(edges):
-            level = amplitude if a >= step_time else 0.0
-            sol = solve_ivp(
-                rates,
-                (a, b),
-                y,
-                "DOP853",
-                rtol=1e-12,
-                atol=atol,
-                args=(command, level),
-            )
-            y = sol.y[:, -1]
-        expected_state.append(y[:6])
-        expected_force.append(area * y[[7, 9]])
-    expected_state, expected_force = np.array(expected_state), np.array(expected_force)
+    expected = solved_ride(rates, 10, commands, amplitude, step_time, atol)
+    expected_force = area * expected[:, [7, 9]]
     assert 0.8 < np.abs(expected_force).max() / 12e3 < 1  # the root's load term in play
-    state = np.array([info["state"] for info in got])
-    force = np.array([info["force"] for info in got])
-    assert np.all(np.abs(state - expected_state) <= 2e-5 * np.ptp(expected_state, axis=0))
-    assert np.all(np.abs(force - expected_force) <= 2e-5 * np.ptp(expected_force, axis=0))
+    state, force = open_loop_ride("hydraulic", commands, amplitude, step_time)
+    assert_within(state, expected[:, :6], 2e-5)
+    assert_within(force, expected_force, 2e-5)
