@@ -1,8 +1,8 @@
-import itertools
 import math
 
 import numpy as np
 import pytest
+from conftest import assert_within, bogie_rates, open_loop_ride, solved_ride
 
 from rail_env.actuators import HydraulicActuator, IdealActuator, LagActuator, make_actuator
 from rail_env.integrator import RK4Integrator
@@ -140,57 +140,6 @@ def test_an_actuator_value_in_another_unit_is_said():
         warnings.simplefilter("error")
         LagActuator("secondary", force_max=12e3)
         HydraulicActuator("primary", force_max=12e3)
-
-
-def bogie_rates(y, f_s, f_p, level):
-    """Equations (1)-(3) with a secondary force ``f_s`` (+ on the coach, - on the frame)
-    and a primary one ``f_p`` (+ on the frame, - on the wheelset), written out here."""
-    from conftest import C1, C2, K1, K2, K3, M1, M2, M3
-
-    u1, u2, u3, v1, v2, v3 = y
-    a1 = (-C1 * (v1 - v2) - K1 * (u1 - u2) + f_s) / M1
-    a2 = (-C1 * (v2 - v1) - C2 * (v2 - v3) - K1 * (u2 - u1) - K2 * (u2 - u3) - f_s + f_p) / M2
-    a3 = (-C2 * (v3 - v2) - K2 * (u3 - u2) - K3 * (u3 - level) - f_p) / M3
-    return [v1, v2, v3, a1, a2, a3]
-
-
-def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01):
-    """Both actuators' states and forces over ``commands`` (one row a control step),
-    from the env's ``info``, on a track step."""
-    import gymnasium as gym
-
-    import rail_env  # noqa: F401
-
-    env = gym.make(
-        "QuarterBogie-v0", placement="both", actuator=actuator, track="step",
-        step_amplitude=amplitude, step_time=step_time, episode_seconds=len(commands) * dt,
-    )  # fmt: skip
-    env.reset(seed=0)
-    infos = [env.step(c)[4] for c in commands]
-    return np.array([i["state"] for i in infos]), np.array([i["force"] for i in infos])
-
-
-def solved_ride(rates, n_states, commands, amplitude, step_time, atol, dt=0.01):
-    """The same ride by SciPy's DOP853 at rtol 1e-12: ``rates(t, y, command, level)``
-    over each control step with its command held, split at the step of the track."""
-    from scipy.integrate import solve_ivp
-
-    y, out = np.zeros(n_states), []
-    for k, command in enumerate(commands.astype(float)):  # the env's float32 commands
-        t0, t1 = k * dt, (k + 1) * dt
-        edges = [t0, *([step_time] if t0 < step_time < t1 else []), t1]
-        for a, b in itertools.pairwise(edges):
-            level = amplitude if a >= step_time else 0.0
-            y = solve_ivp(
-                rates, (a, b), y, "DOP853", rtol=1e-12, atol=atol, args=(command, level)
-            ).y[:, -1]
-        out.append(y.copy())
-    return np.array(out)
-
-
-def assert_within(got, expected, fraction):
-    """Each column of ``got`` within ``fraction`` of ``expected``'s range of it."""
-    assert np.all(np.abs(got - expected) <= fraction * np.ptp(expected, axis=0))
 
 
 @pytest.mark.parametrize("actuator", ["ideal", "lag"])

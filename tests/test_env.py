@@ -892,6 +892,34 @@ def test_bump_stop_contact_is_penalised_not_terminated():
     assert worst < free_worst  # the stop limits the primary stroke
 
 
+def test_bump_stop_contact_matches_an_independent_solution():
+    """A 50 mm step drives both suspensions past their clearances (secondary to 46 mm
+    of 40, primary to 49 of 25): the env's ride against SciPy's DOP853 at 1e-12 on
+    equations (1)-(3) with each stop written out here as a 58 MN/m spring beyond its
+    clearance (the env's default stops and clearances). Measured: within 6.3e-5
+    of each state's range at the default sub-step (plain RK4 across the stops' kinks;
+    the solution's own error, against one that stops at each kink, 2e-11); 2 % on the
+    stops' stiffness moves it by 5.9e-3."""
+    from conftest import assert_within, bogie_rates, open_loop_ride, solved_ride
+
+    stiffness, clearances = 58e6, (0.040, 0.025)
+
+    def rates(t, y, command, level):
+        strokes = (y[0] - y[1], y[1] - y[2])
+        pushes = [
+            -stiffness * np.sign(s) * max(abs(s) - c, 0.0)
+            for s, c in zip(strokes, clearances, strict=True)
+        ]  # + pushes the masses apart, as the actuators' forces
+        return bogie_rates(y, *pushes, level)
+
+    commands = np.zeros((100, 2), np.float32)
+    expected = solved_ride(rates, 6, commands, 0.05, 0.0123, [1e-13] * 3 + [1e-11] * 3)
+    strokes = np.abs(expected[:, [0, 1]] - expected[:, [1, 2]]).max(axis=0)
+    assert np.all(strokes > np.array(clearances) + 0.005)  # both stops well in play
+    state, _ = open_loop_ride("ideal", commands, 0.05, 0.0123)
+    assert_within(state, expected, 1.5e-4)
+
+
 def test_render_rgb_array(tmp_path):
     env = make(render_mode="rgb_array")
     env.reset(seed=0)
