@@ -694,6 +694,11 @@ def test_bad_reset_options():
         failed.reset(seed=0, options={"track": "cobbles"})
     for _ in range(3):
         assert failed.reset()[1]["scenario"] == twin.reset()[1]["scenario"]
+    # a seed, or an env argument, among the options: where it goes instead
+    with pytest.raises(ValueError, match=r"\['seed'\]; valid .*reset\(seed=..., options=...\)$"):
+        env.reset(options={"track": "random", "seed": 3})  # not "did you mean 'speed'?"
+    with pytest.raises(ValueError, match=r"\['params'\]; valid .*fixed when it is made$"):
+        env.reset(options={"params": {"coach_mass": 12000.0}})
 
 
 def test_bad_render_mode():

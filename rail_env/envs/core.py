@@ -772,9 +772,14 @@ class BogieBatch:
         valid = ["track", *(f.name for f in dataclasses.fields(TrackOptions))]
         unknown = sorted(str(key) for key in set(asked) - set(valid))
         if unknown:
+            where = ""  # a seed or the env's arguments in options: where they go instead
+            if "seed" in unknown:
+                where += "; the seed is reset's own argument, reset(seed=..., options=...)"
+            if any(k in EnvConfig.argument_names() for k in unknown):
+                where += "; the bogie and the env's other arguments are fixed when it is made"
+            guesses = near_names([k for k in unknown if k != "seed"], valid)
             raise ValueError(
-                f"unknown reset option(s) {unknown}{near_names(unknown, valid)}; valid "
-                f"options: {valid}"
+                f"unknown reset option(s) {unknown}{guesses}; valid options: {valid}{where}"
             )
         kind = check_track_kind(asked.pop("track", self.config.track))
         track_options = self.config.track_options
