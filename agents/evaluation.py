@@ -1201,6 +1201,41 @@ def by_line_table(result: Evaluation, sc: Scenario) -> list[str]:
     return out
 
 
+def footnote(result: Evaluation, ran: Sequence[tuple[str, str, str, bool]]) -> str:
+    """The report's closing paragraph: what its intervals are, and what each comparison column
+    of ``ran`` (those of :data:`COMPARISONS` whose reference ran) means."""
+    headings = {key: f'"{COMPARISON_HEADINGS[key]}"' for key, *_ in ran}
+    said = ["Intervals are 95 % Student-t intervals over episodes"]
+    reductions = [headings[k] for k in ("a_w_vs_passive", "a_w_vs_pid") if k in headings]
+    if reductions:
+        verb = "are the reductions" if len(reductions) > 1 else "is the reduction"
+        said.append(
+            f"{' and '.join(reductions)} {verb} of the weighted RMS coach acceleration "
+            f"({weighting_name(result)})"
+            + (
+                f", {headings['mtvv_vs_pid']} that of its worst 1-s running RMS (ISO 2631-1's MTVV)"
+                if "mtvv_vs_pid" in headings
+                else ""
+            )
+        )
+    if "cost_over_lqg" in headings:
+        said.append(
+            f"{headings['cost_over_lqg']} is the episode cost (minus the return) over the "
+            f"LQG's, the linear controller for the reward (`agents.lqg`), {yardstick_line(result)}"
+        )
+    if "mpc" in result.metrics:
+        said.append("MPC is LQG with the force limit in its optimisation (`agents.mpc`)")
+    text = "; ".join(said) + "."
+    if ran:
+        columns = "this column is" if len(ran) == 1 else f"these {len(ran)} columns are"
+        text += (
+            f" The intervals of {columns} paired: every controller runs the same tracks, so "
+            "they are those of the ratio of means over the same episodes (delta method), "
+            "narrower than the two means' own intervals would suggest."
+        )
+    return text
+
+
 def report(
     result: Evaluation,
     rows: list[dict[str, Any]],
@@ -1270,19 +1305,7 @@ def report(
                 " beyond the model (README, Physics notes).",
             ]
         lines.append("")
-    lines += [
-        'Intervals are 95 % Student-t intervals over episodes; "a_w vs passive" and "a_w',
-        'vs PID" are the reductions of the weighted RMS coach acceleration',
-        f'({weighting_name(result)}), "MTVV vs PID" that of its worst 1-s running RMS',
-        "(ISO 2631-1's MTVV);",
-        '"cost / LQG" is the episode cost (minus the return) over the LQG\'s, the',
-        f"linear controller for the reward (`agents.lqg`), {yardstick_line(result)}; MPC is",
-        "LQG with the force limit in its optimisation (`agents.mpc`). The intervals of these four",
-        "columns are paired: every controller runs the same tracks, so they are those of",
-        "the ratio of means over the same episodes (delta method), narrower than the two",
-        "means' own intervals would suggest.",
-        "",
-    ]
+    lines += [footnote(result, ran), ""]
     for p in figures:
         lines += [f"![{p.stem}]({p.name})", "", figure_caption(result, p), ""]
     return "\n".join(lines).rstrip("\n") + "\n"

@@ -233,6 +233,10 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
     assert "| random: a_w (m/s²) | vs PID |\n" in summary and "cost / LQG" not in summary
     assert "its reduction against the PID's, on the same tracks" in summary
     assert "cost / LQG" not in text.split("## random", 1)[1].split("\n\n")[1]  # full table
+    closing = text.rstrip().split("\n")[-1]
+    assert '"a_w vs passive" and "a_w vs PID" are the reductions of the weighted' in closing
+    assert '"MTVV vs PID" that of its worst 1-s' in closing and "LQG" not in closing
+    assert "The intervals of these 3 columns are paired" in closing
     # the passive bogie is worse than the PID everywhere; paired interval over 2 tracks
     assert rows["passive"][5].startswith("-") and " ± " in rows["passive"][5]
     assert "No controller touched a bump stop" in summary
@@ -274,6 +278,12 @@ def test_the_summary_names_the_controllers_on_the_bump_stops():
     assert ("lqg (step 1 of 1" in summary) == (contact["lqg"] > 0)
     assert "| lqg |" in summary and "| 1.00 |" in summary  # LQG over itself
     assert "vs PID" not in summary and "the episode cost over LQG's, on the same" in summary
+    # the closing paragraph explains the columns given, and only those
+    closing = text.rstrip().split("\n")[-1]
+    assert closing.startswith("Intervals are 95 % Student-t intervals over episodes; ")
+    assert '"a_w vs passive" is the reduction of' in closing and "MTVV" not in closing
+    assert '"cost / LQG" is the episode cost' in closing and "MPC is" not in closing
+    assert "The intervals of these 2 columns are paired" in closing
 
 
 def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
@@ -1574,7 +1584,7 @@ def test_the_report_names_the_weighting_its_a_w_is_taken_with(tmp_path):
     text = (tmp_path / "report.md").read_text() if write_outputs(result, tmp_path) else ""
     assert "Mean a_w (Sperling's B(f) weighted RMS coach acceleration)" in text
     assert "from the env's streaming weighting filter (Sperling's B(f))" in text
-    assert 'acceleration\n(Sperling\'s B(f)), "MTVV vs PID" that of' in text
+    assert "is the reduction of the weighted RMS coach acceleration (Sperling's B(f))" in text
     assert "ISO 2631-1 Wk" not in text  # the PSD's weighting too
     assert "weighted as its a_w is (Sperling's B(f))" in text
 
