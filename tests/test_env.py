@@ -925,6 +925,29 @@ def test_bump_stop_contact_matches_an_independent_solution():
     assert_within(state, expected, 1.5e-4)
 
 
+def test_render_keeps_the_paper_s_unit_step_in_the_picture():
+    """The paper's 1 m step, ten times enlarged as a 10 mm one is, drew the coach and
+    frame metres off the picture. Drawn at a quarter of its size, the whole coach is in
+    the frame, as it is after a 10 mm step, and the label says the scale."""
+    import matplotlib.colors as mcolors
+
+    from rail_env.envs.render import COACH_COLOR
+
+    coach = np.round(255 * np.array(mcolors.to_rgb(COACH_COLOR))).astype(int)
+
+    def coach_pixels(amplitude):
+        env = make(render_mode="rgb_array", track="step", step_amplitude=amplitude,
+                   step_time=0.0, bump_stops=False)  # fmt: skip
+        env.reset(seed=0)
+        for _ in range(60):
+            env.step(np.zeros(1))
+        frame = env.render().astype(int)
+        return int(np.all(np.abs(frame - coach) <= 2, axis=2).sum())
+
+    small, paper = coach_pixels(0.01), coach_pixels(1.0)
+    assert small > 10_000 and paper == pytest.approx(small, rel=0.02)
+
+
 def test_render_rgb_array(tmp_path):
     env = make(render_mode="rgb_array")
     env.reset(seed=0)

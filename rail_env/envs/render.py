@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 
 WIDTH, HEIGHT = 400, 400
 EXAGGERATION = 10.0  # displacements are drawn ten times larger
+STEP_DRAWN = 0.25  # at most, drawing units: a larger step or bump is drawn less enlarged
 TRACK_SPAN = 3.0  # m of track drawn either side of the wheel (0.1 s either side if no speed)
 WHEEL_R, FRAME_H, COACH_H = 0.15, 0.12, 0.3  # drawing units
 FRAME_Y, COACH_Y = 0.75, 1.35  # rest heights of the frame and coach centres
@@ -68,8 +69,9 @@ def draw_bogie(sim: Any, i: int) -> NDArray[np.uint8]:
 
     Heights are relative to the rail under the wheel, so a track that wanders by metres
     stays in the picture, and they are drawn ``EXAGGERATION`` times larger than the
-    millimetres they are (strokes far beyond the clearances, as the paper's 1 m step
-    gives, leave it).
+    millimetres they are; a step or bump so high that it would be drawn larger than
+    ``STEP_DRAWN`` is enlarged less (the paper's 1 m step a quarter of its size), so
+    the bogie stays in the picture. The label gives the factor.
     """
     import matplotlib
 
@@ -91,8 +93,10 @@ def draw_bogie(sim: Any, i: int) -> NDArray[np.uint8]:
     span = TRACK_SPAN / speed if speed else 0.1  # s
     x = np.linspace(-1.0, 1.0, 201)
     rail = sim.tracks[i].level(np.maximum(time + x * span, 0.0))
-    ax.plot(x, EXAGGERATION * (rail - level), color="0.3", lw=3)
-    u1, u2, u3 = (EXAGGERATION * (v - level) for v in state[:3])
+    size = abs(float(sim.scenarios[i].get("amplitude") or sim.scenarios[i].get("height") or 0))
+    scale = min(EXAGGERATION, STEP_DRAWN / size) if size else EXAGGERATION
+    ax.plot(x, scale * (rail - level), color="0.3", lw=3)
+    u1, u2, u3 = (scale * (v - level) for v in state[:3])
     wheel_y, frame_y, coach_y = WHEEL_R + u3, FRAME_Y + u2, COACH_Y + u1
     ax.add_patch(Circle((0, wheel_y), WHEEL_R, color="0.2"))
     ax.add_patch(Rectangle((-0.5, frame_y - FRAME_H / 2), 1.0, FRAME_H, color="tab:blue"))
@@ -110,7 +114,7 @@ def draw_bogie(sim: Any, i: int) -> NDArray[np.uint8]:
     ax.text(
         -0.95,
         -0.2,
-        f"heights x{EXAGGERATION:g}, from the rail under the wheel",
+        f"heights x{scale:.3g}, from the rail under the wheel",
         fontsize=7,
         color="0.4",
     )
