@@ -9,7 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import M1, M2, exact_step_response, reference_matrices
+from conftest import C1, C2, K1, K2, K3, M1, M2, M3, exact_step_response, reference_matrices
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -143,6 +143,34 @@ def test_params_and_limits_as_mappings_as_a_yaml_config_gives_them():
         make(params={"coach_mass": -1.0})
     with pytest.raises(TypeError, match="a mapping of its fields, got int"):
         make(params=3)
+
+
+TABLE_I = {
+    "coach_mass": M1, "frame_mass": M2, "wheelset_mass": M3,
+    "secondary_stiffness": K1, "secondary_damping": C1,
+    "primary_stiffness": K2, "primary_damping": C2, "contact_stiffness": K3,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("field", list(TABLE_I))
+def test_every_bogie_parameter_reaches_the_equations(field):
+    """Each of Table I's eight values changed by half (``params={field: ...}``): the
+    env's passive step response is the exact one (matrix exponential) of M u'' + C u' +
+    K u = [0, 0, k3 t] built here from the changed values (measured within 4.5e-6 of
+    each state's range, the stiffer contact the farthest), and differs from Table I's."""
+    p = {**TABLE_I, field: 1.5 * TABLE_I[field]}
+    m = np.diag([p["coach_mass"], p["frame_mass"], p["wheelset_mass"]])
+    k1, c1 = p["secondary_stiffness"], p["secondary_damping"]
+    k2, c2, k3 = p["primary_stiffness"], p["primary_damping"], p["contact_stiffness"]
+    k = np.array([[k1, -k1, 0], [-k1, k1 + k2, -k2], [0, -k2, k2 + k3]])
+    c = np.array([[c1, -c1, 0], [-c1, c1 + c2, -c2], [0, -c2, c2]])
+    a = np.block([[np.zeros((3, 3)), np.eye(3)], [-np.linalg.solve(m, k), -np.linalg.solve(m, c)]])
+    b = np.r_[0, 0, 0, np.linalg.solve(m, [0, 0, k3])]
+    t, x = run_step(1.0, 0.0, bump_stops=False, seconds=1.0, params={field: p[field]})
+    exact = np.array([np.linalg.solve(a, (expm(a * ti) - np.eye(6)) @ b) for ti in t])
+    err = np.abs(x - exact).max(axis=0) / np.ptp(exact, axis=0)
+    assert np.all(err <= 1e-5), err  # of each state's range, after a 1 m step
+    assert np.max(np.abs(x - exact_step_response(t))) > 1e-2  # not Table I's bogie
 
 
 @pytest.mark.parametrize("step_time", [0.0, 0.01234])
