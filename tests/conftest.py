@@ -65,9 +65,9 @@ def bogie_rates(y, f_s, f_p, level):
     return [v1, v2, v3, a1, a2, a3]
 
 
-def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01):
+def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01, **env_kwargs):
     """Both actuators' states and forces over ``commands`` (one row a control step),
-    from the env's ``info``, on a track step."""
+    from the env's ``info``, on a track step; ``env_kwargs`` for the env's others."""
     import gymnasium as gym
 
     import rail_env  # noqa: F401
@@ -75,6 +75,7 @@ def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01):
     env = gym.make(
         "QuarterBogie-v0", placement="both", actuator=actuator, track="step",
         step_amplitude=amplitude, step_time=step_time, episode_seconds=len(commands) * dt,
+        **env_kwargs,
     )  # fmt: skip
     env.reset(seed=0)
     infos = [env.step(c)[4] for c in commands]

@@ -925,17 +925,23 @@ def test_bump_stop_contact_is_penalised_not_terminated():
     assert worst < free_worst  # the stop limits the primary stroke
 
 
-def test_bump_stop_contact_matches_an_independent_solution():
+@pytest.mark.parametrize(
+    "limits",
+    [{}, {"secondary_clearance": 0.043, "primary_clearance": 0.02, "bump_stop_stiffness": 40e6}],
+)
+def test_bump_stop_contact_matches_an_independent_solution(limits):
     """A 50 mm step drives both suspensions past their clearances (secondary to 46 mm
     of 40, primary to 49 of 25): the env's ride against SciPy's DOP853 at 1e-12 on
     equations (1)-(3) with each stop written out here as a 58 MN/m spring beyond its
     clearance (the env's default stops and clearances). Measured: within 6.3e-5
     of each state's range at the default sub-step (plain RK4 across the stops' kinks;
     the solution's own error, against one that stops at each kink, 2e-11); 2 % on the
-    stops' stiffness moves it by 5.9e-3."""
+    stops' stiffness moves it by 5.9e-3. The same with clearances and a stiffness of
+    the user's (``limits``)."""
     from conftest import assert_within, bogie_rates, open_loop_ride, solved_ride
 
-    stiffness, clearances = 58e6, (0.040, 0.025)
+    stiffness = limits.get("bump_stop_stiffness", 58e6)
+    clearances = (limits.get("secondary_clearance", 0.040), limits.get("primary_clearance", 0.025))
 
     def rates(t, y, command, level):
         strokes = (y[0] - y[1], y[1] - y[2])
@@ -949,7 +955,7 @@ def test_bump_stop_contact_matches_an_independent_solution():
     expected = solved_ride(rates, 6, commands, 0.05, 0.0123, [1e-13] * 3 + [1e-11] * 3)
     strokes = np.abs(expected[:, [0, 1]] - expected[:, [1, 2]]).max(axis=0)
     assert np.all(strokes > np.array(clearances) + 0.005)  # both stops well in play
-    state, _ = open_loop_ride("ideal", commands, 0.05, 0.0123)
+    state, _ = open_loop_ride("ideal", commands, 0.05, 0.0123, limits=limits)
     assert_within(state, expected, 1.5e-4)
 
 
