@@ -142,13 +142,20 @@ def test_an_actuator_value_in_another_unit_is_said():
         HydraulicActuator("primary", force_max=12e3)
 
 
+@pytest.mark.parametrize("own", [False, True])
 @pytest.mark.parametrize("actuator", ["ideal", "lag"])
-def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(actuator):
+def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(actuator, own):
     """Both actuators commanded open-loop over a track step against SciPy on equations
     (1)-(3) and REFERENCE §4 (F = F_max u held over the control step; F' = (F_max u -
     F) / tau, tau = 1/60 s): the env's RK4 came within 8e-7 of each state's range
-    (tested to 3e-6), the lag's force within 2e-10."""
-    f_max, tau = 12e3, 1 / 60
+    (tested to 3e-6), the lag's force within 2e-10. ``own``: force limits and a time
+    constant of the user's, which the env must use."""
+    f_max, tau = (np.array([8e3, 15e3]), 0.03) if own else (np.full(2, 12e3), 1 / 60)
+    env_kwargs = {}
+    if own:
+        env_kwargs["limits"] = {"secondary_force_max": f_max[0], "primary_force_max": f_max[1]}
+        if actuator == "lag":
+            env_kwargs["actuator_options"] = {"time_constant": tau}
     commands = np.random.default_rng(8).uniform(-1, 1, (60, 2)).astype(np.float32)
     amplitude, step_time = 0.002, 0.0123
 
@@ -161,13 +168,13 @@ def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(a
     n_states = 6 if actuator == "ideal" else 8
     atol = [1e-13] * 3 + [1e-11] * 3 + [1e-6] * (n_states - 6)
     expected = solved_ride(rates, n_states, commands, amplitude, step_time, atol)
-    state, force = open_loop_ride(actuator, commands, amplitude, step_time)
+    state, force = open_loop_ride(actuator, commands, amplitude, step_time, **env_kwargs)
     assert_within(state, expected[:, :6], 3e-6)
     if actuator == "ideal":
         np.testing.assert_array_equal(force, f_max * commands.astype(float))
     else:
         assert_within(force, expected[:, 6:], 1e-8)
-        assert np.abs(expected[:, 6:]).max() > 0.5 * f_max  # the lag in play
+        assert np.all(np.abs(expected[:, 6:]).max(axis=0) > 0.25 * f_max)  # the lag in play
 
 
 def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
