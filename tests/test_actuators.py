@@ -177,18 +177,27 @@ def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(a
         assert np.all(np.abs(expected[:, 6:]).max(axis=0) > 0.25 * f_max)  # the lag in play
 
 
-def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
+@pytest.mark.parametrize("own", [False, True])
+def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations(own):
     """Both servos driven open-loop over a track step, in the nonlinear range (load
     pressures to 0.9 of the supply), against SciPy's DOP853 at 1e-12 on equations
     (1)-(3) and REFERENCE §4's servo written out here from Lin & Kanellakopoulos's car
     values scaled to 12 kN (piston area and oil volume ×s, s = F_max / (P_s A_car)).
     The env's RK4 came within 2e-6 of each state's range (tested to 2e-5); 5 % on the
     leakage beta alone moves the solution by 8e-4, a flipped sign under the orifice's
-    root by 0.4."""
+    root by 0.4. ``own``: a supply pressure, spool lag, valve speed and force limit of
+    the user's, which the env must use (and scale with)."""
     alpha_car, beta, gamma, tau, ps, area_car = 4.515e13, 1.0, 1.545e9, 1 / 30, 10.3425e6, 3.35e-4
-    s = 12e3 / (ps * area_car)
+    f_max, no_load_velocity, env_kwargs = 12e3, 0.3, {}
+    if own:
+        ps, tau, no_load_velocity, f_max = 14e6, 0.02, 0.25, 15e3
+        env_kwargs["actuator_options"] = {
+            "supply_pressure": ps, "spool_time_constant": tau, "no_load_velocity": 0.25,
+        }  # fmt: skip
+        env_kwargs["limits"] = {"secondary_force_max": f_max, "primary_force_max": f_max}
+    s = f_max / (ps * area_car)
     area, alpha = area_car * s, alpha_car / s
-    spool_max = alpha * area * 0.3 / (gamma * math.sqrt(ps))  # 0.3 m/s with no load
+    spool_max = alpha * area * no_load_velocity / (gamma * math.sqrt(ps))  # with no load
     amplitude, step_time = 3e-4, 0.0123
 
     def servo(spool, pressure, command, stroke_rate):  # the rates of x_v and P_L
@@ -206,7 +215,7 @@ def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations():
     atol = [1e-13] * 3 + [1e-11] * 3 + [1e-16, 1e-4] * 2
     expected = solved_ride(rates, 10, commands, amplitude, step_time, atol)
     expected_force = area * expected[:, [7, 9]]
-    assert 0.8 < np.abs(expected_force).max() / 12e3 < 1  # the root's load term in play
-    state, force = open_loop_ride("hydraulic", commands, amplitude, step_time)
+    assert 0.7 < np.abs(expected_force).max() / f_max < 1  # the root's load term in play
+    state, force = open_loop_ride("hydraulic", commands, amplitude, step_time, **env_kwargs)
     assert_within(state, expected[:, :6], 2e-5)
     assert_within(force, expected_force, 2e-5)
