@@ -658,6 +658,12 @@ def main(argv: list[str] | None = None) -> Path:
     result.sources = sources
     if args.out is None:  # the default folder: another evaluation's files there are kept
         out = free_folder(out, result)
+    elif differ := differences_from(out, result):  # the folder asked for: replaced, and said
+        print(
+            f"note: {out} holds another evaluation (its {', '.join(differ)} differ); this one "
+            "replaces it",
+            file=sys.stderr,
+        )
     nothing = (  # its files move in together (write_outputs): none of them is there
         f"nothing of this evaluation was written to {out}; free some space, or give --out "
         "a folder on another disk, and evaluate again"

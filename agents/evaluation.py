@@ -1227,9 +1227,9 @@ def footnote(result: Evaluation, ran: Sequence[tuple[str, str, str, bool]]) -> s
         said.append("MPC is LQG with the force limit in its optimisation (`agents.mpc`)")
     text = "; ".join(said) + "."
     if ran:
-        columns = "this column is" if len(ran) == 1 else f"these {len(ran)} columns are"
+        columns = "this column" if len(ran) == 1 else f"these {len(ran)} columns"
         text += (
-            f" The intervals of {columns} paired: every controller runs the same tracks, so "
+            f" The intervals of {columns} are paired: every controller runs the same tracks, so "
             "they are those of the ratio of means over the same episodes (delta method), "
             "narrower than the two means' own intervals would suggest."
         )

@@ -302,6 +302,7 @@ def test_the_summary_says_the_passive_hydraulic_bogie_is_locked(baselines):
     summary = text.split("## Summary\n", 1)[1].split("\n## ", 1)[0]
     assert "the hydraulic servo with its valve closed: a cylinder so closed locks" in summary
     assert "episodes (the full tables below).\n\n| controller | step: a_w (m/s²) | bump" in summary
+    assert "The intervals of this column are paired" in text  # its one: vs passive
     plain = report(baselines, baselines.rows(), baselines.comparisons(), [])
     assert "valve closed" not in plain
 
@@ -1115,8 +1116,13 @@ def test_a_default_folder_keeps_another_evaluation(tmp_path, capsys):
     assert evaluated("--episodes", "2")[0] == run / "eval-3"
     assert evaluated("--episodes", "1", "--random-track", "fra6@50") == (line, on_fra6)
     mine = tmp_path / "mine"
+    capsys.readouterr()
     assert evaluated("--episodes", "1", "--out", str(mine))[0] == mine
-    assert evaluated("--episodes", "2", "--out", str(mine))[0] == mine  # replaced
+    assert evaluated("--episodes", "1", "--out", str(mine))[0] == mine  # the same again
+    assert "holds another evaluation" not in capsys.readouterr().err
+    assert evaluated("--episodes", "2", "--out", str(mine))[0] == mine  # replaced, and said
+    err = capsys.readouterr().err
+    assert f"note: {mine} holds another evaluation (its " in err and "this one replaces it" in err
 
 
 def test_no_figures_writes_the_same_tables_and_report_without_the_figures(baselines, tmp_path):
