@@ -75,7 +75,7 @@ def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01, **env_kwar
     env = gym.make(
         "QuarterBogie-v0", placement="both", actuator=actuator, track="step",
         step_amplitude=amplitude, step_time=step_time, episode_seconds=len(commands) * dt,
-        **env_kwargs,
+        dt=dt, **env_kwargs,
     )  # fmt: skip
     env.reset(seed=0)
     infos = [env.step(c)[4] for c in commands]

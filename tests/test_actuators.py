@@ -148,10 +148,10 @@ def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(a
     """Both actuators commanded open-loop over a track step against SciPy on equations
     (1)-(3) and REFERENCE §4 (F = F_max u held over the control step; F' = (F_max u -
     F) / tau, tau = 1/60 s): the env's RK4 came within 8e-7 of each state's range
-    (tested to 3e-6), the lag's force within 2e-10. ``own``: force limits and a time
-    constant of the user's, which the env must use."""
+    (tested to 3e-6), the lag's force within 2e-10. ``own``: force limits, a time
+    constant and a control period (20 ms) of the user's, which the env must use."""
     f_max, tau = (np.array([8e3, 15e3]), 0.03) if own else (np.full(2, 12e3), 1 / 60)
-    env_kwargs = {}
+    env_kwargs, dt = {}, 0.02 if own else 0.01
     if own:
         env_kwargs["limits"] = {"secondary_force_max": f_max[0], "primary_force_max": f_max[1]}
         if actuator == "lag":
@@ -167,8 +167,8 @@ def test_ideal_and_lag_bogies_match_an_independent_solution_of_their_equations(a
 
     n_states = 6 if actuator == "ideal" else 8
     atol = [1e-13] * 3 + [1e-11] * 3 + [1e-6] * (n_states - 6)
-    expected = solved_ride(rates, n_states, commands, amplitude, step_time, atol)
-    state, force = open_loop_ride(actuator, commands, amplitude, step_time, **env_kwargs)
+    expected = solved_ride(rates, n_states, commands, amplitude, step_time, atol, dt)
+    state, force = open_loop_ride(actuator, commands, amplitude, step_time, dt, **env_kwargs)
     assert_within(state, expected[:, :6], 3e-6)
     if actuator == "ideal":
         np.testing.assert_array_equal(force, f_max * commands.astype(float))
