@@ -55,7 +55,7 @@ def exact_step_response(
     return out
 
 
-def bogie_rates(y, f_s, f_p, level):
+def bogie_rates(y: Any, f_s: float, f_p: float, level: float) -> list[float]:
     """Equations (1)-(3) with a secondary force ``f_s`` (+ on the coach, - on the frame)
     and a primary one ``f_p`` (+ on the frame, - on the wheelset), written out here."""
     u1, u2, u3, v1, v2, v3 = y
@@ -65,7 +65,14 @@ def bogie_rates(y, f_s, f_p, level):
     return [v1, v2, v3, a1, a2, a3]
 
 
-def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01, **env_kwargs):
+def open_loop_ride(
+    actuator: str,
+    commands: np.ndarray,
+    amplitude: float,
+    step_time: float,
+    dt: float = 0.01,
+    **env_kwargs: Any,
+) -> tuple[np.ndarray, np.ndarray]:
     """Both actuators' states and forces over ``commands`` (one row a control step),
     from the env's ``info``, on a track step; ``env_kwargs`` for the env's others."""
     import gymnasium as gym
@@ -82,7 +89,15 @@ def open_loop_ride(actuator, commands, amplitude, step_time, dt=0.01, **env_kwar
     return np.array([i["state"] for i in infos]), np.array([i["force"] for i in infos])
 
 
-def solved_ride(rates, n_states, commands, amplitude, step_time, atol, dt=0.01):
+def solved_ride(
+    rates: Callable[..., Any],
+    n_states: int,
+    commands: np.ndarray,
+    amplitude: float,
+    step_time: float,
+    atol: Any,
+    dt: float = 0.01,
+) -> np.ndarray:
     """The same ride by SciPy's DOP853 at rtol 1e-12: ``rates(t, y, command, level)``
     over each control step with its command held, split at the step of the track."""
     from scipy.integrate import solve_ivp
@@ -100,7 +115,7 @@ def solved_ride(rates, n_states, commands, amplitude, step_time, atol, dt=0.01):
     return np.array(out)
 
 
-def assert_within(got, expected, fraction):
+def assert_within(got: np.ndarray, expected: np.ndarray, fraction: float) -> None:
     """Each column of ``got`` within ``fraction`` of ``expected``'s range of it."""
     assert np.all(np.abs(got - expected) <= fraction * np.ptp(expected, axis=0))
 

@@ -192,7 +192,8 @@ def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations(own):
     if own:
         ps, tau, no_load_velocity, f_max = 14e6, 0.02, 0.25, 15e3
         env_kwargs["actuator_options"] = {
-            "supply_pressure": ps, "spool_time_constant": tau, "no_load_velocity": 0.25,
+            "supply_pressure": ps, "spool_time_constant": tau,
+            "no_load_velocity": no_load_velocity,
         }  # fmt: skip
         env_kwargs["limits"] = {"secondary_force_max": f_max, "primary_force_max": f_max}
     s = f_max / (ps * area_car)
