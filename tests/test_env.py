@@ -9,7 +9,22 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import C1, C2, K1, K2, K3, M1, M2, M3, exact_step_response, reference_matrices
+from conftest import (
+    C1,
+    C2,
+    K1,
+    K2,
+    K3,
+    M1,
+    M2,
+    M3,
+    assert_within,
+    bogie_rates,
+    exact_step_response,
+    open_loop_ride,
+    reference_matrices,
+    solved_ride,
+)
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -938,8 +953,6 @@ def test_bump_stop_contact_matches_an_independent_solution(limits):
     the solution's own error, against one that stops at each kink, 2e-11); 2 % on the
     stops' stiffness moves it by 5.9e-3. The same with clearances and a stiffness of
     the user's (``limits``)."""
-    from conftest import assert_within, bogie_rates, open_loop_ride, solved_ride
-
     stiffness = limits.get("bump_stop_stiffness", 58e6)
     clearances = (limits.get("secondary_clearance", 0.040), limits.get("primary_clearance", 0.025))
 
@@ -962,7 +975,7 @@ def test_bump_stop_contact_matches_an_independent_solution(limits):
 def test_render_keeps_the_paper_s_unit_step_in_the_picture():
     """The paper's 1 m step, ten times enlarged as a 10 mm one is, drew the coach and
     frame metres off the picture. Drawn at a quarter of its size, the whole coach is in
-    the frame, as it is after a 10 mm step, and the label says the scale."""
+    the frame, as it is after a 10 mm step."""
     import matplotlib.colors as mcolors
 
     from rail_env.envs.render import COACH_COLOR
