@@ -457,7 +457,8 @@ def tuned_on_other_tracks(
     """The tracks that gains were tuned on (a gains file's ``env``) and those a policy
     trained on (its run's env), in words (:func:`tracks_description`), as a pair if they
     differ; None if they are the same, or if the gains' env names no tracks (a file
-    written by hand: its tracks are not known). A fair baseline is tuned on the tracks
+    written by hand: its tracks are not known) or cannot be read (an edited file, which
+    :func:`warn_if_tuned_elsewhere` says). A fair baseline is tuned on the tracks
     the policy learned on: on others, whichever of the two learned nearer the tracks of
     a comparison is favoured.
 
@@ -468,6 +469,8 @@ def tuned_on_other_tracks(
     >>> tuned_on_other_tracks({"track": "random"}, {"track": "random", "spectrum": "fra6"})
     ('random tracks, fra4 at 30 m/s', 'random tracks, fra6 at 30 m/s')
     >>> tuned_on_other_tracks({"params": {"coach_mass": 12000.0}}, {"track": "step"}) is None
+    True
+    >>> tuned_on_other_tracks({"track": "random", "spectrum": "fra9"}, {}) is None  # edited
     True
 
     Episodes of another length are other tracks too: each one starts at rest, so a
@@ -485,11 +488,13 @@ def tuned_on_other_tracks(
 
     if "track" not in tuned_env:
         return None
-    tuned, trained = described(tuned_env), described(trained_env)
-    lengths = [
-        float(env.get("episode_seconds", EnvConfig().episode_seconds))
-        for env in (tuned_env, trained_env)
-    ]
+    default = EnvConfig().episode_seconds
+    try:
+        tuned, tuned_length = described(tuned_env), float(tuned_env.get("episode_seconds", default))
+    except (TypeError, ValueError):  # an edited file's record: its tracks are not known
+        return None
+    trained = described(trained_env)
+    lengths = [tuned_length, float(trained_env.get("episode_seconds", default))]
     if lengths[0] != lengths[1]:
         tuned, trained = (
             f"{tuned}, in {lengths[0]:g}-s episodes",

@@ -1332,6 +1332,30 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
 
 
+@pytest.mark.parametrize(("key", "value"), [("spectrum", "fra9"), ("episode_seconds", "ten")])
+def test_an_edited_env_record_of_tuned_gains_leaves_their_tracks_unknown(tmp_path, key, value):
+    """A --gains-dir file whose env record was edited past reading (an unknown spectrum,
+    a length in words): train.py's PID reference and evaluate.py's notes take its
+    tracks as unknown, as a file written by hand, where train.py ended in a traceback."""
+    gains = tmp_path / "gains"
+    gains.mkdir()
+    record = json.loads((ROOT / "agents" / "gains" / "pid-secondary-ideal.json").read_text())
+    record["env"][key] = value
+    (gains / "pid-secondary-ideal.json").write_text(json.dumps(record))
+    tiny = ["--timesteps", "64", "--n-envs", "1", "--eval-episodes", "1", "--evaluations", "1"]
+    run = train.main(
+        ["--placement", "secondary", "--gains-dir", str(gains), "--out", str(tmp_path / "r"),
+         *tiny, "--no-progress"]
+    )  # fmt: skip
+    reference = json.loads((run / "validation_reference.json").read_text())["pid"]
+    assert reference["tuned_on_other_tracks"] is None
+    out = evaluate.main(
+        ["--model", str(run), "--controllers", "pid,ppo", "--episodes", "1", "--no-figures",
+         "--no-progress", "--out", str(tmp_path / "e")]
+    )  # fmt: skip
+    assert "not the same tracks" not in (out / "report.md").read_text()
+
+
 def test_gains_tuned_on_other_tracks_than_the_run_s_are_said_and_the_fix_runs(
     tmp_path, capsys, monkeypatch
 ):
