@@ -691,6 +691,12 @@ class TunedGains(NamedTuple):
     path: Path | None  # the file they came from
 
 
+def is_shipped_gains_folder(folder: str | Path) -> bool:
+    """Whether ``folder`` is the shipped gains' own (``agents/gains``)."""
+    shipped = resources.files("agents") / "gains"
+    return isinstance(shipped, Path) and Path(folder).resolve() == shipped.resolve()
+
+
 def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> TunedGains:
     """Controller ``name``'s keyword arguments for its tuned gains in ``folder`` (as
     ``python -m agents.tune --write-gains --gains-dir`` writes them), how ``config``
@@ -698,8 +704,9 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     has none there or ``folder`` is None, and the controller then loads the shipped ones
     itself. Warns, as for the shipped ones, if they were tuned for another plant or cost,
     and if ``python -m agents.tune`` wrote them before its searches started from the
-    gains already there (2026-12-23): such a search could end far from the optimum."""
-    if folder is None or name not in TUNABLE:
+    gains already there (2026-12-23): such a search could end far from the optimum.
+    ``folder`` naming the shipped gains' own (``agents/gains``) is the shipped gains."""
+    if folder is None or name not in TUNABLE or is_shipped_gains_folder(folder):
         return TunedGains({}, [], None)
     record = load_gains(name, config.placement, config.actuator, folder)
     if record is None:

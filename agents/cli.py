@@ -266,13 +266,19 @@ def check_env_of(
 
 
 def check_gains_dir(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """``parser.error`` if ``args.gains_dir`` is given but not a folder."""
+    """``parser.error`` if ``args.gains_dir`` is given but not a folder; None in its place
+    if it is the shipped gains' own folder (``agents/gains``): those are the shipped
+    gains, not a folder of the user's."""
+    from agents.base import is_shipped_gains_folder
+
     folder = getattr(args, "gains_dir", None)
     if folder is not None and not folder.is_dir():
         parser.error(
             f"--gains-dir {folder} is not a folder (python -m agents.tune --write-gains "
             "--gains-dir DIR writes one)"
         )
+    if folder is not None and is_shipped_gains_folder(folder):
+        args.gains_dir = None
 
 
 def writable_or_exit(prog: str, folder: Path, what: str, hint: str = "") -> None:

@@ -1506,6 +1506,13 @@ def test_gains_tuned_for_the_run_s_bogie_replace_the_shipped_ones(tmp_path, caps
     assert f"--gains-dir {gains} holds none of pid-secondary-ideal.json;" in res.stderr
     res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(tmp_path / "none"))
     assert res.returncode == 2 and "--gains-dir" in res.stderr and "is not a folder" in res.stderr
+    # the shipped gains' own folder is the shipped gains: no note of a folder of one's own
+    # and no warning of gains tuned before the tuner polished (the shipped ones were kept)
+    shipped = ROOT / "agents" / "gains"
+    res = call_main(capsys, evaluate.main, *common, "--gains-dir", str(shipped), "--no-progress")
+    plain = call_main(capsys, evaluate.main, *common, "--no-progress")
+    assert res.returncode == plain.returncode == 0
+    assert res.stderr == plain.stderr and "not the shipped ones" not in res.stdout
 
 
 def test_the_comfort_bars_start_at_zero_where_an_interval_reaches_below(monkeypatch, tmp_path):
