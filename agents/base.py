@@ -457,8 +457,8 @@ def tuned_on_other_tracks(
     """The tracks that gains were tuned on (a gains file's ``env``) and those a policy
     trained on (its run's env), in words (:func:`tracks_description`), as a pair if they
     differ; None if they are the same, or if the gains' env names no tracks (a file
-    written by hand: its tracks are not known) or cannot be read (an edited file, which
-    :func:`warn_if_tuned_elsewhere` says). A fair baseline is tuned on the tracks
+    written by hand: its tracks are not known) or cannot be read (an edited file: not
+    known either). A fair baseline is tuned on the tracks
     the policy learned on: on others, whichever of the two learned nearer the tracks of
     a comparison is favoured.
 
