@@ -139,7 +139,17 @@ def suggest(trial: optuna.Trial, base: dict[str, Any]) -> dict[str, Any]:
 
 def own_settings(base: dict[str, Any]) -> dict[str, Any]:
     """The case's hyperparameters ``base`` as the search space names them (net_arch as
-    ``"64x64"``, log_std_init SB3's 0 unless given)."""
+    ``"64x64"``, log_std_init SB3's 0 unless given): a trial's parameters, if the space
+    holds them (:func:`outside_space`).
+
+    Examples
+    --------
+    >>> from agents.ppo import load_hyperparams
+    >>> from tune_ppo import own_settings
+    >>> p = own_settings(load_hyperparams("secondary", "ideal"))
+    >>> p["n_envs"], p["net_arch"], p["learning_rate"]
+    (16, '64x64', 0.0001)
+    """
     policy = base.get("policy_kwargs", {})
     params = {name: base.get(name) for name in CHOICES if name != "net_arch"}
     params["net_arch"] = "x".join(str(width) for width in policy.get("net_arch", []))
@@ -172,20 +182,6 @@ def outside_space(base: dict[str, Any]) -> list[str]:
         if not (isinstance(value, (int, float)) and low <= value <= high):
             outside.append(f"{name}={value!r}")
     return outside
-
-
-def base_params(base: dict[str, Any]) -> dict[str, Any] | None:
-    """The case's own settings as a trial's parameters, or None if the space lacks them.
-
-    Examples
-    --------
-    >>> from agents.ppo import load_hyperparams
-    >>> from tune_ppo import base_params
-    >>> p = base_params(load_hyperparams("secondary", "ideal"))
-    >>> p["n_envs"], p["net_arch"], p["learning_rate"]
-    (16, '64x64', 0.0001)
-    """
-    return None if outside_space(base) else own_settings(base)
 
 
 def config_file(placement: str, actuator: str, hp: dict[str, Any]) -> str:
@@ -306,12 +302,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if study.trials:  # a second worker, or a study continued: a seed of its own
         study.sampler = optuna.samplers.TPESampler(n_startup_trials=min(5, args.trials))
     study.pruner = optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=2)
-    own = base_params(base)
-    if own is not None:  # the case's own settings first: did the search beat them?
-        study.enqueue_trial(own, user_attrs={"own_settings": True}, skip_if_exists=True)
+    outside = outside_space(base)
+    if not outside:  # the case's own settings first: did the search beat them?
+        study.enqueue_trial(
+            own_settings(base), user_attrs={"own_settings": True}, skip_if_exists=True
+        )
     else:
         print(
-            f"tune_ppo.py: note: the case's own settings ({', '.join(outside_space(base))}) "
+            f"tune_ppo.py: note: the case's own settings ({', '.join(outside)}) "
             "lie outside the search space, so no trial runs them and the search cannot "
             "show whether it beats them",
             file=sys.stderr,
