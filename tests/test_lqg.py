@@ -6,7 +6,7 @@ import pytest
 
 import rail_env  # noqa: F401
 from agents import LQGController, LQRController, make_controller, observation_for
-from agents.lqg import track_step_model
+from agents.lqg import MODEL_ERROR, OBSERVATION_NOISE, track_step_model
 from agents.rollout import run_episodes
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import SPECTRA, psd, velocity_model, wavelength_band
@@ -209,3 +209,50 @@ def test_lqg_filter_takes_the_noise_of_each_entry():
     noisy = LQGController.from_env(gym.make("QuarterBogie-v0", sensor_noise={"coach_accel": 0.2}))
     gain_on = np.abs(noisy.filter_gain[:, k]).sum() / np.abs(ideal.filter_gain[:, k]).sum()
     assert gain_on < 0.5, gain_on
+
+
+def _riccati_limit(a, b, q, r, s, steps=4000):
+    """``X`` of ``X = A'XA - (A'XB + S)(R + B'XB)^-1 (B'XA + S') + Q``, iterated from
+    ``Q`` in the model's own units: the finite-horizon recursion whose limit the
+    steady-state gains are, written out without the solver or the scaling."""
+    x = q.copy()
+    for _ in range(steps):
+        coupling = a.T @ x @ b + s
+        x = a.T @ x @ a - coupling @ np.linalg.solve(r + b.T @ x @ b, coupling.T) + q
+        x = 0.5 * (x + x.T)
+    return x
+
+
+@pytest.mark.parametrize("observation", ["full", "sensors"])
+def test_lqg_gains_are_the_limits_of_the_riccati_recursions(observation):
+    """The control gain is the limit of value iteration on the design model's cost,
+    and the filter's the limit of the Kalman covariance recursion (the one-step
+    predictor of the track from the bogie's unexplained motion, with its correlated
+    noises, for ``full``; the joint state's measurement update for ``sensors``). Both
+    recursions converge within 1,000 steps. Measured agreement, relative to the largest
+    entry: the filters' 5e-15 and 2e-13, the control gain's 3e-9 (the recursion's own
+    rounding in unscaled states, which span metres to m/s²; the solver works in scaled
+    ones)."""
+    env = gym.make("QuarterBogie-v0", track="random", observation=observation)
+    lqg = LQGController.from_env(env)
+    m = lqg.model
+    ns = m.plant.a.shape[0]
+    x = _riccati_limit(m.a, m.b, m.q, m.r, m.n)
+    gain = np.linalg.solve(m.r + m.b.T @ x @ m.b, m.b.T @ x @ m.a + m.n.T)
+    np.testing.assert_allclose(lqg.gain, gain, rtol=0, atol=1e-7 * np.abs(gain).max())
+
+    w = m.process_noise.copy()
+    w[:ns, :ns] += np.diag((MODEL_ERROR * m.state_scale[:ns]) ** 2)  # the model's error
+    if observation == "full":
+        h, phi = m.a[:ns, ns:], m.a[ns:, ns:]
+        p = _riccati_limit(phi.T, h.T, w[ns:, ns:], w[:ns, :ns], w[ns:, :ns])
+        expected = (phi @ p @ h.T + w[ns:, :ns]) @ np.linalg.inv(h @ p @ h.T + w[:ns, :ns])
+    else:
+        c = np.hstack([m.obs_state, np.zeros((m.obs_state.shape[0], m.a.shape[0] - ns))])
+        v = np.diag(np.full(c.shape[0], OBSERVATION_NOISE) ** 2)
+        p = _riccati_limit(m.a.T, c.T, w, v, np.zeros((m.a.shape[0], c.shape[0])))
+        expected = p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
+    assert lqg.filter_gain.shape == expected.shape
+    np.testing.assert_allclose(
+        lqg.filter_gain, expected, rtol=0, atol=1e-9 * np.abs(expected).max()
+    )
