@@ -704,7 +704,8 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     has none there or ``folder`` is None, and the controller then loads the shipped ones
     itself. Warns, as for the shipped ones, if they were tuned for another plant or cost,
     and if ``python -m agents.tune`` wrote them before its searches started from the
-    gains already there (2026-12-23): such a search could end far from the optimum.
+    gains already there (2026-12-23): such a search could end far from the optimum (a
+    copy of the shipped gains, some of which predate it too, does not warn).
     ``folder`` naming the shipped gains' own (``agents/gains``) is the shipped gains."""
     if folder is None or name not in TUNABLE or is_shipped_gains_folder(folder):
         return TunedGains({}, [], None)
@@ -714,7 +715,7 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     path = Path(record["path"])
     elsewhere = warn_if_tuned_elsewhere(record, path, config)
     tuner = str(record.get("command", "")).startswith("python -m agents.tune")
-    if tuner and "started_from" not in record:
+    if tuner and "started_from" not in record and not _shipped_gains(record, name, config):
         warn_user(
             f"the {name} gains of {path} were tuned before python -m agents.tune started "
             "from the gains already there and polished its best trial (2026-12-23): such a "
@@ -727,6 +728,13 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
         raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale'")
     return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
+
+
+def _shipped_gains(record: Mapping[str, Any], name: str, config: EnvConfig) -> bool:
+    """Whether ``record`` holds the shipped gains of its case: a copy of the shipped
+    file, which the docs say the later tuner did not beat (docs/results.md)."""
+    shipped = load_gains(name, config.placement, config.actuator)
+    return shipped is not None and shipped["gains"] == record["gains"]
 
 
 def running_gains(name: str, config: EnvConfig, given: TunedGains) -> dict[str, Any] | None:

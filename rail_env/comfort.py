@@ -289,6 +289,10 @@ def crest_factor(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> f
     return float(np.abs(a_w).max() / rms) if rms > 0 else math.nan
 
 
+# Beyond a shock accelerometer's range (100,000 g): no ride's record, and VDV's fourth
+# power of such values overflows.
+MAX_ACCEL = 1e6  # m/s²
+
 # EN 12299's mean comfort (standard method): RMS over consecutive 5-s intervals of a
 # 5-min test zone, their 95th percentile per axis, N_MV = 6 sqrt(ax95² + ay95² + az95²).
 MEAN_COMFORT_INTERVAL = 5.0  # s
@@ -454,13 +458,29 @@ def _check_rate(fs: Any) -> float:
     return float(fs)
 
 
-def _check_signal(accel: ArrayLike, fs: float) -> NDArray[np.float64]:
+def _check_signal(accel: ArrayLike, fs: float, bounded: bool = True) -> NDArray[np.float64]:
     a = np.asarray(accel, dtype=float)
     if a.ndim != 1 or a.size < 2:
         raise ValueError(f"accel must be a 1-D array of at least 2 samples, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("accel contains NaN or infinite values")
-    _check_rate(fs)
+    fs = _check_rate(fs)
+    return _check_bound(a, fs) if bounded else a
+
+
+def _check_bound(
+    a: NDArray[np.float64], fs: float, given: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    """``a``, or ValueError naming the sample of ``given`` (default ``a``: the record
+    as given, where ``a`` is it less its mean) where ``a`` exceeds :data:`MAX_ACCEL`."""
+    peak = int(np.argmax(np.abs(a)))
+    if abs(a[peak]) > MAX_ACCEL:  # its powers (VDV's fourth) would overflow to inf
+        value = (a if given is None else given)[peak]
+        raise ValueError(
+            f"accel reaches {value:.3g} m/s² at sample {peak} ({peak / fs:.6g} s into the "
+            f"record), beyond any accelerometer's range ({MAX_ACCEL:.0e} m/s², about "
+            "100,000 g): another quantity, or a corrupt value"
+        )
     return a
 
 
@@ -663,9 +683,9 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     >>> round(float(with_gravity["weighted_rms_accel"] * np.sqrt(2)), 2)
     1.04
     """
-    a = _check_signal(accel, fs)
-    mean = float(a.mean())
-    a = a - mean  # gravity or a bias, not vibration
+    given = _check_signal(accel, fs, bounded=False)
+    mean = float(given.mean())
+    a = _check_bound(given - mean, fs, given)  # gravity or a bias, not vibration
     if fs / 2 < ISO_COMFORT_BAND[0]:  # MTVV's 1-s window would be under one sample, too
         raise ValueError(
             f"a record sampled at {fs:.3g} Hz holds no frequency of ISO 2631-1's comfort "

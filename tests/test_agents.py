@@ -984,7 +984,8 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
 def test_gains_a_tuner_without_a_start_wrote_say_so(tmp_path):
     """A gains file python -m agents.tune wrote before its searches started from the
     gains already there (no 'started_from') may sit far from the optimum: its use warns,
-    naming the command that tunes it again; one the tuner writes now does not."""
+    naming the command that tunes it again; one the tuner writes now does not, nor a
+    copy of the shipped file (25 of the 27 shipped files predate that start too)."""
     import json
     import warnings
 
@@ -994,16 +995,32 @@ def test_gains_a_tuner_without_a_start_wrote_say_so(tmp_path):
     record = load_gains("pid", "secondary", "ideal")
     record.pop("path")
     command = "python -m agents.tune --controller pid --placement secondary --write-gains"
-    old = {k: v for k, v in record.items() if k != "started_from"} | {"command": command}
+    shipped = {k: v for k, v in record.items() if k != "started_from"} | {"command": command}
+    loop = record["gains"]["secondary"]
+    old = shipped | {"gains": {**record["gains"], "secondary": {**loop, "kp": 1.1 * loop["kp"]}}}
     path = tmp_path / "pid-secondary-ideal.json"
     path.write_text(json.dumps(old))
     with pytest.warns(UserWarning, match="tuned before python -m agents.tune started") as w:
         gains_from(tmp_path, "pid", config)
     assert f"tune again: {command}" in str(w[0].message)
-    path.write_text(json.dumps(old | {"started_from": []}))
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert gains_from(tmp_path, "pid", config).path == path
+    for quiet in (old | {"started_from": []}, shipped):
+        path.write_text(json.dumps(quiet))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert gains_from(tmp_path, "pid", config).path == path
+    # the shipped files without a start: copied, none warns
+    for name in ("pid", "skyhook", "lqr"):
+        for placement in ("secondary", "primary", "both"):
+            for actuator in ("ideal", "lag", "hydraulic"):
+                kept = load_gains(name, placement, actuator)
+                if "started_from" in kept:
+                    continue
+                copy = tmp_path / Path(kept.pop("path")).name
+                copy.write_text(json.dumps(kept))
+                case = EnvConfig.from_kwargs(placement=placement, actuator=actuator, track="random")
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error")
+                    assert gains_from(tmp_path, name, case).path == copy
 
 
 @pytest.mark.parametrize(

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -280,6 +282,14 @@ def test_comfort_bad_inputs():
         mtvv(record, 200.0, tau=True)
     for rate in (np.int64(200), np.float32(200.0)):  # a NumPy rate is its number
         assert weighted_rms(record, rate) == weighted_rms(record, 200.0)
+    # A corrupt value: its fourth power (VDV) overflowed, and ride_comfort ended in a
+    # StopIteration placing an infinite N_MV on EN 12299's scale.
+    corrupt = record.copy()
+    corrupt[17] = 1e300
+    with pytest.raises(ValueError, match=r"reaches 1e\+300 m/s² at sample 17 \(0.085 s into"):
+        ride_comfort(corrupt, 200.0)
+    figures = ride_comfort(9e5 * record, 200.0)  # near the largest accepted: all finite
+    assert all(math.isfinite(v) for v in figures.values() if isinstance(v, float))
 
 
 def test_running_rms_and_mtvv_of_a_sine_and_a_pulse_are_iso_2631_1_s_integrals():
