@@ -460,8 +460,8 @@ def _check_rate(fs: Any) -> float:
 
 def _check_signal(accel: ArrayLike, fs: float, bounded: bool = True) -> NDArray[np.float64]:
     a = np.asarray(accel, dtype=float)
-    if a.ndim != 1 or a.size < 2:
-        raise ValueError(f"accel must be a 1-D array of at least 2 samples, got shape {a.shape}")
+    if a.ndim != 1 or a.size < 1:  # one sample: an episode of one control step
+        raise ValueError(f"accel must be a 1-D array of at least 1 sample, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("accel contains NaN or infinite values")
     fs = _check_rate(fs)

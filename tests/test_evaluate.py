@@ -120,6 +120,32 @@ def test_vdv_of_a_constant():
     )
 
 
+def test_episodes_of_one_control_step_have_their_comfort_figures():
+    """An episode of one step (``episode_seconds=dt``) holds one sample of the weighted
+    acceleration: its RMS and peak are that sample's size, its VDV ``|a| dt^0.25``.
+    train.py's validation and evaluate.py ended in a traceback on such a run ("at
+    least 2 samples")."""
+    import gymnasium as gym
+
+    from agents.rollout import run_episodes
+
+    kw = {"track": "random", "episode_seconds": 0.01}
+    seeds = eval_seeds(2)
+    episodes = run_episodes(
+        make_controller("passive", gym.make("QuarterBogie-v0", **kw)), kw, seeds
+    )
+    for i, seed in enumerate(seeds):  # the reference: one step of a single env
+        env = gym.make("QuarterBogie-v0", **kw)
+        env.reset(seed=seed)
+        *_, truncated, info = env.step(np.zeros(1, np.float32))
+        assert truncated
+        size = abs(float(info["weighted_accel"]))
+        assert episodes.weighted_rms_accel()[i] == pytest.approx(size, rel=1e-9)
+        assert episodes.vdv()[i] == pytest.approx(size * 0.01**0.25, rel=1e-9)
+        assert episodes.crest_factor()[i] == pytest.approx(1.0)
+        assert np.isfinite(episodes.mtvv()[i])
+
+
 def test_mean_ci95():
     mean, half, n = mean_ci95([1.0, 2.0, 3.0, 4.0])
     assert (mean, n) == (2.5, 4)
