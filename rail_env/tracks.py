@@ -381,6 +381,7 @@ class ProfileTrack:
             raise ValueError("a profile needs at least 2 points")
         if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.levels))):
             raise ValueError("profile distance and level must be finite")
+        check_levels(self.distance, self.levels, name)
         steps = np.diff(self.distance)
         if steps.min() <= 0:
             raise ValueError("profile distance must be strictly increasing")
@@ -501,7 +502,27 @@ def _read_profile(
     inode even within one tick of a coarse file clock). The tracks made from it share
     the arrays, as the envs' tracks of one profile already do: nothing writes to them
     (the envs' :class:`ProfilePool` copies them)."""
-    return _parse_profile(Path(shown))
+    xs, zs = _parse_profile(Path(shown))
+    check_levels(xs, zs, shown)  # before the gradient is taken off, the file's own values
+    return xs, zs
+
+
+# A level beyond this, m, is no track's (the highest lines run at 5 km): a corrupt
+# value, whose ride runs on to 1e303 m/s² without a non-finite state to stop it.
+HIGHEST_LEVEL = 1e4
+
+
+def check_levels(distance: NDArray[np.float64], level: NDArray[np.float64], name: str = "") -> None:
+    """ValueError naming the first level beyond :data:`HIGHEST_LEVEL` (and ``name``, a
+    profile's file), if any."""
+    beyond = np.flatnonzero(np.abs(level) > HIGHEST_LEVEL)
+    if beyond.size:
+        k = int(beyond[0])
+        raise ValueError(
+            f"{name + ': ' if name else ''}profile level {level[k]:.3g} m at distance "
+            f"{distance[k]:g} m is beyond any track's height ({HIGHEST_LEVEL:,.0f} m): a "
+            "corrupt value, or another quantity"
+        )
 
 
 # A mean gradient this steep or steeper is taken off, and said: a line's grade (1 ‰

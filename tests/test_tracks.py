@@ -284,6 +284,11 @@ def test_a_profile_start_off_the_profile_is_refused(start):
         ),
         ("distance,level (Mm)\n0,0\n1,0\n", r"column 'level \(Mm\)' is in 'Mm'"),  # not mm
         ("distance (km),level\n0,0\n1e306,0\n", r"distance 1e306 overflows a float once"),
+        (  # a corrupt value: the ride ran on to 1e303 m/s², finite, and evaluate.py crashed
+            "distance,level\n0,0\n0.25,1e300\n0.5,0\n",
+            r"profile.csv: profile level 1e\+300 m at distance 0.25 m is beyond any track's "
+            r"height \(10,000 m\)",
+        ),
         (
             "distance,level (m),level (mm)\n0,0,0\n1,0,0\n",
             r"profile.csv:1: 2 columns are 'level' \(\['level \(m\)', 'level \(mm\)'\]\)",
@@ -293,6 +298,28 @@ def test_a_profile_start_off_the_profile_is_refused(start):
 def test_malformed_profile_names_file_and_line(tmp_path, text, match):
     with pytest.raises(ValueError, match=match):
         ProfileTrack.from_csv(write(tmp_path, text), speed=10.0)
+
+
+def test_a_mountain_line_s_levels_are_read_and_ride_as_at_sea_level(tmp_path):
+    """Levels above sea level (3,000 m, as on the highest lines) are a track's: the env
+    rides them as the same section at 0 m, to rounding, though a corrupt one of 1e300
+    is refused (above)."""
+    import gymnasium as gym
+
+    import rail_env  # noqa: F401
+
+    x = np.arange(0.0, 100.0, 0.25)
+    z = 0.002 * np.sin(2 * np.pi * x / 7.0)
+    rides = []
+    for datum in (0.0, 3000.0):
+        path = tmp_path / f"section-{datum:g}.csv"
+        path.write_text(
+            "distance,level\n" + "".join(f"{a},{datum + b}\n" for a, b in zip(x, z, strict=True))
+        )
+        env = gym.make("QuarterBogie-v0", track=str(path), speed=20.0, episode_seconds=0.5)
+        env.reset(seed=0)
+        rides.append([env.step(np.zeros(1, np.float32))[0] for _ in range(50)])
+    np.testing.assert_allclose(rides[1], rides[0], rtol=0, atol=1e-5)
 
 
 def test_a_profile_counted_down_is_run_in_its_order(tmp_path):
