@@ -289,8 +289,8 @@ def crest_factor(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> f
     return float(np.abs(a_w).max() / rms) if rms > 0 else math.nan
 
 
-# Beyond a shock accelerometer's range (100,000 g): no ride's record, and VDV's fourth
-# power of such values overflows.
+# Beyond a shock accelerometer's range (100,000 g): no measured record's value, but a
+# corrupt one (ride_comfort refuses it; 1e300's fourth power, VDV's, overflows).
 MAX_ACCEL = 1e6  # m/s²
 
 # EN 12299's mean comfort (standard method): RMS over consecutive 5-s intervals of a
@@ -362,7 +362,11 @@ def mean_comfort_vertical(
         "zone_n_mv_vertical": (6.0 * a_zp95).tolist(),
         "a_zp95": worst,
         "n_mv_vertical": index,
-        "scale": next(label for bound, label in MEAN_COMFORT_SCALE if index < bound),
+        # an overflow's infinite index (a record's values near 1e77) is the last band
+        "scale": next(
+            (label for bound, label in MEAN_COMFORT_SCALE if index < bound),
+            MEAN_COMFORT_SCALE[-1][1],
+        ),
     }
 
 
@@ -458,26 +462,25 @@ def _check_rate(fs: Any) -> float:
     return float(fs)
 
 
-def _check_signal(accel: ArrayLike, fs: float, bounded: bool = True) -> NDArray[np.float64]:
+def _check_signal(accel: ArrayLike, fs: float) -> NDArray[np.float64]:
     a = np.asarray(accel, dtype=float)
     if a.ndim != 1 or a.size < 1:  # one sample: an episode of one control step
         raise ValueError(f"accel must be a 1-D array of at least 1 sample, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("accel contains NaN or infinite values")
-    fs = _check_rate(fs)
-    return _check_bound(a, fs) if bounded else a
+    _check_rate(fs)
+    return a
 
 
 def _check_bound(
-    a: NDArray[np.float64], fs: float, given: NDArray[np.float64] | None = None
+    a: NDArray[np.float64], fs: float, given: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """``a``, or ValueError naming the sample of ``given`` (default ``a``: the record
-    as given, where ``a`` is it less its mean) where ``a`` exceeds :data:`MAX_ACCEL`."""
+    """``a`` (a record less its mean), or ValueError naming the sample, and its value in
+    the record as ``given``, where ``a`` exceeds :data:`MAX_ACCEL`."""
     peak = int(np.argmax(np.abs(a)))
-    if abs(a[peak]) > MAX_ACCEL:  # its powers (VDV's fourth) would overflow to inf
-        value = (a if given is None else given)[peak]
+    if abs(a[peak]) > MAX_ACCEL:
         raise ValueError(
-            f"accel reaches {value:.3g} m/s² at sample {peak} ({peak / fs:.6g} s into the "
+            f"accel reaches {given[peak]:.3g} m/s² at sample {peak} ({peak / fs:.6g} s into the "
             f"record), beyond any accelerometer's range ({MAX_ACCEL:.0e} m/s², about "
             "100,000 g): another quantity, or a corrupt value"
         )
@@ -683,7 +686,7 @@ def ride_comfort(accel: ArrayLike, fs: float, weighting: str = "Wk") -> dict[str
     >>> round(float(with_gravity["weighted_rms_accel"] * np.sqrt(2)), 2)
     1.04
     """
-    given = _check_signal(accel, fs, bounded=False)
+    given = _check_signal(accel, fs)
     mean = float(given.mean())
     a = _check_bound(given - mean, fs, given)  # gravity or a bias, not vibration
     if fs / 2 < ISO_COMFORT_BAND[0]:  # MTVV's 1-s window would be under one sample, too

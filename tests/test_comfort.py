@@ -290,6 +290,11 @@ def test_comfort_bad_inputs():
         ride_comfort(corrupt, 200.0)
     figures = ride_comfort(9e5 * record, 200.0)  # near the largest accepted: all finite
     assert all(math.isfinite(v) for v in figures.values() if isinstance(v, float))
+    # The measures themselves take any finite record: a simulated ride past it (an env's
+    # 1000-m step, warned of as mm given for m) is evaluated, not refused.
+    assert weighted_rms(1e7 * record, 200.0) == pytest.approx(1e7 * weighted_rms(record, 200.0))
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e200 squared overflows
+        assert mean_comfort_vertical(np.full(2000, 1e200), 100.0)["scale"] == "very uncomfortable"
 
 
 def test_running_rms_and_mtvv_of_a_sine_and_a_pulse_are_iso_2631_1_s_integrals():
