@@ -381,7 +381,6 @@ class ProfileTrack:
             raise ValueError("a profile needs at least 2 points")
         if not (np.all(np.isfinite(self.distance)) and np.all(np.isfinite(self.levels))):
             raise ValueError("profile distance and level must be finite")
-        check_levels(self.distance, self.levels, name)
         steps = np.diff(self.distance)
         if steps.min() <= 0:
             raise ValueError("profile distance must be strictly increasing")
@@ -512,14 +511,14 @@ def _read_profile(
 HIGHEST_LEVEL = 1e4
 
 
-def check_levels(distance: NDArray[np.float64], level: NDArray[np.float64], name: str = "") -> None:
-    """ValueError naming the first level beyond :data:`HIGHEST_LEVEL` (and ``name``, a
-    profile's file), if any."""
+def check_levels(distance: NDArray[np.float64], level: NDArray[np.float64], name: str) -> None:
+    """ValueError naming the first level of profile file ``name`` beyond
+    :data:`HIGHEST_LEVEL`, if any."""
     beyond = np.flatnonzero(np.abs(level) > HIGHEST_LEVEL)
     if beyond.size:
         k = int(beyond[0])
         raise ValueError(
-            f"{name + ': ' if name else ''}profile level {level[k]:.3g} m at distance "
+            f"{name}: profile level {level[k]:.3g} m at distance "
             f"{distance[k]:g} m is beyond any track's height ({HIGHEST_LEVEL:,.0f} m): a "
             "corrupt value, or another quantity"
         )
