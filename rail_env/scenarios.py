@@ -205,6 +205,47 @@ def warn_if_mixed_overrides(options: TrackOptions) -> None:
         )
 
 
+# The options only one kind of track reads (spectrum and speed also set the LQG's and
+# MPC's track model, whatever the track).
+SHAPING_OPTIONS = {
+    "step": ("step_amplitude", "step_time"),
+    "bump": ("bump_height", "bump_length"),
+}
+
+
+def warn_if_unused_options(kind: str, options: TrackOptions) -> None:
+    """Warn of a step's or a bump's options set away from their defaults in an env whose
+    ``kind`` of track is another (not ``mixed``, which :func:`warn_if_mixed_overrides`
+    covers): only a reset asking for that kind of track reads them.
+
+    Examples
+    --------
+    >>> import warnings
+    >>> from rail_env.scenarios import TrackOptions, warn_if_unused_options
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     warn_if_unused_options("random", TrackOptions(bump_height=0.02))
+    >>> print(caught[0].message)  # doctest: +ELLIPSIS
+    bump_height=0.02 with track='random': it shapes the bump tracks, and only a reset ...
+    """
+    if kind == "mixed":
+        return
+    default = TrackOptions()
+    for shaped, names in SHAPING_OPTIONS.items():
+        given = [
+            f"{name}={getattr(options, name)!r}"
+            for name in names
+            if kind != shaped and getattr(options, name) != getattr(default, name)
+        ]
+        if given:
+            it, shapes = ("they", "shape") if len(given) > 1 else ("it", "shapes")
+            warn_user(
+                f"{', '.join(given)} with track={kind!r}: {it} {shapes} the {shaped} tracks, "
+                f"and only a reset asking for one uses {'them' if it == 'they' else 'it'} "
+                f"(reset(options={{'track': {shaped!r}}}))"
+            )
+
+
 def make_track(
     kind: str,
     options: TrackOptions,

@@ -888,6 +888,36 @@ def test_track_options_a_mixed_track_draws_over_are_warned_of_once():
     assert len(said) == 1
 
 
+def test_a_step_s_or_bump_s_options_on_another_track_are_warned_of():
+    """bump_height= with track='random' (or a profile) runs no bump: said when the env
+    is made, once for the batch, and the bump a reset asks for has that height. A step's
+    or bump's own options, and spectrum= and speed= (which also set LQG's track model)
+    with a step, are not."""
+    example = Path(__file__).parents[1] / "examples" / "fra4_synthetic_section.csv"
+    cases = [
+        ({"track": "random", "bump_height": 0.02}, r"bump_height=0.02 with track='random'"),
+        (
+            {"track": "bump", "step_amplitude": 0.02, "step_time": 1.0},
+            r"step_amplitude=0.02, step_time=1.0 with track='bump': they shape the step",
+        ),
+        ({"track": str(example), "bump_length": 5.0}, r"bump_length=5.0 with track='.*csv'"),
+    ]
+    for kw, match in cases:
+        with pytest.warns(RailEnvWarning, match=match):
+            env = make(**kw)
+    _, info = env.reset(seed=0, options={"track": "bump"})
+    assert info["scenario"]["length"] == 5.0
+    with pytest.warns(RailEnvWarning, match=r"bump_height=0.02 with track='step'") as said:
+        gym.make_vec("QuarterBogie-v0", num_envs=4, track="step", bump_height=0.02)
+    assert len(said) == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        make(track="step", step_amplitude=0.02, step_time=1.0)
+        make(track="bump", bump_height=0.02, bump_length=5.0, speed=20.0)
+        make(track="step", spectrum="fra3", speed=40.0)
+        make(track="random", step_amplitude=0.01)  # the default
+
+
 def test_a_profile_start_on_a_track_that_is_no_profile_is_warned_of():
     """As train.py refuses --profile-start with random training tracks: it starts
     nothing. (Not with the default mixed track: an evaluation makes one with a run's

@@ -61,6 +61,7 @@ from rail_env.scenarios import (
     is_profile,
     make_track,
     warn_if_mixed_overrides,
+    warn_if_unused_options,
 )
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
@@ -642,7 +643,8 @@ class BogieBatch:
                 np.random.default_rng(0),  # a random start: checked, not used
             )
             self._warn_if_long(started, config)
-        elif config.track in ("step", "bump", "random") and config.track_options.profile_start:
+        warn_if_unused_options(config.track, config.track_options)
+        if config.track in ("step", "bump", "random") and config.track_options.profile_start:
             warn_user(  # train.py refuses it: --profile-start has no effect on ...
                 f"profile_start={config.track_options.profile_start!r} with track="
                 f"{config.track!r}: it places the episodes on a profile CSV (track="
