@@ -249,7 +249,12 @@ class BogieParams:
         metres under the weight it carries (the paper's: 13, 12 and 1 mm)."""
         from rail_env.user_warnings import UnitWarning, warn_user
 
-        for name, least in (("coach_mass", 100.0), ("frame_mass", 10.0), ("wheelset_mass", 10.0)):
+        in_grams = set()
+        for name, least, most in (
+            ("coach_mass", 100.0, 1e6),
+            ("frame_mass", 10.0, 1e5),
+            ("wheelset_mass", 10.0, 1e5),
+        ):
             mass = getattr(self, name)
             if mass < least:
                 warn_user(
@@ -257,10 +262,19 @@ class BogieParams:
                     f"be {1000 * mass:g} (ignore this for a model rig)",
                     UnitWarning,
                 )
-        carried = {  # the weight each spring carries, N
-            "secondary_stiffness": self.coach_mass * GRAVITY,
-            "primary_stiffness": (self.coach_mass + self.frame_mass) * GRAVITY,
-            "contact_stiffness": (self.coach_mass + self.frame_mass + self.wheelset_mass) * GRAVITY,
+            elif mass > most:  # grams given for kg: the springs' sag follows from it
+                in_grams.add(name)
+                warn_user(
+                    f"BogieParams.{name} {mass:g} kg, over {most:g} kg (Table I's is "
+                    f"{getattr(BogieParams, name):g}): masses are in kg, and {mass:g} g would "
+                    f"be {mass / 1000:g}",
+                    UnitWarning,
+                )
+        masses = ("coach_mass", "frame_mass", "wheelset_mass")
+        carried = {  # the weight each spring carries, N, and the masses that make it
+            "secondary_stiffness": masses[:1],
+            "primary_stiffness": masses[:2],
+            "contact_stiffness": masses,
         }
         for name, k, m in (
             ("secondary_damping", self.secondary_stiffness, self.coach_mass),
@@ -276,9 +290,10 @@ class BogieParams:
                     f"{1e3 * c:g} (0 for none is not warned)",
                     UnitWarning,
                 )
-        for name, weight in carried.items():
+        for name, on in carried.items():
             k = getattr(self, name)
-            if weight / k > LARGEST_STATIC_SAG:
+            weight = GRAVITY * sum(getattr(self, mass) for mass in on)
+            if weight / k > LARGEST_STATIC_SAG and not in_grams.intersection(on):
                 warn_user(
                     f"BogieParams.{name} {k:g} N/m sags {weight / k:.3g} m under the "
                     f"weight it carries: stiffnesses are in N/m, and {k:g} kN/m would be "

@@ -113,6 +113,12 @@ def test_static_deflections_are_the_weight_each_spring_carries_over_its_stiffnes
     [
         ({"coach_mass": 8.0}, "coach_mass 8 kg: masses are in kg, and 8 t would be 8000"),
         ({"wheelset_mass": 1.5}, "wheelset_mass 1.5 kg"),
+        (  # grams: the springs' sag (20 m) followed from the mass, which is named instead
+            {"coach_mass": 8e6},
+            "coach_mass 8e+06 kg, over 1e+06 kg (Table I's is 8000): masses are in kg, and "
+            "8e+06 g would be 8000",
+        ),
+        ({"frame_mass": 653_750.0}, "frame_mass 653750 kg, over 100000 kg"),
         (
             {"secondary_stiffness": 5.8},  # MN/m meant
             "secondary_stiffness 5.8 N/m sags 1.35e+04 m under the weight it carries",
@@ -134,12 +140,15 @@ def test_a_value_in_another_unit_is_said(changes, said):
 
     from rail_env.user_warnings import UnitWarning
 
-    with pytest.warns(UnitWarning, match=re.escape(said)):
+    with pytest.warns(UnitWarning, match=re.escape(said)) as caught:
         BogieParams(**changes)
+    if "over" in said:  # not also "stiffnesses are in N/m" for the springs the mass sags
+        assert len(caught) == 1, [str(w.message) for w in caught]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         BogieParams()  # Table I: sags of 13.5, 12.1 and 1.0 mm
         BogieParams(coach_mass=20_000.0, secondary_stiffness=0.6e6)  # laden, on soft springs
+        BogieParams(coach_mass=60_000.0, secondary_stiffness=2e7)  # a heavy freight share
         BogieParams(secondary_damping=0.0, primary_damping=0.0)  # undamped, as meant
         BogieParams(primary_stiffness=1e13)  # a rigid primary: a small ratio, not a unit
 
