@@ -544,6 +544,8 @@ def test_zero_action_ideal_is_passive_and_actions_are_clipped():
         (np.array([np.inf]), "finite"),
         (np.zeros(2), r"shape \(1,\)"),
         ("up", "number"),
+        (True, "booleans"),  # a discrete agent's: ran as the full command
+        (np.array([False]), "booleans"),
     ],
 )
 def test_bad_actions(action, match):

@@ -430,6 +430,14 @@ def test_vector_bad_actions():
         envs.step(np.zeros((3, 1)))
     with pytest.raises(ValueError, match=r"env\(s\) \[1\]"):
         envs.step(np.array([[0.0], [np.nan]]))
+    with pytest.raises(ValueError, match="booleans"):
+        envs.step(np.array([[True], [False]]))
+    with pytest.raises(ValueError, match="actions must be numbers, got"):
+        envs.step([["up"], ["down"]])
+    sb3 = QuarterBogieSB3VecEnv(num_envs=2)
+    sb3.reset()
+    with pytest.raises(ValueError, match="booleans"):
+        sb3.step(np.array([True, False]))
     with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
         QuarterBogieVectorEnv(num_envs=0)
 

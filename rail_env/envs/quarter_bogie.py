@@ -19,11 +19,14 @@ from rail_env.system import SuspensionSystem
 
 
 def check_action(action: Any, n: int) -> NDArray[np.float64]:
-    """Validate one action: shape ``(n,)`` (a scalar is accepted for n = 1), all finite."""
+    """Validate one action: shape ``(n,)`` (a scalar is accepted for n = 1), all finite,
+    numbers (not bools: a discrete agent's True ran as a full command)."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
         raise ValueError(f"action must be {n} number(s), got {action!r}") from None
+    if np.asarray(action).dtype == np.bool_:
+        raise ValueError(f"action must be {n} number(s) in [-1, 1], got booleans: {action!r}")
     if a.shape != (n,):
         if a.ndim == 0 and n == 1:
             a = a.reshape(1)
@@ -73,7 +76,7 @@ class QuarterBogieEnv(SpecTrackAsText, gym.Env):
     (secondary first). The command is a fraction of each actuator's force limit
     (``SuspensionLimits``, 12 kN by default): the force itself (``ideal``), the set-point
     of a first-order lag (``lag``, 1/60 s), or the servo-valve spool opening
-    (``hydraulic``). Actions are clipped to [-1, 1]; a non-finite action or one of the
+    (``hydraulic``). Actions are clipped to [-1, 1]; a non-finite action, a boolean one or one of the
     wrong shape raises ``ValueError``. Zero action with the ideal actuator is the
     passive bogie.
 
