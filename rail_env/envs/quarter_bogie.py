@@ -76,9 +76,9 @@ class QuarterBogieEnv(SpecTrackAsText, gym.Env):
     (secondary first). The command is a fraction of each actuator's force limit
     (``SuspensionLimits``, 12 kN by default): the force itself (``ideal``), the set-point
     of a first-order lag (``lag``, 1/60 s), or the servo-valve spool opening
-    (``hydraulic``). Actions are clipped to [-1, 1]; a non-finite action, a boolean one or one of the
-    wrong shape raises ``ValueError``. Zero action with the ideal actuator is the
-    passive bogie.
+    (``hydraulic``). Actions are clipped to [-1, 1]; a non-finite action, a boolean one
+    or one of the wrong shape raises ``ValueError``. Zero action with the ideal actuator
+    is the passive bogie.
 
     ## Observation Space
 
