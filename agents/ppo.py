@@ -303,9 +303,17 @@ def load_hyperparams(placement: str, actuator: str, path: str | Path | None = No
     (8, 'random')
     """
     layers = [_read_table(None)] + ([_read_table(path)] if path is not None else [])
+    applying = ("default", placement, f"{placement}-{actuator}")
+    if path is not None and not any(layers[1].get(key) for key in applying):
+        held = sorted(key for key, section in layers[1].items() if section)
+        warn_user(
+            f"hyperparameter file {path} sets nothing for {placement}-{actuator} ("
+            + (f"its sections {held} are for other cases" if held else "it holds no settings")
+            + f"; those that apply: {list(applying)}): the shipped settings stand"
+        )
     resolved: dict[str, Any] = {}
     for table in layers:
-        for key in ("default", placement, f"{placement}-{actuator}"):
+        for key in applying:
             for name, value in (table.get(key) or {}).items():
                 earlier = resolved.get(name)
                 if name in MERGED_KEYS and isinstance(value, dict) and isinstance(earlier, dict):

@@ -1083,6 +1083,33 @@ def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(
     assert res.returncode == 2 and sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_a_hyperparameter_file_setting_nothing_for_the_case_is_warned_of(tmp_path):
+    """A --config of only a `primary:` section, or an empty one, trained a secondary
+    run on the shipped settings without a word; a file that sets anything for the case
+    is not warned of."""
+    import warnings
+
+    from rail_env.user_warnings import RailEnvWarning
+
+    mine = tmp_path / "mine.yml"
+    shipped = load_hyperparams("secondary", "ideal")
+    for text, said in (
+        ("primary: {n_steps: 512}\nboth-lag: {}\n", r"its sections \['primary'\] are for other"),
+        ("", "it holds no settings"),
+        ("secondary-lag: {n_steps: 512}\n", r"those that apply: \['default', 'secondary', 'se"),
+    ):
+        mine.write_text(text)
+        with pytest.warns(
+            RailEnvWarning, match=f"mine.yml sets nothing for secondary-ideal .*{said}"
+        ):
+            assert load_hyperparams("secondary", "ideal", mine) == shipped
+    for text in ("default: {n_steps: 512}\n", "secondary-ideal: {gamma: 0.98}\n"):
+        mine.write_text(text)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert load_hyperparams("secondary", "ideal", mine) != shipped
+
+
 def test_hyperparams_resolve_per_case(tmp_path):
     hp = load_hyperparams("both", "hydraulic")
     assert hp["n_envs"] == 8 and hp["n_timesteps"] == 2000000
