@@ -1147,7 +1147,7 @@ def summary_table(
         bands: dict[str, list[str]] = {}  # each place on the scale, its controllers
         for name, wz in sorted(means.items(), key=lambda item: item[1]):
             if (place := sperling_scale(wz)) is not None:
-                bands.setdefault(place, []).append(f"{name} {wz:.3g}")
+                bands.setdefault(place, []).append(f"{name} {wz:.2f}")  # 2.00, not 2
         if bands:
             placed = "; ".join(f"{place}: {', '.join(names)}" for place, names in bands.items())
             lines += ["", f"Mean Sperling Wz ({sc.name}) on Sperling's scale: {placed}."]

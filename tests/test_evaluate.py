@@ -283,7 +283,7 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
         wz = m[name]["random"]["sperling_wz"].mean()
         low = max(x for x in marks if x < wz)  # none of these ride at a mark or past 4
         high = min(x for x in marks if x > wz)
-        place = placed[f"{name} {wz:.3g}"]
+        place = placed[f"{name} {wz:.2f}"]  # two decimals each: 2.00, not 2
         assert place.startswith(f"between {low:g} (") and f" and {high:g} (" in place, place
 
 
