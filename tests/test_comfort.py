@@ -290,8 +290,8 @@ def test_comfort_bad_inputs():
         ride_comfort(corrupt, 200.0)
     figures = ride_comfort(9e5 * record, 200.0)  # near the largest accepted: all finite
     assert all(math.isfinite(v) for v in figures.values() if isinstance(v, float))
-    # The measures themselves take any finite record: a simulated ride past it (an env's
-    # 1000-m step, warned of as mm given for m) is evaluated, not refused.
+    # The measures themselves take any finite record, as evaluate.py's of simulated rides
+    # need (an env's 1000-m step, warned of as mm given for m, rides to 2.8e6 m/s²).
     assert weighted_rms(1e7 * record, 200.0) == pytest.approx(1e7 * weighted_rms(record, 200.0))
     with np.errstate(over="ignore", invalid="ignore"):  # 1e200 squared overflows
         assert mean_comfort_vertical(np.full(2000, 1e200), 100.0)["scale"] == "very uncomfortable"

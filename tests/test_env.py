@@ -892,7 +892,8 @@ def test_track_options_a_mixed_track_draws_over_are_warned_of_once():
 
 def test_a_step_s_or_bump_s_options_on_another_track_are_warned_of():
     """bump_height= with track='random' (or a profile) runs no bump: said when the env
-    is made, once for the batch, and the bump a reset asks for has that height. A step's
+    is made, once for the batch, and the bump a reset asks for has it (bump_length=5.0
+    on the profile's env). A step's
     or bump's own options, and spectrum= and speed= (which also set LQG's track model)
     with a step, are not."""
     example = Path(__file__).parents[1] / "examples" / "fra4_synthetic_section.csv"
