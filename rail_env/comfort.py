@@ -362,7 +362,7 @@ def mean_comfort_vertical(
         "zone_n_mv_vertical": (6.0 * a_zp95).tolist(),
         "a_zp95": worst,
         "n_mv_vertical": index,
-        # an overflow's infinite index (values past 1e154, whose squares overflow): the last band
+        # an overflowed index (NaN or inf: values past 1e154, whose squares overflow): last band
         "scale": next(
             (label for bound, label in MEAN_COMFORT_SCALE if index < bound),
             MEAN_COMFORT_SCALE[-1][1],
