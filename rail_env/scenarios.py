@@ -8,6 +8,7 @@ ignores the amplitude and speed settings and draws its own within documented ran
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -185,16 +186,22 @@ def check_track_size(kind: str, options: TrackOptions, duration: float) -> None:
             RandomTrack.check_size(spectrum, MIXED_SPEED[1], duration)
 
 
+def _set_away_from_defaults(options: TrackOptions, names: Iterable[str]) -> list[str]:
+    """``"name=value"`` of each of ``names`` that ``options`` sets away from its default."""
+    default = TrackOptions()
+    return [
+        f"{name}={getattr(options, name)!r}"
+        for name in names
+        if getattr(options, name) != getattr(default, name)
+    ]
+
+
 def warn_if_mixed_overrides(options: TrackOptions) -> None:
     """Warn of track options set away from their defaults that a ``mixed`` track's draw
     replaces (all but ``profile_start``): given to run every episode on them, most likely,
     they apply only to the tracks a reset asks for."""
-    default = TrackOptions()
-    given = [
-        f"{f.name}={getattr(options, f.name)!r}"
-        for f in fields(TrackOptions)
-        if f.name != "profile_start" and getattr(options, f.name) != getattr(default, f.name)
-    ]
+    drawn = (f.name for f in fields(TrackOptions) if f.name != "profile_start")
+    given = _set_away_from_defaults(options, drawn)
     if given:
         warn_user(
             f"{', '.join(given)} with track='mixed' (the env's default): a mixed track draws each "
@@ -230,18 +237,13 @@ def warn_if_unused_options(kind: str, options: TrackOptions) -> None:
     """
     if kind == "mixed":
         return
-    default = TrackOptions()
     for shaped, names in SHAPING_OPTIONS.items():
-        given = [
-            f"{name}={getattr(options, name)!r}"
-            for name in names
-            if kind != shaped and getattr(options, name) != getattr(default, name)
-        ]
+        given = _set_away_from_defaults(options, names) if kind != shaped else []
         if given:
-            it, shapes = ("they", "shape") if len(given) > 1 else ("it", "shapes")
+            they_shape, them = ("they shape", "them") if len(given) > 1 else ("it shapes", "it")
             warn_user(
-                f"{', '.join(given)} with track={kind!r}: {it} {shapes} the {shaped} tracks, "
-                f"and only a reset asking for one uses {'them' if it == 'they' else 'it'} "
+                f"{', '.join(given)} with track={kind!r}: {they_shape} the {shaped} tracks, "
+                f"and only a reset asking for one uses {them} "
                 f"(reset(options={{'track': {shaped!r}}}))"
             )
 

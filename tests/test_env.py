@@ -544,6 +544,7 @@ def test_zero_action_ideal_is_passive_and_actions_are_clipped():
         (np.array([np.inf]), "finite"),
         (np.zeros(2), r"shape \(1,\)"),
         ("up", "number"),
+        ([[0.1], [0.2, 0.3]], r"action must be 1 number\(s\), got"),  # ragged: not NumPy's
         (True, "booleans"),  # a discrete agent's: ran as the full command
         (np.array([False]), "booleans"),
     ],

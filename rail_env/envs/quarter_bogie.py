@@ -21,13 +21,13 @@ from rail_env.system import SuspensionSystem
 def check_action(action: Any, n: int) -> NDArray[np.float64]:
     """Validate one action: shape ``(n,)`` (a scalar is accepted for n = 1), all finite,
     numbers (not bools: a discrete agent's True ran as a full command)."""
-    given = np.asarray(action)
-    if given.dtype == np.bool_:
-        raise ValueError(f"action must be {n} number(s) in [-1, 1], got booleans: {action!r}")
-    try:
+    try:  # a ragged list fails in asarray, a string in astype
+        given = np.asarray(action)
         a = given.astype(np.float64, copy=False)
     except (TypeError, ValueError):
         raise ValueError(f"action must be {n} number(s), got {action!r}") from None
+    if given.dtype == np.bool_:
+        raise ValueError(f"action must be {n} number(s) in [-1, 1], got booleans: {action!r}")
     if a.shape != (n,):
         if a.ndim == 0 and n == 1:
             a = a.reshape(1)

@@ -38,12 +38,13 @@ from rail_env.reward import TERMS
 def check_actions(actions: Any, num_envs: int, n: int) -> NDArray[np.float64]:
     """Validate a batch of actions: shape ``(num_envs, n)``, all finite, numbers (not
     bools)."""
-    if np.asarray(actions).dtype == np.bool_:
-        raise ValueError(f"actions must be numbers in [-1, 1], got booleans: {actions!r}")
-    try:
-        a = np.asarray(actions, dtype=np.float64)
+    try:  # a ragged list fails in asarray, a string in astype
+        given = np.asarray(actions)
+        a = given.astype(np.float64, copy=False)
     except (TypeError, ValueError):
         raise ValueError(f"actions must be numbers, got {actions!r}") from None
+    if given.dtype == np.bool_:
+        raise ValueError(f"actions must be numbers in [-1, 1], got booleans: {actions!r}")
     if a.ndim == 1 and n == 1 and a.shape[0] == num_envs:
         a = a[:, None]
     if a.shape != (num_envs, n):
