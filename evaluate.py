@@ -44,7 +44,7 @@ from agents.base import (
     env_description,
     gains_file,
     gains_from,
-    make_controller,
+    make_tuned_controller,
     observation_for,
     other_tracks_note,
     running_gains,
@@ -547,7 +547,7 @@ def main(argv: list[str] | None = None) -> Path:
                 env = gym.make("QuarterBogie-v0", **kw)
                 config = env_description(env)[0]
                 given = gains_from(args.gains_dir, name, config)
-                policies[name] = (make_controller(name, env, **given.kwargs), kw)
+                policies[name] = (make_tuned_controller(name, env, given), kw)
                 if given.path is not None:
                     from_gains_dir.append(name)
                     sources[name] = str(Path(given.path).resolve())

@@ -811,6 +811,7 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
     from agents.base import (
         env_description,
         gains_from,
+        make_tuned_controller,
         observation_for,
         other_tracks_note,
         running_gains,
@@ -832,7 +833,8 @@ def validation_reference(config: dict[str, Any], run_dir: Path) -> dict[str, Any
                 warnings.warn(  # caught: a note below, kept with the reference
                     f"no PID gains for the case in {folder}; the shipped ones run", stacklevel=2
                 )
-            pid = PIDController.from_env(env, **given.kwargs)
+            pid = make_tuned_controller("pid", env, given)
+            assert isinstance(pid, PIDController)
             if given.path is not None:  # from --gains-dir: whether they fit is in their file
                 pid.tuned_elsewhere = given.tuned_elsewhere
         except ValueError as exc:  # the run trains on; it only lacks the reference line

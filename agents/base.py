@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
+import numbers
 import shlex
 from collections.abc import Mapping, Sequence
 from importlib import resources
@@ -283,6 +284,38 @@ class Controller:
 def loops(placement: str) -> tuple[str, ...]:
     """The suspensions a placement has actuators in, secondary first."""
     return ("secondary", "primary") if placement == "both" else (placement,)
+
+
+def gain_number(value: Any, what: str) -> float:
+    """``value`` as a float if it is a real number (NaN included: the caller checks the
+    range); else a ValueError, "``what``, got ...". A bool, None or text from a gains
+    file is not a gain (``True`` would run as 1).
+
+    Examples
+    --------
+    >>> from agents.base import gain_number
+    >>> gain_number(np.float32(2.5), "kp must be a number")
+    2.5
+    >>> gain_number(True, "kp must be a number")
+    Traceback (most recent call last):
+    ...
+    ValueError: kp must be a number, got True
+    """
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{what}, got {value!r}")
+    return float(value)
+
+
+def gain_array(gains: Any, what: str) -> NDArray[np.float64]:
+    """``gains`` as a float array if they are real numbers; else a ValueError, "``what``,
+    got ..." (NumPy would read ``True`` as 1 and name no gain for text)."""
+    try:
+        raw = np.asarray(gains)
+    except ValueError:  # ragged
+        raw = np.asarray(None)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{what}, got {gains!r}")
+    return raw.astype(float)
 
 
 class LoopController(Controller):
@@ -663,8 +696,12 @@ def load_gains(
         raise ValueError(f"{path}: cannot read tuned gains ({exc.strerror})") from None
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
         raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
-    if not isinstance(record, dict) or "gains" not in record:
-        raise ValueError(f"{path}: tuned gains need a 'gains' entry (as tune writes); {retune}")
+    if not isinstance(record, dict) or not isinstance(record.get("gains"), Mapping):
+        # null would leave the controller its shipped gains, under this file's name
+        got = f", got {record['gains']!r}" if isinstance(record, dict) and "gains" in record else ""
+        raise ValueError(
+            f"{path}: tuned gains need a 'gains' mapping (as tune writes){got}; {retune}"
+        )
     case = {"controller": controller, "placement": placement, "actuator": actuator}
     other = {k: record[k] for k in case if k in record and record[k] != case[k]}
     if other:  # a file renamed or copied in by hand
@@ -725,9 +762,33 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
         )
     if name != "lqr":
         return TunedGains({"gains": record["gains"]}, elsewhere, path)  # the controller checks
-    if not isinstance(record["gains"], Mapping) or "weight_scale" not in record["gains"]:
-        raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale'")
+    if record["gains"].get("weight_scale") is None:  # None: LQR's default, not the file's
+        raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale' (a number > 0)")
     return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
+
+
+def make_tuned_controller(name: str, env: Any, given: TunedGains, **kwargs: Any) -> Controller:
+    """:func:`make_controller` with the gains ``given`` (:func:`gains_from`) and
+    ``kwargs``; a ValueError names the gains file, whose values the controller checks.
+
+    Examples
+    --------
+    >>> import gymnasium as gym
+    >>> import rail_env
+    >>> from agents.base import TunedGains, make_tuned_controller
+    >>> env = gym.make("QuarterBogie-v0")
+    >>> given = TunedGains({"gains": {"secondary": None}}, [], Path("sky.json"))
+    >>> make_tuned_controller("skyhook", env, given)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: sky.json: the skyhook gain of loop 'secondary' must be ... N s/m, got None
+    """
+    try:
+        return make_controller(name, env, **given.kwargs, **kwargs)
+    except ValueError as exc:
+        if given.path is None:
+            raise
+        raise ValueError(f"{given.path}: {exc}") from None
 
 
 def _shipped_gains(record: Mapping[str, Any], name: str, config: EnvConfig) -> bool:

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import LoopController
+from agents.base import LoopController, gain_array, gain_number
 from rail_env.envs.core import EnvConfig, ObservationLayout
 from rail_env.params import is_number
 
@@ -121,21 +122,34 @@ class PIDController(LoopController):
                 )
             for loop in self.loops:
                 given = gains[loop]
-                extra = (
-                    sorted(set(map(str, given)) - set(GAIN_NAMES))
-                    if isinstance(given, dict)
-                    else []
-                )
+                if not isinstance(given, Mapping):
+                    raise ValueError(
+                        f"PID loop {loop!r} needs the gains {list(GAIN_NAMES)} as a mapping "
+                        f"({{'kp': ..., 'ki': ..., 'kd': ...}}), got {given!r}"
+                    )
+                extra = sorted(set(map(str, given)) - set(GAIN_NAMES))
                 if extra:
                     raise ValueError(
                         f"PID loop {loop!r} takes the gains {list(GAIN_NAMES)}; unknown {extra}"
                     )
-            try:
-                arr = np.array([[float(gains[loop][g]) for g in GAIN_NAMES] for loop in self.loops])
-            except (KeyError, TypeError) as exc:
-                raise ValueError(f"each PID loop needs gains {list(GAIN_NAMES)}: {exc}") from None
+                missing = [g for g in GAIN_NAMES if g not in given]
+                if missing:
+                    raise ValueError(
+                        f"PID loop {loop!r} needs the gains {list(GAIN_NAMES)}; missing {missing}"
+                    )
+            arr = np.array(
+                [
+                    [
+                        gain_number(
+                            gains[loop][g], f"PID gain {g} of loop {loop!r} must be a number"
+                        )
+                        for g in GAIN_NAMES
+                    ]
+                    for loop in self.loops
+                ]
+            )
         else:
-            arr = np.asarray(gains, dtype=float)
+            arr = gain_array(gains, "PID gains must be numbers")
             if arr.shape != (len(self.loops), 3):
                 raise ValueError(
                     f"PID gains for placement {self.config.placement!r} must have shape "

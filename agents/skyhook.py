@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.base import LoopController
+from agents.base import LoopController, gain_array, gain_number
 from rail_env.envs.core import EnvConfig, ObservationLayout
 
 # The velocity each actuator's skyhook damper acts against.
@@ -56,20 +56,26 @@ class SkyhookController(LoopController):
         super().__init__(config, layout, gains, force_loop_gain)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:
+        what = "must be a finite number >= 0 N s/m"
         if isinstance(gains, dict):
             missing = [loop for loop in self.loops if loop not in gains]
             if missing:
                 raise ValueError(f"skyhook gains need {list(self.loops)}; missing {missing}")
-            arr = np.array([float(gains[loop]) for loop in self.loops])
+            arr = np.array(
+                [
+                    gain_number(gains[loop], f"the skyhook gain of loop {loop!r} {what}")
+                    for loop in self.loops
+                ]
+            )
         else:
-            arr = np.atleast_1d(np.asarray(gains, dtype=float))
+            arr = np.atleast_1d(gain_array(gains, f"skyhook gains {what}"))
             if arr.shape != (len(self.loops),):
                 raise ValueError(
                     f"skyhook needs {len(self.loops)} gain(s) for {list(self.loops)}, "
                     f"got shape {arr.shape}"
                 )
         if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise ValueError(f"skyhook gains must be finite and >= 0 N s/m, got {arr.tolist()}")
+            raise ValueError(f"skyhook gains {what}, got {arr.tolist()}")
         return arr
 
     def gains_dict(self) -> dict[str, float]:

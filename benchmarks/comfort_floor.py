@@ -56,8 +56,8 @@ from ppo_vs_baselines import ROOT, random_tracks, summarise
 from report import write_report
 
 import rail_env  # noqa: F401
-from agents import LQGController, MPCController, make_controller
-from agents.base import env_description, gains_from
+from agents import LQGController, MPCController
+from agents.base import env_description, gains_from, make_tuned_controller
 from agents.bounds import preview_bound
 from agents.cli import check_gains_dir
 from agents.mpc import PreviewMPCController
@@ -166,7 +166,7 @@ def main() -> None:
             kw["limits"] = limits_kw
         env = gym.make("QuarterBogie-v0", **kw)
         given = gains_from(args.gains_dir, "pid", env_description(env)[0])
-        pid = a_w(make_controller("pid", env, **given.kwargs), kw, args.episodes)
+        pid = a_w(make_tuned_controller("pid", env, given), kw, args.episodes)
         limits = env.get_wrapper_attr("config").limits
         wide = dataclasses.replace(
             limits,

@@ -49,11 +49,12 @@ import yaml
 from report import write_report
 
 import rail_env  # noqa: F401
-from agents import CONTROLLERS, make_controller, observation_for
+from agents import CONTROLLERS, observation_for
 from agents.base import (
     PREVIEW_CONTROLLERS,
     env_description,
     gains_from,
+    make_tuned_controller,
     other_tracks_note,
     running_gains,
 )
@@ -376,7 +377,7 @@ def main() -> None:
                 env = gym.make("QuarterBogie-v0", **kw)
                 config = env_description(env)[0]
                 given = gains_from(args.gains_dir, name, config)
-                controller = make_controller(name, env, **given.kwargs)
+                controller = make_tuned_controller(name, env, given)
             except ValueError as exc:  # e.g. a damaged file of tuned gains; the runs are kept
                 raise SystemExit(f"ppo_vs_baselines.py: error: {name}: {exc}") from None
             rows[name] = summarise(controller, kw, args.episodes, track_cases)

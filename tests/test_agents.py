@@ -981,6 +981,72 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
         gains_from(tmp_path, "lqr", config)
 
 
+@pytest.mark.parametrize(
+    ("name", "gains", "message"),
+    [
+        # json's null and true, and a loop's gains in another controller's layout: a
+        # TypeError traceback, or True run as a gain of 1 N s/m, before
+        ("skyhook", {"secondary": None}, "skyhook gain of loop 'secondary' must be a finite"),
+        ("skyhook", {"secondary": True}, "skyhook gain of loop 'secondary' must be a finite"),
+        ("skyhook", {"secondary": {"kp": 1.0}}, "skyhook gain of loop 'secondary' must be"),
+        ("skyhook", [True], "skyhook gains must be a finite number >= 0 N s/m, got \\[True\\]"),
+        ("skyhook", ["4e4"], "skyhook gains must be a finite number"),
+        ("pid", {"secondary": None}, "PID loop 'secondary' needs the gains .* as a mapping"),
+        ("pid", {"secondary": [1.0, 2.0, 3.0]}, "PID loop 'secondary' needs the gains"),
+        ("pid", {"secondary": {"kp": 1.0, "ki": 2.0}}, "missing \\['kd'\\]"),
+        ("pid", {"secondary": {"kp": 1.0, "ki": True, "kd": 0.0}}, "PID gain ki of loop"),
+        ("pid", {"secondary": {"kp": "1", "ki": 2.0, "kd": 0.0}}, "PID gain kp of loop"),
+        ("pid", [[1.0, 2.0, None]], "PID gains must be numbers"),
+        ("pid", [[1.0, 2.0], [3.0]], "PID gains must be numbers"),
+    ],
+)
+def test_gains_that_are_not_numbers_are_refused_by_name(name, gains, message):
+    with pytest.raises(ValueError, match=message):
+        make_controller(name, env_for(), gains=gains)
+
+
+def test_numpy_numbers_are_gains():
+    sky = make_controller("skyhook", env_for(), gains={"secondary": np.float32(4e4)})
+    pid = make_controller("pid", env_for(), gains=np.array([[1, 2, 0]], dtype=np.int64))
+    assert sky.gains.tolist() == [4e4] and pid.gains.tolist() == [[1.0, 2.0, 0.0]]
+
+
+@pytest.mark.parametrize(
+    ("name", "gains", "message"),
+    [  # each had run the shipped gains (or LQR's default weights) under the file's name
+        ("pid", None, "tuned gains need a 'gains' mapping \\(as tune writes\\), got None"),
+        ("skyhook", True, "tuned gains need a 'gains' mapping \\(as tune writes\\), got True"),
+        ("lqr", {"weight_scale": None}, "LQR's tuned gains are a 'weight_scale' \\(a number"),
+    ],
+)
+def test_a_gains_file_without_gains_is_refused_not_left_to_the_defaults(
+    tmp_path, name, gains, message
+):
+    from agents.base import gains_from, make_tuned_controller
+
+    path = tmp_path / f"{name}-secondary-ideal.json"
+    path.write_text(json.dumps({"gains": gains, "env": {}}))
+    observation = "full" if name == "lqr" else "sensors"
+    env = env_for(observation=observation)
+    with pytest.raises(ValueError, match=f"{re.escape(str(path))}: {message}"):
+        make_tuned_controller(name, env, gains_from(tmp_path, name, env.unwrapped.config))
+
+
+def test_a_tuned_controller_s_refusal_names_its_gains_file(tmp_path):
+    from agents.base import gains_from, make_tuned_controller
+
+    path = tmp_path / "skyhook-secondary-ideal.json"
+    path.write_text(json.dumps({"gains": {"secondary": -1.0}, "env": {}}))
+    env = env_for()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tuned for another env: the empty record
+        given = gains_from(tmp_path, "skyhook", env.unwrapped.config)
+    with pytest.raises(ValueError, match=f"^{re.escape(str(path))}: skyhook gains must be"):
+        make_tuned_controller("skyhook", env, given)
+    with pytest.raises(ValueError, match="^skyhook gains must be"):  # no file: no name
+        make_tuned_controller("skyhook", env, given._replace(path=None))
+
+
 def test_gains_a_tuner_without_a_start_wrote_say_so(tmp_path):
     """A gains file python -m agents.tune wrote before its searches started from the
     gains already there (no 'started_from') may sit far from the optimum: its use warns,

@@ -1358,6 +1358,25 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
 
 
+def test_a_gains_dir_s_value_that_is_not_a_gain_is_a_usage_error_naming_the_file(tmp_path, capsys):
+    """``"secondary": null`` in a --gains-dir's skyhook file was a TypeError traceback."""
+    import json
+
+    record = json.loads((ROOT / "agents" / "gains" / "skyhook-secondary-ideal.json").read_text())
+    path = tmp_path / "skyhook-secondary-ideal.json"
+    path.write_text(json.dumps({**record, "gains": {"secondary": None}}))
+    res = call_main(
+        capsys,
+        evaluate.main,
+        *("--placement", "secondary", "--controllers", "skyhook", "--gains-dir", str(tmp_path)),
+    )
+    assert res.returncode == 2
+    assert (
+        f"evaluate.py: error: skyhook: {path}: the skyhook gain of loop 'secondary' must be a "
+        "finite number >= 0 N s/m, got None"
+    ) in res.stderr
+
+
 @pytest.mark.parametrize(("key", "value"), [("spectrum", "fra9"), ("episode_seconds", "ten")])
 def test_an_edited_env_record_of_tuned_gains_leaves_their_tracks_unknown(tmp_path, key, value):
     """A --gains-dir file whose env record was edited past reading (an unknown spectrum,
