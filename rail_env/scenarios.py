@@ -8,7 +8,7 @@ ignores the amplitude and speed settings and draws its own within documented ran
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -246,6 +246,46 @@ def warn_if_unused_options(kind: str, options: TrackOptions) -> None:
                 f"and only a reset asking for one uses {them} "
                 f"(reset(options={{'track': {shaped!r}}}))"
             )
+
+
+def warn_if_unused_reset_options(kind: str, asked: Mapping[str, Any]) -> None:
+    """Warn of the track options a reset asked for (``reset(options=...)``) that its
+    ``kind`` of track does not read: a step's or bump's on another track, and
+    ``profile_start`` on a track that is not a profile. A ``mixed`` track's draw replaces
+    them all (:func:`warn_if_mixed_overrides` says so).
+
+    Examples
+    --------
+    >>> import warnings
+    >>> from rail_env.scenarios import warn_if_unused_reset_options
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     warn_if_unused_reset_options("random", {"bump_height": 0.02, "speed": 30.0})
+    >>> print(caught[0].message)  # doctest: +ELLIPSIS
+    reset option bump_height=0.02 with track='random': it shapes the bump tracks, and ...
+    """
+    if kind == "mixed":
+        return
+    unused = {
+        name: shaped
+        for shaped, names in SHAPING_OPTIONS.items()
+        if kind != shaped
+        for name in names
+        if name in asked
+    }
+    if "profile_start" in asked and not is_profile(kind):
+        unused["profile_start"] = "measured profile (track='section.csv')"
+    if unused:
+        given = ", ".join(f"{name}={asked[name]!r}" for name in unused)
+        shapes = " and ".join(dict.fromkeys(unused.values()))
+        many = len(unused) > 1
+        option, it, them = (
+            ("options", "they shape", "them") if many else ("option", "it shapes", "it")
+        )
+        warn_user(
+            f"reset {option} {given} with track={kind!r}: {it} the {shapes} tracks, and "
+            f"this reset's track does not use {them}"
+        )
 
 
 def make_track(

@@ -922,6 +922,40 @@ def test_a_step_s_or_bump_s_options_on_another_track_are_warned_of():
         make(track="random", step_amplitude=0.01)  # the default
 
 
+def test_a_reset_s_options_its_track_does_not_use_are_warned_of():
+    """reset(options={"track": "random", "bump_height": 0.1}) ran the random track with
+    no word of the bump's option, as the env's arguments are warned of when it is made.
+    A reset's options that shape its own track, and any with a mixed track (its draw
+    replaces them, said once), are not; nor is the env's own step option on a bump."""
+    example = Path(__file__).parents[1] / "examples" / "fra4_synthetic_section.csv"
+    with pytest.warns(RailEnvWarning, match="step_amplitude=0.02 with track='random'"):
+        env = make(track="random", step_amplitude=0.02)
+    cases = [
+        ({"track": "random", "bump_height": np.float64(0.1)}, r"option bump_height=0\.1 with"),
+        (
+            {"bump_length": 5.0, "step_time": 1.0, "profile_start": 50.0, "speed": 20.0},
+            r"options step_time=1.0, bump_length=5.0, profile_start=50.0 with track='random': "
+            r"they shape the step and bump and measured profile \(track='section.csv'\) tracks",
+        ),
+        ({"track": "step", "bump_height": 0.1}, r"bump_height=0.1 with track='step'"),
+        ({"track": str(example), "step_time": 1.0}, r"step_time=1.0 with track='.*csv'"),
+    ]
+    for options, match in cases:
+        with pytest.warns(RailEnvWarning, match=match) as said:
+            env.reset(seed=0, options=options)
+        assert len(said) == 1  # once a reset, not again in its check of the options
+    vector = gym.make_vec("QuarterBogie-v0", num_envs=2, track="random")
+    with pytest.warns(RailEnvWarning, match=r"bump_height=0.1 with track='step'"):
+        vector.reset(seed=0, options={"track": "step", "bump_height": 0.1})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.reset(seed=0, options={"track": "bump", "bump_height": 0.1, "speed": 20.0})
+        env.reset(seed=0, options={"track": "step", "step_time": 1.0, "spectrum": "fra3"})
+        env.reset(seed=0, options={"track": str(example), "profile_start": 50.0})
+        env.reset(seed=0, options={"track": "bump"})  # the env's step_amplitude: said at make
+        env.reset(seed=0)
+
+
 def test_a_profile_start_on_a_track_that_is_no_profile_is_warned_of():
     """As train.py refuses --profile-start with random training tracks: it starts
     nothing. (Not with the default mixed track: an evaluation makes one with a run's

@@ -62,6 +62,7 @@ from rail_env.scenarios import (
     make_track,
     warn_if_mixed_overrides,
     warn_if_unused_options,
+    warn_if_unused_reset_options,
 )
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import (
@@ -794,6 +795,9 @@ class BogieBatch:
     ) -> None:
         """Start a new episode in env ``i`` (its reset info: :meth:`reset_info`)."""
         kind, track_options = self.episode_track(options)
+        if options:  # here, not in episode_track: the envs check options with it first
+            asked = {k: v for k, v in plain(dict(options)).items() if k != "track"}
+            warn_if_unused_reset_options(kind, asked)
         if kind == "mixed" and not self._said_mixed_draws:
             self._said_mixed_draws = True
             warn_if_mixed_overrides(track_options)
