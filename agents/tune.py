@@ -77,7 +77,7 @@ from rail_env.files import run_command, write_text_atomic
 from rail_env.model import PLACEMENTS
 from rail_env.scenarios import MAX_EPISODES, TRACK_KINDS, is_profile, train_seeds
 from rail_env.tracks import SPECTRA
-from rail_env.user_warnings import warnings_said_once
+from rail_env.user_warnings import warn_user, warnings_said_once
 
 GAINS_DIR = Path(__file__).resolve().parent / "gains"
 # Tuning seeds: a fixed block of training seeds, away from those PPO starts with.
@@ -248,14 +248,35 @@ def starting_points(
     for folder in dict.fromkeys(f.resolve() for f in folders):
         try:
             record = load_gains(controller, placement, actuator, folder)
-            if record is None:
-                continue
-            params = params_from_gains(controller, placement, record["gains"])
-        except (ValueError, KeyError, TypeError):  # damaged, or another case's layout
+        except ValueError as exc:  # damaged (load_gains names the file)
+            warn_user(f"the search does not start from these gains: {exc}")
             continue
-        if in_space(params, space) and all(params != p for _, p in points):
+        if record is None:
+            continue
+        try:
+            params = params_from_gains(controller, placement, record["gains"])
+        except (KeyError, TypeError, ValueError) as exc:  # another case's layout, or text
+            what = f"no entry {exc}" if isinstance(exc, KeyError) else str(exc)
+            warn_user(
+                f"the search does not start from the gains of {record['path']}: they are "
+                f"not {controller} gains of placement {placement!r} ({what})"
+            )
+            continue
+        if not in_space(params, space):  # a search need not then end at least as good
+            where = (
+                f"they lie outside its ranges ({describe_space(space)})"
+                if set(params) == set(space)
+                else f"they set {sorted(params)}, and it searches {sorted(space)}"
+            )
+            warn_user(f"the search does not start from the gains of {record['path']}: {where}")
+        elif all(params != p for _, p in points):
             points.append((Path(record["path"]), params))
     return points
+
+
+def describe_space(space: dict[str, Any]) -> str:
+    """The search's parameters and their ranges, for a message."""
+    return ", ".join(f"{k} in [{v.low:g}, {v.high:g}]" for k, v in sorted(space.items()))
 
 
 def gains_label(path: Path) -> str:

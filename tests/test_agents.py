@@ -813,6 +813,27 @@ def test_polish_finds_a_known_optimum_within_the_ranges():
         )
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('{"gains": ', "does not start from these gains: .*: not readable tuned gains"),
+        ('{"gains": {"secondary": {"kp": 1.0}}}', "are not skyhook gains of placement"),
+        ('{"gains": {"primary": 4e4}}', "not skyhook gains .*no entry 'secondary'"),
+        ('{"gains": {"secondary": 1e9}}', r"outside its ranges \(secondary_c_sky in \[1000, "),
+        ('{"gains": {"secondary": 4e4, "force_loop_gain": 2}}', "they set .*force_loop_gain"),
+    ],
+)
+def test_gains_a_search_cannot_start_from_are_said_not_passed_over(tmp_path, text, message):
+    """A --gains-dir's file the search could not start from was passed over silently,
+    and --write-gains then replaced it; the shipped gains are still a start."""
+    from agents.tune import GAINS_DIR, starting_points
+
+    (tmp_path / "skyhook-secondary-ideal.json").write_text(text)
+    with pytest.warns(UserWarning, match=message):
+        starts = starting_points("skyhook", "secondary", "ideal", [GAINS_DIR, tmp_path])
+    assert [path for path, _ in starts] == [GAINS_DIR / "skyhook-secondary-ideal.json"]
+
+
 @pytest.mark.parametrize("controller", ["pid", "skyhook", "lqr"])
 @pytest.mark.parametrize("placement", ["secondary", "primary", "both"])
 @pytest.mark.parametrize("actuator", ["ideal", "lag", "hydraulic"])
@@ -826,7 +847,9 @@ def test_every_shipped_gain_is_a_starting_point_of_its_search(controller, placem
     shipped = load_gains(controller, placement, actuator)
     if shipped is None:
         pytest.skip("none shipped")
-    [(path, params)] = starting_points(controller, placement, actuator, [GAINS_DIR])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # none is said to be no start
+        [(path, params)] = starting_points(controller, placement, actuator, [GAINS_DIR])
     assert path == GAINS_DIR / f"{controller}-{placement}-{actuator}.json"
     kw = kwargs_from_params(controller, placement, params)
     assert kw.get("gains", kw) == shipped["gains"]
