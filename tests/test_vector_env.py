@@ -249,6 +249,17 @@ def test_sb3_vec_env_attributes_and_methods():
         venv.get_attr("placment")
     venv.set_attr("curriculum_level", 2, indices=[0])  # what a user's callback keeps, kept
     assert venv.get_attr("curriculum_level", indices=[0]) == [2]
+    assert venv.get_attr("time", indices=-1) == [0.0]  # as a list counts from its end
+    # before: a list's bare "list index out of range" (env_is_wrapped: False for an env
+    # the batch does not have)
+    for call in (
+        lambda: venv.get_attr("time", indices=[0, 3]),
+        lambda: venv.env_method("reset", indices=3),
+        lambda: venv.set_attr("curriculum_level", 1, indices=[-4]),
+        lambda: venv.env_is_wrapped(gym.Wrapper, indices=[3]),
+    ):
+        with pytest.raises(IndexError, match=r"env indices \[(3|-4)\] are out of range: the batch"):
+            call()
 
 
 def test_sb3_vec_env_seeding():

@@ -191,8 +191,18 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
         pass
 
     # -- attribute access through per-env views ---------------------------------
+    def _checked_indices(self, indices: VecEnvIndices) -> list[int]:
+        chosen = list(self._get_indices(indices))
+        wrong = [i for i in chosen if not -self.num_envs <= i < self.num_envs]
+        if wrong:  # a list's bare "index out of range", else
+            raise IndexError(
+                f"env indices {wrong} are out of range: the batch has {self.num_envs} envs "
+                f"(indices 0 to {self.num_envs - 1})"
+            )
+        return chosen
+
     def _views_at(self, indices: VecEnvIndices) -> list[_EnvView]:
-        return [self._views[i] for i in self._get_indices(indices)]
+        return [self._views[i] for i in self._checked_indices(indices)]
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(v, attr_name) for v in self._views_at(indices)]
@@ -224,7 +234,7 @@ class QuarterBogieSB3VecEnv(VectorFace, VecEnv):
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
     ) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        return [False for _ in self._checked_indices(indices)]
 
     def get_images(self) -> Sequence[NDArray[np.uint8] | None]:
         if self.render_mode != "rgb_array":
