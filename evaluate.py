@@ -660,8 +660,7 @@ def main(argv: list[str] | None = None) -> Path:
         out = free_folder(out, result)
     elif differ := differences_from(out, result):  # the folder asked for: replaced, and said
         print(
-            f"note: {out} holds another evaluation (its {', '.join(differ)} differ); this one "
-            "replaces it",
+            f"note: {out} holds another evaluation ({what_differs(differ)}); this one replaces it",
             file=sys.stderr,
         )
     nothing = (  # its files move in together (write_outputs): none of them is there
@@ -766,6 +765,37 @@ def learned_beside(
     return name, extra, kw
 
 
+# What differences_from names, in a note's words: (words, whether they are plural).
+DIFFERENCES = {
+    "placement": ("placement", False),
+    "scenarios": ("scenarios", True),
+    "seed_offset": ("seeds (--seed)", True),
+    "episodes_per_scenario": ("episodes per scenario", True),
+    "env": ("env", False),
+    "sources": ("models or gains", True),
+}
+
+
+def what_differs(names: list[str]) -> str:
+    """How a note says what differs from the evaluation a folder holds
+    (:func:`agents.evaluation.differences_from`'s names).
+
+    Examples
+    --------
+    >>> from evaluate import what_differs
+    >>> what_differs(["env"]), what_differs(["scenarios"])
+    ('its env differs', 'its scenarios differ')
+    >>> what_differs(["env", "seed_offset", "sources"])
+    'its env, seeds (--seed) and models or gains differ'
+    """
+    if names == ["metrics.json"]:
+        return "its metrics.json is not readable"
+    words = [DIFFERENCES.get(name, (name, False)) for name in names]
+    if len(words) == 1:
+        return f"its {words[0][0]} {'differ' if words[0][1] else 'differs'}"
+    return f"its {', '.join(w for w, _ in words[:-1])} and {words[-1][0]} differ"
+
+
 def free_folder(out: Path, result: Any) -> Path:
     """``out``, or ``out-2``, ``out-3``, ... : the first folder that holds no evaluation
     or this same one (:func:`agents.evaluation.differences_from`), so a default folder
@@ -778,8 +808,8 @@ def free_folder(out: Path, result: Any) -> Path:
         found = differences_from(folder, result)
     if folder != out:
         print(
-            f"note: {out} holds another evaluation (its {', '.join(differ or [])} differ); "
-            f"this one goes to {folder}",
+            f"note: {out} holds another evaluation ({what_differs(differ or [])}); this one "
+            f"goes to {folder}",
             file=sys.stderr,
         )
     return folder

@@ -1148,7 +1148,10 @@ def test_a_default_folder_keeps_another_evaluation(tmp_path, capsys):
     assert "holds another evaluation" not in capsys.readouterr().err
     assert evaluated("--episodes", "2", "--out", str(mine))[0] == mine  # replaced, and said
     err = capsys.readouterr().err
-    assert f"note: {mine} holds another evaluation (its " in err and "this one replaces it" in err
+    assert (
+        f"note: {mine} holds another evaluation (its episodes per scenario and scenarios "
+        "differ); this one replaces it"
+    ) in err
 
 
 def test_no_figures_writes_the_same_tables_and_report_without_the_figures(baselines, tmp_path):
