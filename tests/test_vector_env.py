@@ -741,6 +741,26 @@ def test_sensor_noise_zero_is_the_env_without_it_and_bad_values_are_refused():
             QuarterBogieVectorEnv(num_envs=1, sensor_noise=bad)
 
 
+def test_sensor_noise_above_its_entries_typical_size_is_warned_of_once():
+    """sensor_noise=5 (5 %, meant) was noise five times each entry's typical value, with
+    no word; 1 (the signal's own size) and the results' 0.2 are not warned of."""
+    import warnings
+
+    from rail_env.user_warnings import UnitWarning
+
+    for noise, match in (
+        (5, r"sensor_noise=5: it is an RMS in the entry's observation scale.* 5 % would be 0\.05"),
+        ({"coach_accel": 2.0}, r"sensor_noise\['coach_accel'\]=2: it is an RMS"),
+    ):
+        with pytest.warns(UnitWarning, match=match) as said:
+            QuarterBogieVectorEnv(num_envs=1, sensor_noise=noise)
+        assert len(said) == 1  # the dict's check of the other observation says nothing
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for noise in (1.0, 0.2, {"coach_accel": 1.0, "secondary_stroke": 0.2}):
+            QuarterBogieVectorEnv(num_envs=1, sensor_noise=noise)
+
+
 def test_sensor_noise_by_entry():
     """A dict gives each named entry its own RMS and leaves the others exact; it may only
     name measured entries of this observation."""

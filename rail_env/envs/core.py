@@ -11,6 +11,7 @@ import copy
 import dataclasses
 import functools
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -74,7 +75,7 @@ from rail_env.tracks import (
     sampling_code,
     warn_if_steep,
 )
-from rail_env.user_warnings import UnitWarning, warn_user
+from rail_env.user_warnings import RailEnvWarning, UnitWarning, warn_user
 
 OBSERVATIONS: tuple[str, ...] = ("sensors", "full")
 _OTHER = {"sensors": "full", "full": "sensors"}
@@ -111,6 +112,7 @@ _SPREAD_FIELDS = (
 LEVEL_CHUNK_STEPS = 64  # control steps of track samples computed at once per env
 NOISE_CHUNK_STEPS = 256  # control steps of sensor noise drawn at once per env: a refill is
 # one generator call per env, and with 64 those calls took a 4096-env batch to 0.55x its rate
+LARGEST_SENSOR_NOISE = 1.0  # RMS in an entry's scale: above it, warned of (a percentage?)
 OBS_BOUND = 1e4  # observations are clipped to +-OBS_BOUND (far beyond any real input)
 # From this many envs on, a batch step runs on one BLAS thread: on an idle machine that
 # is as fast, and with other threads busy (a learner's) OpenBLAS's threads made a
@@ -217,6 +219,15 @@ class EnvConfig:
                 raise ValueError(
                     f"{what} must be a finite number >= 0 (an RMS in the entry's observation "
                     f"scale, e.g. 0.02), or sensor_noise a dict of them by entry, got {rms!r}"
+                )
+            if rms > LARGEST_SENSOR_NOISE:  # a percentage, most likely
+                what = "sensor_noise" if key is None else f"sensor_noise[{key!r}]"
+                warn_user(
+                    f"{what}={rms:g}: it is an RMS in the entry's observation scale, where "
+                    f"typical inputs are of order 1, so noise above {LARGEST_SENSOR_NOISE:g} "
+                    f"hides what it measures (0.02 is 0.01 m/s² on the coach accelerometer); "
+                    f"{rms:g} % would be {rms / 100:g}",
+                    UnitWarning,
                 )
         k = self.preview_points
         if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1):
@@ -693,7 +704,9 @@ class BogieBatch:
         # float32 standard normal draws.
         elsewhere: tuple[str, ...] = ()
         if isinstance(config.sensor_noise, Mapping):  # it may name the other observation's
-            other = dataclasses.replace(config, observation=_OTHER[config.observation])
+            with warnings.catch_warnings():  # its arguments' warnings were said above
+                warnings.simplefilter("ignore", RailEnvWarning)
+                other = dataclasses.replace(config, observation=_OTHER[config.observation])
             layout = _output_matrix(self.system, self.integrator, other, self._filter_scale)[1]
             elsewhere = layout.names
         names = self.observation_layout.names[: self.obs_dim]
