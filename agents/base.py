@@ -696,11 +696,11 @@ def load_gains(
         raise ValueError(f"{path}: cannot read tuned gains ({exc.strerror})") from None
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
         raise ValueError(f"{path}: not readable tuned gains ({exc}); {retune}") from None
-    if not isinstance(record, dict) or not isinstance(record.get("gains"), Mapping):
+    if not isinstance(record, dict) or record.get("gains") is None:
         # null would leave the controller its shipped gains, under this file's name
-        got = f", got {record['gains']!r}" if isinstance(record, dict) and "gains" in record else ""
+        got = ", got null" if isinstance(record, dict) and "gains" in record else ""
         raise ValueError(
-            f"{path}: tuned gains need a 'gains' mapping (as tune writes){got}; {retune}"
+            f"{path}: tuned gains need a 'gains' entry (as tune writes){got}; {retune}"
         )
     case = {"controller": controller, "placement": placement, "actuator": actuator}
     other = {k: record[k] for k in case if k in record and record[k] != case[k]}
@@ -762,7 +762,8 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
         )
     if name != "lqr":
         return TunedGains({"gains": record["gains"]}, elsewhere, path)  # the controller checks
-    if record["gains"].get("weight_scale") is None:  # None: LQR's default, not the file's
+    lqr = record["gains"]
+    if not isinstance(lqr, Mapping) or lqr.get("weight_scale") is None:  # None: the default
         raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale' (a number > 0)")
     return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
 

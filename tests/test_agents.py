@@ -1036,10 +1036,12 @@ def test_numpy_numbers_are_gains():
 
 @pytest.mark.parametrize(
     ("name", "gains", "message"),
-    [  # each had run the shipped gains (or LQR's default weights) under the file's name
-        ("pid", None, "tuned gains need a 'gains' mapping \\(as tune writes\\), got None"),
-        ("skyhook", True, "tuned gains need a 'gains' mapping \\(as tune writes\\), got True"),
+    [  # null had run the shipped gains, and LQR's null its default weights, under the
+        # file's name; true had run as a skyhook gain of 1 N s/m
+        ("pid", None, "tuned gains need a 'gains' entry \\(as tune writes\\), got null"),
+        ("skyhook", True, "skyhook gains must be a finite number >= 0 N s/m, got True"),
         ("lqr", {"weight_scale": None}, "LQR's tuned gains are a 'weight_scale' \\(a number"),
+        ("lqr", [1.0], "LQR's tuned gains are a 'weight_scale' \\(a number"),
     ],
 )
 def test_a_gains_file_without_gains_is_refused_not_left_to_the_defaults(
@@ -1053,6 +1055,18 @@ def test_a_gains_file_without_gains_is_refused_not_left_to_the_defaults(
     env = env_for(observation=observation)
     with pytest.raises(ValueError, match=f"{re.escape(str(path))}: {message}"):
         make_tuned_controller(name, env, gains_from(tmp_path, name, env.unwrapped.config))
+
+
+def test_a_gains_file_s_gains_may_be_the_controller_s_array(tmp_path):
+    """As the controllers take them: a hand-written file's [[kp, ki, kd]] for the PID."""
+    from agents.base import gains_from, make_tuned_controller
+
+    path = tmp_path / "pid-secondary-ideal.json"
+    path.write_text(json.dumps({"gains": [[1.0, 2.0, 0.5]]}))
+    env = env_for()
+    with pytest.warns(UserWarning, match="records no env they were tuned on"):
+        given = gains_from(tmp_path, "pid", env.unwrapped.config)
+    assert make_tuned_controller("pid", env, given).gains.tolist() == [[1.0, 2.0, 0.5]]
 
 
 def test_a_tuned_controller_s_refusal_names_its_gains_file(tmp_path):
