@@ -380,7 +380,8 @@ def _solve_dare(
 
     The filters' equations are stiff (the track's slowest mode is within 0.6 % of the
     unit circle per step): where python-control's (SciPy's balanced) solver gives up,
-    SciPy's unbalanced one is tried before the error.
+    SciPy's unbalanced one is tried, then the doubling algorithm
+    (:func:`doubling_dare`), before the error.
     """
     errors = (np.linalg.LinAlgError, control.ControlArgument, ValueError)
     try:
@@ -389,4 +390,71 @@ def _solve_dare(
         try:
             return solve_discrete_are(a, b, q, r, s=s, balanced=False)
         except errors as exc:
-            raise ValueError(f"no steady-state Kalman filter of {what}: {exc}") from None
+            failed = exc
+    try:  # the Schur solvers' reordering can fail where the equation has a solution
+        return doubling_dare(a, b, q, r, s)
+    except (np.linalg.LinAlgError, ValueError):
+        raise ValueError(f"no steady-state Kalman filter of {what}: {failed}") from None
+
+
+def dare_residual(
+    x: NDArray, a: NDArray, b: NDArray, q: NDArray, r: NDArray, s: NDArray | None = None
+) -> float:
+    """How far ``x`` is from solving the DARE of :func:`_solve_dare`: the largest entry
+    of ``A'XA - (A'XB + S)(R + B'XB)^-1 (B'XA + S') + Q - X``, relative to X's largest."""
+    s = np.zeros(b.shape) if s is None else s
+    cross = a.T @ x @ b + s
+    right = a.T @ x @ a - cross @ np.linalg.solve(r + b.T @ x @ b, cross.T) + q
+    return float(np.max(np.abs(right - x)) / max(np.max(np.abs(x)), np.finfo(float).tiny))
+
+
+def doubling_dare(
+    a: NDArray,
+    b: NDArray,
+    q: NDArray,
+    r: NDArray,
+    s: NDArray | None = None,
+    tol: float = 1e-13,
+    max_iterations: int = 100,
+) -> NDArray[np.float64]:
+    """The stabilising X of the DARE of :func:`_solve_dare`, by the structure-preserving
+    doubling algorithm (Chu, Fan and Lin, *Linear Algebra Appl.* 396, 2005): each
+    iteration doubles the horizon of the Riccati recursion, so a mode within 0.6 % of
+    the unit circle takes a dozen, and it needs no reordered Schur form. ValueError if
+    it does not converge, or if X does not solve the equation.
+
+    Examples
+    --------
+    >>> import control
+    >>> import numpy as np
+    >>> from agents.lqg import doubling_dare
+    >>> a, b = np.array([[1.0, 0.1], [0.0, 0.99]]), np.array([[0.0], [0.1]])
+    >>> q, r = np.eye(2), np.array([[0.5]])
+    >>> x = doubling_dare(a, b, q, r)
+    >>> bool(np.allclose(x, control.dare(a, b, q, r)[0], rtol=1e-9))
+    True
+    """
+    a, b, q, r = (np.asarray(m, dtype=np.float64) for m in (a, b, q, r))
+    r_inv_st = np.linalg.solve(r, (np.zeros(b.shape) if s is None else np.asarray(s)).T)
+    a_k = a - b @ r_inv_st  # the cross term S taken into A and Q
+    g_k = b @ np.linalg.solve(r, b.T)
+    h_k = q - (np.zeros(b.shape) if s is None else np.asarray(s)) @ r_inv_st
+    g_k, h_k = 0.5 * (g_k + g_k.T), 0.5 * (h_k + h_k.T)
+    identity = np.eye(a.shape[0])
+    for _ in range(max_iterations):
+        w = identity + g_k @ h_k
+        w_a = np.linalg.solve(w, a_k)  # (I + G H)^-1 A
+        w_g = np.linalg.solve(w, g_k)  # (I + G H)^-1 G
+        h_next = h_k + a_k.T @ h_k @ w_a
+        g_k = g_k + a_k @ w_g @ a_k.T
+        a_k = a_k @ w_a
+        h_next, g_k = 0.5 * (h_next + h_next.T), 0.5 * (g_k + g_k.T)
+        step = np.max(np.abs(h_next - h_k))
+        h_k = h_next
+        if step <= tol * np.max(np.abs(h_k)):
+            break
+    else:
+        raise ValueError(f"the doubling algorithm did not converge in {max_iterations} steps")
+    if not np.all(np.isfinite(h_k)) or dare_residual(h_k, a, b, q, r, s) > 1e-8:
+        raise ValueError("the doubling algorithm's X does not solve the equation")
+    return h_k

@@ -8,6 +8,7 @@ import rail_env  # noqa: F401
 from agents import LQGController, LQRController, make_controller, observation_for
 from agents.lqg import MODEL_ERROR, OBSERVATION_NOISE, track_step_model
 from agents.rollout import run_episodes
+from rail_env.envs.core import sensor_noise_rms
 from rail_env.scenarios import eval_seeds
 from rail_env.tracks import SPECTRA, psd, velocity_model, wavelength_band
 
@@ -256,3 +257,56 @@ def test_lqg_gains_are_the_limits_of_the_riccati_recursions(observation):
     np.testing.assert_allclose(
         lqg.filter_gain, expected, rtol=0, atol=1e-9 * np.abs(expected).max()
     )
+
+
+def test_a_filter_the_schur_solvers_fail_on_is_the_limit_of_its_recursion():
+    """The hydraulic secondary at dt = 0.02 s with sensor noise 0.2: python-control's and
+    SciPy's solvers both failed to reorder its Schur form, and LQG (and MPC, which uses
+    its filter) could not be built, so evaluate.py stopped. The doubling algorithm's
+    filter is the limit of the Kalman covariance recursion, written out as above."""
+    import control
+
+    from agents.lqg import doubling_dare
+
+    env = gym.make("QuarterBogie-v0", actuator="hydraulic", dt=0.02, sensor_noise=0.2)
+    lqg = LQGController.from_env(env)
+    m, ns = lqg.model, lqg.n_plant
+    w = m.process_noise.copy()
+    w[:ns, :ns] += np.diag((MODEL_ERROR * m.state_scale[:ns]) ** 2)
+    c = np.hstack([m.obs_state, np.zeros((m.obs_state.shape[0], m.a.shape[0] - ns))])
+    names = env.unwrapped.sim.observation_layout.names[: c.shape[0]]
+    rms = np.maximum(OBSERVATION_NOISE, sensor_noise_rms(0.2, names))
+    v = np.diag(rms**2)
+    d = m.state_scale  # the solvers' scaled problem, as state_filter_gain poses it
+    a_s, c_s, w_s = m.a * d[None, :] / d[:, None], c * d[None, :], w / np.outer(d, d)
+    with pytest.raises(ValueError, match="Reordering"):  # why the fallback is there
+        control.dare(a_s.T, c_s.T, 0.5 * (w_s + w_s.T), v)
+    p = _riccati_limit(m.a.T, c.T, w, v, np.zeros((m.a.shape[0], c.shape[0])), steps=20000)
+    expected = p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
+    np.testing.assert_allclose(
+        lqg.filter_gain, expected, rtol=0, atol=1e-7 * np.abs(expected).max()
+    )
+    with pytest.raises(ValueError, match="did not converge in 2 steps"):
+        doubling_dare(a_s.T, c_s.T, w_s, v, max_iterations=2)
+
+
+def test_the_doubling_algorithm_solves_the_equations_the_schur_solvers_do(monkeypatch):
+    """With both Schur solvers made to fail, LQG's gains (both filters, and with the
+    track's cross term) are those they give: the fallback against python-control."""
+    from types import SimpleNamespace
+
+    import agents.lqg
+
+    kws = [{"observation": "full"}, {"placement": "both", "actuator": "lag"}]
+    designed = [LQGController.from_env(gym.make("QuarterBogie-v0", **kw)) for kw in kws]
+
+    def fails(*args, **kwargs):
+        raise ValueError("Reordering failed (made to, here)")
+
+    schur_solvers = SimpleNamespace(dare=fails, ControlArgument=agents.lqg.control.ControlArgument)
+    monkeypatch.setattr(agents.lqg, "control", schur_solvers)  # the filters' only
+    monkeypatch.setattr(agents.lqg, "solve_discrete_are", fails)
+    for kw, schur in zip(kws, designed, strict=True):
+        doubled = LQGController.from_env(gym.make("QuarterBogie-v0", **kw))
+        scale = np.abs(schur.filter_gain).max()
+        np.testing.assert_allclose(doubled.filter_gain, schur.filter_gain, atol=1e-9 * scale)
