@@ -56,7 +56,7 @@ class SkyhookController(LoopController):
         super().__init__(config, layout, gains, force_loop_gain)
 
     def _check_gains(self, gains: Any) -> NDArray[np.float64]:
-        what = "must be a finite number >= 0 N s/m"
+        what, every = "must be a finite number >= 0 N s/m", "must be finite numbers >= 0 N s/m"
         if isinstance(gains, dict):
             missing = [loop for loop in self.loops if loop not in gains]
             if missing:
@@ -68,14 +68,14 @@ class SkyhookController(LoopController):
                 ]
             )
         else:
-            arr = np.atleast_1d(gain_array(gains, f"skyhook gains {what}"))
+            arr = np.atleast_1d(gain_array(gains, f"skyhook gains {every}"))
             if arr.shape != (len(self.loops),):
                 raise ValueError(
                     f"skyhook needs {len(self.loops)} gain(s) for {list(self.loops)}, "
                     f"got shape {arr.shape}"
                 )
         if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-            raise ValueError(f"skyhook gains {what}, got {arr.tolist()}")
+            raise ValueError(f"skyhook gains {every}, got {arr.tolist()}")
         return arr
 
     def gains_dict(self) -> dict[str, float]:

@@ -1012,8 +1012,8 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
         ("skyhook", {"secondary": None}, "skyhook gain of loop 'secondary' must be a finite"),
         ("skyhook", {"secondary": True}, "skyhook gain of loop 'secondary' must be a finite"),
         ("skyhook", {"secondary": {"kp": 1.0}}, "skyhook gain of loop 'secondary' must be"),
-        ("skyhook", [True], "skyhook gains must be a finite number >= 0 N s/m, got \\[True\\]"),
-        ("skyhook", ["4e4"], "skyhook gains must be a finite number"),
+        ("skyhook", [True], "skyhook gains must be finite numbers >= 0 N s/m, got \\[True\\]"),
+        ("skyhook", ["4e4"], "skyhook gains must be finite numbers"),
         ("pid", {"secondary": None}, "PID loop 'secondary' needs the gains .* as a mapping"),
         ("pid", {"secondary": [1.0, 2.0, 3.0]}, "PID loop 'secondary' needs the gains"),
         ("pid", {"secondary": {"kp": 1.0, "ki": 2.0}}, "missing \\['kd'\\]"),
@@ -1039,7 +1039,7 @@ def test_numpy_numbers_are_gains():
     [  # null had run the shipped gains, and LQR's null its default weights, under the
         # file's name; true had run as a skyhook gain of 1 N s/m
         ("pid", None, "tuned gains need a 'gains' entry \\(as tune writes\\), got null"),
-        ("skyhook", True, "skyhook gains must be a finite number >= 0 N s/m, got True"),
+        ("skyhook", True, "skyhook gains must be finite numbers >= 0 N s/m, got True"),
         ("lqr", {"weight_scale": None}, "LQR's tuned gains are a 'weight_scale' \\(a number"),
         ("lqr", [1.0], "LQR's tuned gains are a 'weight_scale' \\(a number"),
     ],
