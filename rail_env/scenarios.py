@@ -250,9 +250,10 @@ def warn_if_unused_options(kind: str, options: TrackOptions) -> None:
 
 def warn_if_unused_reset_options(kind: str, asked: Mapping[str, Any]) -> None:
     """Warn of the track options a reset asked for (``reset(options=...)``) that its
-    ``kind`` of track does not read: a step's or bump's on another track, and
-    ``profile_start`` on a track that is not a profile. A ``mixed`` track's draw replaces
-    them all (:func:`warn_if_mixed_overrides` says so).
+    ``kind`` of track does not read: a step's or bump's on another track,
+    ``profile_start`` on a track that is not a profile, ``spectrum`` off a random track
+    and ``speed`` with a step. A ``mixed`` track's draw replaces them all
+    (:func:`warn_if_mixed_overrides` says so).
 
     Examples
     --------
@@ -262,7 +263,7 @@ def warn_if_unused_reset_options(kind: str, asked: Mapping[str, Any]) -> None:
     ...     warnings.simplefilter("always")
     ...     warn_if_unused_reset_options("random", {"bump_height": 0.02, "speed": 30.0})
     >>> print(caught[0].message)  # doctest: +ELLIPSIS
-    reset option bump_height=0.02 with track='random': it shapes the bump tracks, and ...
+    reset option bump_height=0.02 (of bump tracks) with track='random': this reset's ...
     """
     if kind == "mixed":
         return
@@ -275,16 +276,15 @@ def warn_if_unused_reset_options(kind: str, asked: Mapping[str, Any]) -> None:
     }
     if "profile_start" in asked and not is_profile(kind):
         unused["profile_start"] = "measured profile (track='section.csv')"
+    if "spectrum" in asked and kind != "random":  # LQG's model is the env's, not a reset's
+        unused["spectrum"] = "random"
+    if "speed" in asked and kind == "step":  # a step is in time
+        unused["speed"] = "random, bump and measured profile"
     if unused:
-        given = ", ".join(f"{name}={asked[name]!r}" for name in unused)
-        shapes = " and ".join(dict.fromkeys(unused.values()))
-        many = len(unused) > 1
-        option, it, them = (
-            ("options", "they shape", "them") if many else ("option", "it shapes", "it")
-        )
+        given = ", ".join(f"{k}={asked[k]!r} (of {shaped} tracks)" for k, shaped in unused.items())
+        option, them = ("options", "them") if len(unused) > 1 else ("option", "it")
         warn_user(
-            f"reset {option} {given} with track={kind!r}: {it} the {shapes} tracks, and "
-            f"this reset's track does not use {them}"
+            f"reset {option} {given} with track={kind!r}: this reset's track does not use {them}"
         )
 
 

@@ -925,32 +925,57 @@ def test_a_step_s_or_bump_s_options_on_another_track_are_warned_of():
 def test_a_reset_s_options_its_track_does_not_use_are_warned_of():
     """reset(options={"track": "random", "bump_height": 0.1}) ran the random track with
     no word of the bump's option, as the env's arguments are warned of when it is made.
-    A reset's options that shape its own track, and any with a mixed track (its draw
-    replaces them, said once), are not; nor is the env's own step option on a bump."""
+    A spectrum off a random track and a speed with a step are unused too (LQG's model is
+    the env's, not a reset's). A reset's options that shape its own track, and any with
+    a mixed track (its draw replaces them, said once), are not; nor is the env's own
+    step option on a bump."""
     example = Path(__file__).parents[1] / "examples" / "fra4_synthetic_section.csv"
     with pytest.warns(RailEnvWarning, match="step_amplitude=0.02 with track='random'"):
         env = make(track="random", step_amplitude=0.02)
     cases = [
-        ({"track": "random", "bump_height": np.float64(0.1)}, r"option bump_height=0\.1 with"),
+        (
+            {"track": "random", "bump_height": np.float64(0.1)},
+            r"option bump_height=0\.1 \(of bump tracks\) with",
+        ),
         (
             {"bump_length": 5.0, "step_time": 1.0, "profile_start": 50.0, "speed": 20.0},
-            r"options step_time=1.0, bump_length=5.0, profile_start=50.0 with track='random': "
-            r"they shape the step and bump and measured profile \(track='section.csv'\) tracks",
+            r"options step_time=1.0 \(of step tracks\), bump_length=5.0 \(of bump tracks\), "
+            r"profile_start=50.0 \(of measured profile \(track='section.csv'\) tracks\) with "
+            r"track='random': this reset's track does not use them",
         ),
-        ({"track": "step", "bump_height": 0.1}, r"bump_height=0.1 with track='step'"),
-        ({"track": str(example), "step_time": 1.0}, r"step_time=1.0 with track='.*csv'"),
+        (
+            {"track": "step", "bump_height": 0.1},
+            r"bump_height=0.1 \(of bump tracks\) with track='step'",
+        ),
+        (
+            {"track": str(example), "step_time": 1.0},
+            r"step_time=1.0 \(of step tracks\) with track='.*csv'",
+        ),
+        (
+            {"track": "step", "spectrum": "fra3", "speed": 40.0},
+            r"options spectrum='fra3' \(of random tracks\), speed=40.0 \(of random, bump and "
+            r"measured profile tracks\) with track='step'",
+        ),
+        (
+            {"track": "bump", "spectrum": "fra3"},
+            r"spectrum='fra3' \(of random tracks\) with track='bump'",
+        ),
     ]
     for options, match in cases:
         with pytest.warns(RailEnvWarning, match=match) as said:
             env.reset(seed=0, options=options)
         assert len(said) == 1  # once a reset, not again in its check of the options
     vector = gym.make_vec("QuarterBogie-v0", num_envs=2, track="random")
-    with pytest.warns(RailEnvWarning, match=r"bump_height=0.1 with track='step'"):
+    with pytest.warns(
+        RailEnvWarning, match=r"bump_height=0.1 \(of bump tracks\) with track='step'"
+    ):
         vector.reset(seed=0, options={"track": "step", "bump_height": 0.1})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env.reset(seed=0, options={"track": "bump", "bump_height": 0.1, "speed": 20.0})
-        env.reset(seed=0, options={"track": "step", "step_time": 1.0, "spectrum": "fra3"})
+        env.reset(seed=0, options={"track": "step", "step_time": 1.0, "step_amplitude": 0.02})
+        env.reset(seed=0, options={"track": "random", "spectrum": "fra3", "speed": 40.0})
+        env.reset(seed=0, options={"track": str(example), "speed": 20.0})
         env.reset(seed=0, options={"track": str(example), "profile_start": 50.0})
         env.reset(seed=0, options={"track": "bump"})  # the env's step_amplitude: said at make
         env.reset(seed=0)
