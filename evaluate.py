@@ -499,6 +499,9 @@ def main(argv: list[str] | None = None) -> Path:
             )
             raise SystemExit(2)
         base[flag.replace("-", "_")] = value
+    for key in ("sensor_noise", "preview_error", "preview_offset"):
+        if isinstance(base.get(key), int | float) and base[key] == 0:  # the env's default:
+            del base[key]  # --sensor-noise 0 is the evaluation without it (its folder too)
     if base.get("preview_error") or base.get("preview_offset"):
         assert agent is not None  # only a run's env has a preview
         trained = [

@@ -1361,6 +1361,22 @@ def test_damaged_tuned_gains_are_a_usage_error(tmp_path, monkeypatch, capsys):
     assert "evaluate.py: error: pid: " in res.stderr and "not readable tuned gains" in res.stderr
 
 
+def test_a_zero_noise_flag_is_the_evaluation_without_it(tmp_path, capsys):
+    """--sensor-noise 0 is the env's default: it was recorded as another env, so the
+    same evaluation again was said to differ (and a default folder moved it to eval-2)."""
+    import json
+
+    out = tmp_path / "eval"
+    argv = ["--placement", "secondary", "--controllers", "passive", "--episodes", "1"]
+    argv += ["--no-figures", "--no-progress", "--out", str(out)]
+    assert call_main(capsys, evaluate.main, *argv).returncode == 0
+    first = json.loads((out / "metrics.json").read_text())["meta"]["env"]
+    res = call_main(capsys, evaluate.main, *argv, "--sensor-noise", "0")
+    assert res.returncode == 0 and "holds another evaluation" not in res.stderr
+    assert json.loads((out / "metrics.json").read_text())["meta"]["env"] == first
+    assert "sensor_noise" not in json.dumps(first)
+
+
 def test_a_gains_dir_s_value_that_is_not_a_gain_is_a_usage_error_naming_the_file(tmp_path, capsys):
     """``"secondary": null`` in a --gains-dir's skyhook file was a TypeError traceback."""
     import json
