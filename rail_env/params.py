@@ -327,12 +327,18 @@ class BogieParams:
         Traceback (most recent call last):
         ...
         ValueError: 'coach_mass': expected NAME=VALUE, e.g. coach_mass=12000
+        >>> BogieParams.from_assignments(["coach_mass=12000", "coach_mass=13000"])
+        Traceback (most recent call last):
+        ...
+        ValueError: coach_mass is set twice; give each field once
         """
         values: dict[str, float] = {}
         for item in items:
             name, sep, text = item.partition("=")
             if not sep:
                 raise ValueError(f"{item!r}: expected NAME=VALUE, e.g. coach_mass=12000")
+            if name.strip() in values:  # the later would win unsaid
+                raise ValueError(f"{name.strip()} is set twice; give each field once")
             try:
                 values[name.strip()] = float(text)
             except ValueError:
