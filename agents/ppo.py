@@ -125,7 +125,7 @@ def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
 
 
 class HyperparameterLoader(yaml.SafeLoader):
-    """YAML's safe loader, reading ``3e-4`` and ``2e6`` as numbers, as YAML 1.2 does
+    r"""YAML's safe loader, reading ``3e-4`` and ``2e6`` as numbers, as YAML 1.2 does
     (PyYAML follows YAML 1.1, where a float needs a dot: ``3e-4`` was the text "3e-4").
 
     Examples
@@ -135,7 +135,33 @@ class HyperparameterLoader(yaml.SafeLoader):
     >>> text = "{learning_rate: 3e-4, n_timesteps: 2e6, policy: MlpPolicy}"
     >>> yaml.load(text, HyperparameterLoader)
     {'learning_rate': 0.0003, 'n_timesteps': 2000000.0, 'policy': 'MlpPolicy'}
+
+    A key given twice in one mapping is an error (PyYAML keeps the later one unsaid,
+    which drops a whole section written twice):
+
+    >>> yaml.load("secondary:\n  n_steps: 512\n  n_steps: 256\n", HyperparameterLoader)
+    Traceback (most recent call last):
+    ...
+    yaml.constructor.ConstructorError: while constructing a mapping
+    ...
+    found the key 'n_steps' a second time (the first is on line 2)
+    ...
     """
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if isinstance(key, str | int | float | bool) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping",
+                    node.start_mark,
+                    f"found the key {key!r} a second time (the first is on line {seen[key]})",
+                    key_node.start_mark,
+                )
+            if isinstance(key, str | int | float | bool):
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep=deep)
 
 
 HyperparameterLoader.add_implicit_resolver(

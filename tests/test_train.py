@@ -1059,6 +1059,25 @@ def test_a_config_env_that_contradicts_the_command_line_is_refused(tmp_path, cap
     assert "hyperparameter file" not in res.stderr
 
 
+def test_a_key_given_twice_in_a_hyperparameter_file_is_refused(tmp_path, capsys):
+    """PyYAML keeps the later of two equal keys unsaid: n_steps 512 then 256 trained
+    with 256, and a section written twice lost its first half."""
+    out = tmp_path / "run"
+    config = tmp_path / "ppo.yml"
+    for text, key, first, line in (
+        ("secondary:\n  n_steps: 512\n  n_steps: 256\n", "n_steps", 2, 3),
+        ("secondary:\n  n_steps: 512\nsecondary:\n  n_epochs: 2\n", "secondary", 1, 3),
+        ("default:\n  env: {speed: 20, speed: 30}\n", "speed", 2, 2),
+    ):
+        config.write_text(text)
+        argv = ["--placement", "secondary", "--out", str(out), "--config", str(config)]
+        res = call_main(capsys, train.main, *argv)
+        assert res.returncode == 2 and not out.exists()
+        assert f"hyperparameter file {config} is not valid YAML" in res.stderr
+        assert f"found the key {key!r} a second time (the first is on line {first})" in (res.stderr)
+        assert f"line {line}, column" in res.stderr
+
+
 def test_a_hyperparameter_ppo_refuses_is_a_usage_error_and_leaves_no_run_folder(tmp_path, capsys):
     run_here = functools.partial(call_main, capsys, train.main)
     out = tmp_path / "run"
