@@ -691,7 +691,7 @@ def load_gains(
     else:  # a folder of the user's own
         retune = f"tune anew: {retune} --gains-dir {shlex.quote(str(folder))}"
     try:
-        record = json.loads(path.read_text(encoding="utf-8"))
+        record = json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=_once_each)
     except OSError as exc:  # another user's folder, say
         raise ValueError(f"{path}: cannot read tuned gains ({exc.strerror})") from None
     except ValueError as exc:  # a hand edit gone wrong: name the file, not the JSON parser
@@ -709,6 +709,17 @@ def load_gains(
     record.setdefault("controller", controller)
     record["path"] = str(path)
     return record
+
+
+def _once_each(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object's pairs as a dict; ValueError for a key given twice (json keeps the
+    later one unsaid: a hand-edited gains file's first value would be dropped)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key!r} is given twice in one object")
+        out[key] = value
+    return out
 
 
 def shipped_gains(controller: str, config: EnvConfig) -> dict[str, Any] | None:

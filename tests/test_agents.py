@@ -1261,6 +1261,10 @@ def test_damaged_shipped_gains_are_named(tmp_path, monkeypatch):
     path = tmp_path / "gains" / "pid-secondary-ideal.json"
     for text, message in (
         ('{"gains": {"secondary": ', "pid-secondary-ideal.json: not readable tuned gains"),
+        (  # json keeps the later of two equal keys unsaid
+            '{"gains": {"secondary": {"kp": 1, "ki": 2, "kd": 0, "kp": 3}}}',
+            r"not readable tuned gains \(the key 'kp' is given twice in one object\)",
+        ),
         ('{"secondary": {"kp": 1}}', "pid-secondary-ideal.json: tuned gains need a 'gains'"),
     ):
         path.write_text(text)
