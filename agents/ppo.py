@@ -124,22 +124,16 @@ def resolve_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-class HyperparameterLoader(yaml.SafeLoader):
-    r"""YAML's safe loader, reading ``3e-4`` and ``2e6`` as numbers, as YAML 1.2 does
-    (PyYAML follows YAML 1.1, where a float needs a dot: ``3e-4`` was the text "3e-4").
+class UniqueKeyLoader(yaml.SafeLoader):
+    r"""YAML's safe loader, refusing a key given twice in one mapping (PyYAML keeps the
+    later one unsaid, which drops a whole section written twice): for the files users
+    write or edit, hyperparameter files and a run's config.yaml.
 
     Examples
     --------
     >>> import yaml
-    >>> from agents.ppo import HyperparameterLoader
-    >>> text = "{learning_rate: 3e-4, n_timesteps: 2e6, policy: MlpPolicy}"
-    >>> yaml.load(text, HyperparameterLoader)
-    {'learning_rate': 0.0003, 'n_timesteps': 2000000.0, 'policy': 'MlpPolicy'}
-
-    A key given twice in one mapping is an error (PyYAML keeps the later one unsaid,
-    which drops a whole section written twice):
-
-    >>> yaml.load("secondary:\n  n_steps: 512\n  n_steps: 256\n", HyperparameterLoader)
+    >>> from agents.ppo import UniqueKeyLoader
+    >>> yaml.load("secondary:\n  n_steps: 512\n  n_steps: 256\n", UniqueKeyLoader)
     Traceback (most recent call last):
     ...
     yaml.constructor.ConstructorError: while constructing a mapping
@@ -151,6 +145,8 @@ class HyperparameterLoader(yaml.SafeLoader):
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         seen: dict[Any, int] = {}
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor, its keys may be overridden
+                continue
             key = self.construct_object(key_node, deep=True)
             if isinstance(key, str | int | float | bool) and key in seen:
                 raise yaml.constructor.ConstructorError(
@@ -162,6 +158,20 @@ class HyperparameterLoader(yaml.SafeLoader):
             if isinstance(key, str | int | float | bool):
                 seen[key] = key_node.start_mark.line + 1
         return super().construct_mapping(node, deep=deep)
+
+
+class HyperparameterLoader(UniqueKeyLoader):
+    r""":class:`UniqueKeyLoader`, reading ``3e-4`` and ``2e6`` as numbers, as YAML 1.2 does
+    (PyYAML follows YAML 1.1, where a float needs a dot: ``3e-4`` was the text "3e-4").
+
+    Examples
+    --------
+    >>> import yaml
+    >>> from agents.ppo import HyperparameterLoader
+    >>> text = "{learning_rate: 3e-4, n_timesteps: 2e6, policy: MlpPolicy}"
+    >>> yaml.load(text, HyperparameterLoader)
+    {'learning_rate': 0.0003, 'n_timesteps': 2000000.0, 'policy': 'MlpPolicy'}
+    """
 
 
 HyperparameterLoader.add_implicit_resolver(
@@ -548,7 +558,7 @@ def read_config(run_dir: str | Path) -> dict[str, Any]:
         more = f", and {len(runs) - 5} more" if len(runs) > 5 else ""
         raise ValueError(f"{run_dir} is not a run folder: it has no config.yaml{inside}{more}")
     try:
-        config = yaml.safe_load(path.read_text(encoding="utf-8"))
+        config = yaml.load(path.read_text(encoding="utf-8"), UniqueKeyLoader)
     except OSError as exc:  # another user's run, say
         raise ValueError(f"cannot read {path}: {exc.strerror}") from None
     except UnicodeDecodeError as exc:  # a damaged file: train.py writes UTF-8

@@ -628,6 +628,10 @@ def test_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     for edit, message in (  # an env argument edited in: a TypeError traceback, before
         ("env:\n  bogus_kw: 3\n", "config.yaml: its env arguments: unknown argument(s)"),
         ("env:\n  dt: -0.01\n", "config.yaml: its env arguments: dt must be"),
+        (  # a second value of an edited key: the later one was kept unsaid
+            "env:\n  dt: 0.005\n  dt: 0.01\n",
+            "found the key 'dt' a second time (the first is on line",
+        ),
     ):
         (broken / "config.yaml").write_text(good.replace("env:\n", edit, 1))
         res = here("--model", str(broken), "--no-progress")
