@@ -261,11 +261,10 @@ def test_lqg_gains_are_the_limits_of_the_riccati_recursions(observation):
 
 def test_a_filter_the_schur_solvers_fail_on_is_the_limit_of_its_recursion():
     """The hydraulic secondary at dt = 0.02 s with sensor noise 0.2: python-control's and
-    SciPy's solvers both failed to reorder its Schur form, and LQG (and MPC, which uses
-    its filter) could not be built, so evaluate.py stopped. The doubling algorithm's
-    filter is the limit of the Kalman covariance recursion, written out as above."""
-    import control
-
+    SciPy's solvers both failed to reorder its Schur form (python-control 0.10.2, SciPy
+    1.17.1), and LQG (and MPC, which uses its filter) could not be built, so evaluate.py
+    stopped. The doubling algorithm's filter is the limit of the Kalman covariance
+    recursion, written out as above."""
     from agents.lqg import doubling_dare
 
     env = gym.make("QuarterBogie-v0", actuator="hydraulic", dt=0.02, sensor_noise=0.2)
@@ -279,8 +278,6 @@ def test_a_filter_the_schur_solvers_fail_on_is_the_limit_of_its_recursion():
     v = np.diag(rms**2)
     d = m.state_scale  # the solvers' scaled problem, as state_filter_gain poses it
     a_s, c_s, w_s = m.a * d[None, :] / d[:, None], c * d[None, :], w / np.outer(d, d)
-    with pytest.raises(ValueError, match="Reordering"):  # why the fallback is there
-        control.dare(a_s.T, c_s.T, 0.5 * (w_s + w_s.T), v)
     p = _riccati_limit(m.a.T, c.T, w, v, np.zeros((m.a.shape[0], c.shape[0])), steps=20000)
     expected = p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
     np.testing.assert_allclose(
