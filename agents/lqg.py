@@ -420,8 +420,9 @@ def doubling_dare(
     """The stabilising X of the DARE of :func:`_solve_dare`, by the structure-preserving
     doubling algorithm (Chu, Fan and Lin, *Linear Algebra Appl.* 396, 2005): each
     iteration doubles the horizon of the Riccati recursion, so a mode within 0.6 % of
-    the unit circle takes a dozen, and it needs no reordered Schur form. ValueError if
-    it does not converge, or if X does not solve the equation.
+    the unit circle takes about ten (nine for the filter that needed it, 2026-12-25), and
+    it needs no reordered Schur form. ValueError if it does not converge, or if X does
+    not solve the equation.
 
     Examples
     --------

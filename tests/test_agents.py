@@ -1007,8 +1007,9 @@ def test_gains_of_a_folder_are_checked_as_the_shipped_ones(tmp_path):
 @pytest.mark.parametrize(
     ("name", "gains", "message"),
     [
-        # json's null and true, and a loop's gains in another controller's layout: a
-        # TypeError traceback, or True run as a gain of 1 N s/m, before
+        # before: a TypeError traceback (skyhook's null, list or mapping), true run as a
+        # gain of 1 (skyhook's, a PID's ki) and text as its number (a PID's "1", skyhook's
+        # "4e4"), or messages that named no gain
         ("skyhook", {"secondary": None}, "skyhook gain of loop 'secondary' must be a finite"),
         ("skyhook", {"secondary": True}, "skyhook gain of loop 'secondary' must be a finite"),
         ("skyhook", {"secondary": {"kp": 1.0}}, "skyhook gain of loop 'secondary' must be"),
