@@ -970,6 +970,9 @@ def test_a_reset_s_options_its_track_does_not_use_are_warned_of():
         RailEnvWarning, match=r"bump_height=0.1 \(of bump tracks\) with track='step'"
     ):
         vector.reset(seed=0, options={"track": "step", "bump_height": 0.1})
+    with pytest.warns(RailEnvWarning, match="bump_height=0.1 with track='mixed'") as said:
+        env.reset(seed=0, options={"track": "mixed", "bump_height": 0.1})  # the draw's words
+    assert not any("reset option" in str(w.message) for w in said)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env.reset(seed=0, options={"track": "bump", "bump_height": 0.1, "speed": 20.0})
