@@ -312,7 +312,7 @@ def gain_array(gains: Any, what: str) -> NDArray[np.float64]:
     try:
         raw = np.asarray(gains)
     except ValueError:  # ragged
-        raw = np.asarray(None)
+        raise ValueError(f"{what}, got {gains!r}") from None
     if raw.dtype.kind not in "iuf":
         raise ValueError(f"{what}, got {gains!r}")
     return raw.astype(float)
@@ -776,7 +776,7 @@ def gains_from(folder: str | Path | None, name: str, config: EnvConfig) -> Tuned
     lqr = record["gains"]
     if not isinstance(lqr, Mapping) or lqr.get("weight_scale") is None:  # None: the default
         raise ValueError(f"{path}: LQR's tuned gains are a 'weight_scale' (a number > 0)")
-    return TunedGains({"weight_scale": record["gains"]["weight_scale"]}, elsewhere, path)
+    return TunedGains({"weight_scale": lqr["weight_scale"]}, elsewhere, path)
 
 
 def make_tuned_controller(name: str, env: Any, given: TunedGains, **kwargs: Any) -> Controller:
