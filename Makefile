@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test train train-preview paper lint bench tune clean
+.PHONY: test test-simulator train train-preview paper lint bench tune clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,26 @@ test: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 -q
+
+# The simulator's tests on another Python, where the torch file of these machines does
+# not install: `make test-simulator PYTHON=python3.13` (its own venv). Without torch the
+# SB3 face, PPO and the scripts are left out; the rest is rail_env's doctests, the env's
+# tests (Gymnasium's checker among them) and those of its parts. The packages are
+# pyproject.toml's, with its ranges (tests/test_readme.py holds the two lists equal).
+SIM_VENV := .venv-simulator-$(notdir $(PYTHON))
+SIM_PACKAGES := 'numpy>=1.26,<3' 'scipy>=1.11,<2' 'matplotlib>=3.8,<4' 'gymnasium>=1.0,<2' \
+  'control>=0.10,<0.11' 'pyyaml>=6' 'threadpoolctl>=3.1' 'numba>=0.61' \
+  'pytest>=8' 'pytest-xdist>=3.5' 'hypothesis>=6.100'
+SIM_TESTS := rail_env tests/test_env.py tests/test_actuators.py tests/test_comfort.py \
+  tests/test_files.py tests/test_integrator.py tests/test_model.py tests/test_params.py \
+  tests/test_tracks.py tests/test_records.py tests/test_ride_spectrum.py \
+  tests/test_track_spectrum.py
+
+test-simulator:
+	$(PYTHON) -m venv $(SIM_VENV)
+	$(SIM_VENV)/bin/pip install --quiet $(SIM_PACKAGES)
+	PYTHONPATH=. $(SIM_VENV)/bin/python -m pytest -n 2 -q -o testpaths= \
+	  --ignore=rail_env/envs/sb3_vector.py $(SIM_TESTS)
 
 # The default agent: PPO on the secondary suspension (runs/ppo-secondary-ideal-s0, or
 # -2, -3... if a run started in that one), then its evaluation against the passive

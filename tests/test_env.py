@@ -29,7 +29,6 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rail_env
 from rail_env.comfort import WEIGHTINGS, WeightingFilter
@@ -37,6 +36,19 @@ from rail_env.params import BogieParams
 from rail_env.reward import TERMS
 from rail_env.tracks import ProfileTrack
 from rail_env.user_warnings import RailEnvWarning
+
+try:  # the SB3 face needs torch: on a Python without it (README) the rest still runs
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+except ImportError:
+    sb3_check_env = None
+needs_sb3 = pytest.mark.skipif(sb3_check_env is None, reason="stable-baselines3 not installed")
+
+
+def check_envs(env: gym.Env) -> None:
+    """Gymnasium's env checker, then SB3's (stricter) where SB3 is installed."""
+    gym_check_env(env.unwrapped)
+    if sb3_check_env is not None:
+        sb3_check_env(env.unwrapped, warn=True)
 
 
 def make(**kwargs):
@@ -80,8 +92,7 @@ def test_checkers_pass_without_warnings(placement, actuator, observation):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = make(placement=placement, actuator=actuator, observation=observation)
-        gym_check_env(env.unwrapped)
-        sb3_check_env(env.unwrapped, warn=True)
+        check_envs(env)
     n = 2 if placement == "both" else 1
     assert env.action_space == gym.spaces.Box(-1, 1, (n,), np.float32)
     assert env.observation_space.dtype == np.float32
@@ -94,8 +105,7 @@ def test_checkers_pass_for_every_weighting(actuator, weighting):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = make(placement="both", actuator=actuator, weighting=weighting)
-        gym_check_env(env.unwrapped)
-        sb3_check_env(env.unwrapped, warn=True)
+        check_envs(env)
     names = env.unwrapped.observation_layout.names
     fs = 1.0 / env.unwrapped.sim.integrator.h
     n = WeightingFilter(weighting, fs).n_states
@@ -111,8 +121,7 @@ def test_checkers_pass_with_sensor_noise(actuator):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env = make(actuator=actuator, sensor_noise=0.02, preview_seconds=0.05)
-        gym_check_env(env.unwrapped)
-        sb3_check_env(env.unwrapped, warn=True)
+        check_envs(env)
 
 
 def run_step(amplitude, step_time, bump_stops, seconds=3.0, **kwargs):
@@ -644,6 +653,7 @@ def test_a_height_in_mm_given_for_m_is_said(kw, said):
         make(preview_seconds=0.5, preview_error=0.002, preview_offset=2.0).reset(seed=0)
 
 
+@needs_sb3
 def test_a_warning_names_the_line_of_the_user_s_that_asked():
     """The km/h warning (and the others of rail_env and agents) names the user's line, the
     ``gym.make`` or ``reset`` that gave the value, not one of ``dataclasses.py`` or of
@@ -681,6 +691,7 @@ def test_a_warning_names_the_line_of_the_user_s_that_asked():
     assert issubclass(caught.category, RailEnvWarning) and caught.category is not UnitWarning
 
 
+@needs_sb3
 def test_numpy_scalars_are_the_numbers_they_hold():
     """A sweep's values (np.arange gives np.int64, a float32 array np.float32) were
     refused as "must be a finite number"; they run as the Python numbers, in double
@@ -1254,6 +1265,7 @@ def test_sine_track_response_matches_the_frequency_response(tmp_path, frequency)
     assert np.all(error <= 0.005 * amplitude * np.abs(gain))  # 2e-4 at 8 Hz, 2e-3 at 25
 
 
+@needs_sb3
 def test_the_gymnasium_envs_do_not_import_torch_or_scipy_signal():
     # Each costs 1.5-2.5 s of start-up in every process that makes an env.
     code = (

@@ -111,3 +111,22 @@ def test_demo_of_another_bogie_is_its_exact_step_response(capsys):
         with pytest.raises(SystemExit) as stop:
             main(argv)
         assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_simulator_s_packages_are_pyproject_s():
+    """`make test-simulator` installs by hand what the simulator needs (pip cannot leave
+    torch out of the project's own dependencies): the same packages, in the same ranges,
+    as pyproject.toml, but for the RL side's and the linters'."""
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11 on
+    root = README.parent
+    project = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    wanted = [*project["dependencies"], *project["optional-dependencies"]["test"]]
+    rl_side = {"torch", "stable-baselines3", "optuna", "tensorboard", "tqdm", "rich"}
+    linters = {"ruff", "mypy"}
+    expected = {
+        spec for spec in wanted if re.split(r"[<>=!~ ]", spec)[0] not in rl_side | linters
+    }
+    makefile = (root / "Makefile").read_text()
+    packages = re.search(r"^SIM_PACKAGES := (.*?)\n(?!  )", makefile, re.S | re.M)
+    assert packages is not None
+    assert set(re.findall(r"'([^']+)'", packages[1])) == expected
