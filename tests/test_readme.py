@@ -123,9 +123,7 @@ def test_the_simulator_s_packages_are_pyproject_s():
     wanted = [*project["dependencies"], *project["optional-dependencies"]["test"]]
     rl_side = {"torch", "stable-baselines3", "optuna", "tensorboard", "tqdm", "rich"}
     linters = {"ruff", "mypy"}
-    expected = {
-        spec for spec in wanted if re.split(r"[<>=!~ ]", spec)[0] not in rl_side | linters
-    }
+    expected = {spec for spec in wanted if re.split(r"[<>=!~ ]", spec)[0] not in rl_side | linters}
     makefile = (root / "Makefile").read_text()
     packages = re.search(r"^SIM_PACKAGES := (.*?)\n(?!  )", makefile, re.S | re.M)
     assert packages is not None
