@@ -27,10 +27,10 @@ SIM_VENV := .venv-simulator-$(notdir $(PYTHON))
 SIM_PACKAGES := 'numpy>=1.26,<3' 'scipy>=1.11,<2' 'matplotlib>=3.8,<4' 'gymnasium>=1.0,<2' \
   'control>=0.10,<0.11' 'pyyaml>=6' 'threadpoolctl>=3.1' 'numba>=0.61' \
   'pytest>=8' 'pytest-xdist>=3.5' 'hypothesis>=6.100'
-SIM_TESTS := rail_env tests/test_env.py tests/test_actuators.py tests/test_comfort.py \
-  tests/test_files.py tests/test_integrator.py tests/test_model.py tests/test_params.py \
-  tests/test_tracks.py tests/test_records.py tests/test_ride_spectrum.py \
-  tests/test_track_spectrum.py
+SIM_TESTS := rail_env tests/test_env.py tests/test_vector_env.py tests/test_actuators.py \
+  tests/test_comfort.py tests/test_files.py tests/test_integrator.py tests/test_model.py \
+  tests/test_params.py tests/test_tracks.py tests/test_records.py \
+  tests/test_ride_spectrum.py tests/test_track_spectrum.py
 
 test-simulator:
 	$(PYTHON) -m venv $(SIM_VENV)

@@ -4,8 +4,16 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import rail_env  # noqa: F401
-from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
+from rail_env.envs import QuarterBogieVectorEnv, core
 from rail_env.reward import TERMS, RewardWeights
+
+try:  # the SB3 face needs torch: on a Python without it (README) the rest still runs
+    from rail_env.envs import QuarterBogieSB3VecEnv
+except ImportError:
+    QuarterBogieSB3VecEnv = None
+needs_sb3 = pytest.mark.skipif(
+    QuarterBogieSB3VecEnv is None, reason="stable-baselines3 not installed"
+)
 
 KW = {"track": "mixed", "episode_seconds": 0.3, "placement": "both", "actuator": "lag"}
 N = 4
@@ -112,6 +120,7 @@ def test_gymnasium_s_own_vector_envs_of_the_single_env_equal_the_batch(mode):
     np.testing.assert_allclose(forces, batch[3], rtol=1e-9, atol=1e-9)
 
 
+@needs_sb3
 def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
     steps = 65
     actions = actions_for(steps, seed=1)
@@ -135,6 +144,7 @@ def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
         np.testing.assert_allclose(batch_rewards[:, i], rewards, rtol=1e-6, atol=1e-7)
 
 
+@needs_sb3
 def test_sb3_vec_env_infos_equal_single_envs_and_share_no_memory():
     steps = 12
     actions = actions_for(steps, seed=2)
@@ -192,6 +202,7 @@ def test_gymnasium_vector_env_infos_are_arrays_of_their_own():
             assert not any(np.shares_memory(value, v) for v in arrays(later).values()), key
 
 
+@needs_sb3
 def test_sb3_vec_env_without_step_infos_is_the_same_env():
     steps = 65  # two episodes' ends
     actions = actions_for(steps, seed=3)
@@ -223,6 +234,7 @@ def test_sb3_vec_env_without_step_infos_is_the_same_env():
     assert ends == 2 * N
 
 
+@needs_sb3
 def test_sb3_vec_env_attributes_and_methods():
     venv = QuarterBogieSB3VecEnv(num_envs=3, seed=0, track="random")
     venv.reset()
@@ -262,6 +274,7 @@ def test_sb3_vec_env_attributes_and_methods():
             call()
 
 
+@needs_sb3
 def test_sb3_vec_env_seeding():
     a = QuarterBogieSB3VecEnv(num_envs=2, seed=3, track="random")
     b = QuarterBogieSB3VecEnv(num_envs=2, track="random")
@@ -380,6 +393,7 @@ def test_autoreset_modes_follow_gymnasium_s_sync_vector_env(mode):
         QuarterBogieVectorEnv(num_envs=2, autoreset_mode="sometimes")
 
 
+@needs_sb3
 def test_a_bad_reset_option_for_one_env_resets_none():
     """Before, the envs ahead of the bad dict had been reset: their episodes were lost."""
     gym_face = QuarterBogieVectorEnv(num_envs=3, track="random")
@@ -434,6 +448,7 @@ def test_start_infos_are_gymnasium_s_add_info_built_a_key_at_a_time():
         same(merge_infos({"time": np.zeros(12)}, starts, rows, 12), want)
 
 
+@needs_sb3
 def test_vector_bad_actions():
     envs = QuarterBogieVectorEnv(num_envs=2)
     envs.reset(seed=0)
@@ -453,6 +468,7 @@ def test_vector_bad_actions():
         QuarterBogieVectorEnv(num_envs=0)
 
 
+@needs_sb3
 def test_vector_render():
     envs = QuarterBogieVectorEnv(num_envs=2, render_mode="rgb_array")
     envs.reset(seed=0)
@@ -596,6 +612,7 @@ def test_single_env_step_equals_the_batched_step(options, actuator, monkeypatch)
         assert contact > 0 and not all(taken)
 
 
+@needs_sb3
 def test_episode_summary_at_the_end_of_each_episode():
     """a_w over the episode, from the summed comfort terms, equals the RMS of the
     per-step weighted accelerations, and the summed terms give the episode's return."""
@@ -643,6 +660,7 @@ def test_episode_summary_at_the_end_of_each_episode():
     )
 
 
+@needs_sb3
 @pytest.mark.parametrize("actuator", ["lag", "hydraulic"])
 def test_noisy_batch_equals_single_envs_across_autoreset(actuator):
     """Sensor noise: each env's own stream, the same in the batch as in a single env with
