@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from agents.yaml_files import UniqueKeyLoader
 from rail_env.envs.core import EnvConfig
 from rail_env.scenarios import is_profile
 
@@ -42,9 +43,10 @@ WRAPPING_KEYS = ("env_wrapper", "vec_env_wrapper", "frame_stack")
 _ORDERED_DICT_TAG = "tag:yaml.org,2002:python/object/apply:collections.OrderedDict"
 
 
-class _ZooLoader(yaml.SafeLoader):
-    """YAML's safe reader, plus the one Python tag the Zoo writes (``args.yml`` and
-    ``config.yml`` are dumps of an OrderedDict); any other Python tag is refused."""
+class _ZooLoader(UniqueKeyLoader):
+    """YAML's safe reader, a key given twice refused, plus the one Python tag the Zoo
+    writes (``args.yml`` and ``config.yml`` are dumps of an OrderedDict); any other
+    Python tag is refused."""
 
 
 def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
@@ -56,7 +58,18 @@ def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
         raise yaml.constructor.ConstructorError(
             None, None, "an OrderedDict not of [key, value] pairs", node.start_mark
         )
-    return {key: value for key, value in arguments[0]}
+    pairs: dict[Any, Any] = {}
+    for key, value in arguments[0]:
+        if not isinstance(key, str):  # the Zoo's keys are argument and hyperparameter names
+            raise yaml.constructor.ConstructorError(
+                None, None, f"an OrderedDict key {key!r} that is not a name", node.start_mark
+            )
+        if key in pairs:  # a pair added by hand beside the Zoo's: the later one won, unsaid
+            raise yaml.constructor.ConstructorError(
+                None, None, f"the OrderedDict gives the key {key!r} twice", node.start_mark
+            )
+        pairs[key] = value
+    return pairs
 
 
 _ZooLoader.add_constructor(_ORDERED_DICT_TAG, _ordered_dict)

@@ -158,6 +158,35 @@ def test_a_python_tag_other_than_the_zoo_s_is_not_run(tmp_path):
         PPOAgent.load(folder)
 
 
+def test_a_key_given_twice_in_a_zoo_file_is_refused(tmp_path):
+    """A pair added by hand to the Zoo's OrderedDict dump, or a key written twice in a
+    plain mapping, was read as the later one, unsaid (the env of another run, say)."""
+    folder, _ = zoo_folder(tmp_path, steps=64)
+    args = folder / "QuarterBogie-v0" / "args.yml"
+    dump = args.read_text(encoding="utf-8")
+    assert dump.startswith("!!python/object/apply:collections.OrderedDict\n- - - algo\n")
+    args.write_text(
+        dump.replace("- - - algo\n    - ppo\n", "- - - algo\n    - ppo\n  - - algo\n    - sac\n"),
+        encoding="utf-8",
+    )
+    with pytest.raises(
+        ValueError, match="(?s)args.yml is not a YAML file.*gives the key 'algo' twice"
+    ):
+        PPOAgent.load(folder)
+    args.write_text(dump.replace("- - - algo\n", "- - - [algo]\n"), encoding="utf-8")
+    with pytest.raises(ValueError, match=r"key \['algo'\] that is not a name"):
+        PPOAgent.load(folder)
+    config = folder / "QuarterBogie-v0" / "config.yml"
+    plain = yaml.safe_dump(_read(config))
+    assert "\nn_envs: " in plain
+    config.write_text(f"{plain}n_envs: 4\n", encoding="utf-8")
+    args.write_text(dump, encoding="utf-8")
+    with pytest.raises(
+        ValueError, match="(?s)config.yml is not a YAML file.*'n_envs' a second time"
+    ):
+        PPOAgent.load(folder)
+
+
 def test_evaluate_py_evaluates_a_zoo_run_and_says_it_stopped_short(tmp_path, capsys):
     folder, _ = zoo_folder(tmp_path)  # 256 of the fixture's 4096 steps
     out = tmp_path / "eval"
