@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.model import N_STATE, check_placement
-from rail_env.params import is_number
+from rail_env.params import is_number, near_choice
 
 ACTUATORS: tuple[str, ...] = ("ideal", "lag", "hydraulic")
 
@@ -35,7 +35,10 @@ _ACROSS = {"secondary": (0, 1), "primary": (1, 2)}
 def check_actuator(kind: str) -> str:
     """Return ``kind`` if it is one of :data:`ACTUATORS`, else raise ValueError."""
     if kind not in ACTUATORS:
-        raise ValueError(f"unknown actuator {kind!r}; valid actuators: {list(ACTUATORS)}")
+        raise ValueError(
+            f"unknown actuator {kind!r}; valid actuators: {list(ACTUATORS)}"
+            f"{near_choice(kind, ACTUATORS)}"
+        )
     return kind
 
 

@@ -36,7 +36,7 @@ from numpy.polynomial.polynomial import polyval
 from numpy.typing import ArrayLike, NDArray
 
 from rail_env.files import run_command
-from rail_env.params import is_number, plain
+from rail_env.params import is_number, near_choice, plain
 
 WEIGHTINGS: tuple[str, ...] = ("Wk", "Wb", "Sperling")
 # The weightings of ISO 2631-1's and EN 12299's measures (a_w, VDV, MTVV, crest factor)
@@ -75,7 +75,10 @@ Section = tuple[NDArray[np.float64], NDArray[np.float64], float]  # (num, den, c
 def check_weighting(weighting: str) -> str:
     """Return ``weighting`` if known, else raise ValueError listing the valid names."""
     if weighting not in WEIGHTINGS:
-        raise ValueError(f"unknown weighting {weighting!r}; valid weightings: {list(WEIGHTINGS)}")
+        raise ValueError(
+            f"unknown weighting {weighting!r}; valid weightings: {list(WEIGHTINGS)}"
+            f"{near_choice(weighting, WEIGHTINGS)}"
+        )
     return weighting
 
 

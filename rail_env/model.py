@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rail_env.params import BogieParams, add_set_argument, params_of_set
+from rail_env.params import BogieParams, add_set_argument, near_choice, params_of_set
 from rail_env.user_warnings import warnings_said_once
 
 PLACEMENTS: tuple[str, ...] = ("secondary", "primary", "both")
@@ -104,7 +104,10 @@ class Mode:
 def check_placement(placement: str) -> str:
     """Return ``placement`` if it is one of :data:`PLACEMENTS`, else raise ValueError."""
     if placement not in PLACEMENTS:
-        raise ValueError(f"unknown placement {placement!r}; valid placements: {list(PLACEMENTS)}")
+        raise ValueError(
+            f"unknown placement {placement!r}; valid placements: {list(PLACEMENTS)}"
+            f"{near_choice(placement, PLACEMENTS)}"
+        )
     return placement
 
 

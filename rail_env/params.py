@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -55,6 +56,43 @@ def near_names(unknown: Iterable[str], valid: Iterable[str]) -> str:
         if (near := difflib.get_close_matches(name, valid, n=1))
     ]
     return f" ({', '.join(guesses)})" if guesses else ""
+
+
+def _loose(name: str) -> str:
+    return re.sub(r"[-_ ]", "", name.lower())
+
+
+def loose_match(name: object, valid: Iterable[str]) -> str | None:
+    """The one of ``valid`` that ``name`` spells another way (case, ``-``, ``_`` and
+    spaces aside: ``"FRA-4"`` for ``"fra4"``, ``"wb"`` for ``"Wb"``), or None.
+
+    Examples
+    --------
+    >>> from rail_env.params import loose_match
+    >>> loose_match("German_High", ["fra4", "german-high"]), loose_match("x", ["fra4"])
+    ('german-high', None)
+    """
+    if not isinstance(name, str):
+        return None
+    return next((v for v in valid if _loose(v) == _loose(name)), None)
+
+
+def near_choice(name: object, valid: Iterable[str]) -> str:
+    """`` (did you mean 'fra4'?)`` when ``name`` spells one of ``valid`` another way
+    (:func:`loose_match`) or is close to one (difflib), for the error of an unknown
+    choice; ``""`` otherwise.
+
+    Examples
+    --------
+    >>> from rail_env.params import near_choice
+    >>> near_choice("wk", ["Wk", "Wb", "Sperling"]), near_choice("secondry", ["secondary"])
+    (" (did you mean 'Wk'?)", " (did you mean 'secondary'?)")
+    """
+    valid = list(valid)
+    near = loose_match(name, valid)
+    if near is None and isinstance(name, str):
+        near = next(iter(difflib.get_close_matches(name, valid, n=1)), None)
+    return f" (did you mean {near!r}?)" if near is not None else ""
 
 
 def plain(value: Any) -> Any:

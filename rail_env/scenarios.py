@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from rail_env.params import is_number, plain_fields
+from rail_env.params import is_number, loose_match, near_choice, plain_fields
 from rail_env.tracks import (
     SPECTRA,
     BumpTrack,
@@ -169,9 +169,16 @@ def check_track_kind(kind: str | Path) -> str:
             where = "" if Path(kind).is_absolute() else f" in the current folder, {Path.cwd()}"
             raise ValueError(f"track profile file {kind!r} does not exist{where}")
         return kind
+    # a spectrum given for the track: the random track of that spectrum, most likely
+    spectrum = loose_match(kind, SPECTRA)
+    hint = (
+        f" ({kind!r} is a spectrum: a random track of it is track='random', spectrum={spectrum!r})"
+        if spectrum
+        else near_choice(kind, TRACK_KINDS)
+    )
     raise ValueError(
         f"unknown track {kind!r}; valid tracks: {list(TRACK_KINDS)} or the path of a "
-        "profile CSV (columns distance,level in m)"
+        f"profile CSV (columns distance,level in m){hint}"
     )
 
 

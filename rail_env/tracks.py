@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rail_env.files import write_text_atomic
-from rail_env.params import is_number
+from rail_env.params import is_number, near_choice
 from rail_env.records import NotIncreasing, read_columns
 from rail_env.user_warnings import UnitWarning, warn_user
 
@@ -55,7 +55,10 @@ GERMAN_WAVELENGTHS = (3.0, 150.0)  # m
 def check_spectrum(spectrum: str) -> str:
     """Return ``spectrum`` if known, else raise ValueError listing the valid names."""
     if spectrum not in SPECTRA:
-        raise ValueError(f"unknown spectrum {spectrum!r}; valid spectra: {list(SPECTRA)}")
+        raise ValueError(
+            f"unknown spectrum {spectrum!r}; valid spectra: {list(SPECTRA)}"
+            f"{near_choice(spectrum, SPECTRA)}"
+        )
     return spectrum
 
 

@@ -573,6 +573,21 @@ def test_bad_actions(action, match):
         ({"track": "cobbles"}, r"unknown track 'cobbles'.*'step', 'bump', 'random', 'mixed'"),
         ({"spectrum": "fra9"}, r"unknown spectrum 'fra9'.*'fra1'"),
         ({"observation": "camera"}, r"unknown observation 'camera'.*'sensors', 'full'"),
+        # a choice spelt another way is named (case, "-", "_" and spaces aside), and a
+        # spectrum given for the track is told apart from the track it would draw
+        (
+            {"weighting": "wb"},
+            r"valid weightings: \['Wk', 'Wb', 'Sperling'\] \(did you mean 'Wb'\?\)$",
+        ),
+        ({"spectrum": "German_High"}, r"\(did you mean 'german-high'\?\)$"),
+        ({"placement": "Secondary"}, r"\(did you mean 'secondary'\?\)$"),
+        ({"actuator": "hydraulik"}, r"\(did you mean 'hydraulic'\?\)$"),
+        ({"observation": "Full"}, r"\(did you mean 'full'\?\)$"),
+        ({"track": "Random"}, r"\(did you mean 'random'\?\)$"),
+        (
+            {"track": "FRA-4"},
+            r"'FRA-4' is a spectrum: a random track of it is track='random', spectrum='fra4'\)$",
+        ),
         ({"dt": 0.0}, "dt must be"),
         ({"dt": -0.01}, "dt must be"),
         ({"dt": 5.0}, r"dt must be at most 0.1 s \(control at 10 Hz or faster"),

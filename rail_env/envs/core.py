@@ -41,6 +41,7 @@ from rail_env.params import (
     BogieParams,
     SuspensionLimits,
     is_number,
+    near_choice,
     near_names,
     plain,
     plain_fields,
@@ -175,8 +176,8 @@ class EnvConfig:
         check_weighting(self.weighting)
         if self.observation not in OBSERVATIONS:
             raise ValueError(
-                f"unknown observation {self.observation!r}; "
-                f"valid observations: {list(OBSERVATIONS)}"
+                f"unknown observation {self.observation!r}; valid observations: "
+                f"{list(OBSERVATIONS)}{near_choice(self.observation, OBSERVATIONS)}"
             )
         for name in ("dt", "episode_seconds"):
             value = getattr(self, name)
