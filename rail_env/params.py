@@ -181,10 +181,19 @@ def _from_dict(cls: type[T], values: Mapping[str, float] | T) -> T:
     unknown = sorted(str(k) for k in set(values) - set(fields))
     if unknown:
         valid = ", ".join(f"{name} ({unit})" for name, unit in fields.items())
-        raise ValueError(
-            f"unknown {cls.__name__} field(s) {unknown}{near_names(unknown, fields)}; "
-            f"valid fields: {valid}"
-        )
+        symbols = {
+            f.metadata["symbol"].lower(): f.name
+            for f in dataclasses.fields(cls)
+            if f.metadata.get("symbol")
+        }
+        named = [
+            f"{name!r} is the paper's {symbol}: {symbols[symbol]}"
+            for name in unknown
+            if (symbol := name.lower()) in symbols
+        ]
+        others = [name for name in unknown if name.lower() not in symbols]
+        hint = (f" ({'; '.join(named)})" if named else "") + near_names(others, fields)
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}{hint}; valid fields: {valid}")
     return cls(**values)
 
 
@@ -212,8 +221,10 @@ def params_of_set(parser: argparse.ArgumentParser, args: argparse.Namespace) -> 
         parser.error(f"--set: {exc}")
 
 
-def _field(default: float, unit: str) -> Any:  # a dataclass field; its annotation says float
-    return dataclasses.field(default=default, metadata={"unit": unit})
+def _field(default: float, unit: str, symbol: str | None = None) -> Any:
+    """A dataclass field (its annotation says float) of a unit and, if the paper names
+    it, the paper's symbol (``m1``), which an unknown name is held against."""
+    return dataclasses.field(default=default, metadata={"unit": unit, "symbol": symbol})
 
 
 @dataclass(frozen=True)
@@ -257,14 +268,14 @@ class BogieParams:
     ValueError: BogieParams.coach_mass must be > 0 (kg), got -1.0
     """
 
-    coach_mass: float = _field(8000.0, "kg")
-    frame_mass: float = _field(653.75, "kg")
-    wheelset_mass: float = _field(1500.0, "kg")
-    secondary_stiffness: float = _field(5.8e6, "N/m")
-    secondary_damping: float = _field(120e3, "N s/m")
-    primary_stiffness: float = _field(7e6, "N/m")
-    primary_damping: float = _field(40e3, "N s/m")
-    contact_stiffness: float = _field(100e6, "N/m")
+    coach_mass: float = _field(8000.0, "kg", "m1")
+    frame_mass: float = _field(653.75, "kg", "m2")
+    wheelset_mass: float = _field(1500.0, "kg", "m3")
+    secondary_stiffness: float = _field(5.8e6, "N/m", "k1")
+    secondary_damping: float = _field(120e3, "N s/m", "c1")
+    primary_stiffness: float = _field(7e6, "N/m", "k2")
+    primary_damping: float = _field(40e3, "N s/m", "c2")
+    contact_stiffness: float = _field(100e6, "N/m", "k3")
 
     def __post_init__(self) -> None:
         _check_fields(

@@ -1,5 +1,6 @@
 import dataclasses
 import math
+import re
 
 import pytest
 
@@ -175,3 +176,29 @@ def test_a_limit_in_another_unit_is_said(changes, said):
         warnings.simplefilter("error")
         SuspensionLimits()
         SuspensionLimits(secondary_clearance=0.1, secondary_force_max=2000.0)
+
+
+# The paper's Table I by its symbols (REFERENCE.md §1), typed here, not read from the code.
+PAPER_TABLE = {
+    "m1": 8000.0,
+    "m2": 653.75,
+    "m3": 1500.0,
+    "k1": 5.8e6,
+    "c1": 120e3,
+    "k2": 7e6,
+    "c2": 40e3,
+    "k3": 100e6,
+}
+
+
+@pytest.mark.parametrize("symbol", PAPER_TABLE)
+def test_a_paper_symbol_given_for_a_field_names_the_field(symbol):
+    """``params={"m1": 9000}`` (the paper's name) was told only the valid field names;
+    now the field it means, whose default is the paper's value for that symbol."""
+    for given in (symbol, symbol.upper()):
+        with pytest.raises(ValueError, match=rf"'{given}' is the paper's {symbol}: (\w+)\)") as e:
+            BogieParams.from_assignments([f"{given}=1"])
+        field = re.search(r"is the paper's \w+: (\w+)\)", str(e.value))[1]
+        assert getattr(BogieParams(), field) == PAPER_TABLE[symbol]
+    with pytest.raises(ValueError, match=r"\('m1' is the paper's m1: coach_mass\) \('coach_mas"):
+        BogieParams.from_assignments(["m1=9000", "coach_mas=9000"])
