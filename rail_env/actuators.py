@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.model import N_STATE, check_placement
-from rail_env.params import is_number, near_choice
+from rail_env.params import is_number, near_choice, near_names
 
 ACTUATORS: tuple[str, ...] = ("ideal", "lag", "hydraulic")
 
@@ -351,7 +351,10 @@ def check_actuator_options(kind: str, options: Any) -> Mapping[str, Any]:
     unknown = sorted(set(options) - set(valid))
     if unknown:
         takes = f"valid options: {list(valid)}" if valid else "it takes none"
-        raise ValueError(f"unknown option(s) {unknown} for the {kind!r} actuator; {takes}")
+        raise ValueError(
+            f"unknown option(s) {unknown}{near_names(map(str, unknown), valid)} for the "
+            f"{kind!r} actuator; {takes}"
+        )
     return options
 
 

@@ -609,6 +609,14 @@ def test_bad_actions(action, match):
             r"\['time_constant'\]",
         ),
         ({"actuator_options": {"time_constant": 0.01}}, r"'ideal' actuator; it takes none"),
+        (
+            {"actuator": "hydraulic", "actuator_options": {"supply_pressure_pa": 1e7}},
+            r"\['supply_pressure_pa'\] \('supply_pressure_pa': did you mean 'supply_pressure'\?\)",
+        ),
+        (
+            {"sensor_noise": {"coach_acceleration": 0.1}},
+            r"\('coach_acceleration': did you mean 'coach_accel'\?\); the measured entries",
+        ),
         ({"actuator": "lag", "actuator_options": {"time_constant": -1.0}}, "time_constant must"),
         ({"bump_stops": "no"}, "bump_stops must be True or False, got 'no'"),
         ({"randomize_params": 1}, "randomize_params must be True or False, got 1"),

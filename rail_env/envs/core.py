@@ -350,8 +350,8 @@ def sensor_noise_rms(
     unknown = sorted(set(sensor_noise) - set(valid))
     if unknown:
         raise ValueError(
-            f"sensor_noise names unknown or unmeasured entries {unknown}; the measured "
-            f"entries: {valid}"
+            f"sensor_noise names unknown or unmeasured entries {unknown}"
+            f"{near_names(map(str, unknown), valid)}; the measured entries: {valid}"
         )
     return np.array([float(sensor_noise.get(n, 0.0)) if n in measured else 0.0 for n in names])
 
