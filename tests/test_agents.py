@@ -433,13 +433,14 @@ def test_an_sb3_model_of_the_users_own_is_evaluated_on_its_env_and_refused_on_an
         PPOAgent.load(tmp_path / "mine.zip")
 
 
-def tune(*args, check=True):
+def tune(*args, check=True, cwd=None):
     return subprocess.run(
         [sys.executable, "-m", "agents.tune", *args],
         capture_output=True,
         text=True,
         check=check,
         timeout=300,
+        cwd=cwd,
     )
 
 
@@ -972,7 +973,10 @@ def test_the_command_for_gains_of_the_env_s_weighting_tunes_gains_that_fit(tmp_p
     command = message.split("tune them on this env: ")[1].split(", then")[0]
     words = shlex.split(command.replace("DIR", str(tmp_path)))
     assert words[:3] == ["python", "-m", "agents.tune"] and "--config" not in words
-    tune(*words[3:], "--trials", "2", "--polish", "0", "--episodes", "1", "--no-progress")
+    # in a folder of its own: the study's default storage is runs/tune/ where it runs
+    args = (*words[3:], "--trials", "2", "--polish", "0", "--episodes", "1", "--no-progress")
+    tune(*args, cwd=tmp_path)
+    assert list((tmp_path / "runs" / "tune").glob("*.db"))  # there, not in the checkout
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         given, elsewhere, path = gains_from(tmp_path, "skyhook", env.unwrapped.config)
