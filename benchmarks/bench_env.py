@@ -52,7 +52,7 @@ from scipy.integrate import solve_ivp
 from timing import seconds_per_call
 
 import rail_env  # noqa: F401  (registers QuarterBogie-v0)
-from rail_env.envs import QuarterBogieSB3VecEnv, QuarterBogieVectorEnv, core
+from rail_env.envs import QuarterBogieVectorEnv, core
 from rail_env.files import run_command
 from rail_env.system import SuspensionSystem
 from rail_env.tracks import RandomTrack
@@ -175,6 +175,8 @@ def episode_rate(n: int, repeats: int, track: str) -> float:
 def sb3_rate(n: int, repeats: int, step_infos: bool = True) -> float:
     """The SB3 face (through SB3's ``VecEnv.step``), random tracks; ``step_infos=False``
     is what train.py steps."""
+    from rail_env.envs import QuarterBogieSB3VecEnv  # SB3 and torch: 3-4 s, not for --help
+
     venv = QuarterBogieSB3VecEnv(num_envs=n, seed=0, track="random", step_infos=step_infos)
     venv.reset()
     actions = np.zeros((n, venv.sim.n_commands), dtype=np.float32)

@@ -128,3 +128,58 @@ def test_the_simulator_s_packages_are_pyproject_s():
     packages = re.search(r"^SIM_PACKAGES := (.*?)\n(?!  )", makefile, re.S | re.M)
     assert packages is not None
     assert set(re.findall(r"'([^']+)'", packages[1])) == expected
+
+
+def _shown_commands() -> list[list[str]]:
+    """Each ``python ...`` line of the README's shell blocks (continuation lines joined,
+    comments dropped) and of the Makefile's recipes, as argv after ``python``: all but
+    pytest and other projects' programs."""
+    import shlex
+
+    lines = []
+    for block in re.findall(r"```sh\n(.*?)```", README.read_text(), re.S):
+        lines += [line for line in block.replace("\\\n", " ").splitlines()]
+    makefile = (README.parent / "Makefile").read_text()
+    lines += [f"python {line}" for line in re.findall(r"^\t\$\(BIN\)/python (.*)$", makefile, re.M)]
+    commands = []
+    for line in lines:
+        words = shlex.split(line, comments=True)
+        others = (["-m", "rl_zoo3.train"], ["-m", "pytest"])
+        if words[:1] == ["python"] and words[1:3] not in others:
+            commands.append(tuple(words[1:]))
+    return [list(argv) for argv in dict.fromkeys(commands)]  # once each
+
+
+@pytest.mark.parametrize("argv", _shown_commands(), ids=" ".join)
+def test_the_readme_s_commands_take_the_flags_they_are_shown_with(argv, monkeypatch, capsys):
+    """A flag renamed, a choice dropped or a value of the wrong type in a command the
+    README or a make target gives fails here: each runs as ``python`` would run it, up
+    to its parser's answer, and stops there (the files they name need not exist)."""
+    import argparse
+    import runpy
+    import sys
+    import warnings
+
+    class Parsed(Exception):
+        pass
+
+    parse = argparse.ArgumentParser.parse_args
+
+    def parse_then_stop(self, args=None, namespace=None):
+        parse(self, args, namespace)
+        raise Parsed
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_then_stop)
+    module = argv[1] if argv[0] == "-m" else None
+    args = argv[2:] if module else argv[1:]
+    monkeypatch.setattr(sys, "argv", [module or argv[0], *args])
+    with pytest.raises(Parsed), warnings.catch_warnings():
+        # runpy's note that the module was imported already, as by the tests before
+        warnings.filterwarnings("ignore", "'.*' found in sys.modules", RuntimeWarning)
+        if module:
+            runpy.run_module(module, run_name="__main__", alter_sys=True)
+        else:
+            script = README.parent / argv[0]
+            monkeypatch.syspath_prepend(str(script.parent))  # as python puts it first
+            runpy.run_path(str(script), run_name="__main__")
+    assert capsys.readouterr().err == ""
