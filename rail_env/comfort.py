@@ -181,6 +181,19 @@ def weighted_signal(
         Sampling rate, Hz.
     weighting : {"Wk", "Wb", "Sperling"} or None
         None returns the signal unweighted.
+
+    Examples
+    --------
+    A 1 m/s² sine at 8 Hz comes out, once the filter has settled, at ISO 2631-1 Table
+    3's Wk factor for 8 Hz, 1.036:
+
+    >>> import numpy as np
+    >>> from rail_env.comfort import weighted_signal
+    >>> fs = 1000.0
+    >>> t = np.arange(0.0, 10.0, 1 / fs)
+    >>> a_w = weighted_signal(np.sin(2 * np.pi * 8.0 * t), fs)
+    >>> round(float(np.abs(a_w[5000:]).max()), 3)
+    1.036
     """
     a = _check_signal(accel, fs)
     if weighting is None:
@@ -212,6 +225,18 @@ def vdv(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
     """Vibration dose value ``(integral a_w(t)^4 dt)^(1/4)`` (ISO 2631-1), m/s^1.75.
 
     ``weighting=None`` gives the unweighted dose.
+
+    Examples
+    --------
+    A sine of amplitude A over T seconds has the dose ``A (3 T / 8)^(1/4)``:
+
+    >>> import numpy as np
+    >>> from rail_env.comfort import vdv
+    >>> fs = 100.0
+    >>> t = np.arange(0.0, 20.0, 1 / fs)
+    >>> dose = vdv(np.sin(2 * np.pi * 4.0 * t), fs, weighting=None)
+    >>> round(dose, 9), round((3 * 20.0 / 8) ** 0.25, 9)
+    (1.65487546, 1.65487546)
     """
     a_w = weighted_signal(accel, fs, weighting)
     return float((np.sum(a_w**4) / fs) ** 0.25)
@@ -249,6 +274,16 @@ def running_rms(
     tau : float
         Integration time, s (ISO 2631-1 recommends 1 s for the MTVV); at least one
         sample.
+
+    Examples
+    --------
+    A constant 1 m/s² from the start: ``sqrt(t / tau)`` until the window is full.
+
+    >>> import numpy as np
+    >>> from rail_env.comfort import running_rms
+    >>> rms = running_rms(np.ones(300), 100.0, weighting=None)
+    >>> [round(float(rms[k]), 6) for k in (24, 49, 99, 299)]  # after 0.25, 0.5, 1 and 3 s
+    [0.5, 0.707107, 1.0, 1.0]
     """
     a_w = weighted_signal(accel, fs, weighting)
     tau = plain(tau)
@@ -286,7 +321,18 @@ def mtvv(
 
 def crest_factor(accel: ArrayLike, fs: float, weighting: str | None = "Wk") -> float:
     """Peak over RMS of the weighted acceleration (ISO 2631-1 6.2.1); NaN if it is all
-    zero. Up to 9 (:data:`CREST_FACTOR_LIMIT`) the basic method is normally enough."""
+    zero. Up to 9 (:data:`CREST_FACTOR_LIMIT`) the basic method is normally enough.
+
+    Examples
+    --------
+    A sine's is sqrt(2) (whole periods, sampled at its peaks):
+
+    >>> import numpy as np
+    >>> from rail_env.comfort import crest_factor
+    >>> t = np.arange(0.0, 2.0, 1 / 100.0)
+    >>> round(crest_factor(np.sin(2 * np.pi * 5.0 * t), 100.0, weighting=None), 12)
+    1.414213562373
+    """
     a_w = weighted_signal(accel, fs, weighting)
     rms = float(np.sqrt(np.mean(a_w**2)))
     return float(np.abs(a_w).max() / rms) if rms > 0 else math.nan
@@ -441,6 +487,19 @@ def sperling_wz(accel: ArrayLike, fs: float) -> float:
         Wz, or NaN if no frequency line of the record falls in 0.5-30 Hz (a record of
         a few samples, say): such a record says nothing of the ride, and 0 would read as
         a perfect one.
+
+    Examples
+    --------
+    A sine of amplitude A (cm/s²) at f puts ``A² / 2`` in band, so
+    ``Wz = (A² B(f)² / 2)^(1/6.67)``:
+
+    >>> import numpy as np
+    >>> from rail_env.comfort import sperling_weighting, sperling_wz
+    >>> fs = 100.0
+    >>> t = np.arange(0.0, 20.0, 1 / fs)
+    >>> wz = sperling_wz(0.1 * np.sin(2 * np.pi * 4.0 * t), fs)  # 10 cm/s² at 4 Hz
+    >>> round(wz, 9), round(float(10.0**2 * sperling_weighting(4.0) ** 2 / 2) ** (1 / 6.67), 9)
+    (1.664008683, 1.664008683)
     """
     from scipy import signal  # here, not at the top: its import takes 1.5 s, the envs' path
 

@@ -68,6 +68,16 @@ def mean_ci95(values: ArrayLike) -> tuple[float, float, int]:
     Non-finite values are left out (a settling time that never came, say), and the count
     is of those kept; with none kept all three are NaN, NaN, 0. The half-width is 0 for a
     single value (a deterministic scenario).
+
+    Examples
+    --------
+    Three values (the NaN left out) with a standard deviation of 1: Student's t for 2
+    degrees of freedom, 4.30265 (its table), times ``1 / sqrt(3)``:
+
+    >>> from rail_env.metrics import mean_ci95
+    >>> mean, half, n = mean_ci95([1.0, 2.0, 3.0, float("nan")])
+    >>> mean, round(half, 5), round(4.30265 / 3**0.5, 5), n
+    (2.0, 2.48414, 2.48414, 3)
     """
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]

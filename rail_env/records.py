@@ -71,6 +71,22 @@ def read_columns(
     and are then left out of the result. ValueError naming the file and line
     for a file that cannot be read, a missing column, a unit other than the column's, a
     cell that is not a finite number, or fewer than 2 data rows.
+
+    Examples
+    --------
+    A column in millimetres, read in metres (the unit in the header):
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from rail_env.records import read_columns
+    >>> path = Path(tempfile.mkdtemp()) / "profile.csv"
+    >>> _ = path.write_text("distance,level (mm)\\n0,0.5\\n0.25,-1.25\\n")
+    >>> read_columns(path, {"distance": "m", "level": "m"}, "profile", increasing="distance")
+    {'distance': array([0.  , 0.25]), 'level': array([ 0.0005 , -0.00125])}
+    >>> read_columns(path, {"distance": "m", "speed": "m"}, "profile")
+    Traceback (most recent call last):
+    ...
+    ValueError: ...profile.csv:1: missing column(s) ['speed']...
     """
 
     def opened(**how: Any) -> Any:

@@ -156,9 +156,9 @@ def test_the_readme_s_commands_take_the_flags_they_are_shown_with(argv, monkeypa
     README or a make target gives fails here: each runs as ``python`` would run it, up
     to its parser's answer, and stops there (the files they name need not exist)."""
     import argparse
+    import importlib.util
     import runpy
     import sys
-    import warnings
 
     class Parsed(Exception):
         pass
@@ -173,11 +173,14 @@ def test_the_readme_s_commands_take_the_flags_they_are_shown_with(argv, monkeypa
     module = argv[1] if argv[0] == "-m" else None
     args = argv[2:] if module else argv[1:]
     monkeypatch.setattr(sys, "argv", [module or argv[0], *args])
-    with pytest.raises(Parsed), warnings.catch_warnings():
-        # runpy's note that the module was imported already, as by the tests before
-        warnings.filterwarnings("ignore", "'.*' found in sys.modules", RuntimeWarning)
-        if module:
-            runpy.run_module(module, run_name="__main__", alter_sys=True)
+    with pytest.raises(Parsed):
+        if module:  # as `python -m` runs it (runpy's own loader may be pytest's rewriter)
+            spec = importlib.util.find_spec(module)
+            assert spec is not None and spec.origin is not None, module
+            code = compile(Path(spec.origin).read_text(), spec.origin, "exec")
+            exec(
+                code, {"__name__": "__main__", "__package__": spec.parent, "__file__": spec.origin}
+            )
         else:
             script = README.parent / argv[0]
             monkeypatch.syspath_prepend(str(script.parent))  # as python puts it first
