@@ -1,6 +1,10 @@
-"""The README's library example must run as printed."""
+"""The README's library example must run as printed, and its commands as shown."""
 
+import argparse
+import importlib.util
 import re
+import runpy
+import sys
 from pathlib import Path
 
 import pytest
@@ -150,39 +154,76 @@ def _shown_commands() -> list[list[str]]:
     return [list(argv) for argv in dict.fromkeys(commands)]  # once each
 
 
+class _Parsed(Exception):
+    """A program reached its parser: ``parser`` is it, ``namespace`` its answer."""
+
+    def __init__(self, parser: argparse.ArgumentParser, namespace: object) -> None:
+        super().__init__(parser.prog)
+        self.parser, self.namespace = parser, namespace
+
+
+def _run_to_parser(argv: list[str], monkeypatch, parse: bool = True) -> _Parsed:
+    """Run ``python *argv`` as python would, in this process, up to its parser's
+    ``parse_args`` (with ``parse``, up to its answer: a usage error exits), and stop."""
+    real_parse = argparse.ArgumentParser.parse_args
+
+    def stop(self, args=None, namespace=None):
+        raise _Parsed(self, real_parse(self, args, namespace) if parse else None)
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", stop)
+    module = argv[1] if argv[0] == "-m" else None
+    args = argv[2:] if module else argv[1:]
+    monkeypatch.setattr(sys, "argv", [module or argv[0], *args])
+    with pytest.raises(_Parsed) as parsed:
+        if module:  # as `python -m` runs it (runpy's own loader may be pytest's rewriter)
+            spec = importlib.util.find_spec(module)
+            assert spec is not None and spec.origin is not None, module
+            code = compile(Path(spec.origin).read_text(), spec.origin, "exec")
+            names = {"__name__": "__main__", "__package__": spec.parent, "__file__": spec.origin}
+            exec(code, names)
+        else:
+            script = README.parent / argv[0]
+            monkeypatch.syspath_prepend(str(script.parent))  # as python puts it first
+            runpy.run_path(str(script), run_name="__main__")
+    return parsed.value
+
+
 @pytest.mark.parametrize("argv", _shown_commands(), ids=" ".join)
 def test_the_readme_s_commands_take_the_flags_they_are_shown_with(argv, monkeypatch, capsys):
     """A flag renamed, a choice dropped or a value of the wrong type in a command the
     README or a make target gives fails here: each runs as ``python`` would run it, up
     to its parser's answer, and stops there (the files they name need not exist)."""
-    import argparse
-    import importlib.util
-    import runpy
-    import sys
-
-    class Parsed(Exception):
-        pass
-
-    parse = argparse.ArgumentParser.parse_args
-
-    def parse_then_stop(self, args=None, namespace=None):
-        parse(self, args, namespace)
-        raise Parsed
-
-    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_then_stop)
-    module = argv[1] if argv[0] == "-m" else None
-    args = argv[2:] if module else argv[1:]
-    monkeypatch.setattr(sys, "argv", [module or argv[0], *args])
-    with pytest.raises(Parsed):
-        if module:  # as `python -m` runs it (runpy's own loader may be pytest's rewriter)
-            spec = importlib.util.find_spec(module)
-            assert spec is not None and spec.origin is not None, module
-            code = compile(Path(spec.origin).read_text(), spec.origin, "exec")
-            exec(
-                code, {"__name__": "__main__", "__package__": spec.parent, "__file__": spec.origin}
-            )
-        else:
-            script = README.parent / argv[0]
-            monkeypatch.syspath_prepend(str(script.parent))  # as python puts it first
-            runpy.run_path(str(script), run_name="__main__")
+    _run_to_parser(argv, monkeypatch)
     assert capsys.readouterr().err == ""
+
+
+# Flags the pages give to other programs: the RL Zoo's, TensorBoard's, git's.
+OTHER_PROGRAMS_FLAGS = {
+    "--algo",
+    "--env",
+    "--env-kwargs",
+    "--gym-packages",
+    "--optimize",
+    "--logdir",
+    "--ignored",
+}
+
+
+def test_every_flag_the_pages_name_is_a_flag_of_a_program_here(monkeypatch):
+    """The prose names flags too (``--profile-start``, ``--gains-dir``): each must be
+    one that a command line here takes, so a renamed flag cannot live on in the docs."""
+    programs = {tuple(argv[:2] if argv[0] == "-m" else argv[:1]) for argv in _shown_commands()}
+    programs |= {
+        (f"benchmarks/{path.name}",)
+        for path in (README.parent / "benchmarks").glob("*.py")
+        if 'if __name__ == "__main__":' in path.read_text()
+    }
+    programs |= {("examples/make_fra4_synthetic_section.py",)}
+    flags = set()
+    for program in sorted(programs):
+        flags |= set(
+            _run_to_parser(list(program), monkeypatch, parse=False).parser._option_string_actions
+        )
+    for page in [README, *sorted((README.parent / "docs").glob("*.md"))]:
+        named = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", page.read_text()))
+        assert named - flags - OTHER_PROGRAMS_FLAGS == set(), page.name
