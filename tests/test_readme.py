@@ -4,6 +4,7 @@ import argparse
 import importlib.util
 import re
 import runpy
+import shlex
 import sys
 from pathlib import Path
 
@@ -138,11 +139,9 @@ def _shown_commands() -> list[list[str]]:
     """Each ``python ...`` line of the README's shell blocks (continuation lines joined,
     comments dropped) and of the Makefile's recipes, as argv after ``python``: all but
     pytest and other projects' programs."""
-    import shlex
-
     lines = []
     for block in re.findall(r"```sh\n(.*?)```", README.read_text(), re.S):
-        lines += [line for line in block.replace("\\\n", " ").splitlines()]
+        lines += block.replace("\\\n", " ").splitlines()
     makefile = (README.parent / "Makefile").read_text()
     lines += [f"python {line}" for line in re.findall(r"^\t\$\(BIN\)/python (.*)$", makefile, re.M)]
     commands = []
@@ -155,11 +154,11 @@ def _shown_commands() -> list[list[str]]:
 
 
 class _Parsed(Exception):
-    """A program reached its parser: ``parser`` is it, ``namespace`` its answer."""
+    """A program reached its parser, ``parser``."""
 
-    def __init__(self, parser: argparse.ArgumentParser, namespace: object) -> None:
+    def __init__(self, parser: argparse.ArgumentParser) -> None:
         super().__init__(parser.prog)
-        self.parser, self.namespace = parser, namespace
+        self.parser = parser
 
 
 def _run_to_parser(argv: list[str], monkeypatch, parse: bool = True) -> _Parsed:
@@ -168,7 +167,9 @@ def _run_to_parser(argv: list[str], monkeypatch, parse: bool = True) -> _Parsed:
     real_parse = argparse.ArgumentParser.parse_args
 
     def stop(self, args=None, namespace=None):
-        raise _Parsed(self, real_parse(self, args, namespace) if parse else None)
+        if parse:
+            real_parse(self, args, namespace)
+        raise _Parsed(self)
 
     monkeypatch.setattr(argparse.ArgumentParser, "parse_args", stop)
     module = argv[1] if argv[0] == "-m" else None
