@@ -1303,3 +1303,32 @@ def test_the_gymnasium_envs_do_not_import_torch_or_scipy_signal():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.splitlines() == ["[]", "rail_env.envs.sb3_vector True"], out.stderr
+
+
+def test_the_docstring_has_gymnasium_s_sections_and_every_argument():
+    """The class docstring is the env's manual, as in Gymnasium's classic_control: its
+    sections in their order, and each keyword argument the env takes in its Arguments
+    (a new argument undocumented, or a documented one gone, fails here)."""
+    import inspect
+
+    from rail_env.envs.core import EnvConfig
+    from rail_env.envs.quarter_bogie import QuarterBogieEnv
+
+    doc = inspect.getdoc(QuarterBogieEnv) or ""
+    sections = re.findall(r"^## (.+)$", doc, re.M)
+    wanted = [
+        "Description",
+        "Action Space",
+        "Observation Space",
+        "Rewards",
+        "Starting State",
+        "Episode End",
+        "Arguments",
+    ]
+    assert [s for s in sections if s in wanted] == wanted
+    arguments = doc.split("## Arguments", 1)[1]
+    documented = set(re.findall(r"``([a-z_]+)``", arguments))
+    taken = {*EnvConfig.argument_names(), "render_mode"}
+    assert taken - documented == set()
+    listed = set(re.findall(r"^\* ``([a-z_]+)``", arguments, re.M))
+    assert listed - taken == set()  # each bullet names an argument
