@@ -79,14 +79,19 @@ def read_columns(
     >>> import tempfile
     >>> from pathlib import Path
     >>> from rail_env.records import read_columns
-    >>> path = Path(tempfile.mkdtemp()) / "profile.csv"
-    >>> _ = path.write_text("distance,level (mm)\\n0,0.5\\n0.25,-1.25\\n")
-    >>> read_columns(path, {"distance": "m", "level": "m"}, "profile", increasing="distance")
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = Path(folder) / "profile.csv"
+    ...     _ = path.write_text("distance,level (mm)\\n0,0.5\\n0.25,-1.25\\n")
+    ...     columns = read_columns(path, {"distance": "m", "level": "m"}, "profile")
+    ...     try:
+    ...         read_columns(path, {"distance": "m", "speed": "m"}, "profile")
+    ...     except ValueError as error:
+    ...         message = str(error)
+    >>> columns
     {'distance': array([0.  , 0.25]), 'level': array([ 0.0005 , -0.00125])}
-    >>> read_columns(path, {"distance": "m", "speed": "m"}, "profile")
-    Traceback (most recent call last):
-    ...
-    ValueError: ...profile.csv:1: missing column(s) ['speed']...
+    >>> print(message.split(": ", 1)[1].replace("; ", ";\\n"))  # after the file and line
+    missing column(s) ['speed'];
+    the header must name 'distance' (m) and 'speed' (m), got ['distance', 'level (mm)']
     """
 
     def opened(**how: Any) -> Any:
