@@ -74,6 +74,8 @@ METRICS = (
     "max_wheel_unloading",
     "rms_force",
     "max_force",
+    "actuator_power",
+    "net_actuator_power",
     "return",
 )
 UNITS = {
@@ -92,6 +94,8 @@ UNITS = {
     "max_wheel_unloading": "% of static",
     "rms_force": "kN",
     "max_force": "kN",
+    "actuator_power": "W",
+    "net_actuator_power": "W",
     "return": "",
 }
 SCALE = {
@@ -117,7 +121,11 @@ MEASURES_NOTE = (
     "instants, the held commands' steps band-limited, as an accelerometer behind an ideal "
     "anti-aliasing filter would record it (the hydraulic servo's runs and those with "
     "bump-stop contact: the record at the control instants); peak_accel from the same "
-    "solution."
+    "solution. actuator_power is the mean mechanical power the actuators put into the "
+    "bogie, their force times their strokes' rate, counted where positive (none "
+    "recovered; a hydraulic supply, its valve throttling, delivers more); "
+    "net_actuator_power counts the work they absorb against it (below zero they take "
+    "more out of the bogie than they put in, as a damper does)."
 )
 
 # The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per
@@ -306,6 +314,8 @@ def episode_metrics(ep: Episodes, scenario: str, step_amplitude: float) -> dict[
         "max_wheel_unloading": ep.max_wheel_unloading(),
         "rms_force": np.sqrt(np.mean(force**2, axis=(0, 2))),
         "max_force": np.abs(force).max(axis=(0, 2)),
+        "actuator_power": ep.actuator_power(),
+        "net_actuator_power": ep.net_actuator_power(),
         "return": ep.returns,
     }
     if scenario == "step":

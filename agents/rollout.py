@@ -13,6 +13,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from rail_env.actuators import LagActuator
 from rail_env.comfort import (
     MEAN_COMFORT_ZONE,
     crest_factor,
@@ -24,6 +25,7 @@ from rail_env.comfort import (
 )
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import BogieBatch, params_dict
+from rail_env.model import force_distribution
 from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
 from rail_env.system import COACH_ACCEL_ROW
 
@@ -87,6 +89,9 @@ class Episodes:
     # an ideal actuator's force over the coach's mass; zero for a lag's.
     dense_steps: NDArray[np.float64] | None = None
     dense_per_step: int = 0  # samples of dense_accel per control step
+    # The work each actuator does on the bogie in each step, J, (steps, episodes, m):
+    # its force times its stroke's change in the force's direction (actuator_work).
+    work: NDArray[np.float64] | None = None
     # comfort_record's records, built once each (Wz, N_MV and the PSD figure share them)
     _comfort_records: dict[int, tuple[NDArray[np.float64], float]] = field(
         default_factory=dict, init=False, repr=False, compare=False
@@ -190,6 +195,26 @@ class Episodes:
 
     def max_strokes(self) -> NDArray[np.float64]:
         return np.abs(self.strokes()).max(axis=0)
+
+    def actuator_power(self) -> NDArray[np.float64]:
+        """Mean mechanical power the actuators put into the bogie per episode, W: the
+        work on their strokes, each step's counted where positive (none recovered, as an
+        actuator without regeneration supplies it). A lower bound on what a hydraulic
+        supply delivers, whose valve throttles more."""
+        return self._work().clip(min=0.0).sum(axis=(0, 2)) / self._seconds()
+
+    def net_actuator_power(self) -> NDArray[np.float64]:
+        """The same with the work the actuators absorb counted against it, W: below zero
+        they take more energy out of the bogie than they put in, as a damper does."""
+        return self._work().sum(axis=(0, 2)) / self._seconds()
+
+    def _work(self) -> NDArray[np.float64]:
+        if self.work is None:
+            raise ValueError("these episodes were recorded without the actuators' work")
+        return self.work
+
+    def _seconds(self) -> float:
+        return self.reward.shape[0] * self.dt
 
     def bump_stop_steps(self) -> NDArray[np.int64]:
         """Steps in contact with a bump stop, per episode."""
@@ -305,6 +330,7 @@ def run_episodes(
     else:
         check_spaces(policy, envs.sim)
     obs, _ = envs.reset(seed=list(seeds), options=options)
+    start_state, start_force = envs.sim.state[:, :6].copy(), envs.sim.force.copy()
     steps = envs.config.max_steps
     n = len(seeds)
     m = envs.sim.n_commands
@@ -323,7 +349,7 @@ def run_episodes(
     # every state variable at each control instant and the commands held over each
     # step, for the accelerations between the instants (dense_accelerations)
     full_state = np.zeros((steps + 1 if dense else 0, n, envs.sim.state.shape[1]))
-    commands = np.zeros((steps if dense else 0, n, m))
+    held = np.zeros((steps, n, m))  # the clipped commands, held over each step
     if dense:
         full_state[0] = envs.sim.state
     start = np.ones(n, dtype=bool)
@@ -337,21 +363,22 @@ def run_episodes(
         action = answer[0]
         start[:] = False
         obs, reward, _, _, info = envs.step(action)
+        held[k] = envs.sim.command
         if dense:
             full_state[k + 1] = envs.sim.state
-            commands[k] = envs.sim.command
         rec["reward"][k] = reward
         for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
             rec[key][k] = info[key]
         for t in TERMS:
             terms[t][k] = info["reward_terms"][t]
     dense_accel, dense_steps = (
-        dense_accelerations(envs, full_state, commands, terms["bump_stop"], dense_per_step)
+        dense_accelerations(envs, full_state, held, terms["bump_stop"], dense_per_step)
         if dense
         else (None, None)
     )
     return Episodes(
         dt=envs.config.dt,
+        work=actuator_work(envs, start_state, start_force, rec["state"], rec["force"], held),
         terms=terms,
         scenarios=scenarios,
         params=params,
@@ -360,6 +387,72 @@ def run_episodes(
         dense_per_step=dense_per_step if dense else 0,
         **rec,
     )
+
+
+# Gauss-Legendre nodes and weights on [0, 1]: a step's work integral, exact for a
+# held force times the Hermite cubic's stroke rate.
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)  # on [-1, 1]
+_WORK_NODES, _WORK_WEIGHTS = (_GAUSS_NODES + 1.0) / 2.0, _GAUSS_WEIGHTS / 2.0
+
+
+def actuator_work(
+    envs: QuarterBogieVectorEnv,
+    start_state: NDArray[np.float64],
+    start_force: NDArray[np.float64],
+    state: NDArray[np.float64],
+    force: NDArray[np.float64],
+    commands: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The work of each actuator on the bogie in each control step, J, ``(steps, N, m)``,
+    from the states (``(steps, N, 6)``, absolute), forces (``(steps, N, m)``) and the
+    clipped commands held (``(steps, N, m)``) of each step, and the state and force at
+    the start (``(N, 6)``, ``(N, m)``).
+
+    The work is the integral of the force times the rate of the actuator's stroke in
+    the force's direction (:func:`~rail_env.model.force_distribution`: a secondary
+    actuator pushes the coach up and the frame down, so its stroke is ``u1 - u2``).
+    Within a step the stroke is the cubic through its values and rates at the step's
+    ends, and the force an ideal actuator's held one (its work then exact: the force
+    times the stroke's change), a lag's exponential approach to its command (exact),
+    or a servo's straight line between the ends' forces; 8-point Gauss-Legendre.
+
+    Examples
+    --------
+    A secondary force F held until the coach has settled stretches the secondary spring
+    by F / k1: the actuator has put in F² / k1, half of it in the spring, half lost in
+    the dampers on the way.
+
+    >>> import numpy as np
+    >>> from agents.rollout import ActionReplay, run_episodes
+    >>> from rail_env.params import BogieParams
+    >>> kw = {"track": "step", "step_amplitude": 1e-9, "episode_seconds": 10.0}
+    >>> replay = ActionReplay(np.full((1000, 1, 1), 0.5))  # 6 kN of a 12 kN actuator
+    >>> episodes = run_episodes(replay, kw, [0])
+    >>> work = float(episodes.work.sum())
+    >>> round(work, 6), round(6e3**2 / BogieParams().secondary_stiffness, 6)
+    (6.206897, 6.206897)
+    """
+    dt = envs.config.dt
+    along = force_distribution(envs.config.placement)  # (3, m)
+    u = np.concatenate([start_state[None], state])  # (steps + 1, N, 6)
+    stroke, rate = u[..., :3] @ along, u[..., 3:] @ along  # (steps + 1, N, m)
+    t = _WORK_NODES[:, None, None, None]  # (nodes, 1, 1, 1), fractions of the step
+    s0, s1, v0, v1 = stroke[:-1], stroke[1:], rate[:-1] * dt, rate[1:] * dt
+    rate_at = (
+        (6 * t**2 - 6 * t) * (s0 - s1) + (3 * t**2 - 4 * t + 1) * v0 + (3 * t**2 - 2 * t) * v1
+    ) / dt  # the cubic's rate at the nodes, (nodes, steps, N, m)
+    f0 = np.concatenate([start_force[None], force[:-1]])
+    kind = envs.config.actuator
+    if kind == "ideal":
+        force_at = force[None]
+    elif kind == "lag":
+        lags = [a for a in envs.sim.systems[0].actuators if isinstance(a, LagActuator)]
+        target = commands * np.array([a.force_max for a in lags])
+        decay = np.exp(-t * dt / np.array([a.time_constant for a in lags]))
+        force_at = target + (f0 - target) * decay
+    else:
+        force_at = f0 + (force - f0) * t
+    return dt * np.tensordot(_WORK_WEIGHTS, force_at * rate_at, axes=1)
 
 
 def dense_accelerations(

@@ -17,10 +17,12 @@ from conftest import (
     M1,
     M2,
     M3,
+    bogie_rates,
     call_main,
     exact_step_response,
     read_only_tempfile,
     reference_matrices,
+    solved_ride,
 )
 
 import evaluate
@@ -340,6 +342,9 @@ def test_improvement_is_measured_against_passive(baselines):
         < rows[("passive", "random", "weighted_rms_accel")]["mean"]
     )
     assert rows[("passive", "random", "rms_force")]["mean"] == 0.0
+    assert rows[("passive", "random", "actuator_power")]["mean"] == 0.0
+    pid_power = rows[("pid", "random", "actuator_power")]["mean"]
+    assert pid_power > max(0.0, rows[("pid", "random", "net_actuator_power")]["mean"])
     assert rows[("pid", "random", "weighted_rms_accel")]["n"] == 2
 
 
@@ -454,6 +459,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     controllers = {r["controller"] for r in data["rows"]}
     assert controllers == {"passive", "pid", "skyhook", "lqr", "lqg", "mpc", "ppo"}
     assert {r["metric"] for r in data["rows"]} == set(METRICS)
+    assert data["meta"]["units"]["actuator_power"] == "W"
     assert "fra4 @ 30 m/s" in data["meta"]["scenarios"]["random"]
     joint = data["meta"]["scenarios"]["profile:joint@30"]  # 90 m: with a caveat
     assert "3.0 s (1 episode); its PSD is nearest" in joint and "under 1 km" in joint
@@ -462,6 +468,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     assert {r["controller"] for r in profile_rows} == controllers
     report = (out / "report.md").read_text()
     assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
+    assert "| actuator_power (W) | net_actuator_power (W) |" in report
     figures = report.split("\n![")[1:]  # each with its caption, below it
     assert len(figures) == 8, figures
     assert all(f.split("\n")[1] == "" and len(f.split("\n")[2]) > 40 for f in figures)
@@ -1860,3 +1867,43 @@ def test_histories_never_replace_a_folder_no_evaluation_wrote(baselines, tmp_pat
         write_outputs(baselines, out, histories=True)
     assert sorted(p.name for p in out.rglob("*")) == ["histories", "mine.csv"]
     assert (out / "histories" / "mine.csv").read_text() == "my measurements\n"
+
+
+@pytest.mark.parametrize("actuator", ["ideal", "lag"])
+def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator):
+    """Each actuator's work per step against SciPy's integral of its force times its
+    stroke rate, along the ride solved with equations (1)-(3) written out in conftest
+    (its forces held over each 0.1 s, jumping between): to the integrator's error where
+    the force is held over the step (ideal; 1e-5 of the largest step's work), within
+    0.5 % of it where it lags (1/60 s, the env's default: its exponential within the
+    step, the stroke a cubic)."""
+    from agents.rollout import ActionReplay, run_episodes
+
+    rng = np.random.default_rng(3)
+    commands = np.repeat(rng.uniform(-1, 1, (20, 2)), 10, axis=0)  # 0.1 s each, both
+    force_max, tau = 12e3, 1 / 60  # N, s: SuspensionLimits' and the lag's defaults
+    amplitude, step_time = 0.005, 0.35  # m, s
+
+    def rates(t, y, command, level):
+        force = command * force_max if actuator == "ideal" else y[6:8]
+        motion = bogie_rates(y[:6], force[0], force[1], level)
+        stroke_rates = [y[3] - y[4], y[4] - y[5]]  # secondary u1 - u2, primary u2 - u3
+        lag = [] if actuator == "ideal" else list((command * force_max - y[6:8]) / tau)
+        return [*motion, *lag, *(force * np.array(stroke_rates))]
+
+    n_force = 0 if actuator == "ideal" else 2
+    solved = solved_ride(rates, 8 + n_force, commands, amplitude, step_time, atol=1e-12)
+    exact = np.diff(np.vstack([np.zeros(2), solved[:, -2:]]), axis=0)  # J per step
+    kw = {"placement": "both", "actuator": actuator, "track": "step", "step_time": step_time,
+          "step_amplitude": amplitude, "episode_seconds": len(commands) * 0.01}  # fmt: skip
+    episodes = run_episodes(ActionReplay(commands[:, None, :].astype(np.float32)), kw, [0])
+    work = episodes.work[:, 0, :]
+    largest = np.abs(exact).max()
+    np.testing.assert_allclose(
+        work, exact, rtol=0, atol=(1e-5 if actuator == "ideal" else 5e-3) * largest
+    )
+    seconds = len(commands) * 0.01
+    positive = np.clip(exact, 0, None).sum() / seconds  # W: the work put in, none recovered
+    assert episodes.actuator_power()[0] == pytest.approx(positive, rel=3e-3)
+    assert episodes.net_actuator_power()[0] == pytest.approx(exact.sum() / seconds, rel=3e-3)
+    assert positive > exact.sum() / seconds > 0  # some steps' work is negative
