@@ -619,15 +619,18 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
     ``<controller>-<scenario>-<episode>.csv`` holds, at the control instants: the time,
     the track's level, the three masses' absolute displacements, velocities and
     accelerations, both strokes (secondary ``u1 - u2``, primary ``u2 - u3``), the
-    actuator force of each suspension with one, the weighted coach acceleration (the
-    env's weighting) and the reward. ``...-accel.csv`` holds the coach acceleration as
-    :meth:`~agents.rollout.Episodes.comfort_record` gives it, every 1 ms where the exact
-    solution between the instants is known: ``python -m rail_env.comfort`` reads it as
-    it is. Episode ``k`` is the scenario's ``k``-th (0-based), as in the metrics.
+    actuator force of each suspension with one and its work on the bogie over the step
+    that ends there (:func:`~agents.rollout.actuator_work`), the weighted coach
+    acceleration (the env's weighting) and the reward. ``...-accel.csv`` holds the
+    coach acceleration as :meth:`~agents.rollout.Episodes.comfort_record` gives it,
+    every 1 ms where the exact solution between the instants is known: ``python -m
+    rail_env.comfort`` reads it as it is. Episode ``k`` is the scenario's ``k``-th
+    (0-based), as in the metrics.
     """
     folder.mkdir()
     masses = ("coach", "frame", "wheel")
     forces = [f"{loop}_force (N)" for loop in loops(result.placement)]
+    works = [f"{loop}_work (J)" for loop in loops(result.placement)]
     for name, by_scenario in result.episodes.items():
         for sc in result.scenarios:
             ep = by_scenario[sc.name]
@@ -643,6 +646,7 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
                     "secondary_stroke (m)": state[:, 0] - state[:, 1],
                     "primary_stroke (m)": state[:, 1] - state[:, 2],
                     **{f: ep.force[:, k, j] for j, f in enumerate(forces)},
+                    **{w: ep.step_work()[:, k, j] for j, w in enumerate(works)},
                     "weighted_coach_accel (m/s²)": ep.weighted_accel[:, k],
                     "reward": ep.reward[:, k],
                 }

@@ -201,14 +201,15 @@ class Episodes:
         work on their strokes, each step's counted where positive (none recovered, as an
         actuator without regeneration supplies it). A lower bound on what a hydraulic
         supply delivers, whose valve throttles more."""
-        return self._work().clip(min=0.0).sum(axis=(0, 2)) / self._seconds()
+        return self.step_work().clip(min=0.0).sum(axis=(0, 2)) / self._seconds()
 
     def net_actuator_power(self) -> NDArray[np.float64]:
         """The same with the work the actuators absorb counted against it, W: below zero
         they take more energy out of the bogie than they put in, as a damper does."""
-        return self._work().sum(axis=(0, 2)) / self._seconds()
+        return self.step_work().sum(axis=(0, 2)) / self._seconds()
 
-    def _work(self) -> NDArray[np.float64]:
+    def step_work(self) -> NDArray[np.float64]:
+        """Each actuator's work on the bogie in each step, J, ``(steps, episodes, m)``."""
         if self.work is None:
             raise ValueError("these episodes were recorded without the actuators' work")
         return self.work

@@ -1819,6 +1819,13 @@ def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, ca
         )  # fmt: skip
         for residual, mass, acc in zip(residuals, (M1, M2, M3), a, strict=True):
             assert np.abs(residual).max() <= 1e-6 * mass * np.abs(acc).max(), name
+        # the ideal actuator's force is held over each step: its work, the force times
+        # its stroke's change since the row before (the bogie at rest before the first;
+        # the file's 10 digits round both)
+        for loop, stroke in (("secondary", u[0] - u[1]), ("primary", u[1] - u[2])):
+            held_work = c[f"{loop}_force (N)"] * np.diff(stroke, prepend=0.0)
+            scale = np.abs(held_work).max() + 1e-300
+            np.testing.assert_allclose(c[f"{loop}_work (J)"], held_work, rtol=0, atol=1e-6 * scale)
     assert (
         np.abs(columns(out / "histories" / "pid-random-0.csv")["secondary_force (N)"]).max() > 100
     )
