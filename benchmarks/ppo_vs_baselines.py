@@ -96,6 +96,7 @@ def summarise(
         "bump_stop_steps": int(ep.bump_stop_steps().sum()),
         "max_secondary_stroke": float(ep.max_strokes()[:, 0].max()),
         "max_primary_stroke": float(ep.max_strokes()[:, 1].max()),
+        "actuator_power": float(ep.actuator_power().mean()),  # W (Episodes.actuator_power)
     }
 
 
@@ -173,10 +174,13 @@ def stop_trainings(running: list[Any], already_told: bool) -> None:
         proc.wait()
 
 
-def row(name: str, aw: float, cost: float, stops: int, aw_ci: str, cost_ci: str) -> str:
+def row(
+    name: str, aw: float, cost: float, stops: int, aw_ci: str, cost_ci: str, power: float
+) -> str:
     """A line of the printed table: policy, a_w and its interval, cost and its interval,
-    bump-stop contacts (an interval '' for a baseline, or a single run)."""
-    return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}"
+    bump-stop contacts (an interval '' for a baseline, or a single run), the actuators'
+    mean power in (W)."""
+    return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}{power:>11.1f}"
 
 
 def main() -> None:
@@ -413,17 +417,22 @@ def main() -> None:
         line += "".join(f"; {what}" for what in scenario)
         print(f"\n{placement} / {args.actuator}  ({args.episodes} held-out random tracks{line})")
         # columns: policy, a_w and its interval, cost and its interval, bump-stop contacts
-        print(f"  {'policy':<10}{'a_w (m/s²)':>11}{'':10}{'episode cost':>12}{'':10}stop contacts")
+        print(
+            f"  {'policy':<10}{'a_w (m/s²)':>11}{'':10}{'episode cost':>12}{'':10}stop contacts"
+            f"{'power (W)':>11}"
+        )
         # one run: no interval over training seeds (mean_ci95's 0 is a deterministic one's)
         spread = n > 1
         stops = sum(r["bump_stop_steps"] for r in rows["ppo"])
+        power = float(np.mean([r["actuator_power"] for r in rows["ppo"]]))
         print(
-            row(learned, m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread)
+            row(learned, m, mc, stops, f" ± {ci:.4f}" * spread, f" ± {cic:.1f}" * spread, power)
             + (f"   (n = {n} runs)" if spread else "   (1 run: no interval over training seeds)")
         )
         for name in baselines:
             r = rows[name]
-            print(row(name, r["weighted_rms_accel"], r["cost"], r["bump_stop_steps"], "", ""))
+            aw, cost, stops = r["weighted_rms_accel"], r["cost"], r["bump_stop_steps"]
+            print(row(name, aw, cost, stops, "", "", r["actuator_power"]))
         if args.actuator == "hydraulic":
             print(f"  note: {HYDRAULIC_PASSIVE_NOTE}")
         print(

@@ -175,6 +175,9 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     report = json.loads(first.read_text())
     assert [r["run"] for r in report["secondary"]["ppo"]] == [str(r) for r in runs[:2]]
     assert set(report["secondary"]) >= {"pid", "lqg", "mpc"}
+    assert "stop contacts  power (W)" in printed  # the actuators' mean power, as evaluate's
+    assert report["secondary"]["passive"]["actuator_power"] == 0.0
+    assert report["secondary"]["pid"]["actuator_power"] > 0.0
     # On another line: its own file, and the PID's a_w that of a plain env on those tracks
     from agents import make_controller
     from rail_env.scenarios import eval_seeds
