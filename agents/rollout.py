@@ -90,7 +90,7 @@ class Episodes:
     dense_steps: NDArray[np.float64] | None = None
     dense_per_step: int = 0  # samples of dense_accel per control step
     # The work each actuator does on the bogie in each step, J, (steps, episodes, m):
-    # its force times its stroke's change in the force's direction (actuator_work).
+    # the integral of its force times its stroke's rate (actuator_work).
     work: NDArray[np.float64] | None = None
     # comfort_record's records, built once each (Wz, N_MV and the PSD figure share them)
     _comfort_records: dict[int, tuple[NDArray[np.float64], float]] = field(

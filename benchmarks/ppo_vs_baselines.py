@@ -179,7 +179,7 @@ def row(
 ) -> str:
     """A line of the printed table: policy, a_w and its interval, cost and its interval,
     bump-stop contacts (an interval '' for a baseline, or a single run), the actuators'
-    mean power in (W)."""
+    mean power (W)."""
     return f"  {name:<10}{aw:>11.4f}{aw_ci:<10}{cost:>12.1f}{cost_ci:<10}{stops:>13d}{power:>11.1f}"
 
 

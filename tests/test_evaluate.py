@@ -1876,19 +1876,19 @@ def test_histories_never_replace_a_folder_no_evaluation_wrote(baselines, tmp_pat
     assert (out / "histories" / "mine.csv").read_text() == "my measurements\n"
 
 
-@pytest.mark.parametrize("actuator", ["ideal", "lag"])
-def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator):
+@pytest.mark.parametrize(("actuator", "tau"), [("ideal", 0.0), ("lag", 1 / 60), ("lag", 0.05)])
+def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator, tau):
     """Each actuator's work per step against SciPy's integral of its force times its
     stroke rate, along the ride solved with equations (1)-(3) written out in conftest
     (its forces held over each 0.1 s, jumping between): to the integrator's error where
     the force is held over the step (ideal; 1e-5 of the largest step's work), within
-    0.5 % of it where it lags (1/60 s, the env's default: its exponential within the
-    step, the stroke a cubic)."""
+    0.5 % of it where it lags (1/60 s, the env's default, and 50 ms: its exponential
+    within the step, the stroke a cubic)."""
     from agents.rollout import ActionReplay, run_episodes
 
     rng = np.random.default_rng(3)
     commands = np.repeat(rng.uniform(-1, 1, (20, 2)), 10, axis=0)  # 0.1 s each, both
-    force_max, tau = 12e3, 1 / 60  # N, s: SuspensionLimits' and the lag's defaults
+    force_max = 12e3  # N: SuspensionLimits' default
     amplitude, step_time = 0.005, 0.35  # m, s
 
     def rates(t, y, command, level):
@@ -1903,6 +1903,8 @@ def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator)
     exact = np.diff(np.vstack([np.zeros(2), solved[:, -2:]]), axis=0)  # J per step
     kw = {"placement": "both", "actuator": actuator, "track": "step", "step_time": step_time,
           "step_amplitude": amplitude, "episode_seconds": len(commands) * 0.01}  # fmt: skip
+    if actuator == "lag":
+        kw["actuator_options"] = {"time_constant": tau}
     episodes = run_episodes(ActionReplay(commands[:, None, :].astype(np.float32)), kw, [0])
     work = episodes.work[:, 0, :]
     largest = np.abs(exact).max()
