@@ -1165,6 +1165,11 @@ def summary_table(
         if bands:
             placed = "; ".join(f"{place}: {', '.join(names)}" for place, names in bands.items())
             lines += ["", f"Mean Sperling Wz ({sc.name}) on Sperling's scale: {placed}."]
+        power = {name: table[(name, sc.name, "actuator_power")]["mean"] for name in result.metrics}
+        active = sorted(((w, name) for name, w in power.items() if w > 0), reverse=True)
+        if active:  # what each ride costs: the passive bogie's is nothing
+            spent = ", ".join(f"{name} {w:.3g}" for w, name in active)
+            lines += ["", f"Mean power the actuators put in ({sc.name}), W: {spent}."]
     return [*lines, ""]
 
 

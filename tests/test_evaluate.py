@@ -287,6 +287,11 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
         high = min(x for x in marks if x > wz)
         place = placed[f"{name} {wz:.2f}"]  # two decimals each: 2.00, not 2
         assert place.startswith(f"between {low:g} (") and f" and {high:g} (" in place, place
+    # each active controller's mean power on the random tracks, most first; not passive's
+    (line,) = [x for x in summary.splitlines() if x.startswith("Mean power")]
+    power = {n: m[n]["random"]["actuator_power"].mean() for n in rows if n != "passive"}
+    said = ", ".join(f"{n} {w:.3g}" for n, w in sorted(power.items(), key=lambda x: -x[1]))
+    assert line == f"Mean power the actuators put in (random), W: {said}."
 
 
 def test_the_summary_names_the_controllers_on_the_bump_stops():
