@@ -123,9 +123,9 @@ MEASURES_NOTE = (
     "bump-stop contact: the record at the control instants); peak_accel from the same "
     "solution. actuator_power is the mean mechanical power the actuators put into the "
     "bogie, their force times their strokes' rate, counted where positive (none "
-    "recovered; a hydraulic supply, its valve throttling, delivers more); "
-    "net_actuator_power counts the work they absorb against it (below zero they take "
-    "more out of the bogie than they put in, as a damper does)."
+    "recovered; not computed for the hydraulic servo, whose pressure moves within a "
+    "step); net_actuator_power counts the work they absorb against it (below zero they "
+    "take more out of the bogie than they put in, as a damper does)."
 )
 
 # The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per

@@ -90,7 +90,8 @@ class Episodes:
     dense_steps: NDArray[np.float64] | None = None
     dense_per_step: int = 0  # samples of dense_accel per control step
     # The work each actuator does on the bogie in each step, J, (steps, episodes, m):
-    # the integral of its force times its stroke's rate (actuator_work).
+    # the integral of its force times its stroke's rate (actuator_work); NaN for the
+    # servo, whose force changes within a step more than the steps' ends tell.
     work: NDArray[np.float64] | None = None
     # comfort_record's records, built once each (Wz, N_MV and the PSD figure share them)
     _comfort_records: dict[int, tuple[NDArray[np.float64], float]] = field(
@@ -199,8 +200,11 @@ class Episodes:
     def actuator_power(self) -> NDArray[np.float64]:
         """Mean mechanical power the actuators put into the bogie per episode, W: the
         work on their strokes, each step's counted where positive (none recovered, as an
-        actuator without regeneration supplies it). A lower bound on what a hydraulic
-        supply delivers, whose valve throttles more."""
+        actuator without regeneration supplies it). NaN for the hydraulic servo: its
+        force changes within a step faster than the steps' ends tell (its work at 10-ms
+        steps differed from that at 1-ms ones by 8 % and by more than its own size), and
+        its oil column stores energy and gives it back, so its supply's power is not its
+        work where positive."""
         return self.step_work().clip(min=0.0).sum(axis=(0, 2)) / self._seconds()
 
     def net_actuator_power(self) -> NDArray[np.float64]:
@@ -414,8 +418,8 @@ def actuator_work(
     actuator pushes the coach up and the frame down, so its stroke is ``u1 - u2``).
     Within a step the stroke is the cubic through its values and rates at the step's
     ends, and the force an ideal actuator's held one (its work then exact: the force
-    times the stroke's change), a lag's exponential approach to its command (exact),
-    or a servo's straight line between the ends' forces; 8-point Gauss-Legendre.
+    times the stroke's change) or a lag's exponential approach to its command (exact);
+    8-point Gauss-Legendre. NaN for the hydraulic servo (:meth:`Episodes.actuator_power`).
 
     Examples
     --------
@@ -433,6 +437,9 @@ def actuator_work(
     >>> round(work, 6), round(6e3**2 / BogieParams().secondary_stiffness, 6)
     (6.206897, 6.206897)
     """
+    kind = envs.config.actuator
+    if kind not in ("ideal", "lag"):  # the servo's pressure moves within a step
+        return np.full(force.shape, np.nan)
     dt = envs.config.dt
     along = force_distribution(envs.config.placement)  # (3, m)
     u = np.concatenate([start_state[None], state])  # (steps + 1, N, 6)
@@ -443,16 +450,13 @@ def actuator_work(
         (6 * t**2 - 6 * t) * (s0 - s1) + (3 * t**2 - 4 * t + 1) * v0 + (3 * t**2 - 2 * t) * v1
     ) / dt  # the cubic's rate at the nodes, (nodes, steps, N, m)
     f0 = np.concatenate([start_force[None], force[:-1]])
-    kind = envs.config.actuator
     if kind == "ideal":
         force_at = force[None]
-    elif kind == "lag":
+    else:
         lags = [a for a in envs.sim.systems[0].actuators if isinstance(a, LagActuator)]
         target = commands * np.array([a.force_max for a in lags])
         decay = np.exp(-t * dt / np.array([a.time_constant for a in lags]))
         force_at = target + (f0 - target) * decay
-    else:
-        force_at = f0 + (force - f0) * t
     return dt * np.tensordot(_WORK_WEIGHTS, force_at * rate_at, axes=1)
 
 

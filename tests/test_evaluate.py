@@ -1921,3 +1921,15 @@ def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator,
     assert episodes.actuator_power()[0] == pytest.approx(positive, rel=3e-3)
     assert episodes.net_actuator_power()[0] == pytest.approx(exact.sum() / seconds, rel=3e-3)
     assert positive > exact.sum() / seconds > 0  # some steps' work is negative
+
+
+def test_the_servo_s_power_is_not_computed():
+    """The hydraulic servo's pressure moves within a step faster than the steps' ends
+    tell, so its work is not estimated from them: NaN, not a number that looks right."""
+    from agents.rollout import ActionReplay, run_episodes
+
+    kw = {"placement": "secondary", "actuator": "hydraulic", "track": "random"}
+    kw["episode_seconds"] = 0.5
+    episodes = run_episodes(ActionReplay(np.full((50, 1, 1), 0.3, np.float32)), kw, [0])
+    assert np.isnan(episodes.actuator_power()).all()
+    assert np.isnan(episodes.net_actuator_power()).all()
