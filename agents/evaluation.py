@@ -620,7 +620,7 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
     the track's level, the three masses' absolute displacements, velocities and
     accelerations, both strokes (secondary ``u1 - u2``, primary ``u2 - u3``), the
     actuator force of each suspension with one and its work on the bogie over the step
-    that ends there (:func:`~agents.rollout.actuator_work`), the weighted coach
+    that ends there (:func:`~agents.rollout.actuator_work`; NaN for the servo), the weighted coach
     acceleration (the env's weighting) and the reward. ``...-accel.csv`` holds the
     coach acceleration as :meth:`~agents.rollout.Episodes.comfort_record` gives it,
     every 1 ms where the exact solution between the instants is known: ``python -m
