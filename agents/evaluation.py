@@ -121,11 +121,13 @@ MEASURES_NOTE = (
     "instants, the held commands' steps band-limited, as an accelerometer behind an ideal "
     "anti-aliasing filter would record it (the hydraulic servo's runs and those with "
     "bump-stop contact: the record at the control instants); peak_accel from the same "
-    "solution. actuator_power is the mean mechanical power the actuators put into the "
-    "bogie, their force times their strokes' rate, counted where positive (none "
-    "recovered; not computed for the hydraulic servo, whose pressure moves within a "
-    "step); net_actuator_power counts the work they absorb against it (below zero they "
-    "take more out of the bogie than they put in, as a damper does)."
+    "solution. actuator_power is the mean power the actuators draw from their supply: "
+    "for an ideal or lag actuator the mechanical power it puts into the bogie, its "
+    "force times its stroke's rate, counted where positive (none recovered); for the "
+    "hydraulic servo the supply pressure times its valve's flow. net_actuator_power is "
+    "the net mechanical power they put into the bogie, the work they absorb counted "
+    "against it (below zero they take more out of the bogie than they put in, as a "
+    "damper does)."
 )
 
 # The longest profile run, s: an hour, 108 km at 30 m/s. Its whole history is kept, per
@@ -619,9 +621,10 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
     ``<controller>-<scenario>-<episode>.csv`` holds, at the control instants: the time,
     the track's level, the three masses' absolute displacements, velocities and
     accelerations, both strokes (secondary ``u1 - u2``, primary ``u2 - u3``), the
-    actuator force of each suspension with one and its work on the bogie over the step
-    that ends there (:func:`~agents.rollout.actuator_work`; NaN for the servo), the weighted coach
-    acceleration (the env's weighting) and the reward. ``...-accel.csv`` holds the
+    actuator force of each suspension with one, its work on the bogie and the energy it
+    drew from its supply over the step that ends there (:attr:`~agents.rollout.Episodes.work`,
+    :attr:`~agents.rollout.Episodes.drawn`), the weighted coach acceleration (the env's
+    weighting) and the reward. ``...-accel.csv`` holds the
     coach acceleration as :meth:`~agents.rollout.Episodes.comfort_record` gives it,
     every 1 ms where the exact solution between the instants is known: ``python -m
     rail_env.comfort`` reads it as it is. Episode ``k`` is the scenario's ``k``-th
@@ -631,6 +634,7 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
     masses = ("coach", "frame", "wheel")
     forces = [f"{loop}_force (N)" for loop in loops(result.placement)]
     works = [f"{loop}_work (J)" for loop in loops(result.placement)]
+    draws = [f"{loop}_drawn (J)" for loop in loops(result.placement)]
     for name, by_scenario in result.episodes.items():
         for sc in result.scenarios:
             ep = by_scenario[sc.name]
@@ -647,6 +651,7 @@ def write_histories(result: Evaluation, folder: Path) -> Path:
                     "primary_stroke (m)": state[:, 1] - state[:, 2],
                     **{f: ep.force[:, k, j] for j, f in enumerate(forces)},
                     **{w: ep.step_work()[:, k, j] for j, w in enumerate(works)},
+                    **{d: ep.step_drawn()[:, k, j] for j, d in enumerate(draws)},
                     "weighted_coach_accel (m/s²)": ep.weighted_accel[:, k],
                     "reward": ep.reward[:, k],
                 }
@@ -1169,7 +1174,7 @@ def summary_table(
         active = sorted(((w, name) for name, w in power.items() if w > 0), reverse=True)
         if active:  # what each ride costs: the passive bogie's is nothing
             spent = ", ".join(f"{name} {w:.3g}" for w, name in active)
-            lines += ["", f"Mean power the actuators put in ({sc.name}), W: {spent}."]
+            lines += ["", f"Mean power the actuators draw ({sc.name}), W: {spent}."]
     return [*lines, ""]
 
 

@@ -90,9 +90,12 @@ class Episodes:
     dense_steps: NDArray[np.float64] | None = None
     dense_per_step: int = 0  # samples of dense_accel per control step
     # The work each actuator does on the bogie in each step, J, (steps, episodes, m):
-    # the integral of its force times its stroke's rate (actuator_work); NaN for the
-    # servo, whose force changes within a step more than the steps' ends tell.
+    # the integral of its force times its stroke's rate (actuator_work, servo_energy).
     work: NDArray[np.float64] | None = None
+    # The energy each actuator draws from its supply in each step, J, (steps, episodes,
+    # m): an ideal or lag actuator its work where positive (none recovered), the
+    # servo P_s times its valve's flow (servo_energy).
+    drawn: NDArray[np.float64] | None = None
     # comfort_record's records, built once each (Wz, N_MV and the PSD figure share them)
     _comfort_records: dict[int, tuple[NDArray[np.float64], float]] = field(
         default_factory=dict, init=False, repr=False, compare=False
@@ -198,18 +201,17 @@ class Episodes:
         return np.abs(self.strokes()).max(axis=0)
 
     def actuator_power(self) -> NDArray[np.float64]:
-        """Mean mechanical power the actuators put into the bogie per episode, W: the
-        work on their strokes, each step's counted where positive (none recovered, as an
-        actuator without regeneration supplies it). NaN for the hydraulic servo: its
-        force changes within a step faster than the steps' ends tell (its work at 10-ms
-        steps differed from that at 1-ms ones by 8 % and by more than its own size), and
-        its oil column stores energy and gives it back, so its supply's power is not its
-        work where positive."""
-        return self.step_work().clip(min=0.0).sum(axis=(0, 2)) / self._seconds()
+        """Mean power the actuators draw from their supply per episode, W
+        (:attr:`drawn`): an ideal or lag actuator's work on its stroke where a step's is
+        positive (none recovered, as an actuator without regeneration supplies it); a
+        servo's supply pressure times its valve's flow, what its pump gives at constant
+        pressure, whatever the oil column stores and gives back."""
+        return self.step_drawn().sum(axis=(0, 2)) / self._seconds()
 
     def net_actuator_power(self) -> NDArray[np.float64]:
-        """The same with the work the actuators absorb counted against it, W: below zero
-        they take more energy out of the bogie than they put in, as a damper does."""
+        """The mean net mechanical power the actuators put into the bogie, W: their work
+        on their strokes, what they absorb counted against it; below zero they take
+        more energy out of the bogie than they put in, as a damper does."""
         return self.step_work().sum(axis=(0, 2)) / self._seconds()
 
     def step_work(self) -> NDArray[np.float64]:
@@ -217,6 +219,13 @@ class Episodes:
         if self.work is None:
             raise ValueError("these episodes were recorded without the actuators' work")
         return self.work
+
+    def step_drawn(self) -> NDArray[np.float64]:
+        """The energy each actuator draws from its supply in each step, J, ``(steps,
+        episodes, m)``."""
+        if self.drawn is None:
+            raise ValueError("these episodes were recorded without the actuators' energy")
+        return self.drawn
 
     def _seconds(self) -> float:
         return self.reward.shape[0] * self.dt
@@ -353,9 +362,11 @@ def run_episodes(
     params = [params_dict(p) for p in envs.sim.env_params]
     # every state variable at each control instant and the commands held over each
     # step, for the accelerations between the instants (dense_accelerations)
-    full_state = np.zeros((steps + 1 if dense else 0, n, envs.sim.state.shape[1]))
+    servo = envs.config.actuator == "hydraulic"  # its energy from the states (servo_energy)
+    keep = dense or servo
+    full_state = np.zeros((steps + 1 if keep else 0, n, envs.sim.state.shape[1]))
     held = np.zeros((steps, n, m))  # the clipped commands, held over each step
-    if dense:
+    if keep:
         full_state[0] = envs.sim.state
     start = np.ones(n, dtype=bool)
     for k in range(steps):
@@ -369,7 +380,7 @@ def run_episodes(
         start[:] = False
         obs, reward, _, _, info = envs.step(action)
         held[k] = envs.sim.command
-        if dense:
+        if keep:
             full_state[k + 1] = envs.sim.state
         rec["reward"][k] = reward
         for key in ("time", "state", "accel", "track", "force", "weighted_accel"):
@@ -381,9 +392,15 @@ def run_episodes(
         if dense
         else (None, None)
     )
+    if servo:
+        work, drawn = servo_energy(envs, full_state, held)
+    else:
+        work = actuator_work(envs, start_state, start_force, rec["state"], rec["force"], held)
+        drawn = work.clip(min=0.0)  # none recovered
     return Episodes(
         dt=envs.config.dt,
-        work=actuator_work(envs, start_state, start_force, rec["state"], rec["force"], held),
+        work=work,
+        drawn=drawn,
         terms=terms,
         scenarios=scenarios,
         params=params,
@@ -419,7 +436,7 @@ def actuator_work(
     Within a step the stroke is the cubic through its values and rates at the step's
     ends, and the force an ideal actuator's held one (its work then exact: the force
     times the stroke's change) or a lag's exponential approach to its command (exact);
-    8-point Gauss-Legendre. NaN for the hydraulic servo (:meth:`Episodes.actuator_power`).
+    8-point Gauss-Legendre. The servo's is :func:`servo_energy`'s.
 
     Examples
     --------
@@ -438,8 +455,8 @@ def actuator_work(
     (6.206897, 6.206897)
     """
     kind = envs.config.actuator
-    if kind not in ("ideal", "lag"):  # the servo's pressure moves within a step
-        return np.full(force.shape, np.nan)
+    if kind not in ("ideal", "lag"):
+        raise ValueError(f"actuator_work is for the ideal and lag actuators, not {kind!r}")
     dt = envs.config.dt
     along = force_distribution(envs.config.placement)  # (3, m)
     u = np.concatenate([start_state[None], state])  # (steps + 1, N, 6)
@@ -458,6 +475,46 @@ def actuator_work(
         decay = np.exp(-t * dt / np.array([a.time_constant for a in lags]))
         force_at = target + (f0 - target) * decay
     return dt * np.tensordot(_WORK_WEIGHTS, force_at * rate_at, axes=1)
+
+
+def servo_energy(
+    envs: QuarterBogieVectorEnv, full_state: NDArray[np.float64], commands: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The hydraulic actuators' work on the bogie and the energy they draw from their
+    supply in each control step of the episodes just run in ``envs``, J, each ``(steps,
+    N, m)``, from every state variable at the control instants (``full_state``,
+    ``(steps + 1, N, n)``) and the clipped commands held (``(steps, N, m)``).
+
+    Each step is integrated again from its start, as the env integrated it, with the
+    two energies' rates summed over the RK4 stages
+    (:meth:`~rail_env.integrator.RK4Integrator.servo_energy`): the servo's pressure
+    moves within a step more than the steps' ends tell.
+
+    Examples
+    --------
+    With the valve closed (no command) the servo draws nothing from its supply, while
+    its oil column, a spring, takes work from the bogie's motion and gives it back:
+
+    >>> import numpy as np
+    >>> from agents.rollout import ActionReplay, run_episodes
+    >>> kw = {"actuator": "hydraulic", "track": "step", "step_amplitude": 0.01,
+    ...       "step_time": 0.0, "episode_seconds": 2.0}
+    >>> closed = run_episodes(ActionReplay(np.zeros((200, 1, 1))), kw, [0])
+    >>> float(closed.drawn.sum()), bool(closed.work.min() < 0 < closed.work.max())
+    (0.0, True)
+    """
+    steps, n = commands.shape[:2]
+    work, drawn = np.zeros(commands.shape), np.zeros(commands.shape)
+    dt = envs.config.dt
+    for i in range(n):
+        integ, track = envs.sim.integrators[i], envs.sim.tracks[i]
+        for first in range(0, steps, DENSE_CHUNK_STEPS):  # an hour's run in bounded memory
+            rows = slice(first, min(steps, first + DENSE_CHUNK_STEPS))
+            t0 = np.arange(rows.start, rows.stop) * dt
+            _, work[rows, i], drawn[rows, i] = integ.servo_energy(
+                full_state[rows, i], commands[rows, i], t0, track
+            )
+    return work, drawn
 
 
 def dense_accelerations(

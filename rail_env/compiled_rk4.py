@@ -35,7 +35,9 @@ class NonlinearTerms:
     """What the compiled step needs of a :class:`SuspensionSystem`, as arrays.
 
     ``orifices`` rows are ``(spool index, pressure index, gamma, supply pressure)`` of
-    each hydraulic actuator; ``stops`` rows ``(upper mass, lower mass, clearance)``.
+    each hydraulic actuator, ``servos`` rows its ``(upper mass's velocity index, lower
+    mass's velocity index, piston area, alpha)``; ``stops`` rows ``(upper mass, lower
+    mass, clearance)``.
     """
 
     state_matrix: NDArray[np.float64]
@@ -46,14 +48,23 @@ class NonlinearTerms:
     stop_stiffness: float
     inverse_masses: NDArray[np.float64]
     inverse_clearances: NDArray[np.float64]
+    servos: NDArray[np.float64]
 
     @classmethod
     def of(cls, system: SuspensionSystem) -> NonlinearTerms:
-        orifices = [
-            (sl.start, sl.start + 1, act.flow_gain_gamma, act.supply_pressure)
+        hydraulic = [
+            (act, sl)
             for act, sl in zip(system.actuators, system.actuator_slices, strict=True)
             if isinstance(act, HydraulicActuator)  # the one nonlinear actuator
         ]
+        orifices = [
+            (sl.start, sl.start + 1, act.flow_gain_gamma, act.supply_pressure)
+            for act, sl in hydraulic
+        ]
+        servos = []
+        for act, _ in hydraulic:
+            row = act.stroke_rate_row()  # +1 at the upper mass's velocity, -1 at the lower's
+            servos.append((np.argmax(row), np.argmin(row), act.area, act.alpha))
         p = system.params
         return cls(
             state_matrix=np.ascontiguousarray(system.state_matrix),
@@ -64,6 +75,7 @@ class NonlinearTerms:
             stop_stiffness=float(system.limits.bump_stop_stiffness),
             inverse_masses=1.0 / np.array([p.coach_mass, p.frame_mass, p.wheelset_mass]),
             inverse_clearances=1.0 / np.array([g[2] for g in system.stop_geometry]),
+            servos=np.array(servos, dtype=float).reshape(-1, 4),
         )
 
 
@@ -94,6 +106,30 @@ def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, 
             force = -k_stop * np.sign(stroke) * max(abs(stroke) - clearance, 0.0)
             out[3 + upper] += force * inv_mass[upper]
             out[3 + lower] -= force * inv_mass[lower]
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, inline="always")
+def _rk4_piece(x, h, l0, lm, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass,
+               k1, k2, k3, k4, tmp):  # fmt: skip
+    """One classical RK4 step of length ``h`` of ``x`` in place, the track at ``l0``,
+    ``lm``, ``l1`` (start, middle, end), then ``|P_L| <= P_s`` (clip_state). Leaves the
+    stage rates in ``k1`` .. ``k4``."""
+    n = x.size
+    _rates(x, l0, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k1)
+    for r in range(n):
+        tmp[r] = x[r] + (0.5 * h) * k1[r]
+    _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k2)
+    for r in range(n):
+        tmp[r] = x[r] + (0.5 * h) * k2[r]
+    _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k3)
+    for r in range(n):
+        tmp[r] = x[r] + h * k3[r]
+    _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
+    for r in range(n):
+        x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
+    for k in range(orifices.shape[0]):
+        q, supply = int(orifices[k, 1]), orifices[k, 3]
+        x[q] = min(max(x[q], -supply), supply)
 
 
 @numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
@@ -158,21 +194,8 @@ def rk4_control_step(
                 l0, lm, l1 = l0s[i, j, p], lms[i, j, p], l1s[i, j, p]
                 if h == 0.0:
                     continue
-                _rates(x, l0, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k1)
-                for r in range(n):
-                    tmp[r] = x[r] + (0.5 * h) * k1[r]
-                _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k2)
-                for r in range(n):
-                    tmp[r] = x[r] + (0.5 * h) * k2[r]
-                _rates(tmp, lm, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k3)
-                for r in range(n):
-                    tmp[r] = x[r] + h * k3[r]
-                _rates(tmp, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, k4)
-                for r in range(n):
-                    x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r])
-                for k in range(orifices.shape[0]):  # |P_L| <= P_s (clip_state)
-                    q, supply = int(orifices[k, 1]), orifices[k, 3]
-                    x[q] = min(max(x[q], -supply), supply)
+                _rk4_piece(x, h, l0, lm, l1, drive, a, b, orifices, stops, use_stops, k_stop,
+                           inv_mass, k1, k2, k3, k4, tmp)  # fmt: skip
             if nf:
                 accel = 0.0
                 for c in range(n):
@@ -288,6 +311,76 @@ def run_lanes(
     a, b, b_u = (np.ascontiguousarray(x, dtype=np.float64) for x in systems)
     y, ratios = rk4_lanes_step(z, w, cmd, levels, float(h), a, b, b_u, *args[3:])
     return z, w, y, ratios
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"})
+def rk4_servo_energy(
+    z, cmd, lengths, l0s, lms, l1s, use_stops, a, b, b_u, orifices, stops, k_stop, inv_mass, servos
+):
+    """The hydraulic actuators' energy over one control step of each row of ``z`` (N, n),
+    J, ``(N, 2 m)``; ``z`` is advanced in place by :func:`rk4_control_step`'s sub-steps
+    over the same pieces. Columns ``:m``: the work each actuator does on the bogie,
+    the integral of ``A P_L (v_upper - v_lower)``; columns ``m:``: the energy its valve
+    draws from the supply, the integral of ``P_s |Q|``, ``Q = gamma x_v sqrt(P_s - sgn(x_v)
+    P_L) / alpha`` the valve's flow (a four-way valve takes from the supply what it
+    passes to the load). Both are summed over the RK4 stages with RK4's weights, as RK4
+    integrates a state whose rate they are: fourth order, as the state is."""
+    n_rows, n = z.shape
+    substeps, n_pieces = lengths.shape[1], lengths.shape[2]
+    m = orifices.shape[0]
+    out = np.zeros((n_rows, 2 * m))
+    drive = np.zeros(n)
+    k1, k2, k3, k4 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    tmp, x0 = np.zeros(n), np.zeros(n)
+    for i in range(n_rows):
+        x = z[i]
+        for r in range(n):
+            acc = 0.0
+            for c in range(cmd.shape[1]):
+                acc += b_u[r, c] * cmd[i, c]
+            drive[r] = acc
+        for j in range(substeps):
+            for p in range(n_pieces):
+                h = lengths[i, j, p]
+                if h == 0.0:
+                    continue
+                for r in range(n):
+                    x0[r] = x[r]
+                l0, lm, l1 = l0s[i, j, p], lms[i, j, p], l1s[i, j, p]
+                _rk4_piece(x, h, l0, lm, l1, drive, a, b, orifices, stops, use_stops, k_stop,
+                           inv_mass, k1, k2, k3, k4, tmp)  # fmt: skip
+                for s in range(4):  # stage s's state: x0 + c_s h k_s (k_0 unused)
+                    c_s = (0.0, 0.5, 0.5, 1.0)[s]
+                    weight = h * (1.0, 2.0, 2.0, 1.0)[s] / 6.0
+                    slope = k1 if s == 1 else k2 if s == 2 else k3
+                    for k in range(m):
+                        i_spool, i_pressure = int(orifices[k, 0]), int(orifices[k, 1])
+                        up, down = int(servos[k, 0]), int(servos[k, 1])
+                        spool = x0[i_spool] + c_s * h * slope[i_spool]
+                        pressure = x0[i_pressure] + c_s * h * slope[i_pressure]
+                        rate = x0[up] - x0[down] + c_s * h * (slope[up] - slope[down])
+                        gamma, supply = orifices[k, 2], orifices[k, 3]
+                        flow = _orifice_flow(spool, pressure, gamma, supply) / servos[k, 3]
+                        out[i, k] += weight * servos[k, 2] * pressure * rate
+                        out[i, m + k] += weight * supply * abs(flow)
+    return out
+
+
+def run_servo_energy(
+    args: tuple[Any, ...],
+    servos: NDArray[np.float64],
+    z: NDArray,
+    cmd: NDArray,
+    pieces: tuple[NDArray, NDArray, NDArray, NDArray],
+    stops: bool,
+) -> tuple[NDArray, NDArray]:
+    """:func:`rk4_servo_energy` over ``pieces = (lengths, l0, lm, l1)``, each ``(N,
+    substeps, pieces per sub-step)``; ``args`` from :func:`system_args`, ``servos`` from
+    :class:`NonlinearTerms`. Returns the new ``z`` and the energies, J, ``(N, 2 m)``."""
+    z, cmd, lengths, l0, lm, l1 = _inputs(z, cmd, *pieces)
+    kernel_args = (*args[:7], servos)  # the system's, then the servos'
+    energy = rk4_servo_energy(z, cmd, lengths, l0, lm, l1, bool(stops), *kernel_args)
+    return z, energy
 
 
 LANES = 8  # systems advanced side by side in rk4_lanes_step (two AVX2 vectors)

@@ -34,7 +34,7 @@ sub-step at the discontinuity, with the level's left limit at the end of the pie
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -42,7 +42,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rail_env.comfort import WeightingFilter
-from rail_env.compiled_rk4 import NonlinearTerms, run_pieces, run_regular, system_args
+from rail_env.compiled_rk4 import (
+    NonlinearTerms,
+    run_pieces,
+    run_regular,
+    run_servo_energy,
+    system_args,
+)
 from rail_env.system import COACH_ACCEL_ROW, SuspensionSystem
 
 ACCURATE_RATE_STEP = 0.07  # |lambda| h of the default sub-step
@@ -197,9 +203,9 @@ class RK4Integrator:
         self.n_stroke_ratios = 2 * n_checks  # recorded per control step with the stops
         # what the compiled step needs of the system, the filter and the stroke checks
         check_flags = [int(j + 1 in self.stroke_checks) for j in range(substeps)]
-        self._kernel_args = system_args(
-            NonlinearTerms.of(system), self.filter_matrices, np.array(check_flags)
-        )
+        terms = NonlinearTerms.of(system)
+        self._kernel_args = system_args(terms, self.filter_matrices, np.array(check_flags))
+        self._servos = terms.servos  # the hydraulic actuators' rows, for servo_energy
         self._map = None if not system.is_linear else self._build_map(compiled_map)
         self.track_samples = max(1, math.ceil(self.dt / TRACK_SAMPLE_SPACING - 1e-9))
         self.sample_offsets = np.linspace(0.0, self.dt, self.track_samples + 1)
@@ -446,41 +452,11 @@ class RK4Integrator:
         cmd = np.clip(cmd, -1.0, 1.0)
         if w is None:
             w = self.initial_filter_state(batch)
-        start = np.broadcast_to(np.asarray(t0, dtype=float), (batch,))
-        shared = not isinstance(track, Sequence)
-        tracks: list[TrackLike] = list(track) if isinstance(track, Sequence) else [track] * batch
-        if len(tracks) != batch:
-            raise ValueError(f"got {len(tracks)} tracks for {batch} systems")
-
-        def levels_at(times: NDArray, left: bool = False) -> NDArray:
-            """Level of each system's track at its row of ``times``, m."""
-            if shared:
-                return np.asarray(tracks[0].level(times, left=left), dtype=float)
-            return np.stack(
-                [np.asarray(tr.level(t, left=left)) for tr, t in zip(tracks, times, strict=True)]
-            )
-
-        inside = [
-            sorted(b for b in tr.breakpoints if t < b <= t + self.dt + 1e-12)
-            for tr, t in zip(tracks, start, strict=True)
-        ]
-        n_cuts = max(len(b) for b in inside)
-        if n_cuts == 0:
+        start, levels_at, inside = self._track_times(batch, t0, track)
+        if max(len(b) for b in inside) == 0:
             levels = levels_at(start[:, None] + self.stage_offsets[None, :])
             return self.step(z, cmd, np.ascontiguousarray(levels), w)
-        # cuts[i, j] = [a_j, the breakpoints strictly inside sub-step j, then b_j repeated]
-        # for system i; every sub-step takes as many pieces as the most-cut one needs.
-        edges = start[:, None] + self.h * np.arange(self.substeps + 1)[None, :]
-        a, b = edges[:, :-1, None], edges[:, 1:, None]
-        padded = np.array(
-            [bp + [start[i] + self.dt] * (n_cuts - len(bp)) for i, bp in enumerate(inside)]
-        )[:, None, :]
-        inner = np.sort(np.where((padded > a) & (padded < b), padded, b), axis=2)
-        n_pieces = 1 + int((inner < b).sum(axis=2).max())  # of the most-cut sub-step
-        cuts = np.concatenate([a, inner[:, :, : n_pieces - 1], b], axis=2)
-        lo, hi = cuts[..., :-1], cuts[..., 1:]
-        # (N, substeps, pieces); a sub-step's pieces past its own cuts have length 0.
-        pieces = (hi - lo, levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True))
+        pieces = self._cut_pieces(start, levels_at, inside)
         stops = self.system.bump_stops
         # Without the stops first (cheap); rows that reach a stop are redone with them.
         result = self._run_compiled_pieces(z, w, cmd, pieces, False)
@@ -495,3 +471,98 @@ class RK4Integrator:
                 result.weighted_accel[rows] = redo.weighted_accel
         result.stroke_ratios = None
         return result
+
+    def _track_times(
+        self, batch: int, t0: float | NDArray, track: TrackLike | Sequence[TrackLike]
+    ) -> tuple[NDArray, Callable[..., NDArray], list[list[float]]]:
+        """Each system's start time, a function giving each system's track level at its
+        row of times (``left``: the left limit), and the breakpoints of each system's
+        track inside its control step."""
+        start = np.broadcast_to(np.asarray(t0, dtype=float), (batch,))
+        shared = not isinstance(track, Sequence)
+        tracks: list[TrackLike] = list(track) if isinstance(track, Sequence) else [track] * batch
+        if len(tracks) != batch:
+            raise ValueError(f"got {len(tracks)} tracks for {batch} systems")
+
+        def levels_at(times: NDArray, left: bool = False) -> NDArray:
+            """Level of each system's track at its row of ``times``, m."""
+            if shared:
+                return np.asarray(tracks[0].level(times, left=left), dtype=float)
+            return np.stack(
+                [np.asarray(tr.level(t, left=left)) for tr, t in zip(tracks, times, strict=True)]
+            )
+
+        if shared:  # one track's breakpoints, found for all start times at once
+            points = np.asarray(sorted(tracks[0].breakpoints), dtype=float)
+            first = np.searchsorted(points, start, side="right")
+            last = np.searchsorted(points, start + self.dt + 1e-12, side="right")
+            inside = [points[a:b].tolist() for a, b in zip(first, last, strict=True)]
+        else:
+            inside = [
+                sorted(b for b in tr.breakpoints if t < b <= t + self.dt + 1e-12)
+                for tr, t in zip(tracks, start, strict=True)
+            ]
+        return start, levels_at, inside
+
+    def _cut_pieces(
+        self, start: NDArray, levels_at: Callable[..., NDArray], inside: list[list[float]]
+    ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The RK4 pieces ``(lengths, l0, lm, l1)``, each ``(N, substeps, pieces)``, of
+        control steps from ``start`` with sub-steps cut at the breakpoints ``inside``;
+        a sub-step's pieces past its own cuts have length 0."""
+        n_cuts = max(1, max(len(b) for b in inside))
+        # cuts[i, j] = [a_j, the breakpoints strictly inside sub-step j, then b_j repeated]
+        # for system i; every sub-step takes as many pieces as the most-cut one needs.
+        edges = start[:, None] + self.h * np.arange(self.substeps + 1)[None, :]
+        a, b = edges[:, :-1, None], edges[:, 1:, None]
+        padded = np.array(
+            [bp + [start[i] + self.dt] * (n_cuts - len(bp)) for i, bp in enumerate(inside)]
+        )[:, None, :]
+        inner = np.sort(np.where((padded > a) & (padded < b), padded, b), axis=2)
+        n_pieces = 1 + int((inner < b).sum(axis=2).max())  # of the most-cut sub-step
+        cuts = np.concatenate([a, inner[:, :, : n_pieces - 1], b], axis=2)
+        lo, hi = cuts[..., :-1], cuts[..., 1:]
+        return hi - lo, levels_at(lo), levels_at(0.5 * (lo + hi)), levels_at(hi, left=True)
+
+    def servo_energy(
+        self,
+        z: NDArray,
+        cmd: NDArray,
+        t0: float | NDArray,
+        track: TrackLike | Sequence[TrackLike],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The work each hydraulic actuator does on the bogie and the energy it draws
+        from its supply over the control steps from ``z`` (N, n), from ``t0``, J.
+
+        Each row is one control step, integrated as the envs integrate it: the track
+        fed as its level every :attr:`sample_offsets`, linear in between, and sub-steps
+        cut where a step of the track falls in one (:meth:`step_track`); the bump
+        stops if the bogie has them. Returns ``(state after the step, work, drawn)``,
+        the last two ``(N, m)`` (:func:`~rail_env.compiled_rk4.rk4_servo_energy`).
+
+        Raises
+        ------
+        ValueError
+            If the system has no hydraulic actuator.
+        """
+        servos = self._servos
+        if servos.shape[0] == 0:
+            raise ValueError("servo_energy is for hydraulic actuators; this system has none")
+        batch = z.shape[0]
+        start, levels_at, inside = self._track_times(batch, t0, track)
+        lengths, l0, lm, l1 = self._cut_pieces(start, levels_at, inside)
+        plain = np.array([len(b) == 0 for b in inside])
+        if plain.any():  # as the envs feed them: the samples, linear between
+            samples = levels_at(start[plain, None] + self.sample_offsets[None, :])
+            levels = self.stage_levels(samples)
+            lengths[plain], l0[plain], lm[plain], l1[plain] = 0.0, 0.0, 0.0, 0.0
+            lengths[plain, :, 0] = self.h
+            l0[plain, :, 0], lm[plain, :, 0] = levels[:, 0:-1:2], levels[:, 1::2]
+            l1[plain, :, 0] = levels[:, 2::2]
+        cmd = np.clip(cmd, -1.0, 1.0)
+        pieces = (lengths, l0, lm, l1)
+        state, energy = run_servo_energy(
+            self._kernel_args, servos, z, cmd, pieces, self.system.bump_stops
+        )
+        m = servos.shape[0]
+        return state, energy[:, :m], energy[:, m:]

@@ -65,6 +65,51 @@ def bogie_rates(y: Any, f_s: float, f_p: float, level: float) -> list[float]:
     return [v1, v2, v3, a1, a2, a3]
 
 
+# Lin & Kanellakopoulos's car-scale servo (REFERENCE §4), typed again here.
+CAR_ALPHA, CAR_BETA, CAR_GAMMA, CAR_AREA = 4.515e13, 1.0, 1.545e9, 3.35e-4
+SUPPLY_PRESSURE, SPOOL_TAU, NO_LOAD_VELOCITY = 10.3425e6, 1 / 30, 0.3
+
+
+@dataclass(frozen=True)
+class Servo:
+    """The servo's equations, written out from REFERENCE §4 with the car's values scaled
+    to ``f_max`` (piston area and oil volume ×s, s = F_max / (P_s A_car))."""
+
+    f_max: float = 12e3
+    ps: float = SUPPLY_PRESSURE
+    tau: float = SPOOL_TAU
+    no_load_velocity: float = NO_LOAD_VELOCITY
+
+    @property
+    def scale(self) -> float:
+        return self.f_max / (self.ps * CAR_AREA)
+
+    @property
+    def area(self) -> float:
+        return CAR_AREA * self.scale
+
+    @property
+    def alpha(self) -> float:
+        return CAR_ALPHA / self.scale
+
+    @property
+    def spool_max(self) -> float:  # the spool's travel, from the no-load velocity
+        return self.alpha * self.area * self.no_load_velocity / (CAR_GAMMA * np.sqrt(self.ps))
+
+    def valve_flow(self, spool: float, pressure: float) -> float:
+        """Q = C_d w x_v sqrt((P_s - sgn(x_v) P_L) / rho), m³/s: gamma / alpha of it."""
+        head = max(self.ps - np.sign(spool) * pressure, 0.0)
+        return CAR_GAMMA * spool * float(np.sqrt(head)) / self.alpha
+
+    def rates(
+        self, spool: float, pressure: float, command: float, stroke_rate: float
+    ) -> tuple[float, float]:
+        """The rates of x_v and P_L."""
+        spool_rate = (command * self.spool_max - spool) / self.tau
+        flow = self.alpha * self.valve_flow(spool, pressure)
+        return spool_rate, -CAR_BETA * pressure - self.alpha * self.area * stroke_rate + flow
+
+
 def open_loop_ride(
     actuator: str,
     commands: np.ndarray,

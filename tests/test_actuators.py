@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import assert_within, bogie_rates, open_loop_ride, solved_ride
+from conftest import Servo, assert_within, bogie_rates, open_loop_ride, solved_ride
 
 from rail_env.actuators import HydraulicActuator, IdealActuator, LagActuator, make_actuator
 from rail_env.integrator import RK4Integrator
@@ -187,30 +187,22 @@ def test_hydraulic_bogie_matches_an_independent_solution_of_its_equations(own):
     leakage beta alone moves the solution by 8e-4, a flipped sign under the orifice's
     root by 0.4. ``own``: a supply pressure, spool lag, valve speed and force limit of
     the user's, which the env must use (and scale with)."""
-    alpha_car, beta, gamma, tau, ps, area_car = 4.515e13, 1.0, 1.545e9, 1 / 30, 10.3425e6, 3.35e-4
-    f_max, no_load_velocity, env_kwargs = 12e3, 0.3, {}
+    servo, env_kwargs = Servo(), {}
     if own:
-        ps, tau, no_load_velocity, f_max = 14e6, 0.02, 0.25, 15e3
+        servo = Servo(ps=14e6, tau=0.02, no_load_velocity=0.25, f_max=15e3)
         env_kwargs["actuator_options"] = {
-            "supply_pressure": ps, "spool_time_constant": tau,
-            "no_load_velocity": no_load_velocity,
+            "supply_pressure": servo.ps, "spool_time_constant": servo.tau,
+            "no_load_velocity": servo.no_load_velocity,
         }  # fmt: skip
-        env_kwargs["limits"] = {"secondary_force_max": f_max, "primary_force_max": f_max}
-    s = f_max / (ps * area_car)
-    area, alpha = area_car * s, alpha_car / s
-    spool_max = alpha * area * no_load_velocity / (gamma * math.sqrt(ps))  # with no load
+        env_kwargs["limits"] = {"secondary_force_max": 15e3, "primary_force_max": 15e3}
+    area, f_max = servo.area, servo.f_max
     amplitude, step_time = 3e-4, 0.0123
-
-    def servo(spool, pressure, command, stroke_rate):  # the rates of x_v and P_L
-        orifice = gamma * spool * math.sqrt(max(ps - np.sign(spool) * pressure, 0.0))
-        spool_rate = (command * spool_max - spool) / tau
-        return spool_rate, -beta * pressure - alpha * area * stroke_rate + orifice
 
     def rates(t, y, command, level):
         v1, v2, v3, spool_s, p_s, spool_p, p_p = y[3:]
         return [*bogie_rates(y[:6], area * p_s, area * p_p, level),
-                *servo(spool_s, p_s, command[0], v1 - v2),
-                *servo(spool_p, p_p, command[1], v2 - v3)]  # fmt: skip
+                *servo.rates(spool_s, p_s, command[0], v1 - v2),
+                *servo.rates(spool_p, p_p, command[1], v2 - v3)]  # fmt: skip
 
     commands = np.random.default_rng(7).uniform(-0.4, 0.4, (60, 2)).astype(np.float32)
     atol = [1e-13] * 3 + [1e-11] * 3 + [1e-16, 1e-4] * 2

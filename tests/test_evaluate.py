@@ -17,6 +17,7 @@ from conftest import (
     M1,
     M2,
     M3,
+    Servo,
     bogie_rates,
     call_main,
     exact_step_response,
@@ -291,7 +292,7 @@ def test_the_report_opens_with_a_summary_of_a_w_cost_and_stop_contact(baselines)
     (line,) = [x for x in summary.splitlines() if x.startswith("Mean power")]
     power = {n: m[n]["random"]["actuator_power"].mean() for n in rows if n != "passive"}
     said = ", ".join(f"{n} {w:.3g}" for n, w in sorted(power.items(), key=lambda x: -x[1]))
-    assert line == f"Mean power the actuators put in (random), W: {said}."
+    assert line == f"Mean power the actuators draw (random), W: {said}."
 
 
 def test_the_summary_names_the_controllers_on_the_bump_stops():
@@ -1831,6 +1832,9 @@ def test_histories_hold_the_episodes_as_the_equations_of_motion_say(tmp_path, ca
             held_work = c[f"{loop}_force (N)"] * np.diff(stroke, prepend=0.0)
             scale = np.abs(held_work).max() + 1e-300
             np.testing.assert_allclose(c[f"{loop}_work (J)"], held_work, rtol=0, atol=1e-6 * scale)
+            # without regeneration it draws that work where it is positive, nothing else
+            drawn = np.clip(c[f"{loop}_work (J)"], 0.0, None)
+            np.testing.assert_array_equal(c[f"{loop}_drawn (J)"], drawn)
     assert (
         np.abs(columns(out / "histories" / "pid-random-0.csv")["secondary_force (N)"]).max() > 100
     )
@@ -1923,13 +1927,81 @@ def test_the_actuators_work_is_the_integral_of_force_times_stroke_rate(actuator,
     assert positive > exact.sum() / seconds > 0  # some steps' work is negative
 
 
-def test_the_servo_s_power_is_not_computed():
-    """The hydraulic servo's pressure moves within a step faster than the steps' ends
-    tell, so its work is not estimated from them: NaN, not a number that looks right."""
+def test_the_servo_s_work_and_supply_energy_are_the_integrals_of_its_equations():
+    """Both servos driven open-loop over a track step that falls inside a control step,
+    their load pressures to 0.9 of the supply: each step's work on the bogie (A P_L
+    times the stroke rate) and energy drawn from the supply (P_s |Q|, Q the valve's
+    flow) against SciPy's DOP853 at 1e-12 on equations (1)-(3) and the servo written out
+    in conftest, the two integrals as states. Measured: within 3.0e-6 of the largest
+    step's work and 1.5e-5 of the largest step's draw (tested to 1e-4, which a draw
+    0.5 % off fails)."""
     from agents.rollout import ActionReplay, run_episodes
 
+    servo = Servo()
+    area, ps = servo.area, servo.ps
+    amplitude, step_time = 3e-4, 0.0123
+
+    def rates(t, y, command, level):
+        v1, v2, v3, spool_s, p_s, spool_p, p_p = y[3:10]
+        stroke_rates = (v1 - v2, v2 - v3)
+        return [*bogie_rates(y[:6], area * p_s, area * p_p, level),
+                *servo.rates(spool_s, p_s, command[0], stroke_rates[0]),
+                *servo.rates(spool_p, p_p, command[1], stroke_rates[1]),
+                area * p_s * stroke_rates[0], area * p_p * stroke_rates[1],
+                ps * abs(servo.valve_flow(spool_s, p_s)),
+                ps * abs(servo.valve_flow(spool_p, p_p))]  # fmt: skip
+
+    commands = np.random.default_rng(7).uniform(-0.4, 0.4, (60, 2)).astype(np.float32)
+    atol = [1e-13] * 3 + [1e-11] * 3 + [1e-16, 1e-4] * 2 + [1e-10] * 4
+    solved = solved_ride(rates, 14, commands, amplitude, step_time, atol)
+    exact = np.diff(np.vstack([np.zeros(4), solved[:, 10:]]), axis=0)  # J per step
+    assert 0.7 < np.abs(area * solved[:, [7, 9]]).max() / servo.f_max < 1  # nonlinear
+    kw = {"placement": "both", "actuator": "hydraulic", "track": "step",
+          "step_time": step_time, "step_amplitude": amplitude,
+          "episode_seconds": len(commands) * 0.01}  # fmt: skip
+    episodes = run_episodes(ActionReplay(commands[:, None, :]), kw, [0])
+    work, drawn = episodes.work[:, 0, :], episodes.drawn[:, 0, :]
+    for got, want in ((work, exact[:, :2]), (drawn, exact[:, 2:])):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-4 * np.abs(want).max())
+    assert work.min() < 0 < work.max()  # the oil column gives some back
+    seconds = len(commands) * 0.01
+    assert episodes.actuator_power()[0] == pytest.approx(exact[:, 2:].sum() / seconds, 1e-4)
+    assert episodes.net_actuator_power()[0] == pytest.approx(exact[:, :2].sum() / seconds, 1e-4)
+
+
+def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride():
+    """Integrated again step by step from the recorded states, the ride is the env's own
+    (the track fed as its samples, as the env feeds them): each step ends where the env's
+    did, to rounding, on a random track and with the valve shut (no draw at all)."""
+    from agents.rollout import ActionReplay
+    from rail_env.envs import QuarterBogieVectorEnv
+
     kw = {"placement": "secondary", "actuator": "hydraulic", "track": "random"}
-    kw["episode_seconds"] = 0.5
-    episodes = run_episodes(ActionReplay(np.full((50, 1, 1), 0.3, np.float32)), kw, [0])
-    assert np.isnan(episodes.actuator_power()).all()
-    assert np.isnan(episodes.net_actuator_power()).all()
+    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=0.5, **kw)
+    envs.reset(seed=[5, 6])
+    commands = np.random.default_rng(2).uniform(-1, 1, (50, 2, 1)).astype(np.float32)
+    commands[:, 1] = 0.0  # the second env's valve stays shut
+    replay, states, held = ActionReplay(commands), [envs.sim.state.copy()], []
+    for _ in range(50):
+        envs.step(replay.predict(None)[0])
+        states.append(envs.sim.state.copy())
+        held.append(envs.sim.command.copy())
+    for i in range(2):
+        z = np.array([s[i] for s in states])
+        end, work, drawn = envs.sim.integrators[i].servo_energy(
+            z[:-1], np.array([c[i] for c in held]), np.arange(50) * 0.01, envs.sim.tracks[i]
+        )
+        size = np.maximum(np.abs(z).max(axis=0), 1e-300)  # each state's largest value
+        assert np.abs(end - z[1:]).max(axis=0) / size == pytest.approx(0, abs=1e-12)  # 1e-14
+        assert (drawn == 0).all() if i == 1 else (drawn > 0).all()
+
+
+def test_servo_energy_needs_a_servo():
+    """The ideal bogie has no valve: a clear error, not zeros."""
+    from rail_env.integrator import RK4Integrator
+    from rail_env.system import SuspensionSystem
+    from rail_env.tracks import StepTrack
+
+    integ = RK4Integrator(SuspensionSystem(actuator="ideal"), dt=0.01)
+    with pytest.raises(ValueError, match="hydraulic actuators; this system has none"):
+        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, StepTrack(0.01, 0.0))
