@@ -1969,14 +1969,19 @@ def test_the_servo_s_work_and_supply_energy_are_the_integrals_of_its_equations()
     assert episodes.net_actuator_power()[0] == pytest.approx(exact[:, :2].sum() / seconds, 1e-4)
 
 
-def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride():
+@pytest.mark.parametrize(
+    "track",
+    [{"track": "random"}, {"track": "step", "step_time": 0.0123, "randomize_params": True}],
+)
+def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride(track):
     """Integrated again step by step from the recorded states, the ride is the env's own
-    (the track fed as its samples, as the env feeds them): each step ends where the env's
-    did, to rounding, on a random track and with the valve shut (no draw at all)."""
+    (the track fed as its samples, as the env feeds them; a sub-step cut where the
+    track's step falls; each env's own bogie): each step ends where the env's did, to
+    rounding, and with the valve shut nothing is drawn."""
     from agents.rollout import ActionReplay
     from rail_env.envs import QuarterBogieVectorEnv
 
-    kw = {"placement": "secondary", "actuator": "hydraulic", "track": "random"}
+    kw = {"placement": "secondary", "actuator": "hydraulic", **track}
     envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=0.5, **kw)
     envs.reset(seed=[5, 6])
     commands = np.random.default_rng(2).uniform(-1, 1, (50, 2, 1)).astype(np.float32)
@@ -1993,7 +1998,9 @@ def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride():
         )
         size = np.maximum(np.abs(z).max(axis=0), 1e-300)  # each state's largest value
         assert np.abs(end - z[1:]).max(axis=0) / size == pytest.approx(0, abs=1e-12)  # 1e-14
-        assert (drawn == 0).all() if i == 1 else (drawn > 0).all()
+        # shut, nothing; open, something, but nothing where the load pressure has used up
+        # the supply's head (the orifice's root at zero)
+        assert (drawn == 0).all() if i == 1 else (drawn >= 0).all() and (drawn > 0).mean() > 0.8
 
 
 def test_servo_energy_needs_a_servo():
