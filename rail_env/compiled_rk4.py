@@ -109,6 +109,16 @@ def _rates(x, level, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass, 
 
 
 @numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, inline="always")
+def _drive(b_u, command, out):
+    """``out = b_u @ command``: the held commands' part of the rates."""
+    for r in range(out.size):
+        acc = 0.0
+        for c in range(command.size):
+            acc += b_u[r, c] * command[c]
+        out[r] = acc
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "contract", "nsz"}, inline="always")
 def _rk4_piece(x, h, l0, lm, l1, drive, a, b, orifices, stops, use_stops, k_stop, inv_mass,
                k1, k2, k3, k4, tmp):  # fmt: skip
     """One classical RK4 step of length ``h`` of ``x`` in place, the track at ``l0``,
@@ -179,11 +189,7 @@ def rk4_control_step(
     w_new = np.zeros(nf)
     for i in range(n_rows):
         x = z[i]
-        for r in range(n):
-            acc = 0.0
-            for c in range(cmd.shape[1]):
-                acc += b_u[r, c] * cmd[i, c]
-            drive[r] = acc
+        _drive(b_u, cmd[i], drive)
         for k in range(stops.shape[0]):
             ratios[i, k] = (x[int(stops[k, 0])] - x[int(stops[k, 1])]) * inv_clearance[k]
         col = 2
@@ -334,11 +340,7 @@ def rk4_servo_energy(
     tmp, x0 = np.zeros(n), np.zeros(n)
     for i in range(n_rows):
         x = z[i]
-        for r in range(n):
-            acc = 0.0
-            for c in range(cmd.shape[1]):
-                acc += b_u[r, c] * cmd[i, c]
-            drive[r] = acc
+        _drive(b_u, cmd[i], drive)
         for j in range(substeps):
             for p in range(n_pieces):
                 h = lengths[i, j, p]
