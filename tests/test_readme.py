@@ -22,6 +22,7 @@ def test_readme_library_example_runs(capsys, tmp_path, monkeypatch):
     out = capsys.readouterr().out
     assert "weighted RMS coach acceleration" in out
     assert "pid: a_w" in out and "lqg: a_w" in out  # the controllers example
+    assert re.search(r"pid: a_w 0\.\d+ m/s², drawing \d+\.\d W", out)  # finite power
     assert "mine: a_w" in out  # your own agent beside the baselines
     assert "mine" in (tmp_path / "runs" / "eval-mine" / "report.md").read_text()
 
