@@ -548,6 +548,13 @@ class RK4Integrator:
         servos = self._servos
         if servos.shape[0] == 0:
             raise ValueError("servo_energy is for hydraulic actuators; this system has none")
+        z, cmd = np.asarray(z, dtype=float), np.asarray(cmd, dtype=float)
+        n, m = self.system.n_states, self.system.n_commands
+        if z.ndim != 2 or z.shape[1] != n or cmd.shape != (z.shape[0], m):
+            raise ValueError(
+                f"servo_energy takes states (N, {n}) and commands (N, {m}) of this system "
+                f"({', '.join(self.system.state_names)}), got {z.shape} and {cmd.shape}"
+            )
         batch = z.shape[0]
         start, levels_at, inside = self._track_times(batch, t0, track)
         lengths, l0, lm, l1 = self._cut_pieces(start, levels_at, inside)

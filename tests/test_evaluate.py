@@ -2003,12 +2003,20 @@ def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride(track):
         assert (drawn == 0).all() if i == 1 else (drawn >= 0).all() and (drawn > 0).mean() > 0.8
 
 
-def test_servo_energy_needs_a_servo():
-    """The ideal bogie has no valve: a clear error, not zeros."""
+def test_servo_energy_needs_a_servo_and_its_states():
+    """The ideal bogie has no valve, and the servo's states are 8 a row: clear errors,
+    not zeros or a read past the array's end."""
     from rail_env.integrator import RK4Integrator
     from rail_env.system import SuspensionSystem
     from rail_env.tracks import StepTrack
 
+    track = StepTrack(0.01, 0.0)
     integ = RK4Integrator(SuspensionSystem(actuator="ideal"), dt=0.01)
     with pytest.raises(ValueError, match="hydraulic actuators; this system has none"):
-        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, StepTrack(0.01, 0.0))
+        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, track)
+    integ = RK4Integrator(SuspensionSystem(actuator="hydraulic"), dt=0.01)
+    with pytest.raises(ValueError, match=r"states \(N, 8\) and commands \(N, 1\).*"
+                       r"secondary_load_pressure\), got \(1, 6\) and \(1, 1\)"):  # fmt: skip
+        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, track)
+    with pytest.raises(ValueError, match=r"got \(2, 8\) and \(1, 1\)"):
+        integ.servo_energy(np.zeros((2, 8)), np.zeros((1, 1)), 0.0, track)
