@@ -543,7 +543,8 @@ class RK4Integrator:
         Raises
         ------
         ValueError
-            If the system has no hydraulic actuator.
+            If the system has no hydraulic actuator, or ``z`` and ``cmd`` are not its
+            states and commands.
         """
         servos = self._servos
         if servos.shape[0] == 0:
@@ -560,8 +561,8 @@ class RK4Integrator:
         lengths, l0, lm, l1 = self._cut_pieces(start, levels_at, inside)
         plain = np.array([len(b) == 0 for b in inside])
         if plain.any():  # as the envs feed them: the samples, linear between
-            samples = levels_at(start[plain, None] + self.sample_offsets[None, :])
-            levels = self.stage_levels(samples)
+            samples = levels_at(start[:, None] + self.sample_offsets[None, :])  # every row's
+            levels = self.stage_levels(samples[plain])
             lengths[plain], l0[plain], lm[plain], l1[plain] = 0.0, 0.0, 0.0, 0.0
             lengths[plain, :, 0] = self.h
             l0[plain, :, 0], lm[plain, :, 0] = levels[:, 0:-1:2], levels[:, 1::2]

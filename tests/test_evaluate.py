@@ -2020,3 +2020,24 @@ def test_servo_energy_needs_a_servo_and_its_states():
         integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, track)
     with pytest.raises(ValueError, match=r"got \(2, 8\) and \(1, 1\)"):
         integ.servo_energy(np.zeros((2, 8)), np.zeros((1, 1)), 0.0, track)
+
+
+def test_servo_energy_takes_one_track_per_row():
+    """A track per row (some rows crossing its step, one not) gives what one track for
+    all gives: the rows' samples are each row's own."""
+    from rail_env.integrator import RK4Integrator
+    from rail_env.system import SuspensionSystem
+    from rail_env.tracks import StepTrack
+
+    integ = RK4Integrator(SuspensionSystem(actuator="hydraulic", placement="both"), dt=0.01)
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(4, 10)) * np.array([1e-3] * 3 + [1e-2] * 3 + [1e-4, 1e6] * 2)
+    cmd, t0 = rng.uniform(-1, 1, (4, 2)), np.array([0.0, 0.02, 0.03, 0.015])
+    track = StepTrack(0.01, 0.0234)  # inside the second row's step only
+    shared = integ.servo_energy(z, cmd, t0, track)
+    own = integ.servo_energy(z, cmd, t0, [track, StepTrack(0.01, 0.0234), track, track])
+    for a, b in zip(shared, own, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(
+        shared[0][1], integ.servo_energy(z, cmd, t0, StepTrack(0.01, 1.0))[0][1]
+    )
