@@ -361,7 +361,8 @@ def run_episodes(
     scenarios = [dict(s) for s in envs.sim.scenarios]
     params = [params_dict(p) for p in envs.sim.env_params]
     # every state variable at each control instant and the commands held over each
-    # step, for the accelerations between the instants (dense_accelerations)
+    # step, for the accelerations between the instants (dense_accelerations) and the
+    # servo's energy (servo_energy)
     servo = envs.config.actuator == "hydraulic"  # its energy from the states (servo_energy)
     keep = dense or servo
     full_state = np.zeros((steps + 1 if keep else 0, n, envs.sim.state.shape[1]))
