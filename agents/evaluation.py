@@ -684,6 +684,7 @@ def _write_files(
             plot_psd(result, out),
             plot_transmissibility(result, out),
             plot_bars(result, out),
+            plot_comfort_power(result, out),
             plot_forces(result, out),
             *plot_profiles(result, out),
         ]
@@ -909,6 +910,41 @@ def plot_forces(result: Evaluation, out: Path) -> Path:
     return _save(fig, out / "force_history.png")
 
 
+COMFORT_POWER_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "*")
+
+
+def plot_comfort_power(result: Evaluation, out: Path) -> Path:
+    """Each active controller's mean a_w against the mean power its actuators draw, on
+    the random tracks, with 95 % intervals on both: the comfort each watt buys. The
+    controllers that draw nothing (passive) are left out, so the others' differences
+    show; hollow markers of their own, so points that coincide (MPC on LQG) stay
+    apart."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    drawn = 0
+    for k, (name, by_scenario) in enumerate(result.metrics.items()):
+        power, power_ci, _ = mean_ci95(by_scenario["random"]["actuator_power"])
+        if not power > 0:
+            continue
+        drawn += 1
+        a_w, a_w_ci, _ = mean_ci95(by_scenario["random"]["weighted_rms_accel"])
+        colour = line_style(k)["color"]  # as in the bar chart
+        marker = COMFORT_POWER_MARKERS[k % len(COMFORT_POWER_MARKERS)]
+        ax.errorbar(power, a_w, a_w_ci, power_ci, marker, color=colour, capsize=3,
+                    label=name, markerfacecolor="none", markersize=8)  # fmt: skip
+    ax.set_xlabel("mean power the actuators draw (W)")
+    ax.set_ylabel(f"a_w, {weighting_name(result)} (m/s²)")
+    ax.set_xlim(left=0.0)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(fontsize=8)
+    else:  # passive alone, say
+        ax.text(0.5, 0.5, "no controller here draws power", ha="center", transform=ax.transAxes)
+    ax.set_title(f"{result.placement}: comfort against power, random tracks")
+    return _save(fig, out / "comfort_power.png")
+
+
 def _profile_stem(scenario: str) -> str:
     """The file name, without .png, of a profile scenario's figure."""
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in scenario)
@@ -1027,6 +1063,13 @@ def figure_caption(result: Evaluation, figure: Path) -> str:
         return (
             f"a_w ({weighting_name(result)}), Sperling's Wz and VDV per scenario: mean "
             "over the episodes and 95 % interval."
+        )
+    if figure.stem == "comfort_power":
+        return (
+            f"Each controller's a_w ({weighting_name(result)}) against the power its "
+            "actuators draw from their supply, on the random tracks: mean over the episodes "
+            "and 95 % interval of each. Lower is smoother, left costs less. The passive "
+            "bogie, which draws nothing, is left out."
         )
     if figure.stem == "force_history":
         return f"Actuator force after {step_text} and on the first random track."

@@ -456,6 +456,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
         "accel_psd.png",
         "transmissibility.png",
         "comfort_bars.png",
+        "comfort_power.png",
         "force_history.png",
         "profile_joint_30.png",
     ):
@@ -476,7 +477,7 @@ def test_end_to_end_with_a_tiny_model(tiny_run, tmp_path, capsys):
     assert "![step_displacement](step_displacement.png)" in report and "| ppo |" in report
     assert "| actuator_power (W) | net_actuator_power (W) |" in report
     figures = report.split("\n![")[1:]  # each with its caption, below it
-    assert len(figures) == 8, figures
+    assert len(figures) == 9, figures
     assert all(f.split("\n")[1] == "" and len(f.split("\n")[2]) > 40 for f in figures)
     assert "profile joint at 30 m/s" in figures[-1]
     # the FRA band's shortest wavelength, 1.524 m, at the fastest random case, fra5 @ 40 m/s
@@ -1189,7 +1190,7 @@ def test_no_figures_writes_the_same_tables_and_report_without_the_figures(baseli
     without = (out / "report.md").read_text()
     assert "![" not in without and "](step_displacement.png)" in report
     figures = re.findall(r"!\[\w+\]\(\w+\.png\)\n\n[^\n]+\n\n?", report)
-    assert len(figures) == len(drawn["meta"]["files"]) - 3 == 7  # each figure, captioned
+    assert len(figures) == len(drawn["meta"]["files"]) - 3 == 8  # each figure, captioned
     stripped = functools.reduce(lambda text, fig: text.replace(fig, ""), figures, report)
     assert stripped.rstrip("\n") == without.rstrip("\n")  # the rest, word for word
 
@@ -1642,6 +1643,7 @@ def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path)
 
     monkeypatch.setattr(evaluation, "_save", keep)
     evaluation.plot_bars(result, tmp_path)
+    evaluation.plot_comfort_power(result, tmp_path)
     evaluation.plot_forces(result, tmp_path)
     evaluation.plot_transmissibility(result, tmp_path)
     evaluation.plot_psd(result, tmp_path)
@@ -1657,6 +1659,15 @@ def test_each_controller_keeps_its_colour_in_every_figure(monkeypatch, tmp_path)
         assert len(lines) == 2 * len(names)  # two actuators each, in the legend once
         for k, name in enumerate(names):
             assert {to_hex(line.get_color()) for line in lines[2 * k : 2 * k + 2]} == {colour[name]}
+    # each controller's point at its mean power and a_w on the random tracks, its colour
+    points = figures["comfort_power.png"].axes[0].containers  # one errorbar each
+    active = [n for n in names if n != "passive"]  # passive draws nothing: left out
+    assert [c.get_label() for c in points] == active
+    for point, name in zip(points, active, strict=True):
+        random, line = result.metrics[name]["random"], point.lines[0]
+        xy = (random["actuator_power"].mean(), random["weighted_rms_accel"].mean())
+        np.testing.assert_allclose([line.get_xdata()[0], line.get_ydata()[0]], xy)
+        assert to_hex(line.get_color()) == colour[name]
     reference = figures["transmissibility.png"].axes[0].get_lines().pop()
     assert reference.get_label() == "the bogie without actuators, exact"
     a, b = reference_matrices()  # equations (1)-(3) written out in conftest
