@@ -97,6 +97,7 @@ def summarise(
         "max_secondary_stroke": float(ep.max_strokes()[:, 0].max()),
         "max_primary_stroke": float(ep.max_strokes()[:, 1].max()),
         "actuator_power": float(ep.actuator_power().mean()),  # W (Episodes.actuator_power)
+        "net_actuator_power": float(ep.net_actuator_power().mean()),  # W, net mechanical
     }
 
 

@@ -178,6 +178,8 @@ def test_ppo_vs_baselines_scores_given_runs_and_refuses_a_mix(tmp_path, monkeypa
     assert "stop contacts  power (W)" in printed  # the actuators' mean power, as evaluate's
     assert report["secondary"]["passive"]["actuator_power"] == 0.0
     assert report["secondary"]["pid"]["actuator_power"] > 0.0
+    pid = report["secondary"]["pid"]  # what it draws: its work where positive, at least
+    assert pid["actuator_power"] >= max(0.0, pid["net_actuator_power"])
     # On another line: its own file, and the PID's a_w that of a plain env on those tracks
     from agents import make_controller
     from rail_env.scenarios import eval_seeds
