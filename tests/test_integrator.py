@@ -337,3 +337,68 @@ def test_compiled_split_substeps_equal_the_numpy_scheme(rng, actuator):
         ref = integ._run(z, w, cmd, listed, stops, record_strokes=True)
         got = integ._run_compiled_pieces(z, w, cmd, (lengths, l0, lm, l1), stops)
         assert_same_step(got, ref)
+
+
+@pytest.mark.parametrize(
+    "track",
+    [{"track": "random"}, {"track": "step", "step_time": 0.0123, "randomize_params": True}],
+)
+def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride(track):
+    """Integrated again step by step from the recorded states, the ride is the env's own
+    (the track fed as its samples, as the env feeds them; a sub-step cut where the
+    track's step falls; each env's own bogie): each step ends where the env's did, to
+    rounding, and with the valve shut nothing is drawn."""
+    from rail_env.envs import QuarterBogieVectorEnv
+
+    kw = {"placement": "secondary", "actuator": "hydraulic", **track}
+    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=0.5, **kw)
+    envs.reset(seed=[5, 6])
+    commands = np.random.default_rng(2).uniform(-1, 1, (50, 2, 1)).astype(np.float32)
+    commands[:, 1] = 0.0  # the second env's valve stays shut
+    states, held = [envs.sim.state.copy()], []
+    for command in commands:
+        envs.step(command)
+        states.append(envs.sim.state.copy())
+        held.append(envs.sim.command.copy())
+    for i in range(2):
+        z = np.array([s[i] for s in states])
+        end, work, drawn = envs.sim.integrators[i].servo_energy(
+            z[:-1], np.array([c[i] for c in held]), np.arange(50) * 0.01, envs.sim.tracks[i]
+        )
+        size = np.maximum(np.abs(z).max(axis=0), 1e-300)  # each state's largest value
+        assert np.abs(end - z[1:]).max(axis=0) / size == pytest.approx(0, abs=1e-12)  # 1e-14
+        # shut, nothing; open, something, but nothing where the load pressure has used up
+        # the supply's head (the orifice's root at zero)
+        assert (drawn == 0).all() if i == 1 else (drawn >= 0).all() and (drawn > 0).mean() > 0.8
+
+
+def test_servo_energy_needs_a_servo_and_its_states():
+    """The ideal bogie has no valve, and the servo's states are 8 a row: clear errors,
+    not zeros or a read past the array's end."""
+    track = StepTrack(0.01, 0.0)
+    integ = RK4Integrator(SuspensionSystem(actuator="ideal"), dt=0.01)
+    with pytest.raises(ValueError, match="hydraulic actuators; this system has none"):
+        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, track)
+    integ = RK4Integrator(SuspensionSystem(actuator="hydraulic"), dt=0.01)
+    with pytest.raises(ValueError, match=r"states \(N, 8\) and commands \(N, 1\).*"
+                       r"secondary_load_pressure\), got \(1, 6\) and \(1, 1\)"):  # fmt: skip
+        integ.servo_energy(np.zeros((1, 6)), np.zeros((1, 1)), 0.0, track)
+    with pytest.raises(ValueError, match=r"got \(2, 8\) and \(1, 1\)"):
+        integ.servo_energy(np.zeros((2, 8)), np.zeros((1, 1)), 0.0, track)
+
+
+def test_servo_energy_takes_one_track_per_row():
+    """A track per row (some rows crossing its step, one not) gives what one track for
+    all gives: the rows' samples are each row's own."""
+    integ = RK4Integrator(SuspensionSystem(actuator="hydraulic", placement="both"), dt=0.01)
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=(4, 10)) * np.array([1e-3] * 3 + [1e-2] * 3 + [1e-4, 1e6] * 2)
+    cmd, t0 = rng.uniform(-1, 1, (4, 2)), np.array([0.0, 0.02, 0.03, 0.015])
+    track = StepTrack(0.01, 0.0234)  # inside the second row's step only
+    shared = integ.servo_energy(z, cmd, t0, track)
+    own = integ.servo_energy(z, cmd, t0, [track, StepTrack(0.01, 0.0234), track, track])
+    for a, b in zip(shared, own, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(
+        shared[0][1], integ.servo_energy(z, cmd, t0, StepTrack(0.01, 1.0))[0][1]
+    )
