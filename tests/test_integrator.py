@@ -388,13 +388,13 @@ def test_servo_energy_needs_a_servo_and_its_states():
 
 
 def test_servo_energy_takes_one_track_per_row():
-    """A track per row (some rows crossing its step, one not) gives what one track for
-    all gives: the rows' samples are each row's own."""
+    """A track per row (two rows' steps crossing the track's step, two not) gives what
+    one track for all gives: the rows' samples are each row's own."""
     integ = RK4Integrator(SuspensionSystem(actuator="hydraulic", placement="both"), dt=0.01)
     rng = np.random.default_rng(0)
     z = rng.normal(size=(4, 10)) * np.array([1e-3] * 3 + [1e-2] * 3 + [1e-4, 1e6] * 2)
     cmd, t0 = rng.uniform(-1, 1, (4, 2)), np.array([0.0, 0.02, 0.03, 0.015])
-    track = StepTrack(0.01, 0.0234)  # inside the second row's step only
+    track = StepTrack(0.01, 0.0234)  # inside the second and fourth rows' steps
     shared = integ.servo_energy(z, cmd, t0, track)
     own = integ.servo_energy(z, cmd, t0, [track, StepTrack(0.01, 0.0234), track, track])
     for a, b in zip(shared, own, strict=True):
