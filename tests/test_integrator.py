@@ -402,3 +402,47 @@ def test_servo_energy_takes_one_track_per_row():
     assert not np.array_equal(
         shared[0][1], integ.servo_energy(z, cmd, t0, StepTrack(0.01, 1.0))[0][1]
     )
+
+
+def test_the_servo_s_supply_pays_for_its_work_and_its_oil_s_stored_energy():
+    """Energy balance of the servo, from its equations: P_s |Q| = F v + (beta / alpha)
+    P_L² + d/dt (P_L² / (2 alpha)) + the valve's throttling, (P_s - sgn(Q) P_L) |Q| >= 0.
+    So each step's draw covers its work on the bogie and the rise of the energy its oil
+    stores, ``P_L² / (2 alpha)``, computed here from the recorded pressures: open valves
+    have throttled and leaked 0.08 J a step at least; a shut one draws nothing, and its
+    oil gives back no more than it stored (its leakage takes the rest, 3 J over 2 s;
+    the margin there is 1e-5 J a step, so a work 3 % off fails it, as a draw 10 % low
+    fails the open valves')."""
+    from rail_env.actuators import HydraulicActuator
+    from rail_env.envs import QuarterBogieVectorEnv
+
+    kw = {"placement": "both", "actuator": "hydraulic", "track": "random"}
+    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=2.0, **kw)
+    envs.reset(seed=[3, 4])
+    commands = np.random.default_rng(0).uniform(-1, 1, (200, 2, 2)).astype(np.float32)
+    commands[:, 1] = 0.0  # the second env's valves stay shut
+    states, held = [envs.sim.state.copy()], []
+    for command in commands:
+        envs.step(command)
+        states.append(envs.sim.state.copy())
+        held.append(envs.sim.command.copy())
+    system = envs.sim.systems[0]
+    servos = [
+        (act, sl)
+        for act, sl in zip(system.actuators, system.actuator_slices, strict=True)
+        if isinstance(act, HydraulicActuator)
+    ]
+    for i in range(2):
+        z = np.array([s[i] for s in states])
+        cmd = np.array([c[i] for c in held])
+        _, work, drawn = envs.sim.integrators[i].servo_energy(
+            z[:-1], cmd, np.arange(200) * 0.01, envs.sim.tracks[i]
+        )
+        for k, (act, sl) in enumerate(servos):
+            stored = np.diff(z[:, sl.start + 1] ** 2 / (2 * act.alpha))  # J, per step
+            losses = drawn[:, k] - work[:, k] - stored  # throttling and leakage
+            assert losses.min() >= -1e-6 * np.abs(work[:, k]).max()
+            if i == 0:
+                assert losses.min() > 0.01  # the valve throttles whenever it passes oil
+            else:
+                assert (drawn[:, k] == 0).all() and work[:, k].sum() < 0
