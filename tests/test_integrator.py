@@ -339,6 +339,30 @@ def test_compiled_split_substeps_equal_the_numpy_scheme(rng, actuator):
         assert_same_step(got, ref)
 
 
+def servo_ride(seconds, seeds, rng_seed, **kw):
+    """Two hydraulic envs driven by random commands, the second's valves shut: each env's
+    servo energy over every step, from its recorded states and commands, with the states
+    ``(steps + 1, n)`` and the env. Returns ``[(states, (end, work, drawn)), ...], envs``."""
+    from rail_env.envs import QuarterBogieVectorEnv
+
+    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=seconds, actuator="hydraulic", **kw)
+    envs.reset(seed=seeds)
+    steps, m = envs.config.max_steps, envs.sim.n_commands
+    commands = np.random.default_rng(rng_seed).uniform(-1, 1, (steps, 2, m)).astype(np.float32)
+    commands[:, 1] = 0.0  # the second env's valves stay shut
+    states, held = [envs.sim.state.copy()], []
+    for command in commands:
+        envs.step(command)
+        states.append(envs.sim.state.copy())
+        held.append(envs.sim.command.copy())
+    rides = []
+    for i in range(2):
+        z, cmd = np.array([s[i] for s in states]), np.array([c[i] for c in held])
+        t0 = np.arange(steps) * envs.config.dt
+        rides.append((z, envs.sim.integrators[i].servo_energy(z[:-1], cmd, t0, envs.sim.tracks[i])))
+    return rides, envs
+
+
 @pytest.mark.parametrize(
     "track",
     [{"track": "random"}, {"track": "step", "step_time": 0.0123, "randomize_params": True}],
@@ -348,23 +372,8 @@ def test_the_servo_s_energy_is_integrated_on_the_env_s_own_ride(track):
     (the track fed as its samples, as the env feeds them; a sub-step cut where the
     track's step falls; each env's own bogie): each step ends where the env's did, to
     rounding, and with the valve shut nothing is drawn."""
-    from rail_env.envs import QuarterBogieVectorEnv
-
-    kw = {"placement": "secondary", "actuator": "hydraulic", **track}
-    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=0.5, **kw)
-    envs.reset(seed=[5, 6])
-    commands = np.random.default_rng(2).uniform(-1, 1, (50, 2, 1)).astype(np.float32)
-    commands[:, 1] = 0.0  # the second env's valve stays shut
-    states, held = [envs.sim.state.copy()], []
-    for command in commands:
-        envs.step(command)
-        states.append(envs.sim.state.copy())
-        held.append(envs.sim.command.copy())
-    for i in range(2):
-        z = np.array([s[i] for s in states])
-        end, work, drawn = envs.sim.integrators[i].servo_energy(
-            z[:-1], np.array([c[i] for c in held]), np.arange(50) * 0.01, envs.sim.tracks[i]
-        )
+    rides, _ = servo_ride(0.5, [5, 6], 2, placement="secondary", **track)
+    for i, (z, (end, _, drawn)) in enumerate(rides):
         size = np.maximum(np.abs(z).max(axis=0), 1e-300)  # each state's largest value
         assert np.abs(end - z[1:]).max(axis=0) / size == pytest.approx(0, abs=1e-12)  # 1e-14
         # shut, nothing; open, something, but nothing where the load pressure has used up
@@ -414,30 +423,15 @@ def test_the_servo_s_supply_pays_for_its_work_and_its_oil_s_stored_energy():
     the margin there is 1e-5 J a step, so a work 3 % off fails it, as a draw 10 % low
     fails the open valves')."""
     from rail_env.actuators import HydraulicActuator
-    from rail_env.envs import QuarterBogieVectorEnv
 
-    kw = {"placement": "both", "actuator": "hydraulic", "track": "random"}
-    envs = QuarterBogieVectorEnv(num_envs=2, episode_seconds=2.0, **kw)
-    envs.reset(seed=[3, 4])
-    commands = np.random.default_rng(0).uniform(-1, 1, (200, 2, 2)).astype(np.float32)
-    commands[:, 1] = 0.0  # the second env's valves stay shut
-    states, held = [envs.sim.state.copy()], []
-    for command in commands:
-        envs.step(command)
-        states.append(envs.sim.state.copy())
-        held.append(envs.sim.command.copy())
+    rides, envs = servo_ride(2.0, [3, 4], 0, placement="both", track="random")
     system = envs.sim.systems[0]
     servos = [
         (act, sl)
         for act, sl in zip(system.actuators, system.actuator_slices, strict=True)
         if isinstance(act, HydraulicActuator)
     ]
-    for i in range(2):
-        z = np.array([s[i] for s in states])
-        cmd = np.array([c[i] for c in held])
-        _, work, drawn = envs.sim.integrators[i].servo_energy(
-            z[:-1], cmd, np.arange(200) * 0.01, envs.sim.tracks[i]
-        )
+    for i, (z, (_, work, drawn)) in enumerate(rides):
         for k, (act, sl) in enumerate(servos):
             stored = np.diff(z[:, sl.start + 1] ** 2 / (2 * act.alpha))  # J, per step
             losses = drawn[:, k] - work[:, k] - stored  # throttling and leakage
