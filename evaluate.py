@@ -250,7 +250,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="also write each episode's time histories as CSV files in <out>/histories/ "
         "(SI units in the headers: displacements, velocities, accelerations, strokes, "
-        "forces, the actuators' work over each step, reward at the control instants; and "
+        "forces, the actuators' work and the energy they drew over each step, reward at the "
+        "control instants; and "
         "the coach acceleration every 1 ms, "
         "which python -m rail_env.comfort reads)",
     )

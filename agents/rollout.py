@@ -363,7 +363,7 @@ def run_episodes(
     # every state variable at each control instant and the commands held over each
     # step, for the accelerations between the instants (dense_accelerations) and the
     # servo's energy (servo_energy)
-    servo = envs.config.actuator == "hydraulic"  # its energy from the states (servo_energy)
+    servo = envs.config.actuator == "hydraulic"
     keep = dense or servo
     full_state = np.zeros((steps + 1 if keep else 0, n, envs.sim.state.shape[1]))
     held = np.zeros((steps, n, m))  # the clipped commands, held over each step
@@ -467,10 +467,10 @@ def actuator_work(
     rate_at = (
         (6 * t**2 - 6 * t) * (s0 - s1) + (3 * t**2 - 4 * t + 1) * v0 + (3 * t**2 - 2 * t) * v1
     ) / dt  # the cubic's rate at the nodes, (nodes, steps, N, m)
-    f0 = np.concatenate([start_force[None], force[:-1]])
     if kind == "ideal":
         force_at = force[None]
-    else:
+    else:  # from each step's starting force toward its command
+        f0 = np.concatenate([start_force[None], force[:-1]])
         lags = [a for a in envs.sim.systems[0].actuators if isinstance(a, LagActuator)]
         target = commands * np.array([a.force_max for a in lags])
         decay = np.exp(-t * dt / np.array([a.time_constant for a in lags]))

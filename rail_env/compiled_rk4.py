@@ -558,7 +558,7 @@ def rk4_lanes_step(
 
 
 @numba.njit(cache=True)
-def _regular_pieces(levels, h):
+def regular_pieces(levels, h):
     """One piece per sub-step of length ``h`` from the stage levels (N, 2 S + 1)."""
     rows, substeps = levels.shape[0], (levels.shape[1] - 1) // 2
     lengths = np.full((rows, substeps, 1), h)
@@ -573,7 +573,7 @@ def _regular_pieces(levels, h):
 
 @numba.njit(cache=True)
 def _rk4_regular_step(z, w, cmd, levels, h, use_stops, *args):
-    lengths, l0, lm, l1 = _regular_pieces(levels, h)
+    lengths, l0, lm, l1 = regular_pieces(levels, h)
     return rk4_control_step(z, w, cmd, lengths, l0, lm, l1, use_stops, *args)
 
 

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from rail_env.comfort import WeightingFilter
 from rail_env.compiled_rk4 import (
     NonlinearTerms,
+    regular_pieces,
     run_pieces,
     run_regular,
     run_servo_energy,
@@ -558,17 +559,17 @@ class RK4Integrator:
             )
         batch = z.shape[0]
         start, levels_at, inside = self._track_times(batch, t0, track)
-        lengths, l0, lm, l1 = self._cut_pieces(start, levels_at, inside)
+        # as the envs feed the track: its samples, linear between
+        samples = levels_at(start[:, None] + self.sample_offsets[None, :])
+        pieces = regular_pieces(self.stage_levels(samples), self.h)  # (N, substeps, 1)
         plain = np.array([len(b) == 0 for b in inside])
-        if plain.any():  # as the envs feed them: the samples, linear between
-            samples = levels_at(start[:, None] + self.sample_offsets[None, :])  # every row's
-            levels = self.stage_levels(samples[plain])
-            lengths[plain], l0[plain], lm[plain], l1[plain] = 0.0, 0.0, 0.0, 0.0
-            lengths[plain, :, 0] = self.h
-            l0[plain, :, 0], lm[plain, :, 0] = levels[:, 0:-1:2], levels[:, 1::2]
-            l1[plain, :, 0] = levels[:, 2::2]
+        if not plain.all():  # rows whose step holds a track step: cut there (step_track)
+            cut = self._cut_pieces(start, levels_at, inside)
+            for piece, regular in zip(cut, pieces, strict=True):
+                piece[plain] = 0.0
+                piece[plain, :, :1] = regular[plain]
+            pieces = cut
         cmd = np.clip(cmd, -1.0, 1.0)
-        pieces = (lengths, l0, lm, l1)
         state, energy = run_servo_energy(
             self._kernel_args, servos, z, cmd, pieces, self.system.bump_stops
         )
