@@ -47,22 +47,7 @@ WEIGHTING_NAMES: dict[str, str] = {
     "Sperling": "Sperling's B(f)",
 }
 
-# ISO 2631-1 Table 3: Wk factors x 1000 at the one-third-octave centre frequencies.
-ISO2631_WK_TABLE: dict[float, float] = {
-    0.5: 418,
-    1.0: 482,
-    2.0: 531,
-    4.0: 967,
-    5.0: 1039,
-    6.3: 1054,
-    8.0: 1036,
-    10.0: 988,
-    16.0: 768,
-    31.5: 405,
-    80.0: 132,
-}
-
-# The frequencies ISO 2631-1 assesses for comfort (its Wk table's range), Hz.
+# The frequencies ISO 2631-1 assesses for comfort (the range of its Wk table, Table 3), Hz.
 ISO_COMFORT_BAND = (0.5, 80.0)
 
 # Band over which the streaming filter must match the analog gain, Hz.

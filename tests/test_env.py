@@ -339,9 +339,9 @@ def test_the_observation_layout_names_each_entry(kw):
     assert len(layout.names) == obs.size == layout.scales.size
     checked = [name for name in layout.names if not name.startswith("comfort_filter_")]
     assert len(checked) >= 7
+    in_si = layout.physical(obs)
     for name in checked:
-        k = layout.index(name)
-        assert obs[k] * layout.scales[k] == pytest.approx(physical[name], rel=1e-5, abs=1e-9)
+        assert in_si[layout.index(name)] == pytest.approx(physical[name], rel=1e-5, abs=1e-9)
 
 
 def test_episodes_start_along_a_profile(tmp_path):

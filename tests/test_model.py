@@ -89,6 +89,50 @@ def test_force_placement(placement, columns):
     )
 
 
+@pytest.mark.parametrize(
+    ("actuator", "track"),
+    [
+        ("ideal", {"track": "random"}),
+        ("hydraulic", {"track": "random"}),
+        # 0.1 m up over 3 m: the strokes reach the bump stops
+        ("ideal", {"track": "bump", "bump_height": 0.1, "bump_length": 3.0, "speed": 30.0}),
+    ],
+    ids=["ideal", "hydraulic", "on-the-stops"],
+)
+def test_the_wheel_rail_force_is_the_only_external_force_on_a_ride(actuator, track):
+    """Actuators and bump stops push between the masses, so along any ride the masses'
+    momentum changes only by the contact force k3 (t - u3): at each step sum of m u'' is
+    that force, and the momentum's change is its impulse (trapezoidal at 1-ms steps)."""
+    import gymnasium as gym
+
+    import rail_env  # noqa: F401
+
+    dt = 0.001
+    env = gym.make(
+        "QuarterBogie-v0", placement="both", actuator=actuator, dt=dt, episode_seconds=1.0,
+        **track,
+    )  # fmt: skip
+    _, start = env.reset(seed=3)
+    env.action_space.seed(3)
+    model = QuarterBogieModel()
+    masses = np.array([M1, M2, M3])
+    momentum, force = [masses @ start["state"][3:]], [0.0]  # at rest in equilibrium
+    on_stops = 0
+    for _ in range(1000):
+        _, _, _, _, info = env.step(env.action_space.sample())
+        momentum.append(masses @ info["state"][3:])
+        force.append(model.wheel_rail_force(info["state"], info["track"]))
+        assert np.sum(masses * info["accel"]) == pytest.approx(force[-1], rel=1e-9, abs=1e-6)
+        on_stops += info["reward_terms"]["bump_stop"] > 0
+    change = np.array(momentum) - momentum[0]
+    impulse = np.r_[0.0, np.cumsum(0.5 * dt * (np.add(force[1:], force[:-1])))]
+    # measured: 0.06-0.24 % off with the trapezoid's error; a stop force 10 % stronger on
+    # one side than the other is 13 % off
+    np.testing.assert_allclose(change, impulse, atol=0.01 * np.abs(change).max())
+    assert np.abs(change).max() > 100.0  # N s: the track moves the bogie
+    assert (on_stops > 0) == (track["track"] == "bump")
+
+
 def test_bad_inputs():
     model = QuarterBogieModel()
     with pytest.raises(ValueError, match=r"unknown placement 'roof'.*secondary"):
