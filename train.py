@@ -229,8 +229,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         type=Path,
         default=None,
         help="continue the run in this folder, with its configuration (--timesteps: the new "
-        "total; --device, --threads and --no-progress may change too), from its model.zip "
-        "or, for a run killed before it could save, its newest checkpoint",
+        "total; --device, --threads and --no-progress may change too; any other option "
+        "only with the run's own value), from its model.zip or, for a run killed before "
+        "it could save, its newest checkpoint",
     )
     parser.add_argument(
         "--device",
@@ -268,15 +269,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     check_out_folder(parser, args)
     check_gains_dir(parser, args)
+    # A resumed run is the same experiment: what defines it comes from its config.yaml,
+    # and main() checks these against it.
+    args.run_defining_given = {
+        name: getattr(args, name) for name in RUN_DEFINING if getattr(args, name) is not None
+    }
     if args.resume is not None:
-        # A resumed run is the same experiment: what defines it comes from its config.yaml.
-        fixed = [name for name in RUN_DEFINING if getattr(args, name) is not None]
-        if fixed:
-            flags = [f"--{name.replace('_', '-')}" for name in fixed]
-            parser.error(
-                f"--resume continues {args.resume} with its own configuration; {flags} "
-                "cannot change it (start a new run for that)"
-            )
         if not (args.resume / "config.yaml").is_file() or resume_point(args.resume) is None:
             # A run's model.zip, checkpoint or checkpoints/ given: name the run folder
             runs = [f for f in args.resume.parents[:2] if (f / "config.yaml").is_file()]
@@ -302,6 +300,49 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if args.eval_episodes > MAX_EPISODES:  # validation envs, one batch
         parser.error(f"--eval-episodes must be at most {MAX_EPISODES}, got {args.eval_episodes}")
     return args
+
+
+def changes_to_run(given: dict[str, Any], config: dict[str, Any], run_dir: Path) -> list[str]:
+    """What each run-defining option in ``given`` (its name, its value) would change in
+    a resumed run of ``config``: ``"--placement primary (the run's: 'secondary')"``, and
+    nothing for an option that repeats the run's own value, as its command gave it.
+
+    Examples
+    --------
+    >>> config = {"env": {"placement": "secondary", "actuator": "ideal"}, "seed": 0}
+    >>> changes_to_run({"placement": "secondary", "seed": 0}, config, Path("run"))
+    []
+    >>> changes_to_run({"placement": "both", "n_envs": 8}, config, Path("run"))
+    ["--placement both (the run's: 'secondary')", "--n-envs 8 (the run's: not set)"]
+    """
+    env, validation = config.get("env", {}), config.get("validation", {})
+    paths = {"gains_dir": validation.get("pid_gains_dir"), "out": str(run_dir)}
+    found = {
+        **{name: env.get(name) for name in ("placement", "actuator", "observation")},
+        **{name: env.get(name) for name in ENV_AS_GIVEN},
+        "track": env.get("track"),
+        "preview": env.get("preview_seconds"),
+        "profile_start": env.get("profile_start"),
+        "n_envs": config.get("n_envs"),
+        "seed": config.get("seed"),
+        "eval_episodes": validation.get("episodes"),
+        "evaluations": validation.get("evaluations"),
+        **paths,
+    }
+    changes = []
+    for name, value in given.items():
+        flag = f"--{name.replace('_', '-')} {value}"
+        if name == "config":  # merged into config.yaml when the run began: not comparable
+            changes.append(f"--config {value} (the run's hyperparameters are in its config.yaml)")
+            continue
+        theirs = found.get(name)
+        if name in paths or (name == "track" and is_profile(str(value))):
+            same = theirs is not None and Path(value).resolve() == Path(theirs).resolve()
+        else:
+            same = theirs is not None and value == theirs
+        if not same:
+            changes.append(f"{flag} (the run's: {'not set' if theirs is None else repr(theirs)})")
+    return changes
 
 
 def resolve(args: argparse.Namespace, command: str) -> dict[str, Any]:
@@ -1152,6 +1193,14 @@ def _train(
         except (ValueError, TypeError) as exc:
             print(f"train.py: error: --resume {run_dir}: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
+        changed = changes_to_run(args.run_defining_given, config, run_dir)
+        if changed:
+            print(
+                f"train.py: error: --resume continues {run_dir} with its own configuration, "
+                f"which {'; '.join(changed)} would change (start a new run for that)",
+                file=sys.stderr,
+            )
+            raise SystemExit(2)
         writable_or_exit("train.py", run_dir, "--resume")  # before the lock file is made
         if not claim(run_dir, held):
             in_use(run_dir, "stop it first (it saves on Ctrl-C)")

@@ -57,7 +57,6 @@ BUMP_CASES: tuple[tuple[float, float, float], ...] = (
     (0.02, 10.0, 40.0),
     (-0.015, 3.0, 25.0),
 )
-SCENARIOS = ("step", "bump", "random")
 METRICS = (
     "weighted_rms_accel",
     "sperling_wz",

@@ -472,7 +472,9 @@ def test_resume_continues_the_step_count(tmp_path, short_config):
     assert PPO.load(run / "model.zip").num_timesteps == 1024
     before = np.load(run / "evaluations.npz")["timesteps"].tolist()
     episodes_before = (run / "monitor.csv").read_text().splitlines()
-    train.main(["--resume", str(run), "--timesteps", "4096", "--no-progress"])
+    # the first command's own flags again: the run's values, so they change nothing
+    same = ["--placement", "secondary", "--seed", "0", "--out", str(run)]
+    train.main(["--resume", str(run), "--timesteps", "4096", "--no-progress", *same])
     episodes_after = (run / "monitor.csv").read_text().splitlines()
     assert episodes_after[: len(episodes_before)] == episodes_before  # appended, not restarted
     assert len(episodes_after) > len(episodes_before)
@@ -603,15 +605,21 @@ def test_resume_refuses_to_change_the_run(tmp_path, short_config, capsys):
     run = train_tiny(tmp_path / "run", short_config)
     config_before = (run / "config.yaml").read_text()
     for extra, named in (
-        (["--placement", "both"], "['--placement']"),
-        (["--actuator", "lag", "--seed", "0"], "['--actuator', '--seed']"),
-        (["--n-envs", "8"], "['--n-envs']"),
-        (["--gains-dir", str(tmp_path)], "['--gains-dir']"),  # its PID reference's gains
+        (["--placement", "both"], "--placement both (the run's: 'secondary')"),
+        (["--actuator", "lag", "--seed", "0"], "--actuator lag (the run's: 'ideal')"),
+        (["--seed", "1"], "--seed 1 (the run's: 0)"),
+        (["--n-envs", "8"], "--n-envs 8 (the run's: 4)"),
+        # its PID reference's gains
+        (["--gains-dir", str(tmp_path)], f"--gains-dir {tmp_path} (the run's: not set)"),
+        (["--config", str(short_config)], f"--config {short_config} (the run's hyper"),
     ):
         with pytest.raises(SystemExit) as stop:
             train.main(["--resume", str(run), "--timesteps", "2048", *extra])
         assert stop.value.code == 2
-        assert f"its own configuration; {named} cannot change it" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"with its own configuration, which {named}" in err
+        assert "would change (start a new run for that)" in err and "--seed 0" not in err
+        assert (run / "config.yaml").read_text() == config_before
     with pytest.raises(SystemExit) as stop:
         train.main(["--resume", str(tmp_path / "nowhere")])
     err = capsys.readouterr().err
