@@ -13,6 +13,7 @@ from rail_env.comfort import (
     mtvv,
     ride_comfort,
     running_rms,
+    sperling_weighting,
     sperling_wz,
     streaming_gain_error,
     vdv,
@@ -103,6 +104,7 @@ def test_streaming_wb_matches_definition_at_env_rates(fs):
 def test_analog_sperling_is_its_b_function():
     f = np.geomspace(0.05, 200.0, 300)
     np.testing.assert_allclose(np.abs(weighting_response(f, "Sperling")), sperling_b(f), rtol=1e-12)
+    np.testing.assert_allclose(sperling_weighting(f), sperling_b(f), rtol=1e-12)  # Wz's
 
 
 @pytest.mark.parametrize("fs", env_sampling_rates())
@@ -254,12 +256,14 @@ def sperling_b(f):
     )
 
 
-@pytest.mark.parametrize("f", [1.0, 3.0, 8.0])
+@pytest.mark.parametrize("f", [0.7, 1.0, 3.0, 8.0, 20.0])
 def test_sperling_of_a_sine(f):
+    """Whole cycles of a sine on the record's spectral lines: its Wz is exact (1e-15
+    measured), so B(f) off by 1e-6 would fail."""
     fs, amp = 200.0, 0.3  # m/s²
     t = np.arange(0, 60.0, 1 / fs)
     expected = ((100 * amp) ** 2 / 2 * sperling_b(f) ** 2) ** (1 / 6.67)
-    assert sperling_wz(amp * np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=0.01)
+    assert sperling_wz(amp * np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=1e-9)
 
 
 def test_comfort_bad_inputs():
