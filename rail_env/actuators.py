@@ -219,6 +219,18 @@ class HydraulicActuator(Actuator):
         Piston velocity, m/s, at full spool opening and zero load pressure; sets the
         spool travel ``x_v,max = alpha A v / (gamma sqrt(P_s))``. 0.3 m/s: several
         times the suspension stroke rates on a rough track.
+
+    Examples
+    --------
+    The 12 kN secondary servo: its piston 3.46 times the car's, its force at most the
+    supply pressure on it.
+
+    >>> from rail_env.actuators import HydraulicActuator
+    >>> servo = HydraulicActuator("secondary", force_max=12e3)
+    >>> round(servo.scale, 2), round(servo.area * 1e4, 2)  # area in cm²
+    (3.46, 11.6)
+    >>> round(servo.supply_pressure * servo.area)  # N
+    12000
     """
 
     supply_pressure: float = 10.3425e6

@@ -405,7 +405,17 @@ def mean_comfort_vertical(
 
 
 def sperling_weighting(f: ArrayLike) -> NDArray[np.float64]:
-    """Sperling's vertical weighting B(f) (f in Hz), as in EN 12299 Annex / UIC 513."""
+    """Sperling's vertical weighting B(f) (f in Hz), as in EN 12299 Annex / UIC 513.
+
+    Examples
+    --------
+    Its largest weight, 0.81, is at 5.2 Hz, where the body feels vertical vibration
+    most:
+
+    >>> from rail_env.comfort import sperling_weighting
+    >>> sperling_weighting([1.0, 4.0, 10.0]).round(3).tolist()
+    [0.489, 0.773, 0.493]
+    """
     f = np.asarray(f, dtype=float)
     return 0.588 * np.sqrt(
         (1.911 * f**2 + (0.25 * f**2) ** 2)

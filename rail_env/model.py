@@ -112,7 +112,14 @@ def check_placement(placement: str) -> str:
 
 
 def n_actuators(placement: str) -> int:
-    """Number of actuators (and of action components) of a placement."""
+    """Number of actuators (and of action components) of a placement.
+
+    Examples
+    --------
+    >>> from rail_env.model import n_actuators
+    >>> [n_actuators(p) for p in ("secondary", "primary", "both")]
+    [1, 1, 2]
+    """
     return 2 if check_placement(placement) == "both" else 1
 
 
@@ -121,6 +128,14 @@ def force_distribution(placement: str) -> NDArray[np.float64]:
 
     A secondary actuator pushes coach up and frame down (+F on m1, -F on m2); a primary
     actuator pushes frame up and wheel down (+F on m2, -F on m3). Shape ``(3, n)``.
+
+    Examples
+    --------
+    Each column sums to zero: an actuator's force is internal to the bogie.
+
+    >>> from rail_env.model import force_distribution
+    >>> force_distribution("both").tolist()
+    [[1.0, 0.0], [-1.0, 1.0], [0.0, -1.0]]
     """
     secondary = np.array([1.0, -1.0, 0.0])
     primary = np.array([0.0, 1.0, -1.0])
