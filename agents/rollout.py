@@ -26,7 +26,8 @@ from rail_env.comfort import (
 from rail_env.envs import QuarterBogieVectorEnv
 from rail_env.envs.core import BogieBatch, params_dict
 from rail_env.model import force_distribution
-from rail_env.reward import TERMS, WHEEL_LOAD_REF_FRACTION
+from rail_env.params import BogieParams
+from rail_env.reward import TERMS
 from rail_env.system import COACH_ACCEL_ROW
 
 # Samples of the dense coach acceleration per control step (1 ms at 10 ms): Sperling's
@@ -240,10 +241,12 @@ class Episodes:
 
     def wheel_load_changes(self) -> NDArray[np.float64]:
         """Dynamic wheel load ``dQ / Q_static`` at each step, ``(steps, episodes)``: dQ =
-        k3 (t - u3), positive when the wheel presses harder; Q_static is the nominal bogie's."""
-        # The reward's wheel-load term is (dQ / (0.05 Q_static))²; the sign is t - u3's.
-        size = WHEEL_LOAD_REF_FRACTION * np.sqrt(self.terms["wheel_load"])
-        return np.where(self.track >= self.state[..., 2], size, -size)
+        k3 (t - u3), positive when the wheel presses harder, and Q_static the weight of
+        the episode's own bogie (a tare coach's wheel lifts off at a smaller dQ)."""
+        bogies = [BogieParams.from_dict(p) for p in self.params]
+        stiffness = np.array([b.contact_stiffness for b in bogies])
+        weight = np.array([b.static_wheel_load for b in bogies])
+        return stiffness * (self.track - self.state[..., 2]) / weight
 
     def max_wheel_load_change(self) -> NDArray[np.float64]:
         """Largest ``|dQ| / Q_static`` per episode."""

@@ -205,7 +205,7 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
     assert measured == pytest.approx(np.abs(dq).max(), rel=1e-4)
     # the largest is at the step itself, the wheel not yet moved: k3 A / Q_static, 10x;
     # the linear contact spring takes it (a real wheel would be lifted off after)
-    assert measured == pytest.approx(K3 * 0.01 / ((M1 + M2 + M3) * 9.81), rel=1e-4)
+    assert measured == pytest.approx(K3 * 0.01 / ((M1 + M2 + M3) * 9.81), rel=1e-12)
     # after it the wheel overshoots the rail: its load falls by several times the static
     # one (a real wheel would have lifted off: the linear spring pulls it down)
     unloading = baselines.metrics["passive"]["step"]["max_wheel_unloading"][0]
@@ -225,6 +225,23 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
     for controller in baselines.metrics:
         for scenario in ("step", "bump", "random"):
             assert not baselines.metrics[controller][scenario]["stop_contact_time"].any()
+
+
+def test_a_drawn_bogie_s_wheel_load_is_over_its_own_weight():
+    """With bogies drawn per episode, dQ / Q_static is each bogie's own: dQ from Newton
+    (the contact force is the only external one: the sum of m u''), over its weight."""
+    import gymnasium as gym
+
+    from agents.rollout import run_episodes
+
+    kw = {"placement": "secondary", "track": "random", "randomize_params": True}
+    ep = run_episodes(make_controller("pid", gym.make("QuarterBogie-v0", **kw)), kw, [0, 1, 2])
+    masses = np.array([[p[f"{m}_mass"] for m in ("coach", "frame", "wheelset")] for p in ep.params])
+    assert np.ptp(masses[:, 0]) > 500.0  # kg: the coaches differ
+    newton = np.einsum("kim,im->ki", ep.accel, masses) / (9.81 * masses.sum(axis=1))
+    np.testing.assert_allclose(ep.wheel_load_changes(), newton, rtol=1e-9, atol=1e-12)
+    nominal = np.einsum("kim,m->ki", ep.accel, [M1, M2, M3]) / (9.81 * (M1 + M2 + M3))
+    assert np.abs(ep.wheel_load_changes() - nominal).max() > 0.01 * np.abs(newton).max()
 
 
 def test_stop_contact_time_counts_the_steps_beyond_a_clearance():
