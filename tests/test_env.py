@@ -536,6 +536,39 @@ def test_reward_terms_have_their_physical_meaning(weighting):
     assert 0.3 < np.mean(comfort) < 3.0
 
 
+@pytest.mark.parametrize(
+    "track",
+    [{"track": "random"}, {"track": "bump", "bump_height": 0.1, "bump_length": 3.0}],
+    ids=["random", "on-the-stops"],
+)
+def test_each_reward_term_is_the_docstring_s_formula(track):
+    """rail_env.reward's table, written out from the step's info in SI units: the
+    clearances 40 / 25 mm and the 12 kN force limit of the default bogie, Table I's
+    weight, and the stops' penetration beyond the clearances."""
+    env = make(placement="both", actuator="lag", speed=30.0, **track)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    weight = (M1 + M2 + M3) * 9.81  # N
+    on_stops = 0
+    for _ in range(150):
+        _, _, _, _, info = env.step(env.action_space.sample())
+        u, terms = info["state"], info["reward_terms"]
+        strokes = np.array([u[0] - u[1], u[1] - u[2]])
+        beyond = np.maximum(np.abs(strokes) - [0.040, 0.025], 0.0)
+        expected = {
+            "comfort": (info["weighted_accel"] / 0.3) ** 2,
+            "secondary_stroke": (strokes[0] / (0.040 / 50)) ** 2,
+            "primary_stroke": (strokes[1] / (0.025 / 50)) ** 2,
+            "effort": np.mean((info["force"] / 3000.0) ** 2),
+            "wheel_load": (K3 * (info["track"] - u[2]) / (0.05 * weight)) ** 2,
+            "bump_stop": np.sum((beyond / 0.001) ** 2),
+        }
+        for name, value in expected.items():
+            assert terms[name] == pytest.approx(value, rel=1e-9, abs=1e-12), name
+        on_stops += terms["bump_stop"] > 0
+    assert (on_stops > 0) == (track["track"] == "bump")
+
+
 def test_zero_action_ideal_is_passive_and_actions_are_clipped():
     env = make(track="random")
     a, _ = rollout(env, 0, 30, np.full((30, 1), 7.0))
