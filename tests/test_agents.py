@@ -111,6 +111,65 @@ def test_pid_output_filter_is_a_first_order_low_pass_of_the_demand():
         PIDController.from_env(env, gains={**gains, "output_filtre": tau})
 
 
+def test_skyhook_s_command_is_minus_c_sky_times_the_absolute_velocity_over_f_max():
+    """Karnopp's law from the step's info: the secondary loop against the coach's
+    absolute velocity, the primary one against the frame's, each force clipped to 12 kN
+    and commanded as a fraction of it (ideal actuator)."""
+    env = env_for(placement="both", track="random")
+    sky = SkyhookController.from_env(env, gains={"secondary": 4e4, "primary": 3e5})
+    env.reset(seed=2)
+    env.action_space.seed(2)
+    clipped = 0
+    for _ in range(200):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+        force = -np.array([4e4, 3e5]) * info["state"][[3, 4]]  # N: coach, frame velocity
+        expected = np.clip(force, -12e3, 12e3) / 12e3
+        np.testing.assert_allclose(sky.predict(obs)[0], expected, rtol=1e-5, atol=1e-6)
+        clipped += int(np.sum(np.abs(force) > 12e3))
+    assert clipped > 0  # the clip was exercised
+
+
+def test_pid_s_command_is_its_docstring_s_discrete_law():
+    """The PID written out from its docstring, one loop at a time in plain floats: e =
+    -(coach or frame absolute acceleration), the derivative through a backward-Euler
+    lag of 2 control periods (none at the first step), the integral leaking over 2 s
+    and frozen while the demand saturates its way, the demand F / 12 kN clipped and
+    low-passed over 30 ms."""
+    env = env_for(placement="both", track="random")
+    gains = {"secondary": (3e3, 3e5, 40.0), "primary": (800.0, 2e4, 5.0)}
+    pid = PIDController.from_env(
+        env,
+        gains={loop: dict(zip(("kp", "ki", "kd"), g, strict=True)) for loop, g in gains.items()},
+        output_filter=0.03,
+    )
+    dt, tau = 0.01, 0.02
+    leak, keep = math.exp(-dt / 2.0), math.exp(-dt / 0.03)
+    loops = [{"gains": gains["secondary"], "mass": 0}, {"gains": gains["primary"], "mass": 1}]
+    for loop in loops:
+        loop.update(previous=None, derivative=0.0, integral=0.0, output=0.0)
+    env.reset(seed=4)
+    env.action_space.seed(4)
+    saturated = 0
+    for _ in range(300):
+        obs, _, _, _, info = env.step(env.action_space.sample())
+        expected = []
+        for loop in loops:
+            kp, ki, kd = loop["gains"]
+            error = -info["accel"][loop["mass"]]
+            change = 0.0 if loop["previous"] is None else error - loop["previous"]
+            loop["derivative"] = (tau * loop["derivative"] + change) / (tau + dt)
+            loop["previous"] = error
+            integral = leak * loop["integral"] + error * dt
+            demand = (kp * error + ki * integral + kd * loop["derivative"]) / 12e3
+            if not (abs(demand) > 1.0 and math.copysign(1, demand) == math.copysign(1, ki * error)):
+                loop["integral"] = integral
+            saturated += abs(demand) > 1.0
+            loop["output"] = keep * loop["output"] + (1 - keep) * min(max(demand, -1.0), 1.0)
+            expected.append(loop["output"])
+        np.testing.assert_allclose(pid.predict(obs)[0], expected, rtol=1e-4, atol=1e-6)
+    assert saturated > 0  # the clip and the anti-windup were exercised
+
+
 def test_pid_is_skyhook_when_only_integral():
     """ki on the coach acceleration integrates to the coach velocity (skyhook)."""
     kw = {**SECONDARY, "episode_seconds": 2.0}
