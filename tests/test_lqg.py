@@ -18,15 +18,25 @@ FULL = {"placement": "secondary", "actuator": "ideal", "track": "random", "obser
 @pytest.mark.parametrize("spectrum", SPECTRA)
 @pytest.mark.parametrize("speed", [10.0, 30.0, 60.0])
 def test_velocity_model_follows_the_spectrum_inside_its_band(spectrum, speed):
+    """The model's PSD is the spectrum's in time (REFERENCE.md section 3, differentiated)
+    times a first-order cut at each edge of the band, f² / (f² + f_lo²) and f_hi² /
+    (f² + f_hi²), exactly; inside the band, away from its edges, within 7 %."""
     f_mat, g, h = velocity_model(spectrum, speed)
     assert np.all(np.linalg.eigvals(f_mat).real < 0)  # stationary
     longest, shortest = wavelength_band(spectrum)[::-1]
-    freqs = np.geomspace(4 * speed / longest, speed / shortest / 4, 25)  # Hz
+    f_lo, f_hi = speed / longest, speed / shortest  # Hz
     eye = np.eye(len(g))
-    model = [2 * abs(h @ np.linalg.solve(2j * np.pi * f * eye - f_mat, g)) ** 2 for f in freqs]
-    # the reference: the spatial PSD (REFERENCE.md section 3) in time, differentiated
-    target = (2 * np.pi * freqs) ** 2 * psd(spectrum, freqs / speed) / speed
-    np.testing.assert_allclose(np.array(model) / target, 1.0, atol=0.07)
+
+    def ratio(freqs):
+        model = [2 * abs(h @ np.linalg.solve(2j * np.pi * f * eye - f_mat, g)) ** 2 for f in freqs]
+        target = (2 * np.pi * freqs) ** 2 * psd(spectrum, freqs / speed) / speed
+        return np.array(model) / target
+
+    inside = np.geomspace(4 * f_lo, f_hi / 4, 25)
+    np.testing.assert_allclose(ratio(inside), 1.0, atol=0.07)
+    freqs = np.geomspace(f_lo / 10, 10 * f_hi, 60)
+    cuts = freqs**2 / (freqs**2 + f_lo**2) * f_hi**2 / (freqs**2 + f_hi**2)
+    np.testing.assert_allclose(ratio(freqs), cuts, rtol=1e-12)
 
 
 def test_track_step_model_matches_the_integrated_ou_process():
