@@ -934,6 +934,27 @@ def test_randomize_params():
     assert env.unwrapped.system.params.coach_mass == masses[2]
 
 
+def test_randomize_params_spans_its_documented_ranges():
+    """Over 300 draws the coach mass covers tare to laden (6.8-9.2 t) and every spring
+    and damper, the contact spring included, +-10 % of Table I's, each drawn apart."""
+    env = make(randomize_params=True, track="step")
+    table = BogieParams()
+    drawn = [env.reset(seed=seed)[1]["params"] for seed in range(300)]
+    mass = np.array([d["coach_mass"] for d in drawn])
+    assert 6800.0 <= mass.min() < 6900.0 and 9100.0 < mass.max() <= 9200.0
+    names = [
+        f"{part}_{kind}"
+        for part in ("secondary", "primary")
+        for kind in ("stiffness", "damping")
+    ] + ["contact_stiffness"]  # fmt: skip
+    factors = np.array([[d[name] / getattr(table, name) for name in names] for d in drawn])
+    assert np.all((factors >= 0.9) & (factors <= 1.1))
+    assert np.all(factors.min(axis=0) < 0.91) and np.all(factors.max(axis=0) > 1.09)
+    assert np.abs(np.corrcoef(np.column_stack([mass, factors]).T) - np.eye(6)).max() < 0.2
+    for name in ("frame_mass", "wheelset_mass"):  # not drawn
+        assert {d[name] for d in drawn} == {getattr(table, name)}
+
+
 def test_track_options_a_mixed_track_draws_over_are_warned_of_once():
     """spectrum= and speed= with the default track, mixed, would run none of its episodes
     on them: said once, at the first reset that draws; a reset asking for a random track
