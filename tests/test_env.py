@@ -342,6 +342,20 @@ def test_the_observation_layout_names_each_entry(kw):
     in_si = layout.physical(obs)
     for name in checked:
         assert in_si[layout.index(name)] == pytest.approx(physical[name], rel=1e-5, abs=1e-9)
+    # the scales of the class docstring's table, typed in: SI over the entry
+    documented = {
+        "secondary_stroke": 0.004,
+        "primary_stroke": 0.0025,
+        **dict.fromkeys(("secondary_stroke_rate", "primary_stroke_rate"), 0.05),
+        **{f"{m}_velocity": 0.05 for m in ("coach", "frame", "wheel")},
+        "coach_accel": 0.5,
+        "frame_accel": 2.0,
+        **dict.fromkeys(("secondary_force", "primary_force"), 12e3),
+        **{f"{m}_relative_displacement": 0.005 for m in ("coach", "frame", "wheel")},
+    }
+    for name in checked:
+        entry = obs[layout.index(name)]
+        assert entry * documented[name] == pytest.approx(physical[name], rel=1e-5, abs=1e-9)
 
 
 def test_episodes_start_along_a_profile(tmp_path):
