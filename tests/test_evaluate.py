@@ -227,6 +227,33 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
             assert not baselines.metrics[controller][scenario]["stop_contact_time"].any()
 
 
+def test_the_report_s_tables_are_in_the_units_their_headings_name(baselines):
+    """mm, kN and % of the static load in the report, from the episodes' SI records:
+    the PID's step row (one episode) and its random row (the mean of two)."""
+    text = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    sections = {part.split("\n", 1)[0]: part for part in text.split("\n## ")[1:]}
+    weight = (M1 + M2 + M3) * 9.81  # N
+    for scenario in ("step", "random"):
+        lines = [line for line in sections[scenario].splitlines() if line.startswith("| ")]
+        header = [cell.strip() for cell in lines[0].strip("|").split("|")]
+        row = next(line for line in lines if line.startswith("| pid |"))
+        cells = dict(zip(header, [c.strip() for c in row.strip("|").split("|")], strict=True))
+        ep = baselines.episodes["pid"][scenario]
+        u = ep.state[..., :3]
+        expected = {
+            "max_secondary_stroke (mm)": 1e3 * np.abs(u[..., 0] - u[..., 1]).max(axis=0),
+            "max_primary_stroke (mm)": 1e3 * np.abs(u[..., 1] - u[..., 2]).max(axis=0),
+            "rms_force (kN)": 1e-3 * np.sqrt(np.mean(ep.force[..., 0] ** 2, axis=0)),
+            "max_force (kN)": 1e-3 * np.abs(ep.force[..., 0]).max(axis=0),
+            "max_wheel_load_change (% of static)": (
+                100 * np.abs(K3 * (ep.track - u[..., 2])).max(axis=0) / weight
+            ),
+        }
+        for heading, values in expected.items():
+            shown = float(cells[heading].split(" ± ")[0])  # 4 significant digits
+            assert shown == pytest.approx(values.mean(), rel=1e-3), (scenario, heading)
+
+
 def test_a_drawn_bogie_s_wheel_load_is_over_its_own_weight():
     """With bogies drawn per episode, dQ / Q_static is each bogie's own: dQ from Newton
     (the contact force is the only external one: the sum of m u''), over its weight."""
