@@ -105,6 +105,15 @@ SCALE = {
     "rms_force": 1e-3,
     "max_force": 1e-3,
 }
+# The units of the values themselves (metrics.json, metrics.csv): each in UNITS over SCALE
+SI_UNITS = UNITS | {
+    "max_secondary_stroke": "m",
+    "max_primary_stroke": "m",
+    "max_wheel_load_change": "fraction of static",
+    "max_wheel_unloading": "fraction of static",
+    "rms_force": "N",
+    "max_force": "N",
+}
 
 
 PSD_TOP_FREQUENCY = 100.0  # Hz: the coach's PSD figure ends at Wk's band edge
@@ -698,9 +707,7 @@ def _write_files(
         **_what_was_evaluated(result),
         # [value, paired ci95] per scenario and controller, as the report's last columns
         "comparisons": comparisons,
-        "units": UNITS
-        | {k: "m" for k in ("max_secondary_stroke", "max_primary_stroke")}
-        | {"rms_force": "N", "max_force": "N"},
+        "units": SI_UNITS,
         "notes": result.notes,
         # mean a_w per line of random tracks of several (the report's table by line)
         "a_w_by_line": {

@@ -227,10 +227,14 @@ def test_wheel_load_and_stop_contact_of_the_passive_step(baselines):
             assert not baselines.metrics[controller][scenario]["stop_contact_time"].any()
 
 
-def test_the_report_s_tables_are_in_the_units_their_headings_name(baselines):
+def test_the_report_s_tables_are_in_the_units_their_headings_name(baselines, tmp_path):
     """mm, kN and % of the static load in the report, from the episodes' SI records:
-    the PID's step row (one episode) and its random row (the mean of two)."""
-    text = report(baselines, baselines.rows(), baselines.comparisons(), [])
+    the PID's step row (one episode) and its random row (the mean of two); metrics.json
+    holds the values in the units its meta names (m, N, a fraction of the static load)."""
+    write_outputs(baselines, tmp_path, figures=False)
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    values = {(r["controller"], r["scenario"], r["metric"]): r["mean"] for r in data["rows"]}
+    text = (tmp_path / "report.md").read_text()
     sections = {part.split("\n", 1)[0]: part for part in text.split("\n## ")[1:]}
     weight = (M1 + M2 + M3) * 9.81  # N
     for scenario in ("step", "random"):
@@ -249,9 +253,15 @@ def test_the_report_s_tables_are_in_the_units_their_headings_name(baselines):
                 100 * np.abs(K3 * (ep.track - u[..., 2])).max(axis=0) / weight
             ),
         }
-        for heading, values in expected.items():
+        json_units = {"mm": "m", "kN": "N", "% of static": "fraction of static"}
+        json_scale = {"mm": 1e-3, "kN": 1e3, "% of static": 1e-2}
+        for heading, each in expected.items():
             shown = float(cells[heading].split(" ± ")[0])  # 4 significant digits
-            assert shown == pytest.approx(values.mean(), rel=1e-3), (scenario, heading)
+            assert shown == pytest.approx(each.mean(), rel=1e-3), (scenario, heading)
+            metric, unit = heading[:-1].split(" (", 1)
+            assert data["meta"]["units"][metric] == json_units[unit]
+            kept = values[("pid", scenario, metric)]
+            assert kept == pytest.approx(json_scale[unit] * each.mean(), rel=1e-9)
 
 
 def test_a_drawn_bogie_s_wheel_load_is_over_its_own_weight():
