@@ -23,8 +23,9 @@ def actions_for(steps, seed=0):
     return np.random.default_rng(seed).uniform(-1, 1, (steps, N, 2))
 
 
-def single_rollouts(steps, actions, seed, autoreset):
-    """N single envs, seeds seed + i, reset after truncation (next step or same step)."""
+def single_rollouts(steps, actions, seed, autoreset, terminals=None):
+    """N single envs, seeds seed + i, reset after truncation (next step or same step);
+    ``terminals``, if given, gets each episode's last observation by (step, env)."""
     out = []
     for i in range(N):
         env = gym.make("QuarterBogie-v0", **KW)
@@ -37,6 +38,8 @@ def single_rollouts(steps, actions, seed, autoreset):
             else:
                 obs, r, _, trunc, _ = env.step(actions[k, i])
                 if trunc:
+                    if terminals is not None:
+                        terminals[(k, i)] = obs
                     if autoreset == "same":
                         obs, _ = env.reset()
                     else:
@@ -126,7 +129,7 @@ def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
     actions = actions_for(steps, seed=1)
     venv = QuarterBogieSB3VecEnv(num_envs=N, seed=20, **KW)
     venv.reset()
-    batch_obs, batch_rewards = [], []
+    batch_obs, batch_rewards, batch_terminals = [], [], {}
     for k in range(steps):
         obs, rewards, dones, infos = venv.step(actions[k])
         batch_obs.append(obs)
@@ -134,14 +137,19 @@ def test_sb3_vec_env_equals_single_envs_with_same_step_reset():
         for i in range(N):
             if dones[i]:
                 assert infos[i]["TimeLimit.truncated"] is True
-                assert infos[i]["terminal_observation"].shape == obs[i].shape
+                batch_terminals[(k, i)] = infos[i]["terminal_observation"]
                 assert not np.allclose(infos[i]["terminal_observation"], obs[i])
             else:
                 assert "terminal_observation" not in infos[i]
     batch_obs, batch_rewards = np.array(batch_obs), np.array(batch_rewards)
-    for i, (traj, rewards) in enumerate(single_rollouts(steps, actions, 20, "same")):
+    terminals: dict = {}
+    for i, (traj, rewards) in enumerate(single_rollouts(steps, actions, 20, "same", terminals)):
         np.testing.assert_allclose(batch_obs[:, i], traj, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(batch_rewards[:, i], rewards, rtol=1e-6, atol=1e-7)
+    # each episode's last observation, the one PPO bootstraps from at the time limit
+    assert sorted(batch_terminals) == sorted(terminals) and len(terminals) == 2 * N
+    for key, last in terminals.items():
+        np.testing.assert_allclose(batch_terminals[key], last, rtol=1e-6, atol=1e-6)
 
 
 @needs_sb3
