@@ -166,3 +166,33 @@ def test_a_workbook_given_for_a_csv_is_named(tmp_path):
 
     with pytest.raises(ValueError, match=r"zipped.yml is not text but a zip archive"):
         load_hyperparams("secondary", "ideal", text)
+
+
+# Every unit a header may name, and its size in SI, typed in from the SI brochure
+# (1 g = 9.80665 m/s², ISO 80000-3)
+SIZES = [
+    ("m", "m", 1.0),
+    ("mm", "m", 1e-3),
+    ("cm", "m", 1e-2),
+    ("km", "m", 1e3),
+    ("s", "s", 1.0),
+    ("ms", "s", 1e-3),
+    *[(unit, "m/s²", 1.0) for unit in ("m/s²", "m/s^2", "m/s2", "m s-2", "m·s-2")],
+    ("mm/s²", "m/s²", 1e-3),
+    ("mm/s^2", "m/s²", 1e-3),
+    ("g", "m/s²", 9.80665),
+]
+
+
+@pytest.mark.parametrize(("unit", "si", "size"), SIZES, ids=[u for u, _, _ in SIZES])
+def test_a_column_in_each_unit_reads_in_si(tmp_path, unit, si, size):
+    path = tmp_path / "record.csv"
+    path.write_text(f"x ({unit}),y\n0,0\n-19.4,1\n2.5e3,2\n")
+    columns = records.read_columns(path, {"x": si, "y": "m"}, "record")
+    np.testing.assert_allclose(columns["x"], [0.0, -19.4 * size, 2.5e3 * size], rtol=1e-15)
+
+
+def test_every_unit_the_reader_takes_is_checked_above():
+    assert {(u, si) for si, (units, _) in records.UNITS.items() for u in units} == {
+        (u, si) for u, si, _ in SIZES
+    }
