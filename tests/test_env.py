@@ -273,6 +273,37 @@ def test_mixed_draws_every_kind():
     assert kinds == {"step", "bump", "random"}
 
 
+def test_mixed_draws_what_docs_environment_md_says():
+    """3000 resets of the default env against the table of docs/environment.md: step 20 %,
+    bump 20 %, random 60 % (each within 4 binomial standard deviations), and every
+    drawn quantity spanning its range, both signs, every spectrum."""
+    env = make()
+    env.reset(seed=0)
+    drawn = [env.reset()[1]["scenario"] for _ in range(3000)]
+    by_kind = {k: [d for d in drawn if d["kind"] == k] for k in ("step", "bump", "random")}
+    for kind, chance in (("step", 0.2), ("bump", 0.2), ("random", 0.6)):
+        sd = np.sqrt(chance * (1 - chance) / len(drawn))
+        assert len(by_kind[kind]) / len(drawn) == pytest.approx(chance, abs=4 * sd), kind
+
+    def spans(values, low, high):
+        values = np.asarray(values)
+        margin = 0.03 * (high - low)  # a few hundred uniform draws come this near the ends
+        return low <= values.min() < low + margin and high - margin < values.max() <= high
+
+    steps, bumps = by_kind["step"], by_kind["bump"]
+    assert spans([abs(d["amplitude"]) for d in steps], 0.002, 0.015)
+    track_seconds = 10.0 + 0.01  # the episode's and one control step more
+    assert spans([d["step_time"] for d in steps], 0.05 * track_seconds, 0.4 * track_seconds)
+    assert spans([abs(d["height"]) for d in bumps], 0.005, 0.02)
+    assert spans([d["length"] for d in bumps], 1.0, 10.0)
+    for group in (bumps, by_kind["random"]):
+        assert spans([d["speed"] for d in group], 15.0, 45.0)
+    for group, key in ((steps, "amplitude"), (bumps, "height")):
+        assert min(d[key] for d in group) < 0 < max(d[key] for d in group)  # up and down
+    spectra = {"fra3", "fra4", "fra5", "fra6", "german-low", "german-high"}
+    assert {d["spectrum"] for d in by_kind["random"]} == spectra
+
+
 def test_reset_options_pick_the_scenario():
     env = make()
     _, info = env.reset(seed=0, options={"track": "step", "step_amplitude": 0.005})
