@@ -266,6 +266,20 @@ def test_sperling_of_a_sine(f):
     assert sperling_wz(amp * np.sin(2 * np.pi * f * t), fs) == pytest.approx(expected, rel=1e-9)
 
 
+def test_iso_2631_s_limits_of_the_basic_method():
+    """ISO 2631-1 6.2.1 and 6.3.3, typed in: a_w alone may understate a record whose
+    crest factor is above 9, or MTVV / a_w above 1.5, or VDV / (a_w T^(1/4)) above 1.75;
+    each limit met exactly is still the basic method's."""
+    from rail_env.comfort import beyond_basic_method
+
+    a_w, seconds = 0.25, 16.0  # T^(1/4) = 2; the ratios exact in binary
+    quiet = {"a_w": a_w, "vdv_value": 1.7 * a_w * 2, "mtvv_value": 1.4 * a_w, "crest": 8.0}
+    assert not beyond_basic_method(**quiet, duration=seconds)
+    for key, at_limit in (("crest", 9.0), ("mtvv_value", 1.5 * a_w), ("vdv_value", 1.75 * a_w * 2)):
+        assert not beyond_basic_method(**{**quiet, key: at_limit}, duration=seconds), key
+        assert beyond_basic_method(**{**quiet, key: at_limit * 1.001}, duration=seconds), key
+
+
 def test_comfort_bad_inputs():
     with pytest.raises(ValueError, match=r"unknown weighting 'Wz'.*'Wk', 'Wb', 'Sperling'"):
         weighted_rms(np.ones(10), 100.0, "Wz")
