@@ -126,7 +126,7 @@ def test_the_wheel_rail_force_is_the_only_external_force_on_a_ride(actuator, tra
         on_stops += info["reward_terms"]["bump_stop"] > 0
     change = np.array(momentum) - momentum[0]
     impulse = np.r_[0.0, np.cumsum(0.5 * dt * (np.add(force[1:], force[:-1])))]
-    # measured: 0.06-0.24 % off with the trapezoid's error; a stop force 10 % stronger on
+    # measured: 0.06-0.24 % off with the trapezoid's error; a stop force 10 % weaker on
     # one side than the other is 13 % off
     np.testing.assert_allclose(change, impulse, atol=0.01 * np.abs(change).max())
     assert np.abs(change).max() > 100.0  # N s: the track moves the bogie
