@@ -589,14 +589,15 @@ def test_reward_terms_have_their_physical_meaning(weighting):
 def test_each_reward_term_is_the_docstring_s_formula(track):
     """rail_env.reward's table, written out from the step's info in SI units: the
     clearances 40 / 25 mm and the 12 kN force limit of the default bogie, Table I's
-    weight, and the stops' penetration beyond the clearances."""
+    weight, and the stops' penetration beyond the clearances; the reward, the terms
+    under the env docstring's default weights."""
     env = make(placement="both", actuator="lag", speed=30.0, **track)
     env.reset(seed=0)
     env.action_space.seed(0)
     weight = (M1 + M2 + M3) * 9.81  # N
     on_stops = 0
     for _ in range(150):
-        _, _, _, _, info = env.step(env.action_space.sample())
+        _, reward, _, _, info = env.step(env.action_space.sample())
         u, terms = info["state"], info["reward_terms"]
         strokes = np.array([u[0] - u[1], u[1] - u[2]])
         beyond = np.maximum(np.abs(strokes) - [0.040, 0.025], 0.0)
@@ -610,6 +611,11 @@ def test_each_reward_term_is_the_docstring_s_formula(track):
         }
         for name, value in expected.items():
             assert terms[name] == pytest.approx(value, rel=1e-9, abs=1e-12), name
+        # the class docstring's default weights, typed in
+        weights = {"comfort": 1.0, "secondary_stroke": 0.01, "primary_stroke": 0.01}
+        weights |= {"effort": 0.02, "wheel_load": 0.05, "bump_stop": 10.0}
+        total = -sum(weights[name] * value for name, value in expected.items())
+        assert reward == pytest.approx(total, rel=1e-9, abs=1e-12)
         on_stops += terms["bump_stop"] > 0
     assert (on_stops > 0) == (track["track"] == "bump")
 
