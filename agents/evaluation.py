@@ -77,7 +77,8 @@ METRICS = (
     "net_actuator_power",
     "return",
 )
-UNITS = {
+# The units of the values themselves (metrics.json, metrics.csv)
+SI_UNITS = {
     "weighted_rms_accel": "m/s²",
     "sperling_wz": "",
     "n_mv_vertical": "",
@@ -86,34 +87,28 @@ UNITS = {
     "crest_factor": "",
     "peak_accel": "m/s²",
     "settling_time": "s",
-    "max_secondary_stroke": "mm",
-    "max_primary_stroke": "mm",
-    "stop_contact_time": "s",
-    "max_wheel_load_change": "% of static",
-    "max_wheel_unloading": "% of static",
-    "rms_force": "kN",
-    "max_force": "kN",
-    "actuator_power": "W",
-    "net_actuator_power": "W",
-    "return": "",
-}
-SCALE = {
-    "max_secondary_stroke": 1e3,
-    "max_primary_stroke": 1e3,
-    "max_wheel_load_change": 100.0,
-    "max_wheel_unloading": 100.0,
-    "rms_force": 1e-3,
-    "max_force": 1e-3,
-}
-# The units of the values themselves (metrics.json, metrics.csv): each in UNITS over SCALE
-SI_UNITS = UNITS | {
     "max_secondary_stroke": "m",
     "max_primary_stroke": "m",
+    "stop_contact_time": "s",
     "max_wheel_load_change": "fraction of static",
     "max_wheel_unloading": "fraction of static",
     "rms_force": "N",
     "max_force": "N",
+    "actuator_power": "W",
+    "net_actuator_power": "W",
+    "return": "",
 }
+# What the report shows in another unit: that unit, and its factor on the value
+SHOWN_IN = {
+    "max_secondary_stroke": ("mm", 1e3),
+    "max_primary_stroke": ("mm", 1e3),
+    "max_wheel_load_change": ("% of static", 100.0),
+    "max_wheel_unloading": ("% of static", 100.0),
+    "rms_force": ("kN", 1e-3),
+    "max_force": ("kN", 1e-3),
+}
+UNITS = SI_UNITS | {metric: unit for metric, (unit, _) in SHOWN_IN.items()}  # the report's
+SCALE = {metric: factor for metric, (_, factor) in SHOWN_IN.items()}
 
 
 PSD_TOP_FREQUENCY = 100.0  # Hz: the coach's PSD figure ends at Wk's band edge
